@@ -1,0 +1,125 @@
+# LIME: a 3U CubeSat with three reaction wheels, three magnetorquers and no thrusters
+# (after the macro-action RL study this project grows from). Every dimensioned value carries
+# its unit; the pipeline converts to SI. Numbers follow ../shared/reference/basilisk/ where the
+# two overlap, with the margins shrunk so that survival is a real decision problem.
+defaults:
+  - base/cubesat@_here_
+  - _self_
+
+name: lime
+description: 3U CubeSat, body-mounted and deployable panels, 3 wheels, 3 torque rods.
+
+spacecraft:
+  mass: "4 kg"
+  dimensions: "[0.1, 0.1, 0.34] m"
+  residual_dipole_B: "[0.002, -0.001, 0.003] A*m**2"
+
+solar_panels:
+  - {name: body_minus_z, area: "0.03 m**2", efficiency: 0.28, normal_B: [0, 0, -1]}
+  - {name: deployed_minus_z, area: "0.03 m**2", efficiency: 0.28, normal_B: [0, 0, -1]}
+  - {name: body_plus_x, area: "0.01 m**2", efficiency: 0.28, normal_B: [1, 0, 0]}
+
+reaction_wheels:
+  - {name: rw_x, axis_B: [1, 0, 0], inertia: "1.6e-5 kg*m**2", max_speed: "6000 rpm",
+     max_torque: "1 mN*m", base_power: "0.2 W", efficiency: 0.5}
+  - {name: rw_y, axis_B: [0, 1, 0], inertia: "1.6e-5 kg*m**2", max_speed: "6000 rpm",
+     max_torque: "1 mN*m", base_power: "0.2 W", efficiency: 0.5}
+  - {name: rw_z, axis_B: [0, 0, 1], inertia: "1.6e-5 kg*m**2", max_speed: "6000 rpm",
+     max_torque: "1 mN*m", base_power: "0.2 W", efficiency: 0.5}
+
+magnetorquers:
+  - {name: mtq_x, axis_B: [1, 0, 0], max_dipole: "0.2 A*m**2", power: "0.3 W"}
+  - {name: mtq_y, axis_B: [0, 1, 0], max_dipole: "0.2 A*m**2", power: "0.3 W"}
+  - {name: mtq_z, axis_B: [0, 0, 1], max_dipole: "0.2 A*m**2", power: "0.3 W"}
+
+battery:
+  capacity: "20 W*h"
+  initial_charge: {low: 0.4, high: 0.9}
+  charge_efficiency: 0.95
+  discharge_efficiency: 0.95
+  soc_curve: [0.0, 0.1, 0.3, 0.5, 0.7, 0.9, 1.0]
+  ocv_curve: ["6.0 V", "6.8 V", "7.2 V", "7.4 V", "7.7 V", "8.0 V", "8.4 V"]
+  internal_resistance: "0.15 ohm"
+  nominal_voltage: "7.4 V"
+
+loads:
+  base: "5 W"
+  adcs: "0.5 W"
+  payload: "2 W"
+  desaturation: "1.5 W"
+
+orbit:
+  epoch: "2021-03-20T12:00:00Z"
+  altitude: "500 km"
+  eccentricity: 0.0
+  inclination: "51.6 deg"
+  raan: "0 deg"
+  arg_perigee: "0 deg"
+  true_anomaly: "0 deg"
+  min_altitude: "200 km"
+
+disturbances:
+  constant_torque_B: "[1e-6, -5e-7, 8e-7] N*m"
+
+actions:
+  - {name: drift, kind: drift}
+  - {name: charge, kind: charge, panel: body_minus_z}
+  - {name: desaturate, kind: desaturate, pointing: sun}
+
+episode:
+  initial:
+    wheel_speed_fraction: {low: -0.3, high: 0.3}
+    max_body_rate: "0.05 deg/s"
+
+observation:
+  features:
+    - sigma_BN
+    - {name: omega_BN_B, scale: "0.5 deg/s"}
+    - {name: r_BN_N, scale: "7000 km"}
+    - {name: v_BN_N, scale: "8 km/s"}
+    - battery_charge_fraction
+    - wheel_speed_fraction
+
+reward:
+  rationale: >-
+    Survival alone lets PPO survive with a wheel-blind rule (charge when low, otherwise
+    desaturate, never drift). Rewarding time in drift (the no-intervention mode) and charging
+    intervention makes the policy an operator expects the better one: drift when healthy,
+    charge when low and sunlit, desaturate only when the wheels are high.
+  terms:
+    - {kind: survival, weight: 1.0}
+    - {kind: failure, weight: -2.0}
+    - {kind: mode_time, action: drift, weight: 0.5}
+    - {kind: battery_low, threshold: 0.3, weight: -0.5}
+    - {kind: wheel_high, threshold: 0.7, weight: -0.5}
+
+telemetry:
+  columns:
+    TIME_S:          {quantity: time, unit: s, feeds: time}
+    ADCS_EST_ROLL:   {quantity: angle, unit: deg, feeds: "attitude_rpy[0]", valid_range: [-180, 180]}
+    ADCS_EST_PITCH:  {quantity: angle, unit: deg, feeds: "attitude_rpy[1]", valid_range: [-90, 90]}
+    ADCS_EST_YAW:    {quantity: angle, unit: deg, feeds: "attitude_rpy[2]", valid_range: [-180, 180]}
+    ADCS_RATE_X:     {quantity: angular_velocity, unit: deg/s, feeds: "omega_BN_B[0]", valid_range: [-30, 30]}
+    ADCS_RATE_Y:     {quantity: angular_velocity, unit: deg/s, feeds: "omega_BN_B[1]", valid_range: [-30, 30]}
+    ADCS_RATE_Z:     {quantity: angular_velocity, unit: deg/s, feeds: "omega_BN_B[2]", valid_range: [-30, 30]}
+    GPS_POS_X:       {quantity: length, unit: km, feeds: "r_BN_N[0]", valid_range: [-8000, 8000]}
+    GPS_POS_Y:       {quantity: length, unit: km, feeds: "r_BN_N[1]", valid_range: [-8000, 8000]}
+    GPS_POS_Z:       {quantity: length, unit: km, feeds: "r_BN_N[2]", valid_range: [-8000, 8000]}
+    GPS_VEL_X:       {quantity: velocity, unit: km/s, feeds: "v_BN_N[0]", valid_range: [-9, 9]}
+    GPS_VEL_Y:       {quantity: velocity, unit: km/s, feeds: "v_BN_N[1]", valid_range: [-9, 9]}
+    GPS_VEL_Z:       {quantity: velocity, unit: km/s, feeds: "v_BN_N[2]", valid_range: [-9, 9]}
+    RW1_SPEED:       {quantity: angular_velocity, unit: rpm, feeds: "wheel_speed[0]", valid_range: [-7000, 7000]}
+    RW2_SPEED:       {quantity: angular_velocity, unit: rpm, feeds: "wheel_speed[1]", valid_range: [-7000, 7000]}
+    RW3_SPEED:       {quantity: angular_velocity, unit: rpm, feeds: "wheel_speed[2]", valid_range: [-7000, 7000]}
+    EPS_BATT_V:      {quantity: voltage, unit: V, feeds: battery_voltage, valid_range: [5, 9]}
+    EPS_BATT_I:      {quantity: current, unit: mA, feeds: battery_current, valid_range: [0, 5000]}
+    EPS_BATT_DIR:    {quantity: dimensionless, unit: "", feeds: battery_current_direction, valid_range: [-1, 1]}
+
+train:
+  timesteps: 1500000
+  n_envs: 64
+  n_steps: 256
+  batch_size: 4096
+  n_epochs: 5
+  episode_duration: "10 day"
+  seeds: [0]

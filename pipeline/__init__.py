@@ -1,0 +1,1 @@
+"""The ground side: config composition, stages, run directories, CLI, downlink decoding."""

@@ -1,0 +1,4 @@
+"""Registers the sub-commands that live in their own modules onto :data:`pipeline.cli.app`.
+
+Each feature adds one import line here; the modules attach their commands when imported.
+"""

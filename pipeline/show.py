@@ -1,0 +1,53 @@
+"""Render a resolved mission as a rich table, every value with its SI unit."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pydantic import BaseModel
+from rich.table import Table
+
+from schemas.quantity import QuantityInfo, format_si
+
+
+def _info(model: BaseModel, name: str) -> QuantityInfo | None:
+    field = type(model).model_fields[name]
+    for meta in field.metadata:
+        if isinstance(meta, QuantityInfo):
+            return meta
+    for arg in getattr(field.annotation, "__args__", ()) or ():
+        for meta in getattr(arg, "__metadata__", ()):
+            if isinstance(meta, QuantityInfo):
+                return meta
+    return None
+
+
+def _rows(value: Any, path: str, info: QuantityInfo | None = None):
+    if isinstance(value, BaseModel):
+        for name in type(value).model_fields:
+            field = type(value).model_fields[name]
+            key = field.alias or name
+            yield from _rows(getattr(value, name), f"{path}.{key}" if path else key, _info(value, name))
+    elif isinstance(value, dict):
+        for key, item in value.items():
+            yield from _rows(item, f"{path}.{key}")
+    elif isinstance(value, tuple | list) and value and isinstance(value[0], BaseModel):
+        for i, item in enumerate(value):
+            yield from _rows(item, f"{path}[{i}]")
+    elif info is not None and value is not None:
+        if isinstance(value, tuple) and not info.vector:
+            yield path, "[" + ", ".join(format_si(v, info) for v in value) + "]"
+        else:
+            yield path, format_si(value, info)
+    else:
+        yield path, str(value) if not isinstance(value, tuple) else str(list(value))
+
+
+def mission_table(config: BaseModel, source: str = "") -> Table:
+    """A two-column table (setting, value with unit) of the whole resolved mission."""
+    table = Table(title=f"mission {getattr(config, 'name', '')} ({source})", show_lines=False)
+    table.add_column("setting", style="cyan", no_wrap=True)
+    table.add_column("value (SI)", overflow="fold")
+    for path, text in _rows(config, ""):
+        table.add_row(path, text)
+    return table

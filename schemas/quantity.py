@@ -1,0 +1,234 @@
+"""Quantities with units at the boundary, SI floats inside.
+
+A mission file writes every dimensioned value with its unit (``"4 kg"``, ``"20 W*h"``,
+``"6000 rpm"``). The pydantic types here parse those strings with unyt, check the dimension,
+and hold the value as a float in SI units. A bare number where a unit is needed is an error.
+"""
+
+from __future__ import annotations
+
+import functools
+import re
+from dataclasses import dataclass
+from typing import Annotated, Any
+
+import numpy as np
+from pydantic import BeforeValidator
+from pydantic_core import PydanticCustomError
+
+from schemas.errors import UnitError
+
+
+def _show(value: Any) -> str:
+    """Quote strings the way a user wrote them in YAML."""
+    return f'"{value}"' if isinstance(value, str) else repr(value)
+
+
+@dataclass(frozen=True)
+class Dimension:
+    """A physical dimension as the mission file knows it.
+
+    Attributes:
+        name: Key used in code and in telemetry maps (``"energy"``).
+        article: ``"a"`` or ``"an"``, for messages.
+        si: The SI unit values are stored in (``"J"``).
+        example: What a user would write (``"20 W*h"``).
+    """
+
+    name: str
+    article: str
+    si: str
+    example: str
+
+    @property
+    def label(self) -> str:
+        return f"{self.article} {self.name.replace('_', ' ')}"
+
+
+DIMENSIONS: dict[str, Dimension] = {
+    d.name: d
+    for d in [
+        Dimension("mass", "a", "kg", "4 kg"),
+        Dimension("length", "a", "m", "550 km"),
+        Dimension("area", "an", "m**2", "0.06 m**2"),
+        Dimension("volume", "a", "m**3", "0.0034 m**3"),
+        Dimension("time", "a", "s", "60 s"),
+        Dimension("energy", "an", "J", "20 W*h"),
+        Dimension("power", "a", "W", "5 W"),
+        Dimension("angle", "an", "rad", "51.6 deg"),
+        Dimension("angular_velocity", "an", "rad/s", "6000 rpm"),
+        Dimension("velocity", "a", "m/s", "7.6 km/s"),
+        Dimension("force", "a", "N", "10 mN"),
+        Dimension("torque", "a", "N*m", "1 mN*m"),
+        Dimension("inertia", "an", "kg*m**2", "1.6e-5 kg*m**2"),
+        Dimension("angular_momentum", "an", "N*m*s", "10 mN*m*s"),
+        Dimension("dipole", "a", "A*m**2", "0.2 A*m**2"),
+        Dimension("voltage", "a", "V", "7.4 V"),
+        Dimension("current", "a", "A", "500 mA"),
+        Dimension("charge", "a", "C", "2.6 A*h"),
+        Dimension("resistance", "a", "ohm", "0.1 ohm"),
+        Dimension("magnetic_field", "a", "T", "30000 nT"),
+        Dimension("rate", "a", "1/s", "0.003 1/s"),
+        Dimension("dimensionless", "a", "dimensionless", "0.5"),
+    ]
+}
+
+
+@functools.cache
+def _registry() -> Any:
+    from unyt import UnitRegistry, dimensions
+
+    registry = UnitRegistry()
+    # Engineers write "W*h" and "A*h"; unyt calls the hour "hr". Teach it "h".
+    registry.add("h", 3600.0, dimensions.time, tex_repr=r"\rm{h}")
+    return registry
+
+
+@functools.cache
+def _unit(text: str) -> Any:
+    from unyt import Unit
+
+    return Unit(text, registry=_registry())
+
+
+_NUMBER_UNIT = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*(.*?)\s*$")
+
+
+def unit_factor(unit: str, dimension: str) -> float:
+    """Return the factor that converts a value in ``unit`` to SI for ``dimension``.
+
+    Raises:
+        UnitError: the unit is unknown or has another dimension.
+    """
+    dim = DIMENSIONS[dimension]
+    target = _unit(dim.si)
+    try:
+        source = _unit(unit or "dimensionless")
+    except Exception as exc:
+        raise UnitError(f"unknown unit {_show(unit)}; expected {dim.label} like \"{dim.example}\"") from exc
+    if source.dimensions != target.dimensions:
+        raise UnitError(
+            f"unit {_show(unit)} is not {dim.label}; expected a unit like {_show(dim.example.split(' ', 1)[-1])}"
+        )
+    return float(source.get_conversion_factor(target)[0])
+
+
+def check_unit(unit: str, dimension: str) -> str:
+    """Return ``unit`` unchanged if it measures ``dimension``, else raise :class:`UnitError`."""
+    unit_factor(unit, dimension)
+    return unit
+
+
+def parse_quantity(value: Any, dimension: str) -> float:
+    """Parse ``"20 W*h"`` into SI (``72000.0``) after checking its dimension.
+
+    Raises:
+        UnitError: with a message that says what was expected and what came.
+    """
+    dim = DIMENSIONS[dimension]
+    expected = f"expected {dim.label} like \"{dim.example}\""
+    if isinstance(value, bool) or value is None:
+        raise UnitError(f"{expected}, got {_show(value)}")
+    if isinstance(value, int | float | np.floating | np.integer):
+        if dimension == "dimensionless":
+            return float(value)
+        raise UnitError(f"{expected}, got {_show(value)} (no unit)")
+    if not isinstance(value, str):
+        raise UnitError(f"{expected}, got {type(value).__name__} {_show(value)}")
+    match = _NUMBER_UNIT.match(value)
+    if match is None:
+        raise UnitError(f"{expected}, got {_show(value)} (not a number followed by a unit)")
+    number, unit = float(match.group(1)), match.group(2)
+    if not unit and dimension != "dimensionless":
+        raise UnitError(f"{expected}, got {_show(value)} (no unit)")
+    try:
+        factor = unit_factor(unit, dimension)
+    except UnitError as exc:
+        raise UnitError(f"{expected}, got {_show(value)} ({exc})") from exc
+    result = number * factor
+    if not np.isfinite(result):
+        raise UnitError(f"{expected}, got {_show(value)} (not finite)")
+    return result
+
+
+def parse_vector(value: Any, dimension: str, length: int = 3) -> tuple[float, ...]:
+    """Parse a vector: ``["1 mN*m", "0 mN*m", ...]`` or ``"[1, 0, 2] mN*m"``.
+
+    Raises:
+        UnitError: a component is bad, or the length is wrong.
+    """
+    dim = DIMENSIONS[dimension]
+    example = f'"[0, 0, 1] {dim.si}"' if dimension != "dimensionless" else "[0, 0, 1]"
+    if isinstance(value, str) and value.strip().startswith("["):
+        inner, _, unit = value.strip()[1:].partition("]")
+        parts = [p for p in inner.replace(",", " ").split() if p]
+        items: list[Any] = [f"{p} {unit.strip()}".strip() for p in parts]
+        if dimension == "dimensionless" and not unit.strip():
+            items = [float(p) if _NUMBER_UNIT.match(p) else p for p in parts]
+    elif isinstance(value, list | tuple):
+        items = list(value)
+    else:
+        raise UnitError(f"expected a {length}-vector of {dim.name} like {example}, got {_show(value)}")
+    if len(items) != length:
+        raise UnitError(
+            f"expected a {length}-vector of {dim.name} like {example}, got {len(items)} components"
+        )
+    return tuple(parse_quantity(item, dimension) for item in items)
+
+
+@dataclass(frozen=True)
+class QuantityInfo:
+    """Field metadata: which dimension a float field holds (in SI)."""
+
+    dimension: str
+    positive: bool = False
+    vector: int = 0
+
+    @property
+    def si(self) -> str:
+        return DIMENSIONS[self.dimension].si
+
+
+def _validator(info: QuantityInfo):
+    def validate(value: Any) -> Any:
+        dim = DIMENSIONS[info.dimension]
+        try:
+            if info.vector:
+                parsed: Any = parse_vector(value, info.dimension, info.vector)
+            else:
+                parsed = parse_quantity(value, info.dimension)
+        except UnitError as exc:
+            raise PydanticCustomError("quantity", str(exc)) from exc
+        if info.positive and not info.vector and parsed <= 0:
+            raise PydanticCustomError(
+                "quantity",
+                f"expected a positive {dim.name.replace('_', ' ')} like \"{dim.example}\", "
+                f"got {_show(value)}",
+            )
+        return parsed
+
+    return validate
+
+
+@functools.cache
+def Q(dimension: str, positive: bool = False, vector: int = 0) -> Any:
+    """An annotated float (or tuple of floats) type for a quantity with units.
+
+    Args:
+        dimension: A key of :data:`DIMENSIONS`.
+        positive: Require a value greater than zero.
+        vector: If non-zero, a vector with that many components.
+    """
+    if dimension not in DIMENSIONS:
+        raise KeyError(f"unknown dimension {dimension!r}")
+    info = QuantityInfo(dimension, positive, vector)
+    base: Any = tuple[float, ...] if vector else float
+    return Annotated[base, BeforeValidator(_validator(info)), info]
+
+
+def format_si(value: float | tuple[float, ...], info: QuantityInfo) -> str:
+    """Render an SI value with its unit, for tables and messages."""
+    unit = "" if info.dimension == "dimensionless" else f" {info.si}"
+    if isinstance(value, tuple):
+        return "[" + ", ".join(f"{v:.6g}" for v in value) + "]" + unit
+    return f"{value:.6g}{unit}"

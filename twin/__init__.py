@@ -1,0 +1,1 @@
+"""The digital twin: physics, macro-action flight software, and Gymnasium envs."""
