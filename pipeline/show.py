@@ -50,4 +50,27 @@ def mission_table(config: BaseModel, source: str = "") -> Table:
     table.add_column("value (SI)", overflow="fold")
     for path, text in _rows(config, ""):
         table.add_row(path, text)
+    for path, text in _derived(config):
+        table.add_row(path, text, style="dim")
     return table
+
+
+def _derived(config: Any):
+    """Values computed from the file, shown so a reader sees what the twin will use."""
+    import math
+
+    orbit = config.orbit
+    el = orbit.elements
+    yield "(derived) orbit.epoch_utc", orbit.epoch_utc.isoformat()
+    yield (
+        "(derived) orbit.elements",
+        f"a={el['a']:.1f} m, e={el['e']:.5f}, i={math.degrees(el['i']):.3f} deg, "
+        f"raan={math.degrees(el['raan']):.3f} deg, argp={math.degrees(el['argp']):.3f} deg, "
+        f"nu={math.degrees(el['nu']):.3f} deg",
+    )
+    yield "(derived) orbit.period", f"{orbit.period_s:.1f} s"
+    inertia = ", ".join(f"{x:.5g}" for x in config.spacecraft.inertia_B.diagonal())
+    yield "(derived) spacecraft.inertia_B", f"diag[{inertia}] kg*m**2"
+    spec = config.observation_spec
+    yield "(derived) observation", f"{spec.size} components: {', '.join(spec.names)}"
+    yield "(derived) actions", ", ".join(config.action_spec.names)

@@ -117,7 +117,19 @@ def _show(value: Any) -> str:
 def format_validation_error(exc: ValidationError, where: str) -> list[Problem]:
     """Turn pydantic's errors into one :class:`Problem` each, in the house message form."""
     problems: list[Problem] = []
-    for err in exc.errors(include_url=False):
+    errors = exc.errors(include_url=False)
+    suggested = set()  # "missing" errors explained by a misspelt key are not repeated
+    for err in errors:
+        if err["type"] == "extra_forbidden":
+            model = _model_at(err["loc"][:-1])
+            close = difflib.get_close_matches(
+                str(err["loc"][-1]), _field_names(model) if model else [], n=1, cutoff=0.6
+            )
+            if close:
+                suggested.add((*err["loc"][:-1], close[0]))
+    for err in errors:
+        if err["type"] == "missing" and tuple(err["loc"]) in suggested:
+            continue
         loc = [p for p in err["loc"] if not (isinstance(p, str) and p.startswith("function-"))]
         kind = err["type"]
         ctx = err.get("ctx") or {}

@@ -37,7 +37,7 @@ class Orbit(Frozen):
         j2: Include the J2 perturbation.
     """
 
-    epoch: datetime = datetime(2021, 3, 20, 12, 0, 0, tzinfo=UTC)
+    epoch: datetime | None = None
     semi_major_axis: Q("length", positive=True) | None = None  # type: ignore[valid-type]
     altitude: Q("length", positive=True) | None = None  # type: ignore[valid-type]
     eccentricity: float = Field(default=0.0, ge=0, lt=1)
@@ -51,8 +51,8 @@ class Orbit(Frozen):
 
     @field_validator("epoch")
     @classmethod
-    def _utc(cls, v: datetime) -> datetime:
-        return v if v.tzinfo else v.replace(tzinfo=UTC)
+    def _utc(cls, v: datetime | None) -> datetime | None:
+        return v if v is None or v.tzinfo else v.replace(tzinfo=UTC)
 
     @field_validator("tle")
     @classmethod
@@ -68,6 +68,10 @@ class Orbit(Frozen):
             raise ValueError(
                 "give exactly one of altitude (circular, e.g. \"500 km\"), semi_major_axis, or tle"
             )
+        if self.tle is None and self.epoch is None:
+            raise ValueError("Keplerian elements need an epoch, e.g. epoch: \"2021-03-20T12:00:00Z\"")
+        if self.tle is not None and self.epoch is not None:
+            raise ValueError("a TLE carries its own epoch; remove orbit.epoch")
         if self.tle is None and self.perigee_altitude_m <= self.min_altitude:
             raise ValueError(
                 f"perigee altitude {self.perigee_altitude_m / 1e3:.1f} km is below min_altitude "
@@ -95,6 +99,8 @@ class Orbit(Frozen):
         """Epoch of the elements (the TLE's own epoch when a TLE is given)."""
         if self.tle is not None:
             return tle_epoch(self.tle)
+        if self.epoch is None:  # unreachable after validation; kept for type checkers
+            raise ValueError("orbit has neither an epoch nor a TLE")
         return self.epoch
 
     @property

@@ -25,14 +25,14 @@ def unit_vector(value: tuple[float, ...] | list[float], what: str) -> tuple[floa
     """
     v = np.asarray(value, dtype=float)
     if v.shape != (3,) or not np.all(np.isfinite(v)):
-        raise ValueError(f"{what}: expected 3 finite numbers like [0, 0, 1], got {list(value)}")
+        raise ValueError(f"expected 3 finite numbers like [0, 0, 1], got {list(value)}")
     norm = float(np.linalg.norm(v))
     if norm == 0.0:
-        raise ValueError(f"{what}: expected a unit vector, got the zero vector")
+        raise ValueError(f"expected a unit vector for {what}, got the zero vector")
     if abs(norm - 1.0) > UNIT_VECTOR_TOLERANCE:
         hint = ", ".join(f"{x:.4f}" for x in v / norm)
         raise ValueError(
-            f"{what}: expected a unit vector, got {list(value)} with length {norm:.4g} "
+            f"expected a unit vector, got {list(value)} with length {norm:.4g} "
             f"(did you mean [{hint}]?)"
         )
     return tuple(float(x) for x in v / norm)  # type: ignore[return-value]
