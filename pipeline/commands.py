@@ -2,3 +2,5 @@
 
 Each feature adds one import line here; the modules attach their commands when imported.
 """
+
+from pipeline import run_cmd  # noqa: F401,E402  (pipeline run)
