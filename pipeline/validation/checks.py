@@ -1,0 +1,217 @@
+"""The clear-cut checks: sanity cases, responsiveness, monotone response, randomised weights.
+
+Every check returns a plain JSON-able dict with a ``passed`` flag and the numbers behind it;
+:mod:`pipeline.validation.report` turns failures into gate reasons.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from pipeline.validation.sampling import (
+    Backgrounds,
+    GridResult,
+    InputSpace,
+    ProbsFn,
+    evaluate_probs,
+    resolve_action,
+    sample_region,
+)
+from schemas.stages import MonotoneCheck, SanityCase
+
+
+def sanity_case(
+    probs_fn: ProbsFn,
+    space: InputSpace,
+    backgrounds: Backgrounds,
+    case: SanityCase,
+    action_names: Sequence[str],
+    action_kinds: Sequence[str],
+    seed: int,
+) -> dict[str, Any]:
+    """Sample a case's region and measure how often the policy does (not do) the action.
+
+    Returns:
+        ``{"name", "action", "mode" (expect|forbid), "min_probability", "min_pass_rate",
+        "samples", "pass_rate", "mean_probability" (of the named action), "passed"}``.
+    """
+    where = f"validate.sanity_cases[{case.name}]"
+    name = case.expect if case.expect is not None else str(case.forbid)  # schema: one is set
+    a = resolve_action(name, action_names, action_kinds, where)
+    rng = np.random.default_rng(seed)
+    obs = sample_region(space, backgrounds, case.region, case.lighting, case.samples, rng, where)
+    p = evaluate_probs(probs_fn, obs, len(action_names))[:, a]
+    ok = p >= case.min_probability if case.expect is not None else 1.0 - p >= case.min_probability
+    rate = float(np.mean(ok))
+    return {
+        "name": case.name,
+        "action": action_names[a],
+        "mode": "expect" if case.expect is not None else "forbid",
+        "lighting": case.lighting,
+        "region": {k: [v.low, v.high] for k, v in case.region.items()},
+        "min_probability": case.min_probability,
+        "min_pass_rate": case.min_pass_rate,
+        "samples": int(len(p)),
+        "pass_rate": rate,
+        "mean_probability": float(np.mean(p)),
+        "passed": bool(rate >= case.min_pass_rate),
+    }
+
+
+def monotone_response(
+    probs_fn: ProbsFn,
+    space: InputSpace,
+    backgrounds: Backgrounds,
+    check: MonotoneCheck,
+    action_names: Sequence[str],
+    action_kinds: Sequence[str],
+    n_backgrounds: int,
+    seed: int,
+) -> dict[str, Any]:
+    """Sweep one feature and measure how far p(action) rises in the ``toward`` direction.
+
+    The same backgrounds (and the same draws of the held region features) are used at every
+    sweep point. ``rise`` = mean p over the last quarter of the sweep minus the first quarter,
+    taken in the ``toward`` direction; ``largest_drop`` is the biggest step against it.
+    """
+    where = f"validate.monotone[{check.name}]"
+    a = resolve_action(check.action, action_names, action_kinds, where)
+    rng = np.random.default_rng(seed)
+    base = sample_region(
+        space, backgrounds, check.region, check.lighting, n_backgrounds, rng, where
+    )
+    values = np.linspace(check.low, check.high, check.points)
+    obs = np.tile(base, (len(values), 1))
+    space.apply(obs, check.sweep, np.repeat(values, len(base)), where)
+    p = evaluate_probs(probs_fn, obs, len(action_names))[:, a].reshape(len(values), len(base))
+    curve = p.mean(axis=1)
+    along = curve if check.toward == "high" else curve[::-1]
+    q = max(1, len(along) // 4)
+    rise = float(np.mean(along[-q:]) - np.mean(along[:q]))
+    steps = np.diff(along)
+    return {
+        "name": check.name,
+        "action": action_names[a],
+        "sweep": check.sweep,
+        "toward": check.toward,
+        "lighting": check.lighting,
+        "values": values.tolist(),
+        "mean_probability": curve.tolist(),
+        "rise": rise,
+        "largest_drop": float(max(0.0, -steps.min())) if len(steps) else 0.0,
+        "margin": check.margin,
+        "passed": bool(rise >= check.margin),
+    }
+
+
+def total_variation(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Total-variation distance between probability rows (0 = same, 1 = disjoint)."""
+    return 0.5 * np.abs(p - q).sum(axis=-1)
+
+
+def responsiveness(result: GridResult, action_names: Sequence[str], minimum: float) -> dict:
+    """How much the chosen action changes across a grid (an always-drift policy scores 0).
+
+    ``action_change`` is the fraction of cells whose argmax differs from the grid's most common
+    argmax; ``probability_spread`` the mean total-variation distance of the cells' probabilities
+    from the grid's mean probabilities.
+    """
+    arg = result.argmax
+    counts = np.bincount(arg.ravel(), minlength=len(action_names))
+    modal = int(np.argmax(counts))
+    change = float(np.mean(arg != modal))
+    mean_p = result.probs.reshape(-1, result.probs.shape[-1]).mean(axis=0)
+    spread = float(np.mean(total_variation(result.probs, mean_p)))
+    return {
+        "grid": result.grid.name,
+        "modal_action": action_names[modal],
+        "action_share": {n: float(c / arg.size) for n, c in zip(action_names, counts, strict=True)},
+        "action_change": change,
+        "probability_spread": spread,
+        "min_action_change": minimum,
+        "passed": bool(change >= minimum),
+    }
+
+
+def compare_grids(trained: GridResult, other: GridResult, minimum: float) -> dict[str, Any]:
+    """How different two policies' maps of one grid look (trained vs randomised weights)."""
+    tv = total_variation(trained.probs, other.probs)
+    return {
+        "grid": trained.grid.name,
+        "mean_total_variation": float(np.mean(tv)),
+        "argmax_disagreement": float(np.mean(trained.argmax != other.argmax)),
+        "min_difference": minimum,
+        "passed": bool(np.mean(tv) >= minimum),
+    }
+
+
+def randomized_probs(policy: Any, seed: int) -> ProbsFn | None:
+    """The same network with freshly initialised weights, or None when it has no weights.
+
+    Handles the torch training policy (:class:`pipeline.policy.TrainedPolicy`: every layer's
+    ``reset_parameters`` under a fixed torch seed, on a deep copy) and numpy MLPs with
+    ``hidden``/``logits`` weights (:class:`pipeline.policy.NumpyMlp`: PyTorch's default
+    uniform(+-1/sqrt(fan_in)) draw). Hand-written policies have no weights: None.
+    """
+    model = getattr(policy, "model", None)
+    if model is not None and hasattr(model, "policy"):
+        import torch
+
+        net = copy.deepcopy(model.policy)
+        gen_state = torch.random.get_rng_state()
+        torch.manual_seed(seed)
+        for module in net.modules():
+            if hasattr(module, "reset_parameters"):
+                module.reset_parameters()
+        torch.random.set_rng_state(gen_state)
+        net.eval()
+
+        def probs(obs: np.ndarray) -> np.ndarray:
+            with torch.no_grad():
+                x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
+                return net.get_distribution(x).distribution.probs.numpy().astype(np.float64)
+
+        return probs
+    if hasattr(policy, "hidden") and hasattr(policy, "logits"):
+        rng = np.random.default_rng(seed)
+
+        def fresh(w: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            bound = 1.0 / np.sqrt(w.shape[1])
+            return rng.uniform(-bound, bound, w.shape), rng.uniform(-bound, bound, b.shape)
+
+        clone = copy.copy(policy)
+        hidden = tuple(fresh(w, b) for w, b in policy.hidden)
+        logits = fresh(*policy.logits)
+        try:
+            clone = type(policy)(hidden=hidden, logits=logits, activation=policy.activation)
+        except TypeError:
+            return None
+        return clone.probs
+    return None
+
+
+def parity(
+    reference: ProbsFn, exported: ProbsFn, obs: np.ndarray, n_actions: int, tolerance: float
+) -> dict[str, Any]:
+    """Largest probability difference between the training and the exported policy on ``obs``.
+
+    A broken export (wrong weights, a transposed layer) or a misaligned translator (features in
+    the wrong order) shows up here as a large difference, on the ground instead of on orbit.
+    """
+    p = evaluate_probs(reference, obs, n_actions)
+    q = evaluate_probs(exported, obs, n_actions)
+    diff = np.abs(p - q)
+    worst = int(np.argmax(diff.max(axis=1))) if len(diff) else 0
+    return {
+        "states": int(len(obs)),
+        "max_abs_difference": float(diff.max()) if diff.size else 0.0,
+        "mean_abs_difference": float(diff.mean()) if diff.size else 0.0,
+        "argmax_disagreement": float(np.mean(p.argmax(1) != q.argmax(1))) if len(p) else 0.0,
+        "worst_state": worst,
+        "tolerance": tolerance,
+        "passed": bool(diff.size == 0 or diff.max() <= tolerance),
+    }
