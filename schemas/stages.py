@@ -7,10 +7,12 @@ Each stage receives only its own sub-model. Defaults are sensible for a 3U CubeS
 from __future__ import annotations
 
 import re
+from collections.abc import Mapping
 from typing import Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
+from schemas.packet import PacketConfig
 from schemas.quantity import Q
 from schemas.specs import Frozen
 
@@ -333,19 +335,109 @@ class BundleSettings(Frozen):
     Attributes:
         archive: Also write a single-file archive of the bundle directory.
         hooks_enabled: Allow signed script-hook updates on orbit.
+        health_every_cycles: The onboard serve loop writes a health line every N cycles.
+        parity_samples: Observations sampled for the numpy-vs-torch parity check.
+        parity_tolerance: Largest allowed difference of any action probability.
     """
 
     archive: bool = True
     hooks_enabled: bool = False
+    health_every_cycles: int = Field(default=100, gt=0)
+    parity_samples: int = Field(default=10_000, gt=0)
+    parity_tolerance: float = Field(default=1e-5, gt=0)
 
 
 class DownlinkSettings(Frozen):
-    """Downlink packets (extended by the downlink encoder).
+    """Downlink packets: sizes, budget, field tiers and the precision of every field.
 
     Attributes:
-        max_packet_bytes: Largest packet written to the outbox.
+        max_packet_bytes: Largest packet (one outbox file), headers and CRC included.
         byte_budget_per_pass: Bytes the radio can send per ground pass.
+        pass_interval: [s] Record time between passes (the budget's window).
+        apid_base: First APID of the bundle's streams (tiers, then +0x10 events, +0x1F meta).
+        zstd_level: zstd compression level.
+        use_dictionary: Compress small packets with a zstd dictionary shipped in the bundle.
+        time_precision: [s] Quantisation step of the record time.
+        probability_precision: Quantisation step of the action probabilities.
+        observation_precision: Quantisation step of the normalised observation.
+        telemetry_precision: Per quantity (``voltage``, ``angle``...), a step with its unit,
+            e.g. ``{voltage: "1 mV"}``; unlisted quantities keep the defaults.
+        column_precision: Per telemetry column, a step with a unit, e.g.
+            ``{EPS_BATT_V: "0.5 mV"}``; overrides ``telemetry_precision``.
+        tiers: Tier of each field group: ``decision`` (must be 0), ``observation``,
+            ``telemetry``. Lower tiers (larger numbers) are thinned first.
+        field_tiers: Per field (``tlm.EPS_BATT_V``), a tier overriding its group's.
     """
 
-    max_packet_bytes: int = Field(default=1024, gt=64)
+    max_packet_bytes: int = Field(default=1024, gt=64, le=65542)
     byte_budget_per_pass: int = Field(default=200_000, gt=0)
+    pass_interval: Q("time", positive=True) = 6 * 3600.0  # type: ignore[valid-type]
+    apid_base: int = Field(default=0x100, ge=0, le=0x7E0)
+    zstd_level: int = Field(default=19, ge=1, le=22)
+    use_dictionary: bool = True
+    time_precision: Q("time", positive=True) = 1e-3  # type: ignore[valid-type]
+    probability_precision: float = Field(default=1e-4, gt=0)
+    observation_precision: float = Field(default=1e-4, gt=0)
+    telemetry_precision: dict[str, str | float] = {}
+    column_precision: dict[str, str | float] = {}
+    tiers: dict[Literal["decision", "observation", "telemetry"], int] = {
+        "decision": 0,
+        "observation": 1,
+        "telemetry": 2,
+    }
+    field_tiers: dict[str, int] = {}
+
+    @field_validator("telemetry_precision")
+    @classmethod
+    def _quantities(cls, v: dict[str, str | float]) -> dict[str, str | float]:
+        from schemas.quantity import DIMENSIONS, parse_quantity
+
+        for quantity, step in v.items():
+            if quantity not in DIMENSIONS:
+                raise ValueError(f"unknown quantity {quantity!r}; known: {', '.join(DIMENSIONS)}")
+            if parse_quantity(step, quantity) <= 0:
+                raise ValueError(f"{quantity}: the step must be positive, got {step!r}")
+        return v
+
+    def packet_config(self, columns: Mapping[str, tuple[str, str]] | None = None) -> PacketConfig:
+        """The unit-free settings the onboard encoder reads.
+
+        Args:
+            columns: Telemetry column -> (quantity, unit), to resolve ``column_precision``
+                into each column's own unit.
+
+        Raises:
+            UnitError: a precision has the wrong dimension or no unit.
+            ConfigError: ``column_precision`` names an unknown column.
+        """
+        from schemas.errors import ConfigError, Problem
+        from schemas.packet import DEFAULT_TELEMETRY_STEP_SI
+        from schemas.quantity import parse_quantity, unit_factor
+
+        steps = dict(DEFAULT_TELEMETRY_STEP_SI)
+        steps.update({q: parse_quantity(s, q) for q, s in self.telemetry_precision.items()})
+        column_step: dict[str, float] = {}
+        columns = columns or {}
+        for column, step in self.column_precision.items():
+            if column not in columns:
+                raise ConfigError(
+                    [Problem("mission", f"downlink.column_precision.{column}",
+                             f"no telemetry column {column!r}; have {sorted(columns)}")]
+                )
+            quantity, unit = columns[column]
+            column_step[column] = parse_quantity(step, quantity) / unit_factor(unit, quantity)
+        return PacketConfig(
+            max_packet_bytes=self.max_packet_bytes,
+            byte_budget_per_pass=self.byte_budget_per_pass,
+            pass_interval_s=self.pass_interval,
+            apid_base=self.apid_base,
+            zstd_level=self.zstd_level,
+            use_dictionary=self.use_dictionary,
+            time_step_s=self.time_precision,
+            probability_step=self.probability_precision,
+            observation_step=self.observation_precision,
+            telemetry_step_si=steps,
+            column_step=column_step,
+            tiers=dict(self.tiers),
+            field_tiers=dict(self.field_tiers),
+        )

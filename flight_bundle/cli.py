@@ -1,0 +1,81 @@
+"""The ``flight-bundle`` command line (argparse: the onboard image carries no typer or rich).
+
+    flight-bundle verify BUNDLE
+    flight-bundle serve BUNDLE --telemetry SOURCE --exchange DIR --outbox DIR
+
+Errors print one line to stderr and exit 2 (a traceback only with ``--debug``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from schemas.errors import PipelineError
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="flight-bundle",
+        description="Onboard runtime of a flight bundle: verify it, or serve recommendations.",
+    )
+    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    sub = parser.add_subparsers(dest="command", required=True)
+    verify = sub.add_parser("verify", help="check every file's sha256 and the specs")
+    verify.add_argument("bundle", type=Path, help="bundle directory or .tar.zst archive")
+    serve = sub.add_parser("serve", help="translate telemetry, infer, recommend, downlink")
+    serve.add_argument("bundle", type=Path, help="bundle directory or .tar.zst archive")
+    serve.add_argument(
+        "--telemetry", required=True,
+        help="udp:PORT or tcp:PORT on localhost, or a .csv / .jsonl file to replay",
+    )
+    serve.add_argument("--exchange", type=Path, default=None, help="drop-in update directory")
+    serve.add_argument("--outbox", type=Path, required=True, help="downlink outbox directory")
+    serve.add_argument("--max-cycles", type=int, default=None, help="stop after N cycles")
+    return parser
+
+
+def _verify(bundle: Path) -> int:
+    from flight_bundle.bundle import load_bundle
+
+    b = load_bundle(bundle)
+    m = b.manifest
+    print(
+        f"ok {bundle}: mission {m.mission!r}, bundle {m.bundle_version}, {len(m.files)} files "
+        f"verified (sha256), {m.observation_size} inputs -> {list(m.action_names)}, "
+        f"validation {'passed' if m.validation.passed else 'FAILED' if m.validation.passed is False else 'unknown'}"
+        f"{' (FORCED)' if m.forced else ''}"
+    )
+    return 0
+
+
+def _serve(args: argparse.Namespace) -> int:
+    from flight_bundle.serve import serve
+
+    runtime = serve(
+        args.bundle, args.telemetry, args.outbox, exchange=args.exchange,
+        max_cycles=args.max_cycles,
+    )
+    s = runtime.stats
+    print(json.dumps({"cycles": s.cycles, "recommendations": s.recommendations,
+                      "refused": s.refused, "commands": s.commands}))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "verify":
+            return _verify(args.bundle)
+        return _serve(args)
+    except PipelineError as exc:
+        if args.debug:
+            raise
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

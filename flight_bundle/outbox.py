@@ -1,0 +1,73 @@
+"""Where the serve loop hands its records: the downlink encoder, or JSON lines meanwhile.
+
+The serve loop talks to a :class:`Sink`: ``decision(record)`` per cycle, ``event(record)`` for
+commands, health lines, refusals and swaps, ``close()`` at shutdown. :func:`open_sink` returns
+the downlink encoder's sink when the encoder is installed (``flight_bundle.downlink``) and a
+:class:`JsonLinesSink` otherwise.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any, Protocol
+
+from schemas.bundle import DownlinkConfig
+
+
+class Sink(Protocol):
+    def decision(self, record: dict[str, Any]) -> None: ...
+
+    def event(self, record: dict[str, Any]) -> None: ...
+
+    def close(self) -> None: ...
+
+
+def _clean(value: Any) -> Any:
+    """Non-finite floats become None so every line is strict JSON."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _clean(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_clean(v) for v in value]
+    return value
+
+
+class JsonLinesSink:
+    """``decisions.jsonl`` and ``events.jsonl`` in the outbox, one record per line, flushed.
+
+    Args:
+        outbox: The outbox directory (created if needed).
+    """
+
+    def __init__(self, outbox: Path):
+        self.outbox = Path(outbox)
+        self.outbox.mkdir(parents=True, exist_ok=True)
+        self._decisions = (self.outbox / "decisions.jsonl").open("a", encoding="utf-8")
+        self._events = (self.outbox / "events.jsonl").open("a", encoding="utf-8")
+
+    def decision(self, record: dict[str, Any]) -> None:
+        self._decisions.write(json.dumps(_clean(record), allow_nan=False) + "\n")
+        self._decisions.flush()
+
+    def event(self, record: dict[str, Any]) -> None:
+        self._events.write(json.dumps(_clean(record), allow_nan=False) + "\n")
+        self._events.flush()
+
+    def close(self) -> None:
+        self._decisions.close()
+        self._events.close()
+
+
+def open_sink(outbox: Path, downlink: DownlinkConfig) -> Sink:
+    """The downlink encoder's sink if it is installed, else JSON lines."""
+    try:
+        from flight_bundle import downlink as encoder  # owned by the downlink encoder
+    except ImportError:
+        return JsonLinesSink(outbox)
+    factory = getattr(encoder, "open_sink", None)
+    if factory is None:
+        return JsonLinesSink(outbox)
+    return factory(Path(outbox), downlink)

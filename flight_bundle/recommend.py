@@ -1,0 +1,122 @@
+"""The recommendation engine: observation -> action, probabilities, instructions, authority.
+
+Every cycle yields one decision record (the downlink encoder's input, keys fixed):
+
+``{"time_s", "cycle", "action", "action_index", "probs", "authority", "approval",
+"observation", "telemetry", "problems"}``
+
+``authority`` is the chosen action's level: ``recommend`` (a human approves, ``approval`` is
+``"pending"``) or ``autonomous`` (the runtime also emits a command record, ``approval`` is
+``"autonomous"``). When the telemetry cannot be translated there is no recommendation:
+``action``, ``action_index`` and ``authority`` are None, ``approval`` is ``"none"``, and
+``problems`` says why.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from flight_bundle.policy import NumpyPolicy
+from flight_bundle.translator import Translation
+from schemas.bundle import AuthoritySettings
+from schemas.specs import ObservationSpec
+
+DECISION_KEYS = (
+    "time_s",
+    "cycle",
+    "action",
+    "action_index",
+    "probs",
+    "authority",
+    "approval",
+    "observation",
+    "telemetry",
+    "problems",
+)
+
+
+@dataclass(frozen=True)
+class Recommendation:
+    """One cycle's outcome.
+
+    Attributes:
+        decision: The decision record (keys :data:`DECISION_KEYS`).
+        instructions: Operator instructions the action expands to (empty without one).
+        command: The command record when the action is autonomous, else None.
+    """
+
+    decision: dict[str, Any]
+    instructions: tuple[str, ...]
+    command: dict[str, Any] | None
+
+
+class Recommender:
+    """Chooses the action and applies the authority settings.
+
+    Args:
+        policy: The numpy policy.
+        spec: Observation spec (for the named observation in the record).
+        instructions: Operator instructions per action name.
+        authority: Authority per action.
+    """
+
+    def __init__(
+        self,
+        policy: NumpyPolicy,
+        spec: ObservationSpec,
+        instructions: dict[str, tuple[str, ...]],
+        authority: AuthoritySettings,
+    ):
+        self.policy = policy
+        self.names = spec.names
+        self.instructions = instructions
+        self.authority = authority
+
+    def recommend(self, cycle: int, time_s: float, translation: Translation) -> Recommendation:
+        probs = self.policy.probs(translation.observation)
+        index = int(np.argmax(probs))
+        action = self.policy.action_names[index]
+        level = self.authority.of(action)
+        decision = {
+            "time_s": float(time_s),
+            "cycle": int(cycle),
+            "action": action,
+            "action_index": index,
+            "probs": {a: float(p) for a, p in zip(self.policy.action_names, probs, strict=True)},
+            "authority": level,
+            "approval": "autonomous" if level == "autonomous" else "pending",
+            "observation": {
+                n: float(v) for n, v in zip(self.names, translation.observation, strict=True)
+            },
+            "telemetry": dict(translation.telemetry),
+            "problems": [],
+        }
+        command = None
+        if level == "autonomous":
+            command = {
+                "time_s": float(time_s),
+                "kind": "command",
+                "detail": {"cycle": int(cycle), "action": action, "action_index": index},
+            }
+        return Recommendation(decision, self.instructions.get(action, ()), command)
+
+    @staticmethod
+    def no_recommendation(
+        cycle: int, time_s: float, problems: list[str], telemetry: dict[str, float] | None = None
+    ) -> Recommendation:
+        decision = {
+            "time_s": float(time_s),
+            "cycle": int(cycle),
+            "action": None,
+            "action_index": None,
+            "probs": {},
+            "authority": None,
+            "approval": "none",
+            "observation": {},
+            "telemetry": dict(telemetry or {}),
+            "problems": list(problems),
+        }
+        return Recommendation(decision, (), None)

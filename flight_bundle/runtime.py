@@ -1,0 +1,224 @@
+"""The onboard runtime: one object holding what a cycle uses, with one swap point.
+
+:class:`Runtime` owns the policy, the translator and the config (authority, instructions,
+downlink settings). A cycle (:meth:`Runtime.cycle`) translates one record, infers, recommends
+and hands the records to the sink. Between cycles the serve loop calls
+:meth:`Runtime.between_cycles`, which runs the registered hooks (the update watcher is one);
+a hook changes the runtime only through :meth:`Runtime.swap`, so a cycle never sees half an
+update.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from flight_bundle.bundle import Bundle
+from flight_bundle.outbox import Sink
+from flight_bundle.policy import NumpyPolicy
+from flight_bundle.recommend import Recommendation, Recommender
+from flight_bundle.translator import Translator
+from schemas.bundle import AuthoritySettings, DownlinkConfig
+from schemas.errors import PipelineError, TelemetryError
+from schemas.specs import ObservationSpec
+
+Hook = Callable[["Runtime"], None]
+
+
+@dataclass(frozen=True)
+class RuntimeParts:
+    """Everything a cycle reads; replaced whole by :meth:`Runtime.swap`.
+
+    Attributes:
+        policy: The numpy policy.
+        translator: The telemetry translator.
+        observation_spec: The observation the policy consumes.
+        instructions: Operator instructions per action.
+        authority: Authority per action.
+        downlink: Downlink settings.
+        version: A label for what is running (bundle version, then update ids).
+    """
+
+    policy: NumpyPolicy
+    translator: Translator
+    observation_spec: ObservationSpec
+    instructions: dict[str, tuple[str, ...]]
+    authority: AuthoritySettings
+    downlink: DownlinkConfig
+    version: str
+
+
+@dataclass
+class Stats:
+    cycles: int = 0
+    recommendations: int = 0
+    refused: int = 0
+    commands: int = 0
+    hook_errors: int = 0
+    cycle_us: deque = field(default_factory=lambda: deque(maxlen=1000))
+
+
+class Runtime:
+    """The policy, translator and config of a running bundle, and the cycle that uses them.
+
+    Args:
+        bundle: A verified bundle.
+        sink: Where decision and event records go (the downlink encoder or JSON lines).
+        clock: Wall clock for records without a time column (seconds).
+    """
+
+    def __init__(self, bundle: Bundle, sink: Sink, clock: Callable[[], float] = time.time):
+        self.bundle = bundle
+        self.sink = sink
+        self.clock = clock
+        self.hooks: list[Hook] = []
+        self.stats = Stats()
+        self.parts = RuntimeParts(
+            policy=bundle.policy,
+            translator=Translator(bundle.translator, bundle.observation_spec),
+            observation_spec=bundle.observation_spec,
+            instructions=bundle.instructions,
+            authority=bundle.authority,
+            downlink=bundle.downlink,
+            version=bundle.manifest.bundle_version,
+        )
+        self._recommender = self._make_recommender(self.parts)
+
+    @staticmethod
+    def _make_recommender(parts: RuntimeParts) -> Recommender:
+        return Recommender(parts.policy, parts.observation_spec, parts.instructions, parts.authority)
+
+    # -- the swap point ---------------------------------------------------------------------
+
+    def swap(self, reason: str, **changes: Any) -> RuntimeParts:
+        """Replace parts of the runtime between cycles; returns the previous parts (rollback).
+
+        Args:
+            reason: Why (goes into the ``swap`` event record).
+            **changes: Any fields of :class:`RuntimeParts`.
+
+        Raises:
+            TelemetryError / BundleError: the new parts do not fit together; nothing changed.
+        """
+        old = self.parts
+        new = replace(old, **changes)
+        if new.policy.observation_names != new.observation_spec.names:
+            from schemas.errors import BundleError
+
+            raise BundleError(
+                f"swap ({reason}): the policy takes {list(new.policy.observation_names)} but the "
+                f"observation spec is {list(new.observation_spec.names)}; nothing was swapped"
+            )
+        recommender = self._make_recommender(new)
+        self.parts, self._recommender = new, recommender
+        self.sink.event(
+            {
+                "time_s": float(self.clock()),
+                "kind": "swap",
+                "detail": {"reason": reason, "from": old.version, "to": new.version,
+                           "changed": sorted(changes)},
+            }
+        )
+        return old
+
+    def between_cycles(self) -> None:
+        """Run every hook; a failing hook is reported as an event and never stops the loop."""
+        for hook in list(self.hooks):
+            try:
+                hook(self)
+            except Exception as exc:  # a hook must never stop the loop
+                self.stats.hook_errors += 1
+                self.event("hook_error", {"hook": getattr(hook, "__name__", repr(hook)),
+                                          "error": f"{type(exc).__name__}: {exc}"})
+
+    def event(self, kind: str, detail: dict[str, Any], time_s: float | None = None) -> None:
+        self.sink.event(
+            {"time_s": float(self.clock() if time_s is None else time_s), "kind": kind,
+             "detail": detail}
+        )
+
+    # -- one cycle --------------------------------------------------------------------------
+
+    def cycle(self, record: Mapping[str, Any] | PipelineError) -> Recommendation:
+        """Translate, infer, recommend, emit. Never raises for a bad record.
+
+        Args:
+            record: A parsed telemetry record, or the error that parsing it raised.
+        """
+        start = time.perf_counter()
+        stats = self.stats
+        cycle = stats.cycles
+        stats.cycles += 1
+        parts = self.parts
+        try:
+            if isinstance(record, PipelineError):
+                raise record
+            translation = parts.translator.translate(record)
+            time_s = translation.time_s if translation.time_s is not None else self.clock()
+            rec = self._recommender.recommend(cycle, time_s, translation)
+            stats.recommendations += 1
+        except TelemetryError as exc:
+            stats.refused += 1
+            received = _numbers(record) if isinstance(record, Mapping) else {}
+            time_s = self._time_of(received)
+            rec = Recommender.no_recommendation(cycle, time_s, [str(exc)], received)
+        self.sink.decision(rec.decision)
+        if rec.command is not None:
+            stats.commands += 1
+            self.sink.event(rec.command)
+        stats.cycle_us.append((time.perf_counter() - start) * 1e6)
+        if stats.cycles % parts.downlink.health_every_cycles == 0:
+            self.health()
+        return rec
+
+    def _time_of(self, received: dict[str, float]) -> float:
+        for col in self.parts.translator.config.columns:
+            if col.signal == "time" and col.column in received:
+                return received[col.column] * col.si_factor
+        return float(self.clock())
+
+    def health(self) -> dict[str, Any]:
+        """Emit (and return) a health event: counts, cycle time, memory."""
+        stats = self.stats
+        times = sorted(stats.cycle_us)
+        detail = {
+            "version": self.parts.version,
+            "cycles": stats.cycles,
+            "recommendations": stats.recommendations,
+            "refused": stats.refused,
+            "commands": stats.commands,
+            "hook_errors": stats.hook_errors,
+            "median_cycle_us": times[len(times) // 2] if times else None,
+            "max_rss_kib": max_rss_kib(),
+        }
+        self.event("health", detail)
+        return detail
+
+
+def _numbers(record: Mapping[str, Any]) -> dict[str, float]:
+    """The record's columns that are finite numbers, as received (for a refused cycle)."""
+    out = {}
+    for key, value in record.items():
+        try:
+            number = float(value)
+        except (TypeError, ValueError):
+            continue
+        if math.isfinite(number):
+            out[str(key)] = number
+    return out
+
+
+def max_rss_kib() -> int | None:
+    """Peak resident memory of this process [KiB] (Linux ``VmHWM``), None elsewhere."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1])
+    except OSError:
+        return None
+    return None

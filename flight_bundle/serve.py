@@ -1,0 +1,253 @@
+"""The serve loop: telemetry in (localhost UDP/TCP or a replay file), records out.
+
+``flight-bundle serve BUNDLE --telemetry SOURCE --exchange DIR --outbox DIR``
+
+SOURCE is ``udp:PORT`` or ``tcp:PORT`` (bound to 127.0.0.1, as the host bus computer sends) or
+the path of a telemetry file to replay (``.csv`` or JSON lines). Each datagram or line is one
+record. Each cycle translates, infers, recommends and hands the records to the sink; a command
+record (autonomous action) is also sent back to the sender (UDP datagram or TCP line) so the
+host bus computer can execute it. A bad record never stops the loop; SIGTERM (or SIGINT) stops it
+cleanly between cycles, closing the sink.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import re
+import selectors
+import signal
+import socket
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from flight_bundle.bundle import load_bundle
+from flight_bundle.outbox import Sink, open_sink
+from flight_bundle.records import file_records, parse_json_record
+from flight_bundle.runtime import Runtime
+from schemas.errors import PipelineError, TelemetryError
+
+_SOCKET = re.compile(r"^(udp|tcp):(?://)?(?:(localhost|127\.0\.0\.1)(?::))?(\d{1,5})$")
+POLL_S = 0.2
+MAX_DATAGRAM = 65_507
+
+
+@dataclass(frozen=True)
+class Source:
+    """Where telemetry comes from: ``kind`` is ``udp``, ``tcp`` or ``file``."""
+
+    kind: str
+    port: int | None = None
+    path: Path | None = None
+
+    def __str__(self) -> str:
+        return f"{self.kind}:{self.port}" if self.port is not None else str(self.path)
+
+
+def parse_source(text: str) -> Source:
+    """``udp:5005``, ``tcp:localhost:5006``, or a file path.
+
+    Raises:
+        TelemetryError: a socket source that is not on localhost, or a missing file.
+    """
+    match = _SOCKET.match(text.strip())
+    if match:
+        port = int(match.group(3))
+        if not 0 < port < 65536:
+            raise TelemetryError(f"--telemetry {text!r}: port {port} is out of range 1-65535")
+        return Source(kind=match.group(1), port=port)
+    if text.startswith(("udp:", "tcp:")):
+        raise TelemetryError(
+            f"--telemetry {text!r}: expected udp:PORT or tcp:PORT on localhost "
+            "(the bus computer sends to 127.0.0.1), e.g. udp:5005"
+        )
+    path = Path(text)
+    if not path.is_file():
+        raise TelemetryError(
+            f"--telemetry {text!r}: no such telemetry file; expected udp:PORT, tcp:PORT or a "
+            ".csv / .jsonl file to replay"
+        )
+    return Source(kind="file", path=path)
+
+
+class Server:
+    """Runs the loop for one source until it ends (file), ``stop()`` is called, or SIGTERM.
+
+    Args:
+        runtime: The runtime (policy, translator, config, sink).
+        source: Where telemetry comes from.
+        max_cycles: Stop after this many cycles (None: no limit).
+        on_ready: Called with the bound port once a socket listens (tests, the emulator).
+    """
+
+    def __init__(
+        self,
+        runtime: Runtime,
+        source: Source,
+        max_cycles: int | None = None,
+        on_ready: Callable[[int], None] | None = None,
+    ):
+        self.runtime = runtime
+        self.source = source
+        self.max_cycles = max_cycles
+        self.on_ready = on_ready
+        self._stop = threading.Event()
+
+    def stop(self, *_args) -> None:
+        self._stop.set()
+
+    @property
+    def stopping(self) -> bool:
+        return self._stop.is_set() or (
+            self.max_cycles is not None and self.runtime.stats.cycles >= self.max_cycles
+        )
+
+    def run(self) -> None:
+        rt = self.runtime
+        rt.event("start", {"source": str(self.source), "version": rt.parts.version})
+        try:
+            {"file": self._file, "udp": self._udp, "tcp": self._tcp}[self.source.kind]()
+        finally:
+            detail = rt.health()
+            rt.event("stop", {"cycles": detail["cycles"], "reason": self._reason()})
+            rt.sink.close()
+
+    def _reason(self) -> str:
+        if self._stop.is_set():
+            return "signal"
+        if self.max_cycles is not None and self.runtime.stats.cycles >= self.max_cycles:
+            return "max_cycles"
+        return "end of telemetry"
+
+    def _one(self, record) -> dict | None:
+        """One cycle, then the hooks. Returns the command record, if any."""
+        rec = self.runtime.cycle(record)
+        self.runtime.between_cycles()
+        return rec.command
+
+    def _file(self) -> None:
+        for record in file_records(self.source.path):
+            if self.stopping:
+                return
+            self._one(record)
+
+    def _udp(self) -> None:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            sock.bind(("127.0.0.1", self.source.port))
+            sock.settimeout(POLL_S)
+            if self.on_ready:
+                self.on_ready(sock.getsockname()[1])
+            while not self.stopping:
+                try:
+                    data, sender = sock.recvfrom(MAX_DATAGRAM)
+                except TimeoutError:
+                    self.runtime.between_cycles()
+                    continue
+                command = self._one(_parse(data))
+                if command is not None:
+                    sock.sendto(json.dumps(command).encode(), sender)
+
+    def _tcp(self) -> None:
+        sel = selectors.DefaultSelector()
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as server:
+            server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            server.bind(("127.0.0.1", self.source.port))
+            server.listen()
+            server.setblocking(False)
+            sel.register(server, selectors.EVENT_READ, None)
+            if self.on_ready:
+                self.on_ready(server.getsockname()[1])
+            buffers: dict[socket.socket, bytearray] = {}
+            try:
+                while not self.stopping:
+                    events = sel.select(timeout=POLL_S)
+                    if not events:
+                        self.runtime.between_cycles()
+                    for key, _ in events:
+                        if key.fileobj is server:
+                            conn, _addr = server.accept()
+                            conn.setblocking(False)
+                            sel.register(conn, selectors.EVENT_READ, None)
+                            buffers[conn] = bytearray()
+                            continue
+                        conn = key.fileobj
+                        try:
+                            data = conn.recv(65536)
+                        except OSError:
+                            data = b""
+                        if not data:
+                            sel.unregister(conn)
+                            buffers.pop(conn, None)
+                            conn.close()
+                            continue
+                        buf = buffers[conn]
+                        buf.extend(data)
+                        while b"\n" in buf and not self.stopping:
+                            line, _, rest = bytes(buf).partition(b"\n")
+                            buf[:] = rest
+                            if not line.strip():
+                                continue
+                            command = self._one(_parse(line))
+                            if command is not None:
+                                # the sender may have gone away; the outbox has the command
+                                with contextlib.suppress(OSError):
+                                    conn.sendall(json.dumps(command).encode() + b"\n")
+            finally:
+                for conn in list(buffers):
+                    conn.close()
+                sel.close()
+
+
+def _parse(data: bytes):
+    try:
+        return parse_json_record(data)
+    except TelemetryError as exc:
+        return exc
+
+
+def serve(
+    bundle_path: Path,
+    telemetry: str,
+    outbox: Path,
+    exchange: Path | None = None,
+    sink: Sink | None = None,
+    max_cycles: int | None = None,
+    install_signals: bool = True,
+    on_ready: Callable[[int], None] | None = None,
+) -> Runtime:
+    """Load the bundle and run the serve loop until the source ends or a signal stops it.
+
+    Raises:
+        BundleError: the bundle fails verification (before anything is served).
+        TelemetryError: the telemetry source is malformed.
+    """
+    bundle = load_bundle(bundle_path)
+    source = parse_source(telemetry)
+    runtime = Runtime(bundle, sink if sink is not None else open_sink(outbox, bundle.downlink))
+    if exchange is not None:
+        _attach_updates(runtime, Path(exchange))
+    server = Server(runtime, source, max_cycles=max_cycles, on_ready=on_ready)
+    if install_signals and threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, server.stop)
+        signal.signal(signal.SIGINT, server.stop)
+    server.run()
+    return runtime
+
+
+def _attach_updates(runtime: Runtime, exchange: Path) -> None:
+    """Register the update watcher's hook when it is installed (its own issue)."""
+    try:
+        from flight_bundle import updates
+    except ImportError:
+        runtime.event("updates", {"exchange": str(exchange), "watcher": "not installed"})
+        return
+    make_hook = getattr(updates, "make_hook", None)
+    if make_hook is None:
+        runtime.event("updates", {"exchange": str(exchange), "watcher": "no make_hook"})
+        return
+    try:
+        runtime.hooks.append(make_hook(runtime, exchange))
+    except PipelineError as exc:
+        runtime.event("updates", {"exchange": str(exchange), "error": str(exc)})

@@ -1,0 +1,208 @@
+"""Export a trained policy into a flight bundle: plain arrays, JSON specs, a hashed manifest.
+
+:func:`export_policy` turns an SB3 ``MlpPolicy`` actor into arrays and a
+:class:`~schemas.bundle.PolicyMeta`; :func:`bundle_files` assembles every file of a bundle
+from the mission and the policy; :func:`write_bundle` writes the directory, its manifest (with
+the sha256 of every file) and a single-file ``.tar.zst`` archive of it.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import hashlib
+import io
+import json
+import platform
+import tarfile
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from schemas import bundle as layout
+from schemas.bundle import (
+    AuthoritySettings,
+    BundleManifest,
+    DownlinkConfig,
+    LayerMeta,
+    PolicyMeta,
+    ValidationSummary,
+)
+from schemas.errors import StageError
+from schemas.specs import ActionSpec, ObservationSpec
+from schemas.telemetry import TranslatorConfig
+
+#: Packages whose versions the manifest records.
+RECORDED_PACKAGES = (
+    "cubesat-rl-pipeline", "numpy", "pydantic", "zstandard", "pynacl", "spacepackets",
+    "torch", "stable-baselines3", "gymnasium", "unyt",
+)
+
+
+def export_policy(model: Any, obs_spec: ObservationSpec, action_names: tuple[str, ...]):
+    """The actor of an SB3 PPO ``MlpPolicy`` as arrays.
+
+    Args:
+        model: The SB3 model (``PPO``) or its ``policy``.
+        obs_spec: Observation spec the network consumes (already-normalised inputs).
+        action_names: Action ``i`` is ``action_names[i]``.
+
+    Returns:
+        ``(PolicyMeta, {array name: float32 array})``.
+
+    Raises:
+        StageError: a layer the numpy runtime cannot run (anything but Linear/Tanh/ReLU), or a
+            feature extractor that is not a plain flatten.
+    """
+    import torch.nn as nn
+
+    policy = getattr(model, "policy", model)
+    extractor = getattr(policy, "pi_features_extractor", policy.features_extractor)
+    if type(extractor).__name__ != "FlattenExtractor":
+        raise StageError(
+            f"bundle: export: feature extractor {type(extractor).__name__} is not a plain "
+            "flatten; the numpy runtime runs MLP policies only"
+        )
+    linears: list[nn.Linear] = []
+    activations: list[str] = []
+    for module in policy.mlp_extractor.policy_net:
+        if isinstance(module, nn.Linear):
+            linears.append(module)
+            activations.append("identity")
+        elif isinstance(module, nn.Tanh | nn.ReLU):
+            if not linears or activations[-1] != "identity":
+                raise StageError("bundle: export: an activation without a preceding Linear layer")
+            activations[-1] = "tanh" if isinstance(module, nn.Tanh) else "relu"
+        else:
+            raise StageError(
+                f"bundle: export: layer {type(module).__name__} in the actor is not supported "
+                "by the numpy runtime (Linear, Tanh, ReLU only)"
+            )
+    linears.append(policy.action_net)
+    activations.append("identity")
+    arrays: dict[str, np.ndarray] = {}
+    layers = []
+    for i, (lin, act) in enumerate(zip(linears, activations, strict=True)):
+        arrays[f"W{i}"] = lin.weight.detach().cpu().numpy().astype(np.float32).copy()
+        arrays[f"b{i}"] = lin.bias.detach().cpu().numpy().astype(np.float32).copy()
+        layers.append(LayerMeta(weight=f"W{i}", bias=f"b{i}", activation=act))
+    n_in = arrays["W0"].shape[1]
+    if n_in != obs_spec.size or arrays[f"W{len(layers) - 1}"].shape[0] != len(action_names):
+        raise StageError(
+            f"bundle: export: the network maps {n_in} inputs to "
+            f"{arrays[f'W{len(layers) - 1}'].shape[0]} actions, the specs say {obs_spec.size} "
+            f"inputs and {len(action_names)} actions"
+        )
+    meta = PolicyMeta(
+        layers=tuple(layers), observation_names=obs_spec.names, action_names=tuple(action_names)
+    )
+    return meta, arrays
+
+
+def _json(model_or_obj: Any) -> bytes:
+    data = model_or_obj.model_dump(mode="json") if hasattr(model_or_obj, "model_dump") else model_or_obj
+    return (json.dumps(data, indent=2, sort_keys=True) + "\n").encode()
+
+
+def _npz(arrays: dict[str, np.ndarray]) -> bytes:
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
+
+
+def bundle_files(
+    meta: PolicyMeta,
+    arrays: dict[str, np.ndarray],
+    obs_spec: ObservationSpec,
+    action_spec: ActionSpec,
+    translator: TranslatorConfig,
+    downlink: DownlinkConfig,
+    authority: AuthoritySettings | None = None,
+) -> dict[str, bytes]:
+    """Every file of a bundle but the manifest, by relative path.
+
+    ``authority.json`` is taken from the action spec (each action's declared authority; the
+    default is ``recommend``) unless given; ``instructions.json`` lists each action's operator
+    instructions.
+    """
+    if authority is None:
+        authority = AuthoritySettings(
+            default="recommend", actions={a.name: a.authority for a in action_spec.actions}
+        )
+    instructions = {a.name: list(a.instructions) for a in action_spec.actions}
+    return {
+        layout.POLICY_ARRAYS: _npz(arrays),
+        layout.POLICY_META: _json(meta),
+        layout.OBSERVATION_SPEC: _json(obs_spec),
+        layout.ACTION_SPEC: _json(action_spec),
+        layout.TRANSLATOR: _json(translator),
+        layout.INSTRUCTIONS: _json(instructions),
+        layout.AUTHORITY: _json(authority),
+        layout.DOWNLINK: _json(downlink),
+    }
+
+
+def package_versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for name in RECORDED_PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            continue
+    return out
+
+
+def make_manifest(
+    mission: str,
+    files: dict[str, bytes],
+    validation: ValidationSummary,
+    obs_size: int,
+    action_names: tuple[str, ...],
+    note: str = "",
+    created_utc: str | None = None,
+) -> BundleManifest:
+    """The manifest over ``files``; the bundle version is a content hash of them."""
+    hashes = {name: hashlib.sha256(data).hexdigest() for name, data in sorted(files.items())}
+    version = hashlib.sha256(
+        "".join(f"{n}:{h}\n" for n, h in hashes.items()).encode()
+    ).hexdigest()[:12]
+    return BundleManifest(
+        mission=mission,
+        bundle_version=version,
+        created_utc=created_utc or dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        packages=package_versions(),
+        validation=validation,
+        forced=validation.forced,
+        observation_size=obs_size,
+        action_names=tuple(action_names),
+        files=hashes,
+        note=note,
+    )
+
+
+def write_bundle(
+    files: dict[str, bytes], manifest: BundleManifest, directory: Path, archive: Path | None
+) -> None:
+    """Write the bundle directory (files + ``manifest.json``) and optionally its archive.
+
+    The archive is a tar of the same files, sorted, with zeroed times and owners, compressed
+    with zstd: the same bundle gives the same bytes.
+    """
+    import zstandard
+
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    everything = {**files, layout.MANIFEST: _json(manifest)}
+    for name, data in everything.items():
+        (directory / name).write_bytes(data)
+    if archive is None:
+        return
+    buf = io.BytesIO()
+    with tarfile.open(fileobj=buf, mode="w", format=tarfile.PAX_FORMAT) as tar:
+        for name in sorted(everything):
+            info = tarfile.TarInfo(name)
+            info.size = len(everything[name])
+            info.mode = 0o644
+            tar.addfile(info, io.BytesIO(everything[name]))
+    Path(archive).write_bytes(zstandard.ZstdCompressor(level=10).compress(buf.getvalue()))

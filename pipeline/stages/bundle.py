@@ -1,0 +1,151 @@
+"""The bundle stage: the validated policy -> a flight bundle directory and a single-file archive.
+
+Reads the best policy of the train stage and the gate of the validate stage. A policy whose gate
+failed is refused unless ``pipeline run --force``; the manifest then says ``forced: true``. The
+stage writes ``bundle/`` and ``<mission>-bundle.tar.zst``, loads both back with the onboard
+loader (hash verification included) and checks numpy-vs-torch parity on sampled observations.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipeline.export import bundle_files, export_policy, make_manifest, write_bundle
+from pipeline.stages.base import StageContext
+from schemas.bundle import DownlinkConfig, ValidationSummary
+from schemas.errors import StageError
+
+BUNDLE_DIR = "bundle"
+PARITY_SEED = 20240601
+#: Parity observations are drawn uniformly from +-this (inputs are SI / scale, mostly within 1).
+PARITY_RANGE = 1.5
+
+
+def archive_name(mission_name: str) -> str:
+    return f"{mission_name}-bundle.tar.zst"
+
+
+def parity(trained: Any, numpy_policy: Any, n: int, size: int, seed: int = PARITY_SEED) -> float:
+    """Largest |p_numpy - p_torch| over ``n`` uniformly sampled observations."""
+    rng = np.random.default_rng(seed)
+    obs = rng.uniform(-PARITY_RANGE, PARITY_RANGE, size=(n, size)).astype(np.float32)
+    return float(np.max(np.abs(numpy_policy.probs(obs) - trained.probs(obs))))
+
+
+def validation_summary(validate_dir: Path | None, force: bool) -> ValidationSummary:
+    """The validate stage's verdict; refuses a failing (or missing) gate unless forced.
+
+    Raises:
+        StageError: the gate failed or no report exists, and ``force`` is off.
+    """
+    if validate_dir is None:
+        if not force:
+            raise StageError(
+                "bundle: no validate stage output; a policy is bundled only after validation "
+                "(hint: run the validate stage, or pass --force to bundle it unvalidated)"
+            )
+        return ValidationSummary(passed=None, reasons=("no validation report",), forced=True)
+    from pipeline.validation.report import REPORT_JSON, read_gate
+
+    gate = read_gate(validate_dir)
+    report_path = Path(validate_dir) / REPORT_JSON
+    digest = hashlib.sha256(report_path.read_bytes()).hexdigest()
+    report = json.loads(report_path.read_text(encoding="utf-8"))
+    passed = bool(gate["passed"])
+    reasons = tuple(str(r) for r in gate.get("reasons", ()))
+    if not passed and not force:
+        raise StageError(
+            "bundle: the validate gate failed, so the policy is not bundled: "
+            + "; ".join(reasons)
+            + " (hint: fix the policy, or pass --force to bundle it anyway; the manifest will "
+            "say forced: true)"
+        )
+    details = {
+        f"check:{name}": bool(ok) for name, ok in sorted(gate.get("checks", {}).items())
+    }
+    for key in ("policy", "mission"):
+        if isinstance(report.get(key), str):
+            details[key] = report[key]
+    return ValidationSummary(
+        passed=passed, reasons=reasons, forced=not passed, report_sha256=digest, details=details
+    )
+
+
+class BundleStage:
+    """Stage ``bundle``: needs ``train`` and ``validate``; see the module docstring."""
+
+    name = "bundle"
+    needs = ("train", "validate")
+
+    def config_key(self, mission) -> Any:
+        return {
+            "bundle": mission.bundle.model_dump(mode="json"),
+            "downlink": mission.downlink.model_dump(mode="json"),
+            "observation": mission.observation_spec.model_dump(mode="json"),
+            "actions": mission.action_spec.model_dump(mode="json"),
+            "translator": mission.translator_config.model_dump(mode="json"),
+            "name": mission.name,
+        }
+
+    def run(self, ctx: StageContext) -> dict[str, Any]:
+        from flight_bundle.bundle import load_bundle
+        from pipeline.policy import load_trained
+
+        mission = ctx.mission
+        settings = mission.bundle
+        if "train" not in ctx.inputs:
+            raise StageError("bundle: no train stage output to bundle")
+        summary = validation_summary(ctx.inputs.get("validate"), ctx.force)
+        trained = load_trained(ctx.inputs["train"])
+        obs_spec = mission.observation_spec
+        if trained.obs_spec.names != obs_spec.names:
+            raise StageError(
+                f"bundle: the trained policy's observation {list(trained.obs_spec.names)} is "
+                f"not the mission's {list(obs_spec.names)}; retrain"
+            )
+        ctx.progress.log(f"bundle: exporting {trained.path}")
+        meta, arrays = export_policy(trained.model, obs_spec, trained.action_names)
+        downlink = DownlinkConfig(
+            health_every_cycles=settings.health_every_cycles,
+            settings=mission.downlink.model_dump(mode="json"),
+        )
+        files = bundle_files(
+            meta, arrays, obs_spec, mission.action_spec, mission.translator_config, downlink
+        )
+        manifest = make_manifest(mission.name, files, summary, obs_spec.size, meta.action_names)
+        directory = ctx.out_dir / BUNDLE_DIR
+        archive = ctx.out_dir / archive_name(mission.name) if settings.archive else None
+        write_bundle(files, manifest, directory, archive)
+        bundle = load_bundle(directory)  # the onboard loader, hashes and all
+        if archive is not None:
+            load_bundle(archive)
+        worst = parity(trained, bundle.policy, settings.parity_samples, obs_spec.size)
+        if worst > settings.parity_tolerance:
+            raise StageError(
+                f"bundle: parity: the numpy policy differs from the torch policy by {worst:.3g} "
+                f"in some action probability over {settings.parity_samples} observations "
+                f"(allowed {settings.parity_tolerance:g})"
+            )
+        ctx.progress.log(
+            f"bundle: {manifest.bundle_version} written; parity {worst:.2g} over "
+            f"{settings.parity_samples} observations"
+            + ("; FORCED past a failing gate" if summary.forced else "")
+        )
+        artifacts = {"bundle": BUNDLE_DIR}
+        if archive is not None:
+            artifacts["archive"] = archive.name
+        metrics = {"parity_max_abs": worst, "files": len(manifest.files)}
+        if archive is not None:
+            metrics["archive_bytes"] = archive.stat().st_size
+        return {
+            "artifacts": artifacts,
+            "metrics": metrics,
+            "bundle_version": manifest.bundle_version,
+            "forced": summary.forced,
+            "validation_passed": summary.passed,
+        }
