@@ -1,0 +1,581 @@
+"""The train stage: PPO (stable-baselines3) on the twin's batched vector env.
+
+Training episodes are cut at ``train.episode_duration`` with random starts; every checkpoint is
+evaluated on ``train.eval_episodes`` held-out seeded full-length episodes, and the best policy
+is chosen by survival rate first, then mean return. A killed run (even ``kill -9``) continues
+from its last checkpoint when the same command runs again.
+
+Output layout (the stage's dir)::
+
+    best/policy.zip              the chosen policy (SB3 zip; loads with pipeline.policy)
+    best/meta.json               observation spec, action names, resolved mission, seed,
+                                 sb3/torch versions, and why it was chosen with its numbers
+    checkpoints/seed-<s>/ckpt-<timesteps>.zip + .json   every checkpoint; the json is the meta
+                                 plus its evaluation; it is written last, so a zip without it
+                                 is not a checkpoint
+    checkpoints/seed-<s>/metrics.csv   per-update training metrics up to the last checkpoint
+    checkpoints/seed-<s>/done.json     written when the seed's budget is spent
+    metrics.csv                  training metrics per update, all seeds (column ``seed``)
+    evaluation.csv               every checkpoint's evaluation, all seeds
+    seeds.csv                    per seed: the best checkpoint and its numbers (the spread)
+    learning_curve.png           return and survival rate against timesteps
+    tensorboard/                 only with ``train.tensorboard: true``
+
+Checkpoint cadence: ``train.checkpoint_every_episodes`` counts training episodes summed over all
+envs (``episode_duration / decision_interval`` env steps each), rounded up to whole PPO
+updates; the end of training is always a checkpoint.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import platform
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipeline.policy import META_FORMAT, NumpyMlp, numpy_actor
+from pipeline.rundir import write_json_atomic, write_text_atomic
+from pipeline.stages.base import StageContext
+from schemas.errors import StageError
+from schemas.mission import MissionConfig
+
+#: Held-out evaluation seeds start here (training envs use the train seed and its successors).
+EVAL_SEED = 1_000_003
+
+METRIC_FIELDS = (
+    "seed", "update", "timesteps", "wall_s", "env_steps_per_s", "ep_return_mean", "ep_len_mean",
+    "episodes", "train_survival", "entropy_loss", "policy_loss", "value_loss", "approx_kl",
+    "clip_fraction", "explained_variance",
+)
+EVAL_FIELDS = (
+    "seed", "checkpoint", "timesteps", "episodes", "survived", "survival_rate", "mean_return",
+    "std_return", "mean_survival_days", "action_fractions", "eval_s",
+)
+
+
+EnvFactory = Callable[..., Any]
+
+
+def _twin_vec_env(mission: MissionConfig, n_envs: int, seed: int | None, duration_s: float | None):
+    from twin import make_vec_env
+
+    return make_vec_env(mission, n_envs, seed=seed, duration_s=duration_s)
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """One policy's numbers on held-out episodes.
+
+    Attributes:
+        episodes: Episodes run.
+        survived: Episodes that reached the time limit without a failure.
+        mean_return: Mean undiscounted return.
+        std_return: Standard deviation of the return.
+        mean_survival_s: [s] Mean time until failure or the end.
+        action_fractions: Fraction of decisions per action name.
+        failures: Failure name -> count.
+    """
+
+    episodes: int
+    survived: int
+    mean_return: float
+    std_return: float
+    mean_survival_s: float
+    action_fractions: dict[str, float]
+    failures: dict[str, int]
+
+    @property
+    def survival_rate(self) -> float:
+        return self.survived / self.episodes
+
+    def rank(self) -> tuple[float, float]:
+        """Sort key: survival rate first, then mean return."""
+        return (self.survival_rate, self.mean_return)
+
+
+def evaluate(
+    act: Callable[[np.ndarray], np.ndarray],
+    mission: MissionConfig,
+    episodes: int,
+    seed: int = EVAL_SEED,
+    env_factory: EnvFactory = _twin_vec_env,
+    duration_s: float | None = None,
+) -> Evaluation:
+    """Run ``episodes`` seeded episodes in one batched env and score a policy.
+
+    Args:
+        act: Maps observations ``[N, obs_dim]`` to action indices ``[N]``.
+        mission: The mission (full-length episodes unless ``duration_s``).
+        episodes: Number of episodes (one per batched env; each counts its first episode).
+        seed: Seed of the first env (the others follow).
+        env_factory: ``(mission, n_envs, seed, duration_s) -> VecEnv``.
+        duration_s: [s] Episode length (default: the mission's).
+    """
+    env = env_factory(mission, episodes, seed, duration_s)
+    try:
+        names = mission.action_spec.names
+        dt = mission.episode.decision_interval
+        obs = env.reset()
+        active = np.ones(episodes, dtype=bool)
+        returns = np.zeros(episodes)
+        steps = np.zeros(episodes)
+        survived = np.zeros(episodes, dtype=bool)
+        counts = np.zeros(len(names))
+        failures: dict[str, int] = {}
+        while active.any():
+            action = np.asarray(act(obs), dtype=np.int64).reshape(-1)
+            counts += np.bincount(action[active], minlength=len(names))
+            obs, reward, done, infos = env.step(action)
+            returns[active] += reward[active]
+            steps[active] += 1
+            for i in np.flatnonzero(done & active):
+                failure = infos[i].get("failure")
+                survived[i] = not failure
+                if failure:
+                    failures[str(failure)] = failures.get(str(failure), 0) + 1
+                active[i] = False
+    finally:
+        env.close()
+    return Evaluation(
+        episodes=episodes,
+        survived=int(survived.sum()),
+        mean_return=float(returns.mean()),
+        std_return=float(returns.std()),
+        mean_survival_s=float(steps.mean() * dt),
+        action_fractions={n: float(c / max(counts.sum(), 1)) for n, c in zip(names, counts, strict=True)},
+        failures=failures,
+    )
+
+
+def greedy(mlp: NumpyMlp) -> Callable[[np.ndarray], np.ndarray]:
+    """The deterministic (argmax) policy of a numpy actor."""
+    return lambda obs: mlp.probs(obs).argmax(axis=-1)
+
+
+def versions() -> dict[str, str]:
+    """Library versions a checkpoint records."""
+    import gymnasium
+    import stable_baselines3
+    import torch
+
+    return {
+        "stable_baselines3": stable_baselines3.__version__,
+        "torch": torch.__version__,
+        "gymnasium": gymnasium.__version__,
+        "numpy": np.__version__,
+        "python": platform.python_version(),
+    }
+
+
+def policy_meta(mission: MissionConfig, seed: int, timesteps: int) -> dict[str, Any]:
+    """The meta every checkpoint and the best policy carry."""
+    t = mission.train
+    return {
+        "format": META_FORMAT,
+        "mission_name": mission.name,
+        "observation_spec": mission.observation_spec.model_dump(mode="json"),
+        "normalisation": "each observation component is its raw SI value divided by its scale "
+        "in observation_spec (fixed; no running normaliser)",
+        "action_names": list(mission.action_spec.names),
+        "action_spec": mission.action_spec.model_dump(mode="json"),
+        "network": {"net_arch": list(t.net_arch), "activation": t.activation},
+        "seed": seed,
+        "timesteps": timesteps,
+        "versions": versions(),
+        "mission": mission.model_dump(mode="json", by_alias=True),
+    }
+
+
+def _eval_row(seed: int, name: str, timesteps: int, ev: Evaluation, eval_s: float) -> dict:
+    return {
+        "seed": seed,
+        "checkpoint": name,
+        "timesteps": timesteps,
+        "episodes": ev.episodes,
+        "survived": ev.survived,
+        "survival_rate": round(ev.survival_rate, 4),
+        "mean_return": round(ev.mean_return, 4),
+        "std_return": round(ev.std_return, 4),
+        "mean_survival_days": round(ev.mean_survival_s / 86400.0, 3),
+        "action_fractions": json.dumps({k: round(v, 3) for k, v in ev.action_fractions.items()}),
+        "eval_s": round(eval_s, 2),
+    }
+
+
+def _write_csv(path: Path, fields: tuple[str, ...], rows: list[dict]) -> None:
+    import io
+
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(fields), extrasaction="ignore")
+    writer.writeheader()
+    writer.writerows(rows)
+    write_text_atomic(path, buf.getvalue())
+
+
+def _read_csv(path: Path) -> list[dict]:
+    if not path.is_file():
+        return []
+    with path.open(newline="", encoding="utf-8") as f:
+        return list(csv.DictReader(f))
+
+
+def checkpoints(seed_dir: Path) -> list[tuple[int, Path]]:
+    """Complete checkpoints (zip and json) of one seed, oldest first."""
+    found = []
+    for meta in seed_dir.glob("ckpt-*.json"):
+        zip_path = meta.with_suffix(".zip")
+        if zip_path.is_file():
+            found.append((int(meta.stem.split("-")[1]), zip_path))
+    return sorted(found)
+
+
+class TrainStage:
+    """PPO training with checkpoints, held-out evaluation, best-policy choice and resume."""
+
+    name = "train"
+    needs = ("twin",)
+    resumable = True
+    version = 1
+
+    def __init__(self, env_factory: EnvFactory | None = None):
+        self.env_factory = env_factory or _twin_vec_env
+
+    def config_key(self, mission: MissionConfig) -> Any:
+        """Everything the env and the learner see: the mission less the later stages' settings."""
+        return mission.model_dump(
+            mode="json",
+            by_alias=True,
+            exclude={"validate_", "bundle", "downlink", "telemetry", "description"},
+        )
+
+    def run(self, ctx: StageContext) -> dict[str, Any]:
+        import torch
+
+        mission = ctx.mission
+        settings = mission.train
+        torch.set_num_threads(settings.torch_threads)
+        if settings.tensorboard:
+            try:
+                import tensorboard  # noqa: F401
+            except ImportError as exc:
+                raise StageError(
+                    "train.tensorboard: true needs the tensorboard package; hint: "
+                    "`pip install tensorboard`, or set train.tensorboard=false"
+                ) from exc
+        out = ctx.out_dir
+        per_seed = []
+        for seed in settings.seeds:
+            per_seed.append(self._train_seed(ctx, seed))
+        return self._finish(out, mission, per_seed)
+
+    # -- one seed ----------------------------------------------------------------------------
+
+    def _train_seed(self, ctx: StageContext, seed: int) -> dict[str, Any]:
+        mission = ctx.mission
+        t = mission.train
+        seed_dir = ctx.out_dir / "checkpoints" / f"seed-{seed}"
+        seed_dir.mkdir(parents=True, exist_ok=True)
+        done = seed_dir / "done.json"
+        if done.is_file():
+            ctx.progress.log(f"train: seed {seed} already finished, kept")
+            return json.loads(done.read_text(encoding="utf-8"))
+        steps_per_episode = max(1, round(t.episode_duration / mission.episode.decision_interval))
+        per_update = t.n_envs * t.n_steps
+        every_updates = max(1, math.ceil(t.checkpoint_every_episodes * steps_per_episode / per_update))
+        vec = self._vec_env(mission, t.n_envs, seed, t.episode_duration)
+        try:
+            model, start, metrics = self._model(ctx, vec, seed, seed_dir)
+            evals = [json.loads(p.with_suffix(".json").read_text())["evaluation"]
+                     for _, p in checkpoints(seed_dir)]
+            bar = ctx.progress.task(f"train seed {seed}", total=t.timesteps)
+            bar.update(start)
+            callback = _Callback(self, ctx, seed, seed_dir, every_updates, metrics, evals, bar)
+            remaining = t.timesteps - start
+            if remaining > 0:
+                model.learn(
+                    total_timesteps=remaining,
+                    callback=callback,
+                    reset_num_timesteps=start == 0,
+                    progress_bar=False,
+                )
+            if not checkpoints(seed_dir) or checkpoints(seed_dir)[-1][0] < model.num_timesteps:
+                callback.checkpoint(model)
+            bar.done()
+        finally:
+            vec.close()
+        ranked = self._best_of(seed_dir)
+        result = {"seed": seed, "resumed_from": start, **ranked}
+        write_json_atomic(done, result)
+        return result
+
+    def _vec_env(self, mission: MissionConfig, n: int, seed: int, duration_s: float | None):
+        from stable_baselines3.common.vec_env import VecMonitor
+
+        vec = self.env_factory(mission, n, seed, duration_s)
+        return VecMonitor(vec)
+
+    def _model(self, ctx: StageContext, vec: Any, seed: int, seed_dir: Path):
+        import torch.nn as nn
+        from stable_baselines3 import PPO
+
+        t = ctx.mission.train
+        found = checkpoints(seed_dir)
+        tb = str(ctx.out_dir / "tensorboard") if t.tensorboard else None
+        if found:
+            timesteps, zip_path = found[-1]
+            model = PPO.load(zip_path, env=vec, device="cpu", tensorboard_log=tb)
+            model.set_random_seed(seed + timesteps)
+            metrics = [r for r in _read_csv(seed_dir / "metrics.csv") if int(r["timesteps"]) <= timesteps]
+            ctx.progress.log(
+                f"train: seed {seed}: resuming from checkpoint {zip_path.name} "
+                f"at {timesteps} timesteps"
+            )
+            return model, int(model.num_timesteps), metrics
+        batch = min(t.batch_size, t.n_envs * t.n_steps)
+        model = PPO(
+            "MlpPolicy",
+            vec,
+            learning_rate=t.learning_rate,
+            n_steps=t.n_steps,
+            batch_size=batch,
+            n_epochs=t.n_epochs,
+            gamma=t.gamma,
+            gae_lambda=t.gae_lambda,
+            ent_coef=t.ent_coef,
+            clip_range=t.clip_range,
+            policy_kwargs={
+                "net_arch": {"pi": list(t.net_arch), "vf": list(t.net_arch)},
+                "activation_fn": nn.Tanh if t.activation == "tanh" else nn.ReLU,
+            },
+            seed=seed,
+            device="cpu",
+            verbose=0,
+            tensorboard_log=tb,
+        )
+        return model, 0, []
+
+    def _best_of(self, seed_dir: Path) -> dict[str, Any]:
+        rows = []
+        for timesteps, zip_path in checkpoints(seed_dir):
+            ev = json.loads(zip_path.with_suffix(".json").read_text())["evaluation"]
+            rows.append((float(ev["survival_rate"]), float(ev["mean_return"]), timesteps, zip_path, ev))
+        survival, ret, timesteps, zip_path, ev = max(rows, key=lambda r: (r[0], r[1], -r[2]))
+        return {
+            "checkpoint": str(zip_path.relative_to(seed_dir.parent.parent)),
+            "timesteps": timesteps,
+            "survival_rate": survival,
+            "mean_return": ret,
+            "candidates": len(rows),
+            "evaluation": ev,
+        }
+
+    # -- all seeds -----------------------------------------------------------------------------
+
+    def _finish(self, out: Path, mission: MissionConfig, per_seed: list[dict]) -> dict[str, Any]:
+        best = max(per_seed, key=lambda r: (r["survival_rate"], r["mean_return"]))
+        best_dir = out / "best"
+        best_dir.mkdir(exist_ok=True)
+        src = out / best["checkpoint"]
+        shutil.copyfile(src, best_dir / "policy.zip")
+        meta = json.loads(src.with_suffix(".json").read_text(encoding="utf-8"))
+        episodes = best["evaluation"]["episodes"]
+        meta["chosen"] = {
+            "rule": "highest survival rate on held-out episodes, then highest mean return "
+            "(then the earliest checkpoint)",
+            "checkpoint": best["checkpoint"],
+            "seed": best["seed"],
+            "timesteps": best["timesteps"],
+            "survival_rate": best["survival_rate"],
+            "survived": f"{best['evaluation']['survived']}/{episodes}",
+            "mean_return": best["mean_return"],
+            "candidates": sum(r["candidates"] for r in per_seed),
+            "eval_seeds": f"{EVAL_SEED}..{EVAL_SEED + episodes - 1}",
+            "seeds": {str(r["seed"]): [r["survival_rate"], r["mean_return"]] for r in per_seed},
+        }
+        write_json_atomic(best_dir / "meta.json", meta)
+        metrics, evals, seeds = [], [], []
+        for r in per_seed:
+            seed_dir = out / "checkpoints" / f"seed-{r['seed']}"
+            metrics += _read_csv(seed_dir / "metrics.csv")
+            for _, zip_path in checkpoints(seed_dir):
+                evals.append(json.loads(zip_path.with_suffix(".json").read_text())["evaluation"])
+            seeds.append({k: r[k] for k in ("seed", "checkpoint", "timesteps", "survival_rate",
+                                             "mean_return", "resumed_from")})
+        _write_csv(out / "metrics.csv", METRIC_FIELDS, metrics)
+        _write_csv(out / "evaluation.csv", EVAL_FIELDS, evals)
+        _write_csv(out / "seeds.csv", tuple(seeds[0]), seeds)
+        learning_curve(metrics, evals, out / "learning_curve.png", mission.name)
+        rates = [r["survival_rate"] for r in per_seed]
+        resumed = [r["resumed_from"] for r in per_seed if r["resumed_from"]]
+        return {
+            "artifacts": {
+                "policy": "best/policy.zip",
+                "meta": "best/meta.json",
+                "learning_curve": "learning_curve.png",
+                "evaluation": "evaluation.csv",
+                "metrics": "metrics.csv",
+            },
+            "metrics": {
+                "best_seed": best["seed"],
+                "best_timesteps": best["timesteps"],
+                "survival_rate": best["survival_rate"],
+                "mean_return": round(best["mean_return"], 3),
+                "seed_survival_min": min(rates),
+                "seed_survival_max": max(rates),
+                "resumed_from": resumed[0] if resumed else 0,
+            },
+        }
+
+
+def learning_curve(metrics: list[dict], evals: list[dict], path: Path, title: str) -> None:
+    """Plot training return and held-out survival rate / return against timesteps (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    def num(rows: list[dict], key: str) -> np.ndarray:
+        return np.array([float(r[key]) if r[key] not in ("", None) else np.nan for r in rows])
+
+    fig, (ax_ret, ax_surv) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
+    for seed in sorted({int(r["seed"]) for r in metrics} | {int(r["seed"]) for r in evals}):
+        m = [r for r in metrics if int(r["seed"]) == seed]
+        e = [r for r in evals if int(r["seed"]) == seed]
+        if m:
+            ax_ret.plot(num(m, "timesteps"), num(m, "ep_return_mean"), lw=1, alpha=0.6,
+                        label=f"seed {seed}: training episodes")
+        if e:
+            line = ax_ret.plot(num(e, "timesteps"), num(e, "mean_return"), "o-",
+                               label=f"seed {seed}: held-out six-month episodes")
+            ax_surv.plot(num(e, "timesteps"), num(e, "survival_rate"), "o-",
+                         color=line[0].get_color(), label=f"seed {seed}")
+        if m:
+            ax_surv.plot(num(m, "timesteps"), num(m, "train_survival"), lw=1, alpha=0.4,
+                         label=f"seed {seed}: training episodes")
+    ax_ret.set_ylabel("mean episode return")
+    ax_ret.legend(fontsize=7)
+    ax_ret.grid(alpha=0.3)
+    ax_surv.set_ylabel("survival rate")
+    ax_surv.set_ylim(-0.05, 1.05)
+    ax_surv.set_xlabel("timesteps")
+    ax_surv.legend(fontsize=7)
+    ax_surv.grid(alpha=0.3)
+    fig.suptitle(f"{title}: PPO learning curve")
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def _make_callback_class():
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Callback(BaseCallback):
+        def __init__(self, stage, ctx, seed, seed_dir, every_updates, metrics, evals, bar):
+            super().__init__(verbose=0)
+            self.stage = stage
+            self.ctx = ctx
+            self.seed = seed
+            self.seed_dir = seed_dir
+            self.every = every_updates
+            self.metrics = metrics
+            self.evals = evals
+            self.bar = bar
+            self.t0 = time.time()
+            self.last_t = None
+            self.last_steps = None
+            self.updates = len(metrics)
+            self.ended = 0
+            self.failed = 0
+
+        def _on_training_start(self) -> None:
+            self.last_t = time.time()
+            self.last_steps = self.model.num_timesteps
+
+        def _on_step(self) -> bool:
+            dones = self.locals["dones"]
+            if dones.any():
+                for i in np.flatnonzero(dones):
+                    self.ended += 1
+                    if self.locals["infos"][i].get("failure"):
+                        self.failed += 1
+            return True
+
+        def _on_rollout_end(self) -> None:
+            model = self.model
+            now = time.time()
+            steps = model.num_timesteps
+            rate = (steps - self.last_steps) / max(now - self.last_t, 1e-9)
+            self.last_t, self.last_steps = now, steps
+            self.updates += 1
+            buf = list(model.ep_info_buffer)
+            logged = model.logger.name_to_value
+            row = {
+                "seed": self.seed,
+                "update": self.updates,
+                "timesteps": steps,
+                "wall_s": round(now - self.t0, 2),
+                "env_steps_per_s": round(rate, 1),
+                "ep_return_mean": round(float(np.mean([e["r"] for e in buf])), 4) if buf else "",
+                "ep_len_mean": round(float(np.mean([e["l"] for e in buf])), 1) if buf else "",
+                "episodes": self.ended,
+                "train_survival": round(1 - self.failed / self.ended, 4) if self.ended else "",
+            }
+            for key, logged_as in (
+                ("entropy_loss", "entropy_loss"),
+                ("policy_loss", "policy_gradient_loss"),
+                ("value_loss", "value_loss"),
+                ("approx_kl", "approx_kl"),
+                ("clip_fraction", "clip_fraction"),
+                ("explained_variance", "explained_variance"),
+            ):
+                value = logged.get(f"train/{logged_as}")
+                row[key] = round(float(value), 6) if value is not None else ""
+            self.metrics.append(row)
+            self.ended = self.failed = 0
+            self.bar.update(steps)
+            if self.updates % self.every == 0:
+                self.checkpoint(model)
+
+        def checkpoint(self, model) -> None:
+            ctx = self.ctx
+            steps = int(model.num_timesteps)
+            name = f"ckpt-{steps:09d}"
+            zip_path = self.seed_dir / f"{name}.zip"
+            tmp = self.seed_dir / f".{name}.tmp.zip"
+            model.save(tmp)
+            started = time.time()
+            ev = evaluate(
+                greedy(numpy_actor(model)),
+                ctx.mission,
+                ctx.mission.train.eval_episodes,
+                env_factory=self.stage.env_factory,
+            )
+            row = _eval_row(self.seed, name, steps, ev, time.time() - started)
+            _write_csv(self.seed_dir / "metrics.csv", METRIC_FIELDS, self.metrics)
+            meta = policy_meta(ctx.mission, self.seed, steps)
+            meta["evaluation"] = row
+            meta["failures"] = ev.failures
+            tmp.replace(zip_path)
+            write_json_atomic(zip_path.with_suffix(".json"), meta)  # last: marks it complete
+            self.evals.append(row)
+            ctx.progress.log(
+                f"train: seed {self.seed}: checkpoint at {steps} timesteps: survived "
+                f"{ev.survived}/{ev.episodes}, mean return {ev.mean_return:.2f}, "
+                f"actions {row['action_fractions']}"
+            )
+
+    return Callback
+
+
+def _Callback(*args):  # noqa: N802 - a class factory, named like the class it builds
+    return _make_callback_class()(*args)
