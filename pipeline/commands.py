@@ -3,4 +3,5 @@
 Each feature adds one import line here; the modules attach their commands when imported.
 """
 
+import pipeline.validate_cmd  # noqa: F401  (pipeline validate)
 from pipeline import run_cmd  # noqa: F401,E402  (pipeline run)

@@ -204,6 +204,27 @@ class GridResult:
         return np.argmax(self.probs, axis=-1)
 
 
+def grid_observations(
+    space: InputSpace, grid: Grid, backgrounds: Backgrounds, per_cell: int, seed: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.random.Generator]:
+    """Every grid cell over the same ``per_cell`` backgrounds (common random numbers).
+
+    Returns:
+        ``(obs [ny * nx * B, d] cell-major, x values [nx], y values [ny], the generator)``;
+        row ``((iy * nx) + ix) * B + b`` is cell ``(iy, ix)`` on background ``b``.
+    """
+    rng = np.random.default_rng(seed)
+    where = f"validate.grids[{grid.name}]"
+    base = backgrounds.select(grid.lighting, where).draw(per_cell, rng)  # [B, d]
+    xs = np.linspace(grid.x.low, grid.x.high, grid.x.points)
+    ys = np.linspace(grid.y.low, grid.y.high, grid.y.points)
+    ny, nx, B = len(ys), len(xs), len(base)
+    obs = np.tile(base, (ny * nx, 1))
+    space.apply(obs, grid.x.feature, np.repeat(np.tile(xs, ny), B), where)
+    space.apply(obs, grid.y.feature, np.repeat(np.repeat(ys, nx), B), where)
+    return obs, xs, ys, rng
+
+
 def sample_grid(
     probs_fn: ProbsFn,
     space: InputSpace,
@@ -216,20 +237,12 @@ def sample_grid(
     """Evaluate a policy on every grid cell, each over the same ``per_cell`` backgrounds.
 
     The same background states fill every cell (common random numbers), so differences between
-    cells come from the two grid features alone.
+    cells come from the two grid features alone; the same seed gives the same states to every
+    policy compared.
     """
-    rng = np.random.default_rng(seed)
-    where = f"validate.grids[{grid.name}]"
-    pool = backgrounds.select(grid.lighting, where)
-    base = pool.draw(per_cell, rng)  # [B, d]
-    xs = np.linspace(grid.x.low, grid.x.high, grid.x.points)
-    ys = np.linspace(grid.y.low, grid.y.high, grid.y.points)
-    ny, nx, B = len(ys), len(xs), len(base)
-    obs = np.tile(base, (ny * nx, 1))  # cell-major: row = ((iy * nx) + ix) * B + b
-    x_val = np.repeat(np.tile(xs, ny), B)
-    y_val = np.repeat(np.repeat(ys, nx), B)
-    space.apply(obs, grid.x.feature, x_val, where)
-    space.apply(obs, grid.y.feature, y_val, where)
+    obs, xs, ys, rng = grid_observations(space, grid, backgrounds, per_cell, seed)
+    ny, nx = len(ys), len(xs)
+    B = len(obs) // (ny * nx)
     probs = evaluate_probs(probs_fn, obs, n_actions).reshape(ny, nx, B, n_actions)
     pick = rng.integers(0, B, size=(ny, nx))
     chosen = np.take_along_axis(probs, pick[:, :, None, None], axis=2)[:, :, 0, :]

@@ -1,0 +1,274 @@
+"""The validate stage: sample the trained policy's input space, check it, gate the bundle.
+
+Inputs: the train stage's output dir (``best/policy.zip`` + ``meta.json``). Outputs in the
+stage dir: ``report.json`` (every number, and ``report["gate"] = {"passed", "reasons",
+"checks"}`` that the bundle stage obeys), ``report.md`` (plots and tables for a person), the
+PNGs, and ``backgrounds.npz`` (the background states and the parity states, so the bundle stage
+can rerun the numpy-vs-torch comparison on exactly these inputs).
+
+:func:`validate_policy` is the whole stage as a function of a mission and a ``probs`` policy, so
+tests and ``pipeline validate`` run it without the runner.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from pipeline.validation import checks, plots, report
+from pipeline.validation.parity import BACKGROUNDS_FILE, export_parity
+from pipeline.validation.sampling import (
+    Backgrounds,
+    InputSpace,
+    as_probs_fn,
+    grid_observations,
+    sample_grid,
+)
+from schemas.errors import StageError
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from pipeline.stages.base import StageContext
+    from schemas.mission import MissionConfig
+
+#: Bump when the report's content or layout changes (reruns the stage).
+VERSION = 1
+#: Backgrounds held fixed for each monotone sweep point.
+MONOTONE_BACKGROUNDS = 64
+
+
+def _log(progress: Any, message: str) -> None:
+    if progress is not None:
+        progress.log(message)
+
+
+def validate_policy(
+    mission: MissionConfig,
+    policy: Any,
+    out_dir: Path,
+    *,
+    policy_label: str = "",
+    backgrounds: Backgrounds | None = None,
+    survival: Callable[..., dict[str, Any]] | None = None,
+    exported: Any = None,
+    progress: Any = None,
+) -> dict[str, Any]:
+    """Run every check on a policy, write the report and the PNGs, return the report.
+
+    Args:
+        mission: The resolved mission (its ``validate`` section drives everything).
+        policy: A policy object with ``.probs(obs)`` (torch or numpy) or a ``probs`` callable.
+        out_dir: Where report.json, report.md, the PNGs and backgrounds.npz go.
+        policy_label: Where the policy came from (for the report).
+        backgrounds: Background states; default: drawn from nominal twin rollouts.
+        survival: ``survival(mission, agent_probs, settings, engine, progress) -> dict``;
+            default: :func:`pipeline.validation.survival.survival_comparison`.
+        exported: An exported policy (the flight bundle's numpy policy) to compare with
+            ``policy`` (numpy-vs-torch parity), or None.
+        progress: A :class:`pipeline.stages.base.Progress` (or None).
+
+    Raises:
+        StageError: the policy's observation or actions disagree with the mission, or a
+            check cannot run.
+        ConfigError: a validate setting names a feature or action the mission does not have.
+    """
+    settings = mission.validate_settings
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    spec = mission.observation_spec
+    action_names = mission.action_spec.names
+    action_kinds = tuple(a.kind for a in mission.action_spec.actions)
+    _check_policy_specs(policy, spec.names, action_names)
+    probs_fn = as_probs_fn(policy)
+    space = InputSpace(spec, [w.name for w in mission.reaction_wheels])
+    seed = settings.seed
+    t0 = time.perf_counter()
+    if backgrounds is None:
+        from pipeline.validation.backgrounds import collect_backgrounds
+
+        backgrounds = collect_backgrounds(mission, settings, progress)
+    _log(progress, f"validate: {len(backgrounds)} background states")
+
+    out: dict[str, Any] = {
+        "format": report.REPORT_FORMAT,
+        "mission": mission.name,
+        "policy": policy_label,
+        "actions": list(action_names),
+        "backgrounds": {
+            "states": len(backgrounds),
+            "episodes": settings.background_episodes,
+            "duration_s": settings.background_duration,
+            "eclipse_fraction": float(np.mean(backgrounds.eclipse)),
+            "per_cell": settings.backgrounds_per_cell,
+        },
+        "grids": {},
+        "figures": {},
+        "responsiveness": [],
+        "randomized": {"grids": []},
+    }
+    fresh = checks.randomized_probs(policy, seed=seed + 7919)
+    if fresh is None:
+        out["randomized"]["skipped"] = "the policy has no weights to randomise (hand-written)"
+    parity_states = [backgrounds.obs]
+    for g, grid in enumerate(settings.grids):
+        grid_seed = seed + 101 * (g + 1)
+        per_cell = settings.backgrounds_per_cell
+        result = sample_grid(probs_fn, space, grid, backgrounds, per_cell, len(action_names),
+                             grid_seed)
+        figs = plots.render_all(result, action_names, action_kinds, out_dir, mission.name)
+        out["figures"][grid.name] = {k: p.name for k, p in figs.items()}
+        out["grids"][grid.name] = {
+            "x": {"feature": grid.x.feature, "values": result.x.tolist()},
+            "y": {"feature": grid.y.feature, "values": result.y.tolist()},
+            "lighting": grid.lighting,
+            "mean_probabilities": np.round(result.probs, 5).tolist(),
+            "argmax": result.argmax.tolist(),
+            "sampled": result.sampled.tolist(),
+        }
+        out["responsiveness"].append(
+            checks.responsiveness(result, action_names, settings.min_action_change)
+        )
+        if fresh is not None:
+            rnd = sample_grid(fresh, space, grid, backgrounds, per_cell, len(action_names),
+                              grid_seed)
+            rfig = plots.render(
+                rnd, "blend", action_names, action_kinds,
+                out_dir / f"{grid.name}_blend_randomized.png", mission.name,
+                " (same network, randomised weights)",
+            )
+            out["figures"][grid.name]["blend_randomized"] = rfig.name
+            out["randomized"]["grids"].append(
+                checks.compare_grids(result, rnd, settings.randomized_min_difference)
+            )
+        obs, _, _, _ = grid_observations(space, grid, backgrounds, per_cell, grid_seed)
+        parity_states.append(obs)
+    _log(progress, f"validate: grids sampled in {time.perf_counter() - t0:.1f} s")
+
+    out["sanity_cases"] = [
+        checks.sanity_case(probs_fn, space, backgrounds, case, action_names, action_kinds,
+                           seed + 211 * (i + 1))
+        for i, case in enumerate(settings.sanity_cases)
+    ]
+    out["monotone"] = [
+        checks.monotone_response(probs_fn, space, backgrounds, m, action_names, action_kinds,
+                                 MONOTONE_BACKGROUNDS, seed + 307 * (i + 1))
+        for i, m in enumerate(settings.monotone)
+    ]
+    states = np.concatenate(parity_states, axis=0)
+    np.savez_compressed(
+        out_dir / BACKGROUNDS_FILE,
+        obs=backgrounds.obs,
+        eclipse=backgrounds.eclipse,
+        parity_states=states,
+        observation_names=np.array(spec.names),
+    )
+    if exported is not None:
+        out["parity"] = export_parity(
+            probs_fn, spec.names, action_names, exported, states, settings.parity_tolerance
+        )
+    else:
+        out["parity"] = {"skipped": "no bundle compared (the bundle stage compares after export)"}
+
+    if survival is None:
+        from pipeline.validation.survival import survival_comparison as survival
+    out["survival"] = {}
+    for engine in settings.engines:
+        t1 = time.perf_counter()
+        out["survival"][engine] = survival(mission, probs_fn, settings, engine, progress)
+        _log(progress, f"validate: survival on {engine} in {time.perf_counter() - t1:.1f} s")
+
+    out["gate"] = report.gate(out, settings.survival_margin)
+    out["headline"] = headline(out)
+    out["duration_s"] = time.perf_counter() - t0
+    report.write_json(out_dir, out)
+    report.write_markdown(out_dir, out)
+    return out
+
+
+def _check_policy_specs(policy: Any, obs_names: tuple[str, ...], actions: tuple[str, ...]):
+    spec = getattr(policy, "obs_spec", None)
+    if spec is not None and tuple(spec.names) != tuple(obs_names):
+        raise StageError(
+            f"validate: the policy was trained on observation {list(spec.names)}, the mission "
+            f"emits {list(obs_names)}; hint: retrain (pipeline run --from train)"
+        )
+    names = getattr(policy, "action_names", None)
+    if names is not None and tuple(names) != tuple(actions):
+        raise StageError(
+            f"validate: the policy chooses {list(names)}, the mission declares {list(actions)}; "
+            "hint: retrain (pipeline run --from train)"
+        )
+
+
+def headline(out: dict[str, Any]) -> dict[str, float | int | str | bool | None]:
+    """Flat headline figures (the bundle manifest copies these)."""
+    h: dict[str, float | int | str | bool | None] = {"gate_passed": out["gate"]["passed"]}
+    cases = out.get("sanity_cases", [])
+    h["sanity_passed"] = sum(c["passed"] for c in cases)
+    h["sanity_total"] = len(cases)
+    for c in cases:
+        h[f"sanity_{c['name']}"] = round(c["pass_rate"], 4)
+    for r in out.get("responsiveness", []):
+        h[f"action_change_{r['grid']}"] = round(r["action_change"], 4)
+    for m in out.get("monotone", []):
+        h[f"rise_{m['name']}"] = round(m["rise"], 4)
+    par = out.get("parity", {})
+    if "max_abs_difference" in par:
+        h["parity_max_abs_difference"] = par["max_abs_difference"]
+    for engine, surv in out.get("survival", {}).items():
+        for name, p in surv.get("policies", {}).items():
+            h[f"survival_{engine}_{name}"] = round(p["survival_rate"], 4)
+    return h
+
+
+class ValidateStage:
+    """Validation by sampling; see the module docstring."""
+
+    name = "validate"
+    needs = ("train",)
+
+    def config_key(self, mission: MissionConfig) -> Any:
+        # The twin (backgrounds, survival) depends on nearly the whole mission; training and
+        # packaging settings do not change this stage's result (the trained policy arrives as
+        # an input digest).
+        return {
+            "version": VERSION,
+            "mission": mission.model_dump(mode="json", exclude={"train", "bundle", "downlink"}),
+        }
+
+    def run(self, ctx: StageContext) -> dict[str, Any]:
+        from pipeline.policy import load_trained
+
+        train_dir = ctx.inputs.get("train")
+        if train_dir is None:
+            raise StageError("validate: no train stage output; run the train stage first")
+        policy = load_trained(train_dir)
+        out = validate_policy(
+            ctx.mission, policy, ctx.out_dir, policy_label=str(policy.path),
+            progress=ctx.progress,
+        )
+        return summary(out)
+
+
+def summary(out: dict[str, Any]) -> dict[str, Any]:
+    """The runner's summary: artifacts (relative paths) and headline metrics."""
+    artifacts = {"report": report.REPORT_MD, "report_json": report.REPORT_JSON}
+    for grid, figs in out["figures"].items():
+        for kind, rel in figs.items():
+            artifacts[f"{grid}_{kind}"] = rel
+    metrics: dict[str, Any] = {
+        "gate": "passed" if out["gate"]["passed"] else "FAILED",
+        "sanity": f"{out['headline']['sanity_passed']}/{out['headline']['sanity_total']}",
+    }
+    for engine, surv in out["survival"].items():
+        pol = surv.get("policies", {})
+        if "agent" in pol and "rule_based" in pol:
+            metrics[f"survival_{engine}"] = (
+                f"agent {pol['agent']['survival_rate']:.0%} vs rule "
+                f"{pol['rule_based']['survival_rate']:.0%}"
+            )
+    return {"artifacts": artifacts, "metrics": metrics, "gate": out["gate"]}
