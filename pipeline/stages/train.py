@@ -34,21 +34,17 @@ import math
 import platform
 import shutil
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from pipeline.policy import META_FORMAT, NumpyMlp, numpy_actor
+from pipeline.evaluation import EVAL_SEED, EnvFactory, Evaluation, evaluate, greedy, twin_vec_env
+from pipeline.policy import META_FORMAT, numpy_actor
 from pipeline.rundir import write_json_atomic, write_text_atomic
 from pipeline.stages.base import StageContext
 from schemas.errors import StageError
 from schemas.mission import MissionConfig
-
-#: Held-out evaluation seeds start here (training envs use the train seed and its successors).
-EVAL_SEED = 1_000_003
 
 METRIC_FIELDS = (
     "seed", "update", "timesteps", "wall_s", "env_steps_per_s", "ep_return_mean", "ep_len_mean",
@@ -59,105 +55,6 @@ EVAL_FIELDS = (
     "seed", "checkpoint", "timesteps", "episodes", "survived", "survival_rate", "mean_return",
     "std_return", "mean_survival_days", "action_fractions", "eval_s",
 )
-
-
-EnvFactory = Callable[..., Any]
-
-
-def _twin_vec_env(mission: MissionConfig, n_envs: int, seed: int | None, duration_s: float | None):
-    from twin import make_vec_env
-
-    return make_vec_env(mission, n_envs, seed=seed, duration_s=duration_s)
-
-
-@dataclass(frozen=True)
-class Evaluation:
-    """One policy's numbers on held-out episodes.
-
-    Attributes:
-        episodes: Episodes run.
-        survived: Episodes that reached the time limit without a failure.
-        mean_return: Mean undiscounted return.
-        std_return: Standard deviation of the return.
-        mean_survival_s: [s] Mean time until failure or the end.
-        action_fractions: Fraction of decisions per action name.
-        failures: Failure name -> count.
-    """
-
-    episodes: int
-    survived: int
-    mean_return: float
-    std_return: float
-    mean_survival_s: float
-    action_fractions: dict[str, float]
-    failures: dict[str, int]
-
-    @property
-    def survival_rate(self) -> float:
-        return self.survived / self.episodes
-
-    def rank(self) -> tuple[float, float]:
-        """Sort key: survival rate first, then mean return."""
-        return (self.survival_rate, self.mean_return)
-
-
-def evaluate(
-    act: Callable[[np.ndarray], np.ndarray],
-    mission: MissionConfig,
-    episodes: int,
-    seed: int = EVAL_SEED,
-    env_factory: EnvFactory = _twin_vec_env,
-    duration_s: float | None = None,
-) -> Evaluation:
-    """Run ``episodes`` seeded episodes in one batched env and score a policy.
-
-    Args:
-        act: Maps observations ``[N, obs_dim]`` to action indices ``[N]``.
-        mission: The mission (full-length episodes unless ``duration_s``).
-        episodes: Number of episodes (one per batched env; each counts its first episode).
-        seed: Seed of the first env (the others follow).
-        env_factory: ``(mission, n_envs, seed, duration_s) -> VecEnv``.
-        duration_s: [s] Episode length (default: the mission's).
-    """
-    env = env_factory(mission, episodes, seed, duration_s)
-    try:
-        names = mission.action_spec.names
-        dt = mission.episode.decision_interval
-        obs = env.reset()
-        active = np.ones(episodes, dtype=bool)
-        returns = np.zeros(episodes)
-        steps = np.zeros(episodes)
-        survived = np.zeros(episodes, dtype=bool)
-        counts = np.zeros(len(names))
-        failures: dict[str, int] = {}
-        while active.any():
-            action = np.asarray(act(obs), dtype=np.int64).reshape(-1)
-            counts += np.bincount(action[active], minlength=len(names))
-            obs, reward, done, infos = env.step(action)
-            returns[active] += reward[active]
-            steps[active] += 1
-            for i in np.flatnonzero(done & active):
-                failure = infos[i].get("failure")
-                survived[i] = not failure
-                if failure:
-                    failures[str(failure)] = failures.get(str(failure), 0) + 1
-                active[i] = False
-    finally:
-        env.close()
-    return Evaluation(
-        episodes=episodes,
-        survived=int(survived.sum()),
-        mean_return=float(returns.mean()),
-        std_return=float(returns.std()),
-        mean_survival_s=float(steps.mean() * dt),
-        action_fractions={n: float(c / max(counts.sum(), 1)) for n, c in zip(names, counts, strict=True)},
-        failures=failures,
-    )
-
-
-def greedy(mlp: NumpyMlp) -> Callable[[np.ndarray], np.ndarray]:
-    """The deterministic (argmax) policy of a numpy actor."""
-    return lambda obs: mlp.probs(obs).argmax(axis=-1)
 
 
 def versions() -> dict[str, str]:
@@ -246,7 +143,7 @@ class TrainStage:
     version = 1
 
     def __init__(self, env_factory: EnvFactory | None = None):
-        self.env_factory = env_factory or _twin_vec_env
+        self.env_factory = env_factory or twin_vec_env
 
     def config_key(self, mission: MissionConfig) -> Any:
         """Everything the env and the learner see: the mission less the later stages' settings."""
