@@ -1,0 +1,165 @@
+"""The serve loop: replay file, localhost UDP and TCP, bad records, authority, SIGTERM."""
+
+from __future__ import annotations
+
+import json
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from flight_bundle.recommend import DECISION_KEYS
+from flight_bundle.serve import parse_source, serve
+from schemas.bundle import AuthoritySettings
+from schemas.errors import TelemetryError
+from tests.flight_bundle.conftest import build_bundle
+from tests.flight_bundle.test_translator import good_record
+
+
+def read_jsonl(path):
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def write_replay(path, n=12):
+    lines = []
+    for i in range(n):
+        rec = good_record()
+        rec["TIME_S"] = 300.0 * i
+        rec["RW1_SPEED"] = 500.0 * (i % 10)
+        lines.append(json.dumps(rec))
+    lines[3] = "this is not json"
+    if n > 5:
+        bad = good_record()
+        bad["TIME_S"] = 1500.0
+        del bad["EPS_BATT_V"]
+        lines[5] = json.dumps(bad)
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_replay_file_every_cycle_recorded_bad_records_do_not_stop(built, tmp_path):
+    replay = write_replay(tmp_path / "t.jsonl")
+    rt = serve(built.directory, str(replay), tmp_path / "out", install_signals=False)
+    decisions = read_jsonl(tmp_path / "out" / "decisions.jsonl")
+    events = read_jsonl(tmp_path / "out" / "events.jsonl")
+    assert len(decisions) == 12 and rt.stats.refused == 2
+    assert all(tuple(d) == DECISION_KEYS for d in decisions)
+    ok = decisions[0]
+    assert ok["action"] in ("drift", "charge", "desaturate")
+    assert ok["authority"] == "recommend" and ok["approval"] == "pending"
+    assert sum(ok["probs"].values()) == pytest.approx(1.0)
+    assert ok["telemetry"]["RW1_SPEED"] == 0.0 and "battery_charge_fraction" in ok["observation"]
+    assert decisions[3]["action"] is None and decisions[3]["approval"] == "none"
+    assert "not a JSON record" in decisions[3]["problems"][0]
+    assert "'EPS_BATT_V'" in decisions[5]["problems"][0] and decisions[5]["time_s"] == 1500.0
+    kinds = [e["kind"] for e in events]
+    assert kinds[0] == "start" and kinds[-1] == "stop" and "command" not in kinds
+    assert kinds.count("health") >= 2  # every 5 cycles, and at shutdown
+    health = [e for e in events if e["kind"] == "health"][0]["detail"]
+    assert health["cycles"] == 5 and health["median_cycle_us"] > 0
+
+
+def test_autonomous_action_emits_a_command(tmp_path, lime):
+    auth = AuthoritySettings(default="autonomous")
+    b = build_bundle(tmp_path, lime, authority=auth)
+    replay = write_replay(tmp_path / "t.jsonl", n=4)
+    rt = serve(b.directory, str(replay), tmp_path / "out", install_signals=False)
+    decisions = read_jsonl(tmp_path / "out" / "decisions.jsonl")
+    commands = [e for e in read_jsonl(tmp_path / "out" / "events.jsonl") if e["kind"] == "command"]
+    assert rt.stats.commands == 3 == len(commands)  # record 3 is not JSON: no command
+    assert decisions[0]["approval"] == "autonomous"
+    assert commands[0]["detail"]["action"] == decisions[0]["action"]
+
+
+def _serve_thread(bundle, source, out, **kw):
+    ready = threading.Event()
+    port = {}
+
+    def on_ready(p):
+        port["p"] = p
+        ready.set()
+
+    box = {}
+    th = threading.Thread(
+        target=lambda: box.setdefault("rt", serve(bundle, source, out, install_signals=False,
+                                                  on_ready=on_ready, **kw)),
+        daemon=True,
+    )
+    th.start()
+    assert ready.wait(10)
+    return th, port["p"], box
+
+
+def free_port(kind=socket.SOCK_DGRAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_udp_source_replies_with_commands(tmp_path, lime):
+    b = build_bundle(tmp_path, lime, authority=AuthoritySettings(default="autonomous"))
+    port = free_port()
+    th, port, box = _serve_thread(b.directory, f"udp:{port}", tmp_path / "out", max_cycles=3)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.settimeout(5)
+        s.sendto(json.dumps(good_record()).encode(), ("127.0.0.1", port))
+        reply = json.loads(s.recvfrom(65536)[0])
+        s.sendto(b"\xff garbage", ("127.0.0.1", port))
+        s.sendto(json.dumps(good_record()).encode(), ("127.0.0.1", port))
+        reply2 = json.loads(s.recvfrom(65536)[0])
+    th.join(10)
+    assert reply["kind"] == "command" and reply["detail"]["cycle"] == 0
+    assert reply2["detail"]["cycle"] == 2
+    assert box["rt"].stats.cycles == 3 and box["rt"].stats.refused == 1
+
+
+def test_tcp_source_reads_lines(built, tmp_path):
+    port = free_port(socket.SOCK_STREAM)
+    th, port, box = _serve_thread(built.directory, f"tcp:{port}", tmp_path / "out", max_cycles=3)
+    with socket.create_connection(("127.0.0.1", port), timeout=5) as s:
+        payload = (json.dumps(good_record()) + "\n") * 2 + "[1, 2]\n"
+        s.sendall(payload[:50].encode())  # a record split across two segments
+        time.sleep(0.05)
+        s.sendall(payload[50:].encode())
+        th.join(10)
+    decisions = read_jsonl(tmp_path / "out" / "decisions.jsonl")
+    assert [d["action"] is None for d in decisions] == [False, False, True]
+    assert "never by position" in decisions[2]["problems"][0]
+
+
+def test_sources_must_be_localhost_or_a_file(tmp_path):
+    assert parse_source("udp:5005").port == 5005
+    assert parse_source("tcp://localhost:7000").kind == "tcp"
+    with pytest.raises(TelemetryError, match="on localhost"):
+        parse_source("udp:10.0.0.5:5005")
+    with pytest.raises(TelemetryError, match="no such telemetry file"):
+        parse_source(str(tmp_path / "none.csv"))
+
+
+def test_sigterm_stops_the_console_script_cleanly(built, tmp_path):
+    port = free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "flight_bundle.cli", "serve", str(built.archive),
+         "--telemetry", f"udp:{port}", "--outbox", str(tmp_path / "out")],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        events = tmp_path / "out" / "events.jsonl"
+        deadline = time.time() + 30
+        while not (events.exists() and "start" in events.read_text()) and time.time() < deadline:
+            time.sleep(0.05)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.sendto(json.dumps(good_record()).encode(), ("127.0.0.1", port))
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert json.loads(out.strip().splitlines()[-1])["cycles"] == 1
+    assert read_jsonl(events)[-1]["detail"]["reason"] == "signal"
