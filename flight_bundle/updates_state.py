@@ -1,0 +1,219 @@
+"""The watcher's persistent state: active slots, last-known-good, trial, versions, history.
+
+Layout of the state directory::
+
+    state/state.json        # the one commit point (this module's StateFile)
+    state/state.prev.json   # the previous commit, used if state.json is unreadable
+    state/slots/KIND-VERSION/   # a complete, fsync'd, verified copy of an update's files
+    state/staging/          # copies being verified (never referenced by state.json)
+
+A swap is: finish the slot (files written and fsync'd, then the directory renamed into
+``slots/``), then replace ``state.json`` in one ``os.replace``. A crash before that rename of
+``state.json`` restarts on the old version; a crash after it restarts on the new one. The
+slot that ``state.json`` names is always complete, and every slot's files are checked against
+its own signed manifest again when they are loaded, so a restart is never a mix.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from pathlib import Path
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from schemas.errors import UpdateError
+from schemas.update import MANIFEST_NAME, UpdateManifest
+
+STATE_FILE = "state.json"
+PREV_FILE = "state.prev.json"
+SLOTS_DIR = "slots"
+STAGING_DIR = "staging"
+HISTORY_LEN = 64
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class SlotRef(_Model):
+    """An installed update: its kind, version, slot directory and exchange entry name."""
+
+    kind: str
+    version: int
+    slot: str
+    entry: str = ""
+
+
+class Trial(_Model):
+    """A swap under health check.
+
+    Attributes:
+        kind: The kind swapped.
+        version: The version on trial.
+        healthy_cycles: Healthy cycles counted so far.
+        restarts: Restarts of the serve process since the swap.
+    """
+
+    kind: str
+    version: int
+    healthy_cycles: int = 0
+    restarts: int = 0
+
+
+class HistoryItem(_Model):
+    kind: str
+    version: int
+    entry: str
+    status: str
+    reason: str = ""
+
+
+class StateFile(_Model):
+    """What ``state.json`` holds.
+
+    Attributes:
+        format: Layout version of this file.
+        active: Kind -> installed update; a kind absent here runs the bundle's own files.
+        lkg: Kind -> the last-known-good before the current one (None: the bundle's own).
+        trial: The swap under health check, if any.
+        versions: Kind -> highest version consumed (accepted, refused after its signature
+            verified, or rolled back); a version at or below it is never applied again.
+        history: The last few outcomes, newest last.
+    """
+
+    format: int = 1
+    active: dict[str, SlotRef] = {}
+    lkg: dict[str, SlotRef | None] = {}
+    trial: Trial | None = None
+    versions: dict[str, int] = {}
+    history: list[HistoryItem] = Field(default_factory=list)
+
+    def last_version(self, kind: str) -> int:
+        return self.versions.get(kind, 0)
+
+    def note(self, kind: str, version: int, entry: str, status: str, reason: str = "") -> None:
+        self.versions[kind] = max(self.versions.get(kind, 0), version)
+        self.history.append(HistoryItem(kind=kind, version=version, entry=entry[:80],
+                                        status=status, reason=reason[:300]))
+        del self.history[:-HISTORY_LEN]
+
+
+class StateStore:
+    """Reads and commits :class:`StateFile` atomically; owns the slot directories.
+
+    Args:
+        root: The state directory (created if missing).
+    """
+
+    def __init__(self, root: Path):
+        self.root = Path(root)
+        self.slots = self.root / SLOTS_DIR
+        self.staging = self.root / STAGING_DIR
+        self.slots.mkdir(parents=True, exist_ok=True)
+        self.staging.mkdir(parents=True, exist_ok=True)
+        self.recovered_from: str | None = None
+
+    def load(self) -> StateFile:
+        """The committed state; falls back to the previous commit if the current is damaged.
+
+        Raises:
+            UpdateError: both copies exist and are damaged (the versions would be lost).
+        """
+        problems = []
+        for name in (STATE_FILE, PREV_FILE):
+            path = self.root / name
+            if not path.exists():
+                continue
+            try:
+                state = StateFile.model_validate(json.loads(path.read_text(encoding="utf-8")))
+            except (OSError, ValueError, ValidationError) as exc:
+                problems.append(f"{path}: {str(exc)[:200]}")
+                continue
+            if name == PREV_FILE and (self.root / STATE_FILE).exists():
+                self.recovered_from = PREV_FILE
+            return state
+        if problems:
+            raise UpdateError(
+                "update state unreadable: " + "; ".join(problems) + "; hint: the version "
+                "history is lost, so remove the state directory only after checking the ground "
+                "will not replay old updates"
+            )
+        return StateFile()
+
+    def commit(self, state: StateFile) -> None:
+        """Write ``state.json`` so that a crash at any point leaves one complete commit."""
+        data = json.dumps(state.model_dump(mode="json"), indent=2).encode()
+        current = self.root / STATE_FILE
+        if current.exists():
+            _replace_with(self.root / PREV_FILE, current.read_bytes())
+        _replace_with(current, data)
+
+    # -- slots ------------------------------------------------------------------------------
+
+    def install_slot(self, staged: Path, manifest: UpdateManifest) -> SlotRef:
+        """Move a verified staging directory into ``slots/`` (atomic rename, fsync'd)."""
+        name = f"{manifest.kind}-{manifest.version}"
+        dest = self.slots / name
+        if dest.exists():
+            shutil.rmtree(dest)
+        os.rename(staged, dest)
+        _fsync_dir(self.slots)
+        return SlotRef(kind=manifest.kind, version=manifest.version, slot=name)
+
+    def read_slot(self, ref: SlotRef) -> tuple[UpdateManifest, dict[str, bytes]]:
+        """The files of an installed slot, each checked against the slot's manifest.
+
+        Raises:
+            UpdateError: the slot is missing, incomplete, or a file does not match.
+        """
+        base = self.slots / ref.slot
+        try:
+            manifest = UpdateManifest.model_validate(
+                json.loads((base / MANIFEST_NAME).read_text(encoding="utf-8"))
+            )
+            files = {f.name: (base / f.name).read_bytes() for f in manifest.files}
+        except (OSError, ValueError, ValidationError) as exc:
+            raise UpdateError(f"{base}: slot unreadable ({str(exc)[:200]})") from exc
+        for f in manifest.files:
+            data = files[f.name]
+            if len(data) != f.size or hashlib.sha256(data).hexdigest() != f.sha256:
+                raise UpdateError(f"{base}/{f.name}: does not match its manifest (damaged slot)")
+        if manifest.kind != ref.kind or manifest.version != ref.version:
+            raise UpdateError(f"{base}: holds {manifest.kind} v{manifest.version}, state.json "
+                              f"says {ref.kind} v{ref.version}")
+        return manifest, files
+
+    def collect(self, state: StateFile) -> None:
+        """Remove slots and staging copies no commit refers to (left by a crash)."""
+        keep = {r.slot for r in state.active.values()}
+        keep |= {r.slot for r in state.lkg.values() if r is not None}
+        for path in self.slots.iterdir():
+            if path.name not in keep:
+                shutil.rmtree(path, ignore_errors=True)
+        for path in self.staging.iterdir():
+            shutil.rmtree(path, ignore_errors=True)
+
+
+def _replace_with(path: Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+    try:
+        view = memoryview(data)
+        while view:
+            view = view[os.write(fd, view):]
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+    os.replace(tmp, path)
+    _fsync_dir(path.parent)
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)

@@ -1,0 +1,242 @@
+"""Ground-side signing of drop-in updates: key pairs, signed update directories.
+
+Keys live in a directory (``pipeline keygen --out DIR``)::
+
+    DIR/update_key.secret   # Ed25519 seed (hex), mode 0600: never leaves the ground
+    DIR/update_key.json     # the public half, in the form the bundle ships
+
+The bundle stage embeds the public half by calling :func:`public_key_for_bundle` and writing
+the returned text as ``flight_bundle.signing.PUBLIC_KEY_FILE`` in the bundle directory.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import nacl.signing
+
+from flight_bundle.signing import (
+    BUNDLE_MANIFEST,
+    PUBLIC_KEY_FILE,
+    PublicKey,
+    bundle_id,
+    key_id,
+)
+from flight_bundle.signing import bundle_files as _files
+from schemas.errors import UpdateError
+from schemas.update import (
+    KIND_FILES,
+    MANIFEST_NAME,
+    UPDATE_KINDS,
+    UPDATES_FILE,
+    BundleUpdateSettings,
+    UpdateFile,
+    UpdateLimits,
+    UpdateManifest,
+)
+from schemas.update import canonical_bytes as _canonical
+
+SECRET_FILE = "update_key.secret"
+
+#: Where the bundle stage looks for the ground key pair unless told otherwise.
+KEY_DIR_ENV = "CUBESAT_UPDATE_KEY_DIR"
+DEFAULT_KEY_DIR = Path("keys")
+
+
+def keygen(out_dir: Path, *, overwrite: bool = False) -> PublicKey:
+    """Make an Ed25519 key pair in ``out_dir`` (secret file mode 0600).
+
+    Raises:
+        UpdateError: a key already exists there and ``overwrite`` is False.
+    """
+    out_dir = Path(out_dir)
+    secret = out_dir / SECRET_FILE
+    if secret.exists() and not overwrite:
+        raise UpdateError(
+            f"{secret}: a signing key already exists; hint: pass --force to replace it (every "
+            "bundle that trusts the old key will refuse updates signed with the new one)"
+        )
+    out_dir.mkdir(parents=True, exist_ok=True)
+    sk = nacl.signing.SigningKey.generate()
+    fd = os.open(secret, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as fh:
+        fh.write(bytes(sk).hex() + "\n")
+    os.chmod(secret, 0o600)
+    pub = PublicKey(key_id=key_id(bytes(sk.verify_key)), verify_key=sk.verify_key)
+    (out_dir / PUBLIC_KEY_FILE).write_text(pub.to_json(), encoding="utf-8")
+    return pub
+
+
+def load_signing_key(path: Path) -> nacl.signing.SigningKey:
+    """Read a secret key: the ``update_key.secret`` file or the directory holding it."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / SECRET_FILE
+    try:
+        raw = bytes.fromhex(path.read_text(encoding="utf-8").strip())
+    except OSError as exc:
+        raise UpdateError(
+            f"{path}: cannot read the signing key ({exc.strerror}); hint: make one with "
+            "`pipeline keygen --out DIR`"
+        ) from exc
+    except ValueError as exc:
+        raise UpdateError(f"{path}: expected a 64-hex-digit Ed25519 seed, got other text") from exc
+    if len(raw) != 32:
+        raise UpdateError(f"{path}: expected a 32-byte Ed25519 seed, got {len(raw)} bytes")
+    return nacl.signing.SigningKey(raw)
+
+
+def public_key_for_bundle(key_dir: Path | None = None, *, create: bool = True) -> str:
+    """The text of the bundle's ``update_key.json`` (the ground's public key).
+
+    Called by the bundle stage, which writes the text to
+    ``bundle_dir / flight_bundle.signing.PUBLIC_KEY_FILE`` before it hashes the bundle.
+
+    Args:
+        key_dir: Key directory; default ``$CUBESAT_UPDATE_KEY_DIR`` or ``./keys``.
+        create: Make a key pair there when none exists (a fresh clone's first ``pipeline run``).
+
+    Raises:
+        UpdateError: no key pair there and ``create`` is False, or the key is unreadable.
+    """
+    if key_dir is None:
+        key_dir = Path(os.environ.get(KEY_DIR_ENV) or DEFAULT_KEY_DIR)
+    key_dir = Path(key_dir)
+    if not (key_dir / SECRET_FILE).exists():
+        if not create:
+            raise UpdateError(
+                f"{key_dir}: no ground signing key; hint: `pipeline keygen --out {key_dir}`"
+            )
+        keygen(key_dir)
+    sk = load_signing_key(key_dir)
+    return PublicKey(key_id=key_id(bytes(sk.verify_key)), verify_key=sk.verify_key).to_json()
+
+
+def update_files_for_bundle(
+    hooks_enabled: bool = False,
+    key_dir: Path | None = None,
+    limits: UpdateLimits | None = None,
+) -> dict[str, bytes]:
+    """The bundle files of the update system, for the bundle stage to add before hashing.
+
+    Returns ``{"update_key.json": ..., "updates.json": ...}``: the ground public key
+    (:func:`public_key_for_bundle`) and :class:`schemas.update.BundleUpdateSettings`
+    (``hooks_enabled`` from ``bundle.hooks_enabled``, the watcher limits).
+    """
+    settings = BundleUpdateSettings(hooks_enabled=hooks_enabled, limits=limits or UpdateLimits())
+    return {
+        PUBLIC_KEY_FILE: public_key_for_bundle(key_dir).encode(),
+        UPDATES_FILE: (json.dumps(settings.model_dump(mode="json"), indent=2, sort_keys=True)
+                       + "\n").encode(),
+    }
+
+
+def _bundle_mission(bundle: Path) -> str:
+    path = bundle / BUNDLE_MANIFEST
+    try:
+        manifest = json.loads(_files(bundle)[BUNDLE_MANIFEST])
+        mission = manifest["mission"]
+    except (UpdateError, ValueError, KeyError, TypeError) as exc:
+        raise UpdateError(
+            f"{path}: mission: cannot read the bundle's mission name ({exc}); hint: --bundle "
+            "must be a bundle directory written by `pipeline run`"
+        ) from exc
+    return str(mission)
+
+
+def sign_manifest(manifest: UpdateManifest, sk: nacl.signing.SigningKey) -> UpdateManifest:
+    """Return the manifest with its Ed25519 signature filled in."""
+    body = manifest.signed_body()
+    sig = sk.sign(_canonical(body)).signature.hex()
+    return UpdateManifest.model_validate({**body, "signature": sig})
+
+
+def make_update(
+    kind: str,
+    files: Sequence[Path],
+    *,
+    bundle: Path,
+    key: Path,
+    out_dir: Path,
+    version: int | None = None,
+    description: str = "",
+) -> UpdateManifest:
+    """Build a signed update directory ready to drop into the exchange directory.
+
+    Each input file is copied under the name its kind expects (``policy.npz``,
+    ``translator.json``, ``runtime_config.json``, ``hook.py``).
+
+    Args:
+        kind: ``policy``, ``translator``, ``config`` or ``hook``.
+        files: The input files, one per expected name (in that order).
+        bundle: The bundle directory the update is for (mission and identity come from it).
+        key: The signing key (file or key directory).
+        out_dir: The update directory to write (must not exist or be empty).
+        version: Update version; default the current UNIX time in seconds, which grows on its
+            own from one update to the next.
+        description: One line for the operators.
+
+    Raises:
+        UpdateError: unknown kind, wrong number of files, unreadable input, key mismatch.
+    """
+    if kind not in UPDATE_KINDS:
+        raise UpdateError(f"update make: KIND: expected one of {list(UPDATE_KINDS)}, got {kind!r}")
+    names = KIND_FILES[kind]
+    if len(files) != len(names):
+        raise UpdateError(
+            f"update make: FILES: a {kind} update takes {len(names)} file(s) {list(names)}, "
+            f"got {len(files)}"
+        )
+    bundle = Path(bundle)
+    sk = load_signing_key(key)
+    bundle_files = _files(bundle)
+    if PUBLIC_KEY_FILE in bundle_files:
+        trusted = PublicKey.from_json(bundle_files[PUBLIC_KEY_FILE].decode(),
+                                      f"{bundle}: {PUBLIC_KEY_FILE}")
+        if trusted.key_id != key_id(bytes(sk.verify_key)):
+            raise UpdateError(
+                f"{key}: key {key_id(bytes(sk.verify_key))} is not the one bundle {bundle} trusts "
+                f"({trusted.key_id}); the satellite would refuse this update"
+            )
+    out_dir = Path(out_dir)
+    if out_dir.exists() and any(out_dir.iterdir()):
+        raise UpdateError(f"{out_dir}: --out exists and is not empty; hint: pick a new directory")
+    entries: list[UpdateFile] = []
+    staged = out_dir.with_name(out_dir.name + ".partial")
+    shutil.rmtree(staged, ignore_errors=True)
+    staged.mkdir(parents=True)
+    for src, name in zip(files, names, strict=True):
+        src = Path(src)
+        try:
+            data = src.read_bytes()
+        except OSError as exc:
+            shutil.rmtree(staged, ignore_errors=True)
+            raise UpdateError(f"{src}: cannot read ({exc.strerror})") from exc
+        (staged / name).write_bytes(data)
+        entries.append(
+            UpdateFile(name=name, size=len(data), sha256=hashlib.sha256(data).hexdigest())
+        )
+    manifest = UpdateManifest(
+        kind=kind,  # type: ignore[arg-type]
+        mission=_bundle_mission(bundle),
+        bundle_id=bundle_id(bundle_files),
+        version=int(time.time()) if version is None else version,
+        created_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        description=description,
+        files=tuple(entries),
+        key_id=key_id(bytes(sk.verify_key)),
+    )
+    signed = sign_manifest(manifest, sk)
+    (staged / MANIFEST_NAME).write_text(
+        json.dumps(signed.model_dump(mode="json"), indent=2) + "\n", encoding="utf-8"
+    )
+    if out_dir.exists():
+        out_dir.rmdir()
+    staged.rename(out_dir)
+    return signed
