@@ -22,13 +22,21 @@ class TwinSettings(Frozen):
 
     Attributes:
         engine: ``native`` (fast numpy twin) or ``basilisk`` (optional extra).
-        fidelity: ``fast`` (default) or ``high`` (smaller internal step).
-        integrator_step: [s] Internal integration step of the attitude loop.
+        fidelity: ``fast`` (default: reduced-order attitude, slew at rate then hold) or
+            ``high`` (MRP feedback control integrated at ``high_fidelity_step``).
+        integrator_step: [s] Substep of the fast fidelity's attitude, momentum and power loop.
+        eclipse_step: [s] Sampling step of the shadow for power and eclipse timing.
+        high_fidelity_step: [s] RK4 step of the high fidelity's attitude loop.
+        random_start: Start episodes shorter than ``episode.duration`` at a random time within
+            it (so training episodes see every season).
     """
 
     engine: Literal["native", "basilisk"] = "native"
     fidelity: Literal["fast", "high"] = "fast"
-    integrator_step: Q("time", positive=True) = 10.0  # type: ignore[valid-type]
+    integrator_step: Q("time", positive=True) = 60.0  # type: ignore[valid-type]
+    eclipse_step: Q("time", positive=True) = 10.0  # type: ignore[valid-type]
+    high_fidelity_step: Q("time", positive=True) = 1.0  # type: ignore[valid-type]
+    random_start: bool = True
 
 
 class TrainSettings(Frozen):
@@ -49,8 +57,10 @@ class TrainSettings(Frozen):
         activation: Hidden activation.
         seeds: One training run per seed.
         episode_duration: [s] Training episodes are cut at this length (random starts).
-        checkpoint_every_episodes: Checkpoint cadence, in training episodes of all envs.
-        eval_episodes: Held-out seeded episodes per checkpoint evaluation.
+        checkpoint_every_episodes: Checkpoint cadence, in training episodes summed over all
+            envs (``episode_duration / decision_interval`` env steps each), rounded up to whole
+            PPO updates. A killed run loses at most this much training.
+        eval_episodes: Held-out seeded full-length episodes per checkpoint evaluation.
         torch_threads: Torch intra-op threads.
         tensorboard: Also write a TensorBoard log directory.
     """
@@ -369,11 +379,11 @@ class DownlinkSettings(Frozen):
         field_tiers: Per field (``tlm.EPS_BATT_V``), a tier overriding its group's.
     """
 
-    max_packet_bytes: int = Field(default=1024, gt=64, le=65542)
+    max_packet_bytes: int = Field(default=1024, ge=256, le=65542)
     byte_budget_per_pass: int = Field(default=200_000, gt=0)
     pass_interval: Q("time", positive=True) = 6 * 3600.0  # type: ignore[valid-type]
     apid_base: int = Field(default=0x100, ge=0, le=0x7E0)
-    zstd_level: int = Field(default=19, ge=1, le=22)
+    zstd_level: int = Field(default=12, ge=1, le=22)
     use_dictionary: bool = True
     time_precision: Q("time", positive=True) = 1e-3  # type: ignore[valid-type]
     probability_precision: float = Field(default=1e-4, gt=0)

@@ -1,0 +1,123 @@
+"""The batched step shared by the single env, the vector env and the baselines.
+
+:class:`TwinCore` owns an engine of ``n`` copies, one random generator per copy, the observer
+and the reward. It knows nothing about Gymnasium or stable-baselines3; the env classes wrap it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from schemas.mission import MissionConfig
+from twin.engine import StepOutcome, make_engine
+from twin.observation import Observer
+from twin.plant import Plant
+from twin.reward import RewardModel
+from twin.state import FAILURES, SatState, sat_state
+
+
+@dataclass
+class StepBatch:
+    """One batched step: arrays over copies, plus the weighted reward terms by label."""
+
+    obs: np.ndarray
+    reward: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    outcome: StepOutcome
+    terms: dict[str, np.ndarray]
+    sim_time_s: np.ndarray
+    eclipse: np.ndarray
+    battery_charge_fraction: np.ndarray
+    max_wheel_speed_fraction: np.ndarray
+
+
+class TwinCore:
+    """``n`` copies of the twin of one mission, stepped together."""
+
+    def __init__(self, mission: MissionConfig, n: int, duration_s: float | None = None):
+        self.mission = mission
+        self.n = n
+        self.duration_s = float(duration_s if duration_s is not None else mission.episode.duration)
+        interval = float(mission.episode.decision_interval)
+        if self.duration_s < interval:
+            from schemas.errors import ConfigError, Problem
+
+            raise ConfigError(
+                [Problem(f"mission {mission.name!r}", "duration_s",
+                         f"expected at least one decision interval ({interval:g} s), "
+                         f"got {self.duration_s:g} s")]
+            )
+        self.max_steps = int(np.ceil(self.duration_s / interval - 1e-9))
+        self.engine = make_engine(mission, n, self.duration_s)
+        self.plant = Plant.from_mission(mission)
+        self.observer = Observer(mission.observation_spec, self.plant)
+        self.reward_model = RewardModel(mission, self.plant, self.duration_s)
+        self.rngs = [np.random.default_rng() for _ in range(n)]
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.failure_names = FAILURES
+
+    def seed(self, i: int, seed: int | None) -> None:
+        """Reseed copy ``i``'s generator (``seed`` as for ``np.random.default_rng``)."""
+        self.rngs[i] = np.random.default_rng(seed)
+
+    def reset(self, index: np.ndarray) -> np.ndarray:
+        """Reset the copies in ``index``; return the observations of all copies."""
+        index = np.asarray(index, dtype=int)
+        self.engine.reset(index, [self.rngs[i] for i in index])
+        self.steps[index] = 0
+        return self.observer(self.engine.state)
+
+    def step(self, action: np.ndarray) -> StepBatch:
+        """Advance every copy one decision interval (no auto-reset here)."""
+        action = np.asarray(action, dtype=np.int64).reshape(self.n)
+        if np.any((action < 0) | (action >= len(self.mission.actions))):
+            raise ValueError(
+                f"action must be in [0, {len(self.mission.actions)}), got {action.tolist()}"
+            )
+        batch = self.engine.state
+        prev = batch.action.copy()
+        out = self.engine.advance(action)
+        self.steps += 1
+        reward, terms = self.reward_model(batch, action, prev, out)
+        terminated = out.failure != 0
+        truncated = (self.steps >= self.max_steps) & ~terminated
+        p = self.plant
+        return StepBatch(
+            obs=self.observer(batch),
+            reward=reward,
+            terminated=terminated,
+            truncated=truncated,
+            outcome=out,
+            terms=terms,
+            sim_time_s=batch.t_s.copy(),
+            eclipse=batch.sunlit < 0.5,
+            battery_charge_fraction=batch.charge_J / p.capacity_J,
+            max_wheel_speed_fraction=np.max(np.abs(batch.wheel_speeds) / p.wheel_max_speed, -1),
+        )
+
+    def info(self, b: StepBatch, i: int) -> dict:
+        """The ``info`` dict of copy ``i`` for one step."""
+        code = int(b.outcome.failure[i])
+        info = {
+            "sim_time_s": float(b.sim_time_s[i]),
+            "failure": FAILURES[code],
+            "failure_time_s": float(b.outcome.failure_time_s[i]) if code else None,
+            "eclipse": bool(b.eclipse[i]),
+            "battery_charge_fraction": float(b.battery_charge_fraction[i]),
+            "max_wheel_speed_fraction": float(b.max_wheel_speed_fraction[i]),
+            "magnetorquer_energy_J": float(b.outcome.magnetorquer_energy_J[i]),
+            "action": self.mission.actions[int(self.engine.state.action[i])].name,
+        }
+        for label, value in b.terms.items():
+            info[label] = float(value[i])
+        return info
+
+    def state(self, i: int) -> SatState:
+        """Copy ``i`` as a :class:`SatState`."""
+        return sat_state(
+            self.engine.state, i, self.mission.orbit.epoch_utc, self.plant.capacity_J,
+            self.plant.wheel_max_speed,
+        )

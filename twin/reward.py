@@ -1,0 +1,79 @@
+"""The reward: the mission's weighted terms, per step, batched.
+
+Each term's raw value per step (``f = interval / episode duration``, so a full episode of a
+per-step term sums to at most 1):
+
+| kind | raw value per step |
+|---|---|
+| survival | ``f`` while alive after the step (the research's reward: the fraction survived) |
+| failure | 1 on the step a failure check fires |
+| mode_time | ``f`` when the step's action is ``term.action`` |
+| battery_low | ``f * max(0, threshold - charge fraction) / threshold`` |
+| wheel_high | ``f * max(0, max wheel fraction - threshold) / (1 - threshold)`` |
+| intervention | ``f`` when the step's action is not a drift |
+| magnetorquer_energy | rod (or thruster) energy of the step [J] |
+| action_change | 1 when the action differs from the previous step's |
+
+The reward is ``sum weight * raw``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from schemas.mission import MissionConfig
+from twin.engine import StepOutcome
+from twin.plant import Plant
+from twin.state import BatchState
+
+
+def term_label(kind: str, action: str | None) -> str:
+    """Key of a term in ``info`` (``reward/mode_time:drift``)."""
+    return f"reward/{kind}" + (f":{action}" if action else "")
+
+
+class RewardModel:
+    """The weighted terms of ``mission.reward`` (see the module docstring)."""
+
+    def __init__(self, mission: MissionConfig, plant: Plant, duration_s: float):
+        self.f = float(mission.episode.decision_interval) / float(duration_s)
+        self.terms = mission.reward.terms
+        names = [a.name for a in mission.actions]
+        self.labels = [term_label(t.kind, t.action) for t in self.terms]
+        self._action_index = [names.index(t.action) if t.action else -1 for t in self.terms]
+        self._plant = plant
+
+    def __call__(
+        self, batch: BatchState, action: np.ndarray, prev_action: np.ndarray, out: StepOutcome
+    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Total reward (n,) and each term's weighted value by label."""
+        p, f = self._plant, self.f
+        failed = out.failure != 0
+        total = np.zeros(len(action))
+        parts: dict[str, np.ndarray] = {}
+        for term, label, a_idx in zip(self.terms, self.labels, self._action_index, strict=True):
+            k = term.kind
+            if k == "survival":
+                raw = np.where(failed, 0.0, f)
+            elif k == "failure":
+                raw = failed.astype(float)
+            elif k == "mode_time":
+                raw = np.where(action == a_idx, f, 0.0)
+            elif k == "battery_low":
+                soc = batch.charge_J / p.capacity_J
+                raw = f * np.maximum(0.0, term.threshold - soc) / max(term.threshold, 1e-9)
+            elif k == "wheel_high":
+                w = np.max(np.abs(batch.wheel_speeds) / p.wheel_max_speed, axis=-1)
+                raw = f * np.maximum(0.0, w - term.threshold) / max(1.0 - term.threshold, 1e-9)
+            elif k == "intervention":
+                raw = np.where(p.action_kind[action] != 0, f, 0.0)
+            elif k == "magnetorquer_energy":
+                raw = out.magnetorquer_energy_J
+            elif k == "action_change":
+                raw = ((prev_action >= 0) & (action != prev_action)).astype(float)
+            else:  # pragma: no cover - RewardKind is a closed Literal
+                raise ValueError(f"unknown reward kind {k!r}")
+            value = term.weight * raw
+            parts[label] = parts.get(label, 0.0) + value
+            total += value
+        return total, parts
