@@ -61,6 +61,16 @@ from schemas.update import (
 #: Environment variable naming the state directory (default ``EXCHANGE/.state``).
 STATE_ENV = "FLIGHT_BUNDLE_STATE"
 SWAPPED_KINDS = ("policy", "translator", "config")
+#: Fault injection for the crash tests: ``slot`` or ``commit`` kills the process (SIGKILL)
+#: right after that step of a swap. Unset in flight.
+FAULT_ENV = "FLIGHT_BUNDLE_UPDATE_FAULT"
+
+
+def _fault(point: str) -> None:
+    if os.environ.get(FAULT_ENV) == point:
+        import signal
+
+        os.kill(os.getpid(), signal.SIGKILL)
 
 
 def make_hook(runtime, exchange: Path) -> Callable[[Any], None]:
@@ -269,12 +279,14 @@ class UpdateWatcher:
             self._event("update_accepted", {**self._detail(ready.entry, m, "accepted",
                                                            "hook started"), "moved_to": moved})
             return
+        _fault("slot")
         previous = self.state.active.get(m.kind)
         self.state.lkg[m.kind] = previous
         self.state.active[m.kind] = ref
         self.state.trial = Trial(kind=m.kind, version=m.version)
         self.state.note(m.kind, m.version, ready.entry, "accepted")
         self.store.commit(self.state)  # the commit point: a restart now runs the new version
+        _fault("commit")
         self._apply(changes, f"update {m.kind} v{m.version} ({ready.entry})")
         moved = self.intake.archive(ready.entry, "accepted")
         self.store.collect(self.state)
