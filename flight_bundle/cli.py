@@ -34,6 +34,10 @@ def _parser() -> argparse.ArgumentParser:
     serve.add_argument("--exchange", type=Path, default=None, help="drop-in update directory")
     serve.add_argument("--outbox", type=Path, required=True, help="downlink outbox directory")
     serve.add_argument("--max-cycles", type=int, default=None, help="stop after N cycles")
+    serve.add_argument(
+        "--announce", action="store_true",
+        help="print 'ready udp:PORT' to stderr once listening (for udp:0 / tcp:0)",
+    )
     return parser
 
 
@@ -54,9 +58,16 @@ def _verify(bundle: Path) -> int:
 def _serve(args: argparse.Namespace) -> int:
     from flight_bundle.serve import serve
 
+    def ready(port: int) -> None:
+        if args.announce:
+            print(f"ready {args.telemetry.split(':')[0]}:{port}", file=sys.stderr, flush=True)
+
+    def health(line: str) -> None:
+        print(line, file=sys.stderr, flush=True)
+
     runtime = serve(
         args.bundle, args.telemetry, args.outbox, exchange=args.exchange,
-        max_cycles=args.max_cycles,
+        max_cycles=args.max_cycles, on_ready=ready, log=health,
     )
     s = runtime.stats
     print(json.dumps({"cycles": s.cycles, "recommendations": s.recommendations,

@@ -10,6 +10,7 @@ update.
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from collections import deque
@@ -76,6 +77,8 @@ class Runtime:
         self.sink = sink
         self.clock = clock
         self.hooks: list[Hook] = []
+        #: Called with each health line (JSON) besides the sink, e.g. to print it to stderr.
+        self.log: Callable[[str], None] | None = None
         self.stats = Stats()
         self.parts = RuntimeParts(
             policy=bundle.policy,
@@ -196,6 +199,8 @@ class Runtime:
             "max_rss_kib": max_rss_kib(),
         }
         self.event("health", detail)
+        if self.log is not None:
+            self.log("health " + json.dumps(detail))
         return detail
 
 

@@ -55,8 +55,10 @@ def parse_source(text: str) -> Source:
     match = _SOCKET.match(text.strip())
     if match:
         port = int(match.group(3))
-        if not 0 < port < 65536:
-            raise TelemetryError(f"--telemetry {text!r}: port {port} is out of range 1-65535")
+        if port > 65535:
+            raise TelemetryError(
+                f"--telemetry {text!r}: port {port} is out of range 0-65535 (0: any free port)"
+            )
         return Source(kind=match.group(1), port=port)
     if text.startswith(("udp:", "tcp:")):
         raise TelemetryError(
@@ -216,6 +218,7 @@ def serve(
     max_cycles: int | None = None,
     install_signals: bool = True,
     on_ready: Callable[[int], None] | None = None,
+    log: Callable[[str], None] | None = None,
 ) -> Runtime:
     """Load the bundle and run the serve loop until the source ends or a signal stops it.
 
@@ -226,6 +229,7 @@ def serve(
     bundle = load_bundle(bundle_path)
     source = parse_source(telemetry)
     runtime = Runtime(bundle, sink if sink is not None else open_sink(outbox, bundle.downlink))
+    runtime.log = log
     if exchange is not None:
         _attach_updates(runtime, Path(exchange))
     server = Server(runtime, source, max_cycles=max_cycles, on_ready=on_ready)

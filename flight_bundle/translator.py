@@ -11,6 +11,7 @@ and the observation features are derived from the signals as onboard software wo
   internal resistance, ``OCV = V - dir * |I| * R``, then the inverse of the OCV curve; or
   from a reported charge (coulomb counting done by the EPS) divided by the capacity;
 * ``wheel_speed_fraction``: each wheel's speed over its speed limit;
+* ``orbit_phase``: (cos, sin) of the argument of latitude from position and velocity;
 * rates, position, velocity, Sun vector and eclipse flag pass through in SI.
 
 Each observation component is then divided by its scale. Anything wrong (a missing or renamed
@@ -163,6 +164,7 @@ class Translator:
                 ("battery_charge",),
             ],
             "wheel_speed_fraction": [("wheel_speed",)],
+            "orbit_phase": [("r_BN_N", "v_BN_N")],
         }.get(feature, [(feature,)])
         if feature not in _DERIVE:
             raise TelemetryError(
@@ -308,6 +310,24 @@ class Translator:
         return signals["wheel_speed"] / self._wmax
 
 
+def orbit_phase(r_N: np.ndarray, v_N: np.ndarray) -> np.ndarray:
+    """``(cos u, sin u)`` of the argument of latitude ``u`` from inertial position and velocity.
+
+    ``u`` is measured from the ascending node (``z x h``) in the orbit plane; for an equatorial
+    orbit, where the node is undefined, from the inertial x axis.
+    """
+    h = np.cross(r_N, v_N)
+    h_norm = float(np.linalg.norm(h))
+    if h_norm == 0.0:
+        raise TelemetryError("telemetry: r_BN_N and v_BN_N are parallel; no orbit plane")
+    h_hat = h / h_norm
+    node = np.cross([0.0, 0.0, 1.0], h)
+    n_norm = float(np.linalg.norm(node))
+    node = node / n_norm if n_norm > 1e-12 * h_norm else np.array([1.0, 0.0, 0.0])
+    u = math.atan2(float(h_hat @ np.cross(node, r_N)), float(node @ r_N))
+    return np.array([math.cos(u), math.sin(u)])
+
+
 _DERIVE = {
     "BN": lambda t, s: t._dcm(s).reshape(-1),
     "sigma_BN": lambda t, s: t._sigma(s),
@@ -318,4 +338,5 @@ _DERIVE = {
     "wheel_speed_fraction": lambda t, s: t._wheels(s),
     "sun_B": lambda t, s: s["sun_B"],
     "eclipse": lambda t, s: s["eclipse"],
+    "orbit_phase": lambda t, s: orbit_phase(s["r_BN_N"], s["v_BN_N"]),
 }

@@ -6,3 +6,4 @@ Each feature adds one import line here; the modules attach their commands when i
 import pipeline.validate_cmd  # noqa: F401  (pipeline validate)
 from pipeline import run_cmd  # noqa: F401,E402  (pipeline run)
 import pipeline.update_cmd  # noqa: F401,E402  (pipeline keygen, pipeline update make)
+import pipeline.flight_cmd  # noqa: F401,E402  (pipeline telemetry, pipeline emulate)

@@ -1,0 +1,34 @@
+"""pipeline emulate: the bundle flies the twin over localhost UDP like it does in process."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from flight_bundle import load_bundle
+from pipeline.emulate import autonomous_copy, emulate
+from tests.flight_bundle.conftest import build_bundle
+
+
+@pytest.mark.slow
+def test_closed_loop_matches_in_process_survival(tmp_path, lime):
+    built = build_bundle(tmp_path / "b", lime, seed=5)
+    result = emulate(lime, built.archive, tmp_path / "work", seed=3, duration_s=0.5 * 86400)
+    closed, local = result.closed_loop, result.in_process
+    assert closed.steps == local.steps and closed.steps > 10
+    assert result.survival_matches, result.summary()
+    assert result.action_disagreements == 0
+    assert closed.no_command == 0
+    assert len(set(closed.actions)) > 1  # the policy really switched modes
+    summary = json.loads((tmp_path / "work" / "emulation.json").read_text())
+    assert summary["survival_matches"] is True
+
+
+def test_autonomous_copy_is_a_separate_verified_bundle(tmp_path, lime):
+    built = build_bundle(tmp_path / "b", lime, seed=5)
+    copy = autonomous_copy(built.directory, tmp_path / "work")
+    b = load_bundle(copy)
+    assert all(b.authority.of(a) == "autonomous" for a in b.action_spec.names)
+    assert "every action autonomous" in b.manifest.note
+    assert load_bundle(built.directory).authority.of("charge") == "recommend"  # untouched

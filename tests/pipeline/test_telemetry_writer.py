@@ -1,0 +1,70 @@
+"""Round trip: twin state -> telemetry columns (mission names, units) -> translator -> the twin's
+own observation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flight_bundle.records import file_records
+from flight_bundle.translator import Translator
+from pipeline.telemetry_writer import telemetry_record, units_of, write_telemetry
+
+DAY_S = 86400.0
+
+
+@pytest.fixture(scope="module")
+def states(lime):
+    """States of a seeded lime rollout with mixed actions (charging and discharging)."""
+    from twin import make_env
+
+    env = make_env(lime, seed=11, duration_s=0.25 * DAY_S)
+    env.reset(seed=11)
+    rng = np.random.default_rng(11)
+    out = [env.unwrapped.state]
+    for _ in range(40):
+        _, _, term, trunc, _ = env.step(int(rng.integers(3)))
+        out.append(env.unwrapped.state)
+        if term or trunc:
+            break
+    return out
+
+
+def test_round_trip_gives_the_twin_observation(lime, states):
+    from twin.observation import observation_of
+
+    tr = Translator(lime.translator_config, lime.observation_spec)
+    signs = set()
+    for state in states:
+        record = telemetry_record(state, lime)
+        assert set(record) == set(lime.telemetry.columns)
+        want = observation_of(state, lime)  # the twin's own observation builder (float32)
+        got = tr.translate(record).observation
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+        signs.add(record["EPS_BATT_DIR"])
+    assert signs == {1.0, -1.0}  # both battery directions were exercised
+
+
+def test_records_are_in_the_mission_units(lime, states):
+    record = telemetry_record(states[0], lime)
+    s = states[0]
+    assert record["RW1_SPEED"] == pytest.approx(s.wheel_speeds[0] * 60 / (2 * np.pi))  # rpm
+    assert record["GPS_POS_X"] == pytest.approx(s.r_BN_N[0] / 1000.0)  # km
+    assert record["ADCS_RATE_Z"] == pytest.approx(np.degrees(s.omega_BN_B[2]))  # deg/s
+    assert record["EPS_BATT_I"] == pytest.approx(abs(s.battery_power_W) / 7.4 * 1000.0)  # mA
+    assert units_of(lime)["RW1_SPEED"] == "rpm"
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".jsonl"])
+def test_files_replay_through_the_translator(lime, states, tmp_path, suffix):
+    from twin.observation import observation_of
+
+    records = [telemetry_record(s, lime) for s in states[:5]]
+    path = write_telemetry(tmp_path / f"t{suffix}", lime, records)
+    tr = Translator(lime.translator_config, lime.observation_spec)
+    back = list(file_records(path))
+    assert len(back) == 5 and all(r["units"]["RW1_SPEED"] == "rpm" for r in back)
+    for rec, state in zip(back, states[:5], strict=True):
+        np.testing.assert_allclose(
+            tr.translate(rec).observation, observation_of(state, lime), rtol=1e-5, atol=1e-6
+        )
