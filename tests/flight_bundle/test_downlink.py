@@ -1,0 +1,143 @@
+"""The onboard downlink encoder: packets, sequence counts, outbox files, budget thinning."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+from spacepackets.ccsds.spacepacket import SpacePacketHeader
+
+from flight_bundle.downlink import Encoder, wire
+from flight_bundle.downlink.encoder import STATE_FILE
+from schemas.errors import PacketError
+from schemas.packet import PacketConfig, build_layout
+
+
+@pytest.fixture(scope="module")
+def layout_parts(lime):
+    return lime.observation_spec, lime.action_spec, lime.translator_config
+
+
+def make_layout(layout_parts, config):
+    obs, act, tr = layout_parts
+    return build_layout(config, obs, act, tr, mission="lime")
+
+
+def record(i, obs, tr, problems=()):
+    """A smooth decision record at a 300 s cadence."""
+    return {
+        "time_s": 300.0 * i,
+        "cycle": i,
+        "action": "charge",
+        "action_index": 1,
+        "probs": {"drift": 0.25, "charge": 0.7, "desaturate": 0.05},
+        "authority": "recommend",
+        "approval": "pending",
+        "observation": {n: math.sin(i / 40 + j) for j, n in enumerate(obs.names)},
+        "telemetry": {c.column: 50 * math.cos(i / 30 + j) for j, c in enumerate(tr.columns)},
+        "problems": list(problems),
+    }
+
+
+def packets(outbox):
+    return sorted(outbox.glob("*.pkt"))
+
+
+def test_packets_are_ccsds_with_crc_and_fit_the_maximum(tmp_path, layout_parts):
+    config = PacketConfig(max_packet_bytes=300)
+    enc = Encoder(config, tmp_path, make_layout(layout_parts, config), fsync=False)
+    for i in range(100):
+        enc.add_decision(record(i, layout_parts[0], layout_parts[2]))
+    enc.flush()
+    files = packets(tmp_path)
+    assert len(files) > 5
+    for f in files:
+        data = f.read_bytes()
+        assert len(data) <= 300
+        head = SpacePacketHeader.unpack(data)
+        assert head.sec_header_flag and head.packet_len == len(data)
+        assert wire.crc16(data[:-2]) == int.from_bytes(data[-2:], "big")
+        assert f"_{head.apid:03x}_{head.seq_count:05d}" in f.name
+    assert not list(tmp_path.glob(".tmp-*"))  # atomic: no temporary file left behind
+
+
+def test_restart_continues_sequence_counts(tmp_path, layout_parts):
+    config = PacketConfig()
+    layout = make_layout(layout_parts, config)
+    enc = Encoder(config, tmp_path, layout, fsync=False)
+    enc.add_decision(record(0, layout_parts[0], layout_parts[2]))
+    enc.flush()
+    before = enc.sequence_counts
+    again = Encoder(config, tmp_path, layout, fsync=False)
+    assert again.sequence_counts[layout.meta_apid] > before[layout.meta_apid]
+    assert again.sequence_counts[layout.streams[0].apid] == before[layout.streams[0].apid]
+    names = [f.name for f in packets(tmp_path)]
+    assert len(names) == len(set(names))
+
+
+def test_sequence_count_wraps_at_14_bits(tmp_path, layout_parts):
+    config = PacketConfig()
+    layout = make_layout(layout_parts, config)
+    apid = layout.streams[0].apid
+    (tmp_path / STATE_FILE).write_text(json.dumps({"seq": {str(apid): 16383}, "files": 0}))
+    enc = Encoder(config, tmp_path, layout, fsync=False)
+    for i in range(2):
+        enc.add_decision(record(i, layout_parts[0], layout_parts[2]))
+        enc.flush()
+    seqs = [SpacePacketHeader.unpack(f.read_bytes()).seq_count
+            for f in packets(tmp_path) if f"_{apid:03x}_" in f.name]
+    assert seqs == [16383, 0]
+
+
+def test_damaged_state_file_is_refused_by_name(tmp_path, layout_parts):
+    config = PacketConfig()
+    (tmp_path / STATE_FILE).write_text("{not json")
+    with pytest.raises(PacketError, match="downlink state is damaged"):
+        Encoder(config, tmp_path, make_layout(layout_parts, config), fsync=False)
+
+
+def test_budget_thins_lowest_tier_first_and_says_so(tmp_path, layout_parts):
+    full = PacketConfig(byte_budget_per_pass=10**6)
+    enc = Encoder(full, tmp_path / "full", make_layout(layout_parts, full), fsync=False)
+    for i in range(60):
+        enc.add_decision(record(i, layout_parts[0], layout_parts[2]))
+    needed = enc.flush().bytes
+    tight = PacketConfig(byte_budget_per_pass=int(needed * 0.8))
+    layout = make_layout(layout_parts, tight)
+    enc = Encoder(tight, tmp_path / "tight", layout, fsync=False)
+    for i in range(60):
+        enc.add_decision(record(i, layout_parts[0], layout_parts[2]))
+    report = enc.flush()
+    tiers = {s.tier: s.apid for s in layout.streams}
+    assert report.thin_k[tiers[2]] > 1
+    assert report.thin_k[tiers[0]] == 1 and report.thin_k[tiers[1]] == 1
+    assert report.bytes <= tight.byte_budget_per_pass
+    # the tier-2 packets say k in their header
+    for f in packets(tmp_path / "tight"):
+        data = f.read_bytes()
+        if SpacePacketHeader.unpack(data).apid == tiers[2]:
+            start = wire.PRIMARY_LEN + wire.SECONDARY_LEN
+            _, k, first, n = wire.TIER_HEADER.unpack_from(data, start)
+            assert (k, first, n) == (report.thin_k[tiers[2]], 0, 60)
+
+
+def test_window_flushes_at_pass_boundary(tmp_path, layout_parts):
+    config = PacketConfig(pass_interval_s=3000.0)
+    enc = Encoder(config, tmp_path, make_layout(layout_parts, config), fsync=False)
+    for i in range(25):  # 300 s cadence: windows of 10 records
+        enc.add_decision(record(i, layout_parts[0], layout_parts[2]))
+    assert [r.records for r in enc.reports] == [10, 10]
+
+
+def test_a_hostile_record_does_not_stop_the_encoder(tmp_path, layout_parts):
+    config = PacketConfig()
+    enc = Encoder(config, tmp_path, make_layout(layout_parts, config), fsync=False)
+    rec = record(0, layout_parts[0], layout_parts[2], problems=["x" * 5000] * 40)
+    rec["telemetry"] = {"RW1_SPEED": "fast", "EPS_BATT_V": float("nan")}
+    rec["time_s"] = None
+    enc.add_decision(rec)
+    enc.add_event({"time_s": 0.0, "kind": "error", "detail": {"text": "y" * 10000}})
+    report = enc.flush()
+    assert report.records == 1
+    assert all(f.stat().st_size <= config.max_packet_bytes for f in packets(tmp_path))

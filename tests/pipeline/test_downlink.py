@@ -1,0 +1,179 @@
+"""The ground decoder: round trip to declared precision, damaged input, gaps, thinning, fuzz."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import polars as pl
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from flight_bundle.downlink import Encoder, wire
+from pipeline.downlink import column_name, decode, write_tables
+from schemas.packet import SCHEMA_VERSION, PacketConfig, build_layout
+
+N = 150
+
+
+def _record(i, obs, tr):
+    return {
+        "time_s": 300.0 * i + 0.123,
+        "cycle": i,
+        "action": ["drift", "charge", "desaturate"][i % 3],
+        "action_index": i % 3,
+        "probs": {"drift": 0.5 + 0.3 * math.sin(i / 7), "charge": 0.3, "desaturate": 0.2},
+        "authority": "recommend",
+        "approval": "pending" if i % 5 else "none",
+        "observation": {n: math.sin(i / 40 + j) for j, n in enumerate(obs.names)},
+        "telemetry": {c.column: 1000 * math.cos(i / 30 + j) for j, c in enumerate(tr.columns)},
+        "problems": ["EPS_BATT_V: below valid range"] if i % 17 == 0 else [],
+    }
+
+
+@pytest.fixture(scope="module")
+def sent(lime, tmp_path_factory):
+    """An outbox of N records (3 windows) plus the records that went in."""
+    out = tmp_path_factory.mktemp("outbox")
+    config = PacketConfig(max_packet_bytes=512, pass_interval_s=300.0 * 60)
+    layout = build_layout(config, lime.observation_spec, lime.action_spec,
+                          lime.translator_config, mission="lime")
+    enc = Encoder(config, out, layout, fsync=False)
+    records = [_record(i, lime.observation_spec, lime.translator_config) for i in range(N)]
+    records[3]["telemetry"]["RW1_SPEED"] = float("nan")
+    records[4]["telemetry"].pop("EPS_BATT_I")
+    records[5]["telemetry"]["GPS_POS_X"] = 1e300
+    records[6]["action"] = records[6]["action_index"] = records[6]["authority"] = None
+    for i, r in enumerate(records):
+        enc.add_decision(r)
+        if i % 50 == 0:
+            enc.add_event({"time_s": r["time_s"], "kind": "health", "detail": {"cycle": i}})
+    enc.close()
+    files = sorted(out.glob("*.pkt"))
+    return layout, records, [(f.name, f.read_bytes()) for f in files]
+
+
+def test_every_value_comes_back_within_its_declared_precision(sent):
+    layout, records, files = sent
+    d = decode(packets_in=files)
+    assert d.damaged == [] and d.gaps == [] and d.decisions.height == N
+    df = d.decisions.sort("cycle")
+    for stream in layout.streams:
+        for f in stream.fields:
+            col = df[column_name(f)]
+            where, _, sub = f.key.partition("/")
+            for i, r in enumerate(records):
+                want = r[where].get(sub) if sub else r[where if f.key != "action_index" else "action"]
+                got = col[i]
+                if f.kind == "enum" or f.kind == "int":
+                    assert got == want, (f.name, i)
+                elif want is None:
+                    assert got is None, (f.name, i)
+                elif not math.isfinite(want) or abs(want / f.step) > 2**62:
+                    assert got == want or (math.isnan(want) and math.isnan(got)), (f.name, i)
+                else:
+                    assert abs(got - want) <= f.step / 2 * (1 + 1e-9), (f.name, i, got, want)
+    assert df["problems"][0].to_list() == ["EPS_BATT_V: below valid range"]
+    assert df["problems"][1].to_list() == []
+    assert d.events["kind"].to_list() == ["health"] * 3
+    assert json.loads(d.events["detail"][1]) == {"cycle": 50}
+
+
+def test_units_in_column_names_and_sidecar(sent, tmp_path):
+    d = decode(packets_in=sent[2])
+    assert "tlm.RW1_SPEED [rpm]" in d.decisions.columns
+    assert "obs.battery_charge_fraction [1]" in d.decisions.columns
+    paths = write_tables(d, tmp_path / "down.parquet")
+    back = pl.read_parquet(paths["decisions"])
+    assert back.height == N and "time [s]" in back.columns
+    side = json.loads(paths["schema"].read_text())
+    units = {c["name"]: c["unit"] for c in side["columns"]}
+    assert units["tlm.RW1_SPEED [rpm]"] == "rpm"
+    assert pl.read_parquet(paths["events"]).height == 3
+
+
+def test_damage_is_reported_by_reason_and_intact_packets_survive(sent):
+    layout, _, files = sent
+    tier = [(n, b) for n, b in files if f"_{layout.streams[2].apid:03x}_" in n]
+    flipped = bytearray(tier[1][1])
+    flipped[30] ^= 0x10
+    newer = bytearray(tier[3][1])
+    newer[6 + 6] = SCHEMA_VERSION + 1
+    newer[-2:] = wire.crc16(newer[:-2]).to_bytes(2, "big")
+    foreign = wire.frame(0x7F0, 3, 0.0, 1234, b"hello")
+    damaged = {tier[1][0]: bytes(flipped), tier[2][0]: tier[2][1][:40],
+               tier[3][0]: bytes(newer)}
+    inputs = [(n, damaged.get(n, b)) for n, b in files] + [("dup", tier[4][1]), ("x", foreign)]
+    d = decode(packets_in=inputs[::-1])  # reordered too
+    reasons = sorted(x.reason.split(":")[0].split(" (")[0] for x in d.damaged)
+    assert reasons == ["CRC mismatch", "foreign APID 0x7f0", "schema version 2 is newer than "
+                       "this decoder's 1; upgrade the ground software", "truncated"]
+    assert d.duplicates == 1
+    assert [(g.apid, g.missing) for g in d.gaps] == [(layout.streams[2].apid, 3)]
+    tlm = d.decisions.filter(pl.col("tlm.RW2_SPEED [rpm]").is_not_null()).height
+    assert d.decisions.height == N  # tier 0 intact: every decision is there
+    assert tlm < N
+
+
+def test_thinning_is_listed(lime, tmp_path):
+    def run(budget, out):
+        config = PacketConfig(byte_budget_per_pass=budget)
+        layout = build_layout(config, lime.observation_spec, lime.action_spec,
+                              lime.translator_config)
+        enc = Encoder(config, out, layout, fsync=False)
+        for i in range(40):
+            enc.add_decision(_record(i, lime.observation_spec, lime.translator_config))
+        return enc.flush().bytes
+
+    needed = run(10**6, tmp_path / "full")
+    run(int(needed * 0.85), tmp_path)
+    d = decode(sorted(tmp_path.glob("*.pkt")))
+    assert decode([tmp_path / "full"]).thinning == []
+    by_tier = {t.tier: t for t in d.thinning}
+    assert 2 in by_tier and by_tier[2].k > 1 and by_tier[2].thinned > 0
+    assert by_tier[2].window_records == 40
+    assert d.decisions.height == 40  # tier 0 untouched
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_fuzz_never_crashes_and_recovers_every_intact_packet(sent, data):
+    layout, _, files = sent
+    stream = b"".join(b for _, b in files)
+    bounds = np.cumsum([0] + [len(b) for _, b in files])
+    damage = bytearray(stream)
+    hit = set()
+    for _ in range(data.draw(st.integers(0, 8))):
+        pos = data.draw(st.integers(0, len(damage) - 1))
+        damage[pos] ^= 1 << data.draw(st.integers(0, 7))
+        hit.add(int(np.searchsorted(bounds, pos, side="right")) - 1)
+    cut = data.draw(st.integers(len(damage) // 2, len(damage)))
+    damage = damage[:cut]
+    dup_at = data.draw(st.integers(0, len(files) - 1))
+    pieces = [bytes(damage), files[dup_at][1]]
+    d = decode(packets_in=[("stream", pieces[0]), ("dup", pieces[1])], layouts=[(layout, None)])
+    intact = [i for i in range(len(files)) if i not in hit and bounds[i + 1] <= cut]
+    got = {(p.apid, p.seq) for p in _intact_keys(pieces)}
+    cycles = set(d.decisions["cycle"].to_list()) if d.decisions.height else set()
+    tier0 = f"_{layout.streams[0].apid:03x}_"
+    for i in intact:
+        assert _key(files[i][1]) in got
+        if tier0 in files[i][0]:  # its decisions are in the table
+            alone = decode(packets_in=[files[i]], layouts=[(layout, None)])
+            assert set(alone.decisions["cycle"].to_list()) <= cycles
+
+
+def _key(data):
+    from spacepackets.ccsds.spacepacket import SpacePacketHeader
+
+    h = SpacePacketHeader.unpack(data)
+    return h.apid, h.seq_count
+
+
+def _intact_keys(pieces):
+    from pipeline.downlink import split_packets
+
+    for i, data in enumerate(pieces):
+        yield from split_packets(str(i), data)[0]
