@@ -1,0 +1,86 @@
+"""The bundle stage: gate obeyed, --force recorded, directory + archive verified, parity."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from flight_bundle import load_bundle
+from pipeline.stages.base import NullProgress, StageContext
+from pipeline.stages.bundle import BundleStage, archive_name
+from schemas.errors import StageError
+
+
+@pytest.fixture(scope="module")
+def train_dir(tmp_path_factory, lime):
+    """A train stage output: best/policy.zip (an untrained SB3 PPO on the twin) + meta.json."""
+    from stable_baselines3 import PPO
+
+    from pipeline.policy import META_FORMAT
+    from twin import make_env
+
+    root = tmp_path_factory.mktemp("train")
+    (root / "best").mkdir()
+    env = make_env(lime, seed=0, duration_s=3600.0)
+    model = PPO("MlpPolicy", env, n_steps=64, batch_size=64, seed=0, device="cpu")
+    model.save(root / "best" / "policy.zip")
+    meta = {
+        "format": META_FORMAT,
+        "observation_spec": lime.observation_spec.model_dump(mode="json"),
+        "action_names": list(lime.action_spec.names),
+    }
+    (root / "best" / "meta.json").write_text(json.dumps(meta))
+    return root
+
+
+def validate_dir(tmp_path, passed: bool):
+    from pipeline.validation.report import REPORT_FORMAT
+
+    d = tmp_path / "validate"
+    d.mkdir(parents=True)
+    gate = {"passed": passed, "reasons": [] if passed else ["sanity case x: failed"],
+            "checks": {"sanity:x": passed}}
+    (d / "report.json").write_text(json.dumps({"format": REPORT_FORMAT, "mission": "lime",
+                                               "gate": gate}))
+    return d
+
+
+def run(tmp_path, lime, train_dir, passed: bool, force: bool):
+    out = tmp_path / "out"
+    out.mkdir(parents=True)
+    ctx = StageContext(mission=lime, out_dir=out,
+                       inputs={"train": train_dir, "validate": validate_dir(tmp_path, passed)},
+                       force=force, progress=NullProgress())
+    return out, BundleStage().run(ctx)
+
+
+@pytest.mark.slow
+def test_bundles_a_validated_policy(tmp_path, lime, train_dir):
+    out, summary = run(tmp_path, lime, train_dir, passed=True, force=False)
+    assert summary["forced"] is False and summary["metrics"]["parity_max_abs"] < 1e-5
+    for path in (out / "bundle", out / archive_name("lime")):
+        b = load_bundle(path)
+        assert b.manifest.validation.passed is True and b.manifest.forced is False
+        assert b.manifest.validation.report_sha256 is not None
+        assert b.manifest.packages["stable-baselines3"]
+    assert summary["artifacts"] == {"bundle": "bundle", "archive": "lime-bundle.tar.zst"}
+
+
+@pytest.mark.slow
+def test_refuses_a_failing_gate_unless_forced(tmp_path, lime, train_dir):
+    with pytest.raises(StageError, match="validate gate failed.*sanity case x: failed.*--force"):
+        run(tmp_path / "a", lime, train_dir, passed=False, force=False)
+    out, summary = run(tmp_path / "b", lime, train_dir, passed=False, force=True)
+    manifest = json.loads((out / "bundle" / "manifest.json").read_text())
+    assert manifest["forced"] is True and summary["forced"] is True
+    assert manifest["validation"]["reasons"] == ["sanity case x: failed"]
+
+
+def test_config_key_follows_the_bundle_inputs(lime):
+    from schemas.loader import load_mission
+
+    stage = BundleStage()
+    other = load_mission("missions/lime.yaml", ["actions.1.authority=autonomous"])
+    assert stage.config_key(lime) != stage.config_key(other)
+    assert stage.needs == ("train", "validate")
