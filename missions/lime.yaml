@@ -123,3 +123,36 @@ train:
   n_epochs: 5
   episode_duration: "10 day"
   seeds: [0]
+
+# Validation by sampling (pipeline/validation). Operator features are in percent:
+# wheel_saturation = largest |wheel speed| / max safe speed, battery_charge = charge fraction.
+# Survival episodes are cut to 30 days so `pipeline run` validates in about a minute on 2 cores;
+# the full six-month comparison: pipeline validate missions/lime.yaml validate.survival_duration="182.5 day"
+validate:
+  grids:
+    - name: saturation_vs_battery
+      x: {feature: wheel_saturation, low: "0 %", high: "100 %", points: 21}
+      y: {feature: battery_charge, low: "0 %", high: "100 %", points: 21}
+  backgrounds_per_cell: 32
+  background_episodes: 4
+  background_duration: "2 day"
+  background_every: 6
+  sanity_cases:
+    - {name: battery_low_sunlit_charge, expect: charge, lighting: sunlit, min_probability: 0.5,
+       region: {battery_charge: {low: "0 %", high: "15 %"}, wheel_saturation: {low: "0 %", high: "50 %"}}}
+    - {name: wheels_high_desaturate, expect: desaturate, min_probability: 0.5,
+       region: {wheel_saturation: {low: "85 %", high: "100 %"}, battery_charge: {low: "50 %", high: "100 %"}}}
+    - {name: wheels_low_not_desaturate, forbid: desaturate, min_probability: 0.5,
+       region: {wheel_saturation: {low: "0 %", high: "30 %"}, battery_charge: {low: "50 %", high: "100 %"}}}
+    - {name: battery_full_not_charge, forbid: charge, min_probability: 0.5,
+       region: {battery_charge: {low: "95 %", high: "100 %"}, wheel_saturation: {low: "0 %", high: "50 %"}}}
+  monotone:
+    - {name: desaturate_rises_with_wheels, action: desaturate, sweep: wheel_saturation, toward: high,
+       margin: 0.3, region: {battery_charge: {low: "60 %", high: "100 %"}}}
+    - {name: charge_rises_as_battery_falls, action: charge, sweep: battery_charge, toward: low,
+       margin: 0.3, lighting: sunlit, region: {wheel_saturation: {low: "0 %", high: "40 %"}}}
+  min_action_change: 0.05
+  randomized_min_difference: 0.1
+  survival_episodes: 20
+  survival_duration: "30 day"
+  engines: [native]

@@ -1,0 +1,144 @@
+"""Survival against baselines: the agent, always-<action> and rule-based on the same episodes.
+
+Every policy flies the same seeded episodes (copy ``e`` of every policy is seeded
+``seed + e``), all in one batched twin (:class:`twin.core.TwinCore`), so the comparison is
+paired: a policy that dies where another survives met exactly the same start, orbit and
+disturbances. The agent flies its argmax action, as the flight bundle does.
+
+Per policy: survival rate, mean time alive [s], and failures by kind (``battery_depleted``,
+``wheel_speed_limit``, ``altitude_low``: the twin's failure checks).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from pipeline.validation.sampling import ProbsFn
+
+if TYPE_CHECKING:
+    from schemas.mission import MissionConfig
+    from schemas.stages import ValidateSettings
+
+#: ``act(obs [n, d], core, index [n]) -> actions [n]``: one policy over its copies.
+Actor = Callable[[np.ndarray, Any, np.ndarray], np.ndarray]
+
+
+def agent_actor(probs_fn: ProbsFn) -> Actor:
+    """The agent's argmax action (what the flight bundle recommends)."""
+
+    def act(obs: np.ndarray, core: Any, index: np.ndarray) -> np.ndarray:
+        return np.argmax(np.asarray(probs_fn(obs)), axis=1)
+
+    return act
+
+
+def constant_actor(action: int) -> Actor:
+    def act(obs: np.ndarray, core: Any, index: np.ndarray) -> np.ndarray:
+        return np.full(len(obs), action, dtype=np.int64)
+
+    return act
+
+
+def rule_based_actor(mission: MissionConfig) -> Actor:
+    """The twin's rule-based baseline (:func:`twin.baselines.rule_based_policy`)."""
+    from twin.baselines import rule_based_policy
+
+    rule = rule_based_policy(mission)
+
+    def act(obs: np.ndarray, core: Any, index: np.ndarray) -> np.ndarray:
+        return np.asarray(rule(obs), dtype=np.int64).reshape(len(obs))
+
+    return act
+
+
+def baseline_actors(mission: MissionConfig) -> dict[str, Actor]:
+    """``always_<action>`` for every action, then ``rule_based``."""
+    actors: dict[str, Actor] = {
+        f"always_{name}": constant_actor(i) for i, name in enumerate(mission.action_spec.names)
+    }
+    actors["rule_based"] = rule_based_actor(mission)
+    return actors
+
+
+def fly(
+    mission: MissionConfig,
+    actors: dict[str, Actor],
+    episodes: int,
+    duration_s: float,
+    seed: int,
+    progress: Any = None,
+) -> dict[str, Any]:
+    """Fly every actor on the same ``episodes`` seeded episodes; return the comparison.
+
+    Returns:
+        ``{"episodes", "duration_s", "seeds", "policies": {name: {"survival_rate",
+        "mean_time_alive_s", "failures": {kind: count}, "time_alive_s": [per episode]}}}``.
+    """
+    from twin.core import TwinCore
+    from twin.state import FAILURES
+
+    names = list(actors)
+    n = len(names) * episodes
+    core = TwinCore(mission, n, duration_s)
+    seeds = [seed + e for e in range(episodes)]
+    for p in range(len(names)):
+        for e in range(episodes):
+            core.seed(p * episodes + e, seeds[e])
+    obs = core.reset(np.arange(n))
+    alive = np.ones(n, dtype=bool)
+    time_alive = np.full(n, float(duration_s))
+    failure = np.zeros(n, dtype=np.int64)
+    groups = [np.arange(p * episodes, (p + 1) * episodes) for p in range(len(names))]
+    task = progress.task("validate: survival", core.max_steps) if progress is not None else None
+    actions = np.zeros(n, dtype=np.int64)
+    for _ in range(core.max_steps):
+        for name, idx in zip(names, groups, strict=True):
+            live = idx[alive[idx]]
+            if len(live):
+                actions[live] = actors[name](obs[live], core, live)
+        batch = core.step(actions)
+        obs = batch.obs
+        died = alive & batch.terminated
+        if np.any(died):
+            failure[died] = batch.outcome.failure[died]
+            time_alive[died] = batch.outcome.failure_time_s[died]
+        alive &= ~(batch.terminated | batch.truncated)
+        if task is not None:
+            task.advance()
+        if not np.any(alive):
+            break
+    if task is not None:
+        task.done()
+    policies: dict[str, Any] = {}
+    for name, idx in zip(names, groups, strict=True):
+        kinds: dict[str, int] = {}
+        for code in failure[idx]:
+            if code:
+                kinds[str(FAILURES[code])] = kinds.get(str(FAILURES[code]), 0) + 1
+        policies[name] = {
+            "survival_rate": float(np.mean(failure[idx] == 0)),
+            "mean_time_alive_s": float(np.mean(time_alive[idx])),
+            "failures": kinds,
+            "time_alive_s": time_alive[idx].tolist(),
+        }
+    return {"episodes": episodes, "duration_s": duration_s, "seeds": seeds, "policies": policies}
+
+
+def survival_comparison(
+    mission: MissionConfig,
+    probs_fn: ProbsFn,
+    settings: ValidateSettings,
+    engine: str,
+    progress: Any = None,
+) -> dict[str, Any]:
+    """The agent against every baseline on ``settings.survival_episodes`` seeded episodes."""
+    if mission.twin.engine != engine:
+        twin = mission.twin.model_copy(update={"engine": engine})
+        mission = mission.model_copy(update={"twin": twin})
+    duration = settings.survival_duration or mission.episode.duration
+    actors = {"agent": agent_actor(probs_fn), **baseline_actors(mission)}
+    return fly(mission, actors, settings.survival_episodes, float(duration),
+               settings.seed + 10_000, progress)
