@@ -1,0 +1,191 @@
+"""Downlink figures on a six-month twin rollout of the lime mission, in its telemetry columns.
+
+Telemetry comes from the twin (``pipeline.telemetry_writer.rollout_records``, episodes chained
+until six months of 300 s decisions are reached); the onboard translator turns each record into
+the observation, and a rule policy (charge when the battery is low, desaturate when a wheel is
+high, else drift; probabilities a softmax of its scores) stands in for a trained agent. Prints:
+bytes per decision record with all tiers against CSV+gzip of the same records at the same
+precision, the same with a trained zstd dictionary in small (10-record) packets, encode cost per
+record, decode throughput, and the worst round-trip error in units of the declared step.
+
+    .venv/bin/python benchmarks/downlink.py [--days 182.5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import gzip
+import io
+import math
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import zstandard
+
+
+def rollout(mission, days: float) -> list[dict]:
+    from flight_bundle.translator import Translator
+    from pipeline.telemetry_writer import rollout_records
+    from schemas.errors import TelemetryError
+
+    spec = mission.observation_spec
+    batt = spec.index("battery_charge_fraction")
+    wheels = spec.feature_slice("wheel_speed_fraction")
+    names = mission.action_spec.names
+
+    class Rule:
+        def scores(self, obs):
+            low = 0.4 - float(obs[batt])
+            high = float(np.max(np.abs(obs[wheels]))) - 0.6
+            return np.array([0.1, 8 * low, 8 * high])
+
+        def act(self, obs):
+            return int(np.argmax(self.scores(obs)))
+
+    rule, translator = Rule(), Translator(mission.translator_config, spec)
+    want = int(days * 86400 / mission.episode.decision_interval)
+    records, t_off, seed = [], 0.0, 0
+    while len(records) < want:
+        tel = rollout_records(mission, seed=seed, duration_s=days * 86400.0, policy=rule)
+        for row in tel:
+            row = dict(row, TIME_S=row["TIME_S"] + t_off)
+            try:
+                obs = np.asarray(translator.translate(row).observation)
+            except TelemetryError as exc:  # refused record: no recommendation, problems say why
+                records.append({
+                    "time_s": row["TIME_S"], "cycle": len(records), "action": None,
+                    "action_index": None, "probs": {}, "authority": None, "approval": "none",
+                    "observation": {}, "telemetry": row, "problems": [str(exc)],
+                })
+                continue
+            s = rule.scores(obs)
+            p = np.exp(s - s.max())
+            p /= p.sum()
+            i = int(np.argmax(s))
+            records.append({
+                "time_s": row["TIME_S"], "cycle": len(records), "action": names[i],
+                "action_index": i, "probs": dict(zip(names, p.tolist(), strict=True)),
+                "authority": "recommend", "approval": "pending",
+                "observation": dict(zip(spec.names, obs.tolist(), strict=True)),
+                "telemetry": row, "problems": [],
+            })
+        t_off = records[-1]["time_s"] + mission.episode.decision_interval
+        seed += 1
+    return records[:want]
+
+
+def csv_gzip_bytes(layout, records) -> int:
+    """CSV of every field, each value printed to its declared step, then gzip -9."""
+    fields = [f for s in layout.streams for f in s.fields if f.name != "cycle" or s.tier == 0]
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow([f.name for f in fields] + ["problems"])
+    for r in records:
+        row = []
+        for f in fields:
+            where, _, sub = f.key.partition("/")
+            v = r[where].get(sub) if sub else r[where if f.key != "action_index" else "action"]
+            if f.kind == "float" and v is not None:
+                dec = max(0, -math.floor(math.log10(f.step)))
+                v = f"{round(v / f.step) * f.step:.{dec}f}"
+            row.append(v)
+        w.writerow(row + [";".join(r["problems"])])
+    return len(gzip.compress(buf.getvalue().encode(), 9))
+
+
+def encode(config, layout, records, out: Path, dictionary=None, collect=False):
+    from flight_bundle.downlink import Encoder
+
+    enc = Encoder(config, out, layout, dictionary=dictionary, fsync=False)
+    if collect:
+        enc.collect_bodies = []
+    t = time.perf_counter()
+    for r in records:
+        enc.add_decision(r)
+    enc.close()
+    dt = time.perf_counter() - t
+    files = sorted(out.glob("*.pkt"))
+    return enc, dt, [(f.name, f.read_bytes()) for f in files]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--days", type=float, default=182.5)
+    args = ap.parse_args()
+    from flight_bundle.downlink import dictionary_id
+    from pipeline.downlink import column_name, decode
+    from schemas.loader import load_mission
+    from schemas.packet import build_layout
+
+    mission = load_mission(Path(__file__).parents[1] / "missions" / "lime.yaml")
+    t = time.perf_counter()
+    records = rollout(mission, args.days)
+    print(f"rollout: {len(records)} decision records over {args.days} days "
+          f"({time.perf_counter() - t:.0f} s)")
+    cols = {k: (v.quantity, v.unit) for k, v in mission.telemetry.columns.items()}
+    config = mission.downlink.packet_config(cols)
+    plain = config.model_copy(update={"use_dictionary": False})
+    layout = build_layout(plain, mission.observation_spec, mission.action_spec,
+                          mission.translator_config, mission.name)
+    n = len(records)
+    tmp = Path(tempfile.mkdtemp(prefix="downlink-bench-"))
+    enc, dt, files = encode(plain, layout, records, tmp / "full")
+    total = sum(len(b) for _, b in files)
+    csvgz = csv_gzip_bytes(layout, records)
+    print(f"packets: {len(files)} files, max {max(len(b) for _, b in files)} B "
+          f"(limit {plain.max_packet_bytes} B), {total} B in all")
+    print(f"bytes/record, all tiers, {plain.max_packet_bytes} B packets, "
+          f"{plain.pass_interval_s / 3600:g} h windows: {total / n:.1f} B")
+    print(f"bytes/record, CSV+gzip -9 at the same precision: {csvgz / n:.1f} B "
+          f"(ratio {csvgz / total:.1f}x)")
+    print(f"encode cost: {dt / n * 1e6:.1f} us/record (outbox writes included, no fsync)")
+    # decode throughput, warm
+    decode(packets_in=files[:50])
+    t = time.perf_counter()
+    d = decode(packets_in=files)
+    ddt = time.perf_counter() - t
+    print(f"decode: {d.decisions.height / ddt / 1e6:.2f} M records/s "
+          f"({d.decisions.height} rows, {len(files)} packets in {ddt * 1e3:.0f} ms)")
+    df = d.decisions.sort("cycle")
+    worst = 0.0
+    for stream in layout.streams:
+        for f in stream.fields:
+            if f.kind != "float":
+                continue
+            where, _, sub = f.key.partition("/")
+            want = np.array([r[where].get(sub) if sub else r[where] for r in records], float)
+            got = df[column_name(f)].to_numpy().astype(float)
+            if not np.array_equal(np.isnan(want), np.isnan(got)):
+                raise SystemExit(f"round trip: {f.name}: missing values differ")
+            ok = ~np.isnan(want)
+            worst = max(worst, float(np.max(np.abs(got[ok] - want[ok]), initial=0) / f.step))
+    print(f"round trip: worst |decoded - sent| = {worst:.4f} step (bound 0.5), "
+          f"damaged {len(d.damaged)}, gaps {len(d.gaps)}")
+    # small packets: 10-record windows, with and without a trained dictionary
+    small = plain.model_copy(update={"pass_interval_s": 10 * mission.episode.decision_interval})
+    half = n // 2
+    train_enc, _, _ = encode(small, layout, records[:half], tmp / "train", collect=True)
+    zdict = zstandard.train_dictionary(4096, train_enc.collect_bodies, level=config.zstd_level)
+    raw = zdict.as_bytes()
+    dl = build_layout(config, mission.observation_spec, mission.action_spec,
+                      mission.translator_config, mission.name, dictionary_id=dictionary_id(raw))
+    _, _, nodict = encode(small, layout, records[half:], tmp / "nodict")
+    _, _, withdict = encode(config.model_copy(update={"pass_interval_s": small.pass_interval_s}),
+                            dl, records[half:], tmp / "dict", dictionary=raw)
+    meta = {layout.meta_apid, dl.meta_apid}
+    def data_bytes(fs):
+        return sum(len(b) for name, b in fs if int(name.split("_")[1], 16) not in meta)
+    a, b = data_bytes(nodict), data_bytes(withdict)
+    m = n - half
+    print(f"10-record packets (second half, meta excluded): {a / m:.1f} B/record without, "
+          f"{b / m:.1f} B/record with a {len(raw)} B dictionary trained on the first half "
+          f"({(1 - b / a) * 100:.0f}% smaller)")
+    dd = decode(packets_in=withdict)
+    print(f"dictionary round trip: {dd.decisions.height} rows, damaged {len(dd.damaged)}")
+
+
+if __name__ == "__main__":
+    main()
