@@ -120,15 +120,46 @@ def run(
     force: Annotated[
         bool, typer.Option("--force", help="Bundle even if validation fails its gate.")
     ] = False,
+    executor: Annotated[
+        str, typer.Option("--executor", help="Where trials run: local (default) or ray.")
+    ] = "local",
+    address: Annotated[
+        str | None, typer.Option("--address", help="Ray cluster to join (default: start one).")
+    ] = None,
+    storage: Annotated[
+        str | None,
+        typer.Option("--storage", help="Artifact root every node can reach (default runs/)."),
+    ] = None,
+    cpus_per_trial: Annotated[
+        float | None, typer.Option("--cpus-per-trial", help="Ray CPUs per trial (default 1).")
+    ] = None,
+    max_retries: Annotated[
+        int | None, typer.Option("--max-retries", help="Ray retries of a killed trial (3).")
+    ] = None,
 ) -> None:
-    """Run twin -> train -> validate -> bundle; finished stages with unchanged inputs are skipped."""
+    """Run twin -> train -> validate -> bundle; finished stages with unchanged inputs are skipped.
+
+    Several mission files, comma lists (train.learning_rate=1e-4,3e-4) or lists in the file
+    make a sweep: every trial trains, one table lands in the sweep dir, the best one goes on.
+    """
     from pipeline.runner import default_run_dir, run_pipeline
+    from pipeline.sweep_cmd import run_sweep_command, split_missions, storage_root, wants_sweep
     from schemas.loader import compose, load_mission
 
     try:
+        missions, overrides = split_missions(mission, overrides)
+        ray_options = {"address": address, "cpus_per_trial": cpus_per_trial,
+                       "max_retries": max_retries}
+        if wants_sweep(missions, overrides, executor, ray_options):
+            run_sweep_command(
+                missions, overrides, executor=executor, out_dir=out_dir, storage=storage,
+                force=force, only=only, from_=from_, ray_options=ray_options,
+            )
+            return
         config = load_mission(mission, overrides or ())
         composed = compose(mission, overrides or ())
-        run_dir = out_dir if out_dir is not None else default_run_dir(config)
+        runs_root = storage_root(storage) if storage is not None else Path("runs")
+        run_dir = out_dir if out_dir is not None else default_run_dir(config, runs_root)
         out.print(f"mission {config.name!r} -> {run_dir}", highlight=False)
         with RichProgress() as progress:
             results = run_pipeline(
