@@ -73,6 +73,10 @@ def make_engine(mission: MissionConfig, n: int, duration_s: float) -> Engine:
         from twin.native import NativeEngine
 
         return NativeEngine(mission, n, duration_s)
+    if mission.twin.engine == "basilisk":
+        from twin.basilisk.engine import BasiliskEngine
+
+        return BasiliskEngine(mission, n, duration_s)
     raise ConfigError(
         [
             Problem(
