@@ -2,8 +2,8 @@
 
 The serve loop talks to a :class:`Sink`: ``decision(record)`` per cycle, ``event(record)`` for
 commands, health lines, refusals and swaps, ``close()`` at shutdown. :func:`open_sink` returns
-the downlink encoder's sink when the encoder is installed (``flight_bundle.downlink``) and a
-:class:`JsonLinesSink` otherwise.
+the downlink encoder's sink (CCSDS packets, ``flight_bundle.downlink``) when it is installed
+and a :class:`JsonLinesSink` (``decisions.jsonl``, ``events.jsonl``) otherwise.
 """
 
 from __future__ import annotations
@@ -12,8 +12,6 @@ import json
 import math
 from pathlib import Path
 from typing import Any, Protocol
-
-from schemas.bundle import DownlinkConfig
 
 
 class Sink(Protocol):
@@ -61,8 +59,8 @@ class JsonLinesSink:
         self._events.close()
 
 
-def open_sink(outbox: Path, downlink: DownlinkConfig) -> Sink:
-    """The downlink encoder's sink if it is installed, else JSON lines."""
+def open_sink(outbox: Path, bundle: Any) -> Sink:
+    """The downlink encoder's sink for ``bundle`` if the encoder is installed, else JSON lines."""
     try:
         from flight_bundle import downlink as encoder  # owned by the downlink encoder
     except ImportError:
@@ -70,4 +68,4 @@ def open_sink(outbox: Path, downlink: DownlinkConfig) -> Sink:
     factory = getattr(encoder, "open_sink", None)
     if factory is None:
         return JsonLinesSink(outbox)
-    return factory(Path(outbox), downlink)
+    return factory(Path(outbox), bundle.downlink, bundle=bundle)

@@ -228,7 +228,7 @@ def serve(
     """
     bundle = load_bundle(bundle_path)
     source = parse_source(telemetry)
-    runtime = Runtime(bundle, sink if sink is not None else open_sink(outbox, bundle.downlink))
+    runtime = Runtime(bundle, sink if sink is not None else open_sink(outbox, bundle))
     runtime.log = log
     if exchange is not None:
         _attach_updates(runtime, Path(exchange))

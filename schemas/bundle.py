@@ -96,11 +96,15 @@ class DownlinkConfig(Frozen):
 
     Attributes:
         health_every_cycles: The serve loop writes a health line every this many cycles.
-        settings: The mission's ``downlink`` section as plain JSON (SI floats, sizes in
+        max_packet_bytes: Largest packet written to the outbox.
+        byte_budget_per_pass: Bytes the radio can send per ground pass.
+        settings: The mission's whole ``downlink`` section as plain JSON (SI floats, sizes in
             bytes), for the downlink encoder to validate with its own model.
     """
 
     health_every_cycles: int = Field(default=100, gt=0)
+    max_packet_bytes: int = Field(default=1024, gt=64)
+    byte_budget_per_pass: int = Field(default=200_000, gt=0)
     settings: dict[str, Any] = {}
 
 

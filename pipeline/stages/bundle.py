@@ -112,6 +112,8 @@ class BundleStage:
         meta, arrays = export_policy(trained.model, obs_spec, trained.action_names)
         downlink = DownlinkConfig(
             health_every_cycles=settings.health_every_cycles,
+            max_packet_bytes=mission.downlink.max_packet_bytes,
+            byte_budget_per_pass=mission.downlink.byte_budget_per_pass,
             settings=mission.downlink.model_dump(mode="json"),
         )
         files = bundle_files(

@@ -12,6 +12,8 @@ import time
 
 import pytest
 
+from flight_bundle import load_bundle
+from flight_bundle.outbox import JsonLinesSink
 from flight_bundle.recommend import DECISION_KEYS
 from flight_bundle.serve import parse_source, serve
 from schemas.bundle import AuthoritySettings
@@ -43,7 +45,8 @@ def write_replay(path, n=12):
 
 def test_replay_file_every_cycle_recorded_bad_records_do_not_stop(built, tmp_path):
     replay = write_replay(tmp_path / "t.jsonl")
-    rt = serve(built.directory, str(replay), tmp_path / "out", install_signals=False)
+    rt = serve(built.directory, str(replay), tmp_path / "out", install_signals=False,
+               sink=JsonLinesSink(tmp_path / "out"))
     decisions = read_jsonl(tmp_path / "out" / "decisions.jsonl")
     events = read_jsonl(tmp_path / "out" / "events.jsonl")
     assert len(decisions) == 12 and rt.stats.refused == 2
@@ -67,7 +70,8 @@ def test_autonomous_action_emits_a_command(tmp_path, lime):
     auth = AuthoritySettings(default="autonomous")
     b = build_bundle(tmp_path, lime, authority=auth)
     replay = write_replay(tmp_path / "t.jsonl", n=4)
-    rt = serve(b.directory, str(replay), tmp_path / "out", install_signals=False)
+    rt = serve(b.directory, str(replay), tmp_path / "out", install_signals=False,
+               sink=JsonLinesSink(tmp_path / "out"))
     decisions = read_jsonl(tmp_path / "out" / "decisions.jsonl")
     commands = [e for e in read_jsonl(tmp_path / "out" / "events.jsonl") if e["kind"] == "command"]
     assert rt.stats.commands == 3 == len(commands)  # record 3 is not JSON: no command
@@ -119,7 +123,8 @@ def test_udp_source_replies_with_commands(tmp_path, lime):
 
 def test_tcp_source_reads_lines(built, tmp_path):
     port = free_port(socket.SOCK_STREAM)
-    th, port, box = _serve_thread(built.directory, f"tcp:{port}", tmp_path / "out", max_cycles=3)
+    th, port, box = _serve_thread(built.directory, f"tcp:{port}", tmp_path / "out", max_cycles=3,
+                                  sink=JsonLinesSink(tmp_path / "out"))
     with socket.create_connection(("127.0.0.1", port), timeout=5) as s:
         payload = (json.dumps(good_record()) + "\n") * 2 + "[1, 2]\n"
         s.sendall(payload[:50].encode())  # a record split across two segments
@@ -141,19 +146,18 @@ def test_sources_must_be_localhost_or_a_file(tmp_path):
 
 
 def test_sigterm_stops_the_console_script_cleanly(built, tmp_path):
-    port = free_port()
     proc = subprocess.Popen(
         [sys.executable, "-m", "flight_bundle.cli", "serve", str(built.archive),
-         "--telemetry", f"udp:{port}", "--outbox", str(tmp_path / "out")],
+         "--telemetry", "udp:0", "--outbox", str(tmp_path / "out"), "--announce"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     try:
-        events = tmp_path / "out" / "events.jsonl"
-        deadline = time.time() + 30
-        while not (events.exists() and "start" in events.read_text()) and time.time() < deadline:
-            time.sleep(0.05)
+        line = proc.stderr.readline()
+        assert line.startswith("ready udp:"), line
+        port = int(line.split(":")[1])
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             s.sendto(json.dumps(good_record()).encode(), ("127.0.0.1", port))
+            s.sendto(b"{broken", ("127.0.0.1", port))
         time.sleep(0.5)
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=10)
@@ -161,5 +165,16 @@ def test_sigterm_stops_the_console_script_cleanly(built, tmp_path):
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0, err
-    assert json.loads(out.strip().splitlines()[-1])["cycles"] == 1
-    assert read_jsonl(events)[-1]["detail"]["reason"] == "signal"
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["cycles"] == 2 and summary["refused"] == 1
+    assert any(ln.startswith("health ") for ln in err.splitlines())  # the shutdown health line
+    assert list((tmp_path / "out").iterdir())  # the downlink (or its stand-in) wrote records
+
+
+def test_default_sink_is_the_downlink_encoder_when_installed(built, tmp_path):
+    pytest.importorskip("flight_bundle.downlink")
+    from flight_bundle.outbox import open_sink
+
+    sink = open_sink(tmp_path / "out", load_bundle(built.directory))
+    assert type(sink).__name__ == "Encoder"
+    sink.close()
