@@ -86,7 +86,7 @@ def time_forward(mission, built, n: int = 2000) -> dict[str, float]:
 
     def torch_forward(i):
         with torch.no_grad():
-            model.get_distribution(torch.as_tensor(obs32[i : i + 1])).distribution.probs
+            return model.get_distribution(torch.as_tensor(obs32[i : i + 1])).distribution.probs
 
     def sb3_predict(i):
         model.predict(obs32[i], deterministic=True)
