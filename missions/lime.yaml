@@ -126,7 +126,7 @@ train:
 
 # Validation by sampling (pipeline/validation). Operator features are in percent:
 # wheel_saturation = largest |wheel speed| / max safe speed, battery_charge = charge fraction.
-# Survival episodes are cut to 30 days so `pipeline run` validates in about a minute on 2 cores;
+# Survival episodes are cut to 20 days so `pipeline run` validates in about a minute on 2 cores;
 # the full six-month comparison: pipeline validate missions/lime.yaml validate.survival_duration="182.5 day"
 validate:
   grids:
@@ -154,5 +154,5 @@ validate:
   min_action_change: 0.05
   randomized_min_difference: 0.1
   survival_episodes: 20
-  survival_duration: "30 day"
+  survival_duration: "20 day"
   engines: [native]

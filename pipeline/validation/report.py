@@ -138,7 +138,7 @@ def markdown(report: dict[str, Any]) -> str:
     lines = [
         f"# Validation report: {report['mission']}",
         "",
-        f"Policy: `{report.get('policy', '?')}`",
+        f"Policy: `{report.get('policy') or '(in-memory policy)'}`",
         "",
         f"**Gate: {'PASSED' if g['passed'] else 'FAILED'}**"
         + ("" if g["passed"] else " (the bundle stage refuses this policy unless `--force`)"),

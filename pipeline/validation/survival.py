@@ -43,13 +43,17 @@ def constant_actor(action: int) -> Actor:
 
 
 def rule_based_actor(mission: MissionConfig) -> Actor:
-    """The twin's rule-based baseline (:func:`twin.baselines.rule_based_policy`)."""
+    """The twin's rule-based baseline (:func:`twin.baselines.rule_based_policy`).
+
+    It reads the true state of the copies (as an operator with full telemetry would), with
+    hysteresis on the action each copy is holding.
+    """
     from twin.baselines import rule_based_policy
 
     rule = rule_based_policy(mission)
 
     def act(obs: np.ndarray, core: Any, index: np.ndarray) -> np.ndarray:
-        return np.asarray(rule(obs), dtype=np.int64).reshape(len(obs))
+        return np.asarray(rule.act_batch(core.engine.state, core.plant), dtype=np.int64)[index]
 
     return act
 
