@@ -156,3 +156,14 @@ validate:
   survival_episodes: 20
   survival_duration: "20 day"
   engines: [native]
+
+downlink:
+  max_packet_bytes: 1024
+  byte_budget_per_pass: 200000
+  pass_interval: "6 h"
+  time_precision: "1 ms"
+  probability_precision: 1.0e-4
+  observation_precision: 1.0e-4
+  telemetry_precision: {angle: "0.01 deg", angular_velocity: "0.001 deg/s", length: "1 m",
+                        velocity: "1 mm/s", voltage: "1 mV", current: "1 mA"}
+  tiers: {decision: 0, observation: 1, telemetry: 2}
