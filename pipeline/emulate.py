@@ -66,7 +66,11 @@ class Emulation:
     @property
     def survival_matches(self) -> bool:
         a, b = self.closed_loop, self.in_process
-        return a.terminated == b.terminated and abs(a.survival_s - b.survival_s) < 1e-6
+        return (
+            a.terminated == b.terminated
+            and a.failure == b.failure
+            and abs(a.survival_s - b.survival_s) < 1e-6
+        )
 
     @property
     def action_disagreements(self) -> int:
@@ -119,17 +123,22 @@ def fly_in_process(mission: Any, policy: Any, seed: int, duration_s: float) -> F
     env = make_env(mission, seed=seed, duration_s=duration_s)
     obs, _ = env.reset(seed=seed)
     actions: list[int] = []
-    terminated = False
     while True:
         action = policy.act(obs)
         actions.append(action)
-        obs, _, terminated, truncated, _ = env.step(action)
+        obs, _, terminated, truncated, info = env.step(action)
         if terminated or truncated:
             break
-    state = env.unwrapped.state
     env.close()
-    return Flight(len(actions), float(state.sim_time_s), bool(terminated), state.failure,
-                  tuple(actions))
+    return _flight(actions, terminated, info)
+
+
+def _flight(actions: list[int], terminated: bool, info: dict, no_command: int = 0) -> Flight:
+    """Survival is the failure time when a check fired, else the time reached."""
+    t = info.get("failure_time_s") if terminated else None
+    survival = float(t if t is not None else info["sim_time_s"])
+    return Flight(len(actions), survival, bool(terminated), info.get("failure"), tuple(actions),
+                  no_command)
 
 
 class _Serve:
@@ -177,7 +186,6 @@ def fly_closed_loop(mission: Any, port: int, seed: int, duration_s: float):
     actions: list[int] = []
     trips: list[float] = []
     held, no_command = 0, 0
-    terminated = False
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         sock.settimeout(REPLY_TIMEOUT_S)
         while True:
@@ -191,14 +199,12 @@ def fly_closed_loop(mission: Any, port: int, seed: int, duration_s: float):
             except TimeoutError:
                 no_command += 1  # no recommendation: the bus keeps its current mode
             actions.append(held)
-            _, _, terminated, truncated, _ = env.step(held)
+            _, _, terminated, truncated, info = env.step(held)
             if terminated or truncated:
                 break
-    state = env.unwrapped.state
     env.close()
     trips.sort()
-    flight = Flight(len(actions), float(state.sim_time_s), bool(terminated), state.failure,
-                    tuple(actions), no_command)
+    flight = _flight(actions, terminated, info, no_command)
     return flight, (trips[len(trips) // 2] if trips else float("nan"))
 
 

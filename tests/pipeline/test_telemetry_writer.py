@@ -30,6 +30,35 @@ def states(lime):
     return out
 
 
+def rollout(mission, seed: int, steps: int):
+    from twin import make_env
+
+    env = make_env(mission, seed=seed, duration_s=0.25 * DAY_S)
+    env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    out = [env.unwrapped.state]
+    for _ in range(steps):
+        _, _, term, trunc, _ = env.step(int(rng.integers(len(mission.action_spec.actions))))
+        out.append(env.unwrapped.state)
+        if term or trunc:
+            break
+    return out
+
+
+def test_round_trip_on_a_mission_with_another_naming_scheme():
+    """sixu: MRP telemetry, gyro in mrad/s, four wheels, stored energy in W*h, Sun sensor."""
+    from schemas.loader import load_mission
+    from twin.observation import observation_of
+
+    sixu = load_mission("missions/sixu.yaml")
+    tr = Translator(sixu.translator_config, sixu.observation_spec)
+    for state in rollout(sixu, 5, 20):
+        record = telemetry_record(state, sixu)
+        np.testing.assert_allclose(
+            tr.translate(record).observation, observation_of(state, sixu), rtol=1e-5, atol=1e-6
+        )
+
+
 def test_round_trip_gives_the_twin_observation(lime, states):
     from twin.observation import observation_of
 
