@@ -15,10 +15,12 @@ that step.
   residual dipole, magnetorquers), and ``h_wheels_B = [BN] H_N - I omega_ref``, distributed
   over the wheels by the minimum-norm map (null-space speeds are kept).
 - Drift: the flight software is off, so no wheel torque at all (Basilisk keeps its last
-  command; we do not). The body and the wheels form a free gyrostat: integrated with the
-  Lie-Poisson splitting of McLachlan (1993) / Touma & Wisdom (1994), exact rotations about each
-  body axis, which keeps |H| and is stable at any step. External torques enter as kicks. Each
-  wheel keeps its absolute spin, so its speed relative to the body moves by ``-g . d(omega)``.
+  command; we do not). The body and the wheels form a free gyrostat, integrated in splits with
+  the total momentum frozen over each: the Euler equation is then linear and solved exactly
+  (the fast nutation the wheel momentum causes needs no small step, and the kinetic energy is
+  kept), and the attitude turns by the closed-form integral of the rate. External torques enter
+  as kicks. Each wheel keeps its absolute spin, so its speed relative to the body moves by
+  ``-g . d(omega)``.
 
 ``high`` integrates the full rigid body with reaction wheels (RK4 at ``twin.high_fidelity_step``,
 1 s by default) under the MRP feedback law of Basilisk's mrpFeedback (``L = -K sigma - P
@@ -71,10 +73,9 @@ from twin.state import (
 )
 
 #: [rad] Largest body rotation per drift split step.
-DRIFT_MAX_ANGLE = 0.2
+DRIFT_MAX_ANGLE = 0.3
 #: Most split steps per drift substep.
-DRIFT_MAX_SPLITS = 64
-_AXIS_PAIRS = ((1, 2), (2, 0), (0, 1))
+DRIFT_MAX_SPLITS = 6
 
 
 class NativeEngine:
@@ -230,10 +231,13 @@ class NativeEngine:
         loads = self._mode_loads(kind)
         J = p.inertia
         sun_B_prev = matvec(s.BN, env.sun[:, env.mid[0]])
+        gen_prev = panel_power(sun_B_prev, p.panel_normals, p.panel_gain, 1.0)
+        B_all = magnetic_field_N(env.r[:, env.mid], env.tj[:, env.mid])
+        lit_all = env.lit[:, : self.k_sub * self.m_samples].reshape(self.n, self.k_sub, -1).mean(-1)
         for j in range(self.k_sub):
             jm = env.mid[j]
             r_N, v_N, sun_N = env.r[:, jm], env.v[:, jm], env.sun[:, jm]
-            B_N = magnetic_field_N(r_N, env.tj[:, jm])
+            B_N = B_all[:, j]
             BN, omega, Omega = s.BN, s.omega_B, s.wheel_speeds
             h_w = Omega @ self._G.T
             tau = self._disturbance(BN, r_N, B_N)
@@ -260,12 +264,9 @@ class NativeEngine:
                     Omega_new = np.where(drift[:, None], Omega_d, Omega_c)
                 else:
                     BN_new, omega_new, Omega_new = BN_c, omega_c, Omega_c
-            sun_B = matvec(BN_new, sun_N)
-            gen = 0.5 * (
-                panel_power(sun_B_prev, p.panel_normals, p.panel_gain, 1.0)
-                + panel_power(sun_B, p.panel_normals, p.panel_gain, 1.0)
-            ) * env.flux[:, jm] * env.lit_fraction(j)
-            sun_B_prev = sun_B
+            gen_new = panel_power(matvec(BN_new, sun_N), p.panel_normals, p.panel_gain, 1.0)
+            gen = (0.5 * env.flux[:, jm] * lit_all[:, j]) * (gen_prev + gen_new)
+            gen_prev = gen_new
             mech_W = np.sum(
                 np.maximum(self._half_Js_over_eff * (Omega_new**2 - Omega**2), 0.0), axis=-1
             ) / dt
@@ -331,27 +332,43 @@ class NativeEngine:
         return BN_new, omega, step
 
     def _drift(self, BN, omega, Omega, h_w, tau, dt):
-        """Free gyrostat over ``dt``: Lie-Poisson splitting (see the module docstring)."""
+        """Free gyrostat over ``dt`` (see the module docstring).
+
+        With ``H`` frozen over a split, ``J d(omega)/dt = H x omega`` is linear: ``z = J^(1/2)
+        omega`` rotates about ``u = J^(1/2) H / sqrt(det J)`` at rate ``|u|`` (since ``M^T [v x]
+        M = det(M) [M^-1 v x]``). That solves the fast nutation the wheels' momentum causes
+        exactly, conserves the kinetic energy, and gives ``integral(omega dt)`` in closed form
+        for the attitude. The split length follows ``|omega|`` only.
+        """
         p = self.plant
         J = p.inertia
-        H = J * omega + h_w + tau * dt
-        w0 = (H - h_w) / J
-        splits = int(np.clip(np.ceil(np.max(np.abs(w0)) * dt / DRIFT_MAX_ANGLE), 1,
-                             DRIFT_MAX_SPLITS))
+        sJ = np.sqrt(J)
+        det = math.sqrt(float(np.prod(J)))
+        omega0 = omega
+        omega = omega + tau * (dt / J)  # torque kick
+        splits = np.clip(np.ceil(np.max(np.abs(omega), axis=-1) * dt / DRIFT_MAX_ANGLE), 1,
+                         DRIFT_MAX_SPLITS)
         h = dt / splits
-        M = np.concatenate((BN, H[:, :, None]), axis=2)
-        for _ in range(splits):
-            for axis, frac in ((0, 0.5), (1, 0.5), (2, 1.0), (1, 0.5), (0, 0.5)):
-                a, b = _AXIS_PAIRS[axis]
-                w = (M[:, axis, 3] - h_w[:, axis]) / J[axis]
-                th = w * (frac * h)
-                c, sn = np.cos(th)[:, None], np.sin(th)[:, None]
-                Ra, Rb = M[:, a], M[:, b]
-                M[:, a], M[:, b] = c * Ra + sn * Rb, c * Rb - sn * Ra
-        BN_new = np.ascontiguousarray(M[:, :, :3])
-        omega_new = (M[:, :, 3] - h_w) / J
-        Omega_new = Omega - (omega_new - omega) @ p.wheel_axes.T
-        return BN_new, omega_new, Omega_new
+        for it in range(int(np.max(splits))):
+            h_it = np.where(splits > it, h, 0.0)
+            H = J * omega + h_w
+            u = sJ * H / det
+            un = np.maximum(np.sqrt(np.sum(u * u, axis=-1)), 1e-300)
+            uh = u / un[:, None]
+            z = sJ * omega
+            z_par = np.sum(uh * z, axis=-1, keepdims=True) * uh
+            z_perp = z - z_par
+            uz = cross(uh, z)
+            a = un * h_it
+            ca, sa = np.cos(a)[:, None], np.sin(a)[:, None]
+            z_int = h_it[:, None] * z_par + (sa * z_perp + (1.0 - ca) * uz) / un[:, None]
+            omega = (z_par + ca * z_perp + sa * uz) / sJ
+            theta = z_int / sJ
+            angle = np.sqrt(np.sum(theta * theta, axis=-1))
+            axis = theta / np.maximum(angle, 1e-300)[:, None]
+            BN = frame_rotation(axis, angle) @ BN
+        Omega_new = Omega - (omega - omega0) @ p.wheel_axes.T
+        return BN, omega, Omega_new
 
     def _check(self, out: StepOutcome, t_s: np.ndarray) -> None:
         s, p = self.state, self.plant

@@ -1,0 +1,106 @@
+"""Speed of the twin: one env over a six-month episode, and the 256-env batched vector env.
+
+Prints: microseconds per step and wall seconds per six-month episode for one env under the
+rule-based policy; simulated seconds per wall second of the 256-env vector env; reset time;
+memory per env beyond the process baseline. Both fidelities unless ``--fast-only``.
+
+    .venv/bin/python benchmarks/twin_speed.py [missions/lime.yaml] [--fast-only] [--steps N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import tracemalloc
+
+import numpy as np
+
+import twin
+from schemas.loader import load_mission
+from twin.baselines import rule_based_policy
+
+
+def single_episode(mission, max_steps: int | None) -> tuple[float, int, float]:
+    """Wall time of one rule-based episode (or its first ``max_steps`` steps)."""
+    env = twin.make_env(mission)
+    policy = rule_based_policy(mission)
+    env.reset(seed=0)
+    state, info = env.unwrapped.state, {}
+    steps = 0
+    start = time.perf_counter()
+    while True:
+        a = policy(state, info)
+        _, _, term, trunc, info = env.step(a)
+        state = env.unwrapped.state
+        steps += 1
+        if term or trunc or (max_steps and steps >= max_steps):
+            break
+    wall = time.perf_counter() - start
+    return wall, steps, float(info["sim_time_s"])
+
+
+def vec_rate(mission, n_envs: int, steps: int) -> tuple[float, float]:
+    """(simulated s per wall s, ms per batched step) of the vector env, random 80 % drift."""
+    venv = twin.make_vec_env(mission, n_envs, seed=0)
+    venv.reset()
+    rng = np.random.default_rng(0)
+    n_actions = len(mission.actions)
+    venv.step(np.zeros(n_envs, dtype=int))
+    start = time.perf_counter()
+    for _ in range(steps):
+        a = np.where(rng.random(n_envs) < 0.8, 0, rng.integers(1, n_actions, n_envs))
+        venv.step(a)
+    wall = (time.perf_counter() - start) / steps
+    return n_envs * float(mission.episode.decision_interval) / wall, wall * 1e3
+
+
+def memory_per_env(mission, n_envs: int) -> float:
+    """[bytes] Python-heap growth per env of building and stepping a vector env."""
+    tracemalloc.start()
+    base = tracemalloc.take_snapshot()
+    venv = twin.make_vec_env(mission, n_envs, seed=0)
+    venv.reset()
+    venv.step(np.zeros(n_envs, dtype=int))
+    after = tracemalloc.take_snapshot()
+    tracemalloc.stop()
+    grown = sum(s.size_diff for s in after.compare_to(base, "filename"))
+    del venv
+    return grown / n_envs
+
+
+def reset_time(mission) -> float:
+    env = twin.make_env(mission)
+    start = time.perf_counter()
+    for i in range(200):
+        env.reset(seed=i)
+    return (time.perf_counter() - start) / 200
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("mission", nargs="?", default="missions/lime.yaml")
+    ap.add_argument("--fast-only", action="store_true")
+    ap.add_argument("--steps", type=int, default=0, help="cut the single episode (0 = full)")
+    args = ap.parse_args()
+    for fidelity in ("fast",) if args.fast_only else ("fast", "high"):
+        mission = load_mission(args.mission, [f"twin.fidelity={fidelity}"])
+        budget = args.steps or (None if fidelity == "fast" else 300)
+        wall, steps, sim = single_episode(mission, budget)
+        per_step = wall / steps
+        six_months = per_step * float(mission.episode.duration) / float(
+            mission.episode.decision_interval
+        )
+        print(f"[{fidelity}] one env, rule-based: {steps} steps ({sim / 86400:.1f} days) in "
+              f"{wall:.2f} s = {per_step * 1e6:.0f} us/step -> six months in {six_months:.1f} s "
+              f"({sim / wall:,.0f} sim s per wall s)")
+        vsteps = 40 if fidelity == "fast" else 3
+        rate, ms = vec_rate(mission, 256, vsteps)
+        print(f"[{fidelity}] vec env 256: {ms:.1f} ms per batched step = {rate:,.0f} sim s per "
+              "wall s")
+    mission = load_mission(args.mission)
+    print(f"reset: {reset_time(mission) * 1e6:.0f} us; memory per env (256-env vec env): "
+          f"{memory_per_env(mission, 256) / 1e3:.1f} kB")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,166 @@
+"""Baseline policies and their survival statistics.
+
+A policy maps states to actions two ways: ``policy(state: SatState, info) -> int`` for one env,
+and ``policy.act_batch(batch: BatchState, plant) -> np.ndarray`` for the batched evaluation.
+The rule-based policy reads the true state, as an operator with full telemetry would.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from schemas.mission import MissionConfig
+from twin.core import TwinCore
+from twin.plant import Plant
+from twin.state import FAILURES, BatchState, SatState
+
+
+class Policy:
+    """A baseline policy (see the module docstring)."""
+
+    name = "policy"
+
+    def act_batch(self, batch: BatchState, plant: Plant) -> np.ndarray:
+        raise NotImplementedError
+
+    def __call__(self, state: SatState, info: dict | None = None) -> int:
+        b = BatchState.zeros(1, len(state.wheel_speeds))
+        b.BN[0], b.omega_B[0], b.wheel_speeds[0] = state.BN, state.omega_BN_B, state.wheel_speeds
+        b.charge_J[0], b.action[0] = state.battery_charge_J, state.action
+        b.sunlit[0] = 0.0 if state.eclipse else 1.0
+        b.r_N[0], b.v_N[0] = state.r_BN_N, state.v_BN_N
+        b.sun_N[0] = state.BN.T @ state.sun_B
+        return int(self.act_batch(b, self._plant)[0])
+
+    _plant: Plant
+
+
+class ConstantPolicy(Policy):
+    """Always the same action."""
+
+    def __init__(self, mission: MissionConfig, action_name: str):
+        self.index = mission.action_spec.index(action_name)
+        self.name = f"always {action_name}"
+        self._plant = Plant.from_mission(mission)
+
+    def act_batch(self, batch: BatchState, plant: Plant) -> np.ndarray:
+        return np.full(len(batch.t_s), self.index, dtype=np.int64)
+
+
+class RuleBasedPolicy(Policy):
+    """What an operator would do: desaturate when the wheels are high, charge when the battery
+    is low and the spacecraft is sunlit, otherwise drift (or run the payload, if any).
+
+    "Wheels high" counts the momentum the body carries too, since the wheels must absorb it as
+    soon as control resumes: the wheel fractions after capture, ``Omega + pinv(G Js) I omega``.
+    Each mode has hysteresis: charging goes on to ``charge_until``, dumping to ``desat_until``.
+    """
+
+    def __init__(
+        self,
+        mission: MissionConfig,
+        battery_low: float = 0.5,
+        charge_until: float = 0.8,
+        wheels_high: float = 0.5,
+        desat_until: float = 0.2,
+    ):
+        self.name = "rule-based"
+        self._plant = Plant.from_mission(mission)
+        kinds = [a.kind for a in mission.actions]
+        self.i_drift = kinds.index("drift") if "drift" in kinds else 0
+        self.i_charge = kinds.index("charge") if "charge" in kinds else self.i_drift
+        self.i_desat = kinds.index("desaturate") if "desaturate" in kinds else self.i_drift
+        self.i_idle = kinds.index("payload") if "payload" in kinds else self.i_drift
+        self.battery_low, self.charge_until = battery_low, charge_until
+        self.wheels_high, self.desat_until = wheels_high, desat_until
+
+    def act_batch(self, batch: BatchState, plant: Plant) -> np.ndarray:
+        soc = batch.charge_J / plant.capacity_J
+        captured = batch.wheel_speeds + (plant.inertia * batch.omega_B) @ plant.wheel_pinv.T
+        wheels = np.max(np.abs(captured) / plant.wheel_max_speed, axis=-1)
+        sunlit = batch.sunlit > 0.5
+        desat_on = (wheels > self.wheels_high) | (
+            (batch.action == self.i_desat) & (wheels > self.desat_until)
+        )
+        charge_on = sunlit & (
+            (soc < self.battery_low) | ((batch.action == self.i_charge) & (soc < self.charge_until))
+        )
+        return np.where(desat_on, self.i_desat, np.where(charge_on, self.i_charge, self.i_idle))
+
+
+def constant_policy(mission: MissionConfig, action_name: str) -> ConstantPolicy:
+    """A policy that always picks ``action_name``."""
+    return ConstantPolicy(mission, action_name)
+
+
+def rule_based_policy(mission: MissionConfig, **thresholds: float) -> RuleBasedPolicy:
+    """The operator's rule (see :class:`RuleBasedPolicy`)."""
+    return RuleBasedPolicy(mission, **thresholds)
+
+
+@dataclass
+class Survival:
+    """Survival statistics of one policy over seeded full-length episodes.
+
+    Attributes:
+        policy: Policy name.
+        episodes: Episodes run.
+        survival_rate: Fraction that reached the time limit.
+        mean_time_alive_days: [day] Mean simulated time until failure or the limit.
+        failures: Failures by kind.
+        mean_return: Mean episode return under the mission's reward.
+    """
+
+    policy: str
+    episodes: int
+    survival_rate: float
+    mean_time_alive_days: float
+    failures: dict[str, int] = field(default_factory=dict)
+    mean_return: float = 0.0
+
+
+def evaluate(
+    mission: MissionConfig,
+    policy: Policy,
+    episodes: int,
+    seed: int = 0,
+    duration_s: float | None = None,
+) -> Survival:
+    """Run ``episodes`` seeded episodes of ``policy`` side by side (episode ``j`` uses seed
+    ``seed + j``, as a single env reset with that seed would)."""
+    core = TwinCore(mission, episodes, duration_s)
+    for j in range(episodes):
+        core.seed(j, seed + j)
+    core.reset(np.arange(episodes))
+    alive = np.ones(episodes, dtype=bool)
+    t_end = np.zeros(episodes)
+    ret = np.zeros(episodes)
+    code = np.zeros(episodes, dtype=np.int64)
+    while alive.any():
+        a = policy.act_batch(core.engine.state, core.plant)
+        b = core.step(a)
+        ret += np.where(alive, b.reward, 0.0)
+        fail = alive & b.terminated
+        code[fail] = b.outcome.failure[fail]
+        t_end[fail] = b.outcome.failure_time_s[fail]
+        done = alive & (b.terminated | b.truncated)
+        t_end[done & ~fail] = b.sim_time_s[done & ~fail]
+        alive &= ~done
+    failures = {name: int(np.sum(code == k)) for k, name in enumerate(FAILURES) if name}
+    return Survival(
+        policy=policy.name,
+        episodes=episodes,
+        survival_rate=float(np.mean(code == 0)),
+        mean_time_alive_days=float(np.mean(t_end) / 86400.0),
+        failures=failures,
+        mean_return=float(np.mean(ret)),
+    )
+
+
+def baseline_policies(mission: MissionConfig) -> list[Policy]:
+    """One constant policy per action, then the rule-based policy."""
+    return [constant_policy(mission, a.name) for a in mission.actions] + [
+        rule_based_policy(mission)
+    ]
