@@ -11,7 +11,7 @@ MISSION ?= missions/lime.yaml
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e ".[ground,dev]"
+	$(BIN)/pip install -q -e ".[ground,dev,ray]"  # ray: the Ray sweep and fault tests run in CI
 	touch $@
 
 install: $(BIN)/.installed

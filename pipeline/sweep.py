@@ -26,8 +26,10 @@ import csv
 import itertools
 import json
 import math
+import time
 import types
 import typing
+import uuid
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -308,11 +310,6 @@ def expand(
     return trials
 
 
-def is_sweep(trials: Sequence[Trial]) -> bool:
-    """More than one trial, or one trial whose settings were swept."""
-    return len(trials) > 1
-
-
 def sweep_hash(trials: Sequence[Trial]) -> str:
     """A short hash of every trial's resolved mission (names the default sweep dir)."""
     return stage_key("sweep", 1, [t.mission for t in trials], {})[:12]
@@ -472,10 +469,12 @@ def run_sweep(
     plan = [
         {"trial_id": t.trial_id, "source": t.source, "settings": t.settings} for t in trials
     ]
-    extra = {"executor": executor.describe(), "plan": plan}
+    extra = {"executor": executor.describe(), "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
+             "plan": plan}
     write_json_atomic(sweep_dir / "plan.json", json.loads(json.dumps(extra, default=str)))
     all_stages, before, _after = trial_stages(stages)
-    outcomes = executor.run_trials(list(trials), sweep_dir / TRIALS_DIR, before, log)
+    run_id = uuid.uuid4().hex[:12]
+    outcomes = executor.run_trials(list(trials), sweep_dir / TRIALS_DIR, before, log, run_id)
     by_id = {o.trial_id: o for o in outcomes}
     rows = []
     for t in trials:

@@ -34,6 +34,7 @@ class Executor(Protocol):
         trials_root: Path,
         stages: Sequence[Any],
         log: Callable[[str], None],
+        run_id: str = "",
     ) -> list[TrialOutcome]: ...
 
     def describe(self) -> dict[str, Any]: ...
@@ -92,21 +93,30 @@ class _FileTask:
         self._p.log(f"{self._d}: done ({self._done:g}/{self._total})")
 
 
-def read_attempts(trial_dir: Path) -> list[dict[str, Any]]:
-    """Every attempt at a trial so far (pid, host, start time), oldest first."""
+def read_attempts(trial_dir: Path, run_id: str | None = None) -> list[dict[str, Any]]:
+    """Attempts at a trial (pid, host, start time, sweep run id), oldest first.
+
+    Args:
+        trial_dir: The trial's run dir.
+        run_id: Only the attempts of this sweep run (None: all of them).
+    """
     path = Path(trial_dir) / ATTEMPTS
     if not path.exists():
         return []
     out = []
     for line in path.read_text(encoding="utf-8").splitlines():
         try:
-            out.append(json.loads(line))
+            record = json.loads(line)
         except json.JSONDecodeError:
             continue  # a line cut by a kill mid-write
+        if run_id is None or record.get("run") == run_id:
+            out.append(record)
     return out
 
 
-def run_trial(trial: Trial, trials_root: str | Path, stages: Sequence[Any] | None) -> TrialOutcome:
+def run_trial(
+    trial: Trial, trials_root: str | Path, stages: Sequence[Any] | None, run_id: str = ""
+) -> TrialOutcome:
     """Run one trial's stages into ``<trials_root>/<trial id>/`` and report what happened.
 
     A project error (bad config, a stage that failed) becomes a ``failed`` outcome, not an
@@ -116,6 +126,7 @@ def run_trial(trial: Trial, trials_root: str | Path, stages: Sequence[Any] | Non
         trial: The trial.
         trials_root: The trials dir on the shared storage (absolute on a cluster).
         stages: The stages to run (default: the registry's up to ``train``).
+        run_id: The sweep run this attempt belongs to (attempts and wall time count per run).
     """
     from pipeline.runner import run_pipeline
     from pipeline.sweep import TrialOutcome
@@ -125,8 +136,9 @@ def run_trial(trial: Trial, trials_root: str | Path, stages: Sequence[Any] | Non
     node = f"{socket.gethostname()}:{os.getpid()}"
     started = time.time()
     with (trial_dir / ATTEMPTS).open("a", encoding="utf-8") as f:
-        f.write(json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "t": started}) + "\n")
-    attempts = read_attempts(trial_dir)
+        record = {"pid": os.getpid(), "host": socket.gethostname(), "t": started, "run": run_id}
+        f.write(json.dumps(record) + "\n")
+    attempts = read_attempts(trial_dir, run_id)
     first = min((a.get("t", started) for a in attempts), default=started)
     progress = FileProgress(trial_dir / TRIAL_LOG)
     progress.log(f"attempt {len(attempts)} on {node}")

@@ -29,12 +29,13 @@ class LocalExecutor:
         trials_root: Path,
         stages: Sequence[Any],
         log: Callable[[str], None],
+        run_id: str = "",
     ) -> list[TrialOutcome]:
         outcomes = []
         for i, trial in enumerate(trials, 1):
             log(f"trial {trial.trial_id} ({i}/{len(trials)}): running")
             t0 = time.time()
-            outcome = run_trial(trial, trials_root, stages)
+            outcome = run_trial(trial, trials_root, stages, run_id)
             log(_note(outcome, time.time() - t0))
             outcomes.append(outcome)
         return outcomes

@@ -57,10 +57,12 @@ def import_ray(local: bool = False) -> Any:
     return ray
 
 
-def _remote_trial(trial: Trial, trials_root: str, stages: Sequence[Any] | None) -> TrialOutcome:
+def _remote_trial(
+    trial: Trial, trials_root: str, stages: Sequence[Any] | None, run_id: str
+) -> TrialOutcome:
     from pipeline.executors.base import run_trial
 
-    return run_trial(trial, trials_root, stages)
+    return run_trial(trial, trials_root, stages, run_id)
 
 
 class RayExecutor:
@@ -153,6 +155,7 @@ class RayExecutor:
         trials_root: Path,
         stages: Sequence[Any],
         log: Callable[[str], None],
+        run_id: str = "",
     ) -> list[TrialOutcome]:
         from pipeline.executors.base import read_attempts
         from pipeline.sweep import TrialOutcome
@@ -174,7 +177,7 @@ class RayExecutor:
             t0 = time.time()
             for trial in trials:
                 ref = task.options(name=f"trial-{trial.trial_id}", **options).remote(
-                    trial, root, list(stages)
+                    trial, root, list(stages), run_id
                 )
                 refs[ref] = trial
             log(f"{len(trials)} trials submitted to Ray ({self.describe()['address']})")
@@ -193,7 +196,7 @@ class RayExecutor:
                             trial_id=trial.trial_id,
                             status="failed",
                             run_dir=str(trial_dir),
-                            attempts=len(read_attempts(trial_dir)),
+                            attempts=len(read_attempts(trial_dir, run_id)),
                             wall_s=time.time() - t0,
                             error=f"{type(exc).__name__}: {str(exc).splitlines()[0]}",
                         )

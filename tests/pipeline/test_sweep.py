@@ -235,6 +235,7 @@ def test_local_sweep_writes_the_table_and_finishes_the_best(tmp_path):
     again = run_sweep(trials, LocalExecutor(), tmp_path / "sweep", stages=fake_stages())
     train_status = [r.train_status for r in again.rows]
     assert train_status[:4] == ["cached"] * 4
+    assert [r.attempts for r in again.rows] == [1] * 6  # attempts count per sweep run
 
 
 def test_a_sweep_with_no_finished_trial_fails_after_saving_the_table(tmp_path):
