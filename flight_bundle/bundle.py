@@ -11,7 +11,7 @@ import hashlib
 import io
 import json
 import tarfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -47,6 +47,8 @@ class Bundle:
         instructions: Operator instructions per action name.
         authority: Authority per action.
         downlink: Downlink settings.
+        files: Every verified file by relative path (for the parts that ship their own files,
+            e.g. the update watcher's ``update_key.json``), manifest included.
     """
 
     source: Path
@@ -58,6 +60,7 @@ class Bundle:
     instructions: dict[str, tuple[str, ...]]
     authority: AuthoritySettings
     downlink: DownlinkConfig
+    files: dict[str, bytes] = field(default_factory=dict, repr=False)
 
 
 def read_files(path: Path) -> dict[str, bytes]:
@@ -190,6 +193,7 @@ def load_bundle(path: str | Path) -> Bundle:
         instructions=instructions,
         authority=authority,
         downlink=downlink,
+        files=files,
     )
 
 

@@ -4,6 +4,8 @@ Reads the best policy of the train stage and the gate of the validate stage. A p
 failed is refused unless ``pipeline run --force``; the manifest then says ``forced: true``. The
 stage writes ``bundle/`` and ``<mission>-bundle.tar.zst``, loads both back with the onboard
 loader (hash verification included) and checks numpy-vs-torch parity on sampled observations.
+The update system's files (the ground's public key, the watcher settings) come from
+:func:`pipeline.signing.update_files_for_bundle` and are hashed with the rest.
 """
 
 from __future__ import annotations
@@ -119,6 +121,10 @@ class BundleStage:
         files = bundle_files(
             meta, arrays, obs_spec, mission.action_spec, mission.translator_config, downlink
         )
+        # The update watcher's files: the ground's public key and the watcher settings.
+        from pipeline.signing import update_files_for_bundle
+
+        files.update(update_files_for_bundle(hooks_enabled=settings.hooks_enabled))
         manifest = make_manifest(mission.name, files, summary, obs_spec.size, meta.action_names)
         directory = ctx.out_dir / BUNDLE_DIR
         archive = ctx.out_dir / archive_name(mission.name) if settings.archive else None

@@ -46,6 +46,13 @@ def validate_dir(tmp_path, passed: bool):
     return d
 
 
+@pytest.fixture(autouse=True)
+def key_dir(tmp_path, monkeypatch):
+    """The stage makes (or reads) the ground signing key here, never in the repo."""
+    monkeypatch.setenv("CUBESAT_UPDATE_KEY_DIR", str(tmp_path / "keys"))
+    return tmp_path / "keys"
+
+
 def run(tmp_path, lime, train_dir, passed: bool, force: bool):
     out = tmp_path / "out"
     out.mkdir(parents=True)
@@ -65,6 +72,7 @@ def test_bundles_a_validated_policy(tmp_path, lime, train_dir):
         assert b.manifest.validation.report_sha256 is not None
         assert b.manifest.packages["stable-baselines3"]
     assert summary["artifacts"] == {"bundle": "bundle", "archive": "lime-bundle.tar.zst"}
+    assert {"update_key.json", "updates.json"} <= set(b.manifest.files)  # hashed with the rest
 
 
 @pytest.mark.slow
