@@ -4,7 +4,7 @@ Each test runs a two-trial sweep through the cluster and SIGKILLs the Ray worker
 is training one of the trials once it has written a checkpoint; Ray must resubmit the trial, the
 new attempt must continue from that checkpoint (not from zero), and the sweep must end with both
 trials in its table. One test uses the stand-in stages of test_sweep.py (fast, exact timing);
-the other the real twin and train stages on a tiny budget.
+the other the real PPO train stage on the real twin env, on a tiny budget.
 
 Skipped when Ray is not installed (``pip install -e '.[ray]'``).
 """
@@ -167,7 +167,10 @@ def _real_checkpoint(partial: Path) -> str | None:
 
 def test_real_training_sweep_resumes_a_killed_trial_from_its_checkpoint(cluster, tmp_path):
     from pipeline.stages.train import TrainStage
-    from pipeline.stages.twin import TwinStage
+    from tests.pipeline.test_sweep import FakeTwin
+
+    # The real PPO train stage on the real twin env; the twin stage (a check_env and baseline
+    # scoring pass) is stood in for, as the train tests do: it is not what this test is about.
 
     overrides = [*REAL_TINY, "train.timesteps=2048", "train.learning_rate=1e-4,3e-4"]
     trials = expand([ROOT / "missions" / "lime.yaml"], overrides)
@@ -175,7 +178,7 @@ def test_real_training_sweep_resumes_a_killed_trial_from_its_checkpoint(cluster,
     killer = Killer(sweep / TRIALS_DIR, trials[0].trial_id, _real_checkpoint, timeout_s=600)
     killer.start()
     result = run_sweep(trials, _ray_executor(cluster), sweep, finish_best=False,
-                       stages=[TwinStage(), TrainStage()])
+                       stages=[FakeTwin(), TrainStage()])
     killer.join(1)
     assert killer.killed_pid is not None, "the trial finished before it could be killed"
     rows = {r.trial_id: r for r in result.rows}
