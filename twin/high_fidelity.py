@@ -8,7 +8,9 @@ Equations (Schaub & Junkins ch. 4.5, wheels with spin inertia ``Js`` on axes ``G
 - ``d(sigma)/dt = B(sigma) omega / 4`` (short set kept after each step)
 
 Control (every action but drift), as Basilisk's mrpFeedback with the integral term off:
-``L = -K sigma_BR - P omega_BR + omega x (J omega + G Js Omega)``, mapped to the wheels by the
+``L = -K sigma_BR - P omega_BR + omega_RN x (J omega + G Js Omega)`` (the gyroscopic term with the
+reference rate only, as mrpFeedback has it: the wheels' momentum deflects a Sun-pointing slew),
+mapped to the wheels by the
 minimum-norm inverse and clipped to each wheel's torque limit. Sun pointing is two-axis (the
 action's panel normal onto the Sun, error about ``n x s``, rates damped to zero), as Basilisk's
 sunSafePoint; nadir and inertial hold use the full reference frame. Drift: ``u = 0``.
@@ -70,6 +72,7 @@ def advance_high(engine, action, kind, env, out) -> None:  # noqa: PLR0915 - one
         axis, angle = slew_axis_angle(panel_B, sun_B)
         sigma_BR = -axis * np.tan(angle / 4.0)[:, None]
         omega_BR = w
+        w_R_B = np.zeros_like(w)
         other = (pointing == 2) | (pointing == 3)
         if other.any():
             RN = np.where((pointing == 2)[:, None, None], nadir_dcm(r_N, v_N), s.hold_BN)
@@ -78,7 +81,7 @@ def advance_high(engine, action, kind, env, out) -> None:  # noqa: PLR0915 - one
             w_R_B = np.where((pointing == 2)[:, None], matvec(BN, w_RN_N), 0.0)
             sigma_BR = np.where(other[:, None], dcm_to_mrp(BR), sigma_BR)
             omega_BR = np.where(other[:, None], w - w_R_B, omega_BR)
-        L = -p.K * sigma_BR - p.P * omega_BR + cross(w, H)
+        L = -p.K * sigma_BR - p.P * omega_BR + cross(w_R_B, H)
         u = np.clip(-(L @ wheel_pinv_axes.T), -u_max, u_max)
         return np.where(controlled, u, 0.0)
 

@@ -9,11 +9,13 @@ that step.
 
 - Controlled actions (charge, desaturate, payload) *slew at rate then hold*: each substep the
   body turns about the eigenaxis toward the reference (the action's panel normal at the Sun,
-  +z at nadir with +x along track, or the attitude held when the action began) by at most
-  ``slew_rate * dt``, and then follows it. The wheels take up whatever the body does not carry:
-  the total momentum ``H_N`` integrates the external torques (constant, gravity gradient,
-  residual dipole, magnetorquers), and ``h_wheels_B = [BN] H_N - I omega_ref``, distributed
-  over the wheels by the minimum-norm map (null-space speeds are kept).
+  +z at nadir with +x along track, or the attitude held when the action began) as the MRP
+  loop ``K``, ``P`` would with its inertia neglected (``sin(phi/4)`` decays as
+  ``exp(-K t / 4P)``), at most ``slew_rate * dt``, and then follows it. The wheels take up
+  whatever the body does not carry: the total momentum ``H_N`` integrates the external
+  torques (constant, gravity gradient, residual dipole, magnetorquers), and
+  ``h_wheels_B = [BN] H_N - I omega_ref``, distributed over the wheels by the minimum-norm map
+  (null-space speeds are kept).
 - Drift: the flight software is off, so no wheel torque at all (Basilisk keeps its last
   command; we do not). The body and the wheels form a free gyrostat, integrated in splits with
   the total momentum frozen over each: the Euler equation is then linear and solved exactly
@@ -24,7 +26,7 @@ that step.
 
 ``high`` integrates the full rigid body with reaction wheels (RK4 at ``twin.high_fidelity_step``,
 1 s by default) under the MRP feedback law of Basilisk's mrpFeedback (``L = -K sigma - P
-delta_omega + omega x (I omega + h)``, integral term off), with the wheel torques clipped to
+delta_omega + omega_RN x (I omega + h)``, integral term off), with the wheel torques clipped to
 their limits and the same guidance, magnetorquer law, power and battery.
 """
 
@@ -106,6 +108,7 @@ class NativeEngine:
         K = self.k_sub * self.m_samples
         self._offsets = np.append((np.arange(K) + 0.5) * (self.interval_s / K), self.interval_s)
         self._mid = np.arange(self.k_sub) * self.m_samples + self.m_samples // 2
+        self._mrp_decay = math.exp(-p.K * self.dt_sub / (4.0 * p.P))
 
     # ----------------------------------------------------------------------------------- reset
     def reset(self, index: np.ndarray, rngs: Sequence[np.random.Generator]) -> None:
@@ -325,10 +328,15 @@ class NativeEngine:
             angle = np.where(other[:, 0], an2, angle)
             w_N = cross(r_N, v_N) / np.sum(r_N * r_N, axis=-1, keepdims=True)
             omega_ref = np.where(nadir[:, None], matvec(C_t, w_N), 0.0)
-        step = np.minimum(angle, rate * dt)
+        # The MRP loop, quasi-static (inertia neglected): P dphi/dt = -K tan(phi/4), solved
+        # exactly: sin(phi/4) decays as exp(-K t / 4P); the slew rate limit caps the step.
+        p = self.plant
+        left = 4.0 * np.arcsin(np.sin(angle / 4.0) * self._mrp_decay)
+        step = np.minimum(angle - left, rate * dt)
         BN_new = frame_rotation(axis, step) @ BN
-        slewing = (angle > rate * dt)[:, None]
-        omega = np.where(slewing, rate[:, None] * axis, omega_ref)
+        rest = angle - step
+        w = np.minimum(p.K / p.P * np.tan(rest / 4.0), rate)
+        omega = w[:, None] * axis + omega_ref
         return BN_new, omega, step
 
     def _drift(self, BN, omega, Omega, h_w, tau, dt):
