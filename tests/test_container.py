@@ -14,6 +14,7 @@ from pipeline.container import (
     build_production_env,
     builder_sources,
     distributions,
+    installed_size,
 )
 
 BIN = Path(sys.executable).parent
@@ -50,6 +51,12 @@ def test_production_env_has_no_training_package(production_env):
     installed = set(distributions(production_env))
     assert "numpy" in installed and "zstandard" in installed
     assert not installed & FORBIDDEN, installed & FORBIDDEN
+
+
+@pytest.mark.slow
+def test_production_env_is_under_150_mb(production_env):
+    # Issue 9's size limit on the installed production dependency set (a size, not a timing).
+    assert installed_size(production_env) < 150 * 2**20
 
 
 @pytest.mark.slow
