@@ -208,8 +208,25 @@ def fly_closed_loop(mission: Any, port: int, seed: int, duration_s: float):
     return flight, (trips[len(trips) // 2] if trips else float("nan"))
 
 
-def emulate(mission: Any, bundle_path: Path, work_dir: Path, seed: int, duration_s: float):
+def emulate(
+    mission: Any,
+    bundle_path: Path,
+    work_dir: Path,
+    seed: int,
+    duration_s: float,
+    port: int | None = None,
+):
     """Fly one seeded episode in a closed loop over UDP and in process; compare.
+
+    Args:
+        mission: The mission the bundle was built for.
+        bundle_path: The flight bundle (directory or archive); it is never modified.
+        work_dir: Where the ground-test copy, the outbox and ``emulation.json`` go.
+        seed: Episode seed (both flights).
+        duration_s: [s] Episode length.
+        port: Stream to a ``flight-bundle serve`` already listening on this localhost UDP
+            port instead of starting one on an all-autonomous copy (actions it only
+            recommends send no command back; the twin then holds its current action).
 
     Raises:
         BundleError: the bundle fails verification.
@@ -224,12 +241,15 @@ def emulate(mission: Any, bundle_path: Path, work_dir: Path, seed: int, duration
         raise StageError(
             f"emulate: the bundle is for mission {bundle.manifest.mission!r}, not {mission.name!r}"
         )
-    copy = autonomous_copy(bundle_path, work_dir)
-    server = _Serve(copy, work_dir / "outbox")
-    try:
-        closed, rtt = fly_closed_loop(mission, server.port, seed, duration_s)
-    finally:
-        server.stop()
+    if port is not None:
+        closed, rtt = fly_closed_loop(mission, port, seed, duration_s)
+    else:
+        copy = autonomous_copy(bundle_path, work_dir)
+        server = _Serve(copy, work_dir / "outbox")
+        try:
+            closed, rtt = fly_closed_loop(mission, server.port, seed, duration_s)
+        finally:
+            server.stop()
     in_process = fly_in_process(mission, bundle.policy, seed, duration_s)
     result = Emulation(closed, in_process, seed, duration_s, rtt)
     (work_dir / "emulation.json").write_text(json.dumps(result.summary(), indent=2) + "\n")

@@ -75,6 +75,14 @@ def emulate(
     work: Annotated[
         Path | None, typer.Option("--work", help="Work dir (default <run dir>/emulate/).")
     ] = None,
+    port: Annotated[
+        int | None,
+        typer.Option(
+            "--port",
+            help="Use a flight-bundle serve already listening on this localhost UDP port "
+            "(default: start one on a ground-test copy with every action autonomous).",
+        ),
+    ] = None,
 ) -> None:
     """Fly the twin with a running bundle over localhost UDP (all actions autonomous)."""
     from pipeline.emulate import emulate as run_emulation
@@ -84,7 +92,9 @@ def emulate(
     try:
         config = load_mission(mission, overrides or ())
         work_dir = work if work is not None else default_run_dir(config) / "emulate"
-        result = run_emulation(config, _bundle_for(config, bundle), work_dir, seed, days * DAY_S)
+        result = run_emulation(
+            config, _bundle_for(config, bundle), work_dir, seed, days * DAY_S, port=port
+        )
     except PipelineError as exc:
         fail(exc)
     out.print(json.dumps(result.summary(), indent=2))

@@ -43,3 +43,31 @@ def test_autonomous_copy_is_a_separate_verified_bundle(tmp_path, lime):
     assert all(b.authority.of(a) == "autonomous" for a in b.action_spec.names)
     assert "every action autonomous" in b.manifest.note
     assert load_bundle(built.directory).authority.of("charge") == "recommend"  # untouched
+
+
+@pytest.mark.slow
+def test_streams_to_an_already_running_serve(tmp_path, lime):
+    """--port: the operator's own serve process; recommend-only actions send nothing back."""
+    import subprocess
+    import sys
+
+    built = build_bundle(tmp_path / "b", lime, seed=5)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "flight_bundle.cli", "serve", str(built.directory),
+         "--telemetry", "udp:0", "--outbox", str(tmp_path / "out"), "--announce"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        port = int(proc.stderr.readline().split(":")[1])
+        import pipeline.emulate as em
+
+        em_timeout, em.REPLY_TIMEOUT_S = em.REPLY_TIMEOUT_S, 0.2
+        try:
+            result = emulate(lime, built.directory, tmp_path / "work", seed=3,
+                             duration_s=3 * 300.0, port=port)
+        finally:
+            em.REPLY_TIMEOUT_S = em_timeout
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+    assert result.closed_loop.no_command == result.closed_loop.steps == 3
