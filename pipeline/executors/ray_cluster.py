@@ -129,6 +129,7 @@ class RayExecutor:
         try:
             if self.address is None:
                 ray.init(
+                    address="local",  # a private instance, even if a cluster runs here
                     num_cpus=self.num_cpus,
                     object_store_memory=self.object_store_bytes,
                     include_dashboard=False,

@@ -89,11 +89,14 @@ def _nodes_on_loopback(cluster) -> list[str]:
 class Killer(threading.Thread):
     """SIGKILL the worker process of one trial once its partial train dir has a checkpoint."""
 
-    def __init__(self, trials_root: Path, trial_id: str, ready, timeout_s: float = 240.0):
+    def __init__(
+        self, trials_root: Path, trial_id: str, ready, timeout_s: float = 240.0, action=None
+    ):
         super().__init__(daemon=True)
         self.dir = trials_root / trial_id
         self.ready = ready
         self.timeout_s = timeout_s
+        self.action = action or (lambda pid: os.kill(pid, signal.SIGKILL))
         self.killed_pid: int | None = None
         self.checkpoint_at_kill: str | None = None
 
@@ -105,7 +108,7 @@ class Killer(threading.Thread):
             found = self.ready(partial) if attempts and partial is not None else None
             if found:
                 pid = attempts[-1]["pid"]
-                os.kill(pid, signal.SIGKILL)
+                self.action(pid)
                 self.killed_pid, self.checkpoint_at_kill = pid, found
                 return
             time.sleep(0.05)
@@ -191,3 +194,61 @@ def test_real_training_sweep_resumes_a_killed_trial_from_its_checkpoint(cluster,
     for row in result.rows:
         assert 0.0 <= row.survival_rate <= 1.0 and row.mean_return is not None
     assert (sweep / TABLE_CSV).exists()
+
+
+def test_cli_runs_a_sweep_on_the_cluster(cluster, tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    from pipeline import commands  # noqa: F401  (registers `run`)
+    from pipeline.cli import app
+    from tests.pipeline.test_sweep import _fake_split
+
+    path = mission_dir(tmp_path, "  timesteps: 2\n  seeds: [0, 1]\n")
+    monkeypatch.setattr("pipeline.executors.base.trial_stages", _fake_split)
+    args = ["run", str(path), "--executor", "ray", "--address", cluster.address,
+            "--storage", str(tmp_path / "shared")]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    assert "sweep of 2 trials on ray" in result.output
+    (sweep,) = (tmp_path / "shared" / "sweeps").iterdir()
+    saved = json.loads((sweep / "sweep.json").read_text())
+    assert saved["executor"]["address"] == cluster.address
+    assert [t["settings"] for t in saved["trials"]] == [{"train.seeds": 0}, {"train.seeds": 1}]
+    assert [t["status"] for t in saved["trials"]] == ["done", "done"]
+
+
+def test_without_an_address_a_private_instance_runs_the_trials(cluster, tmp_path):
+    from pipeline.executors import make_executor
+
+    path = mission_dir(tmp_path, "  timesteps: 2\n  seeds: [0, 1]\n")
+    runner = make_executor("ray", num_cpus=1)
+    result = run_sweep(expand([path]), runner, tmp_path / "sweep", stages=fake_stages())
+    assert [r.status for r in result.rows] == ["done", "done"]
+    import ray
+
+    assert not ray.is_initialized()  # the private instance is shut down again
+    assert _nodes_on_loopback(cluster) == ["127.0.0.1", "127.0.0.1"]  # the cluster is untouched
+
+
+def test_a_lost_worker_node_is_retried_on_the_head(cluster, tmp_path):
+    """Remove the worker node (raylet and its workers) mid-sweep; its trial moves to the head."""
+    path = mission_dir(tmp_path, "  timesteps: 12\n  learning_rate: [1.0e-4, 3.0e-4]\n")
+    trials = expand([path])
+    sweep = tmp_path / "sweep"
+    (worker,) = cluster.worker_nodes
+    killer = Killer(sweep / TRIALS_DIR, trials[0].trial_id, _fake_checkpoint,
+                    action=lambda _pid: cluster.remove_node(worker))
+    killer.start()
+    try:
+        result = run_sweep(trials, _ray_executor(cluster), sweep, finish_best=False,
+                           stages=fake_stages())
+        killer.join(1)
+        assert killer.killed_pid is not None, "the sweep finished before the node was removed"
+    finally:
+        cluster.add_node(num_cpus=1, object_store_memory=STORE)  # for tests that follow
+    assert [r.status for r in result.rows] == ["done", "done"], [r.error for r in result.rows]
+    retried = [r for r in result.rows if r.attempts == 2]
+    assert len(retried) == 1 and sum(r.attempts for r in result.rows) == 3
+    starts = [int(x) for x in (Path(retried[0].run_dir) / "train" / "starts.txt").read_text()
+              .split()]
+    assert starts[0] == 0 and starts[1] > 0 and retried[0].train_status == "resumed"
