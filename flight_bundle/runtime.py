@@ -24,7 +24,7 @@ from flight_bundle.policy import NumpyPolicy
 from flight_bundle.recommend import Recommendation, Recommender
 from flight_bundle.translator import Translator
 from schemas.bundle import AuthoritySettings, DownlinkConfig
-from schemas.errors import PipelineError, TelemetryError
+from schemas.errors import PipelineError
 from schemas.specs import ObservationSpec
 
 Hook = Callable[["Runtime"], None]
@@ -60,6 +60,8 @@ class Stats:
     refused: int = 0
     commands: int = 0
     hook_errors: int = 0
+    internal_errors: int = 0
+    sink_errors: int = 0
     cycle_us: deque = field(default_factory=lambda: deque(maxlen=1000))
 
 
@@ -139,10 +141,9 @@ class Runtime:
                                           "error": f"{type(exc).__name__}: {exc}"})
 
     def event(self, kind: str, detail: dict[str, Any], time_s: float | None = None) -> None:
-        self.sink.event(
-            {"time_s": float(self.clock() if time_s is None else time_s), "kind": kind,
-             "detail": detail}
-        )
+        record = {"time_s": float(self.clock() if time_s is None else time_s), "kind": kind,
+                  "detail": detail}
+        self._emit(self.sink.event, record)
 
     # -- one cycle --------------------------------------------------------------------------
 
@@ -164,19 +165,34 @@ class Runtime:
             time_s = translation.time_s if translation.time_s is not None else self.clock()
             rec = self._recommender.recommend(cycle, time_s, translation)
             stats.recommendations += 1
-        except TelemetryError as exc:
+        except PipelineError as exc:  # a TelemetryError: the record is refused by name
             stats.refused += 1
             received = _numbers(record) if isinstance(record, Mapping) else {}
             time_s = self._time_of(received)
             rec = Recommender.no_recommendation(cycle, time_s, [str(exc)], received)
-        self.sink.decision(rec.decision)
+        except Exception as exc:  # a defect must not stop the loop: no recommendation, reported
+            stats.refused += 1
+            stats.internal_errors += 1
+            received = _numbers(record) if isinstance(record, Mapping) else {}
+            problem = f"internal error while translating: {type(exc).__name__}: {exc}"
+            rec = Recommender.no_recommendation(cycle, self._time_of(received), [problem], received)
+        self._emit(self.sink.decision, rec.decision)
         if rec.command is not None:
             stats.commands += 1
-            self.sink.event(rec.command)
+            self._emit(self.sink.event, rec.command)
         stats.cycle_us.append((time.perf_counter() - start) * 1e6)
         if stats.cycles % parts.downlink.health_every_cycles == 0:
             self.health()
         return rec
+
+    def _emit(self, send: Callable[[dict[str, Any]], None], record: dict[str, Any]) -> None:
+        """Hand a record to the sink; a failing sink is counted and logged, never fatal."""
+        try:
+            send(record)
+        except Exception as exc:  # disk full, encoder defect: the loop goes on
+            self.stats.sink_errors += 1
+            if self.log is not None:
+                self.log(f"sink error: {type(exc).__name__}: {exc}")
 
     def _time_of(self, received: dict[str, float]) -> float:
         for col in self.parts.translator.config.columns:
@@ -195,6 +211,8 @@ class Runtime:
             "refused": stats.refused,
             "commands": stats.commands,
             "hook_errors": stats.hook_errors,
+            "internal_errors": stats.internal_errors,
+            "sink_errors": stats.sink_errors,
             "median_cycle_us": times[len(times) // 2] if times else None,
             "max_rss_kib": max_rss_kib(),
         }

@@ -149,7 +149,8 @@ class Server:
                     continue
                 command = self._one(_parse(data))
                 if command is not None:
-                    sock.sendto(json.dumps(command).encode(), sender)
+                    with contextlib.suppress(OSError):  # the outbox has the command anyway
+                        sock.sendto(json.dumps(command).encode(), sender)
 
     def _tcp(self) -> None:
         sel = selectors.DefaultSelector()
@@ -219,16 +220,20 @@ def serve(
     install_signals: bool = True,
     on_ready: Callable[[int], None] | None = None,
     log: Callable[[str], None] | None = None,
+    outbox_format: str = "ccsds",
 ) -> Runtime:
     """Load the bundle and run the serve loop until the source ends or a signal stops it.
 
     Raises:
         BundleError: the bundle fails verification (before anything is served).
         TelemetryError: the telemetry source is malformed.
+
+    ``outbox_format`` is ``ccsds`` (downlink packets, the default) or ``jsonl`` (JSON lines,
+    readable while the loop runs: for debugging).
     """
     bundle = load_bundle(bundle_path)
     source = parse_source(telemetry)
-    runtime = Runtime(bundle, sink if sink is not None else open_sink(outbox, bundle))
+    runtime = Runtime(bundle, sink if sink is not None else open_sink(outbox, bundle, outbox_format))
     runtime.log = log
     if exchange is not None:
         _attach_updates(runtime, Path(exchange))

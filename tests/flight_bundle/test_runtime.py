@@ -109,3 +109,23 @@ def test_no_record_crashes_a_cycle(built, changes, drop):
 def test_translator_errors_are_telemetry_errors(runtime):
     with pytest.raises(TelemetryError):
         runtime.parts.translator.translate({"units": "rpm"})
+
+
+def test_a_defect_or_a_failing_sink_does_not_stop_the_loop(built):
+    class BrokenSink(ListSink):
+        def decision(self, record):
+            raise OSError("No space left on device")
+
+    lines = []
+    rt = Runtime(load_bundle(built.directory), BrokenSink(), clock=lambda: 0.0)
+    rt.log = lines.append
+
+    def explode(_record):
+        raise ZeroDivisionError("bug")
+
+    rt.cycle(good_record())
+    rt.parts.translator.translate = explode  # a defect inside the translator
+    out = rt.cycle(good_record())
+    assert out.decision["problems"] == ["internal error while translating: ZeroDivisionError: bug"]
+    assert rt.stats.sink_errors == 2 and rt.stats.internal_errors == 1
+    assert lines[0] == "sink error: OSError: No space left on device"
