@@ -100,6 +100,42 @@ def export_policy(model: Any, obs_spec: ObservationSpec, action_names: tuple[str
     return meta, arrays
 
 
+def check_translator(translator: TranslatorConfig, obs_spec: ObservationSpec) -> None:
+    """Check every column's SI factor with unyt, and that the onboard translator can run it.
+
+    For each column the factor is recomputed from the column's unit and the dimension of the
+    signal it feeds (not the dimension the column claims), so a column whose unit does not
+    measure its signal, or whose factor was altered, is caught before it flies.
+
+    Raises:
+        StageError: listing every column that fails, or a feature the translator cannot derive.
+    """
+    from flight_bundle.translator import Translator
+    from schemas.errors import PipelineError
+    from schemas.quantity import unit_factor
+    from schemas.telemetry import signal_dimension
+
+    problems = []
+    for col in translator.columns:
+        dimension = signal_dimension(col.signal.split("[")[0])
+        try:
+            factor = unit_factor(col.unit, dimension)
+        except PipelineError as exc:
+            problems.append(f"column {col.column!r} ({col.signal}): {exc}")
+            continue
+        if not np.isclose(factor, col.si_factor, rtol=1e-12, atol=0.0):
+            problems.append(
+                f"column {col.column!r} ({col.signal}): si_factor {col.si_factor!r} but unyt "
+                f"converts 1 {col.unit or 'dimensionless'} to {factor!r} SI"
+            )
+    if problems:
+        raise StageError("bundle: translator: " + "; ".join(problems))
+    try:
+        Translator(translator, obs_spec)
+    except PipelineError as exc:
+        raise StageError(f"bundle: translator: {exc}") from exc
+
+
 def _json(model_or_obj: Any) -> bytes:
     data = model_or_obj.model_dump(mode="json") if hasattr(model_or_obj, "model_dump") else model_or_obj
     return (json.dumps(data, indent=2, sort_keys=True) + "\n").encode()

@@ -17,7 +17,13 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.export import bundle_files, export_policy, make_manifest, write_bundle
+from pipeline.export import (
+    bundle_files,
+    check_translator,
+    export_policy,
+    make_manifest,
+    write_bundle,
+)
 from pipeline.stages.base import StageContext
 from schemas.bundle import DownlinkConfig, ValidationSummary
 from schemas.errors import StageError
@@ -96,6 +102,7 @@ class BundleStage:
 
     def run(self, ctx: StageContext) -> dict[str, Any]:
         from flight_bundle.bundle import load_bundle
+        from pipeline.downlink import packet_config_for
         from pipeline.policy import load_trained
 
         mission = ctx.mission
@@ -116,11 +123,12 @@ class BundleStage:
             health_every_cycles=settings.health_every_cycles,
             max_packet_bytes=mission.downlink.max_packet_bytes,
             byte_budget_per_pass=mission.downlink.byte_budget_per_pass,
-            settings=mission.downlink.model_dump(mode="json"),
+            # unit-free PacketConfig (SI steps): the encoder onboard reads it without unyt
+            settings=packet_config_for(mission).model_dump(mode="json"),
         )
-        files = bundle_files(
-            meta, arrays, obs_spec, mission.action_spec, mission.translator_config, downlink
-        )
+        translator = mission.translator_config
+        check_translator(translator, obs_spec)
+        files = bundle_files(meta, arrays, obs_spec, mission.action_spec, translator, downlink)
         # The update watcher's files: the ground's public key and the watcher settings.
         from pipeline.signing import update_files_for_bundle
 
