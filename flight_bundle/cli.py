@@ -33,6 +33,10 @@ def _parser() -> argparse.ArgumentParser:
     )
     serve.add_argument("--exchange", type=Path, default=None, help="drop-in update directory")
     serve.add_argument("--outbox", type=Path, required=True, help="downlink outbox directory")
+    serve.add_argument(
+        "--outbox-format", choices=("ccsds", "jsonl"), default="ccsds",
+        help="ccsds: downlink packets (default); jsonl: decisions.jsonl/events.jsonl (debugging)",
+    )
     serve.add_argument("--max-cycles", type=int, default=None, help="stop after N cycles")
     serve.add_argument(
         "--announce", action="store_true",
@@ -68,6 +72,7 @@ def _serve(args: argparse.Namespace) -> int:
     runtime = serve(
         args.bundle, args.telemetry, args.outbox, exchange=args.exchange,
         max_cycles=args.max_cycles, on_ready=ready, log=health,
+        outbox_format=args.outbox_format,
     )
     s = runtime.stats
     print(json.dumps({"cycles": s.cycles, "recommendations": s.recommendations,

@@ -59,8 +59,13 @@ class JsonLinesSink:
         self._events.close()
 
 
-def open_sink(outbox: Path, bundle: Any) -> Sink:
-    """The downlink encoder's sink for ``bundle`` if the encoder is installed, else JSON lines."""
+def open_sink(outbox: Path, bundle: Any, fmt: str = "ccsds") -> Sink:
+    """The downlink encoder's sink for ``bundle`` if the encoder is installed, else JSON lines.
+
+    ``fmt="jsonl"`` asks for JSON lines anyway (debugging, tests that read the outbox live).
+    """
+    if fmt == "jsonl":
+        return JsonLinesSink(outbox)
     try:
         from flight_bundle import downlink as encoder  # owned by the downlink encoder
     except ImportError:
@@ -68,4 +73,4 @@ def open_sink(outbox: Path, bundle: Any) -> Sink:
     factory = getattr(encoder, "open_sink", None)
     if factory is None:
         return JsonLinesSink(outbox)
-    return factory(Path(outbox), bundle.downlink, bundle=bundle)
+    return factory(Path(outbox), bundle.downlink, bundle=bundle, fmt=fmt)

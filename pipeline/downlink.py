@@ -28,8 +28,8 @@ import zstandard
 from spacepackets.ccsds.spacepacket import SequenceFlags, SpacePacketHeader
 
 from flight_bundle.downlink import wire
-from schemas.errors import PacketError
-from schemas.packet import SCHEMA_VERSION, FieldSpec, PacketLayout, StreamLayout
+from schemas.errors import ConfigError, PacketError, Problem
+from schemas.packet import SCHEMA_VERSION, FieldSpec, PacketConfig, PacketLayout, StreamLayout
 
 ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
 MAX_BODY = 1 << 24
@@ -234,6 +234,24 @@ def _parse_meta(data: bytes, apid: int, layout_id: int) -> tuple[PacketLayout, b
     if layout.layout_id != layout_id or layout.meta_apid != apid:
         return None
     return layout, (blob[4 + n :] or None)
+
+
+def packet_config_for(mission: Any) -> PacketConfig:
+    """The mission's resolved downlink settings (what the bundle ships), checked by laying out.
+
+    Raises:
+        ConfigError: a precision, tier or column in ``downlink:`` does not fit the mission.
+    """
+    from schemas.packet import build_layout
+
+    columns = {k: (v.quantity, v.unit) for k, v in mission.telemetry.columns.items()}
+    config = mission.downlink.packet_config(columns)
+    try:
+        build_layout(config, mission.observation_spec, mission.action_spec,
+                     mission.translator_config, mission.name)
+    except ValueError as exc:
+        raise ConfigError([Problem("mission", "downlink", str(exc))]) from exc
+    return config
 
 
 def load_layout(path: Path) -> tuple[PacketLayout, bytes | None]:

@@ -1,4 +1,4 @@
-"""``pipeline downlink decode|report``: the ground decoder's command line (parse and print only)."""
+"""``pipeline downlink decode|report|plot|compare`` and ``pipeline replay`` (parse and print only)."""
 
 from __future__ import annotations
 
@@ -81,3 +81,82 @@ def report_cmd(inputs: InputsArg, layout: LayoutOpt = None) -> None:
                     "-" if x.seq is None else str(x.seq), x.reason)
     for table in (gaps, thin, bad):
         out.print(table)
+
+
+@downlink_app.command("plot")
+def plot_cmd(
+    inputs: Annotated[list[Path], typer.Argument(help="Packet files, outbox directories, or a "
+                                                      "decoded .parquet.")],
+    out_path: Annotated[Path, typer.Option("--out", help="Timeline image (.png).")],
+    title: Annotated[str, typer.Option(help="Figure title.")] = "",
+) -> None:
+    """Draw a timeline of battery, wheel speeds and the chosen action (PNG)."""
+    from pipeline.downlink_compare import load_decisions
+    from pipeline.downlink_plot import plot_timeline
+
+    try:
+        table, columns = load_decisions(inputs)
+        path = plot_timeline(table, columns, out_path, title)
+    except PipelineError as exc:
+        fail(exc)
+    out.print(f"plotted {table.height} decisions -> {path}")
+
+
+@downlink_app.command("compare")
+def compare_cmd(
+    onboard: Annotated[Path, typer.Argument(help="Onboard downlink: packets dir or decoded .parquet.")],
+    ground: Annotated[Path, typer.Argument(help="Ground replay: packets dir or decoded .parquet.")],
+    tolerance: Annotated[float, typer.Option(
+        help="Largest accepted difference of a probability or observation component.")] = 1e-3,
+    out_path: Annotated[Path | None, typer.Option("--out", help="Write the disagreements (.csv).")] = None,
+) -> None:
+    """Line up onboard and ground decisions on record time and list every disagreement.
+
+    Exits 1 when they disagree anywhere, 0 when they agree.
+    """
+    from pipeline.downlink_compare import compare, load_decisions
+
+    try:
+        a, _ = load_decisions([onboard])
+        b, _ = load_decisions([ground])
+        result = compare(a, b, tolerance)
+    except PipelineError as exc:
+        fail(exc)
+    d = result.disagreements
+    out.print(f"{result.matched} records lined up on time; {result.onboard_only} onboard only, "
+              f"{result.ground_only} ground only; {d.height} disagreements "
+              + (str(result.by_field()) if d.height else "(they agree)"))
+    if d.height:
+        table = Table(*d.columns, title="Disagreements")
+        for row in d.iter_rows():
+            table.add_row(*("" if v is None else f"{v:.6g}" if isinstance(v, float) else str(v)
+                            for v in row))
+        out.print(table)
+    if out_path is not None:
+        d.write_csv(out_path)
+        out.print(f"-> {out_path}")
+    if d.height:
+        raise typer.Exit(code=1)
+
+
+@app.command("replay")
+def replay_cmd(
+    bundle: Annotated[Path, typer.Argument(help="Flight bundle directory or .tar.zst archive.")],
+    telemetry: Annotated[Path, typer.Argument(help="Historical telemetry: .csv, .jsonl or .parquet.")],
+    out_dir: Annotated[Path, typer.Option("--out", help="Directory for the packets and tables.")],
+    fmt: Annotated[str, typer.Option("--format", help="ccsds (packets) or jsonl.")] = "ccsds",
+) -> None:
+    """Run a bundle over historical telemetry on the ground, writing the onboard records."""
+    from pipeline.replay import replay
+
+    if fmt not in ("ccsds", "jsonl"):
+        from schemas.errors import PacketError
+
+        fail(PacketError(f"replay --format {fmt!r}: expected ccsds or jsonl"))
+    try:
+        result = replay(bundle, telemetry, out_dir, fmt)
+    except PipelineError as exc:
+        fail(exc)
+    out.print(f"replayed {result.cycles} cycles ({result.recommendations} recommendations, "
+              f"{result.refused} refused) -> {result.packets} packets in {out_dir}"
+              + ("; " + ", ".join(str(p) for p in result.tables.values()) if result.tables else ""))

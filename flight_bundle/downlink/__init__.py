@@ -26,6 +26,7 @@ from typing import Any
 import zstandard
 
 from flight_bundle.downlink.encoder import Encoder, WindowReport
+from schemas.errors import BundleError
 from schemas.packet import PacketConfig, PacketLayout, build_layout
 
 __all__ = ["Encoder", "WindowReport", "layout_for_bundle", "open_sink", "sink_for_bundle"]
@@ -51,10 +52,27 @@ def layout_for_bundle(
 
 
 def config_for_bundle(bundle: Any) -> PacketConfig:
-    """Default precisions with the bundle's packet size and byte budget."""
+    """The packet settings the bundle ships (``downlink.json`` ``settings``).
+
+    A bundle built by the bundle stage carries the mission's resolved
+    :class:`schemas.packet.PacketConfig` (precisions, tiers, window); a bundle without one
+    gets the default precisions with its packet size and byte budget.
+
+    Raises:
+        BundleError: ``settings`` is present but is not a packet config.
+    """
     d = getattr(bundle, "downlink", None)
     if d is None:
         return PacketConfig()
+    if d.settings:
+        try:
+            return PacketConfig.model_validate(d.settings)
+        except ValueError as exc:
+            raise BundleError(
+                f"downlink.json: settings: expected the resolved packet config (SI steps), got "
+                f"keys {sorted(d.settings)}: {str(exc)[:300]} (hint: rebuild the bundle with "
+                "pipeline bundle, which writes mission.downlink.packet_config)"
+            ) from exc
     return PacketConfig(max_packet_bytes=d.max_packet_bytes, byte_budget_per_pass=d.byte_budget_per_pass)
 
 
@@ -71,10 +89,19 @@ def sink_for_bundle(
     return Encoder(config, Path(outbox), layout, dictionary=dictionary, fsync=fsync)
 
 
-def open_sink(outbox: Path, downlink: Any, bundle: Any = None) -> Any:
-    """The serve loop's factory (``flight_bundle.outbox.open_sink``); needs the bundle."""
-    if bundle is None:
+def open_sink(outbox: Path, downlink: Any = None, bundle: Any = None, fmt: str = "ccsds") -> Any:
+    """The serve loop's factory (``flight_bundle.outbox.open_sink``).
+
+    ``fmt`` ``"ccsds"`` (the default, needs the bundle) gives the packet encoder; ``"jsonl"``
+    gives ``decisions.jsonl`` / ``events.jsonl`` (debugging: readable while the loop runs).
+    """
+    if fmt == "jsonl":
         from flight_bundle.outbox import JsonLinesSink
 
         return JsonLinesSink(Path(outbox))
+    if fmt != "ccsds" or bundle is None:
+        raise BundleError(
+            f"outbox format {fmt!r}{' without a bundle' if bundle is None else ''}: expected "
+            "'ccsds' (packets, needs the bundle's layout) or 'jsonl'"
+        )
     return sink_for_bundle(bundle, Path(outbox))

@@ -39,7 +39,7 @@ class Serve:
         started = len(self.events("start"))
         self.proc = subprocess.Popen(
             [str(EXE), "serve", str(bundle), "--telemetry", f"udp:{self.port}", "--exchange",
-             str(exchange), "--outbox", str(outbox)],
+             str(exchange), "--outbox", str(outbox), "--outbox-format", "jsonl"],
             env={**os.environ, **(env or {})}, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         )
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
