@@ -84,15 +84,14 @@ def render(
     dx = (xs[-1] - xs[0]) / max(1, len(xs) - 1)
     dy = (ys[-1] - ys[0]) / max(1, len(ys) - 1)
     extent = (xs[0] - dx / 2, xs[-1] + dx / 2, ys[0] - dy / 2, ys[-1] + dy / 2)
-    fig, ax = plt.subplots(figsize=(6.4, 5.2), dpi=80)
+    fig, ax = plt.subplots(figsize=(7.2, 5.4), dpi=80)
     ax.imshow(image, origin="lower", extent=extent, aspect="auto", interpolation="nearest")
     ax.set_xlabel(axis_label(result.grid.x.feature))
     ax.set_ylabel(axis_label(result.grid.y.feature))
     lighting = "" if result.grid.lighting == "any" else f", {result.grid.lighting} only"
-    title = f"{mission}{label}: {RENDERINGS[kind]}"
     ax.set_title(
-        f"{title}\nmean over {result.n_backgrounds} background states from nominal rollouts"
-        f"{lighting}",
+        f"{mission}{label}\n{RENDERINGS[kind]}\n"
+        f"mean over {result.n_backgrounds} background states from nominal rollouts{lighting}",
         fontsize=9,
     )
     handles = [
