@@ -60,7 +60,10 @@ class TrainSettings(Frozen):
         checkpoint_every_episodes: Checkpoint cadence, in training episodes summed over all
             envs (``episode_duration / decision_interval`` env steps each), rounded up to whole
             PPO updates. A killed run loses at most this much training.
-        eval_episodes: Held-out seeded full-length episodes per checkpoint evaluation.
+        eval_episodes: Held-out seeded episodes per checkpoint evaluation.
+        eval_duration: [s] Length of those episodes (default: the mission's full episode).
+            Shorter is cheaper per checkpoint; the validate stage still scores the chosen
+            policy on full-length episodes.
         torch_threads: Torch intra-op threads.
         tensorboard: Also write a TensorBoard log directory.
     """
@@ -81,6 +84,7 @@ class TrainSettings(Frozen):
     episode_duration: Q("time", positive=True) = 10 * 86400.0  # type: ignore[valid-type]
     checkpoint_every_episodes: int = Field(default=5, gt=0)
     eval_episodes: int = Field(default=20, gt=0)
+    eval_duration: Q("time", positive=True) | None = None  # type: ignore[valid-type]
     torch_threads: int = Field(default=1, gt=0)
     tensorboard: bool = False
 

@@ -1,8 +1,9 @@
 """The train stage: PPO (stable-baselines3) on the twin's batched vector env.
 
 Training episodes are cut at ``train.episode_duration`` with random starts; every checkpoint is
-evaluated on ``train.eval_episodes`` held-out seeded full-length episodes, and the best policy
-is chosen by survival rate first, then mean return. A killed run (even ``kill -9``) continues
+evaluated on ``train.eval_episodes`` held-out seeded episodes of ``train.eval_duration``
+(default: full length), and the best policy is chosen by survival rate first, then mean
+return. A killed run (even ``kill -9``) continues
 from its last checkpoint when the same command runs again.
 
 Output layout (the stage's dir)::
@@ -456,6 +457,7 @@ def _make_callback_class():
                 ctx.mission,
                 ctx.mission.train.eval_episodes,
                 env_factory=self.stage.env_factory,
+                duration_s=ctx.mission.train.eval_duration,
             )
             row = _eval_row(self.seed, name, steps, ev, time.time() - started)
             _write_csv(self.seed_dir / "metrics.csv", METRIC_FIELDS, self.metrics)
