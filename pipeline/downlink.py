@@ -275,10 +275,10 @@ def load_layout(path: Path) -> tuple[PacketLayout, bytes | None]:
 @dataclass
 class _Body:
     n: int
-    width: int
-    mask: np.ndarray
-    base: bytes
-    resid: bytes
+    heads: np.ndarray  # min(2, n) x cols
+    orders: np.ndarray  # cols
+    coefs: np.ndarray  # cols (2.0 where not a sinusoid)
+    resid: np.ndarray  # (n - heads) x cols
     specials: list[tuple[int, int, int, float]]
     strings: list
     k: int
@@ -286,23 +286,43 @@ class _Body:
     window_records: int
 
 
+_WIDTH_OF = {0: 0, 1: 1, 2: 2, 3: 4, 4: 8}
+
+
 def _parse_body(p: Packet, stream: StreamLayout, dctx: zstandard.ZstdDecompressor) -> _Body:
     flags, k, wfc, wn = wire.TIER_HEADER.unpack_from(p.user_data)
     body = dctx.decompress(p.user_data[wire.TIER_HEADER.size :], max_output_size=MAX_BODY)
-    n, width, bflags = struct.unpack_from("<HBB", body)
-    cols = len(stream.fields)
-    if n < 1 or width not in (1, 2, 4, 8):
-        raise ValueError(f"bad body header n={n} width={width}")
-    pos = 4
-    mlen = (cols + 7) // 8
-    mask = np.unpackbits(np.frombuffer(body, np.uint8, mlen, pos), bitorder="little")[:cols]
-    pos += mlen
-    base = body[pos : pos + 8 * cols]
-    pos += 8 * cols
-    rlen = width * cols * (n - 1)
-    resid = body[pos : pos + rlen]
-    pos += rlen
-    if len(resid) != rlen:
+    n, cols, bflags = wire._BODY_HEAD.unpack_from(body)
+    if n < 1 or cols != len(stream.fields):
+        raise ValueError(f"bad body header n={n} columns={cols} (layout has {len(stream.fields)})")
+    pos = wire._BODY_HEAD.size
+    codes = np.frombuffer(body, np.uint8, cols, pos).astype(np.int64)
+    pos += cols
+    orders = codes & 3
+    wcode = codes >> 2
+    if (wcode > 4).any():
+        raise ValueError("bad column width code")
+    widths = np.array([_WIDTH_OF[int(c)] for c in wcode])
+    sine = orders == wire.ORDER_SINE
+    coefs = np.full(cols, 2.0)
+    ns = int(sine.sum())
+    coefs[sine] = np.frombuffer(body, "<f8", ns, pos)
+    pos += 8 * ns
+    heads = min(wire.HEADS, n)
+    hb = np.frombuffer(body, np.uint8, 8 * heads * cols, pos)
+    pos += 8 * heads * cols
+    head = wire.unzigzag(np.ascontiguousarray(hb.reshape(8, -1).T).view("<u8").reshape(-1))
+    m = n - heads
+    resid = np.zeros((m, cols), np.int64)
+    for w in wire.WIDTHS[1:]:
+        sel = np.flatnonzero(widths == w)
+        if len(sel) and m:
+            size = w * len(sel) * m
+            block = np.frombuffer(body, np.uint8, size, pos)
+            pos += size
+            u = np.ascontiguousarray(block.reshape(w, len(sel), m).transpose(2, 1, 0))
+            resid[:, sel] = wire.unzigzag(u.view(f"<u{w}").reshape(m, len(sel)).astype(np.uint64))
+    if pos > len(body):
         raise ValueError(f"body is {len(body)} bytes, too short for {n} rows")
     specials: list[tuple[int, int, int, float]] = []
     if bflags & 1:
@@ -322,57 +342,53 @@ def _parse_body(p: Packet, stream: StreamLayout, dctx: zstandard.ZstdDecompresso
     if bflags & 2:
         (length,) = struct.unpack_from("<I", body, pos)
         strings = json.loads(body[pos + 4 : pos + 4 + length])
-    return _Body(n, width, mask.astype(bool), base, resid, specials, strings, k, wfc, wn)
+    return _Body(n, head.reshape(heads, cols), orders, coefs, resid, specials, strings, k, wfc, wn)
 
 
-def _unshuffle(bodies: Sequence[_Body], cols: int, width: int) -> np.ndarray:
-    """Residual rows of many packets of one width, gathered in one vectorised step."""
-    m = np.array([b.n - 1 for b in bodies], dtype=np.int64)
-    rows = int(m.sum())
-    if rows == 0:
-        return np.zeros((0, cols), np.int64)
-    buf = np.frombuffer(b"".join(b.resid for b in bodies), np.uint8)
-    byte_off = np.concatenate(([0], np.cumsum(width * cols * m)[:-1]))
-    row_off = np.concatenate(([0], np.cumsum(m)[:-1]))
-    pk = np.repeat(np.arange(len(bodies)), m)
-    i = np.arange(rows) - row_off[pk]
-    mr = m[pk]
-    idx = (
-        (byte_off[pk] + i)[:, None, None]
-        + np.arange(cols)[None, :, None] * mr[:, None, None]
-        + np.arange(width)[None, None, :] * (cols * mr)[:, None, None]
-    )
-    return buf[idx].view(f"<i{width}").reshape(rows, cols).astype(np.int64)
+def _segment_cumsum(x: np.ndarray, starts: np.ndarray, pk: np.ndarray) -> np.ndarray:
+    cs = np.cumsum(x, axis=0)
+    return cs - (cs[starts] - x[starts])[pk]
 
 
 def _decode_stream(bodies: list[_Body], cols: int) -> tuple[np.ndarray, np.ndarray]:
-    """Int matrix (rows x columns) of every body of one stream, and each row's packet index."""
+    """Int matrix (rows x columns) of every body of one stream, and each row's packet index.
+
+    Vectorised across all packets: the offset, delta and straight-line predictors are undone
+    with segmented cumulative sums over the whole stream at once; the sinusoid predictor (a
+    recurrence through a rounding) runs row by row, but across every packet and column at once.
+    """
     ns = np.array([b.n for b in bodies], dtype=np.int64)
     total = int(ns.sum())
     starts = np.concatenate(([0], np.cumsum(ns)[:-1]))
-    base_planes = np.frombuffer(b"".join(b.base for b in bodies), np.uint8).reshape(-1, 8, cols)
-    base = np.ascontiguousarray(base_planes.transpose(0, 2, 1)).view("<i8").reshape(-1, cols)
-    V = np.zeros((total, cols), np.int64)
-    is_start = np.zeros(total, bool)
-    is_start[starts] = True
-    V[starts] = base
-    by_width: dict[int, list[int]] = {}
-    for j, b in enumerate(bodies):
-        by_width.setdefault(b.width, []).append(j)
-    resid_rows = np.flatnonzero(~is_start)
-    pk_of_resid = np.repeat(np.arange(len(bodies)), ns - 1)
-    for width, members in by_width.items():
-        vals = _unshuffle([bodies[j] for j in members], cols, width)
-        sel = np.isin(pk_of_resid, members)
-        V[resid_rows[sel]] = vals  # members are in packet order, so rows line up
     pk = np.repeat(np.arange(len(bodies)), ns)
+    i = np.arange(total) - starts[pk]  # row within its packet
+    R = np.zeros((total, cols), np.int64)
+    R[i >= 2] = np.concatenate([b.resid for b in bodies])
+    q0 = np.stack([b.heads[0] for b in bodies])  # packets x cols
+    q1 = np.stack([b.heads[1] if b.n > 1 else b.heads[0] for b in bodies])
+    orders = np.stack([b.orders for b in bodies])[pk]
+    first, second = (i == 0)[:, None], (i == 1)[:, None]
     with np.errstate(over="ignore"):
-        cs = np.cumsum(V, axis=0)
-        prior = (cs[starts] - V[starts])[pk]
-        delta_vals = cs - prior
-        for_vals = np.where(is_start[:, None], V, V + base[pk])
-    mask = np.array([b.mask for b in bodies])[pk]
-    return np.where(mask, delta_vals, for_vals), pk
+        # offset from the first value
+        V = np.where(first, q0[pk], np.where(second, q1[pk], R + q0[pk]))
+        # previous value: q_i = q_1 + sum r (rows >= 2)
+        X = np.where(first, 0, np.where(second, q1[pk], R))
+        delta = np.where(first, q0[pk], _segment_cumsum(X, starts, pk))
+        V = np.where(orders == wire.ORDER_DELTA, delta, V)
+        # straight line: slope d_i = d_1 + sum r, then q_i = q_0 + sum d
+        D = _segment_cumsum(np.where(first, 0, np.where(second, q1[pk] - q0[pk], R)), starts, pk)
+        line = _segment_cumsum(np.where(first, q0[pk], D), starts, pk)
+        V = np.where(orders == wire.ORDER_DELTA2, line, V)
+        sine = np.array([b.orders == wire.ORDER_SINE for b in bodies])
+        if sine.any():
+            P, C = np.nonzero(sine)
+            coef = np.array([bodies[p].coefs[c] for p, c in zip(P, C, strict=True)])
+            for r in range(2, int(ns[P].max())):
+                act = ns[P] > r
+                rows, cc = starts[P[act]] + r, C[act]
+                V[rows, cc] = R[rows, cc] + wire.sine_predict(V[rows - 1, cc], V[rows - 2, cc],
+                                                              coef[act])
+    return V, pk
 
 
 def _column(spec: FieldSpec, ints: np.ndarray, null: np.ndarray, special: dict) -> pl.Series:
@@ -453,12 +469,16 @@ def decode(
         packets += got
         damaged += bad
     known = {L.layout_id: (L, d) for L, d in layouts}
-    newer = [p for p in packets if p.version > SCHEMA_VERSION]
-    current = [p for p in packets if p.version <= SCHEMA_VERSION]
-    for p in newer:
-        damaged.append(Damaged(p.source, p.offset, len(p.raw), p.apid, p.seq,
-                               f"schema version {p.version} is newer than this decoder's "
-                               f"{SCHEMA_VERSION}; upgrade the ground software"))
+    current = [p for p in packets if p.version == SCHEMA_VERSION]
+    for p in packets:
+        if p.version > SCHEMA_VERSION:
+            damaged.append(Damaged(p.source, p.offset, len(p.raw), p.apid, p.seq,
+                                   f"schema version {p.version} is newer than this decoder's "
+                                   f"{SCHEMA_VERSION}; upgrade the ground software"))
+        elif p.version < SCHEMA_VERSION:
+            damaged.append(Damaged(p.source, p.offset, len(p.raw), p.apid, p.seq,
+                                   f"schema version {p.version} is older than this decoder's "
+                                   f"{SCHEMA_VERSION}; decode it with the release that wrote it"))
     known.update(_read_meta(current))
     apids = {a: lid for lid, (L, _) in known.items() for a in L.apids}
     seen: dict[tuple[int, int, bytes], Packet] = {}

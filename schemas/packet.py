@@ -35,7 +35,7 @@ from schemas.specs import ActionSpec, Frozen, ObservationSpec
 from schemas.telemetry import TranslatorConfig, parse_signal, signal_dimension
 
 #: Wire format version written in every packet's secondary header. Bump on any change.
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: per-column predictors, zigzag residuals
 #: Offsets from ``apid_base`` of the non-tier streams.
 EVENTS_OFFSET = 0x10
 META_OFFSET = 0x1F

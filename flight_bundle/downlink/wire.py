@@ -15,11 +15,16 @@ then a zstd frame holding the column body (:func:`encode_body`). Events: ``u8 fl
 frame of JSON lines. Meta: a segment of one zstd frame holding the layout JSON and dictionary,
 split over packets with the CCSDS sequence flags (first / continuation / last).
 
-Column body (before zstd): ``u16 n, u8 width, u8 flags`` (bit 0 specials, bit 1 strings), the
-delta bitmask (one bit per column), the base row (``n_cols`` int64, byte-shuffled), the residual
-rows ``1..n-1`` (``width``-byte two's complement, byte planes outermost, then columns, then rows),
-then the specials (``u16 count``, each ``u16 row, u16 col, u8 code`` and for code 4 an f64), then
-the strings (``u32 length`` + UTF-8 JSON ``[[row, [text, ...]], ...]``).
+Column body (before zstd, schema version 2): ``u16 n, u16 n_cols, u8 flags`` (bit 0 specials,
+bit 1 strings); one code byte per column (bits 0-1 the predictor: 0 offset from the first value,
+1 previous value, 2 straight line through the two previous, 3 sinusoid ``rint(c q[i-1]) - q[i-2]``
+for orbit-like series; bits 2-4 the residual width 0/1/2/4/8 bytes); an f64 ``c`` per sinusoid
+column; the first ``min(2, n)`` rows whole (zigzag u64, byte-shuffled); the residuals of rows
+``2..n-1`` (zigzag, so small magnitudes have zero high bytes), grouped by width, each group laid
+out byte plane, then column, then row; then the specials (``u16 count``, each ``u16 row, u16
+col, u8 code`` and for code 4 an f64), then the strings (``u32 length`` + UTF-8 JSON
+``[[row, [text, ...]], ...]``). The predictor of each column is chosen per packet as the one
+with the smallest residuals, so smooth series cost next to nothing after zstd.
 """
 
 from __future__ import annotations
@@ -46,8 +51,13 @@ FLAG_DICT = 0x01
 #: Special value codes in a column body.
 MISSING, NAN, POS_INF, NEG_INF, RAW = 0, 1, 2, 3, 4
 _LIMIT = 2.0**62  # quantised values beyond this are sent raw (code RAW)
-_WIDTHS = ((1, np.int8), (2, np.int16), (4, np.int32), (8, np.int64))
-_BODY_HEAD = struct.Struct("<HBB")
+_BODY_HEAD = struct.Struct("<HHB")
+#: Per-column predictors: residual against the first value, the previous value, a straight
+#: line through the two previous values, or a sinusoid ``c q[i-1] - q[i-2]`` (orbits).
+ORDER_OFFSET, ORDER_DELTA, ORDER_DELTA2, ORDER_SINE = 0, 1, 2, 3
+HEADS = 2  # values sent whole at the start of every column
+WIDTHS = (0, 1, 2, 4, 8)
+_WIDTH_CODE = {0: 0, 1: 1, 2: 2, 4: 3, 8: 4}
 
 
 def crc16(data: bytes | bytearray | memoryview) -> int:
@@ -87,12 +97,6 @@ def frame(
     return bytes(body) + crc16(body).to_bytes(2, "big")
 
 
-def _shuffle(values: np.ndarray, width: int) -> bytes:
-    """Byte planes of ``values`` (any shape, C order) as ``width`` consecutive planes."""
-    raw = np.ascontiguousarray(values).astype(f"<i{width}", copy=False).view(np.uint8)
-    return raw.reshape(-1, width).T.tobytes()
-
-
 def quantise(
     values: np.ndarray, steps: np.ndarray, present: np.ndarray | None
 ) -> tuple[np.ndarray, list[tuple[int, int, int, float]]]:
@@ -126,6 +130,41 @@ def quantise(
     return ints, specials
 
 
+def zigzag(v: np.ndarray) -> np.ndarray:
+    """Signed int64 -> unsigned (0, -1, 1, -2 ... -> 0, 1, 2, 3 ...): small magnitudes, small bytes."""
+    return ((v << 1) ^ (v >> 63)).view(np.uint64)
+
+
+def unzigzag(u: np.ndarray) -> np.ndarray:
+    u = u.astype(np.uint64, copy=False)
+    return (u >> np.uint64(1)).view(np.int64) ^ -(u & np.uint64(1)).view(np.int64)
+
+
+def sine_coefficients(q: np.ndarray) -> np.ndarray:
+    """Per column, least-squares ``c`` of ``q[i] ~ c q[i-1] - q[i-2]`` (a sampled sinusoid has
+    ``c = 2 cos(w dt)``), clipped to [-2, 2]."""
+    a = q[1:-1].astype(np.float64)
+    num = ((q[2:] + q[:-2]).astype(np.float64) * a).sum(axis=0)
+    den = (a * a).sum(axis=0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c = np.where(den > 0, num / den, 2.0)
+    return np.clip(np.nan_to_num(c, nan=2.0, posinf=2.0, neginf=-2.0), -2.0, 2.0)
+
+
+def sine_predict(prev1: np.ndarray, prev2: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """The order-3 prediction ``rint(c q[i-1]) - q[i-2]`` (the decoder runs the same).
+
+    Clipped to +-2**62 before the cast: an out-of-range float -> int cast differs between CPUs
+    (x86 gives INT64_MIN, ARM saturates), and both ends must predict the same integer.
+    """
+    guess = np.clip(np.rint(c * prev1.astype(np.float64)), -_LIMIT, _LIMIT)
+    return guess.astype(np.int64) - prev2
+
+
+def _width(peak: int) -> int:
+    return 0 if peak == 0 else 1 if peak < 1 << 8 else 2 if peak < 1 << 16 else 4 if peak < 1 << 32 else 8
+
+
 def encode_body(
     ints: np.ndarray,
     specials: list[tuple[int, int, int, float]],
@@ -133,19 +172,41 @@ def encode_body(
 ) -> bytes:
     """Column body of ``ints`` (rows x columns of int64), see the module docstring."""
     n, cols = ints.shape
-    base = ints[0]
-    diff = np.diff(ints, axis=0)
-    offset = ints[1:] - base
-    use_delta = np.abs(diff).max(axis=0, initial=0) <= np.abs(offset).max(axis=0, initial=0)
-    resid = np.where(use_delta, diff, offset).T  # columns, then rows
-    peak = int(np.abs(resid).max(initial=0))
-    width = next(w for w, t in _WIDTHS if peak <= np.iinfo(t).max - 1)
+    heads = min(HEADS, n)
     flags = (1 if specials else 0) | (2 if strings else 0)
+    orders = np.zeros(cols, np.int64)
+    coefs = np.full(cols, 2.0)
+    resid = np.zeros((0, cols), np.int64)
+    with np.errstate(over="ignore", invalid="ignore"):
+        if n > heads:
+            q = ints
+            cands = [q[2:] - q[0], q[2:] - q[1:-1]]
+            if n > 3:
+                coefs = sine_coefficients(q)
+                cands += [q[2:] - 2 * q[1:-1] + q[:-2], q[2:] - sine_predict(q[1:-1], q[:-2], coefs)]
+            stack = np.stack(cands)
+            cost = np.abs(stack.astype(np.float64)).sum(axis=1)
+            orders = np.argmin(cost, axis=0)
+            resid = np.take_along_axis(stack, orders[None, None, :], axis=0)[0]
+    u = zigzag(np.ascontiguousarray(resid))
+    peaks = u.max(axis=0) if len(u) else np.zeros(cols, np.uint64)
+    widths = [_width(int(p)) for p in peaks]
+    codes = bytes(int(o) | (_WIDTH_CODE[w] << 2) for o, w in zip(orders, widths, strict=True))
+    sine = orders == ORDER_SINE
+    warr = np.array(widths)
+    planes = []
+    for w in WIDTHS[1:]:  # columns of one width together: (byte plane, column, row)
+        sel = np.flatnonzero(warr == w)
+        if len(sel):
+            block = np.ascontiguousarray(u[:, sel]).astype(f"<u{w}").view(np.uint8)
+            planes.append(block.reshape(len(u), len(sel), w).transpose(2, 1, 0).tobytes())
+    head = zigzag(np.ascontiguousarray(ints[:heads]).reshape(-1))
     parts = [
-        _BODY_HEAD.pack(n, width, flags),
-        np.packbits(use_delta.astype(np.uint8), bitorder="little").tobytes(),
-        _shuffle(base, 8),
-        _shuffle(resid, width),
+        _BODY_HEAD.pack(n, cols, flags),
+        codes,
+        coefs[sine].astype("<f8").tobytes(),
+        head.astype("<u8").view(np.uint8).reshape(-1, 8).T.tobytes(),
+        *planes,
     ]
     if specials:
         out = bytearray(struct.pack("<H", len(specials)))

@@ -108,8 +108,9 @@ def test_damage_is_reported_by_reason_and_intact_packets_survive(sent):
     inputs = [(n, damaged.get(n, b)) for n, b in files] + [("dup", tier[4][1]), ("x", foreign)]
     d = decode(packets_in=inputs[::-1])  # reordered too
     reasons = sorted(x.reason.split(":")[0].split(" (")[0] for x in d.damaged)
-    assert reasons == ["CRC mismatch", "foreign APID 0x7f0", "schema version 2 is newer than "
-                       "this decoder's 1; upgrade the ground software", "truncated"]
+    assert reasons == ["CRC mismatch", "foreign APID 0x7f0", f"schema version {SCHEMA_VERSION + 1}"
+                       f" is newer than this decoder's {SCHEMA_VERSION}; upgrade the ground "
+                       "software", "truncated"]
     assert d.duplicates == 1
     assert [(g.apid, g.missing) for g in d.gaps] == [(layout.streams[2].apid, 3)]
     tlm = d.decisions.filter(pl.col("tlm.RW2_SPEED [rpm]").is_not_null()).height
@@ -177,3 +178,36 @@ def _intact_keys(pieces):
 
     for i, data in enumerate(pieces):
         yield from split_packets(str(i), data)[0]
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 57])
+def test_every_predictor_round_trips_exactly(n):
+    """Offset, delta, straight-line and sinusoid columns (and extremes) decode to the same ints."""
+    import zstandard
+
+    from pipeline.downlink import Packet, _decode_stream, _parse_body
+    from schemas.packet import FieldSpec, StreamLayout
+
+    rng = np.random.default_rng(n)
+    t = np.arange(n)
+    cols = [
+        np.full(n, 7),  # constant
+        1000 + 300 * t,  # straight line
+        np.rint(6.9e6 * np.sin(0.33 * t + 0.2)).astype(np.int64),  # orbit-like sinusoid
+        rng.integers(-2**40, 2**40, n),  # noise, wide
+        rng.integers(-3, 4, n),  # noise, narrow
+        np.where(t % 2 == 0, 2**62 - 1, -(2**62) + 1),  # extremes: residuals overflow int64
+    ]
+    ints = np.stack(cols, axis=1).astype(np.int64)
+    stream = StreamLayout(tier=0, apid=0x100, fields=tuple(
+        FieldSpec(name=f"c{j}", key=f"telemetry/c{j}", unit="1", step=1.0) for j in range(6)))
+    bodies = []
+    for part in (ints, ints[::-1].copy()):  # two packets in one stream
+        body = wire.encode_body(part, [], [])
+        ud = wire.TIER_HEADER.pack(0, 1, 0, n) + zstandard.ZstdCompressor().compress(body)
+        p = Packet("x", 0, 0x100, 0, 3, 0.0, SCHEMA_VERSION, 0, ud, b"")
+        bodies.append(_parse_body(p, stream, zstandard.ZstdDecompressor()))
+    got, pk = _decode_stream(bodies, 6)
+    assert np.array_equal(got, np.concatenate([ints, ints[::-1]]))
+    if n == 57:
+        assert bodies[0].orders.tolist()[:3] == [0, wire.ORDER_DELTA2, wire.ORDER_SINE]
