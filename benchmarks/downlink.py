@@ -8,7 +8,7 @@ bytes per decision record with all tiers against CSV+gzip of the same records at
 precision, the same with a trained zstd dictionary in small (10-record) packets, encode cost per
 record, decode throughput, and the worst round-trip error in units of the declared step.
 
-    .venv/bin/python benchmarks/downlink.py [--days 182.5]
+    .venv/bin/python benchmarks/downlink.py [--days 182.5] [--cache /tmp/lime-rollout.pkl]
 """
 
 from __future__ import annotations
@@ -111,45 +111,23 @@ def encode(config, layout, records, out: Path, dictionary=None, collect=False):
     return enc, dt, [(f.name, f.read_bytes()) for f in files]
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--days", type=float, default=182.5)
-    args = ap.parse_args()
-    from flight_bundle.downlink import dictionary_id
-    from pipeline.downlink import column_name, decode
-    from schemas.loader import load_mission
-    from schemas.packet import build_layout
+def csv_gzip_per_window(layout, records, window_s: float) -> int:
+    """The same CSV, gzip -9 per pass window (header included in each): per-packet framing."""
+    total, start = 0, 0
+    while start < len(records):
+        w0 = math.floor(records[start]["time_s"] / window_s)
+        end = start
+        while end < len(records) and math.floor(records[end]["time_s"] / window_s) == w0:
+            end += 1
+        total += csv_gzip_bytes(layout, records[start:end])
+        start = end
+    return total
 
-    mission = load_mission(Path(__file__).parents[1] / "missions" / "lime.yaml")
-    t = time.perf_counter()
-    records = rollout(mission, args.days)
-    print(f"rollout: {len(records)} decision records over {args.days} days "
-          f"({time.perf_counter() - t:.0f} s)")
-    cols = {k: (v.quantity, v.unit) for k, v in mission.telemetry.columns.items()}
-    config = mission.downlink.packet_config(cols)
-    plain = config.model_copy(update={"use_dictionary": False})
-    layout = build_layout(plain, mission.observation_spec, mission.action_spec,
-                          mission.translator_config, mission.name)
-    n = len(records)
-    tmp = Path(tempfile.mkdtemp(prefix="downlink-bench-"))
-    enc, dt, files = encode(plain, layout, records, tmp / "full")
-    total = sum(len(b) for _, b in files)
-    csvgz = csv_gzip_bytes(layout, records)
-    print(f"packets: {len(files)} files, max {max(len(b) for _, b in files)} B "
-          f"(limit {plain.max_packet_bytes} B), {total} B in all")
-    print(f"bytes/record, all tiers, {plain.max_packet_bytes} B packets, "
-          f"{plain.pass_interval_s / 3600:g} h windows: {total / n:.1f} B")
-    print(f"bytes/record, CSV+gzip -9 at the same precision: {csvgz / n:.1f} B "
-          f"(ratio {csvgz / total:.1f}x)")
-    print(f"encode cost: {dt / n * 1e6:.1f} us/record (outbox writes included, no fsync)")
-    # decode throughput, warm
-    decode(packets_in=files[:50])
-    t = time.perf_counter()
-    d = decode(packets_in=files)
-    ddt = time.perf_counter() - t
-    print(f"decode: {d.decisions.height / ddt / 1e6:.2f} M records/s "
-          f"({d.decisions.height} rows, {len(files)} packets in {ddt * 1e3:.0f} ms)")
-    df = d.decisions.sort("cycle")
+
+def round_trip_worst(layout, records, decoded) -> float:
+    from pipeline.downlink import column_name
+
+    df = decoded.decisions.sort("cycle")
     worst = 0.0
     for stream in layout.streams:
         for f in stream.fields:
@@ -162,6 +140,75 @@ def main() -> None:
                 raise SystemExit(f"round trip: {f.name}: missing values differ")
             ok = ~np.isnan(want)
             worst = max(worst, float(np.max(np.abs(got[ok] - want[ok]), initial=0) / f.step))
+    return worst
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--days", type=float, default=182.5)
+    ap.add_argument("--cache", type=Path, default=None,
+                    help="pickle of the rollout records (written if missing, read if present)")
+    args = ap.parse_args()
+    import pickle
+
+    from flight_bundle.downlink import dictionary_id
+    from pipeline.downlink import decode, packet_config_for
+    from schemas.loader import load_mission
+    from schemas.packet import build_layout
+
+    mission = load_mission(Path(__file__).parents[1] / "missions" / "lime.yaml")
+    t = time.perf_counter()
+    if args.cache is not None and args.cache.exists():
+        records = pickle.loads(args.cache.read_bytes())
+    else:
+        records = rollout(mission, args.days)
+        if args.cache is not None:
+            args.cache.write_bytes(pickle.dumps(records))
+    print(f"rollout: {len(records)} decision records over {args.days} days "
+          f"({time.perf_counter() - t:.0f} s)")
+    config = packet_config_for(mission)
+    plain = config.model_copy(update={"use_dictionary": False})
+    layout = build_layout(plain, mission.observation_spec, mission.action_spec,
+                          mission.translator_config, mission.name)
+    n = len(records)
+    tmp = Path(tempfile.mkdtemp(prefix="downlink-bench-"))
+    print(f"declared precisions: time {plain.time_step_s:g} s, probabilities "
+          f"{plain.probability_step:g}, observation {plain.observation_step:g}, telemetry "
+          + ", ".join(f"{f.name.removeprefix('tlm.')} {f.step:g} {f.unit}"
+                      for s in layout.streams for f in s.fields if f.name.startswith("tlm.")))
+    csvgz = csv_gzip_bytes(layout, records)
+    csvgz_w = csv_gzip_per_window(layout, records, plain.pass_interval_s)
+    print(f"CSV+gzip -9, same records, same precision: {csvgz / n:.1f} B/record as one file, "
+          f"{csvgz_w / n:.1f} B/record gzipped per {plain.pass_interval_s / 3600:g} h window")
+    print(f"packet size and zstd level ({plain.pass_interval_s / 3600:g} h windows, all tiers, "
+          "meta packets included):")
+    for size, level in ((1024, 3), (4096, 3), (16384, 3), (65535, 3), (plain.max_packet_bytes, 12)):
+        cfg = plain.model_copy(update={"max_packet_bytes": size, "zstd_level": level})
+        _, dt_, fs = encode(cfg, layout, records, tmp / f"size{size}-{level}")
+        tot = sum(len(b) for _, b in fs)
+        print(f"  max {size:5d} B, level {level:2d}: {len(fs):5d} packets, {tot / n:6.1f} B/record "
+              f"({csvgz / tot:.1f}x smaller than one-file CSV+gzip, {csvgz_w / tot:.1f}x than "
+              f"per-window), encode {dt_ / n * 1e6:.1f} us/record")
+    enc, dt, files = encode(plain, layout, records, tmp / "full")
+    total = sum(len(b) for _, b in files)
+    print(f"chosen ({plain.max_packet_bytes} B, level {plain.zstd_level}): {len(files)} packets, "
+          f"max {max(len(b) for _, b in files)} B, {total / n:.1f} B/record, "
+          f"{csvgz / total:.1f}x smaller than CSV+gzip (one file), {csvgz_w / total:.1f}x (per window)")
+    per_tier = {}
+    for name, b in files:
+        apid = int(name.split("_")[1], 16)
+        per_tier[apid] = per_tier.get(apid, 0) + len(b)
+    print("  by APID: " + ", ".join(f"0x{a:03x} {v / n:.1f} B/record" for a, v in sorted(per_tier.items())))
+    print(f"encode cost: {dt / n * 1e6:.1f} us/record (outbox writes included, no fsync)")
+    decode(packets_in=files[:50])  # warm
+    best = math.inf
+    for _ in range(3):
+        t = time.perf_counter()
+        d = decode(packets_in=files)
+        best = min(best, time.perf_counter() - t)
+    print(f"decode: {d.decisions.height / best / 1e6:.2f} M records/s "
+          f"({d.decisions.height} rows, {len(files)} packets in {best * 1e3:.0f} ms, best of 3)")
+    worst = round_trip_worst(layout, records, d)
     print(f"round trip: worst |decoded - sent| = {worst:.4f} step (bound 0.5), "
           f"damaged {len(d.damaged)}, gaps {len(d.gaps)}")
     # small packets: 10-record windows, with and without a trained dictionary

@@ -162,8 +162,11 @@ downlink:
   byte_budget_per_pass: 200000
   pass_interval: "6 h"
   time_precision: "1 ms"
-  probability_precision: 1.0e-4
+  # Steps an operator accepts: probabilities to 0.1 %; GPS to 10 m and 1 cm/s (the receiver's
+  # own noise is larger); wheel tachometers to 0.1 rpm; the rest as the sensors resolve.
+  probability_precision: 1.0e-3
   observation_precision: 1.0e-4
-  telemetry_precision: {angle: "0.01 deg", angular_velocity: "0.001 deg/s", length: "1 m",
-                        velocity: "1 mm/s", voltage: "1 mV", current: "1 mA"}
+  telemetry_precision: {angle: "0.01 deg", angular_velocity: "0.001 deg/s", length: "10 m",
+                        velocity: "1 cm/s", voltage: "1 mV", current: "1 mA"}
+  column_precision: {RW1_SPEED: "0.1 rpm", RW2_SPEED: "0.1 rpm", RW3_SPEED: "0.1 rpm"}
   tiers: {decision: 0, observation: 1, telemetry: 2}

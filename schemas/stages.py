@@ -387,7 +387,7 @@ class DownlinkSettings(Frozen):
     byte_budget_per_pass: int = Field(default=200_000, gt=0)
     pass_interval: Q("time", positive=True) = 6 * 3600.0  # type: ignore[valid-type]
     apid_base: int = Field(default=0x100, ge=0, le=0x7E0)
-    zstd_level: int = Field(default=12, ge=1, le=22)
+    zstd_level: int = Field(default=3, ge=1, le=22)
     use_dictionary: bool = True
     time_precision: Q("time", positive=True) = 1e-3  # type: ignore[valid-type]
     probability_precision: float = Field(default=1e-4, gt=0)
