@@ -168,3 +168,31 @@ def dcm_error_axis_angle(C_err: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     angle = 2.0 * np.arctan2(s, q[..., 0])
     axis = np.where((s > 1e-15)[..., None], v / np.maximum(s, 1e-300)[..., None], [1.0, 0, 0])
     return axis, angle
+
+
+def quaternion_to_dcm(q: np.ndarray) -> np.ndarray:
+    """DCM of a quaternion (scalar first; S&J eq. 3.98)."""
+    q0, q1, q2, q3 = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    out = np.empty(q.shape[:-1] + (3, 3))
+    out[..., 0, 0] = q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3
+    out[..., 0, 1] = 2 * (q1 * q2 + q0 * q3)
+    out[..., 0, 2] = 2 * (q1 * q3 - q0 * q2)
+    out[..., 1, 0] = 2 * (q1 * q2 - q0 * q3)
+    out[..., 1, 1] = q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3
+    out[..., 1, 2] = 2 * (q2 * q3 + q0 * q1)
+    out[..., 2, 0] = 2 * (q1 * q3 + q0 * q2)
+    out[..., 2, 1] = 2 * (q2 * q3 - q0 * q1)
+    out[..., 2, 2] = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3
+    return out
+
+
+def quaternion_compose(q_FB: np.ndarray, q_BN: np.ndarray) -> np.ndarray:
+    """Quaternion of ``[FN] = [FB][BN]`` (S&J eq. 3.105)."""
+    a0, a1, a2, a3 = q_FB[..., 0], q_FB[..., 1], q_FB[..., 2], q_FB[..., 3]
+    b0, b1, b2, b3 = q_BN[..., 0], q_BN[..., 1], q_BN[..., 2], q_BN[..., 3]
+    out = np.empty(np.broadcast_shapes(q_FB.shape, q_BN.shape))
+    out[..., 0] = a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3
+    out[..., 1] = a1 * b0 + a0 * b1 + a3 * b2 - a2 * b3
+    out[..., 2] = a2 * b0 - a3 * b1 + a0 * b2 + a1 * b3
+    out[..., 3] = a3 * b0 + a2 * b1 - a1 * b2 + a0 * b3
+    return out

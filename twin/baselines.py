@@ -54,17 +54,20 @@ class RuleBasedPolicy(Policy):
     is low and the spacecraft is sunlit, otherwise drift (or run the payload, if any).
 
     "Wheels high" counts the momentum the body carries too, since the wheels must absorb it as
-    soon as control resumes: the wheel fractions after capture, ``Omega + pinv(G Js) I omega``.
-    Each mode has hysteresis: charging goes on to ``charge_until``, dumping to ``desat_until``.
+    soon as control resumes, and a slew can put all of it on one wheel: the level is
+    ``|J omega + G Js Omega| / min(Js Omega_max)``. Dumping waits for sunlight (it costs power)
+    unless the level is critical. Each mode has hysteresis: charging goes on to
+    ``charge_until``, dumping to ``desat_until``.
     """
 
     def __init__(
         self,
         mission: MissionConfig,
-        battery_low: float = 0.5,
-        charge_until: float = 0.8,
+        battery_low: float = 0.85,
+        charge_until: float = 0.98,
         wheels_high: float = 0.5,
-        desat_until: float = 0.2,
+        wheels_critical: float = 0.8,
+        desat_until: float = 0.15,
     ):
         self.name = "rule-based"
         self._plant = Plant.from_mission(mission)
@@ -74,15 +77,22 @@ class RuleBasedPolicy(Policy):
         self.i_desat = kinds.index("desaturate") if "desaturate" in kinds else self.i_drift
         self.i_idle = kinds.index("payload") if "payload" in kinds else self.i_drift
         self.battery_low, self.charge_until = battery_low, charge_until
-        self.wheels_high, self.desat_until = wheels_high, desat_until
+        self.wheels_high, self.wheels_critical = wheels_high, wheels_critical
+        self.desat_until = desat_until
+
+    def wheel_level(self, batch: BatchState, plant: Plant) -> np.ndarray:
+        """Momentum the wheels must hold once control resumes, per the smallest wheel's limit."""
+        h_B = plant.inertia * batch.omega_B + batch.wheel_speeds @ plant.wheel_matrix.T
+        return np.linalg.norm(h_B, axis=-1) / np.min(plant.wheel_Js * plant.wheel_max_speed)
 
     def act_batch(self, batch: BatchState, plant: Plant) -> np.ndarray:
         soc = batch.charge_J / plant.capacity_J
-        captured = batch.wheel_speeds + (plant.inertia * batch.omega_B) @ plant.wheel_pinv.T
-        wheels = np.max(np.abs(captured) / plant.wheel_max_speed, axis=-1)
+        wheels = self.wheel_level(batch, plant)
         sunlit = batch.sunlit > 0.5
-        desat_on = (wheels > self.wheels_high) | (
-            (batch.action == self.i_desat) & (wheels > self.desat_until)
+        desat_on = (wheels > self.wheels_critical) | (
+            sunlit
+            & ((wheels > self.wheels_high)
+               | ((batch.action == self.i_desat) & (wheels > self.desat_until)))
         )
         charge_on = sunlit & (
             (soc < self.battery_low) | ((batch.action == self.i_charge) & (soc < self.charge_until))

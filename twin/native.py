@@ -42,11 +42,14 @@ from twin.attitude import (
     cross,
     dcm_error_axis_angle,
     dcm_to_mrp,
+    dcm_to_quaternion,
     frame_rotation,
     gravity_gradient_torque,
     matTvec,
     matvec,
     mrp_to_dcm,
+    quaternion_compose,
+    quaternion_to_dcm,
     random_dcm,
     slew_axis_angle,
 )
@@ -75,9 +78,9 @@ from twin.state import (
 )
 
 #: [rad] Largest body rotation per drift split step.
-DRIFT_MAX_ANGLE = 0.3
+DRIFT_MAX_ANGLE = 0.5
 #: Most split steps per drift substep.
-DRIFT_MAX_SPLITS = 6
+DRIFT_MAX_SPLITS = 4
 
 
 class NativeEngine:
@@ -357,6 +360,7 @@ class NativeEngine:
         splits = np.clip(np.ceil(np.max(np.abs(omega), axis=-1) * dt / DRIFT_MAX_ANGLE), 1,
                          DRIFT_MAX_SPLITS)
         h = dt / splits
+        q = dcm_to_quaternion(BN)
         for it in range(int(np.max(splits))):
             h_it = np.where(splits > it, h, 0.0)
             H = J * omega + h_w
@@ -373,10 +377,13 @@ class NativeEngine:
             omega = (z_par + ca * z_perp + sa * uz) / sJ
             theta = z_int / sJ
             angle = np.sqrt(np.sum(theta * theta, axis=-1))
-            axis = theta / np.maximum(angle, 1e-300)[:, None]
-            BN = frame_rotation(axis, angle) @ BN
+            dq = np.empty((len(angle), 4))
+            dq[:, 0] = np.cos(0.5 * angle)
+            dq[:, 1:] = theta * (np.sin(0.5 * angle) / np.maximum(angle, 1e-300))[:, None]
+            q = quaternion_compose(dq, q)
+        q /= np.sqrt(np.sum(q * q, axis=-1, keepdims=True))
         Omega_new = Omega - (omega - omega0) @ p.wheel_axes.T
-        return BN, omega, Omega_new
+        return quaternion_to_dcm(q), omega, Omega_new
 
     def _check(self, out: StepOutcome, t_s: np.ndarray) -> None:
         s, p = self.state, self.plant

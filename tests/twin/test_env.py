@@ -167,3 +167,32 @@ def test_baselines_evaluate_counts_failures(lime):
     rule = rule_based_policy(lime)
     env = twin.make_env(lime, seed=0)
     assert rule(env.unwrapped.state, {}) in range(len(lime.actions))
+
+
+@pytest.mark.parametrize("name", ["lime", "sixu", "reference_3u"])
+def test_every_mission_builds_a_twin_that_steps(name):
+    from tests.conftest import MISSIONS
+
+    path = MISSIONS / f"{name}.yaml"
+    if not path.exists():
+        pytest.skip(f"{path} not present")
+    m = load_mission(path)
+    env = twin.make_env(m, seed=0, duration_s=3 * float(m.episode.decision_interval))
+    for a in range(len(m.actions)):
+        obs, _, term, trunc, info = env.step(a)
+        assert obs.shape == (m.observation_spec.size,) and np.all(np.isfinite(obs))
+        if term or trunc:
+            break
+
+
+def test_high_fidelity_runs_and_agrees_in_kind(lime_path):
+    m = load_mission(lime_path, ["twin.fidelity=high", "episode.decision_interval='60 s'"])
+    env = twin.make_env(m, seed=3)
+    s0 = env.unwrapped.state
+    for _ in range(3):
+        _, _, term, _, info = env.step(m.action_spec.index("charge"))
+    s = env.unwrapped.state
+    panel = np.array(m.solar_panels[0].normal_B)
+    assert not term
+    # Three minutes of Sun pointing under MRP feedback bring the panel toward the Sun.
+    assert panel @ s.sun_B > panel @ s0.sun_B or panel @ s.sun_B > 0.9
