@@ -16,7 +16,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
-from schemas.errors import PipelineError, StageError
+from schemas.errors import ConfigError, PipelineError, StageError
 
 if TYPE_CHECKING:
     from pipeline.sweep import Trial, TrialOutcome
@@ -114,6 +114,29 @@ def read_attempts(trial_dir: Path, run_id: str | None = None) -> list[dict[str, 
     return out
 
 
+def worker_mission(trial: Trial) -> Any:
+    """The trial's mission validated by this process's schema (from the composed mission).
+
+    The driver's resolved model is not reused: if a node's code differs from the driver's,
+    the mission is checked against the code that will run it, and a mismatch is an error here
+    rather than an attribute missing deep inside a stage.
+
+    Raises:
+        ConfigError: the composed mission does not validate on this node.
+    """
+    from pydantic import ValidationError
+
+    from schemas.loader import format_validation_error
+    from schemas.mission import MissionConfig
+
+    try:
+        return MissionConfig.model_validate(trial.composed)
+    except ValidationError as exc:
+        raise ConfigError(
+            format_validation_error(exc, f"{trial.source} (trial {trial.trial_id}, on this node)")
+        ) from exc
+
+
 def run_trial(
     trial: Trial, trials_root: str | Path, stages: Sequence[Any] | None, run_id: str = ""
 ) -> TrialOutcome:
@@ -150,7 +173,7 @@ def run_trial(
     )
     try:
         results = run_pipeline(
-            trial.mission, trial_dir, stages=stages, composed=trial.composed,
+            worker_mission(trial), trial_dir, stages=stages, composed=trial.composed,
             progress=progress, reuse_siblings=True,
         )
     except PipelineError as exc:

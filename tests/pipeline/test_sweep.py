@@ -293,3 +293,20 @@ def test_cli_sweep_prints_the_table(tmp_path, monkeypatch):
 def _fake_split(stages=None, last=None):
     all_ = fake_stages()
     return all_, all_[:2], all_[2:]
+
+
+def test_a_worker_validates_the_mission_with_its_own_schema(tmp_path):
+    import copy
+    import dataclasses
+
+    from pipeline.executors import run_trial
+
+    (trial,) = expand([mission_dir(tmp_path)])
+    composed = copy.deepcopy(trial.composed)
+    composed["train"]["gamma"] = 5.0  # what a node whose schema disagrees would see
+    skewed = dataclasses.replace(trial, composed=composed)
+    outcome = run_trial(skewed, tmp_path / "trials", fake_stages()[:2])
+    assert outcome.status == "failed"
+    assert f"trial {trial.trial_id}, on this node" in outcome.error
+    assert "train.gamma" in outcome.error
+    assert run_trial(trial, tmp_path / "trials", fake_stages()[:2]).status == "done"
