@@ -102,11 +102,12 @@ def encode(config, layout, records, out: Path, dictionary=None, collect=False):
     enc = Encoder(config, out, layout, dictionary=dictionary, fsync=False)
     if collect:
         enc.collect_bodies = []
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     for r in records:
         enc.add_decision(r)
     enc.close()
     dt = time.perf_counter() - t
+    enc.cpu_s = time.process_time() - c  # CPU time: the machine is shared, wall time is not ours
     files = sorted(out.glob("*.pkt"))
     return enc, dt, [(f.name, f.read_bytes()) for f in files]
 
@@ -182,13 +183,13 @@ def main() -> None:
           f"{csvgz_w / n:.1f} B/record gzipped per {plain.pass_interval_s / 3600:g} h window")
     print(f"packet size and zstd level ({plain.pass_interval_s / 3600:g} h windows, all tiers, "
           "meta packets included):")
-    for size, level in ((1024, 3), (4096, 3), (16384, 3), (65535, 3), (plain.max_packet_bytes, 12)):
+    for size, level in ((1024, 3), (4096, 3), (16384, 3), (plain.max_packet_bytes, 12)):
         cfg = plain.model_copy(update={"max_packet_bytes": size, "zstd_level": level})
-        _, dt_, fs = encode(cfg, layout, records, tmp / f"size{size}-{level}")
+        e_, _, fs = encode(cfg, layout, records, tmp / f"size{size}-{level}")
         tot = sum(len(b) for _, b in fs)
         print(f"  max {size:5d} B, level {level:2d}: {len(fs):5d} packets, {tot / n:6.1f} B/record "
               f"({csvgz / tot:.1f}x smaller than one-file CSV+gzip, {csvgz_w / tot:.1f}x than "
-              f"per-window), encode {dt_ / n * 1e6:.1f} us/record")
+              f"per-window), encode {e_.cpu_s / n * 1e6:.1f} us/record CPU")
     enc, dt, files = encode(plain, layout, records, tmp / "full")
     total = sum(len(b) for _, b in files)
     print(f"chosen ({plain.max_packet_bytes} B, level {plain.zstd_level}): {len(files)} packets, "
@@ -199,15 +200,18 @@ def main() -> None:
         apid = int(name.split("_")[1], 16)
         per_tier[apid] = per_tier.get(apid, 0) + len(b)
     print("  by APID: " + ", ".join(f"0x{a:03x} {v / n:.1f} B/record" for a, v in sorted(per_tier.items())))
-    print(f"encode cost: {dt / n * 1e6:.1f} us/record (outbox writes included, no fsync)")
+    print(f"encode cost: {dt / n * 1e6:.1f} us/record wall, {enc.cpu_s / n * 1e6:.1f} us/record "
+          "CPU (outbox writes included, no fsync)")
     decode(packets_in=files[:50])  # warm
-    best = math.inf
+    best = cpu = math.inf
     for _ in range(3):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         d = decode(packets_in=files)
         best = min(best, time.perf_counter() - t)
-    print(f"decode: {d.decisions.height / best / 1e6:.2f} M records/s "
-          f"({d.decisions.height} rows, {len(files)} packets in {best * 1e3:.0f} ms, best of 3)")
+        cpu = min(cpu, time.process_time() - c)
+    print(f"decode: {d.decisions.height / best / 1e6:.2f} M records/s wall, "
+          f"{d.decisions.height / cpu / 1e6:.2f} M records/s CPU ({d.decisions.height} rows, "
+          f"{len(files)} packets in {best * 1e3:.0f} ms wall, {cpu * 1e3:.0f} ms CPU, best of 3)")
     worst = round_trip_worst(layout, records, d)
     print(f"round trip: worst |decoded - sent| = {worst:.4f} step (bound 0.5), "
           f"damaged {len(d.damaged)}, gaps {len(d.gaps)}")

@@ -158,7 +158,7 @@ validate:
   engines: [native]
 
 downlink:
-  max_packet_bytes: 1024
+  max_packet_bytes: 4096     # a 6 h window of one tier fits one packet (1024 B: +16 % bytes)
   byte_budget_per_pass: 200000
   pass_interval: "6 h"
   time_precision: "1 ms"
