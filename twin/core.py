@@ -115,6 +115,28 @@ class TwinCore:
             info[label] = float(value[i])
         return info
 
+    def infos(self, b: StepBatch) -> list[dict]:
+        """The ``info`` dicts of every copy (same content as :meth:`info`, built in bulk)."""
+        names = [a.name for a in self.mission.actions]
+        codes = b.outcome.failure.tolist()
+        cols = {
+            "sim_time_s": b.sim_time_s.tolist(),
+            "eclipse": b.eclipse.tolist(),
+            "battery_charge_fraction": b.battery_charge_fraction.tolist(),
+            "max_wheel_speed_fraction": b.max_wheel_speed_fraction.tolist(),
+            "magnetorquer_energy_J": b.outcome.magnetorquer_energy_J.tolist(),
+            **{label: np.broadcast_to(v, (self.n,)).tolist() for label, v in b.terms.items()},
+        }
+        fail_t = b.outcome.failure_time_s.tolist()
+        actions = self.engine.state.action.tolist()
+        keys = list(cols)
+        rows = zip(*cols.values(), strict=True)
+        return [
+            {"failure": FAILURES[c], "failure_time_s": fail_t[i] if c else None,
+             "action": names[actions[i]], **dict(zip(keys, row, strict=True))}
+            for i, (c, row) in enumerate(zip(codes, rows, strict=True))
+        ]
+
     def state(self, i: int) -> SatState:
         """Copy ``i`` as a :class:`SatState`."""
         return sat_state(

@@ -50,7 +50,7 @@ class CubeSatVecEnv(VecEnv):
         core = self.core
         b = core.step(self._actions)
         done = b.terminated | b.truncated
-        infos = [core.info(b, i) for i in range(self.num_envs)]
+        infos = core.infos(b)
         obs = b.obs
         if done.any():
             idx = np.flatnonzero(done)
