@@ -143,6 +143,11 @@ class Translator:
         self.config = config
         self.spec = spec
         self._columns = config.columns
+        self._slots: dict[str, tuple[str, int, int]] = {}  # signal -> (name, index, components)
+        for col in config.columns:
+            name, _, rest = col.signal.partition("[")
+            count = SIGNALS[name][1] or config.n_wheels
+            self._slots[col.signal] = (name, int(rest[:-1]) if rest else 0, count)
         self._have = {c.signal.split("[")[0] for c in config.columns}
         self._scales = np.array([c.scale for c in spec.components])
         self._features = []  # (feature name, slice into the observation)
@@ -263,11 +268,10 @@ class Translator:
         )
 
     def _put(self, signals: dict[str, np.ndarray], signal: str, si: float) -> None:
-        name, _, rest = signal.partition("[")
+        name, index, count = self._slots[signal]
         if name not in signals:
-            count = SIGNALS[name][1] or self.config.n_wheels
             signals[name] = np.full(count, np.nan)
-        signals[name][int(rest[:-1]) if rest else 0] = si
+        signals[name][index] = si
 
     # -- derived features -------------------------------------------------------------------
 
