@@ -64,6 +64,9 @@ class TrainSettings(Frozen):
         eval_duration: [s] Length of those episodes (default: the mission's full episode).
             Shorter is cheaper per checkpoint; the validate stage still scores the chosen
             policy on full-length episodes.
+        reward_scale: PPO learns from rewards times this (default: the steps of one training
+            episode, so the duration-normalised survival term is worth 1 per step; the value
+            net learns poorly from the raw ~1e-4 per-step rewards). Reported returns are raw.
         torch_threads: Torch intra-op threads.
         tensorboard: Also write a TensorBoard log directory.
     """
@@ -85,6 +88,7 @@ class TrainSettings(Frozen):
     checkpoint_every_episodes: int = Field(default=5, gt=0)
     eval_episodes: int = Field(default=20, gt=0)
     eval_duration: Q("time", positive=True) | None = None  # type: ignore[valid-type]
+    reward_scale: float | None = Field(default=None, gt=0)
     torch_threads: int = Field(default=1, gt=0)
     tensorboard: bool = False
 

@@ -214,11 +214,28 @@ class TrainStage:
         write_json_atomic(done, result)
         return result
 
-    def _vec_env(self, mission: MissionConfig, n: int, seed: int, duration_s: float | None):
-        from stable_baselines3.common.vec_env import VecMonitor
+    def _vec_env(self, mission: MissionConfig, n: int, seed: int, duration_s: float):
+        from stable_baselines3.common.vec_env import VecEnvWrapper, VecMonitor
 
-        vec = self.env_factory(mission, n, seed, duration_s)
-        return VecMonitor(vec)
+        class ScaleReward(VecEnvWrapper):
+            """Multiplies rewards for the learner; VecMonitor inside keeps raw returns."""
+
+            def __init__(self, venv, scale: float):
+                super().__init__(venv)
+                self.scale = scale
+
+            def reset(self):
+                return self.venv.reset()
+
+            def step_wait(self):
+                obs, reward, done, infos = self.venv.step_wait()
+                return obs, reward * self.scale, done, infos
+
+        vec = VecMonitor(self.env_factory(mission, n, seed, duration_s))
+        scale = mission.train.reward_scale
+        if scale is None:
+            scale = duration_s / mission.episode.decision_interval
+        return ScaleReward(vec, float(scale))
 
     def _model(self, ctx: StageContext, vec: Any, seed: int, seed_dir: Path):
         import torch.nn as nn
