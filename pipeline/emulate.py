@@ -154,17 +154,19 @@ class _Serve:
 
     def _wait_ready(self) -> int:
         deadline = time.monotonic() + READY_TIMEOUT_S
-        assert self.proc.stderr is not None
-        while time.monotonic() < deadline:
-            line = self.proc.stderr.readline()
+        seen: list[str] = []
+        stderr = self.proc.stderr
+        while stderr is not None and time.monotonic() < deadline:
+            line = stderr.readline()
             if not line:
                 break
             if line.startswith("ready udp:"):
                 return int(line.split(":")[1])
+            seen.append(line)
         self.stop()
+        said = "".join(seen)[-600:].strip()
         raise StageError(
-            f"emulate: flight-bundle serve did not start (exit {self.proc.returncode}): "
-            f"{self.proc.stderr.read()[-400:] if self.proc.stderr else ''}"
+            f"emulate: flight-bundle serve did not start (exit {self.proc.returncode}): {said}"
         )
 
     def stop(self) -> None:
