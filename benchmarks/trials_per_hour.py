@@ -106,9 +106,11 @@ def main() -> None:
         done = sum(r.status == "done" for r in result.rows)
         per_trial = sorted(r.wall_s for r in result.rows)
         figures[kind] = done / wall * 3600
+        load = os.getloadavg()[0]
         print(
             f"{kind:>5}: {done}/{len(trials)} trials in {wall:6.1f} s -> "
-            f"{figures[kind]:6.1f} trials/h (trial wall {per_trial[0]:.1f}-{per_trial[-1]:.1f} s)"
+            f"{figures[kind]:6.1f} trials/h (trial wall {per_trial[0]:.1f}-{per_trial[-1]:.1f} s, "
+            f"load average {load:.1f})"
         )
     if figures.get("local") and "ray" in figures:
         print(f"ray / local: {figures['ray'] / figures['local']:.2f}x")

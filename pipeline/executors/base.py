@@ -19,7 +19,8 @@ from typing import TYPE_CHECKING, Any, Protocol
 from schemas.errors import ConfigError, PipelineError, StageError
 
 if TYPE_CHECKING:
-    from pipeline.sweep import Trial, TrialOutcome
+    from pipeline.sweep import Trial
+    from pipeline.sweep_table import TrialOutcome
 
 ATTEMPTS = "attempts.jsonl"
 TRIAL_LOG = "trial.log"
@@ -49,7 +50,7 @@ def trial_stages(
         ``(all stages, trial stages, stages after)``; when there is no ``train`` stage, a
         trial runs them all.
     """
-    from pipeline.sweep import TRIAL_LAST_STAGE
+    from pipeline.sweep_table import TRIAL_LAST_STAGE
 
     last = last or TRIAL_LAST_STAGE
     if stages is None:
@@ -152,7 +153,7 @@ def run_trial(
         run_id: The sweep run this attempt belongs to (attempts and wall time count per run).
     """
     from pipeline.runner import run_pipeline
-    from pipeline.sweep import TrialOutcome
+    from pipeline.sweep_table import TrialOutcome
 
     trial_dir = Path(trials_root) / trial.trial_id
     trial_dir.mkdir(parents=True, exist_ok=True)

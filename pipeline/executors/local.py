@@ -10,7 +10,8 @@ from typing import TYPE_CHECKING, Any
 from pipeline.executors.base import run_trial
 
 if TYPE_CHECKING:
-    from pipeline.sweep import Trial, TrialOutcome
+    from pipeline.sweep import Trial
+    from pipeline.sweep_table import TrialOutcome
 
 
 class LocalExecutor:

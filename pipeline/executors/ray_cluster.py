@@ -25,7 +25,8 @@ from typing import TYPE_CHECKING, Any
 from schemas.errors import ConfigError, Problem
 
 if TYPE_CHECKING:
-    from pipeline.sweep import Trial, TrialOutcome
+    from pipeline.sweep import Trial
+    from pipeline.sweep_table import TrialOutcome
 
 #: [bytes] Object store of a Ray instance this executor starts (trials pass only small records).
 OBJECT_STORE_BYTES = 100 * 1024 * 1024
@@ -159,7 +160,7 @@ class RayExecutor:
         run_id: str = "",
     ) -> list[TrialOutcome]:
         from pipeline.executors.base import read_attempts
-        from pipeline.sweep import TrialOutcome
+        from pipeline.sweep_table import TrialOutcome
 
         ray = self.ray
         started_here = self._connect()
