@@ -39,6 +39,10 @@ def _parser() -> argparse.ArgumentParser:
     )
     serve.add_argument("--max-cycles", type=int, default=None, help="stop after N cycles")
     serve.add_argument(
+        "--operator", action="store_true",
+        help="print each recommendation with its operator instructions to stdout",
+    )
+    serve.add_argument(
         "--announce", action="store_true",
         help="print 'ready udp:PORT' to stderr once listening (for udp:0 / tcp:0)",
     )
@@ -73,6 +77,7 @@ def _serve(args: argparse.Namespace) -> int:
         args.bundle, args.telemetry, args.outbox, exchange=args.exchange,
         max_cycles=args.max_cycles, on_ready=ready, log=health,
         outbox_format=args.outbox_format,
+        operator=(lambda text: print(text, flush=True)) if args.operator else None,
     )
     s = runtime.stats
     print(json.dumps({"cycles": s.cycles, "recommendations": s.recommendations,

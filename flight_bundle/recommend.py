@@ -120,3 +120,17 @@ class Recommender:
             "problems": list(problems),
         }
         return Recommendation(decision, (), None)
+
+
+def operator_text(rec: Recommendation) -> str:
+    """What an operator console shows for one cycle: the action, why, and what to do."""
+    d = rec.decision
+    if d["action"] is None:
+        return f"cycle {d['cycle']} t={d['time_s']:g} s: NO RECOMMENDATION: " + "; ".join(
+            d["problems"]
+        )
+    probs = ", ".join(f"{a} {p:.2f}" for a, p in d["probs"].items())
+    verb = "COMMANDED (autonomous)" if d["approval"] == "autonomous" else "RECOMMEND (approve?)"
+    lines = [f"cycle {d['cycle']} t={d['time_s']:g} s: {verb} {d['action']}  [{probs}]"]
+    lines += [f"    {step}" for step in rec.instructions]
+    return "\n".join(lines)

@@ -81,6 +81,8 @@ class Runtime:
         self.hooks: list[Hook] = []
         #: Called with each health line (JSON) besides the sink, e.g. to print it to stderr.
         self.log: Callable[[str], None] | None = None
+        #: Called with every cycle's :class:`Recommendation` (e.g. the operator console).
+        self.observers: list[Callable[[Recommendation], None]] = []
         self.stats = Stats()
         self.parts = RuntimeParts(
             policy=bundle.policy,
@@ -181,6 +183,8 @@ class Runtime:
             stats.commands += 1
             self._emit(self.sink.event, rec.command)
         stats.cycle_us.append((time.perf_counter() - start) * 1e6)
+        for observe in self.observers:
+            self._emit(observe, rec)  # type: ignore[arg-type]
         if stats.cycles % parts.downlink.health_every_cycles == 0:
             self.health()
         return rec

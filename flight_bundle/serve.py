@@ -25,6 +25,7 @@ from pathlib import Path
 
 from flight_bundle.bundle import load_bundle
 from flight_bundle.outbox import Sink, open_sink
+from flight_bundle.recommend import operator_text
 from flight_bundle.records import file_records, parse_json_record
 from flight_bundle.runtime import Runtime
 from schemas.errors import PipelineError, TelemetryError
@@ -221,6 +222,7 @@ def serve(
     on_ready: Callable[[int], None] | None = None,
     log: Callable[[str], None] | None = None,
     outbox_format: str = "ccsds",
+    operator: Callable[[str], None] | None = None,
 ) -> Runtime:
     """Load the bundle and run the serve loop until the source ends or a signal stops it.
 
@@ -229,12 +231,15 @@ def serve(
         TelemetryError: the telemetry source is malformed.
 
     ``outbox_format`` is ``ccsds`` (downlink packets, the default) or ``jsonl`` (JSON lines,
-    readable while the loop runs: for debugging).
+    readable while the loop runs: for debugging). ``log`` receives each health line;
+    ``operator`` each cycle's operator text (action, probabilities, instructions).
     """
     bundle = load_bundle(bundle_path)
     source = parse_source(telemetry)
     runtime = Runtime(bundle, sink if sink is not None else open_sink(outbox, bundle, outbox_format))
     runtime.log = log
+    if operator is not None:
+        runtime.observers.append(lambda rec: operator(operator_text(rec)))
     if exchange is not None:
         _attach_updates(runtime, Path(exchange))
     server = Server(runtime, source, max_cycles=max_cycles, on_ready=on_ready)

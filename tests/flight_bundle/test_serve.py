@@ -178,3 +178,18 @@ def test_default_sink_is_the_downlink_encoder_when_installed(built, tmp_path):
     sink = open_sink(tmp_path / "out", load_bundle(built.directory))
     assert type(sink).__name__ == "Encoder"
     sink.close()
+
+
+def test_operator_console_shows_the_instructions(built, tmp_path, capsys):
+    from flight_bundle.cli import main
+
+    replay = write_replay(tmp_path / "t.jsonl", n=4)
+    assert main(["serve", str(built.directory), "--telemetry", str(replay), "--outbox",
+                 str(tmp_path / "out"), "--operator"]) == 0
+    out = capsys.readouterr().out
+    assert "cycle 0 t=0 s: RECOMMEND (approve?)" in out
+    bad = [ln for ln in out.splitlines() if ln.startswith("cycle 3 t=")][0]
+    assert "NO RECOMMENDATION: " in bad and "not a JSON record" in bad
+    b = load_bundle(built.directory)
+    first_action = out.splitlines()[0].split("RECOMMEND (approve?) ")[1].split()[0]
+    assert all(f"    {step}" in out for step in b.instructions[first_action])
