@@ -79,7 +79,8 @@ def rollout(mission, days: float) -> list[dict]:
 
 def csv_gzip_bytes(layout, records) -> int:
     """CSV of every field, each value printed to its declared step, then gzip -9."""
-    fields = [f for s in layout.streams for f in s.fields if f.name != "cycle" or s.tier == 0]
+    fields = [f for s in layout.streams for f in s.fields
+              if (f.name != "cycle" or s.tier == 0) and f.key != "basis"]
     buf = io.StringIO()
     w = csv.writer(buf)
     w.writerow([f.name for f in fields] + ["problems"])

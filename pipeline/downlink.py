@@ -24,8 +24,9 @@ from typing import Any
 import numpy as np
 import polars as pl
 import pyarrow as pa
+import pyarrow.compute  # noqa: F401 - pa.compute.take
 import zstandard
-from spacepackets.ccsds.spacepacket import SequenceFlags, SpacePacketHeader
+from spacepackets.ccsds.spacepacket import SequenceFlags
 
 from flight_bundle.downlink import wire
 from schemas.errors import ConfigError, PacketError, Problem
@@ -105,6 +106,7 @@ class Decoded:
     thinning: list[Thinning] = field(default_factory=list)
     duplicates: int = 0
     packets: int = 0
+    observation_unrecoverable: int = 0  # residual rows whose telemetry never arrived
 
     def report(self) -> dict[str, Any]:
         return {
@@ -112,6 +114,7 @@ class Decoded:
             "decision_rows": self.decisions.height,
             "event_rows": self.events.height,
             "duplicates": self.duplicates,
+            "observation_unrecoverable": self.observation_unrecoverable,
             "damaged": [asdict(d) for d in self.damaged],
             "gaps": [asdict(g) for g in self.gaps],
             "thinning": [{**asdict(t), "thinned": t.thinned} for t in self.thinning],
@@ -137,12 +140,20 @@ def iter_inputs(inputs: Iterable[Path | str]) -> Iterable[tuple[str, bytes]]:
                 yield str(p), exc  # type: ignore[misc]
 
 
+_PRIMARY = struct.Struct(">HHH")
+
+
 def _header(data: bytes, pos: int) -> tuple[int, int, int, int, int] | None:
-    """(apid, seq, flags, total length, secondary flag) of the header at pos, None if short."""
+    """(apid, seq, flags, total length, secondary flag) of the header at pos, None if short.
+
+    The CCSDS 133.0-B primary header unpacked with one struct call: the spacepackets
+    library writes the headers onboard; reading them back field by field through it costs
+    more than the rest of decoding a packet.
+    """
     if len(data) - pos < wire.PRIMARY_LEN:
         return None
-    h = SpacePacketHeader.unpack(data[pos : pos + wire.PRIMARY_LEN])
-    return h.apid, h.seq_count, int(h.seq_flags), h.packet_len, int(h.sec_header_flag)
+    word, seq, length = _PRIMARY.unpack_from(data, pos)
+    return word & 0x7FF, seq & 0x3FFF, seq >> 14, length + 7, (word >> 11) & 1
 
 
 def _valid_at(data: bytes, pos: int) -> bool:
@@ -272,77 +283,152 @@ def load_layout(path: Path) -> tuple[PacketLayout, bytes | None]:
 # -- column decoding ------------------------------------------------------------------------
 
 
+_WIDTH_OF = np.array([0, 1, 2, 4, 8], dtype=np.int64)
+
+
 @dataclass
-class _Body:
-    n: int
-    heads: np.ndarray  # min(2, n) x cols
-    orders: np.ndarray  # cols
-    coefs: np.ndarray  # cols (2.0 where not a sinusoid)
-    resid: np.ndarray  # (n - heads) x cols
-    specials: list[tuple[int, int, int, float]]
-    strings: list
-    k: int
-    window_first_cycle: int
-    window_records: int
+class _Bulk:
+    """Every intact body of one stream, parsed together (arrays over packets x columns)."""
+
+    n: np.ndarray  # packets: rows in each
+    heads: np.ndarray  # packets x 2 x cols (row 1 repeats row 0 when n == 1)
+    orders: np.ndarray  # packets x cols
+    coefs: np.ndarray  # packets x cols (2.0 where not a sinusoid)
+    resid: np.ndarray  # rows x cols (0 in each packet's first min(2, n) rows)
+    specials: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]  # (packet, ...)
+    strings: list[tuple[int, list]]  # (packet, [[row, [text...]], ...])
+    k: np.ndarray
+    window_first_cycle: np.ndarray
+    window_records: np.ndarray
 
 
-_WIDTH_OF = {0: 0, 1: 1, 2: 2, 3: 4, 4: 8}
+def _parse_bodies(
+    items: list[tuple[Packet, bytes]], cols: int
+) -> tuple[_Bulk | None, list[tuple[Packet, str]]]:
+    """Parse the decompressed bodies of one stream in one vectorised pass.
 
-
-def _parse_body(p: Packet, stream: StreamLayout, dctx: zstandard.ZstdDecompressor) -> _Body:
-    flags, k, wfc, wn = wire.TIER_HEADER.unpack_from(p.user_data)
-    body = dctx.decompress(p.user_data[wire.TIER_HEADER.size :], max_output_size=MAX_BODY)
-    n, cols, bflags = wire._BODY_HEAD.unpack_from(body)
-    if n < 1 or cols != len(stream.fields):
-        raise ValueError(f"bad body header n={n} columns={cols} (layout has {len(stream.fields)})")
-    pos = wire._BODY_HEAD.size
-    codes = np.frombuffer(body, np.uint8, cols, pos).astype(np.int64)
-    pos += cols
-    orders = codes & 3
-    wcode = codes >> 2
-    if (wcode > 4).any():
-        raise ValueError("bad column width code")
-    widths = np.array([_WIDTH_OF[int(c)] for c in wcode])
+    Only the body heads are read per packet; codes, heads, residual byte planes and the
+    width groups of all packets are gathered with array indexing at once, so the cost per
+    packet is a few microseconds whatever its columns' widths and predictors.
+    """
+    bad: list[tuple[Packet, str]] = []
+    keep: list[tuple[Packet, bytes, tuple]] = []
+    for p, body in items:
+        if len(body) < wire._BODY_HEAD.size + cols:
+            bad.append((p, f"payload damaged: body of {len(body)} bytes is shorter than its head"))
+            continue
+        n, ncols, bflags = wire._BODY_HEAD.unpack_from(body)
+        if n < 1 or ncols != cols:
+            bad.append((p, f"payload damaged: bad body header n={n} columns={ncols} "
+                           f"(layout has {cols})"))
+            continue
+        keep.append((p, body, (n, bflags, *wire.TIER_HEADER.unpack_from(p.user_data))))
+    if not keep:
+        return None, bad
+    bodies = [b for _, b, _ in keep]
+    lens = np.array([len(b) for b in bodies], dtype=np.int64)
+    starts = np.concatenate(([0], np.cumsum(lens)[:-1]))
+    buf = np.frombuffer(b"".join(bodies), np.uint8)
+    P = len(bodies)
+    meta = np.array([m for _, _, m in keep], dtype=np.int64)  # n, bflags, flags, k, wfc, wn
+    n = meta[:, 0]
+    ar = np.arange(cols)
+    codes = buf[starts[:, None] + wire._BODY_HEAD.size + ar].astype(np.int64)
+    orders, wcode = codes & 3, codes >> 2
+    broken = (wcode > 4).any(axis=1)
+    widths = _WIDTH_OF[np.minimum(wcode, 4)]
     sine = orders == wire.ORDER_SINE
-    coefs = np.full(cols, 2.0)
-    ns = int(sine.sum())
-    coefs[sine] = np.frombuffer(body, "<f8", ns, pos)
-    pos += 8 * ns
-    heads = min(wire.HEADS, n)
-    hb = np.frombuffer(body, np.uint8, 8 * heads * cols, pos)
-    pos += 8 * heads * cols
-    head = wire.unzigzag(np.ascontiguousarray(hb.reshape(8, -1).T).view("<u8").reshape(-1))
-    m = n - heads
-    resid = np.zeros((m, cols), np.int64)
+    ns = sine.sum(axis=1)
+    coef_off = starts + wire._BODY_HEAD.size + cols
+    heads_n = np.minimum(wire.HEADS, n)
+    head_off = coef_off + 8 * ns
+    planes_off = head_off + 8 * heads_n * cols
+    m = n - heads_n
+    # the end of the residual planes must lie inside each body
+    sizes = (widths * m[:, None]).sum(axis=1)
+    broken |= planes_off + sizes > starts + lens
+    limit = len(buf) - 1
+
+    def take(idx: np.ndarray) -> np.ndarray:
+        return buf[np.clip(idx, 0, limit)]
+
+    coefs = np.full((P, cols), 2.0)
+    if sine.any():
+        sp, sc = np.nonzero(sine)
+        rank = (np.cumsum(sine, axis=1) - 1)[sp, sc]
+        raw = take((coef_off[sp] + 8 * rank)[:, None] + np.arange(8))
+        coefs[sp, sc] = np.ascontiguousarray(raw).view("<f8")[:, 0]
+    # heads: byte plane b of element e (row-major over heads_n x cols) at off + b*E + e
+    E = heads_n * cols
+    pe = np.repeat(np.arange(P), E)
+    e = np.arange(int(E.sum())) - np.repeat(np.cumsum(E) - E, E)
+    hb = take((head_off[pe] + e)[:, None] + np.arange(8)[None, :] * E[pe][:, None])
+    hv = wire.unzigzag(np.ascontiguousarray(hb).view("<u8")[:, 0])
+    heads = np.zeros((P, 2, cols), np.int64)
+    heads[pe, e // cols, e % cols] = hv
+    one = n == 1
+    heads[one, 1] = heads[one, 0]
+    # residual planes: width groups in order 1, 2, 4, 8; inside a group (plane, column, row)
+    total = int(n.sum())
+    row0 = np.concatenate(([0], np.cumsum(n)[:-1]))
+    resid = np.zeros((total, cols), np.int64)
+    off = planes_off.copy()
     for w in wire.WIDTHS[1:]:
-        sel = np.flatnonzero(widths == w)
-        if len(sel) and m:
-            size = w * len(sel) * m
-            block = np.frombuffer(body, np.uint8, size, pos)
-            pos += size
-            u = np.ascontiguousarray(block.reshape(w, len(sel), m).transpose(2, 1, 0))
-            resid[:, sel] = wire.unzigzag(u.view(f"<u{w}").reshape(m, len(sel)).astype(np.uint64))
-    if pos > len(body):
-        raise ValueError(f"body is {len(body)} bytes, too short for {n} rows")
-    specials: list[tuple[int, int, int, float]] = []
-    if bflags & 1:
-        (count,) = struct.unpack_from("<H", body, pos)
-        pos += 2
-        for _ in range(count):
-            r, c, code = struct.unpack_from("<HHB", body, pos)
-            pos += 5
-            v = float("nan")
-            if code == wire.RAW:
-                (v,) = struct.unpack_from("<d", body, pos)
-                pos += 8
-            if r >= n or c >= cols:
-                raise ValueError(f"special cell ({r}, {c}) outside {n}x{cols}")
-            specials.append((r, c, code, v))
+        inw = widths == w
+        cnt = inw.sum(axis=1)
+        if cnt.any():
+            cp, cc = np.nonzero(inw & (m[:, None] > 0))
+            rank = (np.cumsum(inw, axis=1) - 1)[cp, cc]
+            cm = m[cp]
+            base = off[cp] + rank * cm
+            stride = cnt[cp] * cm
+            ci = np.repeat(np.arange(len(cp)), cm)
+            i = np.arange(int(cm.sum())) - np.repeat(np.cumsum(cm) - cm, cm)
+            pos = base[ci] + i
+            st = stride[ci]
+            u = take(pos).astype(np.uint64)
+            for b in range(1, w):
+                u |= take(pos + b * st).astype(np.uint64) << np.uint64(8 * b)
+            resid[row0[cp][ci] + heads_n[cp][ci] + i, cc[ci]] = wire.unzigzag(u)
+        off = off + w * cnt * m
+    specials: list = []
     strings: list = []
-    if bflags & 2:
-        (length,) = struct.unpack_from("<I", body, pos)
-        strings = json.loads(body[pos + 4 : pos + 4 + length])
-    return _Body(n, head.reshape(heads, cols), orders, coefs, resid, specials, strings, k, wfc, wn)
+    for j in np.flatnonzero(meta[:, 1] & 3):
+        if broken[j]:
+            continue
+        body, pos = bodies[j], int(off[j] - starts[j])
+        try:
+            if meta[j, 1] & 1:
+                (count,) = struct.unpack_from("<H", body, pos)
+                pos += 2
+                r = np.frombuffer(body, "<u2", count, pos).astype(np.int64)
+                c = np.frombuffer(body, "<u2", count, pos + 2 * count).astype(np.int64)
+                code = np.frombuffer(body, np.uint8, count, pos + 4 * count)
+                pos += 5 * count
+                nraw = int((code == wire.RAW).sum())
+                v = np.full(count, np.nan)
+                v[code == wire.RAW] = np.frombuffer(body, "<f8", nraw, pos)
+                pos += 8 * nraw
+                if (r >= n[j]).any() or (c >= cols).any() or (code > wire.RAW).any():
+                    raise ValueError("a special cell lies outside the body")
+                specials.append((int(j), r, c, code, v))
+            if meta[j, 1] & 2:
+                (length,) = struct.unpack_from("<I", body, pos)
+                strings.append((int(j), json.loads(body[pos + 4 : pos + 4 + length])))
+        except (ValueError, struct.error, UnicodeDecodeError) as exc:
+            broken[j] = True
+            specials = [x for x in specials if x[0] != j]
+            bad.append((keep[j][0], f"payload damaged: {exc}"))
+    if broken.any():
+        for j in np.flatnonzero(broken):
+            if not any(b[0] is keep[j][0] for b in bad):
+                bad.append((keep[j][0], "payload damaged: body is shorter than its columns need"))
+        good = [(p, b) for j, (p, b, _) in enumerate(keep) if not broken[j]]
+        again, more = _parse_bodies(good, cols)
+        return again, bad + more
+    bulk = _Bulk(n, heads, orders, coefs, resid, specials, strings, meta[:, 3], meta[:, 4],
+                 meta[:, 5])
+    return bulk, bad
 
 
 def _segment_cumsum(x: np.ndarray, starts: np.ndarray, pk: np.ndarray) -> np.ndarray:
@@ -350,39 +436,37 @@ def _segment_cumsum(x: np.ndarray, starts: np.ndarray, pk: np.ndarray) -> np.nda
     return cs - (cs[starts] - x[starts])[pk]
 
 
-def _decode_stream(bodies: list[_Body], cols: int) -> tuple[np.ndarray, np.ndarray]:
+def _decode_stream(bulk: _Bulk, cols: int) -> tuple[np.ndarray, np.ndarray]:
     """Int matrix (rows x columns) of every body of one stream, and each row's packet index.
 
     Vectorised across all packets: the offset, delta and straight-line predictors are undone
     with segmented cumulative sums over the whole stream at once; the sinusoid predictor (a
     recurrence through a rounding) runs row by row, but across every packet and column at once.
     """
-    ns = np.array([b.n for b in bodies], dtype=np.int64)
+    ns = bulk.n
     total = int(ns.sum())
     starts = np.concatenate(([0], np.cumsum(ns)[:-1]))
-    pk = np.repeat(np.arange(len(bodies)), ns)
+    pk = np.repeat(np.arange(len(ns)), ns)
     i = np.arange(total) - starts[pk]  # row within its packet
-    R = np.zeros((total, cols), np.int64)
-    R[i >= 2] = np.concatenate([b.resid for b in bodies])
-    q0 = np.stack([b.heads[0] for b in bodies])  # packets x cols
-    q1 = np.stack([b.heads[1] if b.n > 1 else b.heads[0] for b in bodies])
-    orders = np.stack([b.orders for b in bodies])[pk]
+    R = bulk.resid
+    q0 = bulk.heads[:, 0][pk]
+    q1 = bulk.heads[:, 1][pk]
+    orders = bulk.orders[pk]
     first, second = (i == 0)[:, None], (i == 1)[:, None]
     with np.errstate(over="ignore"):
-        # offset from the first value
-        V = np.where(first, q0[pk], np.where(second, q1[pk], R + q0[pk]))
-        # previous value: q_i = q_1 + sum r (rows >= 2)
-        X = np.where(first, 0, np.where(second, q1[pk], R))
-        delta = np.where(first, q0[pk], _segment_cumsum(X, starts, pk))
-        V = np.where(orders == wire.ORDER_DELTA, delta, V)
-        # straight line: slope d_i = d_1 + sum r, then q_i = q_0 + sum d
-        D = _segment_cumsum(np.where(first, 0, np.where(second, q1[pk] - q0[pk], R)), starts, pk)
-        line = _segment_cumsum(np.where(first, q0[pk], D), starts, pk)
-        V = np.where(orders == wire.ORDER_DELTA2, line, V)
-        sine = np.array([b.orders == wire.ORDER_SINE for b in bodies])
+        V = np.where(first, q0, np.where(second, q1, R + q0))  # offset from the first value
+        if (bulk.orders == wire.ORDER_DELTA).any():  # previous value: q_i = q_1 + sum r
+            X = np.where(first, 0, np.where(second, q1, R))
+            delta = np.where(first, q0, _segment_cumsum(X, starts, pk))
+            V = np.where(orders == wire.ORDER_DELTA, delta, V)
+        if (bulk.orders == wire.ORDER_DELTA2).any():  # slope d_i = d_1 + sum r, q_i = q_0 + sum d
+            D = _segment_cumsum(np.where(first, 0, np.where(second, q1 - q0, R)), starts, pk)
+            line = _segment_cumsum(np.where(first, q0, D), starts, pk)
+            V = np.where(orders == wire.ORDER_DELTA2, line, V)
+        sine = bulk.orders == wire.ORDER_SINE
         if sine.any():
             P, C = np.nonzero(sine)
-            coef = np.array([bodies[p].coefs[c] for p, c in zip(P, C, strict=True)])
+            coef = bulk.coefs[P, C]
             for r in range(2, int(ns[P].max())):
                 act = ns[P] > r
                 rows, cc = starts[P[act]] + r, C[act]
@@ -391,18 +475,19 @@ def _decode_stream(bodies: list[_Body], cols: int) -> tuple[np.ndarray, np.ndarr
     return V, pk
 
 
-def _column(spec: FieldSpec, ints: np.ndarray, null: np.ndarray, special: dict) -> pl.Series:
+def _column(spec: FieldSpec, ints: np.ndarray, null: np.ndarray, special: tuple) -> pl.Series:
     name = column_name(spec)
     if spec.kind == "enum":
-        choices = np.array(list(spec.choices), dtype=object)
-        ok = (ints >= 0) & (ints < len(choices)) & ~null
-        values = np.where(ok, choices[np.clip(ints, 0, len(choices) - 1)], None)
-        return pl.Series(name, values.tolist(), dtype=pl.String)
+        choices = pa.array(list(spec.choices), pa.string())
+        ok = (ints >= 0) & (ints < len(spec.choices)) & ~null
+        idx = pa.array(np.where(ok, ints, 0), mask=~ok)
+        return pl.from_arrow(pa.compute.take(choices, idx)).alias(name)
     if spec.kind == "int":
         return pl.from_arrow(pa.array(ints, mask=null)).alias(name)
     values = ints * spec.step
-    for row, v in special.items():
-        values[row] = v
+    rows, vals = special
+    if len(rows):
+        values[rows] = vals
     return pl.from_arrow(pa.array(values, mask=null)).alias(name)
 
 
@@ -415,37 +500,130 @@ def column_name(spec: FieldSpec) -> str:
     return f"{spec.name} [{spec.unit}]"
 
 
-def _stream_frame(stream: StreamLayout, bodies: list[_Body], layout_id: int) -> pl.DataFrame:
+@dataclass
+class _Rows:
+    """One stream's decoded rows (numpy), deduplicated on ``cycle``."""
+
+    stream: StreamLayout
+    ints: np.ndarray
+    null: np.ndarray
+    special: list[tuple[np.ndarray, np.ndarray]]  # per column: rows, values (NaN, inf, raw)
+    problems: dict[int, list[str]]
+    ks: np.ndarray
+    cycles: np.ndarray
+
+
+_SPECIAL_VALUE = np.array([np.nan, np.nan, np.inf, -np.inf, np.nan])
+
+
+def _stream_rows(stream: StreamLayout, bulk: _Bulk) -> _Rows:
     cols = len(stream.fields)
-    ints, pk = _decode_stream(bodies, cols)
-    starts = np.concatenate(([0], np.cumsum([b.n for b in bodies])[:-1]))
+    ints, pk = _decode_stream(bulk, cols)
+    starts = np.concatenate(([0], np.cumsum(bulk.n)[:-1]))
     null = np.zeros(ints.shape, bool)
-    special: list[dict[int, float]] = [{} for _ in range(cols)]
+    sr, sc, sv = [], [], []
+    for j, r, c, code, v in bulk.specials:
+        row = starts[j] + r
+        miss = code == wire.MISSING
+        null[row[miss], c[miss]] = True
+        sr.append(row[~miss])
+        sc.append(c[~miss])
+        sv.append(np.where(code[~miss] == wire.RAW, v[~miss], _SPECIAL_VALUE[code[~miss]]))
+    rows_s = np.concatenate(sr) if sr else np.zeros(0, np.int64)
+    cols_s = np.concatenate(sc) if sc else np.zeros(0, np.int64)
+    vals_s = np.concatenate(sv) if sv else np.zeros(0)
     problems: dict[int, list[str]] = {}
-    for j, b in enumerate(bodies):
-        for r, c, code, v in b.specials:
-            row = int(starts[j]) + r
-            if code == wire.MISSING:
-                null[row, c] = True
-            else:
-                special[c][row] = {wire.NAN: np.nan, wire.POS_INF: np.inf,
-                                   wire.NEG_INF: -np.inf}.get(code, v)
-        for r, texts in b.strings:
-            if 0 <= r < b.n:
-                problems[int(starts[j]) + r] = [str(t) for t in texts]
-    series = [_column(f, ints[:, c], null[:, c], special[c]) for c, f in enumerate(stream.fields)]
+    for j, items in bulk.strings:
+        for item in items:
+            if isinstance(item, list) and len(item) == 2 and isinstance(item[0], int):
+                r, texts = item
+                if 0 <= r < bulk.n[j] and isinstance(texts, list):
+                    problems[int(starts[j]) + r] = [str(t) for t in texts]
+    cycles = ints[:, 0]
+    _, first = np.unique(cycles, return_index=True)
+    keep = np.sort(first)
+    if len(keep) < len(cycles):  # duplicates of a cycle (a re-sent window): keep the first
+        remap = np.full(len(cycles), -1)
+        remap[keep] = np.arange(len(keep))
+        ints, null, pk = ints[keep], null[keep], pk[keep]
+        live = remap[rows_s] >= 0
+        rows_s, cols_s, vals_s = remap[rows_s[live]], cols_s[live], vals_s[live]
+        problems = {int(remap[r]): t for r, t in problems.items() if remap[r] >= 0}
+        cycles = cycles[keep]
+    special = [(rows_s[cols_s == c], vals_s[cols_s == c]) for c in range(cols)]
+    return _Rows(stream, ints, null, special, problems, bulk.k[pk], cycles)
+
+
+def _restore_observation(layout: PacketLayout, rows: list[_Rows]) -> int:
+    """Add the re-derived observation back to residual rows; returns rows left unrecoverable.
+
+    A row sent as a residual (``obs.basis`` 1) whose telemetry did not arrive cannot be
+    restored: its observation becomes null, and the count is reported.
+    """
+    from flight_bundle.downlink.derive import Deriver
+
+    targets = [r for r in rows if any(f.residual for f in r.stream.fields)]
+    if not targets or layout.translator is None or layout.observation is None:
+        return 0
+    names, tlm_parts = [], []
+    for r in rows:
+        cols = [i for i, f in enumerate(r.stream.fields) if f.key.startswith("telemetry/")]
+        if cols:
+            names += [r.stream.fields[i].key.partition("/")[2] for i in cols]
+            tlm_parts.append((r, np.array(cols)))
+    deriver = Deriver(layout.translator, layout.observation, names)
+    index = {n: i for i, n in enumerate(layout.observation.names)}
+    lost = 0
+    for t in targets:
+        tlm = np.full((len(t.cycles), len(names)), np.nan)
+        j = 0
+        for r, cols in tlm_parts:
+            order = np.argsort(r.cycles, kind="stable")
+            pos = np.clip(np.searchsorted(r.cycles[order], t.cycles), 0, max(len(order) - 1, 0))
+            found = (r.cycles[order[pos]] == t.cycles) if len(order) else np.zeros(len(t.cycles), bool)
+            src = order[pos]
+            steps = np.array([r.stream.fields[c].step for c in cols])
+            vals = r.ints[src][:, cols] * steps
+            bad = r.null[src][:, cols].copy()
+            for k, c in enumerate(cols):
+                srows = r.special[c][0]
+                if len(srows):
+                    bad[:, k] |= np.isin(src, srows)
+            vals[bad | ~found[:, None]] = np.nan
+            tlm[:, j : j + len(cols)] = vals
+            j += len(cols)
+        derived = deriver.derive(tlm)
+        rc = np.array([i for i, f in enumerate(t.stream.fields) if f.residual])
+        bc = [i for i, f in enumerate(t.stream.fields) if f.key == "basis"][0]
+        comps = [index[t.stream.fields[c].key.partition("/")[2]] for c in rc]
+        steps = np.array([t.stream.fields[c].step for c in rc])
+        with np.errstate(invalid="ignore", over="ignore"):
+            scaled = derived[:, comps] / steps
+            good = np.isfinite(scaled) & (np.abs(scaled) < 2.0**60)
+        qder = np.rint(np.where(good, scaled, 0.0)).astype(np.int64)
+        basis = (t.ints[:, bc] == 1) & ~t.null[:, bc]
+        t.ints[:, rc] = np.where(basis[:, None], t.ints[:, rc] + qder, t.ints[:, rc])
+        unrecoverable = basis[:, None] & ~good
+        t.null[:, rc] |= unrecoverable
+        lost += int(unrecoverable.any(axis=1).sum())
+    return lost
+
+
+def _rows_frame(r: _Rows, layout_id: int) -> pl.DataFrame:
+    stream = r.stream
+    series = [_column(f, r.ints[:, c], r.null[:, c], r.special[c])
+              for c, f in enumerate(stream.fields)]
     if "time [s]" in [s.name for s in series]:
-        counts = np.zeros(len(ints) + 1, np.int32)
-        for row, texts in problems.items():
+        counts = np.zeros(len(r.ints) + 1, np.int32)
+        for row, texts in r.problems.items():
             counts[row + 1] = len(texts)
-        texts = [t for row in sorted(problems) for t in problems[row]]
+        texts = [t for row in sorted(r.problems) for t in r.problems[row]]
         offsets = pa.array(np.cumsum(counts, dtype=np.int32))
         lists = pa.ListArray.from_arrays(offsets, pa.array(texts, pa.string()))
         series.append(pl.from_arrow(lists).alias("problems"))
-    ks = np.array([b.k for b in bodies])[pk]
-    series.append(pl.Series(f"thin_k.t{stream.tier}", ks, dtype=pl.Int32))
+    series.append(pl.Series(f"thin_k.t{stream.tier}", r.ks, dtype=pl.Int32))
     if stream.tier == 0:
-        series.append(pl.Series("layout_id", np.full(len(ints), layout_id, np.int64)))
+        series.append(pl.Series("layout_id", np.full(len(r.ints), layout_id, np.int64)))
     return pl.DataFrame(series)
 
 
@@ -504,43 +682,50 @@ def decode(
         keep.append(p)
     gaps = _gaps(keep, known)
     frames, events, thinning = [], [], []
+    unrecoverable = 0
     columns: dict[str, dict[str, Any]] = {}
     for layout_id, (L, zdict) in known.items():
         dctx = zstandard.ZstdDecompressor()
         dctx_dict = zstandard.ZstdDecompressor(dict_data=zstandard.ZstdCompressionDict(zdict)) if zdict else None
-        tier_frames = []
+        by_apid: dict[int, list[Packet]] = {}
+        for p in keep:
+            if p.layout_id == layout_id:
+                by_apid.setdefault(p.apid, []).append(p)
+        stream_rows = []
         for stream in L.streams:
-            bodies: list[tuple[float, int, _Body]] = []
-            for p in keep:
-                if p.layout_id != layout_id or p.apid != stream.apid:
-                    continue
+            items: list[tuple[Packet, bytes]] = []
+            for p in sorted(by_apid.get(stream.apid, ()), key=lambda p: (p.time_s, p.seq)):
                 try:
+                    if len(p.user_data) < wire.TIER_HEADER.size:
+                        raise ValueError(f"{len(p.user_data)} bytes of user data, no tier header")
                     use = dctx_dict if p.user_data[0] & wire.FLAG_DICT else dctx
                     if use is None:
                         raise ValueError("compressed with a dictionary the layout does not carry")
-                    bodies.append((p.time_s, p.seq, _parse_body(p, stream, use)))
+                    items.append((p, use.decompress(p.user_data[wire.TIER_HEADER.size :],
+                                                    max_output_size=MAX_BODY)))
                 except Exception as exc:  # noqa: BLE001 - a bad payload is reported, never raised
                     damaged.append(Damaged(p.source, p.offset, len(p.raw), p.apid, p.seq,
                                            f"payload damaged: {exc}"))
             for f in stream.fields:
                 columns.setdefault(column_name(f), {"field": f.name, "unit": f.unit, "tier": stream.tier,
                                                      "step": f.step, "kind": f.kind,
-                                                     "signal": f.signal})
-            if not bodies:
+                                                     "signal": f.signal, "residual": f.residual})
+            bulk, bad = _parse_bodies(items, len(stream.fields))
+            for p, why in bad:
+                damaged.append(Damaged(p.source, p.offset, len(p.raw), p.apid, p.seq, why))
+            if bulk is None:
                 continue
-            bodies.sort(key=lambda x: (x[0], x[1]))
-            bs = [b for _, _, b in bodies]
             windows: dict[int, Thinning] = {}
-            for b in bs:
-                if b.k > 1:
-                    w = windows.get(b.window_first_cycle)
-                    kept = b.n + (w.kept if w else 0)
-                    windows[b.window_first_cycle] = Thinning(stream.apid, stream.tier,
-                                                             b.window_first_cycle,
-                                                             b.window_records, b.k, kept)
+            for j in np.flatnonzero(bulk.k > 1):
+                w = windows.get(int(bulk.window_first_cycle[j]))
+                kept = int(bulk.n[j]) + (w.kept if w else 0)
+                windows[int(bulk.window_first_cycle[j])] = Thinning(
+                    stream.apid, stream.tier, int(bulk.window_first_cycle[j]),
+                    int(bulk.window_records[j]), int(bulk.k[j]), kept)
             thinning += windows.values()
-            tier_frames.append(_stream_frame(stream, bs, layout_id).unique("cycle", keep="first",
-                                                                           maintain_order=True))
+            stream_rows.append(_stream_rows(stream, bulk))
+        unrecoverable += _restore_observation(L, stream_rows)
+        tier_frames = [_rows_frame(r, layout_id) for r in stream_rows]
         if tier_frames:
             joined = tier_frames[0]
             for f in tier_frames[1:]:
@@ -555,7 +740,7 @@ def decode(
                                              "seq": pl.Int64}, orient="row")
     return Decoded(decisions, events_df, {k: v[0] for k, v in known.items()},
                    [{"name": k, **v} for k, v in columns.items()], damaged, gaps, thinning,
-                   duplicates, len(packets))
+                   duplicates, len(packets), unrecoverable)
 
 
 def _events(keep, L: PacketLayout, layout_id: int, damaged: list[Damaged]) -> list[tuple]:

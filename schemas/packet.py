@@ -35,7 +35,8 @@ from schemas.specs import ActionSpec, Frozen, ObservationSpec
 from schemas.telemetry import TranslatorConfig, parse_signal, signal_dimension
 
 #: Wire format version written in every packet's secondary header. Bump on any change.
-SCHEMA_VERSION = 2  # 2: per-column predictors, zigzag residuals
+SCHEMA_VERSION = 3  # 2: per-column predictors, zigzag residuals; 3: observation residuals
+#: against the telemetry, specials as arrays
 #: Offsets from ``apid_base`` of the non-tier streams.
 EVENTS_OFFSET = 0x10
 META_OFFSET = 0x1F
@@ -78,6 +79,10 @@ class PacketConfig(Frozen):
         tiers: Tier of each field group (0 = most important, thinned last).
         field_tiers: Per field (``"tlm.EPS_BATT_V"``, ``"obs.battery_charge_fraction"``), a
             tier overriding its group's.
+        observation_residual: Send the observation as its residual against the re-derivation
+            from the (quantised) telemetry through the translator, so a consistent observation
+            costs next to nothing; a record whose telemetry is thinned away, missing or
+            special is sent in full (its ``obs.basis`` is 0).
     """
 
     max_packet_bytes: int = Field(default=1024, ge=256, le=65542)
@@ -97,6 +102,7 @@ class PacketConfig(Frozen):
         default_factory=lambda: {"decision": 0, "observation": 1, "telemetry": 2}
     )
     field_tiers: dict[str, int] = Field(default_factory=dict)
+    observation_residual: bool = True
 
     @model_validator(mode="after")
     def _checks(self) -> PacketConfig:
@@ -127,6 +133,8 @@ class FieldSpec(Frozen):
         kind: ``float`` (quantised), ``int`` (exact) or ``enum`` (index into ``choices``).
         choices: For ``enum``: the values, in code order.
         signal: For telemetry: the translator signal it carries (``"wheel_speed[0]"``).
+        residual: ``"observation"`` when the value is sent as its residual against the
+            re-derivation from the telemetry (rows whose stream's ``obs.basis`` is 1).
     """
 
     name: str
@@ -136,6 +144,7 @@ class FieldSpec(Frozen):
     kind: FieldKind = "float"
     choices: tuple[str | None, ...] = ()
     signal: str = ""
+    residual: Literal["", "observation"] = ""
 
 
 class StreamLayout(Frozen):
@@ -161,6 +170,9 @@ class PacketLayout(Frozen):
         events_apid: APID of the event stream.
         meta_apid: APID of the meta stream.
         dictionary_id: zstd dictionary id the payloads are compressed with, 0 for none.
+        translator: The bundle's translator config, when observation fields are residuals
+            (the ground re-derives the observation from the decoded telemetry with it).
+        observation: The observation spec the translator produces (same condition).
     """
 
     schema_version: int = SCHEMA_VERSION
@@ -170,6 +182,8 @@ class PacketLayout(Frozen):
     events_apid: int
     meta_apid: int
     dictionary_id: int = 0
+    translator: TranslatorConfig | None = None
+    observation: ObservationSpec | None = None
 
     @property
     def layout_id(self) -> int:
@@ -236,10 +250,11 @@ def build_layout(
         ("decision", FieldSpec(name="approval", key="approval", unit="1", step=1,
                                kind="enum", choices=APPROVALS)),
     ]
+    residual = "observation" if config.observation_residual else ""
     for comp in observation.components:
         fields.append(
             ("observation", FieldSpec(name=f"obs.{comp.name}", key=f"observation/{comp.name}",
-                                      unit="1", step=config.observation_step))
+                                      unit="1", step=config.observation_step, residual=residual))
         )
     columns = {c.column for c in translator.columns}
     unknown = sorted(set(config.column_step) - columns)
@@ -271,8 +286,10 @@ def build_layout(
         tier = config.field_tiers.get(spec.name, config.tiers.get(group, 0))
         by_tier.setdefault(tier, []).append(spec)
     cycle = FieldSpec(name="cycle", key="cycle", unit="1", step=1, kind="int")
+    basis = FieldSpec(name="obs.basis", key="basis", unit="1", step=1, kind="int")
     streams = tuple(
-        StreamLayout(tier=t, apid=config.apid_base + t, fields=(cycle, *by_tier[t]))
+        StreamLayout(tier=t, apid=config.apid_base + t, fields=(
+            cycle, *by_tier[t], *((basis,) if any(f.residual for f in by_tier[t]) else ())))
         for t in sorted(by_tier)
     )
     return PacketLayout(
@@ -282,4 +299,6 @@ def build_layout(
         events_apid=config.apid_base + EVENTS_OFFSET,
         meta_apid=config.apid_base + META_OFFSET,
         dictionary_id=dictionary_id,
+        translator=translator if residual else None,
+        observation=observation if residual else None,
     )

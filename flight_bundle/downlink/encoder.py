@@ -19,8 +19,8 @@ import json
 import math
 import os
 import struct
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Hashable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +29,7 @@ import zstandard
 from spacepackets.ccsds.spacepacket import SequenceFlags
 
 from flight_bundle.downlink import wire
+from flight_bundle.downlink.derive import Deriver
 from schemas.errors import PacketError
 from schemas.packet import PacketConfig, PacketLayout, StreamLayout
 
@@ -37,20 +38,47 @@ MAX_PROBLEM_CHARS = 240
 MAX_PROBLEMS = 16
 
 
-@dataclass
 class _Stream:
-    layout: StreamLayout
-    getters: list[tuple[str, str, dict | None]]
-    steps: np.ndarray
-    time_col: int | None
-    bytes_per_record: float = 0.0
-    rows: list[list[Any]] = field(default_factory=list)
+    """One tier: its preallocated column buffer and how a record fills a row of it."""
+
+    def __init__(self, layout: StreamLayout, steps: np.ndarray):
+        self.layout = layout
+        self.steps = steps
+        self.scalars: list[tuple[int, str, dict | None]] = []  # (column, record key, enum)
+        self.segments: list[tuple[int, int, str, tuple[str, ...]]] = []  # (a, b, source, keys)
+        self.residual_cols = np.array(
+            [i for i, f in enumerate(layout.fields) if f.residual], dtype=np.int64)
+        self.basis_col: int | None = None
+        self.tlm: list[tuple[int, str]] = []  # (column, telemetry column name)
+        keys = [f.key for f in layout.fields]
+        self.time_col = keys.index("time_s") if "time_s" in keys else None
+        self.buf = np.zeros((256, len(keys)))
+        self.n = 0
+        self.problems: list[list[str]] = []
+        self.bytes_per_record = 0.0
 
     @property
     def has_problems(self) -> bool:
         """The stream holding ``time_s`` (tier 0) also carries the translator's problems."""
         return self.time_col is not None
-    rows: list[list[Any]] = field(default_factory=list)
+
+    def grow(self) -> None:
+        more = np.zeros((len(self.buf) * 2, self.buf.shape[1]))
+        more[: self.n] = self.buf[: self.n]
+        self.buf = more
+
+
+@dataclass
+class _Prepared:
+    """One window of one stream, quantised once per flush."""
+
+    ints: np.ndarray
+    specials: wire.Specials
+    problems: list[list[str]]
+    times: np.ndarray | None
+    special_rows: np.ndarray  # rows holding any special cell
+    qder: np.ndarray | None = None  # re-derived observation (steps), residual columns
+    ok: np.ndarray | None = None  # rows whose residual can be sent, telemetry permitting
 
 
 @dataclass
@@ -120,6 +148,13 @@ class Encoder:
             else self._plain
         )
         self._streams = [self._compile(s) for s in layout.streams]
+        self._deriver: Deriver | None = None
+        self._tlm_names = [name for s in self._streams for _, name in s.tlm]
+        if layout.translator is not None and layout.observation is not None and any(
+            len(s.residual_cols) for s in self._streams
+        ):
+            self._deriver = Deriver(layout.translator, layout.observation, self._tlm_names)
+            self._obs_index = {n: i for i, n in enumerate(layout.observation.names)}
         self._events: list[dict[str, Any]] = []
         self._window_start: float | None = None
         self._first_cycle: int | None = None
@@ -131,7 +166,11 @@ class Encoder:
     # -- public API -----------------------------------------------------------------------
 
     def add_decision(self, record: Mapping[str, Any]) -> None:
-        """Queue one decision record; flushes first if it starts a new pass window."""
+        """Queue one decision record; flushes first if it starts a new pass window.
+
+        The per-record work is filling one row of each tier's preallocated column buffer;
+        quantising, predicting and compressing happen once per packet at the flush.
+        """
         t = record.get("time_s")
         t = float(t) if isinstance(t, int | float) and math.isfinite(t) else self._last_time
         self._roll_window(t)
@@ -139,29 +178,33 @@ class Encoder:
         if self._first_cycle is None:
             c = record.get("cycle")
             self._first_cycle = int(c) if isinstance(c, int) else 0
-        probs = record.get("probs") or {}
-        obs = record.get("observation") or {}
-        tlm = record.get("telemetry") or {}
+        sources = {
+            "probs": record.get("probs") or {},
+            "observation": record.get("observation") or {},
+            "telemetry": record.get("telemetry") or {},
+        }
         for s in self._streams:
-            row = []
-            for where, key, enum in s.getters:
-                if where == "r":
-                    v = record.get(key)
-                    if enum is not None:
-                        if key == "action_index" and v is None and record.get("action"):
-                            v = record.get("action")
-                        v = enum.get(v)
-                elif where == "p":
-                    v = probs.get(key)
-                elif where == "o":
-                    v = obs.get(key)
-                else:
-                    v = tlm.get(key)
-                row.append(v)
+            if s.n == len(s.buf):
+                s.grow()
+            row = s.buf[s.n]
+            for col, key, enum in s.scalars:
+                v = record.get(key)
+                if enum is not None:
+                    if key == "action_index" and v is None and record.get("action"):
+                        v = record.get("action")
+                    v = enum.get(v) if isinstance(v, Hashable) else None
+                row[col] = _cell(v)
+            for a, b, src, keys in s.segments:
+                d = sources[src]
+                vals = [wire.MISS if (v := d.get(k)) is None else v for k in keys]
+                try:
+                    row[a:b] = vals
+                except (TypeError, ValueError, OverflowError):  # a text or an object: cell by cell
+                    row[a:b] = [_cell(v) for v in vals]
             if s.has_problems:
-                row.append(_problems(record.get("problems")))
-            s.rows.append(row)
-        if len(self._streams[0].rows) >= 0xFFFF:
+                s.problems.append(_problems(record.get("problems")))
+            s.n += 1
+        if self._streams[0].n >= 0xFFFF:
             self.flush()
 
     def add_event(self, event: Mapping[str, Any]) -> None:
@@ -170,13 +213,23 @@ class Encoder:
 
     def flush(self) -> WindowReport | None:
         """Encode and write the current window; returns what was sent (None if empty)."""
-        n = len(self._streams[0].rows)
+        n = self._streams[0].n
         if n == 0 and not self._events:
             return None
         budget = self.config.byte_budget_per_pass
         events = self._event_packets()
+        prep = [self._prepare(s) for s in self._streams]
+        self._derive(prep)
         thin = {s.layout.apid: 1 for s in self._streams}
-        packets = {s.layout.apid: self._tier_packets(s, 1) for s in self._streams}
+        packets: dict[int, list[tuple[float, bytes]]] = {}
+        tlm_apids = {s.layout.apid for s in self._streams if s.tlm}
+
+        def build(changed: int | None = None) -> None:
+            for s, p in zip(self._streams, prep, strict=True):
+                apid = s.layout.apid
+                dependent = len(s.residual_cols) and changed in tlm_apids
+                if changed is None or apid == changed or dependent:
+                    packets[apid] = self._tier_packets(s, p, thin[apid], self._basis(s, p, thin))
 
         def total() -> int:
             tiers = sum(len(u) for ps in packets.values() for _, u in ps)
@@ -184,6 +237,7 @@ class Encoder:
             count = len(events) + sum(len(ps) for ps in packets.values())
             return tiers + evs + count * wire.OVERHEAD + self._pending_bytes
 
+        build()
         for s in reversed(self._streams):  # lowest priority (highest tier number) first
             apid = s.layout.apid
             while total() > budget and thin[apid] < n:
@@ -192,7 +246,7 @@ class Encoder:
                 k = thin[apid]
                 guess = math.ceil(k * size / want) if want > 0 else n
                 thin[apid] = min(n, max(k + 1, guess))
-                packets[apid] = self._tier_packets(s, thin[apid])
+                build(apid)
             if total() <= budget:
                 break
         spent = total()
@@ -206,7 +260,8 @@ class Encoder:
         )
         self.reports.append(report)
         for s in self._streams:
-            s.rows.clear()
+            s.n = 0
+            s.problems.clear()
         self._events.clear()
         self._first_cycle = None
         self._pending_bytes = 0
@@ -231,24 +286,35 @@ class Encoder:
     # -- internals ------------------------------------------------------------------------
 
     def _compile(self, stream: StreamLayout) -> _Stream:
-        getters: list[tuple[str, str, dict | None]] = []
-        for f in stream.fields:
+        s = _Stream(stream, np.array([f.step for f in stream.fields], dtype=np.float64))
+        seg: list[tuple[int, str, str]] = []
+        for i, f in enumerate(stream.fields):
             where, _, sub = f.key.partition("/")
+            if f.key == "basis":
+                s.basis_col = i
+                continue
+            if sub:
+                seg.append((i, where, sub))
+                if where == "telemetry":
+                    s.tlm.append((i, sub))
+                continue
             enum = None
             if f.kind == "enum":
-                enum = {c: float(i) for i, c in enumerate(f.choices)}
+                enum = {c: float(j) for j, c in enumerate(f.choices)}
                 if f.key == "action_index":  # the record gives an index; codes are index + 1
-                    enum = {i - 1: float(i) for i in range(1, len(f.choices))}
-                    enum.update({c: float(i) for i, c in enumerate(f.choices) if c is not None})
+                    enum = {j - 1: float(j) for j in range(1, len(f.choices))}
+                    enum.update({c: float(j) for j, c in enumerate(f.choices) if c is not None})
                     enum[None] = 0.0
-            if sub:
-                getters.append(({"probs": "p", "observation": "o"}.get(where, "t"), sub, None))
-            else:
-                getters.append(("r", where, enum))
-        steps = np.array([f.step for f in stream.fields], dtype=np.float64)
-        keys = [f.key for f in stream.fields]
-        time_col = keys.index("time_s") if "time_s" in keys else None
-        return _Stream(layout=stream, getters=getters, steps=steps, time_col=time_col)
+            s.scalars.append((i, where, enum))
+        # contiguous runs of one source become one slice assignment per record
+        j = 0
+        while j < len(seg):
+            k = j
+            while k + 1 < len(seg) and seg[k + 1][0] == seg[k][0] + 1 and seg[k + 1][1] == seg[j][1]:
+                k += 1
+            s.segments.append((seg[j][0], seg[k][0] + 1, seg[j][1], tuple(x[2] for x in seg[j : k + 1])))
+            j = k + 1
+        return s
 
     def _roll_window(self, t: float) -> None:
         period = self.config.pass_interval_s
@@ -258,37 +324,75 @@ class Encoder:
             self.flush()
             self._window_start = math.floor(t / period) * period
 
-    def _matrix(self, s: _Stream) -> tuple[np.ndarray, np.ndarray | None, list]:
-        width = len(s.layout.fields)
-        rows = [r[:width] for r in s.rows] if s.has_problems else s.rows
-        try:
-            values = np.array(rows, dtype=np.float64)
-        except (TypeError, ValueError):
-            values = np.array([[_to_float(v) for v in r] for r in rows], dtype=np.float64)
-        present = None
-        if np.isnan(values).any():
-            present = np.array([[_to_float(v) is not None for v in r] for r in rows])
-        problems = [r[width] for r in s.rows] if s.has_problems else []
-        return values, present, problems
+    def _prepare(self, s: _Stream) -> _Prepared:
+        values = s.buf[: s.n]
+        ints, specials = wire.quantise(values, s.steps)
+        times = values[:, s.time_col] if s.time_col is not None else None
+        return _Prepared(ints, specials, list(s.problems), times, np.unique(specials[0]))
 
-    def _tier_packets(self, s: _Stream, k: int) -> list[tuple[float, bytes]]:
-        values, present, problems = self._matrix(s)
-        ints, specials = wire.quantise(values, s.steps, present)
-        idx = np.arange(0, len(ints), k)
-        header = (self._first_cycle or 0) & 0xFFFFFFFF, len(ints)
+    def _derive(self, prep: list[_Prepared]) -> None:
+        """Re-derive the observation from the quantised telemetry, as the ground will."""
+        if self._deriver is None:
+            return
+        n = self._streams[0].n
+        tlm = np.full((n, len(self._tlm_names)), np.nan)
+        tlm_bad = np.zeros(n, bool)
+        j = 0
+        for s, p in zip(self._streams, prep, strict=True):
+            if not s.tlm:
+                continue
+            cols = np.array([c for c, _ in s.tlm])
+            tlm[:, j : j + len(cols)] = p.ints[:, cols] * s.steps[cols]
+            j += len(cols)
+            r, c, _, _ = p.specials
+            tlm_bad[r[np.isin(c, cols)]] = True
+        derived = self._deriver.derive(tlm)
+        for s, p in zip(self._streams, prep, strict=True):
+            if not len(s.residual_cols):
+                continue
+            comps = [self._obs_index[s.layout.fields[c].key.partition("/")[2]]
+                     for c in s.residual_cols]
+            with np.errstate(invalid="ignore", over="ignore"):
+                scaled = derived[:, comps] / s.steps[s.residual_cols]
+                good = np.isfinite(scaled) & (np.abs(scaled) < 2.0**60)
+            ok = good.all(axis=1) & ~tlm_bad
+            r, c, _, _ = p.specials
+            ok[r[np.isin(c, s.residual_cols)]] = False
+            p.qder = np.where(good, np.rint(np.where(good, scaled, 0.0)), 0.0).astype(np.int64)
+            p.ok = ok
+
+    def _basis(self, s: _Stream, p: _Prepared, thin: dict[int, int]) -> np.ndarray | None:
+        """Rows of ``s`` sent as residuals: derivable, and their telemetry is sent too."""
+        if p.ok is None:
+            return None
+        rows = np.arange(len(p.ok))
+        kept = p.ok.copy()
+        for t in self._streams:
+            if t.tlm:
+                kept &= rows % thin[t.layout.apid] == 0
+        return kept
+
+    def _tier_packets(
+        self, s: _Stream, p: _Prepared, k: int, basis: np.ndarray | None
+    ) -> list[tuple[float, bytes]]:
+        ints = p.ints
+        if basis is not None:
+            ints = ints.copy()
+            rc = s.residual_cols
+            ints[:, rc] = np.where(basis[:, None], ints[:, rc] - p.qder, ints[:, rc])
+            ints[:, s.basis_col] = basis
+        n_all = len(ints)
+        idx = np.arange(0, n_all, k)
+        header = (self._first_cycle or 0) & 0xFFFFFFFF, n_all
         out: list[tuple[float, bytes]] = []
         limit = self.config.max_packet_bytes - wire.OVERHEAD
         start = 0
         guess = max(1, int(limit / s.bytes_per_record)) if s.bytes_per_record else len(idx)
-        by_row: dict[int, list] = {}
-        for r, c, code, v in specials:
-            by_row.setdefault(r, []).append((c, code, v))
-        times = values[:, s.time_col] if s.time_col is not None else None
         while start < len(idx):
             n = min(guess, len(idx) - start, 0xFFFF)
             while True:
                 sel = idx[start : start + n]
-                ud = self._tier_user_data(ints[sel], sel, by_row, problems, k, header)
+                ud = self._tier_user_data(s, p, ints[sel], sel, k, header)
                 if len(ud) <= limit or n == 1:
                     break
                 n = max(1, min(n - 1, int(n * limit / len(ud) * 0.97)))
@@ -298,7 +402,7 @@ class Encoder:
                     f"than max_packet_bytes {self.config.max_packet_bytes} minus "
                     f"{wire.OVERHEAD} B of headers; raise max_packet_bytes"
                 )
-            t0 = float(times[sel[0]]) if times is not None else self._window_start or 0.0
+            t0 = float(p.times[sel[0]]) if p.times is not None else self._window_start or 0.0
             out.append((t0, ud))
             start += n
             if n > 4:  # learn the packing from full packets; short tails say little
@@ -306,13 +410,17 @@ class Encoder:
             guess = n
         return out
 
-    def _tier_user_data(self, ints, sel, by_row, problems, k, header) -> bytes:
-        specials = []
-        if by_row:
-            for j, r in enumerate(sel):
-                for c, code, v in by_row.get(int(r), ()):
-                    specials.append((j, c, code, v))
-        strings = [(j, problems[r]) for j, r in enumerate(sel) if problems and problems[r]]
+    def _tier_user_data(self, s: _Stream, p: _Prepared, ints, sel, k, header) -> bytes:
+        specials: wire.Specials | None = None
+        r, c, code, v = p.specials
+        if len(r):
+            first, last = int(sel[0]), int(sel[-1])
+            m = (r >= first) & (r <= last) & ((r - first) % k == 0)
+            if m.any():
+                specials = ((r[m] - first) // k, c[m], code[m], v[m])
+        strings = []
+        if p.problems:
+            strings = [(j, p.problems[i]) for j, i in enumerate(sel.tolist()) if p.problems[i]]
         body = wire.encode_body(ints, specials, strings)
         if self.collect_bodies is not None:
             self.collect_bodies.append(body)
@@ -400,6 +508,16 @@ class Encoder:
                     fh.flush()
                     os.fsync(fh.fileno())
             os.replace(tmp, self.outbox / name)
+
+
+def _cell(v: Any) -> float:
+    """A scalar cell for the column buffer: a number, or :data:`wire.MISS` when it is not one."""
+    if v is None:
+        return wire.MISS
+    try:
+        return float(v)
+    except (TypeError, ValueError, OverflowError):
+        return wire.MISS
 
 
 def _to_float(v: Any) -> float | None:

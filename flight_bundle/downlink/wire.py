@@ -15,14 +15,15 @@ then a zstd frame holding the column body (:func:`encode_body`). Events: ``u8 fl
 frame of JSON lines. Meta: a segment of one zstd frame holding the layout JSON and dictionary,
 split over packets with the CCSDS sequence flags (first / continuation / last).
 
-Column body (before zstd, schema version 2): ``u16 n, u16 n_cols, u8 flags`` (bit 0 specials,
+Column body (before zstd, schema version 3): ``u16 n, u16 n_cols, u8 flags`` (bit 0 specials,
 bit 1 strings); one code byte per column (bits 0-1 the predictor: 0 offset from the first value,
 1 previous value, 2 straight line through the two previous, 3 sinusoid ``rint(c q[i-1]) - q[i-2]``
 for orbit-like series; bits 2-4 the residual width 0/1/2/4/8 bytes); an f64 ``c`` per sinusoid
 column; the first ``min(2, n)`` rows whole (zigzag u64, byte-shuffled); the residuals of rows
 ``2..n-1`` (zigzag, so small magnitudes have zero high bytes), grouped by width, each group laid
-out byte plane, then column, then row; then the specials (``u16 count``, each ``u16 row, u16
-col, u8 code`` and for code 4 an f64), then the strings (``u32 length`` + UTF-8 JSON
+out byte plane, then column, then row; then the specials (``u16 count``, then ``count`` u16 rows,
+``count`` u16 columns, ``count`` u8 codes, then an f64 per code-4 cell, in order: arrays, so
+the ground parses them without a loop), then the strings (``u32 length`` + UTF-8 JSON
 ``[[row, [text, ...]], ...]``). The predictor of each column is chosen per packet as the one
 with the smallest residuals, so smooth series cost next to nothing after zstd.
 """
@@ -97,37 +98,49 @@ def frame(
     return bytes(body) + crc16(body).to_bytes(2, "big")
 
 
+#: Bit pattern of the NaN that marks a *missing* cell in the encoder's column buffers (a NaN
+#: value sent by the bus has the default payload and stays a NaN).
+MISS_BITS = 0x7FF8_4D49_5353_0001
+MISS = struct.unpack("<d", struct.pack("<Q", MISS_BITS))[0]
+
+#: Special cells of a matrix as four arrays: rows, columns, codes, values (values only matter
+#: for code RAW).
+Specials = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+def no_specials() -> Specials:
+    return (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.uint8), np.zeros(0))
+
+
 def quantise(
-    values: np.ndarray, steps: np.ndarray, present: np.ndarray | None
-) -> tuple[np.ndarray, list[tuple[int, int, int, float]]]:
+    values: np.ndarray, steps: np.ndarray, present: np.ndarray | None = None
+) -> tuple[np.ndarray, Specials]:
     """Float matrix (rows x columns) -> int64 matrix of steps, and the special cells.
 
-    Non-finite, missing (``present`` False) and out-of-range cells become specials; their
-    integer slot holds the previous row's value so that deltas stay small.
+    Non-finite, missing (``present`` False, or the :data:`MISS` NaN) and out-of-range cells
+    become specials; their integer slot holds the last ordinary value above them in the
+    column, so that deltas stay small.
     """
-    scaled = values / steps
-    finite = np.isfinite(scaled) & (np.abs(scaled) < _LIMIT)
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+        scaled = values / steps
+        finite = np.isfinite(scaled) & (np.abs(scaled) < _LIMIT)
     if present is not None:
         finite &= present
-    specials: list[tuple[int, int, int, float]] = []
     if finite.all():
-        return np.rint(scaled).astype(np.int64), specials
+        return np.rint(scaled).astype(np.int64), no_specials()
     ints = np.rint(np.where(finite, scaled, 0.0)).astype(np.int64)
-    for r, c in zip(*np.nonzero(~finite), strict=True):
-        v = float(values[r, c])
-        if present is not None and not present[r, c]:
-            code = MISSING
-        elif math.isnan(v):
-            code = NAN
-        elif v == math.inf:
-            code = POS_INF
-        elif v == -math.inf:
-            code = NEG_INF
-        else:
-            code = RAW
-        specials.append((int(r), int(c), code, v))
-        ints[r, c] = ints[r - 1, c] if r > 0 else 0
-    return ints, specials
+    rows, cols = np.nonzero(~finite)
+    v = values[rows, cols]
+    missing = v.view(np.uint64) == np.uint64(MISS_BITS)
+    if present is not None:
+        missing |= ~present[rows, cols]
+    codes = np.where(missing, MISSING, np.where(np.isnan(v), NAN, np.where(
+        v == np.inf, POS_INF, np.where(v == -np.inf, NEG_INF, RAW)))).astype(np.uint8)
+    last = np.where(finite, np.arange(len(ints))[:, None], -1)
+    np.maximum.accumulate(last, axis=0, out=last)
+    filled = np.take_along_axis(ints, np.maximum(last, 0), axis=0)
+    ints = np.where(last >= 0, filled, 0)
+    return ints, (rows.astype(np.int64), cols.astype(np.int64), codes, v)
 
 
 def zigzag(v: np.ndarray) -> np.ndarray:
@@ -144,11 +157,20 @@ def sine_coefficients(q: np.ndarray) -> np.ndarray:
     """Per column, least-squares ``c`` of ``q[i] ~ c q[i-1] - q[i-2]`` (a sampled sinusoid has
     ``c = 2 cos(w dt)``), clipped to [-2, 2]."""
     a = q[1:-1].astype(np.float64)
-    num = ((q[2:] + q[:-2]).astype(np.float64) * a).sum(axis=0)
-    den = (a * a).sum(axis=0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        c = np.where(den > 0, num / den, 2.0)
+    b = (q[2:] + q[:-2]).astype(np.float64)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        c = _fit(a, b, np.ones(a.shape, bool))
+        if len(a) > 4:  # refit without the rows a jump (an episode reset, a glitch) spoiled
+            err = np.abs(b - c * a)
+            keep = err <= 8 * np.median(err, axis=0) + 8
+            c = _fit(a, b, keep)
     return np.clip(np.nan_to_num(c, nan=2.0, posinf=2.0, neginf=-2.0), -2.0, 2.0)
+
+
+def _fit(a: np.ndarray, b: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    num = np.where(keep, b * a, 0.0).sum(axis=0)
+    den = np.where(keep, a * a, 0.0).sum(axis=0)
+    return np.where(den > 0, num / den, 2.0)
 
 
 def sine_predict(prev1: np.ndarray, prev2: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -167,13 +189,19 @@ def _width(peak: int) -> int:
 
 def encode_body(
     ints: np.ndarray,
-    specials: list[tuple[int, int, int, float]],
+    specials: Specials | list | None,
     strings: list[tuple[int, list[str]]],
 ) -> bytes:
     """Column body of ``ints`` (rows x columns of int64), see the module docstring."""
+    if specials is None or (isinstance(specials, list) and not specials):
+        specials = no_specials()
+    elif isinstance(specials, list):  # (row, col, code, value) tuples
+        r_, c_, k_, v_ = zip(*specials, strict=True)
+        specials = (np.asarray(r_), np.asarray(c_), np.asarray(k_, np.uint8), np.asarray(v_, float))
     n, cols = ints.shape
     heads = min(HEADS, n)
-    flags = (1 if specials else 0) | (2 if strings else 0)
+    n_special = len(specials[0])
+    flags = (1 if n_special else 0) | (2 if strings else 0)
     orders = np.zeros(cols, np.int64)
     coefs = np.full(cols, 2.0)
     resid = np.zeros((0, cols), np.int64)
@@ -208,13 +236,15 @@ def encode_body(
         head.astype("<u8").view(np.uint8).reshape(-1, 8).T.tobytes(),
         *planes,
     ]
-    if specials:
-        out = bytearray(struct.pack("<H", len(specials)))
-        for r, c, code, v in specials:
-            out += struct.pack("<HHB", r, c, code)
-            if code == RAW:
-                out += struct.pack("<d", v)
-        parts.append(bytes(out))
+    if n_special:
+        srows, scols, scodes, svals = specials
+        parts += [
+            struct.pack("<H", n_special),
+            np.asarray(srows, "<u2").tobytes(),
+            np.asarray(scols, "<u2").tobytes(),
+            np.asarray(scodes, np.uint8).tobytes(),
+            np.asarray(svals, "<f8")[np.asarray(scodes) == RAW].tobytes(),
+        ]
     if strings:
         text = json.dumps(strings, separators=(",", ":"), ensure_ascii=False).encode()
         parts.append(struct.pack("<I", len(text)) + text)

@@ -103,7 +103,8 @@ def test_budget_thins_lowest_tier_first_and_says_so(tmp_path, layout_parts):
     for i in range(60):
         enc.add_decision(record(i, layout_parts[0], layout_parts[2]))
     needed = enc.flush().bytes
-    tight = PacketConfig(byte_budget_per_pass=int(needed * 0.8))
+    tier2 = sum(f.stat().st_size for f in packets(tmp_path / "full") if "_102_" in f.name)
+    tight = PacketConfig(byte_budget_per_pass=needed - tier2 // 2)  # thinning tier 2 can fit
     layout = make_layout(layout_parts, tight)
     enc = Encoder(tight, tmp_path / "tight", layout, fsync=False)
     for i in range(60):

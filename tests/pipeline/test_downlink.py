@@ -62,6 +62,8 @@ def test_every_value_comes_back_within_its_declared_precision(sent):
     df = d.decisions.sort("cycle")
     for stream in layout.streams:
         for f in stream.fields:
+            if f.key == "basis":  # how the row was sent, not a record field
+                continue
             col = df[column_name(f)]
             where, _, sub = f.key.partition("/")
             for i, r in enumerate(records):
@@ -185,7 +187,7 @@ def test_every_predictor_round_trips_exactly(n):
     """Offset, delta, straight-line and sinusoid columns (and extremes) decode to the same ints."""
     import zstandard
 
-    from pipeline.downlink import Packet, _decode_stream, _parse_body
+    from pipeline.downlink import Packet, _decode_stream, _parse_bodies
     from schemas.packet import FieldSpec, StreamLayout
 
     rng = np.random.default_rng(n)
@@ -201,13 +203,14 @@ def test_every_predictor_round_trips_exactly(n):
     ints = np.stack(cols, axis=1).astype(np.int64)
     stream = StreamLayout(tier=0, apid=0x100, fields=tuple(
         FieldSpec(name=f"c{j}", key=f"telemetry/c{j}", unit="1", step=1.0) for j in range(6)))
-    bodies = []
-    for part in (ints, ints[::-1].copy()):  # two packets in one stream
+    items = []
+    for part in (ints, ints[::-1].copy()):  # two packets in one stream, parsed together
         body = wire.encode_body(part, [], [])
         ud = wire.TIER_HEADER.pack(0, 1, 0, n) + zstandard.ZstdCompressor().compress(body)
-        p = Packet("x", 0, 0x100, 0, 3, 0.0, SCHEMA_VERSION, 0, ud, b"")
-        bodies.append(_parse_body(p, stream, zstandard.ZstdDecompressor()))
-    got, pk = _decode_stream(bodies, 6)
+        items.append((Packet("x", 0, 0x100, 0, 3, 0.0, SCHEMA_VERSION, 0, ud, b""), body))
+    bulk, bad = _parse_bodies(items, len(stream.fields))
+    assert bad == []
+    got, pk = _decode_stream(bulk, 6)
     assert np.array_equal(got, np.concatenate([ints, ints[::-1]]))
     if n == 57:
-        assert bodies[0].orders.tolist()[:3] == [0, wire.ORDER_DELTA2, wire.ORDER_SINE]
+        assert bulk.orders[0].tolist()[:3] == [0, wire.ORDER_DELTA2, wire.ORDER_SINE]
