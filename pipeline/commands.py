@@ -1,7 +1,9 @@
 """Registers the sub-commands that live in their own modules onto :data:`pipeline.cli.app`.
 
 Each feature adds one import line here; the modules attach their commands when imported.
+The lines stay in the order they were added (one per feature), so import sorting is off.
 """
+# ruff: noqa: I001
 
 import pipeline.validate_cmd  # noqa: F401  (pipeline validate)
 from pipeline import run_cmd  # noqa: F401,E402  (pipeline run)
