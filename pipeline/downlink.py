@@ -347,10 +347,9 @@ def _parse_bodies(
     # the end of the residual planes must lie inside each body
     sizes = (widths * m[:, None]).sum(axis=1)
     broken |= planes_off + sizes > starts + lens
-    limit = len(buf) - 1
 
     def take(idx: np.ndarray) -> np.ndarray:
-        return buf[np.clip(idx, 0, limit)]
+        return buf.take(idx, mode="clip")  # a damaged body reads garbage, never out of range
 
     coefs = np.full((P, cols), 2.0)
     if sine.any():
@@ -432,8 +431,10 @@ def _parse_bodies(
 
 
 def _segment_cumsum(x: np.ndarray, starts: np.ndarray, pk: np.ndarray) -> np.ndarray:
+    """Cumulative sum restarting at every packet (``x`` is 0 in each packet's first row)."""
     cs = np.cumsum(x, axis=0)
-    return cs - (cs[starts] - x[starts])[pk]
+    cs -= (cs[starts] - x[starts])[pk]
+    return cs
 
 
 def _decode_stream(bulk: _Bulk, cols: int) -> tuple[np.ndarray, np.ndarray]:
@@ -447,22 +448,30 @@ def _decode_stream(bulk: _Bulk, cols: int) -> tuple[np.ndarray, np.ndarray]:
     total = int(ns.sum())
     starts = np.concatenate(([0], np.cumsum(ns)[:-1]))
     pk = np.repeat(np.arange(len(ns)), ns)
-    i = np.arange(total) - starts[pk]  # row within its packet
-    R = bulk.resid
-    q0 = bulk.heads[:, 0][pk]
-    q1 = bulk.heads[:, 1][pk]
-    orders = bulk.orders[pk]
-    first, second = (i == 0)[:, None], (i == 1)[:, None]
+    R = bulk.resid  # 0 in each packet's head rows
+    two = starts[ns > 1] + 1
+    q0, q1 = bulk.heads[:, 0], bulk.heads[:, 1]
+    V = np.empty((total, cols), np.int64)
     with np.errstate(over="ignore"):
-        V = np.where(first, q0, np.where(second, q1, R + q0))  # offset from the first value
-        if (bulk.orders == wire.ORDER_DELTA).any():  # previous value: q_i = q_1 + sum r
-            X = np.where(first, 0, np.where(second, q1, R))
-            delta = np.where(first, q0, _segment_cumsum(X, starts, pk))
-            V = np.where(orders == wire.ORDER_DELTA, delta, V)
-        if (bulk.orders == wire.ORDER_DELTA2).any():  # slope d_i = d_1 + sum r, q_i = q_0 + sum d
-            D = _segment_cumsum(np.where(first, 0, np.where(second, q1 - q0, R)), starts, pk)
-            line = _segment_cumsum(np.where(first, q0, D), starts, pk)
-            V = np.where(orders == wire.ORDER_DELTA2, line, V)
+        for order in np.unique(bulk.orders):
+            cs = np.flatnonzero((bulk.orders == order).any(axis=0))
+            r = R[:, cs]
+            if order == wire.ORDER_DELTA:  # q_i = q_1 + sum_{j=2..i} r_j
+                out = _segment_cumsum(r, starts, pk) + q1[:, cs][pk]
+            elif order == wire.ORDER_DELTA2:  # d_i = d_1 + sum r_j, q_i = q_0 + sum_{j=1..i} d_j
+                d = _segment_cumsum(r, starts, pk) + (q1 - q0)[:, cs][pk]
+                d[starts] = 0
+                out = _segment_cumsum(d, starts, pk) + q0[:, cs][pk]
+            else:  # offset from the first value (the sinusoid's rows are filled below)
+                out = r + q0[:, cs][pk]
+            out[starts] = q0[:, cs]
+            out[two] = q1[ns > 1][:, cs]
+            uniform = (bulk.orders[:, cs] == order).all(axis=0)
+            if uniform.all():
+                V[:, cs] = out
+            else:
+                mine = bulk.orders[:, cs][pk] == order
+                V[:, cs] = np.where(mine, out, V[:, cs])
         sine = bulk.orders == wire.ORDER_SINE
         if sine.any():
             P, C = np.nonzero(sine)
@@ -578,18 +587,21 @@ def _restore_observation(layout: PacketLayout, rows: list[_Rows]) -> int:
         tlm = np.full((len(t.cycles), len(names)), np.nan)
         j = 0
         for r, cols in tlm_parts:
-            order = np.argsort(r.cycles, kind="stable")
-            pos = np.clip(np.searchsorted(r.cycles[order], t.cycles), 0, max(len(order) - 1, 0))
-            found = (r.cycles[order[pos]] == t.cycles) if len(order) else np.zeros(len(t.cycles), bool)
-            src = order[pos]
             steps = np.array([r.stream.fields[c].step for c in cols])
-            vals = r.ints[src][:, cols] * steps
-            bad = r.null[src][:, cols].copy()
+            bad = r.null[:, cols].copy()
             for k, c in enumerate(cols):
-                srows = r.special[c][0]
-                if len(srows):
-                    bad[:, k] |= np.isin(src, srows)
-            vals[bad | ~found[:, None]] = np.nan
+                bad[r.special[c][0], k] = True
+            vals = r.ints[:, cols] * steps
+            vals[bad] = np.nan
+            if not np.array_equal(r.cycles, t.cycles):  # line the rows up on cycle
+                order = np.argsort(r.cycles, kind="stable")
+                if len(order):
+                    pos = np.clip(np.searchsorted(r.cycles[order], t.cycles), 0, len(order) - 1)
+                    found = r.cycles[order[pos]] == t.cycles
+                    vals = vals[order[pos]]
+                    vals[~found] = np.nan
+                else:
+                    vals = np.full((len(t.cycles), len(cols)), np.nan)
             tlm[:, j : j + len(cols)] = vals
             j += len(cols)
         derived = deriver.derive(tlm)
@@ -727,9 +739,14 @@ def decode(
         unrecoverable += _restore_observation(L, stream_rows)
         tier_frames = [_rows_frame(r, layout_id) for r in stream_rows]
         if tier_frames:
-            joined = tier_frames[0]
-            for f in tier_frames[1:]:
-                joined = joined.join(f, on="cycle", how="full", coalesce=True)
+            same = all(np.array_equal(r.cycles, stream_rows[0].cycles) for r in stream_rows)
+            if same:  # every tier holds the same cycles in the same order: no join needed
+                joined = pl.concat([tier_frames[0]] + [f.drop("cycle") for f in tier_frames[1:]],
+                                   how="horizontal")
+            else:
+                joined = tier_frames[0]
+                for f in tier_frames[1:]:
+                    joined = joined.join(f, on="cycle", how="full", coalesce=True)
             frames.append(joined)
         events += _events(keep, L, layout_id, damaged)
     decisions = pl.concat(frames, how="diagonal_relaxed") if frames else pl.DataFrame()

@@ -214,3 +214,81 @@ def test_every_predictor_round_trips_exactly(n):
     assert np.array_equal(got, np.concatenate([ints, ints[::-1]]))
     if n == 57:
         assert bulk.orders[0].tolist()[:3] == [0, wire.ORDER_DELTA2, wire.ORDER_SINE]
+
+
+def _consistent_records(lime, n):
+    """Records whose observation is the translator's own output for their telemetry."""
+    from flight_bundle.translator import Translator
+
+    tr = Translator(lime.translator_config, lime.observation_spec)
+    out = []
+    for i in range(n):
+        tlm = {
+            "TIME_S": 300.0 * i, "ADCS_EST_ROLL": 40 * math.sin(i / 5), "ADCS_EST_PITCH": 20.0,
+            "ADCS_EST_YAW": -30 + i, "ADCS_RATE_X": 0.01 * i, "ADCS_RATE_Y": -0.02,
+            "ADCS_RATE_Z": 0.003, "GPS_POS_X": 6900 * math.cos(i / 3), "GPS_POS_Y": 6900 * math.sin(i / 3),
+            "GPS_POS_Z": 10.0, "GPS_VEL_X": -7.6 * math.sin(i / 3), "GPS_VEL_Y": 7.6 * math.cos(i / 3),
+            "GPS_VEL_Z": 0.1, "RW1_SPEED": 100.0 * i, "RW2_SPEED": -2000.0, "RW3_SPEED": 5.0,
+            "EPS_BATT_V": 7.6 + 0.01 * math.sin(i), "EPS_BATT_I": 300.0, "EPS_BATT_DIR": -1.0,
+        }
+        obs = tr.translate(tlm).observation
+        out.append({"time_s": 300.0 * i, "cycle": i, "action": "drift", "action_index": 0,
+                    "probs": {"drift": 0.8, "charge": 0.1, "desaturate": 0.1},
+                    "authority": "recommend", "approval": "pending",
+                    "observation": dict(zip(lime.observation_spec.names, obs.tolist(), strict=True)),
+                    "telemetry": tlm, "problems": []})
+    return out
+
+
+def _obs_worst(lime, records, df):
+    worst = 0.0
+    for name in lime.observation_spec.names:
+        got = df[f"obs.{name} [1]"].to_numpy()
+        want = np.array([r["observation"][name] for r in records])
+        worst = max(worst, float(np.max(np.abs(got - want))))
+    return worst
+
+
+def test_observation_is_sent_as_a_residual_and_in_full_when_telemetry_is_thinned(lime, tmp_path):
+    records = _consistent_records(lime, 40)
+
+    def run(out, **kw):
+        config = PacketConfig(**kw)
+        layout = build_layout(config, lime.observation_spec, lime.action_spec,
+                              lime.translator_config, mission="lime")
+        enc = Encoder(config, out, layout, fsync=False)
+        for r in records:
+            enc.add_decision(r)
+        report = enc.flush()
+        return layout, report, [(f.name, f.read_bytes()) for f in sorted(out.glob("*.pkt"))]
+
+    layout, report, files = run(tmp_path / "resid")
+    _, _, plain = run(tmp_path / "plain", observation_residual=False)
+    obs_apid = f"_{layout.streams[1].apid:03x}_"
+    size = {name: sum(len(b) for n, b in fs if obs_apid in n) for name, fs in
+            (("resid", files), ("plain", plain))}
+    assert size["resid"] < size["plain"] / 3  # consistent observations cost next to nothing
+    d = decode(packets_in=files)
+    df = d.decisions.sort("cycle")
+    assert df["obs.basis"].to_list() == [1] * 40 and d.observation_unrecoverable == 0
+    assert _obs_worst(lime, records, df) <= 1e-4 / 2 * (1 + 1e-9)
+    # telemetry lost in transit: those observations are null and counted, never invented
+    tlm_apid = f"_{layout.streams[2].apid:03x}_"
+    lost = decode(packets_in=[(n, b) for n, b in files if tlm_apid not in n])
+    assert lost.observation_unrecoverable == 40
+    assert lost.decisions["obs.battery_charge_fraction [1]"].null_count() == 40
+    # telemetry thinned by the budget: the rows without it carry their observation in full
+    total = sum(len(b) for _, b in files)
+    tlm_bytes = sum(len(b) for n, b in files if tlm_apid in n)
+    layout, report, thin = run(tmp_path / "thin", byte_budget_per_pass=total - tlm_bytes // 8)
+    k2, k1 = (report.thin_k[layout.streams[t].apid] for t in (2, 1))
+    assert k2 > 1 and k2 >= k1 and report.thin_k[layout.streams[0].apid] == 1
+    d = decode(packets_in=thin)
+    df = d.decisions.sort("cycle")
+    assert df.height == 40  # tier 0 untouched
+    sent = df.filter(pl.col("obs.basis").is_not_null())  # rows tier 1 kept
+    assert sent["cycle"].to_list() == list(range(0, 40, k1))
+    assert sent["obs.basis"].to_list() == [int(c % k2 == 0) for c in sent["cycle"]]
+    kept = [records[c] for c in sent["cycle"]]
+    assert _obs_worst(lime, kept, sent) <= 1e-4 / 2 * (1 + 1e-9)
+    assert d.observation_unrecoverable == 0
