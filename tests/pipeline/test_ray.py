@@ -252,3 +252,33 @@ def test_a_lost_worker_node_is_retried_on_the_head(cluster, tmp_path):
     starts = [int(x) for x in (Path(retried[0].run_dir) / "train" / "starts.txt").read_text()
               .split()]
     assert starts[0] == 0 and starts[1] > 0 and retried[0].train_status == "resumed"
+
+
+def test_cli_real_stages_sweep_on_the_cluster_validates_and_bundles_the_best(cluster, tmp_path):
+    """The whole registry: twin and train per trial on the cluster, validate and bundle after."""
+    from typer.testing import CliRunner
+
+    from pipeline import commands  # noqa: F401  (registers `run`)
+    from pipeline.cli import app
+
+    small_validate = [
+        "validate.survival_episodes=2", "validate.backgrounds_per_cell=2",
+        "validate.background_episodes=1", 'validate.survival_duration="1 day"',
+        'validate.background_duration="1 day"',
+    ]
+    args = ["run", str(ROOT / "missions" / "lime.yaml"), *REAL_TINY, *small_validate,
+            "train.timesteps=512", "train.seeds=[0,1]", "--executor", "ray", "--address",
+            cluster.address, "--out", str(tmp_path / "sweep"), "--force"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    with (tmp_path / "sweep" / TABLE_CSV).open() as f:
+        table = list(csv.DictReader(f))
+    assert [r["train.seeds"] for r in table] == ["0", "1"]
+    assert [r["status"] for r in table] == ["done", "done"]
+    (best,) = [r for r in table if r["best"] == "True"]
+    assert 0.0 <= float(best["validation_pass_rate"]) <= 1.0
+    assert all(r["validation_pass_rate"] == "" for r in table if r is not best)
+    best_dir = Path(best["run_dir"])
+    assert (best_dir / "validate" / "report.json").exists()
+    assert (best_dir / "bundle" / "stage.json").exists()
+    assert (tmp_path / "sweep" / "best").resolve() == best_dir.resolve()
