@@ -84,6 +84,23 @@ def validation_summary(validate_dir: Path | None, force: bool) -> ValidationSumm
     )
 
 
+def _update_key_digest() -> str | None:
+    """sha256 of the ground signing key the bundle would embed (None before one exists).
+
+    Part of the stage's key, so a new ground key rebuilds the bundle rather than reusing one
+    that ships the old public key.
+    """
+    import os
+
+    from pipeline.signing import DEFAULT_KEY_DIR, KEY_DIR_ENV, SECRET_FILE
+
+    path = Path(os.environ.get(KEY_DIR_ENV) or DEFAULT_KEY_DIR) / SECRET_FILE
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError:
+        return None
+
+
 class BundleStage:
     """Stage ``bundle``: needs ``train`` and ``validate``; see the module docstring."""
 
@@ -98,6 +115,7 @@ class BundleStage:
             "actions": mission.action_spec.model_dump(mode="json"),
             "translator": mission.translator_config.model_dump(mode="json"),
             "name": mission.name,
+            "update_key": _update_key_digest(),
         }
 
     def run(self, ctx: StageContext) -> dict[str, Any]:

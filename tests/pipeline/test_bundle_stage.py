@@ -92,3 +92,12 @@ def test_config_key_follows_the_bundle_inputs(lime):
     other = load_mission("missions/lime.yaml", ["actions.1.authority=autonomous"])
     assert stage.config_key(lime) != stage.config_key(other)
     assert stage.needs == ("train", "validate")
+
+
+def test_config_key_follows_the_ground_signing_key(lime, key_dir):
+    from pipeline.signing import keygen
+
+    stage = BundleStage()
+    before = stage.config_key(lime)
+    keygen(key_dir)
+    assert stage.config_key(lime) != before
