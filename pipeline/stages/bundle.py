@@ -85,16 +85,17 @@ def validation_summary(validate_dir: Path | None, force: bool) -> ValidationSumm
 
 
 def _update_key_digest() -> str | None:
-    """sha256 of the ground signing key the bundle would embed (None before one exists).
+    """sha256 of the ground public key the bundle would embed (None before one exists).
 
     Part of the stage's key, so a new ground key rebuilds the bundle rather than reusing one
     that ships the old public key.
     """
     import os
 
-    from pipeline.signing import DEFAULT_KEY_DIR, KEY_DIR_ENV, SECRET_FILE
+    from flight_bundle.signing import PUBLIC_KEY_FILE
+    from pipeline.signing import DEFAULT_KEY_DIR, KEY_DIR_ENV
 
-    path = Path(os.environ.get(KEY_DIR_ENV) or DEFAULT_KEY_DIR) / SECRET_FILE
+    path = Path(os.environ.get(KEY_DIR_ENV) or DEFAULT_KEY_DIR) / PUBLIC_KEY_FILE
     try:
         return hashlib.sha256(path.read_bytes()).hexdigest()
     except OSError:
