@@ -50,7 +50,8 @@ def decode_cmd(
     out.print(
         f"decoded {decoded.packets} packets: {decoded.decisions.height} decision rows, "
         f"{decoded.events.height} events; {len(decoded.damaged)} damaged, "
-        f"{len(decoded.gaps)} gaps, {decoded.duplicates} duplicates -> "
+        f"{len(decoded.gaps)} gaps, {decoded.duplicates} duplicates, "
+        f"{decoded.observation_unrecoverable} observations unrecoverable (telemetry lost) -> "
         + ", ".join(str(p) for p in paths.values())
     )
 
@@ -63,7 +64,9 @@ def report_cmd(inputs: InputsArg, layout: LayoutOpt = None) -> None:
     except PipelineError as exc:
         fail(exc)
     out.print(f"{d.packets} packets, {d.decisions.height} decision rows, "
-              f"{d.events.height} events, {d.duplicates} duplicates")
+              f"{d.events.height} events, {d.duplicates} duplicates, "
+              f"{d.observation_unrecoverable} observations sent as residuals whose telemetry "
+              "was lost (null in the table)")
     gaps = Table("APID", "stream", "after seq", "before seq", "missing", "after time [s]",
                  "before time [s]", title="Sequence gaps")
     for g in d.gaps:
