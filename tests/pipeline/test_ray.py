@@ -236,7 +236,16 @@ def test_a_lost_worker_node_is_retried_on_the_head(cluster, tmp_path):
     trials = expand([path])
     sweep = tmp_path / "sweep"
     (worker,) = cluster.worker_nodes
-    killer = Killer(sweep / TRIALS_DIR, trials[0].trial_id, _fake_checkpoint,
+
+    def both_checkpointed(partial: Path) -> str | None:
+        # Whichever trial is on the worker node must have started and checkpointed.
+        others = [next(iter((sweep / TRIALS_DIR / t.trial_id).glob(".train.partial-*")), None)
+                  for t in trials[1:]]
+        if any(o is None or _fake_checkpoint(o) is None for o in others):
+            return None
+        return _fake_checkpoint(partial)
+
+    killer = Killer(sweep / TRIALS_DIR, trials[0].trial_id, both_checkpointed,
                     action=lambda _pid: cluster.remove_node(worker))
     killer.start()
     try:
