@@ -291,3 +291,23 @@ def test_cli_real_stages_sweep_on_the_cluster_validates_and_bundles_the_best(clu
     assert (best_dir / "validate" / "report.json").exists()
     assert (best_dir / "bundle" / "stage.json").exists()
     assert (tmp_path / "sweep" / "best").resolve() == best_dir.resolve()
+
+
+def test_a_trial_out_of_retries_is_a_failed_row_and_the_sweep_goes_on(cluster, tmp_path):
+    from pipeline.executors import make_executor
+
+    path = mission_dir(tmp_path, "  timesteps: 12\n  learning_rate: [1.0e-4, 3.0e-4]\n")
+    trials = expand([path])
+    sweep = tmp_path / "sweep"
+    killer = Killer(sweep / TRIALS_DIR, trials[1].trial_id, _fake_checkpoint)
+    killer.start()
+    runner = make_executor("ray", address=cluster.address, max_retries=0)
+    result = run_sweep(trials, runner, sweep, stages=fake_stages())
+    killer.join(1)
+    assert killer.killed_pid is not None
+    ok, lost = result.rows
+    assert ok.status == "done" and ok.best
+    assert lost.status == "failed" and lost.attempts == 1
+    assert "WorkerCrashedError" in lost.error or "died" in lost.error, lost.error
+    with (sweep / TABLE_CSV).open() as f:
+        assert [r["status"] for r in csv.DictReader(f)] == ["done", "failed"]
