@@ -194,13 +194,17 @@ class RayExecutor:
                     except ray.exceptions.RayError as exc:
                         # Retries exhausted (or the task could not run): account for it.
                         trial_dir = Path(root) / trial.trial_id
+                        attempts = len(read_attempts(trial_dir, run_id))
+                        first = (str(exc).splitlines() or [""])[0]
                         outcome = TrialOutcome(
                             trial_id=trial.trial_id,
                             status="failed",
                             run_dir=str(trial_dir),
-                            attempts=len(read_attempts(trial_dir, run_id)),
+                            attempts=attempts,
                             wall_s=time.time() - t0,
-                            error=f"{type(exc).__name__}: {str(exc).splitlines()[0]}",
+                            error=f"{type(exc).__name__}: {first} (gave up after {attempts} "
+                            f"attempt(s), --max-retries {self.max_retries}; a rerun of the same "
+                            "command resumes it from its last checkpoint)",
                         )
                     outcomes[trial.trial_id] = outcome
                     retried = f", {outcome.attempts} attempts" if outcome.attempts > 1 else ""
