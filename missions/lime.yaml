@@ -115,13 +115,22 @@ telemetry:
     EPS_BATT_I:      {quantity: current, unit: mA, feeds: battery_current, valid_range: [0, 5000]}
     EPS_BATT_DIR:    {quantity: dimensionless, unit: "", feeds: battery_current_direction, valid_range: [-1, 1]}
 
+# PPO on 64 batched twins. The twin, not the gradient update, is the bottleneck on 2 cores
+# (~1-4 k env steps/s), so each sample gets 10 epochs of 1024-minibatch updates; rewards are
+# scaled x100 for the value net. Checkpoints every 90 ten-day episodes (~262 k steps), each
+# scored on 16 held-out 10-day episodes (the twin stage scores the baselines on the same ones).
 train:
-  timesteps: 1500000
+  timesteps: 1000000
   n_envs: 64
-  n_steps: 256
-  batch_size: 4096
-  n_epochs: 5
+  n_steps: 128
+  batch_size: 1024
+  n_epochs: 10
+  learning_rate: 1.0e-3
+  reward_scale: 100
   episode_duration: "10 day"
+  checkpoint_every_episodes: 90
+  eval_episodes: 16
+  eval_duration: "10 day"
   seeds: [0]
 
 # Validation by sampling (pipeline/validation). Operator features are in percent:
