@@ -83,15 +83,19 @@ observation:
 reward:
   rationale: >-
     Survival alone lets PPO survive with a wheel-blind rule (charge when low, otherwise
-    desaturate, never drift). Rewarding time in drift (the no-intervention mode) and charging
-    intervention makes the policy an operator expects the better one: drift when healthy,
-    charge when low and sunlit, desaturate only when the wheels are high.
+    desaturate, never drift); on this twin always-desaturate survives, since the desaturation
+    attitude points at the Sun. Rewarding time in drift (the no-intervention mode) makes "do
+    nothing when healthy" the better policy, and dense penalties below 40 % charge and above
+    60 % wheel speed tell it early, in every step, when to charge and when to desaturate,
+    instead of only at a failure hours later. With drift at 0.5 and the margins at -0.5 (0.3 /
+    0.7) PPO drifted into failures on 2 cores' budget; with -3 at 0.4 / 0.6 its charge
+    probability rises as the battery falls and its desaturate probability as the wheels rise.
   terms:
     - {kind: survival, weight: 1.0}
     - {kind: failure, weight: -2.0}
-    - {kind: mode_time, action: drift, weight: 0.5}
-    - {kind: battery_low, threshold: 0.3, weight: -0.5}
-    - {kind: wheel_high, threshold: 0.7, weight: -0.5}
+    - {kind: mode_time, action: drift, weight: 0.3}
+    - {kind: battery_low, threshold: 0.4, weight: -3.0}
+    - {kind: wheel_high, threshold: 0.6, weight: -3.0}
 
 telemetry:
   columns:
