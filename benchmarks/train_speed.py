@@ -3,8 +3,8 @@
 Prints, measured side by side in one run on the same mission:
 
 1. the batched twin alone (random actions, ``train.n_envs`` copies): env steps/s;
-2. PPO training throughput (rollout + update) for the mission's settings and for SB3's default
-   minibatch of 64 with 10 epochs, each for the same number of updates;
+2. PPO training throughput (rollout + update) for the mission's settings, the issue's
+   calibration (minibatch 4096 x 5 epochs) and SB3's default (64 x 10), same number of updates;
 3. unless ``--no-full``: the mission's whole train stage (held-out evaluation at every
    checkpoint), reporting the first checkpoint whose held-out survival reaches the rule-based
    policy's on the same episodes, and the wall time to it.
@@ -139,12 +139,15 @@ def main() -> None:
           f"{t.n_epochs} epochs, {t.torch_threads} torch thread(s)")
     print(f"twin alone ({t.n_envs} envs, random actions): {env_only(mission, t.n_envs):,.0f} "
           "env steps/s")
-    ours, ours_upd = ppo_rate(mission, args.updates, t.batch_size, t.n_epochs)
-    sb3, sb3_upd = ppo_rate(mission, args.updates, 64, 10)
-    print(f"PPO, batch {t.batch_size} x {t.n_epochs} epochs: {ours:,.0f} env steps/s "
-          f"({ours_upd:.0%} in updates)")
-    print(f"PPO, SB3 default batch 64 x 10 epochs: {sb3:,.0f} env steps/s "
-          f"({sb3_upd:.0%} in updates); ratio {ours / sb3:.1f}x")
+    settings = [(t.batch_size, t.n_epochs, "mission"), (4096, 5, "issue calibration"),
+                (64, 10, "SB3 default")]
+    rates = {}
+    for batch, epochs, label in settings:
+        rate, in_updates = ppo_rate(mission, args.updates, batch, epochs)
+        rates[label] = rate
+        print(f"PPO, {label}: batch {batch} x {epochs} epochs: {rate:,.0f} env steps/s "
+              f"({in_updates:.0%} of the time in updates)")
+    print(f"mission / SB3-default throughput: {rates['mission'] / rates['SB3 default']:.1f}x")
     if not args.no_full:
         full_run(args.mission, args.overrides)
 
