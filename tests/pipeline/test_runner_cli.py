@@ -30,6 +30,10 @@ TINY = [
     'train.episode_duration="1 day"',
     'episode.duration="1 day"',
     "validate.survival_episodes=2",
+    'validate.survival_duration="1 day"',
+    "validate.backgrounds_per_cell=2",
+    "validate.background_episodes=1",
+    'validate.background_duration="1 day"',
 ]
 
 pytestmark = pytest.mark.slow
