@@ -172,7 +172,7 @@ class TrainStage:
         per_seed = []
         for seed in settings.seeds:
             per_seed.append(self._train_seed(ctx, seed))
-        return self._finish(out, mission, per_seed)
+        return self._finish(out, mission, per_seed, _rule_based(ctx.inputs.get("twin")))
 
     # -- one seed ----------------------------------------------------------------------------
 
@@ -294,7 +294,9 @@ class TrainStage:
 
     # -- all seeds -----------------------------------------------------------------------------
 
-    def _finish(self, out: Path, mission: MissionConfig, per_seed: list[dict]) -> dict[str, Any]:
+    def _finish(
+        self, out: Path, mission: MissionConfig, per_seed: list[dict], rule: float | None
+    ) -> dict[str, Any]:
         best = max(per_seed, key=lambda r: (r["survival_rate"], r["mean_return"]))
         best_dir = out / "best"
         best_dir.mkdir(exist_ok=True)
@@ -346,8 +348,18 @@ class TrainStage:
                 "seed_survival_min": min(rates),
                 "seed_survival_max": max(rates),
                 "resumed_from": resumed[0] if resumed else 0,
+                **({"rule_based_survival": rule} if rule is not None else {}),
             },
         }
+
+
+def _rule_based(twin_dir: Path | None) -> float | None:
+    """The rule-based policy's survival on the same held-out episodes (from the twin stage)."""
+    try:
+        baselines = json.loads((twin_dir / "twin.json").read_text(encoding="utf-8"))["baselines"]
+    except (TypeError, OSError, KeyError, json.JSONDecodeError):
+        return None
+    return next((b["survival_rate"] for b in baselines if b["policy"] == "rule-based"), None)
 
 
 def learning_curve(metrics: list[dict], evals: list[dict], path: Path, title: str) -> None:
