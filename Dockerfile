@@ -25,7 +25,8 @@ RUN pip wheel --wheel-dir /wheels .
 FROM python:${PYTHON_VERSION}-slim AS production
 ARG APP_UID=10001
 ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 \
-    PIP_DISABLE_PIP_VERSION_CHECK=1
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    FLIGHT_BUNDLE_HEARTBEAT=/tmp/flight-bundle.heartbeat
 COPY --from=builder /wheels /wheels
 # The ground console script is removed: its package is not in this image.
 RUN pip install --no-index --find-links=/wheels /wheels/*.whl \
@@ -39,7 +40,7 @@ USER ${APP_UID}
 VOLUME ["/exchange", "/outbox"]
 EXPOSE 5005/udp 5005/tcp
 HEALTHCHECK --interval=60s --timeout=10s --start-period=30s --retries=3 \
-    CMD ["flight-bundle", "health", "--outbox", "/outbox", "--max-age", "300"]
+    CMD ["flight-bundle", "health", "--max-age", "300"]
 ENTRYPOINT ["flight-bundle", "serve"]
 CMD ["/bundle", "--telemetry", "udp:0.0.0.0:5005", "--exchange", "/exchange", "--outbox", "/outbox"]
 

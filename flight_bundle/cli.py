@@ -2,6 +2,7 @@
 
     flight-bundle verify BUNDLE
     flight-bundle serve BUNDLE --telemetry SOURCE --exchange DIR --outbox DIR
+    flight-bundle health [--heartbeat FILE] [--max-age S]
 
 Errors print one line to stderr and exit 2 (a traceback only with ``--debug``).
 """
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -29,7 +31,8 @@ def _parser() -> argparse.ArgumentParser:
     serve.add_argument("bundle", type=Path, help="bundle directory or .tar.zst archive")
     serve.add_argument(
         "--telemetry", required=True,
-        help="udp:PORT or tcp:PORT on localhost, or a .csv / .jsonl file to replay",
+        help="udp:PORT or tcp:PORT on localhost (udp:0.0.0.0:PORT: every interface, for a "
+        "container), or a .csv / .jsonl file to replay",
     )
     serve.add_argument("--exchange", type=Path, default=None, help="drop-in update directory")
     serve.add_argument("--outbox", type=Path, required=True, help="downlink outbox directory")
@@ -46,7 +49,32 @@ def _parser() -> argparse.ArgumentParser:
         "--announce", action="store_true",
         help="print 'ready udp:PORT' to stderr once listening (for udp:0 / tcp:0)",
     )
+    serve.add_argument(
+        "--heartbeat", type=Path, default=_default_heartbeat(),
+        help="file rewritten while the loop is alive, read by `flight-bundle health` "
+        "(default: $FLIGHT_BUNDLE_HEARTBEAT, else none)",
+    )
+    health = sub.add_parser("health", help="exit 0 if the serve loop's heartbeat is recent")
+    health.add_argument("--heartbeat", type=Path, default=_default_heartbeat(),
+                        help="heartbeat file (default: $FLIGHT_BUNDLE_HEARTBEAT)")
+    health.add_argument("--max-age", type=float, default=300.0,
+                        help="[s] oldest acceptable heartbeat (default 300)")
     return parser
+
+
+def _default_heartbeat() -> Path | None:
+    value = os.environ.get("FLIGHT_BUNDLE_HEARTBEAT")
+    return Path(value) if value else None
+
+
+def _health(args: argparse.Namespace) -> int:
+    from flight_bundle.serve import check_heartbeat
+    from schemas.errors import TelemetryError
+
+    if args.heartbeat is None:
+        raise TelemetryError("no heartbeat file: pass --heartbeat or set FLIGHT_BUNDLE_HEARTBEAT")
+    print(check_heartbeat(args.heartbeat, args.max_age))
+    return 0
 
 
 def _verify(bundle: Path) -> int:
@@ -76,7 +104,7 @@ def _serve(args: argparse.Namespace) -> int:
     runtime = serve(
         args.bundle, args.telemetry, args.outbox, exchange=args.exchange,
         max_cycles=args.max_cycles, on_ready=ready, log=health,
-        outbox_format=args.outbox_format,
+        outbox_format=args.outbox_format, heartbeat=args.heartbeat,
         operator=(lambda text: print(text, flush=True)) if args.operator else None,
     )
     s = runtime.stats
@@ -90,6 +118,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "verify":
             return _verify(args.bundle)
+        if args.command == "health":
+            return _health(args)
         return _serve(args)
     except PipelineError as exc:
         if args.debug:

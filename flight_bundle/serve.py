@@ -2,7 +2,8 @@
 
 ``flight-bundle serve BUNDLE --telemetry SOURCE --exchange DIR --outbox DIR``
 
-SOURCE is ``udp:PORT`` or ``tcp:PORT`` (bound to 127.0.0.1, as the host bus computer sends) or
+SOURCE is ``udp:PORT`` or ``tcp:PORT`` (bound to 127.0.0.1, as the host bus computer sends;
+``udp:0.0.0.0:PORT`` binds every interface, for a container whose port is published) or
 the path of a telemetry file to replay (``.csv`` or JSON lines). Each datagram or line is one
 record. Each cycle translates, infers, recommends and hands the records to the sink; a command
 record (autonomous action) is also sent back to the sender (UDP datagram or TCP line) so the
@@ -14,11 +15,13 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import re
 import selectors
 import signal
 import socket
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,9 +33,11 @@ from flight_bundle.records import file_records, parse_json_record
 from flight_bundle.runtime import Runtime
 from schemas.errors import PipelineError, TelemetryError
 
-_SOCKET = re.compile(r"^(udp|tcp):(?://)?(?:(localhost|127\.0\.0\.1)(?::))?(\d{1,5})$")
+_SOCKET = re.compile(r"^(udp|tcp):(?://)?(?:(localhost|127\.0\.0\.1|0\.0\.0\.0)(?::))?(\d{1,5})$")
 POLL_S = 0.2
 MAX_DATAGRAM = 65_507
+#: [s] Shortest interval between two heartbeat writes.
+HEARTBEAT_EVERY_S = 5.0
 
 
 @dataclass(frozen=True)
@@ -42,9 +47,12 @@ class Source:
     kind: str
     port: int | None = None
     path: Path | None = None
+    host: str = "127.0.0.1"
 
     def __str__(self) -> str:
-        return f"{self.kind}:{self.port}" if self.port is not None else str(self.path)
+        if self.port is None:
+            return str(self.path)
+        return f"{self.kind}:{self.port}" if self.host == "127.0.0.1" else f"{self.kind}:{self.host}:{self.port}"
 
 
 def parse_source(text: str) -> Source:
@@ -60,11 +68,13 @@ def parse_source(text: str) -> Source:
             raise TelemetryError(
                 f"--telemetry {text!r}: port {port} is out of range 0-65535 (0: any free port)"
             )
-        return Source(kind=match.group(1), port=port)
+        host = "0.0.0.0" if match.group(2) == "0.0.0.0" else "127.0.0.1"  # noqa: S104 - opt-in
+        return Source(kind=match.group(1), port=port, host=host)
     if text.startswith(("udp:", "tcp:")):
         raise TelemetryError(
             f"--telemetry {text!r}: expected udp:PORT or tcp:PORT on localhost "
-            "(the bus computer sends to 127.0.0.1), e.g. udp:5005"
+            "(the bus computer sends to 127.0.0.1), e.g. udp:5005, or udp:0.0.0.0:PORT in a "
+            "container with a published port"
         )
     path = Path(text)
     if not path.is_file():
@@ -83,6 +93,8 @@ class Server:
         source: Where telemetry comes from.
         max_cycles: Stop after this many cycles (None: no limit).
         on_ready: Called with the bound port once a socket listens (tests, the emulator).
+        heartbeat: File rewritten (atomically, at most every few seconds) while the loop is
+            alive, for the container's health check (``flight-bundle health``).
     """
 
     def __init__(
@@ -91,11 +103,14 @@ class Server:
         source: Source,
         max_cycles: int | None = None,
         on_ready: Callable[[int], None] | None = None,
+        heartbeat: Path | None = None,
     ):
         self.runtime = runtime
         self.source = source
         self.max_cycles = max_cycles
         self.on_ready = on_ready
+        self.heartbeat = heartbeat
+        self._last_beat = float("-inf")
         self._stop = threading.Event()
 
     def stop(self, *_args) -> None:
@@ -127,8 +142,25 @@ class Server:
     def _one(self, record) -> dict | None:
         """One cycle, then the hooks. Returns the command record, if any."""
         rec = self.runtime.cycle(record)
-        self.runtime.between_cycles()
+        self._idle()
         return rec.command
+
+    def _idle(self) -> None:
+        """Between cycles (or while no telemetry arrives): hooks, then the heartbeat."""
+        self.runtime.between_cycles()
+        if self.heartbeat is None or time.monotonic() - self._last_beat < HEARTBEAT_EVERY_S:
+            return
+        self._last_beat = time.monotonic()
+        s = self.runtime.stats
+        beat = {"time_unix": time.time(), "pid": os.getpid(), "source": str(self.source),
+                "cycles": s.cycles, "recommendations": s.recommendations, "refused": s.refused}
+        try:
+            self.heartbeat.parent.mkdir(parents=True, exist_ok=True)
+            tmp = self.heartbeat.with_name(self.heartbeat.name + ".tmp")
+            tmp.write_text(json.dumps(beat))
+            os.replace(tmp, self.heartbeat)
+        except OSError as exc:  # a full or read-only disk must not stop the loop
+            self.runtime.event("heartbeat_error", {"path": str(self.heartbeat), "error": str(exc)})
 
     def _file(self) -> None:
         for record in file_records(self.source.path):
@@ -138,7 +170,7 @@ class Server:
 
     def _udp(self) -> None:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-            sock.bind(("127.0.0.1", self.source.port))
+            sock.bind((self.source.host, self.source.port))
             sock.settimeout(POLL_S)
             if self.on_ready:
                 self.on_ready(sock.getsockname()[1])
@@ -146,7 +178,7 @@ class Server:
                 try:
                     data, sender = sock.recvfrom(MAX_DATAGRAM)
                 except TimeoutError:
-                    self.runtime.between_cycles()
+                    self._idle()
                     continue
                 command = self._one(_parse(data))
                 if command is not None:
@@ -157,7 +189,7 @@ class Server:
         sel = selectors.DefaultSelector()
         with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as server:
             server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            server.bind(("127.0.0.1", self.source.port))
+            server.bind((self.source.host, self.source.port))
             server.listen()
             server.setblocking(False)
             sel.register(server, selectors.EVENT_READ, None)
@@ -168,7 +200,7 @@ class Server:
                 while not self.stopping:
                     events = sel.select(timeout=POLL_S)
                     if not events:
-                        self.runtime.between_cycles()
+                        self._idle()
                     for key, _ in events:
                         if key.fileobj is server:
                             conn, _addr = server.accept()
@@ -223,6 +255,7 @@ def serve(
     log: Callable[[str], None] | None = None,
     outbox_format: str = "ccsds",
     operator: Callable[[str], None] | None = None,
+    heartbeat: Path | None = None,
 ) -> Runtime:
     """Load the bundle and run the serve loop until the source ends or a signal stops it.
 
@@ -232,7 +265,8 @@ def serve(
 
     ``outbox_format`` is ``ccsds`` (downlink packets, the default) or ``jsonl`` (JSON lines,
     readable while the loop runs: for debugging). ``log`` receives each health line;
-    ``operator`` each cycle's operator text (action, probabilities, instructions).
+    ``operator`` each cycle's operator text (action, probabilities, instructions);
+    ``heartbeat`` is the file the container's health check reads.
     """
     bundle = load_bundle(bundle_path)
     source = parse_source(telemetry)
@@ -242,7 +276,7 @@ def serve(
         runtime.observers.append(lambda rec: operator(operator_text(rec)))
     if exchange is not None:
         _attach_updates(runtime, Path(exchange))
-    server = Server(runtime, source, max_cycles=max_cycles, on_ready=on_ready)
+    server = Server(runtime, source, max_cycles=max_cycles, on_ready=on_ready, heartbeat=heartbeat)
     if install_signals and threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, server.stop)
         signal.signal(signal.SIGINT, server.stop)
@@ -265,3 +299,22 @@ def _attach_updates(runtime: Runtime, exchange: Path) -> None:
         runtime.hooks.append(make_hook(runtime, exchange))
     except PipelineError as exc:
         runtime.event("updates", {"exchange": str(exchange), "error": str(exc)})
+
+
+def check_heartbeat(path: Path, max_age_s: float) -> str:
+    """Read the serve loop's heartbeat; return a one-line status.
+
+    Raises:
+        TelemetryError: no heartbeat, an unreadable one, or one older than ``max_age_s``.
+    """
+    try:
+        beat = json.loads(Path(path).read_text())
+        age = time.time() - float(beat["time_unix"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise TelemetryError(f"{path}: no readable heartbeat from the serve loop ({exc})") from exc
+    if age > max_age_s:
+        raise TelemetryError(
+            f"{path}: last heartbeat {age:.0f} s ago, more than {max_age_s:.0f} s (serve loop stuck?)"
+        )
+    return (f"healthy: heartbeat {age:.0f} s ago, {beat.get('cycles')} cycles, "
+            f"{beat.get('refused')} refused, source {beat.get('source')}")

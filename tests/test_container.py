@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -70,3 +71,25 @@ def test_flight_bundle_imports_in_production_env(production_env):
         [str(production_env / "bin" / "python"), "-c", code], capture_output=True, text=True, cwd="/"
     )
     assert result.returncode == 0, result.stderr
+
+
+@pytest.mark.slow
+def test_production_env_serves_a_bundle_on_replayed_telemetry(production_env, tmp_path, lime):
+    from tests.flight_bundle.conftest import build_bundle
+    from tests.flight_bundle.test_serve import write_replay
+
+    built = build_bundle(tmp_path / "b", lime)  # made on the ground side, served from the slim env
+    replay = write_replay(tmp_path / "t.jsonl")
+    outbox, beat = tmp_path / "outbox", tmp_path / "hb.json"
+    exe = production_env / "bin" / "flight-bundle"
+    result = subprocess.run(
+        [str(exe), "serve", str(built.archive), "--telemetry", str(replay), "--outbox", str(outbox),
+         "--exchange", str(tmp_path / "exchange"), "--heartbeat", str(beat)],
+        capture_output=True, text=True, timeout=120, cwd="/",
+    )
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout.strip().splitlines()[-1])
+    assert summary["cycles"] == 12 and summary["recommendations"] == 10 and summary["refused"] == 2
+    assert list(outbox.iterdir()), "no downlink packets written"
+    health = subprocess.run([str(exe), "health", "--heartbeat", str(beat)], capture_output=True, text=True)
+    assert health.returncode == 0 and health.stdout.startswith("healthy"), health.stderr

@@ -145,6 +145,33 @@ def test_sources_must_be_localhost_or_a_file(tmp_path):
         parse_source(str(tmp_path / "none.csv"))
 
 
+def test_all_interfaces_only_when_asked():
+    assert parse_source("udp:5005").host == "127.0.0.1"
+    explicit = parse_source("udp:0.0.0.0:5005")  # a container with a published port
+    assert (explicit.kind, explicit.host, explicit.port) == ("udp", "0.0.0.0", 5005)
+    assert str(explicit) == "udp:0.0.0.0:5005"
+
+
+def test_heartbeat_feeds_the_health_check(built, tmp_path):
+    from flight_bundle.cli import main
+    from flight_bundle.serve import check_heartbeat
+
+    beat = tmp_path / "state" / "hb.json"
+    with pytest.raises(TelemetryError, match="no readable heartbeat"):
+        check_heartbeat(beat, 300)
+    replay = write_replay(tmp_path / "t.jsonl")
+    serve(built.directory, str(replay), tmp_path / "out", install_signals=False,
+          sink=JsonLinesSink(tmp_path / "out"), heartbeat=beat)
+    assert "healthy: heartbeat 0 s ago" in check_heartbeat(beat, 300)
+    assert main(["health", "--heartbeat", str(beat), "--max-age", "60"]) == 0
+    stale = json.loads(beat.read_text())
+    stale["time_unix"] -= 1000
+    beat.write_text(json.dumps(stale))
+    with pytest.raises(TelemetryError, match="last heartbeat 1000 s ago, more than 300 s"):
+        check_heartbeat(beat, 300)
+    assert main(["health", "--heartbeat", str(beat)]) == 2
+
+
 def test_sigterm_stops_the_console_script_cleanly(built, tmp_path):
     proc = subprocess.Popen(
         [sys.executable, "-m", "flight_bundle.cli", "serve", str(built.archive),
