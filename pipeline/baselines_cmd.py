@@ -48,4 +48,4 @@ def baselines(
             str(f["battery_depleted"]), str(f["wheel_speed_limit"]), str(f["altitude_low"]),
             f"{s.mean_return:.3f}",
         )
-    out.print(table)
+    out.print(table, width=120)
