@@ -130,6 +130,7 @@ train:
   batch_size: 1024
   n_epochs: 10
   learning_rate: 1.0e-3
+  ent_coef: 0.001      # with rewards x100, 0.01 of entropy kept the policy near uniform
   reward_scale: 100
   episode_duration: "10 day"
   checkpoint_every_episodes: 90
