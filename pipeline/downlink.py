@@ -194,10 +194,9 @@ def split_packets(source: str, data: bytes) -> tuple[list[Packet], list[Damaged]
                                   layout_id, data[start : end - 2], data[pos:end]))
             pos = end
             continue
-        # Trust the length if a valid packet (or the end) follows; else resynchronise.
-        nxt = end if end == n or (end < n and _valid_at(data, end)) else None
-        if nxt is None:
-            nxt = next((p for p in range(pos + 1, n - wire.OVERHEAD + 1) if _valid_at(data, p)), n)
+        # Resynchronise on the first valid packet after this one. The damaged header's length
+        # is not trusted: a flipped length bit can point past an intact packet to a later one.
+        nxt = next((p for p in range(pos + 1, n - wire.OVERHEAD + 1) if _valid_at(data, p)), n)
         damaged.append(Damaged(source, pos, nxt - pos, apid, seq, reason))
         pos = nxt
     return packets, damaged

@@ -158,6 +158,10 @@ class Encoder:
         self._events: list[dict[str, Any]] = []
         self._window_start: float | None = None
         self._first_cycle: int | None = None
+        # Downlinked cycle numbers continue across restarts (the runtime's count restarts at 0),
+        # so the ground's de-duplication on cycle never mistakes a new record for a re-sent one.
+        self._cycle_offset: int | None = None
+        self._next_cycle = 0
         self._last_time = 0.0
         self._pending_bytes = 0
         self._state = self._load_state()
@@ -175,6 +179,13 @@ class Encoder:
         t = float(t) if isinstance(t, int | float) and math.isfinite(t) else self._last_time
         self._roll_window(t)
         self._last_time = t
+        c = record.get("cycle")
+        if isinstance(c, int) and not isinstance(c, bool):
+            if self._cycle_offset is None:
+                self._cycle_offset = max(0, int(self._state.get("next_cycle", 0)) - c)
+            if self._cycle_offset:
+                record = {**record, "cycle": c + self._cycle_offset}
+            self._next_cycle = max(self._next_cycle, c + self._cycle_offset + 1)
         if self._first_cycle is None:
             c = record.get("cycle")
             self._first_cycle = int(c) if isinstance(c, int) else 0
@@ -250,6 +261,8 @@ class Encoder:
             if total() <= budget:
                 break
         spent = total()
+        if self._next_cycle:
+            self._state["next_cycle"] = self._next_cycle  # saved with the counts below
         ordered = [(self.layout.events_apid, t, u) for t, u in events] + [
             (apid, t, u) for apid, ps in packets.items() for t, u in ps
         ]

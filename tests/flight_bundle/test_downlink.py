@@ -142,3 +142,22 @@ def test_a_hostile_record_does_not_stop_the_encoder(tmp_path, layout_parts):
     report = enc.flush()
     assert report.records == 1
     assert all(f.stat().st_size <= config.max_packet_bytes for f in packets(tmp_path))
+
+
+def test_restart_continues_cycle_numbers_so_no_record_is_dropped(tmp_path, layout_parts):
+    # The runtime's cycle count restarts at 0 after a reboot; the ground de-duplicates on cycle,
+    # so the encoder must carry the count on or the second session's records would vanish.
+    from pipeline.downlink import decode
+
+    config = PacketConfig()
+    layout = make_layout(layout_parts, config)
+    for session in range(2):
+        enc = Encoder(config, tmp_path, layout, fsync=False)
+        for i in range(20):
+            rec = record(i, layout_parts[0], layout_parts[2])
+            rec["time_s"] = 300.0 * (i + 20 * session)
+            enc.add_decision(rec)
+        enc.close()
+    table = decode([tmp_path]).decisions
+    assert table.height == 40
+    assert sorted(table["cycle"].to_list()) == list(range(40))
