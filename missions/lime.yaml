@@ -32,9 +32,14 @@ magnetorquers:
   - {name: mtq_y, axis_B: [0, 1, 0], max_dipole: "0.2 A*m**2", power: "0.3 W"}
   - {name: mtq_z, axis_B: [0, 0, 1], max_dipole: "0.2 A*m**2", power: "0.3 W"}
 
+# Margins shrunk (as the research did) so survival is a decision problem: 5 W*h carries the
+# ~5.6 W drift load through the longest (36 min) eclipse from 75 % charge, but not the
+# ~9 W of desaturating (loads + rods), so always-desaturate fails in a long-eclipse season;
+# always-drift starves the battery (tumbling panels), always-charge saturates a wheel against
+# the constant disturbance torque within hours. See `pipeline baselines missions/lime.yaml`.
 battery:
-  capacity: "20 W*h"
-  initial_charge: {low: 0.4, high: 0.9}
+  capacity: "5 W*h"
+  initial_charge: {low: 0.75, high: 1.0}
   charge_efficiency: 0.95
   discharge_efficiency: 0.95
   soc_curve: [0.0, 0.1, 0.3, 0.5, 0.7, 0.9, 1.0]
@@ -46,7 +51,7 @@ loads:
   base: "5 W"
   adcs: "0.5 W"
   payload: "2 W"
-  desaturation: "1.5 W"
+  desaturation: "3 W"  # rod drivers, magnetometer and ADCS computer at full rate (see battery)
 
 orbit:
   epoch: "2021-03-20T12:00:00Z"
