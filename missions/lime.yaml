@@ -88,17 +88,15 @@ observation:
 reward:
   rationale: >-
     Survival alone lets PPO survive with a wheel-blind rule (charge when low, otherwise
-    desaturate, never drift); on this twin always-desaturate survives, since the desaturation
-    attitude points at the Sun. Rewarding time in drift (the no-intervention mode) makes "do
-    nothing when healthy" the better policy, and dense penalties below 40 % charge and above
-    60 % wheel speed tell it early, in every step, when to charge and when to desaturate,
-    instead of only at a failure hours later. With drift at 0.5 and the margins at -0.5 (0.3 /
-    0.7) PPO drifted into failures on 2 cores' budget; with -3 at 0.4 / 0.6 its charge
-    probability rises as the battery falls and its desaturate probability as the wheels rise.
+    desaturate, never drift). Dense penalties below 40 % charge and above 60 % wheel speed say
+    in every step, not only at a failure hours later, when charging and desaturating pay.
+    A drift bonus (mode_time drift 0.5, then 0.3, 0.1) made PPO drift into battery failures on
+    a 2-core budget (4-5/16 held-out 10-day episodes survived); without it, with gamma 0.995,
+    it survives 15/16 (rule-based 16/16, every constant action 0-1/16) and its desaturate
+    probability rises with wheel speed, but its charge probability barely follows the battery.
   terms:
     - {kind: survival, weight: 1.0}
     - {kind: failure, weight: -2.0}
-    - {kind: mode_time, action: drift, weight: 0.3}
     - {kind: battery_low, threshold: 0.4, weight: -3.0}
     - {kind: wheel_high, threshold: 0.6, weight: -3.0}
 
@@ -136,6 +134,7 @@ train:
   n_epochs: 10
   learning_rate: 1.0e-3
   ent_coef: 0.001      # with rewards x100, 0.01 of entropy kept the policy near uniform
+  gamma: 0.995         # ~17 h horizon: a drained battery is felt before it fails
   reward_scale: 100
   episode_duration: "10 day"
   checkpoint_every_episodes: 90
