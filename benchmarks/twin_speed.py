@@ -25,13 +25,12 @@ def single_episode(mission, max_steps: int | None) -> tuple[float, int, float]:
     env = twin.make_env(mission)
     policy = rule_based_policy(mission)
     env.reset(seed=0)
-    state, info = env.unwrapped.state, {}
+    core = env.unwrapped.core  # the rule reads the true state straight from the engine
     steps = 0
     start = time.perf_counter()
     while True:
-        a = policy(state, info)
+        a = int(policy.act_batch(core.engine.state, core.plant)[0])
         _, _, term, trunc, info = env.step(a)
-        state = env.unwrapped.state
         steps += 1
         if term or trunc or (max_steps and steps >= max_steps):
             break

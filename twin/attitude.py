@@ -67,6 +67,10 @@ def mrp_to_dcm(sigma: np.ndarray) -> np.ndarray:
     return np.eye(3) + (8.0 * S @ S - 4.0 * (1.0 - s2) * S) / (1.0 + s2) ** 2
 
 
+#: Where each quaternion component sits in (qk, d01, d02, d03, d12, d31, d23) for each k.
+_QUAT_PERM = np.array([[0, 1, 2, 3], [1, 0, 4, 5], [2, 4, 0, 6], [3, 5, 6, 0]])
+
+
 def dcm_to_quaternion(C: np.ndarray) -> np.ndarray:
     """Quaternion ``(q0, q1, q2, q3)`` (scalar first, ``q0 >= 0``) of a DCM (Sheppard's method)."""
     tr = np.trace(C, axis1=-2, axis2=-1)
@@ -81,19 +85,20 @@ def dcm_to_quaternion(C: np.ndarray) -> np.ndarray:
     )
     k = np.argmax(cand, axis=-1)
     qk = np.sqrt(np.take_along_axis(cand, k[..., None], -1))[..., 0]
-    d01 = 0.25 * (C[..., 1, 2] - C[..., 2, 1])
-    d02 = 0.25 * (C[..., 2, 0] - C[..., 0, 2])
-    d03 = 0.25 * (C[..., 0, 1] - C[..., 1, 0])
-    d12 = 0.25 * (C[..., 0, 1] + C[..., 1, 0])
-    d31 = 0.25 * (C[..., 2, 0] + C[..., 0, 2])
-    d23 = 0.25 * (C[..., 1, 2] + C[..., 2, 1])
-    rows = (
-        (qk, d01 / qk, d02 / qk, d03 / qk),
-        (d01 / qk, qk, d12 / qk, d31 / qk),
-        (d02 / qk, d12 / qk, qk, d23 / qk),
-        (d03 / qk, d31 / qk, d23 / qk, qk),
+    d = np.stack(
+        (
+            qk,
+            C[..., 1, 2] - C[..., 2, 1],
+            C[..., 2, 0] - C[..., 0, 2],
+            C[..., 0, 1] - C[..., 1, 0],
+            C[..., 0, 1] + C[..., 1, 0],
+            C[..., 2, 0] + C[..., 0, 2],
+            C[..., 1, 2] + C[..., 2, 1],
+        ),
+        axis=-1,
     )
-    q = np.select([k[..., None] == i for i in range(4)], [np.stack(r, -1) for r in rows])
+    d[..., 1:] = 0.25 * d[..., 1:] / qk[..., None]
+    q = np.take_along_axis(d, _QUAT_PERM[k], -1)
     return q * np.where(q[..., :1] < 0.0, -1.0, 1.0)
 
 
