@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 
 from typer.testing import CliRunner
@@ -23,7 +24,7 @@ def test_check_bad_file_exits_nonzero_without_traceback(tmp_path):
     shutil.copytree(MISSIONS / "base", tmp_path / "base")
     bad = tmp_path / "bad.yaml"
     text = (MISSIONS / "lime.yaml").read_text()
-    bad.write_text(text.replace('capacity: "20 W*h"', 'capcity: "20"'))
+    bad.write_text(re.sub(r'capacity: "[^"]+"', 'capcity: "20"', text))
     result = runner.invoke(app, ["check", str(bad)])
     assert result.exit_code == 2
     assert "did you mean 'capacity'?" in result.stderr

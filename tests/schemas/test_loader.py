@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 import textwrap
 
 import pytest
@@ -10,8 +11,9 @@ import pytest
 from schemas.loader import load_mission
 
 
-def test_lime_is_in_si(lime):
-    assert lime.battery.capacity == pytest.approx(20 * 3600)
+def test_lime_is_in_si(lime, lime_path):
+    wh = float(re.search(r'capacity: "([\d.]+) W\*h"', lime_path.read_text()).group(1))
+    assert lime.battery.capacity == pytest.approx(wh * 3600)  # 1 W*h = 3600 J
     assert lime.reaction_wheels[0].max_speed == pytest.approx(6000 * 2 * math.pi / 60)
     assert lime.orbit.elements["a"] == pytest.approx(6378136.6 + 500e3)
     assert lime.orbit.inclination == pytest.approx(math.radians(51.6))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 from pathlib import Path
 
@@ -12,6 +13,8 @@ from schemas.loader import load_mission
 from tests.conftest import MISSIONS
 
 LIME = (MISSIONS / "lime.yaml").read_text()
+#: The battery line as lime.yaml writes it (the twin's tuning changes the number, not the form).
+CAPACITY = re.search(r'capacity: "[^"]+"', LIME).group(0)
 
 
 def write(tmp_path: Path, text: str, name: str = "sat.yaml") -> Path:
@@ -33,7 +36,7 @@ def edited(old: str, new: str) -> str:
 
 
 def test_missing_unit(tmp_path):
-    path = write(tmp_path, edited('capacity: "20 W*h"', 'capacity: "20"'))
+    path = write(tmp_path, edited(CAPACITY, 'capacity: "20"'))
     assert problems(path) == [
         f'{path}: battery.capacity: expected an energy like "20 W*h", got "20" (no unit)'
     ]
@@ -47,7 +50,7 @@ def test_wrong_dimension(tmp_path):
 
 
 def test_negative_where_positive_needed(tmp_path):
-    path = write(tmp_path, edited('capacity: "20 W*h"', 'capacity: "-20 W*h"'))
+    path = write(tmp_path, edited(CAPACITY, 'capacity: "-20 W*h"'))
     assert problems(path) == [
         f'{path}: battery.capacity: expected a positive energy like "20 W*h", got "-20 W*h"'
     ]
@@ -60,7 +63,7 @@ def test_zero_where_positive_needed(tmp_path):
 
 
 def test_unknown_key_did_you_mean(tmp_path):
-    path = write(tmp_path, edited('capacity: "20 W*h"', 'capcity: "20 W*h"'))
+    path = write(tmp_path, edited(CAPACITY, 'capcity: "20 W*h"'))
     (msg,) = problems(path)  # the "capacity is missing" that follows from it is not repeated
     assert f"{path}: battery.capcity: unknown key 'capcity'; did you mean 'capacity'?" in msg
 
@@ -135,7 +138,7 @@ def test_missing_file(tmp_path):
 
 
 def test_all_problems_in_one_report(tmp_path):
-    text = edited('capacity: "20 W*h"', 'capacity: "20"').replace('mass: "4 kg"', 'mass: "4 s"')
+    text = edited(CAPACITY, 'capacity: "20"').replace('mass: "4 kg"', 'mass: "4 s"')
     msgs = problems(write(tmp_path, text))
     assert len(msgs) == 2
     assert {m.split(": ")[1] for m in msgs} == {"battery.capacity", "spacecraft.mass"}
