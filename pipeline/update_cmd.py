@@ -28,7 +28,8 @@ def keygen(
     force: Annotated[bool, typer.Option("--force", help="Replace an existing key.")] = False,
 ) -> None:
     """Make an Ed25519 key pair for signing updates (the bundle stage embeds the public half)."""
-    from pipeline.signing import SECRET_FILE, keygen as make_key
+    from pipeline.signing import SECRET_FILE
+    from pipeline.signing import keygen as make_key
 
     try:
         pub = make_key(out_dir, overwrite=force)
