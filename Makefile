@@ -6,30 +6,38 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 MISSION ?= missions/lime.yaml
 
-.PHONY: install run test test-fast lint bench clean
+.PHONY: install install-dev run test test-fast lint bench clean
 
+# `make run` needs the ground side only; `make test` adds the tools and the optional engines
+# (Ray, Basilisk) so their tests run instead of skipping.
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e ".[ground,dev,ray]"  # ray: the Ray sweep and fault tests run in CI
+	$(BIN)/pip install -q -e ".[ground]"
+	touch $@
+
+$(BIN)/.installed-dev: $(BIN)/.installed
+	$(BIN)/pip install -q -e ".[ground,dev,ray,basilisk]"
 	touch $@
 
 install: $(BIN)/.installed
 
+install-dev: $(BIN)/.installed-dev
+
 run: install
 	$(BIN)/pipeline run $(MISSION)
 
-lint: install
+lint: install-dev
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports
 
-test: install
+test: install-dev
 	$(BIN)/python -m pytest -q
 
-test-fast: install
+test-fast: install-dev
 	$(BIN)/python -m pytest -q -m "not slow"
 
-bench: install
+bench: install-dev
 	for b in benchmarks/*.py; do $(BIN)/python $$b || exit 1; done
 
 clean:
