@@ -48,7 +48,8 @@ def state_signals(state: Any, mission: Any) -> dict[str, float]:
         "omega_BN_B": state.omega_BN_B,
         "r_BN_N": state.r_BN_N,
         "v_BN_N": state.v_BN_N,
-        "sun_B": state.sun_B,
+        # A sun sensor reads the zero vector in umbra, as the twin's sun_B observation does.
+        "sun_B": np.zeros(3) if state.eclipse else state.sun_B,
         "wheel_speed": state.wheel_speeds,
     }
     for name, values in vectors.items():

@@ -42,7 +42,8 @@ def feature_extractors(plant: Plant) -> dict[str, Callable[[BatchState], np.ndar
         "v_BN_N": lambda b: b.v_N,
         "battery_charge_fraction": lambda b: (b.charge_J / cap)[:, None],
         "wheel_speed_fraction": lambda b: (b.wheel_speeds / w_max).reshape(-1, n_w),
-        "sun_B": lambda b: matvec(b.BN, b.sun_N),
+        # A coarse sun sensor: the Sun's direction when sunlit, the zero vector in umbra.
+        "sun_B": lambda b: matvec(b.BN, b.sun_N) * (b.sunlit >= 0.5)[:, None],
         "eclipse": lambda b: (b.sunlit < 0.5).astype(float)[:, None],
         "orbit_phase": lambda b: _orbit_phase(b.r_N, b.v_N),
     }

@@ -97,3 +97,20 @@ def test_files_replay_through_the_translator(lime, states, tmp_path, suffix):
         np.testing.assert_allclose(
             tr.translate(rec).observation, observation_of(state, lime), rtol=1e-5, atol=1e-6
         )
+
+
+
+def test_sun_sensor_columns_read_zero_in_umbra():
+    """sixu's css_sun_* columns carry sun_B: the body-frame Sun direction, zero in eclipse."""
+    from schemas.loader import load_mission
+
+    sixu = load_mission("missions/sixu.yaml")
+    states = rollout(sixu, seed=5, steps=120)
+    lit = [s for s in states if not s.eclipse]
+    dark = [s for s in states if s.eclipse]
+    assert lit and dark
+    cols = ["css_sun_x", "css_sun_y", "css_sun_z"]
+    for s in dark:
+        assert [telemetry_record(s, sixu)[c] for c in cols] == [0.0, 0.0, 0.0]
+    for s in lit:
+        np.testing.assert_allclose([telemetry_record(s, sixu)[c] for c in cols], s.sun_B)

@@ -196,3 +196,40 @@ def test_high_fidelity_runs_and_agrees_in_kind(lime_path):
     assert not term
     # Three minutes of Sun pointing under MRP feedback bring the panel toward the Sun.
     assert panel @ s.sun_B > panel @ s0.sun_B or panel @ s.sun_B > 0.9
+
+
+def test_sun_sensor_reads_zero_in_umbra_and_the_sun_direction_when_sunlit(lime):
+    """sun_B is what a coarse sun sensor reports: the body-frame unit Sun vector, or 0 in shadow."""
+    from twin.observation import feature_extractors
+    from twin.plant import Plant
+    from twin.state import BatchState
+
+    plant = Plant.from_mission(lime)
+    b = BatchState.zeros(2, plant.n_wheels)
+    c, s = np.cos(0.3), np.sin(0.3)
+    b.BN[:] = [[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]]  # 0.3 rad about z
+    b.sun_N[:] = [0.6, 0.8, 0.0]
+    b.sunlit[:] = [1.0, 0.0]
+    sun_B = feature_extractors(plant)["sun_B"](b)
+    np.testing.assert_allclose(sun_B[0], [0.6 * c + 0.8 * s, -0.6 * s + 0.8 * c, 0.0], atol=1e-12)
+    np.testing.assert_array_equal(sun_B[1], np.zeros(3))
+
+
+def test_sixu_observes_its_sun_sensor_through_an_orbit(lime_path):
+    m = load_mission(lime_path.parent / "sixu.yaml")
+    env = twin.make_env(m, seed=5, duration_s=0.2 * 86400.0)
+    obs, _ = env.reset(seed=5)
+    sl = m.observation_spec.feature_slice("sun_B")
+    seen = {True: 0, False: 0}
+    for _ in range(200):
+        obs, _, term, trunc, info = env.step(m.action_spec.index("charge"))
+        norm = np.linalg.norm(obs[sl])
+        if info["eclipse"]:
+            assert norm == 0.0
+        else:
+            assert norm == pytest.approx(1.0, abs=1e-5)
+            np.testing.assert_allclose(obs[sl], env.unwrapped.state.sun_B, atol=1e-5)
+        seen[info["eclipse"]] += 1
+        if term or trunc:
+            break
+    assert seen[True] > 0 and seen[False] > 0
