@@ -41,6 +41,7 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from flight_bundle.signing import PublicKey, verify_manifest
+from flight_bundle.updates_state import fsync_dir, write_durable
 from schemas.errors import UpdateError
 from schemas.update import MANIFEST_NAME, UpdateLimits, UpdateManifest, safe_name
 
@@ -356,10 +357,10 @@ class Intake:
                     f"{name}/{f.name}: changed while being copied (sha256 {digest[:12]}..., "
                     f"signed {f.sha256[:12]}...); refused"
                 )
-            _write_durable(dest / f.name, data)
-        _write_durable(dest / MANIFEST_NAME,
+            write_durable(dest / f.name, data)
+        write_durable(dest / MANIFEST_NAME,
                        json.dumps(manifest.model_dump(mode="json"), indent=2).encode())
-        _fsync_dir(dest)
+        fsync_dir(dest)
         return Ready(entry=name, manifest=manifest, staged=dest)
 
     def archive(self, entry: str, status: str) -> str | None:
@@ -441,20 +442,3 @@ def _hash_nofollow(path: Path, limit: int) -> str:
     return hashlib.sha256(_read_nofollow(path, limit)).hexdigest()
 
 
-def _write_durable(path: Path, data: bytes) -> None:
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
-    try:
-        view = memoryview(data)
-        while view:
-            view = view[os.write(fd, view):]
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)

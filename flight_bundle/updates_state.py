@@ -160,7 +160,7 @@ class StateStore:
         if dest.exists():
             shutil.rmtree(dest)
         os.rename(staged, dest)
-        _fsync_dir(self.slots)
+        fsync_dir(self.slots)
         return SlotRef(kind=manifest.kind, version=manifest.version, slot=name)
 
     def read_slot(self, ref: SlotRef) -> tuple[UpdateManifest, dict[str, bytes]]:
@@ -197,9 +197,9 @@ class StateStore:
             shutil.rmtree(path, ignore_errors=True)
 
 
-def _replace_with(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+def write_durable(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` and fsync it before returning."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
     try:
         view = memoryview(data)
         while view:
@@ -207,11 +207,17 @@ def _replace_with(path: Path, data: bytes) -> None:
         os.fsync(fd)
     finally:
         os.close(fd)
+
+
+def _replace_with(path: Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    write_durable(tmp, data)
     os.replace(tmp, path)
-    _fsync_dir(path.parent)
+    fsync_dir(path.parent)
 
 
-def _fsync_dir(path: Path) -> None:
+def fsync_dir(path: Path) -> None:
+    """fsync a directory so that a rename in it survives a power cut."""
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)
