@@ -162,6 +162,11 @@ class RunDir:
             "summary": summary,
         }
         write_json_atomic(partial / STAGE_RECORD, record)
+        self._publish(stage, partial)
+        return record
+
+    def _publish(self, stage: str, partial: Path) -> None:
+        """Rename a finished partial output into place, replacing an older one atomically."""
         final = self.output(stage)
         old = None
         if final.exists() or final.is_symlink():
@@ -170,7 +175,6 @@ class RunDir:
         os.replace(partial, final)
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
-        return record
 
     def find_elsewhere(self, stage: str, key: str) -> Path | None:
         """A finished output with this key in a sibling run dir (same parent), if any."""
@@ -191,14 +195,7 @@ class RunDir:
         shutil.rmtree(partial)
         shutil.copytree(source, partial, symlinks=True)
         record = json.loads((partial / STAGE_RECORD).read_text(encoding="utf-8"))
-        final = self.output(stage)
-        old = None
-        if final.exists() or final.is_symlink():
-            old = self.root / f".{stage}.old-{uuid.uuid4().hex[:8]}"
-            os.replace(final, old)
-        os.replace(partial, final)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+        self._publish(stage, partial)
         return record
 
     @contextlib.contextmanager
