@@ -2,7 +2,8 @@
 
 The exchange directory is a mount the ground writes to, possibly a network or FUSE file system
 with no change notification, so it is **polled** (``os.scandir`` plus ``lstat``, a few tens of
-microseconds for an empty directory: see ``benchmarks/updates.py``). Each scan looks at every
+microseconds for an empty directory: see ``benchmarks/updates.py``); where inotify works, the
+watcher skips the scans of an idle, empty directory (:mod:`flight_bundle.dirwatch`). Each scan looks at every
 entry and gives it one verdict:
 
 * **wait**: not complete yet (no ``update.json``, a listed file missing or shorter than the
@@ -130,6 +131,8 @@ class Intake:
     _hashes: dict[tuple, str] = field(default_factory=dict)
     _stuck: set[str] = field(default_factory=set)
     _moves: int = 0
+    #: Entries (other than the reserved folders) the last scan found; 0 means nothing to wait on.
+    entries_seen: int = 0
 
     def __post_init__(self) -> None:
         self.exchange = Path(self.exchange)
@@ -159,6 +162,7 @@ class Intake:
                 f"{self.exchange}: cannot list the exchange directory ({exc.strerror})"
             ) from exc
         names = [n for n in names if n not in self._stuck]
+        self.entries_seen = len(names)
         for gone in set(self._tracks) - set(names):
             del self._tracks[gone]
         names.sort(key=lambda n: (self._mtime(n), n))

@@ -40,11 +40,12 @@ import numpy as np
 from pydantic import ValidationError
 
 from flight_bundle.bundle import read_files
+from flight_bundle.dirwatch import make_notifier
 from flight_bundle.policy import NumpyPolicy
 from flight_bundle.recommend import Recommender
 from flight_bundle.signing import bundle_id, load_public_key
 from flight_bundle.translator import Translator
-from flight_bundle.updates import STATE_DIR, Intake, Ready, Rejected, ensure_real_dir
+from flight_bundle.updates import RESERVED, STATE_DIR, Intake, Ready, Rejected, ensure_real_dir
 from flight_bundle.updates_hooks import HookRun
 from flight_bundle.updates_state import SlotRef, StateFile, StateStore, Trial
 from schemas.bundle import PolicyMeta
@@ -128,6 +129,11 @@ class UpdateWatcher:
         self.recent_records: deque = deque(maxlen=self.limits.dry_run_records)
         self.recent_obs: deque = deque(maxlen=self.limits.dry_run_records)
         self._last_scan = -float("inf")
+        self._last_full_scan = -float("inf")
+        self.notifier = (
+            make_notifier(self.exchange, self.limits.max_entries + 8, RESERVED)
+            if self.limits.event_watch else None
+        )
         self._hook: tuple[HookRun, UpdateManifest, str] | None = None
         self._rng = np.random.default_rng(0)
         self._wrap_cycle()
@@ -228,6 +234,9 @@ class UpdateWatcher:
             if now - self._last_scan < self.limits.poll_interval_s:
                 return
             self._last_scan = now
+            if self._idle(now):
+                return
+            self._last_full_scan = now
             busy = self.state.trial is not None or self._hook is not None
             rejected, ready = self.intake.scan(stage=not busy)
             self._report(rejected)
@@ -236,6 +245,18 @@ class UpdateWatcher:
         except Exception as exc:  # the watcher must never take the loop down
             self._event("update_error", {"status": "error",
                                          "reason": f"{type(exc).__name__}: {str(exc)[:400]}"})
+
+    def _idle(self, now: float) -> bool:
+        """True when a scan can be skipped: inotify saw nothing, the last scan found nothing to
+        wait on, and the fallback full scan is not due."""
+        if self.notifier is None:
+            return False
+        changed = self.notifier.changed()
+        return (
+            not changed
+            and self.intake.entries_seen == 0
+            and now - self._last_full_scan < self.limits.full_scan_interval_s
+        )
 
     def _report(self, rejected: list[Rejected]) -> None:
         cap = self.limits.max_events_per_scan

@@ -140,6 +140,10 @@ class UpdateLimits(Frozen):
 
     Attributes:
         poll_interval_s: [s] Least time between two scans of the exchange directory.
+        full_scan_interval_s: [s] With change notification (inotify), an idle, empty exchange
+            directory is still scanned this often: network and FUSE mounts deliver no events
+            for changes made on the other side.
+        event_watch: Use change notification where the platform has it.
         settle_s: [s] An entry that has not changed for this long and still is not a complete,
             readable update is refused (a half-copied one is waited for until then).
         incomplete_timeout_s: [s] A signed update whose files are still incomplete after this
@@ -163,6 +167,8 @@ class UpdateLimits(Frozen):
     """
 
     poll_interval_s: float = Field(default=1.0, ge=0)
+    full_scan_interval_s: float = Field(default=30.0, ge=0)
+    event_watch: bool = True
     settle_s: float = Field(default=30.0, ge=0)
     incomplete_timeout_s: float = Field(default=3600.0, ge=0)
     max_manifest_bytes: int = Field(default=64 * 1024, gt=0)

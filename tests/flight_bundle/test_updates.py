@@ -96,6 +96,7 @@ def record(t: float, rate_x_deg_s: float = 0.1) -> dict:
         "GPS_POS_Z": 0.0, "GPS_VEL_X": -7.6 * np.sin(t / 900), "GPS_VEL_Y": 7.6 * np.cos(t / 900),
         "GPS_VEL_Z": 0.0, "RW1_SPEED": 1200.0, "RW2_SPEED": -800.0, "RW3_SPEED": 300.0,
         "EPS_BATT_V": 7.5, "EPS_BATT_I": 600.0, "EPS_BATT_DIR": 1.0,
+        "CSS_SUN_X": 0.0, "CSS_SUN_Y": 0.0, "CSS_SUN_Z": -1.0,
     }
 
 
@@ -461,3 +462,44 @@ def test_hook_runs_in_a_child_with_a_time_limit_and_its_output_is_downlinked(kit
     second = events(kit["tmp"] / "outbox", "hook_result")[1]["detail"]
     assert second["status"] == "timed_out" and "stuck" in second["stdout"]
     assert FAST.hook_timeout_s <= time.monotonic() - start < FAST.hook_timeout_s + 3
+
+
+def test_inotify_skips_idle_scans_but_not_a_drop(kit):
+    from flight_bundle.dirwatch import make_notifier
+
+    if make_notifier(kit["exchange"]) is None:
+        pytest.skip("no inotify on this platform")
+    clock = Clock()
+    runtime, watcher = make_watcher(kit, clock=clock)
+    assert watcher.notifier is not None
+    scans = []
+    real = watcher.intake.scan
+    watcher.intake.scan = lambda stage=True: scans.append(clock.t) or real(stage)
+    for _ in range(5):  # empty and idle: one scan, then nothing until the fallback is due
+        clock.t += 1.0
+        watcher.between_cycles()
+    assert len(scans) == 1
+    npz, meta = policy_files(kit["mission"], seed=4)
+    make("policy", {"policy.npz": npz, "policy.json": meta}, kit["bundle"], kit["keys"],
+         kit["tmp"] / "p4", version=4)
+    drop(kit["tmp"] / "p4", kit["exchange"])
+    clock.t += 1.0
+    watcher.between_cycles()  # the drop is seen at once, not at the next full scan
+    assert len(scans) == 2
+    assert [e["detail"]["version"] for e in events(kit["tmp"] / "outbox", "update_accepted")] == [4]
+    clock.t += watcher.limits.full_scan_interval_s + 1
+    watcher.between_cycles()  # the fallback full scan (a network mount sends no events)
+    assert len(scans) == 3
+
+
+def test_without_event_watch_every_poll_scans(kit):
+    clock = Clock()
+    runtime, watcher = make_watcher(kit, clock=clock)
+    watcher.notifier = None  # as on a platform without inotify, or limits.event_watch false
+    scans = []
+    real = watcher.intake.scan
+    watcher.intake.scan = lambda stage=True: scans.append(clock.t) or real(stage)
+    for _ in range(3):
+        clock.t += 1.0
+        watcher.between_cycles()
+    assert len(scans) == 3
