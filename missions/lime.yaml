@@ -84,6 +84,7 @@ observation:
     - {name: v_BN_N, scale: "8 km/s"}
     - battery_charge_fraction
     - wheel_speed_fraction
+    - sun_B    # the CSS_SUN_* sun sensor: body-frame Sun direction, the zero vector in umbra
 
 reward:
   rationale: >-
@@ -94,10 +95,17 @@ reward:
     a 2-core budget (4-5/16 held-out 10-day episodes survived); without it, with gamma 0.995,
     it survives 15/16 (rule-based 16/16, every constant action 0-1/16) and its desaturate
     probability rises with wheel speed, but its charge probability barely follows the battery.
+    A sun sensor (sun_B) alone did not change that (p(charge) fell by 0.17 as the battery fell).
+    Raising the battery_low threshold 0.4 -> 0.6 did: the battery swings ~65 % in a long eclipse,
+    so a 0.4 threshold only bites near failure, 0.6 in every orbit's recovery, where charging
+    (not desaturating: +3.9 W) is what pays. With it the agent matches the rule-based survival
+    and both responses point the right way, though not yet by the validate gate's margins.
+    Did not help (one seed each, 1 M steps): battery_low weight -10 (drifts, 7/16), a wider
+    initial charge (0.2-1.0: charge response +0.26 but 80 % survival), wheel_high threshold 0.5.
   terms:
     - {kind: survival, weight: 1.0}
     - {kind: failure, weight: -2.0}
-    - {kind: battery_low, threshold: 0.4, weight: -3.0}
+    - {kind: battery_low, threshold: 0.6, weight: -3.0}
     - {kind: wheel_high, threshold: 0.6, weight: -3.0}
 
 telemetry:
@@ -121,6 +129,9 @@ telemetry:
     EPS_BATT_V:      {quantity: voltage, unit: V, feeds: battery_voltage, valid_range: [5, 9]}
     EPS_BATT_I:      {quantity: current, unit: mA, feeds: battery_current, valid_range: [0, 5000]}
     EPS_BATT_DIR:    {quantity: dimensionless, unit: "", feeds: battery_current_direction, valid_range: [-1, 1]}
+    CSS_SUN_X:       {quantity: dimensionless, unit: "", feeds: "sun_B[0]", valid_range: [-1, 1]}
+    CSS_SUN_Y:       {quantity: dimensionless, unit: "", feeds: "sun_B[1]", valid_range: [-1, 1]}
+    CSS_SUN_Z:       {quantity: dimensionless, unit: "", feeds: "sun_B[2]", valid_range: [-1, 1]}
 
 # PPO on 64 batched twins. The twin, not the gradient update, is the bottleneck on 2 cores
 # (~1-4 k env steps/s), so each sample gets 10 epochs of 1024-minibatch updates; rewards are

@@ -104,7 +104,9 @@ def test_budget_thins_lowest_tier_first_and_says_so(tmp_path, layout_parts):
         enc.add_decision(record(i, layout_parts[0], layout_parts[2]))
     needed = enc.flush().bytes
     tier2 = sum(f.stat().st_size for f in packets(tmp_path / "full") if "_102_" in f.name)
-    tight = PacketConfig(byte_budget_per_pass=needed - tier2 // 2)  # thinning tier 2 can fit
+    # Thinning tier 2 can fit this: thinned telemetry makes the observation tier's residuals
+    # larger, so thinning all of tier 2 saves only part of its bytes (on lime ~1/5).
+    tight = PacketConfig(byte_budget_per_pass=needed - tier2 // 8)
     layout = make_layout(layout_parts, tight)
     enc = Encoder(tight, tmp_path / "tight", layout, fsync=False)
     for i in range(60):

@@ -32,6 +32,7 @@ def good_record() -> dict:
         "GPS_VEL_X": 0.0, "GPS_VEL_Y": 4.7, "GPS_VEL_Z": 5.9,
         "RW1_SPEED": 3000.0, "RW2_SPEED": -1500.0, "RW3_SPEED": 600.0,
         "EPS_BATT_V": 7.4, "EPS_BATT_I": 0.0, "EPS_BATT_DIR": 1.0,
+        "CSS_SUN_X": 0.6, "CSS_SUN_Y": 0.0, "CSS_SUN_Z": -0.8,
     }
 
 
@@ -150,3 +151,12 @@ def test_csv_units_header_and_misaligned_rows(translator):
     with pytest.raises(TelemetryError, match="'RW2_SPEED' .* says its unit is 'rad/s'"):
         translator.translate(out[0])
     assert isinstance(out[1], TelemetryError) and "misaligned" in str(out[1])
+
+
+def test_sun_sensor_columns_feed_sun_B_and_zero_reads_as_umbra(translator):
+    obs = obs_of(translator, good_record())
+    assert [obs[f"sun_B[{i}]"] for i in range(3)] == [0.6, 0.0, -0.8]
+    dark = good_record() | {"CSS_SUN_X": 0.0, "CSS_SUN_Y": 0.0, "CSS_SUN_Z": 0.0}
+    assert [obs_of(translator, dark)[f"sun_B[{i}]"] for i in range(3)] == [0.0, 0.0, 0.0]
+    with pytest.raises(TelemetryError, match="CSS_SUN_Z"):
+        translator.translate(good_record() | {"CSS_SUN_Z": -1.5})

@@ -230,6 +230,7 @@ def _consistent_records(lime, n):
             "GPS_POS_Z": 10.0, "GPS_VEL_X": -7.6 * math.sin(i / 3), "GPS_VEL_Y": 7.6 * math.cos(i / 3),
             "GPS_VEL_Z": 0.1, "RW1_SPEED": 100.0 * i, "RW2_SPEED": -2000.0, "RW3_SPEED": 5.0,
             "EPS_BATT_V": 7.6 + 0.01 * math.sin(i), "EPS_BATT_I": 300.0, "EPS_BATT_DIR": -1.0,
+            "CSS_SUN_X": 0.0, "CSS_SUN_Y": 0.0, "CSS_SUN_Z": 0.0,
         }
         obs = tr.translate(tlm).observation
         out.append({"time_s": 300.0 * i, "cycle": i, "action": "drift", "action_index": 0,

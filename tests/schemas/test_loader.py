@@ -50,7 +50,8 @@ def test_overrides_reach_any_field(lime_path):
 def test_observation_spec_is_named(lime):
     spec = lime.observation_spec
     assert spec.names[:3] == ("sigma_BN[0]", "sigma_BN[1]", "sigma_BN[2]")
-    assert spec.index("wheel_speed_fraction[2]") == spec.size - 1
+    assert spec.index("wheel_speed_fraction[2]") == spec.size - 4
+    assert spec.names[-3:] == ("sun_B[0]", "sun_B[1]", "sun_B[2]")
     omega = spec.components[spec.index("omega_BN_B[0]")]
     assert omega.unit == "rad/s" and omega.scale == pytest.approx(math.radians(0.5))
 
