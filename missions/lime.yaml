@@ -99,7 +99,8 @@ reward:
     Raising the battery_low threshold 0.4 -> 0.6 did: the battery swings ~65 % in a long eclipse,
     so a 0.4 threshold only bites near failure, 0.6 in every orbit's recovery, where charging
     (not desaturating: +3.9 W) is what pays. With it the agent matches the rule-based survival
-    and both responses point the right way, though not yet by the validate gate's margins.
+    over 20 days (not six months: 40 % vs 95 %) and both responses point the right way, though
+    not yet by the validate gate's margins (the gate fails).
     Did not help (one seed each, 1 M steps): battery_low weight -10 (drifts, 7/16), a wider
     initial charge (0.2-1.0: charge response +0.26 but 80 % survival), wheel_high threshold 0.5.
   terms:
