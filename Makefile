@@ -5,6 +5,7 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 MISSION ?= missions/lime.yaml
+RUN_ARGS ?=
 
 .PHONY: install install-dev run test test-fast lint bench clean
 
@@ -25,7 +26,7 @@ install: $(BIN)/.installed
 install-dev: $(BIN)/.installed-dev
 
 run: install
-	$(BIN)/pipeline run $(MISSION)
+	$(BIN)/pipeline run $(MISSION) $(RUN_ARGS)
 
 lint: install-dev
 	$(BIN)/ruff check .
