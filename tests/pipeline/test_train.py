@@ -93,7 +93,7 @@ def test_train_writes_the_documented_layout_and_a_loadable_best_policy(lime_path
     # the numpy actor used for fast evaluation matches the torch policy
     assert np.allclose(policy.numpy_mlp().probs(obs), probs, atol=1e-5)
     assert np.array_equal(policy.predict(obs), probs.argmax(axis=1))
-    with pytest.raises(StageError, match=r"expected shape \[N, 16\]"):
+    with pytest.raises(StageError, match=rf"expected shape \[N, {policy.obs_spec.size}\]"):
         policy.probs(np.zeros((2, 3)))
 
 
