@@ -14,6 +14,7 @@ from pydantic import Field, field_validator, model_validator
 
 from schemas.packet import PacketConfig
 from schemas.quantity import Q
+from schemas.spacecraft import Range
 from schemas.specs import Frozen
 
 
@@ -39,6 +40,38 @@ class TwinSettings(Frozen):
     random_start: bool = True
 
 
+class TrainingStarts(Frozen):
+    """Where training episodes begin ("exploring starts"), when not where the mission's do.
+
+    The held-out checkpoint evaluation and the validate stage keep the mission's own
+    ``battery.initial_charge`` and ``episode.initial``; only the learner's episodes start here.
+    Starting across the whole range the validate stage samples (an empty battery, wheels near
+    their limit) lets the agent learn what to do there instead of extrapolating.
+
+    Attributes:
+        battery_charge: Charge fraction at reset (default: ``battery.initial_charge``).
+        wheel_speed_fraction: Each wheel's speed fraction at reset (default:
+            ``episode.initial.wheel_speed_fraction``).
+    """
+
+    battery_charge: Range | None = None
+    wheel_speed_fraction: Range | None = None
+
+    @field_validator("battery_charge")
+    @classmethod
+    def _charge(cls, v: Range | None) -> Range | None:
+        if v is not None and (v.low < 0 or v.high > 1):
+            raise ValueError(f"expected fractions within [0, 1], got [{v.low}, {v.high}]")
+        return v
+
+    @field_validator("wheel_speed_fraction")
+    @classmethod
+    def _wheels(cls, v: Range | None) -> Range | None:
+        if v is not None and (v.low <= -1 or v.high >= 1):
+            raise ValueError(f"expected fractions strictly within (-1, 1), got [{v.low}, {v.high}]")
+        return v
+
+
 class TrainSettings(Frozen):
     """PPO training (stable-baselines3).
 
@@ -57,6 +90,7 @@ class TrainSettings(Frozen):
         activation: Hidden activation.
         seeds: One training run per seed.
         episode_duration: [s] Training episodes are cut at this length (random starts).
+        starts: Where training episodes begin (see :class:`TrainingStarts`).
         checkpoint_every_episodes: Checkpoint cadence, in training episodes summed over all
             envs (``episode_duration / decision_interval`` env steps each), rounded up to whole
             PPO updates. A killed run loses at most this much training.
@@ -85,6 +119,7 @@ class TrainSettings(Frozen):
     activation: Literal["tanh", "relu"] = "tanh"
     seeds: tuple[int, ...] = (0,)
     episode_duration: Q("time", positive=True) = 10 * 86400.0  # type: ignore[valid-type]
+    starts: TrainingStarts = TrainingStarts()
     checkpoint_every_episodes: int = Field(default=5, gt=0)
     eval_episodes: int = Field(default=20, gt=0)
     eval_duration: Q("time", positive=True) | None = None  # type: ignore[valid-type]

@@ -135,6 +135,25 @@ def checkpoints(seed_dir: Path) -> list[tuple[int, Path]]:
     return sorted(found)
 
 
+def training_mission(mission: MissionConfig) -> MissionConfig:
+    """The mission the learner's episodes fly: ``train.starts`` replaces the initial conditions.
+
+    Held-out evaluation keeps ``mission`` itself, so checkpoints are scored on nominal starts.
+    """
+    starts = mission.train.starts
+    update: dict[str, Any] = {}
+    if starts.battery_charge is not None:
+        update["battery"] = mission.battery.model_copy(
+            update={"initial_charge": starts.battery_charge}
+        )
+    if starts.wheel_speed_fraction is not None:
+        initial = mission.episode.initial.model_copy(
+            update={"wheel_speed_fraction": starts.wheel_speed_fraction}
+        )
+        update["episode"] = mission.episode.model_copy(update={"initial": initial})
+    return mission.model_copy(update=update) if update else mission
+
+
 class TrainStage:
     """PPO training with checkpoints, held-out evaluation, best-policy choice and resume."""
 
@@ -188,7 +207,7 @@ class TrainStage:
         steps_per_episode = max(1, round(t.episode_duration / mission.episode.decision_interval))
         per_update = t.n_envs * t.n_steps
         every_updates = max(1, math.ceil(t.checkpoint_every_episodes * steps_per_episode / per_update))
-        vec = self._vec_env(mission, t.n_envs, seed, t.episode_duration)
+        vec = self._vec_env(training_mission(mission), t.n_envs, seed, t.episode_duration)
         try:
             model, start, metrics = self._model(ctx, vec, seed, seed_dir)
             evals = [json.loads(p.with_suffix(".json").read_text())["evaluation"]

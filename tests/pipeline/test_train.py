@@ -132,6 +132,36 @@ def test_several_seeds_report_their_spread(lime_path, tmp_path):
     assert {r["seed"] for r in rows(tmp_path / "train" / "metrics.csv")} == {"0", "1"}
 
 
+def test_training_starts_move_only_the_learners_initial_conditions(lime_path):
+    from pipeline.stages.train import training_mission
+    from twin.core import TwinCore
+
+    mission = tiny(lime_path, "train.starts.battery_charge={low:0.05,high:0.1}",
+                   "train.starts.wheel_speed_fraction={low:0.8,high:0.9}")
+    learner = training_mission(mission)
+    core = TwinCore(learner, 64)
+    core.reset(np.arange(64))
+    soc = core.engine.state.charge_J / core.plant.capacity_J
+    frac = core.engine.state.wheel_speeds / core.plant.wheel_max_speed
+    assert soc.min() >= 0.05 - 1e-12 and soc.max() <= 0.1 + 1e-12
+    assert frac.min() >= 0.8 - 1e-12 and frac.max() <= 0.9 + 1e-12
+    # the mission itself (held-out evaluation, validate) keeps its own initial conditions
+    assert mission.battery.initial_charge.low == 0.75
+    assert mission.episode.initial.wheel_speed_fraction.high == 0.3
+    assert training_mission(tiny(lime_path)) == tiny(lime_path)
+
+
+@pytest.mark.parametrize(("override", "message"), [
+    ("train.starts.battery_charge={low:-0.1,high:0.5}", r"within \[0, 1\]"),
+    ("train.starts.wheel_speed_fraction={low:-1.0,high:0.5}", r"strictly within \(-1, 1\)"),
+])
+def test_training_starts_out_of_range_are_refused(lime_path, override, message):
+    from schemas.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=message):
+        tiny(lime_path, override)
+
+
 def test_tensorboard_without_the_package_is_a_clear_error(lime_path, tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "tensorboard", None)
     mission = tiny(lime_path, "train.timesteps=256", "train.tensorboard=true")
