@@ -77,6 +77,13 @@ from twin.state import (
     SatState,
 )
 
+
+def _kernel_available() -> bool:
+    from twin.fast_kernel import available
+
+    return available()
+
+
 #: [rad] Largest body rotation per drift split step.
 DRIFT_MAX_ANGLE = 0.5
 #: Most split steps per drift substep.
@@ -112,6 +119,10 @@ class NativeEngine:
         self._offsets = np.append((np.arange(K) + 0.5) * (self.interval_s / K), self.interval_s)
         self._mid = np.arange(self.k_sub) * self.m_samples + self.m_samples // 2
         self._mrp_decay = math.exp(-p.K * self.dt_sub / (4.0 * p.P))
+        #: Run the fast fidelity through the compiled kernel (twin.fast_kernel) when numba is
+        #: installed; False runs the numpy path below, the reference.
+        self.use_kernel = self.fidelity == "fast" and _kernel_available()
+        self._kernel_plant = self._kernel_arguments() if self.use_kernel else ()
 
     # ----------------------------------------------------------------------------------- reset
     def reset(self, index: np.ndarray, rngs: Sequence[np.random.Generator]) -> None:
@@ -179,6 +190,8 @@ class NativeEngine:
     # --------------------------------------------------------------------------------- advance
     def advance(self, action: np.ndarray) -> StepOutcome:
         """Hold each copy's action for one decision interval (see :mod:`twin.engine`)."""
+        if self.use_kernel:
+            return self._advance_kernel(action)
         s, p = self.state, self.plant
         action = np.asarray(action, dtype=np.int64)
         n = self.n
@@ -221,6 +234,53 @@ class NativeEngine:
         s.sunlit[:] = lit[:, -1]
         s.B_N[:] = magnetic_field_N(r[:, -1], tj[:, -1])
         s.action[:] = action
+        return out
+
+    # -------------------------------------------------------------------- fast path, compiled
+    def _kernel_arguments(self) -> tuple:
+        """The plant and settings as :func:`twin.fast_kernel.advance_fast` takes them."""
+        p, o = self.plant, self.plant.orbit
+        f64 = np.float64
+        orbit = np.array([o.a_m, o.e, np.cos(o.i_rad), np.sin(o.i_rad), o.raan_rad, o.argp_rad,
+                          o.raan_rate, o.argp_rate, o.mean_motion, np.sqrt(1 + o.e),
+                          np.sqrt(1 - o.e)], dtype=f64)
+
+        def arr(x, dtype=f64):
+            return np.ascontiguousarray(x, dtype=dtype)
+
+        return (
+            orbit, f64(self.epoch_j2000_s), f64(p.min_radius_m), arr(self._offsets),
+            self.k_sub, self.m_samples, f64(self.interval_s),
+            arr(p.action_kind, np.int64), arr(p.action_pointing, np.int64),
+            arr(p.action_panel, np.int64), arr(p.action_slew_rate),
+            arr(p.inertia), arr(p.constant_torque), bool(p.gravity_gradient),
+            arr(p.residual_dipole), bool(p.residual_dipole_on),
+            arr(self._G), arr(p.wheel_pinv), arr(p.wheel_axes), arr(p.wheel_max_speed),
+            arr(self._half_Js_over_eff), f64(self._wheel_base_W),
+            arr(p.panel_normals), arr(p.panel_gain), bool(self._has_rods),
+            arr(p.rod_axes.reshape(-1, 3)), arr(p.rod_pinv.reshape(-1, 3)), arr(p.rod_max),
+            arr(p.rod_power), arr(p.thruster_torque_max), f64(p.thruster_power),
+            f64(p.desat_gain), f64(p.K), f64(p.P), f64(self._mrp_decay), f64(p.capacity_J),
+            f64(p.eta_charge), f64(p.eta_discharge), f64(p.load_base), f64(p.load_adcs),
+            f64(p.load_payload), f64(p.load_desat), f64(DRIFT_MAX_ANGLE), f64(DRIFT_MAX_SPLITS),
+        )
+
+    def _advance_kernel(self, action: np.ndarray) -> StepOutcome:
+        from twin.fast_kernel import advance_fast
+
+        s, n = self.state, self.n
+        out = StepOutcome(
+            failure=np.zeros(n, dtype=np.int64),
+            failure_time_s=np.full(n, np.nan),
+            magnetorquer_energy_J=np.zeros(n),
+            slew_angle_rad=np.zeros(n),
+        )
+        advance_fast(
+            np.ascontiguousarray(action, dtype=np.int64), s.t_s, s.start_offset_s, s.M0_rad,
+            s.BN, s.hold_BN, s.omega_B, s.wheel_speeds, s.charge_J, s.battery_power_W, s.r_N,
+            s.v_N, s.sun_N, s.sunlit, s.B_N, s.action, out.failure, out.failure_time_s,
+            out.magnetorquer_energy_J, out.slew_angle_rad, *self._kernel_plant,
+        )
         return out
 
     # ------------------------------------------------------------------------------ fast path
