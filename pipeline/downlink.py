@@ -28,7 +28,7 @@ import pyarrow.compute  # noqa: F401 - pa.compute.take
 import zstandard
 from spacepackets.ccsds.spacepacket import SequenceFlags
 
-from flight_bundle.downlink import wire
+from flight_bundle.downlink import predict, wire
 from schemas.errors import ConfigError, PacketError, Problem
 from schemas.packet import SCHEMA_VERSION, FieldSpec, PacketConfig, PacketLayout, StreamLayout
 
@@ -282,18 +282,15 @@ def load_layout(path: Path) -> tuple[PacketLayout, bytes | None]:
 # -- column decoding ------------------------------------------------------------------------
 
 
-_WIDTH_OF = np.array([0, 1, 2, 4, 8], dtype=np.int64)
+_WIDTH_OF = np.array([0, 1, 2, 4, 8, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0], dtype=np.int64)
 
 
 @dataclass
 class _Bulk:
-    """Every intact body of one stream, parsed together (arrays over packets x columns)."""
+    """Every intact body of one stream, decoded together: integers and per-packet facts."""
 
     n: np.ndarray  # packets: rows in each
-    heads: np.ndarray  # packets x 2 x cols (row 1 repeats row 0 when n == 1)
-    orders: np.ndarray  # packets x cols
-    coefs: np.ndarray  # packets x cols (2.0 where not a sinusoid)
-    resid: np.ndarray  # rows x cols (0 in each packet's first min(2, n) rows)
+    ints: np.ndarray  # rows x cols, packets one after the other
     specials: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]  # (packet, ...)
     strings: list[tuple[int, list]]  # (packet, [[row, [text...]], ...])
     k: np.ndarray
@@ -301,19 +298,102 @@ class _Bulk:
     window_records: np.ndarray
 
 
-def _parse_bodies(
-    items: list[tuple[Packet, bytes]], cols: int
-) -> tuple[_Bulk | None, list[tuple[Packet, str]]]:
-    """Parse the decompressed bodies of one stream in one vectorised pass.
+def _planes(take, off: np.ndarray, widths: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """``G x m x cols`` unsigned values of a block of byte planes per packet, and its ends.
 
-    Only the body heads are read per packet; codes, heads, residual byte planes and the
-    width groups of all packets are gathered with array indexing at once, so the cost per
-    packet is a few microseconds whatever its columns' widths and predictors.
+    Each packet's block starts at ``off``: columns grouped by width (1, 2, 4, 8 bytes), each
+    group laid out byte plane, then column, then row.
+    """
+    G, cols = widths.shape
+    out = np.zeros((G, m, cols), np.uint64)
+    pos = off.copy()
+    if m == 0:
+        return out, pos
+    ar = np.arange(m)
+    for w in wire.WIDTHS[1:]:
+        inw = widths == w
+        cnt = inw.sum(axis=1)
+        if not cnt.any():
+            continue
+        gp, cc = np.nonzero(inw)
+        rank = (np.cumsum(inw, axis=1) - 1)[gp, cc]
+        idx = (pos[gp] + rank * m)[:, None] + ar
+        v = take(idx).astype(np.uint64)
+        if w > 1:
+            stride = (cnt[gp] * m)[:, None]
+            for b in range(1, w):
+                v |= take(idx + b * stride).astype(np.uint64) << np.uint64(8 * b)
+        out[gp, :, cc] = v
+        pos = pos + w * cnt * m
+    return out, pos
+
+
+def _undo(F: np.ndarray, kind: np.ndarray, coef: np.ndarray, rels: tuple, params: np.ndarray) -> np.ndarray:
+    """``G x n x cols`` integers from their residuals ``F`` and each cell's predictor."""
+    G, n, cols = F.shape
+    k3 = kind[:, None, :]
+    with np.errstate(over="ignore"):
+        V = np.cumsum(F, axis=1)  # DELTA (and the value itself where n <= 2)
+        if (kind == predict.OFFSET).any():
+            off = F + F[:, :1]
+            off[:, 0] = F[:, 0]
+            V = np.where(k3 == predict.OFFSET, off, V)
+        if (kind == predict.DELTA2).any():
+            D = F.copy()
+            D[:, 0] = 0
+            np.cumsum(D, axis=1, out=D)
+            D[:, 0] = F[:, 0]
+            V = np.where(k3 == predict.DELTA2, np.cumsum(D, axis=1), V)
+        rel_cells = kind >= predict.COMPLEMENT
+        if rel_cells.any():
+            V = np.where(rel_cells[:, None, :], F, V)  # residual now, prediction added below
+        gi, ci = np.nonzero(kind == predict.SINE)
+        if len(gi) and n > 2:
+            X = np.ascontiguousarray(F[gi, :, ci].T)  # n x cells
+            Y = np.cumsum(X[:2], axis=0)
+            out = np.empty_like(X)
+            out[:2] = Y
+            c = coef[gi, ci]
+            for r in range(2, n):
+                out[r] = X[r] + predict.sine_predict(out[r - 1], out[r - 2], c)
+            V[gi, :, ci] = out.T
+        if rels and rel_cells.any():
+            flat = V.reshape(G * n, cols)
+            sun = None
+            sun_t = [r.target for r in rels if r.kind == predict.SUN]
+            lit = (kind[:, sun_t] == predict.SUN).any(axis=1) if sun_t else np.zeros(G, bool)
+            if lit.any():  # one prediction of the three axes, on the packets that use it
+                rel = next(r for r in rels if r.kind == predict.SUN)
+                g = int(lit.sum())
+                rows = (np.flatnonzero(lit)[:, None] * n + np.arange(n)).ravel()
+                sun = np.zeros((G * n, 3), np.int64)
+                sun[rows] = predict.sun_predict(flat[rows], rel, np.repeat(params[lit], n, axis=0),
+                                                np.tile(np.arange(n), g))
+            for rel in rels:
+                use = kind[:, rel.target] == rel.kind
+                if not use.any():
+                    continue
+                pred = predict.relation_predict(rel, flat, sun=sun).reshape(G, n)
+                col = V[:, :, rel.target]
+                V[:, :, rel.target] = np.where(use[:, None], col + pred, col)
+    return V
+
+
+def _parse_bodies(
+    items: list[tuple[Packet, bytes]], cols: int, rels: tuple = ()
+) -> tuple[_Bulk | None, list[tuple[Packet, str]]]:
+    """Parse and decode the bodies of one stream, vectorised over its packets.
+
+    Only the body heads are read per packet; packets with the same row count are decoded
+    together as ``packets x rows x columns`` arrays (predictor codes, widths, byte planes and
+    the predictors undone with array operations), so the cost per packet is a few
+    microseconds whatever its columns' widths and predictors.
     """
     bad: list[tuple[Packet, str]] = []
     keep: list[tuple[Packet, bytes, tuple]] = []
+    head = wire._BODY_HEAD.size
     for p, body in items:
-        if len(body) < wire._BODY_HEAD.size + cols:
+        if len(body) < head + 2 * cols:
             bad.append((p, f"payload damaged: body of {len(body)} bytes is shorter than its head"))
             continue
         n, ncols, bflags = wire._BODY_HEAD.unpack_from(body)
@@ -331,64 +411,50 @@ def _parse_bodies(
     P = len(bodies)
     meta = np.array([m for _, _, m in keep], dtype=np.int64)  # n, bflags, flags, k, wfc, wn
     n = meta[:, 0]
-    ar = np.arange(cols)
-    codes = buf[starts[:, None] + wire._BODY_HEAD.size + ar].astype(np.int64)
-    orders, wcode = codes & 3, codes >> 2
-    broken = (wcode > 4).any(axis=1)
-    widths = _WIDTH_OF[np.minimum(wcode, 4)]
-    sine = orders == wire.ORDER_SINE
-    ns = sine.sum(axis=1)
-    coef_off = starts + wire._BODY_HEAD.size + cols
-    heads_n = np.minimum(wire.HEADS, n)
-    head_off = coef_off + 8 * ns
-    planes_off = head_off + 8 * heads_n * cols
-    m = n - heads_n
-    # the end of the residual planes must lie inside each body
-    sizes = (widths * m[:, None]).sum(axis=1)
-    broken |= planes_off + sizes > starts + lens
 
     def take(idx: np.ndarray) -> np.ndarray:
         return buf.take(idx, mode="clip")  # a damaged body reads garbage, never out of range
 
-    coefs = np.full((P, cols), 2.0)
-    if sine.any():
-        sp, sc = np.nonzero(sine)
-        rank = (np.cumsum(sine, axis=1) - 1)[sp, sc]
-        raw = take((coef_off[sp] + 8 * rank)[:, None] + np.arange(8))
-        coefs[sp, sc] = np.ascontiguousarray(raw).view("<f8")[:, 0]
-    # heads: byte plane b of element e (row-major over heads_n x cols) at off + b*E + e
-    E = heads_n * cols
-    pe = np.repeat(np.arange(P), E)
-    e = np.arange(int(E.sum())) - np.repeat(np.cumsum(E) - E, E)
-    hb = take((head_off[pe] + e)[:, None] + np.arange(8)[None, :] * E[pe][:, None])
-    hv = wire.unzigzag(np.ascontiguousarray(hb).view("<u8")[:, 0])
-    heads = np.zeros((P, 2, cols), np.int64)
-    heads[pe, e // cols, e % cols] = hv
-    one = n == 1
-    heads[one, 1] = heads[one, 0]
-    # residual planes: width groups in order 1, 2, 4, 8; inside a group (plane, column, row)
+    ar = np.arange(cols)
+    kind = buf[starts[:, None] + head + ar].astype(np.int64)
+    wcode = buf[starts[:, None] + head + cols + ar].astype(np.int64)
+    broken = (kind >= predict.N_PREDICTORS).any(axis=1) | ((wcode & 15) > 4).any(axis=1) | (
+        (wcode >> 4) > 4).any(axis=1)
+    rw, hw = _WIDTH_OF[wcode & 15], _WIDTH_OF[wcode >> 4]
+    nsine = (kind == predict.SINE).sum(axis=1)
+    coef_off = starts + head + 2 * cols
+    sun_off = coef_off + 4 * nsine
+    has_sun = (meta[:, 1] & 4) > 0
+    heads_off = sun_off + 24 * has_sun
+    heads_n = np.minimum(wire.HEADS, n)
+    end = heads_off + (hw * heads_n[:, None]).sum(axis=1) + (rw * (n - heads_n)[:, None]).sum(axis=1)
+    broken |= end > starts + lens
+    coef = np.full((P, cols), 2 * predict.SINE_ONE, np.int64)
+    if nsine.any():
+        sp, sc = np.nonzero(kind == predict.SINE)
+        rank = (np.cumsum(kind == predict.SINE, axis=1) - 1)[sp, sc]
+        raw = take((coef_off[sp] + 4 * rank)[:, None] + np.arange(4))
+        coef[sp, sc] = np.ascontiguousarray(raw).view("<i4")[:, 0]
+    params = np.zeros((P, 6), np.int64)
+    if has_sun.any():
+        raw = take(sun_off[has_sun][:, None] + np.arange(24))
+        params[has_sun] = np.ascontiguousarray(raw).view("<i4").reshape(-1, 6)
     total = int(n.sum())
     row0 = np.concatenate(([0], np.cumsum(n)[:-1]))
-    resid = np.zeros((total, cols), np.int64)
-    off = planes_off.copy()
-    for w in wire.WIDTHS[1:]:
-        inw = widths == w
-        cnt = inw.sum(axis=1)
-        if cnt.any():
-            cp, cc = np.nonzero(inw & (m[:, None] > 0))
-            rank = (np.cumsum(inw, axis=1) - 1)[cp, cc]
-            cm = m[cp]
-            base = off[cp] + rank * cm
-            stride = cnt[cp] * cm
-            ci = np.repeat(np.arange(len(cp)), cm)
-            i = np.arange(int(cm.sum())) - np.repeat(np.cumsum(cm) - cm, cm)
-            pos = base[ci] + i
-            st = stride[ci]
-            u = take(pos).astype(np.uint64)
-            for b in range(1, w):
-                u |= take(pos + b * st).astype(np.uint64) << np.uint64(8 * b)
-            resid[row0[cp][ci] + heads_n[cp][ci] + i, cc[ci]] = wire.unzigzag(u)
-        off = off + w * cnt * m
+    ints = np.empty((total, cols), np.int64)
+    off = np.zeros(P, np.int64)
+    for size in np.unique(n):
+        g = np.flatnonzero(n == size)
+        h = min(wire.HEADS, int(size))
+        top, pos = _planes(take, heads_off[g], hw[g], h)
+        rest, pos = _planes(take, pos, rw[g], int(size) - h)
+        off[g] = pos
+        F = wire.unzigzag(np.concatenate([top, rest], axis=1))
+        V = _undo(F, kind[g], coef[g], rels, params[g])
+        if len(g) == P:
+            ints = V.reshape(total, cols)
+        else:
+            ints[(row0[g][:, None] + np.arange(size)).ravel()] = V.reshape(-1, cols)
     specials: list = []
     strings: list = []
     for j in np.flatnonzero(meta[:, 1] & 3):
@@ -422,65 +488,9 @@ def _parse_bodies(
             if not any(b[0] is keep[j][0] for b in bad):
                 bad.append((keep[j][0], "payload damaged: body is shorter than its columns need"))
         good = [(p, b) for j, (p, b, _) in enumerate(keep) if not broken[j]]
-        again, more = _parse_bodies(good, cols)
+        again, more = _parse_bodies(good, cols, rels)
         return again, bad + more
-    bulk = _Bulk(n, heads, orders, coefs, resid, specials, strings, meta[:, 3], meta[:, 4],
-                 meta[:, 5])
-    return bulk, bad
-
-
-def _segment_cumsum(x: np.ndarray, starts: np.ndarray, pk: np.ndarray) -> np.ndarray:
-    """Cumulative sum restarting at every packet (``x`` is 0 in each packet's first row)."""
-    cs = np.cumsum(x, axis=0)
-    cs -= (cs[starts] - x[starts])[pk]
-    return cs
-
-
-def _decode_stream(bulk: _Bulk, cols: int) -> tuple[np.ndarray, np.ndarray]:
-    """Int matrix (rows x columns) of every body of one stream, and each row's packet index.
-
-    Vectorised across all packets: the offset, delta and straight-line predictors are undone
-    with segmented cumulative sums over the whole stream at once; the sinusoid predictor (a
-    recurrence through a rounding) runs row by row, but across every packet and column at once.
-    """
-    ns = bulk.n
-    total = int(ns.sum())
-    starts = np.concatenate(([0], np.cumsum(ns)[:-1]))
-    pk = np.repeat(np.arange(len(ns)), ns)
-    R = bulk.resid  # 0 in each packet's head rows
-    two = starts[ns > 1] + 1
-    q0, q1 = bulk.heads[:, 0], bulk.heads[:, 1]
-    V = np.empty((total, cols), np.int64)
-    with np.errstate(over="ignore"):
-        for order in np.unique(bulk.orders):
-            cs = np.flatnonzero((bulk.orders == order).any(axis=0))
-            r = R[:, cs]
-            if order == wire.ORDER_DELTA:  # q_i = q_1 + sum_{j=2..i} r_j
-                out = _segment_cumsum(r, starts, pk) + q1[:, cs][pk]
-            elif order == wire.ORDER_DELTA2:  # d_i = d_1 + sum r_j, q_i = q_0 + sum_{j=1..i} d_j
-                d = _segment_cumsum(r, starts, pk) + (q1 - q0)[:, cs][pk]
-                d[starts] = 0
-                out = _segment_cumsum(d, starts, pk) + q0[:, cs][pk]
-            else:  # offset from the first value (the sinusoid's rows are filled below)
-                out = r + q0[:, cs][pk]
-            out[starts] = q0[:, cs]
-            out[two] = q1[ns > 1][:, cs]
-            uniform = (bulk.orders[:, cs] == order).all(axis=0)
-            if uniform.all():
-                V[:, cs] = out
-            else:
-                mine = bulk.orders[:, cs][pk] == order
-                V[:, cs] = np.where(mine, out, V[:, cs])
-        sine = bulk.orders == wire.ORDER_SINE
-        if sine.any():
-            P, C = np.nonzero(sine)
-            coef = bulk.coefs[P, C]
-            for r in range(2, int(ns[P].max())):
-                act = ns[P] > r
-                rows, cc = starts[P[act]] + r, C[act]
-                V[rows, cc] = R[rows, cc] + wire.sine_predict(V[rows - 1, cc], V[rows - 2, cc],
-                                                              coef[act])
-    return V, pk
+    return _Bulk(n, ints, specials, strings, meta[:, 3], meta[:, 4], meta[:, 5]), bad
 
 
 def _column(spec: FieldSpec, ints: np.ndarray, null: np.ndarray, special: tuple) -> pl.Series:
@@ -526,7 +536,8 @@ _SPECIAL_VALUE = np.array([np.nan, np.nan, np.inf, -np.inf, np.nan])
 
 def _stream_rows(stream: StreamLayout, bulk: _Bulk) -> _Rows:
     cols = len(stream.fields)
-    ints, pk = _decode_stream(bulk, cols)
+    ints = bulk.ints
+    pk = np.repeat(np.arange(len(bulk.n)), bulk.n)
     starts = np.concatenate(([0], np.cumsum(bulk.n)[:-1]))
     null = np.zeros(ints.shape, bool)
     sr, sc, sv = [], [], []
@@ -721,7 +732,7 @@ def decode(
                 columns.setdefault(column_name(f), {"field": f.name, "unit": f.unit, "tier": stream.tier,
                                                      "step": f.step, "kind": f.kind,
                                                      "signal": f.signal, "residual": f.residual})
-            bulk, bad = _parse_bodies(items, len(stream.fields))
+            bulk, bad = _parse_bodies(items, len(stream.fields), predict.relations(stream.fields))
             for p, why in bad:
                 damaged.append(Damaged(p.source, p.offset, len(p.raw), p.apid, p.seq, why))
             if bulk is None:

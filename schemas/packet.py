@@ -35,8 +35,9 @@ from schemas.specs import ActionSpec, Frozen, ObservationSpec
 from schemas.telemetry import TranslatorConfig, parse_signal, signal_dimension
 
 #: Wire format version written in every packet's secondary header. Bump on any change.
-SCHEMA_VERSION = 3  # 2: per-column predictors, zigzag residuals; 3: observation residuals
-#: against the telemetry, specials as arrays
+SCHEMA_VERSION = 4  # 2: per-column predictors, zigzag residuals; 3: observation residuals
+#: against the telemetry, specials as arrays; 4: compact heads, int32 sinusoid coefficients,
+#: cross-column predictors (probability complement, action argmax, sun sensor from attitude)
 #: Offsets from ``apid_base`` of the non-tier streams.
 EVENTS_OFFSET = 0x10
 META_OFFSET = 0x1F
@@ -135,6 +136,8 @@ class FieldSpec(Frozen):
         signal: For telemetry: the translator signal it carries (``"wheel_speed[0]"``).
         residual: ``"observation"`` when the value is sent as its residual against the
             re-derivation from the telemetry (rows whose stream's ``obs.basis`` is 1).
+        si_factor: For telemetry: SI value of one ``unit`` (the cross-column predictors work
+            in SI: attitude in rad, position in m).
     """
 
     name: str
@@ -145,6 +148,7 @@ class FieldSpec(Frozen):
     choices: tuple[str | None, ...] = ()
     signal: str = ""
     residual: Literal["", "observation"] = ""
+    si_factor: float = 1.0
 
 
 class StreamLayout(Frozen):
@@ -275,7 +279,8 @@ def build_layout(
             step = step_si / col.si_factor
         fields.append(
             ("telemetry", FieldSpec(name=f"tlm.{col.column}", key=f"telemetry/{col.column}",
-                                    unit=_unit_label(col.unit), step=step, signal=col.signal))
+                                    unit=_unit_label(col.unit), step=step, signal=col.signal,
+                                    si_factor=col.si_factor))
         )
     names = {f.name for _, f in fields}
     unknown = sorted(set(config.field_tiers) - names)

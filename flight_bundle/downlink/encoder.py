@@ -28,7 +28,7 @@ import numpy as np
 import zstandard
 from spacepackets.ccsds.spacepacket import SequenceFlags
 
-from flight_bundle.downlink import wire
+from flight_bundle.downlink import predict, wire
 from flight_bundle.downlink.derive import Deriver
 from schemas.errors import PacketError
 from schemas.packet import PacketConfig, PacketLayout, StreamLayout
@@ -52,6 +52,7 @@ class _Stream:
         self.tlm: list[tuple[int, str]] = []  # (column, telemetry column name)
         keys = [f.key for f in layout.fields]
         self.time_col = keys.index("time_s") if "time_s" in keys else None
+        self.relations = predict.relations(layout.fields)
         self.buf = np.zeros((256, len(keys)))
         self.n = 0
         self.problems: list[list[str]] = []
@@ -240,7 +241,14 @@ class Encoder:
                 apid = s.layout.apid
                 dependent = len(s.residual_cols) and changed in tlm_apids
                 if changed is None or apid == changed or dependent:
-                    packets[apid] = self._tier_packets(s, p, thin[apid], self._basis(s, p, thin))
+                    basis = self._basis(s, p, thin)
+                    packets[apid] = self._tier_packets(s, p, thin[apid], basis)
+                    if basis is not None and basis.any() and not basis[:: thin[apid]].all():
+                        # Telemetry thinned: rows alternating between residual and full
+                        # values spoil the predictors; send the window in full if smaller.
+                        full = self._tier_packets(s, p, thin[apid], np.zeros_like(basis))
+                        if sum(len(u) for _, u in full) < sum(len(u) for _, u in packets[apid]):
+                            packets[apid] = full
 
         def total() -> int:
             tiers = sum(len(u) for ps in packets.values() for _, u in ps)
@@ -434,7 +442,7 @@ class Encoder:
         strings = []
         if p.problems:
             strings = [(j, p.problems[i]) for j, i in enumerate(sel.tolist()) if p.problems[i]]
-        body = wire.encode_body(ints, specials, strings)
+        body = wire.encode_body(ints, specials, strings, s.relations)
         if self.collect_bodies is not None:
             self.collect_bodies.append(body)
         flags = wire.FLAG_DICT if self._dict is not None else 0

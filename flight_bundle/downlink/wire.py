@@ -15,17 +15,17 @@ then a zstd frame holding the column body (:func:`encode_body`). Events: ``u8 fl
 frame of JSON lines. Meta: a segment of one zstd frame holding the layout JSON and dictionary,
 split over packets with the CCSDS sequence flags (first / continuation / last).
 
-Column body (before zstd, schema version 3): ``u16 n, u16 n_cols, u8 flags`` (bit 0 specials,
-bit 1 strings); one code byte per column (bits 0-1 the predictor: 0 offset from the first value,
-1 previous value, 2 straight line through the two previous, 3 sinusoid ``rint(c q[i-1]) - q[i-2]``
-for orbit-like series; bits 2-4 the residual width 0/1/2/4/8 bytes); an f64 ``c`` per sinusoid
-column; the first ``min(2, n)`` rows whole (zigzag u64, byte-shuffled); the residuals of rows
-``2..n-1`` (zigzag, so small magnitudes have zero high bytes), grouped by width, each group laid
-out byte plane, then column, then row; then the specials (``u16 count``, then ``count`` u16 rows,
-``count`` u16 columns, ``count`` u8 codes, then an f64 per code-4 cell, in order: arrays, so
-the ground parses them without a loop), then the strings (``u32 length`` + UTF-8 JSON
-``[[row, [text, ...]], ...]``). The predictor of each column is chosen per packet as the one
-with the smallest residuals, so smooth series cost next to nothing after zstd.
+Column body (before zstd, schema version 4), little-endian: ``u16 n, u16 n_cols, u8 flags``
+(bit 0 specials, bit 1 strings, bit 2 Sun parameters); one predictor byte per column
+(:mod:`flight_bundle.downlink.predict`); one width byte per column (low nibble: width code of
+the residuals of rows ``2..n-1``, high nibble: of the two head rows; codes 0-4 are 0/1/2/4/8
+bytes); an int32 coefficient per sinusoid column; six int32 Sun parameters (flag bit 2); the
+head rows (``q0``, ``q1 - q0``, or the relation's residual), then the residual rows, each as
+zigzag integers (small magnitudes have zero high bytes) grouped by width, each group laid out
+byte plane, then column, then row (a byte shuffle: zstd sees runs of like bytes); then the
+specials (``u16 count``, then ``count`` u16 rows, ``count`` u16 columns, ``count`` u8 codes,
+then an f64 per code-4 cell: arrays, so the ground parses them without a loop), then the
+strings (``u32 length`` + UTF-8 JSON ``[[row, [text, ...]], ...]``).
 """
 
 from __future__ import annotations
@@ -34,10 +34,12 @@ import binascii
 import json
 import math
 import struct
+from collections.abc import Sequence
 
 import numpy as np
 from spacepackets.ccsds.spacepacket import SequenceFlags, SpacePacketHeader
 
+from flight_bundle.downlink import predict
 from schemas.packet import SCHEMA_VERSION
 
 PRIMARY_LEN = 6
@@ -53,10 +55,7 @@ FLAG_DICT = 0x01
 MISSING, NAN, POS_INF, NEG_INF, RAW = 0, 1, 2, 3, 4
 _LIMIT = 2.0**62  # quantised values beyond this are sent raw (code RAW)
 _BODY_HEAD = struct.Struct("<HHB")
-#: Per-column predictors: residual against the first value, the previous value, a straight
-#: line through the two previous values, or a sinusoid ``c q[i-1] - q[i-2]`` (orbits).
-ORDER_OFFSET, ORDER_DELTA, ORDER_DELTA2, ORDER_SINE = 0, 1, 2, 3
-HEADS = 2  # values sent whole at the start of every column
+HEADS = 2  # rows sent with the head width at the start of every column
 WIDTHS = (0, 1, 2, 4, 8)
 _WIDTH_CODE = {0: 0, 1: 1, 2: 2, 4: 3, 8: 4}
 
@@ -153,44 +152,77 @@ def unzigzag(u: np.ndarray) -> np.ndarray:
     return (u >> np.uint64(1)).view(np.int64) ^ -(u & np.uint64(1)).view(np.int64)
 
 
-def sine_coefficients(q: np.ndarray) -> np.ndarray:
-    """Per column, least-squares ``c`` of ``q[i] ~ c q[i-1] - q[i-2]`` (a sampled sinusoid has
-    ``c = 2 cos(w dt)``), clipped to [-2, 2]."""
-    a = q[1:-1].astype(np.float64)
-    b = (q[2:] + q[:-2]).astype(np.float64)
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        c = _fit(a, b, np.ones(a.shape, bool))
-        if len(a) > 4:  # refit without the rows a jump (an episode reset, a glitch) spoiled
-            err = np.abs(b - c * a)
-            keep = err <= 8 * np.median(err, axis=0) + 8
-            c = _fit(a, b, keep)
-    return np.clip(np.nan_to_num(c, nan=2.0, posinf=2.0, neginf=-2.0), -2.0, 2.0)
-
-
-def _fit(a: np.ndarray, b: np.ndarray, keep: np.ndarray) -> np.ndarray:
-    num = np.where(keep, b * a, 0.0).sum(axis=0)
-    den = np.where(keep, a * a, 0.0).sum(axis=0)
-    return np.where(den > 0, num / den, 2.0)
-
-
-def sine_predict(prev1: np.ndarray, prev2: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """The order-3 prediction ``rint(c q[i-1]) - q[i-2]`` (the decoder runs the same).
-
-    Clipped to +-2**62 before the cast: an out-of-range float -> int cast differs between CPUs
-    (x86 gives INT64_MIN, ARM saturates), and both ends must predict the same integer.
-    """
-    guess = np.clip(np.rint(c * prev1.astype(np.float64)), -_LIMIT, _LIMIT)
-    return guess.astype(np.int64) - prev2
-
-
 def _width(peak: int) -> int:
     return 0 if peak == 0 else 1 if peak < 1 << 8 else 2 if peak < 1 << 16 else 4 if peak < 1 << 32 else 8
+
+
+def _planes(u: np.ndarray, widths: np.ndarray) -> list[bytes]:
+    """``rows x cols`` unsigned values, columns of one width together, (plane, column, row)."""
+    out = []
+    for w in WIDTHS[1:]:
+        sel = np.flatnonzero(widths == w)
+        if len(sel) and len(u):
+            block = np.ascontiguousarray(u[:, sel]).astype(f"<u{w}").view(np.uint8)
+            out.append(block.reshape(len(u), len(sel), w).transpose(2, 1, 0).tobytes())
+    return out
+
+
+def _widths(u: np.ndarray, cols: int) -> np.ndarray:
+    peaks = u.max(axis=0) if len(u) else np.zeros(cols, np.uint64)
+    return np.array([_width(int(p)) for p in peaks], dtype=np.int64)
+
+
+def residuals(
+    ints: np.ndarray, rels: Sequence[predict.Relation] = ()
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    """Choose each column's predictor; returns (predictors, residuals ``n x cols``, sine
+    coefficients of every column, Sun parameters or None)."""
+    q = ints
+    n, cols = q.shape
+    h = min(HEADS, n)
+    coefs = np.full(cols, 2 * predict.SINE_ONE, np.int64)
+    with np.errstate(over="ignore", invalid="ignore"):
+        head = q[:h].copy()
+        if h == 2:
+            head[1] = q[1] - q[0]
+        cands = [np.concatenate([head, q[2:] - q[0]]), np.concatenate([head, q[2:] - q[1:-1]])]
+        kinds = [predict.OFFSET, predict.DELTA]
+        if n > 3:
+            coefs = predict.sine_coefficients(q)
+            cands += [np.concatenate([head, q[2:] - 2 * q[1:-1] + q[:-2]]),
+                      np.concatenate([head, q[2:] - predict.sine_predict(q[1:-1], q[:-2], coefs)])]
+            kinds += [predict.DELTA2, predict.SINE]
+        cost = [np.log2(1.0 + np.abs(c.astype(np.float64))).sum(axis=0) for c in cands]
+        params = None
+        sun = [r for r in rels if r.kind == predict.SUN]
+        if sun:
+            params = predict.sun_fit(q, sun[0], [r.target for r in sun])
+        sun_q = None
+        if params is not None:
+            sun_q = predict.sun_predict(q, sun[0], np.broadcast_to(params, (n, 6)), np.arange(n))
+        for r in rels:
+            if r.kind == predict.SUN and sun_q is None:
+                continue
+            resid = q.copy()
+            resid[:, r.target] = q[:, r.target] - predict.relation_predict(r, q, sun=sun_q)
+            c = np.full(cols, np.inf)
+            c[r.target] = np.log2(1.0 + np.abs(resid[:, r.target].astype(np.float64))).sum()
+            cands.append(resid)
+            cost.append(c)
+            kinds.append(r.kind)
+        pick = np.argmin(np.stack(cost), axis=0)
+        resid = np.stack(cands)[pick, :, np.arange(cols)].T
+        kind = np.asarray(kinds, np.int64)[pick]
+    if not (kind == predict.SUN).any():
+        params = None
+    return kind, np.ascontiguousarray(resid), coefs, params
 
 
 def encode_body(
     ints: np.ndarray,
     specials: Specials | list | None,
     strings: list[tuple[int, list[str]]],
+    rels: Sequence[predict.Relation] = (),
 ) -> bytes:
     """Column body of ``ints`` (rows x columns of int64), see the module docstring."""
     if specials is None or (isinstance(specials, list) and not specials):
@@ -199,42 +231,22 @@ def encode_body(
         r_, c_, k_, v_ = zip(*specials, strict=True)
         specials = (np.asarray(r_), np.asarray(c_), np.asarray(k_, np.uint8), np.asarray(v_, float))
     n, cols = ints.shape
-    heads = min(HEADS, n)
+    h = min(HEADS, n)
     n_special = len(specials[0])
-    flags = (1 if n_special else 0) | (2 if strings else 0)
-    orders = np.zeros(cols, np.int64)
-    coefs = np.full(cols, 2.0)
-    resid = np.zeros((0, cols), np.int64)
-    with np.errstate(over="ignore", invalid="ignore"):
-        if n > heads:
-            q = ints
-            cands = [q[2:] - q[0], q[2:] - q[1:-1]]
-            if n > 3:
-                coefs = sine_coefficients(q)
-                cands += [q[2:] - 2 * q[1:-1] + q[:-2], q[2:] - sine_predict(q[1:-1], q[:-2], coefs)]
-            stack = np.stack(cands)
-            cost = np.abs(stack.astype(np.float64)).sum(axis=1)
-            orders = np.argmin(cost, axis=0)
-            resid = np.take_along_axis(stack, orders[None, None, :], axis=0)[0]
-    u = zigzag(np.ascontiguousarray(resid))
-    peaks = u.max(axis=0) if len(u) else np.zeros(cols, np.uint64)
-    widths = [_width(int(p)) for p in peaks]
-    codes = bytes(int(o) | (_WIDTH_CODE[w] << 2) for o, w in zip(orders, widths, strict=True))
-    sine = orders == ORDER_SINE
-    warr = np.array(widths)
-    planes = []
-    for w in WIDTHS[1:]:  # columns of one width together: (byte plane, column, row)
-        sel = np.flatnonzero(warr == w)
-        if len(sel):
-            block = np.ascontiguousarray(u[:, sel]).astype(f"<u{w}").view(np.uint8)
-            planes.append(block.reshape(len(u), len(sel), w).transpose(2, 1, 0).tobytes())
-    head = zigzag(np.ascontiguousarray(ints[:heads]).reshape(-1))
+    kind, resid, coefs, params = residuals(ints, rels)
+    u = zigzag(resid)
+    hw, rw = _widths(u[:h], cols), _widths(u[h:], cols)
+    code = {w: c for c, w in enumerate(WIDTHS)}
+    widths = bytes(code[int(a)] | code[int(b)] << 4 for a, b in zip(rw, hw, strict=True))
+    flags = (1 if n_special else 0) | (2 if strings else 0) | (4 if params is not None else 0)
     parts = [
         _BODY_HEAD.pack(n, cols, flags),
-        codes,
-        coefs[sine].astype("<f8").tobytes(),
-        head.astype("<u8").view(np.uint8).reshape(-1, 8).T.tobytes(),
-        *planes,
+        kind.astype(np.uint8).tobytes(),
+        widths,
+        coefs[kind == predict.SINE].astype("<i4").tobytes(),
+        params.astype("<i4").tobytes() if params is not None else b"",
+        *_planes(u[:h], hw),
+        *_planes(u[h:], rw),
     ]
     if n_special:
         srows, scols, scodes, svals = specials

@@ -182,12 +182,10 @@ def _intact_keys(pieces):
         yield from split_packets(str(i), data)[0]
 
 
-@pytest.mark.parametrize("n", [1, 2, 3, 4, 57])
-def test_every_predictor_round_trips_exactly(n):
-    """Offset, delta, straight-line and sinusoid columns (and extremes) decode to the same ints."""
-    import zstandard
-
-    from pipeline.downlink import Packet, _decode_stream, _parse_bodies
+def _predictor_stream(n):
+    """Integer columns for every predictor: within a column, and across (probabilities,
+    action, a sun sensor consistent with the attitude and the position's shadow)."""
+    from flight_bundle.downlink.derive import dcm_from_rpy
     from schemas.packet import FieldSpec, StreamLayout
 
     rng = np.random.default_rng(n)
@@ -200,20 +198,59 @@ def test_every_predictor_round_trips_exactly(n):
         rng.integers(-3, 4, n),  # noise, narrow
         np.where(t % 2 == 0, 2**62 - 1, -(2**62) + 1),  # extremes: residuals overflow int64
     ]
-    ints = np.stack(cols, axis=1).astype(np.int64)
-    stream = StreamLayout(tier=0, apid=0x100, fields=tuple(
-        FieldSpec(name=f"c{j}", key=f"telemetry/c{j}", unit="1", step=1.0) for j in range(6)))
+    p = rng.dirichlet([1, 1, 1], n)
+    q_p = np.rint(p / 1e-3).astype(np.int64)
+    rpy = rng.uniform(-np.pi / 2, np.pi / 2, (n, 3))
+    q_a = np.rint(np.degrees(rpy) / 0.01).astype(np.int64)
+    u = 1.1 * t
+    r = 6900e3 * np.stack([np.cos(u), np.sin(u), np.zeros(n)], axis=1)
+    q_r = np.rint(r / 1e3 / 0.01).astype(np.int64)
+    s_n = np.array([0.6, 0.8, 0.0])
+    sun = np.einsum("rij,j->ri", dcm_from_rpy(np.radians(q_a * 0.01)), s_n)
+    sun[(r @ s_n) < 0] = 0.0  # the shadow of a 6900 km orbit: every point with r.s < 0
+    q_s = np.rint(sun / 1e-3).astype(np.int64)
+    ints = np.column_stack([*cols, q_p, np.argmax(q_p, axis=1) + 1, q_a, q_r, q_s]).astype(np.int64)
+    f = [FieldSpec(name=f"c{j}", key=f"telemetry/c{j}", unit="1", step=1.0) for j in range(6)]
+    f += [FieldSpec(name=f"prob.{a}", key=f"probs/{a}", unit="1", step=1e-3) for a in "abc"]
+    f += [FieldSpec(name="action", key="action_index", unit="1", step=1, kind="enum",
+                    choices=(None, "a", "b", "c"))]
+    f += [FieldSpec(name=f"att{a}", key=f"telemetry/att{a}", unit="deg", step=0.01,
+                    signal=f"attitude_rpy[{a}]", si_factor=np.pi / 180) for a in range(3)]
+    f += [FieldSpec(name=f"pos{a}", key=f"telemetry/pos{a}", unit="km", step=0.01,
+                    signal=f"r_BN_N[{a}]", si_factor=1e3) for a in range(3)]
+    f += [FieldSpec(name=f"sun{a}", key=f"telemetry/sun{a}", unit="1", step=1e-3,
+                    signal=f"sun_B[{a}]") for a in range(3)]
+    return ints, StreamLayout(tier=0, apid=0x100, fields=tuple(f))
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 57])
+def test_every_predictor_round_trips_exactly(n):
+    """Every predictor (and extremes) decodes to the same integers, packets of one stream
+    decoded together; on a long packet each cross-column predictor is the one chosen."""
+    import zstandard
+
+    from flight_bundle.downlink import predict
+    from pipeline.downlink import Packet, _parse_bodies
+
+    ints, stream = _predictor_stream(n)
+    rels = predict.relations(stream.fields)
+    assert [r.kind for r in rels] == [predict.COMPLEMENT, predict.ARGMAX] + [predict.SUN] * 3
+    from schemas.orbit import R_EARTH
+
+    assert predict.R_EARTH_M == R_EARTH  # the shadow's Earth is the twin's
     items = []
-    for part in (ints, ints[::-1].copy()):  # two packets in one stream, parsed together
-        body = wire.encode_body(part, [], [])
+    for part in (ints, ints[::-1].copy(), ints[: max(1, n // 2)]):  # parsed together
+        body = wire.encode_body(part, [], [], rels)
         ud = wire.TIER_HEADER.pack(0, 1, 0, n) + zstandard.ZstdCompressor().compress(body)
         items.append((Packet("x", 0, 0x100, 0, 3, 0.0, SCHEMA_VERSION, 0, ud, b""), body))
-    bulk, bad = _parse_bodies(items, len(stream.fields))
+    bulk, bad = _parse_bodies(items, len(stream.fields), rels)
     assert bad == []
-    got, pk = _decode_stream(bulk, 6)
-    assert np.array_equal(got, np.concatenate([ints, ints[::-1]]))
+    assert np.array_equal(bulk.ints, np.concatenate([ints, ints[::-1], ints[: max(1, n // 2)]]))
     if n == 57:
-        assert bulk.orders[0].tolist()[:3] == [0, wire.ORDER_DELTA2, wire.ORDER_SINE]
+        kind, _, _, _ = wire.residuals(ints, rels)
+        assert kind[:3].tolist() == [predict.OFFSET, predict.DELTA2, predict.SINE]
+        assert kind[8:10].tolist() == [predict.COMPLEMENT, predict.ARGMAX]
+        assert kind[16:].tolist() == [predict.SUN] * 3
 
 
 def _consistent_records(lime, n):
@@ -266,7 +303,8 @@ def test_observation_is_sent_as_a_residual_and_in_full_when_telemetry_is_thinned
     layout, report, files = run(tmp_path / "resid")
     _, _, plain = run(tmp_path / "plain", observation_residual=False)
     obs_apid = f"_{layout.streams[1].apid:03x}_"
-    size = {name: sum(len(b) for n, b in fs if obs_apid in n) for name, fs in
+    frame = wire.OVERHEAD + wire.TIER_HEADER.size  # the fixed bytes of every packet
+    size = {name: sum(len(b) - frame for n, b in fs if obs_apid in n) for name, fs in
             (("resid", files), ("plain", plain))}
     assert size["resid"] < size["plain"] / 3  # consistent observations cost next to nothing
     d = decode(packets_in=files)
@@ -289,7 +327,10 @@ def test_observation_is_sent_as_a_residual_and_in_full_when_telemetry_is_thinned
     assert df.height == 40  # tier 0 untouched
     sent = df.filter(pl.col("obs.basis").is_not_null())  # rows tier 1 kept
     assert sent["cycle"].to_list() == list(range(0, 40, k1))
-    assert sent["obs.basis"].to_list() == [int(c % k2 == 0) for c in sent["cycle"]]
+    # residuals only where the telemetry was kept, or the window in full when that is smaller
+    # (rows alternating between residual and full values spoil the predictors)
+    assert sent["obs.basis"].to_list() in ([int(c % k2 == 0) for c in sent["cycle"]],
+                                           [0] * sent.height)
     kept = [records[c] for c in sent["cycle"]]
     assert _obs_worst(lime, kept, sent) <= 1e-4 / 2 * (1 + 1e-9)
     assert d.observation_unrecoverable == 0
