@@ -19,7 +19,7 @@ import struct
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import polars as pl
@@ -29,6 +29,7 @@ import zstandard
 from spacepackets.ccsds.spacepacket import SequenceFlags
 
 from flight_bundle.downlink import predict, wire
+from pipeline.downlink_kernel import decode_bucket
 from schemas.errors import ConfigError, PacketError, Problem
 from schemas.packet import SCHEMA_VERSION, FieldSpec, PacketConfig, PacketLayout, StreamLayout
 
@@ -36,9 +37,8 @@ ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
 MAX_BODY = 1 << 24
 
 
-@dataclass(frozen=True)
-class Packet:
-    """One CRC-valid packet as read from the input."""
+class Packet(NamedTuple):
+    """One CRC-valid packet as read from the input (a tuple: cheap to make per packet)."""
 
     source: str
     offset: int
@@ -290,7 +290,7 @@ class _Bulk:
     """Every intact body of one stream, decoded together: integers and per-packet facts."""
 
     n: np.ndarray  # packets: rows in each
-    ints: np.ndarray  # rows x cols, packets one after the other
+    ints: np.ndarray  # rows x cols (a view of cols x rows: columns contiguous)
     specials: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]  # (packet, ...)
     strings: list[tuple[int, list]]  # (packet, [[row, [text...]], ...])
     k: np.ndarray
@@ -299,13 +299,13 @@ class _Bulk:
 
 
 def _planes(take, off: np.ndarray, widths: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
-    """``G x m x cols`` unsigned values of a block of byte planes per packet, and its ends.
+    """``cols x G x m`` unsigned values of a block of byte planes per packet, and its ends.
 
     Each packet's block starts at ``off``: columns grouped by width (1, 2, 4, 8 bytes), each
     group laid out byte plane, then column, then row.
     """
     G, cols = widths.shape
-    out = np.zeros((G, m, cols), np.uint64)
+    out = np.zeros((cols, G, m), np.uint64)
     pos = off.copy()
     if m == 0:
         return out, pos
@@ -323,71 +323,95 @@ def _planes(take, off: np.ndarray, widths: np.ndarray, m: int) -> tuple[np.ndarr
             stride = (cnt[gp] * m)[:, None]
             for b in range(1, w):
                 v |= take(idx + b * stride).astype(np.uint64) << np.uint64(8 * b)
-        out[gp, :, cc] = v
+        out[cc, gp] = v
         pos = pos + w * cnt * m
     return out, pos
 
 
-def _undo(F: np.ndarray, kind: np.ndarray, coef: np.ndarray, rels: tuple, params: np.ndarray) -> np.ndarray:
-    """``G x n x cols`` integers from their residuals ``F`` and each cell's predictor."""
-    G, n, cols = F.shape
-    k3 = kind[:, None, :]
+def _undo_column(F: np.ndarray, kind: np.ndarray, coef: np.ndarray) -> np.ndarray:
+    """``G x n`` integers of one column from their residuals and each packet's predictor
+    (cross-column predictors are left as residuals: :func:`_undo` adds their predictions)."""
+    present = np.unique(kind)
+    out = None
     with np.errstate(over="ignore"):
-        V = np.cumsum(F, axis=1)  # DELTA (and the value itself where n <= 2)
-        if (kind == predict.OFFSET).any():
-            off = F + F[:, :1]
-            off[:, 0] = F[:, 0]
-            V = np.where(k3 == predict.OFFSET, off, V)
-        if (kind == predict.DELTA2).any():
-            D = F.copy()
-            D[:, 0] = 0
-            np.cumsum(D, axis=1, out=D)
-            D[:, 0] = F[:, 0]
-            V = np.where(k3 == predict.DELTA2, np.cumsum(D, axis=1), V)
-        rel_cells = kind >= predict.COMPLEMENT
-        if rel_cells.any():
-            V = np.where(rel_cells[:, None, :], F, V)  # residual now, prediction added below
-        gi, ci = np.nonzero(kind == predict.SINE)
-        if len(gi) and n > 2:
-            X = np.ascontiguousarray(F[gi, :, ci].T)  # n x cells
-            Y = np.cumsum(X[:2], axis=0)
-            out = np.empty_like(X)
-            out[:2] = Y
-            c = coef[gi, ci]
-            for r in range(2, n):
-                out[r] = X[r] + predict.sine_predict(out[r - 1], out[r - 2], c)
-            V[gi, :, ci] = out.T
-        if rels and rel_cells.any():
-            flat = V.reshape(G * n, cols)
-            sun = None
-            sun_t = [r.target for r in rels if r.kind == predict.SUN]
-            lit = (kind[:, sun_t] == predict.SUN).any(axis=1) if sun_t else np.zeros(G, bool)
-            if lit.any():  # one prediction of the three axes, on the packets that use it
-                rel = next(r for r in rels if r.kind == predict.SUN)
-                g = int(lit.sum())
-                rows = (np.flatnonzero(lit)[:, None] * n + np.arange(n)).ravel()
-                sun = np.zeros((G * n, 3), np.int64)
-                sun[rows] = predict.sun_predict(flat[rows], rel, np.repeat(params[lit], n, axis=0),
-                                                np.tile(np.arange(n), g))
-            for rel in rels:
-                use = kind[:, rel.target] == rel.kind
-                if not use.any():
-                    continue
-                pred = predict.relation_predict(rel, flat, sun=sun).reshape(G, n)
-                col = V[:, :, rel.target]
-                V[:, :, rel.target] = np.where(use[:, None], col + pred, col)
+        for k in present:
+            if k == predict.DELTA or (k == predict.SINE and F.shape[1] <= 2):
+                v = np.cumsum(F, axis=1)
+            elif k == predict.OFFSET:
+                v = F + F[:, :1]
+                v[:, 0] = F[:, 0]
+            elif k == predict.DELTA2:
+                D = F.copy()
+                D[:, 0] = 0
+                np.cumsum(D, axis=1, out=D)
+                D[:, 0] = F[:, 0]
+                v = np.cumsum(D, axis=1)
+            elif k == predict.SINE:
+                sel = kind == k
+                X = np.ascontiguousarray(F[sel].T)  # rows x packets
+                y = np.empty_like(X)
+                y[0] = X[0]
+                y[1] = X[0] + X[1]
+                c = coef[sel]
+                for r in range(2, len(X)):
+                    y[r] = X[r] + predict.sine_predict(y[r - 1], y[r - 2], c)
+                v = np.empty_like(F) if len(present) > 1 else y.T
+                if len(present) > 1:
+                    v[sel] = y.T
+            else:
+                v = F
+            if len(present) == 1:
+                return np.ascontiguousarray(v)
+            out = v.copy() if out is None else out
+            out[kind == k] = v[kind == k]
+    return out
+
+
+def _undo(F: np.ndarray, kind: np.ndarray, coef: np.ndarray, rels: tuple, params: np.ndarray) -> np.ndarray:
+    """``cols x G x n`` integers from their residuals ``F`` and each cell's predictor."""
+    V = np.empty_like(F)
+    for c in range(F.shape[0]):
+        V[c] = _undo_column(F[c], kind[:, c], coef[:, c])
+    return _add_relations(V, kind, rels, params)
+
+
+def _add_relations(V: np.ndarray, kind: np.ndarray, rels: tuple, params: np.ndarray) -> np.ndarray:
+    """Add the cross-column predictions to the cells sent as their residuals (in place)."""
+    cols, G, n = V.shape
+    if not rels or not (kind >= predict.COMPLEMENT).any():
+        return V
+    flat = V.reshape(cols, G * n).T  # rows x cols view
+    sun = None
+    sun_t = [r.target for r in rels if r.kind == predict.SUN]
+    lit = (kind[:, sun_t] == predict.SUN).any(axis=1) if sun_t else np.zeros(G, bool)
+    if lit.any():  # one prediction of the three axes, on the packets that use it
+        rel = next(r for r in rels if r.kind == predict.SUN)
+        g = int(lit.sum())
+        rows = (np.flatnonzero(lit)[:, None] * n + np.arange(n)).ravel()
+        sun = np.zeros((G * n, 3), np.int64)
+        sun[rows] = predict.sun_predict(flat[rows], rel, np.repeat(params[lit], n, axis=0),
+                                        np.tile(np.arange(n), g))
+    with np.errstate(over="ignore"):
+        for rel in rels:
+            use = kind[:, rel.target] == rel.kind
+            if not use.any():
+                continue
+            pred = predict.relation_predict(rel, flat, sun=sun).reshape(G, n)
+            col = V[rel.target]
+            V[rel.target] = np.where(use[:, None], col + pred, col)
     return V
 
 
 def _parse_bodies(
-    items: list[tuple[Packet, bytes]], cols: int, rels: tuple = ()
+    items: list[tuple[Packet, bytes]], cols: int, rels: tuple = (), use_numpy: bool = False
 ) -> tuple[_Bulk | None, list[tuple[Packet, str]]]:
     """Parse and decode the bodies of one stream, vectorised over its packets.
 
     Only the body heads are read per packet; packets with the same row count are decoded
-    together as ``packets x rows x columns`` arrays (predictor codes, widths, byte planes and
-    the predictors undone with array operations), so the cost per packet is a few
-    microseconds whatever its columns' widths and predictors.
+    together as ``columns x packets x rows`` arrays (predictor codes, widths, byte planes and
+    the predictors undone with array operations, or in one pass by the numba kernel of
+    :mod:`pipeline.downlink_kernel` when it is installed; ``use_numpy`` forces the numpy path),
+    so the cost per packet is a few microseconds whatever its columns' widths and predictors.
     """
     bad: list[tuple[Packet, str]] = []
     keep: list[tuple[Packet, bytes, tuple]] = []
@@ -441,20 +465,26 @@ def _parse_bodies(
         params[has_sun] = np.ascontiguousarray(raw).view("<i4").reshape(-1, 6)
     total = int(n.sum())
     row0 = np.concatenate(([0], np.cumsum(n)[:-1]))
-    ints = np.empty((total, cols), np.int64)
+    ints = np.empty((cols, total), np.int64)  # column-major: each column is contiguous
     off = np.zeros(P, np.int64)
     for size in np.unique(n):
         g = np.flatnonzero(n == size)
         h = min(wire.HEADS, int(size))
-        top, pos = _planes(take, heads_off[g], hw[g], h)
-        rest, pos = _planes(take, pos, rw[g], int(size) - h)
-        off[g] = pos
-        F = wire.unzigzag(np.concatenate([top, rest], axis=1))
-        V = _undo(F, kind[g], coef[g], rels, params[g])
-        if len(g) == P:
-            ints = V.reshape(total, cols)
+        hb = (hw[g] * h).sum(axis=1)
+        off[g] = heads_off[g] + hb + (rw[g] * (int(size) - h)).sum(axis=1)
+        if decode_bucket is not None and not use_numpy:
+            V = np.empty((cols, len(g), int(size)), np.int64)
+            decode_bucket(buf, heads_off[g], hw[g], rw[g], kind[g], coef[g], broken[g], int(size), V)
+            V = _add_relations(V, kind[g], rels, params[g])
         else:
-            ints[(row0[g][:, None] + np.arange(size)).ravel()] = V.reshape(-1, cols)
+            top, _ = _planes(take, heads_off[g], hw[g], h)
+            rest, _ = _planes(take, heads_off[g] + hb, rw[g], int(size) - h)
+            F = wire.unzigzag(np.concatenate([top, rest], axis=2) if h < size else top)
+            V = _undo(F, kind[g], coef[g], rels, params[g])
+        if len(g) == P:
+            ints = V.reshape(cols, total)
+        else:
+            ints[:, (row0[g][:, None] + np.arange(size)).ravel()] = V.reshape(cols, -1)
     specials: list = []
     strings: list = []
     for j in np.flatnonzero(meta[:, 1] & 3):
@@ -488,9 +518,9 @@ def _parse_bodies(
             if not any(b[0] is keep[j][0] for b in bad):
                 bad.append((keep[j][0], "payload damaged: body is shorter than its columns need"))
         good = [(p, b) for j, (p, b, _) in enumerate(keep) if not broken[j]]
-        again, more = _parse_bodies(good, cols, rels)
+        again, more = _parse_bodies(good, cols, rels, use_numpy)
         return again, bad + more
-    return _Bulk(n, ints, specials, strings, meta[:, 3], meta[:, 4], meta[:, 5]), bad
+    return _Bulk(n, ints.T, specials, strings, meta[:, 3], meta[:, 4], meta[:, 5]), bad
 
 
 def _column(spec: FieldSpec, ints: np.ndarray, null: np.ndarray, special: tuple) -> pl.Series:
@@ -501,11 +531,15 @@ def _column(spec: FieldSpec, ints: np.ndarray, null: np.ndarray, special: tuple)
         idx = pa.array(np.where(ok, ints, 0), mask=~ok)
         return pl.from_arrow(pa.compute.take(choices, idx)).alias(name)
     if spec.kind == "int":
+        if not null.any():
+            return pl.Series(name, ints)
         return pl.from_arrow(pa.array(ints, mask=null)).alias(name)
     values = ints * spec.step
     rows, vals = special
     if len(rows):
         values[rows] = vals
+    if not null.any():  # whole numpy column, no copy
+        return pl.Series(name, values)
     return pl.from_arrow(pa.array(values, mask=null)).alias(name)
 
 
@@ -559,8 +593,10 @@ def _stream_rows(stream: StreamLayout, bulk: _Bulk) -> _Rows:
                 if 0 <= r < bulk.n[j] and isinstance(texts, list):
                     problems[int(starts[j]) + r] = [str(t) for t in texts]
     cycles = ints[:, 0]
-    _, first = np.unique(cycles, return_index=True)
-    keep = np.sort(first)
+    keep = np.arange(len(cycles))
+    if len(cycles) > 1 and not (cycles[1:] > cycles[:-1]).all():
+        _, first = np.unique(cycles, return_index=True)
+        keep = np.sort(first)
     if len(keep) < len(cycles):  # duplicates of a cycle (a re-sent window): keep the first
         remap = np.full(len(cycles), -1)
         remap[keep] = np.arange(len(keep))
@@ -594,15 +630,16 @@ def _restore_observation(layout: PacketLayout, rows: list[_Rows]) -> int:
     index = {n: i for i, n in enumerate(layout.observation.names)}
     lost = 0
     for t in targets:
-        tlm = np.full((len(t.cycles), len(names)), np.nan)
+        tlm = np.empty((len(t.cycles), len(names)))
         j = 0
         for r, cols in tlm_parts:
             steps = np.array([r.stream.fields[c].step for c in cols])
-            bad = r.null[:, cols].copy()
-            for k, c in enumerate(cols):
-                bad[r.special[c][0], k] = True
             vals = r.ints[:, cols] * steps
-            vals[bad] = np.nan
+            bad = [k for k, c in enumerate(cols) if len(r.special[c][0])]
+            if bad or r.null[:, cols].any():
+                vals[r.null[:, cols]] = np.nan
+                for k in bad:
+                    vals[r.special[cols[k]][0], k] = np.nan
             if not np.array_equal(r.cycles, t.cycles):  # line the rows up on cycle
                 order = np.argsort(r.cycles, kind="stable")
                 if len(order):
@@ -619,11 +656,14 @@ def _restore_observation(layout: PacketLayout, rows: list[_Rows]) -> int:
         bc = [i for i, f in enumerate(t.stream.fields) if f.key == "basis"][0]
         comps = [index[t.stream.fields[c].key.partition("/")[2]] for c in rc]
         steps = np.array([t.stream.fields[c].step for c in rc])
+        basis = (t.ints[:, bc] == 1) & ~t.null[:, bc]
         with np.errstate(invalid="ignore", over="ignore"):
             scaled = derived[:, comps] / steps
-            good = np.isfinite(scaled) & (np.abs(scaled) < 2.0**60)
+            good = np.abs(scaled) < 2.0**60  # False for NaN too
+        if good.all() and basis.all():  # every row a residual, every derivation finite
+            t.ints[:, rc] += np.rint(scaled).astype(np.int64)
+            continue
         qder = np.rint(np.where(good, scaled, 0.0)).astype(np.int64)
-        basis = (t.ints[:, bc] == 1) & ~t.null[:, bc]
         t.ints[:, rc] = np.where(basis[:, None], t.ints[:, rc] + qder, t.ints[:, rc])
         unrecoverable = basis[:, None] & ~good
         t.null[:, rc] |= unrecoverable
@@ -681,6 +721,7 @@ def decode(
                                    f"{SCHEMA_VERSION}; decode it with the release that wrote it"))
     known.update(_read_meta(current))
     apids = {a: lid for lid, (L, _) in known.items() for a in L.apids}
+    layout_apids = {lid: set(L.apids) for lid, (L, _) in known.items()}
     seen: dict[tuple[int, int, bytes], Packet] = {}
     duplicates = 0
     keep: list[Packet] = []
@@ -697,7 +738,7 @@ def decode(
                    f"({sorted(hex(a) for a in apids)})")
             damaged.append(Damaged(p.source, p.offset, len(p.raw), p.apid, p.seq, why))
             continue
-        if p.apid not in known[p.layout_id][0].apids:
+        if p.apid not in layout_apids[p.layout_id]:
             damaged.append(Damaged(p.source, p.offset, len(p.raw), p.apid, p.seq,
                                    f"foreign APID 0x{p.apid:03x} for layout 0x{p.layout_id:08x}"))
             continue

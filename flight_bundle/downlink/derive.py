@@ -82,7 +82,7 @@ class Deriver:
 
     def _sigma(self, s: dict[str, np.ndarray]) -> np.ndarray:
         if "attitude_rpy" in s:
-            return mrp_from_dcm(dcm_from_rpy(s["attitude_rpy"]))
+            return mrp_from_rpy(s["attitude_rpy"])
         return short_mrp(s["sigma_BN"])
 
     def _charge(self, s: dict[str, np.ndarray]) -> np.ndarray:
@@ -110,6 +110,23 @@ def dcm_from_rpy(rpy: np.ndarray) -> np.ndarray:
         ],
         axis=1,
     )
+
+
+def mrp_from_rpy(rpy: np.ndarray) -> np.ndarray:
+    """``rows x 3`` MRPs with ``|sigma| <= 1`` of 3-2-1 Euler angles [rad] (yaw, pitch, roll).
+
+    Through the Euler parameters (Schaub & Junkins eq. 3.93): the same attitude as
+    ``mrp_from_dcm(dcm_from_rpy(rpy))`` to rounding, in a fifth of the array passes.
+    """
+    h = 0.5 * rpy
+    c, s = np.cos(h), np.sin(h)
+    cr, cp, cy, sr, sp, sy = c[:, 0], c[:, 1], c[:, 2], s[:, 0], s[:, 1], s[:, 2]
+    cpcy, spsy, cpsy, spcy = cp * cy, sp * sy, cp * sy, sp * cy
+    b0 = cr * cpcy + sr * spsy
+    flip = np.where(b0 < 0, -1.0, 1.0)
+    den = flip / (1.0 + np.abs(b0))
+    return np.stack([(sr * cpcy - cr * spsy) * den, (cr * spcy + sr * cpsy) * den,
+                     (cr * cpsy - sr * spcy) * den], axis=1)
 
 
 def mrp_from_dcm(BN: np.ndarray) -> np.ndarray:

@@ -168,18 +168,26 @@ def sun_predict(q: np.ndarray, rel: Relation, params: np.ndarray, row: np.ndarra
         params: ``rows x 6`` int32 ``s0, ds`` of each row's packet.
         row: Each row's index inside its packet.
     """
-    s = params[:, :3] / SUN_S0 + params[:, 3:] / SUN_DS * row[:, None].astype(np.float64)
-    r = np.stack([q[:, rel.sources[3 + a]] * rel.scales[3 + a] for a in range(3)], axis=1)
-    with np.errstate(invalid="ignore", over="ignore"):
-        ss = s[:, 0] * s[:, 0] + s[:, 1] * s[:, 1] + s[:, 2] * s[:, 2]
-        s = s / np.sqrt(np.where(ss > 0, ss, 1.0))[:, None]
-        along = r[:, 0] * s[:, 0] + r[:, 1] * s[:, 1] + r[:, 2] * s[:, 2]
-        perp2 = r[:, 0] * r[:, 0] + r[:, 1] * r[:, 1] + r[:, 2] * r[:, 2] - along * along
-        lit = (along > 0.0) | (perp2 > R_EARTH_M * R_EARTH_M)
-        BN = _dcm(q, rel)
-        body = (BN[:, :, 0] * s[:, 0, None] + BN[:, :, 1] * s[:, 1, None]
-                + BN[:, :, 2] * s[:, 2, None])
-        return _to_int(np.where(lit[:, None], body / rel.scales[6], 0.0))
+    rowf = row.astype(np.float64)
+    s0, s1, s2 = (params[:, a] / SUN_S0 + params[:, 3 + a] / SUN_DS * rowf for a in range(3))
+    r0, r1, r2 = (q[:, rel.sources[3 + a]] * rel.scales[3 + a] for a in range(3))
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+        norm = np.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+        norm[norm == 0] = 1.0
+        s0, s1, s2 = s0 / norm, s1 / norm, s2 / norm
+        along = r0 * s0 + r1 * s1 + r2 * s2
+        lit = (along > 0.0) | (r0 * r0 + r1 * r1 + r2 * r2 - along * along > R_EARTH_M * R_EARTH_M)
+        a_r, a_p, a_y = (q[:, rel.sources[a]] * rel.scales[a] for a in range(3))
+        cr, sr, cp, sp, cy, sy = (np.cos(a_r), np.sin(a_r), np.cos(a_p), np.sin(a_p),
+                                  np.cos(a_y), np.sin(a_y))
+        # [BN] s with [BN] = R1(roll) R2(pitch) R3(yaw), row by row
+        u = cy * s0 + sy * s1  # R3(yaw) s, first two components
+        w = cy * s1 - sy * s0
+        x = cp * u - sp * s2  # R2(pitch), first and third
+        z = sp * u + cp * s2
+        body = (x, cr * w + sr * z, cr * z - sr * w)  # R1(roll)
+        step = rel.scales[6]
+        return np.stack([_to_int(np.where(lit, b / step, 0.0)) for b in body], axis=1)
 
 
 def relation_predict(
