@@ -243,9 +243,11 @@ def test_every_predictor_round_trips_exactly(n):
         body = wire.encode_body(part, [], [], rels)
         ud = wire.TIER_HEADER.pack(0, 1, 0, n) + zstandard.ZstdCompressor().compress(body)
         items.append((Packet("x", 0, 0x100, 0, 3, 0.0, SCHEMA_VERSION, 0, ud, b""), body))
-    bulk, bad = _parse_bodies(items, len(stream.fields), rels)
-    assert bad == []
-    assert np.array_equal(bulk.ints, np.concatenate([ints, ints[::-1], ints[: max(1, n // 2)]]))
+    want = np.concatenate([ints, ints[::-1], ints[: max(1, n // 2)]])
+    for use_numpy in (False, True):  # the numba kernel (when installed) and the numpy path
+        bulk, bad = _parse_bodies(items, len(stream.fields), rels, use_numpy=use_numpy)
+        assert bad == []
+        assert np.array_equal(bulk.ints, want), use_numpy
     if n == 57:
         kind, _, _, _ = wire.residuals(ints, rels)
         assert kind[:3].tolist() == [predict.OFFSET, predict.DELTA2, predict.SINE]
