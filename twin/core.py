@@ -58,6 +58,8 @@ class TwinCore:
         self.rngs = [np.random.default_rng() for _ in range(n)]
         self.steps = np.zeros(n, dtype=np.int64)
         self.failure_names = FAILURES
+        self._n_actions = len(mission.actions)
+        self._action_names = [a.name for a in mission.actions]
 
     def seed(self, i: int, seed: int | None) -> None:
         """Reseed copy ``i``'s generator (``seed`` as for ``np.random.default_rng``)."""
@@ -73,10 +75,8 @@ class TwinCore:
     def step(self, action: np.ndarray) -> StepBatch:
         """Advance every copy one decision interval (no auto-reset here)."""
         action = np.asarray(action, dtype=np.int64).reshape(self.n)
-        if np.any((action < 0) | (action >= len(self.mission.actions))):
-            raise ValueError(
-                f"action must be in [0, {len(self.mission.actions)}), got {action.tolist()}"
-            )
+        if ((action < 0) | (action >= self._n_actions)).any():
+            raise ValueError(f"action must be in [0, {self._n_actions}), got {action.tolist()}")
         batch = self.engine.state
         prev = batch.action.copy()
         out = self.engine.advance(action)
@@ -109,7 +109,7 @@ class TwinCore:
             "battery_charge_fraction": float(b.battery_charge_fraction[i]),
             "max_wheel_speed_fraction": float(b.max_wheel_speed_fraction[i]),
             "magnetorquer_energy_J": float(b.outcome.magnetorquer_energy_J[i]),
-            "action": self.mission.actions[int(self.engine.state.action[i])].name,
+            "action": self._action_names[int(self.engine.state.action[i])],
         }
         for label, value in b.terms.items():
             info[label] = float(value[i])
@@ -117,7 +117,7 @@ class TwinCore:
 
     def infos(self, b: StepBatch) -> list[dict]:
         """The ``info`` dicts of every copy (same content as :meth:`info`, built in bulk)."""
-        names = [a.name for a in self.mission.actions]
+        names = self._action_names
         codes = b.outcome.failure.tolist()
         cols = {
             "sim_time_s": b.sim_time_s.tolist(),

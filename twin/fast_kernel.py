@@ -584,3 +584,14 @@ def advance_fast(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, argument
         sunlit[i] = env_lit[last]
         _magnetic_field(env_r[last], env_tj[last], B_N[i])
         last_action[i] = a
+
+
+@_jit
+def dcm_to_mrp(C, out):
+    """Short-set MRPs of each DCM in ``C`` (n, 3, 3) into ``out`` (n, 3); the same operations
+    as ``twin.attitude.dcm_to_mrp``, so the same bits."""
+    q = np.empty(4)
+    for i in range(C.shape[0]):
+        _dcm_to_quaternion(C[i], q)
+        den = 1.0 + q[0]
+        out[i, 0], out[i, 1], out[i, 2] = q[1] / den, q[2] / den, q[3] / den

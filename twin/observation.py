@@ -30,13 +30,28 @@ def _orbit_phase(r_N: np.ndarray, v_N: np.ndarray) -> np.ndarray:
     return np.stack((np.cos(u), np.sin(u)), axis=-1)
 
 
+def _sigma_BN() -> Callable[[BatchState], np.ndarray]:
+    """MRPs of the batch: compiled when numba is there (the same bits), else numpy."""
+    from twin import fast_kernel
+
+    if not fast_kernel.available():
+        return lambda b: dcm_to_mrp(b.BN)
+
+    def sigma(b: BatchState) -> np.ndarray:
+        out = np.empty((len(b.BN), 3))
+        fast_kernel.dcm_to_mrp(b.BN, out)
+        return out
+
+    return sigma
+
+
 def feature_extractors(plant: Plant) -> dict[str, Callable[[BatchState], np.ndarray]]:
     """Raw SI value of each feature, shape (n, components)."""
     n_w = plant.n_wheels
     cap, w_max = plant.capacity_J, plant.wheel_max_speed
     return {
         "BN": lambda b: b.BN.reshape(-1, 9),
-        "sigma_BN": lambda b: dcm_to_mrp(b.BN),
+        "sigma_BN": _sigma_BN(),
         "omega_BN_B": lambda b: b.omega_B,
         "r_BN_N": lambda b: b.r_N,
         "v_BN_N": lambda b: b.v_N,

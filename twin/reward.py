@@ -42,6 +42,11 @@ class RewardModel:
         self.labels = [term_label(t.kind, t.action) for t in self.terms]
         self._action_index = [names.index(t.action) if t.action else -1 for t in self.terms]
         self._plant = plant
+        # What the step loop reads per term, looked up once.
+        self._rows = [
+            (t.kind, label, a_idx, t.weight, t.threshold)
+            for t, label, a_idx in zip(self.terms, self.labels, self._action_index, strict=True)
+        ]
 
     def __call__(
         self, batch: BatchState, action: np.ndarray, prev_action: np.ndarray, out: StepOutcome
@@ -51,8 +56,7 @@ class RewardModel:
         failed = out.failure != 0
         total = np.zeros(len(action))
         parts: dict[str, np.ndarray] = {}
-        for term, label, a_idx in zip(self.terms, self.labels, self._action_index, strict=True):
-            k = term.kind
+        for k, label, a_idx, weight, threshold in self._rows:
             if k == "survival":
                 raw = np.where(failed, 0.0, f)
             elif k == "failure":
@@ -61,10 +65,10 @@ class RewardModel:
                 raw = np.where(action == a_idx, f, 0.0)
             elif k == "battery_low":
                 soc = batch.charge_J / p.capacity_J
-                raw = f * np.maximum(0.0, term.threshold - soc) / max(term.threshold, 1e-9)
+                raw = f * np.maximum(0.0, threshold - soc) / max(threshold, 1e-9)
             elif k == "wheel_high":
                 w = np.max(np.abs(batch.wheel_speeds) / p.wheel_max_speed, axis=-1)
-                raw = f * np.maximum(0.0, w - term.threshold) / max(1.0 - term.threshold, 1e-9)
+                raw = f * np.maximum(0.0, w - threshold) / max(1.0 - threshold, 1e-9)
             elif k == "intervention":
                 raw = np.where(p.action_kind[action] != 0, f, 0.0)
             elif k == "magnetorquer_energy":
@@ -73,7 +77,7 @@ class RewardModel:
                 raw = ((prev_action >= 0) & (action != prev_action)).astype(float)
             else:  # pragma: no cover - RewardKind is a closed Literal
                 raise ValueError(f"unknown reward kind {k!r}")
-            value = term.weight * raw
+            value = weight * raw
             parts[label] = parts.get(label, 0.0) + value
             total += value
         return total, parts

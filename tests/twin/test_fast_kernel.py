@@ -129,3 +129,19 @@ def test_vec_env_copies_equal_single_envs_bit_for_bit(lime):
             np.testing.assert_array_equal(venv.core.engine.state.BN[i],
                                           envs[i].unwrapped.core.engine.state.BN[0])
     assert venv.core.steps.min() < 40  # some copy finished and restarted on the way
+
+
+def test_compiled_mrps_are_the_numpy_bits():
+    from twin import fast_kernel
+    from twin.attitude import dcm_to_mrp, quaternion_to_dcm
+
+    rng = np.random.default_rng(5)
+    q = rng.normal(size=(400, 4))
+    for k in range(4):  # each branch of Sheppard's method, and near-identity / near-180 deg
+        others = [j for j in range(4) if j != k]
+        q[100 * k:100 * k + 50, others] *= 1e-9
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    C = quaternion_to_dcm(q)
+    out = np.empty((len(C), 3))
+    fast_kernel.dcm_to_mrp(C, out)
+    np.testing.assert_array_equal(out, dcm_to_mrp(C))
