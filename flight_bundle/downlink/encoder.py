@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import math
+import operator
 import os
 import struct
 from collections.abc import Hashable, Mapping, Sequence
@@ -45,7 +46,7 @@ class _Stream:
         self.layout = layout
         self.steps = steps
         self.scalars: list[tuple[int, str, dict | None]] = []  # (column, record key, enum)
-        self.segments: list[tuple[int, int, str, tuple[str, ...]]] = []  # (a, b, source, keys)
+        self.segments: list[tuple] = []  # (a, b, source, keys, getter of the keys' values)
         self.residual_cols = np.array(
             [i for i, f in enumerate(layout.fields) if f.residual], dtype=np.int64)
         self.basis_col: int | None = None
@@ -206,8 +207,15 @@ class Encoder:
                         v = record.get("action")
                     v = enum.get(v) if isinstance(v, Hashable) else None
                 row[col] = _cell(v)
-            for a, b, src, keys in s.segments:
+            for a, b, src, keys, getter in s.segments:
                 d = sources[src]
+                try:  # every key present and numeric: one C call (numpy would take None as NaN)
+                    got = getter(d)
+                    if None not in got:
+                        row[a:b] = got
+                        continue
+                except (KeyError, TypeError, ValueError, OverflowError):
+                    pass
                 vals = [wire.MISS if (v := d.get(k)) is None else v for k in keys]
                 try:
                     row[a:b] = vals
@@ -333,7 +341,9 @@ class Encoder:
             k = j
             while k + 1 < len(seg) and seg[k + 1][0] == seg[k][0] + 1 and seg[k + 1][1] == seg[j][1]:
                 k += 1
-            s.segments.append((seg[j][0], seg[k][0] + 1, seg[j][1], tuple(x[2] for x in seg[j : k + 1])))
+            keys = tuple(x[2] for x in seg[j : k + 1])
+            getter = operator.itemgetter(*keys) if len(keys) > 1 else (lambda d, k=keys[0]: (d[k],))
+            s.segments.append((seg[j][0], seg[k][0] + 1, seg[j][1], keys, getter))
             j = k + 1
         return s
 

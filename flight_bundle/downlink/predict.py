@@ -135,8 +135,7 @@ def sun_fit(q: np.ndarray, rel: Relation, sun_cols: Sequence[int]) -> np.ndarray
     lit = np.any(sun != 0, axis=1)
     if not lit.any():
         return None
-    BN = _dcm(q, rel)
-    s_n = np.einsum("rji,rj->ri", BN[lit], sun[lit])  # [BN]^T sun_B
+    s_n = _to_inertial(q[lit], rel, sun[lit])
     i = rows[lit].astype(np.float64)
     if lit.sum() >= 2 and np.ptp(i) > 0:
         im = i.mean()
@@ -148,15 +147,16 @@ def sun_fit(q: np.ndarray, rel: Relation, sun_cols: Sequence[int]) -> np.ndarray
     return np.clip(np.rint(np.nan_to_num(params)), -_I32, _I32).astype(np.int64)
 
 
-def _dcm(q: np.ndarray, rel: Relation) -> np.ndarray:
-    """``rows x 3 x 3`` [BN] = R1(roll) R2(pitch) R3(yaw) from the integer angles."""
-    r, p, y = (q[:, rel.sources[a]] * rel.scales[a] for a in range(3))
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    return np.stack([
-        np.stack([cp * cy, cp * sy, -sp], axis=-1),
-        np.stack([sr * sp * cy - cr * sy, sr * sp * sy + cr * cy, sr * cp], axis=-1),
-        np.stack([cr * sp * cy + sr * sy, cr * sp * sy - sr * cy, cr * cp], axis=-1),
-    ], axis=1)
+def _to_inertial(q: np.ndarray, rel: Relation, v: np.ndarray) -> np.ndarray:
+    """``rows x 3`` [BN]^T v = R3(-yaw) R2(-pitch) R1(-roll) v, from the integer angles."""
+    a_r, a_p, a_y = (q[:, rel.sources[a]] * rel.scales[a] for a in range(3))
+    cr, sr, cp, sp, cy, sy = (np.cos(a_r), np.sin(a_r), np.cos(a_p), np.sin(a_p),
+                              np.cos(a_y), np.sin(a_y))
+    x, y, z = v[:, 0], v[:, 1], v[:, 2]
+    y, z = cr * y - sr * z, sr * y + cr * z  # R1(-roll)
+    x, z = cp * x + sp * z, cp * z - sp * x  # R2(-pitch)
+    x, y = cy * x - sy * y, sy * x + cy * y  # R3(-yaw)
+    return np.stack([x, y, z], axis=1)
 
 
 def sun_predict(q: np.ndarray, rel: Relation, params: np.ndarray, row: np.ndarray) -> np.ndarray:

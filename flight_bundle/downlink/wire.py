@@ -192,7 +192,12 @@ def residuals(
             cands += [np.concatenate([head, q[2:] - 2 * q[1:-1] + q[:-2]]),
                       np.concatenate([head, q[2:] - predict.sine_predict(q[1:-1], q[:-2], coefs)])]
             kinds += [predict.DELTA2, predict.SINE]
-        cost = [np.log2(1.0 + np.abs(c.astype(np.float64))).sum(axis=0) for c in cands]
+        stack = np.stack(cands)
+        cost = np.log2(1.0 + np.abs(stack.astype(np.float64))).sum(axis=1)
+        pick = np.argmin(cost, axis=0)
+        best = np.take_along_axis(cost, pick[None], axis=0)[0]
+        resid = np.take_along_axis(stack, pick[None, None, :], axis=0)[0]
+        kind = np.asarray(kinds, np.int64)[pick]
         params = None
         sun = [r for r in rels if r.kind == predict.SUN]
         if sun:
@@ -200,19 +205,13 @@ def residuals(
         sun_q = None
         if params is not None:
             sun_q = predict.sun_predict(q, sun[0], np.broadcast_to(params, (n, 6)), np.arange(n))
-        for r in rels:
+        for r in rels:  # a relation replaces a column's own predictor where it costs less
             if r.kind == predict.SUN and sun_q is None:
                 continue
-            resid = q.copy()
-            resid[:, r.target] = q[:, r.target] - predict.relation_predict(r, q, sun=sun_q)
-            c = np.full(cols, np.inf)
-            c[r.target] = np.log2(1.0 + np.abs(resid[:, r.target].astype(np.float64))).sum()
-            cands.append(resid)
-            cost.append(c)
-            kinds.append(r.kind)
-        pick = np.argmin(np.stack(cost), axis=0)
-        resid = np.stack(cands)[pick, :, np.arange(cols)].T
-        kind = np.asarray(kinds, np.int64)[pick]
+            col = q[:, r.target] - predict.relation_predict(r, q, sun=sun_q)
+            c = np.log2(1.0 + np.abs(col.astype(np.float64))).sum()
+            if c < best[r.target]:
+                resid[:, r.target], kind[r.target], best[r.target] = col, r.kind, c
     if not (kind == predict.SUN).any():
         params = None
     return kind, np.ascontiguousarray(resid), coefs, params

@@ -45,6 +45,7 @@ def sent(lime, tmp_path_factory):
     records[3]["telemetry"]["RW1_SPEED"] = float("nan")
     records[4]["telemetry"].pop("EPS_BATT_I")
     records[5]["telemetry"]["GPS_POS_X"] = 1e300
+    records[7]["telemetry"]["RW2_SPEED"] = None  # missing, not NaN
     records[6]["action"] = records[6]["action_index"] = records[6]["authority"] = None
     for i, r in enumerate(records):
         enc.add_decision(r)
