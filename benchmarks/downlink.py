@@ -18,6 +18,7 @@ import csv
 import gzip
 import io
 import math
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -184,7 +185,8 @@ def main() -> None:
           f"{csvgz_w / n:.1f} B/record gzipped per {plain.pass_interval_s / 3600:g} h window")
     print(f"packet size and zstd level ({plain.pass_interval_s / 3600:g} h windows, all tiers, "
           "meta packets included):")
-    for size, level in ((1024, 3), (4096, 3), (16384, 3), (plain.max_packet_bytes, 12)):
+    for size, level in ((1024, 3), (4096, 3), (16384, 3), (plain.max_packet_bytes, 12),
+                        (plain.max_packet_bytes, 19)):
         cfg = plain.model_copy(update={"max_packet_bytes": size, "zstd_level": level})
         e_, _, fs = encode(cfg, layout, records, tmp / f"size{size}-{level}")
         tot = sum(len(b) for _, b in fs)
@@ -205,14 +207,15 @@ def main() -> None:
           "CPU (outbox writes included, no fsync)")
     decode(packets_in=files[:50])  # warm
     best = cpu = math.inf
-    for _ in range(3):
+    for _ in range(5):
         t, c = time.perf_counter(), time.process_time()
         d = decode(packets_in=files)
         best = min(best, time.perf_counter() - t)
         cpu = min(cpu, time.process_time() - c)
-    print(f"decode: {d.decisions.height / best / 1e6:.2f} M records/s wall, "
+    print(f"decode (load average {os.getloadavg()[0]:.1f}): "
+          f"{d.decisions.height / best / 1e6:.2f} M records/s wall, "
           f"{d.decisions.height / cpu / 1e6:.2f} M records/s CPU ({d.decisions.height} rows, "
-          f"{len(files)} packets in {best * 1e3:.0f} ms wall, {cpu * 1e3:.0f} ms CPU, best of 3)")
+          f"{len(files)} packets in {best * 1e3:.0f} ms wall, {cpu * 1e3:.0f} ms CPU, best of 5)")
     worst = round_trip_worst(layout, records, d)
     print(f"round trip: worst |decoded - sent| = {worst:.4f} step (bound 0.5), "
           f"damaged {len(d.damaged)}, gaps {len(d.gaps)}")
@@ -237,6 +240,24 @@ def main() -> None:
           f"({(1 - b / a) * 100:.0f}% smaller)")
     dd = decode(packets_in=withdict)
     print(f"dictionary round trip: {dd.decisions.height} rows, damaged {len(dd.damaged)}")
+    # full 6 h windows with a dictionary trained on the first half's 6 h bodies
+    train6, _, _ = encode(plain, layout, records[:half], tmp / "train6", collect=True)
+    for level in (plain.zstd_level, 19):
+        z6 = zstandard.train_dictionary(4096, train6.collect_bodies, level=level).as_bytes()
+        d6 = build_layout(config, mission.observation_spec, mission.action_spec,
+                          mission.translator_config, mission.name, dictionary_id=dictionary_id(z6))
+        c6 = config.model_copy(update={"zstd_level": level})
+        p6 = plain.model_copy(update={"zstd_level": level})
+        e_a, _, a6 = encode(p6, layout, records[half:], tmp / f"nodict6-{level}")
+        e_b, _, b6 = encode(c6, d6, records[half:], tmp / f"dict6-{level}", dictionary=z6)
+        meta6 = {layout.meta_apid, d6.meta_apid}
+        a_, b_ = (sum(len(b) for nm, b in fs if int(nm.split("_")[1], 16) not in meta6) for fs in (a6, b6))
+        print(f"6 h windows (second half, meta excluded), zstd {level}: {a_ / m:.1f} B/record without, "
+              f"{b_ / m:.1f} with a {len(z6)} B dictionary ({(1 - b_ / a_) * 100:.0f}% smaller; "
+              f"{csvgz / n / (b_ / m):.1f}x smaller than one-file CSV+gzip), encode "
+              f"{e_b.cpu_s / m * 1e6:.1f} us/record CPU; round trip damaged "
+              f"{len(decode(packets_in=b6).damaged)}")
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
 
 
 if __name__ == "__main__":
