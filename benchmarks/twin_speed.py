@@ -2,9 +2,13 @@
 
 Prints: microseconds per step and wall seconds per six-month episode for one env under the
 rule-based policy; simulated seconds per wall second of the 256-env vector env; reset time;
-memory per env beyond the process baseline. Both fidelities unless ``--fast-only``.
+memory per env beyond the process baseline. Both fidelities unless ``--fast-only``. The fast
+fidelity runs compiled (twin/fast_kernel.py) when numba is installed; ``--numpy`` adds the
+same rows for the numpy path, side by side. The first step's time (numba's compile, or its
+cache load) is printed apart and left out of the per-step figures.
 
     .venv/bin/python benchmarks/twin_speed.py [missions/lime.yaml] [--fast-only] [--steps N]
+        [--numpy]
 """
 
 from __future__ import annotations
@@ -17,15 +21,22 @@ import numpy as np
 
 import twin
 from schemas.loader import load_mission
+from twin import fast_kernel
 from twin.baselines import rule_based_policy
 
 
-def single_episode(mission, max_steps: int | None) -> tuple[float, int, float]:
-    """Wall time of one rule-based episode (or its first ``max_steps`` steps)."""
+def single_episode(mission, max_steps: int | None, kernel: bool) -> tuple[float, int, float, float]:
+    """Wall time of one rule-based episode (or its first ``max_steps`` steps), its steps and
+    simulated seconds, and the wall time of a first step taken before it."""
     env = twin.make_env(mission)
+    core = env.unwrapped.core  # the rule reads the true state straight from the engine
+    core.engine.use_kernel &= kernel
     policy = rule_based_policy(mission)
     env.reset(seed=0)
-    core = env.unwrapped.core  # the rule reads the true state straight from the engine
+    start = time.perf_counter()
+    env.step(0)
+    first = time.perf_counter() - start
+    env.reset(seed=0)
     steps = 0
     start = time.perf_counter()
     while True:
@@ -35,12 +46,13 @@ def single_episode(mission, max_steps: int | None) -> tuple[float, int, float]:
         if term or trunc or (max_steps and steps >= max_steps):
             break
     wall = time.perf_counter() - start
-    return wall, steps, float(info["sim_time_s"])
+    return wall, steps, float(info["sim_time_s"]), first
 
 
-def vec_rate(mission, n_envs: int, steps: int) -> tuple[float, float]:
+def vec_rate(mission, n_envs: int, steps: int, kernel: bool) -> tuple[float, float]:
     """(simulated s per wall s, ms per batched step) of the vector env, random 80 % drift."""
     venv = twin.make_vec_env(mission, n_envs, seed=0)
+    venv.core.engine.use_kernel &= kernel
     venv.reset()
     rng = np.random.default_rng(0)
     n_actions = len(mission.actions)
@@ -80,21 +92,26 @@ def main() -> None:
     ap.add_argument("mission", nargs="?", default="missions/lime.yaml")
     ap.add_argument("--fast-only", action="store_true")
     ap.add_argument("--steps", type=int, default=0, help="cut the single episode (0 = full)")
+    ap.add_argument("--numpy", action="store_true", help="also time the fast numpy path")
     args = ap.parse_args()
-    for fidelity in ("fast",) if args.fast_only else ("fast", "high"):
+    runs = [("fast", True)] + ([("fast", False)] if args.numpy else [])
+    runs += [] if args.fast_only else [("high", False)]
+    for fidelity, kernel in runs:
         mission = load_mission(args.mission, [f"twin.fidelity={fidelity}"])
         budget = args.steps or (None if fidelity == "fast" else 300)
-        wall, steps, sim = single_episode(mission, budget)
+        wall, steps, sim, first = single_episode(mission, budget, kernel)
+        path = fidelity if fidelity == "high" else ("fast, numpy" if not kernel else (
+            "fast, compiled" if fast_kernel.available() else "fast, numpy (no numba)"))
         per_step = wall / steps
         six_months = per_step * float(mission.episode.duration) / float(
             mission.episode.decision_interval
         )
-        print(f"[{fidelity}] one env, rule-based: {steps} steps ({sim / 86400:.1f} days) in "
+        print(f"[{path}] one env, rule-based: {steps} steps ({sim / 86400:.1f} days) in "
               f"{wall:.2f} s = {per_step * 1e6:.0f} us/step -> six months in {six_months:.1f} s "
-              f"({sim / wall:,.0f} sim s per wall s)")
+              f"({sim / wall:,.0f} sim s per wall s); first step {first * 1e3:.0f} ms")
         vsteps = 40 if fidelity == "fast" else 3
-        rate, ms = vec_rate(mission, 256, vsteps)
-        print(f"[{fidelity}] vec env 256: {ms:.1f} ms per batched step = {rate:,.0f} sim s per "
+        rate, ms = vec_rate(mission, 256, vsteps, kernel)
+        print(f"[{path}] vec env 256: {ms:.1f} ms per batched step = {rate:,.0f} sim s per "
               "wall s")
     mission = load_mission(args.mission)
     print(f"reset: {reset_time(mission) * 1e6:.0f} us; memory per env (256-env vec env): "

@@ -24,6 +24,10 @@ that step.
   as kicks. Each wheel keeps its absolute spin, so its speed relative to the body moves by
   ``-g . d(omega)``.
 
+With numba installed the fast fidelity runs compiled (:mod:`twin.fast_kernel`: the same
+equations one copy at a time, agreeing with the numpy path here to rounding);
+``NativeEngine.use_kernel = False`` runs this numpy path, the reference.
+
 ``high`` integrates the full rigid body with reaction wheels (RK4 at ``twin.high_fidelity_step``,
 1 s by default) under the MRP feedback law of Basilisk's mrpFeedback (``L = -K sigma - P
 delta_omega + omega_RN x (I omega + h)``, integral term off), with the wheel torques clipped to
