@@ -272,12 +272,19 @@ class RewardTerm(Frozen):
         weight: Multiplier.
         action: For mode_time: the action whose time is rewarded.
         threshold: For battery_low and wheel_high: the margin, as a fraction.
+        battery_above: For intervention and mode_time: count only steps that begin with the
+            battery charge fraction above this (with ``wheels_below``: a healthy spacecraft,
+            where an operator would leave it alone).
+        wheels_below: For intervention and mode_time: count only steps that begin with every
+            wheel's speed fraction below this.
     """
 
     kind: RewardKind
     weight: float
     action: str | None = None
     threshold: float | None = Field(default=None, ge=0, le=1)
+    battery_above: float | None = Field(default=None, ge=0, le=1)
+    wheels_below: float | None = Field(default=None, ge=0, le=1)
 
     @model_validator(mode="after")
     def _params(self) -> RewardTerm:
@@ -285,7 +292,19 @@ class RewardTerm(Frozen):
             raise ValueError("a mode_time term needs the action whose time it rewards")
         if self.kind in ("battery_low", "wheel_high") and self.threshold is None:
             raise ValueError(f"a {self.kind} term needs a threshold (a fraction like 0.3)")
+        if self.kind not in ("intervention", "mode_time") and (
+            self.battery_above is not None or self.wheels_below is not None
+        ):
+            raise ValueError(
+                f"battery_above and wheels_below condition intervention and mode_time terms only, "
+                f"not {self.kind}"
+            )
         return self
+
+    @property
+    def conditioned(self) -> bool:
+        """Whether the term counts only on steps that begin in a healthy state."""
+        return self.battery_above is not None or self.wheels_below is not None
 
 
 class Reward(Frozen):

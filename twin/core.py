@@ -79,9 +79,10 @@ class TwinCore:
             raise ValueError(f"action must be in [0, {self._n_actions}), got {action.tolist()}")
         batch = self.engine.state
         prev = batch.action.copy()
+        start = self.reward_model.health(batch) if self.reward_model.needs_start else None
         out = self.engine.advance(action)
         self.steps += 1
-        reward, terms = self.reward_model(batch, action, prev, out)
+        reward, terms = self.reward_model(batch, action, prev, out, start)
         terminated = out.failure != 0
         truncated = (self.steps >= self.max_steps) & ~terminated
         p = self.plant

@@ -14,7 +14,9 @@ per-step term sums to at most 1):
 | magnetorquer_energy | rod (or thruster) energy of the step [J] |
 | action_change | 1 when the action differs from the previous step's |
 
-The reward is ``sum weight * raw``.
+The reward is ``sum weight * raw``. An intervention or mode_time term with ``battery_above``
+and/or ``wheels_below`` counts only on steps that *begin* (the state the agent decided on) with
+the battery charge fraction above and every wheel's speed fraction below those levels.
 """
 
 from __future__ import annotations
@@ -44,19 +46,36 @@ class RewardModel:
         self._plant = plant
         # What the step loop reads per term, looked up once.
         self._rows = [
-            (t.kind, label, a_idx, t.weight, t.threshold)
+            (t.kind, label, a_idx, t.weight, t.threshold, t)
             for t, label, a_idx in zip(self.terms, self.labels, self._action_index, strict=True)
         ]
+        #: Whether a term needs the state at the start of the step (see :meth:`health`).
+        self.needs_start = any(t.conditioned for t in self.terms)
+
+    def health(self, batch: BatchState) -> tuple[np.ndarray, np.ndarray]:
+        """Battery charge fraction and largest wheel speed fraction of ``batch`` now."""
+        p = self._plant
+        soc = batch.charge_J / p.capacity_J
+        return soc, np.max(np.abs(batch.wheel_speeds) / p.wheel_max_speed, axis=-1)
 
     def __call__(
-        self, batch: BatchState, action: np.ndarray, prev_action: np.ndarray, out: StepOutcome
+        self,
+        batch: BatchState,
+        action: np.ndarray,
+        prev_action: np.ndarray,
+        out: StepOutcome,
+        start: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """Total reward (n,) and each term's weighted value by label."""
+        """Total reward (n,) and each term's weighted value by label.
+
+        ``start`` is :meth:`health` of the state before the step (needed when
+        :attr:`needs_start`).
+        """
         p, f = self._plant, self.f
         failed = out.failure != 0
         total = np.zeros(len(action))
         parts: dict[str, np.ndarray] = {}
-        for k, label, a_idx, weight, threshold in self._rows:
+        for k, label, a_idx, weight, threshold, term in self._rows:
             if k == "survival":
                 raw = np.where(failed, 0.0, f)
             elif k == "failure":
@@ -77,7 +96,22 @@ class RewardModel:
                 raw = ((prev_action >= 0) & (action != prev_action)).astype(float)
             else:  # pragma: no cover - RewardKind is a closed Literal
                 raise ValueError(f"unknown reward kind {k!r}")
+            if term.conditioned:
+                raw = np.where(self._healthy(term, start, len(action)), raw, 0.0)
             value = weight * raw
             parts[label] = parts.get(label, 0.0) + value
             total += value
         return total, parts
+
+    @staticmethod
+    def _healthy(term, start: tuple[np.ndarray, np.ndarray] | None, n: int) -> np.ndarray:
+        """Where the step began healthy by ``term``'s ``battery_above`` / ``wheels_below``."""
+        if start is None:
+            raise ValueError(f"{term.kind} with a health condition needs the start-of-step state")
+        soc0, wheel0 = start
+        healthy = np.ones(n, dtype=bool)
+        if term.battery_above is not None:
+            healthy &= soc0 > term.battery_above
+        if term.wheels_below is not None:
+            healthy &= wheel0 < term.wheels_below
+        return healthy
