@@ -29,7 +29,7 @@ import zstandard
 from spacepackets.ccsds.spacepacket import SequenceFlags
 
 from flight_bundle.downlink import predict, wire
-from pipeline.downlink_kernel import decode_bucket
+from pipeline.downlink_kernel import decode_bucket, relation_arrays, relations, restore_add
 from schemas.errors import ConfigError, PacketError, Problem
 from schemas.packet import SCHEMA_VERSION, FieldSpec, PacketConfig, PacketLayout, StreamLayout
 
@@ -386,11 +386,13 @@ def _add_relations(V: np.ndarray, kind: np.ndarray, rels: tuple, params: np.ndar
     lit = (kind[:, sun_t] == predict.SUN).any(axis=1) if sun_t else np.zeros(G, bool)
     if lit.any():  # one prediction of the three axes, on the packets that use it
         rel = next(r for r in rels if r.kind == predict.SUN)
-        g = int(lit.sum())
-        rows = (np.flatnonzero(lit)[:, None] * n + np.arange(n)).ravel()
-        sun = np.zeros((G * n, 3), np.int64)
-        sun[rows] = predict.sun_predict(flat[rows], rel, np.repeat(params[lit], n, axis=0),
-                                        np.tile(np.arange(n), g))
+        s_n = predict.sun_direction(params[lit], n)
+        if lit.all():  # the usual case: no gather of the matrix
+            sun = predict.sun_predict_from(flat, rel, s_n)
+        else:
+            rows = (np.flatnonzero(lit)[:, None] * n + np.arange(n)).ravel()
+            sun = np.zeros((G * n, 3), np.int64)
+            sun[rows] = predict.sun_predict_from(flat[rows], rel, s_n)
     with np.errstate(over="ignore"):
         for rel in rels:
             use = kind[:, rel.target] == rel.kind
@@ -475,7 +477,8 @@ def _parse_bodies(
         if decode_bucket is not None and not use_numpy:
             V = np.empty((cols, len(g), int(size)), np.int64)
             decode_bucket(buf, heads_off[g], hw[g], rw[g], kind[g], coef[g], broken[g], int(size), V)
-            V = _add_relations(V, kind[g], rels, params[g])
+            if rels:
+                relations(V, kind[g], *relation_arrays(rels), params[g], broken[g], int(size))
         else:
             top, _ = _planes(take, heads_off[g], hw[g], h)
             rest, _ = _planes(take, heads_off[g] + hb, rw[g], int(size) - h)
@@ -573,7 +576,7 @@ def _stream_rows(stream: StreamLayout, bulk: _Bulk) -> _Rows:
     ints = bulk.ints
     pk = np.repeat(np.arange(len(bulk.n)), bulk.n)
     starts = np.concatenate(([0], np.cumsum(bulk.n)[:-1]))
-    null = np.zeros(ints.shape, bool)
+    null = np.zeros(ints.shape, bool, order="F")  # like ints: each column contiguous
     sr, sc, sv = [], [], []
     for j, r, c, code, v in bulk.specials:
         row = starts[j] + r
@@ -629,46 +632,63 @@ def _restore_observation(layout: PacketLayout, rows: list[_Rows]) -> int:
     deriver = Deriver(layout.translator, layout.observation, names)
     index = {n: i for i, n in enumerate(layout.observation.names)}
     lost = 0
-    for t in targets:
-        tlm = np.empty((len(t.cycles), len(names)))
+    for t in targets:  # column-major throughout: each telemetry column is one contiguous row
+        tlm = np.empty((len(names), len(t.cycles)))
         j = 0
         for r, cols in tlm_parts:
             steps = np.array([r.stream.fields[c].step for c in cols])
-            vals = r.ints[:, cols] * steps
+            same = np.array_equal(r.cycles, t.cycles)
+            vals = tlm[j : j + len(cols)] if same else np.empty((len(cols), len(r.cycles)))
+            np.multiply(r.ints.T[_span(cols)], steps[:, None], out=vals)
+            null = r.null.T[_span(cols)]
             bad = [k for k, c in enumerate(cols) if len(r.special[c][0])]
-            if bad or r.null[:, cols].any():
-                vals[r.null[:, cols]] = np.nan
+            if bad or null.any():
+                vals[null] = np.nan
                 for k in bad:
-                    vals[r.special[cols[k]][0], k] = np.nan
-            if not np.array_equal(r.cycles, t.cycles):  # line the rows up on cycle
+                    vals[k, r.special[cols[k]][0]] = np.nan
+            if not same:  # line the rows up on cycle
                 order = np.argsort(r.cycles, kind="stable")
+                dst = tlm[j : j + len(cols)]
                 if len(order):
                     pos = np.clip(np.searchsorted(r.cycles[order], t.cycles), 0, len(order) - 1)
                     found = r.cycles[order[pos]] == t.cycles
-                    vals = vals[order[pos]]
-                    vals[~found] = np.nan
+                    dst[:] = vals[:, order[pos]]
+                    dst[:, ~found] = np.nan
                 else:
-                    vals = np.full((len(t.cycles), len(cols)), np.nan)
-            tlm[:, j : j + len(cols)] = vals
+                    dst[:] = np.nan
             j += len(cols)
-        derived = deriver.derive(tlm)
+        derived = deriver.derive_columns(tlm, overwrite=True)
         rc = np.array([i for i, f in enumerate(t.stream.fields) if f.residual])
         bc = [i for i, f in enumerate(t.stream.fields) if f.key == "basis"][0]
         comps = [index[t.stream.fields[c].key.partition("/")[2]] for c in rc]
         steps = np.array([t.stream.fields[c].step for c in rc])
         basis = (t.ints[:, bc] == 1) & ~t.null[:, bc]
+        T, rs = t.ints.T, _span(rc)
+        if restore_add is not None and isinstance(rs, slice) and T.flags.c_contiguous:
+            lost_rows = np.zeros(len(basis), bool)
+            restore_add(T[rs], derived[_span(comps)], steps, basis, t.null.T[rs], lost_rows)
+            lost += int(lost_rows.sum())
+            continue
         with np.errstate(invalid="ignore", over="ignore"):
-            scaled = derived[:, comps] / steps
+            scaled = derived[_span(comps)] / steps[:, None]
             good = np.abs(scaled) < 2.0**60  # False for NaN too
         if good.all() and basis.all():  # every row a residual, every derivation finite
-            t.ints[:, rc] += np.rint(scaled).astype(np.int64)
+            T[rs] += np.rint(scaled, out=scaled).astype(np.int64)
             continue
         qder = np.rint(np.where(good, scaled, 0.0)).astype(np.int64)
-        t.ints[:, rc] = np.where(basis[:, None], t.ints[:, rc] + qder, t.ints[:, rc])
-        unrecoverable = basis[:, None] & ~good
-        t.null[:, rc] |= unrecoverable
-        lost += int(unrecoverable.any(axis=1).sum())
+        T[rs] = np.where(basis, T[rs] + qder, T[rs])
+        unrecoverable = basis & ~good
+        t.null.T[rs] |= unrecoverable
+        lost += int(unrecoverable.any(axis=0).sum())
     return lost
+
+
+def _span(idx) -> slice | np.ndarray:
+    """``idx`` as a slice when it is a run of consecutive indices (a view, not a copy)."""
+    idx = np.asarray(idx, dtype=np.int64)
+    if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
+        return slice(int(idx[0]), int(idx[0]) + len(idx))
+    return idx
 
 
 def _rows_frame(r: _Rows, layout_id: int) -> pl.DataFrame:
@@ -801,7 +821,7 @@ def decode(
             frames.append(joined)
         events += _events(keep, L, layout_id, damaged)
     decisions = pl.concat(frames, how="diagonal_relaxed") if frames else pl.DataFrame()
-    if "time [s]" in decisions.columns:
+    if "time [s]" in decisions.columns and not _in_order(decisions):
         decisions = decisions.sort(["time [s]", "cycle"], nulls_last=True)
     events_df = pl.DataFrame(events, schema={"time [s]": pl.Float64, "kind": pl.String,
                                              "detail": pl.String, "apid": pl.Int64,
@@ -809,6 +829,16 @@ def decode(
     return Decoded(decisions, events_df, {k: v[0] for k, v in known.items()},
                    [{"name": k, **v} for k, v in columns.items()], damaged, gaps, thinning,
                    duplicates, len(packets), unrecoverable)
+
+
+def _in_order(df: pl.DataFrame) -> bool:
+    """True when the rows already run by time, then cycle, with no null time (no sort needed)."""
+    t, c = df["time [s]"], df["cycle"]
+    if t.null_count() or c.null_count():
+        return False
+    tn, cn = t.to_numpy(), c.to_numpy()
+    dt = np.diff(tn)
+    return bool(not np.isnan(tn).any() and (dt >= 0).all() and (cn[1:][dt == 0] > cn[:-1][dt == 0]).all())
 
 
 def _events(keep, L: PacketLayout, layout_id: int, damaged: list[Damaged]) -> list[tuple]:

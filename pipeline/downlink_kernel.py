@@ -95,9 +95,142 @@ def _decode_bucket(buf, heads_off, hw, rw, kind, coef, skip, n, out):  # pragma:
                     elif guess < -_LIMIT:
                         guess = -_LIMIT
                     col[i] += np.int64(guess) - col[i - 2]
-            # k >= 4: a cross-column residual, completed by the caller
+            # k >= 4: a cross-column residual, completed by _relations
 
 
-decode_bucket = (
-    numba.njit(cache=True, nogil=True)(_decode_bucket) if numba is not None else None
-)
+def _relations(out, kind, rk, rt, rs, rn, rsc, params, skip, n):  # pragma: no cover - jitted
+    """Add the cross-column predictions (``rk`` kinds, ``rt`` targets, ``rs`` sources (``rn``
+    used), ``rsc`` scales, as :class:`flight_bundle.downlink.predict.Relation`) to the cells
+    sent as their residuals, packet by packet, in the relations' order. The same arithmetic,
+    in the same order, as ``predict.relation_predict`` and ``predict.sun_predict_from``."""
+    G = kind.shape[0]
+    R = len(rk)
+    sun = np.zeros((3, n), np.int64)
+    for g in range(G):
+        if skip[g]:
+            continue
+        need_sun = False
+        for j in range(R):
+            if rk[j] == 6 and kind[g, rt[j]] == 6:
+                need_sun = True
+        if need_sun:
+            j = 0
+            while rk[j] != 6:
+                j += 1
+            p = params[g]
+            sc = rsc[j]
+            step = sc[6]
+            for i in range(n):
+                rowf = float(i)
+                s0 = p[0] / _SUN_S0 + p[3] / _SUN_DS * rowf
+                s1 = p[1] / _SUN_S0 + p[4] / _SUN_DS * rowf
+                s2 = p[2] / _SUN_S0 + p[5] / _SUN_DS * rowf
+                r0 = out[rs[j, 3], g, i] * sc[3]
+                r1 = out[rs[j, 4], g, i] * sc[4]
+                r2 = out[rs[j, 5], g, i] * sc[5]
+                norm = np.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+                if norm == 0:
+                    norm = 1.0
+                s0, s1, s2 = s0 / norm, s1 / norm, s2 / norm
+                along = r0 * s0 + r1 * s1 + r2 * s2
+                lit = (along > 0.0) or (r0 * r0 + r1 * r1 + r2 * r2 - along * along > _R2)
+                a_r = out[rs[j, 0], g, i] * sc[0]
+                a_p = out[rs[j, 1], g, i] * sc[1]
+                a_y = out[rs[j, 2], g, i] * sc[2]
+                cr, sr, cp, sp, cy, sy = (np.cos(a_r), np.sin(a_r), np.cos(a_p), np.sin(a_p),
+                                          np.cos(a_y), np.sin(a_y))
+                u = cy * s0 + sy * s1
+                w = cy * s1 - sy * s0
+                x = cp * u - sp * s2
+                z = sp * u + cp * s2
+                sun[0, i] = _to_int(x / step if lit else 0.0)
+                sun[1, i] = _to_int((cr * w + sr * z) / step if lit else 0.0)
+                sun[2, i] = _to_int((cr * z - sr * w) / step if lit else 0.0)
+        for j in range(R):
+            t = rt[j]
+            if kind[g, t] != rk[j]:
+                continue
+            col = out[t, g]
+            if rk[j] == 4:  # complement: K - sum of the others
+                K = np.int64(rsc[j, 0])
+                for i in range(n):
+                    acc = np.int64(0)
+                    for a in range(rn[j]):
+                        acc += out[rs[j, a], g, i]
+                    col[i] += K - acc
+            elif rk[j] == 5:  # argmax of the sources, + 1
+                for i in range(n):
+                    best = 0
+                    top = out[rs[j, 0], g, i]
+                    for a in range(1, rn[j]):
+                        v = out[rs[j, a], g, i]
+                        if v > top:
+                            top, best = v, a
+                    col[i] += best + 1
+            else:  # sun axis
+                axis = int(rsc[j, 7])
+                for i in range(n):
+                    col[i] += sun[axis, i]
+
+
+def _to_int(x):  # pragma: no cover - jitted
+    """``predict._to_int`` of one value: NaN -> 0, rint, clipped to +-2**62."""
+    if np.isnan(x):
+        return np.int64(0)
+    x = np.rint(x)
+    if x > _LIMIT:
+        x = _LIMIT
+    elif x < -_LIMIT:
+        x = -_LIMIT
+    return np.int64(x)
+
+
+_SUN_S0, _SUN_DS = 2.0**30, 2.0**36
+_R2 = 6378136.6 * 6378136.6
+
+
+def relation_arrays(rels) -> tuple[np.ndarray, ...]:
+    """The relations of a stream as the arrays :func:`relations` takes."""
+    R = len(rels)
+    rk = np.array([r.kind for r in rels], np.int64)
+    rt = np.array([r.target for r in rels], np.int64)
+    width = max([len(r.sources) for r in rels] + [1])
+    rs = np.zeros((R, width), np.int64)
+    rn = np.zeros(R, np.int64)
+    rsc = np.zeros((R, 8))
+    for j, r in enumerate(rels):
+        rs[j, : len(r.sources)] = r.sources
+        rn[j] = len(r.sources)
+        rsc[j, : len(r.scales)] = r.scales
+    return rk, rt, rs, rn, rsc
+
+
+if numba is not None:
+    _to_int = numba.njit(cache=True, nogil=True, inline="always")(_to_int)
+    decode_bucket = numba.njit(cache=True, nogil=True)(_decode_bucket)
+    relations = numba.njit(cache=True, nogil=True)(_relations)
+else:  # pragma: no cover
+    decode_bucket = relations = None
+
+
+def _restore_add(ints, derived, steps, basis, null, lost):  # pragma: no cover - jitted
+    """``ints[c, i] += rint(derived[c, i] / steps[c])`` on residual rows (``basis``); a row
+    whose derivation is not finite (or out of range) becomes null in that column and is
+    flagged in ``lost``. The same arithmetic as the numpy path of ``_restore_observation``."""
+    cols, rows = ints.shape
+    for c in range(cols):
+        step = steps[c]
+        for i in range(rows):
+            if not basis[i]:
+                continue
+            x = derived[c, i] / step
+            if abs(x) < _LIMIT_RESTORE:
+                ints[c, i] += np.int64(np.rint(x))
+            else:
+                null[c, i] = True
+                lost[i] = True
+
+
+_LIMIT_RESTORE = 2.0**60
+
+restore_add = numba.njit(cache=True, nogil=True)(_restore_add) if numba is not None else None

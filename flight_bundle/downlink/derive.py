@@ -44,6 +44,20 @@ class Deriver:
             self._counts[sig] = SIGNALS[sig][1] or config.n_wheels
             self._slots.append((j, sig, int(rest[:-1]) if rest else 0, col.si_factor))
         self._scales = np.array([c.scale for c in spec.components], dtype=np.float64)
+        self._scaled = np.flatnonzero(self._scales != 1.0)  # x / 1.0 is x: skip those rows
+        self._si = np.ones(len(columns))
+        for j, _, _, si in self._slots:
+            self._si[j] = si
+        # A signal whose components are consecutive input columns in index order is a view of
+        # the SI matrix (no copy); any other gets its own array, NaN where no column feeds it.
+        self._views: dict[str, int] = {}
+        for name, count in self._counts.items():
+            mine = [(j, index) for j, sig, index, _ in self._slots if sig == name]
+            j0 = mine[0][0]
+            if [index for _, index in mine] == list(range(count)) and [j for j, _ in mine] == list(
+                range(j0, j0 + count)
+            ):
+                self._views[name] = j0
         self._features = []
         for comp in spec.components:
             if not self._features or self._features[-1][0] != comp.feature:
@@ -53,14 +67,34 @@ class Deriver:
         self._wmax = np.asarray(config.wheel_max_speed_rad_s, dtype=np.float64)
 
     def derive(self, tlm: np.ndarray) -> np.ndarray:
-        """The normalised observation of every row (NaN where a row cannot be derived)."""
-        rows = tlm.shape[0]
-        sig: dict[str, np.ndarray] = {
-            name: np.full((rows, count), np.nan) for name, count in self._counts.items()
-        }
-        for j, name, index, si in self._slots:
-            sig[name][:, index] = tlm[:, j] * si
-        out = np.full((rows, self.spec.size), np.nan)
+        """The normalised observation of every row (NaN where a row cannot be derived).
+
+        ``rows x telemetry columns`` in, ``rows x observation`` out (a transposed view of
+        :meth:`derive_columns`, which does the work).
+        """
+        return self.derive_columns(np.asarray(tlm).T).T
+
+    def derive_columns(self, columns: np.ndarray, overwrite: bool = False) -> np.ndarray:
+        """``telemetry columns x rows`` -> ``observation components x rows``.
+
+        Column-major throughout: every signal and feature is a contiguous row of values, so
+        each formula is one pass over contiguous memory (the onboard encoder and the ground
+        decoder both call this, so they compute the same bits). ``overwrite``: convert
+        ``columns`` to SI in place (saves a copy of the telemetry).
+        """
+        rows = columns.shape[1]
+        si = columns if overwrite else np.empty(columns.shape)
+        np.multiply(columns, self._si[:, None], out=si)
+        sig: dict[str, np.ndarray] = {}
+        for name, count in self._counts.items():
+            if name in self._views:
+                sig[name] = si[self._views[name] : self._views[name] + count]
+            else:
+                sig[name] = np.full((count, rows), np.nan)
+        for j, name, index, _ in self._slots:
+            if name not in self._views:
+                sig[name][index] = si[j]
+        out = np.full((self.spec.size, rows), np.nan)
         with np.errstate(all="ignore"):
             for feature, where in self._features:
                 fn = _FEATURES.get(feature)
@@ -70,46 +104,59 @@ class Deriver:
                     value = fn(self, sig)
                 except KeyError:  # the signals this feature needs are not in the telemetry
                     continue
-                out[:, where] = value.reshape(rows, -1)
-            return out / self._scales
+                out[where] = value
+            out[self._scaled] /= self._scales[self._scaled, None]
+            return out
 
-    # -- features (see flight_bundle.translator for the scalar versions) ------------------
+    # -- features (see flight_bundle.translator for the scalar versions), each ``k x rows`` --
 
     def _dcm(self, s: dict[str, np.ndarray]) -> np.ndarray:
         if "attitude_rpy" in s:
-            return dcm_from_rpy(s["attitude_rpy"])
-        return dcm_from_mrp(short_mrp(s["sigma_BN"]))
+            return np.stack(dcm_from_rpy_columns(*s["attitude_rpy"]))
+        return dcm_from_mrp(short_mrp(s["sigma_BN"].T)).reshape(-1, 9).T
 
     def _sigma(self, s: dict[str, np.ndarray]) -> np.ndarray:
         if "attitude_rpy" in s:
-            return mrp_from_rpy(s["attitude_rpy"])
-        return short_mrp(s["sigma_BN"])
+            return np.stack(mrp_from_rpy_columns(*s["attitude_rpy"]))
+        return short_mrp(s["sigma_BN"].T).T
 
     def _charge(self, s: dict[str, np.ndarray]) -> np.ndarray:
         cap = self.config.battery_capacity_J
         if "battery_charge" in s and not ("battery_voltage" in s and "battery_current" in s):
-            return s["battery_charge"][:, 0] / cap
-        V = s["battery_voltage"][:, 0]
-        current = np.abs(s["battery_current"][:, 0])
-        direction = s["battery_current_direction"][:, 0]
+            return s["battery_charge"][0] / cap
+        V = s["battery_voltage"][0]
+        current = np.abs(s["battery_current"][0])
+        direction = s["battery_current_direction"][0]
         ocv = V - np.copysign(1.0, direction) * current * self.config.battery_internal_resistance_ohm
         soc = np.interp(ocv, self._ocv, self._soc)
         return np.where(np.isfinite(ocv), soc, np.nan)
 
 
+def dcm_from_rpy_columns(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> list[np.ndarray]:
+    """The nine entries of [BN] = R1(roll) R2(pitch) R3(yaw), row-major, from angle arrays [rad]."""
+    cr, sr = np.cos(roll), np.sin(roll)
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    return [cp * cy, cp * sy, -sp,
+            sr * sp * cy - cr * sy, sr * sp * sy + cr * cy, sr * cp,
+            cr * sp * cy + sr * sy, cr * sp * sy - sr * cy, cr * cp]
+
+
+def mrp_from_rpy_columns(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> list[np.ndarray]:
+    """The three MRPs (``|sigma| <= 1``) of 3-2-1 Euler angle arrays [rad] (see :func:`mrp_from_rpy`)."""
+    h = 0.5 * np.stack([roll, pitch, yaw])
+    c, s = np.cos(h), np.sin(h)
+    cr, cp, cy, sr, sp, sy = c[0], c[1], c[2], s[0], s[1], s[2]
+    cpcy, spsy, cpsy, spcy = cp * cy, sp * sy, cp * sy, sp * cy
+    b0 = cr * cpcy + sr * spsy
+    den = np.where(b0 < 0, -1.0, 1.0) / (1.0 + np.abs(b0))
+    return [(sr * cpcy - cr * spsy) * den, (cr * spcy + sr * cpsy) * den,
+            (cr * cpsy - sr * spcy) * den]
+
+
 def dcm_from_rpy(rpy: np.ndarray) -> np.ndarray:
     """``rows x 3 x 3`` [BN] = R1(roll) R2(pitch) R3(yaw) from ``rows x 3`` angles [rad]."""
-    cr, sr = np.cos(rpy[:, 0]), np.sin(rpy[:, 0])
-    cp, sp = np.cos(rpy[:, 1]), np.sin(rpy[:, 1])
-    cy, sy = np.cos(rpy[:, 2]), np.sin(rpy[:, 2])
-    return np.stack(
-        [
-            np.stack([cp * cy, cp * sy, -sp], axis=-1),
-            np.stack([sr * sp * cy - cr * sy, sr * sp * sy + cr * cy, sr * cp], axis=-1),
-            np.stack([cr * sp * cy + sr * sy, cr * sp * sy - sr * cy, cr * cp], axis=-1),
-        ],
-        axis=1,
-    )
+    return np.stack(dcm_from_rpy_columns(*rpy.T), axis=-1).reshape(-1, 3, 3)
 
 
 def mrp_from_rpy(rpy: np.ndarray) -> np.ndarray:
@@ -118,15 +165,7 @@ def mrp_from_rpy(rpy: np.ndarray) -> np.ndarray:
     Through the Euler parameters (Schaub & Junkins eq. 3.93): the same attitude as
     ``mrp_from_dcm(dcm_from_rpy(rpy))`` to rounding, in a fifth of the array passes.
     """
-    h = 0.5 * rpy
-    c, s = np.cos(h), np.sin(h)
-    cr, cp, cy, sr, sp, sy = c[:, 0], c[:, 1], c[:, 2], s[:, 0], s[:, 1], s[:, 2]
-    cpcy, spsy, cpsy, spcy = cp * cy, sp * sy, cp * sy, sp * cy
-    b0 = cr * cpcy + sr * spsy
-    flip = np.where(b0 < 0, -1.0, 1.0)
-    den = flip / (1.0 + np.abs(b0))
-    return np.stack([(sr * cpcy - cr * spsy) * den, (cr * spcy + sr * cpsy) * den,
-                     (cr * cpsy - sr * spcy) * den], axis=1)
+    return np.stack(mrp_from_rpy_columns(*rpy.T), axis=1)
 
 
 def mrp_from_dcm(BN: np.ndarray) -> np.ndarray:
@@ -184,14 +223,14 @@ def orbit_phase(r: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 _FEATURES = {
-    "BN": lambda d, s: d._dcm(s).reshape(len(next(iter(s.values()))), 9),
+    "BN": lambda d, s: d._dcm(s),
     "sigma_BN": lambda d, s: d._sigma(s),
     "omega_BN_B": lambda d, s: s["omega_BN_B"],
     "r_BN_N": lambda d, s: s["r_BN_N"],
     "v_BN_N": lambda d, s: s["v_BN_N"],
     "battery_charge_fraction": lambda d, s: d._charge(s),
-    "wheel_speed_fraction": lambda d, s: s["wheel_speed"] / d._wmax,
+    "wheel_speed_fraction": lambda d, s: s["wheel_speed"] / d._wmax[:, None],
     "sun_B": lambda d, s: s["sun_B"],
     "eclipse": lambda d, s: s["eclipse"],
-    "orbit_phase": lambda d, s: orbit_phase(s["r_BN_N"], s["v_BN_N"]),
+    "orbit_phase": lambda d, s: orbit_phase(s["r_BN_N"].T, s["v_BN_N"].T).T,
 }

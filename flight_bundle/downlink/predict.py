@@ -169,7 +169,24 @@ def sun_predict(q: np.ndarray, rel: Relation, params: np.ndarray, row: np.ndarra
         row: Each row's index inside its packet.
     """
     rowf = row.astype(np.float64)
-    s0, s1, s2 = (params[:, a] / SUN_S0 + params[:, 3 + a] / SUN_DS * rowf for a in range(3))
+    s_n = [params[:, a] / SUN_S0 + params[:, 3 + a] / SUN_DS * rowf for a in range(3)]
+    return sun_predict_from(q, rel, s_n)
+
+
+def sun_direction(params: np.ndarray, n: int) -> list[np.ndarray]:
+    """The fitted inertial Sun direction of every row of ``G`` packets of ``n`` rows each.
+
+    ``params``: ``G x 6`` int32 ``s0, ds`` per packet; returns three arrays of ``G * n``
+    (packet-major), the same numbers :func:`sun_predict` computes row by row.
+    """
+    rowf = np.arange(n, dtype=np.float64)
+    return [(params[:, a : a + 1] / SUN_S0 + params[:, 3 + a : 4 + a] / SUN_DS * rowf).ravel()
+            for a in range(3)]
+
+
+def sun_predict_from(q: np.ndarray, rel: Relation, s_n: Sequence[np.ndarray]) -> np.ndarray:
+    """:func:`sun_predict` given each row's (unnormalised) inertial Sun direction ``s_n``."""
+    s0, s1, s2 = s_n
     r0, r1, r2 = (q[:, rel.sources[3 + a]] * rel.scales[3 + a] for a in range(3))
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
         norm = np.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
