@@ -24,7 +24,6 @@ from typing import Any, NamedTuple
 import numpy as np
 import polars as pl
 import pyarrow as pa
-import pyarrow.compute  # noqa: F401 - pa.compute.take
 import zstandard
 from spacepackets.ccsds.spacepacket import SequenceFlags
 
@@ -141,6 +140,8 @@ def iter_inputs(inputs: Iterable[Path | str]) -> Iterable[tuple[str, bytes]]:
 
 
 _PRIMARY = struct.Struct(">HHH")
+_SECONDARY_AT = struct.Struct(">6x" + wire.SECONDARY.format.lstrip(">"))  # after the primary
+_DATA_AT = wire.PRIMARY_LEN + wire.SECONDARY_LEN
 
 
 def _header(data: bytes, pos: int) -> tuple[int, int, int, int, int] | None:
@@ -172,6 +173,12 @@ def split_packets(source: str, data: bytes) -> tuple[list[Packet], list[Damaged]
     damaged: list[Damaged] = []
     pos = 0
     n = len(data)
+    if n >= wire.OVERHEAD:  # fast path: the file is one intact packet (the outbox's layout)
+        word, seq, length = _PRIMARY.unpack_from(data)
+        if length + 7 == n and word & 0x800 and wire.crc16(data[:-2]) == (data[-2] << 8 | data[-1]):
+            coarse, fine, version, layout_id = _SECONDARY_AT.unpack_from(data)
+            return [Packet(source, 0, word & 0x7FF, seq & 0x3FFF, seq >> 14, coarse + fine / 65536.0,
+                           version, layout_id, data[_DATA_AT:-2], data)], damaged
     while pos < n:
         head = _header(data, pos)
         if head is None or n - pos < wire.OVERHEAD:
@@ -528,11 +535,11 @@ def _parse_bodies(
 
 def _column(spec: FieldSpec, ints: np.ndarray, null: np.ndarray, special: tuple) -> pl.Series:
     name = column_name(spec)
-    if spec.kind == "enum":
-        choices = pa.array(list(spec.choices), pa.string())
-        ok = (ints >= 0) & (ints < len(spec.choices)) & ~null
-        idx = pa.array(np.where(ok, ints, 0), mask=~ok)
-        return pl.from_arrow(pa.compute.take(choices, idx)).alias(name)
+    if spec.kind == "enum":  # code -> text by one gather; a bad or missing code gathers None
+        k = len(spec.choices)
+        ok = (ints >= 0) & (ints < k) & ~null
+        lut = pl.Series(name, [*spec.choices, None], dtype=pl.String)
+        return lut.gather(pl.Series(np.where(ok, ints, k).astype(np.uint32)))
     if spec.kind == "int":
         if not null.any():
             return pl.Series(name, ints)
