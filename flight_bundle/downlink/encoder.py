@@ -54,7 +54,8 @@ class _Stream:
         keys = [f.key for f in layout.fields]
         self.time_col = keys.index("time_s") if "time_s" in keys else None
         self.relations = predict.relations(layout.fields)
-        self.buf = np.zeros((256, len(keys)))
+        self.buf = np.zeros((0, len(keys)))  # the window's rows, filled at the flush
+        self.flat = np.zeros(len(keys), np.int64)  # each column's place in the flat record row
         self.n = 0
         self.problems: list[list[str]] = []
         self.bytes_per_record = 0.0
@@ -63,11 +64,6 @@ class _Stream:
     def has_problems(self) -> bool:
         """The stream holding ``time_s`` (tier 0) also carries the translator's problems."""
         return self.time_col is not None
-
-    def grow(self) -> None:
-        more = np.zeros((len(self.buf) * 2, self.buf.shape[1]))
-        more[: self.n] = self.buf[: self.n]
-        self.buf = more
 
 
 @dataclass
@@ -150,6 +146,7 @@ class Encoder:
             else self._plain
         )
         self._streams = [self._compile(s) for s in layout.streams]
+        self._compile_flat()
         self._deriver: Deriver | None = None
         self._tlm_names = [name for s in self._streams for _, name in s.tlm]
         if layout.translator is not None and layout.observation is not None and any(
@@ -174,8 +171,9 @@ class Encoder:
     def add_decision(self, record: Mapping[str, Any]) -> None:
         """Queue one decision record; flushes first if it starts a new pass window.
 
-        The per-record work is filling one row of each tier's preallocated column buffer;
-        quantising, predicting and compressing happen once per packet at the flush.
+        The per-record work is one flat row of the record's values (a list built by C
+        calls: itemgetters over its dicts); the flush converts the window's rows to one float
+        matrix, and quantising, predicting and compressing happen once per packet.
         """
         t = record.get("time_s")
         t = float(t) if isinstance(t, int | float) and math.isfinite(t) else self._last_time
@@ -185,47 +183,59 @@ class Encoder:
         if isinstance(c, int) and not isinstance(c, bool):
             if self._cycle_offset is None:
                 self._cycle_offset = max(0, int(self._state.get("next_cycle", 0)) - c)
-            if self._cycle_offset:
-                record = {**record, "cycle": c + self._cycle_offset}
             self._next_cycle = max(self._next_cycle, c + self._cycle_offset + 1)
+            c += self._cycle_offset
         if self._first_cycle is None:
-            c = record.get("cycle")
-            self._first_cycle = int(c) if isinstance(c, int) else 0
-        sources = {
-            "probs": record.get("probs") or {},
-            "observation": record.get("observation") or {},
-            "telemetry": record.get("telemetry") or {},
-        }
-        for s in self._streams:
-            if s.n == len(s.buf):
-                s.grow()
-            row = s.buf[s.n]
-            for col, key, enum in s.scalars:
-                v = record.get(key)
-                if enum is not None:
-                    if key == "action_index" and v is None and record.get("action"):
-                        v = record.get("action")
-                    v = enum.get(v) if isinstance(v, Hashable) else None
-                row[col] = _cell(v)
-            for a, b, src, keys, getter in s.segments:
-                d = sources[src]
-                try:  # every key present and numeric: one C call (numpy would take None as NaN)
-                    got = getter(d)
-                    if None not in got:
-                        row[a:b] = got
-                        continue
-                except (KeyError, TypeError, ValueError, OverflowError):
-                    pass
-                vals = [wire.MISS if (v := d.get(k)) is None else v for k in keys]
-                try:
-                    row[a:b] = vals
-                except (TypeError, ValueError, OverflowError):  # a text or an object: cell by cell
-                    row[a:b] = [_cell(v) for v in vals]
-            if s.has_problems:
-                s.problems.append(_problems(record.get("problems")))
-            s.n += 1
-        if self._streams[0].n >= 0xFFFF:
+            self._first_cycle = c if isinstance(c, int) and not isinstance(c, bool) else 0
+        get = record.get
+        probs = get("probs") or {}
+        obs = get("observation") or {}
+        tlm = get("telemetry") or {}
+        try:  # the usual record: every key present, every enum known (C calls, no per-cell Python)
+            row = [c if key == "cycle" else get(key) if enum is None else enum[
+                get("action") if act and get(key) is None and get("action") else get(key)]
+                for key, enum, act in self._scalar_keys]
+            row += self._get_probs(probs)
+            row += self._get_obs(obs)
+            row += self._get_tlm(tlm)
+            if None in row:
+                raise KeyError(None)
+        except (KeyError, TypeError, ValueError):
+            row = self._slow_row(record, c, probs, obs, tlm)
+        self._rows.append(row)
+        self._problems.append(_problems(get("problems")))
+        if len(self._rows) >= 0xFFFF:
             self.flush()
+
+    def _slow_row(self, record: Mapping[str, Any], cycle: Any, *sources: Any) -> list:
+        """One flat row cell by cell: a missing key, None or unknown enum value is MISS."""
+        row = []
+        for key, enum, act in self._scalar_keys:
+            v = cycle if key == "cycle" else record.get(key)
+            if enum is not None:
+                if act and v is None and record.get("action"):
+                    v = record.get("action")
+                v = enum.get(v) if isinstance(v, Hashable) else None
+            row.append(_cell(v))
+        for keys, d in zip(self._source_keys, sources, strict=True):
+            get = d.get if isinstance(d, Mapping) else (lambda k: None)
+            row += [wire.MISS if (v := get(k)) is None else v for k in keys]
+        return row
+
+    def _materialise(self) -> None:
+        """The window's flat rows -> each stream's column buffer (one numpy conversion)."""
+        rows = self._rows
+        try:
+            flat = np.array(rows, dtype=np.float64)
+        except (TypeError, ValueError, OverflowError):  # a text or an object: row by row
+            flat = np.array([_floats(r) for r in rows], dtype=np.float64)
+        flat = flat.reshape(len(rows), self._flat_width)
+        for s in self._streams:
+            s.buf = flat[:, s.flat]
+            if s.basis_col is not None:
+                s.buf[:, s.basis_col] = 0.0
+            s.n = len(rows)
+            s.problems = list(self._problems) if s.has_problems else []
 
     def add_event(self, event: Mapping[str, Any]) -> None:
         """Queue one event record ``{"time_s", "kind", "detail"}``; events are never thinned."""
@@ -233,6 +243,7 @@ class Encoder:
 
     def flush(self) -> WindowReport | None:
         """Encode and write the current window; returns what was sent (None if empty)."""
+        self._materialise()
         n = self._streams[0].n
         if n == 0 and not self._events:
             return None
@@ -245,12 +256,18 @@ class Encoder:
         tlm_apids = {s.layout.apid for s in self._streams if s.tlm}
 
         def build(changed: int | None = None) -> None:
-            for s, p in zip(self._streams, prep, strict=True):
+            bases = [self._basis(s, p, thin) for s, p in zip(self._streams, prep, strict=True)]
+            mats = [self._tier_ints(s, p, b) for s, p, b in zip(self._streams, prep, bases, strict=True)]
+            choices = None
+            if changed is None and n:  # nothing thinned yet: every tier's predictors in one pass
+                choices = wire.residuals_many(mats, [s.relations for s in self._streams])
+            for j, (s, p) in enumerate(zip(self._streams, prep, strict=True)):
                 apid = s.layout.apid
                 dependent = len(s.residual_cols) and changed in tlm_apids
                 if changed is None or apid == changed or dependent:
-                    basis = self._basis(s, p, thin)
-                    packets[apid] = self._tier_packets(s, p, thin[apid], basis)
+                    basis = bases[j]
+                    packets[apid] = self._tier_packets(s, p, thin[apid], basis, mats[j],
+                                                       choices[j] if choices else None)
                     if basis is not None and basis.any() and not basis[:: thin[apid]].all():
                         # Telemetry thinned: rows alternating between residual and full
                         # values spoil the predictors; send the window in full if smaller.
@@ -290,7 +307,8 @@ class Encoder:
         self.reports.append(report)
         for s in self._streams:
             s.n = 0
-            s.problems.clear()
+            s.problems = []
+        self._rows, self._problems = [], []
         self._events.clear()
         self._first_cycle = None
         self._pending_bytes = 0
@@ -346,6 +364,35 @@ class Encoder:
             s.segments.append((seg[j][0], seg[k][0] + 1, seg[j][1], keys, getter))
             j = k + 1
         return s
+
+    def _compile_flat(self) -> None:
+        """One flat row per record for every stream: the scalars, then each source's keys.
+
+        ``add_decision`` builds that row with a few C calls (itemgetters over the record's
+        dicts); the flush turns the window's rows into one float matrix and gives each stream
+        its columns (``_Stream.flat``) of it.
+        """
+        scalars: list[tuple[str, dict | None, bool]] = []
+        by_source: dict[str, list[str]] = {src: [] for src in _SOURCES}
+        for s in self._streams:
+            for _, key, enum in s.scalars:
+                if key not in [k for k, _, _ in scalars]:
+                    scalars.append((key, enum, key == "action_index"))
+            for _, _, src, keys, _ in s.segments:
+                by_source[src] += [k for k in keys if k not in by_source[src]]
+        if "cycle" not in [k for k, _, _ in scalars]:
+            scalars.insert(0, ("cycle", None, False))
+        self._scalar_keys = scalars
+        self._source_keys = [tuple(by_source[src]) for src in _SOURCES]
+        self._get_probs, self._get_obs, self._get_tlm = (_getter(k) for k in self._source_keys)
+        pos = {k: i for i, (k, _, _) in enumerate(scalars)}
+        for src, keys in zip(_SOURCES, self._source_keys, strict=True):
+            pos.update({f"{src}/{k}": len(pos) + i for i, k in enumerate(keys)})
+        self._flat_width = len(pos)
+        for s in self._streams:
+            s.flat = np.array([pos.get(f.key, 0) for f in s.layout.fields], dtype=np.int64)
+        self._rows: list[list] = []
+        self._problems: list[list[str]] = []
 
     def _roll_window(self, t: float) -> None:
         period = self.config.pass_interval_s
@@ -403,15 +450,24 @@ class Encoder:
                 kept &= rows % thin[t.layout.apid] == 0
         return kept
 
-    def _tier_packets(
-        self, s: _Stream, p: _Prepared, k: int, basis: np.ndarray | None
-    ) -> list[tuple[float, bytes]]:
+    def _tier_ints(self, s: _Stream, p: _Prepared, basis: np.ndarray | None) -> np.ndarray:
+        """The integers a tier sends: residual rows (``basis``) hold ``q - q(derived)``."""
         ints = p.ints
         if basis is not None:
             ints = ints.copy()
             rc = s.residual_cols
             ints[:, rc] = np.where(basis[:, None], ints[:, rc] - p.qder, ints[:, rc])
             ints[:, s.basis_col] = basis
+        return ints
+
+    def _tier_packets(
+        self, s: _Stream, p: _Prepared, k: int, basis: np.ndarray | None,
+        ints: np.ndarray | None = None, choice: wire.Choice | None = None,
+    ) -> list[tuple[float, bytes]]:
+        """The packets of one tier; ``choice`` (its predictors over the whole window) is used
+        when one packet holds the whole window unthinned."""
+        if ints is None:
+            ints = self._tier_ints(s, p, basis)
         n_all = len(ints)
         idx = np.arange(0, n_all, k)
         header = (self._first_cycle or 0) & 0xFFFFFFFF, n_all
@@ -423,7 +479,8 @@ class Encoder:
             n = min(guess, len(idx) - start, 0xFFFF)
             while True:
                 sel = idx[start : start + n]
-                ud = self._tier_user_data(s, p, ints[sel], sel, k, header)
+                whole = choice if k == 1 and n == n_all else None
+                ud = self._tier_user_data(s, p, ints[sel], sel, k, header, whole)
                 if len(ud) <= limit or n == 1:
                     break
                 n = max(1, min(n - 1, int(n * limit / len(ud) * 0.97)))
@@ -441,7 +498,7 @@ class Encoder:
             guess = n
         return out
 
-    def _tier_user_data(self, s: _Stream, p: _Prepared, ints, sel, k, header) -> bytes:
+    def _tier_user_data(self, s: _Stream, p: _Prepared, ints, sel, k, header, choice=None) -> bytes:
         specials: wire.Specials | None = None
         r, c, code, v = p.specials
         if len(r):
@@ -452,7 +509,7 @@ class Encoder:
         strings = []
         if p.problems:
             strings = [(j, p.problems[i]) for j, i in enumerate(sel.tolist()) if p.problems[i]]
-        body = wire.encode_body(ints, specials, strings, s.relations)
+        body = wire.encode_body(ints, specials, strings, s.relations, choice)
         if self.collect_bodies is not None:
             self.collect_bodies.append(body)
         flags = wire.FLAG_DICT if self._dict is not None else 0
@@ -539,6 +596,26 @@ class Encoder:
                     fh.flush()
                     os.fsync(fh.fileno())
             os.replace(tmp, self.outbox / name)
+
+
+_SOURCES = ("probs", "observation", "telemetry")
+
+
+def _getter(keys: tuple[str, ...]) -> Any:
+    """A C call giving the values of ``keys`` of a dict as a tuple (KeyError if one is missing)."""
+    if not keys:
+        return lambda d: ()
+    if len(keys) == 1:
+        return lambda d, k=keys[0]: (d[k],)
+    return operator.itemgetter(*keys)
+
+
+def _floats(row: Sequence[Any]) -> list[float] | np.ndarray:
+    """A flat row as floats; a text or an object that is no number becomes MISS."""
+    try:
+        return np.array(row, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError):
+        return [_cell(v) for v in row]
 
 
 def _cell(v: Any) -> float:

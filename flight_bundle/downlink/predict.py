@@ -98,18 +98,22 @@ def sine_coefficients(q: np.ndarray) -> np.ndarray:
     a = q[1:-1].astype(np.float64)
     b = (q[2:] + q[:-2]).astype(np.float64)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        c = _fit(a, b, np.ones(a.shape, bool))
+        c = _fit(a, b, None)
         if len(a) > 4:  # refit without the rows a jump (an episode reset, a glitch) spoiled
             err = np.abs(b - c * a)
-            keep = err <= 8 * np.median(err, axis=0) + 8
+            mid = len(err) // 2  # the (upper) median, by one partition
+            keep = err <= 8 * np.partition(err, mid, axis=0)[mid] + 8
             c = _fit(a, b, keep)
     c = np.clip(np.nan_to_num(c, nan=2.0, posinf=2.0, neginf=-2.0), -2.0, 2.0)
     return np.rint(c * SINE_ONE).astype(np.int64)
 
 
-def _fit(a: np.ndarray, b: np.ndarray, keep: np.ndarray) -> np.ndarray:
-    num = np.where(keep, b * a, 0.0).sum(axis=0)
-    den = np.where(keep, a * a, 0.0).sum(axis=0)
+def _fit(a: np.ndarray, b: np.ndarray, keep: np.ndarray | None) -> np.ndarray:
+    """Per column, the least-squares ``c`` of ``b ~ c a`` over the rows ``keep`` (all: None)."""
+    if keep is None:
+        num, den = (b * a).sum(axis=0), (a * a).sum(axis=0)
+    else:
+        num, den = np.where(keep, b * a, 0.0).sum(axis=0), np.where(keep, a * a, 0.0).sum(axis=0)
     return np.where(den > 0, num / den, 2.0)
 
 

@@ -58,6 +58,7 @@ _BODY_HEAD = struct.Struct("<HHB")
 HEADS = 2  # rows sent with the head width at the start of every column
 WIDTHS = (0, 1, 2, 4, 8)
 _WIDTH_CODE = {0: 0, 1: 1, 2: 2, 4: 3, 8: 4}
+_CODE_OF_WIDTH = np.array([0, 1, 2, 0, 3, 0, 0, 0, 4], dtype=np.int64)  # width (bytes) -> code
 
 
 def crc16(data: bytes | bytearray | memoryview) -> int:
@@ -168,8 +169,12 @@ def _planes(u: np.ndarray, widths: np.ndarray) -> list[bytes]:
 
 
 def _widths(u: np.ndarray, cols: int) -> np.ndarray:
-    peaks = u.max(axis=0) if len(u) else np.zeros(cols, np.uint64)
-    return np.array([_width(int(p)) for p in peaks], dtype=np.int64)
+    """Bytes each column needs (0, 1, 2, 4, 8): :func:`_width` of its peak, vectorised."""
+    if not len(u):
+        return np.zeros(cols, np.int64)
+    peaks = u.max(axis=0)
+    return ((peaks > 0).astype(np.int64) + (peaks >= np.uint64(1 << 8)) + 2 * (peaks >= np.uint64(1 << 16))
+            + 4 * (peaks >= np.uint64(1 << 32)))
 
 
 def residuals(
@@ -182,21 +187,21 @@ def residuals(
     h = min(HEADS, n)
     coefs = np.full(cols, 2 * predict.SINE_ONE, np.int64)
     with np.errstate(over="ignore", invalid="ignore"):
-        head = q[:h].copy()
+        kinds = [predict.OFFSET, predict.DELTA] + ([predict.DELTA2, predict.SINE] if n > 3 else [])
+        stack = np.empty((len(kinds), n, cols), np.int64)  # the candidates' residuals
+        stack[:, :h] = q[:h]
         if h == 2:
-            head[1] = q[1] - q[0]
-        cands = [np.concatenate([head, q[2:] - q[0]]), np.concatenate([head, q[2:] - q[1:-1]])]
-        kinds = [predict.OFFSET, predict.DELTA]
+            stack[:, 1] -= q[0]
+        np.subtract(q[2:], q[0], out=stack[0, 2:])
+        np.subtract(q[2:], q[1:-1], out=stack[1, 2:])
         if n > 3:
             coefs = predict.sine_coefficients(q)
-            cands += [np.concatenate([head, q[2:] - 2 * q[1:-1] + q[:-2]]),
-                      np.concatenate([head, q[2:] - predict.sine_predict(q[1:-1], q[:-2], coefs)])]
-            kinds += [predict.DELTA2, predict.SINE]
-        stack = np.stack(cands)
+            np.subtract(stack[1, 2:], q[1:-1] - q[:-2], out=stack[2, 2:])
+            np.subtract(q[2:], predict.sine_predict(q[1:-1], q[:-2], coefs), out=stack[3, 2:])
         cost = np.log2(1.0 + np.abs(stack.astype(np.float64))).sum(axis=1)
         pick = np.argmin(cost, axis=0)
-        best = np.take_along_axis(cost, pick[None], axis=0)[0]
-        resid = np.take_along_axis(stack, pick[None, None, :], axis=0)[0]
+        best = cost[pick, np.arange(cols)]
+        resid = stack[pick, :, np.arange(cols)].T.copy()
         kind = np.asarray(kinds, np.int64)[pick]
         params = None
         sun = [r for r in rels if r.kind == predict.SUN]
@@ -217,13 +222,40 @@ def residuals(
     return kind, np.ascontiguousarray(resid), coefs, params
 
 
+Choice = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]
+
+
+def residuals_many(
+    mats: Sequence[np.ndarray], rels: Sequence[Sequence[predict.Relation]]
+) -> list[Choice] | None:
+    """:func:`residuals` of several matrices with the same rows in one pass over their columns
+    side by side (each column's choice depends on its own stream only, so each result is what
+    :func:`residuals` gives it alone); None when more than one has Sun relations."""
+    if sum(any(r.kind == predict.SUN for r in rs) for rs in rels) > 1 or len(
+        {len(m) for m in mats}) != 1:
+        return None
+    offs = np.cumsum([0] + [m.shape[1] for m in mats])
+    moved = [predict.Relation(r.kind, r.target + int(o), tuple(x + int(o) for x in r.sources), r.scales)
+             for rs, o in zip(rels, offs, strict=False) for r in rs]
+    kind, resid, coefs, params = residuals(np.hstack(mats), moved)
+    out = []
+    for a, b in zip(offs[:-1], offs[1:], strict=True):
+        k = kind[a:b]
+        out.append((k, resid[:, a:b], coefs[a:b], params if (k == predict.SUN).any() else None))
+    return out
+
+
 def encode_body(
     ints: np.ndarray,
     specials: Specials | list | None,
     strings: list[tuple[int, list[str]]],
     rels: Sequence[predict.Relation] = (),
+    choice: Choice | None = None,
 ) -> bytes:
-    """Column body of ``ints`` (rows x columns of int64), see the module docstring."""
+    """Column body of ``ints`` (rows x columns of int64), see the module docstring.
+
+    ``choice``: :func:`residuals` of ``ints`` when the caller has it (:func:`residuals_many`).
+    """
     if specials is None or (isinstance(specials, list) and not specials):
         specials = no_specials()
     elif isinstance(specials, list):  # (row, col, code, value) tuples
@@ -232,11 +264,10 @@ def encode_body(
     n, cols = ints.shape
     h = min(HEADS, n)
     n_special = len(specials[0])
-    kind, resid, coefs, params = residuals(ints, rels)
+    kind, resid, coefs, params = choice if choice is not None else residuals(ints, rels)
     u = zigzag(resid)
     hw, rw = _widths(u[:h], cols), _widths(u[h:], cols)
-    code = {w: c for c, w in enumerate(WIDTHS)}
-    widths = bytes(code[int(a)] | code[int(b)] << 4 for a, b in zip(rw, hw, strict=True))
+    widths = (_CODE_OF_WIDTH[rw] | _CODE_OF_WIDTH[hw] << 4).astype(np.uint8).tobytes()
     flags = (1 if n_special else 0) | (2 if strings else 0) | (4 if params is not None else 0)
     parts = [
         _BODY_HEAD.pack(n, cols, flags),
