@@ -5,8 +5,10 @@ until six months of 300 s decisions are reached); the onboard translator turns e
 the observation, and a rule policy (charge when the battery is low, desaturate when a wheel is
 high, else drift; probabilities a softmax of its scores) stands in for a trained agent. Prints:
 bytes per decision record with all tiers against CSV+gzip of the same records at the same
-precision, the same with a trained zstd dictionary in small (10-record) packets, encode cost per
-record, decode throughput, and the worst round-trip error in units of the declared step.
+precision (plain zstd, and with the dictionary a bundle ships: trained as the bundle stage does on
+a short twin rollout of its own), the same with a trained zstd dictionary in small (10-record)
+packets, encode cost per record, decode throughput, and the worst round-trip error in units of
+the declared step.
 
     .venv/bin/python benchmarks/downlink.py [--days 182.5] [--cache /tmp/lime-rollout.pkl]
 """
@@ -27,7 +29,7 @@ import numpy as np
 import zstandard
 
 
-def rollout(mission, days: float) -> list[dict]:
+def rollout(mission, days: float, seed0: int = 0) -> list[dict]:
     from flight_bundle.translator import Translator
     from pipeline.telemetry_writer import rollout_records
     from schemas.errors import TelemetryError
@@ -48,7 +50,7 @@ def rollout(mission, days: float) -> list[dict]:
 
     rule, translator = Rule(), Translator(mission.translator_config, spec)
     want = int(days * 86400 / mission.episode.decision_interval)
-    records, t_off, seed = [], 0.0, 0
+    records, t_off, seed = [], 0.0, seed0
     while len(records) < want:
         tel = rollout_records(mission, seed=seed, duration_s=days * 86400.0, policy=rule)
         for row in tel:
@@ -125,6 +127,24 @@ def csv_gzip_per_window(layout, records, window_s: float) -> int:
         total += csv_gzip_bytes(layout, records[start:end])
         start = end
     return total
+
+
+def timed_decode(files, label: str, dictionaries=()):
+    """Decode ``files`` five times; prints the best wall and CPU throughput, returns the result."""
+    from pipeline.downlink import decode
+
+    decode(packets_in=files[:50], dictionaries=dictionaries)  # warm (numba's cache, imports)
+    best = cpu = math.inf
+    for _ in range(5):
+        t, c = time.perf_counter(), time.process_time()
+        d = decode(packets_in=files, dictionaries=dictionaries)
+        best = min(best, time.perf_counter() - t)
+        cpu = min(cpu, time.process_time() - c)
+    print(f"{label} (load average {os.getloadavg()[0]:.1f}): "
+          f"{d.decisions.height / best / 1e6:.2f} M records/s wall, "
+          f"{d.decisions.height / cpu / 1e6:.2f} M records/s CPU ({d.decisions.height} rows, "
+          f"{len(files)} packets in {best * 1e3:.0f} ms wall, {cpu * 1e3:.0f} ms CPU, best of 5)")
+    return d
 
 
 def round_trip_worst(layout, records, decoded) -> float:
@@ -205,20 +225,37 @@ def main() -> None:
     print("  by APID: " + ", ".join(f"0x{a:03x} {v / n:.1f} B/record" for a, v in sorted(per_tier.items())))
     print(f"encode cost: {dt / n * 1e6:.1f} us/record wall, {enc.cpu_s / n * 1e6:.1f} us/record "
           "CPU (outbox writes included, no fsync)")
-    decode(packets_in=files[:50])  # warm
-    best = cpu = math.inf
-    for _ in range(5):
-        t, c = time.perf_counter(), time.process_time()
-        d = decode(packets_in=files)
-        best = min(best, time.perf_counter() - t)
-        cpu = min(cpu, time.process_time() - c)
-    print(f"decode (load average {os.getloadavg()[0]:.1f}): "
-          f"{d.decisions.height / best / 1e6:.2f} M records/s wall, "
-          f"{d.decisions.height / cpu / 1e6:.2f} M records/s CPU ({d.decisions.height} rows, "
-          f"{len(files)} packets in {best * 1e3:.0f} ms wall, {cpu * 1e3:.0f} ms CPU, best of 5)")
+    d = timed_decode(files, "decode, no dictionary")
     worst = round_trip_worst(layout, records, d)
     print(f"round trip: worst |decoded - sent| = {worst:.4f} step (bound 0.5), "
           f"damaged {len(d.damaged)}, gaps {len(d.gaps)}")
+    # what ships: a dictionary trained as the bundle stage trains it (pipeline.downlink_dictionary),
+    # on a short twin rollout of its own (other seeds), then the six months encoded with it
+    from pipeline.downlink_dictionary import TRAIN_DAYS, train
+
+    t = time.perf_counter()
+    train_enc, _, _ = encode(plain, layout, rollout(mission, TRAIN_DAYS, seed0=1000), tmp / "ship-train",
+                             collect=True)
+    shipped = train(train_enc.collect_bodies, plain.zstd_level)
+    ship_layout = build_layout(config, mission.observation_spec, mission.action_spec,
+                               mission.translator_config, mission.name, dictionary_id=dictionary_id(shipped))
+    enc_s, dt_s, files_s = encode(config, ship_layout, records, tmp / "shipped", dictionary=shipped)
+    total_s = sum(len(b) for _, b in files_s)
+    print(f"shipped dictionary ({len(shipped)} B, trained on {len(train_enc.collect_bodies)} bodies of a "
+          f"{TRAIN_DAYS:g} d twin rollout with other seeds in {time.perf_counter() - t:.1f} s): "
+          f"{len(files_s)} packets, {total_s / n:.1f} B/record ({csvgz / total_s:.1f}x smaller than one-file "
+          f"CSV+gzip, {csvgz_w / total_s:.1f}x than per-window); encode {dt_s / n * 1e6:.1f} us/record "
+          f"wall, {enc_s.cpu_s / n * 1e6:.1f} us/record CPU")
+    per_tier = {}
+    for name, b in files_s:
+        apid = int(name.split("_")[1], 16)
+        per_tier[apid] = per_tier.get(apid, 0) + len(b)
+    print("  by APID: " + ", ".join(f"0x{a:03x} {v / n:.1f} B/record" for a, v in sorted(per_tier.items())))
+    ds = timed_decode(files_s, "decode, shipped dictionary", dictionaries=[shipped])
+    worst = round_trip_worst(ship_layout, records, ds)
+    print(f"round trip (shipped dictionary): worst |decoded - sent| = {worst:.4f} step (bound 0.5), "
+          f"damaged {len(ds.damaged)}, gaps {len(ds.gaps)}; without the dictionary "
+          f"{len(decode(packets_in=files_s[:40]).damaged)} of the first 40 packets are refused")
     # small packets: 10-record windows, with and without a trained dictionary
     small = plain.model_copy(update={"pass_interval_s": 10 * mission.episode.decision_interval})
     half = n // 2
@@ -238,7 +275,7 @@ def main() -> None:
     print(f"10-record packets (second half, meta excluded): {a / m:.1f} B/record without, "
           f"{b / m:.1f} B/record with a {len(raw)} B dictionary trained on the first half "
           f"({(1 - b / a) * 100:.0f}% smaller)")
-    dd = decode(packets_in=withdict)
+    dd = decode(packets_in=withdict, dictionaries=[raw])
     print(f"dictionary round trip: {dd.decisions.height} rows, damaged {len(dd.damaged)}")
     # full 6 h windows with a dictionary trained on the first half's 6 h bodies
     train6, _, _ = encode(plain, layout, records[:half], tmp / "train6", collect=True)
@@ -256,7 +293,7 @@ def main() -> None:
               f"{b_ / m:.1f} with a {len(z6)} B dictionary ({(1 - b_ / a_) * 100:.0f}% smaller; "
               f"{csvgz / n / (b_ / m):.1f}x smaller than one-file CSV+gzip), encode "
               f"{e_b.cpu_s / m * 1e6:.1f} us/record CPU; round trip damaged "
-              f"{len(decode(packets_in=b6).damaged)}")
+              f"{len(decode(packets_in=b6, dictionaries=[z6]).damaged)}")
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
 
 

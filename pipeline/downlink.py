@@ -30,7 +30,14 @@ from spacepackets.ccsds.spacepacket import SequenceFlags
 from flight_bundle.downlink import predict, wire
 from pipeline.downlink_kernel import decode_bucket, relation_arrays, relations, restore_add
 from schemas.errors import ConfigError, PacketError, Problem
-from schemas.packet import SCHEMA_VERSION, FieldSpec, PacketConfig, PacketLayout, StreamLayout
+from schemas.packet import (
+    DICTIONARY_FILE,
+    SCHEMA_VERSION,
+    FieldSpec,
+    PacketConfig,
+    PacketLayout,
+    StreamLayout,
+)
 
 ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
 MAX_BODY = 1 << 24
@@ -723,8 +730,14 @@ def decode(
     inputs: Iterable[Path | str] | None = None,
     packets_in: Iterable[tuple[str, bytes]] | None = None,
     layouts: Sequence[tuple[PacketLayout, bytes | None]] = (),
+    dictionaries: Iterable[bytes] = (),
 ) -> Decoded:
-    """Decode packet files (or in-memory ``(name, bytes)`` pairs); never raises on damage."""
+    """Decode packet files (or in-memory ``(name, bytes)`` pairs); never raises on damage.
+
+    ``dictionaries``: the trained zstd dictionaries the packets may name (a bundle's
+    :data:`schemas.packet.DICTIONARY_FILE`, see :func:`bundle_dictionaries`); a packet
+    compressed with one that is not given is listed as damaged, with its id.
+    """
     packets: list[Packet] = []
     damaged: list[Damaged] = []
     sources = list(packets_in or ()) + list(iter_inputs(inputs or ()))
@@ -774,9 +787,9 @@ def decode(
     frames, events, thinning = [], [], []
     unrecoverable = 0
     columns: dict[str, dict[str, Any]] = {}
-    for layout_id, (L, zdict) in known.items():
-        dctx = zstandard.ZstdDecompressor()
-        dctx_dict = zstandard.ZstdDecompressor(dict_data=zstandard.ZstdCompressionDict(zdict)) if zdict else None
+    dctx = zstandard.ZstdDecompressor()
+    with_dict = _dictionary_decompressors([*dictionaries, *(d for _, d in known.values() if d)])
+    for layout_id, (L, _) in known.items():
         by_apid: dict[int, list[Packet]] = {}
         for p in keep:
             if p.layout_id == layout_id:
@@ -788,11 +801,20 @@ def decode(
                 try:
                     if len(p.user_data) < wire.TIER_HEADER.size:
                         raise ValueError(f"{len(p.user_data)} bytes of user data, no tier header")
-                    use = dctx_dict if p.user_data[0] & wire.FLAG_DICT else dctx
-                    if use is None:
-                        raise ValueError("compressed with a dictionary the layout does not carry")
-                    items.append((p, use.decompress(p.user_data[wire.TIER_HEADER.size :],
-                                                    max_output_size=MAX_BODY)))
+                    frame = p.user_data[wire.TIER_HEADER.size :]
+                    use = dctx
+                    if p.user_data[0] & wire.FLAG_DICT:
+                        did = zstandard.get_frame_parameters(frame).dict_id or L.dictionary_id
+                        use = with_dict.get(did)
+                        if use is None:
+                            raise _NoDictionaryError(
+                                f"dictionary missing: compressed with the zstd dictionary id {did} "
+                                f"(the bundle's {DICTIONARY_FILE}), which was not given"
+                                + (f" (have ids {sorted(with_dict)})" if with_dict else "")
+                                + "; decode with --bundle DIR of the bundle that wrote it")
+                    items.append((p, use.decompress(frame, max_output_size=MAX_BODY)))
+                except _NoDictionaryError as exc:
+                    damaged.append(Damaged(p.source, p.offset, len(p.raw), p.apid, p.seq, str(exc)))
                 except Exception as exc:  # noqa: BLE001 - a bad payload is reported, never raised
                     damaged.append(Damaged(p.source, p.offset, len(p.raw), p.apid, p.seq,
                                            f"payload damaged: {exc}"))
@@ -836,6 +858,34 @@ def decode(
     return Decoded(decisions, events_df, {k: v[0] for k, v in known.items()},
                    [{"name": k, **v} for k, v in columns.items()], damaged, gaps, thinning,
                    duplicates, len(packets), unrecoverable)
+
+
+class _NoDictionaryError(ValueError):
+    """A packet names a zstd dictionary the decoder was not given."""
+
+
+def _dictionary_decompressors(raws: Iterable[bytes]) -> dict[int, zstandard.ZstdDecompressor]:
+    out = {}
+    for raw in raws:
+        d = zstandard.ZstdCompressionDict(raw)
+        out.setdefault(d.dict_id(), zstandard.ZstdDecompressor(dict_data=d))
+    return out
+
+
+def bundle_dictionaries(path: Path | None) -> list[bytes]:
+    """The trained zstd dictionary of the bundle at ``path`` (directory or archive), verified
+    with the onboard loader; empty when it ships none (its packets need none).
+
+    Raises:
+        BundleError: the bundle is missing or fails verification.
+    """
+    if path is None:
+        return []
+    from flight_bundle.bundle import load_bundle
+    from flight_bundle.downlink import dictionary_for_bundle
+
+    raw = dictionary_for_bundle(load_bundle(path))
+    return [raw] if raw else []
 
 
 def _in_order(df: pl.DataFrame) -> bool:

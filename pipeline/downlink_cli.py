@@ -20,17 +20,23 @@ LayoutOpt = Annotated[
     list[Path] | None,
     typer.Option("--layout", help="Layout JSON, for when the meta packets were not received."),
 ]
+BundleOpt = Annotated[
+    Path | None,
+    typer.Option("--bundle", help="The flight bundle (directory or archive) that wrote the "
+                                  "packets: its trained zstd dictionary (downlink.zdict)."),
+]
 
 
-def _decode(inputs: list[Path], layout: list[Path] | None):
-    from pipeline.downlink import decode, load_layout
+def _decode(inputs: list[Path], layout: list[Path] | None, bundle: Path | None = None):
+    from pipeline.downlink import bundle_dictionaries, decode, load_layout
 
     missing = [str(p) for p in inputs if not p.exists()]
     if missing:
         from schemas.errors import PacketError
 
         raise PacketError(f"downlink: no such input {missing}; give packet files or directories")
-    return decode(inputs, layouts=[load_layout(p) for p in layout or ()])
+    return decode(inputs, layouts=[load_layout(p) for p in layout or ()],
+                  dictionaries=bundle_dictionaries(bundle))
 
 
 @downlink_app.command("decode")
@@ -38,12 +44,13 @@ def decode_cmd(
     inputs: InputsArg,
     out_path: Annotated[Path, typer.Option("--out", help="Decision table (.parquet).")],
     layout: LayoutOpt = None,
+    bundle: BundleOpt = None,
 ) -> None:
     """Decode packets into one tidy Parquet table (+ events table and sidecar schema)."""
     from pipeline.downlink import write_tables
 
     try:
-        decoded = _decode(inputs, layout)
+        decoded = _decode(inputs, layout, bundle)
     except PipelineError as exc:
         fail(exc)
     paths = write_tables(decoded, out_path)
@@ -57,10 +64,10 @@ def decode_cmd(
 
 
 @downlink_app.command("report")
-def report_cmd(inputs: InputsArg, layout: LayoutOpt = None) -> None:
+def report_cmd(inputs: InputsArg, layout: LayoutOpt = None, bundle: BundleOpt = None) -> None:
     """Print sequence gaps, thinning and rejected packets as tables."""
     try:
-        d = _decode(inputs, layout)
+        d = _decode(inputs, layout, bundle)
     except PipelineError as exc:
         fail(exc)
     out.print(f"{d.packets} packets, {d.decisions.height} decision rows, "
@@ -92,13 +99,15 @@ def plot_cmd(
                                                       "decoded .parquet.")],
     out_path: Annotated[Path, typer.Option("--out", help="Timeline image (.png).")],
     title: Annotated[str, typer.Option(help="Figure title.")] = "",
+    bundle: BundleOpt = None,
 ) -> None:
     """Draw a timeline of battery, wheel speeds and the chosen action (PNG)."""
+    from pipeline.downlink import bundle_dictionaries
     from pipeline.downlink_compare import load_decisions
     from pipeline.downlink_plot import plot_timeline
 
     try:
-        table, columns = load_decisions(inputs)
+        table, columns = load_decisions(inputs, bundle_dictionaries(bundle))
         path = plot_timeline(table, columns, out_path, title)
     except PipelineError as exc:
         fail(exc)
@@ -112,16 +121,19 @@ def compare_cmd(
     tolerance: Annotated[float, typer.Option(
         help="Largest accepted difference of a probability or observation component.")] = 1e-3,
     out_path: Annotated[Path | None, typer.Option("--out", help="Write the disagreements (.csv).")] = None,
+    bundle: BundleOpt = None,
 ) -> None:
     """Line up onboard and ground decisions on record time and list every disagreement.
 
     Exits 1 when they disagree anywhere, 0 when they agree.
     """
+    from pipeline.downlink import bundle_dictionaries
     from pipeline.downlink_compare import compare, load_decisions
 
     try:
-        a, _ = load_decisions([onboard])
-        b, _ = load_decisions([ground])
+        zdicts = bundle_dictionaries(bundle)
+        a, _ = load_decisions([onboard], zdicts)
+        b, _ = load_decisions([ground], zdicts)
         result = compare(a, b, tolerance)
     except PipelineError as exc:
         fail(exc)

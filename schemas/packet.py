@@ -14,7 +14,8 @@ APID                  stream              content
 ``apid_base + t``     decision tier ``t``  column-wise records (tier 0 decision, 1 observation,
                                           2 raw telemetry by default), joined on ``cycle``
 ``apid_base + 0x10``  events              update accepted/rejected/rolled back, errors, health
-``apid_base + 0x1F``  meta                this layout (JSON) and the zstd dictionary
+``apid_base + 0x1F``  meta                this layout (JSON); the zstd dictionary stays on the
+                                          ground, in the bundle (:data:`DICTIONARY_FILE`)
 ====================  ==================  =================================================
 
 Every value field is quantised to its declared ``step`` (in its unit), so decoding is exact to
@@ -41,6 +42,10 @@ SCHEMA_VERSION = 4  # 2: per-column predictors, zigzag residuals; 3: observation
 #: Offsets from ``apid_base`` of the non-tier streams.
 EVENTS_OFFSET = 0x10
 META_OFFSET = 0x1F
+#: The bundle file holding the trained zstd dictionary of the decision tiers (optional): the
+#: onboard encoder compresses with it, each packet's zstd frame names its id, and the ground
+#: decoder reads it from the bundle (``pipeline downlink decode --bundle DIR``).
+DICTIONARY_FILE = "downlink.zdict"
 #: Enum choices of the decision record's state fields (``None`` is a valid state: "not given").
 AUTHORITIES: tuple[str | None, ...] = (None, "recommend", "autonomous")
 APPROVALS: tuple[str | None, ...] = (None, "pending", "autonomous", "none")

@@ -10,12 +10,12 @@ API for the serve loop::
                                 # crosses a pass boundary; close() flushes at shutdown
 
 ``sink_for_bundle`` lays the fields out from the bundle's observation spec, action spec and
-telemetry columns (:func:`schemas.packet.build_layout`), with the bundle's packet size and
-byte budget and the default precisions; pass ``config=`` (a
-:class:`schemas.packet.PacketConfig`, e.g. ``mission.downlink.packet_config(...)``) and
-``dictionary=`` to override. Sequence counts persist in the outbox, so a restart continues them.
-The wire format is in :mod:`flight_bundle.downlink.wire`; the ground decoder is
-``pipeline.downlink``.
+telemetry columns (:func:`schemas.packet.build_layout`), with the bundle's packet settings
+(``downlink.json``) and its trained zstd dictionary (``downlink.zdict``) when it ships one;
+pass ``config=`` (a :class:`schemas.packet.PacketConfig`, e.g.
+``mission.downlink.packet_config(...)``) and ``dictionary=`` to override. Sequence counts
+persist in the outbox, so a restart continues them. The wire format is in
+:mod:`flight_bundle.downlink.wire`; the ground decoder is ``pipeline.downlink``.
 """
 
 from __future__ import annotations
@@ -27,9 +27,12 @@ import zstandard
 
 from flight_bundle.downlink.encoder import Encoder, WindowReport
 from schemas.errors import BundleError
-from schemas.packet import PacketConfig, PacketLayout, build_layout
+from schemas.packet import DICTIONARY_FILE, PacketConfig, PacketLayout, build_layout
 
-__all__ = ["Encoder", "WindowReport", "layout_for_bundle", "open_sink", "sink_for_bundle"]
+__all__ = [
+    "Encoder", "WindowReport", "dictionary_for_bundle", "dictionary_id", "layout_for_bundle",
+    "open_sink", "sink_for_bundle",
+]
 
 
 def dictionary_id(dictionary: bytes | None) -> int:
@@ -76,6 +79,11 @@ def config_for_bundle(bundle: Any) -> PacketConfig:
     return PacketConfig(max_packet_bytes=d.max_packet_bytes, byte_budget_per_pass=d.byte_budget_per_pass)
 
 
+def dictionary_for_bundle(bundle: Any) -> bytes | None:
+    """The bundle's trained zstd dictionary (:data:`schemas.packet.DICTIONARY_FILE`), if any."""
+    return (getattr(bundle, "files", None) or {}).get(DICTIONARY_FILE) or None
+
+
 def sink_for_bundle(
     bundle: Any,
     outbox: Path,
@@ -83,8 +91,16 @@ def sink_for_bundle(
     dictionary: bytes | None = None,
     fsync: bool = True,
 ) -> Encoder:
-    """An :class:`Encoder` for a loaded bundle, writing to ``outbox``."""
+    """An :class:`Encoder` for a loaded bundle, writing to ``outbox``.
+
+    The decision tiers are compressed with the bundle's trained dictionary when it ships one
+    (and ``use_dictionary`` is on), else with plain zstd; ``dictionary=`` overrides it.
+    """
     config = config or config_for_bundle(bundle)
+    if dictionary is None:
+        dictionary = dictionary_for_bundle(bundle)
+    if not config.use_dictionary:
+        dictionary = None
     layout = layout_for_bundle(bundle, config, dictionary)
     return Encoder(config, Path(outbox), layout, dictionary=dictionary, fsync=fsync)
 

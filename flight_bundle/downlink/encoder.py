@@ -138,9 +138,9 @@ class Encoder:
             level=config.zstd_level, write_checksum=False, write_dict_id=False
         )
         self._zc = (
-            zstandard.ZstdCompressor(
+            zstandard.ZstdCompressor(  # the frame names the dictionary (its id): 4 bytes
                 level=config.zstd_level, dict_data=self._dict, write_checksum=False,
-                write_dict_id=False,
+                write_dict_id=True,
             )
             if self._dict is not None
             else self._plain
@@ -164,7 +164,7 @@ class Encoder:
         self._last_time = 0.0
         self._pending_bytes = 0
         self._state = self._load_state()
-        self._announce(dictionary if self._dict is not None else None)
+        self._announce()
 
     # -- public API -----------------------------------------------------------------------
 
@@ -534,10 +534,10 @@ class Encoder:
             start += n
         return out
 
-    def _announce(self, dictionary: bytes | None) -> None:
-        """Meta packets: the layout and the dictionary, so the ground needs nothing else."""
+    def _announce(self) -> None:
+        """Meta packets: the layout (the dictionary is not sent: the ground has the bundle)."""
         text = self.layout.canonical_json().encode()
-        blob = struct.pack(">I", len(text)) + text + (dictionary or b"")
+        blob = struct.pack(">I", len(text)) + text
         data = self._plain.compress(blob)
         size = self.config.max_packet_bytes - wire.OVERHEAD
         chunks = [data[i : i + size] for i in range(0, len(data), size)]

@@ -9,10 +9,12 @@ One packet, big-endian throughout::
     user data          n B   stream-specific (see below)
     CRC                2 B   CRC-16/CCITT-FALSE (ECSS-E-70-41) over everything before it
 
-User data of a decision-tier packet: ``u8 flags`` (bit 0: zstd dictionary used), ``u16 thin_k``
+User data of a decision-tier packet: ``u8 flags`` (bit 0: compressed with the bundle's trained
+zstd dictionary, whose id the zstd frame header carries), ``u16 thin_k``
 (every k-th record of the window is kept), ``u32 window_first_cycle``, ``u16 window_records``,
 then a zstd frame holding the column body (:func:`encode_body`). Events: ``u8 flags`` then a zstd
-frame of JSON lines. Meta: a segment of one zstd frame holding the layout JSON and dictionary,
+frame of JSON lines. Meta: a segment of one zstd frame holding the layout JSON (older encoders
+appended the dictionary; the decoder still reads it),
 split over packets with the CCSDS sequence flags (first / continuation / last).
 
 Column body (before zstd, schema version 4), little-endian: ``u16 n, u16 n_cols, u8 flags``

@@ -1,0 +1,102 @@
+"""The bundle's trained zstd dictionary: trained from the twin, shipped, used onboard, named by
+every packet, found on the ground through ``--bundle`` (or the packet refused by name)."""
+
+from __future__ import annotations
+
+import zstandard
+from typer.testing import CliRunner
+
+from flight_bundle.bundle import load_bundle
+from flight_bundle.downlink import dictionary_id, sink_for_bundle, wire
+from flight_bundle.runtime import Runtime
+from pipeline.downlink import bundle_dictionaries, decode, split_packets
+from pipeline.downlink_dictionary import train_for_bundle, twin_telemetry
+from schemas.packet import DICTIONARY_FILE
+from tests.flight_bundle.conftest import build_bundle
+
+DAYS = 2.0  # 8 windows of 6 h, three tiers: 24 bodies to train on
+
+
+def with_dictionary(out, lime):
+    """A bundle, and the same bundle with its trained dictionary added to the manifest."""
+    from pipeline.export import make_manifest, write_bundle
+    from schemas.bundle import ValidationSummary
+
+    built = build_bundle(out / "plain", lime)
+    plain = load_bundle(built.directory)
+    zdict, bodies = train_for_bundle(plain, lime, days=DAYS)
+    files = {k: v for k, v in plain.files.items() if k != "manifest.json"}
+    files[DICTIONARY_FILE] = zdict
+    manifest = make_manifest(lime.name, files, ValidationSummary(passed=True), lime.observation_spec.size,
+                             lime.action_spec.names)
+    write_bundle(files, manifest, out / "zdict", None)
+    return built.directory, out / "zdict", zdict, bodies
+
+
+def fly(bundle_dir, outbox, lime, days=1.0, seed=5):
+    bundle = load_bundle(bundle_dir)
+    sink = sink_for_bundle(bundle, outbox, fsync=False)
+    runtime = Runtime(bundle, sink)
+    for row in twin_telemetry(lime, bundle.policy, days, seed):
+        runtime.cycle(row)
+    sink.close()
+    return sink
+
+
+def tier_packets(outbox, layout):
+    packets = []
+    for f in sorted(outbox.glob("*.pkt")):
+        packets += [p for p in split_packets(f.name, f.read_bytes())[0] if layout.stream(p.apid)]
+    return packets
+
+
+def test_training_is_deterministic_and_gives_a_zstd_dictionary(tmp_path, lime):
+    bundle = load_bundle(build_bundle(tmp_path, lime).directory)
+    a, n = train_for_bundle(bundle, lime, days=DAYS)
+    b, _ = train_for_bundle(bundle, lime, days=DAYS)
+    assert n >= 24 and a is not None and a == b
+    assert 0 < len(a) <= 4096 and dictionary_id(a) != 0
+    none, few = train_for_bundle(bundle, lime, days=0.1)  # 28 records: one window, 3 bodies
+    assert none is None and few == 3
+
+
+def test_packets_name_the_dictionary_and_the_ground_needs_the_bundle(tmp_path, lime):
+    plain_dir, zdict_dir, zdict, _ = with_dictionary(tmp_path, lime)
+    sink = fly(zdict_dir, tmp_path / "outbox", lime)
+    assert sink.layout.dictionary_id == dictionary_id(zdict) != 0
+    packets = tier_packets(tmp_path / "outbox", sink.layout)
+    assert packets and all(p.user_data[0] & wire.FLAG_DICT for p in packets)
+    assert {zstandard.get_frame_parameters(p.user_data[wire.TIER_HEADER.size:]).dict_id
+            for p in packets} == {dictionary_id(zdict)}
+    # without the dictionary every tier packet is refused, by name, with its id
+    blind = decode([tmp_path / "outbox"])
+    assert blind.decisions.height == 0 and len(blind.damaged) == len(packets)
+    assert all(d.reason.startswith("dictionary missing") and str(dictionary_id(zdict)) in d.reason
+               and "--bundle" in d.reason for d in blind.damaged)
+    # with the bundle: every record, and the same values as a bundle without a dictionary
+    seen = decode([tmp_path / "outbox"], dictionaries=bundle_dictionaries(zdict_dir))
+    assert not seen.damaged and seen.decisions.height == 288
+    plain = fly(plain_dir, tmp_path / "plain-outbox", lime)
+    assert plain.layout.dictionary_id == 0  # a bundle without one still works, without --bundle
+    ref = decode([tmp_path / "plain-outbox"])
+    assert not ref.damaged
+    assert seen.decisions.drop("layout_id").equals(ref.decisions.drop("layout_id"))
+    smaller = sum(len(p.raw) for p in packets)
+    assert smaller < sum(len(p.raw) for p in tier_packets(tmp_path / "plain-outbox", plain.layout))
+    assert bundle_dictionaries(plain_dir) == []
+
+
+def test_cli_decode_takes_the_bundle(tmp_path, lime):
+    from pipeline import commands  # noqa: F401  (registers the sub-commands)
+    from pipeline.cli import app
+
+    _, zdict_dir, _, _ = with_dictionary(tmp_path, lime)
+    fly(zdict_dir, tmp_path / "outbox", lime, days=0.5)
+    run = CliRunner().invoke
+    out = str(tmp_path / "d.parquet")
+    r = run(app, ["downlink", "decode", str(tmp_path / "outbox"), "--out", out])
+    assert r.exit_code == 0 and "0 decision rows" in r.output and " 0 damaged" not in r.output
+    r = run(app, ["downlink", "report", str(tmp_path / "outbox")])
+    assert "dictionary missing" in r.output
+    r = run(app, ["downlink", "decode", str(tmp_path / "outbox"), "--bundle", str(zdict_dir), "--out", out])
+    assert r.exit_code == 0 and "144 decision rows" in r.output and " 0 damaged" in r.output, r.output
