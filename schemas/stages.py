@@ -52,10 +52,15 @@ class TrainingStarts(Frozen):
         battery_charge: Charge fraction at reset (default: ``battery.initial_charge``).
         wheel_speed_fraction: Each wheel's speed fraction at reset (default:
             ``episode.initial.wheel_speed_fraction``).
+        max_body_rate: [rad/s] Each body-rate component at reset is drawn from +-this (default:
+            ``episode.initial.max_body_rate``). A tumbling start keeps the agent from reading
+            a high body rate as "all is well" (it tumbles only while it drifts, and it drifts
+            when healthy).
     """
 
     battery_charge: Range | None = None
     wheel_speed_fraction: Range | None = None
+    max_body_rate: Q("angular_velocity") | None = None  # type: ignore[valid-type]
 
     @field_validator("battery_charge")
     @classmethod

@@ -146,11 +146,15 @@ def training_mission(mission: MissionConfig) -> MissionConfig:
         update["battery"] = mission.battery.model_copy(
             update={"initial_charge": starts.battery_charge}
         )
+    initial: dict[str, Any] = {}
     if starts.wheel_speed_fraction is not None:
-        initial = mission.episode.initial.model_copy(
-            update={"wheel_speed_fraction": starts.wheel_speed_fraction}
+        initial["wheel_speed_fraction"] = starts.wheel_speed_fraction
+    if starts.max_body_rate is not None:
+        initial["max_body_rate"] = starts.max_body_rate
+    if initial:
+        update["episode"] = mission.episode.model_copy(
+            update={"initial": mission.episode.initial.model_copy(update=initial)}
         )
-        update["episode"] = mission.episode.model_copy(update={"initial": initial})
     return mission.model_copy(update=update) if update else mission
 
 

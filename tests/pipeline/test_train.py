@@ -137,7 +137,8 @@ def test_training_starts_move_only_the_learners_initial_conditions(lime_path):
     from twin.core import TwinCore
 
     mission = tiny(lime_path, "train.starts.battery_charge={low:0.05,high:0.1}",
-                   "train.starts.wheel_speed_fraction={low:0.8,high:0.9}")
+                   "train.starts.wheel_speed_fraction={low:0.8,high:0.9}",
+                   "train.starts.max_body_rate=6 deg/s")
     learner = training_mission(mission)
     core = TwinCore(learner, 64)
     core.reset(np.arange(64))
@@ -145,9 +146,12 @@ def test_training_starts_move_only_the_learners_initial_conditions(lime_path):
     frac = core.engine.state.wheel_speeds / core.plant.wheel_max_speed
     assert soc.min() >= 0.05 - 1e-12 and soc.max() <= 0.1 + 1e-12
     assert frac.min() >= 0.8 - 1e-12 and frac.max() <= 0.9 + 1e-12
+    rates = np.degrees(np.abs(core.engine.state.omega_B))
+    assert rates.max() <= 6.0 + 1e-9 and rates.max() > 3.0  # 192 draws: the range is used
     # the mission itself (held-out evaluation, validate) keeps its own initial conditions
     assert mission.battery.initial_charge.low == 0.75
     assert mission.episode.initial.wheel_speed_fraction.high == 0.3
+    assert mission.episode.initial.max_body_rate < 0.01
     assert training_mission(tiny(lime_path)) == tiny(lime_path)
 
 
