@@ -15,6 +15,7 @@ Decoded columns carry their units in their names (``tlm.RW1_SPEED [rpm]``, ``tim
 from __future__ import annotations
 
 import json
+import operator
 import struct
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -56,6 +57,9 @@ class Packet(NamedTuple):
     layout_id: int
     user_data: bytes
     raw: bytes
+
+
+_TIME_SEQ = operator.itemgetter(5, 3)  # a Packet's (time_s, seq): the order a stream decodes in
 
 
 @dataclass(frozen=True)
@@ -430,26 +434,38 @@ def _parse_bodies(
     so the cost per packet is a few microseconds whatever its columns' widths and predictors.
     """
     bad: list[tuple[Packet, str]] = []
-    keep: list[tuple[Packet, bytes, tuple]] = []
     head = wire._BODY_HEAD.size
-    for p, body in items:
-        if len(body) < head + 2 * cols:
-            bad.append((p, f"payload damaged: body of {len(body)} bytes is shorter than its head"))
-            continue
-        n, ncols, bflags = wire._BODY_HEAD.unpack_from(body)
-        if n < 1 or ncols != cols:
-            bad.append((p, f"payload damaged: bad body header n={n} columns={ncols} "
-                           f"(layout has {cols})"))
-            continue
-        keep.append((p, body, (n, bflags, *wire.TIER_HEADER.unpack_from(p.user_data))))
-    if not keep:
+    if not items:
         return None, bad
-    bodies = [b for _, b, _ in keep]
-    lens = np.array([len(b) for b in bodies], dtype=np.int64)
+    lens = np.fromiter((len(b) for _, b in items), np.int64, len(items))
     starts = np.concatenate(([0], np.cumsum(lens)[:-1]))
-    buf = np.frombuffer(b"".join(bodies), np.uint8)
+    buf = np.frombuffer(b"".join([b for _, b in items]), np.uint8)
+    # body heads (u16 n, u16 columns, u8 flags, little-endian) and tier headers (u8 flags,
+    # u16 k, u32 window first cycle, u16 window records, big-endian), read as arrays
+    at = np.minimum(starts[:, None] + np.arange(head), max(len(buf) - 1, 0))
+    hb = buf[at].astype(np.int64) if len(buf) else np.zeros((len(items), head), np.int64)
+    hb[lens < head] = 0
+    th = np.frombuffer(b"".join([p.user_data[: wire.TIER_HEADER.size] for p, _ in items]),
+                       np.uint8).reshape(-1, wire.TIER_HEADER.size).astype(np.int64)
+    meta = np.stack([hb[:, 0] | hb[:, 1] << 8, hb[:, 4], th[:, 0], th[:, 1] << 8 | th[:, 2],
+                     th[:, 3] << 24 | th[:, 4] << 16 | th[:, 5] << 8 | th[:, 6],
+                     th[:, 7] << 8 | th[:, 8]], axis=1)  # n, bflags, flags, k, wfc, wn
+    ncols = hb[:, 2] | hb[:, 3] << 8
+    short = lens < head + 2 * cols
+    wrong = ~short & ((meta[:, 0] < 1) | (ncols != cols))
+    if short.any() or wrong.any():
+        for j in np.flatnonzero(short):
+            bad.append((items[j][0], f"payload damaged: body of {lens[j]} bytes is shorter than "
+                                     "its head"))
+        for j in np.flatnonzero(wrong):
+            bad.append((items[j][0], f"payload damaged: bad body header n={meta[j, 0]} "
+                                     f"columns={ncols[j]} (layout has {cols})"))
+        good = [it for j, it in enumerate(items) if not (short[j] or wrong[j])]
+        again, more = _parse_bodies(good, cols, rels, use_numpy)
+        return again, bad + more
+    keep = items
+    bodies = [b for _, b in items]
     P = len(bodies)
-    meta = np.array([m for _, _, m in keep], dtype=np.int64)  # n, bflags, flags, k, wfc, wn
     n = meta[:, 0]
 
     def take(idx: np.ndarray) -> np.ndarray:
@@ -534,7 +550,7 @@ def _parse_bodies(
         for j in np.flatnonzero(broken):
             if not any(b[0] is keep[j][0] for b in bad):
                 bad.append((keep[j][0], "payload damaged: body is shorter than its columns need"))
-        good = [(p, b) for j, (p, b, _) in enumerate(keep) if not broken[j]]
+        good = [(p, b) for j, (p, b) in enumerate(keep) if not broken[j]]
         again, more = _parse_bodies(good, cols, rels, use_numpy)
         return again, bad + more
     return _Bulk(n, ints.T, specials, strings, meta[:, 3], meta[:, 4], meta[:, 5]), bad
@@ -797,7 +813,7 @@ def decode(
         stream_rows = []
         for stream in L.streams:
             items: list[tuple[Packet, bytes]] = []
-            for p in sorted(by_apid.get(stream.apid, ()), key=lambda p: (p.time_s, p.seq)):
+            for p in sorted(by_apid.get(stream.apid, ()), key=_TIME_SEQ):
                 try:
                     if len(p.user_data) < wire.TIER_HEADER.size:
                         raise ValueError(f"{len(p.user_data)} bytes of user data, no tier header")

@@ -50,12 +50,21 @@ def _decode_bucket(buf, heads_off, hw, rw, kind, coef, skip, n, out):  # pragma:
                     if widths[g, c] != w:
                         continue
                     base = pos + rank * rows
-                    for i in range(rows):
-                        u = np.uint64(0)
-                        for b in range(w):
-                            u |= np.uint64(buf[base + b * stride + i]) << np.uint64(8 * b)
-                        v = np.int64(u >> np.uint64(1)) ^ -np.int64(u & np.uint64(1))
-                        out[c, g, first + i] = v
+                    dst = out[c, g, first : first + rows]
+                    if w == 1:  # the common widths unrolled: loops the compiler vectorises
+                        for i in range(rows):
+                            u = np.uint64(buf[base + i])
+                            dst[i] = np.int64(u >> np.uint64(1)) ^ -np.int64(u & np.uint64(1))
+                    elif w == 2:
+                        for i in range(rows):
+                            u = np.uint64(buf[base + i]) | np.uint64(buf[base + stride + i]) << np.uint64(8)
+                            dst[i] = np.int64(u >> np.uint64(1)) ^ -np.int64(u & np.uint64(1))
+                    else:
+                        for i in range(rows):
+                            u = np.uint64(0)
+                            for b in range(w):
+                                u |= np.uint64(buf[base + b * stride + i]) << np.uint64(8 * b)
+                            dst[i] = np.int64(u >> np.uint64(1)) ^ -np.int64(u & np.uint64(1))
                     rank += 1
                 pos += w * stride
             if block == 0:
@@ -85,17 +94,33 @@ def _decode_bucket(buf, heads_off, hw, rw, kind, coef, skip, n, out):  # pragma:
                     for i in range(2, n):
                         d += col[i]
                         col[i] = col[i - 1] + d
-            elif k == 3:  # sinusoid
-                cf = coef[g, c] / _SINE_ONE
+            elif k == 3:  # sinusoid: below, many packets' chains at once
                 col[1] += col[0]
-                for i in range(2, n):
-                    guess = np.rint(cf * float(col[i - 1]))
-                    if guess > _LIMIT:
-                        guess = _LIMIT
-                    elif guess < -_LIMIT:
-                        guess = -_LIMIT
-                    col[i] += np.int64(guess) - col[i - 2]
             # k >= 4: a cross-column residual, completed by _relations
+    # The sinusoid recurrence is serial along a column (a chain of float multiply, rint and
+    # integer adds); stepping the row outermost runs every packet's chain of a column side by
+    # side, so the CPU overlaps them instead of waiting on one.
+    sel = np.empty(G, np.int64)
+    cfs = np.empty(G)
+    for c in range(cols):
+        m = 0
+        for g in range(G):
+            if not skip[g] and kind[g, c] == 3 and n > 2:
+                sel[m] = g
+                cfs[m] = coef[g, c] / _SINE_ONE
+                m += 1
+        if m == 0:
+            continue
+        block = out[c]
+        for i in range(2, n):
+            for j in range(m):
+                g = sel[j]
+                guess = np.rint(cfs[j] * float(block[g, i - 1]))
+                if guess > _LIMIT:
+                    guess = _LIMIT
+                elif guess < -_LIMIT:
+                    guess = -_LIMIT
+                block[g, i] += np.int64(guess) - block[g, i - 2]
 
 
 def _relations(out, kind, rk, rt, rs, rn, rsc, params, skip, n):  # pragma: no cover - jitted
