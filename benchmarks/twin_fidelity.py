@@ -3,14 +3,26 @@
 Runs ``missions/reference_3u.yaml`` from the traces' initial state under each trace's action and
 prints, per quantity, the mean and max error: battery charge fraction, wheel speed fraction,
 Sun-pointing settling time, eclipse entry/exit times, and the magnetorquer dumping (wheel
-momentum). Both fidelities unless ``--fast-only``.
+momentum and its rate). Both fidelities unless ``--fast-only``.
 
-    .venv/bin/python benchmarks/twin_fidelity.py [--fast-only] [--reference DIR]
+The traces are sampled every 60 s, so their eclipse flags place an entry or exit only within a
+minute. The reference times printed are those of the trace's own orbit: positions and velocities
+interpolated to 1 s (cubic Hermite between samples), the Sun from the twin's almanac, and a
+conical shadow with penumbra as Basilisk's eclipse module has it (checked against the trace's
+penumbra samples), crossing half light.
+
+``--trace-field`` runs the high fidelity's magnetorquers in the traces' field, BSK-RL's centred
+dipole (Basilisk's ``simSetPlanetEnvironment.centeredDipoleMagField``), instead of the twin's
+IGRF-13 dipole, to show how much of the dumping error is that difference (on purpose: the twin
+keeps the current field).
+
+    .venv/bin/python benchmarks/twin_fidelity.py [--fast-only] [--trace-field] [--reference DIR]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
 from pathlib import Path
@@ -29,6 +41,10 @@ TRACES = {
     "desaturate": "cubesat3u_mtb_desat_60s.csv",
 }
 SETTLED_COS = float(np.cos(np.radians(5.0)))
+#: [m] Sun and Earth radii of Basilisk's eclipse module (astroConstants REQ_SUN, REQ_EARTH).
+R_SUN_M, R_EARTH_M = 695000.0e3, 6378.1366e3
+#: [T], [m] BSK-RL's centred dipole: simSetPlanetEnvironment.centeredDipoleMagField("earth").
+TRACE_DIPOLE = {"g10": -30926.0e-9, "g11": -2318.0e-9, "h11": 5817.0e-9, "radius_m": 6371.2e3}
 
 
 def read_trace(path: Path) -> dict[str, np.ndarray]:
@@ -109,6 +125,85 @@ def fine_crossings(mission, start: dict, t_end: float) -> list[tuple[str, float]
     return crossings(t, sunlit_cylindrical(r, sun))
 
 
+def hermite(t: np.ndarray, r: np.ndarray, v: np.ndarray, tq: np.ndarray) -> np.ndarray:
+    """Positions at ``tq`` from samples of position and velocity (cubic Hermite per interval)."""
+    i = np.clip(np.searchsorted(t, tq, side="right") - 1, 0, len(t) - 2)
+    h = (t[i + 1] - t[i])[:, None]
+    x = (tq - t[i])[:, None] / h
+    h00, h10 = 2 * x**3 - 3 * x**2 + 1, x**3 - 2 * x**2 + x
+    h01, h11 = -2 * x**3 + 3 * x**2, x**3 - x**2
+    return h00 * r[i] + h10 * h * v[i] + h01 * r[i + 1] + h11 * h * v[i + 1]
+
+
+def conical_shadow(r_N: np.ndarray, sun_N: np.ndarray, sun_dist_m: np.ndarray) -> np.ndarray:
+    """Fraction of the Sun's disk seen past the Earth (1 lit, 0 umbra), as Basilisk's eclipse."""
+    to_sun = sun_N * sun_dist_m[..., None] - r_N
+    d_sun = np.linalg.norm(to_sun, axis=-1)
+    d_earth = np.linalg.norm(r_N, axis=-1)
+    a = np.arcsin(R_SUN_M / d_sun)  # apparent radii
+    b = np.arcsin(R_EARTH_M / d_earth)
+    c = np.arccos(np.clip(np.sum(to_sun * -r_N, axis=-1) / (d_sun * d_earth), -1.0, 1.0))
+    x = (c * c + a * a - b * b) / (2.0 * np.maximum(c, 1e-300))
+    y = np.sqrt(np.maximum(a * a - x * x, 0.0))
+    overlap = (a * a * np.arccos(np.clip(x / a, -1.0, 1.0))
+               + b * b * np.arccos(np.clip((c - x) / b, -1.0, 1.0)) - c * y)
+    full = c <= b - a
+    frac = np.where(c >= a + b, 0.0, np.where(full, 1.0, overlap / (np.pi * a * a)))
+    return 1.0 - frac
+
+
+def reference_crossings(mission, ref: dict[str, np.ndarray]) -> tuple[list, float]:
+    """The trace orbit's shadow entry/exit at 1 s (see the module docstring), and how far in
+    time [s] that shadow model is from the trace's own penumbra samples (the largest offset)."""
+    from twin.environment import seconds_since_j2000, sun_direction_N
+
+    t = ref["sim_time_s"]
+    r = np.stack([ref[f"r_N_{c}_m"] for c in "xyz"], axis=1)
+    v = np.stack([ref[f"v_N_{c}_m_s"] for c in "xyz"], axis=1)
+    t0 = seconds_since_j2000(mission.orbit.epoch_utc)
+
+    def shadow(tq):
+        sun, dist = sun_direction_N(t0 + tq)
+        return conical_shadow(hermite(t, r, v, tq), sun, dist)
+
+    tq = np.arange(0.0, t[-1] + 0.5, 1.0)
+    offsets = []
+    for i in np.flatnonzero((ref["shadow_factor"] > 0.0) & (ref["shadow_factor"] < 1.0)):
+        near = t[i] + np.arange(-30.0, 30.05, 0.1)
+        f = shadow(near) - ref["shadow_factor"][i]
+        cross = np.flatnonzero(np.sign(f[:-1]) != np.sign(f[1:]))
+        if cross.size:
+            offsets.append(float(np.min(np.abs(near[cross] - t[i]))))
+    return crossings(tq, shadow(tq)), max(offsets) if offsets else float("nan")
+
+
+@contextlib.contextmanager
+def trace_field(enabled: bool):
+    """While enabled, the high fidelity's magnetorquers see BSK-RL's centred dipole."""
+    if not enabled:
+        yield
+        return
+    import twin.high_fidelity as hf
+    from twin.environment import gmst_rad
+
+    def field(r_N, t_j2000_s):
+        th = gmst_rad(t_j2000_s)
+        c, s = np.cos(th), np.sin(th)
+        g10, g11, h11 = TRACE_DIPOLE["g10"], TRACE_DIPOLE["g11"], TRACE_DIPOLE["h11"]
+        m = np.stack((c * g11 - s * h11, s * g11 + c * h11, np.full_like(c, g10)), axis=-1)
+        rn = np.linalg.norm(r_N, axis=-1, keepdims=True)
+        r_hat = r_N / rn
+        k = (TRACE_DIPOLE["radius_m"] / rn) ** 3
+        return k * (3.0 * np.sum(m * r_hat, axis=-1, keepdims=True) * r_hat - m)
+
+    saved = hf.magnetic_field_N
+    hf.magnetic_field_N = field
+    try:
+        yield
+    finally:
+        hf.magnetic_field_N = saved
+
+
 def settling_time(t: np.ndarray, cos: np.ndarray, lit: np.ndarray) -> float:
     """First time after which the panel stays within 5 deg of the Sun while sunlit."""
     ok = (cos >= SETTLED_COS) | (lit < 0.5)
@@ -127,16 +222,21 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--reference", type=Path, default=DEFAULT_REF)
     ap.add_argument("--fast-only", action="store_true")
+    ap.add_argument("--trace-field", action="store_true",
+                    help="high fidelity's magnetorquers in BSK-RL's centred dipole")
     args = ap.parse_args()
     params = json.loads((args.reference / "params_cubesat3u.json").read_text())
     start = params["initial_state"]
     for fidelity in ("fast",) if args.fast_only else ("fast", "high"):
         mission = load_mission(ROOT / "missions" / "reference_3u.yaml", [f"twin.fidelity={fidelity}"])
-        print(f"== fidelity {fidelity} ==")
+        field_note = " (magnetorquers in the traces' centred dipole)" if (
+            args.trace_field and fidelity == "high") else ""
+        print(f"== fidelity {fidelity}{field_note} ==")
         for action, name in TRACES.items():
             ref = read_trace(args.reference / name)
             steps = len(ref["sim_time_s"]) - 1
-            tw = run(mission, start, action, steps)
+            with trace_field(args.trace_field and fidelity == "high"):
+                tw = run(mission, start, action, steps)
             t = ref["sim_time_s"]
             ref_w = np.stack([ref[f"wheel_frac_{i}"] for i in (1, 2, 3)], axis=1)
             pos_km = np.linalg.norm(
@@ -145,12 +245,12 @@ def main() -> None:
             print(f"  battery fraction error      {stats(tw['battery'] - ref['battery_charge_fraction'])}")
             print(f"  wheel speed fraction error  {stats(tw['wheels'] - ref_w)}")
             print(f"  position error [km]         {stats(pos_km)}")
-            if action == "charge":
+            if action in ("charge", "desaturate"):
                 ref_cos = ref["panel_power_W"] / max(ref["panel_power_W"].max(), 1e-9)
                 ts_ref = settling_time(t, ref_cos, ref["shadow_factor"])
                 ts_tw = settling_time(t, tw["cos"], tw["lit"])
-                print(f"  Sun-pointing settling (5 deg): reference {ts_ref:.0f} s, twin {ts_tw:.0f} s "
-                      f"(60 s samples)")
+                print(f"  Sun-pointing settling (5 deg): reference {ts_ref:.0f} s, twin {ts_tw:.0f} s, "
+                      f"error {ts_tw - ts_ref:+.0f} s (60 s samples)")
             if action == "desaturate":
                 h_ref = ref["h_wheels_norm_mNms"]
                 print(f"  wheel momentum |h| error [mNms] {stats(tw['h_mNms'] - h_ref)}")
@@ -158,8 +258,15 @@ def main() -> None:
                 rate_ref = (h_ref[0] - h_ref[n8]) / (t[n8] / 60.0)
                 rate_tw = (tw["h_mNms"][0] - tw["h_mNms"][n8]) / (t[n8] / 60.0)
                 print(f"  dumping rate over the first {n8} min: reference {rate_ref:.3f}, "
-                      f"twin {rate_tw:.3f} mNms/min")
-                ref_x = crossings(t, ref["shadow_factor"])
+                      f"twin {rate_tw:.3f} mNms/min, error {100 * (rate_tw / rate_ref - 1):+.1f} %")
+                half = int(np.argmax(h_ref <= 0.5 * h_ref[0]))
+                if h_ref[half] <= 0.5 * h_ref[0]:
+                    t_half_tw = t[int(np.argmax(tw["h_mNms"] <= 0.5 * tw["h_mNms"][0]))]
+                    print(f"  time to dump half the momentum: reference {t[half]:.0f} s, twin "
+                          f"{t_half_tw:.0f} s (60 s samples)")
+                ref_x, check = reference_crossings(mission, ref)
+                print(f"  (reference eclipse times from the trace orbit at 1 s; that shadow model "
+                      f"meets the trace's penumbra samples within {check:.1f} s)")
                 tw_x = fine_crossings(mission, start, float(t[-1]))
                 pairs = []
                 for kind, tc in ref_x:
@@ -168,8 +275,8 @@ def main() -> None:
                         near = min(same, key=lambda x, tc=tc: abs(x - tc))
                         pairs.append((kind, tc, near))
                 for kind, tc, near in pairs:
-                    print(f"  eclipse {kind}: reference {tc:7.0f} s (interpolated from 60 s samples), "
-                          f"twin {near:7.0f} s, error {near - tc:+5.0f} s")
+                    print(f"  eclipse {kind}: reference {tc:7.0f} s, twin {near:7.0f} s, "
+                          f"error {near - tc:+5.0f} s")
             if action == "drift":
                 print("  (drift: no wheel torque in the twin; Basilisk keeps the last command, which "
                       "is zero after reset, so this trace is a fair comparison)")

@@ -117,6 +117,15 @@ def sun_guidance(panel_B, sun_B, omega_B, sigma_BR_old, has_old, dt):
     return sigma_BR, omega_BR
 
 
+def mrp_feedback(K: float, P: float, J: np.ndarray, sigma_BR, omega_BR, omega_BN) -> np.ndarray:
+    """[N*m] Body torque of Basilisk's mrpFeedback as BSK-RL links it (integral off, no wheel
+    data, ``d(omega_RN)/dt = 0``), with ``omega_RN = omega_BN - omega_BR``:
+    ``L = -K sigma_BR - P omega_BR + omega_RN x (J omega) - J (omega x omega_RN)``."""
+    omega_RN = omega_BN - omega_BR
+    return (-K * sigma_BR - P * omega_BR + cross(omega_RN, J * omega_BN)
+            + J * cross(omega_RN, omega_BN))
+
+
 def advance_high(engine, action, kind, env, out) -> None:  # noqa: PLR0915 - one integrator loop
     """Advance ``engine``'s copies one decision interval at high fidelity (see module doc)."""
     from twin.native import nadir_dcm
@@ -165,10 +174,7 @@ def advance_high(engine, action, kind, env, out) -> None:  # noqa: PLR0915 - one
             w_R_B = np.where((pointing == 2)[:, None], matvec(BN, w_RN_N), 0.0)
             sigma_BR = np.where(other[:, None], dcm_to_mrp(BR), sigma_BR)
             omega_BR = np.where(other[:, None], w - w_R_B, omega_BR)
-        # mrpFeedback (integral off, no wheel data linked, d(omega_RN)/dt = 0):
-        # L = -K sigma_BR - P omega_BR + omega_RN x (J omega) - J (omega x omega_RN).
-        omega_RN = w - omega_BR
-        L = -p.K * sigma_BR - p.P * omega_BR + cross(omega_RN, J * w) + J * cross(omega_RN, w)
+        L = mrp_feedback(p.K, p.P, J, sigma_BR, omega_BR, w)
         u = np.clip(-(L @ wheel_pinv_axes.T), -u_max, u_max)
         return np.where(run[:, None], u, 0.0)
 
