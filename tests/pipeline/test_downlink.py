@@ -337,3 +337,33 @@ def test_observation_is_sent_as_a_residual_and_in_full_when_telemetry_is_thinned
     kept = [records[c] for c in sent["cycle"]]
     assert _obs_worst(lime, kept, sent) <= 1e-4 / 2 * (1 + 1e-9)
     assert d.observation_unrecoverable == 0
+
+
+def test_odd_cells_in_a_window_decode_as_missing_and_the_rest_intact(lime, tmp_path):
+    """The encoder converts a window's rows in one go; a text, an unknown or unhashable enum
+    value, or a telemetry that is not a mapping makes only those cells missing."""
+    config = PacketConfig(max_packet_bytes=4096, pass_interval_s=300.0 * 60)
+    layout = build_layout(config, lime.observation_spec, lime.action_spec,
+                          lime.translator_config, mission="lime")
+    enc = Encoder(config, tmp_path, layout, fsync=False)
+    records = [_record(i, lime.observation_spec, lime.translator_config) for i in range(20)]
+    records[2]["telemetry"]["RW1_SPEED"] = "fast"
+    records[3]["telemetry"]["RW1_SPEED"] = "12.5"  # a number as text reads as the number
+    records[4]["authority"] = "bogus"
+    records[5]["approval"] = ["not", "hashable"]
+    records[6]["telemetry"] = ["not", "a", "mapping"]
+    records[7]["telemetry"]["RW2_SPEED"] = True
+    for r in records:
+        enc.add_decision(r)
+    enc.close()
+    df = decode([tmp_path]).decisions.sort("cycle")
+    assert df.height == 20
+    rw1, rw2 = df["tlm.RW1_SPEED [rpm]"], df["tlm.RW2_SPEED [rpm]"]
+    assert rw1[2] is None and abs(rw1[3] - 12.5) < 0.05 and abs(rw2[7] - 1.0) < 0.05
+    assert df["authority"][4] is None and df["approval"][5] is None
+    assert df["authority"][5] == "recommend" and df["approval"][4] == "pending"
+    assert all(df[f"tlm.{c.column} [{c.unit or '1'}]"][6] is None for c in lime.translator_config.columns
+               if f"tlm.{c.column} [{c.unit or '1'}]" in df.columns)
+    for i in (0, 1, 8, 19):  # the ordinary rows of the same window are untouched
+        want = records[i]["telemetry"]["RW1_SPEED"]
+        assert abs(rw1[i] - want) <= 0.05 + 1e-9
