@@ -227,7 +227,10 @@ def _read_meta(packets: list[Packet]) -> dict[int, tuple[PacketLayout, bytes | N
     """Layouts announced in meta packets, by layout id (segments reassembled by seq)."""
     found: dict[int, tuple[PacketLayout, bytes | None]] = {}
     by_apid: dict[tuple[int, int], list[Packet]] = {}
-    for p in packets:
+    # a meta packet is a segment, or unsegmented and starts with the zstd magic (a tier's or
+    # the events' user data starts with its flags byte): only those can take part
+    unseg = SequenceFlags.UNSEGMENTED
+    for p in [p for p in packets if p.seq_flags != unseg or p.user_data[:4] == ZSTD_MAGIC]:
         by_apid.setdefault((p.apid, p.layout_id), []).append(p)
     for (apid, layout_id), group in by_apid.items():
         if layout_id in found:
@@ -943,11 +946,12 @@ def _gaps(packets: list[Packet], known: dict) -> list[Gap]:
         by_apid.setdefault(p.apid, []).append(p)
     gaps = []
     for apid, group in sorted(by_apid.items()):
-        group.sort(key=lambda p: (p.time_s, p.seq))
-        for a, b in zip(group, group[1:], strict=False):
+        group.sort(key=_TIME_SEQ)
+        seq = np.fromiter((p.seq for p in group), np.int64, len(group))
+        for j in np.flatnonzero((seq[1:] - seq[:-1]) % wire.SEQ_MODULO > 1):
+            a, b = group[j], group[j + 1]
             diff = (b.seq - a.seq) % wire.SEQ_MODULO
-            if diff > 1:
-                gaps.append(Gap(apid, names.get(apid, "?"), a.seq, b.seq, diff - 1, a.time_s, b.time_s))
+            gaps.append(Gap(apid, names.get(apid, "?"), a.seq, b.seq, diff - 1, a.time_s, b.time_s))
     return gaps
 
 
