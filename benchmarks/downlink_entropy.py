@@ -1,0 +1,144 @@
+"""Would a per-column entropy coder beat zstd + the trained dictionary on the same packets?
+
+Encodes the six-month lime rollout of ``benchmarks/downlink.py`` (same records, same layout,
+same predictors) and, for every column body the encoder produced, compares payload bytes:
+
+- zstd level 3 (and 19) with the dictionary the bundle would ship (trained as
+  ``pipeline.downlink_dictionary`` trains it, on a 7-day twin rollout of other seeds);
+- adaptive Rice coding of each column's zigzag residuals (head rows and the rest each with
+  their best ``k``, one byte per column for it, escape to 64 raw bits past 24 in unary);
+- a static model per column (trained on the same 7-day rollout): the residual's bit-length
+  class coded at its trained probability (Laplace-smoothed, an ideal arithmetic coder), then
+  its mantissa bits raw;
+- the empirical entropy of each column within its packet, a bound no coder reaches (its
+  tables would be free).
+
+Every variant keeps the rest of the body (head, predictor codes, coefficients, specials,
+strings) as it is; packet headers are the same for all and not counted.
+
+    .venv/bin/python benchmarks/downlink_entropy.py [--cache /tmp/dl182.pkl]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import zstandard
+from downlink import encode, rollout  # benchmarks/downlink.py, same records
+
+UNARY_CAP = 24
+KS = np.arange(40, dtype=np.uint64)
+
+
+def capture(config, layout, records):
+    """(body, zigzag residuals) of every column body the encoder writes for ``records``."""
+    from flight_bundle.downlink import wire
+
+    got = []
+    orig = wire.encode_body
+
+    def spy(ints, specials, strings, rels=(), choice=None):
+        body = orig(ints, specials, strings, rels, choice)
+        resid = (choice if choice is not None else wire.residuals(ints, rels))[1]
+        got.append((body, wire.zigzag(resid)))
+        return body
+
+    wire.encode_body = spy
+    try:
+        encode(config, layout, records, Path(tempfile.mkdtemp(prefix="entropy-")))
+    finally:
+        wire.encode_body = orig
+    return got
+
+
+def planes_bytes(u) -> int:
+    from flight_bundle.downlink import wire
+
+    cols = u.shape[1]
+    return sum(len(x) for blk in (u[:2], u[2:]) for x in wire._planes(blk, wire._widths(blk, cols)))
+
+
+def rice_bits(x: np.ndarray) -> float:
+    if not x.any():
+        return 0.0
+    q = (x[None, :] >> KS[:, None]).astype(np.float64)
+    cost = np.minimum(q, UNARY_CAP).sum(axis=1) + len(x) * (KS + 1.0) + (q >= UNARY_CAP).sum(axis=1) * 64
+    return float(cost.min())
+
+
+def bit_class(u: np.ndarray) -> np.ndarray:
+    b = np.zeros(u.shape, np.int64)
+    nz = u > 0
+    b[nz] = np.floor(np.log2(u[nz].astype(np.float64))).astype(np.int64) + 1
+    return b
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--cache", type=Path, default=None, help="pickle of the rollout records")
+    ap.add_argument("--days", type=float, default=182.5)
+    args = ap.parse_args()
+    import pickle
+
+    from pipeline.downlink import packet_config_for
+    from pipeline.downlink_dictionary import TRAIN_DAYS, train
+    from schemas.loader import load_mission
+    from schemas.packet import build_layout
+
+    mission = load_mission(Path(__file__).parents[1] / "missions" / "lime.yaml")
+    if args.cache is not None and args.cache.exists():
+        records = pickle.loads(args.cache.read_bytes())
+    else:
+        records = rollout(mission, args.days)
+    config = packet_config_for(mission).model_copy(update={"use_dictionary": False})
+    layout = build_layout(config, mission.observation_spec, mission.action_spec,
+                          mission.translator_config, mission.name)
+    training = capture(config, layout, rollout(mission, TRAIN_DAYS, seed0=1000))
+    zdict = zstandard.ZstdCompressionDict(train([b for b, _ in training], config.zstd_level))
+    z3 = zstandard.ZstdCompressor(level=3, dict_data=zdict, write_checksum=False, write_dict_id=True)
+    z19 = zstandard.ZstdCompressor(level=19, dict_data=zdict, write_checksum=False, write_dict_id=True)
+    hist: dict[tuple, np.ndarray] = defaultdict(lambda: np.ones(66))
+    for _, u in training:
+        b = bit_class(u)
+        for blk, sl in (("head", slice(0, 2)), ("rest", slice(2, None))):
+            for c in range(u.shape[1]):
+                hist[(u.shape[1], c, blk)] += np.bincount(b[sl, c], minlength=66)[:66]
+    bodies = capture(config, layout, records)
+    n = len(records)
+    tot = dict.fromkeys(("zstd 3 + dictionary", "zstd 19 + dictionary", "adaptive Rice",
+                         "static class model", "entropy bound"), 0.0)
+    for body, u in bodies:
+        cols = u.shape[1]
+        rest = len(body) - planes_bytes(u) - cols  # the body without residual bytes and widths
+        tot["zstd 3 + dictionary"] += len(z3.compress(body))
+        tot["zstd 19 + dictionary"] += len(z19.compress(body))
+        rice = ent = static = 0.0
+        b = bit_class(u)
+        for blk, sl in (("head", slice(0, 2)), ("rest", slice(2, None))):
+            for c in range(cols):
+                x = u[sl, c]
+                if not len(x):
+                    continue
+                rice += rice_bits(x) + 8  # + its k byte
+                _, cnt = np.unique(x, return_counts=True)
+                ent += float(-(cnt * np.log2(cnt / cnt.sum())).sum())
+                p = hist[(cols, c, blk)] / hist[(cols, c, blk)].sum()
+                static += float((-np.log2(p[b[sl, c]])).sum() + np.maximum(b[sl, c] - 1, 0).sum())
+        tot["adaptive Rice"] += rest + rice / 8
+        tot["static class model"] += rest + static / 8
+        tot["entropy bound"] += rest + ent / 8
+    print(f"{len(bodies)} column bodies of {n} records (the few beyond the packets sent are the "
+          "encoder's discarded first tries at a packet's row count; every variant codes the same "
+          "bodies); payload bytes per record (packet headers, ~1.2 B/record, not counted):")
+    for k, v in tot.items():
+        print(f"  {k:22s} {v / n:6.2f} B/record")
+    print(f"load average {os.getloadavg()[0]:.1f}")
+
+
+if __name__ == "__main__":
+    main()
