@@ -29,9 +29,10 @@ equations one copy at a time, agreeing with the numpy path here to rounding);
 ``NativeEngine.use_kernel = False`` runs this numpy path, the reference.
 
 ``high`` integrates the full rigid body with reaction wheels (RK4 at ``twin.high_fidelity_step``,
-1 s by default) under the MRP feedback law of Basilisk's mrpFeedback (``L = -K sigma - P
-delta_omega + omega_RN x (I omega + h)``, integral term off), with the wheel torques clipped to
-their limits and the same guidance, magnetorquer law, power and battery.
+1 s by default) under Basilisk's flight software as BSK-RL wires it (:mod:`twin.high_fidelity`):
+locationPointing for Sun pointing, mrpFeedback with the integral term off and no wheel data,
+the wheel torques clipped to their limits and applied one step after the state they came from;
+the same magnetorquer law, power and battery.
 """
 
 from __future__ import annotations
