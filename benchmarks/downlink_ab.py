@@ -1,0 +1,96 @@
+"""Side by side: downlink encode and decode of this tree against another tree, alternately.
+
+The machine is shared, so absolute timings drift with its load; running both trees in turn on
+the same inputs gives a ratio that does not. The other tree is a checkout of an earlier commit
+(``git archive COMMIT | tar -x -C DIR``). Inputs: the rollout records of ``benchmarks/downlink.py``
+(``--cache``) and the packets this tree's encoder writes for them without a dictionary (both
+trees read wire schema 4). Prints, per tree and round, the best of three decode CPU times of
+all records and the encode CPU time per record of the first ``--encode`` records.
+
+    .venv/bin/python benchmarks/downlink_ab.py --other /tmp/before --cache /tmp/dl182.pkl
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pickle
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parents[1]
+
+RUN = r'''
+import json, pickle, sys, tempfile, time
+from pathlib import Path
+from flight_bundle.downlink import Encoder
+from pipeline.downlink import decode, packet_config_for
+from schemas.loader import load_mission
+from schemas.packet import build_layout
+files = pickle.loads(Path(sys.argv[1]).read_bytes())
+records = pickle.loads(Path(sys.argv[2]).read_bytes())[: int(sys.argv[3])]
+mission = load_mission(Path("missions/lime.yaml"))
+config = packet_config_for(mission).model_copy(update={"use_dictionary": False})
+layout = build_layout(config, mission.observation_spec, mission.action_spec,
+                      mission.translator_config, mission.name)
+decode(packets_in=files[:50])  # warm: imports, numba's cache
+best = 1e9
+for _ in range(3):
+    c = time.process_time()
+    d = decode(packets_in=files)
+    best = min(best, time.process_time() - c)
+enc = Encoder(config, Path(tempfile.mkdtemp()), layout, fsync=False)
+c = time.process_time()
+for r in records:
+    enc.add_decision(r)
+enc.close()
+print(json.dumps({"rows": d.decisions.height, "decode_ms": best * 1e3,
+                  "encode_us": (time.process_time() - c) / len(records) * 1e6}))
+'''
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--other", type=Path, required=True, help="the other tree (a checkout)")
+    ap.add_argument("--cache", type=Path, required=True, help="rollout records (benchmarks/downlink.py)")
+    ap.add_argument("--encode", type=int, default=20000, help="records to time the encoder on")
+    ap.add_argument("--rounds", type=int, default=3)
+    args = ap.parse_args()
+    sys.path.insert(0, str(HERE / "benchmarks"))
+    from downlink import encode
+
+    from pipeline.downlink import packet_config_for
+    from schemas.loader import load_mission
+    from schemas.packet import build_layout
+
+    mission = load_mission(HERE / "missions" / "lime.yaml")
+    records = pickle.loads(args.cache.read_bytes())
+    config = packet_config_for(mission).model_copy(update={"use_dictionary": False})
+    layout = build_layout(config, mission.observation_spec, mission.action_spec,
+                          mission.translator_config, mission.name)
+    tmp = Path(tempfile.mkdtemp(prefix="downlink-ab-"))
+    _, _, files = encode(config, layout, records, tmp / "outbox")
+    (tmp / "files.pkl").write_bytes(pickle.dumps(files))
+    trees = {"other": args.other.resolve(), "this": HERE}
+    results: dict[str, list[dict]] = {k: [] for k in trees}
+    for _ in range(args.rounds):
+        for name, tree in trees.items():
+            out = subprocess.run(
+                [sys.executable, "-c", RUN, str(tmp / "files.pkl"), str(args.cache.resolve()),
+                 str(args.encode)],
+                cwd=tree, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(tree)},
+            )
+            if out.returncode:
+                raise SystemExit(f"{name} ({tree}): {out.stderr[-2000:]}")
+            results[name].append(json.loads(out.stdout.strip().splitlines()[-1]))
+    for name, rs in results.items():
+        print(f"{name:5s} {trees[name]}: {rs[0]['rows']} rows; decode ms (best of 3, per round) "
+              f"{[round(r['decode_ms']) for r in rs]}; encode us/record {[round(r['encode_us'], 1) for r in rs]}")
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+
+
+if __name__ == "__main__":
+    main()
