@@ -891,20 +891,24 @@ def _dictionary_decompressors(raws: Iterable[bytes]) -> dict[int, zstandard.Zstd
     return out
 
 
-def bundle_dictionaries(path: Path | None) -> list[bytes]:
-    """The trained zstd dictionary of the bundle at ``path`` (directory or archive), verified
-    with the onboard loader; empty when it ships none (its packets need none).
+def bundle_dictionaries(paths: Path | Iterable[Path] | None) -> list[bytes]:
+    """The trained zstd dictionaries of the bundles at ``paths`` (directories or archives),
+    each verified with the onboard loader; a bundle that ships none adds none.
 
     Raises:
-        BundleError: the bundle is missing or fails verification.
+        BundleError: a bundle is missing or fails verification.
     """
-    if path is None:
+    if paths is None:
         return []
     from flight_bundle.bundle import load_bundle
     from flight_bundle.downlink import dictionary_for_bundle
 
-    raw = dictionary_for_bundle(load_bundle(path))
-    return [raw] if raw else []
+    out = []
+    for path in [paths] if isinstance(paths, str | Path) else paths:
+        raw = dictionary_for_bundle(load_bundle(path))
+        if raw:
+            out.append(raw)
+    return out
 
 
 def _in_order(df: pl.DataFrame) -> bool:

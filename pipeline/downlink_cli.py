@@ -21,13 +21,13 @@ LayoutOpt = Annotated[
     typer.Option("--layout", help="Layout JSON, for when the meta packets were not received."),
 ]
 BundleOpt = Annotated[
-    Path | None,
-    typer.Option("--bundle", help="The flight bundle (directory or archive) that wrote the "
-                                  "packets: its trained zstd dictionary (downlink.zdict)."),
+    list[Path] | None,
+    typer.Option("--bundle", help="A flight bundle (directory or archive) that wrote the packets: "
+                                  "its trained zstd dictionary (downlink.zdict). Repeatable."),
 ]
 
 
-def _decode(inputs: list[Path], layout: list[Path] | None, bundle: Path | None = None):
+def _decode(inputs: list[Path], layout: list[Path] | None, bundle: list[Path] | None = None):
     from pipeline.downlink import bundle_dictionaries, decode, load_layout
 
     missing = [str(p) for p in inputs if not p.exists()]

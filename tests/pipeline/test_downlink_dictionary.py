@@ -84,6 +84,7 @@ def test_packets_name_the_dictionary_and_the_ground_needs_the_bundle(tmp_path, l
     smaller = sum(len(p.raw) for p in packets)
     assert smaller < sum(len(p.raw) for p in tier_packets(tmp_path / "plain-outbox", plain.layout))
     assert bundle_dictionaries(plain_dir) == []
+    assert bundle_dictionaries([plain_dir, zdict_dir]) == [zdict]  # several bundles: each one's
 
 
 def test_cli_decode_takes_the_bundle(tmp_path, lime):
