@@ -254,6 +254,7 @@ RewardKind = Literal[
     "mode_time",
     "battery_low",
     "wheel_high",
+    "momentum_high",
     "intervention",
     "magnetorquer_energy",
     "action_change",
@@ -267,7 +268,10 @@ class RewardTerm(Frozen):
         kind: survival (fraction of the episode survived per step), failure (once, on failure),
             mode_time (fraction of the episode spent in ``action``), battery_low (per step,
             how far the charge is below ``threshold``), wheel_high (per step, how far the
-            largest wheel fraction is above ``threshold``), intervention (per step in any action
+            largest wheel fraction is above ``threshold``), momentum_high (per step, how far the
+            total angular momentum, body and wheels, is above ``threshold`` of the smallest
+            wheel's capacity: what the wheels must hold once control resumes, so a drift that
+            tumbles up momentum counts too), intervention (per step in any action
             but drift), magnetorquer_energy (per joule), action_change (per switch).
         weight: Multiplier.
         action: For mode_time: the action whose time is rewarded.
@@ -290,7 +294,7 @@ class RewardTerm(Frozen):
     def _params(self) -> RewardTerm:
         if self.kind == "mode_time" and self.action is None:
             raise ValueError("a mode_time term needs the action whose time it rewards")
-        if self.kind in ("battery_low", "wheel_high") and self.threshold is None:
+        if self.kind in ("battery_low", "wheel_high", "momentum_high") and self.threshold is None:
             raise ValueError(f"a {self.kind} term needs a threshold (a fraction like 0.3)")
         if self.kind not in ("intervention", "mode_time") and (
             self.battery_above is not None or self.wheels_below is not None

@@ -86,7 +86,9 @@ class TrainSettings(Frozen):
         n_steps: Steps per environment per update.
         batch_size: Minibatch size.
         n_epochs: Optimisation epochs per update.
-        learning_rate: Adam learning rate.
+        learning_rate: Adam learning rate (at the start, with ``lr_schedule: linear``).
+        lr_schedule: ``constant``, or ``linear``: the rate falls in a straight line to a tenth
+            of ``learning_rate`` at ``timesteps`` (late updates stop undoing a good policy).
         gamma: Discount factor.
         gae_lambda: GAE lambda.
         ent_coef: Entropy bonus.
@@ -116,6 +118,7 @@ class TrainSettings(Frozen):
     batch_size: int = Field(default=4096, gt=0)
     n_epochs: int = Field(default=5, gt=0)
     learning_rate: float = Field(default=3e-4, gt=0)
+    lr_schedule: Literal["constant", "linear"] = "constant"
     gamma: float = Field(default=0.99, gt=0, le=1)
     gae_lambda: float = Field(default=0.95, gt=0, le=1)
     ent_coef: float = Field(default=0.01, ge=0)

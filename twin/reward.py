@@ -10,11 +10,14 @@ per-step term sums to at most 1):
 | mode_time | ``f`` when the step's action is ``term.action`` |
 | battery_low | ``f * max(0, threshold - charge fraction) / threshold`` |
 | wheel_high | ``f * max(0, max wheel fraction - threshold) / (1 - threshold)`` |
+| momentum_high | ``f * max(0, level - threshold) / (1 - threshold)`` (level: below) |
 | intervention | ``f`` when the step's action is not a drift |
 | magnetorquer_energy | rod (or thruster) energy of the step [J] |
 | action_change | 1 when the action differs from the previous step's |
 
-The reward is ``sum weight * raw``. An intervention or mode_time term with ``battery_above``
+The momentum level is ``|J omega + sum h_wheel| / min(Js * max speed)``: the total angular
+momentum, body and wheels, that the wheels must hold once control resumes, per the smallest
+wheel's capacity (the rule-based policy's measure). The reward is ``sum weight * raw``. An intervention or mode_time term with ``battery_above``
 and/or ``wheels_below`` counts only on steps that *begin* (the state the agent decided on) with
 the battery charge fraction above and every wheel's speed fraction below those levels.
 """
@@ -49,6 +52,8 @@ class RewardModel:
             (t.kind, label, a_idx, t.weight, t.threshold, t)
             for t, label, a_idx in zip(self.terms, self.labels, self._action_index, strict=True)
         ]
+        self._wheel_matrix_T = np.ascontiguousarray(plant.wheel_matrix.T)
+        self._capacity = float(np.min(plant.wheel_Js * plant.wheel_max_speed))
         #: Whether a term needs the state at the start of the step (see :meth:`health`).
         self.needs_start = any(t.conditioned for t in self.terms)
 
@@ -88,6 +93,10 @@ class RewardModel:
             elif k == "wheel_high":
                 w = np.max(np.abs(batch.wheel_speeds) / p.wheel_max_speed, axis=-1)
                 raw = f * np.maximum(0.0, w - threshold) / max(1.0 - threshold, 1e-9)
+            elif k == "momentum_high":
+                h_B = p.inertia * batch.omega_B + batch.wheel_speeds @ self._wheel_matrix_T
+                level = np.linalg.norm(h_B, axis=-1) / self._capacity
+                raw = f * np.maximum(0.0, level - threshold) / max(1.0 - threshold, 1e-9)
             elif k == "intervention":
                 raw = np.where(p.action_kind[action] != 0, f, 0.0)
             elif k == "magnetorquer_energy":

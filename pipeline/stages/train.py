@@ -135,6 +135,21 @@ def checkpoints(seed_dir: Path) -> list[tuple[int, Path]]:
     return sorted(found)
 
 
+def learning_rate_schedule(rate: float, schedule: str) -> Any:
+    """SB3's learning rate: a float, or a function of the progress remaining (1 -> 0).
+
+    SB3 computes the progress from the total timesteps of the whole run, also on resume
+    (``reset_num_timesteps=False``), so a resumed run continues the same line.
+    """
+    if schedule == "constant":
+        return rate
+
+    def linear(progress_remaining: float) -> float:
+        return rate * (0.1 + 0.9 * progress_remaining)
+
+    return linear
+
+
 def training_mission(mission: MissionConfig) -> MissionConfig:
     """The mission the learner's episodes fly: ``train.starts`` replaces the initial conditions.
 
@@ -281,7 +296,7 @@ class TrainStage:
         model = PPO(
             "MlpPolicy",
             vec,
-            learning_rate=t.learning_rate,
+            learning_rate=learning_rate_schedule(t.learning_rate, t.lr_schedule),
             n_steps=t.n_steps,
             batch_size=batch,
             n_epochs=t.n_epochs,

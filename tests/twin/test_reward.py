@@ -45,3 +45,31 @@ def test_a_conditioned_term_counts_only_steps_that_begin_healthy(lime_path):
 def test_a_condition_on_a_term_it_does_not_apply_to_is_refused(lime_path):
     with pytest.raises(ConfigError, match="condition intervention and mode_time terms only"):
         load_mission(lime_path, ["reward.terms=[{kind: survival, weight: 1.0, battery_above: 0.5}]"])
+
+
+def test_momentum_high_counts_the_body_tumble_that_wheel_high_misses(lime_path):
+    mission = load_mission(lime_path, [
+        "reward.terms=[{kind: wheel_high, threshold: 0.5, weight: -1.0},"
+        " {kind: momentum_high, threshold: 0.5, weight: -1.0}]",
+        "episode.initial.wheel_speed_fraction={low: 0.0, high: 0.0}",
+    ])
+    core = TwinCore(mission, 2, 86400.0)
+    for i in range(2):
+        core.seed(i, 7 + i)
+    core.reset(np.arange(2))
+    p = core.plant
+    capacity = float(np.min(p.wheel_Js * p.wheel_max_speed))
+    # copy 0 tumbles about x with 0.8 of a wheel's capacity in the body; copy 1 is still
+    core.engine.state.omega_B[0] = [0.8 * capacity / p.inertia[0], 0.0, 0.0]
+    core.engine.state.omega_B[1] = 0.0
+    b = core.step(np.array([0, 0]))  # drift: no wheel torque
+    s = core.engine.state
+    level = np.linalg.norm(p.inertia * s.omega_B + s.wheel_speeds @ p.wheel_matrix.T, axis=-1)
+    level /= capacity
+    assert level[0] > 0.7 and level[1] < 0.2  # the tumble is still there after the step
+    f = 300.0 / 86400.0
+    assert np.max(np.abs(s.wheel_speeds) / p.wheel_max_speed) < 0.5
+    assert np.allclose(b.terms["reward/wheel_high"], 0.0)
+    expected = -f * np.maximum(0.0, level - 0.5) / 0.5
+    assert np.allclose(b.terms["reward/momentum_high"], expected, rtol=1e-9, atol=0.0)
+    assert b.terms["reward/momentum_high"][0] < 0.0 and b.terms["reward/momentum_high"][1] == 0.0
