@@ -17,7 +17,9 @@ per-step term sums to at most 1):
 
 The momentum level is ``|J omega + sum h_wheel| / min(Js * max speed)``: the total angular
 momentum, body and wheels, that the wheels must hold once control resumes, per the smallest
-wheel's capacity (the rule-based policy's measure). The reward is ``sum weight * raw``. An intervention or mode_time term with ``battery_above``
+wheel's capacity (the rule-based policy's measure).
+
+The reward is ``sum weight * raw``. An intervention or mode_time term with ``battery_above``
 and/or ``wheels_below`` counts only on steps that *begin* (the state the agent decided on) with
 the battery charge fraction above and every wheel's speed fraction below those levels.
 """
