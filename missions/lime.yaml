@@ -79,7 +79,7 @@ episode:
 observation:
   features:
     - sigma_BN
-    - {name: omega_BN_B, scale: "0.5 deg/s"}
+    - {name: omega_BN_B, scale: "5 deg/s"}   # drifting, it tumbles at up to ~6 deg/s
     - {name: r_BN_N, scale: "7000 km"}
     - {name: v_BN_N, scale: "8 km/s"}
     - battery_charge_fraction
@@ -88,26 +88,25 @@ observation:
 
 reward:
   rationale: >-
-    Survival alone lets PPO survive with a wheel-blind rule (charge when low, otherwise
-    desaturate, never drift). Dense penalties below 40 % charge and above 60 % wheel speed say
-    in every step, not only at a failure hours later, when charging and desaturating pay.
-    A drift bonus (mode_time drift 0.5, then 0.3, 0.1) made PPO drift into battery failures on
-    a 2-core budget (4-5/16 held-out 10-day episodes survived); without it, with gamma 0.995,
-    it survives 15/16 (rule-based 16/16, every constant action 0-1/16) and its desaturate
-    probability rises with wheel speed, but its charge probability barely follows the battery.
-    A sun sensor (sun_B) alone did not change that (p(charge) fell by 0.17 as the battery fell).
-    Raising the battery_low threshold 0.4 -> 0.6 did: the battery swings ~65 % in a long eclipse,
-    so a 0.4 threshold only bites near failure, 0.6 in every orbit's recovery, where charging
-    (not desaturating: +3.9 W) is what pays. With it the agent matches the rule-based survival
-    over 20 days (not six months: 40 % vs 95 %) and both responses point the right way, though
-    not yet by the validate gate's margins (the gate fails).
-    Did not help (one seed each, 1 M steps): battery_low weight -10 (drifts, 7/16), a wider
-    initial charge (0.2-1.0: charge response +0.26 but 80 % survival), wheel_high threshold 0.5.
+    On this twin a lighting-only rule (desaturate whenever sunlit, drift or hold in umbra)
+    survives as well as the rule-based policy: desaturating points the panels at the Sun, so it
+    charges too, and nothing in physics alone makes an agent read its battery or wheels. What
+    an operator wants is said here instead: leave a healthy spacecraft alone. Charging a battery
+    above 90 % and desaturating wheels below 30 % each cost (mode_time with battery_above /
+    wheels_below, counted on steps that begin healthy); drift costs nothing. Dense penalties
+    below 80 % charge and above 50 % wheel speed say in every step, not only at a failure hours
+    later, when charging and desaturating pay (the battery swings ~65 % in a 36-minute eclipse,
+    so 0.8 bites in every orbit's recovery). An unconditioned intervention or drift bonus
+    (weights 0.02-0.5) made PPO drift into battery failures; with the conditioned costs it
+    charges when low (p 0.99 at 5 % charge) and desaturates as the wheels rise. Trials in the
+    README ("What lime's agent sees and is rewarded for").
   terms:
     - {kind: survival, weight: 1.0}
     - {kind: failure, weight: -2.0}
-    - {kind: battery_low, threshold: 0.6, weight: -3.0}
-    - {kind: wheel_high, threshold: 0.6, weight: -3.0}
+    - {kind: battery_low, threshold: 0.8, weight: -3.0}
+    - {kind: wheel_high, threshold: 0.5, weight: -10.0}
+    - {kind: mode_time, action: desaturate, wheels_below: 0.3, weight: -0.3}
+    - {kind: mode_time, action: charge, battery_above: 0.9, weight: -1.0}
 
 telemetry:
   columns:
@@ -134,24 +133,32 @@ telemetry:
     CSS_SUN_Y:       {quantity: dimensionless, unit: "", feeds: "sun_B[1]", valid_range: [-1, 1]}
     CSS_SUN_Z:       {quantity: dimensionless, unit: "", feeds: "sun_B[2]", valid_range: [-1, 1]}
 
-# PPO on 64 batched twins. The twin, not the gradient update, is the bottleneck on 2 cores
-# (~1-4 k env steps/s), so each sample gets 10 epochs of 1024-minibatch updates; rewards are
-# scaled x100 for the value net. Checkpoints every 90 ten-day episodes (~262 k steps), each
-# scored on 16 held-out 10-day episodes (the twin stage scores the baselines on the same ones).
+# PPO on 64 batched twins (the compiled twin runs ~12 k env steps/s of training on one core), each
+# sample given 10 epochs of 1024-minibatch updates; rewards x100 for the value net; the learning
+# rate falls linearly to a tenth (late constant-rate updates kept undoing good policies).
+# Training episodes are 10 days with exploring starts (battery 5-100 %, wheels +-90 %, tumbling
+# up to 6 deg/s per axis), so the agent has seen the corners the validate stage samples; held-out
+# scoring keeps the mission's own starts. Checkpoints every 90 ten-day episodes (~262 k steps),
+# each scored on 16 held-out 30-day episodes (the twin stage scores the baselines on the same).
 train:
-  timesteps: 1000000
+  timesteps: 4000000
   n_envs: 64
   n_steps: 128
   batch_size: 1024
   n_epochs: 10
   learning_rate: 1.0e-3
+  lr_schedule: linear
   ent_coef: 0.001      # with rewards x100, 0.01 of entropy kept the policy near uniform
-  gamma: 0.995         # ~17 h horizon: a drained battery is felt before it fails
+  gamma: 0.99          # ~8 h horizon: one eclipse season's orbit is what a decision moves
   reward_scale: 100
   episode_duration: "10 day"
+  starts:
+    battery_charge: {low: 0.05, high: 1.0}
+    wheel_speed_fraction: {low: -0.9, high: 0.9}
+    max_body_rate: "6 deg/s"
   checkpoint_every_episodes: 90
   eval_episodes: 16
-  eval_duration: "10 day"
+  eval_duration: "30 day"
   seeds: [0]
 
 # Validation by sampling (pipeline/validation). Operator features are in percent:

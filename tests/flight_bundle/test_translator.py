@@ -46,8 +46,8 @@ def test_known_values(translator):
     # yaw of 90 deg about z: q = (cos 45, 0, 0, sin 45), sigma_3 = tan(90 deg / 4) = 0.41421
     assert obs["sigma_BN[2]"] == pytest.approx(math.tan(math.pi / 8), abs=1e-12)
     assert obs["sigma_BN[0]"] == pytest.approx(0.0, abs=1e-12)
-    # 0.25 deg/s over the 0.5 deg/s scale
-    assert obs["omega_BN_B[0]"] == pytest.approx(0.5, rel=1e-12)
+    # 0.25 deg/s over the 5 deg/s scale
+    assert obs["omega_BN_B[0]"] == pytest.approx(0.05, rel=1e-12)
     assert obs["r_BN_N[0]"] == pytest.approx(6878.0 / 7000.0, rel=1e-12)
     assert obs["v_BN_N[2]"] == pytest.approx(5.9 / 8.0, rel=1e-12)
     # 7.4 V on the lime curve with no current is 50 % charge

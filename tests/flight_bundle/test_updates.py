@@ -352,7 +352,8 @@ def test_health_check_failure_rolls_back_and_success_confirms(kit):
     assert events(kit["tmp"] / "outbox", "update_accepted")
     runtime.cycle(record(60.0))  # healthy
     with np.errstate(all="ignore"):
-        runtime.cycle(record(70.0, rate_x_deg_s=2.0))  # 4 x scale: the logits overflow
+        scale = np.degrees(kit["mission"].observation_spec.components[omega_x].scale)
+        runtime.cycle(record(70.0, rate_x_deg_s=4.0 * scale))  # 4 x scale: the logits overflow
     rb = events(kit["tmp"] / "outbox", "update_rolled_back")
     assert len(rb) == 1 and "non-finite" in rb[0]["detail"]["reason"]
     assert rb[0]["detail"]["restored"] == "bundle"

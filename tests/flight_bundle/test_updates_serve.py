@@ -6,6 +6,7 @@ Each scenario ends as the issue says, and the outbox shows the acknowledgement e
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import socket
@@ -129,7 +130,8 @@ def test_serve_acknowledges_good_corrupt_replayed_hostile_and_unhealthy_updates(
         drop(_policy(site, "p4", 4, blowup=(k, 1.5)), ex)
         s.wait_for(lambda: [e for e in s.events("update_accepted")
                             if e["detail"]["version"] == 4], "v4 accepted", pump=True)
-        s.send(1, rate_x_deg_s=2.0)
+        scale = math.degrees(site["mission"].observation_spec.components[k].scale)
+        s.send(1, rate_x_deg_s=4.0 * scale)  # 4 x the rate's scale: the logits overflow
         rb = s.wait_for(lambda: s.events("update_rolled_back"), "rollback", pump=True)
         assert rb[0]["detail"]["version"] == 4 and rb[0]["detail"]["restored"] == 2
         assert "non-finite" in rb[0]["detail"]["reason"]

@@ -152,7 +152,9 @@ def test_training_starts_move_only_the_learners_initial_conditions(lime_path):
     assert mission.battery.initial_charge.low == 0.75
     assert mission.episode.initial.wheel_speed_fraction.high == 0.3
     assert mission.episode.initial.max_body_rate < 0.01
-    assert training_mission(tiny(lime_path)) == tiny(lime_path)
+    plain = tiny(lime_path, "train.starts.battery_charge=null",
+                 "train.starts.wheel_speed_fraction=null", "train.starts.max_body_rate=null")
+    assert training_mission(plain) == plain
 
 
 @pytest.mark.parametrize(("override", "message"), [

@@ -53,7 +53,7 @@ def test_observation_spec_is_named(lime):
     assert spec.index("wheel_speed_fraction[2]") == spec.size - 4
     assert spec.names[-3:] == ("sun_B[0]", "sun_B[1]", "sun_B[2]")
     omega = spec.components[spec.index("omega_BN_B[0]")]
-    assert omega.unit == "rad/s" and omega.scale == pytest.approx(math.radians(0.5))
+    assert omega.unit == "rad/s" and omega.scale == pytest.approx(math.radians(5.0))
 
 
 def test_action_spec_carries_instructions(lime):
