@@ -163,7 +163,7 @@ train:
 
 # Validation by sampling (pipeline/validation). Operator features are in percent:
 # wheel_saturation = largest |wheel speed| / max safe speed, battery_charge = charge fraction.
-# Survival episodes are cut to 20 days so `pipeline run` validates in about a minute on 2 cores;
+# Survival episodes are cut to 20 days so `pipeline run` validates in ~10 s (six months: ~2 min);
 # the full six-month comparison: pipeline validate missions/lime.yaml validate.survival_duration="182.5 day"
 validate:
   grids:
