@@ -25,6 +25,7 @@ from schemas.spacecraft import (
     ReactionWheel,
     SolarPanel,
     Thruster,
+    wheel_fraction_range,
 )
 from schemas.specs import (
     ActionSpec,
@@ -135,12 +136,7 @@ class InitialConditions(Frozen):
     random_attitude: bool = True
     random_orbit_phase: bool = True
 
-    @field_validator("wheel_speed_fraction")
-    @classmethod
-    def _inside(cls, v: Range) -> Range:
-        if v.low <= -1 or v.high >= 1:
-            raise ValueError(f"expected fractions strictly within (-1, 1), got [{v.low}, {v.high}]")
-        return v
+    _inside = field_validator("wheel_speed_fraction")(wheel_fraction_range)
 
 
 class Episode(Frozen):

@@ -194,6 +194,20 @@ class Range(Frozen):
         return self
 
 
+def charge_range(v: Range | None) -> Range | None:
+    """A range of charge fractions: within [0, 1]."""
+    if v is not None and (v.low < 0 or v.high > 1):
+        raise ValueError(f"expected fractions within [0, 1], got [{v.low}, {v.high}]")
+    return v
+
+
+def wheel_fraction_range(v: Range | None) -> Range | None:
+    """A range of signed wheel speed fractions: strictly within (-1, 1) (1 is the limit)."""
+    if v is not None and (v.low <= -1 or v.high >= 1):
+        raise ValueError(f"expected fractions strictly within (-1, 1), got [{v.low}, {v.high}]")
+    return v
+
+
 class Battery(Frozen):
     """The battery.
 
@@ -217,12 +231,7 @@ class Battery(Frozen):
     internal_resistance: Q("resistance") = 0.1  # type: ignore[valid-type]
     nominal_voltage: Q("voltage", positive=True) = 7.4  # type: ignore[valid-type]
 
-    @field_validator("initial_charge")
-    @classmethod
-    def _fraction(cls, v: Range) -> Range:
-        if v.low < 0 or v.high > 1:
-            raise ValueError(f"expected fractions within [0, 1], got [{v.low}, {v.high}]")
-        return v
+    _fraction = field_validator("initial_charge")(charge_range)
 
     @model_validator(mode="after")
     def _curve(self) -> Battery:

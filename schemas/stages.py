@@ -14,7 +14,7 @@ from pydantic import Field, field_validator, model_validator
 
 from schemas.packet import PacketConfig
 from schemas.quantity import Q
-from schemas.spacecraft import Range
+from schemas.spacecraft import Range, charge_range, wheel_fraction_range
 from schemas.specs import Frozen
 
 
@@ -62,19 +62,8 @@ class TrainingStarts(Frozen):
     wheel_speed_fraction: Range | None = None
     max_body_rate: Q("angular_velocity") | None = None  # type: ignore[valid-type]
 
-    @field_validator("battery_charge")
-    @classmethod
-    def _charge(cls, v: Range | None) -> Range | None:
-        if v is not None and (v.low < 0 or v.high > 1):
-            raise ValueError(f"expected fractions within [0, 1], got [{v.low}, {v.high}]")
-        return v
-
-    @field_validator("wheel_speed_fraction")
-    @classmethod
-    def _wheels(cls, v: Range | None) -> Range | None:
-        if v is not None and (v.low <= -1 or v.high >= 1):
-            raise ValueError(f"expected fractions strictly within (-1, 1), got [{v.low}, {v.high}]")
-        return v
+    _charge = field_validator("battery_charge")(charge_range)
+    _wheels = field_validator("wheel_speed_fraction")(wheel_fraction_range)
 
 
 class TrainSettings(Frozen):

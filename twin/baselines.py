@@ -79,16 +79,10 @@ class RuleBasedPolicy(Policy):
         self.battery_low, self.charge_until = battery_low, charge_until
         self.wheels_high, self.wheels_critical = wheels_high, wheels_critical
         self.desat_until = desat_until
-        self._derived_for: Plant | None = None
 
     def wheel_level(self, batch: BatchState, plant: Plant) -> np.ndarray:
         """Momentum the wheels must hold once control resumes, per the smallest wheel's limit."""
-        if plant is not self._derived_for:  # the plant's derived arrays, computed once
-            self._derived_for = plant
-            self._wheel_matrix_T = plant.wheel_matrix.T
-            self._h_max = np.min(plant.wheel_Js * plant.wheel_max_speed)
-        h_B = plant.inertia * batch.omega_B + batch.wheel_speeds @ self._wheel_matrix_T
-        return np.sqrt(np.sum(h_B * h_B, axis=-1)) / self._h_max
+        return plant.momentum_level(batch.omega_B, batch.wheel_speeds)
 
     def act_batch(self, batch: BatchState, plant: Plant) -> np.ndarray:
         soc = batch.charge_J / plant.capacity_J

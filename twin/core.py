@@ -82,10 +82,10 @@ class TwinCore:
         start = self.reward_model.health(batch) if self.reward_model.needs_start else None
         out = self.engine.advance(action)
         self.steps += 1
-        reward, terms = self.reward_model(batch, action, prev, out, start)
+        end = self.reward_model.health(batch)
+        reward, terms = self.reward_model(batch, action, prev, out, start, end)
         terminated = out.failure != 0
         truncated = (self.steps >= self.max_steps) & ~terminated
-        p = self.plant
         return StepBatch(
             obs=self.observer(batch),
             reward=reward,
@@ -95,8 +95,8 @@ class TwinCore:
             terms=terms,
             sim_time_s=batch.t_s.copy(),
             eclipse=batch.sunlit < 0.5,
-            battery_charge_fraction=batch.charge_J / p.capacity_J,
-            max_wheel_speed_fraction=np.max(np.abs(batch.wheel_speeds) / p.wheel_max_speed, -1),
+            battery_charge_fraction=end[0],
+            max_wheel_speed_fraction=end[1],
         )
 
     def info(self, b: StepBatch, i: int) -> dict:

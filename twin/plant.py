@@ -6,6 +6,7 @@ Engines read :class:`Plant` instead of the pydantic tree in their inner loops.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -100,6 +101,22 @@ class Plant:
     def wheel_matrix(self) -> np.ndarray:
         """[kg*m**2] ``G Js``: body momentum per unit wheel speed, shape (3, W)."""
         return self.wheel_axes.T * self.wheel_Js
+
+    @cached_property
+    def wheel_capacity(self) -> float:
+        """[N*m*s] The smallest wheel's momentum at its maximum speed."""
+        return float(np.min(self.wheel_Js * self.wheel_max_speed))
+
+    @cached_property
+    def _wheel_matrix_T(self) -> np.ndarray:
+        return np.ascontiguousarray(self.wheel_matrix.T)
+
+    def momentum_level(self, omega_B: np.ndarray, wheel_speeds: np.ndarray) -> np.ndarray:
+        """``|J omega + G Js Omega| / wheel_capacity``: the total angular momentum, body and
+        wheels, that the wheels must hold once control resumes (a slew can put all of it on one
+        wheel), per the smallest wheel's capacity."""
+        h_B = self.inertia * omega_B + wheel_speeds @ self._wheel_matrix_T
+        return np.sqrt(np.sum(h_B * h_B, axis=-1)) / self.wheel_capacity
 
     @classmethod
     def from_mission(cls, mission: MissionConfig) -> Plant:

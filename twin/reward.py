@@ -17,7 +17,7 @@ per-step term sums to at most 1):
 
 The momentum level is ``|J omega + sum h_wheel| / min(Js * max speed)``: the total angular
 momentum, body and wheels, that the wheels must hold once control resumes, per the smallest
-wheel's capacity (the rule-based policy's measure).
+wheel's capacity (:meth:`twin.plant.Plant.momentum_level`, the rule-based policy's measure).
 
 The reward is ``sum weight * raw``. An intervention or mode_time term with ``battery_above``
 and/or ``wheels_below`` counts only on steps that *begin* (the state the agent decided on) with
@@ -54,8 +54,6 @@ class RewardModel:
             (t.kind, label, a_idx, t.weight, t.threshold, t)
             for t, label, a_idx in zip(self.terms, self.labels, self._action_index, strict=True)
         ]
-        self._wheel_matrix_T = np.ascontiguousarray(plant.wheel_matrix.T)
-        self._capacity = float(np.min(plant.wheel_Js * plant.wheel_max_speed))
         #: Whether a term needs the state at the start of the step (see :meth:`health`).
         self.needs_start = any(t.conditioned for t in self.terms)
 
@@ -72,13 +70,15 @@ class RewardModel:
         prev_action: np.ndarray,
         out: StepOutcome,
         start: tuple[np.ndarray, np.ndarray] | None = None,
+        end: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Total reward (n,) and each term's weighted value by label.
 
         ``start`` is :meth:`health` of the state before the step (needed when
-        :attr:`needs_start`).
+        :attr:`needs_start`), ``end`` of ``batch`` after it (computed here when not given).
         """
         p, f = self._plant, self.f
+        soc, wheel = end if end is not None else self.health(batch)
         failed = out.failure != 0
         total = np.zeros(len(action))
         parts: dict[str, np.ndarray] = {}
@@ -90,14 +90,11 @@ class RewardModel:
             elif k == "mode_time":
                 raw = np.where(action == a_idx, f, 0.0)
             elif k == "battery_low":
-                soc = batch.charge_J / p.capacity_J
                 raw = f * np.maximum(0.0, threshold - soc) / max(threshold, 1e-9)
             elif k == "wheel_high":
-                w = np.max(np.abs(batch.wheel_speeds) / p.wheel_max_speed, axis=-1)
-                raw = f * np.maximum(0.0, w - threshold) / max(1.0 - threshold, 1e-9)
+                raw = f * np.maximum(0.0, wheel - threshold) / max(1.0 - threshold, 1e-9)
             elif k == "momentum_high":
-                h_B = p.inertia * batch.omega_B + batch.wheel_speeds @ self._wheel_matrix_T
-                level = np.linalg.norm(h_B, axis=-1) / self._capacity
+                level = p.momentum_level(batch.omega_B, batch.wheel_speeds)
                 raw = f * np.maximum(0.0, level - threshold) / max(1.0 - threshold, 1e-9)
             elif k == "intervention":
                 raw = np.where(p.action_kind[action] != 0, f, 0.0)
