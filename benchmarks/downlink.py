@@ -129,6 +129,15 @@ def csv_gzip_per_window(layout, records, window_s: float) -> int:
     return total
 
 
+def print_by_apid(files, n: int) -> None:
+    """Bytes per record of each APID (stream) over ``(name, bytes)`` packet files."""
+    per_apid: dict[int, int] = {}
+    for name, b in files:
+        apid = int(name.split("_")[1], 16)
+        per_apid[apid] = per_apid.get(apid, 0) + len(b)
+    print("  by APID: " + ", ".join(f"0x{a:03x} {v / n:.1f} B/record" for a, v in sorted(per_apid.items())))
+
+
 def timed_decode(files, label: str, dictionaries=()):
     """Decode ``files`` five times; prints the best wall and CPU throughput, returns the result."""
     from pipeline.downlink import decode
@@ -218,11 +227,7 @@ def main() -> None:
     print(f"chosen ({plain.max_packet_bytes} B, level {plain.zstd_level}): {len(files)} packets, "
           f"max {max(len(b) for _, b in files)} B, {total / n:.1f} B/record, "
           f"{csvgz / total:.1f}x smaller than CSV+gzip (one file), {csvgz_w / total:.1f}x (per window)")
-    per_tier = {}
-    for name, b in files:
-        apid = int(name.split("_")[1], 16)
-        per_tier[apid] = per_tier.get(apid, 0) + len(b)
-    print("  by APID: " + ", ".join(f"0x{a:03x} {v / n:.1f} B/record" for a, v in sorted(per_tier.items())))
+    print_by_apid(files, n)
     print(f"encode cost: {dt / n * 1e6:.1f} us/record wall, {enc.cpu_s / n * 1e6:.1f} us/record "
           "CPU (outbox writes included, no fsync)")
     d = timed_decode(files, "decode, no dictionary")
@@ -246,11 +251,7 @@ def main() -> None:
           f"{len(files_s)} packets, {total_s / n:.1f} B/record ({csvgz / total_s:.1f}x smaller than one-file "
           f"CSV+gzip, {csvgz_w / total_s:.1f}x than per-window); encode {dt_s / n * 1e6:.1f} us/record "
           f"wall, {enc_s.cpu_s / n * 1e6:.1f} us/record CPU")
-    per_tier = {}
-    for name, b in files_s:
-        apid = int(name.split("_")[1], 16)
-        per_tier[apid] = per_tier.get(apid, 0) + len(b)
-    print("  by APID: " + ", ".join(f"0x{a:03x} {v / n:.1f} B/record" for a, v in sorted(per_tier.items())))
+    print_by_apid(files_s, n)
     ds = timed_decode(files_s, "decode, shipped dictionary", dictionaries=[shipped])
     worst = round_trip_worst(ship_layout, records, ds)
     print(f"round trip (shipped dictionary): worst |decoded - sent| = {worst:.4f} step (bound 0.5), "
