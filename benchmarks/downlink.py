@@ -18,9 +18,11 @@ from __future__ import annotations
 import argparse
 import csv
 import gzip
+import hashlib
 import io
 import math
 import os
+import pickle
 import tempfile
 import time
 from pathlib import Path
@@ -78,6 +80,26 @@ def rollout(mission, days: float, seed0: int = 0) -> list[dict]:
         t_off = records[-1]["time_s"] + mission.episode.decision_interval
         seed += 1
     return records[:want]
+
+
+def cached_rollout(mission, days: float, cache: Path | None) -> list[dict]:
+    """The rollout of ``days``, from ``cache`` when it was made for this very mission file.
+
+    The cache holds the mission's hash beside the records: records made before the mission
+    changed (an observation scale, a column) would mix old observations with new telemetry, so a
+    cache for another mission or length is rolled out again and overwritten. Twin code changes
+    are not in the key: delete the cache after one.
+    """
+    key = hashlib.sha256(f"{mission.model_dump_json()}|{days}".encode()).hexdigest()
+    if cache is not None and cache.exists():
+        held = pickle.loads(cache.read_bytes())
+        if isinstance(held, dict) and held.get("key") == key:
+            return held["records"]
+        print(f"{cache} was made for another mission file or length: rolling out again")
+    records = rollout(mission, days)
+    if cache is not None:
+        cache.write_bytes(pickle.dumps({"key": key, "records": records}))
+    return records
 
 
 def csv_gzip_bytes(layout, records) -> int:
@@ -181,7 +203,6 @@ def main() -> None:
     ap.add_argument("--cache", type=Path, default=None,
                     help="pickle of the rollout records (written if missing, read if present)")
     args = ap.parse_args()
-    import pickle
 
     from flight_bundle.downlink import dictionary_id
     from pipeline.downlink import decode, packet_config_for
@@ -190,12 +211,7 @@ def main() -> None:
 
     mission = load_mission(Path(__file__).parents[1] / "missions" / "lime.yaml")
     t = time.perf_counter()
-    if args.cache is not None and args.cache.exists():
-        records = pickle.loads(args.cache.read_bytes())
-    else:
-        records = rollout(mission, args.days)
-        if args.cache is not None:
-            args.cache.write_bytes(pickle.dumps(records))
+    records = cached_rollout(mission, args.days, args.cache)
     print(f"rollout: {len(records)} decision records over {args.days} days "
           f"({time.perf_counter() - t:.0f} s)")
     config = packet_config_for(mission)

@@ -56,30 +56,32 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--other", type=Path, required=True, help="the other tree (a checkout)")
     ap.add_argument("--cache", type=Path, required=True, help="rollout records (benchmarks/downlink.py)")
+    ap.add_argument("--days", type=float, default=182.5)
     ap.add_argument("--encode", type=int, default=20000, help="records to time the encoder on")
     ap.add_argument("--rounds", type=int, default=3)
     args = ap.parse_args()
     sys.path.insert(0, str(HERE / "benchmarks"))
-    from downlink import encode
+    from downlink import cached_rollout, encode
 
     from pipeline.downlink import packet_config_for
     from schemas.loader import load_mission
     from schemas.packet import build_layout
 
     mission = load_mission(HERE / "missions" / "lime.yaml")
-    records = pickle.loads(args.cache.read_bytes())
+    records = cached_rollout(mission, args.days, args.cache)
     config = packet_config_for(mission).model_copy(update={"use_dictionary": False})
     layout = build_layout(config, mission.observation_spec, mission.action_spec,
                           mission.translator_config, mission.name)
     tmp = Path(tempfile.mkdtemp(prefix="downlink-ab-"))
     _, _, files = encode(config, layout, records, tmp / "outbox")
     (tmp / "files.pkl").write_bytes(pickle.dumps(files))
+    (tmp / "records.pkl").write_bytes(pickle.dumps(records))
     trees = {"other": args.other.resolve(), "this": HERE}
     results: dict[str, list[dict]] = {k: [] for k in trees}
     for _ in range(args.rounds):
         for name, tree in trees.items():
             out = subprocess.run(
-                [sys.executable, "-c", RUN, str(tmp / "files.pkl"), str(args.cache.resolve()),
+                [sys.executable, "-c", RUN, str(tmp / "files.pkl"), str(tmp / "records.pkl"),
                  str(args.encode)],
                 cwd=tree, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(tree)},
             )

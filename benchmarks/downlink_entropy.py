@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 import zstandard
-from downlink import encode, rollout  # benchmarks/downlink.py, same records
+from downlink import cached_rollout, encode, rollout  # benchmarks/downlink.py, same records
 
 UNARY_CAP = 24
 KS = np.arange(40, dtype=np.uint64)
@@ -83,7 +83,6 @@ def main() -> None:
     ap.add_argument("--cache", type=Path, default=None, help="pickle of the rollout records")
     ap.add_argument("--days", type=float, default=182.5)
     args = ap.parse_args()
-    import pickle
 
     from pipeline.downlink import packet_config_for
     from pipeline.downlink_dictionary import TRAIN_DAYS, train
@@ -91,10 +90,7 @@ def main() -> None:
     from schemas.packet import build_layout
 
     mission = load_mission(Path(__file__).parents[1] / "missions" / "lime.yaml")
-    if args.cache is not None and args.cache.exists():
-        records = pickle.loads(args.cache.read_bytes())
-    else:
-        records = rollout(mission, args.days)
+    records = cached_rollout(mission, args.days, args.cache)
     config = packet_config_for(mission).model_copy(update={"use_dictionary": False})
     layout = build_layout(config, mission.observation_spec, mission.action_spec,
                           mission.translator_config, mission.name)
