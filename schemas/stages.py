@@ -66,6 +66,56 @@ class TrainingStarts(Frozen):
     _wheels = field_validator("wheel_speed_fraction")(wheel_fraction_range)
 
 
+RULE_THRESHOLDS = (
+    "battery_low", "charge_until", "wheels_high", "wheels_critical", "desat_until", "battery_critical",
+)
+"""Thresholds of the twin's rule-based policy (fractions; see ``twin.baselines.RuleBasedPolicy``)."""
+
+
+class WarmStart(Frozen):
+    """Behaviour cloning before PPO ("kickstarting"): the actor first learns a teacher's choices,
+    then PPO improves on them under the mission's reward.
+
+    PPO from scratch must discover that the battery and the wheels matter from a reward that
+    says so only weakly (the research's agent never did). A warm-started actor reads them from
+    its first update; PPO then keeps what pays and changes what does not. The teacher's states
+    come from the learner's own episodes (``train.starts``), with a share of random actions so
+    that states an imperfect student reaches are labelled too.
+
+    Attributes:
+        teacher: ``rule_based``: the twin's rule-based policy.
+        thresholds: The teacher's thresholds (names in :data:`RULE_THRESHOLDS`, fractions);
+            unset ones keep the baseline's.
+        states: Teacher-labelled states to collect.
+        explore: Probability that a collection step takes a random action instead of the
+            teacher's (the label stays the teacher's).
+        epochs: Passes of cross-entropy fitting over the states.
+        batch_size: Minibatch size of the fitting.
+        learning_rate: Adam learning rate of the fitting.
+        critic_updates: PPO updates at the start with the actor frozen, so the critic learns
+            the cloned policy's values before its advantages move the actor.
+    """
+
+    teacher: Literal["rule_based"] = "rule_based"
+    thresholds: dict[str, float] = Field(default_factory=dict)
+    states: int = Field(default=200_000, gt=0)
+    explore: float = Field(default=0.2, ge=0, lt=1)
+    epochs: int = Field(default=10, gt=0)
+    batch_size: int = Field(default=1024, gt=0)
+    learning_rate: float = Field(default=1e-3, gt=0)
+    critic_updates: int = Field(default=10, ge=0)
+
+    @field_validator("thresholds")
+    @classmethod
+    def _known(cls, value: dict[str, float]) -> dict[str, float]:
+        for name, level in value.items():
+            if name not in RULE_THRESHOLDS:
+                raise ValueError(f"unknown threshold {name!r}; expected one of {', '.join(RULE_THRESHOLDS)}")
+            if not 0.0 <= level <= 1.5:
+                raise ValueError(f"threshold {name!r} is a fraction; expected 0 .. 1.5, got {level:g}")
+        return value
+
+
 class TrainSettings(Frozen):
     """PPO training (stable-baselines3).
 
@@ -87,6 +137,8 @@ class TrainSettings(Frozen):
         seeds: One training run per seed.
         episode_duration: [s] Training episodes are cut at this length (random starts).
         starts: Where training episodes begin (see :class:`TrainingStarts`).
+        warm_start: Behaviour cloning of a teacher before PPO (see :class:`WarmStart`); its
+            result is checkpoint 0, scored like every other.
         checkpoint_every_episodes: Checkpoint cadence, in training episodes summed over all
             envs (``episode_duration / decision_interval`` env steps each), rounded up to whole
             PPO updates. A killed run loses at most this much training.
@@ -117,6 +169,7 @@ class TrainSettings(Frozen):
     seeds: tuple[int, ...] = (0,)
     episode_duration: Q("time", positive=True) = 10 * 86400.0  # type: ignore[valid-type]
     starts: TrainingStarts = TrainingStarts()
+    warm_start: WarmStart | None = None
     checkpoint_every_episodes: int = Field(default=5, gt=0)
     eval_episodes: int = Field(default=20, gt=0)
     eval_duration: Q("time", positive=True) | None = None  # type: ignore[valid-type]

@@ -57,7 +57,9 @@ class RuleBasedPolicy(Policy):
     soon as control resumes, and a slew can put all of it on one wheel: the level is
     ``|J omega + G Js Omega| / min(Js Omega_max)``. Dumping waits for sunlight (it costs power)
     unless the level is critical. Each mode has hysteresis: charging goes on to
-    ``charge_until``, dumping to ``desat_until``.
+    ``charge_until``, dumping to ``desat_until``. With ``battery_critical`` set, a sunlit
+    battery below it is charged first unless the wheels are critical (by default dumping comes
+    first whenever the wheels are high).
     """
 
     def __init__(
@@ -68,6 +70,7 @@ class RuleBasedPolicy(Policy):
         wheels_high: float = 0.5,
         wheels_critical: float = 0.8,
         desat_until: float = 0.15,
+        battery_critical: float | None = None,
     ):
         self.name = "rule-based"
         self._plant = Plant.from_mission(mission)
@@ -79,6 +82,7 @@ class RuleBasedPolicy(Policy):
         self.battery_low, self.charge_until = battery_low, charge_until
         self.wheels_high, self.wheels_critical = wheels_high, wheels_critical
         self.desat_until = desat_until
+        self.battery_critical = battery_critical
 
     def wheel_level(self, batch: BatchState, plant: Plant) -> np.ndarray:
         """Momentum the wheels must hold once control resumes, per the smallest wheel's limit."""
@@ -88,11 +92,14 @@ class RuleBasedPolicy(Policy):
         soc = batch.charge_J / plant.capacity_J
         wheels = self.wheel_level(batch, plant)
         sunlit = batch.sunlit > 0.5
-        desat_on = (wheels > self.wheels_critical) | (
+        critical = wheels > self.wheels_critical
+        desat_on = critical | (
             sunlit
             & ((wheels > self.wheels_high)
                | ((batch.action == self.i_desat) & (wheels > self.desat_until)))
         )
+        if self.battery_critical is not None:
+            desat_on &= critical | ~(sunlit & (soc < self.battery_critical))
         charge_on = sunlit & (
             (soc < self.battery_low) | ((batch.action == self.i_charge) & (soc < self.charge_until))
         )

@@ -231,9 +231,18 @@ class TrainStage:
             model, start, metrics = self._model(ctx, vec, seed, seed_dir)
             evals = [json.loads(p.with_suffix(".json").read_text())["evaluation"]
                      for _, p in checkpoints(seed_dir)]
+            callback = _Callback(self, ctx, seed, seed_dir, every_updates, metrics, evals, None)
+            if t.warm_start is not None:
+                callback.frozen_until = t.warm_start.critic_updates * per_update
+                if not checkpoints(seed_dir):
+                    from pipeline.warm_start import warm_start
+
+                    summary = warm_start(model, mission, seed, ctx.progress)
+                    write_json_atomic(seed_dir / "warm_start.json", summary)
+                    callback.checkpoint(model)  # checkpoint 0: the cloned teacher, scored
             bar = ctx.progress.task(f"train seed {seed}", total=t.timesteps)
             bar.update(start)
-            callback = _Callback(self, ctx, seed, seed_dir, every_updates, metrics, evals, bar)
+            callback.bar = bar
             remaining = t.timesteps - start
             if remaining > 0:
                 model.learn(
@@ -461,6 +470,8 @@ def _make_callback_class():
             self.updates = len(metrics)
             self.ended = 0
             self.failed = 0
+            #: The actor stays frozen while the timesteps are at most this (warm start).
+            self.frozen_until = 0
 
         def _on_training_start(self) -> None:
             self.last_t = time.time()
@@ -479,6 +490,12 @@ def _make_callback_class():
             model = self.model
             now = time.time()
             steps = model.num_timesteps
+            if self.frozen_until:
+                # Called before the update on this rollout: freeze or free the actor for it.
+                from pipeline.warm_start import actor_parameters
+
+                for p in actor_parameters(model.policy):
+                    p.requires_grad_(steps > self.frozen_until)
             rate = (steps - self.last_steps) / max(now - self.last_t, 1e-9)
             self.last_t, self.last_steps = now, steps
             self.updates += 1

@@ -1,0 +1,142 @@
+"""Behaviour cloning of a teacher policy before PPO (``train.warm_start``, "kickstarting").
+
+The teacher (the twin's rule-based policy, with the mission's thresholds) flies the learner's
+own training episodes (``train.starts``) in a batched twin; each state is labelled with the
+teacher's choice, while a share ``explore`` of the steps takes a random action so that the
+states an imperfect student drifts into are labelled too. The actor of the SB3 policy is then
+fitted to the labels by cross-entropy; the critic is left for PPO, which runs its first
+``critic_updates`` updates with the actor frozen (see the train stage's callback).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from pipeline.stages.base import Progress
+from schemas.mission import MissionConfig
+
+#: Share of the states held out to measure how well the student agrees with the teacher.
+HELD_OUT = 0.1
+
+
+def actor_parameters(policy: Any) -> list[Any]:
+    """The parameters of an SB3 actor-critic policy's actor (the policy net and its head)."""
+    return [*policy.mlp_extractor.policy_net.parameters(), *policy.action_net.parameters()]
+
+
+def teacher_states(
+    mission: MissionConfig, seed: int, progress: Progress | None = None
+) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
+    """Observations and the teacher's actions on the learner's episodes, and the teacher's
+    action shares. ``mission`` is the training mission (its starts are the learner's)."""
+    from twin.baselines import rule_based_policy
+    from twin.core import TwinCore
+
+    t = mission.train
+    ws = t.warm_start
+    teacher = rule_based_policy(mission, **ws.thresholds)
+    n = t.n_envs
+    steps = max(1, -(-ws.states // n))
+    core = TwinCore(mission, n, t.episode_duration)
+    for i in range(n):
+        core.seed(i, 7_000_000 + seed * n + i)  # away from training (seed + i) and evaluation
+    obs = core.reset(np.arange(n))
+    rng = np.random.default_rng(seed)
+    n_actions = len(mission.actions)
+    xs = np.empty((steps * n, obs.shape[1]), dtype=np.float32)
+    ys = np.empty(steps * n, dtype=np.int64)
+    bar = progress.task("warm start: teacher states", total=steps) if progress else None
+    for k in range(steps):
+        label = teacher.act_batch(core.engine.state, core.plant)
+        act = np.where(rng.random(n) < ws.explore, rng.integers(0, n_actions, n), label)
+        xs[k * n:(k + 1) * n], ys[k * n:(k + 1) * n] = obs, label
+        b = core.step(act)
+        obs = b.obs
+        done = b.terminated | b.truncated
+        if done.any():
+            obs = core.reset(np.flatnonzero(done))
+        if bar is not None and (k % 50 == 0 or k == steps - 1):
+            bar.update(k + 1)
+    if bar is not None:
+        bar.done()
+    names = [a.name for a in mission.actions]
+    shares = {name: round(float(np.mean(ys == i)), 4) for i, name in enumerate(names)}
+    return xs[: ws.states], ys[: ws.states], shares
+
+
+def fit_actor(
+    policy: Any, xs: np.ndarray, ys: np.ndarray, mission: MissionConfig, seed: int,
+    progress: Progress | None = None,
+) -> dict[str, float]:
+    """Fit ``policy``'s actor to the labels by cross-entropy; return the fit's figures
+    (held-out agreement of the greedy student with the teacher, and losses)."""
+    import torch
+
+    ws = mission.train.warm_start
+    gen = torch.Generator().manual_seed(seed)
+    order = torch.randperm(len(xs), generator=gen)
+    n_test = max(1, int(len(xs) * HELD_OUT))
+    test, train = order[:n_test], order[n_test:]
+    x = torch.as_tensor(xs)
+    y = torch.as_tensor(ys)
+    params = actor_parameters(policy)
+    opt = torch.optim.Adam(params, lr=ws.learning_rate)
+    bar = progress.task("warm start: cloning", total=ws.epochs) if progress else None
+    policy.set_training_mode(True)
+    loss_value = float("nan")
+    for epoch in range(ws.epochs):
+        perm = train[torch.randperm(len(train), generator=gen)]
+        total, count = 0.0, 0
+        for i in range(0, len(perm), ws.batch_size):
+            idx = perm[i:i + ws.batch_size]
+            dist = policy.get_distribution(x[idx])
+            loss = -dist.log_prob(y[idx]).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += loss.item() * len(idx)
+            count += len(idx)
+        loss_value = total / max(count, 1)
+        if bar is not None:
+            bar.update(epoch + 1)
+    if bar is not None:
+        bar.done()
+    policy.set_training_mode(False)
+    with torch.no_grad():
+        dist = policy.get_distribution(x[test])
+        probs = dist.distribution.probs
+        agree = float((probs.argmax(-1) == y[test]).float().mean())
+        test_loss = float(-dist.log_prob(y[test]).mean())
+    return {"train_loss": round(loss_value, 4), "held_out_loss": round(test_loss, 4),
+            "held_out_agreement": round(agree, 4), "held_out_states": int(n_test)}
+
+
+def warm_start(model: Any, mission: MissionConfig, seed: int, progress: Progress | None = None) -> dict:
+    """Clone ``mission.train.warm_start``'s teacher into ``model``'s actor (in place) on the
+    learner's training episodes; return what was done, for ``warm_start.json``."""
+    from pipeline.stages.train import training_mission
+
+    ws = mission.train.warm_start
+    started = time.time()
+    xs, ys, shares = teacher_states(training_mission(mission), seed, progress)
+    collected = time.time()
+    fit = fit_actor(model.policy, xs, ys, mission, seed, progress)
+    summary = {
+        "teacher": ws.teacher,
+        "thresholds": dict(ws.thresholds),
+        "states": int(len(xs)),
+        "explore": ws.explore,
+        "teacher_actions": shares,
+        **fit,
+        "collect_s": round(collected - started, 2),
+        "fit_s": round(time.time() - collected, 2),
+    }
+    if progress is not None:
+        progress.log(
+            f"train: seed {seed}: warm start from the {ws.teacher} teacher on {len(xs)} states: "
+            f"agrees on {fit['held_out_agreement']:.1%} of held-out states"
+        )
+    return summary
