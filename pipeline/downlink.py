@@ -29,7 +29,13 @@ import zstandard
 from spacepackets.ccsds.spacepacket import SequenceFlags
 
 from flight_bundle.downlink import predict, wire
-from pipeline.downlink_kernel import decode_bucket, relation_arrays, relations, restore_add
+from pipeline.downlink_kernel import (
+    crc16_many,
+    decode_bucket,
+    relation_arrays,
+    relations,
+    restore_add,
+)
 from schemas.errors import ConfigError, PacketError, Problem
 from schemas.packet import (
     DICTIONARY_FILE,
@@ -218,6 +224,40 @@ def split_packets(source: str, data: bytes) -> tuple[list[Packet], list[Damaged]
         damaged.append(Damaged(source, pos, nxt - pos, apid, seq, reason))
         pos = nxt
     return packets, damaged
+
+
+def _whole_packets(sources: Sequence[tuple[str, Any]]) -> list[Packet | None]:
+    """Each source that is exactly one intact packet (the outbox's one packet per file) as a
+    :class:`Packet`, else None (left to :func:`split_packets`).
+
+    The primary and secondary headers of every source are read as arrays and the CRCs computed
+    in one compiled pass (:func:`pipeline.downlink_kernel.crc16_many`); without numba, None for
+    all (every file goes through :func:`split_packets`).
+    """
+    out: list[Packet | None] = [None] * len(sources)
+    idx = [j for j, (_, d) in enumerate(sources) if isinstance(d, bytes | bytearray) and len(d) >= wire.OVERHEAD]
+    if crc16_many is None or not idx:
+        return out
+    datas = [sources[j][1] for j in idx]
+    lens = np.fromiter((len(d) for d in datas), np.int64, len(datas))
+    starts = np.concatenate(([0], np.cumsum(lens)[:-1]))
+    buf = np.frombuffer(b"".join(datas), np.uint8)
+    h = buf[starts[:, None] + np.arange(_DATA_AT)].astype(np.int64)
+    word, seq = h[:, 0] << 8 | h[:, 1], h[:, 2] << 8 | h[:, 3]
+    ends = starts + lens
+    crc = crc16_many(buf, starts, ends - 2)
+    stored = buf[ends - 2].astype(np.int64) << 8 | buf[ends - 1]
+    ok = ((h[:, 4] << 8 | h[:, 5]) + 7 == lens) & (word & 0x800 > 0) & (crc == stored)
+    coarse = h[:, 6] << 24 | h[:, 7] << 16 | h[:, 8] << 8 | h[:, 9]
+    time_s = (coarse + (h[:, 10] << 8 | h[:, 11]) / 65536.0).tolist()
+    layout_id = (h[:, 13] << 24 | h[:, 14] << 16 | h[:, 15] << 8 | h[:, 16]).tolist()
+    apid, sq, flags, version = (word & 0x7FF).tolist(), (seq & 0x3FFF).tolist(), (seq >> 14).tolist(), h[:, 12].tolist()
+    for k in np.flatnonzero(ok).tolist():
+        j = idx[k]
+        name, data = sources[j]
+        out[j] = Packet(name, 0, apid[k], sq[k], flags[k], time_s[k], version[k], layout_id[k],
+                        data[_DATA_AT:-2], data)
+    return out
 
 
 # -- meta: layouts and dictionaries ---------------------------------------------------------
@@ -559,7 +599,10 @@ def _parse_bodies(
     return _Bulk(n, ints.T, specials, strings, meta[:, 3], meta[:, 4], meta[:, 5]), bad
 
 
-def _column(spec: FieldSpec, ints: np.ndarray, null: np.ndarray, special: tuple) -> pl.Series:
+def _column(
+    spec: FieldSpec, ints: np.ndarray, null: np.ndarray, special: tuple, inplace: bool = False
+) -> pl.Series:
+    """One decoded column; ``inplace``: a float column's values are written over ``ints``."""
     name = column_name(spec)
     if spec.kind == "enum":  # code -> text by one gather; a bad or missing code gathers None
         k = len(spec.choices)
@@ -570,7 +613,11 @@ def _column(spec: FieldSpec, ints: np.ndarray, null: np.ndarray, special: tuple)
         if not null.any():
             return pl.Series(name, ints)
         return pl.from_arrow(pa.array(ints, mask=null)).alias(name)
-    values = ints * spec.step
+    if inplace:  # the float values overwrite the integers they come from (no new column)
+        values = ints.view(np.float64)
+        np.multiply(ints, spec.step, out=values)
+    else:
+        values = ints * spec.step
     rows, vals = special
     if len(rows):
         values[rows] = vals
@@ -726,8 +773,8 @@ def _span(idx) -> slice | np.ndarray:
 
 def _rows_frame(r: _Rows, layout_id: int) -> pl.DataFrame:
     stream = r.stream
-    series = [_column(f, r.ints[:, c], r.null[:, c], r.special[c])
-              for c, f in enumerate(stream.fields)]
+    series = [_column(f, r.ints[:, c], r.null[:, c], r.special[c], inplace=True)
+              for c, f in enumerate(stream.fields)]  # r.ints is not read after its frame
     if "time [s]" in [s.name for s in series]:
         counts = np.zeros(len(r.ints) + 1, np.int32)
         for row, texts in r.problems.items():
@@ -760,7 +807,11 @@ def decode(
     packets: list[Packet] = []
     damaged: list[Damaged] = []
     sources = list(packets_in or ()) + list(iter_inputs(inputs or ()))
-    for name, data in sources:
+    whole = _whole_packets(sources)
+    for (name, data), packet in zip(sources, whole, strict=True):
+        if packet is not None:  # the file is one intact packet (checked in one pass for all)
+            packets.append(packet)
+            continue
         if isinstance(data, Exception):
             damaged.append(Damaged(name, 0, 0, None, None, f"unreadable: {data}"))
             continue
@@ -781,15 +832,21 @@ def decode(
     known.update(_read_meta(current))
     apids = {a: lid for lid, (L, _) in known.items() for a in L.apids}
     layout_apids = {lid: set(L.apids) for lid, (L, _) in known.items()}
-    seen: dict[tuple[int, int, bytes], Packet] = {}
+    # A duplicate is the same bytes on the same APID and count: keyed on (apid, seq), the
+    # bytes compared only when that pair repeats (hashing every packet's bytes costs more).
+    seen: dict[tuple[int, int], list[bytes]] = {}
     duplicates = 0
     keep: list[Packet] = []
     for p in current:
-        key = (p.apid, p.seq, p.raw)
-        if key in seen:
+        key = (p.apid, p.seq)
+        same = seen.get(key)
+        if same is None:
+            seen[key] = [p.raw]
+        elif any(p.raw == raw for raw in same):
             duplicates += 1
             continue
-        seen[key] = p
+        else:
+            same.append(p.raw)
         if p.layout_id not in known:
             why = (f"unknown layout id 0x{p.layout_id:08x}: its meta packets were not received "
                    "(pass --layout LAYOUT.json)") if p.apid in apids else (

@@ -259,3 +259,57 @@ def _restore_add(ints, derived, steps, basis, null, lost):  # pragma: no cover -
 _LIMIT_RESTORE = 2.0**60
 
 restore_add = numba.njit(cache=True, nogil=True)(_restore_add) if numba is not None else None
+
+
+def _crc_tables() -> np.ndarray:
+    """Slice-by-8 tables of CRC-16/CCITT-FALSE (poly 0x1021, MSB first): ``T[k][x]`` is the
+    CRC (zero init) of byte ``x`` followed by ``k`` zero bytes."""
+    t = np.zeros((8, 256), np.uint16)
+    for x in range(256):
+        c = x << 8
+        for _ in range(8):
+            c = ((c << 1) ^ 0x1021) if c & 0x8000 else c << 1
+        t[0, x] = c & 0xFFFF
+    for k in range(1, 8):
+        prev = t[k - 1].astype(np.int64)
+        t[k] = ((prev << 8) & 0xFFFF) ^ t[0][prev >> 8]
+    return t
+
+
+_CRC_T = _crc_tables()
+
+
+def _crc16_many(buf, starts, ends, table, out):  # pragma: no cover - jitted
+    """CRC-16/CCITT-FALSE (init 0xFFFF) of ``buf[starts[j]:ends[j]]`` for every j, eight bytes
+    per step (slice-by-8), the same value as ``binascii.crc_hqx(data, 0xFFFF)``."""
+    t0, t1, t2, t3, t4, t5, t6, t7 = (table[0], table[1], table[2], table[3], table[4], table[5],
+                                      table[6], table[7])
+    for j in range(len(starts)):
+        crc = np.uint32(0xFFFF)
+        i = starts[j]
+        end = ends[j]
+        while i + 8 <= end:
+            crc = (np.uint32(t7[(crc >> np.uint32(8)) ^ np.uint32(buf[i])])
+                   ^ np.uint32(t6[(crc & np.uint32(0xFF)) ^ np.uint32(buf[i + 1])])
+                   ^ np.uint32(t5[buf[i + 2]]) ^ np.uint32(t4[buf[i + 3]])
+                   ^ np.uint32(t3[buf[i + 4]]) ^ np.uint32(t2[buf[i + 5]])
+                   ^ np.uint32(t1[buf[i + 6]]) ^ np.uint32(t0[buf[i + 7]]))
+            i += 8
+        while i < end:
+            crc = ((crc << np.uint32(8)) & np.uint32(0xFFFF)) ^ np.uint32(
+                t0[(crc >> np.uint32(8)) ^ np.uint32(buf[i])])
+            i += 1
+        out[j] = crc
+
+
+_crc16_jit = numba.njit(cache=True, nogil=True)(_crc16_many) if numba is not None else None
+
+
+def crc16_many(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray | None:
+    """CRC-16/CCITT-FALSE of many byte ranges of ``buf`` in one compiled pass (None without
+    numba: the caller falls back to ``binascii.crc_hqx`` per packet)."""
+    if _crc16_jit is None:
+        return None
+    out = np.empty(len(starts), np.uint32)
+    _crc16_jit(buf, starts.astype(np.int64), ends.astype(np.int64), _CRC_T, out)
+    return out

@@ -94,7 +94,8 @@ class Deriver:
         for j, name, index, _ in self._slots:
             if name not in self._views:
                 sig[name][index] = si[j]
-        out = np.full((self.spec.size, rows), np.nan)
+        out = np.empty((self.spec.size, rows))
+        filled = np.zeros(self.spec.size, bool)
         with np.errstate(all="ignore"):
             for feature, where in self._features:
                 fn = _FEATURES.get(feature)
@@ -104,20 +105,28 @@ class Deriver:
                     value = fn(self, sig)
                 except KeyError:  # the signals this feature needs are not in the telemetry
                     continue
-                out[where] = value
-            out[self._scaled] /= self._scales[self._scaled, None]
+                if isinstance(value, list):  # rows of a feature, written in place (no stack)
+                    for k, row in zip(range(where.start, where.stop), value, strict=True):
+                        out[k] = row
+                else:
+                    out[where] = value
+                filled[where] = True
+            if not filled.all():
+                out[~filled] = np.nan
+            for i in self._scaled:  # row by row: in place, no gather of the scaled rows
+                out[i] /= self._scales[i]
             return out
 
     # -- features (see flight_bundle.translator for the scalar versions), each ``k x rows`` --
 
-    def _dcm(self, s: dict[str, np.ndarray]) -> np.ndarray:
+    def _dcm(self, s: dict[str, np.ndarray]) -> np.ndarray | list[np.ndarray]:
         if "attitude_rpy" in s:
-            return np.stack(dcm_from_rpy_columns(*s["attitude_rpy"]))
+            return dcm_from_rpy_columns(*s["attitude_rpy"])
         return dcm_from_mrp(short_mrp(s["sigma_BN"].T)).reshape(-1, 9).T
 
-    def _sigma(self, s: dict[str, np.ndarray]) -> np.ndarray:
+    def _sigma(self, s: dict[str, np.ndarray]) -> np.ndarray | list[np.ndarray]:
         if "attitude_rpy" in s:
-            return np.stack(mrp_from_rpy_columns(*s["attitude_rpy"]))
+            return mrp_from_rpy_columns(*s["attitude_rpy"])
         return short_mrp(s["sigma_BN"].T).T
 
     def _charge(self, s: dict[str, np.ndarray]) -> np.ndarray:

@@ -224,6 +224,37 @@ def _predictor_stream(n):
     return ints, StreamLayout(tier=0, apid=0x100, fields=tuple(f))
 
 
+def test_batched_crc_and_headers_agree_with_the_per_file_reader(sent):
+    """The one-pass reader (numba CRC over every file, headers as arrays) finds the same
+    packets as :func:`split_packets`, and leaves damaged or concatenated files to it."""
+    import binascii
+    import random
+
+    from pipeline.downlink import _whole_packets, split_packets
+    from pipeline.downlink_kernel import crc16_many
+
+    rng = random.Random(7)
+    chunks = [bytes(rng.randrange(256) for _ in range(n)) for n in (0, 1, 7, 8, 9, 15, 16, 17, 300)]
+    chunks += [b for _, b in sent[2]]
+    lens = np.array([len(c) for c in chunks])
+    starts = np.concatenate(([0], np.cumsum(lens)[:-1]))
+    got = crc16_many(np.frombuffer(b"".join(chunks), np.uint8), starts, starts + lens)
+    if got is None:
+        pytest.skip("numba is not installed: the per-file reader is the only one")
+    assert got.tolist() == [binascii.crc_hqx(c, 0xFFFF) for c in chunks]
+    files = list(sent[2])
+    flipped = bytearray(files[2][1])
+    flipped[20] ^= 4
+    files[2] = (files[2][0], bytes(flipped))
+    files[3] = (files[3][0], files[3][1] + files[4][1])  # two packets in one file
+    files.append(("short", files[5][1][:10]))
+    whole = _whole_packets(files)
+    assert whole[2] is None and whole[3] is None and whole[-1] is None
+    for (name, data), packet in zip(files, whole, strict=True):
+        if packet is not None:
+            assert [packet] == split_packets(name, data)[0]
+
+
 @pytest.mark.parametrize("n", [1, 2, 3, 4, 57])
 def test_every_predictor_round_trips_exactly(n):
     """Every predictor (and extremes) decodes to the same integers, packets of one stream
