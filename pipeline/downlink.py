@@ -35,6 +35,7 @@ from pipeline.downlink_kernel import (
     relation_arrays,
     relations,
     restore_add,
+    scale_inplace,
 )
 from schemas.errors import ConfigError, PacketError, Problem
 from schemas.packet import (
@@ -615,7 +616,10 @@ def _column(
         return pl.from_arrow(pa.array(ints, mask=null)).alias(name)
     if inplace:  # the float values overwrite the integers they come from (no new column)
         values = ints.view(np.float64)
-        np.multiply(ints, spec.step, out=values)
+        if scale_inplace is not None:
+            scale_inplace(ints, values, spec.step)
+        else:
+            np.multiply(ints, spec.step, out=values)  # numpy copies the overlapping input
     else:
         values = ints * spec.step
     rows, vals = special

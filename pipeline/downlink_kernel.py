@@ -159,6 +159,9 @@ def _relations(out, kind, rk, rt, rs, rn, rsc, params, skip, n):  # pragma: no c
                 s0, s1, s2 = s0 / norm, s1 / norm, s2 / norm
                 along = r0 * s0 + r1 * s1 + r2 * s2
                 lit = (along > 0.0) or (r0 * r0 + r1 * r1 + r2 * r2 - along * along > _R2)
+                if not lit:  # in the shadow the prediction is zero: no trigonometry
+                    sun[0, i] = sun[1, i] = sun[2, i] = 0
+                    continue
                 a_r = out[rs[j, 0], g, i] * sc[0]
                 a_p = out[rs[j, 1], g, i] * sc[1]
                 a_y = out[rs[j, 2], g, i] * sc[2]
@@ -168,9 +171,9 @@ def _relations(out, kind, rk, rt, rs, rn, rsc, params, skip, n):  # pragma: no c
                 w = cy * s1 - sy * s0
                 x = cp * u - sp * s2
                 z = sp * u + cp * s2
-                sun[0, i] = _to_int(x / step if lit else 0.0)
-                sun[1, i] = _to_int((cr * w + sr * z) / step if lit else 0.0)
-                sun[2, i] = _to_int((cr * z - sr * w) / step if lit else 0.0)
+                sun[0, i] = _to_int(x / step)
+                sun[1, i] = _to_int((cr * w + sr * z) / step)
+                sun[2, i] = _to_int((cr * z - sr * w) / step)
         for j in range(R):
             t = rt[j]
             if kind[g, t] != rk[j]:
@@ -313,3 +316,14 @@ def crc16_many(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndar
     out = np.empty(len(starts), np.uint32)
     _crc16_jit(buf, starts.astype(np.int64), ends.astype(np.int64), _CRC_T, out)
     return out
+
+
+def _scale_inplace(ints, values, step):  # pragma: no cover - jitted
+    """``values[i] = ints[i] * step`` where ``values`` is ``ints``'s memory seen as float64:
+    each cell is read before it is written, so no copy of the integers is needed (numpy
+    makes one when a ufunc's output overlaps its input)."""
+    for i in range(len(ints)):
+        values[i] = ints[i] * step
+
+
+scale_inplace = numba.njit(cache=True, nogil=True)(_scale_inplace) if numba is not None else None
