@@ -32,6 +32,7 @@ from flight_bundle.downlink import predict, wire
 from pipeline.downlink_kernel import (
     crc16_many,
     decode_bucket,
+    half_trig,
     relation_arrays,
     relations,
     restore_add,
@@ -358,6 +359,9 @@ class _Bulk:
     k: np.ndarray
     window_first_cycle: np.ndarray
     window_records: np.ndarray
+    # cos, sin of the half attitude angles of every row (3 x rows each) when the Sun
+    # predictor computed them, for the observation's MRPs (the same numbers): None otherwise
+    half_attitude: tuple[np.ndarray, np.ndarray] | None = None
 
 
 def _planes(take, off: np.ndarray, widths: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
@@ -543,6 +547,10 @@ def _parse_bodies(
     row0 = np.concatenate(([0], np.cumsum(n)[:-1]))
     ints = np.empty((cols, total), np.int64)  # column-major: each column is contiguous
     off = np.zeros(P, np.int64)
+    sun = [r for r in rels if r.kind == predict.SUN]
+    half_c = half_s = None
+    if sun and decode_bucket is not None and not use_numpy:
+        half_c, half_s = np.empty((3, total)), np.empty((3, total))
     for size in np.unique(n):
         g = np.flatnonzero(n == size)
         h = min(wire.HEADS, int(size))
@@ -552,7 +560,11 @@ def _parse_bodies(
             V = np.empty((cols, len(g), int(size)), np.int64)
             decode_bucket(buf, heads_off[g], hw[g], rw[g], kind[g], coef[g], broken[g], int(size), V)
             if rels:
-                relations(V, kind[g], *relation_arrays(rels), params[g], broken[g], int(size))
+                hc, hs = half_trig(V, rels)  # numpy's cos, sin: the encoder's very numbers
+                relations(V, kind[g], *relation_arrays(rels), params[g], broken[g], int(size), hc, hs)
+                if half_c is not None:
+                    rows = slice(None) if len(g) == P else (row0[g][:, None] + np.arange(size)).ravel()
+                    half_c[:, rows], half_s[:, rows] = hc.reshape(3, -1), hs.reshape(3, -1)
         else:
             top, _ = _planes(take, heads_off[g], hw[g], h)
             rest, _ = _planes(take, heads_off[g] + hb, rw[g], int(size) - h)
@@ -597,7 +609,8 @@ def _parse_bodies(
         good = [(p, b) for j, (p, b) in enumerate(keep) if not broken[j]]
         again, more = _parse_bodies(good, cols, rels, use_numpy)
         return again, bad + more
-    return _Bulk(n, ints.T, specials, strings, meta[:, 3], meta[:, 4], meta[:, 5]), bad
+    half = (half_c, half_s) if half_c is not None else None
+    return _Bulk(n, ints.T, specials, strings, meta[:, 3], meta[:, 4], meta[:, 5], half), bad
 
 
 def _column(
@@ -650,6 +663,7 @@ class _Rows:
     problems: dict[int, list[str]]
     ks: np.ndarray
     cycles: np.ndarray
+    half_attitude: tuple[np.ndarray, np.ndarray] | None = None  # see _Bulk
 
 
 _SPECIAL_VALUE = np.array([np.nan, np.nan, np.inf, -np.inf, np.nan])
@@ -684,7 +698,10 @@ def _stream_rows(stream: StreamLayout, bulk: _Bulk) -> _Rows:
     if len(cycles) > 1 and not (cycles[1:] > cycles[:-1]).all():
         _, first = np.unique(cycles, return_index=True)
         keep = np.sort(first)
+    half = bulk.half_attitude
     if len(keep) < len(cycles):  # duplicates of a cycle (a re-sent window): keep the first
+        if half is not None:
+            half = (half[0][:, keep], half[1][:, keep])
         remap = np.full(len(cycles), -1)
         remap[keep] = np.arange(len(keep))
         ints, null, pk = ints[keep], null[keep], pk[keep]
@@ -693,7 +710,7 @@ def _stream_rows(stream: StreamLayout, bulk: _Bulk) -> _Rows:
         problems = {int(remap[r]): t for r, t in problems.items() if remap[r] >= 0}
         cycles = cycles[keep]
     special = [(rows_s[cols_s == c], vals_s[cols_s == c]) for c in range(cols)]
-    return _Rows(stream, ints, null, special, problems, bulk.k[pk], cycles)
+    return _Rows(stream, ints, null, special, problems, bulk.k[pk], cycles, half)
 
 
 def _restore_observation(layout: PacketLayout, rows: list[_Rows]) -> int:
@@ -719,9 +736,14 @@ def _restore_observation(layout: PacketLayout, rows: list[_Rows]) -> int:
     for t in targets:  # column-major throughout: each telemetry column is one contiguous row
         tlm = np.empty((len(names), len(t.cycles)))
         j = 0
+        half = None
         for r, cols in tlm_parts:
             steps = np.array([r.stream.fields[c].step for c in cols])
             same = np.array_equal(r.cycles, t.cycles)
+            if same and r.half_attitude is not None:  # the Sun predictor's cos, sin: reuse them
+                att = [i for i, f in enumerate(r.stream.fields) if f.signal.startswith("attitude_rpy[")]
+                if not r.null[:, att].any() and not any(len(r.special[c][0]) for c in att):
+                    half = r.half_attitude
             vals = tlm[j : j + len(cols)] if same else np.empty((len(cols), len(r.cycles)))
             np.multiply(r.ints.T[_span(cols)], steps[:, None], out=vals)
             null = r.null.T[_span(cols)]
@@ -741,7 +763,7 @@ def _restore_observation(layout: PacketLayout, rows: list[_Rows]) -> int:
                 else:
                     dst[:] = np.nan
             j += len(cols)
-        derived = deriver.derive_columns(tlm, overwrite=True)
+        derived = deriver.derive_columns(tlm, overwrite=True, half_attitude=half)
         rc = np.array([i for i, f in enumerate(t.stream.fields) if f.residual])
         bc = [i for i, f in enumerate(t.stream.fields) if f.key == "basis"][0]
         comps = [index[t.stream.fields[c].key.partition("/")[2]] for c in rc]

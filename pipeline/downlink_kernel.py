@@ -123,11 +123,13 @@ def _decode_bucket(buf, heads_off, hw, rw, kind, coef, skip, n, out):  # pragma:
                 block[g, i] += np.int64(guess) - block[g, i - 2]
 
 
-def _relations(out, kind, rk, rt, rs, rn, rsc, params, skip, n):  # pragma: no cover - jitted
+def _relations(out, kind, rk, rt, rs, rn, rsc, params, skip, n, half_c, half_s):  # pragma: no cover
     """Add the cross-column predictions (``rk`` kinds, ``rt`` targets, ``rs`` sources (``rn``
     used), ``rsc`` scales, as :class:`flight_bundle.downlink.predict.Relation`) to the cells
     sent as their residuals, packet by packet, in the relations' order. The same arithmetic,
-    in the same order, as ``predict.relation_predict`` and ``predict.sun_predict_from``."""
+    in the same order, as ``predict.relation_predict`` and ``predict.sun_predict_from``; the
+    attitude's cosines and sines from ``half_c``, ``half_s`` (``3 x G x n``, numpy's, as
+    :func:`half_trig` computes them) as ``predict.full_trig`` does."""
     G = kind.shape[0]
     R = len(rk)
     sun = np.zeros((3, n), np.int64)
@@ -162,11 +164,11 @@ def _relations(out, kind, rk, rt, rs, rn, rsc, params, skip, n):  # pragma: no c
                 if not lit:  # in the shadow the prediction is zero: no trigonometry
                     sun[0, i] = sun[1, i] = sun[2, i] = 0
                     continue
-                a_r = out[rs[j, 0], g, i] * sc[0]
-                a_p = out[rs[j, 1], g, i] * sc[1]
-                a_y = out[rs[j, 2], g, i] * sc[2]
-                cr, sr, cp, sp, cy, sy = (np.cos(a_r), np.sin(a_r), np.cos(a_p), np.sin(a_p),
-                                          np.cos(a_y), np.sin(a_y))
+                c0, c1, c2 = half_c[0, g, i], half_c[1, g, i], half_c[2, g, i]
+                h0, h1, h2 = half_s[0, g, i], half_s[1, g, i], half_s[2, g, i]
+                cr, sr = c0 * c0 - h0 * h0, (2.0 * h0) * c0
+                cp, sp = c1 * c1 - h1 * h1, (2.0 * h1) * c1
+                cy, sy = c2 * c2 - h2 * h2, (2.0 * h2) * c2
                 u = cy * s0 + sy * s1
                 w = cy * s1 - sy * s0
                 x = cp * u - sp * s2
@@ -217,6 +219,20 @@ _SUN_S0, _SUN_DS = 2.0**30, 2.0**36
 _R2 = 6378136.6 * 6378136.6
 
 
+def half_trig(V: np.ndarray, rels) -> tuple[np.ndarray, np.ndarray]:
+    """Cosines and sines (``3 x G x n`` each) of the half attitude angles of ``V``
+    (``cols x G x n`` integers) for the stream's Sun relations, exactly as
+    ``predict.attitude_half_trig`` computes them onboard (empty when there is none)."""
+    sun = [r for r in rels if r.kind == 6]
+    if not sun:
+        return np.zeros((3, 0, 0)), np.zeros((3, 0, 0))
+    rel = sun[0]
+    with np.errstate(invalid="ignore", over="ignore"):
+        half = np.stack([0.5 * ((V[rel.sources[a]] * rel.scales[8 + a]) * rel.scales[11 + a])
+                         for a in range(3)])
+        return np.cos(half), np.sin(half)
+
+
 def relation_arrays(rels) -> tuple[np.ndarray, ...]:
     """The relations of a stream as the arrays :func:`relations` takes."""
     R = len(rels)
@@ -225,7 +241,7 @@ def relation_arrays(rels) -> tuple[np.ndarray, ...]:
     width = max([len(r.sources) for r in rels] + [1])
     rs = np.zeros((R, width), np.int64)
     rn = np.zeros(R, np.int64)
-    rsc = np.zeros((R, 8))
+    rsc = np.zeros((R, max([len(r.scales) for r in rels] + [8])))
     for j, r in enumerate(rels):
         rs[j, : len(r.sources)] = r.sources
         rn[j] = len(r.sources)

@@ -36,9 +36,11 @@ from schemas.specs import ActionSpec, Frozen, ObservationSpec
 from schemas.telemetry import TranslatorConfig, parse_signal, signal_dimension
 
 #: Wire format version written in every packet's secondary header. Bump on any change.
-SCHEMA_VERSION = 4  # 2: per-column predictors, zigzag residuals; 3: observation residuals
+SCHEMA_VERSION = 5  # 2: per-column predictors, zigzag residuals; 3: observation residuals
 #: against the telemetry, specials as arrays; 4: compact heads, int32 sinusoid coefficients,
-#: cross-column predictors (probability complement, action argmax, sun sensor from attitude)
+#: cross-column predictors (probability complement, action argmax, sun sensor from attitude);
+#: 5: the sun-sensor predictor's attitude cosines and sines from the half angles' (the ones
+#: the observation's MRPs use)
 #: Offsets from ``apid_base`` of the non-tier streams.
 EVENTS_OFFSET = 0x10
 META_OFFSET = 0x1F

@@ -19,7 +19,8 @@ row, heads included, is ``q - prediction``; the decoder evaluates them after the
 - ``ARGMAX``: the action code is ``1 + argmax`` of the probability columns
 - ``SUN``: a sun-sensor axis is the body-frame Sun direction ``[BN(roll, pitch, yaw)] s_N``,
   zero in the cylindrical Earth shadow of the GPS position; ``s_N = s0 + ds * row`` is fitted
-  per packet and sent as six int32 (``s0 * 2**30``, ``ds * 2**36``)
+  per packet and sent as six int32 (``s0 * 2**30``, ``ds * 2**36``); the angles' cosines and
+  sines come from the half angles' (:func:`full_trig`), which the observation's MRPs need too
 
 All predictions are computed from the integer steps only, with the same numpy code on both
 ends, so the decoder rebuilds the exact integers the encoder had. (A float prediction that
@@ -55,7 +56,8 @@ class Relation:
         target: The predicted column.
         sources: The columns it is predicted from.
         scales: ``COMPLEMENT``: ``(K,)``; ``SUN``: three [rad/step] of the angles, three
-            [m/step] of the position, the sun axis step, and the axis (0, 1, 2).
+            [m/step] of the position, the sun axis step, the axis (0, 1, 2), then the three
+            angles' steps [their unit] and SI factors (:func:`attitude_half_trig`).
     """
 
     kind: int
@@ -85,10 +87,12 @@ def relations(fields: Sequence) -> tuple[Relation, ...]:
     if None not in att and None not in pos:
         src = (*att, *pos)
         per = tuple(fields[i].step * getattr(fields[i], "si_factor", 1.0) for i in src)
+        att_step = tuple(fields[i].step for i in att)
+        att_si = tuple(getattr(fields[i], "si_factor", 1.0) for i in att)
         for a in range(3):
             t = sig.get(f"sun_B[{a}]")
             if t is not None:
-                out.append(Relation(SUN, t, src, (*per, fields[t].step, float(a))))
+                out.append(Relation(SUN, t, src, (*per, fields[t].step, float(a), *att_step, *att_si)))
     return tuple(out)
 
 
@@ -151,11 +155,29 @@ def sun_fit(q: np.ndarray, rel: Relation, sun_cols: Sequence[int]) -> np.ndarray
     return np.clip(np.rint(np.nan_to_num(params)), -_I32, _I32).astype(np.int64)
 
 
+def attitude_half_trig(q: np.ndarray, rel: Relation) -> tuple[np.ndarray, np.ndarray]:
+    """``3 x rows`` cosines and sines of the half attitude angles, ``0.5 ((q step) si)``.
+
+    The very numbers :func:`flight_bundle.downlink.derive.mrp_from_rpy_columns` computes from
+    the same telemetry (the angle as the telemetry's value times its SI factor, halved), so the
+    ground computes them once for the Sun predictor and the observation's MRPs.
+    """
+    half = np.stack([0.5 * ((q[:, rel.sources[a]] * rel.scales[8 + a]) * rel.scales[11 + a])
+                     for a in range(3)])
+    return np.cos(half), np.sin(half)
+
+
+def full_trig(c: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, ...]:
+    """cos, sin of roll, pitch, yaw from the half-angle ones: ``c^2 - s^2`` and ``(2 s) c``."""
+    out: list[np.ndarray] = []
+    for a in range(3):
+        out += [c[a] * c[a] - s[a] * s[a], (2.0 * s[a]) * c[a]]
+    return tuple(out)
+
+
 def _to_inertial(q: np.ndarray, rel: Relation, v: np.ndarray) -> np.ndarray:
     """``rows x 3`` [BN]^T v = R3(-yaw) R2(-pitch) R1(-roll) v, from the integer angles."""
-    a_r, a_p, a_y = (q[:, rel.sources[a]] * rel.scales[a] for a in range(3))
-    cr, sr, cp, sp, cy, sy = (np.cos(a_r), np.sin(a_r), np.cos(a_p), np.sin(a_p),
-                              np.cos(a_y), np.sin(a_y))
+    cr, sr, cp, sp, cy, sy = full_trig(*attitude_half_trig(q, rel))
     x, y, z = v[:, 0], v[:, 1], v[:, 2]
     y, z = cr * y - sr * z, sr * y + cr * z  # R1(-roll)
     x, z = cp * x + sp * z, cp * z - sp * x  # R2(-pitch)
@@ -189,7 +211,11 @@ def sun_direction(params: np.ndarray, n: int) -> list[np.ndarray]:
 
 
 def sun_predict_from(q: np.ndarray, rel: Relation, s_n: Sequence[np.ndarray]) -> np.ndarray:
-    """:func:`sun_predict` given each row's (unnormalised) inertial Sun direction ``s_n``."""
+    """:func:`sun_predict` given each row's (unnormalised) inertial Sun direction ``s_n``.
+
+    The attitude's cosines and sines are :func:`full_trig` of :func:`attitude_half_trig` (the
+    ground's numba kernel computes the same from the same half-angle arrays).
+    """
     s0, s1, s2 = s_n
     r0, r1, r2 = (q[:, rel.sources[3 + a]] * rel.scales[3 + a] for a in range(3))
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
@@ -198,9 +224,7 @@ def sun_predict_from(q: np.ndarray, rel: Relation, s_n: Sequence[np.ndarray]) ->
         s0, s1, s2 = s0 / norm, s1 / norm, s2 / norm
         along = r0 * s0 + r1 * s1 + r2 * s2
         lit = (along > 0.0) | (r0 * r0 + r1 * r1 + r2 * r2 - along * along > R_EARTH_M * R_EARTH_M)
-        a_r, a_p, a_y = (q[:, rel.sources[a]] * rel.scales[a] for a in range(3))
-        cr, sr, cp, sp, cy, sy = (np.cos(a_r), np.sin(a_r), np.cos(a_p), np.sin(a_p),
-                                  np.cos(a_y), np.sin(a_y))
+        cr, sr, cp, sp, cy, sy = full_trig(*attitude_half_trig(q, rel))
         # [BN] s with [BN] = R1(roll) R2(pitch) R3(yaw), row by row
         u = cy * s0 + sy * s1  # R3(yaw) s, first two components
         w = cy * s1 - sy * s0

@@ -17,7 +17,7 @@ frame of JSON lines. Meta: a segment of one zstd frame holding the layout JSON (
 appended the dictionary; the decoder still reads it),
 split over packets with the CCSDS sequence flags (first / continuation / last).
 
-Column body (before zstd, schema version 4), little-endian: ``u16 n, u16 n_cols, u8 flags``
+Column body (before zstd, schema version 5), little-endian: ``u16 n, u16 n_cols, u8 flags``
 (bit 0 specials, bit 1 strings, bit 2 Sun parameters); one predictor byte per column
 (:mod:`flight_bundle.downlink.predict`); one width byte per column (low nibble: width code of
 the residuals of rows ``2..n-1``, high nibble: of the two head rows; codes 0-4 are 0/1/2/4/8

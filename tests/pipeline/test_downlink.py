@@ -398,3 +398,32 @@ def test_odd_cells_in_a_window_decode_as_missing_and_the_rest_intact(lime, tmp_p
     for i in (0, 1, 8, 19):  # the ordinary rows of the same window are untouched
         want = records[i]["telemetry"]["RW1_SPEED"]
         assert abs(rw1[i] - want) <= 0.05 + 1e-9
+
+
+def test_the_sun_predictors_half_angles_are_the_derivations_own(lime):
+    """The ground computes the attitude's half-angle cosines and sines once (numpy, in the Sun
+    predictor) and hands them to the observation's re-derivation: the derivation gives the same
+    bits with them as without, and the kernel's arrays are the encoder's."""
+    from flight_bundle.downlink import predict
+    from flight_bundle.downlink.derive import Deriver
+    from pipeline.downlink_kernel import half_trig
+
+    layout = build_layout(PacketConfig(), lime.observation_spec, lime.action_spec,
+                          lime.translator_config, mission="lime")
+    stream = next(s for s in layout.streams if any(r.kind == predict.SUN for r in predict.relations(s.fields)))
+    rel = next(r for r in predict.relations(stream.fields) if r.kind == predict.SUN)
+    rng = np.random.default_rng(3)
+    n = 500
+    ints = rng.integers(-900, 900, (n, len(stream.fields))) * rng.integers(1, 20, (n, len(stream.fields)))
+    c, s = predict.attitude_half_trig(ints, rel)
+    hc, hs = half_trig(np.ascontiguousarray(ints.T).reshape(len(stream.fields), 5, n // 5), (rel,))
+    assert np.array_equal(hc.reshape(3, n), c) and np.array_equal(hs.reshape(3, n), s)
+    cols = [i for i, f in enumerate(stream.fields) if f.key.startswith("telemetry/")]
+    names = [stream.fields[i].key.partition("/")[2] for i in cols]
+    tlm = ints[:, cols].T * np.array([stream.fields[i].step for i in cols])[:, None]
+    deriver = Deriver(layout.translator, layout.observation, names)
+    plain = deriver.derive_columns(tlm.copy())
+    shared = deriver.derive_columns(tlm.copy(), half_attitude=(c, s))
+    assert np.array_equal(plain, shared, equal_nan=True)
+    sigma = lime.observation_spec.feature_slice("sigma_BN")
+    assert np.isfinite(plain[sigma]).all()
