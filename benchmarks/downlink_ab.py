@@ -3,9 +3,10 @@
 The machine is shared, so absolute timings drift with its load; running both trees in turn on
 the same inputs gives a ratio that does not. The other tree is a checkout of an earlier commit
 (``git archive COMMIT | tar -x -C DIR``). Inputs: the rollout records of ``benchmarks/downlink.py``
-(``--cache``) and the packets this tree's encoder writes for them without a dictionary (both
-trees read wire schema 4). Prints, per tree and round, the best of three decode CPU times of
-all records and the encode CPU time per record of the first ``--encode`` records.
+(``--cache``); each tree decodes the packets its own encoder writes for them without a
+dictionary (so trees of different wire schemas compare too). Prints, per tree and round, the
+best of three decode CPU times of all records and the encode CPU time per record of the first
+``--encode`` records.
 
     .venv/bin/python benchmarks/downlink_ab.py --other /tmp/before --cache /tmp/dl182.pkl
 """
@@ -30,12 +31,18 @@ from flight_bundle.downlink import Encoder
 from pipeline.downlink import decode, packet_config_for
 from schemas.loader import load_mission
 from schemas.packet import build_layout
-files = pickle.loads(Path(sys.argv[1]).read_bytes())
-records = pickle.loads(Path(sys.argv[2]).read_bytes())[: int(sys.argv[3])]
+every = pickle.loads(Path(sys.argv[2]).read_bytes())
+records = every[: int(sys.argv[3])]
 mission = load_mission(Path("missions/lime.yaml"))
 config = packet_config_for(mission).model_copy(update={"use_dictionary": False})
 layout = build_layout(config, mission.observation_spec, mission.action_spec,
                       mission.translator_config, mission.name)
+out = Path(tempfile.mkdtemp())
+enc = Encoder(config, out, layout, fsync=False)
+for r in every:
+    enc.add_decision(r)
+enc.close()
+files = [(f.name, f.read_bytes()) for f in sorted(out.glob("*.pkt"))]
 decode(packets_in=files[:50])  # warm: imports, numba's cache
 best = 1e9
 for _ in range(3):
@@ -61,27 +68,20 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=3)
     args = ap.parse_args()
     sys.path.insert(0, str(HERE / "benchmarks"))
-    from downlink import cached_rollout, encode
+    from downlink import cached_rollout
 
-    from pipeline.downlink import packet_config_for
     from schemas.loader import load_mission
-    from schemas.packet import build_layout
 
     mission = load_mission(HERE / "missions" / "lime.yaml")
     records = cached_rollout(mission, args.days, args.cache)
-    config = packet_config_for(mission).model_copy(update={"use_dictionary": False})
-    layout = build_layout(config, mission.observation_spec, mission.action_spec,
-                          mission.translator_config, mission.name)
     tmp = Path(tempfile.mkdtemp(prefix="downlink-ab-"))
-    _, _, files = encode(config, layout, records, tmp / "outbox")
-    (tmp / "files.pkl").write_bytes(pickle.dumps(files))
     (tmp / "records.pkl").write_bytes(pickle.dumps(records))
     trees = {"other": args.other.resolve(), "this": HERE}
     results: dict[str, list[dict]] = {k: [] for k in trees}
     for _ in range(args.rounds):
         for name, tree in trees.items():
             out = subprocess.run(
-                [sys.executable, "-c", RUN, str(tmp / "files.pkl"), str(tmp / "records.pkl"),
+                [sys.executable, "-c", RUN, "-", str(tmp / "records.pkl"),
                  str(args.encode)],
                 cwd=tree, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(tree)},
             )
