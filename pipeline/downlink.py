@@ -626,7 +626,7 @@ def _column(
     if spec.kind == "int":
         if not null.any():
             return pl.Series(name, ints)
-        return pl.from_arrow(pa.array(ints, mask=null)).alias(name)
+        return pl.Series(name, ints).scatter(np.flatnonzero(null), None)  # nulls: a few rows
     if inplace:  # the float values overwrite the integers they come from (no new column)
         values = ints.view(np.float64)
         if scale_inplace is not None:
@@ -640,7 +640,7 @@ def _column(
         values[rows] = vals
     if not null.any():  # whole numpy column, no copy
         return pl.Series(name, values)
-    return pl.from_arrow(pa.array(values, mask=null)).alias(name)
+    return pl.Series(name, values).scatter(np.flatnonzero(null), None)
 
 
 def column_name(spec: FieldSpec) -> str:
