@@ -427,3 +427,18 @@ def test_the_sun_predictors_half_angles_are_the_derivations_own(lime):
     assert np.array_equal(plain, shared, equal_nan=True)
     sigma = lime.observation_spec.feature_slice("sigma_BN")
     assert np.isfinite(plain[sigma]).all()
+
+
+def test_the_numpy_path_decodes_the_same_table_as_the_kernels(sent, monkeypatch):
+    """Without numba (every compiled helper absent) the decoder gives the same tables: the
+    per-file reader, numpy scaling, the numpy body path and the derivation's own cosines."""
+    import pipeline.downlink as dl
+
+    _, _, files = sent
+    with_kernels = decode(packets_in=files)
+    for name in ("crc16_many", "scale_inplace", "decode_bucket", "relations", "restore_add"):
+        monkeypatch.setattr(dl, name, None)
+    without = decode(packets_in=files)
+    assert with_kernels.decisions.equals(without.decisions)
+    assert with_kernels.decisions.height == N
+    assert [d.reason for d in with_kernels.damaged] == [d.reason for d in without.damaged]
