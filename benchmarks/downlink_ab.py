@@ -5,7 +5,7 @@ the same inputs gives a ratio that does not. The other tree is a checkout of an 
 (``git archive COMMIT | tar -x -C DIR``). Inputs: the rollout records of ``benchmarks/downlink.py``
 (``--cache``); each tree decodes the packets its own encoder writes for them without a
 dictionary (so trees of different wire schemas compare too). Prints, per tree and round, the
-best of three decode CPU times of all records and the encode CPU time per record of the first
+best of ``--decodes`` decode CPU times of all records and the encode CPU time per record of the first
 ``--encode`` records.
 
     .venv/bin/python benchmarks/downlink_ab.py --other /tmp/before --cache /tmp/dl182.pkl
@@ -45,7 +45,7 @@ enc.close()
 files = [(f.name, f.read_bytes()) for f in sorted(out.glob("*.pkt"))]
 decode(packets_in=files[:50])  # warm: imports, numba's cache
 best = 1e9
-for _ in range(3):
+for _ in range(int(sys.argv[4])):
     c = time.process_time()
     d = decode(packets_in=files)
     best = min(best, time.process_time() - c)
@@ -66,6 +66,7 @@ def main() -> None:
     ap.add_argument("--days", type=float, default=182.5)
     ap.add_argument("--encode", type=int, default=20000, help="records to time the encoder on")
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--decodes", type=int, default=3, help="decodes per round; the best is kept")
     args = ap.parse_args()
     sys.path.insert(0, str(HERE / "benchmarks"))
     from downlink import cached_rollout
@@ -82,14 +83,14 @@ def main() -> None:
         for name, tree in trees.items():
             out = subprocess.run(
                 [sys.executable, "-c", RUN, "-", str(tmp / "records.pkl"),
-                 str(args.encode)],
+                 str(args.encode), str(args.decodes)],
                 cwd=tree, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(tree)},
             )
             if out.returncode:
                 raise SystemExit(f"{name} ({tree}): {out.stderr[-2000:]}")
             results[name].append(json.loads(out.stdout.strip().splitlines()[-1]))
     for name, rs in results.items():
-        print(f"{name:5s} {trees[name]}: {rs[0]['rows']} rows; decode ms (best of 3, per round) "
+        print(f"{name:5s} {trees[name]}: {rs[0]['rows']} rows; decode ms (best of {args.decodes}, per round) "
               f"{[round(r['decode_ms']) for r in rs]}; encode us/record {[round(r['encode_us'], 1) for r in rs]}")
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
 
