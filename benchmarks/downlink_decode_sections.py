@@ -1,0 +1,122 @@
+"""Where the ground decoder's time goes: the time of its parts on the six-month lime packets.
+
+Encodes the rollout of ``benchmarks/downlink.py`` (``--cache``) with the dictionary a bundle
+ships (trained as the bundle stage trains it), then decodes the packets ``--runs`` times with
+timers around the decoder's parts (module functions of ``pipeline.downlink``, its numba kernels,
+the re-derivation and every zstd call) and prints the parts of the fastest run, in wall time
+(``perf_counter``: CPU-time clocks cost ~1 us a call, too much for the 2,191 zstd calls; the
+fastest of several runs is the one the machine's load disturbed least). The timers still cost
+~0.1 us a call: parts called per packet read a little high.
+
+    .venv/bin/python benchmarks/downlink_decode_sections.py [--cache /tmp/dl182.pkl] [--plain]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+import types
+from collections import defaultdict
+from pathlib import Path
+
+import zstandard
+from downlink import cached_rollout, encode, rollout  # benchmarks/downlink.py, same records
+
+PARTS = ("_whole_packets", "split_packets", "_read_meta", "_parse_bodies", "decode_bucket",
+         "half_trig", "relations", "_stream_rows", "_restore_observation", "restore_add",
+         "_rows_frame", "_column", "_events", "_gaps", "_in_order")
+INSIDE = {"decode_bucket": "_parse_bodies", "half_trig": "_parse_bodies", "relations": "_parse_bodies",
+          "restore_add": "_restore_observation", "derive_columns": "_restore_observation",
+          "_column": "_rows_frame"}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--cache", type=Path, default=None, help="pickle of the rollout records")
+    ap.add_argument("--days", type=float, default=182.5)
+    ap.add_argument("--runs", type=int, default=9)
+    ap.add_argument("--plain", action="store_true", help="packets without the dictionary")
+    args = ap.parse_args()
+
+    import flight_bundle.downlink.derive as derive
+    import pipeline.downlink as dl
+    from flight_bundle.downlink import dictionary_id
+    from pipeline.downlink_dictionary import TRAIN_DAYS, train
+    from schemas.loader import load_mission
+    from schemas.packet import build_layout
+
+    mission = load_mission(Path(__file__).parents[1] / "missions" / "lime.yaml")
+    records = cached_rollout(mission, args.days, args.cache)
+    config = dl.packet_config_for(mission)
+    plain = config.model_copy(update={"use_dictionary": False})
+    layout = build_layout(plain, mission.observation_spec, mission.action_spec,
+                          mission.translator_config, mission.name)
+    tmp = Path(tempfile.mkdtemp(prefix="decode-sections-"))
+    dictionaries: list[bytes] = []
+    if args.plain:
+        _, _, files = encode(plain, layout, records, tmp / "plain")
+    else:
+        trainer, _, _ = encode(plain, layout, rollout(mission, TRAIN_DAYS, seed0=1000), tmp / "train",
+                               collect=True)
+        shipped = train(trainer.collect_bodies, plain.zstd_level)
+        dictionaries = [shipped]
+        ship = build_layout(config, mission.observation_spec, mission.action_spec,
+                            mission.translator_config, mission.name, dictionary_id=dictionary_id(shipped))
+        _, _, files = encode(config, ship, records, tmp / "shipped", dictionary=shipped)
+
+    acc: dict[str, float] = defaultdict(float)
+
+    def timed(name, fn):
+        def wrapper(*a, **k):
+            c = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                acc[name] += time.perf_counter() - c
+        return wrapper
+
+    class Timed:  # a zstd decompressor whose decompress calls are timed
+        def __init__(self, inner):
+            self.inner = inner
+
+        def decompress(self, *a, **k):
+            c = time.perf_counter()
+            try:
+                return self.inner.decompress(*a, **k)
+            finally:
+                acc["zstd"] += time.perf_counter() - c
+
+    for name in PARTS:
+        if getattr(dl, name, None) is not None:
+            setattr(dl, name, timed(name, getattr(dl, name)))
+    derive.Deriver.derive_columns = timed("derive_columns", derive.Deriver.derive_columns)
+    # every ZstdDecompressor the decoder makes (plain, with a dictionary, meta, events) is timed
+    shim = types.SimpleNamespace(**{k: getattr(zstandard, k) for k in dir(zstandard) if not k.startswith("__")})
+    shim.ZstdDecompressor = lambda *a, **k: Timed(zstandard.ZstdDecompressor(*a, **k))
+    dl.zstandard = shim
+
+    dl.decode(packets_in=files[:50], dictionaries=dictionaries)  # warm: imports, numba's cache
+    best: tuple[float, dict[str, float]] | None = None
+    for _ in range(args.runs):
+        acc.clear()
+        c = time.perf_counter()
+        d = dl.decode(packets_in=files, dictionaries=dictionaries)
+        total = time.perf_counter() - c
+        if best is None or total < best[0]:
+            best = (total, dict(acc))
+    total, parts = best
+    print(f"{d.decisions.height} rows, {len(files)} packets ({'plain' if args.plain else 'shipped dictionary'}); "
+          f"fastest of {args.runs} timed decodes: {total * 1e3:.1f} ms wall")
+    for name, v in sorted(parts.items(), key=lambda kv: -kv[1]):
+        where = f" (inside {INSIDE[name]})" if name in INSIDE else ""
+        print(f"  {name:22s} {v * 1e3:6.1f} ms{where}")
+    outer = sum(v for k, v in parts.items() if k not in INSIDE)
+    print(f"  {'the rest of decode':22s} {(total - outer) * 1e3:6.1f} ms (its own loops: grouping, sorting, "
+          "frame slicing, joins)")
+    print(f"load average {os.getloadavg()[0]:.1f}")
+
+
+if __name__ == "__main__":
+    main()
