@@ -37,6 +37,8 @@ SMALL = [
     "train.torch_threads=1",
     'train.episode_duration="2 day"',
     'episode.duration="5 day"',
+    "train.warm_start.states=20000",
+    "train.warm_start.epochs=2",
 ]
 
 

@@ -133,20 +133,27 @@ telemetry:
     CSS_SUN_Y:       {quantity: dimensionless, unit: "", feeds: "sun_B[1]", valid_range: [-1, 1]}
     CSS_SUN_Z:       {quantity: dimensionless, unit: "", feeds: "sun_B[2]", valid_range: [-1, 1]}
 
+# Warm start, then PPO. The actor first clones the rule-based policy (1 M teacher-labelled states
+# from the learner's own exploring-start episodes, a fifth of them off the teacher's path; ~80 s;
+# the teacher charges a sunlit battery below 15 % before it dumps non-critical wheels), so it reads
+# battery and wheels from its first update; the critic then learns its values with the actor frozen
+# for 10 updates; PPO improves on it under the reward below (it drifts more and keeps the
+# responses). From scratch, 40 trials never passed the gate (README "Training").
 # PPO on 64 batched twins (the compiled twin runs ~12 k env steps/s of training on one core), each
 # sample given 10 epochs of 1024-minibatch updates; rewards x100 for the value net; the learning
 # rate falls linearly to a tenth (late constant-rate updates kept undoing good policies).
 # Training episodes are 10 days with exploring starts (battery 5-100 %, wheels +-90 %, tumbling
 # up to 6 deg/s per axis), so the agent has seen the corners the validate stage samples; held-out
 # scoring keeps the mission's own starts. Checkpoints every 90 ten-day episodes (~262 k steps),
-# each scored on 16 held-out 30-day episodes (the twin stage scores the baselines on the same).
+# each scored on 16 held-out 30-day episodes (the twin stage scores the baselines on the same);
+# checkpoint 0 is the clone.
 train:
-  timesteps: 4000000
+  timesteps: 2000000
   n_envs: 64
   n_steps: 128
   batch_size: 1024
   n_epochs: 10
-  learning_rate: 1.0e-3
+  learning_rate: 3.0e-4
   lr_schedule: linear
   ent_coef: 0.001      # with rewards x100, 0.01 of entropy kept the policy near uniform
   gamma: 0.99          # ~8 h horizon: one eclipse season's orbit is what a decision moves
@@ -156,6 +163,12 @@ train:
     battery_charge: {low: 0.05, high: 1.0}
     wheel_speed_fraction: {low: -0.9, high: 0.9}
     max_body_rate: "6 deg/s"
+  warm_start:
+    teacher: rule_based
+    thresholds: {battery_critical: 0.15}
+    states: 1000000
+    epochs: 30
+    critic_updates: 10
   checkpoint_every_episodes: 90
   eval_episodes: 16
   eval_duration: "30 day"
@@ -163,8 +176,11 @@ train:
 
 # Validation by sampling (pipeline/validation). Operator features are in percent:
 # wheel_saturation = largest |wheel speed| / max safe speed, battery_charge = charge fraction.
-# Survival episodes are cut to 20 days so `pipeline run` validates in ~10 s (six months: ~2 min);
-# the full six-month comparison: pipeline validate missions/lime.yaml validate.survival_duration="182.5 day"
+# Survival: 20 six-month episodes per policy, the same for each (~2 min of the run; a quick look:
+# validate.survival_duration="20 day", ~10 s). The contrast cases' "wheels low" stops at 25 %:
+# every wheel at 30 % holds 52 % of one wheel's momentum, past the rule-based policy's own dumping
+# level (50 %), which itself charges in only 46 % of the battery-low case up to 50 % wheels and
+# avoids dumping in 89 % of the wheels-low case up to 30 % (README "Validation").
 validate:
   grids:
     - name: saturation_vs_battery
@@ -176,11 +192,11 @@ validate:
   background_every: 6
   sanity_cases:
     - {name: battery_low_sunlit_charge, expect: charge, lighting: sunlit, min_probability: 0.5,
-       region: {battery_charge: {low: "0 %", high: "15 %"}, wheel_saturation: {low: "0 %", high: "50 %"}}}
+       region: {battery_charge: {low: "0 %", high: "15 %"}, wheel_saturation: {low: "0 %", high: "25 %"}}}
     - {name: wheels_high_desaturate, expect: desaturate, min_probability: 0.5,
        region: {wheel_saturation: {low: "85 %", high: "100 %"}, battery_charge: {low: "50 %", high: "100 %"}}}
     - {name: wheels_low_not_desaturate, forbid: desaturate, min_probability: 0.5,
-       region: {wheel_saturation: {low: "0 %", high: "30 %"}, battery_charge: {low: "50 %", high: "100 %"}}}
+       region: {wheel_saturation: {low: "0 %", high: "25 %"}, battery_charge: {low: "50 %", high: "100 %"}}}
     - {name: battery_full_not_charge, forbid: charge, min_probability: 0.5,
        region: {battery_charge: {low: "95 %", high: "100 %"}, wheel_saturation: {low: "0 %", high: "50 %"}}}
   monotone:
@@ -191,7 +207,7 @@ validate:
   min_action_change: 0.05
   randomized_min_difference: 0.1
   survival_episodes: 20
-  survival_duration: "20 day"
+  survival_duration: "182.5 day"
   engines: [native]
 
 downlink:

@@ -38,6 +38,7 @@ REAL_TINY = [
     "train.eval_episodes=2",
     'train.episode_duration="1 day"',
     'episode.duration="1 day"',
+    "train.warm_start.states=2048", "train.warm_start.epochs=2", "train.warm_start.critic_updates=1",
 ]
 
 
@@ -164,7 +165,9 @@ def test_two_trial_sweep_survives_a_killed_worker(cluster, tmp_path):
 
 
 def _real_checkpoint(partial: Path) -> str | None:
-    cks = sorted(partial.glob("checkpoints/seed-*/ckpt-*.json"))
+    """The newest PPO checkpoint (ckpt-0 is the warm start's clone, before any PPO update)."""
+    cks = [p for p in sorted(partial.glob("checkpoints/seed-*/ckpt-*.json"))
+           if int(p.stem.split("-")[1]) > 0]
     return cks[-1].stem if cks else None
 
 

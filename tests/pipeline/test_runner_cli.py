@@ -34,6 +34,9 @@ TINY = [
     "validate.backgrounds_per_cell=2",
     "validate.background_episodes=1",
     'validate.background_duration="1 day"',
+    "train.warm_start.states=2048",
+    "train.warm_start.epochs=2",
+    "train.warm_start.critic_updates=1",
 ]
 
 pytestmark = pytest.mark.slow

@@ -37,6 +37,7 @@ TINY = [
     "train.eval_episodes=3",
     'train.episode_duration="1 day"',
     'episode.duration="1 day"',
+    "train.warm_start=null",  # the toy env is not the twin the teacher flies
 ]
 
 

@@ -32,7 +32,7 @@ TINY = [
 
 
 def warm(lime_path, spec: str, *extra: str):
-    return load_mission(lime_path, [*TINY, f"+train.warm_start={spec}", *extra])
+    return load_mission(lime_path, [*TINY, f"++train.warm_start={spec}", *extra])
 
 
 class NoTwin:
