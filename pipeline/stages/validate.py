@@ -153,6 +153,12 @@ def validate_policy(
                            seed + 211 * (i + 1))
         for i, case in enumerate(settings.sanity_cases)
     ]
+    reference = checks.rule_based_probs(mission)
+    for i, (case, result) in enumerate(zip(settings.sanity_cases, out["sanity_cases"], strict=True)):
+        # The same states (same seed), flown by the rule-based policy: context, not gated.
+        result["rule_based_pass_rate"] = None if reference is None else checks.sanity_case(
+            reference, space, backgrounds, case, action_names, action_kinds, seed + 211 * (i + 1)
+        )["pass_rate"]
     out["monotone"] = [
         checks.monotone_response(probs_fn, space, backgrounds, m, action_names, action_kinds,
                                  MONOTONE_BACKGROUNDS, seed + 307 * (i + 1))

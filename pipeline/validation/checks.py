@@ -62,6 +62,48 @@ def sanity_case(
     }
 
 
+def rule_based_probs(mission: Any) -> ProbsFn | None:
+    """The mission's rule-based policy as a function of observations (one-hot probabilities),
+    the reference each sanity case is also scored on: a case the operator's own rule fails is
+    asking for more than the rule does, which the report should say.
+
+    The state is rebuilt from the observation: battery charge and wheel speeds (needed), body
+    rates (zero when not observed), lighting from ``sun_B`` or ``eclipse`` (one is needed), and
+    the mode is the idle one, so the rule's hysteresis does not apply. None when the
+    observation lacks what the rule reads.
+    """
+    from twin.baselines import rule_based_policy
+    from twin.plant import Plant
+    from twin.state import BatchState
+
+    spec = mission.observation_spec
+    features = {c.feature for c in spec.components}
+    if not {"battery_charge_fraction", "wheel_speed_fraction"} <= features or not (
+        features & {"sun_B", "eclipse"}
+    ):
+        return None
+    plant = Plant.from_mission(mission)
+    rule = rule_based_policy(mission)
+    scale = np.array([c.scale for c in spec.components])
+    n_actions = len(mission.actions)
+
+    def probs(obs: np.ndarray) -> np.ndarray:
+        raw = np.asarray(obs, dtype=np.float64) * scale
+        b = BatchState.zeros(len(raw), plant.n_wheels)
+        b.charge_J[:] = raw[:, spec.feature_slice("battery_charge_fraction")][:, 0] * plant.capacity_J
+        b.wheel_speeds[:] = raw[:, spec.feature_slice("wheel_speed_fraction")] * plant.wheel_max_speed
+        if "omega_BN_B" in features:
+            b.omega_B[:] = raw[:, spec.feature_slice("omega_BN_B")]
+        if "sun_B" in features:
+            b.sunlit[:] = np.linalg.norm(raw[:, spec.feature_slice("sun_B")], axis=1) > 0.5
+        else:
+            b.sunlit[:] = raw[:, spec.feature_slice("eclipse")][:, 0] < 0.5
+        b.action[:] = rule.i_idle
+        return np.eye(n_actions)[rule.act_batch(b, plant)]
+
+    return probs
+
+
 def monotone_response(
     probs_fn: ProbsFn,
     space: InputSpace,

@@ -162,7 +162,8 @@ def markdown(report: dict[str, Any]) -> str:
         lines.append("")
     lines += ["## Sanity cases", ""]
     lines += _table(
-        ["case", "rule", "lighting", "pass rate", "needed", "mean p", "result"],
+        ["case", "rule", "lighting", "pass rate", "needed", "mean p", "result",
+         "rule-based policy's pass rate"],
         [
             [
                 c["name"],
@@ -173,10 +174,17 @@ def markdown(report: dict[str, Any]) -> str:
                 _pct(c["min_pass_rate"]),
                 f"{c['mean_probability']:.2f}",
                 "pass" if c["passed"] else "**FAIL**",
+                "n/a" if c.get("rule_based_pass_rate") is None else _pct(c["rule_based_pass_rate"]),
             ]
             for c in report.get("sanity_cases", [])
         ],
     )
+    lines += [
+        "",
+        "The last column is the mission's rule-based policy on the same states (its mode reset, "
+        "so no hysteresis): a case it fails asks for more than the operator's own rule does. It "
+        "is context, not gated.",
+    ]
     lines += ["", "## Responsiveness", ""]
     lines += _table(
         ["grid", "most common action", "cells with another action", "needed", "spread (TV)",

@@ -60,7 +60,11 @@ def test_gate_passes_a_responsive_policy(quick, backgrounds, tmp_path):
     assert set(surv) == {"agent", "always_drift", "always_charge", "always_desaturate",
                          "rule_based"}
     assert out["randomized"]["skipped"].startswith("the policy has no weights")
+    # every case is also scored for the rule-based policy, on the same states, ungated
+    rates = [c["rule_based_pass_rate"] for c in out["sanity_cases"]]
+    assert all(0.0 <= r <= 1.0 for r in rates) and len(rates) == len(quick.validate_.sanity_cases)
     md = (tmp_path / "report.md").read_text()
+    assert "rule-based policy's pass rate" in md
     for kind in ("sampled", "argmax", "blend"):
         png = tmp_path / f"saturation_vs_battery_{kind}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000

@@ -221,3 +221,27 @@ def test_randomized_weights_reset_a_torch_policy():
     assert np.abs(fresh(obs) - trained.probs(obs)).max() > 1e-3
     assert torch.equal(trained.model.policy.head.weight, before)  # the original is untouched
     np.testing.assert_allclose(fresh(obs), checks.randomized_probs(trained, seed=5)(obs))
+
+
+def test_rule_based_reference_reads_battery_wheels_and_lighting(lime):
+    probs = checks.rule_based_probs(lime)
+    spec = lime.observation_spec
+    scale = np.array([c.scale for c in spec.components])
+    raw = np.zeros((4, spec.size))
+    raw[:, spec.feature_slice("battery_charge_fraction")] = [[0.05], [0.05], [0.9], [0.9]]
+    raw[:, spec.feature_slice("wheel_speed_fraction")] = [[0.1] * 3, [0.1] * 3, [0.9] * 3, [0.1] * 3]
+    raw[:, spec.feature_slice("sun_B")] = [[0, 0, -1], [0, 0, 0], [0, 0, -1], [0, 0, -1]]  # 1: umbra
+    p = probs(raw / scale)
+    assert np.array_equal(p.sum(axis=1), np.ones(4))
+    assert [ACTIONS[i] for i in p.argmax(axis=1)] == ["charge", "drift", "desaturate", "drift"]
+
+
+def test_rule_based_reference_needs_what_the_rule_reads(lime):
+    features = tuple(f for f in lime.observation.features if f.name != "battery_charge_fraction")
+    blind = lime.model_copy(update={"observation": lime.observation.model_copy(
+        update={"features": features})})
+    assert checks.rule_based_probs(blind) is None
+    unlit = tuple(f for f in lime.observation.features if f.name != "sun_B")
+    dark = lime.model_copy(update={"observation": lime.observation.model_copy(
+        update={"features": unlit})})
+    assert checks.rule_based_probs(dark) is None
