@@ -36,7 +36,7 @@ if TYPE_CHECKING:
     from schemas.mission import MissionConfig
 
 #: Bump when the report's content or layout changes (reruns the stage).
-VERSION = 1
+VERSION = 2  # 2: sanity cases carry the rule-based policy's pass rate
 #: Backgrounds held fixed for each monotone sweep point.
 MONOTONE_BACKGROUNDS = 64
 
