@@ -162,19 +162,26 @@ def print_by_apid(files, n: int) -> None:
 
 def timed_decode(files, label: str, dictionaries=()):
     """Decode ``files`` five times; prints the best wall and CPU throughput, returns the result."""
+    import resource
+
     from pipeline.downlink import decode
 
     decode(packets_in=files[:50], dictionaries=dictionaries)  # warm (numba's cache, imports)
     best = cpu = math.inf
     for _ in range(5):
         t, c = time.perf_counter(), time.process_time()
+        r0 = resource.getrusage(resource.RUSAGE_SELF)
         d = decode(packets_in=files, dictionaries=dictionaries)
+        r1 = resource.getrusage(resource.RUSAGE_SELF)
         best = min(best, time.perf_counter() - t)
-        cpu = min(cpu, time.process_time() - c)
+        if time.process_time() - c < cpu:
+            cpu = time.process_time() - c
+            sys_s, faults = r1.ru_stime - r0.ru_stime, r1.ru_minflt - r0.ru_minflt
     print(f"{label} (load average {os.getloadavg()[0]:.1f}): "
           f"{d.decisions.height / best / 1e6:.2f} M records/s wall, "
           f"{d.decisions.height / cpu / 1e6:.2f} M records/s CPU ({d.decisions.height} rows, "
-          f"{len(files)} packets in {best * 1e3:.0f} ms wall, {cpu * 1e3:.0f} ms CPU, best of 5)")
+          f"{len(files)} packets in {best * 1e3:.0f} ms wall, {cpu * 1e3:.0f} ms CPU, best of 5; "
+          f"of that CPU {sys_s * 1e3:.0f} ms in the kernel, {faults} page faults)")
     return d
 
 
