@@ -550,7 +550,8 @@ def _parse_bodies(
     sun = [r for r in rels if r.kind == predict.SUN]
     half_c = half_s = None
     if sun and decode_bucket is not None and not use_numpy:
-        half_c, half_s = np.empty((3, total)), np.empty((3, total))
+        one = len(np.unique(n)) == 1  # one bucket hands over its own arrays (no copy)
+        half_c, half_s = (np.empty(0), np.empty(0)) if one else (np.empty((3, total)), np.empty((3, total)))
     for size in np.unique(n):
         g = np.flatnonzero(n == size)
         h = min(wire.HEADS, int(size))
@@ -562,8 +563,10 @@ def _parse_bodies(
             if rels:
                 hc, hs = half_trig(V, rels)  # numpy's cos, sin: the encoder's very numbers
                 relations(V, kind[g], *relation_arrays(rels), params[g], broken[g], int(size), hc, hs)
-                if half_c is not None:
-                    rows = slice(None) if len(g) == P else (row0[g][:, None] + np.arange(size)).ravel()
+                if half_c is not None and len(g) == P:  # one bucket: its arrays as they are
+                    half_c, half_s = hc.reshape(3, -1), hs.reshape(3, -1)
+                elif half_c is not None:
+                    rows = (row0[g][:, None] + np.arange(size)).ravel()
                     half_c[:, rows], half_s[:, rows] = hc.reshape(3, -1), hs.reshape(3, -1)
         else:
             top, _ = _planes(take, heads_off[g], hw[g], h)
@@ -860,19 +863,19 @@ def decode(
     layout_apids = {lid: set(L.apids) for lid, (L, _) in known.items()}
     # A duplicate is the same bytes on the same APID and count: keyed on (apid, seq), the
     # bytes compared only when that pair repeats (hashing every packet's bytes costs more).
-    seen: dict[tuple[int, int], list[bytes]] = {}
+    seen: dict[tuple[int, int], bytes | list[bytes]] = {}  # a list only when a pair repeats
     duplicates = 0
     keep: list[Packet] = []
     for p in current:
         key = (p.apid, p.seq)
         same = seen.get(key)
         if same is None:
-            seen[key] = [p.raw]
-        elif any(p.raw == raw for raw in same):
+            seen[key] = p.raw
+        elif p.raw == same if isinstance(same, bytes) else p.raw in same:
             duplicates += 1
             continue
         else:
-            same.append(p.raw)
+            seen[key] = [same, p.raw] if isinstance(same, bytes) else [*same, p.raw]
         if p.layout_id not in known:
             why = (f"unknown layout id 0x{p.layout_id:08x}: its meta packets were not received "
                    "(pass --layout LAYOUT.json)") if p.apid in apids else (
