@@ -16,6 +16,8 @@ Output layout (the stage's dir)::
                                  is not a checkpoint
     checkpoints/seed-<s>/metrics.csv   per-update training metrics up to the last checkpoint
     checkpoints/seed-<s>/done.json     written when the seed's budget is spent
+    checkpoints/seed-<s>/warm_start.json   with ``train.warm_start``: the teacher, its states and
+                                 the clone's held-out agreement (the clone is ckpt-000000000)
     metrics.csv                  training metrics per update, all seeds (column ``seed``)
     evaluation.csv               every checkpoint's evaluation, all seeds
     seeds.csv                    per seed: the best checkpoint and its numbers (the spread)
