@@ -138,15 +138,17 @@ telemetry:
 # the teacher charges a sunlit battery below 15 % before it dumps non-critical wheels), so it reads
 # battery and wheels from its first update; the critic then learns its values with the actor frozen
 # for 10 updates; PPO improves on it under the reward below (it drifts more and keeps the
-# responses). From scratch, 40 trials never passed the gate (README "Training").
+# responses). From scratch, none of 34 tabled trials passed the gate (README "Training").
 # PPO on 64 batched twins (the compiled twin runs ~12 k env steps/s of training on one core), each
 # sample given 10 epochs of 1024-minibatch updates; rewards x100 for the value net; the learning
 # rate falls linearly to a tenth (late constant-rate updates kept undoing good policies).
 # Training episodes are 10 days with exploring starts (battery 5-100 %, wheels +-90 %, tumbling
 # up to 6 deg/s per axis), so the agent has seen the corners the validate stage samples; held-out
 # scoring keeps the mission's own starts. Checkpoints every 90 ten-day episodes (~262 k steps),
-# each scored on 16 held-out 30-day episodes (the twin stage scores the baselines on the same);
-# checkpoint 0 is the clone.
+# each scored on 16 held-out six-month episodes (~18 s each; the twin stage scores the baselines
+# on the same); checkpoint 0 is the clone. 30-day scoring could not see what fails over six
+# months: every checkpoint scored 16/16, and later, drift-heavier ones lost 2-6 of 16 six-month
+# episodes.
 train:
   timesteps: 2000000
   n_envs: 64
@@ -171,7 +173,7 @@ train:
     critic_updates: 10
   checkpoint_every_episodes: 90
   eval_episodes: 16
-  eval_duration: "30 day"
+  eval_duration: "182.5 day"
   seeds: [0]
 
 # Validation by sampling (pipeline/validation). Operator features are in percent:
