@@ -75,6 +75,7 @@ def test_battery_critical_charges_a_sunlit_empty_battery_before_dumping_high_whe
     assert kinds[int(rule.act_batch(s, plant)[0])] == "desaturate"
 
 
+@pytest.mark.slow
 def test_teacher_labels_are_the_rule_on_the_states_visited_and_the_clone_learns_them(lime_path):
     mission = warm(lime_path, "{states: 6000, epochs: 15, explore: 0.2}")
     xs, ys, shares = teacher_states(training_mission(mission), seed=0)
