@@ -62,9 +62,10 @@ def teacher_states(
             bar.update(k + 1)
     if bar is not None:
         bar.done()
+    xs, ys = xs[: ws.states], ys[: ws.states]
     names = [a.name for a in mission.actions]
     shares = {name: round(float(np.mean(ys == i)), 4) for i, name in enumerate(names)}
-    return xs[: ws.states], ys[: ws.states], shares
+    return xs, ys, shares
 
 
 def fit_actor(
