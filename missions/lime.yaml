@@ -134,11 +134,12 @@ telemetry:
     CSS_SUN_Z:       {quantity: dimensionless, unit: "", feeds: "sun_B[2]", valid_range: [-1, 1]}
 
 # Warm start, then PPO. The actor first clones the rule-based policy (1 M teacher-labelled states
-# from the learner's own exploring-start episodes, a fifth of them off the teacher's path; ~80 s;
+# from the learner's own exploring-start episodes, a fifth of them off the teacher's path; ~1 min;
 # the teacher charges a sunlit battery below 15 % before it dumps non-critical wheels), so it reads
 # battery and wheels from its first update; the critic then learns its values with the actor frozen
-# for 10 updates; PPO improves on it under the reward below (it drifts more and keeps the
-# responses). From scratch, none of 34 tabled trials passed the gate (README "Training").
+# for 10 updates; 1 M PPO steps improve on it under the reward below (it drifts more and keeps
+# the responses; 2 M steps passed the gate on 2 of 4 seeds, 1 M on 3 of 4). From scratch, none
+# of 34 tabled trials passed the gate (README "Training").
 # PPO on 64 batched twins (the compiled twin runs ~12 k env steps/s of training on one core), each
 # sample given 10 epochs of 1024-minibatch updates; rewards x100 for the value net; the learning
 # rate falls linearly to a tenth (late constant-rate updates kept undoing good policies).
@@ -150,7 +151,7 @@ telemetry:
 # months: every checkpoint scored 16/16, and later, drift-heavier ones lost 2-6 of 16 six-month
 # episodes.
 train:
-  timesteps: 2000000
+  timesteps: 1000000
   n_envs: 64
   n_steps: 128
   batch_size: 1024

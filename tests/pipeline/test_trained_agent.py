@@ -1,7 +1,7 @@
 """The gate lets lime's default trained agent through and blocks always-drift on the same states.
 
 ``tests/data/lime_agent/`` is the best policy of the default ``make run`` (``runs/lime/<hash>/
-train/best/policy.zip`` and ``meta.json``; seed 0, checkpoint at 1,048,576 steps). When lime's
+train/best/policy.zip`` and ``meta.json``; seed 0, checkpoint at 1,007,616 steps). When lime's
 twin, observation or validate settings change enough that this fails, retrain (``make run``)
 and copy the new ``best/`` files here: the failure is the point, an agent trained on another
 twin must not pass unexamined.
