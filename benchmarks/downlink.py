@@ -102,6 +102,36 @@ def cached_rollout(mission, days: float, cache: Path | None) -> list[dict]:
     return records
 
 
+def layout_of(mission, config, dictionary_id: int = 0):
+    """The packet layout ``mission``'s encoder writes under ``config`` (and its decoder reads)."""
+    from schemas.packet import build_layout
+
+    return build_layout(config, mission.observation_spec, mission.action_spec,
+                        mission.translator_config, mission.name, dictionary_id)
+
+
+def capture_bodies(config, layout, records) -> list[tuple]:
+    """``(body, chosen residual tuple, ints, specials, strings, rels)`` of every column body the
+    encoder writes for ``records`` (``wire.encode_body`` spied on during one encode)."""
+    from flight_bundle.downlink import wire
+
+    got = []
+    orig = wire.encode_body
+
+    def spy(ints, specials, strings, rels=(), choice=None):
+        body = orig(ints, specials, strings, rels, choice)
+        got.append((body, choice if choice is not None else wire.residuals(ints, rels), ints,
+                    specials, strings, rels))
+        return body
+
+    wire.encode_body = spy
+    try:
+        encode(config, layout, records, Path(tempfile.mkdtemp(prefix="capture-")))
+    finally:
+        wire.encode_body = orig
+    return got
+
+
 def csv_gzip_bytes(layout, records) -> int:
     """CSV of every field, each value printed to its declared step, then gzip -9."""
     fields = [f for s in layout.streams for f in s.fields
@@ -214,7 +244,6 @@ def main() -> None:
     from flight_bundle.downlink import dictionary_id
     from pipeline.downlink import decode, packet_config_for
     from schemas.loader import load_mission
-    from schemas.packet import build_layout
 
     mission = load_mission(Path(__file__).parents[1] / "missions" / "lime.yaml")
     t = time.perf_counter()
@@ -223,8 +252,7 @@ def main() -> None:
           f"({time.perf_counter() - t:.0f} s)")
     config = packet_config_for(mission)
     plain = config.model_copy(update={"use_dictionary": False})
-    layout = build_layout(plain, mission.observation_spec, mission.action_spec,
-                          mission.translator_config, mission.name)
+    layout = layout_of(mission, plain)
     n = len(records)
     tmp = Path(tempfile.mkdtemp(prefix="downlink-bench-"))
     print(f"declared precisions: time {plain.time_step_s:g} s, probabilities "
@@ -265,8 +293,7 @@ def main() -> None:
     train_enc, _, _ = encode(plain, layout, rollout(mission, TRAIN_DAYS, seed0=1000), tmp / "ship-train",
                              collect=True)
     shipped = train(train_enc.collect_bodies, plain.zstd_level)
-    ship_layout = build_layout(config, mission.observation_spec, mission.action_spec,
-                               mission.translator_config, mission.name, dictionary_id=dictionary_id(shipped))
+    ship_layout = layout_of(mission, config, dictionary_id=dictionary_id(shipped))
     enc_s, dt_s, files_s = encode(config, ship_layout, records, tmp / "shipped", dictionary=shipped)
     total_s = sum(len(b) for _, b in files_s)
     print(f"shipped dictionary ({len(shipped)} B, trained on {len(train_enc.collect_bodies)} bodies of a "
@@ -286,8 +313,7 @@ def main() -> None:
     train_enc, _, _ = encode(small, layout, records[:half], tmp / "train", collect=True)
     zdict = zstandard.train_dictionary(4096, train_enc.collect_bodies, level=config.zstd_level)
     raw = zdict.as_bytes()
-    dl = build_layout(config, mission.observation_spec, mission.action_spec,
-                      mission.translator_config, mission.name, dictionary_id=dictionary_id(raw))
+    dl = layout_of(mission, config, dictionary_id=dictionary_id(raw))
     _, _, nodict = encode(small, layout, records[half:], tmp / "nodict")
     _, _, withdict = encode(config.model_copy(update={"pass_interval_s": small.pass_interval_s}),
                             dl, records[half:], tmp / "dict", dictionary=raw)
@@ -305,8 +331,7 @@ def main() -> None:
     train6, _, _ = encode(plain, layout, records[:half], tmp / "train6", collect=True)
     for level in (plain.zstd_level, 19):
         z6 = zstandard.train_dictionary(4096, train6.collect_bodies, level=level).as_bytes()
-        d6 = build_layout(config, mission.observation_spec, mission.action_spec,
-                          mission.translator_config, mission.name, dictionary_id=dictionary_id(z6))
+        d6 = layout_of(mission, config, dictionary_id=dictionary_id(z6))
         c6 = config.model_copy(update={"zstd_level": level})
         p6 = plain.model_copy(update={"zstd_level": level})
         e_a, _, a6 = encode(p6, layout, records[half:], tmp / f"nodict6-{level}")

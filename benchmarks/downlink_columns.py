@@ -24,36 +24,18 @@ from __future__ import annotations
 
 import argparse
 import os
-import tempfile
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 import zstandard
-from downlink import cached_rollout, encode  # benchmarks/downlink.py, same records
+from downlink import (  # benchmarks/downlink.py, same records
+    cached_rollout,
+    capture_bodies,
+    layout_of,
+)
 
 D2R = np.pi / 180.0
-
-
-def capture(config, layout, records):
-    """(body, chosen residual tuple, rows x columns ints) of every column body the encoder writes."""
-    from flight_bundle.downlink import wire
-
-    got = []
-    orig = wire.encode_body
-
-    def spy(ints, specials, strings, rels=(), choice=None):
-        body = orig(ints, specials, strings, rels, choice)
-        got.append((body, choice if choice is not None else wire.residuals(ints, rels), ints,
-                    specials, strings, rels))
-        return body
-
-    wire.encode_body = spy
-    try:
-        encode(config, layout, records, Path(tempfile.mkdtemp(prefix="columns-")))
-    finally:
-        wire.encode_body = orig
-    return got
 
 
 def _dcm(a):
@@ -87,17 +69,15 @@ def main() -> None:
     from flight_bundle.downlink import wire
     from pipeline.downlink import packet_config_for
     from schemas.loader import load_mission
-    from schemas.packet import build_layout
 
     mission = load_mission(Path(__file__).parents[1] / "missions" / "lime.yaml")
     records = cached_rollout(mission, args.days, args.cache)
     config = packet_config_for(mission).model_copy(update={"use_dictionary": False})
-    layout = build_layout(config, mission.observation_spec, mission.action_spec,
-                          mission.translator_config, mission.name)
+    layout = layout_of(mission, config)
     n = len(records)
     names = {len(s.fields): s for s in layout.streams}
     zc = zstandard.ZstdCompressor(level=config.zstd_level, write_checksum=False)
-    bodies = capture(config, layout, records)
+    bodies = capture_bodies(config, layout, records)
     marginal: dict[str, float] = defaultdict(float)
     bits: dict[str, list[float]] = defaultdict(lambda: [0.0, 0])
     kinds: dict[str, dict[int, int]] = defaultdict(lambda: defaultdict(int))

@@ -22,7 +22,12 @@ from collections import defaultdict
 from pathlib import Path
 
 import zstandard
-from downlink import cached_rollout, encode, rollout  # benchmarks/downlink.py, same records
+from downlink import (  # benchmarks/downlink.py, same records
+    cached_rollout,
+    encode,
+    layout_of,
+    rollout,
+)
 
 PARTS = ("_whole_packets", "split_packets", "_read_meta", "_parse_bodies", "decode_bucket",
          "half_trig", "relations", "_stream_rows", "_restore_observation", "restore_add",
@@ -45,14 +50,12 @@ def main() -> None:
     from flight_bundle.downlink import dictionary_id
     from pipeline.downlink_dictionary import TRAIN_DAYS, train
     from schemas.loader import load_mission
-    from schemas.packet import build_layout
 
     mission = load_mission(Path(__file__).parents[1] / "missions" / "lime.yaml")
     records = cached_rollout(mission, args.days, args.cache)
     config = dl.packet_config_for(mission)
     plain = config.model_copy(update={"use_dictionary": False})
-    layout = build_layout(plain, mission.observation_spec, mission.action_spec,
-                          mission.translator_config, mission.name)
+    layout = layout_of(mission, plain)
     tmp = Path(tempfile.mkdtemp(prefix="decode-sections-"))
     dictionaries: list[bytes] = []
     if args.plain:
@@ -62,8 +65,7 @@ def main() -> None:
                                collect=True)
         shipped = train(trainer.collect_bodies, plain.zstd_level)
         dictionaries = [shipped]
-        ship = build_layout(config, mission.observation_spec, mission.action_spec,
-                            mission.translator_config, mission.name, dictionary_id=dictionary_id(shipped))
+        ship = layout_of(mission, config, dictionary_id=dictionary_id(shipped))
         _, _, files = encode(config, ship, records, tmp / "shipped", dictionary=shipped)
 
     acc: dict[str, float] = defaultdict(float)

@@ -23,13 +23,17 @@ from __future__ import annotations
 
 import argparse
 import os
-import tempfile
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 import zstandard
-from downlink import cached_rollout, encode, rollout  # benchmarks/downlink.py, same records
+from downlink import (  # benchmarks/downlink.py, same records
+    cached_rollout,
+    capture_bodies,
+    layout_of,
+    rollout,
+)
 
 UNARY_CAP = 24
 KS = np.arange(40, dtype=np.uint64)
@@ -39,21 +43,7 @@ def capture(config, layout, records):
     """(body, zigzag residuals) of every column body the encoder writes for ``records``."""
     from flight_bundle.downlink import wire
 
-    got = []
-    orig = wire.encode_body
-
-    def spy(ints, specials, strings, rels=(), choice=None):
-        body = orig(ints, specials, strings, rels, choice)
-        resid = (choice if choice is not None else wire.residuals(ints, rels))[1]
-        got.append((body, wire.zigzag(resid)))
-        return body
-
-    wire.encode_body = spy
-    try:
-        encode(config, layout, records, Path(tempfile.mkdtemp(prefix="entropy-")))
-    finally:
-        wire.encode_body = orig
-    return got
+    return [(body, wire.zigzag(choice[1])) for body, choice, *_ in capture_bodies(config, layout, records)]
 
 
 def planes_bytes(u) -> int:
@@ -87,13 +77,11 @@ def main() -> None:
     from pipeline.downlink import packet_config_for
     from pipeline.downlink_dictionary import TRAIN_DAYS, train
     from schemas.loader import load_mission
-    from schemas.packet import build_layout
 
     mission = load_mission(Path(__file__).parents[1] / "missions" / "lime.yaml")
     records = cached_rollout(mission, args.days, args.cache)
     config = packet_config_for(mission).model_copy(update={"use_dictionary": False})
-    layout = build_layout(config, mission.observation_spec, mission.action_spec,
-                          mission.translator_config, mission.name)
+    layout = layout_of(mission, config)
     training = capture(config, layout, rollout(mission, TRAIN_DAYS, seed0=1000))
     zdict = zstandard.ZstdCompressionDict(train([b for b, _ in training], config.zstd_level))
     z3 = zstandard.ZstdCompressor(level=3, dict_data=zdict, write_checksum=False, write_dict_id=True)
