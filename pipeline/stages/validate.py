@@ -148,17 +148,12 @@ def validate_policy(
         parity_states.append(obs)
     _log(progress, f"validate: grids sampled in {time.perf_counter() - t0:.1f} s")
 
+    rule_based = checks.rule_based_probs(mission)  # scored on every case's states, ungated
     out["sanity_cases"] = [
         checks.sanity_case(probs_fn, space, backgrounds, case, action_names, action_kinds,
-                           seed + 211 * (i + 1))
+                           seed + 211 * (i + 1), rule_based)
         for i, case in enumerate(settings.sanity_cases)
     ]
-    reference = checks.rule_based_probs(mission)
-    for i, (case, result) in enumerate(zip(settings.sanity_cases, out["sanity_cases"], strict=True)):
-        # The same states (same seed), flown by the rule-based policy: context, not gated.
-        result["rule_based_pass_rate"] = None if reference is None else checks.sanity_case(
-            reference, space, backgrounds, case, action_names, action_kinds, seed + 211 * (i + 1)
-        )["pass_rate"]
     out["monotone"] = [
         checks.monotone_response(probs_fn, space, backgrounds, m, action_names, action_kinds,
                                  MONOTONE_BACKGROUNDS, seed + 307 * (i + 1))

@@ -32,21 +32,29 @@ def sanity_case(
     action_names: Sequence[str],
     action_kinds: Sequence[str],
     seed: int,
+    rule_based: ProbsFn | None = None,
 ) -> dict[str, Any]:
     """Sample a case's region and measure how often the policy does (not do) the action.
 
+    ``rule_based`` (see :func:`rule_based_probs`) is scored on the same states, ungated.
+
     Returns:
         ``{"name", "action", "mode" (expect|forbid), "min_probability", "min_pass_rate",
-        "samples", "pass_rate", "mean_probability" (of the named action), "passed"}``.
+        "samples", "pass_rate", "mean_probability" (of the named action), "passed",
+        "rule_based_pass_rate" (None without ``rule_based``)}``.
     """
     where = f"validate.sanity_cases[{case.name}]"
     name = case.expect if case.expect is not None else str(case.forbid)  # schema: one is set
     a = resolve_action(name, action_names, action_kinds, where)
     rng = np.random.default_rng(seed)
     obs = sample_region(space, backgrounds, case.region, case.lighting, case.samples, rng, where)
-    p = evaluate_probs(probs_fn, obs, len(action_names))[:, a]
-    ok = p >= case.min_probability if case.expect is not None else 1.0 - p >= case.min_probability
-    rate = float(np.mean(ok))
+
+    def rate_of(probs: ProbsFn) -> tuple[float, np.ndarray]:
+        p = evaluate_probs(probs, obs, len(action_names))[:, a]
+        ok = p >= case.min_probability if case.expect is not None else 1.0 - p >= case.min_probability
+        return float(np.mean(ok)), p
+
+    rate, p = rate_of(probs_fn)
     return {
         "name": case.name,
         "action": action_names[a],
@@ -59,6 +67,7 @@ def sanity_case(
         "pass_rate": rate,
         "mean_probability": float(np.mean(p)),
         "passed": bool(rate >= case.min_pass_rate),
+        "rule_based_pass_rate": None if rule_based is None else rate_of(rule_based)[0],
     }
 
 
