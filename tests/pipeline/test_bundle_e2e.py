@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.pipeline.tiny import SMALL_WARM_START
+
 ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
 TINY = [
@@ -17,7 +19,7 @@ TINY = [
     "validate.survival_episodes=1", 'validate.survival_duration="0.5 day"',
     "validate.background_episodes=1", 'validate.background_duration="0.5 day"',
     "validate.backgrounds_per_cell=4",
-    "train.warm_start.states=2048", "train.warm_start.epochs=2", "train.warm_start.critic_updates=1",
+    *SMALL_WARM_START,
 ]
 
 

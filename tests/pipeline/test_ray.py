@@ -24,22 +24,13 @@ import pytest
 from pipeline.executors.base import read_attempts
 from pipeline.sweep import TABLE_CSV, TRIALS_DIR, expand, run_sweep
 from tests.pipeline.test_sweep import STEP_ENV, fake_stages, mission_dir
+from tests.pipeline.tiny import SMALL_WARM_START, TINY_TRAIN
 
 pytestmark = pytest.mark.slow
 ROOT = Path(__file__).resolve().parents[2]
 #: [bytes] Object store per node (Ray's floor is 75 MiB; trials pass only small records).
 STORE = 80 * 1024 * 1024
-REAL_TINY = [
-    "train.n_envs=4",
-    "train.n_steps=64",
-    "train.batch_size=256",
-    "train.n_epochs=1",
-    "train.checkpoint_every_episodes=1",
-    "train.eval_episodes=2",
-    'train.episode_duration="1 day"',
-    'episode.duration="1 day"',
-    "train.warm_start.states=2048", "train.warm_start.epochs=2", "train.warm_start.critic_updates=1",
-]
+REAL_TINY = [*TINY_TRAIN, "train.eval_episodes=2", *SMALL_WARM_START]
 
 
 @pytest.fixture(scope="module")

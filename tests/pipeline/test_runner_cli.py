@@ -17,6 +17,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.pipeline.tiny import SMALL_WARM_START
+
 ROOT = Path(__file__).resolve().parents[2]
 PIPELINE = [sys.executable, "-c", "from pipeline.cli import main; main()"]
 TINY = [
@@ -34,9 +36,7 @@ TINY = [
     "validate.backgrounds_per_cell=2",
     "validate.background_episodes=1",
     'validate.background_duration="1 day"',
-    "train.warm_start.states=2048",
-    "train.warm_start.epochs=2",
-    "train.warm_start.critic_updates=1",
+    *SMALL_WARM_START,
 ]
 
 pytestmark = pytest.mark.slow

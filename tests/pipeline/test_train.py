@@ -25,31 +25,15 @@ from pipeline.stages.base import NullProgress
 from pipeline.stages.train import TrainStage, checkpoints
 from schemas.errors import StageError
 from schemas.loader import load_mission
+from tests.pipeline.tiny import TINY_TRAIN, NoTwin
 from tests.pipeline.toy_env import toy_vec_env
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = [
-    "train.n_envs=4",
-    "train.n_steps=64",
-    "train.batch_size=256",
-    "train.n_epochs=1",
-    "train.checkpoint_every_episodes=1",
+    *TINY_TRAIN,
     "train.eval_episodes=3",
-    'train.episode_duration="1 day"',
-    'episode.duration="1 day"',
     "train.warm_start=null",  # the toy env is not the twin the teacher flies
 ]
-
-
-class NoTwin:
-    name = "twin"
-    needs = ()
-
-    def config_key(self, mission):
-        return "toy"
-
-    def run(self, ctx):
-        return {}
 
 
 def tiny(lime_path, *extra: str):

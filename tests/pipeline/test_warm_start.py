@@ -16,34 +16,15 @@ from pipeline.stages.train import TrainStage, checkpoints, training_mission
 from pipeline.warm_start import actor_parameters, fit_actor, teacher_states
 from schemas.errors import ConfigError
 from schemas.loader import load_mission
+from tests.pipeline.tiny import TINY_TRAIN, NoTwin
 from twin.baselines import rule_based_policy
 from twin.core import TwinCore
 
-TINY = [
-    "train.n_envs=4",
-    "train.n_steps=64",
-    "train.batch_size=256",
-    "train.n_epochs=1",
-    "train.checkpoint_every_episodes=1",
-    "train.eval_episodes=2",
-    'train.episode_duration="1 day"',
-    'episode.duration="1 day"',
-]
+TINY = [*TINY_TRAIN, "train.eval_episodes=2"]
 
 
 def warm(lime_path, spec: str, *extra: str):
     return load_mission(lime_path, [*TINY, f"++train.warm_start={spec}", *extra])
-
-
-class NoTwin:
-    name = "twin"
-    needs = ()
-
-    def config_key(self, mission):
-        return "none"
-
-    def run(self, ctx):
-        return {}
 
 
 def test_unknown_or_out_of_range_teacher_thresholds_are_refused(lime_path):
