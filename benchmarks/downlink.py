@@ -111,17 +111,17 @@ def layout_of(mission, config, dictionary_id: int = 0):
 
 
 def capture_bodies(config, layout, records) -> list[tuple]:
-    """``(body, chosen residual tuple, ints, specials, strings, rels)`` of every column body the
+    """``(body, chosen residual tuple, ints, specials, strings, rels, head base)`` of every column body the
     encoder writes for ``records`` (``wire.encode_body`` spied on during one encode)."""
     from flight_bundle.downlink import wire
 
     got = []
     orig = wire.encode_body
 
-    def spy(ints, specials, strings, rels=(), choice=None):
-        body = orig(ints, specials, strings, rels, choice)
+    def spy(ints, specials, strings, rels=(), choice=None, base=None):
+        body = orig(ints, specials, strings, rels, choice, base)
         got.append((body, choice if choice is not None else wire.residuals(ints, rels), ints,
-                    specials, strings, rels))
+                    specials, strings, rels, base))
         return body
 
     wire.encode_body = spy

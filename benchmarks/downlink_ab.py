@@ -5,8 +5,8 @@ the same inputs gives a ratio that does not. The other tree is a checkout of an 
 (``git archive COMMIT | tar -x -C DIR``). Inputs: the rollout records of ``benchmarks/downlink.py``
 (``--cache``); each tree decodes the packets its own encoder writes for them without a
 dictionary (so trees of different wire schemas compare too). Prints, per tree and round, the
-best of ``--decodes`` decode CPU times of all records and the encode CPU time per record of the first
-``--encode`` records.
+best of ``--decodes`` decode CPU (all threads) and wall times of all records and the encode
+CPU time per record of the first ``--encode`` records.
 
     .venv/bin/python benchmarks/downlink_ab.py --other /tmp/before --cache /tmp/dl182.pkl
 """
@@ -44,17 +44,17 @@ for r in every:
 enc.close()
 files = [(f.name, f.read_bytes()) for f in sorted(out.glob("*.pkt"))]
 decode(packets_in=files[:50])  # warm: imports, numba's cache
-best = 1e9
+best = wall = 1e9
 for _ in range(int(sys.argv[4])):
-    c = time.process_time()
+    c, w = time.process_time(), time.perf_counter()
     d = decode(packets_in=files)
-    best = min(best, time.process_time() - c)
+    best, wall = min(best, time.process_time() - c), min(wall, time.perf_counter() - w)
 enc = Encoder(config, Path(tempfile.mkdtemp()), layout, fsync=False)
 c = time.process_time()
 for r in records:
     enc.add_decision(r)
 enc.close()
-print(json.dumps({"rows": d.decisions.height, "decode_ms": best * 1e3,
+print(json.dumps({"rows": d.decisions.height, "decode_ms": best * 1e3, "decode_wall_ms": wall * 1e3,
                   "encode_us": (time.process_time() - c) / len(records) * 1e6}))
 '''
 
@@ -90,8 +90,10 @@ def main() -> None:
                 raise SystemExit(f"{name} ({tree}): {out.stderr[-2000:]}")
             results[name].append(json.loads(out.stdout.strip().splitlines()[-1]))
     for name, rs in results.items():
+        cpu = [round(r["decode_ms"]) for r in rs]
+        wall = [round(r.get("decode_wall_ms", 0)) for r in rs]  # 0: a tree whose script had no wall time
         print(f"{name:5s} {trees[name]}: {rs[0]['rows']} rows; decode ms (best of {args.decodes}, per round) "
-              f"{[round(r['decode_ms']) for r in rs]}; encode us/record {[round(r['encode_us'], 1) for r in rs]}")
+              f"CPU {cpu} wall {wall}; encode us/record {[round(r['encode_us'], 1) for r in rs]}")
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
 
 

@@ -76,13 +76,13 @@ def main() -> None:
     layout = layout_of(mission, config)
     n = len(records)
     names = {len(s.fields): s for s in layout.streams}
-    zc = zstandard.ZstdCompressor(level=config.zstd_level, write_checksum=False)
+    zc = zstandard.ZstdCompressor(compression_params=wire.tier_compression(config.zstd_level))  # as sent
     bodies = capture_bodies(config, layout, records)
     marginal: dict[str, float] = defaultdict(float)
     bits: dict[str, list[float]] = defaultdict(lambda: [0.0, 0])
     kinds: dict[str, dict[int, int]] = defaultdict(lambda: defaultdict(int))
     total = 0
-    for body, (kind, resid, coefs, params), ints, specials, strings, rels in bodies:
+    for body, (kind, resid, coefs, params), ints, specials, strings, rels, hb in bodies:
         stream = names[ints.shape[1]]
         base = len(zc.compress(body))
         total += base
@@ -91,7 +91,7 @@ def main() -> None:
             r = resid.copy()
             r[:, c] = 0
             marginal[f.name] += base - len(zc.compress(wire.encode_body(
-                ints, specials, strings, rels, (kind, r, coefs, params))))
+                ints, specials, strings, rels, (kind, r, coefs, params), hb)))
             bits[f.name][0] += float(np.log2(1.0 + u[2:, c].astype(np.float64)).sum())
             bits[f.name][1] += max(len(u) - 2, 0)
             kinds[f.name][int(kind[c])] += 1
@@ -116,7 +116,7 @@ def main() -> None:
     def wrap(x):
         return (x + turn // 2) % turn - turn // 2
 
-    for body, (kind, resid, coefs, params), ints, specials, strings, rels in bodies:
+    for body, (kind, resid, coefs, params), ints, specials, strings, rels, hb in bodies:
         if ints.shape[1] != len(tlm.fields) or len(ints) < 4:
             continue
         sums["as sent"] += len(zc.compress(body))
@@ -142,7 +142,7 @@ def main() -> None:
                                 ("attitude propagated by the rates", propagated, 0),
                                 ("battery voltage from its OCV and current", battery, 4)):
             sums[label] += extra + len(zc.compress(wire.encode_body(
-                ints, specials, strings, rels, (kind, r, coefs, params))))
+                ints, specials, strings, rels, (kind, r, coefs, params), hb)))
     base = sums.pop("as sent")
     print(f"raw-telemetry bodies, zstd {config.zstd_level}: {base / n:.2f} B/record as sent; with a candidate:")
     for label, v in sums.items():

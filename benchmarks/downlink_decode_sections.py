@@ -98,6 +98,8 @@ def main() -> None:
     shim = types.SimpleNamespace(**{k: getattr(zstandard, k) for k in dir(zstandard) if not k.startswith("__")})
     shim.ZstdDecompressor = lambda *a, **k: Timed(zstandard.ZstdDecompressor(*a, **k))
     dl.zstandard = shim
+    tier = dl.wire.tier_decompressor  # the decision tiers' bare frames
+    dl.wire.tier_decompressor = lambda *a, **k: Timed(tier(*a, **k))
 
     dl.decode(packets_in=files[:50], dictionaries=dictionaries)  # warm: imports, numba's cache
     best: tuple[float, dict[str, float]] | None = None

@@ -74,6 +74,7 @@ def main() -> None:
     ap.add_argument("--days", type=float, default=182.5)
     args = ap.parse_args()
 
+    from flight_bundle.downlink import wire
     from pipeline.downlink import packet_config_for
     from pipeline.downlink_dictionary import TRAIN_DAYS, train
     from schemas.loader import load_mission
@@ -84,8 +85,8 @@ def main() -> None:
     layout = layout_of(mission, config)
     training = capture(config, layout, rollout(mission, TRAIN_DAYS, seed0=1000))
     zdict = zstandard.ZstdCompressionDict(train([b for b, _ in training], config.zstd_level))
-    z3 = zstandard.ZstdCompressor(level=3, dict_data=zdict, write_checksum=False, write_dict_id=True)
-    z19 = zstandard.ZstdCompressor(level=19, dict_data=zdict, write_checksum=False, write_dict_id=True)
+    z3 = zstandard.ZstdCompressor(compression_params=wire.tier_compression(3), dict_data=zdict)  # as sent
+    z19 = zstandard.ZstdCompressor(compression_params=wire.tier_compression(19), dict_data=zdict)
     hist: dict[tuple, np.ndarray] = defaultdict(lambda: np.ones(66))
     for _, u in training:
         b = bit_class(u)

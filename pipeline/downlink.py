@@ -471,7 +471,8 @@ def _add_relations(V: np.ndarray, kind: np.ndarray, rels: tuple, params: np.ndar
 
 
 def _parse_bodies(
-    items: list[tuple[Packet, bytes]], cols: int, rels: tuple = (), use_numpy: bool = False
+    items: list[tuple[Packet, bytes]], cols: int, rels: tuple = (), use_numpy: bool = False,
+    bases: tuple[tuple[int, float], ...] = (),
 ) -> tuple[_Bulk | None, list[tuple[Packet, str]]]:
     """Parse and decode the bodies of one stream, vectorised over its packets.
 
@@ -480,6 +481,8 @@ def _parse_bodies(
     the predictors undone with array operations, or in one pass by the numba kernel of
     :mod:`pipeline.downlink_kernel` when it is installed; ``use_numpy`` forces the numpy path),
     so the cost per packet is a few microseconds whatever its columns' widths and predictors.
+    ``bases``: the columns whose first value is sent against the packet's headers
+    (:func:`flight_bundle.downlink.wire.head_bases` of the stream's fields).
     """
     bad: list[tuple[Packet, str]] = []
     head = wire._BODY_HEAD.size
@@ -509,7 +512,7 @@ def _parse_bodies(
             bad.append((items[j][0], f"payload damaged: bad body header n={meta[j, 0]} "
                                      f"columns={ncols[j]} (layout has {cols})"))
         good = [it for j, it in enumerate(items) if not (short[j] or wrong[j])]
-        again, more = _parse_bodies(good, cols, rels, use_numpy)
+        again, more = _parse_bodies(good, cols, rels, use_numpy, bases)
         return again, bad + more
     keep = items
     bodies = [b for _, b in items]
@@ -543,6 +546,9 @@ def _parse_bodies(
     if has_sun.any():
         raw = take(sun_off[has_sun][:, None] + np.arange(24))
         params[has_sun] = np.ascontiguousarray(raw).view("<i4").reshape(-1, 6)
+    base = wire.head_base_matrix(bases, cols, np.fromiter((p.time_s for p, _ in items), np.float64, P),
+                                 meta[:, 4])
+    base[kind > predict.SINE] = 0  # a cross-column residual's head is its residual
     total = int(n.sum())
     row0 = np.concatenate(([0], np.cumsum(n)[:-1]))
     ints = np.empty((cols, total), np.int64)  # column-major: each column is contiguous
@@ -559,7 +565,7 @@ def _parse_bodies(
         off[g] = heads_off[g] + hb + (rw[g] * (int(size) - h)).sum(axis=1)
         if decode_bucket is not None and not use_numpy:
             V = np.empty((cols, len(g), int(size)), np.int64)
-            decode_bucket(buf, heads_off[g], hw[g], rw[g], kind[g], coef[g], broken[g], int(size), V)
+            decode_bucket(buf, heads_off[g], hw[g], rw[g], kind[g], coef[g], base[g], broken[g], int(size), V)
             if rels:
                 hc, hs = half_trig(V, rels)  # numpy's cos, sin: the encoder's very numbers
                 relations(V, kind[g], *relation_arrays(rels), params[g], broken[g], int(size), hc, hs)
@@ -572,6 +578,8 @@ def _parse_bodies(
             top, _ = _planes(take, heads_off[g], hw[g], h)
             rest, _ = _planes(take, heads_off[g] + hb, rw[g], int(size) - h)
             F = wire.unzigzag(np.concatenate([top, rest], axis=2) if h < size else top)
+            with np.errstate(over="ignore"):
+                F[:, :, 0] += base[g].T
             V = _undo(F, kind[g], coef[g], rels, params[g])
         if len(g) == P:
             ints = V.reshape(cols, total)
@@ -610,7 +618,7 @@ def _parse_bodies(
             if not any(b[0] is keep[j][0] for b in bad):
                 bad.append((keep[j][0], "payload damaged: body is shorter than its columns need"))
         good = [(p, b) for j, (p, b) in enumerate(keep) if not broken[j]]
-        again, more = _parse_bodies(good, cols, rels, use_numpy)
+        again, more = _parse_bodies(good, cols, rels, use_numpy, bases)
         return again, bad + more
     half = (half_c, half_s) if half_c is not None else None
     return _Bulk(n, ints.T, specials, strings, meta[:, 3], meta[:, 4], meta[:, 5], half), bad
@@ -892,7 +900,7 @@ def decode(
     frames, events, thinning = [], [], []
     unrecoverable = 0
     columns: dict[str, dict[str, Any]] = {}
-    dctx = zstandard.ZstdDecompressor()
+    dctx = wire.tier_decompressor()
     with_dict = _dictionary_decompressors([*dictionaries, *(d for _, d in known.values() if d)])
     for layout_id, (L, _) in known.items():
         by_apid: dict[int, list[Packet]] = {}
@@ -908,8 +916,8 @@ def decode(
                         raise ValueError(f"{len(p.user_data)} bytes of user data, no tier header")
                     frame = p.user_data[wire.TIER_HEADER.size :]
                     use = dctx
-                    if p.user_data[0] & wire.FLAG_DICT:
-                        did = zstandard.get_frame_parameters(frame).dict_id or L.dictionary_id
+                    if p.user_data[0] & wire.FLAG_DICT:  # the layout names the dictionary
+                        did = L.dictionary_id
                         use = with_dict.get(did)
                         if use is None:
                             raise _NoDictionaryError(
@@ -927,7 +935,8 @@ def decode(
                 columns.setdefault(column_name(f), {"field": f.name, "unit": f.unit, "tier": stream.tier,
                                                      "step": f.step, "kind": f.kind,
                                                      "signal": f.signal, "residual": f.residual})
-            bulk, bad = _parse_bodies(items, len(stream.fields), predict.relations(stream.fields))
+            bulk, bad = _parse_bodies(items, len(stream.fields), predict.relations(stream.fields),
+                                      bases=wire.head_bases(stream.fields))
             for p, why in bad:
                 damaged.append(Damaged(p.source, p.offset, len(p.raw), p.apid, p.seq, why))
             if bulk is None:
@@ -970,10 +979,13 @@ class _NoDictionaryError(ValueError):
 
 
 def _dictionary_decompressors(raws: Iterable[bytes]) -> dict[int, zstandard.ZstdDecompressor]:
+    """Decision-tier decompressors (:func:`flight_bundle.downlink.wire.tier_decompressor`) by
+    dictionary id."""
     out = {}
     for raw in raws:
-        d = zstandard.ZstdCompressionDict(raw)
-        out.setdefault(d.dict_id(), zstandard.ZstdDecompressor(dict_data=d))
+        did = zstandard.ZstdCompressionDict(raw).dict_id()
+        if did not in out:
+            out[did] = wire.tier_decompressor(raw)
     return out
 
 

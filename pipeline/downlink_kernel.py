@@ -25,7 +25,7 @@ _LIMIT = 2.0**62
 _SINE_ONE = float(2**29)
 
 
-def _decode_bucket(buf, heads_off, hw, rw, kind, coef, skip, n, out):  # pragma: no cover - jitted
+def _decode_bucket(buf, heads_off, hw, rw, kind, coef, head_base, skip, n, out):  # pragma: no cover - jitted
     G, cols = hw.shape
     h = min(2, n)
     m = n - h
@@ -80,6 +80,7 @@ def _decode_bucket(buf, heads_off, hw, rw, kind, coef, skip, n, out):  # pragma:
         for c in range(cols):
             k = kind[g, c]
             col = out[c, g]
+            col[0] += head_base[g, c]  # the first value's prediction from the headers (0 if none)
             if k == 0:  # offset from the first value
                 q0 = col[0]
                 for i in range(1, n):

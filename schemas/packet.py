@@ -36,11 +36,12 @@ from schemas.specs import ActionSpec, Frozen, ObservationSpec
 from schemas.telemetry import TranslatorConfig, parse_signal, signal_dimension
 
 #: Wire format version written in every packet's secondary header. Bump on any change.
-SCHEMA_VERSION = 5  # 2: per-column predictors, zigzag residuals; 3: observation residuals
+SCHEMA_VERSION = 6  # 2: per-column predictors, zigzag residuals; 3: observation residuals
 #: against the telemetry, specials as arrays; 4: compact heads, int32 sinusoid coefficients,
 #: cross-column predictors (probability complement, action argmax, sun sensor from attitude);
 #: 5: the sun-sensor predictor's attitude cosines and sines from the half angles' (the ones
-#: the observation's MRPs use)
+#: the observation's MRPs use); 6: decision-tier zstd frames without magic number and
+#: dictionary id, time and cycle heads sent against the packet's headers
 #: Offsets from ``apid_base`` of the non-tier streams.
 EVENTS_OFFSET = 0x10
 META_OFFSET = 0x1F

@@ -54,6 +54,7 @@ class _Stream:
         keys = [f.key for f in layout.fields]
         self.time_col = keys.index("time_s") if "time_s" in keys else None
         self.relations = predict.relations(layout.fields)
+        self.head_bases = wire.head_bases(layout.fields)
         self.buf = np.zeros((0, len(keys)))  # the window's rows, filled at the flush
         self.flat = np.zeros(len(keys), np.int64)  # each column's place in the flat record row
         self.n = 0
@@ -134,16 +135,11 @@ class Encoder:
                 "downlink encoder: the layout names a zstd dictionary "
                 f"(id {layout.dictionary_id}) but none was given (or use_dictionary is off)"
             )
-        self._plain = zstandard.ZstdCompressor(
+        self._plain = zstandard.ZstdCompressor(  # events and meta: standard frames
             level=config.zstd_level, write_checksum=False, write_dict_id=False
         )
-        self._zc = (
-            zstandard.ZstdCompressor(  # the frame names the dictionary (its id): 4 bytes
-                level=config.zstd_level, dict_data=self._dict, write_checksum=False,
-                write_dict_id=True,
-            )
-            if self._dict is not None
-            else self._plain
+        self._zc = zstandard.ZstdCompressor(  # decision tiers: bare frames (wire.tier_compression)
+            compression_params=wire.tier_compression(config.zstd_level), dict_data=self._dict
         )
         self._streams = [self._compile(s) for s in layout.streams]
         self._compile_flat()
@@ -480,7 +476,8 @@ class Encoder:
             while True:
                 sel = idx[start : start + n]
                 whole = choice if k == 1 and n == n_all else None
-                ud = self._tier_user_data(s, p, ints[sel], sel, k, header, whole)
+                t0 = float(p.times[sel[0]]) if p.times is not None else self._window_start or 0.0
+                ud = self._tier_user_data(s, p, ints[sel], sel, k, header, t0, whole)
                 if len(ud) <= limit or n == 1:
                     break
                 n = max(1, min(n - 1, int(n * limit / len(ud) * 0.97)))
@@ -490,7 +487,6 @@ class Encoder:
                     f"than max_packet_bytes {self.config.max_packet_bytes} minus "
                     f"{wire.OVERHEAD} B of headers; raise max_packet_bytes"
                 )
-            t0 = float(p.times[sel[0]]) if p.times is not None else self._window_start or 0.0
             out.append((t0, ud))
             start += n
             if n > 4:  # learn the packing from full packets; short tails say little
@@ -498,7 +494,7 @@ class Encoder:
             guess = n
         return out
 
-    def _tier_user_data(self, s: _Stream, p: _Prepared, ints, sel, k, header, choice=None) -> bytes:
+    def _tier_user_data(self, s: _Stream, p: _Prepared, ints, sel, k, header, t0, choice=None) -> bytes:
         specials: wire.Specials | None = None
         r, c, code, v = p.specials
         if len(r):
@@ -509,7 +505,9 @@ class Encoder:
         strings = []
         if p.problems:
             strings = [(j, p.problems[i]) for j, i in enumerate(sel.tolist()) if p.problems[i]]
-        body = wire.encode_body(ints, specials, strings, s.relations, choice)
+        base = wire.head_base_matrix(s.head_bases, ints.shape[1], np.array([wire.cuc_seconds(t0)]),
+                                     np.array([header[0]]))[0]
+        body = wire.encode_body(ints, specials, strings, s.relations, choice, base)
         if self.collect_bodies is not None:
             self.collect_bodies.append(body)
         flags = wire.FLAG_DICT if self._dict is not None else 0

@@ -10,19 +10,21 @@ One packet, big-endian throughout::
     CRC                2 B   CRC-16/CCITT-FALSE (ECSS-E-70-41) over everything before it
 
 User data of a decision-tier packet: ``u8 flags`` (bit 0: compressed with the bundle's trained
-zstd dictionary, whose id the zstd frame header carries), ``u16 thin_k``
+zstd dictionary, the one the layout names), ``u16 thin_k``
 (every k-th record of the window is kept), ``u32 window_first_cycle``, ``u16 window_records``,
-then a zstd frame holding the column body (:func:`encode_body`). Events: ``u8 flags`` then a zstd
+then a bare zstd frame (no magic number, checksum or dictionary id: :func:`tier_compression`)
+holding the column body (:func:`encode_body`). Events: ``u8 flags`` then a zstd
 frame of JSON lines. Meta: a segment of one zstd frame holding the layout JSON (older encoders
 appended the dictionary; the decoder still reads it),
 split over packets with the CCSDS sequence flags (first / continuation / last).
 
-Column body (before zstd, schema version 5), little-endian: ``u16 n, u16 n_cols, u8 flags``
+Column body (before zstd, schema version 6), little-endian: ``u16 n, u16 n_cols, u8 flags``
 (bit 0 specials, bit 1 strings, bit 2 Sun parameters); one predictor byte per column
 (:mod:`flight_bundle.downlink.predict`); one width byte per column (low nibble: width code of
 the residuals of rows ``2..n-1``, high nibble: of the two head rows; codes 0-4 are 0/1/2/4/8
 bytes); an int32 coefficient per sinusoid column; six int32 Sun parameters (flag bit 2); the
-head rows (``q0``, ``q1 - q0``, or the relation's residual), then the residual rows, each as
+head rows (``q0``, ``q1 - q0``, or the relation's residual; a time or cycle column's ``q0`` less
+its prediction from the packet's headers, :func:`head_bases`), then the residual rows, each as
 zigzag integers (small magnitudes have zero high bytes) grouped by width, each group laid out
 byte plane, then column, then row (a byte shuffle: zstd sees runs of like bytes); then the
 specials (``u16 count``, then ``count`` u16 rows, ``count`` u16 columns, ``count`` u8 codes,
@@ -39,6 +41,7 @@ import struct
 from collections.abc import Sequence
 
 import numpy as np
+import zstandard
 from spacepackets.ccsds.spacepacket import SequenceFlags, SpacePacketHeader
 
 from flight_bundle.downlink import predict
@@ -75,6 +78,59 @@ def cuc_time(time_s: float) -> tuple[int, int]:
     coarse = min(int(time_s), 0xFFFFFFFF)
     fine = min(int((time_s - coarse) * 65536.0), 0xFFFF) if coarse < 0xFFFFFFFF else 0
     return coarse, fine
+
+
+def cuc_seconds(time_s: float) -> float:
+    """The time the secondary header carries for ``time_s``, as the ground reads it back."""
+    coarse, fine = cuc_time(time_s)
+    return coarse + fine / 65536.0
+
+
+def tier_compression(level: int) -> zstandard.ZstdCompressionParameters:
+    """zstd settings of a decision-tier body: a frame without the magic number, checksum or
+    dictionary id (the tier header's flags and the layout say which dictionary), with its
+    content size (the decoder bounds its output by it)."""
+    return zstandard.ZstdCompressionParameters.from_level(
+        level, format=zstandard.FORMAT_ZSTD1_MAGICLESS, write_checksum=0, write_dict_id=0,
+        write_content_size=1)
+
+
+def tier_decompressor(dictionary: bytes | None = None) -> zstandard.ZstdDecompressor:
+    """A decompressor of decision-tier frames (:func:`tier_compression`)."""
+    if dictionary:
+        return zstandard.ZstdDecompressor(dict_data=zstandard.ZstdCompressionDict(dictionary),
+                                          format=zstandard.FORMAT_ZSTD1_MAGICLESS)
+    return zstandard.ZstdDecompressor(format=zstandard.FORMAT_ZSTD1_MAGICLESS)
+
+
+def head_bases(fields: Sequence) -> tuple[tuple[int, float], ...]:
+    """Columns whose first value is sent against the packet's own headers, as ``(column,
+    seconds per step)``: time columns (``time_s``, telemetry carrying the ``time`` signal)
+    against the secondary header's time, and the cycle column (``0.0``) against the window's
+    first cycle in the tier header. Both ends derive it from the layout."""
+    out = []
+    for c, f in enumerate(fields):
+        if f.key == "cycle":
+            out.append((c, 0.0))
+        elif f.kind == "float" and (f.key == "time_s" or f.signal == "time"):
+            out.append((c, f.step * f.si_factor))
+    return tuple(out)
+
+
+def head_base_matrix(
+    bases: Sequence[tuple[int, float]], cols: int, time_s: np.ndarray, first_cycle: np.ndarray
+) -> np.ndarray:
+    """``packets x cols`` int64 predictions of each packet's first values (zero elsewhere),
+    from its header time (:func:`cuc_seconds`) and window first cycle."""
+    out = np.zeros((len(time_s), cols), np.int64)
+    for c, per_step in bases:
+        if per_step == 0.0:
+            out[:, c] = first_cycle
+            continue
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            x = np.asarray(time_s, np.float64) / per_step
+            out[:, c] = np.rint(np.where(np.isfinite(x) & (np.abs(x) < _LIMIT), x, 0.0)).astype(np.int64)
+    return out
 
 
 def frame(
@@ -253,10 +309,13 @@ def encode_body(
     strings: list[tuple[int, list[str]]],
     rels: Sequence[predict.Relation] = (),
     choice: Choice | None = None,
+    base: np.ndarray | None = None,
 ) -> bytes:
     """Column body of ``ints`` (rows x columns of int64), see the module docstring.
 
     ``choice``: :func:`residuals` of ``ints`` when the caller has it (:func:`residuals_many`).
+    ``base``: per column, the prediction of the first value (:func:`head_base_matrix`);
+    subtracted from the head of every column with a within-column predictor.
     """
     if specials is None or (isinstance(specials, list) and not specials):
         specials = no_specials()
@@ -267,6 +326,12 @@ def encode_body(
     h = min(HEADS, n)
     n_special = len(specials[0])
     kind, resid, coefs, params = choice if choice is not None else residuals(ints, rels)
+    if base is not None and n:
+        shift = np.where(kind <= predict.SINE, base, 0)
+        if shift.any():
+            resid = resid.copy()
+            with np.errstate(over="ignore"):
+                resid[0] -= shift
     u = zigzag(resid)
     hw, rw = _widths(u[:h], cols), _widths(u[h:], cols)
     widths = (_CODE_OF_WIDTH[rw] | _CODE_OF_WIDTH[hw] << 4).astype(np.uint8).tobytes()

@@ -287,6 +287,44 @@ def test_every_predictor_round_trips_exactly(n):
         assert kind[16:].tolist() == [predict.SUN] * 3
 
 
+
+@pytest.mark.parametrize("n", [1, 2, 72])
+def test_time_and_cycle_heads_are_sent_against_the_packet_headers(n):
+    """The first time and cycle of a packet are sent as their offset from the secondary
+    header's time and the tier header's window first cycle: the head bytes shrink, and both
+    decode paths give the integers back, whatever the offset (a clock that disagrees with the
+    header, a thinned window's later packet)."""
+    import zstandard
+
+    from pipeline.downlink import Packet, _parse_bodies
+    from schemas.packet import FieldSpec
+
+    fields = (FieldSpec(name="cycle", key="cycle", unit="1", step=1, kind="int"),
+              FieldSpec(name="time_s", key="time_s", unit="s", step=1e-3),
+              FieldSpec(name="tlm.T_MS", key="telemetry/T_MS", unit="ms", step=1.0, signal="time",
+                        si_factor=1e-3),
+              FieldSpec(name="tlm.X", key="telemetry/X", unit="1", step=1.0))
+    bases = wire.head_bases(fields)
+    assert bases == ((0, 0.0), (1, 1e-3), (2, 1e-3))
+    items, want = [], []
+    for j, (t0, cycle0, wfc) in enumerate([(1.5e7 + 0.3, 50_000, 50_000), (1.6e7, 7, 3),
+                                           (2.0e7, 9_000_000, 0)]):
+        t = t0 + 300.0 * np.arange(n)
+        ints = np.column_stack([cycle0 + np.arange(n), np.rint(t / 1e-3), np.rint(t * 1e3 + 5.0),
+                                np.arange(n) % 3]).astype(np.int64)
+        base = wire.head_base_matrix(bases, 4, np.array([wire.cuc_seconds(t0)]), np.array([wfc]))[0]
+        body = wire.encode_body(ints, [], [], (), None, base)
+        if j == 0:
+            assert len(body) < len(wire.encode_body(ints, [], [], ())) - 8
+        ud = wire.TIER_HEADER.pack(0, 1, wfc, n) + zstandard.ZstdCompressor().compress(body)
+        items.append((Packet("x", 0, 0x100, j, 3, wire.cuc_seconds(t0), SCHEMA_VERSION, 0, ud, b""), body))
+        want.append(ints)
+    for use_numpy in (False, True):
+        bulk, bad = _parse_bodies(items, 4, (), use_numpy=use_numpy, bases=bases)
+        assert bad == [] and np.array_equal(bulk.ints, np.concatenate(want)), use_numpy
+        wrong, _ = _parse_bodies(items, 4, (), use_numpy=use_numpy)  # the bases are needed
+        assert not np.array_equal(wrong.ints, np.concatenate(want))
+
 def _consistent_records(lime, n):
     """Records whose observation is the translator's own output for their telemetry."""
     from flight_bundle.translator import Translator

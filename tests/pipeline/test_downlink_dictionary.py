@@ -3,6 +3,7 @@ every packet, found on the ground through ``--bundle`` (or the packet refused by
 
 from __future__ import annotations
 
+import pytest
 import zstandard
 from typer.testing import CliRunner
 
@@ -66,8 +67,13 @@ def test_packets_name_the_dictionary_and_the_ground_needs_the_bundle(tmp_path, l
     assert sink.layout.dictionary_id == dictionary_id(zdict) != 0
     packets = tier_packets(tmp_path / "outbox", sink.layout)
     assert packets and all(p.user_data[0] & wire.FLAG_DICT for p in packets)
-    assert {zstandard.get_frame_parameters(p.user_data[wire.TIER_HEADER.size:]).dict_id
-            for p in packets} == {dictionary_id(zdict)}
+    # bare zstd frames (no magic number, no dictionary id: the layout names the dictionary),
+    # which only the dictionary opens
+    frames = [p.user_data[wire.TIER_HEADER.size:] for p in packets]
+    assert not any(f.startswith(b"\x28\xb5\x2f\xfd") for f in frames)
+    assert all(wire.tier_decompressor(zdict).decompress(f) for f in frames)
+    with pytest.raises(zstandard.ZstdError):
+        wire.tier_decompressor().decompress(frames[0])
     # without the dictionary every tier packet is refused, by name, with its id
     blind = decode([tmp_path / "outbox"])
     assert blind.decisions.height == 0 and len(blind.damaged) == len(packets)
