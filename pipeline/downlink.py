@@ -635,9 +635,7 @@ def _column(
         lut = pl.Series(name, [*spec.choices, None], dtype=pl.String)
         return lut.gather(pl.Series(np.where(ok, ints, k).astype(np.uint32)))
     if spec.kind == "int":
-        if not null.any():
-            return pl.Series(name, ints)
-        return pl.Series(name, ints).scatter(np.flatnonzero(null), None)  # nulls: a few rows
+        return _with_nulls(name, ints, null)
     if inplace:  # the float values overwrite the integers they come from (no new column)
         values = ints.view(np.float64)
         if scale_inplace is not None:
@@ -649,9 +647,19 @@ def _column(
     rows, vals = special
     if len(rows):
         values[rows] = vals
-    if not null.any():  # whole numpy column, no copy
+    return _with_nulls(name, values, null)
+
+
+def _with_nulls(name: str, values: np.ndarray, null: np.ndarray) -> pl.Series:
+    """A numeric column over ``values``' own memory (no copy), null where ``null``: an Arrow
+    array with a validity bitmap (scattering nulls into a polars column copies it)."""
+    if not null.any():
         return pl.Series(name, values)
-    return pl.Series(name, values).scatter(np.flatnonzero(null), None)
+    values = np.ascontiguousarray(values)
+    valid = pa.py_buffer(np.packbits(~null, bitorder="little"))
+    arrow = pa.Array.from_buffers(pa.from_numpy_dtype(values.dtype), len(values),
+                                  [valid, pa.py_buffer(values)])
+    return pl.from_arrow(arrow).alias(name)
 
 
 def column_name(spec: FieldSpec) -> str:
