@@ -9,7 +9,9 @@ same predictors) and, for every column body the encoder produced, compares paylo
   their best ``k``, one byte per column for it, escape to 64 raw bits past 24 in unary);
 - a static model per column (trained on the same 7-day rollout): the residual's bit-length
   class coded at its trained probability (Laplace-smoothed, an ideal arithmetic coder), then
-  its mantissa bits raw;
+  its mantissa bits raw; and the same with the two bits below the leading one in the class
+  (four sub-classes per bit length, two fewer raw bits): what a static coder of today's
+  predictors could reach;
 - the empirical entropy of each column within its packet, a bound no coder reaches (its
   tables would be free).
 
@@ -68,6 +70,17 @@ def bit_class(u: np.ndarray) -> np.ndarray:
     return b
 
 
+def fine_class(u: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sub-class (bit length ``b``, the ``SUB`` bits below the leading one) and the raw bits left."""
+    raw = np.maximum(b - 1 - SUB, 0)
+    top = np.where(b > 1, (u >> raw.astype(np.uint64)) & np.uint64((1 << SUB) - 1), 0).astype(np.int64)
+    return b * (1 << SUB) + top, raw
+
+
+SUB = 2
+FINE = 66 << SUB
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--cache", type=Path, default=None, help="pickle of the rollout records")
@@ -88,22 +101,26 @@ def main() -> None:
     z3 = zstandard.ZstdCompressor(compression_params=wire.tier_compression(3), dict_data=zdict)  # as sent
     z19 = zstandard.ZstdCompressor(compression_params=wire.tier_compression(19), dict_data=zdict)
     hist: dict[tuple, np.ndarray] = defaultdict(lambda: np.ones(66))
+    fine: dict[tuple, np.ndarray] = defaultdict(lambda: np.full(FINE, 0.5))
     for _, u in training:
         b = bit_class(u)
+        f, _ = fine_class(u, b)
         for blk, sl in (("head", slice(0, 2)), ("rest", slice(2, None))):
             for c in range(u.shape[1]):
                 hist[(u.shape[1], c, blk)] += np.bincount(b[sl, c], minlength=66)[:66]
+                fine[(u.shape[1], c, blk)] += np.bincount(f[sl, c], minlength=FINE)[:FINE]
     bodies = capture(config, layout, records)
     n = len(records)
     tot = dict.fromkeys(("zstd 3 + dictionary", "zstd 19 + dictionary", "adaptive Rice",
-                         "static class model", "entropy bound"), 0.0)
+                         "static class model", "static fine model", "entropy bound"), 0.0)
     for body, u in bodies:
         cols = u.shape[1]
         rest = len(body) - planes_bytes(u) - cols  # the body without residual bytes and widths
         tot["zstd 3 + dictionary"] += len(z3.compress(body))
         tot["zstd 19 + dictionary"] += len(z19.compress(body))
-        rice = ent = static = 0.0
+        rice = ent = static = static_fine = 0.0
         b = bit_class(u)
+        f, raw = fine_class(u, b)
         for blk, sl in (("head", slice(0, 2)), ("rest", slice(2, None))):
             for c in range(cols):
                 x = u[sl, c]
@@ -114,8 +131,11 @@ def main() -> None:
                 ent += float(-(cnt * np.log2(cnt / cnt.sum())).sum())
                 p = hist[(cols, c, blk)] / hist[(cols, c, blk)].sum()
                 static += float((-np.log2(p[b[sl, c]])).sum() + np.maximum(b[sl, c] - 1, 0).sum())
+                q = fine[(cols, c, blk)] / fine[(cols, c, blk)].sum()
+                static_fine += float((-np.log2(q[f[sl, c]])).sum() + raw[sl, c].sum())
         tot["adaptive Rice"] += rest + rice / 8
         tot["static class model"] += rest + static / 8
+        tot["static fine model"] += rest + static_fine / 8
         tot["entropy bound"] += rest + ent / 8
     print(f"{len(bodies)} column bodies of {n} records (the few beyond the packets sent are the "
           "encoder's discarded first tries at a packet's row count; every variant codes the same "
