@@ -84,5 +84,7 @@ def main() -> None:
         sys.exit(2)
 
 
-if __name__ == "__main__":
-    main()
+if __name__ == "__main__":  # python -m pipeline.cli: the sub-commands register on the app of
+    from pipeline.cli import main as _main  # the imported module, not on this __main__ copy's
+
+    _main()

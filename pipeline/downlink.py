@@ -824,15 +824,29 @@ def _rows_frame(r: _Rows, layout_id: int) -> pl.DataFrame:
         counts = np.zeros(len(r.ints) + 1, np.int32)
         for row, texts in r.problems.items():
             counts[row + 1] = len(texts)
-        texts = [t for row in sorted(r.problems) for t in r.problems[row]]
-        offsets = pa.array(np.cumsum(counts, dtype=np.int32))
-        lists = pa.ListArray.from_arrays(offsets, pa.array(texts, pa.string()))
+        texts = [t.encode() for row in sorted(r.problems) for t in r.problems[row]]
+        lists = pa.ListArray.from_arrays(_arrow_int32(np.cumsum(counts, dtype=np.int32)), _arrow_strings(texts))
         series.append(pl.from_arrow(lists).alias("problems"))
     series.append(pl.Series(f"thin_k.t{stream.tier}", r.ks, dtype=pl.Int32))
     if stream.tier == 0:
         series.append(pl.Series("layout_id", np.full(len(r.ints), layout_id, np.int64)))
     return pl.DataFrame(series)
 
+
+
+# Arrow arrays built from their buffers: ``pa.array`` imports pandas (a quarter of a second of
+# every decode command) to check whether its input is a pandas object.
+def _arrow_int32(values: np.ndarray) -> pa.Array:
+    values = np.ascontiguousarray(values, np.int32)
+    return pa.Array.from_buffers(pa.int32(), len(values), [None, pa.py_buffer(values)])
+
+
+def _arrow_strings(encoded: list[bytes]) -> pa.Array:
+    """UTF-8 ``encoded`` texts as an Arrow string array."""
+    offsets = np.zeros(len(encoded) + 1, np.int32)
+    np.cumsum([len(b) for b in encoded], out=offsets[1:])
+    return pa.Array.from_buffers(pa.string(), len(encoded),
+                                 [None, pa.py_buffer(offsets), pa.py_buffer(b"".join(encoded))])
 
 # -- the decoder ----------------------------------------------------------------------------
 

@@ -97,6 +97,24 @@ def test_units_in_column_names_and_sidecar(sent, tmp_path):
     assert pl.read_parquet(paths["events"]).height == 3
 
 
+
+def test_decoding_and_writing_the_tables_do_not_import_pandas(sent, tmp_path):
+    """``pa.array`` imports pandas (a quarter of a second of every decode command): the decoder
+    builds its Arrow arrays from buffers instead. Checked in a fresh interpreter."""
+    import subprocess
+    import sys
+
+    box = tmp_path / "outbox"
+    box.mkdir()
+    for name, data in sent[2]:
+        (box / name).write_bytes(data)
+    code = ("import sys; from pathlib import Path; from pipeline.downlink import decode, write_tables; "
+            f"d = decode([Path({str(box)!r})]); write_tables(d, Path({str(tmp_path / 'd.parquet')!r})); "
+            "assert d.decisions.height and d.decisions['problems'].list.len().sum(); "
+            "print('pandas' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False", out.stderr[-2000:]
+
 def test_damage_is_reported_by_reason_and_intact_packets_survive(sent):
     layout, _, files = sent
     tier = [(n, b) for n, b in files if f"_{layout.streams[2].apid:03x}_" in n]
