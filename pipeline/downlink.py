@@ -833,7 +833,6 @@ def _rows_frame(r: _Rows, layout_id: int) -> pl.DataFrame:
     return pl.DataFrame(series)
 
 
-
 # Arrow arrays built from their buffers: ``pa.array`` imports pandas (a quarter of a second of
 # every decode command) to check whether its input is a pandas object.
 def _arrow_int32(values: np.ndarray) -> pa.Array:
@@ -847,6 +846,7 @@ def _arrow_strings(encoded: list[bytes]) -> pa.Array:
     np.cumsum([len(b) for b in encoded], out=offsets[1:])
     return pa.Array.from_buffers(pa.string(), len(encoded),
                                  [None, pa.py_buffer(offsets), pa.py_buffer(b"".join(encoded))])
+
 
 # -- the decoder ----------------------------------------------------------------------------
 
