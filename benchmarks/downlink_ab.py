@@ -25,7 +25,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parents[1]
 
 RUN = r'''
-import json, pickle, sys, tempfile, time
+import inspect, json, pickle, sys, tempfile, time
 from pathlib import Path
 from flight_bundle.downlink import Encoder
 from pipeline.downlink import decode, packet_config_for
@@ -43,11 +43,12 @@ for r in every:
     enc.add_decision(r)
 enc.close()
 files = [(f.name, f.read_bytes()) for f in sorted(out.glob("*.pkt"))]
-decode(packets_in=files[:50])  # warm: imports, numba's cache
+fast = {"kernels": True} if "kernels" in inspect.signature(decode).parameters else {}  # compiled
+decode(packets_in=files[:50], **fast)  # warm: imports, numba's cache
 best = wall = 1e9
 for _ in range(int(sys.argv[4])):
     c, w = time.process_time(), time.perf_counter()
-    d = decode(packets_in=files)
+    d = decode(packets_in=files, **fast)
     best, wall = min(best, time.process_time() - c), min(wall, time.perf_counter() - w)
 enc = Encoder(config, Path(tempfile.mkdtemp()), layout, fsync=False)
 c = time.process_time()

@@ -14,6 +14,7 @@ fastest of several runs is the one the machine's load disturbed least). The time
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import tempfile
 import time
@@ -29,9 +30,8 @@ from downlink import (  # benchmarks/downlink.py, same records
     rollout,
 )
 
-PARTS = ("_whole_packets", "split_packets", "_read_meta", "_parse_bodies", "decode_bucket",
-         "half_trig", "relations", "_stream_rows", "_restore_observation", "restore_add",
-         "_rows_frame", "_column", "_events", "_gaps", "_in_order")
+PARTS = ("_whole_packets", "split_packets", "_read_meta", "_parse_bodies", "_stream_rows",
+         "_restore_observation", "_rows_frame", "_column", "_events", "_gaps", "_in_order")
 INSIDE = {"decode_bucket": "_parse_bodies", "half_trig": "_parse_bodies", "relations": "_parse_bodies",
           "restore_add": "_restore_observation", "derive_columns": "_restore_observation",
           "_column": "_rows_frame"}
@@ -47,6 +47,7 @@ def main() -> None:
 
     import flight_bundle.downlink.derive as derive
     import pipeline.downlink as dl
+    import pipeline.downlink_kernel as dk
     from flight_bundle.downlink import dictionary_id
     from pipeline.downlink_dictionary import TRAIN_DAYS, train
     from schemas.loader import load_mission
@@ -93,6 +94,11 @@ def main() -> None:
     for name in PARTS:
         if getattr(dl, name, None) is not None:
             setattr(dl, name, timed(name, getattr(dl, name)))
+    compiled = dk.kernels()  # the compiled path, its kernels timed too
+    if compiled is not None:
+        dk._LOADED[0] = dataclasses.replace(compiled, **{
+            k: timed(k, getattr(compiled, k)) for k in ("decode_bucket", "relations", "restore_add")})
+    dl.half_trig = timed("half_trig", dl.half_trig)
     derive.Deriver.derive_columns = timed("derive_columns", derive.Deriver.derive_columns)
     # every ZstdDecompressor the decoder makes (plain, with a dictionary, meta, events) is timed
     shim = types.SimpleNamespace(**{k: getattr(zstandard, k) for k in dir(zstandard) if not k.startswith("__")})
@@ -101,12 +107,12 @@ def main() -> None:
     tier = dl.wire.tier_decompressor  # the decision tiers' bare frames
     dl.wire.tier_decompressor = lambda *a, **k: Timed(tier(*a, **k))
 
-    dl.decode(packets_in=files[:50], dictionaries=dictionaries)  # warm: imports, numba's cache
+    dl.decode(packets_in=files[:50], dictionaries=dictionaries, kernels=True)  # warm: imports, numba's cache
     best: tuple[float, dict[str, float]] | None = None
     for _ in range(args.runs):
         acc.clear()
         c = time.perf_counter()
-        d = dl.decode(packets_in=files, dictionaries=dictionaries)
+        d = dl.decode(packets_in=files, dictionaries=dictionaries, kernels=True)
         total = time.perf_counter() - c
         if best is None or total < best[0]:
             best = (total, dict(acc))

@@ -29,15 +29,8 @@ import zstandard
 from spacepackets.ccsds.spacepacket import SequenceFlags
 
 from flight_bundle.downlink import predict, wire
-from pipeline.downlink_kernel import (
-    crc16_many,
-    decode_bucket,
-    half_trig,
-    relation_arrays,
-    relations,
-    restore_add,
-    scale_inplace,
-)
+from pipeline import downlink_kernel
+from pipeline.downlink_kernel import Kernels, half_trig, relation_arrays
 from schemas.errors import ConfigError, PacketError, Problem
 from schemas.packet import (
     DICTIONARY_FILE,
@@ -50,6 +43,11 @@ from schemas.packet import (
 
 ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
 MAX_BODY = 1 << 24
+#: [B] Packets from which :func:`decode` uses the compiled kernels in a process that has not
+#: loaded them yet. Below it the numpy path is quicker than numba's start-up (~0.5 s: the
+#: import and loading the cached kernels): six months of lime, 1.6 MB, decode in 162 ms on
+#: the numpy path and 66 ms compiled (``benchmarks/downlink.py``).
+KERNEL_BYTES = 8 << 20
 
 
 class Packet(NamedTuple):
@@ -228,17 +226,17 @@ def split_packets(source: str, data: bytes) -> tuple[list[Packet], list[Damaged]
     return packets, damaged
 
 
-def _whole_packets(sources: Sequence[tuple[str, Any]]) -> list[Packet | None]:
+def _whole_packets(sources: Sequence[tuple[str, Any]], kernels: Kernels | None) -> list[Packet | None]:
     """Each source that is exactly one intact packet (the outbox's one packet per file) as a
     :class:`Packet`, else None (left to :func:`split_packets`).
 
     The primary and secondary headers of every source are read as arrays and the CRCs computed
-    in one compiled pass (:func:`pipeline.downlink_kernel.crc16_many`); without numba, None for
-    all (every file goes through :func:`split_packets`).
+    in one compiled pass (:meth:`pipeline.downlink_kernel.Kernels.crc16_many`); without the
+    kernels, None for all (every file goes through :func:`split_packets`).
     """
     out: list[Packet | None] = [None] * len(sources)
     idx = [j for j, (_, d) in enumerate(sources) if isinstance(d, bytes | bytearray) and len(d) >= wire.OVERHEAD]
-    if crc16_many is None or not idx:
+    if kernels is None or not idx:
         return out
     datas = [sources[j][1] for j in idx]
     lens = np.fromiter((len(d) for d in datas), np.int64, len(datas))
@@ -247,7 +245,7 @@ def _whole_packets(sources: Sequence[tuple[str, Any]]) -> list[Packet | None]:
     h = buf[starts[:, None] + np.arange(_DATA_AT)].astype(np.int64)
     word, seq = h[:, 0] << 8 | h[:, 1], h[:, 2] << 8 | h[:, 3]
     ends = starts + lens
-    crc = crc16_many(buf, starts, ends - 2)
+    crc = kernels.crc16_many(buf, starts, ends - 2)
     stored = buf[ends - 2].astype(np.int64) << 8 | buf[ends - 1]
     ok = ((h[:, 4] << 8 | h[:, 5]) + 7 == lens) & (word & 0x800 > 0) & (crc == stored)
     coarse = h[:, 6] << 24 | h[:, 7] << 16 | h[:, 8] << 8 | h[:, 9]
@@ -471,7 +469,7 @@ def _add_relations(V: np.ndarray, kind: np.ndarray, rels: tuple, params: np.ndar
 
 
 def _parse_bodies(
-    items: list[tuple[Packet, bytes]], cols: int, rels: tuple = (), use_numpy: bool = False,
+    items: list[tuple[Packet, bytes]], cols: int, rels: tuple = (), kernels: Kernels | None = None,
     bases: tuple[tuple[int, float], ...] = (),
 ) -> tuple[_Bulk | None, list[tuple[Packet, str]]]:
     """Parse and decode the bodies of one stream, vectorised over its packets.
@@ -479,7 +477,7 @@ def _parse_bodies(
     Only the body heads are read per packet; packets with the same row count are decoded
     together as ``columns x packets x rows`` arrays (predictor codes, widths, byte planes and
     the predictors undone with array operations, or in one pass by the numba kernel of
-    :mod:`pipeline.downlink_kernel` when it is installed; ``use_numpy`` forces the numpy path),
+    :mod:`pipeline.downlink_kernel` when ``kernels`` are given),
     so the cost per packet is a few microseconds whatever its columns' widths and predictors.
     ``bases``: the columns whose first value is sent against the packet's headers
     (:func:`flight_bundle.downlink.wire.head_bases` of the stream's fields).
@@ -512,7 +510,7 @@ def _parse_bodies(
             bad.append((items[j][0], f"payload damaged: bad body header n={meta[j, 0]} "
                                      f"columns={ncols[j]} (layout has {cols})"))
         good = [it for j, it in enumerate(items) if not (short[j] or wrong[j])]
-        again, more = _parse_bodies(good, cols, rels, use_numpy, bases)
+        again, more = _parse_bodies(good, cols, rels, kernels, bases)
         return again, bad + more
     keep = items
     bodies = [b for _, b in items]
@@ -555,7 +553,7 @@ def _parse_bodies(
     off = np.zeros(P, np.int64)
     sun = [r for r in rels if r.kind == predict.SUN]
     half_c = half_s = None
-    if sun and decode_bucket is not None and not use_numpy:
+    if sun and kernels is not None:
         one = len(np.unique(n)) == 1  # one bucket hands over its own arrays (no copy)
         half_c, half_s = (np.empty(0), np.empty(0)) if one else (np.empty((3, total)), np.empty((3, total)))
     for size in np.unique(n):
@@ -563,12 +561,12 @@ def _parse_bodies(
         h = min(wire.HEADS, int(size))
         hb = (hw[g] * h).sum(axis=1)
         off[g] = heads_off[g] + hb + (rw[g] * (int(size) - h)).sum(axis=1)
-        if decode_bucket is not None and not use_numpy:
+        if kernels is not None:
             V = np.empty((cols, len(g), int(size)), np.int64)
-            decode_bucket(buf, heads_off[g], hw[g], rw[g], kind[g], coef[g], base[g], broken[g], int(size), V)
+            kernels.decode_bucket(buf, heads_off[g], hw[g], rw[g], kind[g], coef[g], base[g], broken[g], int(size), V)
             if rels:
                 hc, hs = half_trig(V, rels)  # numpy's cos, sin: the encoder's very numbers
-                relations(V, kind[g], *relation_arrays(rels), params[g], broken[g], int(size), hc, hs)
+                kernels.relations(V, kind[g], *relation_arrays(rels), params[g], broken[g], int(size), hc, hs)
                 if half_c is not None and len(g) == P:  # one bucket: its arrays as they are
                     half_c, half_s = hc.reshape(3, -1), hs.reshape(3, -1)
                 elif half_c is not None:
@@ -618,14 +616,15 @@ def _parse_bodies(
             if not any(b[0] is keep[j][0] for b in bad):
                 bad.append((keep[j][0], "payload damaged: body is shorter than its columns need"))
         good = [(p, b) for j, (p, b) in enumerate(keep) if not broken[j]]
-        again, more = _parse_bodies(good, cols, rels, use_numpy, bases)
+        again, more = _parse_bodies(good, cols, rels, kernels, bases)
         return again, bad + more
     half = (half_c, half_s) if half_c is not None else None
     return _Bulk(n, ints.T, specials, strings, meta[:, 3], meta[:, 4], meta[:, 5], half), bad
 
 
 def _column(
-    spec: FieldSpec, ints: np.ndarray, null: np.ndarray, special: tuple, inplace: bool = False
+    spec: FieldSpec, ints: np.ndarray, null: np.ndarray, special: tuple, inplace: bool = False,
+    kernels: Kernels | None = None,
 ) -> pl.Series:
     """One decoded column; ``inplace``: a float column's values are written over ``ints``."""
     name = column_name(spec)
@@ -638,8 +637,8 @@ def _column(
         return _with_nulls(name, ints, null)
     if inplace:  # the float values overwrite the integers they come from (no new column)
         values = ints.view(np.float64)
-        if scale_inplace is not None:
-            scale_inplace(ints, values, spec.step)
+        if kernels is not None:
+            kernels.scale_inplace(ints, values, spec.step)
         else:
             np.multiply(ints, spec.step, out=values)  # numpy copies the overlapping input
     else:
@@ -732,7 +731,7 @@ def _stream_rows(stream: StreamLayout, bulk: _Bulk) -> _Rows:
     return _Rows(stream, ints, null, special, problems, bulk.k[pk], cycles, half)
 
 
-def _restore_observation(layout: PacketLayout, rows: list[_Rows]) -> int:
+def _restore_observation(layout: PacketLayout, rows: list[_Rows], kernels: Kernels | None = None) -> int:
     """Add the re-derived observation back to residual rows; returns rows left unrecoverable.
 
     A row sent as a residual (``obs.basis`` 1) whose telemetry did not arrive cannot be
@@ -789,9 +788,9 @@ def _restore_observation(layout: PacketLayout, rows: list[_Rows]) -> int:
         steps = np.array([t.stream.fields[c].step for c in rc])
         basis = (t.ints[:, bc] == 1) & ~t.null[:, bc]
         T, rs = t.ints.T, _span(rc)
-        if restore_add is not None and isinstance(rs, slice) and T.flags.c_contiguous:
+        if kernels is not None and isinstance(rs, slice) and T.flags.c_contiguous:
             lost_rows = np.zeros(len(basis), bool)
-            restore_add(T[rs], derived[_span(comps)], steps, basis, t.null.T[rs], lost_rows)
+            kernels.restore_add(T[rs], derived[_span(comps)], steps, basis, t.null.T[rs], lost_rows)
             lost += int(lost_rows.sum())
             continue
         with np.errstate(invalid="ignore", over="ignore"):
@@ -816,9 +815,9 @@ def _span(idx) -> slice | np.ndarray:
     return idx
 
 
-def _rows_frame(r: _Rows, layout_id: int) -> pl.DataFrame:
+def _rows_frame(r: _Rows, layout_id: int, kernels: Kernels | None = None) -> pl.DataFrame:
     stream = r.stream
-    series = [_column(f, r.ints[:, c], r.null[:, c], r.special[c], inplace=True)
+    series = [_column(f, r.ints[:, c], r.null[:, c], r.special[c], inplace=True, kernels=kernels)
               for c, f in enumerate(stream.fields)]  # r.ints is not read after its frame
     if "time [s]" in [s.name for s in series]:
         counts = np.zeros(len(r.ints) + 1, np.int32)
@@ -856,17 +855,25 @@ def decode(
     packets_in: Iterable[tuple[str, bytes]] | None = None,
     layouts: Sequence[tuple[PacketLayout, bytes | None]] = (),
     dictionaries: Iterable[bytes] = (),
+    kernels: bool | None = None,
 ) -> Decoded:
     """Decode packet files (or in-memory ``(name, bytes)`` pairs); never raises on damage.
 
     ``dictionaries``: the trained zstd dictionaries the packets may name (a bundle's
     :data:`schemas.packet.DICTIONARY_FILE`, see :func:`bundle_dictionaries`); a packet
     compressed with one that is not given is listed as damaged, with its id.
+    ``kernels``: decode with the compiled kernels (True), the numpy path (False), or the faster
+    of the two for the input (None): the kernels for :data:`KERNEL_BYTES` of packets or more,
+    or once this process has loaded them. Both give the same tables.
     """
     packets: list[Packet] = []
     damaged: list[Damaged] = []
     sources = list(packets_in or ()) + list(iter_inputs(inputs or ()))
-    whole = _whole_packets(sources)
+    if kernels is None:
+        kernels = downlink_kernel.loaded() or sum(
+            len(d) for _, d in sources if isinstance(d, bytes | bytearray)) >= KERNEL_BYTES
+    compiled = downlink_kernel.kernels() if kernels else None
+    whole = _whole_packets(sources, compiled)
     for (name, data), packet in zip(sources, whole, strict=True):
         if packet is not None:  # the file is one intact packet (checked in one pass for all)
             packets.append(packet)
@@ -958,7 +965,7 @@ def decode(
                                                      "step": f.step, "kind": f.kind,
                                                      "signal": f.signal, "residual": f.residual})
             bulk, bad = _parse_bodies(items, len(stream.fields), predict.relations(stream.fields),
-                                      bases=wire.head_bases(stream.fields))
+                                      compiled, wire.head_bases(stream.fields))
             for p, why in bad:
                 damaged.append(Damaged(p.source, p.offset, len(p.raw), p.apid, p.seq, why))
             if bulk is None:
@@ -972,8 +979,8 @@ def decode(
                     int(bulk.window_records[j]), int(bulk.k[j]), kept)
             thinning += windows.values()
             stream_rows.append(_stream_rows(stream, bulk))
-        unrecoverable += _restore_observation(L, stream_rows)
-        tier_frames = [_rows_frame(r, layout_id) for r in stream_rows]
+        unrecoverable += _restore_observation(L, stream_rows, compiled)
+        tier_frames = [_rows_frame(r, layout_id, compiled) for r in stream_rows]
         if tier_frames:
             same = all(np.array_equal(r.cycles, stream_rows[0].cycles) for r in stream_rows)
             if same:  # every tier holds the same cycles in the same order: no join needed

@@ -9,17 +9,17 @@ fallback when numba is not installed; a test pins the two to the same integers. 
 step is ``rint(c * q[i-1]) - q[i-2]`` with ``c = k / 2**29`` evaluated in the same order as
 :func:`flight_bundle.downlink.predict.sine_predict`, so both give the same integers.
 
-Compiled on first use and cached next to this file (``cache=True``).
+:func:`kernels` imports numba and compiles them on its first call (cached next to this file,
+``cache=True``): numba's start-up costs ~0.5 s a process, more than the numpy path needs for
+a few months of packets, so the decoder asks for them only for large inputs.
 """
 
 from __future__ import annotations
 
-import numpy as np
+from collections.abc import Callable
+from dataclasses import dataclass
 
-try:
-    import numba
-except ImportError:  # pragma: no cover - the numpy path runs without it
-    numba = None
+import numpy as np
 
 _LIMIT = 2.0**62
 _SINE_ONE = float(2**29)
@@ -250,14 +250,6 @@ def relation_arrays(rels) -> tuple[np.ndarray, ...]:
     return rk, rt, rs, rn, rsc
 
 
-if numba is not None:
-    _to_int = numba.njit(cache=True, nogil=True, inline="always")(_to_int)
-    decode_bucket = numba.njit(cache=True, nogil=True)(_decode_bucket)
-    relations = numba.njit(cache=True, nogil=True)(_relations)
-else:  # pragma: no cover
-    decode_bucket = relations = None
-
-
 def _restore_add(ints, derived, steps, basis, null, lost):  # pragma: no cover - jitted
     """``ints[c, i] += rint(derived[c, i] / steps[c])`` on residual rows (``basis``); a row
     whose derivation is not finite (or out of range) becomes null in that column and is
@@ -277,8 +269,6 @@ def _restore_add(ints, derived, steps, basis, null, lost):  # pragma: no cover -
 
 
 _LIMIT_RESTORE = 2.0**60
-
-restore_add = numba.njit(cache=True, nogil=True)(_restore_add) if numba is not None else None
 
 
 def _crc_tables() -> np.ndarray:
@@ -322,17 +312,11 @@ def _crc16_many(buf, starts, ends, table, out):  # pragma: no cover - jitted
         out[j] = crc
 
 
-_crc16_jit = numba.njit(cache=True, nogil=True)(_crc16_many) if numba is not None else None
-
-
 def crc16_many(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray | None:
     """CRC-16/CCITT-FALSE of many byte ranges of ``buf`` in one compiled pass (None without
     numba: the caller falls back to ``binascii.crc_hqx`` per packet)."""
-    if _crc16_jit is None:
-        return None
-    out = np.empty(len(starts), np.uint32)
-    _crc16_jit(buf, starts.astype(np.int64), ends.astype(np.int64), _CRC_T, out)
-    return out
+    k = kernels()
+    return None if k is None else k.crc16_many(buf, starts, ends)
 
 
 def _scale_inplace(ints, values, step):  # pragma: no cover - jitted
@@ -343,4 +327,43 @@ def _scale_inplace(ints, values, step):  # pragma: no cover - jitted
         values[i] = ints[i] * step
 
 
-scale_inplace = numba.njit(cache=True, nogil=True)(_scale_inplace) if numba is not None else None
+@dataclass(frozen=True)
+class Kernels:
+    """The compiled kernels (:func:`kernels`)."""
+
+    decode_bucket: Callable
+    relations: Callable
+    restore_add: Callable
+    scale_inplace: Callable
+    crc16: Callable
+
+    def crc16_many(self, buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+        """CRC-16/CCITT-FALSE of ``buf[starts[j]:ends[j]]`` for every j (:func:`_crc16_many`)."""
+        out = np.empty(len(starts), np.uint32)
+        self.crc16(buf, starts.astype(np.int64), ends.astype(np.int64), _CRC_T, out)
+        return out
+
+
+_LOADED: list[Kernels | None] = []  # empty until the first kernels() call
+
+
+def kernels() -> Kernels | None:
+    """The compiled kernels, None without numba; numba is imported and they are compiled (or
+    read from the cache) on the first call."""
+    if not _LOADED:
+        try:
+            import numba
+        except ImportError:  # pragma: no cover - the numpy path runs without it
+            _LOADED.append(None)
+            return None
+        global _to_int  # _relations calls it: compiled first, inlined there
+        _to_int = numba.njit(cache=True, nogil=True, inline="always")(_to_int)
+        jit = numba.njit(cache=True, nogil=True)
+        _LOADED.append(Kernels(jit(_decode_bucket), jit(_relations), jit(_restore_add),
+                               jit(_scale_inplace), jit(_crc16_many)))
+    return _LOADED[0]
+
+
+def loaded() -> bool:
+    """True once this process has the compiled kernels (their start-up is paid)."""
+    return bool(_LOADED) and _LOADED[0] is not None

@@ -175,7 +175,9 @@ def test_fuzz_never_crashes_and_recovers_every_intact_packet(sent, data):
     damage = damage[:cut]
     dup_at = data.draw(st.integers(0, len(files) - 1))
     pieces = [bytes(damage), files[dup_at][1]]
-    d = decode(packets_in=[("stream", pieces[0]), ("dup", pieces[1])], layouts=[(layout, None)])
+    compiled = data.draw(st.booleans())  # both decode paths
+    d = decode(packets_in=[("stream", pieces[0]), ("dup", pieces[1])], layouts=[(layout, None)],
+               kernels=compiled)
     intact = [i for i in range(len(files)) if i not in hit and bounds[i + 1] <= cut]
     got = {(p.apid, p.seq) for p in _intact_keys(pieces)}
     cycles = set(d.decisions["cycle"].to_list()) if d.decisions.height else set()
@@ -249,7 +251,7 @@ def test_batched_crc_and_headers_agree_with_the_per_file_reader(sent):
     import random
 
     from pipeline.downlink import _whole_packets, split_packets
-    from pipeline.downlink_kernel import crc16_many
+    from pipeline.downlink_kernel import crc16_many, kernels
 
     rng = random.Random(7)
     chunks = [bytes(rng.randrange(256) for _ in range(n)) for n in (0, 1, 7, 8, 9, 15, 16, 17, 300)]
@@ -266,7 +268,7 @@ def test_batched_crc_and_headers_agree_with_the_per_file_reader(sent):
     files[2] = (files[2][0], bytes(flipped))
     files[3] = (files[3][0], files[3][1] + files[4][1])  # two packets in one file
     files.append(("short", files[5][1][:10]))
-    whole = _whole_packets(files)
+    whole = _whole_packets(files, kernels())
     assert whole[2] is None and whole[3] is None and whole[-1] is None
     for (name, data), packet in zip(files, whole, strict=True):
         if packet is not None:
@@ -281,6 +283,7 @@ def test_every_predictor_round_trips_exactly(n):
 
     from flight_bundle.downlink import predict
     from pipeline.downlink import Packet, _parse_bodies
+    from pipeline.downlink_kernel import kernels
 
     ints, stream = _predictor_stream(n)
     rels = predict.relations(stream.fields)
@@ -295,7 +298,7 @@ def test_every_predictor_round_trips_exactly(n):
         items.append((Packet("x", 0, 0x100, 0, 3, 0.0, SCHEMA_VERSION, 0, ud, b""), body))
     want = np.concatenate([ints, ints[::-1], ints[: max(1, n // 2)]])
     for use_numpy in (False, True):  # the numba kernel (when installed) and the numpy path
-        bulk, bad = _parse_bodies(items, len(stream.fields), rels, use_numpy=use_numpy)
+        bulk, bad = _parse_bodies(items, len(stream.fields), rels, None if use_numpy else kernels())
         assert bad == []
         assert np.array_equal(bulk.ints, want), use_numpy
     if n == 57:
@@ -315,6 +318,7 @@ def test_time_and_cycle_heads_are_sent_against_the_packet_headers(n):
     import zstandard
 
     from pipeline.downlink import Packet, _parse_bodies
+    from pipeline.downlink_kernel import kernels
     from schemas.packet import FieldSpec
 
     fields = (FieldSpec(name="cycle", key="cycle", unit="1", step=1, kind="int"),
@@ -338,9 +342,10 @@ def test_time_and_cycle_heads_are_sent_against_the_packet_headers(n):
         items.append((Packet("x", 0, 0x100, j, 3, wire.cuc_seconds(t0), SCHEMA_VERSION, 0, ud, b""), body))
         want.append(ints)
     for use_numpy in (False, True):
-        bulk, bad = _parse_bodies(items, 4, (), use_numpy=use_numpy, bases=bases)
+        compiled = None if use_numpy else kernels()
+        bulk, bad = _parse_bodies(items, 4, (), compiled, bases)
         assert bad == [] and np.array_equal(bulk.ints, np.concatenate(want)), use_numpy
-        wrong, _ = _parse_bodies(items, 4, (), use_numpy=use_numpy)  # the bases are needed
+        wrong, _ = _parse_bodies(items, 4, (), compiled)  # the bases are needed
         assert not np.array_equal(wrong.ints, np.concatenate(want))
 
 def _consistent_records(lime, n):
@@ -485,16 +490,27 @@ def test_the_sun_predictors_half_angles_are_the_derivations_own(lime):
     assert np.isfinite(plain[sigma]).all()
 
 
-def test_the_numpy_path_decodes_the_same_table_as_the_kernels(sent, monkeypatch):
-    """Without numba (every compiled helper absent) the decoder gives the same tables: the
-    per-file reader, numpy scaling, the numpy body path and the derivation's own cosines."""
-    import pipeline.downlink as dl
-
+def test_the_numpy_path_decodes_the_same_table_as_the_kernels(sent):
+    """Without the compiled kernels the decoder gives the same tables: the per-file reader,
+    numpy scaling, the numpy body path and the derivation's own cosines."""
     _, _, files = sent
-    with_kernels = decode(packets_in=files)
-    for name in ("crc16_many", "scale_inplace", "decode_bucket", "relations", "restore_add"):
-        monkeypatch.setattr(dl, name, None)
-    without = decode(packets_in=files)
+    with_kernels = decode(packets_in=files, kernels=True)
+    without = decode(packets_in=files, kernels=False)
     assert with_kernels.decisions.equals(without.decisions)
     assert with_kernels.decisions.height == N
     assert [d.reason for d in with_kernels.damaged] == [d.reason for d in without.damaged]
+
+
+def test_the_kernels_are_loaded_only_for_large_inputs():
+    """A fresh process decodes a few packets with the numpy path (numba's start-up would cost
+    more than it saves), loads the kernels for :data:`KERNEL_BYTES` of packets, and keeps
+    using them once loaded."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from pipeline import downlink as dl, downlink_kernel as dk; "
+            "dl.decode(packets_in=[('a.pkt', b'x' * 64)]); small = dk.loaded() or 'numba' in sys.modules; "
+            "dl.decode(packets_in=[('b.pkt', bytes(dl.KERNEL_BYTES))]); big = dk.loaded(); "
+            "print(small, big)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False", "True"], out.stderr[-2000:]
