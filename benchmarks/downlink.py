@@ -102,6 +102,22 @@ def cached_rollout(mission, days: float, cache: Path | None) -> list[dict]:
     return records
 
 
+def lime_inputs(ap: argparse.ArgumentParser | None = None):
+    """``--cache`` and ``--days`` added to ``ap`` (its own options too) and parsed; returns
+    ``(args, mission, records, plain)``: lime, its rollout (:func:`cached_rollout`) and its
+    packet settings without the dictionary, what every downlink benchmark starts from."""
+    from pipeline.downlink import packet_config_for
+    from schemas.loader import load_mission
+
+    ap = ap or argparse.ArgumentParser()
+    ap.add_argument("--cache", type=Path, default=None, help="pickle of the rollout records")
+    ap.add_argument("--days", type=float, default=182.5)
+    args = ap.parse_args()
+    mission = load_mission(Path(__file__).parents[1] / "missions" / "lime.yaml")
+    records = cached_rollout(mission, args.days, args.cache)
+    plain = packet_config_for(mission).model_copy(update={"use_dictionary": False})
+    return args, mission, records, plain
+
 def layout_of(mission, config, dictionary_id: int = 0):
     """The packet layout ``mission``'s encoder writes under ``config`` (and its decoder reads)."""
     from schemas.packet import build_layout

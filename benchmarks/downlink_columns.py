@@ -22,17 +22,15 @@ chosen ones (residuals computed here, not a wire format; coefficients counted at
 
 from __future__ import annotations
 
-import argparse
 import os
 from collections import defaultdict
-from pathlib import Path
 
 import numpy as np
 import zstandard
 from downlink import (  # benchmarks/downlink.py, same records
-    cached_rollout,
     capture_bodies,
     layout_of,
+    lime_inputs,
 )
 
 D2R = np.pi / 180.0
@@ -61,18 +59,9 @@ def _rotation(phi):
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--cache", type=Path, default=None, help="pickle of the rollout records")
-    ap.add_argument("--days", type=float, default=182.5)
-    args = ap.parse_args()
-
     from flight_bundle.downlink import wire
-    from pipeline.downlink import packet_config_for
-    from schemas.loader import load_mission
 
-    mission = load_mission(Path(__file__).parents[1] / "missions" / "lime.yaml")
-    records = cached_rollout(mission, args.days, args.cache)
-    config = packet_config_for(mission).model_copy(update={"use_dictionary": False})
+    _, mission, records, config = lime_inputs()
     layout = layout_of(mission, config)
     n = len(records)
     names = {len(s.fields): s for s in layout.streams}

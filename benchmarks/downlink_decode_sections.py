@@ -24,9 +24,9 @@ from pathlib import Path
 
 import zstandard
 from downlink import (  # benchmarks/downlink.py, same records
-    cached_rollout,
     encode,
     layout_of,
+    lime_inputs,
     rollout,
 )
 
@@ -39,23 +39,17 @@ INSIDE = {"decode_bucket": "_parse_bodies", "half_trig": "_parse_bodies", "relat
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--cache", type=Path, default=None, help="pickle of the rollout records")
-    ap.add_argument("--days", type=float, default=182.5)
     ap.add_argument("--runs", type=int, default=9)
     ap.add_argument("--plain", action="store_true", help="packets without the dictionary")
-    args = ap.parse_args()
+    args, mission, records, plain = lime_inputs(ap)
 
     import flight_bundle.downlink.derive as derive
     import pipeline.downlink as dl
     import pipeline.downlink_kernel as dk
     from flight_bundle.downlink import dictionary_id
     from pipeline.downlink_dictionary import TRAIN_DAYS, train
-    from schemas.loader import load_mission
 
-    mission = load_mission(Path(__file__).parents[1] / "missions" / "lime.yaml")
-    records = cached_rollout(mission, args.days, args.cache)
     config = dl.packet_config_for(mission)
-    plain = config.model_copy(update={"use_dictionary": False})
     layout = layout_of(mission, plain)
     tmp = Path(tempfile.mkdtemp(prefix="decode-sections-"))
     dictionaries: list[bytes] = []

@@ -23,17 +23,15 @@ strings) as it is; packet headers are the same for all and not counted.
 
 from __future__ import annotations
 
-import argparse
 import os
 from collections import defaultdict
-from pathlib import Path
 
 import numpy as np
 import zstandard
 from downlink import (  # benchmarks/downlink.py, same records
-    cached_rollout,
     capture_bodies,
     layout_of,
+    lime_inputs,
     rollout,
 )
 
@@ -82,19 +80,10 @@ FINE = 66 << SUB
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--cache", type=Path, default=None, help="pickle of the rollout records")
-    ap.add_argument("--days", type=float, default=182.5)
-    args = ap.parse_args()
-
     from flight_bundle.downlink import wire
-    from pipeline.downlink import packet_config_for
     from pipeline.downlink_dictionary import TRAIN_DAYS, train
-    from schemas.loader import load_mission
 
-    mission = load_mission(Path(__file__).parents[1] / "missions" / "lime.yaml")
-    records = cached_rollout(mission, args.days, args.cache)
-    config = packet_config_for(mission).model_copy(update={"use_dictionary": False})
+    _, mission, records, config = lime_inputs()
     layout = layout_of(mission, config)
     training = capture(config, layout, rollout(mission, TRAIN_DAYS, seed0=1000))
     zdict = zstandard.ZstdCompressionDict(train([b for b, _ in training], config.zstd_level))

@@ -11,12 +11,11 @@ re-derived from the quantised telemetry), so the packets hardly shrink while the
 
 from __future__ import annotations
 
-import argparse
 import os
 import tempfile
 from pathlib import Path
 
-from downlink import cached_rollout, csv_gzip_bytes, csv_gzip_per_window, encode, layout_of
+from downlink import csv_gzip_bytes, csv_gzip_per_window, encode, layout_of, lime_inputs
 
 ATTITUDE = ("ADCS_EST_ROLL", "ADCS_EST_PITCH", "ADCS_EST_YAW")
 RATES = ("ADCS_RATE_X", "ADCS_RATE_Y", "ADCS_RATE_Z")
@@ -28,18 +27,8 @@ VARIANTS = (  # label, attitude step [deg], rate step [deg/s] (None: as declared
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--cache", type=Path, default=None, help="pickle of the rollout records")
-    ap.add_argument("--days", type=float, default=182.5)
-    args = ap.parse_args()
-
-    from pipeline.downlink import packet_config_for
-    from schemas.loader import load_mission
-
-    mission = load_mission(Path(__file__).parents[1] / "missions" / "lime.yaml")
-    records = cached_rollout(mission, args.days, args.cache)
+    _, mission, records, plain = lime_inputs()
     n = len(records)
-    plain = packet_config_for(mission).model_copy(update={"use_dictionary": False})
     print(f"{n} records, {plain.pass_interval_s / 3600:g} h windows, no dictionary; bytes per record")
     for label, att, rate in VARIANTS:
         steps = dict(plain.column_step)
