@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flight_bundle.downlink import predict
+
 _LIMIT = 2.0**62
 _SINE_ONE = float(2**29)
 
@@ -229,9 +231,7 @@ def half_trig(V: np.ndarray, rels) -> tuple[np.ndarray, np.ndarray]:
         return np.zeros((3, 0, 0)), np.zeros((3, 0, 0))
     rel = sun[0]
     with np.errstate(invalid="ignore", over="ignore"):
-        half = np.stack([0.5 * ((V[rel.sources[a]] * rel.scales[8 + a]) * rel.scales[11 + a])
-                         for a in range(3)])
-        return np.cos(half), np.sin(half)
+        return predict.half_trig_of([V[rel.sources[a]] for a in range(3)], rel)
 
 
 def relation_arrays(rels) -> tuple[np.ndarray, ...]:

@@ -162,8 +162,13 @@ def attitude_half_trig(q: np.ndarray, rel: Relation) -> tuple[np.ndarray, np.nda
     the same telemetry (the angle as the telemetry's value times its SI factor, halved), so the
     ground computes them once for the Sun predictor and the observation's MRPs.
     """
-    half = np.stack([0.5 * ((q[:, rel.sources[a]] * rel.scales[8 + a]) * rel.scales[11 + a])
-                     for a in range(3)])
+    return half_trig_of([q[:, rel.sources[a]] for a in range(3)], rel)
+
+
+def half_trig_of(angles: Sequence[np.ndarray], rel: Relation) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`attitude_half_trig` of the three integer angle arrays (any shape, e.g. the ground
+    decoder's ``packets x rows``), stacked on a first axis of 3."""
+    half = np.stack([0.5 * ((angles[a] * rel.scales[8 + a]) * rel.scales[11 + a]) for a in range(3)])
     return np.cos(half), np.sin(half)
 
 
