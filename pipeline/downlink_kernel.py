@@ -312,13 +312,6 @@ def _crc16_many(buf, starts, ends, table, out):  # pragma: no cover - jitted
         out[j] = crc
 
 
-def crc16_many(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray | None:
-    """CRC-16/CCITT-FALSE of many byte ranges of ``buf`` in one compiled pass (None without
-    numba: the caller falls back to ``binascii.crc_hqx`` per packet)."""
-    k = kernels()
-    return None if k is None else k.crc16_many(buf, starts, ends)
-
-
 def _scale_inplace(ints, values, step):  # pragma: no cover - jitted
     """``values[i] = ints[i] * step`` where ``values`` is ``ints``'s memory seen as float64:
     each cell is read before it is written, so no copy of the integers is needed (numpy

@@ -251,16 +251,17 @@ def test_batched_crc_and_headers_agree_with_the_per_file_reader(sent):
     import random
 
     from pipeline.downlink import _whole_packets, split_packets
-    from pipeline.downlink_kernel import crc16_many, kernels
+    from pipeline.downlink_kernel import kernels
 
     rng = random.Random(7)
     chunks = [bytes(rng.randrange(256) for _ in range(n)) for n in (0, 1, 7, 8, 9, 15, 16, 17, 300)]
     chunks += [b for _, b in sent[2]]
     lens = np.array([len(c) for c in chunks])
     starts = np.concatenate(([0], np.cumsum(lens)[:-1]))
-    got = crc16_many(np.frombuffer(b"".join(chunks), np.uint8), starts, starts + lens)
-    if got is None:
+    compiled = kernels()
+    if compiled is None:
         pytest.skip("numba is not installed: the per-file reader is the only one")
+    got = compiled.crc16_many(np.frombuffer(b"".join(chunks), np.uint8), starts, starts + lens)
     assert got.tolist() == [binascii.crc_hqx(c, 0xFFFF) for c in chunks]
     files = list(sent[2])
     flipped = bytearray(files[2][1])
@@ -268,7 +269,7 @@ def test_batched_crc_and_headers_agree_with_the_per_file_reader(sent):
     files[2] = (files[2][0], bytes(flipped))
     files[3] = (files[3][0], files[3][1] + files[4][1])  # two packets in one file
     files.append(("short", files[5][1][:10]))
-    whole = _whole_packets(files, kernels())
+    whole = _whole_packets(files, compiled)
     assert whole[2] is None and whole[3] is None and whole[-1] is None
     for (name, data), packet in zip(files, whole, strict=True):
         if packet is not None:
