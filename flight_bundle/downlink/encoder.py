@@ -473,10 +473,10 @@ class Encoder:
         guess = max(1, int(limit / s.bytes_per_record)) if s.bytes_per_record else len(idx)
         while start < len(idx):
             n = min(guess, len(idx) - start, 0xFFFF)
+            t0 = float(p.times[idx[start]]) if p.times is not None else self._window_start or 0.0
             while True:
                 sel = idx[start : start + n]
                 whole = choice if k == 1 and n == n_all else None
-                t0 = float(p.times[sel[0]]) if p.times is not None else self._window_start or 0.0
                 ud = self._tier_user_data(s, p, ints[sel], sel, k, header, t0, whole)
                 if len(ud) <= limit or n == 1:
                     break
