@@ -9,8 +9,9 @@ thinned. Events are never thinned.
 
 Packets are written to the outbox one per file, ``<counter>_<apid>_<seq>.pkt``, under a
 temporary name and then renamed. The sequence count of each APID and the file counter live in
-``.downlink-state.json`` (written before the packets it reserves counts for), so a restart
-continues them: a crash can leave a gap, never a reused count.
+two state slots written in turn (:mod:`flight_bundle.downlink.state`; saved before the packets
+they reserve counts for), so a restart continues them: a crash can leave a gap, never a reused
+count.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import json
 import math
 import operator
 import os
+import re
 import struct
 from collections.abc import Hashable, Mapping, Sequence
 from dataclasses import dataclass
@@ -31,10 +33,10 @@ from spacepackets.ccsds.spacepacket import SequenceFlags
 
 from flight_bundle.downlink import predict, wire
 from flight_bundle.downlink.derive import Deriver
+from flight_bundle.downlink.state import StateSlots
 from schemas.errors import PacketError
 from schemas.packet import PacketConfig, PacketLayout, StreamLayout
 
-STATE_FILE = ".downlink-state.json"
 MAX_PROBLEM_CHARS = 240
 MAX_PROBLEMS = 16
 
@@ -100,10 +102,11 @@ class Encoder:
         outbox: Directory the packets go to (created if missing).
         layout: Field layout (:func:`schemas.packet.build_layout`).
         dictionary: zstd dictionary bytes; its id must match ``layout.dictionary_id``.
-        fsync: fsync each packet file before its rename (off only for benchmarks and tests).
+        fsync: fsync each packet file before its rename, and each state save before the
+            packets it reserves for (off only for benchmarks and tests).
 
     Raises:
-        PacketError: the dictionary does not match the layout, or the state file is damaged.
+        PacketError: the dictionary does not match the layout, or every state slot is damaged.
     """
 
     def __init__(
@@ -159,7 +162,10 @@ class Encoder:
         self._next_cycle = 0
         self._last_time = 0.0
         self._pending_bytes = 0
-        self._state = self._load_state()
+        self._slots = StateSlots(self.outbox, fsync)
+        self._state = _past_outbox(self._slots.load(), self.outbox)
+        for note in self._slots.notes:  # a damaged slot: resumed from the other, and said so
+            self.add_event({"time_s": None, "kind": "downlink_state", "detail": note})
         self._announce()
 
     # -- public API -----------------------------------------------------------------------
@@ -311,8 +317,9 @@ class Encoder:
         return report
 
     def close(self) -> None:
-        """Flush what is queued (call at shutdown)."""
+        """Flush what is queued and close the state slots (call at shutdown)."""
         self.flush()
+        self._slots.close()
 
     # Sink protocol of the serve loop (flight_bundle.outbox.Sink).
     def decision(self, record: Mapping[str, Any]) -> None:
@@ -543,27 +550,6 @@ class Encoder:
         self._write(packets, segmented=True)
         self._pending_bytes += sum(len(c) + wire.OVERHEAD for c in chunks)
 
-    def _load_state(self) -> dict[str, Any]:
-        path = self.outbox / STATE_FILE
-        if not path.exists():
-            return {"seq": {}, "files": 0}
-        try:
-            state = json.loads(path.read_text())
-            state["seq"] = {str(k): int(v) for k, v in state["seq"].items()}
-            state["files"] = int(state["files"])
-            return state
-        except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
-            raise PacketError(
-                f"{path}: downlink state is damaged ({exc}); move it away to restart the "
-                "sequence counts at 0 (the ground will report a gap)"
-            ) from exc
-
-    def _save_state(self) -> None:
-        path = self.outbox / STATE_FILE
-        tmp = path.with_name(f".tmp-{path.name}")
-        tmp.write_text(json.dumps(self._state, sort_keys=True))
-        os.replace(tmp, path)
-
     def _write(self, packets: Sequence[tuple[int, float, bytes]], segmented: bool = False) -> None:
         first = {}
         for apid, _, _ in packets:
@@ -572,7 +558,7 @@ class Encoder:
             self._state["seq"][key] = self._state["seq"].get(key, 0) + 1
         file_no = self._state["files"]
         self._state["files"] = file_no + len(packets)
-        self._save_state()  # reserve the counts before any packet exists
+        self._slots.save(self._state)  # reserve the counts before any packet exists
         seqs = dict(first)
         for i, (apid, t, ud) in enumerate(packets):
             key = str(apid)
@@ -597,6 +583,33 @@ class Encoder:
 
 
 _SOURCES = ("probs", "observation", "telemetry")
+_PACKET_NAME = re.compile(r"(\d{9,})_([0-9a-f]{3})_(\d{5})\.pkt")  # as Encoder._write names them
+
+
+def _past_outbox(state: dict[str, Any], outbox: Path) -> dict[str, Any]:
+    """``state`` with its counts moved past every packet still in the outbox.
+
+    A restart's state already covers them; this guards the counts when the state is older than
+    the packets (the newest slot damaged after its packets were written, a state file restored
+    from a copy): the file counter goes past the highest file number, and an APID's count past
+    the count of its newest packet (counts wrap at 14 bits: the newest is the highest file
+    number, not the highest count).
+    """
+    newest: dict[str, tuple[int, int]] = {}
+    top = -1
+    for name in os.listdir(outbox):
+        m = _PACKET_NAME.fullmatch(name)
+        if m is None:
+            continue
+        file_no, apid, seq = int(m[1]), str(int(m[2], 16)), int(m[3])
+        top = max(top, file_no)
+        if file_no >= state["files"] and file_no > newest.get(apid, (-1, 0))[0]:
+            newest[apid] = (file_no, seq)
+    state["files"] = max(state["files"], top + 1)
+    for apid, (_, seq) in newest.items():
+        count = state["seq"].get(apid, 0)
+        state["seq"][apid] = count + (seq + 1 - count) % wire.SEQ_MODULO
+    return state
 
 
 def _getter(keys: tuple[str, ...]) -> Any:

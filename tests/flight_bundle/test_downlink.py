@@ -6,10 +6,11 @@ import json
 import math
 
 import pytest
+import zstandard
 from spacepackets.ccsds.spacepacket import SpacePacketHeader
 
 from flight_bundle.downlink import Encoder, wire
-from flight_bundle.downlink.encoder import STATE_FILE
+from flight_bundle.downlink.state import LEGACY_FILE, SLOT_FILES, StateSlots
 from schemas.errors import PacketError
 from schemas.packet import PacketConfig, build_layout
 
@@ -80,7 +81,7 @@ def test_sequence_count_wraps_at_14_bits(tmp_path, layout_parts):
     config = PacketConfig()
     layout = make_layout(layout_parts, config)
     apid = layout.streams[0].apid
-    (tmp_path / STATE_FILE).write_text(json.dumps({"seq": {str(apid): 16383}, "files": 0}))
+    (tmp_path / LEGACY_FILE).write_text(json.dumps({"seq": {str(apid): 16383}, "files": 0}))
     enc = Encoder(config, tmp_path, layout, fsync=False)
     for i in range(2):
         enc.add_decision(record(i, layout_parts[0], layout_parts[2]))
@@ -90,9 +91,65 @@ def test_sequence_count_wraps_at_14_bits(tmp_path, layout_parts):
     assert seqs == [16383, 0]
 
 
+def test_state_slots_alternate_and_the_newest_wins(tmp_path):
+    slots = StateSlots(tmp_path, fsync=False)
+    assert slots.load() == {"seq": {}, "files": 0}
+    for files in (1, 2, 3):
+        slots.save({"seq": {"256": files * 10}, "files": files})
+    slots.close()
+    assert all((tmp_path / name).exists() for name in SLOT_FILES)
+    again = StateSlots(tmp_path, fsync=False)
+    assert again.load() == {"seq": {"256": 30}, "files": 3}
+    assert again.notes == []
+    again.save({"seq": {"256": 40}, "files": 4})  # over the older slot: the newest stays
+    again.close()
+    assert StateSlots(tmp_path).load()["files"] == 4
+
+
+def newest_slot(outbox):
+    return max((outbox / name for name in SLOT_FILES),
+               key=lambda p: json.loads(p.read_bytes().rsplit(b"\n", 2)[0])["gen"])
+
+
+def test_damaged_newest_slot_resumes_without_reusing_a_count(tmp_path, layout_parts):
+    config = PacketConfig()
+    layout = make_layout(layout_parts, config)
+    enc = Encoder(config, tmp_path, layout, fsync=False)
+    for i in range(3):
+        enc.add_decision(record(i, layout_parts[0], layout_parts[2]))
+        enc.flush()
+    enc.close()
+    before = enc.sequence_counts
+    slot = newest_slot(tmp_path)
+    slot.write_bytes(slot.read_bytes()[:-7])  # torn after its packets were written
+    again = Encoder(config, tmp_path, layout, fsync=False)
+    # the older slot is one window behind; the packets still in the outbox move it past them
+    after = again.sequence_counts
+    assert after[layout.meta_apid] > before[layout.meta_apid]  # its layout announced again
+    assert {a: c for a, c in after.items() if a != layout.meta_apid} == {
+        a: c for a, c in before.items() if a != layout.meta_apid}
+    again.add_decision(record(3, layout_parts[0], layout_parts[2]))
+    again.flush()
+    names = [f.name for f in packets(tmp_path)]
+    heads = [SpacePacketHeader.unpack(f.read_bytes()) for f in packets(tmp_path)]
+    assert len(set(names)) == len(names)
+    assert len({(h.apid, h.seq_count) for h in heads}) == len(heads)
+    events = [f for f in packets(tmp_path) if f"_{layout.events_apid:03x}_" in f.name]
+    text = zstandard.ZstdDecompressor().decompress(events[-1].read_bytes()[wire.OVERHEAD - 1 : -2])
+    assert b"downlink_state" in text and b"no CRC line" in text and b"resumed from" in text
+
+
+def test_every_slot_damaged_is_refused_by_name(tmp_path, layout_parts):
+    config = PacketConfig()
+    for name in SLOT_FILES:
+        (tmp_path / name).write_bytes(b'{"seq": {}, "files": 0, "gen": 1}\n00000000\n')
+    with pytest.raises(PacketError, match="downlink state is damaged.*CRC mismatch"):
+        Encoder(config, tmp_path, make_layout(layout_parts, config), fsync=False)
+
+
 def test_damaged_state_file_is_refused_by_name(tmp_path, layout_parts):
     config = PacketConfig()
-    (tmp_path / STATE_FILE).write_text("{not json")
+    (tmp_path / LEGACY_FILE).write_text("{not json")
     with pytest.raises(PacketError, match="downlink state is damaged"):
         Encoder(config, tmp_path, make_layout(layout_parts, config), fsync=False)
 
