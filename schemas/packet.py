@@ -98,7 +98,7 @@ class PacketConfig(Frozen):
     byte_budget_per_pass: int = Field(default=200_000, gt=0)
     pass_interval_s: float = Field(default=6 * 3600.0, gt=0)
     apid_base: int = Field(default=0x100, ge=0, le=0x7FF - META_OFFSET)
-    zstd_level: int = Field(default=3, ge=1, le=22)  # 12 saves ~2 % for 4x the time
+    zstd_level: int = Field(default=3, ge=1, le=22)  # lime: 7 (missions/lime.yaml)
     use_dictionary: bool = True
     time_step_s: float = Field(default=1e-3, gt=0)
     probability_step: float = Field(default=1e-4, gt=0)
