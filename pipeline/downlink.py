@@ -226,51 +226,124 @@ def split_packets(source: str, data: bytes) -> tuple[list[Packet], list[Damaged]
     return packets, damaged
 
 
-def _whole_packets(sources: Sequence[tuple[str, Any]], kernels: Kernels | None) -> list[Packet | None]:
-    """Each source that is exactly one intact packet (the outbox's one packet per file) as a
-    :class:`Packet`, else None (left to :func:`split_packets`).
+@dataclass
+class _Table:
+    """Every CRC-valid packet of the input as arrays over one buffer, in input order.
 
-    The primary and secondary headers of every source are read as arrays and the CRCs computed
-    in one compiled pass (:meth:`pipeline.downlink_kernel.Kernels.crc16_many`); without the
-    kernels, None for all (every file goes through :func:`split_packets`).
+    Row j is ``buf[start[j]:end[j]]`` (primary header to CRC), read from ``names[src[j]]`` at
+    byte ``offset[j]``. The decoder's checks, de-duplication, grouping and ordering of packets
+    are array operations over it; a :class:`Packet` is made only for the few rows that need
+    one (meta, events): per packet, Python costs more than decoding its body.
     """
-    out: list[Packet | None] = [None] * len(sources)
-    idx = [j for j, (_, d) in enumerate(sources) if isinstance(d, bytes | bytearray) and len(d) >= wire.OVERHEAD]
-    if kernels is None or not idx:
-        return out
+
+    buf: bytes
+    arr: np.ndarray  # buf as uint8
+    start: np.ndarray
+    end: np.ndarray
+    apid: np.ndarray
+    seq: np.ndarray
+    flags: np.ndarray
+    time_s: np.ndarray
+    version: np.ndarray
+    layout_id: np.ndarray
+    src: np.ndarray
+    offset: np.ndarray
+    names: list[str]
+
+    def __len__(self) -> int:
+        return len(self.start)
+
+    def packet(self, j: int) -> Packet:
+        raw = self.buf[int(self.start[j]) : int(self.end[j])]
+        return Packet(self.names[self.src[j]], int(self.offset[j]), int(self.apid[j]), int(self.seq[j]),
+                      int(self.flags[j]), float(self.time_s[j]), int(self.version[j]),
+                      int(self.layout_id[j]), raw[_DATA_AT:-2], raw)
+
+    def damaged(self, j: int, reason: str) -> Damaged:
+        return Damaged(self.names[self.src[j]], int(self.offset[j]), int(self.end[j] - self.start[j]),
+                       int(self.apid[j]), int(self.seq[j]), reason)
+
+    def user_data(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Where each row's user data starts and ends in ``buf``."""
+        return self.start[rows] + _DATA_AT, self.end[rows] - wire.CRC_LEN
+
+
+def _read_packets(sources: Sequence[tuple[str, Any]], kernels: Kernels | None) -> tuple[_Table, list[Damaged]]:
+    """The packets of every source, and the damaged runs and unreadable sources.
+
+    A source that is exactly one intact packet (the outbox's one packet per file) is checked
+    with the others as arrays: the headers of all of them read at once and the CRCs computed
+    in one compiled pass (:meth:`pipeline.downlink_kernel.Kernels.crc16_many`), or per file
+    with ``binascii`` without the kernels. Any other source goes through :func:`split_packets`.
+    """
+    damaged: list[Damaged] = []
+    binary = (bytes, bytearray)  # a tuple: isinstance over a union type is several times slower
+    idx = [j for j, (_, d) in enumerate(sources) if isinstance(d, binary) and len(d) >= wire.OVERHEAD]
     datas = [sources[j][1] for j in idx]
-    lens = np.fromiter((len(d) for d in datas), np.int64, len(datas))
-    starts = np.concatenate(([0], np.cumsum(lens)[:-1]))
-    buf = np.frombuffer(b"".join(datas), np.uint8)
-    h = buf[starts[:, None] + np.arange(_DATA_AT)].astype(np.int64)
-    word, seq = h[:, 0] << 8 | h[:, 1], h[:, 2] << 8 | h[:, 3]
+    joined = b"".join(datas)
+    buf = np.frombuffer(joined, np.uint8)
+    lens = np.fromiter(map(len, datas), np.int64, len(datas))
+    starts = np.concatenate(([0], np.cumsum(lens)[:-1])).astype(np.int64)
     ends = starts + lens
-    crc = kernels.crc16_many(buf, starts, ends - 2)
-    stored = buf[ends - 2].astype(np.int64) << 8 | buf[ends - 1]
+    h = buf[starts[:, None] + np.arange(_DATA_AT)].astype(np.int64) if idx else np.zeros((0, _DATA_AT), np.int64)
+    word, seq = h[:, 0] << 8 | h[:, 1], h[:, 2] << 8 | h[:, 3]
+    if kernels is not None:
+        crc = kernels.crc16_many(buf, starts, ends - wire.CRC_LEN)
+    else:
+        view = memoryview(joined)
+        crc = np.fromiter((wire.crc16(view[a:b]) for a, b in zip(starts.tolist(), (ends - wire.CRC_LEN).tolist(),
+                                                                   strict=True)), np.int64, len(idx))
+    stored = buf[ends - 2].astype(np.int64) << 8 | buf[ends - 1] if idx else np.zeros(0, np.int64)
     ok = ((h[:, 4] << 8 | h[:, 5]) + 7 == lens) & (word & 0x800 > 0) & (crc == stored)
-    coarse = h[:, 6] << 24 | h[:, 7] << 16 | h[:, 8] << 8 | h[:, 9]
-    time_s = (coarse + (h[:, 10] << 8 | h[:, 11]) / 65536.0).tolist()
-    layout_id = (h[:, 13] << 24 | h[:, 14] << 16 | h[:, 15] << 8 | h[:, 16]).tolist()
-    apid, sq, flags, version = (word & 0x7FF).tolist(), (seq & 0x3FFF).tolist(), (seq >> 14).tolist(), h[:, 12].tolist()
-    for k in np.flatnonzero(ok).tolist():
-        j = idx[k]
+    cols = {
+        "start": starts[ok], "end": ends[ok], "apid": (word & 0x7FF)[ok], "seq": (seq & 0x3FFF)[ok],
+        "flags": (seq >> 14)[ok],
+        "time_s": (h[:, 6] << 24 | h[:, 7] << 16 | h[:, 8] << 8 | h[:, 9])[ok]
+        + (h[:, 10] << 8 | h[:, 11])[ok] / 65536.0,
+        "version": h[ok, 12], "layout_id": (h[:, 13] << 24 | h[:, 14] << 16 | h[:, 15] << 8 | h[:, 16])[ok],
+        "src": np.array(idx, np.int64)[ok], "offset": np.zeros(int(ok.sum()), np.int64),
+    }
+    split: list[tuple[int, Packet]] = []
+    for j in np.setdiff1d(np.arange(len(sources)), cols["src"]).tolist():  # in input order
         name, data = sources[j]
-        out[j] = Packet(name, 0, apid[k], sq[k], flags[k], time_s[k], version[k], layout_id[k],
-                        data[_DATA_AT:-2], data)
-    return out
+        if isinstance(data, Exception):
+            damaged.append(Damaged(name, 0, 0, None, None, f"unreadable: {data}"))
+            continue
+        got, bad = split_packets(name, data)
+        split += [(j, p) for p in got]
+        damaged += bad
+    if split:  # their bytes go after the whole files' (a copy of the buffer: damaged input only)
+        extra = [p.raw for _, p in split]
+        more = np.fromiter(map(len, extra), np.int64, len(extra))
+        at = len(joined) + np.concatenate(([0], np.cumsum(more)[:-1])).astype(np.int64)
+        joined += b"".join(extra)
+        buf = np.frombuffer(joined, np.uint8)
+        add = {"start": at, "end": at + more, "apid": [p.apid for _, p in split], "seq": [p.seq for _, p in split],
+               "flags": [p.seq_flags for _, p in split], "time_s": [p.time_s for _, p in split],
+               "version": [p.version for _, p in split], "layout_id": [p.layout_id for _, p in split],
+               "src": [j for j, _ in split], "offset": [p.offset for _, p in split]}
+        cols = {k: np.concatenate([v, np.asarray(add[k], v.dtype)]) for k, v in cols.items()}
+        order = np.lexsort((cols["offset"], cols["src"]))  # input order: by source, then offset
+        cols = {k: v[order] for k, v in cols.items()}
+    return _Table(joined, buf, names=[n for n, _ in sources], **cols), damaged
 
 
 # -- meta: layouts and dictionaries ---------------------------------------------------------
 
 
-def _read_meta(packets: list[Packet]) -> dict[int, tuple[PacketLayout, bytes | None]]:
-    """Layouts announced in meta packets, by layout id (segments reassembled by seq)."""
+def _read_meta(table: _Table, rows: np.ndarray) -> dict[int, tuple[PacketLayout, bytes | None]]:
+    """Layouts announced in meta packets among ``rows``, by layout id (segments reassembled
+    by seq)."""
     found: dict[int, tuple[PacketLayout, bytes | None]] = {}
     by_apid: dict[tuple[int, int], list[Packet]] = {}
     # a meta packet is a segment, or unsegmented and starts with the zstd magic (a tier's or
     # the events' user data starts with its flags byte): only those can take part
-    unseg = SequenceFlags.UNSEGMENTED
-    for p in [p for p in packets if p.seq_flags != unseg or p.user_data[:4] == ZSTD_MAGIC]:
+    ud, ue = table.user_data(rows)
+    head = table.arr[np.minimum(ud[:, None] + np.arange(4), max(len(table.arr) - 1, 0))] if len(rows) else \
+        np.zeros((0, 4), np.uint8)
+    magic = (ue - ud >= 4) & (head == np.frombuffer(ZSTD_MAGIC, np.uint8)).all(axis=1)
+    for j in rows[(table.flags[rows] != SequenceFlags.UNSEGMENTED) | magic].tolist():
+        p = table.packet(j)
         by_apid.setdefault((p.apid, p.layout_id), []).append(p)
     for (apid, layout_id), group in by_apid.items():
         if layout_id in found:
@@ -469,33 +542,34 @@ def _add_relations(V: np.ndarray, kind: np.ndarray, rels: tuple, params: np.ndar
 
 
 def _parse_bodies(
-    items: list[tuple[Packet, bytes]], cols: int, rels: tuple = (), kernels: Kernels | None = None,
-    bases: tuple[tuple[int, float], ...] = (),
-) -> tuple[_Bulk | None, list[tuple[Packet, str]]]:
+    bodies: list[bytes], heads: np.ndarray, times: np.ndarray, cols: int, rels: tuple = (),
+    kernels: Kernels | None = None, bases: tuple[tuple[int, float], ...] = (),
+) -> tuple[_Bulk | None, list[tuple[int, str]]]:
     """Parse and decode the bodies of one stream, vectorised over its packets.
 
-    Only the body heads are read per packet; packets with the same row count are decoded
-    together as ``columns x packets x rows`` arrays (predictor codes, widths, byte planes and
-    the predictors undone with array operations, or in one pass by the numba kernel of
-    :mod:`pipeline.downlink_kernel` when ``kernels`` are given),
-    so the cost per packet is a few microseconds whatever its columns' widths and predictors.
+    ``heads``: each packet's tier header bytes (``packets x TIER_HEADER.size``); ``times``: its
+    secondary header's time. Only the body heads are read per packet; packets with the same
+    row count are decoded together as ``columns x packets x rows`` arrays (predictor codes,
+    widths, byte planes and the predictors undone with array operations, or in one pass by the
+    numba kernel of :mod:`pipeline.downlink_kernel` when ``kernels`` are given), so the cost per
+    packet is a few microseconds whatever its columns' widths and predictors.
     ``bases``: the columns whose first value is sent against the packet's headers
     (:func:`flight_bundle.downlink.wire.head_bases` of the stream's fields).
+    Returns the decoded bulk and the damaged bodies as ``(index into bodies, reason)``.
     """
-    bad: list[tuple[Packet, str]] = []
+    bad: list[tuple[int, str]] = []
     head = wire._BODY_HEAD.size
-    if not items:
+    if not bodies:
         return None, bad
-    lens = np.fromiter((len(b) for _, b in items), np.int64, len(items))
+    lens = np.fromiter(map(len, bodies), np.int64, len(bodies))
     starts = np.concatenate(([0], np.cumsum(lens)[:-1]))
-    buf = np.frombuffer(b"".join([b for _, b in items]), np.uint8)
+    buf = np.frombuffer(b"".join(bodies), np.uint8)
     # body heads (u16 n, u16 columns, u8 flags, little-endian) and tier headers (u8 flags,
     # u16 k, u32 window first cycle, u16 window records, big-endian), read as arrays
     at = np.minimum(starts[:, None] + np.arange(head), max(len(buf) - 1, 0))
-    hb = buf[at].astype(np.int64) if len(buf) else np.zeros((len(items), head), np.int64)
+    hb = buf[at].astype(np.int64) if len(buf) else np.zeros((len(bodies), head), np.int64)
     hb[lens < head] = 0
-    th = np.frombuffer(b"".join([p.user_data[: wire.TIER_HEADER.size] for p, _ in items]),
-                       np.uint8).reshape(-1, wire.TIER_HEADER.size).astype(np.int64)
+    th = heads
     meta = np.stack([hb[:, 0] | hb[:, 1] << 8, hb[:, 4], th[:, 0], th[:, 1] << 8 | th[:, 2],
                      th[:, 3] << 24 | th[:, 4] << 16 | th[:, 5] << 8 | th[:, 6],
                      th[:, 7] << 8 | th[:, 8]], axis=1)  # n, bflags, flags, k, wfc, wn
@@ -504,16 +578,11 @@ def _parse_bodies(
     wrong = ~short & ((meta[:, 0] < 1) | (ncols != cols))
     if short.any() or wrong.any():
         for j in np.flatnonzero(short):
-            bad.append((items[j][0], f"payload damaged: body of {lens[j]} bytes is shorter than "
-                                     "its head"))
+            bad.append((int(j), f"payload damaged: body of {lens[j]} bytes is shorter than its head"))
         for j in np.flatnonzero(wrong):
-            bad.append((items[j][0], f"payload damaged: bad body header n={meta[j, 0]} "
-                                     f"columns={ncols[j]} (layout has {cols})"))
-        good = [it for j, it in enumerate(items) if not (short[j] or wrong[j])]
-        again, more = _parse_bodies(good, cols, rels, kernels, bases)
-        return again, bad + more
-    keep = items
-    bodies = [b for _, b in items]
+            bad.append((int(j), f"payload damaged: bad body header n={meta[j, 0]} "
+                                f"columns={ncols[j]} (layout has {cols})"))
+        return _again(~(short | wrong), bad, bodies, heads, times, cols, rels, kernels, bases)
     P = len(bodies)
     n = meta[:, 0]
 
@@ -544,8 +613,7 @@ def _parse_bodies(
     if has_sun.any():
         raw = take(sun_off[has_sun][:, None] + np.arange(24))
         params[has_sun] = np.ascontiguousarray(raw).view("<i4").reshape(-1, 6)
-    base = wire.head_base_matrix(bases, cols, np.fromiter((p.time_s for p, _ in items), np.float64, P),
-                                 meta[:, 4])
+    base = wire.head_base_matrix(bases, cols, times, meta[:, 4])
     base[kind > predict.SINE] = 0  # a cross-column residual's head is its residual
     total = int(n.sum())
     row0 = np.concatenate(([0], np.cumsum(n)[:-1]))
@@ -610,23 +678,32 @@ def _parse_bodies(
         except (ValueError, struct.error, UnicodeDecodeError) as exc:
             broken[j] = True
             specials = [x for x in specials if x[0] != j]
-            bad.append((keep[j][0], f"payload damaged: {exc}"))
+            bad.append((int(j), f"payload damaged: {exc}"))
     if broken.any():
-        for j in np.flatnonzero(broken):
-            if not any(b[0] is keep[j][0] for b in bad):
-                bad.append((keep[j][0], "payload damaged: body is shorter than its columns need"))
-        good = [(p, b) for j, (p, b) in enumerate(keep) if not broken[j]]
-        again, more = _parse_bodies(good, cols, rels, kernels, bases)
-        return again, bad + more
+        said = {j for j, _ in bad}
+        bad += [(int(j), "payload damaged: body is shorter than its columns need")
+                for j in np.flatnonzero(broken) if j not in said]
+        return _again(~broken, bad, bodies, heads, times, cols, rels, kernels, bases)
     half = (half_c, half_s) if half_c is not None else None
     return _Bulk(n, ints.T, specials, strings, meta[:, 3], meta[:, 4], meta[:, 5], half), bad
 
 
+def _again(
+    good: np.ndarray, bad: list[tuple[int, str]], bodies: list[bytes], heads: np.ndarray, times: np.ndarray,
+    *rest: Any,
+) -> tuple[_Bulk | None, list[tuple[int, str]]]:
+    """:func:`_parse_bodies` of the ``good`` bodies only; ``bad`` and theirs as indices into all."""
+    keep = np.flatnonzero(good)
+    bulk, more = _parse_bodies([bodies[j] for j in keep.tolist()], heads[keep], times[keep], *rest)
+    return bulk, bad + [(int(keep[k]), why) for k, why in more]
+
+
 def _column(
     spec: FieldSpec, ints: np.ndarray, null: np.ndarray, special: tuple, inplace: bool = False,
-    kernels: Kernels | None = None,
+    kernels: Kernels | None = None, scaled: bool = False,
 ) -> pl.Series:
-    """One decoded column; ``inplace``: a float column's values are written over ``ints``."""
+    """One decoded column; ``inplace``: a float column's values are written over ``ints``;
+    ``scaled``: they already were (:class:`_Rows` ``scaled``)."""
     name = column_name(spec)
     if spec.kind == "enum":  # code -> text by one gather; a bad or missing code gathers None
         k = len(spec.choices)
@@ -635,7 +712,9 @@ def _column(
         return lut.gather(pl.Series(np.where(ok, ints, k).astype(np.uint32)))
     if spec.kind == "int":
         return _with_nulls(name, ints, null)
-    if inplace:  # the float values overwrite the integers they come from (no new column)
+    if scaled:
+        values = ints.view(np.float64)
+    elif inplace:  # the float values overwrite the integers they come from (no new column)
         values = ints.view(np.float64)
         if kernels is not None:
             kernels.scale_inplace(ints, values, spec.step)
@@ -682,6 +761,9 @@ class _Rows:
     ks: np.ndarray
     cycles: np.ndarray
     half_attitude: tuple[np.ndarray, np.ndarray] | None = None  # see _Bulk
+    # float columns whose ints were already turned into their values in place (the
+    # observation's re-derivation needed them): their frame column only reads them
+    scaled: set[int] = field(default_factory=set)
 
 
 _SPECIAL_VALUE = np.array([np.nan, np.nan, np.inf, -np.inf, np.nan])
@@ -755,6 +837,7 @@ def _restore_observation(layout: PacketLayout, rows: list[_Rows], kernels: Kerne
         tlm = np.empty((len(names), len(t.cycles)))
         j = 0
         half = None
+        in_place = False
         for r, cols in tlm_parts:
             steps = np.array([r.stream.fields[c].step for c in cols])
             same = np.array_equal(r.cycles, t.cycles)
@@ -762,8 +845,23 @@ def _restore_observation(layout: PacketLayout, rows: list[_Rows], kernels: Kerne
                 att = [i for i, f in enumerate(r.stream.fields) if f.signal.startswith("attitude_rpy[")]
                 if not r.null[:, att].any() and not any(len(r.special[c][0]) for c in att):
                     half = r.half_attitude
-            vals = tlm[j : j + len(cols)] if same else np.empty((len(cols), len(r.cycles)))
-            np.multiply(r.ints.T[_span(cols)], steps[:, None], out=vals)
+            span = _span(cols)
+            block = r.ints.T[span]
+            if (same and len(tlm_parts) == 1 and kernels is not None and isinstance(span, slice)
+                    and block.flags.c_contiguous and not (r.scaled & set(cols.tolist()))):
+                # the usual case (one telemetry stream, every row): the values are computed
+                # over the integers' own memory, which the frame then reads as they are
+                vals = tlm = block.view(np.float64)
+                for k in range(len(cols)):
+                    kernels.scale_inplace(block[k], vals[k], steps[k])
+                r.scaled.update(cols.tolist())
+                in_place = True
+            else:
+                vals = tlm[j : j + len(cols)] if same else np.empty((len(cols), len(r.cycles)))
+                if r.scaled & set(cols.tolist()):  # an earlier target's values, in place
+                    np.copyto(vals, block.view(np.float64))
+                else:
+                    np.multiply(block, steps[:, None], out=vals)
             null = r.null.T[_span(cols)]
             bad = [k for k, c in enumerate(cols) if len(r.special[c][0])]
             if bad or null.any():
@@ -781,7 +879,7 @@ def _restore_observation(layout: PacketLayout, rows: list[_Rows], kernels: Kerne
                 else:
                     dst[:] = np.nan
             j += len(cols)
-        derived = deriver.derive_columns(tlm, overwrite=True, half_attitude=half)
+        derived = deriver.derive_columns(tlm, overwrite=not in_place, half_attitude=half)
         rc = np.array([i for i, f in enumerate(t.stream.fields) if f.residual])
         bc = [i for i, f in enumerate(t.stream.fields) if f.key == "basis"][0]
         comps = [index[t.stream.fields[c].key.partition("/")[2]] for c in rc]
@@ -817,7 +915,8 @@ def _span(idx) -> slice | np.ndarray:
 
 def _rows_frame(r: _Rows, layout_id: int, kernels: Kernels | None = None) -> pl.DataFrame:
     stream = r.stream
-    series = [_column(f, r.ints[:, c], r.null[:, c], r.special[c], inplace=True, kernels=kernels)
+    series = [_column(f, r.ints[:, c], r.null[:, c], r.special[c], inplace=True, kernels=kernels,
+                      scaled=c in r.scaled)
               for c, f in enumerate(stream.fields)]  # r.ints is not read after its frame
     if "time [s]" in [s.name for s in series]:
         counts = np.zeros(len(r.ints) + 1, np.int32)
@@ -866,108 +965,63 @@ def decode(
     of the two for the input (None): the kernels for :data:`KERNEL_BYTES` of packets or more,
     or once this process has loaded them. Both give the same tables.
     """
-    packets: list[Packet] = []
-    damaged: list[Damaged] = []
     sources = list(packets_in or ()) + list(iter_inputs(inputs or ()))
     if kernels is None:
         kernels = downlink_kernel.loaded() or sum(
             len(d) for _, d in sources if isinstance(d, bytes | bytearray)) >= KERNEL_BYTES
     compiled = downlink_kernel.kernels() if kernels else None
-    whole = _whole_packets(sources, compiled)
-    for (name, data), packet in zip(sources, whole, strict=True):
-        if packet is not None:  # the file is one intact packet (checked in one pass for all)
-            packets.append(packet)
-            continue
-        if isinstance(data, Exception):
-            damaged.append(Damaged(name, 0, 0, None, None, f"unreadable: {data}"))
-            continue
-        got, bad = split_packets(name, data)
-        packets += got
-        damaged += bad
+    T, damaged = _read_packets(sources, compiled)
     known = {L.layout_id: (L, d) for L, d in layouts}
-    current = [p for p in packets if p.version == SCHEMA_VERSION]
-    for p in packets:
-        if p.version > SCHEMA_VERSION:
-            damaged.append(Damaged(p.source, p.offset, len(p.raw), p.apid, p.seq,
-                                   f"schema version {p.version} is newer than this decoder's "
-                                   f"{SCHEMA_VERSION}; upgrade the ground software"))
-        elif p.version < SCHEMA_VERSION:
-            damaged.append(Damaged(p.source, p.offset, len(p.raw), p.apid, p.seq,
-                                   f"schema version {p.version} is older than this decoder's "
-                                   f"{SCHEMA_VERSION}; decode it with the release that wrote it"))
-    known.update(_read_meta(current))
+    for j in np.flatnonzero(T.version != SCHEMA_VERSION).tolist():
+        v = int(T.version[j])
+        damaged.append(T.damaged(j, (
+            f"schema version {v} is newer than this decoder's {SCHEMA_VERSION}; upgrade the ground software"
+            if v > SCHEMA_VERSION else
+            f"schema version {v} is older than this decoder's {SCHEMA_VERSION}; decode it with the release "
+            "that wrote it")))
+    current = np.flatnonzero(T.version == SCHEMA_VERSION)
+    known.update(_read_meta(T, current))
+    live, duplicates = _unique(T, current)
+    # every packet of a known layout on one of its APIDs; the rest are listed (input order)
+    fits = np.zeros(len(live), bool)
+    for lid, (L, _) in known.items():
+        fits |= (T.layout_id[live] == lid) & np.isin(T.apid[live], list(L.apids))
     apids = {a: lid for lid, (L, _) in known.items() for a in L.apids}
-    layout_apids = {lid: set(L.apids) for lid, (L, _) in known.items()}
-    # A duplicate is the same bytes on the same APID and count: keyed on (apid, seq), the
-    # bytes compared only when that pair repeats (hashing every packet's bytes costs more).
-    seen: dict[tuple[int, int], bytes | list[bytes]] = {}  # a list only when a pair repeats
-    duplicates = 0
-    keep: list[Packet] = []
-    for p in current:
-        key = (p.apid, p.seq)
-        same = seen.get(key)
-        if same is None:
-            seen[key] = p.raw
-        elif p.raw == same if isinstance(same, bytes) else p.raw in same:
-            duplicates += 1
-            continue
-        else:
-            seen[key] = [same, p.raw] if isinstance(same, bytes) else [*same, p.raw]
-        if p.layout_id not in known:
-            why = (f"unknown layout id 0x{p.layout_id:08x}: its meta packets were not received "
-                   "(pass --layout LAYOUT.json)") if p.apid in apids else (
-                   f"foreign APID 0x{p.apid:03x}: not a stream of any known layout "
+    for j in live[~fits].tolist():
+        apid, lid = int(T.apid[j]), int(T.layout_id[j])
+        if lid not in known:
+            why = (f"unknown layout id 0x{lid:08x}: its meta packets were not received "
+                   "(pass --layout LAYOUT.json)") if apid in apids else (
+                   f"foreign APID 0x{apid:03x}: not a stream of any known layout "
                    f"({sorted(hex(a) for a in apids)})")
-            damaged.append(Damaged(p.source, p.offset, len(p.raw), p.apid, p.seq, why))
-            continue
-        if p.apid not in layout_apids[p.layout_id]:
-            damaged.append(Damaged(p.source, p.offset, len(p.raw), p.apid, p.seq,
-                                   f"foreign APID 0x{p.apid:03x} for layout 0x{p.layout_id:08x}"))
-            continue
-        keep.append(p)
-    gaps = _gaps(keep, known)
+        else:
+            why = f"foreign APID 0x{apid:03x} for layout 0x{lid:08x}"
+        damaged.append(T.damaged(j, why))
+    keep = live[fits]
+    gaps = _gaps(T, keep, known)
     frames, events, thinning = [], [], []
     unrecoverable = 0
     columns: dict[str, dict[str, Any]] = {}
     dctx = wire.tier_decompressor()
     with_dict = _dictionary_decompressors([*dictionaries, *(d for _, d in known.values() if d)])
     for layout_id, (L, _) in known.items():
-        by_apid: dict[int, list[Packet]] = {}
-        for p in keep:
-            if p.layout_id == layout_id:
-                by_apid.setdefault(p.apid, []).append(p)
+        mine = keep[T.layout_id[keep] == layout_id]
         stream_rows = []
         for stream in L.streams:
-            items: list[tuple[Packet, bytes]] = []
-            for p in sorted(by_apid.get(stream.apid, ()), key=_TIME_SEQ):
-                try:
-                    if len(p.user_data) < wire.TIER_HEADER.size:
-                        raise ValueError(f"{len(p.user_data)} bytes of user data, no tier header")
-                    frame = p.user_data[wire.TIER_HEADER.size :]
-                    use = dctx
-                    if p.user_data[0] & wire.FLAG_DICT:  # the layout names the dictionary
-                        did = L.dictionary_id
-                        use = with_dict.get(did)
-                        if use is None:
-                            raise _NoDictionaryError(
-                                f"dictionary missing: compressed with the zstd dictionary id {did} "
-                                f"(the bundle's {DICTIONARY_FILE}), which was not given"
-                                + (f" (have ids {sorted(with_dict)})" if with_dict else "")
-                                + "; decode with --bundle DIR of the bundle that wrote it")
-                    items.append((p, use.decompress(frame, max_output_size=MAX_BODY)))
-                except _NoDictionaryError as exc:
-                    damaged.append(Damaged(p.source, p.offset, len(p.raw), p.apid, p.seq, str(exc)))
-                except Exception as exc:  # noqa: BLE001 - a bad payload is reported, never raised
-                    damaged.append(Damaged(p.source, p.offset, len(p.raw), p.apid, p.seq,
-                                           f"payload damaged: {exc}"))
+            rows = mine[T.apid[mine] == stream.apid]
+            rows = rows[np.lexsort((T.seq[rows], T.time_s[rows]))]  # by time, then seq (stable)
+            bodies, used, bad = _decompress(T, rows, dctx, with_dict.get(L.dictionary_id), L.dictionary_id,
+                                            sorted(with_dict))
+            damaged += bad
             for f in stream.fields:
                 columns.setdefault(column_name(f), {"field": f.name, "unit": f.unit, "tier": stream.tier,
                                                      "step": f.step, "kind": f.kind,
                                                      "signal": f.signal, "residual": f.residual})
-            bulk, bad = _parse_bodies(items, len(stream.fields), predict.relations(stream.fields),
-                                      compiled, wire.head_bases(stream.fields))
-            for p, why in bad:
-                damaged.append(Damaged(p.source, p.offset, len(p.raw), p.apid, p.seq, why))
+            ud, _ = T.user_data(used)
+            heads = T.arr[ud[:, None] + np.arange(wire.TIER_HEADER.size)].astype(np.int64)
+            bulk, bad = _parse_bodies(bodies, heads, T.time_s[used], len(stream.fields),
+                                      predict.relations(stream.fields), compiled, wire.head_bases(stream.fields))
+            damaged += [T.damaged(used[k], why) for k, why in bad]
             if bulk is None:
                 continue
             windows: dict[int, Thinning] = {}
@@ -991,7 +1045,7 @@ def decode(
                 for f in tier_frames[1:]:
                     joined = joined.join(f, on="cycle", how="full", coalesce=True)
             frames.append(joined)
-        events += _events(keep, L, layout_id, damaged)
+        events += _events([T.packet(j) for j in mine[T.apid[mine] == L.events_apid].tolist()], damaged)
     decisions = pl.concat(frames, how="diagonal_relaxed") if frames else pl.DataFrame()
     if "time [s]" in decisions.columns and not _in_order(decisions):
         decisions = decisions.sort(["time [s]", "cycle"], nulls_last=True)
@@ -1000,7 +1054,7 @@ def decode(
                                              "seq": pl.Int64}, orient="row")
     return Decoded(decisions, events_df, {k: v[0] for k, v in known.items()},
                    [{"name": k, **v} for k, v in columns.items()], damaged, gaps, thinning,
-                   duplicates, len(packets), unrecoverable)
+                   duplicates, len(T), unrecoverable)
 
 
 class _NoDictionaryError(ValueError):
@@ -1048,12 +1102,68 @@ def _in_order(df: pl.DataFrame) -> bool:
     return bool(not np.isnan(tn).any() and (dt >= 0).all() and (cn[1:][dt == 0] > cn[:-1][dt == 0]).all())
 
 
-def _events(keep, L: PacketLayout, layout_id: int, damaged: list[Damaged]) -> list[tuple]:
+def _unique(table: _Table, rows: np.ndarray) -> tuple[np.ndarray, int]:
+    """``rows`` without duplicates (the first of each is kept), and how many were dropped.
+
+    A duplicate is the same bytes on the same APID and count: keyed on (apid, seq) as arrays,
+    the bytes compared only where that pair repeats (hashing every packet's bytes costs more).
+    """
+    key = table.apid[rows] << 14 | table.seq[rows]
+    ks = np.sort(key)
+    repeated = np.unique(ks[1:][ks[1:] == ks[:-1]])
+    if not len(repeated):
+        return rows, 0
+    drop = np.zeros(len(rows), bool)
+    seen: dict[int, list[bytes]] = {}
+    for k in np.flatnonzero(np.isin(key, repeated)).tolist():  # in input order
+        j = int(rows[k])
+        raw = table.buf[int(table.start[j]) : int(table.end[j])]
+        same = seen.setdefault(int(key[k]), [])
+        if raw in same:
+            drop[k] = True
+        else:
+            same.append(raw)
+    return rows[~drop], int(drop.sum())
+
+
+def _decompress(
+    table: _Table, rows: np.ndarray, plain: zstandard.ZstdDecompressor,
+    with_dict: zstandard.ZstdDecompressor | None, dictionary_id: int, have: list[int],
+) -> tuple[list[bytes], np.ndarray, list[Damaged]]:
+    """The decision-tier bodies of ``rows`` (in order), the rows they came from, and the rows
+    that could not be decompressed (no tier header, dictionary not given, damaged frame)."""
+    ud, ue = table.user_data(rows)
+    short = ue - ud < wire.TIER_HEADER.size
+    flag = table.arr[np.where(short, 0, ud)] & wire.FLAG_DICT > 0
+    view = memoryview(table.buf)
+    decs = (plain, with_dict)
+    bodies: list[bytes] = []
+    used: list[int] = []
+    bad: list[Damaged] = []
+    for j, start, end, s, f in zip(rows.tolist(), (ud + wire.TIER_HEADER.size).tolist(), ue.tolist(),
+                                   short.tolist(), flag.tolist(), strict=True):
+        if s:
+            bad.append(table.damaged(j, f"payload damaged: {end - start + wire.TIER_HEADER.size} bytes of "
+                                        "user data, no tier header"))
+        elif f and with_dict is None:  # the layout names the dictionary
+            bad.append(table.damaged(j, (
+                f"dictionary missing: compressed with the zstd dictionary id {dictionary_id} "
+                f"(the bundle's {DICTIONARY_FILE}), which was not given"
+                + (f" (have ids {have})" if have else "")
+                + "; decode with --bundle DIR of the bundle that wrote it")))
+        else:
+            try:
+                bodies.append(decs[f].decompress(view[start:end], max_output_size=MAX_BODY))
+                used.append(j)
+            except Exception as exc:  # noqa: BLE001 - a bad payload is reported, never raised
+                bad.append(table.damaged(j, f"payload damaged: {exc}"))
+    return bodies, np.array(used, np.int64), bad
+
+
+def _events(packets: list[Packet], damaged: list[Damaged]) -> list[tuple]:
     rows = []
     dctx = zstandard.ZstdDecompressor()
-    for p in keep:
-        if p.layout_id != layout_id or p.apid != L.events_apid:
-            continue
+    for p in packets:
         try:
             text = dctx.decompress(p.user_data[1:], max_output_size=MAX_BODY).decode()
             for line in text.splitlines():
@@ -1067,23 +1177,17 @@ def _events(keep, L: PacketLayout, layout_id: int, damaged: list[Damaged]) -> li
     return rows
 
 
-def _gaps(packets: list[Packet], known: dict) -> list[Gap]:
+def _gaps(table: _Table, rows: np.ndarray, known: dict) -> list[Gap]:
     names = {}
     for L, _ in known.values():
         names.update({s.apid: f"tier {s.tier}" for s in L.streams})
         names[L.events_apid], names[L.meta_apid] = "events", "meta"
-    by_apid: dict[int, list[Packet]] = {}
-    for p in packets:
-        by_apid.setdefault(p.apid, []).append(p)
-    gaps = []
-    for apid, group in sorted(by_apid.items()):
-        group.sort(key=_TIME_SEQ)
-        seq = np.fromiter((p.seq for p in group), np.int64, len(group))
-        for j in np.flatnonzero((seq[1:] - seq[:-1]) % wire.SEQ_MODULO > 1):
-            a, b = group[j], group[j + 1]
-            diff = (b.seq - a.seq) % wire.SEQ_MODULO
-            gaps.append(Gap(apid, names.get(apid, "?"), a.seq, b.seq, diff - 1, a.time_s, b.time_s))
-    return gaps
+    apid, seq, t = table.apid[rows], table.seq[rows], table.time_s[rows]
+    order = np.lexsort((seq, t, apid))  # per APID by time, then seq (stable)
+    apid, seq, t = apid[order], seq[order], t[order]
+    jump = np.flatnonzero((apid[1:] == apid[:-1]) & ((seq[1:] - seq[:-1]) % wire.SEQ_MODULO > 1))
+    return [Gap(int(apid[j]), names.get(int(apid[j]), "?"), int(seq[j]), int(seq[j + 1]),
+                int((seq[j + 1] - seq[j]) % wire.SEQ_MODULO) - 1, float(t[j]), float(t[j + 1])) for j in jump]
 
 
 def write_tables(decoded: Decoded, out: Path) -> dict[str, Path]:

@@ -203,6 +203,13 @@ def _intact_keys(pieces):
         yield from split_packets(str(i), data)[0]
 
 
+def _bodies(items):
+    """(bodies, tier headers, times) of ``(tier header bytes, time, body)`` items, as
+    :func:`pipeline.downlink._parse_bodies` takes them."""
+    heads = np.array([list(h) for h, _, _ in items], np.int64)
+    return [b for _, _, b in items], heads, np.array([t for _, t, _ in items])
+
+
 def _predictor_stream(n):
     """Integer columns for every predictor: within a column, and across (probabilities,
     action, a sun sensor consistent with the attitude and the position's shadow)."""
@@ -246,11 +253,12 @@ def _predictor_stream(n):
 
 def test_batched_crc_and_headers_agree_with_the_per_file_reader(sent):
     """The one-pass reader (numba CRC over every file, headers as arrays) finds the same
-    packets as :func:`split_packets`, and leaves damaged or concatenated files to it."""
+    packets as :func:`split_packets`, in input order, and leaves damaged or concatenated files
+    to it."""
     import binascii
     import random
 
-    from pipeline.downlink import _whole_packets, split_packets
+    from pipeline.downlink import _read_packets, split_packets
     from pipeline.downlink_kernel import kernels
 
     rng = random.Random(7)
@@ -269,11 +277,11 @@ def test_batched_crc_and_headers_agree_with_the_per_file_reader(sent):
     files[2] = (files[2][0], bytes(flipped))
     files[3] = (files[3][0], files[3][1] + files[4][1])  # two packets in one file
     files.append(("short", files[5][1][:10]))
-    whole = _whole_packets(files, compiled)
-    assert whole[2] is None and whole[3] is None and whole[-1] is None
-    for (name, data), packet in zip(files, whole, strict=True):
-        if packet is not None:
-            assert [packet] == split_packets(name, data)[0]
+    want = [p for name, data in files for p in split_packets(name, data)[0]]
+    for use in (compiled, None):  # the compiled CRC pass and binascii per file
+        table, damaged = _read_packets(files, use)
+        assert [table.packet(j) for j in range(len(table))] == want  # in input order
+        assert [d.source for d in damaged] == [files[2][0], "short"]
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 4, 57])
@@ -283,7 +291,7 @@ def test_every_predictor_round_trips_exactly(n):
     import zstandard
 
     from flight_bundle.downlink import predict
-    from pipeline.downlink import Packet, _parse_bodies
+    from pipeline.downlink import _parse_bodies
     from pipeline.downlink_kernel import kernels
 
     ints, stream = _predictor_stream(n)
@@ -296,10 +304,10 @@ def test_every_predictor_round_trips_exactly(n):
     for part in (ints, ints[::-1].copy(), ints[: max(1, n // 2)]):  # parsed together
         body = wire.encode_body(part, [], [], rels)
         ud = wire.TIER_HEADER.pack(0, 1, 0, n) + zstandard.ZstdCompressor().compress(body)
-        items.append((Packet("x", 0, 0x100, 0, 3, 0.0, SCHEMA_VERSION, 0, ud, b""), body))
+        items.append((ud[: wire.TIER_HEADER.size], 0.0, body))
     want = np.concatenate([ints, ints[::-1], ints[: max(1, n // 2)]])
     for use_numpy in (False, True):  # the numba kernel (when installed) and the numpy path
-        bulk, bad = _parse_bodies(items, len(stream.fields), rels, None if use_numpy else kernels())
+        bulk, bad = _parse_bodies(*_bodies(items), len(stream.fields), rels, None if use_numpy else kernels())
         assert bad == []
         assert np.array_equal(bulk.ints, want), use_numpy
     if n == 57:
@@ -318,7 +326,7 @@ def test_time_and_cycle_heads_are_sent_against_the_packet_headers(n):
     header, a thinned window's later packet)."""
     import zstandard
 
-    from pipeline.downlink import Packet, _parse_bodies
+    from pipeline.downlink import _parse_bodies
     from pipeline.downlink_kernel import kernels
     from schemas.packet import FieldSpec
 
@@ -340,13 +348,13 @@ def test_time_and_cycle_heads_are_sent_against_the_packet_headers(n):
         if j == 0:
             assert len(body) < len(wire.encode_body(ints, [], [], ())) - 8
         ud = wire.TIER_HEADER.pack(0, 1, wfc, n) + zstandard.ZstdCompressor().compress(body)
-        items.append((Packet("x", 0, 0x100, j, 3, wire.cuc_seconds(t0), SCHEMA_VERSION, 0, ud, b""), body))
+        items.append((ud[: wire.TIER_HEADER.size], wire.cuc_seconds(t0), body))
         want.append(ints)
     for use_numpy in (False, True):
         compiled = None if use_numpy else kernels()
-        bulk, bad = _parse_bodies(items, 4, (), compiled, bases)
+        bulk, bad = _parse_bodies(*_bodies(items), 4, (), compiled, bases)
         assert bad == [] and np.array_equal(bulk.ints, np.concatenate(want)), use_numpy
-        wrong, _ = _parse_bodies(items, 4, (), compiled)  # the bases are needed
+        wrong, _ = _parse_bodies(*_bodies(items), 4, (), compiled)  # the bases are needed
         assert not np.array_equal(wrong.ints, np.concatenate(want))
 
 def _consistent_records(lime, n):
