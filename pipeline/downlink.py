@@ -425,7 +425,7 @@ class _Bulk:
 
     n: np.ndarray  # packets: rows in each
     ints: np.ndarray  # rows x cols (a view of cols x rows: columns contiguous)
-    specials: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]  # (packet, ...)
+    specials: tuple[np.ndarray, ...]  # packet, row, column, code, value: see _specials
     strings: list[tuple[int, list]]  # (packet, [[row, [text...]], ...])
     k: np.ndarray
     window_first_cycle: np.ndarray
@@ -651,34 +651,16 @@ def _parse_bodies(
             ints = V.reshape(cols, total)
         else:
             ints[:, (row0[g][:, None] + np.arange(size)).ravel()] = V.reshape(cols, -1)
-    specials: list = []
+    specials, after = _specials(buf, off, starts + lens, meta[:, 1], n, cols, broken, bad)
     strings: list = []
-    for j in np.flatnonzero(meta[:, 1] & 3):
-        if broken[j]:
-            continue
-        body, pos = bodies[j], int(off[j] - starts[j])
+    for j in np.flatnonzero(((meta[:, 1] & 2) > 0) & ~broken).tolist():  # the problems' texts
+        body, pos = bodies[j], int(after[j] - starts[j])
         try:
-            if meta[j, 1] & 1:
-                (count,) = struct.unpack_from("<H", body, pos)
-                pos += 2
-                r = np.frombuffer(body, "<u2", count, pos).astype(np.int64)
-                c = np.frombuffer(body, "<u2", count, pos + 2 * count).astype(np.int64)
-                code = np.frombuffer(body, np.uint8, count, pos + 4 * count)
-                pos += 5 * count
-                nraw = int((code == wire.RAW).sum())
-                v = np.full(count, np.nan)
-                v[code == wire.RAW] = np.frombuffer(body, "<f8", nraw, pos)
-                pos += 8 * nraw
-                if (r >= n[j]).any() or (c >= cols).any() or (code > wire.RAW).any():
-                    raise ValueError("a special cell lies outside the body")
-                specials.append((int(j), r, c, code, v))
-            if meta[j, 1] & 2:
-                (length,) = struct.unpack_from("<I", body, pos)
-                strings.append((int(j), json.loads(body[pos + 4 : pos + 4 + length])))
+            (length,) = struct.unpack_from("<I", body, pos)
+            strings.append((j, json.loads(body[pos + 4 : pos + 4 + length])))
         except (ValueError, struct.error, UnicodeDecodeError) as exc:
             broken[j] = True
-            specials = [x for x in specials if x[0] != j]
-            bad.append((int(j), f"payload damaged: {exc}"))
+            bad.append((j, f"payload damaged: {exc}"))
     if broken.any():
         said = {j for j, _ in bad}
         bad += [(int(j), "payload damaged: body is shorter than its columns need")
@@ -686,6 +668,55 @@ def _parse_bodies(
         return _again(~broken, bad, bodies, heads, times, cols, rels, kernels, bases)
     half = (half_c, half_s) if half_c is not None else None
     return _Bulk(n, ints.T, specials, strings, meta[:, 3], meta[:, 4], meta[:, 5], half), bad
+
+
+def _specials(
+    buf: np.ndarray, off: np.ndarray, ends: np.ndarray, flags: np.ndarray, n: np.ndarray, cols: int,
+    broken: np.ndarray, bad: list[tuple[int, str]],
+) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
+    """The special cells of every packet (body flag 1) as arrays over all of them, and where
+    each packet's texts start (past its cells; ``off`` for a packet without them).
+
+    A packet's cells follow its byte planes at ``off``: u16 count, count u16 rows, count u16
+    columns, count u8 codes, then an f8 for each ``RAW`` code (:func:`flight_bundle.downlink.wire.encode_body`).
+    A packet whose cells run past its body or lie outside it is marked ``broken``, with its
+    reason in ``bad``. Returns ``(packet, row, column, code, value)`` arrays (value NaN unless
+    ``RAW``).
+    """
+    after = off.copy()
+    has = np.flatnonzero(((flags & 1) > 0) & ~broken)
+    if not len(has):
+        return (np.zeros(0, np.int64),) * 4 + (np.zeros(0),), after
+
+    def take(idx: np.ndarray) -> np.ndarray:
+        return buf.take(idx, mode="clip").astype(np.int64)  # damaged bodies read garbage, in range
+
+    o, end = off[has], ends[has]
+    count = np.where(o + 2 <= end, take(o) | take(o + 1) << 8, 0)
+    count[o + 2 + 5 * count > end] = 0  # runs past the body: broken below
+    first = np.repeat(np.cumsum(count) - count, count)
+    within = np.arange(int(count.sum())) - first
+    pk, m, at = np.repeat(has, count), np.repeat(count, count), np.repeat(o + 2, count)
+    row = take(at + 2 * within) | take(at + 2 * within + 1) << 8
+    col = take(at + 2 * (m + within)) | take(at + 2 * (m + within) + 1) << 8
+    code = take(at + 4 * m + within)
+    raw = code == wire.RAW
+    per = np.bincount(np.repeat(np.arange(len(has)), count), weights=raw, minlength=len(has)).astype(np.int64)
+    rank = np.cumsum(raw) - 1 - np.repeat(np.cumsum(per) - per, count)
+    value = np.full(len(code), np.nan)
+    where = (at + 5 * m + 8 * rank)[raw]
+    value[raw] = np.ascontiguousarray(buf.take(where[:, None] + np.arange(8), mode="clip")).view("<f8")[:, 0]
+    after[has] = o + 2 + 5 * count + 8 * per
+    past = (o + 2 > end) | (o + 2 + 5 * (take(o) | take(o + 1) << 8) > end) | (after[has] > end)
+    outside = np.unique(pk[(row >= n[pk]) | (col >= cols) | (code > wire.RAW)])
+    for j in has[past].tolist():
+        broken[j] = True
+        bad.append((j, "payload damaged: its special cells run past the end of the body"))
+    for j in outside.tolist():
+        if not broken[j]:
+            broken[j] = True
+            bad.append((j, "payload damaged: a special cell lies outside the body"))
+    return (pk, row, col, code, value), after
 
 
 def _again(
@@ -775,17 +806,12 @@ def _stream_rows(stream: StreamLayout, bulk: _Bulk) -> _Rows:
     pk = np.repeat(np.arange(len(bulk.n)), bulk.n)
     starts = np.concatenate(([0], np.cumsum(bulk.n)[:-1]))
     null = np.zeros(ints.shape, bool, order="F")  # like ints: each column contiguous
-    sr, sc, sv = [], [], []
-    for j, r, c, code, v in bulk.specials:
-        row = starts[j] + r
-        miss = code == wire.MISSING
-        null[row[miss], c[miss]] = True
-        sr.append(row[~miss])
-        sc.append(c[~miss])
-        sv.append(np.where(code[~miss] == wire.RAW, v[~miss], _SPECIAL_VALUE[code[~miss]]))
-    rows_s = np.concatenate(sr) if sr else np.zeros(0, np.int64)
-    cols_s = np.concatenate(sc) if sc else np.zeros(0, np.int64)
-    vals_s = np.concatenate(sv) if sv else np.zeros(0)
+    j, r, c, code, v = bulk.specials
+    row = starts[j] + r
+    miss = code == wire.MISSING
+    null[row[miss], c[miss]] = True
+    rows_s, cols_s, code = row[~miss], c[~miss], code[~miss]
+    vals_s = np.where(code == wire.RAW, v[~miss], _SPECIAL_VALUE[code])
     problems: dict[int, list[str]] = {}
     for j, items in bulk.strings:
         for item in items:

@@ -357,6 +357,38 @@ def test_time_and_cycle_heads_are_sent_against_the_packet_headers(n):
         wrong, _ = _parse_bodies(*_bodies(items), 4, (), compiled)  # the bases are needed
         assert not np.array_equal(wrong.ints, np.concatenate(want))
 
+def test_special_cells_and_texts_are_read_and_damage_to_them_is_named():
+    """Special cells (missing, NaN, inf, raw doubles) and texts of several packets are read as
+    one set of arrays; a body whose cells run past its end, or name a row it does not have, is
+    reported by reason and the others decode."""
+    from pipeline.downlink import _parse_bodies
+    from pipeline.downlink_kernel import kernels
+
+    ints = np.arange(12, dtype=np.int64).reshape(4, 3)
+    cells = [[(1, 2, wire.MISSING, 0.0), (3, 0, wire.RAW, 1e300), (0, 1, wire.RAW, -2.5)],
+             [], [(2, 2, wire.POS_INF, 0.0), (2, 1, wire.RAW, 7.25)]]
+    texts = [[[1, ["a problem"]]], [[0, ["b"]], [3, ["c", "d"]]], []]
+    bodies = [wire.encode_body(ints, c, t) for c, t in zip(cells, texts, strict=True)]
+    items = [(wire.TIER_HEADER.pack(0, 1, 0, 4), 0.0, b) for b in bodies]
+    for compiled in (kernels(), None):
+        bulk, bad = _parse_bodies(*_bodies(items), 3, (), compiled)
+        assert bad == []
+        j, r, c, code, v = bulk.specials
+        assert j.tolist() == [0, 0, 0, 2, 2] and r.tolist() == [1, 3, 0, 2, 2] and c.tolist() == [2, 0, 1, 2, 1]
+        assert code.tolist() == [wire.MISSING, wire.RAW, wire.RAW, wire.POS_INF, wire.RAW]
+        assert v[[1, 2, 4]].tolist() == [1e300, -2.5, 7.25] and np.isnan(v[[0, 3]]).all()
+        assert bulk.strings == [(0, texts[0]), (1, texts[1])]
+    cut = bodies[0][: len(bodies[0]) - len(json.dumps(texts[0], separators=(",", ":"))) - 4 - 9]
+    outside = wire.encode_body(ints, [(4, 0, wire.NAN, 0.0)], [])  # row 4 of a 4-row body
+    items = [(wire.TIER_HEADER.pack(0, 1, 0, 4), 0.0, b) for b in (cut, bodies[1], outside, bodies[2])]
+    for compiled in (kernels(), None):
+        bulk, bad = _parse_bodies(*_bodies(items), 3, (), compiled)
+        assert sorted(bad) == [(0, "payload damaged: its special cells run past the end of the body"),
+                               (2, "payload damaged: a special cell lies outside the body")]
+        assert bulk.n.tolist() == [4, 4] and bulk.specials[0].tolist() == [1, 1]
+        assert np.array_equal(bulk.ints, np.concatenate([ints, ints]))
+
+
 def _consistent_records(lime, n):
     """Records whose observation is the translator's own output for their telemetry."""
     from flight_bundle.translator import Translator
