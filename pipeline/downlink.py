@@ -277,8 +277,8 @@ def _read_packets(sources: Sequence[tuple[str, Any]], kernels: Kernels | None) -
     with ``binascii`` without the kernels. Any other source goes through :func:`split_packets`.
     """
     damaged: list[Damaged] = []
-    binary = (bytes, bytearray)  # a tuple: isinstance over a union type is several times slower
-    idx = [j for j, (_, d) in enumerate(sources) if isinstance(d, binary) and len(d) >= wire.OVERHEAD]
+    binary = (bytes, bytearray)  # by type: isinstance over a union type is several times slower
+    idx = [j for j, (_, d) in enumerate(sources) if type(d) in binary and len(d) >= wire.OVERHEAD]
     datas = [sources[j][1] for j in idx]
     joined = b"".join(datas)
     buf = np.frombuffer(joined, np.uint8)
@@ -304,7 +304,9 @@ def _read_packets(sources: Sequence[tuple[str, Any]], kernels: Kernels | None) -
         "src": np.array(idx, np.int64)[ok], "offset": np.zeros(int(ok.sum()), np.int64),
     }
     split: list[tuple[int, Packet]] = []
-    for j in np.setdiff1d(np.arange(len(sources)), cols["src"]).tolist():  # in input order
+    rest = np.ones(len(sources), bool)
+    rest[cols["src"]] = False
+    for j in np.flatnonzero(rest).tolist():  # in input order
         name, data = sources[j]
         if isinstance(data, Exception):
             damaged.append(Damaged(name, 0, 0, None, None, f"unreadable: {data}"))

@@ -90,17 +90,7 @@ class Deriver:
         them (:func:`flight_bundle.downlink.predict.attitude_half_trig`, the same numbers).
         """
         rows = columns.shape[1]
-        si = columns if overwrite else np.empty(columns.shape)
-        np.multiply(columns, self._si[:, None], out=si)
-        sig: dict[str, Any] = {}
-        for name, count in self._counts.items():
-            if name in self._views:
-                sig[name] = si[self._views[name] : self._views[name] + count]
-            else:
-                sig[name] = np.full((count, rows), np.nan)
-        for j, name, index, _ in self._slots:
-            if name not in self._views:
-                sig[name][index] = si[j]
+        sig = _Signals(self, columns, overwrite)
         out = np.empty((self.spec.size, rows))
         filled = np.zeros(self.spec.size, bool)
         if half_attitude is not None:
@@ -148,6 +138,36 @@ class Deriver:
         ocv = V - np.copysign(1.0, direction) * current * self.config.battery_internal_resistance_ohm
         soc = np.interp(ocv, self._ocv, self._soc)
         return np.where(np.isfinite(ocv), soc, np.nan)
+
+
+class _Signals(dict):
+    """The telemetry's signals in SI (``k x rows`` each) for :meth:`Deriver.derive_columns`,
+    each converted when a feature first reads it: a signal no feature reads is never converted,
+    and one whose SI factors are all 1 is the input's own rows (``x * 1.0`` is ``x``). A signal
+    no column feeds raises KeyError (its feature is skipped). ``overwrite``: convert in place."""
+
+    def __init__(self, deriver: Deriver, columns: np.ndarray, overwrite: bool) -> None:
+        super().__init__()
+        self._d, self._columns, self._overwrite = deriver, columns, overwrite
+
+    def __contains__(self, name: object) -> bool:
+        return dict.__contains__(self, name) or name in self._d._counts
+
+    def __missing__(self, name: str) -> np.ndarray:
+        d, cols = self._d, self._columns
+        count = d._counts[name]
+        if name in d._views:  # consecutive input rows: a view, scaled unless every factor is 1
+            a = d._views[name]
+            block, factor = cols[a : a + count], d._si[a : a + count, None]
+            value = block if (factor == 1.0).all() else np.multiply(
+                block, factor, out=block if self._overwrite else None)
+        else:  # its own array, NaN where no column feeds it
+            value = np.full((count, cols.shape[1]), np.nan)
+            for j, sig, index, si in d._slots:
+                if sig == name:
+                    np.multiply(cols[j], si, out=value[index])
+        self[name] = value
+        return value
 
 
 def dcm_from_rpy_columns(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> list[np.ndarray]:
