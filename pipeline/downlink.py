@@ -14,6 +14,7 @@ Decoded columns carry their units in their names (``tlm.RW1_SPEED [rpm]``, ``tim
 
 from __future__ import annotations
 
+import functools
 import json
 import operator
 import struct
@@ -374,12 +375,19 @@ def _parse_meta(data: bytes, apid: int, layout_id: int) -> tuple[PacketLayout, b
     try:
         blob = zstandard.ZstdDecompressor().decompress(data, max_output_size=MAX_BODY)
         (n,) = struct.unpack_from(">I", blob)
-        layout = PacketLayout.model_validate_json(blob[4 : 4 + n])
+        layout = _layout_from_json(blob[4 : 4 + n])
     except Exception:  # noqa: BLE001 - any failure means "not a meta packet"
         return None
     if layout.layout_id != layout_id or layout.meta_apid != apid:
         return None
     return layout, (blob[4 + n :] or None)
+
+
+@functools.lru_cache(maxsize=32)
+def _layout_from_json(text: bytes) -> PacketLayout:
+    """A layout from its meta packets' JSON, parsed once per text (layouts are frozen): every
+    outbox of a bundle announces the same one, and validating it costs ~1 ms."""
+    return PacketLayout.model_validate_json(text)
 
 
 def packet_config_for(mission: Any) -> PacketConfig:
