@@ -30,11 +30,11 @@ from downlink import (  # benchmarks/downlink.py, same records
     rollout,
 )
 
-PARTS = ("_read_packets", "split_packets", "_read_meta", "_unique", "_decompress", "_parse_bodies",
-         "_stream_rows", "_restore_observation", "_rows_frame", "_column", "_events", "_gaps", "_in_order")
+PARTS = ("read_packets", "_read_meta", "unique", "_decompress", "_parse_bodies", "_stream_rows",
+         "_restore_observation", "_rows_frame", "_column", "_events", "sequence_gaps", "_in_order")
 INSIDE = {"decode_bucket": "_parse_bodies", "half_trig": "_parse_bodies", "relations": "_parse_bodies",
           "restore_add": "_restore_observation", "derive_columns": "_restore_observation",
-          "_column": "_rows_frame", "split_packets": "_read_packets", "zstd": "_decompress"}
+          "_column": "_rows_frame", "zstd": "_decompress"}
 
 
 def main() -> None:

@@ -258,8 +258,8 @@ def test_batched_crc_and_headers_agree_with_the_per_file_reader(sent):
     import binascii
     import random
 
-    from pipeline.downlink import _read_packets, split_packets
     from pipeline.downlink_kernel import kernels
+    from pipeline.downlink_packets import read_packets, split_packets
 
     rng = random.Random(7)
     chunks = [bytes(rng.randrange(256) for _ in range(n)) for n in (0, 1, 7, 8, 9, 15, 16, 17, 300)]
@@ -279,7 +279,7 @@ def test_batched_crc_and_headers_agree_with_the_per_file_reader(sent):
     files.append(("short", files[5][1][:10]))
     want = [p for name, data in files for p in split_packets(name, data)[0]]
     for use in (compiled, None):  # the compiled CRC pass and binascii per file
-        table, damaged = _read_packets(files, use)
+        table, damaged = read_packets(files, use)
         assert [table.packet(j) for j in range(len(table))] == want  # in input order
         assert [d.source for d in damaged] == [files[2][0], "short"]
 
