@@ -3,8 +3,9 @@
 The encoder reserves sequence counts and file numbers before it writes the packets that use
 them, once per window. The reservation used to be a JSON file replaced through a temporary
 name; on a flash filesystem replacing a file is a journal transaction (~150 us on this
-project's ext4, ~2 us a record at lime's cadence), and a crash during the replacement could
-leave no valid state at all, which stops the downlink until somebody moves the file away.
+project's ext4: the lime encode took 38-42 us/record with it, 32-34 without, side by side),
+and it was never fsync'ed, so a power cut could bring back older counts than the packets on
+disk already used.
 
 Here each save overwrites the *older* of two slot files in place (one ``pwrite`` on a
 descriptor kept open, ``fsync`` when the encoder's ``fsync`` is on) with a generation number
