@@ -89,6 +89,8 @@ def test_sequence_count_wraps_at_14_bits(tmp_path, layout_parts):
     seqs = [SpacePacketHeader.unpack(f.read_bytes()).seq_count
             for f in packets(tmp_path) if f"_{apid:03x}_" in f.name]
     assert seqs == [16383, 0]
+    # the previous release's state file was read once: the slots carry the counts from here on
+    assert Encoder(config, tmp_path, layout, fsync=False).sequence_counts[apid] == 1
 
 
 def test_state_slots_alternate_and_the_newest_wins(tmp_path):
