@@ -2,15 +2,17 @@
 
 Telemetry comes from the twin (``pipeline.telemetry_writer.rollout_records``, episodes chained
 until six months of 300 s decisions are reached); the onboard translator turns each record into
-the observation, and a rule policy (charge when the battery is low, desaturate when a wheel is
-high, else drift; probabilities a softmax of its scores) stands in for a trained agent. Prints:
+the observation, and the trained lime agent flies it (``tests/data/lime_agent``, what ``make run``
+produces: its action probabilities are the recommendations the bundle would downlink), or with
+``--flown-by rule`` the rule the first four sessions measured on (charge when the battery is
+low, desaturate when a wheel is high, else drift; probabilities a softmax of its scores). Prints:
 bytes per decision record with all tiers against CSV+gzip of the same records at the same
 precision (plain zstd, and with the dictionary a bundle ships: trained as the bundle stage does on
 a short twin rollout of its own), the same with a trained zstd dictionary in small (10-record)
 packets, encode cost per record, decode throughput, and the worst round-trip error in units of
 the declared step.
 
-    .venv/bin/python benchmarks/downlink.py [--days 182.5] [--cache /tmp/lime-rollout.pkl]
+    .venv/bin/python benchmarks/downlink.py [--days 182.5] [--cache /tmp/lime-rollout.pkl] [--flown-by rule]
 """
 
 from __future__ import annotations
@@ -30,16 +32,33 @@ from pathlib import Path
 import numpy as np
 import zstandard
 
+#: What flies the rollouts: ``agent``, the trained lime agent that ``make run`` produces
+#: (``tests/data/lime_agent``; its probabilities are the recommendations a bundle would make),
+#: or ``rule``, the softmax rule the first four sessions' figures were measured on.
+FLOWN_BY = ("agent", "rule")
+AGENT = Path(__file__).resolve().parents[1] / "tests" / "data" / "lime_agent"
 
-def rollout(mission, days: float, seed0: int = 0) -> list[dict]:
-    from flight_bundle.translator import Translator
-    from pipeline.telemetry_writer import rollout_records
-    from schemas.errors import TelemetryError
 
+def flyer(mission, flown_by: str):
+    """An object with ``act(obs) -> int`` and ``probs(obs) -> array`` (see :data:`FLOWN_BY`)."""
+    if flown_by == "agent":
+        from pipeline.policy import load_trained
+
+        trained = load_trained(AGENT)
+
+        class Agent:
+            def probs(self, obs):
+                return np.asarray(trained.probs(np.asarray(obs)), dtype=np.float64).ravel()
+
+            def act(self, obs):
+                return int(np.argmax(self.probs(obs)))
+
+        return Agent()
+    if flown_by != "rule":
+        raise ValueError(f"flown_by: expected one of {FLOWN_BY}, got {flown_by!r}")
     spec = mission.observation_spec
     batt = spec.index("battery_charge_fraction")
     wheels = spec.feature_slice("wheel_speed_fraction")
-    names = mission.action_spec.names
 
     class Rule:
         def scores(self, obs):
@@ -47,10 +66,27 @@ def rollout(mission, days: float, seed0: int = 0) -> list[dict]:
             high = float(np.max(np.abs(obs[wheels]))) - 0.6
             return np.array([0.1, 8 * low, 8 * high])
 
+        def probs(self, obs):
+            s = self.scores(obs)
+            p = np.exp(s - s.max())
+            return p / p.sum()
+
         def act(self, obs):
             return int(np.argmax(self.scores(obs)))
 
-    rule, translator = Rule(), Translator(mission.translator_config, spec)
+    return Rule()
+
+
+def rollout(mission, days: float, seed0: int = 0, flown_by: str = "agent") -> list[dict]:
+    """Decision records of ``days`` of chained twin episodes (seeds from ``seed0``) flown by
+    ``flown_by`` (:data:`FLOWN_BY`), as the onboard runtime would record them."""
+    from flight_bundle.translator import Translator
+    from pipeline.telemetry_writer import rollout_records
+    from schemas.errors import TelemetryError
+
+    spec = mission.observation_spec
+    names = mission.action_spec.names
+    rule, translator = flyer(mission, flown_by), Translator(mission.translator_config, spec)
     want = int(days * 86400 / mission.episode.decision_interval)
     records, t_off, seed = [], 0.0, seed0
     while len(records) < want:
@@ -66,10 +102,8 @@ def rollout(mission, days: float, seed0: int = 0) -> list[dict]:
                     "observation": {}, "telemetry": row, "problems": [str(exc)],
                 })
                 continue
-            s = rule.scores(obs)
-            p = np.exp(s - s.max())
-            p /= p.sum()
-            i = int(np.argmax(s))
+            p = rule.probs(obs)
+            i = int(np.argmax(p))
             records.append({
                 "time_s": row["TIME_S"], "cycle": len(records), "action": names[i],
                 "action_index": i, "probs": dict(zip(names, p.tolist(), strict=True)),
@@ -82,21 +116,22 @@ def rollout(mission, days: float, seed0: int = 0) -> list[dict]:
     return records[:want]
 
 
-def cached_rollout(mission, days: float, cache: Path | None) -> list[dict]:
-    """The rollout of ``days``, from ``cache`` when it was made for this very mission file.
+def cached_rollout(mission, days: float, cache: Path | None, flown_by: str = "agent") -> list[dict]:
+    """The rollout of ``days``, from ``cache`` when it was made for this very mission file (and
+    flown by the same :data:`FLOWN_BY`).
 
     The cache holds the mission's hash beside the records: records made before the mission
     changed (an observation scale, a column) would mix old observations with new telemetry, so a
     cache for another mission or length is rolled out again and overwritten. Twin code changes
     are not in the key: delete the cache after one.
     """
-    key = hashlib.sha256(f"{mission.model_dump_json()}|{days}".encode()).hexdigest()
+    key = hashlib.sha256(f"{mission.model_dump_json()}|{days}|{flown_by}".encode()).hexdigest()
     if cache is not None and cache.exists():
         held = pickle.loads(cache.read_bytes())
         if isinstance(held, dict) and held.get("key") == key:
             return held["records"]
-        print(f"{cache} was made for another mission file or length: rolling out again")
-    records = rollout(mission, days)
+        print(f"{cache} was made for another mission file, length or flyer: rolling out again")
+    records = rollout(mission, days, flown_by=flown_by)
     if cache is not None:
         cache.write_bytes(pickle.dumps({"key": key, "records": records}))
     return records
@@ -112,9 +147,10 @@ def lime_inputs(ap: argparse.ArgumentParser | None = None):
     ap = ap or argparse.ArgumentParser()
     ap.add_argument("--cache", type=Path, default=None, help="pickle of the rollout records")
     ap.add_argument("--days", type=float, default=182.5)
+    ap.add_argument("--flown-by", choices=FLOWN_BY, default="agent", help="what flies the rollouts")
     args = ap.parse_args()
     mission = load_mission(Path(__file__).parents[1] / "missions" / "lime.yaml")
-    records = cached_rollout(mission, args.days, args.cache)
+    records = cached_rollout(mission, args.days, args.cache, args.flown_by)
     plain = packet_config_for(mission).model_copy(update={"use_dictionary": False})
     return args, mission, records, plain
 
@@ -259,6 +295,7 @@ def main() -> None:
     ap.add_argument("--days", type=float, default=182.5)
     ap.add_argument("--cache", type=Path, default=None,
                     help="pickle of the rollout records (written if missing, read if present)")
+    ap.add_argument("--flown-by", choices=FLOWN_BY, default="agent", help="what flies the rollouts")
     args = ap.parse_args()
 
     from flight_bundle.downlink import dictionary_id
@@ -267,9 +304,11 @@ def main() -> None:
 
     mission = load_mission(Path(__file__).parents[1] / "missions" / "lime.yaml")
     t = time.perf_counter()
-    records = cached_rollout(mission, args.days, args.cache)
-    print(f"rollout: {len(records)} decision records over {args.days} days "
-          f"({time.perf_counter() - t:.0f} s)")
+    records = cached_rollout(mission, args.days, args.cache, args.flown_by)
+    acts = [r["action"] for r in records if r["action"]]
+    print(f"rollout: {len(records)} decision records over {args.days} days flown by the {args.flown_by} "
+          f"({time.perf_counter() - t:.0f} s; actions "
+          + ", ".join(f"{a} {acts.count(a) / len(acts):.0%}" for a in mission.action_spec.names) + ")")
     config = packet_config_for(mission)
     plain = config.model_copy(update={"use_dictionary": False})
     layout = layout_of(mission, plain)
@@ -314,8 +353,8 @@ def main() -> None:
     from pipeline.downlink_dictionary import TRAIN_DAYS, train
 
     t = time.perf_counter()
-    train_enc, _, _ = encode(plain, layout, rollout(mission, TRAIN_DAYS, seed0=1000), tmp / "ship-train",
-                             collect=True)
+    training = rollout(mission, TRAIN_DAYS, seed0=1000, flown_by=args.flown_by)
+    train_enc, _, _ = encode(plain, layout, training, tmp / "ship-train", collect=True)
     shipped = train(train_enc.collect_bodies, plain.zstd_level)
     ship_layout = layout_of(mission, config, dictionary_id=dictionary_id(shipped))
     enc_s, dt_s, files_s = encode(config, ship_layout, records, tmp / "shipped", dictionary=shipped)

@@ -65,6 +65,7 @@ def main() -> None:
     ap.add_argument("--other", type=Path, required=True, help="the other tree (a checkout)")
     ap.add_argument("--cache", type=Path, required=True, help="rollout records (benchmarks/downlink.py)")
     ap.add_argument("--days", type=float, default=182.5)
+    ap.add_argument("--flown-by", choices=("agent", "rule"), default="agent", help="what flies the rollout")
     ap.add_argument("--encode", type=int, default=20000, help="records to time the encoder on")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--decodes", type=int, default=3, help="decodes per round; the best is kept")
@@ -75,7 +76,7 @@ def main() -> None:
     from schemas.loader import load_mission
 
     mission = load_mission(HERE / "missions" / "lime.yaml")
-    records = cached_rollout(mission, args.days, args.cache)
+    records = cached_rollout(mission, args.days, args.cache, args.flown_by)
     tmp = Path(tempfile.mkdtemp(prefix="downlink-ab-"))
     (tmp / "records.pkl").write_bytes(pickle.dumps(records))
     trees = {"other": args.other.resolve(), "this": HERE}

@@ -56,8 +56,8 @@ def main() -> None:
     if args.plain:
         _, _, files = encode(plain, layout, records, tmp / "plain")
     else:
-        trainer, _, _ = encode(plain, layout, rollout(mission, TRAIN_DAYS, seed0=1000), tmp / "train",
-                               collect=True)
+        training = rollout(mission, TRAIN_DAYS, seed0=1000, flown_by=args.flown_by)
+        trainer, _, _ = encode(plain, layout, training, tmp / "train", collect=True)
         shipped = train(trainer.collect_bodies, plain.zstd_level)
         dictionaries = [shipped]
         ship = layout_of(mission, config, dictionary_id=dictionary_id(shipped))

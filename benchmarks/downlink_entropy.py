@@ -83,9 +83,9 @@ def main() -> None:
     from flight_bundle.downlink import wire
     from pipeline.downlink_dictionary import TRAIN_DAYS, train
 
-    _, mission, records, config = lime_inputs()
+    args, mission, records, config = lime_inputs()
     layout = layout_of(mission, config)
-    training = capture(config, layout, rollout(mission, TRAIN_DAYS, seed0=1000))
+    training = capture(config, layout, rollout(mission, TRAIN_DAYS, seed0=1000, flown_by=args.flown_by))
     zdict = zstandard.ZstdCompressionDict(train([b for b, _ in training], config.zstd_level))
     z3 = zstandard.ZstdCompressor(compression_params=wire.tier_compression(3), dict_data=zdict)  # as sent
     z19 = zstandard.ZstdCompressor(compression_params=wire.tier_compression(19), dict_data=zdict)

@@ -45,7 +45,8 @@ def main() -> None:
     args, mission, records, plain = lime_inputs(argparse.ArgumentParser())
     layout = layout_of(mission, plain)
     tmp = Path(tempfile.mkdtemp(prefix="downlink-levels-"))
-    trainer, _, _ = encode(plain, layout, rollout(mission, TRAIN_DAYS, seed0=1000), tmp / "train", collect=True)
+    training = rollout(mission, TRAIN_DAYS, seed0=1000, flown_by=args.flown_by)
+    trainer, _, _ = encode(plain, layout, training, tmp / "train", collect=True)
     sent, _, _ = encode(plain, layout, records, tmp / "sent", collect=True)
     bodies = sent.collect_bodies
     n = len(records)
