@@ -87,7 +87,8 @@ def main() -> None:
     layout = layout_of(mission, config)
     training = capture(config, layout, rollout(mission, TRAIN_DAYS, seed0=1000, flown_by=args.flown_by))
     zdict = zstandard.ZstdCompressionDict(train([b for b, _ in training], config.zstd_level))
-    z3 = zstandard.ZstdCompressor(compression_params=wire.tier_compression(3), dict_data=zdict)  # as sent
+    sent_as = f"zstd {config.zstd_level} + dictionary"  # the mission's level: as sent
+    z3 = zstandard.ZstdCompressor(compression_params=wire.tier_compression(config.zstd_level), dict_data=zdict)
     z19 = zstandard.ZstdCompressor(compression_params=wire.tier_compression(19), dict_data=zdict)
     hist: dict[tuple, np.ndarray] = defaultdict(lambda: np.ones(66))
     fine: dict[tuple, np.ndarray] = defaultdict(lambda: np.full(FINE, 0.5))
@@ -100,12 +101,12 @@ def main() -> None:
                 fine[(u.shape[1], c, blk)] += np.bincount(f[sl, c], minlength=FINE)[:FINE]
     bodies = capture(config, layout, records)
     n = len(records)
-    tot = dict.fromkeys(("zstd 3 + dictionary", "zstd 19 + dictionary", "adaptive Rice",
+    tot = dict.fromkeys((sent_as, "zstd 19 + dictionary", "adaptive Rice",
                          "static class model", "static fine model", "entropy bound"), 0.0)
     for body, u in bodies:
         cols = u.shape[1]
         rest = len(body) - planes_bytes(u) - cols  # the body without residual bytes and widths
-        tot["zstd 3 + dictionary"] += len(z3.compress(body))
+        tot[sent_as] += len(z3.compress(body))
         tot["zstd 19 + dictionary"] += len(z19.compress(body))
         rice = ent = static = static_fine = 0.0
         b = bit_class(u)
