@@ -12,6 +12,12 @@ same predictors) and, for every column body the encoder produced, compares paylo
   its mantissa bits raw; and the same with the two bits below the leading one in the class
   (four sub-classes per bit length, two fewer raw bits): what a static coder of today's
   predictors could reach;
+- a hybrid a flight computer could afford: the columns whose static model costs more than
+  ``HYBRID_BITS`` bits a value in training (attitude, rates, GPS, battery) coded with a
+  canonical prefix code of that model's classes (Huffman code lengths, a whole number of bits
+  per value, mantissa bits raw, each body's bits rounded up to bytes), the rest of the body with
+  those columns' byte planes left out compressed by zstd at the mission's level with a
+  dictionary trained on the same reduced bodies;
 - the empirical entropy of each column within its packet, a bound no coder reaches (its
   tables would be free).
 
@@ -37,6 +43,7 @@ from downlink import (  # benchmarks/downlink.py, same records
 
 UNARY_CAP = 24
 KS = np.arange(40, dtype=np.uint64)
+HYBRID_BITS = 1.0  # [bit/value] a column costlier than this in training gets the prefix code (0.5: 24.66 B/record, 1: 24.41, 2: 24.51, 4: 24.90, 6: 25.78, agent-flown)
 
 
 def capture(config, layout, records):
@@ -79,6 +86,44 @@ SUB = 2
 FINE = 66 << SUB
 
 
+def huffman_lengths(counts: np.ndarray) -> np.ndarray:
+    """Code length of every symbol of a Huffman code for ``counts`` (all > 0)."""
+    import heapq
+
+    heap = [(float(c), i, (i,)) for i, c in enumerate(counts)]
+    heapq.heapify(heap)
+    lengths = np.zeros(len(counts), np.int64)
+    tick = len(counts)
+    while len(heap) > 1:
+        a, _, sa = heapq.heappop(heap)
+        b, _, sb = heapq.heappop(heap)
+        for i in sa + sb:
+            lengths[i] += 1
+        heapq.heappush(heap, (a + b, tick, sa + sb))
+        tick += 1
+    return np.maximum(lengths, 1)
+
+
+def without_columns(body: bytes, u: np.ndarray, drop: np.ndarray) -> bytes:
+    """``body`` with the byte planes of the ``drop`` columns left out (their widths 0)."""
+    from flight_bundle.downlink import predict, wire
+
+    cols = u.shape[1]
+    head = wire._BODY_HEAD.size
+    kind = np.frombuffer(body, np.uint8, cols, head)
+    nsine = int((kind == predict.SINE).sum())
+    params = 24 if body[4] & 4 else 0
+    start = head + 2 * cols + 4 * nsine + params
+    end = start + planes_bytes(u)
+    v = u.copy()
+    v[:, drop] = 0
+    h = min(wire.HEADS, len(v))
+    hw, rw = wire._widths(v[:h], cols), wire._widths(v[h:], cols)
+    widths = (wire._CODE_OF_WIDTH[rw] | wire._CODE_OF_WIDTH[hw] << 4).astype(np.uint8).tobytes()
+    planes = b"".join([*wire._planes(v[:h], hw), *wire._planes(v[h:], rw)])
+    return body[: head + cols] + widths + body[head + 2 * cols : start] + planes + body[end:]
+
+
 def main() -> None:
     from flight_bundle.downlink import wire
     from pipeline.downlink_dictionary import TRAIN_DAYS, train
@@ -99,10 +144,30 @@ def main() -> None:
             for c in range(u.shape[1]):
                 hist[(u.shape[1], c, blk)] += np.bincount(b[sl, c], minlength=66)[:66]
                 fine[(u.shape[1], c, blk)] += np.bincount(f[sl, c], minlength=FINE)[:FINE]
+    # the hybrid: which columns get the prefix code (by their static cost in training), its
+    # code lengths, and a dictionary trained on the training bodies without those columns
+    cost: dict[tuple, list[float]] = defaultdict(lambda: [0.0, 0.0])
+    for _, u in training:
+        b = bit_class(u)
+        for c in range(u.shape[1]):
+            for blk, sl in (("head", slice(0, 2)), ("rest", slice(2, None))):
+                p = hist[(u.shape[1], c, blk)] / hist[(u.shape[1], c, blk)].sum()
+                cost[(u.shape[1], c)][0] += float((-np.log2(p[b[sl, c]])).sum() + np.maximum(b[sl, c] - 1, 0).sum())
+            cost[(u.shape[1], c)][1] += len(u)
+    coded = {k for k, (bits, m) in cost.items() if m and bits / m > HYBRID_BITS}
+    lengths = {k: huffman_lengths(v) for k, v in hist.items()}
+
+    def drop_of(u: np.ndarray) -> np.ndarray:
+        return np.array([c for c in range(u.shape[1]) if (u.shape[1], c) in coded], np.int64)
+
+    reduced = [without_columns(body, u, drop_of(u)) for body, u in training]
+    zh = zstandard.ZstdCompressor(compression_params=wire.tier_compression(config.zstd_level),
+                                  dict_data=zstandard.ZstdCompressionDict(train(reduced, config.zstd_level)))
+    hybrid = f"hybrid: prefix code + zstd {config.zstd_level}"
     bodies = capture(config, layout, records)
     n = len(records)
     tot = dict.fromkeys((sent_as, "zstd 19 + dictionary", "adaptive Rice",
-                         "static class model", "static fine model", "entropy bound"), 0.0)
+                         "static class model", "static fine model", hybrid, "entropy bound"), 0.0)
     for body, u in bodies:
         cols = u.shape[1]
         rest = len(body) - planes_bytes(u) - cols  # the body without residual bytes and widths
@@ -123,6 +188,12 @@ def main() -> None:
                 static += float((-np.log2(p[b[sl, c]])).sum() + np.maximum(b[sl, c] - 1, 0).sum())
                 q = fine[(cols, c, blk)] / fine[(cols, c, blk)].sum()
                 static_fine += float((-np.log2(q[f[sl, c]])).sum() + raw[sl, c].sum())
+        drop = drop_of(u)
+        bits = 0
+        for c in drop.tolist():
+            for blk, sl in (("head", slice(0, 2)), ("rest", slice(2, None))):
+                bits += int(lengths[(cols, c, blk)][b[sl, c]].sum() + np.maximum(b[sl, c] - 1, 0).sum())
+        tot[hybrid] += len(zh.compress(without_columns(body, u, drop))) + -(-bits // 8)
         tot["adaptive Rice"] += rest + rice / 8
         tot["static class model"] += rest + static / 8
         tot["static fine model"] += rest + static_fine / 8
@@ -131,7 +202,10 @@ def main() -> None:
           "encoder's discarded first tries at a packet's row count; every variant codes the same "
           "bodies); payload bytes per record (packet headers, ~1.2 B/record, not counted):")
     for k, v in tot.items():
-        print(f"  {k:22s} {v / n:6.2f} B/record")
+        print(f"  {k:32s} {v / n:6.2f} B/record")
+    names = {c: f.name for s in layout.streams for c, f in enumerate(s.fields) if (len(s.fields), c) in coded}
+    print(f"  (the hybrid's prefix-coded columns, over {HYBRID_BITS:g} bits a value in training: "
+          + ", ".join(sorted(names.values())) + ")")
     print(f"load average {os.getloadavg()[0]:.1f}")
 
 
