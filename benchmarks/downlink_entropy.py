@@ -43,7 +43,9 @@ from downlink import (  # benchmarks/downlink.py, same records
 
 UNARY_CAP = 24
 KS = np.arange(40, dtype=np.uint64)
-HYBRID_BITS = 1.0  # [bit/value] a column costlier than this in training gets the prefix code (0.5: 24.66 B/record, 1: 24.41, 2: 24.51, 4: 24.90, 6: 25.78, agent-flown)
+# [bit/value] a column costlier than this in training gets the prefix code; agent-flown, the
+# hybrid's payload at 0.5 / 1 / 2 / 4 / 6: 24.66 / 24.41 / 24.51 / 24.90 / 25.78 B/record
+HYBRID_BITS = 1.0
 
 
 def capture(config, layout, records):
