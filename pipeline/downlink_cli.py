@@ -65,7 +65,7 @@ def decode_cmd(
 
 @downlink_app.command("report")
 def report_cmd(inputs: InputsArg, layout: LayoutOpt = None, bundle: BundleOpt = None) -> None:
-    """Print sequence gaps, thinning and rejected packets as tables."""
+    """Print sequence gaps, thinning, rejected packets and the onboard events as tables."""
     try:
         d = _decode(inputs, layout, bundle)
     except PipelineError as exc:
@@ -89,8 +89,29 @@ def report_cmd(inputs: InputsArg, layout: LayoutOpt = None, bundle: BundleOpt = 
         bad.add_row(x.source, str(x.offset), str(x.length),
                     "-" if x.apid is None else f"0x{x.apid:03x}",
                     "-" if x.seq is None else str(x.seq), x.reason)
-    for table in (gaps, thin, bad):
+    for table in (gaps, thin, bad, _events_table(d.events)):
         out.print(table)
+
+
+#: Event kinds a report counts but does not list (one per cycle or per health period).
+ROUTINE_EVENTS = ("health", "command")
+MAX_EVENT_ROWS = 50
+
+
+def _events_table(events) -> Table:
+    """The onboard events that explain what the packets show (starts and stops next to a gap, a
+    swap, an update refused, a downlink state slot found damaged), routine kinds only counted."""
+    import polars as pl
+
+    kinds = events.group_by("kind").len().sort("kind").iter_rows()
+    table = Table("time [s]", "kind", "detail", title="Onboard events ("
+                  + (", ".join(f"{k} {n}" for k, n in kinds) or "none") + ")")
+    listed = events.filter(~pl.col("kind").is_in(ROUTINE_EVENTS))
+    for t, kind, detail in listed.head(MAX_EVENT_ROWS).select("time [s]", "kind", "detail").iter_rows():
+        table.add_row("-" if t is None else f"{t:.0f}", kind, detail if len(detail) <= 240 else detail[:237] + "...")
+    if listed.height > MAX_EVENT_ROWS:
+        table.add_row("", "", f"... {listed.height - MAX_EVENT_ROWS} more in the events table (decode --out)")
+    return table
 
 
 @downlink_app.command("plot")

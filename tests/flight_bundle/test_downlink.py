@@ -139,6 +139,16 @@ def test_damaged_newest_slot_resumes_without_reusing_a_count(tmp_path, layout_pa
     events = [f for f in packets(tmp_path) if f"_{layout.events_apid:03x}_" in f.name]
     text = zstandard.ZstdDecompressor().decompress(events[-1].read_bytes()[wire.OVERHEAD - 1 : -2])
     assert b"downlink_state" in text and b"no CRC line" in text and b"resumed from" in text
+    # the ground's report lists it among the onboard events
+    from rich.console import Console
+
+    from pipeline.downlink import decode
+    from pipeline.downlink_cli import _events_table
+
+    console = Console(width=400, record=True)
+    console.print(_events_table(decode([tmp_path]).events))
+    report = console.export_text()
+    assert "Onboard events (downlink_state 1)" in report and "resumed from .downlink-state." in report
 
 
 def test_every_slot_damaged_is_refused_by_name(tmp_path, layout_parts):

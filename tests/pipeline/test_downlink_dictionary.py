@@ -107,6 +107,9 @@ def test_cli_decode_takes_the_bundle(tmp_path, lime):
     assert "dictionary missing" in r.output
     r = run(app, ["downlink", "decode", str(tmp_path / "outbox"), "--bundle", str(zdict_dir), "--out", out])
     assert r.exit_code == 0 and "144 decision rows" in r.output and " 0 damaged" in r.output, r.output
+    r = run(app, ["downlink", "report", str(tmp_path / "outbox"), "--bundle", str(zdict_dir)])
+    # the health events (28) are counted in the events table's title, not listed
+    assert r.exit_code == 0 and "Onboard events (health" in r.output and r.output.count("health") == 1, r.output
     r = run(app, ["downlink", "compare", str(tmp_path / "outbox"), out, "--bundle", str(zdict_dir)])
     assert r.exit_code == 0 and "144 records lined up" in r.output and "(they agree)" in r.output, r.output
     r = run(app, ["downlink", "plot", str(tmp_path / "outbox"), "--bundle", str(zdict_dir),
