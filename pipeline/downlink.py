@@ -658,18 +658,20 @@ def _restore_observation(layout: PacketLayout, rows: list[_Rows], kernels: Kerne
                     half = r.half_attitude
             span = _span(cols)
             block = r.ints.T[span]
+            done = set(cols.tolist()) <= r.scaled  # an earlier target turned them into values
             if (same and len(tlm_parts) == 1 and kernels is not None and isinstance(span, slice)
-                    and block.flags.c_contiguous and not (r.scaled & set(cols.tolist()))):
+                    and block.flags.c_contiguous):
                 # the usual case (one telemetry stream, every row): the values are computed
                 # over the integers' own memory, which the frame then reads as they are
                 vals = tlm = block.view(np.float64)
-                for k in range(len(cols)):
-                    kernels.scale_inplace(block[k], vals[k], steps[k])
-                r.scaled.update(cols.tolist())
+                if not done:
+                    for k in range(len(cols)):
+                        kernels.scale_inplace(block[k], vals[k], steps[k])
+                    r.scaled.update(cols.tolist())
                 in_place = True
             else:
                 vals = tlm[j : j + len(cols)] if same else np.empty((len(cols), len(r.cycles)))
-                if r.scaled & set(cols.tolist()):  # an earlier target's values, in place
+                if done:
                     np.copyto(vals, block.view(np.float64))
                 else:
                     np.multiply(block, steps[:, None], out=vals)
