@@ -572,7 +572,7 @@ class Encoder:
                     else SequenceFlags.CONTINUATION_SEGMENT
                 )
             data = wire.frame(apid, seq, t, self.layout_id, ud, flags)
-            name = f"{file_no + i:09d}_{apid:03x}_{seq % wire.SEQ_MODULO:05d}.pkt"
+            name = _packet_name(file_no + i, apid, seq)
             tmp = self.outbox / f".tmp-{name}"
             with tmp.open("wb") as fh:
                 fh.write(data)
@@ -583,7 +583,12 @@ class Encoder:
 
 
 _SOURCES = ("probs", "observation", "telemetry")
-_PACKET_NAME = re.compile(r"(\d{9,})_([0-9a-f]{3})_(\d{5})\.pkt")  # as Encoder._write names them
+_PACKET_NAME = re.compile(r"(\d{9,})_([0-9a-f]{3})_(\d{5})\.pkt")  # what _packet_name writes
+
+
+def _packet_name(file_no: int, apid: int, seq: int) -> str:
+    """An outbox file's name: ``<counter>_<apid>_<seq>.pkt`` (:data:`_PACKET_NAME` reads it)."""
+    return f"{file_no:09d}_{apid:03x}_{seq % wire.SEQ_MODULO:05d}.pkt"
 
 
 def _past_outbox(state: dict[str, Any], outbox: Path) -> dict[str, Any]:
