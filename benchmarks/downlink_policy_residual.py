@@ -43,9 +43,8 @@ class FixedPolicy:
     def __init__(self, policy) -> None:
         self.mean, self.std, self.clip = policy._mean, policy._std, policy.meta.obs_clip
         self.layers = []
-        for W, b, act in policy._layers:
-            name = {np.tanh: "tanh"}.get(act, "relu" if act(np.array([-1.0]))[0] == 0.0 else "identity")
-            self.layers.append((np.rint(W * 2.0**W_BITS), np.rint(b * 2.0 ** (W_BITS + X_BITS)), name))
+        for (W, b, _), layer in zip(policy._layers, policy.meta.layers, strict=True):
+            self.layers.append((np.rint(W * 2.0**W_BITS), np.rint(b * 2.0 ** (W_BITS + X_BITS)), layer.activation))
         grid = np.arange(-T_MAX, T_MAX + 2.0**-T_BITS / 2, 2.0**-T_BITS)
         self.tanh = np.rint(np.tanh(grid) * 2.0**X_BITS)  # the tables a bundle would ship
         self.exp = np.rint(np.exp(-np.arange(0.0, E_MAX + 2.0**-E_BITS / 2, 2.0**-E_BITS)) * E_ONE)
