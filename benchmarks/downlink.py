@@ -154,12 +154,12 @@ def lime_inputs(ap: argparse.ArgumentParser | None = None):
     plain = packet_config_for(mission).model_copy(update={"use_dictionary": False})
     return args, mission, records, plain
 
-def layout_of(mission, config, dictionary_id: int = 0):
+def layout_of(mission, config, dictionary_id: int = 0, codes=None):
     """The packet layout ``mission``'s encoder writes under ``config`` (and its decoder reads)."""
     from schemas.packet import build_layout
 
     return build_layout(config, mission.observation_spec, mission.action_spec,
-                        mission.translator_config, mission.name, dictionary_id)
+                        mission.translator_config, mission.name, dictionary_id, codes)
 
 
 def capture_bodies(config, layout, records) -> list[tuple]:
@@ -170,8 +170,8 @@ def capture_bodies(config, layout, records) -> list[tuple]:
     got = []
     orig = wire.encode_body
 
-    def spy(ints, specials, strings, rels=(), choice=None, base=None):
-        body = orig(ints, specials, strings, rels, choice, base)
+    def spy(ints, specials, strings, rels=(), choice=None, base=None, codes=()):
+        body = orig(ints, specials, strings, rels, choice, base, codes)
         got.append((body, choice if choice is not None else wire.residuals(ints, rels), ints,
                     specials, strings, rels, base))
         return body
@@ -210,6 +210,7 @@ def encode(config, layout, records, out: Path, dictionary=None, collect=False):
     enc = Encoder(config, out, layout, dictionary=dictionary, fsync=False)
     if collect:
         enc.collect_bodies = []
+        enc.collect_inputs = []
     t, c = time.perf_counter(), time.process_time()
     for r in records:
         enc.add_decision(r)
@@ -296,6 +297,8 @@ def main() -> None:
     ap.add_argument("--cache", type=Path, default=None,
                     help="pickle of the rollout records (written if missing, read if present)")
     ap.add_argument("--flown-by", choices=FLOWN_BY, default="agent", help="what flies the rollouts")
+    ap.add_argument("--code-threshold", type=float, default=None,
+                    help="[bit/value] columns costlier than this get prefix codes (default: the bundle's)")
     args = ap.parse_args()
 
     from flight_bundle.downlink import dictionary_id
@@ -348,26 +351,41 @@ def main() -> None:
     worst = round_trip_worst(layout, records, d)
     print(f"round trip: worst |decoded - sent| = {worst:.4f} step (bound 0.5), "
           f"damaged {len(d.damaged)}, gaps {len(d.gaps)}")
-    # what ships: a dictionary trained as the bundle stage trains it (pipeline.downlink_dictionary),
-    # on a short twin rollout of its own (other seeds), then the six months encoded with it
-    from pipeline.downlink_dictionary import TRAIN_DAYS, train
+    # what ships: prefix codes and a dictionary trained as the bundle stage trains them
+    # (pipeline.downlink_dictionary), on a short twin rollout of its own (other seeds), then the
+    # six months encoded with them; and with the dictionary alone (the fifth session's bundles)
+    from pipeline.downlink_dictionary import TRAIN_DAYS, train, train_tables
 
     t = time.perf_counter()
     training = rollout(mission, TRAIN_DAYS, seed0=1000, flown_by=args.flown_by)
     train_enc, _, _ = encode(plain, layout, training, tmp / "ship-train", collect=True)
-    shipped = train(train_enc.collect_bodies, plain.zstd_level)
-    ship_layout = layout_of(mission, config, dictionary_id=dictionary_id(shipped))
+    from pipeline.downlink_dictionary import CODE_THRESHOLD_BITS
+
+    threshold = CODE_THRESHOLD_BITS if args.code_threshold is None else args.code_threshold
+    shipped, codes = train_tables(train_enc.collect_inputs, layout, lambda c: layout_of(mission, plain, 0, c),
+                                  plain.zstd_level, threshold_bits=threshold)
+    trained_s = time.perf_counter() - t
+    ship_layout = layout_of(mission, config, dictionary_id(shipped), codes)
+    dict_only = train(train_enc.collect_bodies, plain.zstd_level)
+    dict_layout = layout_of(mission, config, dictionary_id(dict_only))
+    _, _, files_d = encode(config, dict_layout, records, tmp / "dict-only", dictionary=dict_only)
+    total_d = sum(len(b) for _, b in files_d)
+    print(f"dictionary alone ({len(dict_only)} B, no prefix codes): {total_d / n:.1f} B/record "
+          f"({csvgz / total_d:.1f}x smaller than one-file CSV+gzip, {csvgz_w / total_d:.1f}x than per-window)")
     enc_s, dt_s, files_s = encode(config, ship_layout, records, tmp / "shipped", dictionary=shipped)
     total_s = sum(len(b) for _, b in files_s)
-    print(f"shipped dictionary ({len(shipped)} B, trained on {len(train_enc.collect_bodies)} bodies of a "
-          f"{TRAIN_DAYS:g} d twin rollout with other seeds in {time.perf_counter() - t:.1f} s): "
-          f"{len(files_s)} packets, {total_s / n:.1f} B/record ({csvgz / total_s:.1f}x smaller than one-file "
-          f"CSV+gzip, {csvgz_w / total_s:.1f}x than per-window); encode {dt_s / n * 1e6:.1f} us/record "
-          f"wall, {enc_s.cpu_s / n * 1e6:.1f} us/record CPU")
+    print(f"shipped codes and dictionary (prefix codes for {len(codes)} columns, a {len(shipped)} B "
+          f"dictionary, trained on {len(train_enc.collect_inputs)} bodies of a {TRAIN_DAYS:g} d twin "
+          f"rollout with other seeds in {trained_s:.1f} s): {len(files_s)} packets, {total_s / n:.1f} "
+          f"B/record ({csvgz / total_s:.1f}x smaller than one-file CSV+gzip, {csvgz_w / total_s:.1f}x "
+          f"than per-window); encode {dt_s / n * 1e6:.1f} us/record wall, {enc_s.cpu_s / n * 1e6:.1f} "
+          "us/record CPU")
     print_by_apid(files_s, n)
-    ds = timed_decode(files_s, "decode, shipped dictionary", dictionaries=[shipped])
+    ds = timed_decode(files_s, "decode, shipped codes and dictionary", dictionaries=[shipped])
+    timed_decode(files_s, "decode, shipped codes and dictionary, numpy path", dictionaries=[shipped],
+                 kernels=False)
     worst = round_trip_worst(ship_layout, records, ds)
-    print(f"round trip (shipped dictionary): worst |decoded - sent| = {worst:.4f} step (bound 0.5), "
+    print(f"round trip (shipped codes and dictionary): worst |decoded - sent| = {worst:.4f} step (bound 0.5), "
           f"damaged {len(ds.damaged)}, gaps {len(ds.gaps)}; without the dictionary "
           f"{len(decode(packets_in=files_s[:40]).damaged)} of the first 40 packets are refused")
     # small packets: 10-record windows, with and without a trained dictionary

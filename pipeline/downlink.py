@@ -29,8 +29,8 @@ import pyarrow as pa
 import zstandard
 from spacepackets.ccsds.spacepacket import SequenceFlags
 
-from flight_bundle.downlink import predict, wire
-from pipeline import downlink_kernel
+from flight_bundle.downlink import predict, prefix, wire
+from pipeline import downlink_kernel, downlink_prefix
 from pipeline.downlink_kernel import Kernels, half_trig, relation_arrays
 from pipeline.downlink_packets import (  # noqa: F401 - Packet, split_packets: this module's API too
     Damaged,
@@ -46,6 +46,7 @@ from pipeline.downlink_packets import (  # noqa: F401 - Packet, split_packets: t
 from schemas.errors import ConfigError, PacketError, Problem
 from schemas.packet import (
     DICTIONARY_FILE,
+    READABLE_VERSIONS,
     SCHEMA_VERSION,
     FieldSpec,
     PacketConfig,
@@ -329,6 +330,7 @@ def _add_relations(V: np.ndarray, kind: np.ndarray, rels: tuple, params: np.ndar
 def _parse_bodies(
     bodies: list[bytes], heads: np.ndarray, times: np.ndarray, cols: int, rels: tuple = (),
     kernels: Kernels | None = None, bases: tuple[tuple[int, float], ...] = (),
+    codes: downlink_prefix.Tables | None = None,
 ) -> tuple[_Bulk | None, list[tuple[int, str]]]:
     """Parse and decode the bodies of one stream, vectorised over its packets.
 
@@ -339,7 +341,9 @@ def _parse_bodies(
     numba kernel of :mod:`pipeline.downlink_kernel` when ``kernels`` are given), so the cost per
     packet is a few microseconds whatever its columns' widths and predictors.
     ``bases``: the columns whose first value is sent against the packet's headers
-    (:func:`flight_bundle.downlink.wire.head_bases` of the stream's fields).
+    (:func:`flight_bundle.downlink.wire.head_bases` of the stream's fields). ``codes``: the
+    decode tables of its prefix-coded columns (:func:`pipeline.downlink_prefix.tables`); a body
+    that codes other columns, or not these, is damaged.
     Returns the decoded bulk and the damaged bodies as ``(index into bodies, reason)``.
     """
     bad: list[tuple[int, str]] = []
@@ -367,7 +371,7 @@ def _parse_bodies(
         for j in np.flatnonzero(wrong):
             bad.append((int(j), f"payload damaged: bad body header n={meta[j, 0]} "
                                 f"columns={ncols[j]} (layout has {cols})"))
-        return _again(~(short | wrong), bad, bodies, heads, times, cols, rels, kernels, bases)
+        return _again(~(short | wrong), bad, bodies, heads, times, cols, rels, kernels, bases, codes)
     P = len(bodies)
     n = meta[:, 0]
 
@@ -377,8 +381,10 @@ def _parse_bodies(
     ar = np.arange(cols)
     kind = buf[starts[:, None] + head + ar].astype(np.int64)
     wcode = buf[starts[:, None] + head + cols + ar].astype(np.int64)
-    broken = (kind >= predict.N_PREDICTORS).any(axis=1) | ((wcode & 15) > 4).any(axis=1) | (
-        (wcode >> 4) > 4).any(axis=1)
+    broken = (kind >= predict.N_PREDICTORS).any(axis=1) | ((wcode >> 4) > 4).any(axis=1)
+    coded = (wcode & 15) == prefix.CODED
+    want = (codes.mask if codes is not None else np.zeros(cols, bool))[None, :] & (n > wire.HEADS)[:, None]
+    broken |= ((wcode & 15) > prefix.CODED).any(axis=1) | (coded != want).any(axis=1)
     rw, hw = _WIDTH_OF[wcode & 15], _WIDTH_OF[wcode >> 4]
     nsine = (kind == predict.SINE).sum(axis=1)
     coef_off = starts + head + 2 * cols
@@ -414,9 +420,17 @@ def _parse_bodies(
         h = min(wire.HEADS, int(size))
         hb = (hw[g] * h).sum(axis=1)
         off[g] = heads_off[g] + hb + (rw[g] * (int(size) - h)).sum(axis=1)
+        pre = codes is not None and size > h  # the coded columns' bits follow the planes
         if kernels is not None:
             V = np.empty((cols, len(g), int(size)), np.int64)
-            kernels.decode_bucket(buf, heads_off[g], hw[g], rw[g], kind[g], coef[g], base[g], broken[g], int(size), V)
+            rwk = rw[g]
+            if pre:
+                ends = np.empty(len(g), np.int64)
+                kernels.prefix_bucket(buf, off[g], starts[g] + lens[g], codes.columns, codes.sym, codes.length,
+                                      broken[g], h, int(size) - h, V, ends)
+                rwk = np.where(coded[g], -1, rwk)  # filled: the kernel below leaves them
+                off[g] = ends
+            kernels.decode_bucket(buf, heads_off[g], hw[g], rwk, kind[g], coef[g], base[g], broken[g], int(size), V)
             if rels:
                 hc, hs = half_trig(V, rels)  # numpy's cos, sin: the encoder's very numbers
                 kernels.relations(V, kind[g], *relation_arrays(rels), params[g], broken[g], int(size), hc, hs)
@@ -428,6 +442,9 @@ def _parse_bodies(
         else:
             top, _ = _planes(take, heads_off[g], hw[g], h)
             rest, _ = _planes(take, heads_off[g] + hb, rw[g], int(size) - h)
+            if pre:
+                rest[codes.columns], off[g] = downlink_prefix.decode_bucket(
+                    buf, off[g], starts[g] + lens[g], codes, int(size) - h)
             F = wire.unzigzag(np.concatenate([top, rest], axis=2) if h < size else top)
             with np.errstate(over="ignore"):
                 F[:, :, 0] += base[g].T
@@ -436,6 +453,11 @@ def _parse_bodies(
             ints = V.reshape(cols, total)
         else:
             ints[:, (row0[g][:, None] + np.arange(size)).ravel()] = V.reshape(cols, -1)
+    if (off < 0).any():  # a prefix stream ran past its body
+        bad += [(int(j), "payload damaged: prefix-coded columns run past the end of the body")
+                for j in np.flatnonzero((off < 0) & ~broken)]
+        broken |= off < 0
+        off = np.maximum(off, 0)
     specials, after = _specials(buf, off, starts + lens, meta[:, 1], n, cols, broken, bad)
     strings: list = []
     for j in np.flatnonzero(((meta[:, 1] & 2) > 0) & ~broken).tolist():  # the problems' texts
@@ -450,7 +472,7 @@ def _parse_bodies(
         said = {j for j, _ in bad}
         bad += [(int(j), "payload damaged: body is shorter than its columns need")
                 for j in np.flatnonzero(broken) if j not in said]
-        return _again(~broken, bad, bodies, heads, times, cols, rels, kernels, bases)
+        return _again(~broken, bad, bodies, heads, times, cols, rels, kernels, bases, codes)
     half = (half_c, half_s) if half_c is not None else None
     return _Bulk(n, ints.T, specials, strings, meta[:, 3], meta[:, 4], meta[:, 5], half), bad
 
@@ -776,23 +798,25 @@ def decode(
     compressed with one that is not given is listed as damaged, with its id.
     ``kernels``: decode with the compiled kernels (True), the numpy path (False), or the faster
     of the two for the input (None): the kernels for :data:`KERNEL_BYTES` of packets or more,
-    or once this process has loaded them. Both give the same tables.
+    once this process has loaded them, or from the first stream with prefix-coded columns (the
+    numpy path reads their codewords one step per row). Both give the same tables.
     """
     sources = list(packets_in or ()) + list(iter_inputs(inputs or ()))
+    auto = kernels is None
     if kernels is None:
         kernels = downlink_kernel.loaded() or sum(
             len(d) for _, d in sources if isinstance(d, bytes | bytearray)) >= KERNEL_BYTES
     compiled = downlink_kernel.kernels() if kernels else None
     T, damaged = read_packets(sources, compiled)
     known = {L.layout_id: (L, d) for L, d in layouts}
-    for j in np.flatnonzero(T.version != SCHEMA_VERSION).tolist():
+    for j in np.flatnonzero(~np.isin(T.version, READABLE_VERSIONS)).tolist():
         v = int(T.version[j])
         damaged.append(T.damaged(j, (
             f"schema version {v} is newer than this decoder's {SCHEMA_VERSION}; upgrade the ground software"
             if v > SCHEMA_VERSION else
-            f"schema version {v} is older than this decoder's {SCHEMA_VERSION}; decode it with the release "
-            "that wrote it")))
-    current = np.flatnonzero(T.version == SCHEMA_VERSION)
+            f"schema version {v} is older than this decoder reads ({min(READABLE_VERSIONS)}..{SCHEMA_VERSION}); "
+            "decode it with the release that wrote it")))
+    current = np.flatnonzero(np.isin(T.version, READABLE_VERSIONS))
     known.update(_read_meta(T, current))
     live, duplicates = unique(T, current)
     # every packet of a known layout on one of its APIDs; the rest are listed (input order)
@@ -832,8 +856,12 @@ def decode(
                                                      "signal": f.signal, "residual": f.residual})
             ud, _ = T.user_data(used)
             heads = T.arr[ud[:, None] + np.arange(wire.TIER_HEADER.size)].astype(np.int64)
+            codes = downlink_prefix.tables(stream.fields)
+            if codes is not None and compiled is None and auto:  # a serial chain: the kernel's work
+                compiled = downlink_kernel.kernels()
             bulk, bad = _parse_bodies(bodies, heads, T.time_s[used], len(stream.fields),
-                                      predict.relations(stream.fields), compiled, wire.head_bases(stream.fields))
+                                      predict.relations(stream.fields), compiled, wire.head_bases(stream.fields),
+                                      codes)
             damaged += [T.damaged(used[k], why) for k, why in bad]
             if bulk is None:
                 continue

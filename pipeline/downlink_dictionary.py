@@ -1,4 +1,4 @@
-"""The zstd dictionary a flight bundle ships for its downlink (``downlink.zdict``).
+"""The trained tables a flight bundle ships for its downlink: prefix codes and a zstd dictionary.
 
 The decision tiers' packets are small (one 6 h window of one tier, ~1-2 kB of column body), too
 small for zstd to learn much within one packet; a dictionary trained on bodies of the same
@@ -8,6 +8,12 @@ short seeded rollout of the mission (:data:`TRAIN_DAYS`, chained episodes from
 :class:`~flight_bundle.runtime.Runtime` into a plain (dictionary-free) encoder that keeps its
 column bodies, then ``zstandard.train_dictionary``. Same bundle, same mission: same bytes.
 
+Before the dictionary, the same rollout trains the prefix codes (``downlink.codes.json``,
+:mod:`flight_bundle.downlink.prefix`): per column, a Huffman code of the classes of its
+residuals, kept for the columns it would code at more than :data:`CODE_THRESHOLD_BITS` a value
+(attitude, rates, GPS, battery, the drift probability...); the dictionary is then trained on
+the bodies as they are sent with those codes.
+
 The encoder onboard loads it from the bundle (:func:`flight_bundle.downlink.sink_for_bundle`),
 each packet's zstd frame names its id, and the ground decoder takes it from the bundle
 (``pipeline downlink decode --bundle DIR``).
@@ -16,7 +22,7 @@ each packet's zstd frame names its id, and the ground decoder takes it from the 
 from __future__ import annotations
 
 import tempfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +35,12 @@ TRAIN_SEED = 20261214
 DICTIONARY_BYTES = 4096
 #: Fewer bodies than this and no dictionary is trained (zstd needs samples to learn from).
 MIN_SAMPLES = 16
+#: [bit/value] A column whose trained prefix code costs no more than this is left to zstd
+#: (six-month lime, agent-flown, payload with 0.5 / 1 / 2 / 4: 24.54 / 24.38 / 24.81 / 25.33
+#: B/record; 25.98 with no codes).
+CODE_THRESHOLD_BITS = 1.0
+#: Fewer coded values than this in training and a column gets no code.
+MIN_CODE_VALUES = 256
 
 
 def train(bodies: Sequence[bytes], level: int, size: int = DICTIONARY_BYTES) -> bytes | None:
@@ -67,12 +79,43 @@ def twin_telemetry(mission: Any, policy: Any, days: float, seed: int) -> Iterato
         seed += 1
 
 
+def train_codes(layout: Any, inputs: Sequence[tuple], threshold_bits: float = CODE_THRESHOLD_BITS
+                ) -> dict[str, list[int]]:
+    """Prefix codes (``{field name: lengths}``) from what an encoder's bodies were made of
+    (:attr:`flight_bundle.downlink.encoder.Encoder.collect_inputs` of a code-free layout)."""
+    import numpy as np
+
+    from flight_bundle.downlink import prefix, wire
+
+    counts: dict[tuple[int, int], np.ndarray] = {}
+    for apid, ints, _specials, _strings, choice, base in inputs:
+        if len(ints) <= wire.HEADS:
+            continue
+        _, u = wire.sent_residuals(ints, (), choice, base)
+        cls = prefix.classes(u[wire.HEADS:])
+        for c in range(u.shape[1]):
+            key = (apid, c)
+            counts[key] = counts.get(key, 0) + np.bincount(cls[:, c], minlength=prefix.CLASSES)
+    out: dict[str, list[int]] = {}
+    for stream in layout.streams:
+        for c, f in enumerate(stream.fields):
+            if f.key in ("cycle", "basis"):  # in every stream, under one name; next to free anyway
+                continue
+            n = counts.get((stream.apid, c))
+            if n is None or n.sum() < MIN_CODE_VALUES:
+                continue
+            lengths = prefix.train_lengths(n, threshold_bits)
+            if lengths is not None:
+                out[f.name] = list(lengths)
+    return out
+
+
 def train_for_bundle(
     bundle: Any, mission: Any, days: float = TRAIN_DAYS, seed: int = TRAIN_SEED,
     size: int = DICTIONARY_BYTES,
-) -> tuple[bytes | None, int]:
-    """Train the bundle's dictionary; returns it (None if too little to train on) and the
-    number of column bodies it was trained on.
+) -> tuple[bytes | None, int, dict[str, list[int]]]:
+    """Train the bundle's prefix codes and dictionary; returns the dictionary (None if too
+    little to train on), the number of column bodies it was trained on and the codes.
 
     Args:
         bundle: The loaded bundle (without a dictionary): its policy, runtime and packet
@@ -86,18 +129,49 @@ def train_for_bundle(
     from flight_bundle.runtime import Runtime
 
     config = config_for_bundle(bundle).model_copy(update={"use_dictionary": False})
-    layout = layout_for_bundle(bundle, config)
+    layout = layout_for_bundle(bundle, config, codes={})
     clock = _LastTime()
     with tempfile.TemporaryDirectory(prefix="zdict-") as tmp:
         encoder = Encoder(config, Path(tmp), layout, fsync=False)
-        encoder.collect_bodies = []
+        encoder.collect_inputs = []
         runtime = Runtime(bundle, encoder, clock=clock)
         for row in twin_telemetry(mission, bundle.policy, days, seed):
             clock.see(row, bundle.translator.columns)
             runtime.cycle(row)
         encoder.close()
-    bodies = encoder.collect_bodies
-    return train(bodies, config.zstd_level, size), len(bodies)
+    zdict, codes = train_tables(encoder.collect_inputs, layout,
+                                lambda c: layout_for_bundle(bundle, config.model_copy(update={"use_dictionary": True}),
+                                                            codes=c),
+                                config.zstd_level, size)
+    return zdict, len(encoder.collect_inputs), codes
+
+
+def train_tables(
+    inputs: Sequence[tuple], layout: Any, coded_layout: Callable[[dict[str, list[int]]], Any], level: int,
+    size: int = DICTIONARY_BYTES, threshold_bits: float = CODE_THRESHOLD_BITS,
+) -> tuple[bytes | None, dict[str, list[int]]]:
+    """The prefix codes (:func:`train_codes`) and the zstd dictionary trained on the bodies as
+    the coded layout sends them, from what a code-free encoder's bodies were made of.
+
+    Args:
+        inputs: :attr:`flight_bundle.downlink.encoder.Encoder.collect_inputs` of an encoder
+            of ``layout``.
+        layout: The code-free layout.
+        coded_layout: The layout with the codes ``{field name: lengths}`` it is given.
+        level: zstd level.
+        size: Dictionary size [B].
+        threshold_bits: See :func:`train_codes`.
+    """
+    from flight_bundle.downlink import predict, prefix, wire
+
+    codes = train_codes(layout, inputs, threshold_bits)
+    coded = coded_layout(codes)
+    streams = {s.apid: (predict.relations(s.fields), prefix.stream_codes(s.fields)) for s in coded.streams}
+    # the bodies as the coded layout sends them (the same predictor choices: codes only change
+    # how residuals are written)
+    bodies = [wire.encode_body(ints, specials, strings, streams[apid][0], choice, base, streams[apid][1])
+              for apid, ints, specials, strings, choice, base in inputs]
+    return train(bodies, level, size), codes
 
 
 class _LastTime:

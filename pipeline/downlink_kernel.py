@@ -22,8 +22,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from flight_bundle.downlink import predict
+from schemas.packet import CODE_MAX_LEN
 
 _LIMIT = 2.0**62
+_CODE_BITS = CODE_MAX_LEN  # a prefix codeword's longest: the decode tables' window
 _SINE_ONE = float(2**29)
 
 
@@ -124,6 +126,44 @@ def _decode_bucket(buf, heads_off, hw, rw, kind, coef, head_base, skip, n, out):
                 elif guess < -_LIMIT:
                     guess = -_LIMIT
                 block[g, i] += np.int64(guess) - block[g, i - 2]
+
+
+def _prefix_bucket(buf, start, limit, coded, sym, length, skip, h, m, out, end):  # pragma: no cover - jitted
+    """Prefix-coded rest rows (:mod:`pipeline.downlink_prefix`) of a bucket, one packet's chain
+    after the other: residuals into ``out[c, g, h:]`` (``cols x G x n`` int64, zigzag undone),
+    each stream's end byte into ``end`` (-1 past its body's ``limit``)."""
+    G = len(start)
+    last = len(buf) - 1
+    mask = (1 << _CODE_BITS) - 1
+    for g in range(G):
+        if skip[g]:
+            end[g] = start[g]
+            continue
+        p = start[g] * 8
+        for ci in range(len(coded)):
+            c = coded[ci]
+            for i in range(m):
+                b = p >> 3
+                w = np.int64(buf[min(b, last)]) << 16 | np.int64(buf[min(b + 1, last)]) << 8 | np.int64(
+                    buf[min(b + 2, last)])
+                w = (w >> (24 - _CODE_BITS - (p & 7))) & mask
+                cls = np.int64(sym[c, w])
+                p += np.int64(length[c, w])
+                u = np.uint64(0)
+                if cls > 0:
+                    left = cls - 1
+                    v = np.uint64(0)
+                    while left > 0:
+                        off = p & 7
+                        take = min(8 - off, left)
+                        byte = np.uint64(buf[min(p >> 3, last)])
+                        v = (v << np.uint64(take)) | ((byte >> np.uint64(8 - off - take)) & np.uint64((1 << take) - 1))
+                        p += take
+                        left -= take
+                    u = (np.uint64(1) << np.uint64(cls - 1)) | v
+                out[c, g, h + i] = np.int64(u >> np.uint64(1)) ^ -np.int64(u & np.uint64(1))
+        e = (p + 7) >> 3
+        end[g] = e if e <= limit[g] else -1
 
 
 def _relations(out, kind, rk, rt, rs, rn, rsc, params, skip, n, half_c, half_s):  # pragma: no cover
@@ -325,6 +365,7 @@ class Kernels:
     """The compiled kernels (:func:`kernels`)."""
 
     decode_bucket: Callable
+    prefix_bucket: Callable
     relations: Callable
     restore_add: Callable
     scale_inplace: Callable
@@ -352,7 +393,7 @@ def kernels() -> Kernels | None:
         global _to_int  # _relations calls it: compiled first, inlined there
         _to_int = numba.njit(cache=True, nogil=True, inline="always")(_to_int)
         jit = numba.njit(cache=True, nogil=True)
-        _LOADED.append(Kernels(jit(_decode_bucket), jit(_relations), jit(_restore_add),
+        _LOADED.append(Kernels(jit(_decode_bucket), jit(_prefix_bucket), jit(_relations), jit(_restore_add),
                                jit(_scale_inplace), jit(_crc16_many)))
     return _LOADED[0]
 

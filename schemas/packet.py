@@ -28,20 +28,26 @@ from __future__ import annotations
 
 import json
 import zlib
+from collections.abc import Sequence
 from typing import Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, model_serializer, model_validator
 
 from schemas.specs import ActionSpec, Frozen, ObservationSpec
 from schemas.telemetry import TranslatorConfig, parse_signal, signal_dimension
 
 #: Wire format version written in every packet's secondary header. Bump on any change.
-SCHEMA_VERSION = 6  # 2: per-column predictors, zigzag residuals; 3: observation residuals
+SCHEMA_VERSION = 7  # 2: per-column predictors, zigzag residuals; 3: observation residuals
 #: against the telemetry, specials as arrays; 4: compact heads, int32 sinusoid coefficients,
 #: cross-column predictors (probability complement, action argmax, sun sensor from attitude);
 #: 5: the sun-sensor predictor's attitude cosines and sines from the half angles' (the ones
 #: the observation's MRPs use); 6: decision-tier zstd frames without magic number and
-#: dictionary id, time and cycle heads sent against the packet's headers
+#: dictionary id, time and cycle heads sent against the packet's headers; 7: columns with a
+#: trained prefix code (:attr:`FieldSpec.code`) send their rest rows as codewords and bits
+#: (``flight_bundle.downlink.prefix``)
+#: Versions this package's decoder reads: 6 is 7 without prefix codes (a layout without codes
+#: has the same JSON, so the same id, as before).
+READABLE_VERSIONS = (6, 7)
 #: Offsets from ``apid_base`` of the non-tier streams.
 EVENTS_OFFSET = 0x10
 META_OFFSET = 0x1F
@@ -49,6 +55,13 @@ META_OFFSET = 0x1F
 #: onboard encoder compresses with it, each packet's zstd frame names its id, and the ground
 #: decoder reads it from the bundle (``pipeline downlink decode --bundle DIR``).
 DICTIONARY_FILE = "downlink.zdict"
+#: The bundle file holding the trained prefix codes (optional, JSON ``{field name: [code
+#: length of each class]}``): the bundle's layout carries them to the encoder and, in the meta
+#: packets, to the ground.
+CODES_FILE = "downlink.codes.json"
+#: Classes of a prefix-coded residual (its bit length, 0..64) and the longest codeword [bit].
+CODE_CLASSES = 65
+CODE_MAX_LEN = 12
 #: Enum choices of the decision record's state fields (``None`` is a valid state: "not given").
 AUTHORITIES: tuple[str | None, ...] = (None, "recommend", "autonomous")
 APPROVALS: tuple[str | None, ...] = (None, "pending", "autonomous", "none")
@@ -78,7 +91,9 @@ class PacketConfig(Frozen):
         pass_interval_s: [s] Record time between passes; the encoder flushes at each boundary.
         apid_base: First APID of this bundle's streams (11-bit APID space).
         zstd_level: zstd compression level of the payloads.
-        use_dictionary: Compress with the zstd dictionary shipped in the bundle, when present.
+        use_dictionary: Compress with the trained tables shipped in the bundle, when present:
+            the zstd dictionary (:data:`DICTIONARY_FILE`) and the prefix codes
+            (:data:`CODES_FILE`).
         time_step_s: [s] Quantisation step of ``time_s``.
         probability_step: Quantisation step of the action probabilities.
         observation_step: Quantisation step of the observation, in normalised units (the
@@ -146,6 +161,9 @@ class FieldSpec(Frozen):
             re-derivation from the telemetry (rows whose stream's ``obs.basis`` is 1).
         si_factor: For telemetry: SI value of one ``unit`` (the cross-column predictors work
             in SI: attitude in rad, position in m).
+        code: Codeword length [bit] of each of the :data:`CODE_CLASSES` residual classes of a
+            prefix code trained for this column (``flight_bundle.downlink.prefix``); empty: the
+            column is sent as byte planes only. Left out of the JSON when empty.
     """
 
     name: str
@@ -157,6 +175,24 @@ class FieldSpec(Frozen):
     signal: str = ""
     residual: Literal["", "observation"] = ""
     si_factor: float = 1.0
+    code: tuple[int, ...] = ()
+
+    @model_validator(mode="after")
+    def _code(self) -> FieldSpec:
+        if self.code:
+            if len(self.code) != CODE_CLASSES or not all(1 <= n <= CODE_MAX_LEN for n in self.code):
+                raise ValueError(f"{self.name}: code: expected {CODE_CLASSES} codeword lengths of "
+                                 f"1..{CODE_MAX_LEN} bits, got {list(self.code)[:8]}... ({len(self.code)})")
+            if sum(2.0**-n for n in self.code) > 1.0:
+                raise ValueError(f"{self.name}: code: the lengths are not a prefix code (Kraft sum > 1)")
+        return self
+
+    @model_serializer(mode="wrap")
+    def _dump(self, handler):
+        out = handler(self)
+        if not self.code:
+            out.pop("code", None)
+        return out
 
 
 class StreamLayout(Frozen):
@@ -235,8 +271,11 @@ def build_layout(
     translator: TranslatorConfig,
     mission: str = "",
     dictionary_id: int = 0,
+    codes: dict[str, Sequence[int]] | None = None,
 ) -> PacketLayout:
     """Lay out the decision streams from the bundle's specs and the resolved settings.
+
+    ``codes``: per field name, the trained prefix code's lengths (:attr:`FieldSpec.code`).
 
     Raises:
         ValueError: a ``field_tiers`` or ``column_step`` entry names no field or column.
@@ -294,6 +333,12 @@ def build_layout(
     unknown = sorted(set(config.field_tiers) - names)
     if unknown:
         raise ValueError(f"downlink.field_tiers: no field {unknown}; have {sorted(names)}")
+    if codes:
+        unknown = sorted(set(codes) - names)
+        if unknown:
+            raise ValueError(f"downlink codes: no field {unknown}; have {sorted(names)}")
+        fields = [(g, FieldSpec.model_validate({**f.model_dump(), "code": tuple(codes[f.name])})
+                   if f.name in codes else f) for g, f in fields]
     by_tier: dict[int, list[FieldSpec]] = {}
     for group, spec in fields:
         tier = config.field_tiers.get(spec.name, config.tiers.get(group, 0))

@@ -11,7 +11,8 @@ API for the serve loop::
 
 ``sink_for_bundle`` lays the fields out from the bundle's observation spec, action spec and
 telemetry columns (:func:`schemas.packet.build_layout`), with the bundle's packet settings
-(``downlink.json``) and its trained zstd dictionary (``downlink.zdict``) when it ships one;
+(``downlink.json``) and its trained zstd dictionary (``downlink.zdict``) and prefix codes
+(``downlink.codes.json``) when it ships them;
 pass ``config=`` (a :class:`schemas.packet.PacketConfig`, e.g.
 ``mission.downlink.packet_config(...)``) and ``dictionary=`` to override. Sequence counts
 persist in the outbox, so a restart continues them. The wire format is in
@@ -20,6 +21,7 @@ persist in the outbox, so a restart continues them. The wire format is in
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -27,10 +29,10 @@ import zstandard
 
 from flight_bundle.downlink.encoder import Encoder, WindowReport
 from schemas.errors import BundleError
-from schemas.packet import DICTIONARY_FILE, PacketConfig, PacketLayout, build_layout
+from schemas.packet import CODES_FILE, DICTIONARY_FILE, PacketConfig, PacketLayout, build_layout
 
 __all__ = [
-    "Encoder", "WindowReport", "dictionary_for_bundle", "dictionary_id", "layout_for_bundle",
+    "Encoder", "WindowReport", "codes_for_bundle", "dictionary_for_bundle", "dictionary_id", "layout_for_bundle",
     "open_sink", "sink_for_bundle",
 ]
 
@@ -41,9 +43,13 @@ def dictionary_id(dictionary: bytes | None) -> int:
 
 
 def layout_for_bundle(
-    bundle: Any, config: PacketConfig, dictionary: bytes | None = None
+    bundle: Any, config: PacketConfig, dictionary: bytes | None = None,
+    codes: dict[str, list[int]] | None = None,
 ) -> PacketLayout:
-    """The packet layout of a loaded :class:`flight_bundle.bundle.Bundle`."""
+    """The packet layout of a loaded :class:`flight_bundle.bundle.Bundle`: with the bundle's
+    trained prefix codes (:func:`codes_for_bundle`, or ``codes``) when ``use_dictionary`` is on."""
+    if codes is None:
+        codes = codes_for_bundle(bundle)
     return build_layout(
         config,
         bundle.observation_spec,
@@ -51,7 +57,27 @@ def layout_for_bundle(
         bundle.translator,
         mission=bundle.manifest.mission,
         dictionary_id=dictionary_id(dictionary) if config.use_dictionary else 0,
+        codes=codes if config.use_dictionary else None,
     )
+
+
+def codes_for_bundle(bundle: Any) -> dict[str, list[int]]:
+    """The bundle's trained prefix codes (:data:`schemas.packet.CODES_FILE`), ``{}`` if none.
+
+    Raises:
+        BundleError: the file is not a JSON object of field names to code lengths.
+    """
+    raw = (getattr(bundle, "files", None) or {}).get(CODES_FILE)
+    if not raw:
+        return {}
+    try:
+        codes = json.loads(raw)
+        if not isinstance(codes, dict) or not all(
+                isinstance(v, list) and all(isinstance(n, int) for n in v) for v in codes.values()):
+            raise ValueError("expected {field name: [code length, ...]}")
+    except ValueError as exc:
+        raise BundleError(f"{CODES_FILE}: {exc} (hint: rebuild the bundle with pipeline bundle)") from exc
+    return codes
 
 
 def config_for_bundle(bundle: Any) -> PacketConfig:

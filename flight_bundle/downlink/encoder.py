@@ -31,7 +31,7 @@ import numpy as np
 import zstandard
 from spacepackets.ccsds.spacepacket import SequenceFlags
 
-from flight_bundle.downlink import predict, wire
+from flight_bundle.downlink import predict, prefix, wire
 from flight_bundle.downlink.derive import Deriver
 from flight_bundle.downlink.state import StateSlots
 from schemas.errors import PacketError
@@ -57,6 +57,7 @@ class _Stream:
         self.time_col = keys.index("time_s") if "time_s" in keys else None
         self.relations = predict.relations(layout.fields)
         self.head_bases = wire.head_bases(layout.fields)
+        self.codes = prefix.stream_codes(layout.fields)
         self.buf = np.zeros((0, len(keys)))  # the window's rows, filled at the flush
         self.flat = np.zeros(len(keys), np.int64)  # each column's place in the flat record row
         self.n = 0
@@ -125,6 +126,9 @@ class Encoder:
         self.fsync = fsync
         self.reports: list[WindowReport] = []
         self.collect_bodies: list[bytes] | None = None  # set to a list to sample payloads
+        # set to a list to keep what each body was made of: (apid, ints, specials, strings,
+        # predictor choice, head base), the arguments of wire.encode_body (code training)
+        self.collect_inputs: list[tuple] | None = None
         self._dict = None
         if dictionary and config.use_dictionary:
             self._dict = zstandard.ZstdCompressionDict(dictionary)
@@ -514,9 +518,13 @@ class Encoder:
             strings = [(j, p.problems[i]) for j, i in enumerate(sel.tolist()) if p.problems[i]]
         base = wire.head_base_matrix(s.head_bases, ints.shape[1], np.array([wire.cuc_seconds(t0)]),
                                      np.array([header[0]]))[0]
-        body = wire.encode_body(ints, specials, strings, s.relations, choice, base)
+        if self.collect_inputs is not None and choice is None:
+            choice = wire.residuals(ints, s.relations)  # kept: what the body sends
+        body = wire.encode_body(ints, specials, strings, s.relations, choice, base, s.codes)
         if self.collect_bodies is not None:
             self.collect_bodies.append(body)
+        if self.collect_inputs is not None:
+            self.collect_inputs.append((s.layout.apid, ints, specials, strings, choice, base))
         flags = wire.FLAG_DICT if self._dict is not None else 0
         return wire.TIER_HEADER.pack(flags, min(k, 0xFFFF), header[0], header[1]) + self._zc.compress(
             body

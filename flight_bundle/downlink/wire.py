@@ -18,18 +18,20 @@ frame of JSON lines. Meta: a segment of one zstd frame holding the layout JSON (
 appended the dictionary; the decoder still reads it),
 split over packets with the CCSDS sequence flags (first / continuation / last).
 
-Column body (before zstd, schema version 6), little-endian: ``u16 n, u16 n_cols, u8 flags``
+Column body (before zstd, schema version 7), little-endian: ``u16 n, u16 n_cols, u8 flags``
 (bit 0 specials, bit 1 strings, bit 2 Sun parameters); one predictor byte per column
 (:mod:`flight_bundle.downlink.predict`); one width byte per column (low nibble: width code of
 the residuals of rows ``2..n-1``, high nibble: of the two head rows; codes 0-4 are 0/1/2/4/8
-bytes); an int32 coefficient per sinusoid column; six int32 Sun parameters (flag bit 2); the
-head rows (``q0``, ``q1 - q0``, or the relation's residual; a time or cycle column's ``q0`` less
-its prediction from the packet's headers, :func:`head_bases`), then the residual rows, each as
+bytes; code 5, rest rows only: prefix coded, :mod:`flight_bundle.downlink.prefix`); an
+int32 coefficient per sinusoid column; six int32 Sun parameters (flag bit 2); the head rows
+(``q0``, ``q1 - q0``, or the relation's residual; a time or cycle column's ``q0`` less its
+prediction from the packet's headers, :func:`head_bases`), then the residual rows, each as
 zigzag integers (small magnitudes have zero high bytes) grouped by width, each group laid out
 byte plane, then column, then row (a byte shuffle: zstd sees runs of like bytes); then the
-specials (``u16 count``, then ``count`` u16 rows, ``count`` u16 columns, ``count`` u8 codes,
-then an f64 per code-4 cell: arrays, so the ground parses them without a loop), then the
-strings (``u32 length`` + UTF-8 JSON ``[[row, [text, ...]], ...]``).
+prefix-coded columns' bits (schema 7; padded to a byte; inside the zstd frame: the dictionary
+learns the rest of the body around them); then the specials (``u16 count``, then ``count`` u16
+rows, ``count`` u16 columns, ``count`` u8 codes, then an f64 per code-4 cell: arrays, so the
+ground parses them without a loop), then the strings (``u32 length`` + UTF-8 JSON ``[[row, [text, ...]], ...]``).
 """
 
 from __future__ import annotations
@@ -44,7 +46,7 @@ import numpy as np
 import zstandard
 from spacepackets.ccsds.spacepacket import SequenceFlags, SpacePacketHeader
 
-from flight_bundle.downlink import predict
+from flight_bundle.downlink import predict, prefix
 from schemas.packet import SCHEMA_VERSION
 
 PRIMARY_LEN = 6
@@ -303,6 +305,28 @@ def residuals_many(
     return out
 
 
+def sent_residuals(
+    ints: np.ndarray, rels: Sequence[predict.Relation] = (), choice: Choice | None = None,
+    base: np.ndarray | None = None,
+) -> tuple[Choice, np.ndarray]:
+    """The predictor choice of ``ints`` and the zigzag residuals a body sends (``rows x
+    cols`` uint64), heads against ``base`` (see :func:`encode_body`)."""
+    choice = choice if choice is not None else residuals(ints, rels)
+    kind, resid = choice[0], choice[1]
+    if base is not None and len(ints):
+        shift = np.where(kind <= predict.SINE, base, 0)
+        if shift.any():
+            resid = resid.copy()
+            with np.errstate(over="ignore"):
+                resid[0] -= shift
+    return choice, zigzag(resid)
+
+
+#: A column's prefix code as the encoder uses it: (column, codewords, lengths), see
+#: :mod:`flight_bundle.downlink.prefix`.
+Code = tuple[int, np.ndarray, np.ndarray]
+
+
 def encode_body(
     ints: np.ndarray,
     specials: Specials | list | None,
@@ -310,12 +334,14 @@ def encode_body(
     rels: Sequence[predict.Relation] = (),
     choice: Choice | None = None,
     base: np.ndarray | None = None,
+    codes: Sequence[Code] = (),
 ) -> bytes:
     """Column body of ``ints`` (rows x columns of int64), see the module docstring.
 
     ``choice``: :func:`residuals` of ``ints`` when the caller has it (:func:`residuals_many`).
     ``base``: per column, the prediction of the first value (:func:`head_base_matrix`);
     subtracted from the head of every column with a within-column predictor.
+    ``codes``: the columns whose rest rows are sent prefix coded, in column order.
     """
     if specials is None or (isinstance(specials, list) and not specials):
         specials = no_specials()
@@ -325,16 +351,18 @@ def encode_body(
     n, cols = ints.shape
     h = min(HEADS, n)
     n_special = len(specials[0])
-    kind, resid, coefs, params = choice if choice is not None else residuals(ints, rels)
-    if base is not None and n:
-        shift = np.where(kind <= predict.SINE, base, 0)
-        if shift.any():
-            resid = resid.copy()
-            with np.errstate(over="ignore"):
-                resid[0] -= shift
-    u = zigzag(resid)
+    (kind, _, coefs, params), u = sent_residuals(ints, rels, choice, base)
     hw, rw = _widths(u[:h], cols), _widths(u[h:], cols)
-    widths = (_CODE_OF_WIDTH[rw] | _CODE_OF_WIDTH[hw] << 4).astype(np.uint8).tobytes()
+    rcode = _CODE_OF_WIDTH[rw]
+    bits = b""
+    if codes and n > h:
+        coded = np.array([c for c, _, _ in codes], np.int64)
+        bits = prefix.encode_columns(u[h:, coded], [(w, L) for _, w, L in codes])
+        rw = rw.copy()
+        rw[coded] = 0
+        rcode = rcode.copy()
+        rcode[coded] = prefix.CODED
+    widths = (rcode | _CODE_OF_WIDTH[hw] << 4).astype(np.uint8).tobytes()
     flags = (1 if n_special else 0) | (2 if strings else 0) | (4 if params is not None else 0)
     parts = [
         _BODY_HEAD.pack(n, cols, flags),
@@ -344,6 +372,7 @@ def encode_body(
         params.astype("<i4").tobytes() if params is not None else b"",
         *_planes(u[:h], hw),
         *_planes(u[h:], rw),
+        bits,
     ]
     if n_special:
         srows, scols, scodes, svals = specials

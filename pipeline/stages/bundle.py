@@ -6,8 +6,9 @@ stage writes ``bundle/`` and ``<mission>-bundle.tar.zst``, loads both back with 
 loader (hash verification included) and checks numpy-vs-torch parity on sampled observations.
 The update system's files (the ground's public key, the watcher settings) come from
 :func:`pipeline.signing.update_files_for_bundle` and are hashed with the rest. The downlink's
-zstd dictionary (``downlink.zdict``) is trained on a short twin rollout flown by this bundle
-(:mod:`pipeline.downlink_dictionary`) unless the mission's downlink turns dictionaries off.
+prefix codes and zstd dictionary (``downlink.codes.json``, ``downlink.zdict``) are trained on a
+short twin rollout flown by this bundle (:mod:`pipeline.downlink_dictionary`) unless the
+mission's downlink turns them off (``use_dictionary: false``).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from pipeline.export import (
 from pipeline.stages.base import StageContext
 from schemas.bundle import DownlinkConfig, ValidationSummary
 from schemas.errors import StageError
-from schemas.packet import DICTIONARY_FILE, PacketConfig
+from schemas.packet import CODES_FILE, DICTIONARY_FILE, PacketConfig
 
 BUNDLE_DIR = "bundle"
 PARITY_SEED = 20240601
@@ -159,19 +160,21 @@ class BundleStage:
         manifest = make_manifest(mission.name, files, summary, obs_spec.size, meta.action_names)
         directory = ctx.out_dir / BUNDLE_DIR
         archive = ctx.out_dir / archive_name(mission.name) if settings.archive else None
-        zdict = None
+        zdict, codes = None, {}
         if PacketConfig.model_validate(downlink.settings).use_dictionary:
             # the downlink's zstd dictionary, trained on what this very bundle would send
             write_bundle(files, manifest, directory, None)
-            zdict, bodies = train_for_bundle(load_bundle(directory), mission)
+            zdict, bodies, codes = train_for_bundle(load_bundle(directory), mission)
+            if codes:
+                files[CODES_FILE] = json.dumps(codes, sort_keys=True, separators=(",", ":")).encode()
             if zdict is not None:
                 files[DICTIONARY_FILE] = zdict
-                manifest = make_manifest(mission.name, files, summary, obs_spec.size,
-                                         meta.action_names)
+            manifest = make_manifest(mission.name, files, summary, obs_spec.size, meta.action_names)
             ctx.progress.log(
-                f"bundle: downlink dictionary {len(zdict)} B trained on {bodies} packet bodies "
-                f"of a {TRAIN_DAYS:g} d twin rollout" if zdict is not None else
-                f"bundle: no downlink dictionary ({bodies} packet bodies are too few to train on)"
+                (f"bundle: downlink dictionary {len(zdict)} B trained on {bodies} packet bodies "
+                 f"of a {TRAIN_DAYS:g} d twin rollout" if zdict is not None else
+                 f"bundle: no downlink dictionary ({bodies} packet bodies are too few to train on)")
+                + f"; prefix codes for {len(codes)} columns"
             )
         write_bundle(files, manifest, directory, archive)
         bundle = load_bundle(directory)  # the onboard loader, hashes and all
@@ -193,7 +196,8 @@ class BundleStage:
         if archive is not None:
             artifacts["archive"] = archive.name
         metrics = {"parity_max_abs": worst, "files": len(manifest.files),
-                   "downlink_dictionary_bytes": len(zdict) if zdict else 0}
+                   "downlink_dictionary_bytes": len(zdict) if zdict else 0,
+                   "downlink_coded_columns": len(codes)}
         if archive is not None:
             metrics["archive_bytes"] = archive.stat().st_size
         return {

@@ -33,13 +33,29 @@ def _record(i, obs, tr):
     }
 
 
-@pytest.fixture(scope="module")
-def sent(lime, tmp_path_factory):
-    """An outbox of N records (3 windows) plus the records that went in."""
+#: Prefix codes for some columns of every tier (the ``coded`` outbox): a code fitted to
+#: residuals of ~8 bits, one to ~1, and one whose small classes are rare (long codewords for
+#: the probabilities' usual residuals: the chains hit every codeword length).
+def _codes():
+    from flight_bundle.downlink import prefix
+
+    classes = np.arange(prefix.CLASSES)
+    wide = prefix.huffman_lengths(np.exp(-0.5 * (classes - 8.0) ** 2))
+    narrow = prefix.huffman_lengths(2.0 ** -classes)
+    odd = prefix.huffman_lengths(np.where(classes > 10, 1.0, 1e-6))
+    return {"prob.drift": odd, "prob.charge": narrow, "obs.sigma_BN[0]": wide, "obs.r_BN_N[2]": narrow,
+            "tlm.RW1_SPEED": wide, "tlm.GPS_POS_X": wide, "tlm.EPS_BATT_V": narrow}
+
+
+@pytest.fixture(scope="module", params=["plain", "coded"])
+def sent(lime, tmp_path_factory, request):
+    """An outbox of N records (3 windows) plus the records that went in; ``coded``: with
+    prefix codes for some columns (:func:`_codes`)."""
     out = tmp_path_factory.mktemp("outbox")
     config = PacketConfig(max_packet_bytes=512, pass_interval_s=300.0 * 60)
     layout = build_layout(config, lime.observation_spec, lime.action_spec,
-                          lime.translator_config, mission="lime")
+                          lime.translator_config, mission="lime",
+                          codes=_codes() if request.param == "coded" else None)
     enc = Encoder(config, out, layout, fsync=False)
     records = [_record(i, lime.observation_spec, lime.translator_config) for i in range(N)]
     records[3]["telemetry"]["RW1_SPEED"] = float("nan")

@@ -1,7 +1,10 @@
-"""The bundle's trained zstd dictionary: trained from the twin, shipped, used onboard, named by
-every packet, found on the ground through ``--bundle`` (or the packet refused by name)."""
+"""The bundle's trained zstd dictionary and prefix codes: trained from the twin, shipped, used
+onboard; the dictionary named by every packet and found on the ground through ``--bundle`` (or
+the packet refused by name), the codes carried by the layout."""
 
 from __future__ import annotations
+
+import json
 
 import pytest
 import zstandard
@@ -12,22 +15,23 @@ from flight_bundle.downlink import dictionary_id, sink_for_bundle, wire
 from flight_bundle.runtime import Runtime
 from pipeline.downlink import bundle_dictionaries, decode, split_packets
 from pipeline.downlink_dictionary import train_for_bundle, twin_telemetry
-from schemas.packet import DICTIONARY_FILE
+from schemas.packet import CODES_FILE, DICTIONARY_FILE
 from tests.flight_bundle.conftest import build_bundle
 
 DAYS = 2.0  # 8 windows of 6 h, three tiers: 24 bodies to train on
 
 
 def with_dictionary(out, lime):
-    """A bundle, and the same bundle with its trained dictionary added to the manifest."""
+    """A bundle, and the same bundle with its trained dictionary and codes added to the manifest."""
     from pipeline.export import make_manifest, write_bundle
     from schemas.bundle import ValidationSummary
 
     built = build_bundle(out / "plain", lime)
     plain = load_bundle(built.directory)
-    zdict, bodies = train_for_bundle(plain, lime, days=DAYS)
+    zdict, bodies, codes = train_for_bundle(plain, lime, days=DAYS)
     files = {k: v for k, v in plain.files.items() if k != "manifest.json"}
     files[DICTIONARY_FILE] = zdict
+    files[CODES_FILE] = json.dumps(codes).encode()
     manifest = make_manifest(lime.name, files, ValidationSummary(passed=True), lime.observation_spec.size,
                              lime.action_spec.names)
     write_bundle(files, manifest, out / "zdict", None)
@@ -53,18 +57,22 @@ def tier_packets(outbox, layout):
 
 def test_training_is_deterministic_and_gives_a_zstd_dictionary(tmp_path, lime):
     bundle = load_bundle(build_bundle(tmp_path, lime).directory)
-    a, n = train_for_bundle(bundle, lime, days=DAYS)
-    b, _ = train_for_bundle(bundle, lime, days=DAYS)
-    assert n >= 24 and a is not None and a == b
+    a, n, codes = train_for_bundle(bundle, lime, days=DAYS)
+    b, _, again = train_for_bundle(bundle, lime, days=DAYS)
+    assert n >= 24 and a is not None and a == b and codes == again
     assert 0 < len(a) <= 4096 and dictionary_id(a) != 0
-    none, few = train_for_bundle(bundle, lime, days=0.1)  # 28 records: one window, 3 bodies
-    assert none is None and few == 3
+    # the noisy columns get codes (attitude, rates, GPS); the enums, times and counters are left to zstd
+    assert {"tlm.ADCS_EST_ROLL", "tlm.ADCS_RATE_X", "tlm.GPS_POS_X"} <= set(codes)
+    assert not {"action", "authority", "approval", "cycle", "obs.basis", "time_s"} & set(codes)
+    none, few, no_codes = train_for_bundle(bundle, lime, days=0.1)  # 28 records: one window, 3 bodies
+    assert none is None and few == 3 and no_codes == {}
 
 
 def test_packets_name_the_dictionary_and_the_ground_needs_the_bundle(tmp_path, lime):
     plain_dir, zdict_dir, zdict, _ = with_dictionary(tmp_path, lime)
     sink = fly(zdict_dir, tmp_path / "outbox", lime)
     assert sink.layout.dictionary_id == dictionary_id(zdict) != 0
+    assert sink.layout.field("tlm.ADCS_EST_ROLL").code  # the codes ride in the layout
     packets = tier_packets(tmp_path / "outbox", sink.layout)
     assert packets and all(p.user_data[0] & wire.FLAG_DICT for p in packets)
     # bare zstd frames (no magic number, no dictionary id: the layout names the dictionary),

@@ -1,0 +1,176 @@
+"""Prefix codes of the residual columns zstd cannot squeeze (wire schema 7).
+
+Attitude, rates, GPS and battery residuals are close to noise at their declared precision:
+byte planes and zstd leave them at ~13 bits a value where a code fitted to each column's
+distribution needs ~11. A column with a code in the layout (:attr:`schemas.packet.FieldSpec.code`)
+sends the residuals of its rows ``2..n-1`` (the head rows stay byte planes) as, per value, the
+canonical prefix codeword of its *class* (the bit length of the zigzag residual: 0 for 0, else
+``floor(log2 u) + 1``) followed by the ``class - 1`` bits below its leading one, most
+significant first. The codes are trained on a twin rollout with the bundle's dictionary
+(:func:`code_lengths`, :mod:`pipeline.downlink_dictionary`), so a flight computer only looks
+up a table and packs bits, with array operations (:func:`pack`).
+
+In the column body the coded columns of the rest block have the width code :data:`CODED`;
+their bits follow the byte planes, column after column in column order, each column's values
+in row order, the whole stream padded with zero bits to a byte.
+"""
+
+from __future__ import annotations
+
+import heapq
+from collections.abc import Sequence
+
+import numpy as np
+
+from schemas.packet import CODE_CLASSES as CLASSES  # bit lengths 0..64
+from schemas.packet import CODE_MAX_LEN as MAX_LEN  # the ground decodes with 2**MAX_LEN-entry tables
+
+#: Width code of a column whose rest rows are prefix coded.
+CODED = 5
+_U1 = np.uint64(1)
+
+
+def classes(u: np.ndarray) -> np.ndarray:
+    """Bit length of each unsigned value (0 for 0), exact for all 64 bits."""
+    u = np.asarray(u, np.uint64)
+    _, e = np.frexp(u.astype(np.float64))  # u in [2**(e-1), 2**e) but for rounding up near 2**e
+    e = np.minimum(e, 64).astype(np.int64)
+    over = (e > 0) & ((u >> np.maximum(e - 1, 0).astype(np.uint64)) == 0)
+    return e - over
+
+
+def huffman_lengths(counts: Sequence[float], max_len: int = MAX_LEN) -> tuple[int, ...]:
+    """Codeword lengths of a Huffman code of ``counts`` (every symbol gets a codeword: zero
+    counts are treated as half an observation), none longer than ``max_len``."""
+    c = np.maximum(np.asarray(counts, np.float64), 0.5)
+    if len(c) > 1 << max_len:
+        raise ValueError(f"{len(c)} symbols do not fit codewords of at most {max_len} bits")
+    floor = 0.0
+    while True:
+        lengths = _huffman(np.maximum(c, floor))
+        if max(lengths) <= max_len:
+            return lengths
+        floor = max(floor * 2.0, c.sum() / 2.0 ** (max_len - 1))  # flatten the rare symbols
+
+
+def _huffman(c: np.ndarray) -> tuple[int, ...]:
+    if len(c) == 1:
+        return (1,)
+    heap = [(float(x), i, (i,)) for i, x in enumerate(c)]
+    heapq.heapify(heap)
+    lengths = [0] * len(c)
+    tick = len(c)
+    while len(heap) > 1:
+        a, _, sa = heapq.heappop(heap)
+        b, _, sb = heapq.heappop(heap)
+        for i in sa + sb:
+            lengths[i] += 1
+        heapq.heappush(heap, (a + b, tick, sa + sb))
+        tick += 1
+    return tuple(lengths)
+
+
+def canonical(lengths: Sequence[int]) -> np.ndarray:
+    """Canonical codewords (uint64) of ``lengths``: shorter first, then by symbol."""
+    L = np.asarray(lengths, np.int64)
+    if (L < 1).any() or (L > MAX_LEN).any() or float(np.sum(2.0 ** -L)) > 1.0:
+        raise ValueError(f"code lengths {list(lengths)} are not a prefix code of at most {MAX_LEN} bits")
+    code = np.zeros(len(L), np.uint64)
+    next_code, prev = 0, 0
+    for s in np.lexsort((np.arange(len(L)), L)):
+        next_code <<= int(L[s]) - prev
+        prev = int(L[s])
+        code[s] = next_code
+        next_code += 1
+    return code
+
+
+def bit_counts(u: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """Bits each value costs under the code ``lengths`` (codeword + mantissa)."""
+    cls = classes(u)
+    return lengths[cls] + np.maximum(cls - 1, 0)
+
+
+def pack(values: np.ndarray, nbits: np.ndarray) -> bytes:
+    """Concatenate the low ``nbits`` (0..64) bits of each value, most significant first,
+    padded with zero bits to a byte."""
+    values = np.asarray(values, np.uint64)
+    nbits = np.asarray(nbits, np.int64)
+    keep = nbits > 0
+    if not keep.all():
+        values, nbits = values[keep], nbits[keep]
+    if not len(nbits):
+        return b""
+    end = np.cumsum(nbits)
+    start = end - nbits
+    total = int(end[-1])
+    word = start >> 6
+    s = start & 63
+    over = s + nbits - 64  # > 0: the value runs into the next word
+    full = nbits == 64
+    mask = np.where(full, ~np.uint64(0), (_U1 << np.minimum(nbits, 63).astype(np.uint64)) - _U1)
+    v = values & mask
+    out = np.zeros(int(word[-1]) + 2, np.uint64)
+    fits = over <= 0
+    hi = np.where(fits, v << np.where(fits, -over, 0).astype(np.uint64),
+                  v >> np.where(fits, 0, over).astype(np.uint64))
+    np.bitwise_or.at(out, word, hi)
+    if not fits.all():
+        spill = ~fits
+        np.bitwise_or.at(out, word[spill] + 1, v[spill] << (64 - over[spill]).astype(np.uint64))
+    return out.astype(">u8").tobytes()[: (total + 7) >> 3]
+
+
+def encode_columns(u: np.ndarray, codes: Sequence[tuple[np.ndarray, np.ndarray]]) -> bytes:
+    """The bit stream of ``u`` (``rows x k`` unsigned residuals of the coded columns, in
+    column order) under each column's ``(codewords, lengths)``."""
+    rows, k = u.shape
+    if not rows or not k:
+        return b""
+    cols = np.ascontiguousarray(u.T)  # column after column, rows in order
+    cls = classes(cols)
+    words = np.stack([c for c, _ in codes])  # k x CLASSES
+    lens = np.stack([n for _, n in codes])
+    at = np.arange(k)[:, None]
+    mbits = np.maximum(cls - 1, 0)
+    mant = cols & ((_U1 << mbits.astype(np.uint64)) - _U1)
+    values = np.stack([words[at, cls], mant], axis=-1).ravel()  # codeword, then mantissa
+    nbits = np.stack([lens[at, cls], mbits], axis=-1).ravel()
+    return pack(values, nbits)
+
+
+def stream_codes(fields: Sequence) -> tuple[tuple[int, np.ndarray, np.ndarray], ...]:
+    """``(column, codewords, lengths)`` of a stream's prefix-coded fields, in column order."""
+    out = []
+    for c, f in enumerate(fields):
+        if f.code:
+            lengths = np.asarray(f.code, np.int64)
+            out.append((c, canonical(lengths), lengths))
+    return tuple(out)
+
+
+def train_lengths(counts: np.ndarray, threshold_bits: float) -> tuple[int, ...] | None:
+    """The code of a column from its class counts (:func:`classes` of its rest rows over a
+    training rollout), or None when it would cost no more than ``threshold_bits`` a value:
+    such columns are left to zstd, which does better on them (runs, repeats)."""
+    counts = np.asarray(counts, np.float64)
+    if counts.sum() <= 0:
+        return None
+    lengths = huffman_lengths(counts)
+    bits = float((counts * (np.asarray(lengths) + np.maximum(np.arange(len(counts)) - 1, 0))).sum())
+    return lengths if bits / counts.sum() > threshold_bits else None
+
+
+def decode_table(lengths: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+    """``(class, codeword length)`` of every ``MAX_LEN``-bit window that starts with a
+    codeword of the canonical code of ``lengths`` (uint8 arrays of ``2**MAX_LEN``)."""
+    L = np.asarray(lengths, np.int64)
+    code = canonical(L)
+    sym = np.zeros(1 << MAX_LEN, np.uint8)
+    ln = np.zeros(1 << MAX_LEN, np.uint8)
+    for s in range(len(L)):
+        lo = int(code[s]) << (MAX_LEN - int(L[s]))
+        hi = lo + (1 << (MAX_LEN - int(L[s])))
+        sym[lo:hi] = s
+        ln[lo:hi] = L[s]
+    return sym, ln
