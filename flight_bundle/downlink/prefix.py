@@ -22,8 +22,12 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from schemas.packet import CODE_CLASSES as CLASSES  # bit lengths 0..64
-from schemas.packet import CODE_MAX_LEN as MAX_LEN  # the ground decodes with 2**MAX_LEN-entry tables
+from schemas.packet import CODE_CLASSES, CODE_MAX_LEN
+
+#: Classes of a residual: its bit length, 0..64.
+CLASSES = CODE_CLASSES
+#: Longest codeword [bit]: the ground decodes with tables of ``2**MAX_LEN`` entries.
+MAX_LEN = CODE_MAX_LEN
 
 #: Width code of a column whose rest rows are prefix coded.
 CODED = 5
