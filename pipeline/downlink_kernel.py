@@ -130,39 +130,47 @@ def _decode_bucket(buf, heads_off, hw, rw, kind, coef, head_base, skip, n, out):
 
 def _prefix_bucket(buf, start, limit, coded, sym, length, skip, h, m, out, end):  # pragma: no cover - jitted
     """Prefix-coded rest rows (:mod:`pipeline.downlink_prefix`) of a bucket, one packet's chain
-    after the other: residuals into ``out[c, g, h:]`` (``cols x G x n`` int64, zigzag undone),
-    each stream's end byte into ``end`` (-1 past its body's ``limit``)."""
+    after the other through a 64-bit bit buffer: residuals into ``out[c, g, h:]`` (``cols x G x
+    n`` int64, zigzag undone), each stream's end byte into ``end`` (-1 past its body's
+    ``limit``)."""
     G = len(start)
     last = len(buf) - 1
-    mask = (1 << _CODE_BITS) - 1
     for g in range(G):
         if skip[g]:
             end[g] = start[g]
             continue
-        p = start[g] * 8
+        q = start[g]  # next byte into the buffer
+        acc = np.uint64(0)  # the next bits, most significant first
+        nacc = 0
         for ci in range(len(coded)):
             c = coded[ci]
             for i in range(m):
-                b = p >> 3
-                w = np.int64(buf[min(b, last)]) << 16 | np.int64(buf[min(b + 1, last)]) << 8 | np.int64(
-                    buf[min(b + 2, last)])
-                w = (w >> (24 - _CODE_BITS - (p & 7))) & mask
+                while nacc <= 56:
+                    acc |= np.uint64(buf[min(q, last)]) << np.uint64(56 - nacc)
+                    q += 1
+                    nacc += 8
+                w = np.int64(acc >> np.uint64(64 - _CODE_BITS))
                 cls = np.int64(sym[c, w])
-                p += np.int64(length[c, w])
+                n = np.int64(length[c, w])
+                acc <<= np.uint64(n)
+                nacc -= n
                 u = np.uint64(0)
                 if cls > 0:
+                    u = np.uint64(1) << np.uint64(cls - 1)
                     left = cls - 1
-                    v = np.uint64(0)
                     while left > 0:
-                        off = p & 7
-                        take = min(8 - off, left)
-                        byte = np.uint64(buf[min(p >> 3, last)])
-                        v = (v << np.uint64(take)) | ((byte >> np.uint64(8 - off - take)) & np.uint64((1 << take) - 1))
-                        p += take
+                        if nacc < left and nacc <= 56:
+                            while nacc <= 56:
+                                acc |= np.uint64(buf[min(q, last)]) << np.uint64(56 - nacc)
+                                q += 1
+                                nacc += 8
+                        take = min(left, nacc)
+                        u |= (acc >> np.uint64(64 - take)) << np.uint64(left - take)
+                        acc = acc << np.uint64(take) if take < 64 else np.uint64(0)
+                        nacc -= take
                         left -= take
-                    u = (np.uint64(1) << np.uint64(cls - 1)) | v
                 out[c, g, h + i] = np.int64(u >> np.uint64(1)) ^ -np.int64(u & np.uint64(1))
-        e = (p + 7) >> 3
+        e = (q * 8 - nacc + 7) >> 3
         end[g] = e if e <= limit[g] else -1
 
 

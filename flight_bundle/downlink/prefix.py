@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import heapq
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -37,10 +38,12 @@ _U1 = np.uint64(1)
 def classes(u: np.ndarray) -> np.ndarray:
     """Bit length of each unsigned value (0 for 0), exact for all 64 bits."""
     u = np.asarray(u, np.uint64)
-    _, e = np.frexp(u.astype(np.float64))  # u in [2**(e-1), 2**e) but for rounding up near 2**e
-    e = np.minimum(e, 64).astype(np.int64)
-    over = (e > 0) & ((u >> np.maximum(e - 1, 0).astype(np.uint64)) == 0)
-    return e - over
+    _, e = np.frexp(u.astype(np.float64))  # u in [2**(e-1), 2**e), but for rounding up near 2**e
+    e = e.astype(np.int64)
+    if not u.size or u.max() < np.uint64(1 << 53):  # exact as a float
+        return e
+    e = np.minimum(e, 64)
+    return e - ((e > 0) & ((u >> np.maximum(e - 1, 0).astype(np.uint64)) == 0))
 
 
 def huffman_lengths(counts: Sequence[float], max_len: int = MAX_LEN) -> tuple[int, ...]:
@@ -96,61 +99,71 @@ def bit_counts(u: np.ndarray, lengths: np.ndarray) -> np.ndarray:
 
 
 def pack(values: np.ndarray, nbits: np.ndarray) -> bytes:
-    """Concatenate the low ``nbits`` (0..64) bits of each value, most significant first,
-    padded with zero bits to a byte."""
-    values = np.asarray(values, np.uint64)
+    """Concatenate the ``nbits`` (0..64) bits of each value (each below ``2**nbits``), most
+    significant first, padded with zero bits to a byte."""
+    v = np.asarray(values, np.uint64)
     nbits = np.asarray(nbits, np.int64)
-    keep = nbits > 0
-    if not keep.all():
-        values, nbits = values[keep], nbits[keep]
-    if not len(nbits):
-        return b""
     end = np.cumsum(nbits)
+    total = int(end[-1]) if len(end) else 0
+    if not total:
+        return b""
     start = end - nbits
-    total = int(end[-1])
     word = start >> 6
-    s = start & 63
-    over = s + nbits - 64  # > 0: the value runs into the next word
-    full = nbits == 64
-    mask = np.where(full, ~np.uint64(0), (_U1 << np.minimum(nbits, 63).astype(np.uint64)) - _U1)
-    v = values & mask
+    over = (start & 63) + nbits - 64  # > 0: the value runs into the next word
+    # in its word: shifted up to its place, or (running over) its top bits down to the end
+    hi = (v >> np.maximum(over, 0).astype(np.uint64)) << np.maximum(-over, 0).astype(np.uint64)
     out = np.zeros(int(word[-1]) + 2, np.uint64)
-    fits = over <= 0
-    hi = np.where(fits, v << np.where(fits, -over, 0).astype(np.uint64),
-                  v >> np.where(fits, 0, over).astype(np.uint64))
-    np.bitwise_or.at(out, word, hi)
-    if not fits.all():
-        spill = ~fits
-        np.bitwise_or.at(out, word[spill] + 1, v[spill] << (64 - over[spill]).astype(np.uint64))
+    # the values sit in disjoint bits and in word order: OR each word's run of values at once
+    first = np.flatnonzero(np.r_[True, word[1:] != word[:-1]])
+    out[word[first]] = np.bitwise_or.reduceat(hi, first)
+    spill = np.flatnonzero(over > 0)  # at most one value runs into a given word
+    if len(spill):
+        out[word[spill] + 1] |= v[spill] << (64 - over[spill]).astype(np.uint64)
     return out.astype(">u8").tobytes()[: (total + 7) >> 3]
 
 
-def encode_columns(u: np.ndarray, codes: Sequence[tuple[np.ndarray, np.ndarray]]) -> bytes:
+@dataclass(frozen=True)
+class StreamCode:
+    """The prefix codes of one stream's coded columns, as the encoder uses them.
+
+    Attributes:
+        columns: The coded columns, in column order.
+        words: ``len(columns) x CLASSES`` canonical codewords.
+        lengths: ``len(columns) x CLASSES`` their lengths [bit].
+    """
+
+    columns: np.ndarray
+    words: np.ndarray
+    lengths: np.ndarray
+
+
+def stream_codes(fields: Sequence) -> StreamCode | None:
+    """The :class:`StreamCode` of a stream's fields (:attr:`schemas.packet.FieldSpec.code`);
+    None when none has a code."""
+    coded = [c for c, f in enumerate(fields) if f.code]
+    if not coded:
+        return None
+    lengths = np.array([fields[c].code for c in coded], np.int64)
+    return StreamCode(np.array(coded, np.int64), np.stack([canonical(L) for L in lengths]), lengths)
+
+
+def encode_columns(u: np.ndarray, code: StreamCode) -> bytes:
     """The bit stream of ``u`` (``rows x k`` unsigned residuals of the coded columns, in
-    column order) under each column's ``(codewords, lengths)``."""
+    column order) under ``code``."""
     rows, k = u.shape
     if not rows or not k:
         return b""
     cols = np.ascontiguousarray(u.T)  # column after column, rows in order
     cls = classes(cols)
-    words = np.stack([c for c, _ in codes])  # k x CLASSES
-    lens = np.stack([n for _, n in codes])
     at = np.arange(k)[:, None]
+    word = code.words[at, cls]  # k x rows
+    length = code.lengths[at, cls]
     mbits = np.maximum(cls - 1, 0)
     mant = cols & ((_U1 << mbits.astype(np.uint64)) - _U1)
-    values = np.stack([words[at, cls], mant], axis=-1).ravel()  # codeword, then mantissa
-    nbits = np.stack([lens[at, cls], mbits], axis=-1).ravel()
-    return pack(values, nbits)
-
-
-def stream_codes(fields: Sequence) -> tuple[tuple[int, np.ndarray, np.ndarray], ...]:
-    """``(column, codewords, lengths)`` of a stream's prefix-coded fields, in column order."""
-    out = []
-    for c, f in enumerate(fields):
-        if f.code:
-            lengths = np.asarray(f.code, np.int64)
-            out.append((c, canonical(lengths), lengths))
-    return tuple(out)
+    nbits = length + mbits
+    if int(nbits.max()) <= 64:  # the usual case: codeword and mantissa as one value
+        return pack(((word << mbits.astype(np.uint64)) | mant).ravel(), nbits.ravel())
+    return pack(np.stack([word, mant], axis=-1).ravel(), np.stack([length, mbits], axis=-1).ravel())
 
 
 def train_lengths(counts: np.ndarray, threshold_bits: float) -> tuple[int, ...] | None:

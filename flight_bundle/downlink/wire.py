@@ -322,11 +322,6 @@ def sent_residuals(
     return choice, zigzag(resid)
 
 
-#: A column's prefix code as the encoder uses it: (column, codewords, lengths), see
-#: :mod:`flight_bundle.downlink.prefix`.
-Code = tuple[int, np.ndarray, np.ndarray]
-
-
 def encode_body(
     ints: np.ndarray,
     specials: Specials | list | None,
@@ -334,14 +329,15 @@ def encode_body(
     rels: Sequence[predict.Relation] = (),
     choice: Choice | None = None,
     base: np.ndarray | None = None,
-    codes: Sequence[Code] = (),
+    codes: prefix.StreamCode | None = None,
 ) -> bytes:
     """Column body of ``ints`` (rows x columns of int64), see the module docstring.
 
     ``choice``: :func:`residuals` of ``ints`` when the caller has it (:func:`residuals_many`).
     ``base``: per column, the prediction of the first value (:func:`head_base_matrix`);
     subtracted from the head of every column with a within-column predictor.
-    ``codes``: the columns whose rest rows are sent prefix coded, in column order.
+    ``codes``: the stream's prefix codes (:func:`flight_bundle.downlink.prefix.stream_codes`):
+    those columns' rest rows are sent coded.
     """
     if specials is None or (isinstance(specials, list) and not specials):
         specials = no_specials()
@@ -355,9 +351,9 @@ def encode_body(
     hw, rw = _widths(u[:h], cols), _widths(u[h:], cols)
     rcode = _CODE_OF_WIDTH[rw]
     bits = b""
-    if codes and n > h:
-        coded = np.array([c for c, _, _ in codes], np.int64)
-        bits = prefix.encode_columns(u[h:, coded], [(w, L) for _, w, L in codes])
+    if codes is not None and n > h:
+        coded = codes.columns
+        bits = prefix.encode_columns(u[h:, coded], codes)
         rw = rw.copy()
         rw[coded] = 0
         rcode = rcode.copy()

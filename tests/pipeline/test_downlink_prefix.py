@@ -72,12 +72,16 @@ def test_packed_bits_follow_the_spec():
     u = _columns(rng, 50)
     lengths = [np.array(prefix.huffman_lengths(np.bincount(prefix.classes(u[:, c]), minlength=CODE_CLASSES)))
                for c in range(u.shape[1])]
-    data = prefix.encode_columns(u, [(prefix.canonical(L), L) for L in lengths])
+    def code(cols):
+        return prefix.StreamCode(np.array(cols), np.stack([prefix.canonical(lengths[c]) for c in cols]),
+                                 np.stack([lengths[c] for c in cols]))
+
+    data = prefix.encode_columns(u, code(range(u.shape[1])))
     # one column after the other: decode them from one stream
     pos_bytes = 0
     got = []
     for c in range(u.shape[1]):
-        one = prefix.encode_columns(u[:, c:c + 1], [(prefix.canonical(lengths[c]), lengths[c])])
+        one = prefix.encode_columns(u[:, c:c + 1], code([c]))
         got.append(_reference_decode(one, lengths[c], len(u)))
         pos_bytes += len(one)
     assert np.array_equal(np.array(got, np.uint64).T, u)
@@ -94,6 +98,7 @@ def _coded_bodies(rng, packets, rows):
               for c in range(cols)]
     codes = prefix.stream_codes(fields)
     mats = [np.cumsum(rng.integers(-3000, 3000, (rows, cols)), axis=0) for _ in range(packets)]
+    mats[0][-1, 1], mats[0][-1, 3] = 2**61, -(2**61)  # residuals of 62-64 bits: the longest mantissas
     items = [(wire.TIER_HEADER.pack(0, 1, 0, rows), 0.0, wire.encode_body(m, [], [], (), None, None, codes))
              for m in mats]
     return fields, mats, items
