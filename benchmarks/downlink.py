@@ -8,7 +8,8 @@ produces: its action probabilities are the recommendations the bundle would down
 low, desaturate when a wheel is high, else drift; probabilities a softmax of its scores). Prints:
 bytes per decision record with all tiers against CSV+gzip of the same records at the same
 precision (plain zstd, and with the dictionary a bundle ships: trained as the bundle stage does on
-a short twin rollout of its own), the same with a trained zstd dictionary in small (10-record)
+a short twin rollout of its own, with and without the prefix codes it ships beside it), the same
+with a trained zstd dictionary in small (10-record)
 packets, encode cost per record, decode throughput, and the worst round-trip error in units of
 the declared step.
 
@@ -368,10 +369,12 @@ def main() -> None:
     ship_layout = layout_of(mission, config, dictionary_id(shipped), codes)
     dict_only = train(train_enc.collect_bodies, plain.zstd_level)
     dict_layout = layout_of(mission, config, dictionary_id(dict_only))
-    _, _, files_d = encode(config, dict_layout, records, tmp / "dict-only", dictionary=dict_only)
+    enc_d, dt_d, files_d = encode(config, dict_layout, records, tmp / "dict-only", dictionary=dict_only)
     total_d = sum(len(b) for _, b in files_d)
     print(f"dictionary alone ({len(dict_only)} B, no prefix codes): {total_d / n:.1f} B/record "
-          f"({csvgz / total_d:.1f}x smaller than one-file CSV+gzip, {csvgz_w / total_d:.1f}x than per-window)")
+          f"({csvgz / total_d:.1f}x smaller than one-file CSV+gzip, {csvgz_w / total_d:.1f}x than per-window); "
+          f"encode {dt_d / n * 1e6:.1f} us/record wall, {enc_d.cpu_s / n * 1e6:.1f} us/record CPU")
+    timed_decode(files_d, "decode, dictionary alone", dictionaries=[dict_only])
     enc_s, dt_s, files_s = encode(config, ship_layout, records, tmp / "shipped", dictionary=shipped)
     total_s = sum(len(b) for _, b in files_s)
     print(f"shipped codes and dictionary (prefix codes for {len(codes)} columns, a {len(shipped)} B "
