@@ -11,9 +11,11 @@ at the mission's level (no dictionary) and compared.
 
 :class:`FixedPolicy` is exact on any machine: inputs and weights are integers small enough that
 every product and sum is exact in float64 (so neither BLAS's summation order nor FMA can change
-a bit), tanh and exp are integer lookup tables (data a bundle would ship, made once with numpy),
-and the softmax is one correctly rounded division. The benchmark checks that a whole-rollout
-evaluation and a per-window evaluation give the same integers.
+a bit), tanh and exp are integer lookup tables (made with :mod:`decimal` at start-up, the same
+on any machine, nothing to ship: :func:`tables`), and the softmax is one correctly rounded
+division. The benchmark checks that a whole-rollout
+evaluation and a per-window evaluation give the same integers, and times the evaluation over
+the six months (what the ground would add to a decode).
 
     .venv/bin/python benchmarks/downlink_policy_residual.py --cache /tmp/dl182a.pkl
 """
@@ -21,6 +23,7 @@ evaluation and a per-window evaluation give the same integers.
 from __future__ import annotations
 
 import os
+import time
 
 import numpy as np
 import zstandard
@@ -33,7 +36,33 @@ T_MAX = 8.0
 E_BITS = 12  # the exp table's step is 2**-E_BITS over [-E_MAX, 0]
 E_MAX = 24.0
 E_ONE = 1 << 20  # exp(0) in the table
-# (10, 12, 8, 6 bits: -0.64 B/record, 88 % of residuals 0; 14, 16, 12, 10: -0.95, 96 %; these: -0.99, 97 %)
+# (10, 12, 8, 6 bits: -0.64 B/record, 88 % of residuals 0; 14, 16, 12, 10: -0.95, 96 %; these: -0.99, 97 %, with the
+# decimal-made tables -0.98, 96.9 %)
+
+
+def tables() -> tuple[np.ndarray, np.ndarray]:
+    """The tanh and exp tables, the same integers on any machine without shipping them: knots
+    every 2**-8 (tanh) and 2**-6 (exp) computed with :mod:`decimal` (correctly rounded, in
+    software, not libm), the points between them by integer linear interpolation (~0.1 s)."""
+    import decimal
+
+    ctx = decimal.Context(prec=40, rounding=decimal.ROUND_HALF_EVEN)
+    D = decimal.Decimal
+
+    def fixed(v, scale):
+        return int(ctx.multiply(v, D(scale)).to_integral_value(decimal.ROUND_HALF_EVEN))
+
+    def fill(knots, bits):
+        f = np.arange(1 << bits, dtype=np.int64)
+        lo = knots[:-1, None]
+        return np.append((lo + (((knots[1:, None] - lo) * f) >> bits)).ravel(), knots[-1])
+
+    half = [fixed(ctx.subtract(D(1), ctx.divide(D(2), ctx.add(ctx.exp(ctx.divide(D(2 * i), D(256))), D(1)))),
+                  2**X_BITS) for i in range(int(T_MAX) * 256 + 1)]  # tanh = 1 - 2 / (exp(2x) + 1), odd
+    tanh = fill(np.array([-v for v in half[:0:-1]] + half, np.int64), T_BITS - 8)
+    exp = fill(np.array([fixed(ctx.exp(ctx.divide(D(-i), D(64))), E_ONE) for i in range(int(E_MAX) * 64 + 1)],
+                        np.int64), E_BITS - 6)
+    return tanh.astype(np.float64), exp.astype(np.float64)
 
 
 class FixedPolicy:
@@ -45,13 +74,12 @@ class FixedPolicy:
         self.layers = []
         for (W, b, _), layer in zip(policy._layers, policy.meta.layers, strict=True):
             self.layers.append((np.rint(W * 2.0**W_BITS), np.rint(b * 2.0 ** (W_BITS + X_BITS)), layer.activation))
-        grid = np.arange(-T_MAX, T_MAX + 2.0**-T_BITS / 2, 2.0**-T_BITS)
-        self.tanh = np.rint(np.tanh(grid) * 2.0**X_BITS)  # the tables a bundle would ship
-        self.exp = np.rint(np.exp(-np.arange(0.0, E_MAX + 2.0**-E_BITS / 2, 2.0**-E_BITS)) * E_ONE)
+        self.tanh, self.exp = tables()
         self.peak = 0.0  # the largest sum of |products| seen: exact while below 2**53
 
-    def probs(self, obs: np.ndarray) -> np.ndarray:
-        """``rows x actions`` probabilities of ``rows x n`` observations."""
+    def probs(self, obs: np.ndarray, track: bool = True) -> np.ndarray:
+        """``rows x actions`` probabilities of ``rows x n`` observations (``track``: and the
+        largest sum, in :attr:`peak`)."""
         x = np.asarray(obs, dtype=np.float64)
         if self.mean is not None:
             x = (x - self.mean) / self.std
@@ -60,7 +88,8 @@ class FixedPolicy:
         h = np.rint(x * 2.0**X_BITS)  # integers: every product and sum below is exact
         for W, b, act in self.layers:
             z = h @ W.T + b  # units of 2**-(W_BITS + X_BITS)
-            self.peak = max(self.peak, float((np.abs(h) @ np.abs(W).T + np.abs(b)).max()))
+            if track:
+                self.peak = max(self.peak, float((np.abs(h) @ np.abs(W).T + np.abs(b)).max()))
             if act == "tanh":
                 i = np.clip(np.rint(z * 2.0 ** (T_BITS - W_BITS - X_BITS)), -T_MAX * 2**T_BITS, T_MAX * 2**T_BITS)
                 h = self.tanh[(i + T_MAX * 2**T_BITS).astype(np.int64)]
@@ -98,6 +127,11 @@ def main() -> None:
                     for r in records])
     obs_q = np.rint(obs / obs_step) * obs_step  # the observation the ground decodes
     pred = fixed.probs(obs_q)
+    spent = []
+    for _ in range(5):
+        t = time.perf_counter()
+        fixed.probs(obs_q, track=False)
+        spent.append(time.perf_counter() - t)
     per_window = np.concatenate([fixed.probs(obs_q[i : i + 72]) for i in range(0, len(obs_q), 72)])
     exact = np.array_equal(pred, per_window)
     order = [policy.action_names.index(a) for a in actions]
@@ -129,6 +163,8 @@ def main() -> None:
           f"{float_err:.2f} probability steps of the float policy; whole-rollout and per-window "
           f"evaluations {'agree bit for bit' if exact else 'DIFFER'}; the largest sum of |products| "
           f"2^{np.log2(fixed.peak):.1f} (exact below 2^53); tables {len(fixed.tanh) + len(fixed.exp)} entries")
+    print(f"  evaluating the fixed policy on all {n} rows (what the ground adds to a decode): "
+          f"{min(spent) * 1e3:.0f} ms, best of 5")
     print(f"load average {os.getloadavg()[0]:.1f}")
 
 
