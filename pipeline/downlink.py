@@ -384,7 +384,10 @@ def _parse_bodies(
     broken = (kind >= predict.N_PREDICTORS).any(axis=1) | ((wcode >> 4) > 4).any(axis=1)
     coded = (wcode & 15) == prefix.CODED
     want = (codes.mask if codes is not None else np.zeros(cols, bool))[None, :] & (n > wire.HEADS)[:, None]
-    broken |= ((wcode & 15) > prefix.CODED).any(axis=1) | (coded != want).any(axis=1)
+    foreign = ((wcode & 15) > prefix.CODED).any(axis=1) | (coded != want).any(axis=1)
+    bad += [(int(j), "payload damaged: its width codes do not match the layout's prefix-coded columns")
+            for j in np.flatnonzero(foreign & ~broken)]
+    broken |= foreign
     rw, hw = _WIDTH_OF[wcode & 15], _WIDTH_OF[wcode >> 4]
     nsine = (kind == predict.SINE).sum(axis=1)
     coef_off = starts + head + 2 * cols

@@ -459,7 +459,9 @@ class DownlinkSettings(Frozen):
         pass_interval: [s] Record time between passes (the budget's window).
         apid_base: First APID of the bundle's streams (tiers, then +0x10 events, +0x1F meta).
         zstd_level: zstd compression level.
-        use_dictionary: Compress small packets with a zstd dictionary shipped in the bundle.
+        use_dictionary: Compress with the trained tables shipped in the bundle: a zstd
+            dictionary and prefix codes for the noisy columns (both trained by the bundle
+            stage on a twin rollout).
         time_precision: [s] Quantisation step of the record time.
         probability_precision: Quantisation step of the action probabilities.
         observation_precision: Quantisation step of the normalised observation.

@@ -32,8 +32,8 @@ from schemas.errors import BundleError
 from schemas.packet import CODES_FILE, DICTIONARY_FILE, PacketConfig, PacketLayout, build_layout
 
 __all__ = [
-    "Encoder", "WindowReport", "codes_for_bundle", "dictionary_for_bundle", "dictionary_id", "layout_for_bundle",
-    "open_sink", "sink_for_bundle",
+    "Encoder", "WindowReport", "codes_for_bundle", "dictionary_for_bundle", "dictionary_id",
+    "layout_for_bundle", "open_sink", "sink_for_bundle",
 ]
 
 

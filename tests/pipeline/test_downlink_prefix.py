@@ -133,3 +133,4 @@ def test_a_cut_or_foreign_coded_body_is_damaged_by_name_and_the_rest_decode():
         # a layout without these codes cannot read them: damaged, never misread
         bulk, bad = _parse_bodies(bodies, heads, np.zeros(4), len(fields), (), kernels, (), None)
         assert bulk is None and len(bad) == 4
+        assert all("do not match the layout's prefix-coded columns" in why for _, why in bad)
