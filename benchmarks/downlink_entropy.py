@@ -17,7 +17,9 @@ same predictors) and, for every column body the encoder produced, compares paylo
   canonical prefix code of that model's classes (Huffman code lengths, a whole number of bits
   per value, mantissa bits raw, each body's bits rounded up to bytes), the rest of the body with
   those columns' byte planes left out compressed by zstd at the mission's level with a
-  dictionary trained on the same reduced bodies;
+  dictionary trained on the same reduced bodies (the prototype of wire schema 7's prefix codes,
+  ``flight_bundle.downlink.prefix``, which code the rest rows only, inside the zstd frame:
+  ``benchmarks/downlink.py`` measures them as a bundle ships them);
 - the empirical entropy of each column within its packet, a bound no coder reaches (its
   tables would be free).
 
@@ -88,24 +90,6 @@ SUB = 2
 FINE = 66 << SUB
 
 
-def huffman_lengths(counts: np.ndarray) -> np.ndarray:
-    """Code length of every symbol of a Huffman code for ``counts`` (all > 0)."""
-    import heapq
-
-    heap = [(float(c), i, (i,)) for i, c in enumerate(counts)]
-    heapq.heapify(heap)
-    lengths = np.zeros(len(counts), np.int64)
-    tick = len(counts)
-    while len(heap) > 1:
-        a, _, sa = heapq.heappop(heap)
-        b, _, sb = heapq.heappop(heap)
-        for i in sa + sb:
-            lengths[i] += 1
-        heapq.heappush(heap, (a + b, tick, sa + sb))
-        tick += 1
-    return np.maximum(lengths, 1)
-
-
 def without_columns(body: bytes, u: np.ndarray, drop: np.ndarray) -> bytes:
     """``body`` with the byte planes of the ``drop`` columns left out (their widths 0)."""
     from flight_bundle.downlink import predict, wire
@@ -127,7 +111,7 @@ def without_columns(body: bytes, u: np.ndarray, drop: np.ndarray) -> bytes:
 
 
 def main() -> None:
-    from flight_bundle.downlink import wire
+    from flight_bundle.downlink import prefix, wire
     from pipeline.downlink_dictionary import TRAIN_DAYS, train
 
     args, mission, records, config = lime_inputs()
@@ -157,7 +141,7 @@ def main() -> None:
                 cost[(u.shape[1], c)][0] += float((-np.log2(p[b[sl, c]])).sum() + np.maximum(b[sl, c] - 1, 0).sum())
             cost[(u.shape[1], c)][1] += len(u)
     coded = {k for k, (bits, m) in cost.items() if m and bits / m > HYBRID_BITS}
-    lengths = {k: huffman_lengths(v) for k, v in hist.items()}
+    lengths = {k: np.array(prefix.huffman_lengths(v)) for k, v in hist.items()}  # as the bundle's codes
 
     def drop_of(u: np.ndarray) -> np.ndarray:
         return np.array([c for c in range(u.shape[1]) if (u.shape[1], c) in coded], np.int64)
