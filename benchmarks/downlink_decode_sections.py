@@ -1,7 +1,7 @@
 """Where the ground decoder's time goes: the time of its parts on the six-month lime packets.
 
-Encodes the rollout of ``benchmarks/downlink.py`` (``--cache``) with the dictionary a bundle
-ships (trained as the bundle stage trains it), then decodes the packets ``--runs`` times with
+Encodes the rollout of ``benchmarks/downlink.py`` (``--cache``) with the prefix codes and the
+dictionary a bundle ships (trained as the bundle stage trains them), then decodes the packets ``--runs`` times with
 timers around the decoder's parts (module functions of ``pipeline.downlink``, its numba kernels,
 the re-derivation and every zstd call) and prints the parts of the fastest run, in wall time
 (``perf_counter``: CPU-time clocks cost ~1 us a call, too much for the 2,191 zstd calls; the
@@ -32,7 +32,8 @@ from downlink import (  # benchmarks/downlink.py, same records
 
 PARTS = ("read_packets", "_read_meta", "unique", "_decompress", "_parse_bodies", "_stream_rows",
          "_restore_observation", "_rows_frame", "_column", "_events", "sequence_gaps", "_in_order")
-INSIDE = {"decode_bucket": "_parse_bodies", "half_trig": "_parse_bodies", "relations": "_parse_bodies",
+INSIDE = {"decode_bucket": "_parse_bodies", "prefix_bucket": "_parse_bodies", "half_trig": "_parse_bodies",
+          "relations": "_parse_bodies",
           "restore_add": "_restore_observation", "derive_columns": "_restore_observation",
           "_column": "_rows_frame", "zstd": "_decompress"}
 
@@ -40,14 +41,14 @@ INSIDE = {"decode_bucket": "_parse_bodies", "half_trig": "_parse_bodies", "relat
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=9)
-    ap.add_argument("--plain", action="store_true", help="packets without the dictionary")
+    ap.add_argument("--plain", action="store_true", help="packets without the codes and the dictionary")
     args, mission, records, plain = lime_inputs(ap)
 
     import flight_bundle.downlink.derive as derive
     import pipeline.downlink as dl
     import pipeline.downlink_kernel as dk
     from flight_bundle.downlink import dictionary_id
-    from pipeline.downlink_dictionary import TRAIN_DAYS, train
+    from pipeline.downlink_dictionary import TRAIN_DAYS, train_tables
 
     config = dl.packet_config_for(mission)
     layout = layout_of(mission, plain)
@@ -58,9 +59,10 @@ def main() -> None:
     else:
         training = rollout(mission, TRAIN_DAYS, seed0=1000, flown_by=args.flown_by)
         trainer, _, _ = encode(plain, layout, training, tmp / "train", collect=True)
-        shipped = train(trainer.collect_bodies, plain.zstd_level)
+        shipped, codes = train_tables(trainer.collect_inputs, layout, lambda c: layout_of(mission, plain, 0, c),
+                                      plain.zstd_level)
         dictionaries = [shipped]
-        ship = layout_of(mission, config, dictionary_id=dictionary_id(shipped))
+        ship = layout_of(mission, config, dictionary_id(shipped), codes)
         _, _, files = encode(config, ship, records, tmp / "shipped", dictionary=shipped)
 
     acc: dict[str, float] = defaultdict(float)
@@ -91,7 +93,7 @@ def main() -> None:
     compiled = dk.kernels()  # the compiled path, its kernels timed too
     if compiled is not None:
         dk._LOADED[0] = dataclasses.replace(compiled, **{
-            k: timed(k, getattr(compiled, k)) for k in ("decode_bucket", "relations", "restore_add")})
+            k: timed(k, getattr(compiled, k)) for k in ("decode_bucket", "prefix_bucket", "relations", "restore_add")})
     dl.half_trig = timed("half_trig", dl.half_trig)
     derive.Deriver.derive_columns = timed("derive_columns", derive.Deriver.derive_columns)
     # every ZstdDecompressor the decoder makes (plain, with a dictionary, meta, events) is timed
@@ -111,7 +113,8 @@ def main() -> None:
         if best is None or total < best[0]:
             best = (total, dict(acc))
     total, parts = best
-    print(f"{d.decisions.height} rows, {len(files)} packets ({'plain' if args.plain else 'shipped dictionary'}); "
+    what = "plain" if args.plain else "shipped codes and dictionary"
+    print(f"{d.decisions.height} rows, {len(files)} packets ({what}); "
           f"fastest of {args.runs} timed decodes: {total * 1e3:.1f} ms wall")
     for name, v in sorted(parts.items(), key=lambda kv: -kv[1]):
         where = f" (inside {INSIDE[name]})" if name in INSIDE else ""

@@ -130,47 +130,49 @@ def _decode_bucket(buf, heads_off, hw, rw, kind, coef, head_base, skip, n, out):
 
 def _prefix_bucket(buf, start, limit, coded, sym, length, skip, h, m, out, end):  # pragma: no cover - jitted
     """Prefix-coded rest rows (:mod:`pipeline.downlink_prefix`) of a bucket, one packet's chain
-    after the other through a 64-bit bit buffer: residuals into ``out[c, g, h:]`` (``cols x G x
-    n`` int64, zigzag undone), each stream's end byte into ``end`` (-1 past its body's
-    ``limit``)."""
+    after the other: residuals into ``out[c, g, h:]`` (``cols x G x n`` int64, zigzag undone),
+    each stream's end byte into ``end`` (-1 past its body's ``limit``). Each value reads the
+    64 bits at its byte (at least 57 from its bit on): codeword and mantissa with no branch
+    on the usual path."""
     G = len(start)
-    last = len(buf) - 1
+    nb = len(buf)
     for g in range(G):
         if skip[g]:
             end[g] = start[g]
             continue
-        q = start[g]  # next byte into the buffer
-        acc = np.uint64(0)  # the next bits, most significant first
-        nacc = 0
+        p = start[g] * 8  # the bit position
         for ci in range(len(coded)):
             c = coded[ci]
+            sc = sym[c]
+            lc = length[c]
+            dst = out[c, g]
             for i in range(m):
-                while nacc <= 56:
-                    acc |= np.uint64(buf[min(q, last)]) << np.uint64(56 - nacc)
-                    q += 1
-                    nacc += 8
-                w = np.int64(acc >> np.uint64(64 - _CODE_BITS))
-                cls = np.int64(sym[c, w])
-                n = np.int64(length[c, w])
-                acc <<= np.uint64(n)
-                nacc -= n
-                u = np.uint64(0)
-                if cls > 0:
-                    u = np.uint64(1) << np.uint64(cls - 1)
-                    left = cls - 1
-                    while left > 0:
-                        if nacc < left and nacc <= 56:
-                            while nacc <= 56:
-                                acc |= np.uint64(buf[min(q, last)]) << np.uint64(56 - nacc)
-                                q += 1
-                                nacc += 8
-                        take = min(left, nacc)
-                        u |= (acc >> np.uint64(64 - take)) << np.uint64(left - take)
-                        acc = acc << np.uint64(take) if take < 64 else np.uint64(0)
-                        nacc -= take
-                        left -= take
-                out[c, g, h + i] = np.int64(u >> np.uint64(1)) ^ -np.int64(u & np.uint64(1))
-        e = (q * 8 - nacc + 7) >> 3
+                b = p >> 3
+                word = np.uint64(0)
+                if b + 8 <= nb:
+                    for k in range(8):
+                        word = (word << np.uint64(8)) | np.uint64(buf[b + k])
+                else:  # the buffer's last bytes: zeros after them
+                    for k in range(8):
+                        word = (word << np.uint64(8)) | (np.uint64(buf[b + k]) if b + k < nb else np.uint64(0))
+                bits = word << np.uint64(p & 7)
+                w = np.int64(bits >> np.uint64(64 - _CODE_BITS))
+                cls = np.int64(sc[w])
+                n = np.int64(lc[w])
+                left = cls - 1 if cls > 0 else 0
+                if n + left <= 57:
+                    mant = ((bits << np.uint64(n)) >> np.uint64(63 - left)) >> np.uint64(1)
+                    u = (np.uint64(1 if cls > 0 else 0) << np.uint64(left)) | mant
+                    p += n + left
+                else:  # a mantissa longer than the window: bit by bit
+                    p += n
+                    u = np.uint64(1) << np.uint64(left)
+                    for k in range(left):
+                        bit = (buf[p >> 3] >> (7 - (p & 7))) & 1 if (p >> 3) < nb else 0
+                        u |= np.uint64(bit) << np.uint64(left - 1 - k)
+                        p += 1
+                dst[h + i] = np.int64(u >> np.uint64(1)) ^ -np.int64(u & np.uint64(1))
+        e = (p + 7) >> 3
         end[g] = e if e <= limit[g] else -1
 
 
