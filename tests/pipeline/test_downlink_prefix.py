@@ -134,3 +134,17 @@ def test_a_cut_or_foreign_coded_body_is_damaged_by_name_and_the_rest_decode():
         bulk, bad = _parse_bodies(bodies, heads, np.zeros(4), len(fields), (), kernels, (), None)
         assert bulk is None and len(bad) == 4
         assert all("do not match the layout's prefix-coded columns" in why for _, why in bad)
+
+
+def test_a_bundle_codes_file_that_is_not_codes_is_refused_by_name():
+    from types import SimpleNamespace
+
+    from flight_bundle.downlink import codes_for_bundle
+    from schemas.errors import BundleError
+    from schemas.packet import CODES_FILE
+
+    assert codes_for_bundle(SimpleNamespace(files={})) == {}
+    assert codes_for_bundle(SimpleNamespace(files={CODES_FILE: b'{"tlm.X": [1, 2]}'})) == {"tlm.X": [1, 2]}
+    for raw in (b"[1, 2]", b'{"tlm.X": "12"}', b"not json"):
+        with pytest.raises(BundleError, match=CODES_FILE):
+            codes_for_bundle(SimpleNamespace(files={CODES_FILE: raw}))
