@@ -418,6 +418,7 @@ def _parse_bodies(
     if sun and kernels is not None:
         one = len(np.unique(n)) == 1  # one bucket hands over its own arrays (no copy)
         half_c, half_s = (np.empty(0), np.empty(0)) if one else (np.empty((3, total)), np.empty((3, total)))
+    W = None  # the bodies' 64-bit windows, for the numpy path's prefix-coded columns
     for size in np.unique(n):
         g = np.flatnonzero(n == size)
         h = min(wire.HEADS, int(size))
@@ -446,8 +447,10 @@ def _parse_bodies(
             top, _ = _planes(take, heads_off[g], hw[g], h)
             rest, _ = _planes(take, heads_off[g] + hb, rw[g], int(size) - h)
             if pre:
+                if W is None:
+                    W = downlink_prefix.windows(buf)
                 rest[codes.columns], off[g] = downlink_prefix.decode_bucket(
-                    buf, off[g], starts[g] + lens[g], codes, int(size) - h)
+                    W, off[g], starts[g] + lens[g], codes, int(size) - h)
             F = wire.unzigzag(np.concatenate([top, rest], axis=2) if h < size else top)
             with np.errstate(over="ignore"):
                 F[:, :, 0] += base[g].T
@@ -801,11 +804,9 @@ def decode(
     compressed with one that is not given is listed as damaged, with its id.
     ``kernels``: decode with the compiled kernels (True), the numpy path (False), or the faster
     of the two for the input (None): the kernels for :data:`KERNEL_BYTES` of packets or more,
-    once this process has loaded them, or from the first stream with prefix-coded columns (the
-    numpy path reads their codewords one step per row). Both give the same tables.
+    or once this process has loaded them. Both give the same tables.
     """
     sources = list(packets_in or ()) + list(iter_inputs(inputs or ()))
-    auto = kernels is None
     if kernels is None:
         kernels = downlink_kernel.loaded() or sum(
             len(d) for _, d in sources if isinstance(d, bytes | bytearray)) >= KERNEL_BYTES
@@ -860,8 +861,6 @@ def decode(
             ud, _ = T.user_data(used)
             heads = T.arr[ud[:, None] + np.arange(wire.TIER_HEADER.size)].astype(np.int64)
             codes = downlink_prefix.tables(stream.fields)
-            if codes is not None and compiled is None and auto:  # a serial chain: the kernel's work
-                compiled = downlink_kernel.kernels()
             bulk, bad = _parse_bodies(bodies, heads, T.time_s[used], len(stream.fields),
                                       predict.relations(stream.fields), compiled, wire.head_bases(stream.fields),
                                       codes)

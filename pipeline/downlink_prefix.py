@@ -31,11 +31,13 @@ class Tables:
         columns: The coded columns, in column order.
         sym: ``cols x 2**MAX_LEN`` class of each window (zero rows for uncoded columns).
         length: ``cols x 2**MAX_LEN`` codeword length of each window (same).
+        entry: ``class << 4 | length`` of each window, int64 (the numpy path's one gather).
     """
 
     columns: np.ndarray
     sym: np.ndarray
     length: np.ndarray
+    entry: np.ndarray
 
     @property
     def mask(self) -> np.ndarray:
@@ -58,58 +60,60 @@ def _tables(codes: tuple[tuple[int, ...], ...]) -> Tables:
     coded = [c for c, code in enumerate(codes) if code]
     for c in coded:
         sym[c], length[c] = prefix.decode_table(codes[c])
-    return Tables(np.array(coded, np.int64), sym, length)
+    return Tables(np.array(coded, np.int64), sym, length, sym.astype(np.int64) << 4 | length)
+
+
+def windows(buf: np.ndarray) -> np.ndarray:
+    """The 64 bits from every byte of ``buf`` on (big-endian, zeros past its end), plus one more
+    zero word: what :func:`decode_bucket` reads its bits from with one gather each."""
+    n = len(buf)
+    padded = np.zeros(n + 16, np.uint64)
+    padded[:n] = buf
+    out = np.zeros(n + 1, np.uint64)
+    for j in range(8):
+        out |= padded[j : j + n + 1] << np.uint64(56 - 8 * j)
+    return out
 
 
 def decode_bucket(
-    buf: np.ndarray, start: np.ndarray, limit: np.ndarray, t: Tables, m: int
+    W: np.ndarray, start: np.ndarray, limit: np.ndarray, t: Tables, m: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """The coded columns' rest rows of a bucket of packets.
 
-    ``start``: byte offset of each packet's bit stream in ``buf``; ``limit``: the end of its
-    body. Returns ``len(t.columns) x G x m`` zigzag values and each stream's end (byte offset
-    after its padding; -1 where the stream runs past ``limit``: a damaged body).
+    ``W``: :func:`windows` of the bodies' buffer; ``start``: byte offset of each packet's bit
+    stream in it; ``limit``: the end of its body. Returns ``len(t.columns) x G x m`` zigzag values
+    and each stream's end (byte offset after its padding; -1 where the stream runs past
+    ``limit``: a damaged body).
     """
     G = len(start)
     k = len(t.columns)
-    out = np.zeros((k, G, m), np.uint64)
     pos = start.astype(np.int64) * 8
-    last = len(buf) - 1
+    last = len(W) - 1
     cls = np.empty((k, m, G), np.int64)
     at = np.empty((k, m, G), np.int64)
-    shift = np.int64(24 - prefix.MAX_LEN)
-    mask = (1 << prefix.MAX_LEN) - 1
+    shift = np.uint64(64 - prefix.MAX_LEN)
     for j, c in enumerate(t.columns.tolist()):
-        sym, length = t.sym[c], t.length[c]
+        entry = t.entry[c]  # class << 4 | codeword length
         for i in range(m):
-            b = pos >> 3
-            w = (buf.take(np.minimum(b, last)).astype(np.int64) << 16
-                 | buf.take(np.minimum(b + 1, last)).astype(np.int64) << 8
-                 | buf.take(np.minimum(b + 2, last)).astype(np.int64))
-            w = (w >> (shift - (pos & 7))) & mask
-            s = sym[w].astype(np.int64)
-            pos += length[w]
+            w = (W.take(np.minimum(pos >> 3, last)) << (pos & 7).astype(np.uint64)) >> shift
+            e = entry.take(w.astype(np.intp))
+            s = e >> 4
+            pos += e & 15
             cls[j, i] = s
             at[j, i] = pos
             pos += np.maximum(s - 1, 0)
     end = (pos + 7) >> 3
     end = np.where(end > limit, -1, end)
-    mb = np.maximum(cls - 1, 0)
-    v = _read_bits(buf, at, mb)
+    v = _read_bits(W, at, np.maximum(cls - 1, 0))
     top = np.where(cls > 0, _U1 << np.maximum(cls - 1, 0).astype(np.uint64), np.uint64(0))
-    out[:] = (top | v).transpose(0, 2, 1)
-    return out, end
+    return (top | v).transpose(0, 2, 1), end
 
 
-def _read_bits(buf: np.ndarray, at: np.ndarray, nbits: np.ndarray) -> np.ndarray:
-    """The ``nbits`` (0..63) bits at bit offset ``at`` of ``buf`` (most significant first)."""
-    b = at >> 3
+def _read_bits(W: np.ndarray, at: np.ndarray, nbits: np.ndarray) -> np.ndarray:
+    """The ``nbits`` (0..63) bits at bit offset ``at`` (most significant first), from the
+    :func:`windows` ``W``."""
+    b = np.minimum(at >> 3, len(W) - 1)
     s = (at & 7).astype(np.uint64)
-    last = len(buf) - 1
-    w = np.zeros(at.shape, np.uint64)
-    for j in range(8):
-        w |= buf.take(np.minimum(b + j, last)).astype(np.uint64) << np.uint64(56 - 8 * j)
-    x = buf.take(np.minimum(b + 8, last)).astype(np.uint64)
-    top = (w << s) | (x >> (np.uint64(8) - s))
-    n = nbits.astype(np.uint64)
-    return np.where(nbits > 0, top >> np.where(nbits > 0, np.uint64(64) - n, np.uint64(0)), np.uint64(0))
+    after = W.take(np.minimum(b + 8, len(W) - 1))  # the byte after the window leads it
+    top = (W.take(b) << s) | ((after >> np.uint64(1)) >> (np.uint64(63) - s))
+    return (top >> np.uint64(1)) >> (np.uint64(63) - nbits.astype(np.uint64))

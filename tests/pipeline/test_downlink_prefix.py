@@ -172,3 +172,16 @@ def test_packets_of_the_schema_6_encoder_still_decode(lime, tmp_path):
     assert not old.damaged and not new.damaged and old.decisions.height == 60
     assert {L.schema_version for L in old.layouts.values()} == {6}
     assert old.decisions.drop("layout_id").equals(new.decisions.drop("layout_id"))
+
+
+def test_the_numpy_readers_bit_windows_read_every_offset_and_width():
+    rng = np.random.default_rng(5)
+    for n in (3, 9, 20):
+        buf = rng.integers(0, 256, n, dtype=np.uint8)
+        W = downlink_prefix.windows(buf)
+        bits = "".join(f"{x:08b}" for x in buf) + "0" * 140  # zeros past the end
+        at, nb = np.meshgrid(np.arange(n * 8 + 16), np.arange(64), indexing="ij")
+        got = downlink_prefix._read_bits(W, at.ravel(), nb.ravel())
+        pairs = zip(at.ravel().tolist(), nb.ravel().tolist(), strict=True)
+        want = [int(bits[a:a + k], 2) if k else 0 for a, k in pairs]
+        assert got.tolist() == want
