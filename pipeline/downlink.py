@@ -418,7 +418,7 @@ def _parse_bodies(
     if sun and kernels is not None:
         one = len(np.unique(n)) == 1  # one bucket hands over its own arrays (no copy)
         half_c, half_s = (np.empty(0), np.empty(0)) if one else (np.empty((3, total)), np.empty((3, total)))
-    W = None  # the bodies' 64-bit windows, for the numpy path's prefix-coded columns
+    W = None  # the bodies' bits as 64-bit words from every byte, for the prefix-coded columns
     for size in np.unique(n):
         g = np.flatnonzero(n == size)
         h = min(wire.HEADS, int(size))
@@ -429,8 +429,10 @@ def _parse_bodies(
             V = np.empty((cols, len(g), int(size)), np.int64)
             rwk = rw[g]
             if pre:
+                if W is None:
+                    W = downlink_prefix.unaligned(buf)
                 ends = np.empty(len(g), np.int64)
-                kernels.prefix_bucket(buf, off[g], starts[g] + lens[g], codes.columns, codes.sym, codes.length,
+                kernels.prefix_bucket(W, off[g], starts[g] + lens[g], codes.columns, codes.sym, codes.length,
                                       broken[g], h, int(size) - h, V, ends)
                 rwk = np.where(coded[g], -1, rwk)  # filled: the kernel below leaves them
                 off[g] = ends

@@ -128,15 +128,16 @@ def _decode_bucket(buf, heads_off, hw, rw, kind, coef, head_base, skip, n, out):
                 block[g, i] += np.int64(guess) - block[g, i - 2]
 
 
-def _prefix_bucket(buf, start, limit, coded, sym, length, skip, h, m, out, end):  # pragma: no cover - jitted
-    """Prefix-coded rest rows (:mod:`pipeline.downlink_prefix`) of a bucket, one packet's chain
-    after the other: residuals into ``out[c, g, h:]`` (``cols x G x n`` int64, zigzag undone),
-    each stream's end byte into ``end`` (-1 past its body's ``limit``). Each value reads the
-    64 bits at its byte (at least 57 from its bit on): codeword and mantissa with no branch
-    on the usual path."""
+def _prefix_bucket(U, start, limit, coded, sym, length, skip, h, m, out, end):  # pragma: no cover - jitted
+    """Prefix-coded rest rows (:mod:`pipeline.downlink_prefix`) of a bucket: residuals into
+    ``out[c, g, h:]`` (``cols x G x n`` int64, zigzag undone), each stream's end byte into
+    ``end`` (-1 past its body's ``limit``). ``U``: the bodies' buffer as the little-endian 64 bits
+    at every byte (:func:`pipeline.downlink_prefix.unaligned`): each value is one load, a byte
+    swap, its codeword's table entry and its mantissa, with no branch on the usual path. A
+    packet's chain is serial; the packets' chains run on numba's threads (``prange``)."""
     G = len(start)
-    nb = len(buf)
-    for g in range(G):
+    last = len(U) - 1  # a damaged stream reads past its body: clamped, it reads zeros
+    for g in numba_prange(G):
         if skip[g]:
             end[g] = start[g]
             continue
@@ -147,15 +148,7 @@ def _prefix_bucket(buf, start, limit, coded, sym, length, skip, h, m, out, end):
             lc = length[c]
             dst = out[c, g]
             for i in range(m):
-                b = p >> 3
-                word = np.uint64(0)
-                if b + 8 <= nb:
-                    for k in range(8):
-                        word = (word << np.uint64(8)) | np.uint64(buf[b + k])
-                else:  # the buffer's last bytes: zeros after them
-                    for k in range(8):
-                        word = (word << np.uint64(8)) | (np.uint64(buf[b + k]) if b + k < nb else np.uint64(0))
-                bits = word << np.uint64(p & 7)
+                bits = _bswap(U[min(p >> 3, last)]) << np.uint64(p & 7)  # at least 57 bits from p on
                 w = np.int64(bits >> np.uint64(64 - _CODE_BITS))
                 cls = np.int64(sc[w])
                 n = np.int64(lc[w])
@@ -168,12 +161,23 @@ def _prefix_bucket(buf, start, limit, coded, sym, length, skip, h, m, out, end):
                     p += n
                     u = np.uint64(1) << np.uint64(left)
                     for k in range(left):
-                        bit = (buf[p >> 3] >> (7 - (p & 7))) & 1 if (p >> 3) < nb else 0
-                        u |= np.uint64(bit) << np.uint64(left - 1 - k)
+                        bit = (_bswap(U[min(p >> 3, last)]) >> np.uint64(63 - (p & 7))) & np.uint64(1)
+                        u |= bit << np.uint64(left - 1 - k)
                         p += 1
                 dst[h + i] = np.int64(u >> np.uint64(1)) ^ -np.int64(u & np.uint64(1))
         e = (p + 7) >> 3
         end[g] = e if e <= limit[g] else -1
+
+
+def _bswap(x):  # pragma: no cover - jitted (LLVM makes one instruction of it)
+    """The 64-bit ``x`` with its bytes in reverse order."""
+    return ((x >> np.uint64(56)) | ((x >> np.uint64(40)) & np.uint64(0xFF00))
+            | ((x >> np.uint64(24)) & np.uint64(0xFF0000)) | ((x >> np.uint64(8)) & np.uint64(0xFF000000))
+            | ((x << np.uint64(8)) & np.uint64(0xFF00000000)) | ((x << np.uint64(24)) & np.uint64(0xFF0000000000))
+            | ((x << np.uint64(40)) & np.uint64(0xFF000000000000)) | (x << np.uint64(56)))
+
+
+numba_prange = range  # numba.prange once the kernels are compiled (kernels())
 
 
 def _relations(out, kind, rk, rt, rs, rn, rsc, params, skip, n, half_c, half_s):  # pragma: no cover
@@ -400,10 +404,13 @@ def kernels() -> Kernels | None:
         except ImportError:  # pragma: no cover - the numpy path runs without it
             _LOADED.append(None)
             return None
-        global _to_int  # _relations calls it: compiled first, inlined there
+        global _to_int, _bswap, numba_prange  # compiled first, inlined where they are called
         _to_int = numba.njit(cache=True, nogil=True, inline="always")(_to_int)
+        _bswap = numba.njit(cache=True, nogil=True, inline="always")(_bswap)
+        numba_prange = numba.prange
         jit = numba.njit(cache=True, nogil=True)
-        _LOADED.append(Kernels(jit(_decode_bucket), jit(_prefix_bucket), jit(_relations), jit(_restore_add),
+        parallel = numba.njit(cache=True, nogil=True, parallel=True)
+        _LOADED.append(Kernels(jit(_decode_bucket), parallel(_prefix_bucket), jit(_relations), jit(_restore_add),
                                jit(_scale_inplace), jit(_crc16_many)))
     return _LOADED[0]
 

@@ -2,12 +2,13 @@
 
 A prefix code is read one codeword after the other, so a packet's coded columns are a serial
 chain. :func:`decode_bucket` runs the chains of every packet of a bucket side by side: each
-step reads one codeword of every packet with array operations (``MAX_LEN``-bit windows looked
-up in the code's table), and the mantissas are read afterwards, all at once. The compiled
-kernel (:func:`pipeline.downlink_kernel._prefix_bucket`) walks each chain in a loop instead;
-a test pins the two to the same integers. The decoder uses the kernel whenever a stream has
-coded columns and numba is installed (a ground dependency); this path is the reference and
-the fallback.
+step reads one codeword of every packet with array operations (a ``MAX_LEN``-bit window, cut
+from the 64-bit :func:`windows` of its byte, looked up in the code's table), and the mantissas
+are read afterwards, all at once. The compiled kernel
+(:func:`pipeline.downlink_kernel._prefix_bucket`) walks each chain in a loop instead; tests pin
+the two to the same integers. The decoder takes this path when it takes the numpy path for the
+rest (a fresh process with less than ``KERNEL_BYTES`` of packets: six months of lime in ~290 ms
+here against numba's ~0.4 s start-up), and it is the reference.
 """
 
 from __future__ import annotations
@@ -73,6 +74,15 @@ def windows(buf: np.ndarray) -> np.ndarray:
     for j in range(8):
         out |= padded[j : j + n + 1] << np.uint64(56 - 8 * j)
     return out
+
+
+def unaligned(buf: np.ndarray) -> np.ndarray:
+    """``buf`` as the little-endian uint64 at every byte offset (an unaligned strided view of a
+    zero-padded copy, ``len(buf) + 8`` entries): what the compiled kernel loads its bits from."""
+    n = len(buf)
+    base = np.zeros((n + 23) // 8 + 1, np.uint64)
+    base.view(np.uint8)[:n] = buf
+    return np.lib.stride_tricks.as_strided(base, shape=(n + 8,), strides=(1,), writeable=False)
 
 
 def decode_bucket(

@@ -7,8 +7,8 @@ sends the residuals of its rows ``2..n-1`` (the head rows stay byte planes) as, 
 canonical prefix codeword of its *class* (the bit length of the zigzag residual: 0 for 0, else
 ``floor(log2 u) + 1``) followed by the ``class - 1`` bits below its leading one, most
 significant first. The codes are trained on a twin rollout with the bundle's dictionary
-(:func:`code_lengths`, :mod:`pipeline.downlink_dictionary`), so a flight computer only looks
-up a table and packs bits, with array operations (:func:`pack`).
+(:func:`train_lengths`, :mod:`pipeline.downlink_dictionary`), so a flight computer only looks
+up a table and packs bits, with array operations (:func:`encode_columns`, :func:`pack`).
 
 In the column body the coded columns of the rest block have the width code :data:`CODED`;
 their bits follow the byte planes, column after column in column order, each column's values
@@ -90,12 +90,6 @@ def canonical(lengths: Sequence[int]) -> np.ndarray:
         code[s] = next_code
         next_code += 1
     return code
-
-
-def bit_counts(u: np.ndarray, lengths: np.ndarray) -> np.ndarray:
-    """Bits each value costs under the code ``lengths`` (codeword + mantissa)."""
-    cls = classes(u)
-    return lengths[cls] + np.maximum(cls - 1, 0)
 
 
 def pack(values: np.ndarray, nbits: np.ndarray) -> bytes:
