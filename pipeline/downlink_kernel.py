@@ -133,11 +133,12 @@ def _prefix_bucket(U, start, limit, coded, sym, length, skip, h, m, out, end):  
     ``out[c, g, h:]`` (``cols x G x n`` int64, zigzag undone), each stream's end byte into
     ``end`` (-1 past its body's ``limit``). ``U``: the bodies' buffer as the little-endian 64 bits
     at every byte (:func:`pipeline.downlink_prefix.unaligned`): each value is one load, a byte
-    swap, its codeword's table entry and its mantissa, with no branch on the usual path. A
-    packet's chain is serial; the packets' chains run on numba's threads (``prange``)."""
+    swap, its codeword's table entry and its mantissa, with no branch on the usual path (~8-10 ns
+    a value here: the chain's latency; numba's threads over the packets took the wall time of
+    six months' chains from ~24 to ~14 ms but their CPU time up by more, not kept)."""
     G = len(start)
     last = len(U) - 1  # a damaged stream reads past its body: clamped, it reads zeros
-    for g in numba_prange(G):
+    for g in range(G):
         if skip[g]:
             end[g] = start[g]
             continue
@@ -175,9 +176,6 @@ def _bswap(x):  # pragma: no cover - jitted (LLVM makes one instruction of it)
             | ((x >> np.uint64(24)) & np.uint64(0xFF0000)) | ((x >> np.uint64(8)) & np.uint64(0xFF000000))
             | ((x << np.uint64(8)) & np.uint64(0xFF00000000)) | ((x << np.uint64(24)) & np.uint64(0xFF0000000000))
             | ((x << np.uint64(40)) & np.uint64(0xFF000000000000)) | (x << np.uint64(56)))
-
-
-numba_prange = range  # numba.prange once the kernels are compiled (kernels())
 
 
 def _relations(out, kind, rk, rt, rs, rn, rsc, params, skip, n, half_c, half_s):  # pragma: no cover
@@ -404,13 +402,11 @@ def kernels() -> Kernels | None:
         except ImportError:  # pragma: no cover - the numpy path runs without it
             _LOADED.append(None)
             return None
-        global _to_int, _bswap, numba_prange  # compiled first, inlined where they are called
+        global _to_int, _bswap  # compiled first, inlined where they are called
         _to_int = numba.njit(cache=True, nogil=True, inline="always")(_to_int)
         _bswap = numba.njit(cache=True, nogil=True, inline="always")(_bswap)
-        numba_prange = numba.prange
         jit = numba.njit(cache=True, nogil=True)
-        parallel = numba.njit(cache=True, nogil=True, parallel=True)
-        _LOADED.append(Kernels(jit(_decode_bucket), parallel(_prefix_bucket), jit(_relations), jit(_restore_add),
+        _LOADED.append(Kernels(jit(_decode_bucket), jit(_prefix_bucket), jit(_relations), jit(_restore_add),
                                jit(_scale_inplace), jit(_crc16_many)))
     return _LOADED[0]
 
