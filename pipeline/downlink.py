@@ -433,7 +433,7 @@ def _parse_bodies(
                     W = downlink_prefix.unaligned(buf)
                 ends = np.empty(len(g), np.int64)
                 kernels.prefix_bucket(W, off[g], starts[g] + lens[g], codes.columns, codes.sym, codes.length,
-                                      broken[g], h, int(size) - h, V, ends)
+                                      codes.run, codes.zero, broken[g], h, int(size) - h, V, ends)
                 rwk = np.where(coded[g], -1, rwk)  # filled: the kernel below leaves them
                 off[g] = ends
             kernels.decode_bucket(buf, heads_off[g], hw[g], rwk, kind[g], coef[g], base[g], broken[g], int(size), V)

@@ -128,7 +128,7 @@ def _decode_bucket(buf, heads_off, hw, rw, kind, coef, head_base, skip, n, out):
                 block[g, i] += np.int64(guess) - block[g, i - 2]
 
 
-def _prefix_bucket(U, start, limit, coded, sym, length, skip, h, m, out, end):  # pragma: no cover - jitted
+def _prefix_bucket(U, start, limit, coded, sym, length, run, zero, skip, h, m, out, end):  # pragma: no cover - jitted
     """Prefix-coded rest rows (:mod:`pipeline.downlink_prefix`) of a bucket: residuals into
     ``out[c, g, h:]`` (``cols x G x n`` int64, zigzag undone), each stream's end byte into
     ``end`` (-1 past its body's ``limit``). ``U``: the bodies' buffer as the little-endian 64 bits
@@ -147,10 +147,21 @@ def _prefix_bucket(U, start, limit, coded, sym, length, skip, h, m, out, end):  
             c = coded[ci]
             sc = sym[c]
             lc = length[c]
+            rc = run[c]
+            z = zero[c]
             dst = out[c, g]
-            for i in range(m):
+            i = 0
+            while i < m:
                 bits = _bswap(U[min(p >> 3, last)]) << np.uint64(p & 7)  # at least 57 bits from p on
                 w = np.int64(bits >> np.uint64(64 - _CODE_BITS))
+                r = rc[w]
+                if r > 1:  # a run of zero residuals (class 0), at once
+                    r = min(r, m - i)
+                    for k in range(r):
+                        dst[h + i + k] = 0
+                    p += r * z
+                    i += r
+                    continue
                 cls = np.int64(sc[w])
                 n = np.int64(lc[w])
                 left = cls - 1 if cls > 0 else 0
@@ -166,6 +177,7 @@ def _prefix_bucket(U, start, limit, coded, sym, length, skip, h, m, out, end):  
                         u |= bit << np.uint64(left - 1 - k)
                         p += 1
                 dst[h + i] = np.int64(u >> np.uint64(1)) ^ -np.int64(u & np.uint64(1))
+                i += 1
         e = (p + 7) >> 3
         end[g] = e if e <= limit[g] else -1
 

@@ -33,12 +33,17 @@ class Tables:
         sym: ``cols x 2**MAX_LEN`` class of each window (zero rows for uncoded columns).
         length: ``cols x 2**MAX_LEN`` codeword length of each window (same).
         entry: ``class << 4 | length`` of each window, int64 (the numpy path's one gather).
+        run: ``cols x 2**MAX_LEN`` how many class-0 codewords the window starts with, one after
+            the other (the kernel writes a run of zero residuals at once).
+        zero: ``cols`` the class-0 codeword's length.
     """
 
     columns: np.ndarray
     sym: np.ndarray
     length: np.ndarray
     entry: np.ndarray
+    run: np.ndarray
+    zero: np.ndarray
 
     @property
     def mask(self) -> np.ndarray:
@@ -59,9 +64,19 @@ def _tables(codes: tuple[tuple[int, ...], ...]) -> Tables:
     sym = np.zeros((cols, 1 << prefix.MAX_LEN), np.uint8)
     length = np.zeros((cols, 1 << prefix.MAX_LEN), np.uint8)
     coded = [c for c, code in enumerate(codes) if code]
+    run = np.zeros((cols, 1 << prefix.MAX_LEN), np.int64)
+    zero = np.ones(cols, np.int64)
+    w = np.arange(1 << prefix.MAX_LEN)
     for c in coded:
         sym[c], length[c] = prefix.decode_table(codes[c])
-    return Tables(np.array(coded, np.int64), sym, length, sym.astype(np.int64) << 4 | length)
+        zero[c] = codes[c][0]
+        word = int(prefix.canonical(codes[c])[0])
+        alive = np.ones(len(w), bool)
+        for k in range(prefix.MAX_LEN // zero[c]):  # the k-th codeword of the window is class 0's
+            shift = prefix.MAX_LEN - (k + 1) * zero[c]
+            alive &= ((w >> shift) & ((1 << zero[c]) - 1)) == word
+            run[c] += alive
+    return Tables(np.array(coded, np.int64), sym, length, sym.astype(np.int64) << 4 | length, run, zero)
 
 
 def windows(buf: np.ndarray) -> np.ndarray:

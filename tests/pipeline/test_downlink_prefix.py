@@ -96,11 +96,14 @@ def _coded_bodies(rng, packets, rows):
     counts = np.ones(CODE_CLASSES)
     counts[:14] += 100
     code = prefix.huffman_lengths(counts)
-    fields = [FieldSpec(name=f"c{c}", key=f"c{c}", unit="1", step=1.0, code=code if c in (1, 3) else ())
-              for c in range(cols)]
+    zeros = prefix.huffman_lengths(np.r_[1000.0, np.ones(CODE_CLASSES - 1)])  # class 0 is "0"
+    fields = [FieldSpec(name=f"c{c}", key=f"c{c}", unit="1", step=1.0,
+                        code=code if c in (1, 3) else zeros if c == 4 else ()) for c in range(cols)]
     codes = prefix.stream_codes(fields)
     mats = [np.cumsum(rng.integers(-3000, 3000, (rows, cols)), axis=0) for _ in range(packets)]
     mats[0][-1, 1], mats[0][-1, 3] = 2**61, -(2**61)  # residuals of 62-64 bits: the longest mantissas
+    for m in mats:  # column 4 steps now and then: runs of zero residuals, of every length
+        m[:, 4] = np.cumsum(np.where(rng.random(rows) < 0.15, rng.integers(-9, 9, rows), 0))
     items = [(wire.TIER_HEADER.pack(0, 1, 0, rows), 0.0, wire.encode_body(m, [], [], (), None, None, codes))
              for m in mats]
     return fields, mats, items
@@ -112,7 +115,7 @@ def test_both_readers_give_the_encoders_integers(rows):
     fields, mats, items = _coded_bodies(rng, 6, rows)
     bodies = [b for _, _, b in items]
     heads = np.array([list(h) for h, _, _ in items], np.int64)
-    assert all((np.frombuffer(b, np.uint8, 5, 10) & 15)[[1, 3]].tolist() == [prefix.CODED] * 2 for b in bodies)
+    assert all((np.frombuffer(b, np.uint8, 5, 10) & 15)[[1, 3, 4]].tolist() == [prefix.CODED] * 3 for b in bodies)
     tables = downlink_prefix.tables(fields)
     for kernels in (None, downlink_kernel.kernels()):
         bulk, bad = _parse_bodies(bodies, heads, np.zeros(len(bodies)), len(fields), (), kernels, (), tables)
