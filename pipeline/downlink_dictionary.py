@@ -36,8 +36,8 @@ DICTIONARY_BYTES = 4096
 #: Fewer bodies than this and no dictionary is trained (zstd needs samples to learn from).
 MIN_SAMPLES = 16
 #: [bit/value] A column whose trained prefix code costs no more than this is left to zstd
-#: (six-month lime, agent-flown, payload with 0.5 / 1 / 2 / 4: 24.54 / 24.38 / 24.81 / 25.33
-#: B/record; 25.98 with no codes).
+#: (six-month lime, agent-flown, whole packets at 0 / 1 / 1.1 / 1.6 / 2.5: 25.22 / 25.16 /
+#: 25.30 / 25.48 / 25.82 B/record; 27.2 with no codes: ``benchmarks/downlink.py --code-threshold``).
 CODE_THRESHOLD_BITS = 1.0
 #: Fewer coded values than this in training and a column gets no code.
 MIN_CODE_VALUES = 256
@@ -139,10 +139,9 @@ def train_for_bundle(
             clock.see(row, bundle.translator.columns)
             runtime.cycle(row)
         encoder.close()
+    with_codes = config.model_copy(update={"use_dictionary": True})
     zdict, codes = train_tables(encoder.collect_inputs, layout,
-                                lambda c: layout_for_bundle(bundle, config.model_copy(update={"use_dictionary": True}),
-                                                            codes=c),
-                                config.zstd_level, size)
+                                lambda c: layout_for_bundle(bundle, with_codes, codes=c), config.zstd_level, size)
     return zdict, len(encoder.collect_inputs), codes
 
 

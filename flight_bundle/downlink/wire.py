@@ -31,7 +31,8 @@ byte plane, then column, then row (a byte shuffle: zstd sees runs of like bytes)
 prefix-coded columns' bits (schema 7; padded to a byte; inside the zstd frame: the dictionary
 learns the rest of the body around them); then the specials (``u16 count``, then ``count`` u16
 rows, ``count`` u16 columns, ``count`` u8 codes, then an f64 per code-4 cell: arrays, so the
-ground parses them without a loop), then the strings (``u32 length`` + UTF-8 JSON ``[[row, [text, ...]], ...]``).
+ground parses them without a loop), then the strings (``u32 length`` + UTF-8 JSON
+``[[row, [text, ...]], ...]``).
 """
 
 from __future__ import annotations
