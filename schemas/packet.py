@@ -14,8 +14,9 @@ APID                  stream              content
 ``apid_base + t``     decision tier ``t``  column-wise records (tier 0 decision, 1 observation,
                                           2 raw telemetry by default), joined on ``cycle``
 ``apid_base + 0x10``  events              update accepted/rejected/rolled back, errors, health
-``apid_base + 0x1F``  meta                this layout (JSON); the zstd dictionary stays on the
-                                          ground, in the bundle (:data:`DICTIONARY_FILE`)
+``apid_base + 0x1F``  meta                this layout (JSON, with the prefix codes); the zstd
+                                          dictionary stays on the ground, in the bundle
+                                          (:data:`DICTIONARY_FILE`)
 ====================  ==================  =================================================
 
 Every value field is quantised to its declared ``step`` (in its unit), so decoding is exact to
