@@ -21,6 +21,7 @@ each packet's zstd frame names its id, and the ground decoder takes it from the 
 
 from __future__ import annotations
 
+import math
 import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -114,8 +115,9 @@ def train_for_bundle(
     bundle: Any, mission: Any, days: float = TRAIN_DAYS, seed: int = TRAIN_SEED,
     size: int = DICTIONARY_BYTES,
 ) -> tuple[bytes | None, int, dict[str, list[int]]]:
-    """Train the bundle's prefix codes and dictionary; returns the dictionary (None if too
-    little to train on), the number of column bodies it was trained on and the codes.
+    """Train the bundle's prefix codes (none when its settings say ``prefix_codes: false``) and
+    dictionary; returns the dictionary (None if too little to train on), the number of column
+    bodies it was trained on and the codes.
 
     Args:
         bundle: The loaded bundle (without a dictionary): its policy, runtime and packet
@@ -140,8 +142,10 @@ def train_for_bundle(
             runtime.cycle(row)
         encoder.close()
     with_codes = config.model_copy(update={"use_dictionary": True})
+    threshold = CODE_THRESHOLD_BITS if config.prefix_codes else math.inf  # inf: no column coded
     zdict, codes = train_tables(encoder.collect_inputs, layout,
-                                lambda c: layout_for_bundle(bundle, with_codes, codes=c), config.zstd_level, size)
+                                lambda c: layout_for_bundle(bundle, with_codes, codes=c), config.zstd_level, size,
+                                threshold)
     return zdict, len(encoder.collect_inputs), codes
 
 

@@ -95,6 +95,8 @@ class PacketConfig(Frozen):
         use_dictionary: Compress with the trained tables shipped in the bundle, when present:
             the zstd dictionary (:data:`DICTIONARY_FILE`) and the prefix codes
             (:data:`CODES_FILE`).
+        prefix_codes: With ``use_dictionary``, the prefix codes too (false: the dictionary
+            alone; the bundle stage then trains none).
         time_step_s: [s] Quantisation step of ``time_s``.
         probability_step: Quantisation step of the action probabilities.
         observation_step: Quantisation step of the observation, in normalised units (the
@@ -116,6 +118,7 @@ class PacketConfig(Frozen):
     apid_base: int = Field(default=0x100, ge=0, le=0x7FF - META_OFFSET)
     zstd_level: int = Field(default=3, ge=1, le=22)  # lime: 7 (missions/lime.yaml)
     use_dictionary: bool = True
+    prefix_codes: bool = True
     time_step_s: float = Field(default=1e-3, gt=0)
     probability_step: float = Field(default=1e-4, gt=0)
     observation_step: float = Field(default=1e-4, gt=0)

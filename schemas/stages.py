@@ -462,6 +462,8 @@ class DownlinkSettings(Frozen):
         use_dictionary: Compress with the trained tables shipped in the bundle: a zstd
             dictionary and prefix codes for the noisy columns (both trained by the bundle
             stage on a twin rollout).
+        prefix_codes: With ``use_dictionary``, also the prefix codes (on lime ~2 B a record
+            fewer, the ground's decode ~20 % slower); false: the dictionary alone.
         time_precision: [s] Quantisation step of the record time.
         probability_precision: Quantisation step of the action probabilities.
         observation_precision: Quantisation step of the normalised observation.
@@ -480,6 +482,7 @@ class DownlinkSettings(Frozen):
     apid_base: int = Field(default=0x100, ge=0, le=0x7E0)
     zstd_level: int = Field(default=3, ge=1, le=22)
     use_dictionary: bool = True
+    prefix_codes: bool = True
     time_precision: Q("time", positive=True) = 1e-3  # type: ignore[valid-type]
     probability_precision: float = Field(default=1e-4, gt=0)
     observation_precision: float = Field(default=1e-4, gt=0)
@@ -538,6 +541,7 @@ class DownlinkSettings(Frozen):
             apid_base=self.apid_base,
             zstd_level=self.zstd_level,
             use_dictionary=self.use_dictionary,
+            prefix_codes=self.prefix_codes,
             time_step_s=self.time_precision,
             probability_step=self.probability_precision,
             observation_step=self.observation_precision,

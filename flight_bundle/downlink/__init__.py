@@ -47,7 +47,8 @@ def layout_for_bundle(
     codes: dict[str, list[int]] | None = None,
 ) -> PacketLayout:
     """The packet layout of a loaded :class:`flight_bundle.bundle.Bundle`: with the bundle's
-    trained prefix codes (:func:`codes_for_bundle`, or ``codes``) when ``use_dictionary`` is on."""
+    trained prefix codes (:func:`codes_for_bundle`, or ``codes``) when ``use_dictionary`` and
+    ``prefix_codes`` are on."""
     if codes is None:
         codes = codes_for_bundle(bundle)
     return build_layout(
@@ -57,7 +58,7 @@ def layout_for_bundle(
         bundle.translator,
         mission=bundle.manifest.mission,
         dictionary_id=dictionary_id(dictionary) if config.use_dictionary else 0,
-        codes=codes if config.use_dictionary else None,
+        codes=codes if config.use_dictionary and config.prefix_codes else None,
     )
 
 

@@ -123,3 +123,29 @@ def test_cli_decode_takes_the_bundle(tmp_path, lime):
     r = run(app, ["downlink", "plot", str(tmp_path / "outbox"), "--bundle", str(zdict_dir),
                   "--out", str(tmp_path / "t.png")])
     assert r.exit_code == 0 and "plotted 144 decisions" in r.output, r.output
+
+
+def test_a_mission_can_keep_the_dictionary_without_the_codes(tmp_path, lime):
+    """``downlink.prefix_codes: false``: the bundle stage trains no codes, and a layout made with
+    that setting leaves out codes a bundle does ship."""
+    from flight_bundle.downlink import config_for_bundle, layout_for_bundle
+    from pipeline.export import make_manifest, write_bundle
+    from schemas.bundle import ValidationSummary
+
+    plain = load_bundle(build_bundle(tmp_path / "plain", lime).directory)
+    files = {k: v for k, v in plain.files.items() if k != "manifest.json"}
+    downlink = json.loads(files["downlink.json"])
+    downlink["settings"]["prefix_codes"] = False
+    files["downlink.json"] = json.dumps(downlink).encode()
+    manifest = make_manifest(lime.name, files, ValidationSummary(passed=True), lime.observation_spec.size,
+                             lime.action_spec.names)
+    write_bundle(files, manifest, tmp_path / "nocodes", None)
+    bundle = load_bundle(tmp_path / "nocodes")
+    zdict, _, codes = train_for_bundle(bundle, lime, days=DAYS)
+    assert zdict is not None and codes == {}
+    _, coded_dir, _, _ = with_dictionary(tmp_path / "coded", lime)
+    coded = load_bundle(coded_dir)
+    config = config_for_bundle(coded)
+    assert any(f.code for s in layout_for_bundle(coded, config).streams for f in s.fields)
+    off = config.model_copy(update={"prefix_codes": False})
+    assert not any(f.code for s in layout_for_bundle(coded, off).streams for f in s.fields)
