@@ -12,6 +12,10 @@ step is ``rint(c * q[i-1]) - q[i-2]`` with ``c = k / 2**29`` evaluated in the sa
 :func:`kernels` imports numba and compiles them on its first call (cached next to this file,
 ``cache=True``): numba's start-up costs ~0.5 s a process, more than the numpy path needs for
 a few months of packets, so the decoder asks for them only for large inputs.
+
+:func:`_prefix_bucket` reads the prefix-coded columns (wire schema 7) before
+:func:`_decode_bucket` undoes their predictors; :mod:`pipeline.downlink_prefix` is its numpy
+twin.
 """
 
 from __future__ import annotations
@@ -133,9 +137,10 @@ def _prefix_bucket(U, start, limit, coded, sym, length, run, zero, skip, h, m, o
     ``out[c, g, h:]`` (``cols x G x n`` int64, zigzag undone), each stream's end byte into
     ``end`` (-1 past its body's ``limit``). ``U``: the bodies' buffer as the little-endian 64 bits
     at every byte (:func:`pipeline.downlink_prefix.unaligned`): each value is one load, a byte
-    swap, its codeword's table entry and its mantissa, with no branch on the usual path (~8-10 ns
-    a value here: the chain's latency; numba's threads over the packets took the wall time of
-    six months' chains from ~24 to ~14 ms but their CPU time up by more, not kept)."""
+    swap, its codeword's table entry and its mantissa, with no branch on the usual path (~7 ns a
+    value here: the chain's latency). Measured and not kept: numba's threads over the packets
+    (the wall time of six months' chains ~24 -> ~14 ms, the CPU time up by more), and two
+    packets' chains interleaved by hand (16.5 -> 11.6 ms, but the step written out twice)."""
     G = len(start)
     last = len(U) - 1  # a damaged stream reads past its body: clamped, it reads zeros
     for g in range(G):
