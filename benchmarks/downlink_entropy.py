@@ -111,7 +111,8 @@ def without_columns(body: bytes, u: np.ndarray, drop: np.ndarray) -> bytes:
 
 
 def main() -> None:
-    from flight_bundle.downlink import prefix, wire
+    from flight_bundle.downlink import wire
+    from pipeline import downlink_prefix
     from pipeline.downlink_dictionary import TRAIN_DAYS, train
 
     args, mission, records, config = lime_inputs()
@@ -141,7 +142,7 @@ def main() -> None:
                 cost[(u.shape[1], c)][0] += float((-np.log2(p[b[sl, c]])).sum() + np.maximum(b[sl, c] - 1, 0).sum())
             cost[(u.shape[1], c)][1] += len(u)
     coded = {k for k, (bits, m) in cost.items() if m and bits / m > HYBRID_BITS}
-    lengths = {k: np.array(prefix.huffman_lengths(v)) for k, v in hist.items()}  # as the bundle's codes
+    lengths = {k: np.array(downlink_prefix.huffman_lengths(v)) for k, v in hist.items()}  # as the bundle's codes
 
     def drop_of(u: np.ndarray) -> np.ndarray:
         return np.array([c for c in range(u.shape[1]) if (u.shape[1], c) in coded], np.int64)

@@ -87,6 +87,7 @@ def train_codes(layout: Any, inputs: Sequence[tuple], threshold_bits: float = CO
     import numpy as np
 
     from flight_bundle.downlink import prefix, wire
+    from pipeline import downlink_prefix
 
     counts: dict[tuple[int, int], np.ndarray] = {}
     for apid, ints, _specials, _strings, choice, base in inputs:
@@ -105,7 +106,7 @@ def train_codes(layout: Any, inputs: Sequence[tuple], threshold_bits: float = CO
             n = counts.get((stream.apid, c))
             if n is None or n.sum() < MIN_CODE_VALUES:
                 continue
-            lengths = prefix.train_lengths(n, threshold_bits)
+            lengths = downlink_prefix.train_lengths(n, threshold_bits)
             if lengths is not None:
                 out[f.name] = list(lengths)
     return out

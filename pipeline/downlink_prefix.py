@@ -1,4 +1,5 @@
-"""The ground side of the prefix-coded columns (:mod:`flight_bundle.downlink.prefix`).
+"""The ground side of the prefix-coded columns (:mod:`flight_bundle.downlink.prefix`): their
+training (:func:`huffman_lengths`, :func:`train_lengths`) and their decoding.
 
 A prefix code is read one codeword after the other, so a packet's coded columns are a serial
 chain. :func:`decode_bucket` runs the chains of every packet of a bucket side by side: each
@@ -13,6 +14,7 @@ here against numba's ~0.4 s start-up), and it is the reference.
 
 from __future__ import annotations
 
+import heapq
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -22,6 +24,65 @@ import numpy as np
 from flight_bundle.downlink import prefix
 
 _U1 = np.uint64(1)
+
+
+def huffman_lengths(counts: Sequence[float], max_len: int = prefix.MAX_LEN) -> tuple[int, ...]:
+    """Codeword lengths of a Huffman code of ``counts`` (every symbol gets a codeword: zero
+    counts are treated as half an observation), none longer than ``max_len``."""
+    c = np.maximum(np.asarray(counts, np.float64), 0.5)
+    if len(c) > 1 << max_len:
+        raise ValueError(f"{len(c)} symbols do not fit codewords of at most {max_len} bits")
+    floor = 0.0
+    while True:
+        lengths = _huffman(np.maximum(c, floor))
+        if max(lengths) <= max_len:
+            return lengths
+        floor = max(floor * 2.0, c.sum() / 2.0 ** (max_len - 1))  # flatten the rare symbols
+
+
+def _huffman(c: np.ndarray) -> tuple[int, ...]:
+    if len(c) == 1:
+        return (1,)
+    heap = [(float(x), i, (i,)) for i, x in enumerate(c)]
+    heapq.heapify(heap)
+    lengths = [0] * len(c)
+    tick = len(c)
+    while len(heap) > 1:
+        a, _, sa = heapq.heappop(heap)
+        b, _, sb = heapq.heappop(heap)
+        for i in sa + sb:
+            lengths[i] += 1
+        heapq.heappush(heap, (a + b, tick, sa + sb))
+        tick += 1
+    return tuple(lengths)
+
+
+def train_lengths(counts: np.ndarray, threshold_bits: float) -> tuple[int, ...] | None:
+    """The code of a column from its class counts (:func:`flight_bundle.downlink.prefix.classes`
+    of its rest rows over a
+    training rollout), or None when it would cost no more than ``threshold_bits`` a value: such
+    columns are left to zstd, which does better on them (runs, repeats)."""
+    counts = np.asarray(counts, np.float64)
+    if counts.sum() <= 0:
+        return None
+    lengths = huffman_lengths(counts)
+    bits = float((counts * (np.asarray(lengths) + np.maximum(np.arange(len(counts)) - 1, 0))).sum())
+    return lengths if bits / counts.sum() > threshold_bits else None
+
+
+def decode_table(lengths: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+    """``(class, codeword length)`` of every ``MAX_LEN``-bit window that starts with a
+    codeword of the canonical code of ``lengths`` (uint8 arrays of ``2**MAX_LEN``)."""
+    L = np.asarray(lengths, np.int64)
+    code = prefix.canonical(L)
+    sym = np.zeros(1 << prefix.MAX_LEN, np.uint8)
+    ln = np.zeros(1 << prefix.MAX_LEN, np.uint8)
+    for s in range(len(L)):
+        lo = int(code[s]) << (prefix.MAX_LEN - int(L[s]))
+        hi = lo + (1 << (prefix.MAX_LEN - int(L[s])))
+        sym[lo:hi] = s
+        ln[lo:hi] = L[s]
+    return sym, ln
 
 
 @dataclass(frozen=True)
@@ -68,7 +129,7 @@ def _tables(codes: tuple[tuple[int, ...], ...]) -> Tables:
     zero = np.ones(cols, np.int64)
     w = np.arange(1 << prefix.MAX_LEN)
     for c in coded:
-        sym[c], length[c] = prefix.decode_table(codes[c])
+        sym[c], length[c] = decode_table(codes[c])
         zero[c] = codes[c][0]
         word = int(prefix.canonical(codes[c])[0])
         alive = np.ones(len(w), bool)
@@ -79,18 +140,6 @@ def _tables(codes: tuple[tuple[int, ...], ...]) -> Tables:
     return Tables(np.array(coded, np.int64), sym, length, sym.astype(np.int64) << 4 | length, run, zero)
 
 
-def windows(buf: np.ndarray) -> np.ndarray:
-    """The 64 bits from every byte of ``buf`` on (big-endian, zeros past its end), plus one more
-    zero word: what :func:`decode_bucket` reads its bits from with one gather each."""
-    n = len(buf)
-    padded = np.zeros(n + 16, np.uint64)
-    padded[:n] = buf
-    out = np.zeros(n + 1, np.uint64)
-    for j in range(8):
-        out |= padded[j : j + n + 1] << np.uint64(56 - 8 * j)
-    return out
-
-
 def unaligned(buf: np.ndarray) -> np.ndarray:
     """``buf`` as the little-endian uint64 at every byte offset (an unaligned strided view of a
     zero-padded copy, ``len(buf) + 8`` entries): what the compiled kernel loads its bits from."""
@@ -98,6 +147,13 @@ def unaligned(buf: np.ndarray) -> np.ndarray:
     base = np.zeros((n + 23) // 8 + 1, np.uint64)
     base.view(np.uint8)[:n] = buf
     return np.lib.stride_tricks.as_strided(base, shape=(n + 8,), strides=(1,), writeable=False)
+
+
+def windows(buf: np.ndarray) -> np.ndarray:
+    """The 64 bits from every byte of ``buf`` on (big-endian, zeros past its end), plus one more
+    zero word: what :func:`decode_bucket` reads its bits from with one gather each (the
+    :func:`unaligned` words, byte-swapped into one array)."""
+    return unaligned(buf)[: len(buf) + 1].byteswap()
 
 
 def decode_bucket(

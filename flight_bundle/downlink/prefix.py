@@ -6,9 +6,10 @@ distribution needs ~11. A column with a code in the layout (:attr:`schemas.packe
 sends the residuals of its rows ``2..n-1`` (the head rows stay byte planes) as, per value, the
 canonical prefix codeword of its *class* (the bit length of the zigzag residual: 0 for 0, else
 ``floor(log2 u) + 1``) followed by the ``class - 1`` bits below its leading one, most
-significant first. The codes are trained on a twin rollout with the bundle's dictionary
-(:func:`train_lengths`, :mod:`pipeline.downlink_dictionary`), so a flight computer only looks
-up a table and packs bits, with array operations (:func:`encode_columns`, :func:`pack`).
+significant first. The codes are trained on the ground, on a twin rollout with the bundle's
+dictionary (:mod:`pipeline.downlink_prefix`, :mod:`pipeline.downlink_dictionary`), so a flight
+computer only looks up a table and packs bits, with array operations (:func:`encode_columns`,
+:func:`pack`).
 
 In the column body the coded columns of the rest block have the width code :data:`CODED`;
 their bits follow the byte planes, column after column in column order, each column's values
@@ -17,7 +18,6 @@ in row order, the whole stream padded with zero bits to a byte.
 
 from __future__ import annotations
 
-import heapq
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -44,37 +44,6 @@ def classes(u: np.ndarray) -> np.ndarray:
         return e
     e = np.minimum(e, 64)
     return e - ((e > 0) & ((u >> np.maximum(e - 1, 0).astype(np.uint64)) == 0))
-
-
-def huffman_lengths(counts: Sequence[float], max_len: int = MAX_LEN) -> tuple[int, ...]:
-    """Codeword lengths of a Huffman code of ``counts`` (every symbol gets a codeword: zero
-    counts are treated as half an observation), none longer than ``max_len``."""
-    c = np.maximum(np.asarray(counts, np.float64), 0.5)
-    if len(c) > 1 << max_len:
-        raise ValueError(f"{len(c)} symbols do not fit codewords of at most {max_len} bits")
-    floor = 0.0
-    while True:
-        lengths = _huffman(np.maximum(c, floor))
-        if max(lengths) <= max_len:
-            return lengths
-        floor = max(floor * 2.0, c.sum() / 2.0 ** (max_len - 1))  # flatten the rare symbols
-
-
-def _huffman(c: np.ndarray) -> tuple[int, ...]:
-    if len(c) == 1:
-        return (1,)
-    heap = [(float(x), i, (i,)) for i, x in enumerate(c)]
-    heapq.heapify(heap)
-    lengths = [0] * len(c)
-    tick = len(c)
-    while len(heap) > 1:
-        a, _, sa = heapq.heappop(heap)
-        b, _, sb = heapq.heappop(heap)
-        for i in sa + sb:
-            lengths[i] += 1
-        heapq.heappush(heap, (a + b, tick, sa + sb))
-        tick += 1
-    return tuple(lengths)
 
 
 def canonical(lengths: Sequence[int]) -> np.ndarray:
@@ -158,30 +127,3 @@ def encode_columns(u: np.ndarray, code: StreamCode) -> bytes:
     if int(nbits.max()) <= 64:  # the usual case: codeword and mantissa as one value
         return pack(((word << mbits.astype(np.uint64)) | mant).ravel(), nbits.ravel())
     return pack(np.stack([word, mant], axis=-1).ravel(), np.stack([length, mbits], axis=-1).ravel())
-
-
-def train_lengths(counts: np.ndarray, threshold_bits: float) -> tuple[int, ...] | None:
-    """The code of a column from its class counts (:func:`classes` of its rest rows over a
-    training rollout), or None when it would cost no more than ``threshold_bits`` a value:
-    such columns are left to zstd, which does better on them (runs, repeats)."""
-    counts = np.asarray(counts, np.float64)
-    if counts.sum() <= 0:
-        return None
-    lengths = huffman_lengths(counts)
-    bits = float((counts * (np.asarray(lengths) + np.maximum(np.arange(len(counts)) - 1, 0))).sum())
-    return lengths if bits / counts.sum() > threshold_bits else None
-
-
-def decode_table(lengths: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
-    """``(class, codeword length)`` of every ``MAX_LEN``-bit window that starts with a
-    codeword of the canonical code of ``lengths`` (uint8 arrays of ``2**MAX_LEN``)."""
-    L = np.asarray(lengths, np.int64)
-    code = canonical(L)
-    sym = np.zeros(1 << MAX_LEN, np.uint8)
-    ln = np.zeros(1 << MAX_LEN, np.uint8)
-    for s in range(len(L)):
-        lo = int(code[s]) << (MAX_LEN - int(L[s]))
-        hi = lo + (1 << (MAX_LEN - int(L[s])))
-        sym[lo:hi] = s
-        ln[lo:hi] = L[s]
-    return sym, ln

@@ -38,11 +38,12 @@ def _record(i, obs, tr):
 #: the probabilities' usual residuals: the chains hit every codeword length).
 def _codes():
     from flight_bundle.downlink import prefix
+    from pipeline import downlink_prefix
 
     classes = np.arange(prefix.CLASSES)
-    wide = prefix.huffman_lengths(np.exp(-0.5 * (classes - 8.0) ** 2))
-    narrow = prefix.huffman_lengths(2.0 ** -classes)
-    odd = prefix.huffman_lengths(np.where(classes > 10, 1.0, 1e-6))
+    wide = downlink_prefix.huffman_lengths(np.exp(-0.5 * (classes - 8.0) ** 2))
+    narrow = downlink_prefix.huffman_lengths(2.0 ** -classes)
+    odd = downlink_prefix.huffman_lengths(np.where(classes > 10, 1.0, 1e-6))
     return {"prob.drift": odd, "prob.charge": narrow, "obs.sigma_BN[0]": wide, "obs.r_BN_N[2]": narrow,
             "tlm.RW1_SPEED": wide, "tlm.GPS_POS_X": wide, "tlm.EPS_BATT_V": narrow}
 

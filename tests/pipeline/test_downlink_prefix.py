@@ -42,7 +42,7 @@ def test_huffman_lengths_are_a_complete_prefix_code_within_the_longest_codeword(
     rng = np.random.default_rng(3)
     for counts in (np.ones(CODE_CLASSES), rng.integers(0, 10**6, CODE_CLASSES), 2.0 ** -np.arange(CODE_CLASSES),
                    np.r_[10**9, np.zeros(CODE_CLASSES - 1)]):
-        L = np.array(prefix.huffman_lengths(counts))
+        L = np.array(downlink_prefix.huffman_lengths(counts))
         assert L.min() >= 1 and L.max() <= CODE_MAX_LEN
         assert np.sum(2.0 ** -L) == pytest.approx(1.0)  # complete: every window decodes
         words = prefix.canonical(L)
@@ -72,7 +72,7 @@ def _columns(rng, rows):
 def test_packed_bits_follow_the_spec():
     rng = np.random.default_rng(7)
     u = _columns(rng, 50)
-    lengths = [np.array(prefix.huffman_lengths(np.bincount(prefix.classes(u[:, c]), minlength=CODE_CLASSES)))
+    lengths = [np.array(downlink_prefix.huffman_lengths(np.bincount(prefix.classes(u[:, c]), minlength=CODE_CLASSES)))
                for c in range(u.shape[1])]
     def code(cols):
         return prefix.StreamCode(np.array(cols), np.stack([prefix.canonical(lengths[c]) for c in cols]),
@@ -95,8 +95,8 @@ def _coded_bodies(rng, packets, rows):
     cols = 5
     counts = np.ones(CODE_CLASSES)
     counts[:14] += 100
-    code = prefix.huffman_lengths(counts)
-    zeros = prefix.huffman_lengths(np.r_[1000.0, np.ones(CODE_CLASSES - 1)])  # class 0 is "0"
+    code = downlink_prefix.huffman_lengths(counts)
+    zeros = downlink_prefix.huffman_lengths(np.r_[1000.0, np.ones(CODE_CLASSES - 1)])  # class 0 is "0"
     fields = [FieldSpec(name=f"c{c}", key=f"c{c}", unit="1", step=1.0,
                         code=code if c in (1, 3) else zeros if c == 4 else ()) for c in range(cols)]
     codes = prefix.stream_codes(fields)
