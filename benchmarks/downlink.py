@@ -300,6 +300,8 @@ def main() -> None:
     ap.add_argument("--flown-by", choices=FLOWN_BY, default="agent", help="what flies the rollouts")
     ap.add_argument("--code-threshold", type=float, default=None,
                     help="[bit/value] columns costlier than this get prefix codes (default: the bundle's)")
+    ap.add_argument("--train-days", type=float, default=None,
+                    help="[d] twin time the shipped codes and dictionary are trained on (default: the bundle's)")
     args = ap.parse_args()
 
     from flight_bundle.downlink import dictionary_id
@@ -357,8 +359,9 @@ def main() -> None:
     # six months encoded with them; and with the dictionary alone (the fifth session's bundles)
     from pipeline.downlink_dictionary import TRAIN_DAYS, train, train_tables
 
+    train_days = TRAIN_DAYS if args.train_days is None else args.train_days
     t = time.perf_counter()
-    training = rollout(mission, TRAIN_DAYS, seed0=1000, flown_by=args.flown_by)
+    training = rollout(mission, train_days, seed0=1000, flown_by=args.flown_by)
     train_enc, _, _ = encode(plain, layout, training, tmp / "ship-train", collect=True)
     from pipeline.downlink_dictionary import CODE_THRESHOLD_BITS
 
@@ -378,9 +381,9 @@ def main() -> None:
     enc_s, dt_s, files_s = encode(config, ship_layout, records, tmp / "shipped", dictionary=shipped)
     total_s = sum(len(b) for _, b in files_s)
     print(f"shipped codes and dictionary (prefix codes for {len(codes)} columns, a {len(shipped)} B "
-          f"dictionary, trained on {len(train_enc.collect_inputs)} bodies of a {TRAIN_DAYS:g} d twin "
-          f"rollout with other seeds in {trained_s:.1f} s): {len(files_s)} packets, {total_s / n:.1f} "
-          f"B/record ({csvgz / total_s:.1f}x smaller than one-file CSV+gzip, {csvgz_w / total_s:.1f}x "
+          f"dictionary, trained on {len(train_enc.collect_inputs)} bodies of a {train_days:g} d twin "
+          f"rollout with other seeds in {trained_s:.1f} s): {len(files_s)} packets, {total_s / n:.2f} "
+          f"B/record ({csvgz / total_s:.2f}x smaller than one-file CSV+gzip, {csvgz_w / total_s:.2f}x "
           f"than per-window); encode {dt_s / n * 1e6:.1f} us/record wall, {enc_s.cpu_s / n * 1e6:.1f} "
           "us/record CPU")
     print_by_apid(files_s, n)

@@ -3,7 +3,7 @@
 The decision tiers' packets are small (one 6 h window of one tier, ~1-2 kB of column body), too
 small for zstd to learn much within one packet; a dictionary trained on bodies of the same
 layout gives it the byte statistics up front. The bundle stage trains one from the twin: a
-short seeded rollout of the mission (:data:`TRAIN_DAYS`, chained episodes from
+seeded rollout of the mission (``downlink.train_time``, chained episodes from
 :data:`TRAIN_SEED`) flown by the bundle's own policy, fed through the bundle's own
 :class:`~flight_bundle.runtime.Runtime` into a plain (dictionary-free) encoder that keeps its
 column bodies, then ``zstandard.train_dictionary``. Same bundle, same mission: same bytes.
@@ -27,9 +27,12 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-#: [d] Twin time the dictionary is trained on (a week gives as much as a month: 33.0 vs 32.9 B/record
-#: on the six-month lime benchmark, 35.1 without).
-TRAIN_DAYS = 7.0
+from schemas.stages import DownlinkSettings
+
+#: [d] Twin time the tables are trained on by default (the mission setting ``downlink.train_time``'s
+#: default: the prefix codes need weeks to see the classes a column takes; the dictionary alone
+#: was as good after a week).
+TRAIN_DAYS = DownlinkSettings().train_time / 86400.0
 #: Seed of the first training episode (the next ones count up from it).
 TRAIN_SEED = 20261214
 #: Dictionary size [B] (zstd's own default is 110 kB; 4 kB is plenty for these bodies).

@@ -464,6 +464,9 @@ class DownlinkSettings(Frozen):
             stage on a twin rollout).
         prefix_codes: With ``use_dictionary``, also the prefix codes (on lime ~2 B a record
             fewer, the ground's decode ~20 % slower); false: the dictionary alone.
+        train_time: [s] Twin time the bundle stage flies the bundle for to train those tables
+            (six-month lime, agent-flown, trained on 7 / 28 / 56 / 91 d: 25.2 / 24.5 / 24.4 /
+            24.4 B/record; ~20 s of the bundle stage at 56 d).
         time_precision: [s] Quantisation step of the record time.
         probability_precision: Quantisation step of the action probabilities.
         observation_precision: Quantisation step of the normalised observation.
@@ -483,6 +486,7 @@ class DownlinkSettings(Frozen):
     zstd_level: int = Field(default=3, ge=1, le=22)
     use_dictionary: bool = True
     prefix_codes: bool = True
+    train_time: Q("time", positive=True) = 56 * 86400.0  # type: ignore[valid-type]
     time_precision: Q("time", positive=True) = 1e-3  # type: ignore[valid-type]
     probability_precision: float = Field(default=1e-4, gt=0)
     observation_precision: float = Field(default=1e-4, gt=0)

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.downlink_dictionary import TRAIN_DAYS, train_for_bundle
+from pipeline.downlink_dictionary import train_for_bundle
 from pipeline.export import (
     bundle_files,
     check_translator,
@@ -164,7 +164,8 @@ class BundleStage:
         if PacketConfig.model_validate(downlink.settings).use_dictionary:
             # the downlink's zstd dictionary, trained on what this very bundle would send
             write_bundle(files, manifest, directory, None)
-            zdict, bodies, codes = train_for_bundle(load_bundle(directory), mission)
+            days = mission.downlink.train_time / 86400.0
+            zdict, bodies, codes = train_for_bundle(load_bundle(directory), mission, days=days)
             if codes:
                 files[CODES_FILE] = json.dumps(codes, sort_keys=True, separators=(",", ":")).encode()
             if zdict is not None:
@@ -172,7 +173,7 @@ class BundleStage:
             manifest = make_manifest(mission.name, files, summary, obs_spec.size, meta.action_names)
             ctx.progress.log(
                 (f"bundle: downlink dictionary {len(zdict)} B trained on {bodies} packet bodies "
-                 f"of a {TRAIN_DAYS:g} d twin rollout" if zdict is not None else
+                 f"of a {days:g} d twin rollout" if zdict is not None else
                  f"bundle: no downlink dictionary ({bodies} packet bodies are too few to train on)")
                 + f"; prefix codes for {len(codes)} columns"
             )

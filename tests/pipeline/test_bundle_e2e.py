@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.pipeline.tiny import SMALL_WARM_START
+from tests.pipeline.tiny import SHORT_DOWNLINK_TRAINING, SMALL_WARM_START
 
 ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
@@ -20,6 +20,7 @@ TINY = [
     "validate.background_episodes=1", 'validate.background_duration="0.5 day"',
     "validate.backgrounds_per_cell=4",
     *SMALL_WARM_START,
+    *SHORT_DOWNLINK_TRAINING,
 ]
 
 

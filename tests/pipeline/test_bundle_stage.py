@@ -56,7 +56,8 @@ def key_dir(tmp_path, monkeypatch):
 def run(tmp_path, lime, train_dir, passed: bool, force: bool):
     out = tmp_path / "out"
     out.mkdir(parents=True)
-    ctx = StageContext(mission=lime, out_dir=out,
+    week = lime.downlink.model_copy(update={"train_time": 7 * 86400.0})  # the tables in ~3 s, not ~20
+    ctx = StageContext(mission=lime.model_copy(update={"downlink": week}), out_dir=out,
                        inputs={"train": train_dir, "validate": validate_dir(tmp_path, passed)},
                        force=force, progress=NullProgress())
     return out, BundleStage().run(ctx)

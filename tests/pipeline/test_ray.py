@@ -24,13 +24,13 @@ import pytest
 from pipeline.executors.base import read_attempts
 from pipeline.sweep import TABLE_CSV, TRIALS_DIR, expand, run_sweep
 from tests.pipeline.test_sweep import STEP_ENV, fake_stages, mission_dir
-from tests.pipeline.tiny import SMALL_WARM_START, TINY_TRAIN
+from tests.pipeline.tiny import SHORT_DOWNLINK_TRAINING, SMALL_WARM_START, TINY_TRAIN
 
 pytestmark = pytest.mark.slow
 ROOT = Path(__file__).resolve().parents[2]
 #: [bytes] Object store per node (Ray's floor is 75 MiB; trials pass only small records).
 STORE = 80 * 1024 * 1024
-REAL_TINY = [*TINY_TRAIN, "train.eval_episodes=2", *SMALL_WARM_START]
+REAL_TINY = [*TINY_TRAIN, "train.eval_episodes=2", *SMALL_WARM_START, *SHORT_DOWNLINK_TRAINING]
 
 
 @pytest.fixture(scope="module")

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.pipeline.tiny import SMALL_WARM_START
+from tests.pipeline.tiny import SHORT_DOWNLINK_TRAINING, SMALL_WARM_START
 
 ROOT = Path(__file__).resolve().parents[2]
 PIPELINE = [sys.executable, "-c", "from pipeline.cli import main; main()"]
@@ -37,6 +37,7 @@ TINY = [
     "validate.background_episodes=1",
     'validate.background_duration="1 day"',
     *SMALL_WARM_START,
+    *SHORT_DOWNLINK_TRAINING,
 ]
 
 pytestmark = pytest.mark.slow

@@ -20,6 +20,9 @@ SMALL_WARM_START = [
 ]
 """lime's warm start cut to a couple of seconds (the teacher flies the real twin)."""
 
+SHORT_DOWNLINK_TRAINING = ['downlink.train_time="7 day"']
+"""The bundle stage's prefix codes and dictionary trained on a week of twin (~3 s, not ~20)."""
+
 
 class NoTwin:
     """Stands in for the twin stage where a test trains on its own env."""
