@@ -137,54 +137,99 @@ def _prefix_bucket(U, start, limit, coded, sym, length, run, zero, skip, h, m, o
     ``out[c, g, h:]`` (``cols x G x n`` int64, zigzag undone), each stream's end byte into
     ``end`` (-1 past its body's ``limit``). ``U``: the bodies' buffer as the little-endian 64 bits
     at every byte (:func:`pipeline.downlink_prefix.unaligned`): each value is one load, a byte
-    swap, its codeword's table entry and its mantissa, with no branch on the usual path (~7 ns a
-    value here: the chain's latency). Measured and not kept: numba's threads over the packets
-    (the wall time of six months' chains ~24 -> ~14 ms, the CPU time up by more), and two
-    packets' chains interleaved by hand (16.5 -> 11.6 ms, but the step written out twice)."""
-    G = len(start)
+    swap, its codeword's table entry and its mantissa; a window starting with several class-0
+    codewords writes that run of zero residuals at once.
+
+    A packet's chain is serial (each codeword starts where the last one ended: ~7 ns a value
+    here, the chain's latency), so two packets' chains, lanes ``a`` and ``b``, are walked side by
+    side and the CPU overlaps them: the lane step is written out twice on purpose, its arithmetic
+    in the scalar helpers (:func:`_window`, :func:`_value`; numba keeps them in registers, where
+    a helper handed the arrays pays reference counting per value: 3-4x slower). Six months of
+    lime's chains 14.3 -> 10.5 ms side by side. Measured and not kept: numba's threads over the
+    packets (wall ~24 -> ~14 ms, the CPU time up by more); one branch-free step (a run or one
+    value, the same code: 12.7 ms in two lanes); one table of the bits a window uses (no
+    faster)."""
     last = len(U) - 1  # a damaged stream reads past its body: clamped, it reads zeros
-    for g in range(G):
+    live = np.flatnonzero(~skip)
+    for g in range(len(start)):
         if skip[g]:
             end[g] = start[g]
-            continue
-        p = start[g] * 8  # the bit position
-        for ci in range(len(coded)):
-            c = coded[ci]
-            sc = sym[c]
-            lc = length[c]
-            rc = run[c]
-            z = zero[c]
-            dst = out[c, g]
-            i = 0
-            while i < m:
-                bits = _bswap(U[min(p >> 3, last)]) << np.uint64(p & 7)  # at least 57 bits from p on
-                w = np.int64(bits >> np.uint64(64 - _CODE_BITS))
-                r = rc[w]
-                if r > 1:  # a run of zero residuals (class 0), at once
-                    r = min(r, m - i)
-                    for k in range(r):
-                        dst[h + i + k] = 0
-                    p += r * z
-                    i += r
-                    continue
-                cls = np.int64(sc[w])
-                n = np.int64(lc[w])
-                left = cls - 1 if cls > 0 else 0
-                if n + left <= 57:
-                    mant = ((bits << np.uint64(n)) >> np.uint64(63 - left)) >> np.uint64(1)
-                    u = (np.uint64(1 if cls > 0 else 0) << np.uint64(left)) | mant
-                    p += n + left
-                else:  # a mantissa longer than the window: bit by bit
-                    p += n
-                    u = np.uint64(1) << np.uint64(left)
-                    for k in range(left):
-                        bit = (_bswap(U[min(p >> 3, last)]) >> np.uint64(63 - (p & 7))) & np.uint64(1)
-                        u |= bit << np.uint64(left - 1 - k)
-                        p += 1
-                dst[h + i] = np.int64(u >> np.uint64(1)) ^ -np.int64(u & np.uint64(1))
-                i += 1
-        e = (p + 7) >> 3
-        end[g] = e if e <= limit[g] else -1
+    for j in range(0, len(live), 2):
+        ga = live[j]
+        gb = live[j + 1] if j + 1 < len(live) else ga  # an odd one out: lane b stays idle
+        pa = start[ga] * 8  # the bit positions
+        pb = start[gb] * 8
+        for c in coded:
+            sc, lc, rc, z = sym[c], length[c], run[c], zero[c]
+            da, db = out[c, ga], out[c, gb]
+            ia = 0
+            ib = 0 if gb != ga else m
+            while ia < m or ib < m:
+                if ia < m:
+                    bits, w = _window(U[min(pa >> 3, last)], pa)
+                    r = rc[w]
+                    if r > 1:
+                        r = min(r, m - ia)
+                        da[h + ia : h + ia + r] = 0
+                        pa += r * z
+                        ia += r
+                    else:
+                        v, used = _value(bits, np.int64(sc[w]), np.int64(lc[w]))
+                        if used == 0:
+                            v, used = _long_value(U, last, pa, np.int64(sc[w]), np.int64(lc[w]))
+                        da[h + ia] = v
+                        pa += used
+                        ia += 1
+                if ib < m:
+                    bits, w = _window(U[min(pb >> 3, last)], pb)
+                    r = rc[w]
+                    if r > 1:
+                        r = min(r, m - ib)
+                        db[h + ib : h + ib + r] = 0
+                        pb += r * z
+                        ib += r
+                    else:
+                        v, used = _value(bits, np.int64(sc[w]), np.int64(lc[w]))
+                        if used == 0:
+                            v, used = _long_value(U, last, pb, np.int64(sc[w]), np.int64(lc[w]))
+                        db[h + ib] = v
+                        pb += used
+                        ib += 1
+        e = (pb + 7) >> 3
+        end[gb] = e if e <= limit[gb] else -1
+        e = (pa + 7) >> 3  # after b's: an idle lane b is lane a's packet
+        end[ga] = e if e <= limit[ga] else -1
+
+
+def _window(word, p):  # pragma: no cover - jitted (inlined)
+    """``(bits, w)``: the 64-bit ``word`` loaded at byte ``p >> 3`` (little-endian), as the bits from
+    bit position ``p`` on (at least 57) and their top ``_CODE_BITS``, the decode tables' index."""
+    bits = _bswap(word) << np.uint64(p & 7)
+    return bits, np.int64(bits >> np.uint64(64 - _CODE_BITS))
+
+
+def _value(bits, cls, n):  # pragma: no cover - jitted (inlined)
+    """``(residual, bits used)`` of the codeword of class ``cls``, ``n`` bits long, at the top of
+    ``bits``, and its mantissa; ``(0, 0)`` when the mantissa runs past ``bits``
+    (:func:`_long_value` reads it)."""
+    left = cls - 1 if cls > 0 else 0
+    if n + left > 57:
+        return np.int64(0), np.int64(0)
+    mant = ((bits << np.uint64(n)) >> np.uint64(63 - left)) >> np.uint64(1)
+    u = (np.uint64(1 if cls > 0 else 0) << np.uint64(left)) | mant
+    return np.int64(u >> np.uint64(1)) ^ -np.int64(u & np.uint64(1)), n + left
+
+
+def _long_value(U, last, p, cls, n):  # pragma: no cover - jitted
+    """:func:`_value` of a mantissa longer than one load (over 45 bits), bit by bit."""
+    left = cls - 1
+    q = p + n
+    u = np.uint64(1) << np.uint64(left)
+    for k in range(left):
+        bit = (_bswap(U[min(q >> 3, last)]) >> np.uint64(63 - (q & 7))) & np.uint64(1)
+        u |= bit << np.uint64(left - 1 - k)
+        q += 1
+    return np.int64(u >> np.uint64(1)) ^ -np.int64(u & np.uint64(1)), n + left
 
 
 def _bswap(x):  # pragma: no cover - jitted (LLVM makes one instruction of it)
@@ -419,10 +464,11 @@ def kernels() -> Kernels | None:
         except ImportError:  # pragma: no cover - the numpy path runs without it
             _LOADED.append(None)
             return None
-        global _to_int, _bswap  # compiled first, inlined where they are called
-        _to_int = numba.njit(cache=True, nogil=True, inline="always")(_to_int)
-        _bswap = numba.njit(cache=True, nogil=True, inline="always")(_bswap)
+        global _to_int, _bswap, _window, _value, _long_value  # compiled first, called from the kernels
+        inline = numba.njit(cache=True, nogil=True, inline="always")
+        _to_int, _bswap, _window, _value = inline(_to_int), inline(_bswap), inline(_window), inline(_value)
         jit = numba.njit(cache=True, nogil=True)
+        _long_value = jit(_long_value)
         _LOADED.append(Kernels(jit(_decode_bucket), jit(_prefix_bucket), jit(_relations), jit(_restore_add),
                                jit(_scale_inplace), jit(_crc16_many)))
     return _LOADED[0]
