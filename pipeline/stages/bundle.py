@@ -160,7 +160,7 @@ class BundleStage:
         manifest = make_manifest(mission.name, files, summary, obs_spec.size, meta.action_names)
         directory = ctx.out_dir / BUNDLE_DIR
         archive = ctx.out_dir / archive_name(mission.name) if settings.archive else None
-        zdict, codes = None, {}
+        zdict, codes, bodies = None, {}, 0
         if PacketConfig.model_validate(downlink.settings).use_dictionary:
             # the downlink's zstd dictionary, trained on what this very bundle would send
             write_bundle(files, manifest, directory, None)
@@ -198,7 +198,7 @@ class BundleStage:
             artifacts["archive"] = archive.name
         metrics = {"parity_max_abs": worst, "files": len(manifest.files),
                    "downlink_dictionary_bytes": len(zdict) if zdict else 0,
-                   "downlink_coded_columns": len(codes)}
+                   "downlink_coded_columns": len(codes), "downlink_training_bodies": bodies}
         if archive is not None:
             metrics["archive_bytes"] = archive.stat().st_size
         return {

@@ -80,6 +80,8 @@ def test_bundles_a_validated_policy(tmp_path, lime, train_dir):
 
     assert DICTIONARY_FILE in b.manifest.files
     assert summary["metrics"]["downlink_dictionary_bytes"] == len(b.files[DICTIONARY_FILE]) > 0
+    # trained on the mission's downlink.train_time (a week here): 4 windows a day, 3 tiers each
+    assert summary["metrics"]["downlink_training_bodies"] == 7 * 4 * 3
     sink = sink_for_bundle(b, out / "outbox", fsync=False)
     assert sink.layout.dictionary_id == dictionary_id(b.files[DICTIONARY_FILE]) != 0
 
