@@ -40,7 +40,7 @@ DICTIONARY_BYTES = 4096
 #: Fewer bodies than this and no dictionary is trained (zstd needs samples to learn from).
 MIN_SAMPLES = 16
 #: [bit/value] A column whose trained prefix code costs no more than this is left to zstd
-#: (six-month lime, agent-flown, whole packets at 0 / 1 / 1.1 / 1.6 / 2.5: 25.22 / 25.16 /
+#: (six-month lime, agent-flown, 7-day codes, whole packets at 0 / 1 / 1.1 / 1.6 / 2.5: 25.22 / 25.16 /
 #: 25.30 / 25.48 / 25.82 B/record; 27.2 with no codes: ``benchmarks/downlink.py --code-threshold``).
 CODE_THRESHOLD_BITS = 1.0
 #: Fewer coded values than this in training and a column gets no code.

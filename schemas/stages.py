@@ -462,8 +462,8 @@ class DownlinkSettings(Frozen):
         use_dictionary: Compress with the trained tables shipped in the bundle: a zstd
             dictionary and prefix codes for the noisy columns (both trained by the bundle
             stage on a twin rollout).
-        prefix_codes: With ``use_dictionary``, also the prefix codes (on lime ~2 B a record
-            fewer, the ground's decode ~20 % slower); false: the dictionary alone.
+        prefix_codes: With ``use_dictionary``, also the prefix codes (on lime ~2.7 B a record
+            fewer, the ground's decode ~10 % slower); false: the dictionary alone.
         train_time: [s] Twin time the bundle stage flies the bundle for to train those tables
             (six-month lime, agent-flown, trained on 7 / 28 / 56 / 91 d: 25.2 / 24.5 / 24.4 /
             24.4 B/record; ~20 s of the bundle stage at 56 d).
