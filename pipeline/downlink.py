@@ -343,7 +343,7 @@ def _parse_bodies(
     ``bases``: the columns whose first value is sent against the packet's headers
     (:func:`flight_bundle.downlink.wire.head_bases` of the stream's fields). ``codes``: the
     decode tables of its prefix-coded columns (:func:`pipeline.downlink_prefix.tables`); a body
-    that codes other columns, or not these, is damaged.
+    that codes other columns is damaged (one may send a coded column as planes: schema 8).
     Returns the decoded bulk and the damaged bodies as ``(index into bodies, reason)``.
     """
     bad: list[tuple[int, str]] = []
@@ -384,7 +384,7 @@ def _parse_bodies(
     broken = (kind >= predict.N_PREDICTORS).any(axis=1) | ((wcode >> 4) > 4).any(axis=1)
     coded = (wcode & 15) == prefix.CODED
     want = (codes.mask if codes is not None else np.zeros(cols, bool))[None, :] & (n > wire.HEADS)[:, None]
-    foreign = ((wcode & 15) > prefix.CODED).any(axis=1) | (coded != want).any(axis=1)
+    foreign = ((wcode & 15) > prefix.CODED).any(axis=1) | (coded & ~want).any(axis=1)
     bad += [(int(j), "payload damaged: its width codes do not match the layout's prefix-coded columns")
             for j in np.flatnonzero(foreign & ~broken)]
     broken |= foreign
@@ -433,7 +433,7 @@ def _parse_bodies(
                     W = downlink_prefix.unaligned(buf)
                 ends = np.empty(len(g), np.int64)
                 kernels.prefix_bucket(W, off[g], starts[g] + lens[g], codes.columns, codes.sym, codes.length,
-                                      codes.run, codes.zero, broken[g], h, int(size) - h, V, ends)
+                                      codes.run, codes.zero, coded[g], broken[g], h, int(size) - h, V, ends)
                 rwk = np.where(coded[g], -1, rwk)  # filled: the kernel below leaves them
                 off[g] = ends
             kernels.decode_bucket(buf, heads_off[g], hw[g], rwk, kind[g], coef[g], base[g], broken[g], int(size), V)
@@ -451,8 +451,10 @@ def _parse_bodies(
             if pre:
                 if W is None:
                     W = downlink_prefix.windows(buf)
-                rest[codes.columns], off[g] = downlink_prefix.decode_bucket(
-                    W, off[g], starts[g] + lens[g], codes, int(size) - h)
+                got, off[g] = downlink_prefix.decode_bucket(W, off[g], starts[g] + lens[g], codes, int(size) - h,
+                                                            coded[g])
+                sent = coded[g][:, codes.columns].T[:, :, None]  # the rest came as planes
+                rest[codes.columns] = np.where(sent, got, rest[codes.columns])
             F = wire.unzigzag(np.concatenate([top, rest], axis=2) if h < size else top)
             with np.errstate(over="ignore"):
                 F[:, :, 0] += base[g].T

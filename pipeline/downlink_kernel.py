@@ -132,9 +132,10 @@ def _decode_bucket(buf, heads_off, hw, rw, kind, coef, head_base, skip, n, out):
                 block[g, i] += np.int64(guess) - block[g, i - 2]
 
 
-def _prefix_bucket(U, start, limit, coded, sym, length, run, zero, skip, h, m, out, end):  # pragma: no cover - jitted
+def _prefix_bucket(U, start, limit, coded, sym, length, run, zero, sent, skip, h, m, out, end):  # pragma: no cover
     """Prefix-coded rest rows (:mod:`pipeline.downlink_prefix`) of a bucket: residuals into
-    ``out[c, g, h:]`` (``cols x G x n`` int64, zigzag undone), each stream's end byte into
+    ``out[c, g, h:]`` (``cols x G x n`` int64, zigzag undone) of the ``coded`` columns each packet
+    ``sent`` coded (``G x cols``; the others came as planes), each stream's end byte into
     ``end`` (-1 past its body's ``limit``). ``U``: the bodies' buffer as the little-endian 64 bits
     at every byte (:func:`pipeline.downlink_prefix.unaligned`): each value is one load, a byte
     swap, its codeword's table entry and its mantissa; a window starting with several class-0
@@ -162,8 +163,8 @@ def _prefix_bucket(U, start, limit, coded, sym, length, run, zero, skip, h, m, o
         for c in coded:
             sc, lc, rc, z = sym[c], length[c], run[c], zero[c]
             da, db = out[c, ga], out[c, gb]
-            ia = 0
-            ib = 0 if gb != ga else m
+            ia = 0 if sent[ga, c] else m  # a column sent as planes: that lane has nothing here
+            ib = 0 if gb != ga and sent[gb, c] else m
             while ia < m or ib < m:
                 if ia < m:
                     bits, w = _window(U[min(pa >> 3, last)], pa)

@@ -157,14 +157,15 @@ def windows(buf: np.ndarray) -> np.ndarray:
 
 
 def decode_bucket(
-    W: np.ndarray, start: np.ndarray, limit: np.ndarray, t: Tables, m: int
+    W: np.ndarray, start: np.ndarray, limit: np.ndarray, t: Tables, m: int, coded: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The coded columns' rest rows of a bucket of packets.
 
     ``W``: :func:`windows` of the bodies' buffer; ``start``: byte offset of each packet's bit
-    stream in it; ``limit``: the end of its body. Returns ``len(t.columns) x G x m`` zigzag values
-    and each stream's end (byte offset after its padding; -1 where the stream runs past
-    ``limit``: a damaged body).
+    stream in it; ``limit``: the end of its body; ``coded``: ``G x cols``, the columns each packet
+    sent coded (None: all of ``t.columns``; the others came as planes: zeros here). Returns
+    ``len(t.columns) x G x m`` zigzag values and each stream's end (byte offset after its
+    padding; -1 where the stream runs past ``limit``: a damaged body).
     """
     G = len(start)
     k = len(t.columns)
@@ -175,14 +176,20 @@ def decode_bucket(
     shift = np.uint64(64 - prefix.MAX_LEN)
     for j, c in enumerate(t.columns.tolist()):
         entry = t.entry[c]  # class << 4 | codeword length
+        g: slice | np.ndarray = slice(None)
+        if coded is not None and not coded[:, c].all():  # some packets sent it as planes
+            g = np.flatnonzero(coded[:, c])
+            cls[j], at[j] = 0, 0
+        p = pos[g]
         for i in range(m):
-            w = (W.take(np.minimum(pos >> 3, last)) << (pos & 7).astype(np.uint64)) >> shift
+            w = (W.take(np.minimum(p >> 3, last)) << (p & 7).astype(np.uint64)) >> shift
             e = entry.take(w.astype(np.intp))
             s = e >> 4
-            pos += e & 15
-            cls[j, i] = s
-            at[j, i] = pos
-            pos += np.maximum(s - 1, 0)
+            p = p + (e & 15)
+            cls[j, i, g] = s
+            at[j, i, g] = p
+            p = p + np.maximum(s - 1, 0)
+        pos[g] = p
     end = (pos + 7) >> 3
     end = np.where(end > limit, -1, end)
     v = _read_bits(W, at, np.maximum(cls - 1, 0))

@@ -18,11 +18,12 @@ frame of JSON lines. Meta: a segment of one zstd frame holding the layout JSON (
 appended the dictionary; the decoder still reads it),
 split over packets with the CCSDS sequence flags (first / continuation / last).
 
-Column body (before zstd, schema version 7), little-endian: ``u16 n, u16 n_cols, u8 flags``
+Column body (before zstd, schema version 8), little-endian: ``u16 n, u16 n_cols, u8 flags``
 (bit 0 specials, bit 1 strings, bit 2 Sun parameters); one predictor byte per column
 (:mod:`flight_bundle.downlink.predict`); one width byte per column (low nibble: width code of
 the residuals of rows ``2..n-1``, high nibble: of the two head rows; codes 0-4 are 0/1/2/4/8
-bytes; code 5, rest rows only: prefix coded, :mod:`flight_bundle.downlink.prefix`); an
+bytes; code 5, rest rows only: prefix coded, :mod:`flight_bundle.downlink.prefix`; a column
+with a code that would take more bits coded than as planes has its plane width: schema 8); an
 int32 coefficient per sinusoid column; six int32 Sun parameters (flag bit 2); the head rows
 (``q0``, ``q1 - q0``, or the relation's residual; a time or cycle column's ``q0`` less its
 prediction from the packet's headers, :func:`head_bases`), then the residual rows, each as
@@ -338,7 +339,8 @@ def encode_body(
     ``base``: per column, the prediction of the first value (:func:`head_base_matrix`);
     subtracted from the head of every column with a within-column predictor.
     ``codes``: the stream's prefix codes (:func:`flight_bundle.downlink.prefix.stream_codes`):
-    those columns' rest rows are sent coded.
+    those columns' rest rows are sent coded, each unless its codewords would take more bits
+    than its byte planes (then as planes, with its plane width code).
     """
     if specials is None or (isinstance(specials, list) and not specials):
         specials = no_specials()
@@ -353,8 +355,9 @@ def encode_body(
     rcode = _CODE_OF_WIDTH[rw]
     bits = b""
     if codes is not None and n > h:
-        coded = codes.columns
-        bits = prefix.encode_columns(u[h:, coded], codes)
+        # a column whose codewords would take more than its byte planes goes as planes
+        bits, kept = prefix.code_columns(u[h:, codes.columns], codes, 8 * rw[codes.columns] * (n - h))
+        coded = codes.columns[kept]
         rw = rw.copy()
         rw[coded] = 0
         rcode = rcode.copy()

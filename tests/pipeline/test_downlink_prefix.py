@@ -115,10 +115,41 @@ def test_both_readers_give_the_encoders_integers(rows):
     fields, mats, items = _coded_bodies(rng, 6, rows)
     bodies = [b for _, _, b in items]
     heads = np.array([list(h) for h, _, _ in items], np.int64)
-    assert all((np.frombuffer(b, np.uint8, 5, 10) & 15)[[1, 3, 4]].tolist() == [prefix.CODED] * 3 for b in bodies)
+    if rows > 3:  # (three rows: one rest row, its 64-bit residual cheaper as planes)
+        assert all((np.frombuffer(b, np.uint8, 5, 10) & 15)[[1, 3, 4]].tolist() == [prefix.CODED] * 3 for b in bodies)
     tables = downlink_prefix.tables(fields)
     for kernels in (None, downlink_kernel.kernels()):
         bulk, bad = _parse_bodies(bodies, heads, np.zeros(len(bodies)), len(fields), (), kernels, (), tables)
+        assert not bad
+        assert np.array_equal(bulk.ints, np.concatenate(mats))
+
+
+def test_a_column_far_noisier_than_its_code_goes_as_planes_and_both_readers_read_it(monkeypatch):
+    """A flight column much noisier than the twin its code was trained on (wire schema 8): that
+    packet sends it as byte planes, smaller than its codewords, and the ground reads the mix."""
+    rng = np.random.default_rng(5)
+    counts = np.ones(CODE_CLASSES)
+    counts[:4] += 1000  # trained on residuals of a few bits
+    code = downlink_prefix.huffman_lengths(counts)
+    fields = [FieldSpec(name=f"c{c}", key=f"c{c}", unit="1", step=1.0, code=code if c in (1, 3) else ())
+              for c in range(4)]
+    codes = prefix.stream_codes(fields)
+    rows = 60
+    mats = [np.cumsum(rng.integers(-3, 4, (rows, 4)), axis=0) for _ in range(5)]
+    for m in mats[1:4]:  # in three packets column 3 is 12-bit noise: 12-bit codewords + 12 bits
+        m[:, 3] = rng.integers(-2**12, 2**12, rows)
+    bodies = [wire.encode_body(m, [], [], (), None, None, codes) for m in mats]
+    width = [(np.frombuffer(b, np.uint8, 4, 9) & 15).tolist() for b in bodies]
+    assert [w[1] for w in width] == [prefix.CODED] * 5
+    assert [w[3] for w in width] == [prefix.CODED, 2, 2, 2, prefix.CODED]  # 2: two-byte planes
+    with monkeypatch.context() as mp:  # the same bodies with every coded column coded
+        mp.setattr(prefix, "code_columns", lambda u, c, limit=None, f=prefix.code_columns: f(u, c))
+        forced = [wire.encode_body(m, [], [], (), None, None, codes) for m in mats]
+    assert all(len(b) < len(f) for b, f in zip(bodies[1:4], forced[1:4], strict=True))
+    heads = np.array([list(wire.TIER_HEADER.pack(0, 1, 0, rows))] * 5, np.int64)
+    tables = downlink_prefix.tables(fields)
+    for kernels in (None, downlink_kernel.kernels()):
+        bulk, bad = _parse_bodies(bodies, heads, np.zeros(5), len(fields), (), kernels, (), tables)
         assert not bad
         assert np.array_equal(bulk.ints, np.concatenate(mats))
 
