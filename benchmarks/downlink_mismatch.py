@@ -1,0 +1,114 @@
+"""The prefix codes on flight telemetry noisier than the twin they were trained on.
+
+The codes (and the dictionary) are trained as the bundle stage trains them, on the clean twin;
+the six-month lime rollout of ``benchmarks/downlink.py`` is then sent as it was and with noise
+the twin does not have added to some telemetry columns (the sun sensors and the battery
+current by default), its observation re-derived from the noisy telemetry by the mission's
+translator and the recommendation re-made from it, as onboard. Prints bytes per record with
+the codes as a bundle ships them (wire schema 8: a packet sends a coded column as byte planes
+where its codewords would take more bits), with every coded column coded whatever it costs
+(schema 7), and with the dictionary alone; and the round trip of the shipped packets.
+
+    .venv/bin/python benchmarks/downlink_mismatch.py --cache /tmp/dl182a.pkl [--noise CSS_SUN_X=0.01 ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from downlink import (  # benchmarks/downlink.py, same records
+    encode,
+    flyer,
+    layout_of,
+    lime_inputs,
+    rollout,
+    round_trip_worst,
+)
+
+#: Column -> standard deviation of the added noise, in the column's own unit.
+NOISE = {"CSS_SUN_X": 0.01, "CSS_SUN_Y": 0.01, "CSS_SUN_Z": 0.01, "EPS_BATT_I": 30.0}
+
+
+def noisy(records, mission, flown_by: str, noise: dict[str, float], seed: int = 0) -> list[dict]:
+    """``records`` with Gaussian ``noise`` on those telemetry columns (kept within each column's
+    valid range: a reading, not a fault), the observation and the recommendation made again from
+    the noisy telemetry."""
+    from flight_bundle.translator import Translator
+    from schemas.errors import TelemetryError
+
+    rng = np.random.default_rng(seed)
+    translator = Translator(mission.translator_config, mission.observation_spec)
+    policy, names = flyer(mission, flown_by), mission.action_spec.names
+    ranges = {c.column: (c.valid_min / c.si_factor, c.valid_max / c.si_factor)
+              for c in mission.translator_config.columns if c.column in noise}
+    out = []
+    for r in records:
+        r = copy.deepcopy(r)
+        for column, sigma in noise.items():
+            if isinstance(r["telemetry"].get(column), int | float):
+                lo, hi = ranges.get(column, (-np.inf, np.inf))
+                r["telemetry"][column] = float(np.clip(r["telemetry"][column] + rng.normal(0.0, sigma), lo, hi))
+        try:
+            obs = np.asarray(translator.translate(r["telemetry"]).observation)
+        except TelemetryError as exc:  # the noise took a value out of range: refused, as onboard
+            r.update(action=None, action_index=None, probs={}, authority=None, approval="none",
+                     observation={}, problems=[str(exc)])
+            out.append(r)
+            continue
+        p = policy.probs(obs)
+        i = int(np.argmax(p))
+        r.update(action=names[i], action_index=i, probs=dict(zip(names, p.tolist(), strict=True)),
+                 observation=dict(zip(mission.observation_spec.names, obs.tolist(), strict=True)))
+        out.append(r)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--noise", nargs="*", default=None, metavar="COLUMN=SIGMA",
+                    help=f"noise added per column (default: {NOISE})")
+    args, mission, records, plain = lime_inputs(ap)
+    noise = NOISE if args.noise is None else {k: float(v) for k, v in (a.split("=") for a in args.noise)}
+
+    from flight_bundle.downlink import dictionary_id, prefix
+    from pipeline.downlink import decode, packet_config_for
+    from pipeline.downlink_dictionary import TRAIN_DAYS, train, train_tables
+
+    config = packet_config_for(mission)
+    layout = layout_of(mission, plain)
+    tmp = Path(tempfile.mkdtemp(prefix="downlink-mismatch-"))
+    training = rollout(mission, TRAIN_DAYS, seed0=1000, flown_by=args.flown_by)
+    trainer, _, _ = encode(plain, layout, training, tmp / "train", collect=True)
+    shipped, codes = train_tables(trainer.collect_inputs, layout, lambda c: layout_of(mission, plain, 0, c),
+                                  plain.zstd_level)
+    ship = layout_of(mission, config, dictionary_id(shipped), codes)
+    alone = train(trainer.collect_bodies, plain.zstd_level)
+    alone_layout = layout_of(mission, config, dictionary_id(alone))
+    print(f"codes for {len(codes)} columns and a dictionary trained on {TRAIN_DAYS:g} d of the clean twin; "
+          f"noise: " + ", ".join(f"{k} {v:g}" for k, v in noise.items()))
+    n = len(records)
+    for name, recs in (("as the twin flew it", records), ("with the noise", noisy(records, mission, args.flown_by,
+                                                                                   noise))):
+        _, _, sent = encode(config, ship, recs, tmp / f"{name}-shipped", dictionary=shipped)
+        code_columns = prefix.code_columns
+        prefix.code_columns = lambda u, c, limit=None, f=code_columns: f(u, c)  # every coded column coded
+        try:
+            _, _, forced = encode(config, ship, recs, tmp / f"{name}-forced", dictionary=shipped)
+        finally:
+            prefix.code_columns = code_columns
+        _, _, plain_sent = encode(config, alone_layout, recs, tmp / f"{name}-alone", dictionary=alone)
+        b = [sum(len(x) for _, x in files) / n for files in (sent, forced, plain_sent)]
+        d = decode(packets_in=sent, dictionaries=[shipped])
+        print(f"{name}: {b[0]:.2f} B/record as shipped (schema 8), {b[1]:.2f} with every coded column coded, "
+              f"{b[2]:.2f} with the dictionary alone; round trip worst {round_trip_worst(ship, recs, d):.4f} "
+              f"step, damaged {len(d.damaged)}")
+    print(f"load average {os.getloadavg()[0]:.1f}")
+
+
+if __name__ == "__main__":
+    main()
