@@ -79,6 +79,21 @@ class Thinning:
         return self.window_records - self.kept
 
 
+@dataclass(frozen=True)
+class PlanesInstead:
+    """A prefix-coded column that packets sent as byte planes (wire schema 8; not counting
+    windows where it was all zeros, which need no bytes): its values there were unlike the twin's
+    its code was trained on, so its codewords would have been longer than its planes. Many such
+    packets: the flight telemetry is not what the bundle's twin flew, and a bundle trained
+    closer to it would send less."""
+
+    apid: int
+    tier: int
+    field: str
+    packets: int  # sent as planes
+    of: int  # packets that could have coded it
+
+
 @dataclass
 class Decoded:
     """The decoder's output: the tables and everything it noticed on the way."""
@@ -90,6 +105,7 @@ class Decoded:
     damaged: list[Damaged] = field(default_factory=list)
     gaps: list[Gap] = field(default_factory=list)
     thinning: list[Thinning] = field(default_factory=list)
+    planes_instead: list[PlanesInstead] = field(default_factory=list)
     duplicates: int = 0
     packets: int = 0
     observation_unrecoverable: int = 0  # residual rows whose telemetry never arrived
@@ -104,6 +120,7 @@ class Decoded:
             "damaged": [asdict(d) for d in self.damaged],
             "gaps": [asdict(g) for g in self.gaps],
             "thinning": [{**asdict(t), "thinned": t.thinned} for t in self.thinning],
+            "planes_instead": [asdict(p) for p in self.planes_instead],
         }
 
 
@@ -219,6 +236,9 @@ class _Bulk:
     # cos, sin of the half attitude angles of every row (3 x rows each) when the Sun
     # predictor computed them, for the observation's MRPs (the same numbers): None otherwise
     half_attitude: tuple[np.ndarray, np.ndarray] | None = None
+    # per column, packets that sent a coded column as planes, and that could have coded it
+    as_planes: np.ndarray | None = None
+    could_code: np.ndarray | None = None
 
 
 def _planes(take, off: np.ndarray, widths: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
@@ -484,7 +504,8 @@ def _parse_bodies(
                 for j in np.flatnonzero(broken) if j not in said]
         return _again(~broken, bad, bodies, heads, times, cols, rels, kernels, bases, codes)
     half = (half_c, half_s) if half_c is not None else None
-    return _Bulk(n, ints.T, specials, strings, meta[:, 3], meta[:, 4], meta[:, 5], half), bad
+    return _Bulk(n, ints.T, specials, strings, meta[:, 3], meta[:, 4], meta[:, 5], half,
+                 (want & ~coded & ((wcode & 15) > 0)).sum(axis=0), want.sum(axis=0)), bad  # (all zeros: no bytes)
 
 
 def _specials(
@@ -845,6 +866,7 @@ def decode(
     keep = live[fits]
     gaps = sequence_gaps(T, keep, known)
     frames, events, thinning = [], [], []
+    planes_instead: list[PlanesInstead] = []
     unrecoverable = 0
     columns: dict[str, dict[str, Any]] = {}
     dctx = wire.tier_decompressor()
@@ -879,6 +901,10 @@ def decode(
                     stream.apid, stream.tier, int(bulk.window_first_cycle[j]),
                     int(bulk.window_records[j]), int(bulk.k[j]), kept)
             thinning += windows.values()
+            if bulk.as_planes is not None:
+                planes_instead += [PlanesInstead(stream.apid, stream.tier, stream.fields[c].name,
+                                                 int(bulk.as_planes[c]), int(bulk.could_code[c]))
+                                   for c in np.flatnonzero(bulk.as_planes).tolist()]
             stream_rows.append(_stream_rows(stream, bulk))
         unrecoverable += _restore_observation(L, stream_rows, compiled)
         tier_frames = [_rows_frame(r, layout_id, compiled) for r in stream_rows]
@@ -901,7 +927,7 @@ def decode(
                                              "seq": pl.Int64}, orient="row")
     return Decoded(decisions, events_df, {k: v[0] for k, v in known.items()},
                    [{"name": k, **v} for k, v in columns.items()], damaged, gaps, thinning,
-                   duplicates, len(T), unrecoverable)
+                   planes_instead, duplicates, len(T), unrecoverable)
 
 
 def _dictionary_decompressors(raws: Iterable[bytes]) -> dict[int, zstandard.ZstdDecompressor]:

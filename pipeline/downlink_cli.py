@@ -65,7 +65,8 @@ def decode_cmd(
 
 @downlink_app.command("report")
 def report_cmd(inputs: InputsArg, layout: LayoutOpt = None, bundle: BundleOpt = None) -> None:
-    """Print sequence gaps, thinning, rejected packets and the onboard events as tables."""
+    """Print sequence gaps, thinning, prefix codes not used, rejected packets and the onboard
+    events as tables."""
     try:
         d = _decode(inputs, layout, bundle)
     except PipelineError as exc:
@@ -84,12 +85,16 @@ def report_cmd(inputs: InputsArg, layout: LayoutOpt = None, bundle: BundleOpt = 
     for t in d.thinning:
         thin.add_row(f"0x{t.apid:03x}", str(t.tier), str(t.window_first_cycle),
                      str(t.window_records), str(t.k), str(t.kept), str(t.thinned))
+    planes = Table("APID", "tier", "field", "packets sent as planes", "of", title="Prefix codes not used "
+                   "(the values were wider than the twin the bundle's codes were trained on)")
+    for p in d.planes_instead:
+        planes.add_row(f"0x{p.apid:03x}", str(p.tier), p.field, str(p.packets), str(p.of))
     bad = Table("source", "offset", "bytes", "APID", "seq", "reason", title="Rejected packets")
     for x in d.damaged:
         bad.add_row(x.source, str(x.offset), str(x.length),
                     "-" if x.apid is None else f"0x{x.apid:03x}",
                     "-" if x.seq is None else str(x.seq), x.reason)
-    for table in (gaps, thin, bad, _events_table(d.events)):
+    for table in (gaps, thin, *([planes] if d.planes_instead else []), bad, _events_table(d.events)):
         out.print(table)
 
 

@@ -149,3 +149,45 @@ def test_a_mission_can_keep_the_dictionary_without_the_codes(tmp_path, lime):
     assert any(f.code for s in layout_for_bundle(coded, config).streams for f in s.fields)
     off = config.model_copy(update={"prefix_codes": False})
     assert not any(f.code for s in layout_for_bundle(coded, off).streams for f in s.fields)
+
+
+def test_a_flight_sensor_noisier_than_the_twin_goes_as_planes_and_the_report_says_so(tmp_path, lime):
+    """Wire schema 8: the bundle's codes were trained on the twin; sun sensors far noisier than
+    the twin's are sent as byte planes in their packets (fewer bytes than their codewords),
+    decode exactly, and ``report`` lists them; the clean flight lists none of them."""
+    import numpy as np
+
+    from pipeline import commands  # noqa: F401  (registers the sub-commands)
+    from pipeline.cli import app
+
+    _, zdict_dir, _, _ = with_dictionary(tmp_path, lime)
+    bundle = load_bundle(zdict_dir)
+    sun = ["CSS_SUN_X", "CSS_SUN_Y", "CSS_SUN_Z"]
+    assert {f"tlm.{c}" for c in sun} <= set(json.loads(bundle.files[CODES_FILE]))
+    rng = np.random.default_rng(1)
+    outboxes, sent = {}, []
+    for name in ("clean", "noisy"):
+        outboxes[name] = tmp_path / name
+        sink = sink_for_bundle(bundle, outboxes[name], fsync=False)
+        runtime = Runtime(bundle, sink)
+        for row in twin_telemetry(lime, bundle.policy, 1.0, 5):
+            if name == "noisy":
+                row = dict(row, **{c: float(np.clip(row[c] + rng.normal(0, 0.05), -1, 1)) for c in sun})
+                sent.append(row)
+            runtime.cycle(row)
+        sink.close()
+    dictionaries = bundle_dictionaries(zdict_dir)
+    clean = decode([outboxes["clean"]], dictionaries=dictionaries)
+    noisy = decode([outboxes["noisy"]], dictionaries=dictionaries)
+    assert not clean.damaged and not noisy.damaged
+    # the clean flight: now and then a packet (codes trained on two days of twin); the noisy
+    # one: many (here 19 of the 36 the three columns are in)
+    def as_planes(d):
+        return sum(p.packets for p in d.planes_instead if p.field in {f"tlm.{c}" for c in sun})
+
+    assert as_planes(noisy) >= 5 * max(as_planes(clean), 1), (clean.planes_instead, noisy.planes_instead)
+    table = noisy.decisions.sort("cycle")
+    for c in sun:  # exact to the declared step
+        assert np.abs(table[f"tlm.{c} [1]"].to_numpy() - np.array([r[c] for r in sent])).max() <= 0.0005 + 1e-12
+    r = CliRunner().invoke(app, ["downlink", "report", str(outboxes["noisy"]), "--bundle", str(zdict_dir)])
+    assert r.exit_code == 0 and "Prefix codes not used" in r.output and "tlm.CSS_SUN_X" in r.output, r.output
