@@ -233,12 +233,12 @@ class _Bulk:
     k: np.ndarray
     window_first_cycle: np.ndarray
     window_records: np.ndarray
+    # per column, packets that sent a coded column as planes, and that could have coded it
+    as_planes: np.ndarray
+    could_code: np.ndarray
     # cos, sin of the half attitude angles of every row (3 x rows each) when the Sun
     # predictor computed them, for the observation's MRPs (the same numbers): None otherwise
     half_attitude: tuple[np.ndarray, np.ndarray] | None = None
-    # per column, packets that sent a coded column as planes, and that could have coded it
-    as_planes: np.ndarray | None = None
-    could_code: np.ndarray | None = None
 
 
 def _planes(take, off: np.ndarray, widths: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
@@ -474,7 +474,7 @@ def _parse_bodies(
                 got, off[g] = downlink_prefix.decode_bucket(W, off[g], starts[g] + lens[g], codes, int(size) - h,
                                                             coded[g])
                 sent = coded[g][:, codes.columns].T[:, :, None]  # the rest came as planes
-                rest[codes.columns] = np.where(sent, got, rest[codes.columns])
+                rest[codes.columns] = got if sent.all() else np.where(sent, got, rest[codes.columns])
             F = wire.unzigzag(np.concatenate([top, rest], axis=2) if h < size else top)
             with np.errstate(over="ignore"):
                 F[:, :, 0] += base[g].T
@@ -504,8 +504,9 @@ def _parse_bodies(
                 for j in np.flatnonzero(broken) if j not in said]
         return _again(~broken, bad, bodies, heads, times, cols, rels, kernels, bases, codes)
     half = (half_c, half_s) if half_c is not None else None
-    return _Bulk(n, ints.T, specials, strings, meta[:, 3], meta[:, 4], meta[:, 5], half,
-                 (want & ~coded & ((wcode & 15) > 0)).sum(axis=0), want.sum(axis=0)), bad  # (all zeros: no bytes)
+    as_planes = want & ~coded & ((wcode & 15) > 0)  # a window of zeros sends no bytes: not counted
+    return _Bulk(n, ints.T, specials, strings, meta[:, 3], meta[:, 4], meta[:, 5], as_planes.sum(axis=0),
+                 want.sum(axis=0), half), bad
 
 
 def _specials(
@@ -901,10 +902,9 @@ def decode(
                     stream.apid, stream.tier, int(bulk.window_first_cycle[j]),
                     int(bulk.window_records[j]), int(bulk.k[j]), kept)
             thinning += windows.values()
-            if bulk.as_planes is not None:
-                planes_instead += [PlanesInstead(stream.apid, stream.tier, stream.fields[c].name,
-                                                 int(bulk.as_planes[c]), int(bulk.could_code[c]))
-                                   for c in np.flatnonzero(bulk.as_planes).tolist()]
+            planes_instead += [PlanesInstead(stream.apid, stream.tier, stream.fields[c].name,
+                                             int(bulk.as_planes[c]), int(bulk.could_code[c]))
+                               for c in np.flatnonzero(bulk.as_planes).tolist()]
             stream_rows.append(_stream_rows(stream, bulk))
         unrecoverable += _restore_observation(L, stream_rows, compiled)
         tier_frames = [_rows_frame(r, layout_id, compiled) for r in stream_rows]

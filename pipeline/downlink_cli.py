@@ -86,7 +86,7 @@ def report_cmd(inputs: InputsArg, layout: LayoutOpt = None, bundle: BundleOpt = 
         thin.add_row(f"0x{t.apid:03x}", str(t.tier), str(t.window_first_cycle),
                      str(t.window_records), str(t.k), str(t.kept), str(t.thinned))
     planes = Table("APID", "tier", "field", "packets sent as planes", "of", title="Prefix codes not used "
-                   "(the values were wider than the twin the bundle's codes were trained on)")
+                   "(the values were unlike the twin's the bundle's codes were trained on)")
     for p in d.planes_instead:
         planes.add_row(f"0x{p.apid:03x}", str(p.tier), p.field, str(p.packets), str(p.of))
     bad = Table("source", "offset", "bytes", "APID", "seq", "reason", title="Rejected packets")

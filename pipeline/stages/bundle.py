@@ -7,8 +7,8 @@ loader (hash verification included) and checks numpy-vs-torch parity on sampled 
 The update system's files (the ground's public key, the watcher settings) come from
 :func:`pipeline.signing.update_files_for_bundle` and are hashed with the rest. The downlink's
 prefix codes and zstd dictionary (``downlink.codes.json``, ``downlink.zdict``) are trained on a
-short twin rollout flown by this bundle (:mod:`pipeline.downlink_dictionary`) unless the
-mission's downlink turns them off (``use_dictionary: false``).
+twin rollout of ``downlink.train_time`` flown by this bundle (:mod:`pipeline.downlink_dictionary`)
+unless the mission's downlink turns them off (``use_dictionary: false``).
 """
 
 from __future__ import annotations
