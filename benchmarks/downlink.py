@@ -78,40 +78,40 @@ def flyer(mission, flown_by: str):
     return Rule()
 
 
+def decision_record(row: dict, cycle: int, translator, policy, mission) -> dict:
+    """The decision record the onboard runtime writes for telemetry ``row`` flown by ``policy``
+    (a refused row: no recommendation, its problems say why)."""
+    from schemas.errors import TelemetryError
+
+    names = mission.action_spec.names
+    try:
+        obs = np.asarray(translator.translate(row).observation)
+    except TelemetryError as exc:
+        return {"time_s": row["TIME_S"], "cycle": cycle, "action": None, "action_index": None, "probs": {},
+                "authority": None, "approval": "none", "observation": {}, "telemetry": row,
+                "problems": [str(exc)]}
+    p = policy.probs(obs)
+    i = int(np.argmax(p))
+    return {"time_s": row["TIME_S"], "cycle": cycle, "action": names[i], "action_index": i,
+            "probs": dict(zip(names, p.tolist(), strict=True)), "authority": "recommend", "approval": "pending",
+            "observation": dict(zip(mission.observation_spec.names, obs.tolist(), strict=True)),
+            "telemetry": row, "problems": []}
+
+
 def rollout(mission, days: float, seed0: int = 0, flown_by: str = "agent") -> list[dict]:
     """Decision records of ``days`` of chained twin episodes (seeds from ``seed0``) flown by
     ``flown_by`` (:data:`FLOWN_BY`), as the onboard runtime would record them."""
     from flight_bundle.translator import Translator
     from pipeline.telemetry_writer import rollout_records
-    from schemas.errors import TelemetryError
 
-    spec = mission.observation_spec
-    names = mission.action_spec.names
-    rule, translator = flyer(mission, flown_by), Translator(mission.translator_config, spec)
+    rule, translator = flyer(mission, flown_by), Translator(mission.translator_config, mission.observation_spec)
     want = int(days * 86400 / mission.episode.decision_interval)
     records, t_off, seed = [], 0.0, seed0
     while len(records) < want:
         tel = rollout_records(mission, seed=seed, duration_s=days * 86400.0, policy=rule)
         for row in tel:
             row = dict(row, TIME_S=row["TIME_S"] + t_off)
-            try:
-                obs = np.asarray(translator.translate(row).observation)
-            except TelemetryError as exc:  # refused record: no recommendation, problems say why
-                records.append({
-                    "time_s": row["TIME_S"], "cycle": len(records), "action": None,
-                    "action_index": None, "probs": {}, "authority": None, "approval": "none",
-                    "observation": {}, "telemetry": row, "problems": [str(exc)],
-                })
-                continue
-            p = rule.probs(obs)
-            i = int(np.argmax(p))
-            records.append({
-                "time_s": row["TIME_S"], "cycle": len(records), "action": names[i],
-                "action_index": i, "probs": dict(zip(names, p.tolist(), strict=True)),
-                "authority": "recommend", "approval": "pending",
-                "observation": dict(zip(spec.names, obs.tolist(), strict=True)),
-                "telemetry": row, "problems": [],
-            })
+            records.append(decision_record(row, len(records), translator, rule, mission))
         t_off = records[-1]["time_s"] + mission.episode.decision_interval
         seed += 1
     return records[:want]

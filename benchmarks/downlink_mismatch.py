@@ -15,13 +15,13 @@ where its codewords would take more bits), with every coded column coded whateve
 from __future__ import annotations
 
 import argparse
-import copy
 import os
 import tempfile
 from pathlib import Path
 
 import numpy as np
 from downlink import (  # benchmarks/downlink.py, same records
+    decision_record,
     encode,
     flyer,
     layout_of,
@@ -39,32 +39,20 @@ def noisy(records, mission, flown_by: str, noise: dict[str, float], seed: int = 
     valid range: a reading, not a fault), the observation and the recommendation made again from
     the noisy telemetry."""
     from flight_bundle.translator import Translator
-    from schemas.errors import TelemetryError
 
     rng = np.random.default_rng(seed)
     translator = Translator(mission.translator_config, mission.observation_spec)
-    policy, names = flyer(mission, flown_by), mission.action_spec.names
+    policy = flyer(mission, flown_by)
     ranges = {c.column: (c.valid_min / c.si_factor, c.valid_max / c.si_factor)
               for c in mission.translator_config.columns if c.column in noise}
     out = []
     for r in records:
-        r = copy.deepcopy(r)
+        row = dict(r["telemetry"])
         for column, sigma in noise.items():
-            if isinstance(r["telemetry"].get(column), int | float):
+            if isinstance(row.get(column), int | float):
                 lo, hi = ranges.get(column, (-np.inf, np.inf))
-                r["telemetry"][column] = float(np.clip(r["telemetry"][column] + rng.normal(0.0, sigma), lo, hi))
-        try:
-            obs = np.asarray(translator.translate(r["telemetry"]).observation)
-        except TelemetryError as exc:  # the noise took a value out of range: refused, as onboard
-            r.update(action=None, action_index=None, probs={}, authority=None, approval="none",
-                     observation={}, problems=[str(exc)])
-            out.append(r)
-            continue
-        p = policy.probs(obs)
-        i = int(np.argmax(p))
-        r.update(action=names[i], action_index=i, probs=dict(zip(names, p.tolist(), strict=True)),
-                 observation=dict(zip(mission.observation_spec.names, obs.tolist(), strict=True)))
-        out.append(r)
+                row[column] = float(np.clip(row[column] + rng.normal(0.0, sigma), lo, hi))
+        out.append(decision_record(row, r["cycle"], translator, policy, mission))
     return out
 
 
