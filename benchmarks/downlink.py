@@ -222,6 +222,23 @@ def encode(config, layout, records, out: Path, dictionary=None, collect=False):
     return enc, dt, [(f.name, f.read_bytes()) for f in files]
 
 
+def train_shipped(mission, plain, flown_by: str, days: float | None = None, threshold_bits: float | None = None):
+    """``(dictionary, codes, trainer)``: the prefix codes and dictionary a bundle ships, trained as
+    the bundle stage trains them (``pipeline.downlink_dictionary.train_tables``) on a twin
+    rollout of ``days`` (default: the bundle's) with other seeds than the benchmarks' records;
+    ``trainer`` is the code-free encoder of that rollout (its ``collect_bodies`` train the
+    dictionary alone)."""
+    from pipeline.downlink_dictionary import CODE_THRESHOLD_BITS, TRAIN_DAYS, train_tables
+
+    layout = layout_of(mission, plain)
+    training = rollout(mission, TRAIN_DAYS if days is None else days, seed0=1000, flown_by=flown_by)
+    trainer, _, _ = encode(plain, layout, training, Path(tempfile.mkdtemp(prefix="downlink-train-")), collect=True)
+    zdict, codes = train_tables(trainer.collect_inputs, layout, lambda c: layout_of(mission, plain, 0, c),
+                                plain.zstd_level,
+                                threshold_bits=CODE_THRESHOLD_BITS if threshold_bits is None else threshold_bits)
+    return zdict, codes, trainer
+
+
 def csv_gzip_per_window(layout, records, window_s: float) -> int:
     """The same CSV, gzip -9 per pass window (header included in each): per-packet framing."""
     total, start = 0, 0
@@ -357,17 +374,11 @@ def main() -> None:
     # what ships: prefix codes and a dictionary trained as the bundle stage trains them
     # (pipeline.downlink_dictionary), on a short twin rollout of its own (other seeds), then the
     # six months encoded with them; and with the dictionary alone (the fifth session's bundles)
-    from pipeline.downlink_dictionary import TRAIN_DAYS, train, train_tables
+    from pipeline.downlink_dictionary import TRAIN_DAYS, train
 
     train_days = TRAIN_DAYS if args.train_days is None else args.train_days
     t = time.perf_counter()
-    training = rollout(mission, train_days, seed0=1000, flown_by=args.flown_by)
-    train_enc, _, _ = encode(plain, layout, training, tmp / "ship-train", collect=True)
-    from pipeline.downlink_dictionary import CODE_THRESHOLD_BITS
-
-    threshold = CODE_THRESHOLD_BITS if args.code_threshold is None else args.code_threshold
-    shipped, codes = train_tables(train_enc.collect_inputs, layout, lambda c: layout_of(mission, plain, 0, c),
-                                  plain.zstd_level, threshold_bits=threshold)
+    shipped, codes, train_enc = train_shipped(mission, plain, args.flown_by, train_days, args.code_threshold)
     trained_s = time.perf_counter() - t
     ship_layout = layout_of(mission, config, dictionary_id(shipped), codes)
     dict_only = train(train_enc.collect_bodies, plain.zstd_level)

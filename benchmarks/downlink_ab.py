@@ -70,18 +70,13 @@ print(json.dumps({"rows": d.decisions.height, "decode_ms": best * 1e3, "decode_w
 
 def shipped_tables(mission, flown_by: str) -> dict:
     """The prefix codes and dictionary a bundle would ship (``pipeline.downlink_dictionary``)."""
-    from downlink import encode, layout_of, rollout
+    from downlink import train_shipped
 
     from flight_bundle.downlink import dictionary_id
     from pipeline.downlink import packet_config_for
-    from pipeline.downlink_dictionary import TRAIN_DAYS, train_tables
 
     plain = packet_config_for(mission).model_copy(update={"use_dictionary": False})
-    layout = layout_of(mission, plain)
-    trainer, _, _ = encode(plain, layout, rollout(mission, TRAIN_DAYS, seed0=1000, flown_by=flown_by),
-                           Path(tempfile.mkdtemp(prefix="downlink-ab-train-")), collect=True)
-    zdict, codes = train_tables(trainer.collect_inputs, layout, lambda c: layout_of(mission, plain, 0, c),
-                                plain.zstd_level)
+    zdict, codes, _ = train_shipped(mission, plain, flown_by)
     return {"zdict": zdict, "codes": codes, "dictionary_id": dictionary_id(zdict)}
 
 

@@ -27,7 +27,7 @@ from downlink import (  # benchmarks/downlink.py, same records
     encode,
     layout_of,
     lime_inputs,
-    rollout,
+    train_shipped,
 )
 
 PARTS = ("read_packets", "_read_meta", "unique", "_decompress", "_parse_bodies", "_stream_rows",
@@ -48,7 +48,6 @@ def main() -> None:
     import pipeline.downlink as dl
     import pipeline.downlink_kernel as dk
     from flight_bundle.downlink import dictionary_id
-    from pipeline.downlink_dictionary import TRAIN_DAYS, train_tables
 
     config = dl.packet_config_for(mission)
     layout = layout_of(mission, plain)
@@ -57,10 +56,7 @@ def main() -> None:
     if args.plain:
         _, _, files = encode(plain, layout, records, tmp / "plain")
     else:
-        training = rollout(mission, TRAIN_DAYS, seed0=1000, flown_by=args.flown_by)
-        trainer, _, _ = encode(plain, layout, training, tmp / "train", collect=True)
-        shipped, codes = train_tables(trainer.collect_inputs, layout, lambda c: layout_of(mission, plain, 0, c),
-                                      plain.zstd_level)
+        shipped, codes, _ = train_shipped(mission, plain, args.flown_by)
         dictionaries = [shipped]
         ship = layout_of(mission, config, dictionary_id(shipped), codes)
         _, _, files = encode(config, ship, records, tmp / "shipped", dictionary=shipped)

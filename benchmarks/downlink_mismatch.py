@@ -26,8 +26,8 @@ from downlink import (  # benchmarks/downlink.py, same records
     flyer,
     layout_of,
     lime_inputs,
-    rollout,
     round_trip_worst,
+    train_shipped,
 )
 
 #: Column -> standard deviation of the added noise, in the column's own unit.
@@ -65,15 +65,11 @@ def main() -> None:
 
     from flight_bundle.downlink import dictionary_id, prefix
     from pipeline.downlink import decode, packet_config_for
-    from pipeline.downlink_dictionary import TRAIN_DAYS, train, train_tables
+    from pipeline.downlink_dictionary import TRAIN_DAYS, train
 
     config = packet_config_for(mission)
-    layout = layout_of(mission, plain)
     tmp = Path(tempfile.mkdtemp(prefix="downlink-mismatch-"))
-    training = rollout(mission, TRAIN_DAYS, seed0=1000, flown_by=args.flown_by)
-    trainer, _, _ = encode(plain, layout, training, tmp / "train", collect=True)
-    shipped, codes = train_tables(trainer.collect_inputs, layout, lambda c: layout_of(mission, plain, 0, c),
-                                  plain.zstd_level)
+    shipped, codes, trainer = train_shipped(mission, plain, args.flown_by)
     ship = layout_of(mission, config, dictionary_id(shipped), codes)
     alone = train(trainer.collect_bodies, plain.zstd_level)
     alone_layout = layout_of(mission, config, dictionary_id(alone))
