@@ -43,7 +43,7 @@ AGENT = Path(__file__).resolve().parents[1] / "tests" / "data" / "lime_agent"
 def flyer(mission, flown_by: str):
     """An object with ``act(obs) -> int`` and ``probs(obs) -> array`` (see :data:`FLOWN_BY`)."""
     if flown_by == "agent":
-        from pipeline.policy import load_trained
+        from pipeline.training.trained import load_trained
 
         trained = load_trained(AGENT)
 
@@ -142,7 +142,7 @@ def lime_inputs(ap: argparse.ArgumentParser | None = None):
     """``--cache`` and ``--days`` added to ``ap`` (its own options too) and parsed; returns
     ``(args, mission, records, plain)``: lime, its rollout (:func:`cached_rollout`) and its
     packet settings without the dictionary, what every downlink benchmark starts from."""
-    from pipeline.downlink import packet_config_for
+    from pipeline.downlink.decode import packet_config_for
     from schemas.loader import load_mission
 
     ap = ap or argparse.ArgumentParser()
@@ -224,11 +224,11 @@ def encode(config, layout, records, out: Path, dictionary=None, collect=False):
 
 def train_shipped(mission, plain, flown_by: str, days: float | None = None, threshold_bits: float | None = None):
     """``(dictionary, codes, trainer)``: the prefix codes and dictionary a bundle ships, trained as
-    the bundle stage trains them (``pipeline.downlink_dictionary.train_tables``) on a twin
+    the bundle stage trains them (``pipeline.downlink.tables.train_tables``) on a twin
     rollout of ``days`` (default: the bundle's) with other seeds than the benchmarks' records;
     ``trainer`` is the code-free encoder of that rollout (its ``collect_bodies`` train the
     dictionary alone)."""
-    from pipeline.downlink_dictionary import CODE_THRESHOLD_BITS, TRAIN_DAYS, train_tables
+    from pipeline.downlink.tables import CODE_THRESHOLD_BITS, TRAIN_DAYS, train_tables
 
     layout = layout_of(mission, plain)
     training = rollout(mission, TRAIN_DAYS if days is None else days, seed0=1000, flown_by=flown_by)
@@ -269,7 +269,7 @@ def timed_decode(files, label: str, dictionaries=(), kernels: bool = True):
     """
     import resource
 
-    from pipeline.downlink import decode
+    from pipeline.downlink.decode import decode
 
     decode(packets_in=files[:50], dictionaries=dictionaries, kernels=kernels)  # warm: imports, numba
     best = cpu = math.inf
@@ -291,7 +291,7 @@ def timed_decode(files, label: str, dictionaries=(), kernels: bool = True):
 
 
 def round_trip_worst(layout, records, decoded) -> float:
-    from pipeline.downlink import column_name
+    from pipeline.downlink.decode import column_name
 
     df = decoded.decisions.sort("cycle")
     worst = 0.0
@@ -322,7 +322,7 @@ def main() -> None:
     args = ap.parse_args()
 
     from flight_bundle.downlink import dictionary_id
-    from pipeline.downlink import decode, packet_config_for
+    from pipeline.downlink.decode import decode, packet_config_for
     from schemas.loader import load_mission
 
     mission = load_mission(Path(__file__).parents[1] / "missions" / "lime.yaml")
@@ -364,7 +364,7 @@ def main() -> None:
     print(f"encode cost: {dt / n * 1e6:.1f} us/record wall, {enc.cpu_s / n * 1e6:.1f} us/record "
           "CPU (outbox writes included, no fsync)")
     d = timed_decode(files, "decode, no dictionary")
-    from pipeline.downlink import KERNEL_BYTES
+    from pipeline.downlink.decode import KERNEL_BYTES
 
     timed_decode(files, f"decode, no dictionary, numpy path (a fresh process's below {KERNEL_BYTES >> 20} MiB "
                  "of packets)", kernels=False)
@@ -372,9 +372,9 @@ def main() -> None:
     print(f"round trip: worst |decoded - sent| = {worst:.4f} step (bound 0.5), "
           f"damaged {len(d.damaged)}, gaps {len(d.gaps)}")
     # what ships: prefix codes and a dictionary trained as the bundle stage trains them
-    # (pipeline.downlink_dictionary), on a short twin rollout of its own (other seeds), then the
+    # (pipeline.downlink.tables), on a short twin rollout of its own (other seeds), then the
     # six months encoded with them; and with the dictionary alone (the fifth session's bundles)
-    from pipeline.downlink_dictionary import TRAIN_DAYS, train
+    from pipeline.downlink.tables import TRAIN_DAYS, train
 
     train_days = TRAIN_DAYS if args.train_days is None else args.train_days
     t = time.perf_counter()

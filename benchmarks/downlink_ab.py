@@ -30,7 +30,7 @@ RUN = r'''
 import inspect, json, pickle, sys, tempfile, time
 from pathlib import Path
 from flight_bundle.downlink import Encoder
-from pipeline.downlink import decode, packet_config_for
+from pipeline.downlink.decode import decode, packet_config_for
 from schemas.loader import load_mission
 from schemas.packet import build_layout
 every = pickle.loads(Path(sys.argv[2]).read_bytes())
@@ -69,11 +69,11 @@ print(json.dumps({"rows": d.decisions.height, "decode_ms": best * 1e3, "decode_w
 
 
 def shipped_tables(mission, flown_by: str) -> dict:
-    """The prefix codes and dictionary a bundle would ship (``pipeline.downlink_dictionary``)."""
+    """The prefix codes and dictionary a bundle would ship (``pipeline.downlink.tables``)."""
     from downlink import train_shipped
 
     from flight_bundle.downlink import dictionary_id
-    from pipeline.downlink import packet_config_for
+    from pipeline.downlink.decode import packet_config_for
 
     plain = packet_config_for(mission).model_copy(update={"use_dictionary": False})
     zdict, codes, _ = train_shipped(mission, plain, flown_by)

@@ -2,7 +2,7 @@
 
 Encodes the rollout of ``benchmarks/downlink.py`` (``--cache``) with the prefix codes and the
 dictionary a bundle ships (trained as the bundle stage trains them), then decodes the packets ``--runs`` times with
-timers around the decoder's parts (module functions of ``pipeline.downlink``, its numba kernels,
+timers around the decoder's parts (module functions of ``pipeline.downlink.decode``, its numba kernels,
 the re-derivation and every zstd call) and prints the parts of the fastest run, in wall time
 (``perf_counter``: CPU-time clocks cost ~1 us a call, too much for the 2,191 zstd calls; the
 fastest of several runs is the one the machine's load disturbed least). The timers still cost
@@ -45,8 +45,8 @@ def main() -> None:
     args, mission, records, plain = lime_inputs(ap)
 
     import flight_bundle.downlink.derive as derive
-    import pipeline.downlink as dl
-    import pipeline.downlink_kernel as dk
+    import pipeline.downlink.decode as dl
+    import pipeline.downlink.kernel as dk
     from flight_bundle.downlink import dictionary_id
 
     config = dl.packet_config_for(mission)

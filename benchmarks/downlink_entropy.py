@@ -4,7 +4,7 @@ Encodes the six-month lime rollout of ``benchmarks/downlink.py`` (same records, 
 same predictors) and, for every column body the encoder produced, compares payload bytes:
 
 - zstd level 3 (and 19) with the dictionary the bundle would ship (trained as
-  ``pipeline.downlink_dictionary`` trains it, on a 7-day twin rollout of other seeds);
+  ``pipeline.downlink.tables`` trains it, on a 7-day twin rollout of other seeds);
 - adaptive Rice coding of each column's zigzag residuals (head rows and the rest each with
   their best ``k``, one byte per column for it, escape to 64 raw bits past 24 in unary);
 - a static model per column (trained on the same 7-day rollout): the residual's bit-length
@@ -112,8 +112,8 @@ def without_columns(body: bytes, u: np.ndarray, drop: np.ndarray) -> bytes:
 
 def main() -> None:
     from flight_bundle.downlink import wire
-    from pipeline import downlink_prefix
-    from pipeline.downlink_dictionary import TRAIN_DAYS, train
+    from pipeline.downlink import prefix_codes as downlink_prefix
+    from pipeline.downlink.tables import TRAIN_DAYS, train
 
     args, mission, records, config = lime_inputs()
     layout = layout_of(mission, config)

@@ -40,7 +40,7 @@ def compressed(bodies, level: int, raw: bytes | None) -> tuple[float, float]:
 
 
 def main() -> None:
-    from pipeline.downlink_dictionary import TRAIN_DAYS, train
+    from pipeline.downlink.tables import TRAIN_DAYS, train
 
     args, mission, records, plain = lime_inputs(argparse.ArgumentParser())
     layout = layout_of(mission, plain)

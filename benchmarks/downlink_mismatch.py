@@ -64,8 +64,8 @@ def main() -> None:
     noise = NOISE if args.noise is None else {k: float(v) for k, v in (a.split("=") for a in args.noise)}
 
     from flight_bundle.downlink import dictionary_id, prefix
-    from pipeline.downlink import decode, packet_config_for
-    from pipeline.downlink_dictionary import TRAIN_DAYS, train
+    from pipeline.downlink.decode import decode, packet_config_for
+    from pipeline.downlink.tables import TRAIN_DAYS, train
 
     config = packet_config_for(mission)
     tmp = Path(tempfile.mkdtemp(prefix="downlink-mismatch-"))

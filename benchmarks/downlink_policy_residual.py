@@ -66,7 +66,7 @@ def tables() -> tuple[np.ndarray, np.ndarray]:
 
 
 class FixedPolicy:
-    """A fixed-point copy of a :class:`flight_bundle.policy.NumpyPolicy` (tanh / relu / identity
+    """A fixed-point copy of a :class:`flight_bundle.inference.NumpyPolicy` (tanh / relu / identity
     layers); :meth:`probs` is a deterministic function of its input's bits."""
 
     def __init__(self, policy) -> None:
@@ -105,9 +105,9 @@ class FixedPolicy:
 
 def main() -> None:
     from flight_bundle.downlink import predict, wire
-    from flight_bundle.policy import NumpyPolicy
-    from pipeline.export import export_policy
-    from pipeline.policy import load_trained
+    from flight_bundle.inference import NumpyPolicy
+    from pipeline.training.export import export_policy
+    from pipeline.training.trained import load_trained
 
     args, mission, records, plain = lime_inputs()
     layout = layout_of(mission, plain)

@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-import twin.native as native
-from twin.attitude import (
+import twin.engines.native as native
+from twin.physics.attitude import (
     dcm_error_axis_angle,
     frame_rotation,
     matTvec,
@@ -36,7 +36,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def patch(splits: int) -> None:
-    """Swap the prototype's guidance into :class:`twin.native.NativeEngine` (this process)."""
+    """Swap the prototype's guidance into :class:`twin.engines.native.NativeEngine` (this process)."""
     base_guide = native.NativeEngine._guide
     base_init = native.NativeEngine.__init__
 

@@ -49,7 +49,7 @@ def build(tmp: Path, n_records: int):
 def serve_figures(bundle: Path, telemetry: Path, outbox: Path) -> dict:
     start = time.perf_counter()
     proc = subprocess.run(
-        [sys.executable, "-m", "flight_bundle.cli", "serve", str(bundle), "--telemetry",
+        [sys.executable, "-m", "flight_bundle.onboard_cli", "serve", str(bundle), "--telemetry",
          str(telemetry), "--outbox", str(outbox)],
         capture_output=True, text=True, cwd=ROOT, timeout=600,
     )

@@ -67,8 +67,8 @@ def main() -> None:
     )
     args = parser.parse_args()
 
-    from pipeline.executors import LocalExecutor, make_executor
-    from pipeline.sweep import TABLE_JSON, expand, run_sweep
+    from pipeline.sweep.executors import LocalExecutor, make_executor
+    from pipeline.sweep.expand import TABLE_JSON, expand, run_sweep
     from schemas.errors import StageError
 
     half = max(1, args.trials // 2)

@@ -19,8 +19,8 @@ import time
 import numpy as np
 
 from schemas.loader import load_mission
-from twin.attitude import dcm_error_axis_angle
-from twin.engine import make_engine
+from twin.engines import make_engine
+from twin.physics.attitude import dcm_error_axis_angle
 
 
 def rollout(mission, actions: np.ndarray, seed: int):

@@ -114,8 +114,8 @@ def crossings(t: np.ndarray, lit: np.ndarray) -> list[tuple[str, float]]:
 
 def fine_crossings(mission, start: dict, t_end: float) -> list[tuple[str, float]]:
     """The twin's own eclipse entry/exit, from its orbit and Sun at 1 s."""
-    from twin.environment import seconds_since_j2000, sun_direction_N, sunlit_cylindrical
-    from twin.native import NativeEngine
+    from twin.engines.native import NativeEngine
+    from twin.physics.environment import seconds_since_j2000, sun_direction_N, sunlit_cylindrical
 
     eng = NativeEngine(mission, 1, float(mission.episode.duration))
     eng.reset(np.array([0]), [np.random.default_rng(0)])
@@ -155,7 +155,7 @@ def conical_shadow(r_N: np.ndarray, sun_N: np.ndarray, sun_dist_m: np.ndarray) -
 def reference_crossings(mission, ref: dict[str, np.ndarray]) -> tuple[list, float]:
     """The trace orbit's shadow entry/exit at 1 s (see the module docstring), and how far in
     time [s] that shadow model is from the trace's own penumbra samples (the largest offset)."""
-    from twin.environment import seconds_since_j2000, sun_direction_N
+    from twin.physics.environment import seconds_since_j2000, sun_direction_N
 
     t = ref["sim_time_s"]
     r = np.stack([ref[f"r_N_{c}_m"] for c in "xyz"], axis=1)
@@ -183,8 +183,8 @@ def trace_field(enabled: bool):
     if not enabled:
         yield
         return
-    import twin.high_fidelity as hf
-    from twin.environment import gmst_rad
+    import twin.engines.high_fidelity as hf
+    from twin.physics.environment import gmst_rad
 
     def field(r_N, t_j2000_s):
         th = gmst_rad(t_j2000_s)

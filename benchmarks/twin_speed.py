@@ -3,7 +3,7 @@
 Prints: microseconds per step and wall seconds per six-month episode for one env under the
 rule-based policy; simulated seconds per wall second of the 256-env vector env; reset time;
 memory per env beyond the process baseline. Both fidelities unless ``--fast-only``. The fast
-fidelity runs compiled (twin/fast_kernel.py) when numba is installed; ``--numpy`` adds the
+fidelity runs compiled (twin/engines/fast_kernel.py) when numba is installed; ``--numpy`` adds the
 same rows for the numpy path, side by side. The first step's time (numba's compile, or its
 cache load) is printed apart and left out of the per-step figures.
 
@@ -21,8 +21,8 @@ import numpy as np
 
 import twin
 from schemas.loader import load_mission
-from twin import fast_kernel
 from twin.baselines import rule_based_policy
+from twin.engines import fast_kernel
 
 
 def single_episode(mission, max_steps: int | None, kernel: bool) -> tuple[float, int, float, float]:

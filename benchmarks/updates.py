@@ -25,7 +25,7 @@ def _median_us(fn, n=200) -> float:
 
 
 def main() -> None:
-    from flight_bundle.updates import Intake
+    from flight_bundle.updates.intake import Intake
     from schemas.update import UpdateLimits
 
     with tempfile.TemporaryDirectory() as tmp:

@@ -45,7 +45,7 @@ def main() -> None:
     mission = load_mission(ROOT / "missions" / "lime.yaml")
     settings = mission.validate_settings
     if len(sys.argv) > 1:
-        from pipeline.policy import load_trained
+        from pipeline.training.trained import load_trained
 
         policy = load_trained(sys.argv[1])
         label = f"trained policy {policy.path}"

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 from pydantic import BaseModel, ValidationError
 
-from flight_bundle.policy import NumpyPolicy
+from flight_bundle.inference import NumpyPolicy
 from schemas import bundle as layout
 from schemas.bundle import AuthoritySettings, BundleManifest, DownlinkConfig, PolicyMeta
 from schemas.errors import BundleError

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from flight_bundle.policy import NumpyPolicy
+from flight_bundle.inference import NumpyPolicy
 from flight_bundle.translator import Translation
 from schemas.bundle import AuthoritySettings
 from schemas.specs import ObservationSpec

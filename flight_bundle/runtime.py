@@ -19,9 +19,9 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from flight_bundle.bundle import Bundle
-from flight_bundle.outbox import Sink
-from flight_bundle.policy import NumpyPolicy
+from flight_bundle.inference import NumpyPolicy
 from flight_bundle.recommend import Recommendation, Recommender
+from flight_bundle.sink import Sink
 from flight_bundle.translator import Translator
 from schemas.bundle import AuthoritySettings, DownlinkConfig
 from schemas.errors import PipelineError

@@ -27,10 +27,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from flight_bundle.bundle import load_bundle
-from flight_bundle.outbox import Sink, open_sink
 from flight_bundle.recommend import operator_text
 from flight_bundle.records import file_records, parse_json_record
 from flight_bundle.runtime import Runtime
+from flight_bundle.sink import Sink, open_sink
 from schemas.errors import PipelineError, TelemetryError
 
 _SOCKET = re.compile(r"^(udp|tcp):(?://)?(?:(localhost|127\.0\.0\.1|0\.0\.0\.0)(?::))?(\d{1,5})$")
@@ -287,7 +287,7 @@ def serve(
 def _attach_updates(runtime: Runtime, exchange: Path) -> None:
     """Register the update watcher's hook when it is installed (its own issue)."""
     try:
-        from flight_bundle import updates
+        from flight_bundle.updates import intake as updates
     except ImportError:
         runtime.event("updates", {"exchange": str(exchange), "watcher": "not installed"})
         return

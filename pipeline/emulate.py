@@ -22,8 +22,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from pipeline.export import make_manifest, write_bundle
 from pipeline.telemetry_writer import telemetry_record
+from pipeline.training.export import make_manifest, write_bundle
 from schemas import bundle as layout
 from schemas.bundle import AuthoritySettings
 from schemas.errors import StageError
@@ -146,7 +146,7 @@ class _Serve:
 
     def __init__(self, bundle: Path, outbox: Path):
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "flight_bundle.cli", "serve", str(bundle),
+            [sys.executable, "-m", "flight_bundle.onboard_cli", "serve", str(bundle),
              "--telemetry", "udp:0", "--outbox", str(outbox), "--announce"],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )

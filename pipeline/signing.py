@@ -6,7 +6,7 @@ Keys live in a directory (``pipeline keygen --out DIR``)::
     DIR/update_key.json     # the public half, in the form the bundle ships
 
 The bundle stage embeds the public half by calling :func:`public_key_for_bundle` and writing
-the returned text as ``flight_bundle.signing.PUBLIC_KEY_FILE`` in the bundle directory.
+the returned text as ``flight_bundle.updates.signature.PUBLIC_KEY_FILE`` in the bundle directory.
 """
 
 from __future__ import annotations
@@ -21,14 +21,14 @@ from pathlib import Path
 
 import nacl.signing
 
-from flight_bundle.signing import (
+from flight_bundle.updates.signature import (
     BUNDLE_MANIFEST,
     PUBLIC_KEY_FILE,
     PublicKey,
     bundle_id,
     key_id,
 )
-from flight_bundle.signing import bundle_files as _files
+from flight_bundle.updates.signature import bundle_files as _files
 from schemas.errors import UpdateError
 from schemas.update import (
     KIND_FILES,
@@ -96,7 +96,7 @@ def public_key_for_bundle(key_dir: Path | None = None, *, create: bool = True) -
     """The text of the bundle's ``update_key.json`` (the ground's public key).
 
     Called by the bundle stage, which writes the text to
-    ``bundle_dir / flight_bundle.signing.PUBLIC_KEY_FILE`` before it hashes the bundle.
+    ``bundle_dir / flight_bundle.updates.signature.PUBLIC_KEY_FILE`` before it hashes the bundle.
 
     Args:
         key_dir: Key directory; default ``$CUBESAT_UPDATE_KEY_DIR`` or ``./keys``.

@@ -14,6 +14,13 @@ from pydantic_core import PydanticCustomError
 
 from schemas.orbit import Orbit
 from schemas.quantity import DIMENSIONS, Q, parse_quantity, unit_factor
+from schemas.settings import (
+    BundleSettings,
+    DownlinkSettings,
+    TrainSettings,
+    TwinSettings,
+    ValidateSettings,
+)
 from schemas.spacecraft import (
     Battery,
     Bus,
@@ -34,13 +41,6 @@ from schemas.specs import (
     FeatureComponent,
     Frozen,
     ObservationSpec,
-)
-from schemas.stages import (
-    BundleSettings,
-    DownlinkSettings,
-    TrainSettings,
-    TwinSettings,
-    ValidateSettings,
 )
 from schemas.telemetry import TranslatorColumn, TranslatorConfig, parse_signal, signal_dimension
 

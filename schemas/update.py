@@ -80,7 +80,7 @@ class UpdateManifest(Frozen):
         format: Manifest format version (:data:`FORMAT_VERSION`).
         kind: ``policy``, ``translator``, ``config`` (runtime config) or ``hook`` (script).
         mission: Mission name the update is for; another mission's update is refused.
-        bundle_id: Identity of the target bundle (:func:`flight_bundle.signing.bundle_id`).
+        bundle_id: Identity of the target bundle (:func:`flight_bundle.updates.signature.bundle_id`).
         version: Must be greater than every version of this kind seen before.
         created_utc: ISO-8601 time the ground built it (informational).
         description: One line for the operators.

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.container import (
+from tests.container_env import (
     DOCKERFILE,
     FORBIDDEN,
     build_production_env,

@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 FORBIDDEN = (
     "torch", "stable_baselines3", "gymnasium", "hydra", "omegaconf", "polars", "pyarrow",
     "matplotlib", "unyt", "sympy", "yaml", "typer", "rich", "twin", "pipeline",
-    "schemas.mission", "schemas.quantity", "schemas.loader", "schemas.stages",
+    "schemas.mission", "schemas.quantity", "schemas.loader", "schemas.settings",
 )
 
 CHECKER = r"""
@@ -51,7 +51,7 @@ def imported_forbidden(modules: list[str]) -> list[str]:
 def test_every_flight_bundle_module_imports_no_ground_package():
     modules = onboard_modules()
     assert {"flight_bundle.bundle", "flight_bundle.translator", "flight_bundle.serve",
-            "flight_bundle.cli"} <= set(modules)
+            "flight_bundle.onboard_cli"} <= set(modules)
     assert imported_forbidden(modules) == []
 
 

@@ -11,7 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from schemas.mission import MissionConfig
-from twin.engine import StepOutcome, make_engine
+from twin.engines import make_engine
+from twin.engines.base import StepOutcome
 from twin.observation import Observer
 from twin.plant import Plant
 from twin.reward import RewardModel

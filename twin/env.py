@@ -60,7 +60,7 @@ class CubeSatEnv(gym.Env):
 
     - v0: native engine, fast (slew at rate then hold) and high (MRP feedback at 1 s)
       fidelities.
-    - v0, compiled: the fast fidelity runs through numba (``twin.fast_kernel``) when installed;
+    - v0, compiled: the fast fidelity runs through numba (``twin.engines.fast_kernel``) when installed;
       same equations, rollouts equal to rounding (which chaotic lime rollouts amplify), and
       vector-env copies now equal single envs bit for bit.
     """

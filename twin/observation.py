@@ -13,7 +13,7 @@ import numpy as np
 
 from schemas.mission import MissionConfig
 from schemas.specs import ObservationSpec
-from twin.attitude import cross, dcm_to_mrp, matvec
+from twin.physics.attitude import cross, dcm_to_mrp, matvec
 from twin.plant import Plant
 from twin.state import BatchState, SatState
 
@@ -32,7 +32,7 @@ def _orbit_phase(r_N: np.ndarray, v_N: np.ndarray) -> np.ndarray:
 
 def _sigma_BN() -> Callable[[BatchState], np.ndarray]:
     """MRPs of the batch: compiled when numba is there (the same bits), else numpy."""
-    from twin import fast_kernel
+    from twin.engines import fast_kernel
 
     if not fast_kernel.available():
         return lambda b: dcm_to_mrp(b.BN)

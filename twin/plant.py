@@ -11,7 +11,7 @@ from functools import cached_property
 import numpy as np
 
 from schemas.mission import MissionConfig
-from twin.orbit import OrbitModel
+from twin.physics.orbit import OrbitModel
 
 #: Pointing codes per action: 0 none (drift), 1 sun, 2 nadir, 3 inertial hold.
 POINTING_CODES = {None: 0, "sun": 1, "nadir": 2, "inertial": 3}

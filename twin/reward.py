@@ -29,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 
 from schemas.mission import MissionConfig
-from twin.engine import StepOutcome
+from twin.engines.base import StepOutcome
 from twin.plant import Plant
 from twin.state import BatchState
 

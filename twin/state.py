@@ -12,7 +12,7 @@ from datetime import datetime, timedelta
 
 import numpy as np
 
-from twin.attitude import dcm_to_mrp, dcm_to_rpy
+from twin.physics.attitude import dcm_to_mrp, dcm_to_rpy
 
 FAILURES: tuple[str | None, ...] = (None, "battery_depleted", "wheel_speed_limit", "altitude_low")
 """Failure codes: index 0 is alive; the others name the check that fired."""

@@ -16,7 +16,7 @@ telemetry columns (:func:`schemas.packet.build_layout`), with the bundle's packe
 pass ``config=`` (a :class:`schemas.packet.PacketConfig`, e.g.
 ``mission.downlink.packet_config(...)``) and ``dictionary=`` to override. Sequence counts
 persist in the outbox, so a restart continues them. The wire format is in
-:mod:`flight_bundle.downlink.wire`; the ground decoder is ``pipeline.downlink``.
+:mod:`flight_bundle.downlink.wire`; the ground decoder is ``pipeline.downlink.decode``.
 """
 
 from __future__ import annotations
@@ -133,13 +133,13 @@ def sink_for_bundle(
 
 
 def open_sink(outbox: Path, downlink: Any = None, bundle: Any = None, fmt: str = "ccsds") -> Any:
-    """The serve loop's factory (``flight_bundle.outbox.open_sink``).
+    """The serve loop's factory (``flight_bundle.sink.open_sink``).
 
     ``fmt`` ``"ccsds"`` (the default, needs the bundle) gives the packet encoder; ``"jsonl"``
     gives ``decisions.jsonl`` / ``events.jsonl`` (debugging: readable while the loop runs).
     """
     if fmt == "jsonl":
-        from flight_bundle.outbox import JsonLinesSink
+        from flight_bundle.sink import JsonLinesSink
 
         return JsonLinesSink(Path(outbox))
     if fmt != "ccsds" or bundle is None:

@@ -9,7 +9,7 @@ thinned. Events are never thinned.
 
 Packets are written to the outbox one per file, ``<counter>_<apid>_<seq>.pkt``, under a
 temporary name and then renamed. The sequence count of each APID and the file counter live in
-two state slots written in turn (:mod:`flight_bundle.downlink.state`; saved before the packets
+two state slots written in turn (:mod:`flight_bundle.downlink.slots`; saved before the packets
 they reserve counts for), so a restart continues them: a crash can leave a gap, never a reused
 count.
 """
@@ -33,7 +33,7 @@ from spacepackets.ccsds.spacepacket import SequenceFlags
 
 from flight_bundle.downlink import predict, prefix, wire
 from flight_bundle.downlink.derive import Deriver
-from flight_bundle.downlink.state import StateSlots
+from flight_bundle.downlink.slots import StateSlots
 from schemas.errors import PacketError
 from schemas.packet import PacketConfig, PacketLayout, StreamLayout
 
@@ -325,7 +325,7 @@ class Encoder:
         self.flush()
         self._slots.close()
 
-    # Sink protocol of the serve loop (flight_bundle.outbox.Sink).
+    # Sink protocol of the serve loop (flight_bundle.sink.Sink).
     def decision(self, record: Mapping[str, Any]) -> None:
         self.add_decision(record)
 

@@ -7,7 +7,7 @@ loader (hash verification included) and checks numpy-vs-torch parity on sampled 
 The update system's files (the ground's public key, the watcher settings) come from
 :func:`pipeline.signing.update_files_for_bundle` and are hashed with the rest. The downlink's
 prefix codes and zstd dictionary (``downlink.codes.json``, ``downlink.zdict``) are trained on a
-twin rollout of ``downlink.train_time`` flown by this bundle (:mod:`pipeline.downlink_dictionary`)
+twin rollout of ``downlink.train_time`` flown by this bundle (:mod:`pipeline.downlink.tables`)
 unless the mission's downlink turns them off (``use_dictionary: false``).
 """
 
@@ -20,15 +20,15 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.downlink_dictionary import train_for_bundle
-from pipeline.export import (
+from pipeline.downlink.tables import train_for_bundle
+from pipeline.stages.base import StageContext
+from pipeline.training.export import (
     bundle_files,
     check_translator,
     export_policy,
     make_manifest,
     write_bundle,
 )
-from pipeline.stages.base import StageContext
 from schemas.bundle import DownlinkConfig, ValidationSummary
 from schemas.errors import StageError
 from schemas.packet import CODES_FILE, DICTIONARY_FILE, PacketConfig
@@ -97,7 +97,7 @@ def _update_key_digest() -> str | None:
     """
     import os
 
-    from flight_bundle.signing import PUBLIC_KEY_FILE
+    from flight_bundle.updates.signature import PUBLIC_KEY_FILE
     from pipeline.signing import DEFAULT_KEY_DIR, KEY_DIR_ENV
 
     path = Path(os.environ.get(KEY_DIR_ENV) or DEFAULT_KEY_DIR) / PUBLIC_KEY_FILE
@@ -126,8 +126,8 @@ class BundleStage:
 
     def run(self, ctx: StageContext) -> dict[str, Any]:
         from flight_bundle.bundle import load_bundle
-        from pipeline.downlink import packet_config_for
-        from pipeline.policy import load_trained
+        from pipeline.downlink.decode import packet_config_for
+        from pipeline.training.trained import load_trained
 
         mission = ctx.mission
         settings = mission.bundle

@@ -8,7 +8,7 @@ from its last checkpoint when the same command runs again.
 
 Output layout (the stage's dir)::
 
-    best/policy.zip              the chosen policy (SB3 zip; loads with pipeline.policy)
+    best/policy.zip              the chosen policy (SB3 zip; loads with pipeline.training.trained)
     best/meta.json               observation spec, action names, resolved mission, seed,
                                  sb3/torch versions, and why it was chosen with its numbers
     checkpoints/seed-<s>/ckpt-<timesteps>.zip + .json   every checkpoint; the json is the meta
@@ -42,10 +42,17 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.evaluation import EVAL_SEED, EnvFactory, Evaluation, evaluate, greedy, twin_vec_env
-from pipeline.policy import META_FORMAT, numpy_actor
 from pipeline.rundir import write_json_atomic, write_text_atomic
 from pipeline.stages.base import StageContext
+from pipeline.training.evaluation import (
+    EVAL_SEED,
+    EnvFactory,
+    Evaluation,
+    evaluate,
+    greedy,
+    twin_vec_env,
+)
+from pipeline.training.trained import META_FORMAT, numpy_actor
 from schemas.errors import StageError
 from schemas.mission import MissionConfig
 
@@ -237,7 +244,7 @@ class TrainStage:
             if t.warm_start is not None:
                 callback.frozen_until = t.warm_start.critic_updates * per_update
                 if not checkpoints(seed_dir):
-                    from pipeline.warm_start import warm_start
+                    from pipeline.training.warm_start import warm_start
 
                     summary = warm_start(model, mission, seed, ctx.progress)
                     write_json_atomic(seed_dir / "warm_start.json", summary)
@@ -494,7 +501,7 @@ def _make_callback_class():
             steps = model.num_timesteps
             if self.frozen_until:
                 # Called before the update on this rollout: freeze or free the actor for it.
-                from pipeline.warm_start import actor_parameters
+                from pipeline.training.warm_start import actor_parameters
 
                 for p in actor_parameters(model.policy):
                     p.requires_grad_(steps > self.frozen_until)

@@ -21,9 +21,9 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.evaluation import EVAL_SEED, twin_vec_env
 from pipeline.rundir import write_json_atomic
 from pipeline.stages.base import StageContext
+from pipeline.training.evaluation import EVAL_SEED, twin_vec_env
 from schemas.errors import StageError
 from schemas.mission import MissionConfig
 

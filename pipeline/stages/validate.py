@@ -242,7 +242,7 @@ class ValidateStage:
         }
 
     def run(self, ctx: StageContext) -> dict[str, Any]:
-        from pipeline.policy import load_trained
+        from pipeline.training.trained import load_trained
 
         train_dir = ctx.inputs.get("train")
         if train_dir is None:

@@ -21,7 +21,7 @@ from pipeline.validation.sampling import (
     resolve_action,
     sample_region,
 )
-from schemas.stages import MonotoneCheck, SanityCase
+from schemas.settings import MonotoneCheck, SanityCase
 
 
 def sanity_case(
@@ -203,9 +203,9 @@ def compare_grids(trained: GridResult, other: GridResult, minimum: float) -> dic
 def randomized_probs(policy: Any, seed: int) -> ProbsFn | None:
     """The same network with freshly initialised weights, or None when it has no weights.
 
-    Handles the torch training policy (:class:`pipeline.policy.TrainedPolicy`: every layer's
+    Handles the torch training policy (:class:`pipeline.training.trained.TrainedPolicy`: every layer's
     ``reset_parameters`` under a fixed torch seed, on a deep copy) and numpy MLPs with
-    ``hidden``/``logits`` weights (:class:`pipeline.policy.NumpyMlp`: PyTorch's default
+    ``hidden``/``logits`` weights (:class:`pipeline.training.trained.NumpyMlp`: PyTorch's default
     uniform(+-1/sqrt(fan_in)) draw). Hand-written policies have no weights: None.
     """
     model = getattr(policy, "model", None)

@@ -103,7 +103,7 @@ def check_bundle(
         StageError: no trained policy, no saved states, or mismatched names.
     """
     from flight_bundle.bundle import load_bundle
-    from pipeline.policy import load_trained
+    from pipeline.training.trained import load_trained
 
     bundle = load_bundle(bundle_path)
     trained = load_trained(train_dir)

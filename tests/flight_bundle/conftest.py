@@ -24,7 +24,7 @@ def build_bundle(out: Path, mission, activation: str = "tanh", authority=None, s
     import torch.nn as nn
     from stable_baselines3.common.policies import ActorCriticPolicy
 
-    from pipeline.export import bundle_files, export_policy, make_manifest, write_bundle
+    from pipeline.training.export import bundle_files, export_policy, make_manifest, write_bundle
     from schemas.bundle import DownlinkConfig, ValidationSummary
 
     torch.manual_seed(seed)

@@ -10,7 +10,7 @@ import sys
 import pytest
 
 from flight_bundle import load_bundle
-from flight_bundle.cli import main as cli_main
+from flight_bundle.onboard_cli import main as cli_main
 from schemas.errors import BundleError
 
 
@@ -98,11 +98,11 @@ def test_verify_cli(built, copy, capsys):
 def test_verify_console_script_exit_code(built, copy):
     (copy / "downlink.json").write_text("{}")
     ok = subprocess.run(
-        [sys.executable, "-m", "flight_bundle.cli", "verify", str(built.directory)],
+        [sys.executable, "-m", "flight_bundle.onboard_cli", "verify", str(built.directory)],
         capture_output=True, text=True, timeout=60,
     )
     bad = subprocess.run(
-        [sys.executable, "-m", "flight_bundle.cli", "verify", str(copy)],
+        [sys.executable, "-m", "flight_bundle.onboard_cli", "verify", str(copy)],
         capture_output=True, text=True, timeout=60,
     )
     assert ok.returncode == 0, ok.stderr

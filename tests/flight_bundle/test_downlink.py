@@ -10,7 +10,7 @@ import zstandard
 from spacepackets.ccsds.spacepacket import SpacePacketHeader
 
 from flight_bundle.downlink import Encoder, wire
-from flight_bundle.downlink.state import LEGACY_FILE, SLOT_FILES, StateSlots
+from flight_bundle.downlink.slots import LEGACY_FILE, SLOT_FILES, StateSlots
 from schemas.errors import PacketError
 from schemas.packet import PacketConfig, build_layout
 
@@ -142,8 +142,8 @@ def test_damaged_newest_slot_resumes_without_reusing_a_count(tmp_path, layout_pa
     # the ground's report lists it among the onboard events
     from rich.console import Console
 
-    from pipeline.downlink import decode
-    from pipeline.downlink_cli import _events_table
+    from pipeline.cli.downlink import _events_table
+    from pipeline.downlink.decode import decode
 
     console = Console(width=400, record=True)
     console.print(_events_table(decode([tmp_path]).events))
@@ -218,7 +218,7 @@ def test_a_hostile_record_does_not_stop_the_encoder(tmp_path, layout_parts):
 def test_restart_continues_cycle_numbers_so_no_record_is_dropped(tmp_path, layout_parts):
     # The runtime's cycle count restarts at 0 after a reboot; the ground de-duplicates on cycle,
     # so the encoder must carry the count on or the second session's records would vanish.
-    from pipeline.downlink import decode
+    from pipeline.downlink.decode import decode
 
     config = PacketConfig()
     layout = make_layout(layout_parts, config)

@@ -38,7 +38,7 @@ def test_parity_would_catch_a_wrong_activation(tmp_path, lime):
     built = build_bundle(tmp_path, lime, activation="relu", seed=3)
     meta = json.loads((built.directory / "policy.json").read_text())
     from flight_bundle.bundle import read_files
-    from flight_bundle.policy import NumpyPolicy
+    from flight_bundle.inference import NumpyPolicy
     from schemas.bundle import PolicyMeta
 
     meta["layers"][0]["activation"] = "tanh"

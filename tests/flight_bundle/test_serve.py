@@ -13,9 +13,9 @@ import time
 import pytest
 
 from flight_bundle import load_bundle
-from flight_bundle.outbox import JsonLinesSink
 from flight_bundle.recommend import DECISION_KEYS
 from flight_bundle.serve import parse_source, serve
+from flight_bundle.sink import JsonLinesSink
 from schemas.bundle import AuthoritySettings
 from schemas.errors import TelemetryError
 from tests.flight_bundle.conftest import build_bundle
@@ -153,7 +153,7 @@ def test_all_interfaces_only_when_asked():
 
 
 def test_heartbeat_feeds_the_health_check(built, tmp_path):
-    from flight_bundle.cli import main
+    from flight_bundle.onboard_cli import main
     from flight_bundle.serve import check_heartbeat
 
     beat = tmp_path / "state" / "hb.json"
@@ -174,7 +174,7 @@ def test_heartbeat_feeds_the_health_check(built, tmp_path):
 
 def test_sigterm_stops_the_console_script_cleanly(built, tmp_path):
     proc = subprocess.Popen(
-        [sys.executable, "-m", "flight_bundle.cli", "serve", str(built.archive),
+        [sys.executable, "-m", "flight_bundle.onboard_cli", "serve", str(built.archive),
          "--telemetry", "udp:0", "--outbox", str(tmp_path / "out"), "--announce"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
@@ -200,7 +200,7 @@ def test_sigterm_stops_the_console_script_cleanly(built, tmp_path):
 
 def test_default_sink_is_the_downlink_encoder_when_installed(built, tmp_path):
     pytest.importorskip("flight_bundle.downlink")
-    from flight_bundle.outbox import open_sink
+    from flight_bundle.sink import open_sink
 
     sink = open_sink(tmp_path / "out", load_bundle(built.directory))
     assert type(sink).__name__ == "Encoder"
@@ -208,7 +208,7 @@ def test_default_sink_is_the_downlink_encoder_when_installed(built, tmp_path):
 
 
 def test_operator_console_shows_the_instructions(built, tmp_path, capsys):
-    from flight_bundle.cli import main
+    from flight_bundle.onboard_cli import main
 
     replay = write_replay(tmp_path / "t.jsonl", n=4)
     assert main(["serve", str(built.directory), "--telemetry", str(replay), "--outbox",

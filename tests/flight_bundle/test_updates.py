@@ -69,8 +69,8 @@ def policy_files(mission, seed=0, corrupt=False, hidden_act="tanh", blowup=None)
 
 def build_bundle(out: Path, mission, key_dir: Path, hooks_enabled=False, limits=FAST) -> Path:
     """A bundle directory whose policy is :func:`policy_files` seed 0, trusting ``key_dir``."""
-    from pipeline.export import bundle_files, make_manifest, write_bundle
     from pipeline.signing import update_files_for_bundle
+    from pipeline.training.export import bundle_files, make_manifest, write_bundle
     from schemas.bundle import DownlinkConfig, PolicyMeta, ValidationSummary
 
     npz, meta_json = policy_files(mission)
@@ -147,9 +147,9 @@ class Clock:
 
 def make_watcher(kit, clock=None, hooks=False):
     from flight_bundle.bundle import load_bundle
-    from flight_bundle.outbox import JsonLinesSink
     from flight_bundle.runtime import Runtime
-    from flight_bundle.watcher import UpdateWatcher
+    from flight_bundle.sink import JsonLinesSink
+    from flight_bundle.updates.watcher import UpdateWatcher
 
     bundle = kit["bundle"]
     if hooks:
@@ -173,7 +173,7 @@ def events(outbox: Path, kind: str | None = None) -> list[dict]:
 # -- signing ----------------------------------------------------------------------------------
 
 def test_signed_update_verifies_and_a_changed_byte_does_not(kit):
-    from flight_bundle.signing import load_public_key, verify_manifest
+    from flight_bundle.updates.signature import load_public_key, verify_manifest
     from schemas.update import UpdateManifest
 
     npz, meta = policy_files(kit["mission"], seed=1)
@@ -393,7 +393,7 @@ def test_restart_restores_committed_version_and_rolls_back_a_crash_looping_trial
 
 
 def test_state_falls_back_to_previous_commit_when_damaged(tmp_path):
-    from flight_bundle.updates_state import StateFile, StateStore
+    from flight_bundle.updates.store import StateFile, StateStore
 
     store = StateStore(tmp_path)
     s = StateFile()
@@ -466,7 +466,7 @@ def test_hook_runs_in_a_child_with_a_time_limit_and_its_output_is_downlinked(kit
 
 
 def test_inotify_skips_idle_scans_but_not_a_drop(kit):
-    from flight_bundle.dirwatch import make_notifier
+    from flight_bundle.updates.dirwatch import make_notifier
 
     if make_notifier(kit["exchange"]) is None:
         pytest.skip("no inotify on this platform")

@@ -148,7 +148,7 @@ def test_serve_acknowledges_good_corrupt_replayed_hostile_and_unhealthy_updates(
 @pytest.mark.parametrize("point,expect_version", [("slot", None), ("commit", 2)])
 def test_kill_during_a_swap_restarts_on_old_or_new_never_a_mix(site, point, expect_version):
     from flight_bundle.bundle import load_bundle
-    from flight_bundle.policy import NumpyPolicy
+    from flight_bundle.inference import NumpyPolicy
     from flight_bundle.translator import Translator
     from schemas.bundle import PolicyMeta
 

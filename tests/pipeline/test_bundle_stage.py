@@ -17,7 +17,7 @@ def train_dir(tmp_path_factory, lime):
     """A train stage output: best/policy.zip (an untrained SB3 PPO on the twin) + meta.json."""
     from stable_baselines3 import PPO
 
-    from pipeline.policy import META_FORMAT
+    from pipeline.training.trained import META_FORMAT
     from twin import make_env
 
     root = tmp_path_factory.mktemp("train")

@@ -7,7 +7,7 @@ import shutil
 
 from typer.testing import CliRunner
 
-from pipeline.cli import app
+from pipeline.cli.app import app
 from tests.conftest import MISSIONS
 
 runner = CliRunner()

@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from flight_bundle.downlink import Encoder, wire
-from pipeline.downlink import column_name, decode, write_tables
+from pipeline.downlink.decode import column_name, decode, write_tables
 from schemas.packet import SCHEMA_VERSION, PacketConfig, build_layout
 
 N = 150
@@ -38,7 +38,7 @@ def _record(i, obs, tr):
 #: the probabilities' usual residuals: the chains hit every codeword length).
 def _codes():
     from flight_bundle.downlink import prefix
-    from pipeline import downlink_prefix
+    from pipeline.downlink import prefix_codes as downlink_prefix
 
     classes = np.arange(prefix.CLASSES)
     wide = downlink_prefix.huffman_lengths(np.exp(-0.5 * (classes - 8.0) ** 2))
@@ -125,7 +125,7 @@ def test_decoding_and_writing_the_tables_do_not_import_pandas(sent, tmp_path):
     box.mkdir()
     for name, data in sent[2]:
         (box / name).write_bytes(data)
-    code = ("import sys; from pathlib import Path; from pipeline.downlink import decode, write_tables; "
+    code = ("import sys; from pathlib import Path; from pipeline.downlink.decode import decode, write_tables; "
             f"d = decode([Path({str(box)!r})]); write_tables(d, Path({str(tmp_path / 'd.parquet')!r})); "
             "assert d.decisions.height and d.decisions['problems'].list.len().sum(); "
             "print('pandas' in sys.modules)")
@@ -214,7 +214,7 @@ def _key(data):
 
 
 def _intact_keys(pieces):
-    from pipeline.downlink import split_packets
+    from pipeline.downlink.decode import split_packets
 
     for i, data in enumerate(pieces):
         yield from split_packets(str(i), data)[0]
@@ -222,7 +222,7 @@ def _intact_keys(pieces):
 
 def _bodies(items):
     """(bodies, tier headers, times) of ``(tier header bytes, time, body)`` items, as
-    :func:`pipeline.downlink._parse_bodies` takes them."""
+    :func:`pipeline.downlink.decode._parse_bodies` takes them."""
     heads = np.array([list(h) for h, _, _ in items], np.int64)
     return [b for _, _, b in items], heads, np.array([t for _, t, _ in items])
 
@@ -275,8 +275,8 @@ def test_batched_crc_and_headers_agree_with_the_per_file_reader(sent):
     import binascii
     import random
 
-    from pipeline.downlink_kernel import kernels
-    from pipeline.downlink_packets import read_packets, split_packets
+    from pipeline.downlink.kernel import kernels
+    from pipeline.downlink.packets import read_packets, split_packets
 
     rng = random.Random(7)
     chunks = [bytes(rng.randrange(256) for _ in range(n)) for n in (0, 1, 7, 8, 9, 15, 16, 17, 300)]
@@ -308,8 +308,8 @@ def test_every_predictor_round_trips_exactly(n):
     import zstandard
 
     from flight_bundle.downlink import predict
-    from pipeline.downlink import _parse_bodies
-    from pipeline.downlink_kernel import kernels
+    from pipeline.downlink.decode import _parse_bodies
+    from pipeline.downlink.kernel import kernels
 
     ints, stream = _predictor_stream(n)
     rels = predict.relations(stream.fields)
@@ -343,8 +343,8 @@ def test_time_and_cycle_heads_are_sent_against_the_packet_headers(n):
     header, a thinned window's later packet)."""
     import zstandard
 
-    from pipeline.downlink import _parse_bodies
-    from pipeline.downlink_kernel import kernels
+    from pipeline.downlink.decode import _parse_bodies
+    from pipeline.downlink.kernel import kernels
     from schemas.packet import FieldSpec
 
     fields = (FieldSpec(name="cycle", key="cycle", unit="1", step=1, kind="int"),
@@ -378,8 +378,8 @@ def test_special_cells_and_texts_are_read_and_damage_to_them_is_named():
     """Special cells (missing, NaN, inf, raw doubles) and texts of several packets are read as
     one set of arrays; a body whose cells run past its end, or name a row it does not have, is
     reported by reason and the others decode."""
-    from pipeline.downlink import _parse_bodies
-    from pipeline.downlink_kernel import kernels
+    from pipeline.downlink.decode import _parse_bodies
+    from pipeline.downlink.kernel import kernels
 
     ints = np.arange(12, dtype=np.int64).reshape(4, 3)
     cells = [[(1, 2, wire.MISSING, 0.0), (3, 0, wire.RAW, 1e300), (0, 1, wire.RAW, -2.5)],
@@ -525,7 +525,7 @@ def test_the_sun_predictors_half_angles_are_the_derivations_own(lime):
     bits with them as without, and the kernel's arrays are the encoder's."""
     from flight_bundle.downlink import predict
     from flight_bundle.downlink.derive import Deriver
-    from pipeline.downlink_kernel import half_trig
+    from pipeline.downlink.kernel import half_trig
 
     layout = build_layout(PacketConfig(), lime.observation_spec, lime.action_spec,
                           lime.translator_config, mission="lime")
@@ -566,7 +566,7 @@ def test_the_kernels_are_loaded_only_for_large_inputs():
     import subprocess
     import sys
 
-    code = ("import sys; from pipeline import downlink as dl, downlink_kernel as dk; "
+    code = ("import sys; from pipeline.downlink import decode as dl, kernel as dk; "
             "dl.decode(packets_in=[('a.pkt', b'x' * 64)]); small = dk.loaded() or 'numba' in sys.modules; "
             "dl.decode(packets_in=[('b.pkt', bytes(dl.KERNEL_BYTES))]); big = dk.loaded(); "
             "print(small, big)")

@@ -13,8 +13,8 @@ from typer.testing import CliRunner
 from flight_bundle.bundle import load_bundle
 from flight_bundle.downlink import dictionary_id, sink_for_bundle, wire
 from flight_bundle.runtime import Runtime
-from pipeline.downlink import bundle_dictionaries, decode, split_packets
-from pipeline.downlink_dictionary import train_for_bundle, twin_telemetry
+from pipeline.downlink.decode import bundle_dictionaries, decode, split_packets
+from pipeline.downlink.tables import train_for_bundle, twin_telemetry
 from schemas.packet import CODES_FILE, DICTIONARY_FILE
 from tests.flight_bundle.conftest import build_bundle
 
@@ -23,7 +23,7 @@ DAYS = 2.0  # 8 windows of 6 h, three tiers: 24 bodies to train on
 
 def with_dictionary(out, lime):
     """A bundle, and the same bundle with its trained dictionary and codes added to the manifest."""
-    from pipeline.export import make_manifest, write_bundle
+    from pipeline.training.export import make_manifest, write_bundle
     from schemas.bundle import ValidationSummary
 
     built = build_bundle(out / "plain", lime)
@@ -103,7 +103,7 @@ def test_packets_name_the_dictionary_and_the_ground_needs_the_bundle(tmp_path, l
 
 def test_cli_decode_takes_the_bundle(tmp_path, lime):
     from pipeline import commands  # noqa: F401  (registers the sub-commands)
-    from pipeline.cli import app
+    from pipeline.cli.app import app
 
     _, zdict_dir, _, _ = with_dictionary(tmp_path, lime)
     fly(zdict_dir, tmp_path / "outbox", lime, days=0.5)
@@ -129,7 +129,7 @@ def test_a_mission_can_keep_the_dictionary_without_the_codes(tmp_path, lime):
     """``downlink.prefix_codes: false``: the bundle stage trains no codes, and a layout made with
     that setting leaves out codes a bundle does ship."""
     from flight_bundle.downlink import config_for_bundle, layout_for_bundle
-    from pipeline.export import make_manifest, write_bundle
+    from pipeline.training.export import make_manifest, write_bundle
     from schemas.bundle import ValidationSummary
 
     plain = load_bundle(build_bundle(tmp_path / "plain", lime).directory)
@@ -158,7 +158,7 @@ def test_a_flight_sensor_noisier_than_the_twin_goes_as_planes_and_the_report_say
     import numpy as np
 
     from pipeline import commands  # noqa: F401  (registers the sub-commands)
-    from pipeline.cli import app
+    from pipeline.cli.app import app
 
     _, zdict_dir, _, _ = with_dictionary(tmp_path, lime)
     bundle = load_bundle(zdict_dir)

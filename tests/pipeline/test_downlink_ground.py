@@ -9,9 +9,9 @@ from typer.testing import CliRunner
 from flight_bundle.bundle import load_bundle
 from flight_bundle.downlink import config_for_bundle
 from flight_bundle.serve import serve
-from pipeline.downlink import decode, packet_config_for, write_tables
-from pipeline.downlink_compare import compare, load_decisions
-from pipeline.replay import replay
+from pipeline.downlink.compare import compare, load_decisions
+from pipeline.downlink.decode import decode, packet_config_for, write_tables
+from pipeline.downlink.replay import replay
 from schemas.bundle import DownlinkConfig
 from schemas.errors import BundleError, PacketError
 
@@ -27,8 +27,8 @@ def site(lime, tmp_path_factory):
     import torch
     from stable_baselines3.common.policies import ActorCriticPolicy
 
-    from pipeline.export import bundle_files, export_policy, make_manifest, write_bundle
     from pipeline.telemetry_writer import rollout_records, write_telemetry
+    from pipeline.training.export import bundle_files, export_policy, make_manifest, write_bundle
     from schemas.bundle import ValidationSummary
 
     tmp = tmp_path_factory.mktemp("ground")
@@ -137,7 +137,7 @@ def test_compare_lists_every_disagreement(site):
 
 def test_cli_decode_plot_compare_replay(site, tmp_path):
     from pipeline import commands  # noqa: F401  (registers the sub-commands)
-    from pipeline.cli import app
+    from pipeline.cli.app import app
 
     run = CliRunner().invoke
     r = run(app, ["downlink", "decode", str(site["outbox"]), "--out", str(tmp_path / "f.parquet")])

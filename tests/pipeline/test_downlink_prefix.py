@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from flight_bundle.downlink import prefix, wire
-from pipeline import downlink_kernel, downlink_prefix
-from pipeline.downlink import _parse_bodies
+from pipeline.downlink import kernel as downlink_kernel
+from pipeline.downlink import prefix_codes as downlink_prefix
+from pipeline.downlink.decode import _parse_bodies
 from schemas.packet import CODE_CLASSES, CODE_MAX_LEN, FieldSpec
 
 
@@ -191,7 +192,7 @@ def test_packets_of_the_schema_6_encoder_still_decode(lime, tmp_path):
     encoder (commit 2023094, 60 records of :func:`tests.pipeline.test_downlink._record`) decodes
     to the table today's encoder's packets of the same records give."""
     from flight_bundle.downlink import Encoder
-    from pipeline.downlink import decode
+    from pipeline.downlink.decode import decode
     from schemas.packet import PacketConfig, build_layout
     from tests.pipeline.test_downlink import _record
 

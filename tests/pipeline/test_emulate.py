@@ -54,7 +54,7 @@ def test_streams_to_an_already_running_serve(tmp_path, lime):
 
     built = build_bundle(tmp_path / "b", lime, seed=5)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "flight_bundle.cli", "serve", str(built.directory),
+        [sys.executable, "-m", "flight_bundle.onboard_cli", "serve", str(built.directory),
          "--telemetry", "udp:0", "--outbox", str(tmp_path / "out"), "--announce"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )

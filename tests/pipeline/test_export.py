@@ -1,10 +1,10 @@
-"""pipeline.export: unit factors re-checked with unyt at bundle time; unsupported layers refused."""
+"""pipeline.training.export: unit factors re-checked with unyt at bundle time; unsupported layers refused."""
 
 from __future__ import annotations
 
 import pytest
 
-from pipeline.export import check_translator
+from pipeline.training.export import check_translator
 from schemas.errors import StageError
 
 
@@ -47,7 +47,7 @@ def test_unsupported_layers_are_refused(lime):
     import torch.nn as nn
     from stable_baselines3.common.policies import ActorCriticPolicy
 
-    from pipeline.export import export_policy
+    from pipeline.training.export import export_policy
 
     policy = ActorCriticPolicy(
         gym.spaces.Box(-1, 1, shape=(lime.observation_spec.size,), dtype=np.float32),

@@ -21,8 +21,8 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.executors.base import read_attempts
-from pipeline.sweep import TABLE_CSV, TRIALS_DIR, expand, run_sweep
+from pipeline.sweep.executors.base import read_attempts
+from pipeline.sweep.expand import TABLE_CSV, TRIALS_DIR, expand, run_sweep
 from tests.pipeline.test_sweep import STEP_ENV, fake_stages, mission_dir
 from tests.pipeline.tiny import SHORT_DOWNLINK_TRAINING, SMALL_WARM_START, TINY_TRAIN
 
@@ -107,7 +107,7 @@ class Killer(threading.Thread):
 
 
 def _ray_executor(cluster):
-    from pipeline.executors import make_executor
+    from pipeline.sweep.executors import make_executor
 
     return make_executor("ray", address=cluster.address, cpus_per_trial=1, max_retries=2)
 
@@ -194,11 +194,11 @@ def test_cli_runs_a_sweep_on_the_cluster(cluster, tmp_path, monkeypatch):
     from typer.testing import CliRunner
 
     from pipeline import commands  # noqa: F401  (registers `run`)
-    from pipeline.cli import app
+    from pipeline.cli.app import app
     from tests.pipeline.test_sweep import _fake_split
 
     path = mission_dir(tmp_path, "  timesteps: 2\n  seeds: [0, 1]\n")
-    monkeypatch.setattr("pipeline.executors.base.trial_stages", _fake_split)
+    monkeypatch.setattr("pipeline.sweep.executors.base.trial_stages", _fake_split)
     args = ["run", str(path), "--executor", "ray", "--address", cluster.address,
             "--storage", str(tmp_path / "shared")]
     result = CliRunner().invoke(app, args)
@@ -212,7 +212,7 @@ def test_cli_runs_a_sweep_on_the_cluster(cluster, tmp_path, monkeypatch):
 
 
 def test_without_an_address_a_private_instance_runs_the_trials(cluster, tmp_path):
-    from pipeline.executors import make_executor
+    from pipeline.sweep.executors import make_executor
 
     path = mission_dir(tmp_path, "  timesteps: 2\n  seeds: [0, 1]\n")
     runner = make_executor("ray", num_cpus=1)
@@ -262,7 +262,7 @@ def test_cli_real_stages_sweep_on_the_cluster_validates_and_bundles_the_best(clu
     from typer.testing import CliRunner
 
     from pipeline import commands  # noqa: F401  (registers `run`)
-    from pipeline.cli import app
+    from pipeline.cli.app import app
 
     small_validate = [
         "validate.survival_episodes=2", "validate.backgrounds_per_cell=2",
@@ -288,7 +288,7 @@ def test_cli_real_stages_sweep_on_the_cluster_validates_and_bundles_the_best(clu
 
 
 def test_a_trial_out_of_retries_is_a_failed_row_and_the_sweep_goes_on(cluster, tmp_path):
-    from pipeline.executors import make_executor
+    from pipeline.sweep.executors import make_executor
 
     path = mission_dir(tmp_path, "  timesteps: 12\n  learning_rate: [1.0e-4, 3.0e-4]\n")
     trials = expand([path])

@@ -20,7 +20,7 @@ import pytest
 from tests.pipeline.tiny import SHORT_DOWNLINK_TRAINING, SMALL_WARM_START
 
 ROOT = Path(__file__).resolve().parents[2]
-PIPELINE = [sys.executable, "-c", "from pipeline.cli import main; main()"]
+PIPELINE = [sys.executable, "-c", "from pipeline.cli.app import main; main()"]
 TINY = [
     "train.n_envs=8",
     "train.n_steps=64",

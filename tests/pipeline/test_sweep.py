@@ -18,9 +18,10 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from pipeline.executors import LocalExecutor, make_executor
+from pipeline.cli.sweep import split_missions, storage_root, wants_sweep
 from pipeline.rundir import write_json_atomic
-from pipeline.sweep import (
+from pipeline.sweep.executors import LocalExecutor, make_executor
+from pipeline.sweep.expand import (
     TABLE_CSV,
     TABLE_JSON,
     expand,
@@ -28,7 +29,6 @@ from pipeline.sweep import (
     run_sweep,
     split_overrides,
 )
-from pipeline.sweep_cmd import split_missions, storage_root, wants_sweep
 from schemas.errors import ConfigError, StageError
 from schemas.loader import compose
 
@@ -277,10 +277,10 @@ def test_ray_executor_without_ray_says_how_to_install(monkeypatch):
 
 def test_cli_sweep_prints_the_table(tmp_path, monkeypatch):
     from pipeline import commands  # noqa: F401  (registers `run`)
-    from pipeline.cli import app
+    from pipeline.cli.app import app
 
     path = mission_dir(tmp_path, "  timesteps: 2\n  learning_rate: [1.0e-4, 3.0e-4]\n")
-    monkeypatch.setattr("pipeline.executors.base.trial_stages", _fake_split)
+    monkeypatch.setattr("pipeline.sweep.executors.base.trial_stages", _fake_split)
     result = CliRunner().invoke(app, ["run", str(path), "--out", str(tmp_path / "sw")])
     assert result.exit_code == 0, result.output
     assert "sweep of 2 trials on local" in result.output
@@ -299,7 +299,7 @@ def test_a_worker_validates_the_mission_with_its_own_schema(tmp_path):
     import copy
     import dataclasses
 
-    from pipeline.executors import run_trial
+    from pipeline.sweep.executors import run_trial
 
     (trial,) = expand([mission_dir(tmp_path)])
     composed = copy.deepcopy(trial.composed)

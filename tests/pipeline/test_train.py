@@ -18,11 +18,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.evaluation import Evaluation, evaluate
-from pipeline.policy import load_trained
 from pipeline.runner import run_pipeline
 from pipeline.stages.base import NullProgress
 from pipeline.stages.train import TrainStage, checkpoints
+from pipeline.training.evaluation import Evaluation, evaluate
+from pipeline.training.trained import load_trained
 from schemas.errors import StageError
 from schemas.loader import load_mission
 from tests.pipeline.tiny import TINY_TRAIN, NoTwin

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.policy import load_trained
 from pipeline.stages.validate import validate_policy
+from pipeline.training.trained import load_trained
 from schemas.loader import load_mission
 from tests.pipeline import validate_policies as vp
 

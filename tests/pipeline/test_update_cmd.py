@@ -12,13 +12,13 @@ from tests.flight_bundle.test_updates import build_bundle, policy_files
 
 def _app():
     from pipeline import commands  # noqa: F401  (registers the sub-commands)
-    from pipeline.cli import app
+    from pipeline.cli.app import app
 
     return app
 
 
 def test_keygen_then_update_make_writes_a_signed_update_the_bundle_accepts(tmp_path, lime):
-    from flight_bundle.signing import load_public_key, verify_manifest
+    from flight_bundle.updates.signature import load_public_key, verify_manifest
     from schemas.update import UpdateManifest
 
     runner = CliRunner()

@@ -5,7 +5,7 @@ from __future__ import annotations
 from typer.testing import CliRunner
 
 from pipeline import commands  # noqa: F401  (registers the sub-commands)
-from pipeline.cli import app
+from pipeline.cli.app import app
 
 
 def test_validate_without_a_policy_says_where_it_looked(lime_path, tmp_path):

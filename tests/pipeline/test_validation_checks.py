@@ -14,7 +14,7 @@ from pipeline.validation.sampling import (
     sample_grid,
 )
 from schemas.errors import ConfigError, StageError
-from schemas.stages import Grid, GridAxis, ValidateSettings
+from schemas.settings import Grid, GridAxis, ValidateSettings
 from tests.pipeline import validate_policies as vp
 
 SETTINGS = ValidateSettings()
@@ -168,7 +168,7 @@ def test_responsiveness_is_zero_for_always_drift(setup):
 
 
 def test_randomized_weights_change_a_numpy_mlp(setup):
-    from pipeline.policy import NumpyMlp
+    from pipeline.training.trained import NumpyMlp
 
     spec, space, bg = setup
     rng = np.random.default_rng(0)

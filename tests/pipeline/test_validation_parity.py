@@ -108,11 +108,11 @@ def test_name_mismatches_are_errors(trained):
 
 
 def test_the_real_export_path_is_checked(tmp_path):
-    """SB3 policy -> pipeline.export -> flight_bundle NumpyPolicy; then a corrupted weight."""
+    """SB3 policy -> pipeline.training.export -> flight_bundle NumpyPolicy; then a corrupted weight."""
     gym = pytest.importorskip("gymnasium")
     sb3 = pytest.importorskip("stable_baselines3")
-    export = pytest.importorskip("pipeline.export")
-    from flight_bundle.policy import NumpyPolicy
+    export = pytest.importorskip("pipeline.training.export")
+    from flight_bundle.inference import NumpyPolicy
     from schemas.specs import FeatureComponent, ObservationSpec
 
     class Box(gym.Env):

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.policy import load_trained
 from pipeline.runner import run_pipeline
 from pipeline.stages.base import NullProgress
 from pipeline.stages.train import TrainStage, checkpoints, training_mission
-from pipeline.warm_start import actor_parameters, fit_actor, teacher_states
+from pipeline.training.trained import load_trained
+from pipeline.training.warm_start import actor_parameters, fit_actor, teacher_states
 from schemas.errors import ConfigError
 from schemas.loader import load_mission
 from tests.pipeline.tiny import TINY_TRAIN, NoTwin

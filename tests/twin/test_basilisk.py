@@ -72,7 +72,7 @@ def reference_mission(tmp_path: Path):
 
 def reference_sim(tmp_path: Path):
     """A BasiliskSim in the reference's initial state, with the reference's mu and field."""
-    from twin.basilisk.sim import BasiliskSim, DipoleField, InitialState
+    from twin.engines.basilisk.sim import BasiliskSim, DipoleField, InitialState
 
     params = json.loads((REF / "params_cubesat3u.json").read_text())
     start = params["initial_state"]
@@ -141,7 +141,7 @@ def test_sun_elements_point_at_the_equinox_sun():
     from datetime import UTC, datetime
 
     from schemas.orbit import MU_EARTH
-    from twin.basilisk.sim import elements_to_rv, sun_elements
+    from twin.engines.basilisk.sim import elements_to_rv, sun_elements
 
     el = sun_elements(datetime(2021, 3, 20, 12, tzinfo=UTC))
     r, _ = elements_to_rv(MU_EARTH, {"a": el["a"], "e": el["e"], "i": el["i"],
@@ -200,7 +200,7 @@ def test_missing_extra_is_a_config_error(monkeypatch):
     import builtins
 
     from schemas.errors import ConfigError
-    from twin.basilisk.engine import require_basilisk
+    from twin.engines.basilisk.engine import require_basilisk
 
     real = builtins.__import__
 

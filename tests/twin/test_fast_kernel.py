@@ -1,4 +1,4 @@
-"""The compiled fast fidelity (twin.fast_kernel) against the numpy path it mirrors (twin.native).
+"""The compiled fast fidelity (twin.engines.fast_kernel) against the numpy path it mirrors (twin.engines.native).
 
 The two differ only in rounding (numpy's SIMD transcendental functions and BLAS products against
 the C library and plain loops), so they agree to ~1e-12 over one interval from the same state and
@@ -132,8 +132,8 @@ def test_vec_env_copies_equal_single_envs_bit_for_bit(lime):
 
 
 def test_compiled_mrps_are_the_numpy_bits():
-    from twin import fast_kernel
-    from twin.attitude import dcm_to_mrp, quaternion_to_dcm
+    from twin.engines import fast_kernel
+    from twin.physics.attitude import dcm_to_mrp, quaternion_to_dcm
 
     rng = np.random.default_rng(5)
     q = rng.normal(size=(400, 4))

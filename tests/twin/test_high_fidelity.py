@@ -12,8 +12,8 @@ import pytest
 
 import twin
 from schemas.loader import load_mission
-from twin.attitude import mrp_to_dcm
-from twin.high_fidelity import mrp_feedback, sun_guidance
+from twin.engines.high_fidelity import mrp_feedback, sun_guidance
+from twin.physics.attitude import mrp_to_dcm
 from twin.state import SatState
 
 ROOT = Path(__file__).resolve().parents[2]

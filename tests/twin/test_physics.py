@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from schemas.orbit import MU_EARTH, R_EARTH, Orbit
-from twin.attitude import (
+from twin.physics.attitude import (
     dcm_to_mrp,
     dcm_to_rpy,
     frame_rotation,
@@ -16,9 +16,9 @@ from twin.attitude import (
     mrp_rate,
     mrp_to_dcm,
 )
-from twin.environment import magnetic_field_N, sun_direction_N, sunlit_cylindrical
-from twin.momentum import magnetorquer_dipoles, magnetorquer_torque
-from twin.orbit import OrbitModel
+from twin.physics.environment import magnetic_field_N, sun_direction_N, sunlit_cylindrical
+from twin.physics.momentum import magnetorquer_dipoles, magnetorquer_torque
+from twin.physics.orbit import OrbitModel
 
 
 def _orbit(**fields) -> Orbit:
@@ -48,7 +48,7 @@ def test_eclipse_fraction_cylindrical_beta_zero():
     # 500 km -> 0.3779, i.e. 35.8 min of a 94.6 min orbit.
     from datetime import UTC, datetime
 
-    from twin.environment import seconds_since_j2000
+    from twin.physics.environment import seconds_since_j2000
 
     model = OrbitModel.from_orbit(_orbit(altitude="500 km", inclination="0 deg", j2=False))
     t = np.linspace(0.0, model.period_s, 20001)[:-1]
@@ -66,7 +66,7 @@ def test_sun_direction_at_the_solstice():
     # June solstice 2021-06-21 03:32 UTC: ecliptic longitude 90 deg, declination +23.44 deg.
     from datetime import UTC, datetime
 
-    from twin.environment import seconds_since_j2000
+    from twin.physics.environment import seconds_since_j2000
 
     s, d = sun_direction_N(np.array(seconds_since_j2000(datetime(2021, 6, 21, 3, 32, tzinfo=UTC))))
     assert math.degrees(math.asin(s[2])) == pytest.approx(23.44, abs=0.02)

@@ -1,0 +1,448 @@
+"""Intake of drop-in updates: find complete, signed, fresh updates in the exchange directory.
+
+The exchange directory is a mount the ground writes to, possibly a network or FUSE file system
+with no change notification, so it is **polled** (``os.scandir`` plus ``lstat``, a few tens of
+microseconds for an empty directory: see ``benchmarks/updates.py``); where inotify works, the
+watcher skips the scans of an idle, empty directory (:mod:`flight_bundle.updates.dirwatch`). Each scan looks at every
+entry and gives it one verdict:
+
+* **wait**: not complete yet (no ``update.json``, a listed file missing or shorter than the
+  manifest says, or its hash not matching yet). Half-copied files are never read as content.
+  An entry that stops changing and is still not an update is refused after
+  ``limits.settle_s``; a *signed* manifest whose files stay incomplete gets
+  ``limits.incomplete_timeout_s`` (an upload may resume on the next ground pass).
+* **reject** (moved to ``rejected/`` with a ``.reason`` file beside it): a symbolic link
+  (never followed), a hard link, a plain file at the top, a device or pipe, a file larger than
+  the limits, names that are not plain, an unsigned or forged manifest, another mission or
+  bundle, a hook when hooks are disabled, a version not above the last one of its kind, files
+  not listed in the manifest, more entries than ``limits.max_entries`` (a flood).
+* **ready**: every file's size and sha256 match the signed manifest. The files are copied
+  (opened with ``O_NOFOLLOW``) into the state directory's staging area and hashed again from the
+  copy, so what is validated and installed is exactly what was signed, whatever happens to the
+  exchange directory afterwards.
+
+The caller (:mod:`flight_bundle.updates.watcher`) validates a ready update, installs it or rejects it,
+and then calls :meth:`Intake.archive` or :meth:`Intake.reject`: nothing is deleted, and
+nothing is processed twice.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import shutil
+import stat
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pydantic import ValidationError
+
+from flight_bundle.updates.signature import PublicKey, verify_manifest
+from flight_bundle.updates.store import fsync_dir, write_durable
+from schemas.errors import UpdateError
+from schemas.update import MANIFEST_NAME, UpdateLimits, UpdateManifest, safe_name
+
+ARCHIVE_DIR = "archive"
+REJECTED_DIR = "rejected"
+#: Default state directory, inside the exchange directory (override with FLIGHT_BUNDLE_STATE).
+STATE_DIR = ".state"
+RESERVED = frozenset({ARCHIVE_DIR, REJECTED_DIR, STATE_DIR})
+#: Most directory entries inside one update (its files, the manifest, a copier's temp files).
+MAX_CHILDREN = 24
+_READ_CHUNK = 1 << 20
+
+
+@dataclass(frozen=True)
+class Ready:
+    """A complete, signed, fresh update whose files were copied and re-hashed.
+
+    Attributes:
+        entry: Its name in the exchange directory.
+        manifest: The verified manifest.
+        staged: Directory holding the verified copies of its files.
+    """
+
+    entry: str
+    manifest: UpdateManifest
+    staged: Path
+
+
+@dataclass(frozen=True)
+class Rejected:
+    """An entry refused by the intake, already moved to ``rejected/``.
+
+    Attributes:
+        entry: Its name in the exchange directory (as received, possibly hostile).
+        reason: Why, in the project's message form.
+        manifest: The manifest when one could be read and checked, else None.
+        moved_to: Where it now is, or None when it could not be moved.
+    """
+
+    entry: str
+    reason: str
+    manifest: UpdateManifest | None = None
+    moved_to: str | None = None
+
+
+@dataclass
+class _Track:
+    fingerprint: tuple
+    last_change: float
+
+
+@dataclass
+class _Verdict:
+    kind: str  # "wait" | "reject" | "ready"
+    reason: str = ""
+    manifest: UpdateManifest | None = None
+    signed_wait: bool = False
+
+
+@dataclass
+class Intake:
+    """Scans the exchange directory; see the module docstring for the verdicts.
+
+    Args:
+        exchange: The exchange directory the ground drops updates into.
+        staging: Where verified copies are placed (inside the state directory).
+        limits: Sizes, counts and patience.
+        mission: This bundle's mission name.
+        bundle_id: This bundle's identity (:func:`flight_bundle.updates.signature.bundle_id`).
+        key: The ground public key, or None (then every update is refused as unverifiable).
+        hooks_enabled: Whether script hooks may be accepted.
+        last_version: Kind -> highest version consumed so far (persisted by the caller).
+        clock: Monotonic clock [s] (injectable for tests).
+    """
+
+    exchange: Path
+    staging: Path
+    limits: UpdateLimits
+    mission: str
+    bundle_id: str
+    key: PublicKey | None
+    hooks_enabled: bool
+    last_version: Callable[[str], int]
+    clock: Callable[[], float] = time.monotonic
+    _tracks: dict[str, _Track] = field(default_factory=dict)
+    _hashes: dict[tuple, str] = field(default_factory=dict)
+    _stuck: set[str] = field(default_factory=set)
+    _moves: int = 0
+    #: Entries (other than the reserved folders) the last scan found; 0 means nothing to wait on.
+    entries_seen: int = 0
+
+    def __post_init__(self) -> None:
+        self.exchange = Path(self.exchange)
+        self.staging = Path(self.staging)
+        for sub in (ARCHIVE_DIR, REJECTED_DIR):
+            ensure_real_dir(self.exchange / sub)
+        self.staging.mkdir(parents=True, exist_ok=True)
+
+    # -- one scan -----------------------------------------------------------------------
+
+    def scan(self, stage: bool = True) -> tuple[list[Rejected], Ready | None]:
+        """Look at every entry once; return the rejections made and at most one ready update.
+
+        Rejected entries are moved at once (at most ``limits.max_moves_per_scan`` per scan);
+        a ready update stays where it is until the caller archives or rejects it.
+
+        Args:
+            stage: Copy out a ready update; False while the caller is busy with another (the
+                ready one is then left for a later scan).
+        """
+        self._moves = 0
+        now = self.clock()
+        try:
+            names = [e.name for e in os.scandir(self.exchange) if e.name not in RESERVED]
+        except OSError as exc:
+            raise UpdateError(
+                f"{self.exchange}: cannot list the exchange directory ({exc.strerror})"
+            ) from exc
+        names = [n for n in names if n not in self._stuck]
+        self.entries_seen = len(names)
+        for gone in set(self._tracks) - set(names):
+            del self._tracks[gone]
+        names.sort(key=lambda n: (self._mtime(n), n))
+        rejected: list[Rejected] = []
+        limit = self.limits.max_entries
+        if len(names) > limit:
+            flood, names = names[limit:], names[:limit]
+            for name in flood:
+                if self._moves >= self.limits.max_moves_per_scan:
+                    break
+                rejected.append(self.reject(
+                    name,
+                    f"{self.exchange}: flood: {len(flood) + limit} entries at once, more than "
+                    f"the {limit} looked at per scan; the newest are refused (hint: send fewer "
+                    "updates per pass)",
+                ))
+        ready: Ready | None = None
+        for name in names:
+            if self._moves >= self.limits.max_moves_per_scan:
+                break
+            try:
+                verdict = self._judge(name, now)
+            except OSError as exc:  # vanished or unreadable mid-scan: look again next time
+                if not (self.exchange / name).exists() and not os.path.islink(
+                    self.exchange / name
+                ):
+                    continue
+                verdict = _Verdict("wait", f"{name}: unreadable ({exc.strerror})")
+            if verdict.kind == "wait":
+                track = self._tracks.get(name)
+                patience = (
+                    self.limits.incomplete_timeout_s if verdict.signed_wait
+                    else self.limits.settle_s
+                )
+                if track is not None and now - track.last_change >= patience:
+                    rejected.append(self.reject(
+                        name,
+                        f"{name}: still not a complete update after {patience:g} s without "
+                        f"change: {verdict.reason}",
+                        verdict.manifest,
+                    ))
+                continue
+            if verdict.kind == "reject":
+                rejected.append(self.reject(name, verdict.reason, verdict.manifest))
+                continue
+            if stage and ready is None and verdict.manifest is not None:
+                try:
+                    ready = self._stage(name, verdict.manifest)
+                except UpdateError as exc:
+                    rejected.append(self.reject(name, str(exc), verdict.manifest))
+        return rejected, ready
+
+    def _mtime(self, name: str) -> float:
+        try:
+            return os.lstat(self.exchange / name).st_mtime
+        except OSError:
+            return 0.0
+
+    # -- the verdict on one entry ---------------------------------------------------------
+
+    def _judge(self, name: str, now: float) -> _Verdict:  # noqa: C901 - one flat list of checks
+        path = self.exchange / name
+        st = os.lstat(path)
+        if stat.S_ISLNK(st.st_mode):
+            try:
+                target = os.readlink(path)[:120]
+            except OSError:
+                target = "?"
+            return _Verdict("reject", f"{name}: symbolic link to {target!r}: links are never "
+                                      "followed out of (or within) the exchange directory")
+        if stat.S_ISREG(st.st_mode):
+            return _Verdict("reject", f"{name}: a plain file is not an update; an update is a "
+                                      f"directory holding {MANIFEST_NAME} and its files")
+        if not stat.S_ISDIR(st.st_mode):
+            return _Verdict("reject", f"{name}: not a regular directory (device, pipe or "
+                                      "socket); refused")
+        children: dict[str, os.stat_result] = {}
+        with os.scandir(path) as it:
+            for entry in it:
+                children[entry.name] = entry.stat(follow_symlinks=False)
+                if len(children) > MAX_CHILDREN:
+                    return _Verdict("reject", f"{name}: more than {MAX_CHILDREN} files in one "
+                                              "update; refused")
+        fingerprint = (st.st_mtime_ns, tuple(sorted(
+            (n, s.st_size, s.st_mtime_ns) for n, s in children.items()
+        )))
+        track = self._tracks.get(name)
+        if track is None or track.fingerprint != fingerprint:
+            self._tracks[name] = _Track(fingerprint, now)
+        if not safe_name(name):
+            return _Verdict("wait", f"entry name {name[:80]!r} is not a plain name (letters, "
+                                    "digits, '._-', at most 64 characters)")
+        for child, cst in children.items():
+            if stat.S_ISLNK(cst.st_mode):
+                return _Verdict("reject", f"{name}/{child[:80]}: symbolic link: links are never "
+                                          "followed; refused")
+            if not stat.S_ISREG(cst.st_mode):
+                return _Verdict("reject", f"{name}/{child[:80]}: not a regular file (a "
+                                          "directory, device or pipe); refused")
+            if cst.st_nlink > 1:
+                return _Verdict("reject", f"{name}/{child[:80]}: hard link ({cst.st_nlink} names "
+                                          "for one file, possibly outside the exchange "
+                                          "directory); refused")
+            if cst.st_size > self.limits.max_file_bytes:
+                return _Verdict("reject", f"{name}/{child[:80]}: {cst.st_size} bytes, larger "
+                                          f"than the {self.limits.max_file_bytes}-byte limit; "
+                                          "refused")
+        if MANIFEST_NAME not in children:
+            return _Verdict("wait", f"no {MANIFEST_NAME} yet")
+        if children[MANIFEST_NAME].st_size > self.limits.max_manifest_bytes:
+            return _Verdict("reject", f"{name}/{MANIFEST_NAME}: "
+                                      f"{children[MANIFEST_NAME].st_size} bytes, larger than "
+                                      f"{self.limits.max_manifest_bytes}; refused")
+        raw = _read_nofollow(path / MANIFEST_NAME, self.limits.max_manifest_bytes)
+        try:
+            data = json.loads(raw)
+        except (ValueError, UnicodeDecodeError) as exc:
+            return _Verdict("wait", f"{MANIFEST_NAME} is not (yet) valid JSON ({exc})")
+        try:
+            manifest = UpdateManifest.model_validate(data)
+        except ValidationError as exc:
+            errs = "; ".join(
+                f"{'.'.join(str(p) for p in e['loc']) or 'manifest'}: {e['msg']}"
+                for e in exc.errors()[:4]
+            )
+            return _Verdict("reject", f"{name}/{MANIFEST_NAME}: invalid manifest: {errs}")
+        where = f"{name}/{MANIFEST_NAME}"
+        if manifest.mission != self.mission:
+            return _Verdict("reject", f"{where}: mission: this bundle flies {self.mission!r}, "
+                                      f"the update is for {manifest.mission!r}; refused",
+                            manifest)
+        if manifest.bundle_id != self.bundle_id[: len(manifest.bundle_id)]:
+            return _Verdict("reject", f"{where}: bundle_id: built for bundle "
+                                      f"{manifest.bundle_id[:16]}, this is {self.bundle_id[:16]}; "
+                                      "hint: build it with --bundle pointing at the flying bundle",
+                            manifest)
+        if self.key is None:
+            return _Verdict("reject", f"{where}: this bundle carries no ground key, so no update "
+                                      "can be verified; refused", manifest)
+        try:
+            verify_manifest(manifest, self.key, where)
+        except UpdateError as exc:
+            return _Verdict("reject", str(exc), manifest)
+        last = self.last_version(manifest.kind)
+        if manifest.version <= last:
+            return _Verdict("reject", f"{where}: version: {manifest.version} is not above the "
+                                      f"last {manifest.kind} version {last} (a replay or a "
+                                      "stale update); refused", manifest)
+        if manifest.kind == "hook" and not self.hooks_enabled:
+            return _Verdict("reject", f"{where}: kind: script hooks are disabled in this bundle "
+                                      "(bundle.hooks_enabled is false); refused", manifest)
+        total = sum(f.size for f in manifest.files)
+        if total > self.limits.max_update_bytes:
+            return _Verdict("reject", f"{where}: files add up to {total} bytes, more than the "
+                                      f"{self.limits.max_update_bytes}-byte limit; refused",
+                            manifest)
+        listed = {f.name for f in manifest.files}
+        for f in manifest.files:
+            cst = children.get(f.name)
+            if cst is None:
+                return _Verdict("wait", f"{f.name}: not there yet", manifest, signed_wait=True)
+            if cst.st_size < f.size:
+                return _Verdict("wait", f"{f.name}: {cst.st_size} of {f.size} bytes",
+                                manifest, signed_wait=True)
+            if cst.st_size > f.size:
+                return _Verdict("reject", f"{name}/{f.name}: {cst.st_size} bytes, the signed "
+                                          f"manifest says {f.size}; refused", manifest)
+        extra = sorted(set(children) - listed - {MANIFEST_NAME})
+        if extra:
+            return _Verdict("wait", f"files not listed in the manifest: "
+                                    f"{[e[:40] for e in extra[:4]]}", manifest)
+        for f in manifest.files:
+            cst = children[f.name]
+            key = (name, f.name, cst.st_size, cst.st_mtime_ns, cst.st_ino)
+            digest = self._hashes.get(key)
+            if digest is None:
+                digest = _hash_nofollow(path / f.name, f.size)
+                self._hashes[key] = digest
+            if digest != f.sha256:
+                return _Verdict("wait", f"{f.name}: sha256 {digest[:12]}... is not the signed "
+                                        f"{f.sha256[:12]}...", manifest, signed_wait=True)
+        return _Verdict("ready", manifest=manifest)
+
+    # -- staging, archive, reject -----------------------------------------------------------
+
+    def _stage(self, name: str, manifest: UpdateManifest) -> Ready:
+        dest = self.staging / f"{manifest.kind}-{manifest.version}"
+        shutil.rmtree(dest, ignore_errors=True)
+        dest.mkdir(parents=True)
+        for f in manifest.files:
+            data = _read_nofollow(self.exchange / name / f.name, f.size)
+            digest = hashlib.sha256(data).hexdigest()
+            if len(data) != f.size or digest != f.sha256:
+                shutil.rmtree(dest, ignore_errors=True)
+                raise UpdateError(
+                    f"{name}/{f.name}: changed while being copied (sha256 {digest[:12]}..., "
+                    f"signed {f.sha256[:12]}...); refused"
+                )
+            write_durable(dest / f.name, data)
+        write_durable(dest / MANIFEST_NAME,
+                       json.dumps(manifest.model_dump(mode="json"), indent=2).encode())
+        fsync_dir(dest)
+        return Ready(entry=name, manifest=manifest, staged=dest)
+
+    def archive(self, entry: str, status: str) -> str | None:
+        """Move a processed update to ``archive/`` (status is recorded beside it)."""
+        return self._move(entry, ARCHIVE_DIR, status)
+
+    def reject(self, entry: str, reason: str, manifest: UpdateManifest | None = None) -> Rejected:
+        """Move an entry to ``rejected/`` with a ``.reason`` file and return the rejection."""
+        moved = self._move(entry, REJECTED_DIR, reason)
+        self._tracks.pop(entry, None)
+        if moved is None:
+            reason = f"{reason} (could not be moved to {REJECTED_DIR}/; it is ignored from now on)"
+        return Rejected(entry=entry, reason=reason, manifest=manifest, moved_to=moved)
+
+    def _move(self, entry: str, folder: str, note: str) -> str | None:
+        self._moves += 1
+        stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+        clean = "".join(c if c.isalnum() or c in "._-" else "_" for c in entry)[:64] or "_"
+        clean = clean.lstrip(".") or "_"
+        dest_dir = self.exchange / folder
+        dest = dest_dir / f"{stamp}-{clean}"
+        n = 1
+        while os.path.lexists(dest) or os.path.lexists(f"{dest}.reason"):
+            n += 1
+            dest = dest_dir / f"{stamp}-{clean}-{n}"
+        try:
+            os.rename(self.exchange / entry, dest)
+        except OSError:
+            self._stuck.add(entry)
+            return None
+        with contextlib.suppress(OSError):  # the move is what matters; the event has the reason
+            Path(f"{dest}.reason").write_text(note + "\n", encoding="utf-8")
+        return f"{folder}/{dest.name}"
+
+
+def make_hook(runtime, exchange: Path):
+    """The serve loop's hook between cycles (see :func:`flight_bundle.updates.watcher.make_hook`)."""
+    from flight_bundle.updates.watcher import make_hook as _make_hook
+
+    return _make_hook(runtime, exchange)
+
+
+def ensure_real_dir(path: Path) -> None:
+    """Create ``path`` as a directory, refusing a link or file planted in its place.
+
+    Raises:
+        UpdateError: something that is not a real directory already has that name.
+    """
+    with contextlib.suppress(FileExistsError):
+        os.mkdir(path)
+    st = os.lstat(path)
+    if not stat.S_ISDIR(st.st_mode):
+        raise UpdateError(
+            f"{path}: expected a directory of the update watcher, found a "
+            f"{'symbolic link' if stat.S_ISLNK(st.st_mode) else 'non-directory'}; the watcher "
+            "will not write through it (hint: remove it on the ground side)"
+        )
+
+
+def _read_nofollow(path: Path, limit: int) -> bytes:
+    """Read at most ``limit`` bytes of a regular file without following a link."""
+    fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | getattr(os, "O_NONBLOCK", 0))
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise UpdateError(f"{path}: not a regular file; refused")
+        chunks, n = [], 0
+        while n <= limit:
+            chunk = os.read(fd, min(_READ_CHUNK, limit + 1 - n))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            n += len(chunk)
+        return b"".join(chunks)
+    finally:
+        os.close(fd)
+
+
+def _hash_nofollow(path: Path, limit: int) -> str:
+    return hashlib.sha256(_read_nofollow(path, limit)).hexdigest()
+
+

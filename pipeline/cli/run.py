@@ -1,0 +1,187 @@
+"""``pipeline run``: parse, call :func:`pipeline.runner.run_pipeline`, print progress and a summary."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+from rich.table import Table
+
+from pipeline.cli.app import MissionArg, OverridesArg, app, err, fail, out
+from schemas.errors import PipelineError
+
+
+class _RichTask:
+    def __init__(self, progress: Progress, task_id: Any):
+        self._progress = progress
+        self._id = task_id
+
+    def advance(self, amount: float = 1.0) -> None:
+        self._progress.advance(self._id, amount)
+
+    def update(self, completed: float, total: float | None = None) -> None:
+        if total is None:
+            self._progress.update(self._id, completed=completed)
+        else:
+            self._progress.update(self._id, completed=completed, total=total)
+
+    def done(self) -> None:
+        task = self._progress.tasks[self._progress.task_ids.index(self._id)]
+        if task.total is not None:
+            self._progress.update(self._id, completed=task.total)
+        self._progress.stop_task(self._id)
+
+
+class RichProgress:
+    """A :class:`pipeline.stages.base.Progress` drawn with rich bars on stderr."""
+
+    def __init__(self) -> None:
+        self.bars = Progress(
+            TextColumn("[bold blue]{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+            console=err,
+            transient=False,
+        )
+
+    def __enter__(self) -> RichProgress:
+        self.bars.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.bars.stop()
+
+    def task(self, description: str, total: float | None) -> _RichTask:
+        return _RichTask(self.bars, self.bars.add_task(description, total=total))
+
+    def log(self, message: str) -> None:
+        self.bars.console.print(message, markup=False, highlight=False)
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def summary_table(results: list[Any], run_dir: Path) -> Table:
+    """One row per stage: status, time, key figures and where its artifacts are."""
+    table = Table(title=f"pipeline run: {run_dir}")
+    table.add_column("stage", style="cyan")
+    table.add_column("status")
+    table.add_column("time", justify="right")
+    table.add_column("metrics", overflow="fold")
+    table.add_column("artifacts", overflow="fold")
+    colour = {"ran": "green", "resumed": "green", "cached": "dim", "reused": "dim"}
+    for r in results:
+        metrics = r.summary.get("metrics", {}) if isinstance(r.summary, dict) else {}
+        artifacts = r.summary.get("artifacts", {}) if isinstance(r.summary, dict) else {}
+        where = [str(r.out_dir / path) for path in artifacts.values()] if r.out_dir else []
+        if r.out_dir and not where:
+            where = [str(r.out_dir)]
+        status = r.status + (f" ({r.note})" if r.note else "")
+        table.add_row(
+            r.name,
+            f"[{colour.get(r.status, 'yellow')}]{status}[/]",
+            f"{r.duration_s:.1f} s" if r.duration_s else "-",
+            "\n".join(f"{k}={_fmt(v)}" for k, v in metrics.items()),
+            "\n".join(where),
+        )
+    return table
+
+
+@app.command()
+def run(
+    mission: MissionArg,
+    overrides: OverridesArg = None,
+    out_dir: Annotated[
+        Path | None,
+        typer.Option("--out", help="Run directory (default runs/<mission>/<config hash>/)."),
+    ] = None,
+    only: Annotated[
+        str | None, typer.Option("--only", help="Run just this stage (rerun even if finished).")
+    ] = None,
+    from_: Annotated[
+        str | None,
+        typer.Option("--from", help="Rerun this stage and every stage after it."),
+    ] = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Bundle even if validation fails its gate.")
+    ] = False,
+    executor: Annotated[
+        str, typer.Option("--executor", help="Where trials run: local (default) or ray.")
+    ] = "local",
+    address: Annotated[
+        str | None, typer.Option("--address", help="Ray cluster to join (default: start one).")
+    ] = None,
+    storage: Annotated[
+        str | None,
+        typer.Option("--storage", help="Artifact root every node can reach (default runs/)."),
+    ] = None,
+    cpus_per_trial: Annotated[
+        float | None, typer.Option("--cpus-per-trial", help="Ray CPUs per trial (default 1).")
+    ] = None,
+    max_retries: Annotated[
+        int | None, typer.Option("--max-retries", help="Ray retries of a killed trial (3).")
+    ] = None,
+) -> None:
+    """Run twin -> train -> validate -> bundle; finished stages with unchanged inputs are skipped.
+
+    Several mission files, comma lists (train.learning_rate=1e-4,3e-4) or lists in the file
+    make a sweep: every trial trains, one table lands in the sweep dir, the best one goes on.
+    """
+    from pipeline.cli.sweep import run_sweep_command, split_missions, storage_root, wants_sweep
+    from pipeline.runner import default_run_dir, run_pipeline
+    from schemas.loader import compose, load_mission
+
+    try:
+        missions, overrides = split_missions(mission, overrides)
+        ray_options = {"address": address, "cpus_per_trial": cpus_per_trial,
+                       "max_retries": max_retries}
+        if wants_sweep(missions, overrides, executor, ray_options):
+            run_sweep_command(
+                missions, overrides, executor=executor, out_dir=out_dir, storage=storage,
+                force=force, only=only, from_=from_, ray_options=ray_options,
+            )
+            return
+        config = load_mission(mission, overrides or ())
+        composed = compose(mission, overrides or ())
+        runs_root = storage_root(storage) if storage is not None else Path("runs")
+        run_dir = out_dir if out_dir is not None else default_run_dir(config, runs_root)
+        out.print(f"mission {config.name!r} -> {run_dir}", highlight=False)
+        with RichProgress() as progress:
+            results = run_pipeline(
+                config,
+                run_dir,
+                only=only,
+                from_=from_,
+                force=force,
+                progress=progress,
+                composed=composed,
+                reuse_siblings=out_dir is None,
+            )
+    except PipelineError as exc:
+        fail(exc)
+    if out_dir is None:
+        latest = run_dir.parent / "latest"
+        try:
+            if latest.is_symlink() or not latest.exists():
+                tmp = run_dir.parent / f".latest.{os.getpid()}"
+                tmp.unlink(missing_ok=True)
+                tmp.symlink_to(run_dir.name)
+                os.replace(tmp, latest)
+        except OSError:
+            pass  # a convenience link only
+    out.print(summary_table(results, run_dir))

@@ -1,0 +1,67 @@
+"""``pipeline keygen`` and ``pipeline update make``: the ground side of drop-in updates.
+
+The CLI parses and prints; the work is in :mod:`pipeline.signing`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from pipeline.cli.app import app, fail, out
+from schemas.errors import PipelineError
+
+update_app = typer.Typer(
+    name="update",
+    help="Build signed drop-in updates for a flying bundle.",
+    no_args_is_help=True,
+    add_completion=False,
+)
+app.add_typer(update_app, name="update")
+
+
+@app.command()
+def keygen(
+    out_dir: Annotated[Path, typer.Option("--out", help="Directory for the key pair.")],
+    force: Annotated[bool, typer.Option("--force", help="Replace an existing key.")] = False,
+) -> None:
+    """Make an Ed25519 key pair for signing updates (the bundle stage embeds the public half)."""
+    from pipeline.signing import SECRET_FILE
+    from pipeline.signing import keygen as make_key
+
+    try:
+        pub = make_key(out_dir, overwrite=force)
+    except PipelineError as exc:
+        fail(exc)
+    out.print(f"[green]ok[/] key {pub.key_id}: secret {out_dir / SECRET_FILE} (mode 0600, keep "
+              f"it on the ground), public {out_dir / 'update_key.json'}", highlight=False)
+
+
+@update_app.command("make")
+def make(
+    kind: Annotated[str, typer.Argument(help="policy, translator, config or hook.")],
+    files: Annotated[list[Path], typer.Argument(
+        help="policy: policy.npz policy.json; translator: translator.json; config: "
+             "runtime_config.json; hook: hook.py.")],
+    bundle: Annotated[Path, typer.Option("--bundle", help="The flying bundle (dir or archive).")],
+    key: Annotated[Path, typer.Option("--key", help="Secret key file or key directory.")],
+    out_dir: Annotated[Path, typer.Option("--out", help="Update directory to write.")],
+    version: Annotated[int | None, typer.Option(
+        "--version", help="Update version (default: UNIX time in seconds).")] = None,
+    description: Annotated[str, typer.Option("--description", help="One line.")] = "",
+) -> None:
+    """Build a signed update directory ready to drop into the exchange directory."""
+    from pipeline.signing import make_update
+
+    try:
+        manifest = make_update(kind, files, bundle=bundle, key=key, out_dir=out_dir,
+                               version=version, description=description)
+    except PipelineError as exc:
+        fail(exc)
+    out.print(
+        f"[green]ok[/] {manifest.kind} update v{manifest.version} for mission "
+        f"{manifest.mission!r} (bundle {manifest.bundle_id[:16]}), signed by "
+        f"{manifest.key_id}: {out_dir}", highlight=False,
+    )

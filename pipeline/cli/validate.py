@@ -1,0 +1,111 @@
+"""``pipeline validate``: validate a trained policy (and optionally its flight bundle) by hand.
+
+``pipeline run`` runs the validate stage inside the run dir; this command validates any policy
+(a checkpoint, another run's best policy) into a directory of your choice, and with
+``--bundle`` also compares the bundle's numpy policy with the torch policy on the validation
+states. ``--parity-only`` skips everything else and reuses a finished validate dir's states.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from pipeline.cli.app import MissionArg, OverridesArg, app, fail, out
+from schemas.errors import PipelineError
+
+
+@app.command()
+def validate(
+    mission: MissionArg,
+    overrides: OverridesArg = None,
+    policy: Annotated[
+        Path | None,
+        typer.Option(
+            "--policy", help="Train output dir, best/ dir or checkpoint (default: the run dir's)."
+        ),
+    ] = None,
+    bundle: Annotated[
+        Path | None,
+        typer.Option("--bundle", help="Flight bundle dir or archive to compare (numpy vs torch)."),
+    ] = None,
+    out_dir: Annotated[
+        Path | None,
+        typer.Option("--out", help="Report dir (default <run dir>/validate-cli/)."),
+    ] = None,
+    parity_only: Annotated[
+        bool,
+        typer.Option(
+            "--parity-only", help="With --bundle: only the parity check, on the states of --out."
+        ),
+    ] = False,
+) -> None:
+    """Validate a policy: input-space plots, sanity cases, responsiveness, survival, gate."""
+    from pipeline.runner import default_run_dir
+    from schemas.loader import load_mission
+
+    try:
+        config = load_mission(mission, overrides or ())
+        run_dir = default_run_dir(config)
+        policy_path = policy if policy is not None else run_dir / "train"
+        target = out_dir if out_dir is not None else run_dir / "validate-cli"
+        if parity_only:
+            _parity_only(config, policy_path, bundle, target)
+            return
+        from pipeline.stages.validate import validate_policy
+        from pipeline.training.trained import load_trained
+
+        trained = load_trained(policy_path)
+        exported = None
+        if bundle is not None:
+            from flight_bundle.bundle import load_bundle
+
+            exported = load_bundle(bundle).policy
+        out.print(f"validating {trained.path} -> {target}", highlight=False)
+        report = validate_policy(
+            config, trained, target, policy_label=str(trained.path), exported=exported,
+            progress=_Printer(),
+        )
+    except PipelineError as exc:
+        fail(exc)
+    _print_gate(report["gate"], target)
+    par = report.get("parity", {})
+    if "max_abs_difference" in par:
+        out.print(f"parity: largest probability difference {par['max_abs_difference']:.3g}")
+    if not report["gate"]["passed"]:
+        raise typer.Exit(code=1)
+
+
+class _Printer:
+    def task(self, description, total):
+        from pipeline.stages.base import NullProgress
+
+        return NullProgress().task(description, total)
+
+    def log(self, message: str) -> None:
+        out.print(message, highlight=False, markup=False)
+
+
+def _print_gate(gate: dict, target: Path) -> None:
+    verdict = "[green]passed[/]" if gate["passed"] else "[bold red]FAILED[/]"
+    out.print(f"gate {verdict}; report: {target / 'report.md'}")
+    for reason in gate["reasons"]:
+        out.print(f"  - {reason}", highlight=False, markup=False)
+
+
+def _parity_only(config, policy_path: Path, bundle: Path | None, target: Path) -> None:
+    from pipeline.validation.parity import check_bundle
+    from schemas.errors import StageError
+
+    if bundle is None:
+        raise StageError("--parity-only: give the bundle to compare with --bundle PATH")
+    result = check_bundle(bundle, policy_path, target, config.validate_settings.parity_tolerance)
+    verdict = "[green]ok[/]" if result["passed"] else "[bold red]FAILED[/]"
+    out.print(
+        f"parity {verdict}: largest probability difference {result['max_abs_difference']:.3g} "
+        f"over {result['states']} states (tolerance {result['tolerance']:.3g})"
+    )
+    if not result["passed"]:
+        raise typer.Exit(code=1)

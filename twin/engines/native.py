@@ -1,0 +1,483 @@
+"""The native numpy engine: every copy stepped in array operations.
+
+Two fidelities (``mission.twin.fidelity``):
+
+``fast`` (default, reduced order). Each decision interval is cut into substeps of
+``twin.integrator_step`` (60 s by default); the orbit, Sun and shadow are evaluated analytically
+at ``twin.eclipse_step`` samples in one array call, so eclipse entry and exit are resolved to
+that step.
+
+- Controlled actions (charge, desaturate, payload) *slew at rate then hold*: each substep the
+  body turns about the eigenaxis toward the reference (the action's panel normal at the Sun,
+  +z at nadir with +x along track, or the attitude held when the action began) as the MRP
+  loop ``K``, ``P`` would with its inertia neglected (``sin(phi/4)`` decays as
+  ``exp(-K t / 4P)``), at most ``slew_rate * dt``, and then follows it. The wheels take up
+  whatever the body does not carry: the total momentum ``H_N`` integrates the external
+  torques (constant, gravity gradient, residual dipole, magnetorquers), and
+  ``h_wheels_B = [BN] H_N - I omega_ref``, distributed over the wheels by the minimum-norm map
+  (null-space speeds are kept).
+- Drift: the flight software is off, so no wheel torque at all (Basilisk keeps its last
+  command; we do not). The body and the wheels form a free gyrostat, integrated in splits with
+  the total momentum frozen over each: the Euler equation is then linear and solved exactly
+  (the fast nutation the wheel momentum causes needs no small step, and the kinetic energy is
+  kept), and the attitude turns by the closed-form integral of the rate. External torques enter
+  as kicks. Each wheel keeps its absolute spin, so its speed relative to the body moves by
+  ``-g . d(omega)``.
+
+With numba installed the fast fidelity runs compiled (:mod:`twin.engines.fast_kernel`: the same
+equations one copy at a time, agreeing with the numpy path here to rounding);
+``NativeEngine.use_kernel = False`` runs this numpy path, the reference.
+
+``high`` integrates the full rigid body with reaction wheels (RK4 at ``twin.high_fidelity_step``,
+1 s by default) under Basilisk's flight software as BSK-RL wires it (:mod:`twin.engines.high_fidelity`):
+locationPointing for Sun pointing, mrpFeedback with the integral term off and no wheel data,
+the wheel torques clipped to their limits and applied one step after the state they came from;
+the same magnetorquer law, power and battery.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from schemas.mission import MissionConfig
+from twin.engines.base import StepOutcome
+from twin.physics.attitude import (
+    cross,
+    dcm_error_axis_angle,
+    dcm_to_mrp,
+    dcm_to_quaternion,
+    frame_rotation,
+    gravity_gradient_torque,
+    matTvec,
+    matvec,
+    mrp_to_dcm,
+    nadir_dcm,
+    quaternion_compose,
+    quaternion_to_dcm,
+    random_dcm,
+    slew_axis_angle,
+)
+from twin.physics.environment import (
+    magnetic_field_N,
+    seconds_since_j2000,
+    solar_flux,
+    sun_direction_N,
+    sunlit_cylindrical,
+)
+from twin.physics.momentum import (
+    magnetorquer_dipoles,
+    magnetorquer_power,
+    magnetorquer_torque,
+    thruster_torque,
+)
+from twin.physics.power import battery_update, panel_power
+from twin.plant import Plant
+from twin.state import (
+    ALTITUDE_LOW,
+    BATTERY_DEPLETED,
+    WHEEL_SPEED_LIMIT,
+    BatchState,
+    SatState,
+)
+
+
+def _kernel_available() -> bool:
+    from twin.engines.fast_kernel import available
+
+    return available()
+
+
+#: [rad] Largest body rotation per drift split step.
+DRIFT_MAX_ANGLE = 0.5
+#: Most split steps per drift substep.
+DRIFT_MAX_SPLITS = 4
+
+
+class NativeEngine:
+    """The native engine (see the module docstring). Implements :class:`twin.engines.base.Engine`."""
+
+    def __init__(self, mission: MissionConfig, n: int, duration_s: float):
+        self.mission = mission
+        self.plant = Plant.from_mission(mission)
+        self.n = n
+        self.duration_s = float(duration_s)
+        self.interval_s = float(mission.episode.decision_interval)
+        settings = mission.twin
+        self.fidelity = settings.fidelity
+        self.k_sub = max(1, math.ceil(self.interval_s / settings.integrator_step - 1e-9))
+        self.dt_sub = self.interval_s / self.k_sub
+        self.m_samples = max(1, math.ceil(self.dt_sub / settings.eclipse_step - 1e-9))
+        self.k_high = max(1, math.ceil(self.interval_s / settings.high_fidelity_step - 1e-9))
+        self.epoch_j2000_s = seconds_since_j2000(mission.orbit.epoch_utc)
+        spare = float(mission.episode.duration) - self.duration_s
+        self.max_start_offset_s = max(0.0, spare) if settings.random_start else 0.0
+        self.state = BatchState.zeros(n, self.plant.n_wheels)
+        p = self.plant
+        self._G = p.wheel_matrix  # (3, W)
+        self._wheel_base_W = float(np.sum(p.wheel_base_power))
+        self._half_Js_over_eff = 0.5 * p.wheel_Js / p.wheel_efficiency
+        self._has_rods = len(p.rod_max) > 0
+        self._has_thrusters = bool(np.any(p.thruster_torque_max > 0))
+        K = self.k_sub * self.m_samples
+        self._offsets = np.append((np.arange(K) + 0.5) * (self.interval_s / K), self.interval_s)
+        self._mid = np.arange(self.k_sub) * self.m_samples + self.m_samples // 2
+        self._mrp_decay = math.exp(-p.K * self.dt_sub / (4.0 * p.P))
+        #: Run the fast fidelity through the compiled kernel (twin.engines.fast_kernel) when numba is
+        #: installed; False runs the numpy path below, the reference.
+        self.use_kernel = self.fidelity == "fast" and _kernel_available()
+        self._kernel_plant = self._kernel_arguments() if self.use_kernel else ()
+
+    # ----------------------------------------------------------------------------------- reset
+    def reset(self, index: np.ndarray, rngs: Sequence[np.random.Generator]) -> None:
+        """Fresh initial conditions for the copies in ``index`` (see :mod:`twin.engine`)."""
+        s, p, m = self.state, self.plant, self.mission
+        init, battery = m.episode.initial, m.battery
+        nu_file = m.orbit.elements["nu"]
+        for j, i in enumerate(np.asarray(index, dtype=int)):
+            rng = rngs[j]
+            frac = rng.uniform(init.wheel_speed_fraction.low, init.wheel_speed_fraction.high,
+                               p.n_wheels)
+            s.wheel_speeds[i] = frac * p.wheel_max_speed
+            s.omega_B[i] = rng.uniform(-init.max_body_rate, init.max_body_rate, 3)
+            s.BN[i] = random_dcm(rng) if init.random_attitude else np.eye(3)
+            nu = rng.uniform(0.0, 2 * np.pi) if init.random_orbit_phase else nu_file
+            s.M0_rad[i] = p.orbit.mean_anomaly_of(nu)
+            s.charge_J[i] = rng.uniform(battery.initial_charge.low, battery.initial_charge.high) * (
+                p.capacity_J
+            )
+            s.start_offset_s[i] = rng.uniform(0.0, self.max_start_offset_s)
+        index = np.asarray(index, dtype=int)
+        s.t_s[index] = 0.0
+        s.action[index] = -1
+        s.battery_power_W[index] = 0.0
+        s.hold_BN[index] = s.BN[index]
+        self._refresh_environment(index)
+
+    def set_state(self, i: int, state: SatState) -> None:
+        """Overwrite copy ``i`` with ``state`` (orbit phase is taken from its position)."""
+        s, p = self.state, self.plant
+        s.t_s[i] = state.sim_time_s
+        s.BN[i] = mrp_to_dcm(np.asarray(state.sigma_BN, dtype=float))
+        s.hold_BN[i] = s.BN[i]
+        s.omega_B[i] = state.omega_BN_B
+        s.wheel_speeds[i] = state.wheel_speeds
+        s.charge_J[i] = state.battery_charge_J
+        s.battery_power_W[i] = state.battery_power_W
+        s.action[i] = state.action
+        offset = (state.epoch - self.mission.orbit.epoch_utc).total_seconds()
+        s.start_offset_s[i] = offset
+        # Orbit phase: the mean anomaly that puts the copy where ``state`` says it is.
+        orb = p.orbit
+        t = offset + state.sim_time_s
+        r = np.asarray(state.r_BN_N, dtype=float)
+        raan = orb.raan_rad + orb.raan_rate * t
+        ci, si = math.cos(orb.i_rad), math.sin(orb.i_rad)
+        node = np.array([math.cos(raan), math.sin(raan), 0.0])
+        normal = np.array([math.sin(raan) * si, -math.cos(raan) * si, ci])
+        u = math.atan2(float(r @ np.cross(normal, node)), float(r @ node))
+        argp = orb.argp_rad + orb.argp_rate * t
+        nu = u - argp
+        s.M0_rad[i] = orb.mean_anomaly_of(nu) - orb.mean_motion * t
+        self._refresh_environment(np.array([i]))
+
+    def _refresh_environment(self, index: np.ndarray) -> None:
+        s, p = self.state, self.plant
+        t = s.start_offset_s[index] + s.t_s[index]
+        r, v = p.orbit.state(s.M0_rad[index], t)
+        tj = self.epoch_j2000_s + t
+        sun, _ = sun_direction_N(tj)
+        s.r_N[index], s.v_N[index], s.sun_N[index] = r, v, sun
+        s.sunlit[index] = sunlit_cylindrical(r, sun)
+        s.B_N[index] = magnetic_field_N(r, tj)
+
+    # --------------------------------------------------------------------------------- advance
+    def advance(self, action: np.ndarray) -> StepOutcome:
+        """Hold each copy's action for one decision interval (see :mod:`twin.engine`)."""
+        if self.use_kernel:
+            return self._advance_kernel(action)
+        s, p = self.state, self.plant
+        action = np.asarray(action, dtype=np.int64)
+        n = self.n
+        changed = action != s.action
+        if changed.any():
+            s.hold_BN[changed] = s.BN[changed]
+        kind = p.action_kind[action]
+        out = StepOutcome(
+            failure=np.zeros(n, dtype=np.int64),
+            failure_time_s=np.full(n, np.nan),
+            magnetorquer_energy_J=np.zeros(n),
+            slew_angle_rad=np.zeros(n),
+        )
+        # Environment at every sample time of the interval, in one call.
+        t_orb = (s.start_offset_s + s.t_s)[:, None] + self._offsets[None, :]
+        r, v = p.orbit.state(s.M0_rad[:, None], t_orb)
+        tj = self.epoch_j2000_s + t_orb
+        sun, dist = sun_direction_N(tj)
+        lit = sunlit_cylindrical(r, sun)
+        radius = np.sqrt(np.sum(r * r, axis=-1))
+        low = radius < p.min_radius_m
+        if low.any():
+            first = np.argmax(low, axis=1)
+            hit = low.any(axis=1)
+            out.failure[hit] = ALTITUDE_LOW
+            out.failure_time_s[hit] = s.t_s[hit] + self._offsets[first[hit]]
+        env = _Env(
+            r=r, v=v, sun=sun, flux=solar_flux(dist), lit=lit, tj=tj, mid=self._mid,
+            m=self.m_samples,
+        )
+        if self.fidelity == "high":
+            self._advance_high(action, kind, env, out)
+        else:
+            self._advance_fast(action, kind, env, out)
+        # End-of-interval environment (the last sample is the interval's end).
+        s.t_s += self.interval_s
+        s.r_N[:] = r[:, -1]
+        s.v_N[:] = v[:, -1]
+        s.sun_N[:] = sun[:, -1]
+        s.sunlit[:] = lit[:, -1]
+        s.B_N[:] = magnetic_field_N(r[:, -1], tj[:, -1])
+        s.action[:] = action
+        return out
+
+    # -------------------------------------------------------------------- fast path, compiled
+    def _kernel_arguments(self) -> tuple:
+        """The plant and settings as :func:`twin.engines.fast_kernel.advance_fast` takes them."""
+        p, o = self.plant, self.plant.orbit
+        f64 = np.float64
+        orbit = np.array([o.a_m, o.e, np.cos(o.i_rad), np.sin(o.i_rad), o.raan_rad, o.argp_rad,
+                          o.raan_rate, o.argp_rate, o.mean_motion, np.sqrt(1 + o.e),
+                          np.sqrt(1 - o.e)], dtype=f64)
+
+        def arr(x, dtype=f64):
+            return np.ascontiguousarray(x, dtype=dtype)
+
+        return (
+            orbit, f64(self.epoch_j2000_s), f64(p.min_radius_m), arr(self._offsets),
+            self.k_sub, self.m_samples, f64(self.interval_s),
+            arr(p.action_kind, np.int64), arr(p.action_pointing, np.int64),
+            arr(p.action_panel, np.int64), arr(p.action_slew_rate),
+            arr(p.inertia), arr(p.constant_torque), bool(p.gravity_gradient),
+            arr(p.residual_dipole), bool(p.residual_dipole_on),
+            arr(self._G), arr(p.wheel_pinv), arr(p.wheel_axes), arr(p.wheel_max_speed),
+            arr(self._half_Js_over_eff), f64(self._wheel_base_W),
+            arr(p.panel_normals), arr(p.panel_gain), bool(self._has_rods),
+            arr(p.rod_axes.reshape(-1, 3)), arr(p.rod_pinv.reshape(-1, 3)), arr(p.rod_max),
+            arr(p.rod_power), arr(p.thruster_torque_max), f64(p.thruster_power),
+            f64(p.desat_gain), f64(p.K), f64(p.P), f64(self._mrp_decay), f64(p.capacity_J),
+            f64(p.eta_charge), f64(p.eta_discharge), f64(p.load_base), f64(p.load_adcs),
+            f64(p.load_payload), f64(p.load_desat), f64(DRIFT_MAX_ANGLE), f64(DRIFT_MAX_SPLITS),
+        )
+
+    def _advance_kernel(self, action: np.ndarray) -> StepOutcome:
+        from twin.engines.fast_kernel import advance_fast
+
+        s, n = self.state, self.n
+        out = StepOutcome(
+            failure=np.zeros(n, dtype=np.int64),
+            failure_time_s=np.full(n, np.nan),
+            magnetorquer_energy_J=np.zeros(n),
+            slew_angle_rad=np.zeros(n),
+        )
+        advance_fast(
+            np.ascontiguousarray(action, dtype=np.int64), s.t_s, s.start_offset_s, s.M0_rad,
+            s.BN, s.hold_BN, s.omega_B, s.wheel_speeds, s.charge_J, s.battery_power_W, s.r_N,
+            s.v_N, s.sun_N, s.sunlit, s.B_N, s.action, out.failure, out.failure_time_s,
+            out.magnetorquer_energy_J, out.slew_angle_rad, *self._kernel_plant,
+        )
+        return out
+
+    # ------------------------------------------------------------------------------ fast path
+    def _advance_fast(self, action, kind, env: _Env, out: StepOutcome) -> None:
+        s, p = self.state, self.plant
+        drift = kind == 0
+        any_drift, all_drift = bool(drift.any()), bool(drift.all())
+        desat = kind == 2
+        any_desat = bool(desat.any())
+        dt = self.dt_sub
+        rate = p.action_slew_rate[action]
+        panel_B = p.panel_normals[p.action_panel[action]]
+        pointing = p.action_pointing[action]
+        loads = self._mode_loads(kind)
+        J = p.inertia
+        sun_B_prev = matvec(s.BN, env.sun[:, env.mid[0]])
+        gen_prev = panel_power(sun_B_prev, p.panel_normals, p.panel_gain, 1.0)
+        B_all = magnetic_field_N(env.r[:, env.mid], env.tj[:, env.mid])
+        lit_all = env.lit[:, : self.k_sub * self.m_samples].reshape(self.n, self.k_sub, -1).mean(-1)
+        for j in range(self.k_sub):
+            jm = env.mid[j]
+            r_N, v_N, sun_N = env.r[:, jm], env.v[:, jm], env.sun[:, jm]
+            B_N = B_all[:, j]
+            BN, omega, Omega = s.BN, s.omega_B, s.wheel_speeds
+            h_w = Omega @ self._G.T
+            tau = self._disturbance(BN, r_N, B_N)
+            mtq_W = np.zeros(self.n)
+            if all_drift:
+                BN_new, omega_new, Omega_new = self._drift(BN, omega, Omega, h_w, tau, dt)
+            else:
+                BN_c, omega_c, angle = self._guide(BN, pointing, panel_B, sun_N, r_N, v_N,
+                                                   rate, dt, s.hold_BN)
+                out.slew_angle_rad += np.where(drift, 0.0, angle)
+                H_N = matTvec(BN, J * omega + h_w + tau * dt)
+                hw_c = matvec(BN_c, H_N) - J * omega_c
+                if any_desat:
+                    B_B = matvec(BN_c, B_N)
+                    tau_d, mtq_W = self._dump(hw_c, B_B)
+                    tau_d = np.where(desat[:, None], tau_d, 0.0)
+                    mtq_W = np.where(desat, mtq_W, 0.0)
+                    hw_c = hw_c + tau_d * dt
+                Omega_c = Omega + (hw_c - h_w) @ p.wheel_pinv.T
+                if any_drift:
+                    BN_d, omega_d, Omega_d = self._drift(BN, omega, Omega, h_w, tau, dt)
+                    BN_new = np.where(drift[:, None, None], BN_d, BN_c)
+                    omega_new = np.where(drift[:, None], omega_d, omega_c)
+                    Omega_new = np.where(drift[:, None], Omega_d, Omega_c)
+                else:
+                    BN_new, omega_new, Omega_new = BN_c, omega_c, Omega_c
+            gen_new = panel_power(matvec(BN_new, sun_N), p.panel_normals, p.panel_gain, 1.0)
+            gen = (0.5 * env.flux[:, jm] * lit_all[:, j]) * (gen_prev + gen_new)
+            gen_prev = gen_new
+            mech_W = np.sum(
+                np.maximum(self._half_Js_over_eff * (Omega_new**2 - Omega**2), 0.0), axis=-1
+            ) / dt
+            net = gen - loads - mech_W - mtq_W
+            s.charge_J, s.battery_power_W = battery_update(
+                s.charge_J, net, dt, p.capacity_J, p.eta_charge, p.eta_discharge
+            )
+            out.magnetorquer_energy_J += mtq_W * dt
+            s.BN, s.omega_B, s.wheel_speeds = BN_new, omega_new, Omega_new
+            self._check(out, s.t_s + (j + 1) * dt)
+
+    def _mode_loads(self, kind: np.ndarray) -> np.ndarray:
+        p = self.plant
+        return (
+            p.load_base
+            + self._wheel_base_W
+            + np.where(kind != 0, p.load_adcs, 0.0)
+            + np.where(kind == 3, p.load_payload, 0.0)
+            + np.where(kind == 2, p.load_desat, 0.0)
+        )
+
+    def _disturbance(self, BN: np.ndarray, r_N: np.ndarray, B_N: np.ndarray) -> np.ndarray:
+        p = self.plant
+        tau = np.broadcast_to(p.constant_torque, (self.n, 3))
+        if p.gravity_gradient:
+            tau = tau + gravity_gradient_torque(matvec(BN, r_N), p.inertia)
+        if p.residual_dipole_on:
+            tau = tau + cross(np.broadcast_to(p.residual_dipole, (self.n, 3)), matvec(BN, B_N))
+        return tau
+
+    def _dump(self, hw_B: np.ndarray, B_B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Dumping torque [N*m] and power [W] (magnetorquers, else thrusters)."""
+        p = self.plant
+        if self._has_rods:
+            rods = magnetorquer_dipoles(hw_B, B_B, p.desat_gain, p.rod_pinv, p.rod_max)
+            return (
+                magnetorquer_torque(rods, p.rod_axes, B_B),
+                magnetorquer_power(rods, p.rod_max, p.rod_power),
+            )
+        tau = thruster_torque(hw_B, p.desat_gain, p.thruster_torque_max)
+        duty = np.max(np.abs(tau) / np.maximum(p.thruster_torque_max, 1e-30), axis=-1)
+        return tau, duty * p.thruster_power
+
+    def _guide(self, BN, pointing, panel_B, sun_N, r_N, v_N, rate, dt, hold_BN):
+        """Slew-at-rate-then-hold guidance: new DCM, body rate, and the angle turned."""
+        sun_B = matvec(BN, sun_N)
+        axis, angle = slew_axis_angle(panel_B, sun_B)
+        omega_ref = np.zeros_like(sun_B)
+        nadir = pointing == 2
+        inertial = pointing == 3
+        if nadir.any() or inertial.any():
+            C_t = np.where(nadir[:, None, None], nadir_dcm(r_N, v_N), hold_BN)
+            ax2, an2 = dcm_error_axis_angle(C_t @ np.swapaxes(BN, -1, -2))
+            other = (nadir | inertial)[:, None]
+            axis = np.where(other, ax2, axis)
+            angle = np.where(other[:, 0], an2, angle)
+            w_N = cross(r_N, v_N) / np.sum(r_N * r_N, axis=-1, keepdims=True)
+            omega_ref = np.where(nadir[:, None], matvec(C_t, w_N), 0.0)
+        # The MRP loop, quasi-static (inertia neglected): P dphi/dt = -K tan(phi/4), solved
+        # exactly: sin(phi/4) decays as exp(-K t / 4P); the slew rate limit caps the step.
+        p = self.plant
+        left = 4.0 * np.arcsin(np.sin(angle / 4.0) * self._mrp_decay)
+        step = np.minimum(angle - left, rate * dt)
+        BN_new = frame_rotation(axis, step) @ BN
+        rest = angle - step
+        w = np.minimum(p.K / p.P * np.tan(rest / 4.0), rate)
+        omega = w[:, None] * axis + omega_ref
+        return BN_new, omega, step
+
+    def _drift(self, BN, omega, Omega, h_w, tau, dt):
+        """Free gyrostat over ``dt`` (see the module docstring).
+
+        With ``H`` frozen over a split, ``J d(omega)/dt = H x omega`` is linear: ``z = J^(1/2)
+        omega`` rotates about ``u = J^(1/2) H / sqrt(det J)`` at rate ``|u|`` (since ``M^T [v x]
+        M = det(M) [M^-1 v x]``). That solves the fast nutation the wheels' momentum causes
+        exactly, conserves the kinetic energy, and gives ``integral(omega dt)`` in closed form
+        for the attitude. The split length follows ``|omega|`` only.
+        """
+        p = self.plant
+        J = p.inertia
+        sJ = np.sqrt(J)
+        det = math.sqrt(float(np.prod(J)))
+        omega0 = omega
+        omega = omega + tau * (dt / J)  # torque kick
+        splits = np.clip(np.ceil(np.max(np.abs(omega), axis=-1) * dt / DRIFT_MAX_ANGLE), 1,
+                         DRIFT_MAX_SPLITS)
+        h = dt / splits
+        q = dcm_to_quaternion(BN)
+        for it in range(int(np.max(splits))):
+            h_it = np.where(splits > it, h, 0.0)
+            H = J * omega + h_w
+            u = sJ * H / det
+            un = np.maximum(np.sqrt(np.sum(u * u, axis=-1)), 1e-300)
+            uh = u / un[:, None]
+            z = sJ * omega
+            z_par = np.sum(uh * z, axis=-1, keepdims=True) * uh
+            z_perp = z - z_par
+            uz = cross(uh, z)
+            a = un * h_it
+            ca, sa = np.cos(a)[:, None], np.sin(a)[:, None]
+            z_int = h_it[:, None] * z_par + (sa * z_perp + (1.0 - ca) * uz) / un[:, None]
+            omega = (z_par + ca * z_perp + sa * uz) / sJ
+            theta = z_int / sJ
+            angle = np.sqrt(np.sum(theta * theta, axis=-1))
+            dq = np.empty((len(angle), 4))
+            dq[:, 0] = np.cos(0.5 * angle)
+            dq[:, 1:] = theta * (np.sin(0.5 * angle) / np.maximum(angle, 1e-300))[:, None]
+            q = quaternion_compose(dq, q)
+        q /= np.sqrt(np.sum(q * q, axis=-1, keepdims=True))
+        Omega_new = Omega - (omega - omega0) @ p.wheel_axes.T
+        return quaternion_to_dcm(q), omega, Omega_new
+
+    def _check(self, out: StepOutcome, t_s: np.ndarray) -> None:
+        s, p = self.state, self.plant
+        alive = out.failure == 0
+        empty = alive & (s.charge_J <= 0.0)
+        wheel = alive & np.any(np.abs(s.wheel_speeds) >= p.wheel_max_speed, axis=-1)
+        for mask, code in ((empty, BATTERY_DEPLETED), (wheel & ~empty, WHEEL_SPEED_LIMIT)):
+            if mask.any():
+                out.failure[mask] = code
+                out.failure_time_s[mask] = t_s[mask]
+
+    # ------------------------------------------------------------------------------ high path
+    def _advance_high(self, action, kind, env: _Env, out: StepOutcome) -> None:
+        from twin.engines.high_fidelity import advance_high
+
+        advance_high(self, action, kind, env, out)
+
+
+class _Env:
+    """The environment sampled over one interval (arrays of shape (n, K+1, ...))."""
+
+    def __init__(self, r, v, sun, flux, lit, tj, mid, m):
+        self.r, self.v, self.sun, self.flux, self.lit, self.tj = r, v, sun, flux, lit, tj
+        self.mid, self.m = mid, m
+
+    def lit_fraction(self, j: int) -> np.ndarray:
+        """Sunlit fraction of substep ``j``."""
+        return np.mean(self.lit[:, j * self.m:(j + 1) * self.m], axis=1)
+
+
+__all__ = ["NativeEngine", "dcm_to_mrp"]
