@@ -34,7 +34,8 @@ from schemas.loader import load_mission
 from twin.state import SatState
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_REF = ROOT.parent / "shared" / "reference" / "basilisk"
+#: The Basilisk (BSK-RL) reference traces shipped with the tests (see its README.md).
+DEFAULT_REF = ROOT / "tests" / "data" / "basilisk"
 TRACES = {
     "charge": "cubesat3u_charge_30_60s.csv",
     "drift": "cubesat3u_drift_30_60s.csv",

@@ -1,7 +1,8 @@
 # LIME: a 3U CubeSat with three reaction wheels, three magnetorquers and no thrusters
 # (after the macro-action RL study this project grows from). Every dimensioned value carries
-# its unit; the pipeline converts to SI. Numbers follow ../shared/reference/basilisk/ where the
-# two overlap, with the margins shrunk so that survival is a real decision problem.
+# its unit; the pipeline converts to SI. Numbers follow the Basilisk reference traces
+# (tests/data/basilisk/) where the two overlap, with the margins shrunk so that survival is a
+# real decision problem.
 defaults:
   - base/cubesat@_here_
   - _self_

@@ -1,4 +1,4 @@
-# The 3U CubeSat of ../shared/reference/basilisk/ (BSK-RL 1.3.8, Basilisk 2.12.1) as a mission,
+# The 3U CubeSat of tests/data/basilisk/ (BSK-RL 1.3.8, Basilisk 2.12.1) as a mission,
 # every value from params_cubesat3u.json but one: benchmarks/twin_fidelity.py runs the twin on it and
 # compares with the Basilisk traces. The one: semi_major_axis is the *mean* semi-major axis of the
 # trace's osculating start (a = 6871 km at the ascending node), because the twin propagates mean

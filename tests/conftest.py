@@ -1,4 +1,4 @@
-"""Shared fixtures: paths to the project's missions and the shared reference data."""
+"""Shared fixtures: the project's missions."""
 
 from __future__ import annotations
 
@@ -8,7 +8,6 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = ROOT / "missions"
-SHARED = ROOT.parent / "shared"
 
 
 @pytest.fixture(scope="session")

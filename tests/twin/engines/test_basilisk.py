@@ -19,8 +19,9 @@ pytest.importorskip("Basilisk")
 
 from schemas.loader import load_mission  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[2]
-REF = ROOT.parent / "shared" / "reference" / "basilisk"
+ROOT = Path(__file__).resolve().parents[3]
+#: The Basilisk (BSK-RL) reference traces (see its README.md).
+REF = ROOT / "tests" / "data" / "basilisk"
 LIME = ROOT / "missions" / "lime.yaml"
 
 REFERENCE_YAML = """
@@ -62,7 +63,7 @@ telemetry:
 
 
 def reference_mission(tmp_path: Path):
-    """The reference CubeSat of ``shared/reference/basilisk`` as a mission (schema-validated)."""
+    """The reference CubeSat of ``tests/data/basilisk`` as a mission (schema-validated)."""
     lime_telemetry = LIME.read_text().split("telemetry:")[1].split("\ntrain:")[0]
     text = REFERENCE_YAML.split("telemetry:")[0] + "telemetry:" + lime_telemetry
     path = tmp_path / "reference_3u.yaml"
@@ -93,8 +94,6 @@ def reference_sim(tmp_path: Path):
 
 def run_trace(tmp_path: Path, name: str, action: int):
     polars = pytest.importorskip("polars")
-    if not (REF / name).exists():
-        pytest.skip(f"reference trace {name} not found under {REF}")
     ref = polars.read_csv(REF / name)
     sim = reference_sim(tmp_path)
     rows = []

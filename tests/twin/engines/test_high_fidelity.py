@@ -16,8 +16,9 @@ from twin.engines.high_fidelity import mrp_feedback, sun_guidance
 from twin.physics.attitude import mrp_to_dcm
 from twin.state import SatState
 
-ROOT = Path(__file__).resolve().parents[2]
-REF = ROOT.parent / "shared" / "reference" / "basilisk"
+ROOT = Path(__file__).resolve().parents[3]
+#: The Basilisk (BSK-RL) reference traces (see its README.md).
+REF = ROOT / "tests" / "data" / "basilisk"
 REFERENCE = ROOT / "missions" / "reference_3u.yaml"
 
 #: Nav states the guidance and control are checked on: (sigma_BN, omega_BN_B [rad/s]) at 1 s.
@@ -189,8 +190,6 @@ def test_high_fidelity_follows_the_bsk_rl_traces(action, trace, wheel_max, batte
     """Wheel speed and battery fractions within the issue's aims (wheels 0.05, battery 0.02),
     here tighter where the twin now reaches it; the desaturation trace keeps the field
     difference (IGRF-13 here, BSK-RL's centred dipole there)."""
-    if not (REF / trace).exists():
-        pytest.skip(f"reference trace {trace} not found under {REF}")
     bench = _benchmark()
     start = json.loads((REF / "params_cubesat3u.json").read_text())["initial_state"]
     ref = bench.read_trace(REF / trace)
