@@ -199,6 +199,31 @@ class BasiliskSim:
         self.battery_power_W = 0.0
         self.epoch = init.epoch
         self.sim = SimulationBaseClass.SimBaseClass()
+        self._add_processes()
+        # The steps in this order: Basilisk runs models of equal priority in the order they are
+        # added and sums the effectors in the order they are attached.
+        self._add_ephemerides(init.epoch)
+        self._add_magnetic_field()
+        self._add_spacecraft(init)
+        self._add_reaction_wheels(init.wheel_speeds)
+        self._add_disturbance_torques(disturbances)
+        self._add_magnetometer()
+        self._add_torque_rods()
+        self._add_residual_dipole(disturbances)
+        self._add_eclipse()
+        self._add_power()
+        self._add_command_gateways()
+        self._add_attitude_control()
+        self._add_guidance()
+        self._add_momentum_dumping()
+        self._add_recorders()
+        self.sim.InitializeSimulation()
+        for name in self._fsw_tasks:
+            self.sim.disableTask(name)
+
+    # ------------------------------------------------------------------------------- tasks
+    def _add_processes(self) -> None:
+        """The dynamics task and one flight-software task per mode (enabled by ``apply``)."""
         sim = self.sim
         # World and dynamics run before the flight software in each tick (higher priority).
         dyn = sim.CreateNewProcess("dynamics", 200)
@@ -208,20 +233,11 @@ class BasiliskSim:
                            "trackingTask", "desatTask")
         for prio, name in zip((80, 99, 98, 97, 90, 95), self._fsw_tasks, strict=True):
             fsw.addTask(sim.CreateNewTask(name, self._dt_ns), prio)
-        self._build_world(init.epoch)
-        self._build_dynamics(init, disturbances)
-        self._build_fsw()
-        sim.InitializeSimulation()
-        for name in self._fsw_tasks:
-            sim.disableTask(name)
 
     # ------------------------------------------------------------------------------- world
-    def _build_world(self, epoch: datetime) -> None:
-        from Basilisk.simulation import (
-            ephemerisConverter,
-            magneticFieldCenteredDipole,
-            planetEphemeris,
-        )
+    def _add_ephemerides(self, epoch: datetime) -> None:
+        """The Sun (low-precision solar elements) and a rotating Earth at the origin."""
+        from Basilisk.simulation import ephemerisConverter, planetEphemeris
 
         sim = self.sim
         el = sun_elements(epoch)
@@ -258,36 +274,25 @@ class BasiliskSim:
         self.ephemConv.addSpiceInputMsg(self.earthMsg)
         sim.AddModelToTask("dynTask", self.ephemConv, 298)
 
+    def _add_magnetic_field(self) -> None:
+        """The centred dipole of :attr:`field`, turning with the Earth."""
+        from Basilisk.simulation import magneticFieldCenteredDipole
+
         self.magField = magneticFieldCenteredDipole.MagneticFieldCenteredDipole()
         self.magField.ModelTag = "centredDipole"
         self.magField.g10, self.magField.g11, self.magField.h11 = (
             self.field.g10, self.field.g11, self.field.h11)
         self.magField.planetRadius = self.field.radius_m
         self.magField.planetPosInMsg.subscribeTo(self.earthMsg)
-        sim.AddModelToTask("dynTask", self.magField, 297)
+        self.sim.AddModelToTask("dynTask", self.magField, 297)
 
     # ---------------------------------------------------------------------------- dynamics
-    def _build_dynamics(self, init: InitialState, disturbances: bool) -> None:
-        from Basilisk.architecture import messaging
-        from Basilisk.simulation import (
-            GravityGradientEffector,
-            MtbEffector,
-            ReactionWheelPower,
-            eclipse,
-            extForceTorque,
-            gravityEffector,
-            magnetometer,
-            reactionWheelStateEffector,
-            simpleBattery,
-            simpleNav,
-            simplePowerSink,
-            simpleSolarPanel,
-            spacecraft,
-        )
+    def _add_spacecraft(self, init: InitialState) -> None:
+        """The rigid hub at its initial state, Earth's gravity (point mass, J2) and navigation."""
+        from Basilisk.simulation import gravityEffector, simpleNav, spacecraft
         from Basilisk.simulation.sphericalHarmonicsGravityModel import (
             SphericalHarmonicsGravityModel,
         )
-        from Basilisk.utilities import simIncludeRW
 
         m, sim = self.mission, self.sim
         sc = spacecraft.Spacecraft()
@@ -325,9 +330,15 @@ class BasiliskSim:
         self.nav.scStateInMsg.subscribeTo(sc.scStateOutMsg)
         sim.AddModelToTask("dynTask", self.nav, 199)
 
-        # Reaction wheels (balanced; their mass is inside the mission's bus mass).
+    def _add_reaction_wheels(self, wheel_speeds: np.ndarray) -> None:
+        """The mission's wheels at ``wheel_speeds`` [rad/s] (balanced; their mass is inside the
+        mission's bus mass)."""
+        from Basilisk.architecture import messaging
+        from Basilisk.simulation import reactionWheelStateEffector
+        from Basilisk.utilities import simIncludeRW
+
         self.rwFactory = simIncludeRW.rwFactory()
-        for w, speed in zip(m.reaction_wheels, init.wheel_speeds, strict=True):
+        for w, speed in zip(self.mission.reaction_wheels, wheel_speeds, strict=True):
             self.rwFactory.create(
                 "custom", list(w.axis_B), Js=float(w.inertia),
                 Omega=float(speed) * 60.0 / (2 * math.pi),
@@ -335,10 +346,15 @@ class BasiliskSim:
                 u_max=float(w.max_torque), RWModel=messaging.BalancedWheels,
             )
         self.rw = reactionWheelStateEffector.ReactionWheelStateEffector()
-        self.rwFactory.addToSpacecraft("reactionWheels", self.rw, sc)
-        sim.AddModelToTask("dynTask", self.rw, 201)
+        self.rwFactory.addToSpacecraft("reactionWheels", self.rw, self.sc)
+        self.sim.AddModelToTask("dynTask", self.rw, 201)
         self.rwConfigMsg = self.rwFactory.getConfigMessage()
 
+    def _add_disturbance_torques(self, disturbances: bool) -> None:
+        """The constant body torque and, if the mission models it, the gravity gradient."""
+        from Basilisk.simulation import GravityGradientEffector, extForceTorque
+
+        m, sim, sc = self.mission, self.sim, self.sc
         self.extTorque = extForceTorque.ExtForceTorque()
         self.extTorque.ModelTag = "disturbanceTorque"
         self.extTorque.extTorquePntB_B = [[float(x)] for x in m.disturbances.constant_torque_B]
@@ -352,7 +368,12 @@ class BasiliskSim:
             sc.addDynamicEffector(self.ggEff)
             sim.AddModelToTask("dynTask", self.ggEff)
 
-        # Magnetometer (noiseless, sensor = body axes) -> body-frame field for torque2Dipole.
+    def _add_magnetometer(self) -> None:
+        """The field at the spacecraft and a noiseless magnetometer on the body axes (the
+        body-frame field torque2Dipole reads)."""
+        from Basilisk.simulation import magnetometer
+
+        sc = self.sc
         self.magField.addSpacecraftToModel(sc.scStateOutMsg)
         self.magMsg = self.magField.envOutMsgs[0]
         self.tam = magnetometer.Magnetometer()
@@ -362,9 +383,14 @@ class BasiliskSim:
         self.tam.setBodyToSensorDCM(0.0, 0.0, 0.0)
         self.tam.stateInMsg.subscribeTo(sc.scStateOutMsg)
         self.tam.magInMsg.subscribeTo(self.magMsg)
-        sim.AddModelToTask("dynTask", self.tam, 150)
+        self.sim.AddModelToTask("dynTask", self.tam, 150)
 
-        rods = m.magnetorquers
+    def _add_torque_rods(self) -> None:
+        """The mission's magnetorquers as one ``MtbEffector`` (none when it has no rods)."""
+        from Basilisk.architecture import messaging
+        from Basilisk.simulation import MtbEffector
+
+        rods = self.mission.magnetorquers
         self.rod_max = np.array([r.max_dipole for r in rods])
         self.rod_power = np.array([r.power for r in rods])
         if rods:
@@ -378,11 +404,18 @@ class BasiliskSim:
             self.mtb.ModelTag = "torqueRods"
             self.mtb.mtbParamsInMsg.subscribeTo(self.mtbConfigMsg)
             self.mtb.magInMsg.subscribeTo(self.magMsg)
-            sc.addDynamicEffector(self.mtb)
-            sim.AddModelToTask("dynTask", self.mtb)
+            self.sc.addDynamicEffector(self.mtb)
+            self.sim.AddModelToTask("dynTask", self.mtb)
+
+    def _add_residual_dipole(self, disturbances: bool) -> None:
+        """The bus's residual dipole, if the mission models one, as a fixed rod triad on the
+        body axes with no limit to hit."""
+        from Basilisk.architecture import messaging
+        from Basilisk.simulation import MtbEffector
+
+        m = self.mission
         residual = np.asarray(m.spacecraft.residual_dipole_B, dtype=float)
         if disturbances and m.disturbances.residual_dipole and np.any(residual != 0.0):
-            # The residual dipole is a fixed "rod" triad on the body axes with no limit to hit.
             rcfg = messaging.MTBArrayConfigMsgPayload()
             rcfg.numMTB = 3
             rcfg.GtMatrix_B = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
@@ -396,89 +429,107 @@ class BasiliskSim:
             self.residual.mtbParamsInMsg.subscribeTo(self.residualConfigMsg)
             self.residual.mtbCmdInMsg.subscribeTo(self.residualCmdMsg)
             self.residual.magInMsg.subscribeTo(self.magMsg)
-            sc.addDynamicEffector(self.residual)
-            sim.AddModelToTask("dynTask", self.residual)
+            self.sc.addDynamicEffector(self.residual)
+            self.sim.AddModelToTask("dynTask", self.residual)
+
+    def _add_eclipse(self) -> None:
+        """The Earth's shadow on the spacecraft (conical, with penumbra)."""
+        from Basilisk.simulation import eclipse
 
         self.eclipse = eclipse.Eclipse()
         self.eclipse.ModelTag = "eclipse"
         self.eclipse.sunInMsg.subscribeTo(self.sunMsg)
         self.eclipse.addPlanetToModel(self.earthMsg)
-        self.eclipse.addSpacecraftToModel(sc.scStateOutMsg)
-        sim.AddModelToTask("dynTask", self.eclipse, 190)
+        self.eclipse.addSpacecraftToModel(self.sc.scStateOutMsg)
+        self.sim.AddModelToTask("dynTask", self.eclipse, 190)
         self.eclipseMsg = self.eclipse.eclipseOutMsgs[0]
+
+    # ------------------------------------------------------------------------------- power
+    def _add_power(self) -> None:
+        """The power bus: the solar panels, the loads and each wheel's power draw."""
+        from Basilisk.simulation import simpleBattery
 
         self.battery = simpleBattery.SimpleBattery()
         self.battery.ModelTag = "powerBus"
         self.battery.storageCapacity = self.capacity_J
         # The bus only sums the nodes; the charge is integrated in ``run`` (efficiencies, rods).
         self.battery.storedCharge_Init = 0.5 * self.capacity_J
+        self._add_solar_panels()
+        self._add_loads()
+        self._add_wheel_power()
+        self.sim.AddModelToTask("dynTask", self.battery, 160)
+
+    def _add_solar_panels(self) -> None:
+        from Basilisk.simulation import simpleSolarPanel
+
         self.panels = []
-        for k, p in enumerate(m.solar_panels):
+        for k, p in enumerate(self.mission.solar_panels):
             panel = simpleSolarPanel.SimpleSolarPanel()
             panel.ModelTag = f"panel{k}"
             panel.setPanelParameters([float(x) for x in p.normal_B], float(p.area),
                                      float(p.efficiency))
-            panel.stateInMsg.subscribeTo(sc.scStateOutMsg)
+            panel.stateInMsg.subscribeTo(self.sc.scStateOutMsg)
             panel.sunInMsg.subscribeTo(self.sunMsg)
             panel.sunEclipseInMsg.subscribeTo(self.eclipseMsg)
-            sim.AddModelToTask("dynTask", panel, 180)
+            self.sim.AddModelToTask("dynTask", panel, 180)
             self.battery.addPowerNodeToModel(panel.nodePowerOutMsg)
             self.panels.append(panel)
+
+    def _add_loads(self) -> None:
+        """One power sink per load of the mission (only the base load on until ``apply``)."""
+        from Basilisk.simulation import simplePowerSink
+
         self.sinks: dict[str, object] = {}
-        loads = m.loads
+        loads = self.mission.loads
         for name, watts in (("base", loads.base), ("adcs", loads.adcs),
                             ("payload", loads.payload), ("desat", loads.desaturation)):
             sink = simplePowerSink.SimplePowerSink()
             sink.ModelTag = f"load_{name}"
             sink.nodePowerOut = -float(watts)
             sink.powerStatus = 1 if name == "base" else 0
-            sim.AddModelToTask("dynTask", sink, 170)
+            self.sim.AddModelToTask("dynTask", sink, 170)
             self.battery.addPowerNodeToModel(sink.nodePowerOutMsg)
             self.sinks[name] = sink
+
+    def _add_wheel_power(self) -> None:
+        """Each wheel's base power plus its motoring power (braking returns nothing)."""
+        from Basilisk.simulation import ReactionWheelPower
+
         self.rwPower = []
-        for k, w in enumerate(m.reaction_wheels):
+        for k, w in enumerate(self.mission.reaction_wheels):
             rwp = ReactionWheelPower.ReactionWheelPower()
             rwp.ModelTag = f"rwPower{k}"
             rwp.basePowerNeed = float(w.base_power)
             rwp.elecToMechEfficiency = float(w.efficiency)
             rwp.mechToElecEfficiency = 0.0
             rwp.rwStateInMsg.subscribeTo(self.rw.rwOutMsgs[k])
-            sim.AddModelToTask("dynTask", rwp, 170)
+            self.sim.AddModelToTask("dynTask", rwp, 170)
             self.battery.addPowerNodeToModel(rwp.nodePowerOutMsg)
             self.rwPower.append(rwp)
-        sim.AddModelToTask("dynTask", self.battery, 160)
 
     # ------------------------------------------------------------------------------- fsw
-    def _build_fsw(self) -> None:
-        from Basilisk.architecture import messaging
-        from Basilisk.fswAlgorithms import (
-            attTrackingError,
-            dipoleMapping,
-            hillPoint,
-            inertial3D,
-            locationPointing,
-            mrpFeedback,
-            mtbMomentumManagementSimple,
-            rwMotorTorque,
-            torque2Dipole,
-        )
-        from Basilisk.fswAlgorithms import tamComm as tamCommModule
-
-        m, sim = self.mission, self.sim
-        # Gateway messages: zeroed on every action change (see the module docstring).
+    def _add_command_gateways(self) -> None:
+        """The messages between the flight software and the actuators, zeroed on every action
+        change (see the module docstring), and the vehicle configuration."""
+        messaging = self._messaging
         self.attGuidMsg = messaging.AttGuidMsg_C()
         self.attRefMsg = messaging.AttRefMsg_C()
         self.rwCmdMsg = messaging.ArrayMotorTorqueMsg_C()
         self.mtbCmdMsg = messaging.MTBCmdMsg_C()
         self._zero_gateways()  # a C message read before its first write is undefined
         self.rw.rwMotorCmdInMsg.subscribeTo(self.rwCmdMsg)
-        if m.magnetorquers:
+        if self.mission.magnetorquers:
             self.mtb.mtbCmdInMsg.subscribeTo(self.mtbCmdMsg)
 
         vc = messaging.VehicleConfigMsgPayload()
         vc.ISCPntB_B = [float(x) for x in self.inertia_B.ravel()]
         self.vcMsg = messaging.VehicleConfigMsg().write(vc)
 
+    def _add_attitude_control(self) -> None:
+        """MRP feedback (integral off) and its mapping to wheel torques."""
+        from Basilisk.fswAlgorithms import mrpFeedback, rwMotorTorque
+
+        m, sim, messaging = self.mission, self.sim, self._messaging
         self.mrp = mrpFeedback.mrpFeedback()
         self.mrp.ModelTag = "mrpFeedback"
         self.mrp.guidInMsg.subscribeTo(self.attGuidMsg)
@@ -496,6 +547,12 @@ class BasiliskSim:
         sim.AddModelToTask("controlTask", self.mrp, 10)
         sim.AddModelToTask("controlTask", self.rwMotor, 9)
 
+    def _add_guidance(self) -> None:
+        """Sun pointing, nadir (Hill frame), inertial hold and the tracking error the last two
+        feed, each writing the guidance gateway."""
+        from Basilisk.fswAlgorithms import attTrackingError, hillPoint, inertial3D, locationPointing
+
+        sim, messaging = self.sim, self._messaging
         sun_idx, earth_idx = 0, 1
         self.sunPoint = locationPointing.locationPointing()
         self.sunPoint.ModelTag = "sunPoint"
@@ -526,41 +583,54 @@ class BasiliskSim:
         messaging.AttGuidMsg_C_addAuthor(self.tracking.attGuidOutMsg, self.attGuidMsg)
         sim.AddModelToTask("trackingTask", self.tracking, 10)
 
-        if m.magnetorquers:
-            self.tamComm = tamCommModule.tamComm()
-            self.tamComm.ModelTag = "tamComm"
-            self.tamComm.dcm_BS = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
-            self.tamComm.tamInMsg.subscribeTo(self.tam.tamDataOutMsg)
-            self.momentum = mtbMomentumManagementSimple.mtbMomentumManagementSimple()
-            self.momentum.ModelTag = "momentumManagement"
-            self.momentum.Kp = float(m.control.desat_gain)
-            self.momentum.rwParamsInMsg.subscribeTo(self.rwConfigMsg)
-            self.momentum.rwSpeedsInMsg.subscribeTo(self.rw.rwSpeedOutMsg)
-            self.torque2dipole = torque2Dipole.torque2Dipole()
-            self.torque2dipole.ModelTag = "torque2Dipole"
-            self.torque2dipole.tauRequestInMsg.subscribeTo(self.momentum.tauMtbRequestOutMsg)
-            self.torque2dipole.tamSensorBodyInMsg.subscribeTo(self.tamComm.tamOutMsg)
-            self.dipoleMap = dipoleMapping.dipoleMapping()
-            self.dipoleMap.ModelTag = "dipoleMapping"
-            rods = np.array([r.axis_B for r in m.magnetorquers])  # (M, 3)
-            steering = np.linalg.pinv(rods.T)  # (M, 3): body dipole -> rod dipoles
-            self.dipoleMap.steeringMatrix = [float(x) for x in steering.ravel()]
-            self.dipoleMap.dipoleRequestBodyInMsg.subscribeTo(
-                self.torque2dipole.dipoleRequestOutMsg)
-            self.dipoleMap.mtbArrayConfigParamsInMsg.subscribeTo(self.mtbConfigMsg)
-            messaging.MTBCmdMsg_C_addAuthor(self.dipoleMap.dipoleRequestMtbOutMsg, self.mtbCmdMsg)
-            for k, mod in enumerate((self.tamComm, self.momentum, self.torque2dipole,
-                                     self.dipoleMap)):
-                sim.AddModelToTask("desatTask", mod, 20 - k)
+    def _add_momentum_dumping(self) -> None:
+        """``tau = -k h`` from the wheel speeds, turned into rod dipoles through the measured
+        field (none when the mission has no rods)."""
+        from Basilisk.fswAlgorithms import (
+            dipoleMapping,
+            mtbMomentumManagementSimple,
+            torque2Dipole,
+        )
+        from Basilisk.fswAlgorithms import tamComm as tamCommModule
 
-        # Recorders sampled at every step, read and cleared after each ``run``.
+        m, sim, messaging = self.mission, self.sim, self._messaging
+        if not m.magnetorquers:
+            return
+        self.tamComm = tamCommModule.tamComm()
+        self.tamComm.ModelTag = "tamComm"
+        self.tamComm.dcm_BS = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+        self.tamComm.tamInMsg.subscribeTo(self.tam.tamDataOutMsg)
+        self.momentum = mtbMomentumManagementSimple.mtbMomentumManagementSimple()
+        self.momentum.ModelTag = "momentumManagement"
+        self.momentum.Kp = float(m.control.desat_gain)
+        self.momentum.rwParamsInMsg.subscribeTo(self.rwConfigMsg)
+        self.momentum.rwSpeedsInMsg.subscribeTo(self.rw.rwSpeedOutMsg)
+        self.torque2dipole = torque2Dipole.torque2Dipole()
+        self.torque2dipole.ModelTag = "torque2Dipole"
+        self.torque2dipole.tauRequestInMsg.subscribeTo(self.momentum.tauMtbRequestOutMsg)
+        self.torque2dipole.tamSensorBodyInMsg.subscribeTo(self.tamComm.tamOutMsg)
+        self.dipoleMap = dipoleMapping.dipoleMapping()
+        self.dipoleMap.ModelTag = "dipoleMapping"
+        rods = np.array([r.axis_B for r in m.magnetorquers])  # (M, 3)
+        steering = np.linalg.pinv(rods.T)  # (M, 3): body dipole -> rod dipoles
+        self.dipoleMap.steeringMatrix = [float(x) for x in steering.ravel()]
+        self.dipoleMap.dipoleRequestBodyInMsg.subscribeTo(
+            self.torque2dipole.dipoleRequestOutMsg)
+        self.dipoleMap.mtbArrayConfigParamsInMsg.subscribeTo(self.mtbConfigMsg)
+        messaging.MTBCmdMsg_C_addAuthor(self.dipoleMap.dipoleRequestMtbOutMsg, self.mtbCmdMsg)
+        for k, mod in enumerate((self.tamComm, self.momentum, self.torque2dipole,
+                                 self.dipoleMap)):
+            sim.AddModelToTask("desatTask", mod, 20 - k)
+
+    def _add_recorders(self) -> None:
+        """Recorders sampled at every step, read and cleared after each ``run``."""
         self.rec_rw = self.rw.rwSpeedOutMsg.recorder()
         self.rec_sc = self.sc.scStateOutMsg.recorder()
         self.rec_bus = self.battery.batPowerOutMsg.recorder()
-        self.rec_mtb = self.mtbCmdMsg.recorder() if m.magnetorquers else None
+        self.rec_mtb = self.mtbCmdMsg.recorder() if self.mission.magnetorquers else None
         for rec in (self.rec_rw, self.rec_sc, self.rec_bus, self.rec_mtb):
             if rec is not None:
-                sim.AddModelToTask("dynTask", rec)
+                self.sim.AddModelToTask("dynTask", rec)
 
     # ------------------------------------------------------------------------------- actions
     def _zero_gateways(self) -> None:
