@@ -62,7 +62,7 @@ class CubeSatEnv(gym.Env):
       fidelities.
     - v0, compiled: the fast fidelity runs through numba (``twin.engines.fast_kernel``) when installed;
       same equations, rollouts equal to rounding (which chaotic lime rollouts amplify), and
-      vector-env copies now equal single envs bit for bit.
+      vector-env copies equal single envs bit for bit.
     """
 
     metadata = {"render_modes": []}

@@ -1,6 +1,6 @@
 """The observation: built from the mission's observation spec, never by bare index.
 
-Each feature of :data:`schemas.mission.FEATURES` has one extractor from a
+Each feature of :data:`schemas.features.FEATURES` has one extractor from a
 :class:`~twin.state.BatchState`, giving raw SI values; :func:`observe` divides each component by
 its spec ``scale`` and lays the features out in spec order.
 """

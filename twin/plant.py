@@ -47,7 +47,7 @@ class Plant:
         eta_charge: Charge efficiency.
         eta_discharge: Discharge efficiency.
         load_base / load_adcs / load_payload / load_desat: [W] Loads per mode.
-        K / P: MRP feedback gains [N*m], [N*m*s].
+        K / P: [N*m], [N*m*s] MRP feedback gains.
         desat_gain: [1/s] Momentum-dumping gain.
         action_kind / action_pointing: Codes per action (see KIND_CODES, POINTING_CODES).
         action_panel: Index of the panel each Sun-pointing action aims, per action.

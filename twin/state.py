@@ -86,8 +86,10 @@ class SatState:
 class BatchState:
     """A batch of spacecraft states, updated in place by an engine (leading axis = copy).
 
-    Attributes mirror :class:`SatState`; ``t0_j2000_s`` is each copy's start time in seconds
-    since J2000 and ``M0_rad`` its mean anomaly at the mission epoch.
+    Attributes mirror :class:`SatState`; ``start_offset_s`` [s] is each copy's start after the
+    mission epoch (the episode's random start), ``M0_rad`` [rad] its mean anomaly at the
+    mission epoch, ``sunlit`` its shadow factor (1.0 sunlit, 0.0 in umbra) and ``hold_BN`` the
+    attitude an inertial hold keeps.
     """
 
     t_s: np.ndarray

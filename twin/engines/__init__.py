@@ -27,8 +27,7 @@ def make_engine(mission: MissionConfig, n: int, duration_s: float) -> Engine:
             Problem(
                 f"mission {mission.name!r}",
                 "twin.engine",
-                f"engine {mission.twin.engine!r} is not available in this build (see issue 11); "
-                "use twin.engine=native",
+                f"unknown engine {mission.twin.engine!r}; expected native or basilisk",
             )
         ]
     )

@@ -2,8 +2,8 @@
 
 An engine simulates ``n`` copies of one mission in a :class:`~twin.state.BatchState` and is
 driven by the env, the vector env and the baselines alike. Observation, reward, failure
-bookkeeping and auto-reset live outside it, so a new back end (the Basilisk engine of issue 11)
-only has to implement these members:
+bookkeeping and auto-reset live outside it, so a back end (:mod:`~twin.engines.native`,
+:mod:`~twin.engines.basilisk`) only has to implement these members:
 
 ``n: int``
     Number of copies.

@@ -6,8 +6,8 @@ stays the reference and the fallback when numba is not installed. The two agree 
 the numpy path evaluates ``tan``, ``arcsin``, ``arctan2`` and ``**`` with numpy's SIMD loops and
 small products with BLAS, this kernel with the C library and plain loops, so single results
 differ in the last bit or two (tests pin the agreement over one interval and short rollouts).
-Rollouts that mix drift and control on lime amplify any such difference about tenfold every
-dozen steps, as they already do between a single env and a vector env on the numpy path.
+Rollouts that mix drift and control amplify any such difference (the dynamics are chaotic), as
+they do between a single env and a vector env on the numpy path.
 
 One difference is deliberate: a drift substep makes exactly the split steps its own copy
 needs. (The numpy path runs as many as the busiest copy of the batch and gives the others
@@ -31,6 +31,7 @@ from twin.physics.environment import (
     IGRF_H11_T,
     SOLAR_FLUX_1AU,
 )
+from twin.state import ALTITUDE_LOW, BATTERY_DEPLETED, WHEEL_SPEED_LIMIT
 
 try:
     import numba
@@ -39,8 +40,6 @@ except ImportError:  # pragma: no cover - the numpy path in twin.engines.native 
 
 _DEG = np.pi / 180.0
 _TWO_PI = 2.0 * np.pi
-#: Failure codes (as :mod:`twin.state`).
-_BATTERY_DEPLETED, _WHEEL_SPEED_LIMIT, _ALTITUDE_LOW = 1, 2, 3
 
 
 def available() -> bool:
@@ -446,7 +445,7 @@ def advance_fast(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, argument
             env_lit[k] = 1.0 if (along > 0.0) or (perp2 > R_EARTH * R_EARTH) else 0.0
             if not low and math.sqrt(rr) < min_radius_m:
                 low = True
-                failure[i] = _ALTITUDE_LOW
+                failure[i] = ALTITUDE_LOW
                 failure_time_s[i] = t_s[i] + offsets[k]
         loads = (
             load_base + wheel_base_W + (load_adcs if kind != 0 else 0.0)
@@ -567,11 +566,11 @@ def advance_fast(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, argument
             if failure[i] == 0:
                 code = 0
                 if q1 <= 0.0:
-                    code = _BATTERY_DEPLETED
+                    code = BATTERY_DEPLETED
                 else:
                     for w in range(n_w):
                         if abs(Omega[w]) >= wheel_max_speed[w]:
-                            code = _WHEEL_SPEED_LIMIT
+                            code = WHEEL_SPEED_LIMIT
                 if code:
                     failure[i] = code
                     failure_time_s[i] = t_s[i] + (j + 1) * dt

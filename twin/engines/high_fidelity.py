@@ -18,9 +18,9 @@ the minimum-norm inverse and clipped to each wheel's torque limit.
   ``sigma_BR`` over one control step, ``omega_BR = 4 B(sigma_BR)^-1 d(sigma_BR)/dt`` (zero on the
   first step after the action starts), plus the body rate about the Sun line ``(omega . s) s``.
   The module leaves ``omega_RN_B`` out of its guidance message, so mrpFeedback sees no reference
-  rate and the law is ``L = -K sigma_BR - P omega_BR``. (Damping the whole body rate instead, as
-  this path did before, slews differently: 0.08 mean / 0.23 max wheel-fraction error against
-  the BSK-RL charge trace, now 0.002 / 0.006.)
+  rate and the law is ``L = -K sigma_BR - P omega_BR``. (Damping the whole body rate instead
+  slews differently from Basilisk; ``tests/twin/engines/test_high_fidelity.py`` holds this path
+  to the BSK-RL charge trace.)
 - Nadir and inertial hold use the full reference frame and its rate.
 - Order of operations, as in BSK-RL's task priorities: in each 1 s tick the spacecraft integrates
   first, then the reaction-wheel effector reads the command message, then the flight software
@@ -36,8 +36,11 @@ The magnetorquer command (cross-product law) and the environment are held over e
 
 from __future__ import annotations
 
+from typing import Protocol
+
 import numpy as np
 
+from twin.engines.base import StepOutcome
 from twin.physics.attitude import (
     cross,
     dcm_to_mrp,
@@ -56,6 +59,26 @@ from twin.physics.environment import (
     sunlit_cylindrical,
 )
 from twin.physics.power import battery_update, panel_power
+from twin.plant import Plant
+from twin.state import BatchState
+
+
+class Host(Protocol):
+    """What the high fidelity reads and calls on the engine it runs in
+    (:class:`~twin.engines.native.NativeEngine`, which imports this module, not the reverse)."""
+
+    n: int
+    state: BatchState
+    plant: Plant
+    k_high: int
+    interval_s: float
+    epoch_j2000_s: float
+
+    def _mode_loads(self, kind: np.ndarray) -> np.ndarray: ...
+
+    def _dump(self, hw_B: np.ndarray, B_B: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def _check(self, out: StepOutcome, t_s: np.ndarray) -> None: ...
 
 
 class FlightMemory:
@@ -84,7 +107,7 @@ class FlightMemory:
         self.has_old[stale] = False
 
 
-def flight_memory(engine) -> FlightMemory:
+def flight_memory(engine: Host) -> FlightMemory:
     """The engine's :class:`FlightMemory` (made on first use)."""
     mem = getattr(engine, "_flight_memory", None)
     if mem is None or mem.u_next.shape != (engine.n, engine.plant.n_wheels):
@@ -104,7 +127,10 @@ def binv_mrp(sigma: np.ndarray) -> np.ndarray:
     return B_T / (1.0 + s2) ** 2
 
 
-def sun_guidance(panel_B, sun_B, omega_B, sigma_BR_old, has_old, dt):
+def sun_guidance(
+    panel_B: np.ndarray, sun_B: np.ndarray, omega_B: np.ndarray, sigma_BR_old: np.ndarray,
+    has_old: np.ndarray, dt: float,
+) -> tuple[np.ndarray, np.ndarray]:
     """Basilisk's locationPointing with boresight rate damping (see the module docstring).
 
     Returns ``(sigma_BR, omega_BR_B)``; the caller keeps ``sigma_BR`` as the next step's
@@ -118,7 +144,10 @@ def sun_guidance(panel_B, sun_B, omega_B, sigma_BR_old, has_old, dt):
     return sigma_BR, omega_BR
 
 
-def mrp_feedback(K: float, P: float, J: np.ndarray, sigma_BR, omega_BR, omega_BN) -> np.ndarray:
+def mrp_feedback(
+    K: float, P: float, J: np.ndarray, sigma_BR: np.ndarray, omega_BR: np.ndarray,
+    omega_BN: np.ndarray,
+) -> np.ndarray:
     """[N*m] Body torque of Basilisk's mrpFeedback as BSK-RL links it (integral off, no wheel
     data, ``d(omega_RN)/dt = 0``), with ``omega_RN = omega_BN - omega_BR``:
     ``L = -K sigma_BR - P omega_BR + omega_RN x (J omega) - J (omega x omega_RN)``."""
@@ -127,8 +156,11 @@ def mrp_feedback(K: float, P: float, J: np.ndarray, sigma_BR, omega_BR, omega_BN
             + J * cross(omega_RN, omega_BN))
 
 
-def advance_high(engine, action, kind, env, out) -> None:  # noqa: PLR0915 - one integrator loop
-    """Advance ``engine``'s copies one decision interval at high fidelity (see module doc)."""
+def advance_high(  # noqa: PLR0915 - one integrator loop
+    engine: Host, action: np.ndarray, kind: np.ndarray, out: StepOutcome
+) -> None:
+    """Advance ``engine``'s copies one decision interval at high fidelity (see module doc):
+    ``action`` and its ``kind`` code per copy; the failures go into ``out``."""
     s, p = engine.state, engine.plant
     n, k = engine.n, engine.k_high
     dt = engine.interval_s / k

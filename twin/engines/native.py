@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -47,7 +48,6 @@ from twin.engines.base import StepOutcome
 from twin.physics.attitude import (
     cross,
     dcm_error_axis_angle,
-    dcm_to_mrp,
     dcm_to_quaternion,
     frame_rotation,
     gravity_gradient_torque,
@@ -132,7 +132,7 @@ class NativeEngine:
 
     # ----------------------------------------------------------------------------------- reset
     def reset(self, index: np.ndarray, rngs: Sequence[np.random.Generator]) -> None:
-        """Fresh initial conditions for the copies in ``index`` (see :mod:`twin.engine`)."""
+        """Fresh initial conditions for the copies in ``index`` (see :mod:`twin.engines.base`)."""
         s, p, m = self.state, self.plant, self.mission
         init, battery = m.episode.initial, m.battery
         nu_file = m.orbit.elements["nu"]
@@ -195,7 +195,7 @@ class NativeEngine:
 
     # --------------------------------------------------------------------------------- advance
     def advance(self, action: np.ndarray) -> StepOutcome:
-        """Hold each copy's action for one decision interval (see :mod:`twin.engine`)."""
+        """Hold each copy's action for one decision interval (see :mod:`twin.engines.base`)."""
         if self.use_kernel:
             return self._advance_kernel(action)
         s, p = self.state, self.plant
@@ -224,10 +224,7 @@ class NativeEngine:
             hit = low.any(axis=1)
             out.failure[hit] = ALTITUDE_LOW
             out.failure_time_s[hit] = s.t_s[hit] + self._offsets[first[hit]]
-        env = _Env(
-            r=r, v=v, sun=sun, flux=solar_flux(dist), lit=lit, tj=tj, mid=self._mid,
-            m=self.m_samples,
-        )
+        env = _Env(r=r, v=v, sun=sun, flux=solar_flux(dist), lit=lit, tj=tj, mid=self._mid)
         if self.fidelity == "high":
             self._advance_high(action, kind, env, out)
         else:
@@ -290,7 +287,9 @@ class NativeEngine:
         return out
 
     # ------------------------------------------------------------------------------ fast path
-    def _advance_fast(self, action, kind, env: _Env, out: StepOutcome) -> None:
+    def _advance_fast(
+        self, action: np.ndarray, kind: np.ndarray, env: _Env, out: StepOutcome
+    ) -> None:
         s, p = self.state, self.plant
         drift = kind == 0
         any_drift, all_drift = bool(drift.any()), bool(drift.all())
@@ -382,7 +381,10 @@ class NativeEngine:
         duty = np.max(np.abs(tau) / np.maximum(p.thruster_torque_max, 1e-30), axis=-1)
         return tau, duty * p.thruster_power
 
-    def _guide(self, BN, pointing, panel_B, sun_N, r_N, v_N, rate, dt, hold_BN):
+    def _guide(
+        self, BN: np.ndarray, pointing: np.ndarray, panel_B: np.ndarray, sun_N: np.ndarray,
+        r_N: np.ndarray, v_N: np.ndarray, rate: np.ndarray, dt: float, hold_BN: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Slew-at-rate-then-hold guidance: new DCM, body rate, and the angle turned."""
         sun_B = matvec(BN, sun_N)
         axis, angle = slew_axis_angle(panel_B, sun_B)
@@ -408,7 +410,10 @@ class NativeEngine:
         omega = w[:, None] * axis + omega_ref
         return BN_new, omega, step
 
-    def _drift(self, BN, omega, Omega, h_w, tau, dt):
+    def _drift(
+        self, BN: np.ndarray, omega: np.ndarray, Omega: np.ndarray, h_w: np.ndarray,
+        tau: np.ndarray, dt: float,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Free gyrostat over ``dt`` (see the module docstring).
 
         With ``H`` frozen over a split, ``J d(omega)/dt = H x omega`` is linear: ``z = J^(1/2)
@@ -462,22 +467,36 @@ class NativeEngine:
                 out.failure_time_s[mask] = t_s[mask]
 
     # ------------------------------------------------------------------------------ high path
-    def _advance_high(self, action, kind, env: _Env, out: StepOutcome) -> None:
+    def _advance_high(
+        self, action: np.ndarray, kind: np.ndarray, env: _Env, out: StepOutcome
+    ) -> None:
         from twin.engines.high_fidelity import advance_high
 
-        advance_high(self, action, kind, env, out)
+        advance_high(self, action, kind, out)
 
 
+@dataclass(frozen=True)
 class _Env:
-    """The environment sampled over one interval (arrays of shape (n, K+1, ...))."""
+    """The environment sampled over one interval, shape (n, K+1, ...): the K sample times of
+    the fast fidelity's substeps and the interval's end.
 
-    def __init__(self, r, v, sun, flux, lit, tj, mid, m):
-        self.r, self.v, self.sun, self.flux, self.lit, self.tj = r, v, sun, flux, lit, tj
-        self.mid, self.m = mid, m
+    Attributes:
+        r: [m] Position, inertial axes.
+        v: [m/s] Velocity, inertial axes.
+        sun: Unit Sun direction, inertial axes.
+        flux: [W/m**2] Solar irradiance.
+        lit: 1.0 sunlit, 0.0 in the shadow.
+        tj: [s] Time since J2000.
+        mid: Sample index of each substep's midpoint, shape (k_sub,).
+    """
 
-    def lit_fraction(self, j: int) -> np.ndarray:
-        """Sunlit fraction of substep ``j``."""
-        return np.mean(self.lit[:, j * self.m:(j + 1) * self.m], axis=1)
+    r: np.ndarray
+    v: np.ndarray
+    sun: np.ndarray
+    flux: np.ndarray
+    lit: np.ndarray
+    tj: np.ndarray
+    mid: np.ndarray
 
 
-__all__ = ["NativeEngine", "dcm_to_mrp"]
+__all__ = ["NativeEngine"]

@@ -115,14 +115,14 @@ def mrp_shadow(sigma: np.ndarray) -> np.ndarray:
 
 
 def mrp_rate(sigma: np.ndarray, omega_B: np.ndarray) -> np.ndarray:
-    """MRP kinematics ``d(sigma)/dt = B(sigma) omega / 4`` (S&J eq. 3.155) [1/s]."""
+    """[1/s] MRP kinematics ``d(sigma)/dt = B(sigma) omega / 4`` (S&J eq. 3.155)."""
     s2 = np.sum(sigma * sigma, axis=-1, keepdims=True)
     sw = np.sum(sigma * omega_B, axis=-1, keepdims=True)
     return 0.25 * ((1.0 - s2) * omega_B + 2.0 * cross(sigma, omega_B) + 2.0 * sigma * sw)
 
 
 def dcm_to_rpy(C: np.ndarray) -> np.ndarray:
-    """``(roll, pitch, yaw)`` [rad] of the 3-2-1 sequence, ``[BN] = R1(roll) R2(pitch) R3(yaw)``."""
+    """[rad] ``(roll, pitch, yaw)`` of the 3-2-1 sequence, ``[BN] = R1(roll) R2(pitch) R3(yaw)``."""
     yaw = np.arctan2(C[..., 0, 1], C[..., 0, 0])
     pitch = -np.arcsin(np.clip(C[..., 0, 2], -1.0, 1.0))
     roll = np.arctan2(C[..., 1, 2], C[..., 2, 2])

@@ -3,8 +3,8 @@
 Initial conditions are drawn exactly as the native engine draws them (same generator calls, so
 the same seed gives the same start on both engines): a :class:`~twin.engines.native.NativeEngine` does
 the drawing and its state seeds a fresh :class:`~twin.engines.basilisk.sim.BasiliskSim` per copy
-(rebuilding one takes about 10 ms). Observation, reward, failure bookkeeping and ``info`` stay in
-the shared env code.
+at every reset. Observation, reward, failure bookkeeping and ``info`` stay in the shared env
+code.
 
 Failures are checked at every Basilisk step (``twin.integrator_step`` is not used: the dynamics
 and flight software run at 1 s, or 0.5 s at ``twin.fidelity: high``); the first check to fire
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from datetime import timedelta
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -23,6 +24,9 @@ from schemas.mission import MissionConfig
 from twin.engines.base import StepOutcome
 from twin.physics.attitude import dcm_error_axis_angle, dcm_to_mrp, mrp_to_dcm
 from twin.state import ALTITUDE_LOW, BATTERY_DEPLETED, WHEEL_SPEED_LIMIT, BatchState, SatState
+
+if TYPE_CHECKING:  # sim imports Basilisk, which is optional: only when an engine is built
+    from twin.engines.basilisk.sim import BasiliskSim, Interval
 
 #: [s] Basilisk dynamics and flight-software step per fidelity.
 STEP_S = {"fast": 1.0, "high": 0.5}
@@ -68,7 +72,7 @@ class BasiliskEngine:
         self.wheel_max_speed = np.array([w.max_speed for w in mission.reaction_wheels])
         self.min_radius_m = self._drawer.plant.min_radius_m
         self._kinds = [a.kind for a in mission.actions]
-        self._sims: list = [None] * n
+        self._sims: list[BasiliskSim | None] = [None] * n
         self._t0_s = np.zeros(n)  # [s] each copy's t_s when its simulation was built
 
     # --------------------------------------------------------------------------------- set-up
@@ -131,7 +135,7 @@ class BasiliskEngine:
 
     # -------------------------------------------------------------------------------- advance
     def advance(self, action: np.ndarray) -> StepOutcome:
-        """Hold each copy's action for one decision interval (see :mod:`twin.engine`)."""
+        """Hold each copy's action for one decision interval (see :mod:`twin.engines.base`)."""
         s = self.state
         action = np.asarray(action, dtype=np.int64)
         out = StepOutcome(
@@ -163,7 +167,7 @@ class BasiliskEngine:
                 out.slew_angle_rad[i] = float(angle)
         return out
 
-    def _first_failure(self, interval) -> tuple[int, float]:
+    def _first_failure(self, interval: Interval) -> tuple[int, float]:
         """The first failure code in an interval and its simulation time [s] (0 if none)."""
         checks = (
             (BATTERY_DEPLETED, interval.charge_J <= 0.0),

@@ -83,7 +83,12 @@ class InitialState:
 
 @dataclass(frozen=True)
 class DipoleField:
-    """Centred-dipole coefficients [T] and reference radius [m] of the field model."""
+    """The centred-dipole field model.
+
+    Attributes:
+        g10, g11, h11: [T] Degree-1 Gauss coefficients.
+        radius_m: [m] Reference radius.
+    """
 
     g10: float = IGRF_G10_T
     g11: float = IGRF_G11_T
