@@ -10,13 +10,16 @@ from __future__ import annotations
 import functools
 import re
 from dataclasses import dataclass
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import numpy as np
 from pydantic import BeforeValidator
 from pydantic_core import PydanticCustomError
 
 from schemas.errors import UnitError
+
+if TYPE_CHECKING:  # unyt is imported on first use, not with the schemas
+    from unyt import Unit, UnitRegistry
 
 
 def _show(value: Any) -> str:
@@ -75,7 +78,7 @@ DIMENSIONS: dict[str, Dimension] = {
 
 
 @functools.cache
-def _registry() -> Any:
+def _registry() -> UnitRegistry:
     from unyt import UnitRegistry, dimensions
 
     registry = UnitRegistry()
@@ -85,7 +88,7 @@ def _registry() -> Any:
 
 
 @functools.cache
-def _unit(text: str) -> Any:
+def _unit(text: str) -> Unit:
     from unyt import Unit
 
     return Unit(text, registry=_registry())

@@ -17,7 +17,7 @@ from schemas.errors import StageError
 
 if TYPE_CHECKING:
     from schemas.mission import MissionConfig
-    from schemas.settings import ValidateSettings
+    from schemas.validate_settings import ValidateSettings
 
 
 def collect_backgrounds(

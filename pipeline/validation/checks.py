@@ -21,7 +21,7 @@ from pipeline.validation.sampling import (
     resolve_action,
     sample_region,
 )
-from schemas.settings import MonotoneCheck, SanityCase
+from schemas.validate_settings import MonotoneCheck, SanityCase
 
 
 def sanity_case(

@@ -4,7 +4,7 @@ A policy here is any ``probs(obs[N, d]) -> [N, n_actions]`` callable over *norma
 observations (what the twin emits): the torch training policy, the numpy flight-bundle policy
 and hand-written test policies all plug in (see :func:`as_probs_fn`).
 
-Operator features (see :data:`schemas.settings.OPERATOR_FEATURES`):
+Operator features (see :data:`schemas.validate_settings.OPERATOR_FEATURES`):
 
 * ``wheel_saturation``: every wheel's ``|wheel_speed_fraction|`` is set to the value, each wheel
   keeping the sign it had in its background state (so the largest saturation equals the value
@@ -27,8 +27,8 @@ from typing import Any
 import numpy as np
 
 from schemas.errors import ConfigError, Problem, StageError
-from schemas.settings import Grid, Span
 from schemas.specs import ObservationSpec
+from schemas.validate_settings import Grid, Span
 
 ProbsFn = Callable[[np.ndarray], np.ndarray]
 #: Rows per policy call: keeps memory flat for large grids.

@@ -20,7 +20,7 @@ from pipeline.validation.sampling import ProbsFn
 
 if TYPE_CHECKING:
     from schemas.mission import MissionConfig
-    from schemas.settings import ValidateSettings
+    from schemas.validate_settings import ValidateSettings
 
 #: ``act(obs [n, d], core, index [n]) -> actions [n]``: one policy over its copies.
 Actor = Callable[[np.ndarray, Any, np.ndarray], np.ndarray]

@@ -10,7 +10,7 @@ import pytest
 from pipeline.stages.validate import ValidateStage, summary, validate_policy
 from pipeline.validation import report as rep
 from schemas.errors import StageError
-from schemas.settings import Grid, GridAxis
+from schemas.validate_settings import Grid, GridAxis
 from tests.pipeline import validate_policies as vp
 
 

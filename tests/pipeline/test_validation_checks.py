@@ -14,7 +14,7 @@ from pipeline.validation.sampling import (
     sample_grid,
 )
 from schemas.errors import ConfigError, StageError
-from schemas.settings import Grid, GridAxis, ValidateSettings
+from schemas.validate_settings import Grid, GridAxis, ValidateSettings
 from tests.pipeline import validate_policies as vp
 
 SETTINGS = ValidateSettings()

@@ -1,0 +1,91 @@
+"""The ``actions:`` section: the macro actions an agent may choose, with their defaults by kind.
+
+Each action has a kind (the flight-software behaviour the twin simulates), the attitude it
+holds, and what an operator sees: a description, the instructions to follow and the authority
+level. Unset fields take the defaults of the action's kind.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from schemas.quantity import Q
+from schemas.specs import ActionSpecItem, Authority, Frozen
+
+ActionKind = Literal["drift", "charge", "desaturate", "payload"]
+Pointing = Literal["sun", "nadir", "inertial"]
+
+#: Default operator instructions per action kind (Table 2 of the LIME paper).
+DEFAULT_INSTRUCTIONS: dict[str, tuple[str, ...]] = {
+    "drift": ("task queue <- empty",),
+    "charge": (
+        "omega <- chosen rotation rate",
+        "sigma_BN <- determine(current attitude)",
+        "s_hat_B <- determine(solar angle using sun sensor)",
+        "slew(sigma_BN -> s_hat_B) at omega",
+    ),
+    "desaturate": (
+        "omega <- chosen rotation rate",
+        "d_hat_B <- chosen desaturation attitude",
+        "sigma_BN <- determine(current attitude)",
+        "slew(sigma_BN -> d_hat_B) at omega",
+        "unload reaction wheel momentum using the magnetorquers",
+    ),
+    "payload": (
+        "omega <- chosen rotation rate",
+        "sigma_BN <- determine(current attitude)",
+        "slew(sigma_BN -> nadir) at omega",
+        "start payload task",
+    ),
+}
+DEFAULT_DESCRIPTIONS: dict[str, str] = {
+    "drift": "Satellite cancels any queued tasks; flight software off, body and wheels drift.",
+    "charge": "Slews the solar panels toward the Sun to maximise charging.",
+    "desaturate": "Slews to the desaturation attitude and unloads wheel momentum.",
+    "payload": "Points the payload at nadir and runs it.",
+}
+DEFAULT_POINTING: dict[str, Pointing | None] = {
+    "drift": None,
+    "charge": "sun",
+    "desaturate": "sun",
+    "payload": "nadir",
+}
+
+
+class ActionConfig(Frozen):
+    """A macro action the agent may choose.
+
+    Attributes:
+        name: Unique action name.
+        kind: Flight-software behaviour: drift, charge, desaturate, payload.
+        description: One line for operators (default by kind).
+        instructions: Operator instructions (default by kind, from the LIME paper's Table 2).
+        authority: ``recommend`` (default: a human approves) or ``autonomous``.
+        pointing: Attitude held during the action (default by kind).
+        panel: Solar panel whose normal points at the Sun (default: the largest panel).
+        slew_rate: [rad/s] Slew rate limit (default: ``control.max_slew_rate``).
+    """
+
+    name: str = Field(pattern=r"^[a-z][a-z0-9_]*$")
+    kind: ActionKind
+    description: str = ""
+    instructions: tuple[str, ...] = ()
+    authority: Authority = "recommend"
+    pointing: Pointing | None = None
+    panel: str | None = None
+    slew_rate: Q("angular_velocity", positive=True) | None = None  # type: ignore[valid-type]
+
+    @property
+    def resolved_pointing(self) -> Pointing | None:
+        return self.pointing if self.pointing is not None else DEFAULT_POINTING[self.kind]
+
+    def spec(self) -> ActionSpecItem:
+        return ActionSpecItem(
+            name=self.name,
+            kind=self.kind,
+            description=self.description or DEFAULT_DESCRIPTIONS[self.kind],
+            instructions=self.instructions or DEFAULT_INSTRUCTIONS[self.kind],
+            authority=self.authority,
+        )

@@ -1,0 +1,149 @@
+"""The ``train:`` section: PPO, where training episodes start, and the warm start before PPO."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, field_validator
+
+from schemas.quantity import Q
+from schemas.spacecraft import Range, charge_range, wheel_fraction_range
+from schemas.specs import Frozen
+
+
+class TrainingStarts(Frozen):
+    """Where training episodes begin ("exploring starts"), when not where the mission's do.
+
+    The held-out checkpoint evaluation and the validate stage keep the mission's own
+    ``battery.initial_charge`` and ``episode.initial``; only the learner's episodes start here.
+    Starting across the whole range the validate stage samples (an empty battery, wheels near
+    their limit) lets the agent learn what to do there instead of extrapolating.
+
+    Attributes:
+        battery_charge: Charge fraction at reset (default: ``battery.initial_charge``).
+        wheel_speed_fraction: Each wheel's speed fraction at reset (default:
+            ``episode.initial.wheel_speed_fraction``).
+        max_body_rate: [rad/s] Each body-rate component at reset is drawn from +-this (default:
+            ``episode.initial.max_body_rate``). A tumbling start keeps the agent from reading
+            a high body rate as "all is well" (it tumbles only while it drifts, and it drifts
+            when healthy).
+    """
+
+    battery_charge: Range | None = None
+    wheel_speed_fraction: Range | None = None
+    max_body_rate: Q("angular_velocity") | None = None  # type: ignore[valid-type]
+
+    _charge = field_validator("battery_charge")(charge_range)
+    _wheels = field_validator("wheel_speed_fraction")(wheel_fraction_range)
+
+
+RULE_THRESHOLDS = (
+    "battery_low", "charge_until", "wheels_high", "wheels_critical", "desat_until", "battery_critical",
+)
+"""Thresholds of the twin's rule-based policy (fractions; see ``twin.baselines.RuleBasedPolicy``)."""
+
+
+class WarmStart(Frozen):
+    """Behaviour cloning before PPO ("kickstarting"): the actor first learns a teacher's choices,
+    then PPO improves on them under the mission's reward.
+
+    PPO from scratch must discover that the battery and the wheels matter from a reward that
+    says so only weakly (the research's agent never did). A warm-started actor reads them from
+    its first update; PPO then keeps what pays and changes what does not. The teacher's states
+    come from the learner's own episodes (``train.starts``), with a share of random actions so
+    that states an imperfect student reaches are labelled too.
+
+    Attributes:
+        teacher: ``rule_based``: the twin's rule-based policy.
+        thresholds: The teacher's thresholds (names in :data:`RULE_THRESHOLDS`, fractions);
+            unset ones keep the baseline's.
+        states: Teacher-labelled states to collect.
+        explore: Probability that a collection step takes a random action instead of the
+            teacher's (the label stays the teacher's).
+        epochs: Passes of cross-entropy fitting over the states.
+        batch_size: Minibatch size of the fitting.
+        learning_rate: Adam learning rate of the fitting.
+        critic_updates: PPO updates at the start with the actor frozen, so the critic learns
+            the cloned policy's values before its advantages move the actor.
+    """
+
+    teacher: Literal["rule_based"] = "rule_based"
+    thresholds: dict[str, float] = Field(default_factory=dict)
+    states: int = Field(default=200_000, gt=0)
+    explore: float = Field(default=0.2, ge=0, lt=1)
+    epochs: int = Field(default=10, gt=0)
+    batch_size: int = Field(default=1024, gt=0)
+    learning_rate: float = Field(default=1e-3, gt=0)
+    critic_updates: int = Field(default=10, ge=0)
+
+    @field_validator("thresholds")
+    @classmethod
+    def _known(cls, value: dict[str, float]) -> dict[str, float]:
+        for name, level in value.items():
+            if name not in RULE_THRESHOLDS:
+                raise ValueError(f"unknown threshold {name!r}; expected one of {', '.join(RULE_THRESHOLDS)}")
+            if not 0.0 <= level <= 1.5:
+                raise ValueError(f"threshold {name!r} is a fraction; expected 0 .. 1.5, got {level:g}")
+        return value
+
+
+class TrainSettings(Frozen):
+    """PPO training (stable-baselines3).
+
+    Attributes:
+        timesteps: Total environment steps per seed.
+        n_envs: Batched environments in the vector env.
+        n_steps: Steps per environment per update.
+        batch_size: Minibatch size.
+        n_epochs: Optimisation epochs per update.
+        learning_rate: Adam learning rate (at the start, with ``lr_schedule: linear``).
+        lr_schedule: ``constant``, or ``linear``: the rate falls in a straight line to a tenth
+            of ``learning_rate`` at ``timesteps`` (late updates stop undoing a good policy).
+        gamma: Discount factor.
+        gae_lambda: GAE lambda.
+        ent_coef: Entropy bonus.
+        clip_range: PPO clip range.
+        net_arch: Hidden layer sizes of policy and value networks.
+        activation: Hidden activation.
+        seeds: One training run per seed.
+        episode_duration: [s] Training episodes are cut at this length (random starts).
+        starts: Where training episodes begin (see :class:`TrainingStarts`).
+        warm_start: Behaviour cloning of a teacher before PPO (see :class:`WarmStart`); its
+            result is checkpoint 0, scored like every other.
+        checkpoint_every_episodes: Checkpoint cadence, in training episodes summed over all
+            envs (``episode_duration / decision_interval`` env steps each), rounded up to whole
+            PPO updates. A killed run loses at most this much training.
+        eval_episodes: Held-out seeded episodes per checkpoint evaluation.
+        eval_duration: [s] Length of those episodes (default: the mission's full episode).
+            Shorter is cheaper per checkpoint; the validate stage still scores the chosen
+            policy on full-length episodes.
+        reward_scale: PPO learns from rewards times this (default: the steps of one training
+            episode, so the duration-normalised survival term is worth 1 per step; the value
+            net learns poorly from the raw ~1e-4 per-step rewards). Reported returns are raw.
+        torch_threads: Torch intra-op threads.
+        tensorboard: Also write a TensorBoard log directory.
+    """
+
+    timesteps: int = Field(default=2_000_000, gt=0)
+    n_envs: int = Field(default=64, gt=0)
+    n_steps: int = Field(default=256, gt=0)
+    batch_size: int = Field(default=4096, gt=0)
+    n_epochs: int = Field(default=5, gt=0)
+    learning_rate: float = Field(default=3e-4, gt=0)
+    lr_schedule: Literal["constant", "linear"] = "constant"
+    gamma: float = Field(default=0.99, gt=0, le=1)
+    gae_lambda: float = Field(default=0.95, gt=0, le=1)
+    ent_coef: float = Field(default=0.01, ge=0)
+    clip_range: float = Field(default=0.2, gt=0)
+    net_arch: tuple[int, ...] = (64, 64)
+    activation: Literal["tanh", "relu"] = "tanh"
+    seeds: tuple[int, ...] = (0,)
+    episode_duration: Q("time", positive=True) = 10 * 86400.0  # type: ignore[valid-type]
+    starts: TrainingStarts = TrainingStarts()
+    warm_start: WarmStart | None = None
+    checkpoint_every_episodes: int = Field(default=5, gt=0)
+    eval_episodes: int = Field(default=20, gt=0)
+    eval_duration: Q("time", positive=True) | None = None  # type: ignore[valid-type]
+    reward_scale: float | None = Field(default=None, gt=0)
+    torch_threads: int = Field(default=1, gt=0)
+    tensorboard: bool = False
