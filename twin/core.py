@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from schemas.errors import ConfigError, Problem
 from schemas.mission import MissionConfig
 from twin.engines import make_engine
 from twin.engines.base import StepOutcome
@@ -44,8 +45,6 @@ class TwinCore:
         self.duration_s = float(duration_s if duration_s is not None else mission.episode.duration)
         interval = float(mission.episode.decision_interval)
         if self.duration_s < interval:
-            from schemas.errors import ConfigError, Problem
-
             raise ConfigError(
                 [Problem(f"mission {mission.name!r}", "duration_s",
                          f"expected at least one decision interval ({interval:g} s), "
@@ -100,7 +99,7 @@ class TwinCore:
             max_wheel_speed_fraction=end[1],
         )
 
-    def info(self, b: StepBatch, i: int) -> dict:
+    def info(self, b: StepBatch, i: int) -> dict[str, object]:
         """The ``info`` dict of copy ``i`` for one step."""
         code = int(b.outcome.failure[i])
         info = {
@@ -117,7 +116,7 @@ class TwinCore:
             info[label] = float(value[i])
         return info
 
-    def infos(self, b: StepBatch) -> list[dict]:
+    def infos(self, b: StepBatch) -> list[dict[str, object]]:
         """The ``info`` dicts of every copy (same content as :meth:`info`, built in bulk)."""
         names = self._action_names
         codes = b.outcome.failure.tolist()

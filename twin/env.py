@@ -95,7 +95,7 @@ class CubeSatEnv(gym.Env):
         }
         return obs[0], info
 
-    def step(self, action) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+    def step(self, action: int | np.integer) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._needs_reset:
             raise RuntimeError("CubeSatEnv.step: call reset() first (the episode has ended)")
         b = self.core.step(np.array([int(action)]))

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from schemas.episode import RewardTerm
 from schemas.mission import MissionConfig
 from twin.engines.base import StepOutcome
 from twin.plant import Plant
@@ -112,7 +113,9 @@ class RewardModel:
         return total, parts
 
     @staticmethod
-    def _healthy(term, start: tuple[np.ndarray, np.ndarray] | None, n: int) -> np.ndarray:
+    def _healthy(
+        term: RewardTerm, start: tuple[np.ndarray, np.ndarray] | None, n: int
+    ) -> np.ndarray:
         """Where the step began healthy by ``term``'s ``battery_above`` / ``wheels_below``."""
         if start is None:
             raise ValueError(f"{term.kind} with a health condition needs the start-of-step state")
