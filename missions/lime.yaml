@@ -99,8 +99,8 @@ reward:
     later, when charging and desaturating pay (the battery swings ~65 % in a 36-minute eclipse,
     so 0.8 bites in every orbit's recovery). An unconditioned intervention or drift bonus
     (weights 0.02-0.5) made PPO drift into battery failures; with the conditioned costs it
-    charges when low (p 0.99 at 5 % charge) and desaturates as the wheels rise. Trials in the
-    README ("What lime's agent sees and is rewarded for").
+    charges when low (p 0.99 at 5 % charge) and desaturates as the wheels rise. What the
+    trials taught is in docs/training.md ("What we learned").
   terms:
     - {kind: survival, weight: 1.0}
     - {kind: failure, weight: -2.0}
@@ -140,7 +140,7 @@ telemetry:
 # battery and wheels from its first update; the critic then learns its values with the actor frozen
 # for 10 updates; 1 M PPO steps improve on it under the reward below (it drifts more and keeps
 # the responses; 2 M steps passed the gate on 2 of 4 seeds, 1 M on 3 of 4). From scratch, none
-# of 34 tabled trials passed the gate (README "Training").
+# of 34 tabled trials passed the gate (docs/training.md, "What we learned").
 # PPO on 64 batched twins (the compiled twin runs ~12 k env steps/s of training on one core), each
 # sample given 10 epochs of 1024-minibatch updates; rewards x100 for the value net; the learning
 # rate falls linearly to a tenth (late constant-rate updates kept undoing good policies).
@@ -184,7 +184,7 @@ train:
 # validate.survival_duration="20 day", ~10 s). The contrast cases' "wheels low" stops at 25 %:
 # every wheel at 30 % holds 52 % of one wheel's momentum, past the rule-based policy's own dumping
 # level (50 %), which itself charges in only 46 % of the battery-low case up to 50 % wheels and
-# avoids dumping in 89 % of the wheels-low case up to 30 % (README "Validation").
+# avoids dumping in 89 % of the wheels-low case up to 30 % (docs/validation.md).
 validate:
   grids:
     - name: saturation_vs_battery
