@@ -16,7 +16,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, TypeVar
 
 from flight_bundle.bundle import Bundle
 from flight_bundle.inference import NumpyPolicy
@@ -24,10 +24,11 @@ from flight_bundle.recommend import Recommendation, Recommender
 from flight_bundle.sink import Sink
 from flight_bundle.translator import Translator
 from schemas.bundle import AuthoritySettings, DownlinkConfig
-from schemas.errors import PipelineError
+from schemas.errors import BundleError, PipelineError
 from schemas.specs import ObservationSpec
 
 Hook = Callable[["Runtime"], None]
+_Record = TypeVar("_Record")
 
 
 @dataclass(frozen=True)
@@ -101,12 +102,12 @@ class Runtime:
 
     # -- the swap point ---------------------------------------------------------------------
 
-    def swap(self, reason: str, **changes: Any) -> RuntimeParts:
+    def swap(self, reason: str, **changes: object) -> RuntimeParts:
         """Replace parts of the runtime between cycles; returns the previous parts (rollback).
 
         Args:
             reason: Why (goes into the ``swap`` event record).
-            **changes: Any fields of :class:`RuntimeParts`.
+            **changes: Fields of :class:`RuntimeParts`.
 
         Raises:
             TelemetryError / BundleError: the new parts do not fit together; nothing changed.
@@ -114,8 +115,6 @@ class Runtime:
         old = self.parts
         new = replace(old, **changes)
         if new.policy.observation_names != new.observation_spec.names:
-            from schemas.errors import BundleError
-
             raise BundleError(
                 f"swap ({reason}): the policy takes {list(new.policy.observation_names)} but the "
                 f"observation spec is {list(new.observation_spec.names)}; nothing was swapped"
@@ -142,7 +141,8 @@ class Runtime:
                 self.event("hook_error", {"hook": getattr(hook, "__name__", repr(hook)),
                                           "error": f"{type(exc).__name__}: {exc}"})
 
-    def event(self, kind: str, detail: dict[str, Any], time_s: float | None = None) -> None:
+    def event(self, kind: str, detail: Mapping[str, object], time_s: float | None = None) -> None:
+        """Hand an event record (``{"time_s", "kind", "detail"}``) to the sink."""
         record = {"time_s": float(self.clock() if time_s is None else time_s), "kind": kind,
                   "detail": detail}
         self._emit(self.sink.event, record)
@@ -184,13 +184,14 @@ class Runtime:
             self._emit(self.sink.event, rec.command)
         stats.cycle_us.append((time.perf_counter() - start) * 1e6)
         for observe in self.observers:
-            self._emit(observe, rec)  # type: ignore[arg-type]
+            self._emit(observe, rec)
         if stats.cycles % parts.downlink.health_every_cycles == 0:
             self.health()
         return rec
 
-    def _emit(self, send: Callable[[dict[str, Any]], None], record: dict[str, Any]) -> None:
-        """Hand a record to the sink; a failing sink is counted and logged, never fatal."""
+    def _emit(self, send: Callable[[_Record], None], record: _Record) -> None:
+        """Hand a record to the sink or an observer; a failure is counted and logged, never
+        fatal."""
         try:
             send(record)
         except Exception as exc:  # disk full, encoder defect: the loop goes on
@@ -204,7 +205,7 @@ class Runtime:
                 return received[col.column] * col.si_factor
         return float(self.clock())
 
-    def health(self) -> dict[str, Any]:
+    def health(self) -> dict[str, object]:
         """Emit (and return) a health event: counts, cycle time, memory."""
         stats = self.stats
         times = sorted(stats.cycle_us)

@@ -1,32 +1,43 @@
-"""Where the serve loop hands its records: the downlink encoder, or JSON lines meanwhile.
+"""Where the serve loop hands its records: the downlink encoder, or JSON lines for debugging.
 
 The serve loop talks to a :class:`Sink`: ``decision(record)`` per cycle, ``event(record)`` for
-commands, health lines, refusals and swaps, ``close()`` at shutdown. :func:`open_sink` returns
-the downlink encoder's sink (CCSDS packets, ``flight_bundle.downlink``) when it is installed
-and a :class:`JsonLinesSink` (``decisions.jsonl``, ``events.jsonl``) otherwise.
+commands, health lines, refusals and swaps, ``close()`` at shutdown. :func:`open_sink` picks
+the implementation from the ``--outbox-format``: the downlink encoder's CCSDS packets
+(:func:`flight_bundle.downlink.sink_for_bundle`) or a :class:`JsonLinesSink`
+(``decisions.jsonl``, ``events.jsonl``), which is readable while the loop runs.
 """
 
 from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Protocol
+
+from flight_bundle.bundle import Bundle
+from flight_bundle.downlink import sink_for_bundle
+from schemas.errors import BundleError
+
+#: The outbox formats :func:`open_sink` knows.
+FORMATS = ("ccsds", "jsonl")
 
 
 class Sink(Protocol):
-    def decision(self, record: dict[str, Any]) -> None: ...
+    """What the runtime writes its records to."""
 
-    def event(self, record: dict[str, Any]) -> None: ...
+    def decision(self, record: Mapping[str, object]) -> None: ...
+
+    def event(self, record: Mapping[str, object]) -> None: ...
 
     def close(self) -> None: ...
 
 
-def _clean(value: Any) -> Any:
+def _clean(value: object) -> object:
     """Non-finite floats become None so every line is strict JSON."""
     if isinstance(value, float) and not math.isfinite(value):
         return None
-    if isinstance(value, dict):
+    if isinstance(value, Mapping):
         return {k: _clean(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
         return [_clean(v) for v in value]
@@ -46,11 +57,11 @@ class JsonLinesSink:
         self._decisions = (self.outbox / "decisions.jsonl").open("a", encoding="utf-8")
         self._events = (self.outbox / "events.jsonl").open("a", encoding="utf-8")
 
-    def decision(self, record: dict[str, Any]) -> None:
+    def decision(self, record: Mapping[str, object]) -> None:
         self._decisions.write(json.dumps(_clean(record), allow_nan=False) + "\n")
         self._decisions.flush()
 
-    def event(self, record: dict[str, Any]) -> None:
+    def event(self, record: Mapping[str, object]) -> None:
         self._events.write(json.dumps(_clean(record), allow_nan=False) + "\n")
         self._events.flush()
 
@@ -59,18 +70,17 @@ class JsonLinesSink:
         self._events.close()
 
 
-def open_sink(outbox: Path, bundle: Any, fmt: str = "ccsds") -> Sink:
-    """The downlink encoder's sink for ``bundle`` if the encoder is installed, else JSON lines.
+def open_sink(outbox: Path, bundle: Bundle, fmt: str = "ccsds") -> Sink:
+    """The sink for ``fmt``: ``"ccsds"`` (downlink packets laid out for ``bundle``) or ``"jsonl"``.
 
-    ``fmt="jsonl"`` asks for JSON lines anyway (debugging, tests that read the outbox live).
+    Raises:
+        BundleError: ``fmt`` is neither.
     """
+    if fmt == "ccsds":
+        return sink_for_bundle(bundle, Path(outbox))
     if fmt == "jsonl":
-        return JsonLinesSink(outbox)
-    try:
-        from flight_bundle import downlink as encoder  # owned by the downlink encoder
-    except ImportError:
-        return JsonLinesSink(outbox)
-    factory = getattr(encoder, "open_sink", None)
-    if factory is None:
-        return JsonLinesSink(outbox)
-    return factory(Path(outbox), bundle.downlink, bundle=bundle, fmt=fmt)
+        return JsonLinesSink(Path(outbox))
+    raise BundleError(
+        f"outbox format {fmt!r}: expected one of {list(FORMATS)} (ccsds: downlink packets; "
+        "jsonl: decisions.jsonl and events.jsonl, for debugging)"
+    )
