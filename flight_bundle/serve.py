@@ -22,15 +22,17 @@ import signal
 import socket
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from flight_bundle.bundle import load_bundle
 from flight_bundle.recommend import operator_text
 from flight_bundle.records import file_records, parse_json_record
 from flight_bundle.runtime import Runtime
 from flight_bundle.sink import Sink, open_sink
+from flight_bundle.updates.watcher import make_hook
 from schemas.errors import PipelineError, TelemetryError
 
 _SOCKET = re.compile(r"^(udp|tcp):(?://)?(?:(localhost|127\.0\.0\.1|0\.0\.0\.0)(?::))?(\d{1,5})$")
@@ -139,7 +141,7 @@ class Server:
             return "max_cycles"
         return "end of telemetry"
 
-    def _one(self, record) -> dict | None:
+    def _one(self, record: Mapping[str, Any] | PipelineError) -> dict[str, Any] | None:
         """One cycle, then the hooks. Returns the command record, if any."""
         rec = self.runtime.cycle(record)
         self._idle()
@@ -236,7 +238,7 @@ class Server:
                 sel.close()
 
 
-def _parse(data: bytes):
+def _parse(data: bytes) -> dict[str, Any] | TelemetryError:
     try:
         return parse_json_record(data)
     except TelemetryError as exc:
@@ -285,16 +287,8 @@ def serve(
 
 
 def _attach_updates(runtime: Runtime, exchange: Path) -> None:
-    """Register the update watcher's hook when it is installed (its own issue)."""
-    try:
-        from flight_bundle.updates import intake as updates
-    except ImportError:
-        runtime.event("updates", {"exchange": str(exchange), "watcher": "not installed"})
-        return
-    make_hook = getattr(updates, "make_hook", None)
-    if make_hook is None:
-        runtime.event("updates", {"exchange": str(exchange), "watcher": "no make_hook"})
-        return
+    """Register the update watcher's hook; an unusable exchange directory is an event, and the
+    loop serves without updates."""
     try:
         runtime.hooks.append(make_hook(runtime, exchange))
     except PipelineError as exc:

@@ -10,7 +10,7 @@ intake refuses a hook update unless its manifest verifies with the ground key. T
 * in its own session (process group), so a timeout kills it and everything it started;
 * with resource limits where the platform has them: CPU seconds, address space, file size.
 
-It runs in the background: the serve loop keeps cycling, and :meth:`HookRun.poll` is asked
+It runs in the background: the serve loop keeps cycling, and :meth:`ScriptHooks.poll` asks
 between cycles. Its exit code and the head of its stdout and stderr go to the downlink.
 """
 
@@ -24,6 +24,10 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+
+from flight_bundle.updates.events import UpdateEvents
+from flight_bundle.updates.store import SlotRef, StateFile, StateStore
+from schemas.update import UpdateLimits, UpdateManifest
 
 #: Address-space limit of a hook's child process [byte].
 HOOK_MEMORY_BYTES = 1024 * 1024 * 1024
@@ -128,3 +132,79 @@ class HookRun:
             return ""
         text = data[: self.output_bytes].decode("utf-8", errors="replace")
         return text + ("...[truncated]" if len(data) > self.output_bytes else "")
+
+
+class ScriptHooks:
+    """At most one script hook at a time: start it, poll it between cycles, acknowledge it.
+
+    A hook is recorded as active in ``state.json`` while it runs, so a restart that interrupts
+    it is acknowledged (:meth:`restore`) and the hook is never run twice.
+
+    Args:
+        store: The state directory (the hook's slot and work directory live there).
+        state: The committed state (shared with the watcher, changed in place).
+        events: Where ``hook_result`` goes.
+        mission: The bundle's mission name (``HOOK_MISSION``).
+        bundle_source: Where the bundle was loaded from (``HOOK_BUNDLE``).
+    """
+
+    def __init__(self, store: StateStore, state: StateFile, events: UpdateEvents, mission: str,
+                 bundle_source: Path):
+        self.store = store
+        self.state = state
+        self.events = events
+        self.mission = mission
+        self.bundle_source = bundle_source
+        self._running: tuple[HookRun, UpdateManifest, str] | None = None
+
+    @property
+    def running(self) -> bool:
+        return self._running is not None
+
+    def start(self, ref: SlotRef, manifest: UpdateManifest, limits: UpdateLimits) -> None:
+        """Commit the hook as active, then start it in the background."""
+        self.state.active["hook"] = ref
+        self.state.note(manifest.kind, manifest.version, ref.entry, "accepted", "hook started")
+        self.store.commit(self.state)
+        run = HookRun(
+            self.store.slots / ref.slot / "hook.py",
+            self.store.root / "hooks" / f"hook-{manifest.version}",
+            timeout_s=limits.hook_timeout_s, output_bytes=limits.hook_output_bytes,
+            env={"HOOK_MISSION": self.mission, "HOOK_VERSION": str(manifest.version),
+                 "HOOK_BUNDLE": str(self.bundle_source)},
+        )
+        self._running = (run, manifest, ref.entry)
+
+    def poll(self) -> None:
+        """Acknowledge the running hook once it has finished or timed out."""
+        if self._running is None:
+            return
+        run, m, entry = self._running
+        result = run.poll()
+        if result is None:
+            return
+        self._running = None
+        status = "timed_out" if result.timed_out else ("ok" if result.returncode == 0 else
+                                                       "failed")
+        self.state.active.pop("hook", None)
+        self.state.note("hook", m.version, entry, f"hook_{status}")
+        self.store.commit(self.state)
+        self.store.collect(self.state)
+        self.events.emit("hook_result", {
+            "update": entry, "kind": "hook", "version": m.version, "status": status,
+            "returncode": result.returncode, "duration_s": result.duration_s,
+            "stdout": result.stdout, "stderr": result.stderr,
+        })
+
+    def restore(self) -> None:
+        """At start-up: a hook still marked active was interrupted by the restart."""
+        hook = self.state.active.pop("hook", None)
+        if hook is None:
+            return
+        self.state.note("hook", hook.version, hook.entry, "hook_interrupted")
+        self.store.commit(self.state)
+        self.events.emit("hook_result", {
+            "update": hook.entry, "kind": "hook", "version": hook.version,
+            "status": "interrupted", "returncode": None, "duration_s": None,
+            "stdout": "", "stderr": "the serve process restarted while the hook ran",
+        })

@@ -1,9 +1,9 @@
 """Intake of drop-in updates: find complete, signed, fresh updates in the exchange directory.
 
 The exchange directory is a mount the ground writes to, possibly a network or FUSE file system
-with no change notification, so it is **polled** (``os.scandir`` plus ``lstat``, a few tens of
-microseconds for an empty directory: see ``benchmarks/updates.py``); where inotify works, the
-watcher skips the scans of an idle, empty directory (:mod:`flight_bundle.updates.dirwatch`). Each scan looks at every
+with no change notification, so it is **polled** (``os.scandir`` plus ``lstat``; the cost of a
+scan is printed by ``benchmarks/updates.py``); where inotify works, the watcher skips the scans
+of an idle, empty directory (:mod:`flight_bundle.updates.dirwatch`). Each scan looks at every
 entry and gives it one verdict:
 
 * **wait**: not complete yet (no ``update.json``, a listed file missing or shorter than the
@@ -21,9 +21,9 @@ entry and gives it one verdict:
   copy, so what is validated and installed is exactly what was signed, whatever happens to the
   exchange directory afterwards.
 
-The caller (:mod:`flight_bundle.updates.watcher`) validates a ready update, installs it or rejects it,
-and then calls :meth:`Intake.archive` or :meth:`Intake.reject`: nothing is deleted, and
-nothing is processed twice.
+The caller (:mod:`flight_bundle.updates.watcher`) validates a ready update, installs it or
+rejects it, and then calls :meth:`Intake.archive` or :meth:`Intake.reject`: nothing is deleted,
+and nothing is processed twice.
 """
 
 from __future__ import annotations
@@ -41,8 +41,14 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
+from flight_bundle.updates.files import (
+    ensure_real_dir,
+    fsync_dir,
+    hash_nofollow,
+    read_nofollow,
+    write_durable,
+)
 from flight_bundle.updates.signature import PublicKey, verify_manifest
-from flight_bundle.updates.store import fsync_dir, write_durable
 from schemas.errors import UpdateError
 from schemas.update import MANIFEST_NAME, UpdateLimits, UpdateManifest, safe_name
 
@@ -53,7 +59,6 @@ STATE_DIR = ".state"
 RESERVED = frozenset({ARCHIVE_DIR, REJECTED_DIR, STATE_DIR})
 #: Most directory entries inside one update (its files, the manifest, a copier's temp files).
 MAX_CHILDREN = 24
-_READ_CHUNK = 1 << 20
 
 
 @dataclass(frozen=True)
@@ -276,7 +281,7 @@ class Intake:
             return _Verdict("reject", f"{name}/{MANIFEST_NAME}: "
                                       f"{children[MANIFEST_NAME].st_size} bytes, larger than "
                                       f"{self.limits.max_manifest_bytes}; refused")
-        raw = _read_nofollow(path / MANIFEST_NAME, self.limits.max_manifest_bytes)
+        raw = read_nofollow(path / MANIFEST_NAME, self.limits.max_manifest_bytes)
         try:
             data = json.loads(raw)
         except (ValueError, UnicodeDecodeError) as exc:
@@ -339,7 +344,7 @@ class Intake:
             key = (name, f.name, cst.st_size, cst.st_mtime_ns, cst.st_ino)
             digest = self._hashes.get(key)
             if digest is None:
-                digest = _hash_nofollow(path / f.name, f.size)
+                digest = hash_nofollow(path / f.name, f.size)
                 self._hashes[key] = digest
             if digest != f.sha256:
                 return _Verdict("wait", f"{f.name}: sha256 {digest[:12]}... is not the signed "
@@ -353,7 +358,7 @@ class Intake:
         shutil.rmtree(dest, ignore_errors=True)
         dest.mkdir(parents=True)
         for f in manifest.files:
-            data = _read_nofollow(self.exchange / name / f.name, f.size)
+            data = read_nofollow(self.exchange / name / f.name, f.size)
             digest = hashlib.sha256(data).hexdigest()
             if len(data) != f.size or digest != f.sha256:
                 shutil.rmtree(dest, ignore_errors=True)
@@ -398,51 +403,3 @@ class Intake:
         with contextlib.suppress(OSError):  # the move is what matters; the event has the reason
             Path(f"{dest}.reason").write_text(note + "\n", encoding="utf-8")
         return f"{folder}/{dest.name}"
-
-
-def make_hook(runtime, exchange: Path):
-    """The serve loop's hook between cycles (see :func:`flight_bundle.updates.watcher.make_hook`)."""
-    from flight_bundle.updates.watcher import make_hook as _make_hook
-
-    return _make_hook(runtime, exchange)
-
-
-def ensure_real_dir(path: Path) -> None:
-    """Create ``path`` as a directory, refusing a link or file planted in its place.
-
-    Raises:
-        UpdateError: something that is not a real directory already has that name.
-    """
-    with contextlib.suppress(FileExistsError):
-        os.mkdir(path)
-    st = os.lstat(path)
-    if not stat.S_ISDIR(st.st_mode):
-        raise UpdateError(
-            f"{path}: expected a directory of the update watcher, found a "
-            f"{'symbolic link' if stat.S_ISLNK(st.st_mode) else 'non-directory'}; the watcher "
-            "will not write through it (hint: remove it on the ground side)"
-        )
-
-
-def _read_nofollow(path: Path, limit: int) -> bytes:
-    """Read at most ``limit`` bytes of a regular file without following a link."""
-    fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | getattr(os, "O_NONBLOCK", 0))
-    try:
-        if not stat.S_ISREG(os.fstat(fd).st_mode):
-            raise UpdateError(f"{path}: not a regular file; refused")
-        chunks, n = [], 0
-        while n <= limit:
-            chunk = os.read(fd, min(_READ_CHUNK, limit + 1 - n))
-            if not chunk:
-                break
-            chunks.append(chunk)
-            n += len(chunk)
-        return b"".join(chunks)
-    finally:
-        os.close(fd)
-
-
-def _hash_nofollow(path: Path, limit: int) -> str:
-    return hashlib.sha256(_read_nofollow(path, limit)).hexdigest()
-
-

@@ -24,6 +24,7 @@ from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from flight_bundle.updates.files import fsync_dir, replace_durable
 from schemas.errors import UpdateError
 from schemas.update import MANIFEST_NAME, UpdateManifest
 
@@ -148,8 +149,8 @@ class StateStore:
         data = json.dumps(state.model_dump(mode="json"), indent=2).encode()
         current = self.root / STATE_FILE
         if current.exists():
-            _replace_with(self.root / PREV_FILE, current.read_bytes())
-        _replace_with(current, data)
+            replace_durable(self.root / PREV_FILE, current.read_bytes())
+        replace_durable(current, data)
 
     # -- slots ------------------------------------------------------------------------------
 
@@ -195,31 +196,3 @@ class StateStore:
                 shutil.rmtree(path, ignore_errors=True)
         for path in self.staging.iterdir():
             shutil.rmtree(path, ignore_errors=True)
-
-
-def write_durable(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` and fsync it before returning."""
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
-    try:
-        view = memoryview(data)
-        while view:
-            view = view[os.write(fd, view):]
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _replace_with(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    write_durable(tmp, data)
-    os.replace(tmp, path)
-    fsync_dir(path.parent)
-
-
-def fsync_dir(path: Path) -> None:
-    """fsync a directory so that a rename in it survives a power cut."""
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)

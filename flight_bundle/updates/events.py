@@ -1,0 +1,74 @@
+"""Acknowledgement of drop-in updates: every outcome becomes an event for the downlink.
+
+An event is ``{"time_s", "kind", "detail"}`` (:meth:`flight_bundle.runtime.Runtime.event`).
+The kinds the update system sends:
+
+* ``update_accepted``, ``update_rejected``, ``update_confirmed``, ``update_rolled_back``,
+  ``update_restored``: one update's fate (its entry, kind, version, status, reason);
+* ``hook_result``: a script hook's exit status and the head of its output;
+* ``update_flood``: rejections past ``limits.max_events_per_scan`` in one scan, summed;
+* ``update_error``: the watcher itself failed (the loop goes on), or its state was recovered.
+
+Operators and tests read them by these names, so the kinds and the detail keys are a contract.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+from flight_bundle.runtime import Runtime
+from flight_bundle.updates.intake import Rejected
+from schemas.update import UpdateManifest
+
+#: Longest entry name and reason an event carries (the exchange directory is hostile input).
+ENTRY_CHARS = 80
+REASON_CHARS = 500
+
+
+def detail(entry: str, manifest: UpdateManifest | None, status: str,
+           reason: str = "") -> dict[str, object]:
+    """The common detail of an event about one update."""
+    return {
+        "update": entry[:ENTRY_CHARS],
+        "kind": manifest.kind if manifest else None,
+        "version": manifest.version if manifest else None,
+        "status": status,
+        "reason": reason[:REASON_CHARS],
+    }
+
+
+class UpdateEvents:
+    """Sends the update system's events through the runtime (to its sink).
+
+    Args:
+        runtime: The runtime being served.
+    """
+
+    def __init__(self, runtime: Runtime):
+        self.runtime = runtime
+
+    def emit(self, kind: str, fields: Mapping[str, object]) -> None:
+        """One event of ``kind`` with ``fields`` as its detail."""
+        self.runtime.event(kind, dict(fields))
+
+    def rejected(self, entry: str, manifest: UpdateManifest | None, reason: str,
+                 moved_to: str | None) -> None:
+        """``update_rejected``: the entry, why, and where it was moved."""
+        self.emit("update_rejected",
+                  {**detail(entry, manifest, "rejected", reason), "moved_to": moved_to})
+
+    def report(self, rejections: list[Rejected], cap: int) -> None:
+        """The rejections of one scan: the first ``cap`` one by one, the rest as one count."""
+        for r in rejections[:cap]:
+            self.rejected(r.entry, r.manifest, r.reason, r.moved_to)
+        if len(rejections) > cap:
+            self.emit("update_flood", {
+                "status": "rejected", "count": len(rejections) - cap,
+                "reason": f"{len(rejections) - cap} more entries rejected in one scan; see "
+                          "rejected/*.reason",
+            })
+
+    def failed(self, exc: Exception) -> None:
+        """``update_error``: the watcher itself failed; the serve loop goes on."""
+        self.emit("update_error", {"status": "error",
+                                   "reason": f"{type(exc).__name__}: {str(exc)[:400]}"})
