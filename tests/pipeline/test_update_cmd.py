@@ -7,7 +7,7 @@ import stat
 
 from typer.testing import CliRunner
 
-from tests.flight_bundle.test_updates import build_bundle, policy_files
+from tests.flight_bundle.updates.kit import build_bundle, policy_files
 
 
 def _app():

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from schemas.update import UpdateLimits
-from tests.flight_bundle.test_updates import build_bundle, drop, make, policy_files, record
+from tests.flight_bundle.updates.kit import build_bundle, drop, make, policy_files, record
 
 pytestmark = pytest.mark.slow
 
