@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 
 from tests.flight_bundle.updates.kit import (
@@ -66,3 +68,43 @@ def test_restart_restores_committed_version_and_rolls_back_a_crash_looping_trial
     assert rb and "restarted 2 time(s)" in rb[-1]["detail"]["reason"]
     assert runtime.parts.policy.probs(np.zeros(runtime.parts.policy.observation_size)).tolist() \
         == runtime.bundle.policy.probs(np.zeros(runtime.bundle.policy.observation_size)).tolist()
+
+
+def test_config_update_limits_reach_the_intake_and_survive_a_restart(kit):
+    runtime, watcher = make_watcher(kit)
+    new = FAST.model_copy(update={"health_cycles": 5, "max_entries": 6})
+    cfg = {"updates": new.model_dump(mode="json")}
+    make("config", {"runtime_config.json": json.dumps(cfg).encode()}, kit["bundle"],
+         kit["keys"], kit["tmp"] / "c1", version=1)
+    drop(kit["tmp"] / "c1", kit["exchange"])
+    watcher.between_cycles()
+    assert watcher.limits == new and watcher.intake.limits == new
+    runtime, watcher = make_watcher(kit)  # a restart while the config is on trial
+    assert watcher.state.trial.restarts == 1
+    assert watcher.limits == new and watcher.intake.limits == new
+    for t in range(new.health_cycles):
+        runtime.cycle(record(float(t)))
+    confirmed = events(kit["tmp"] / "outbox", "update_confirmed")
+    assert [e["detail"]["version"] for e in confirmed] == [1]
+    assert confirmed[0]["detail"]["reason"] == f"{new.health_cycles} healthy cycles"
+
+
+def test_translator_refusing_what_the_previous_one_accepts_is_rolled_back(kit):
+    runtime, watcher = make_watcher(kit)
+    for t in range(4):  # recent telemetry carries both names, so the dry run passes
+        runtime.cycle({**record(float(t)), "RW_SPEED_1": 1200.0})
+    cfg = kit["mission"].translator_config.model_dump(mode="json")
+    for col in cfg["columns"]:
+        if col["column"] == "RW1_SPEED":
+            col["column"] = "RW_SPEED_1"
+    make("translator", {"translator.json": json.dumps(cfg).encode()}, kit["bundle"],
+         kit["keys"], kit["tmp"] / "t1", version=1)
+    drop(kit["tmp"] / "t1", kit["exchange"])
+    watcher.between_cycles()
+    assert events(kit["tmp"] / "outbox", "update_accepted")
+    runtime.cycle(record(10.0))  # only the old name: the new translator refuses it
+    rb = events(kit["tmp"] / "outbox", "update_rolled_back")
+    assert len(rb) == 1 and rb[0]["detail"]["restored"] == "bundle"
+    assert "refuses a record the previous one accepts" in rb[0]["detail"]["reason"]
+    assert runtime.parts.translator.config == runtime.bundle.translator
+    assert runtime.cycle(record(20.0)).decision["action"] is not None

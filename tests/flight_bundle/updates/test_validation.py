@@ -63,3 +63,17 @@ def test_translator_refusing_recent_telemetry_is_rejected(kit):
     watcher.between_cycles()
     rej = events(kit["tmp"] / "outbox", "update_rejected")
     assert rej and "refuses all 4 recent telemetry records" in rej[0]["detail"]["reason"]
+
+
+def test_changes_name_what_they_swap_and_lay_over_a_base():
+    from flight_bundle.updates.validation import Changes
+    from schemas.bundle import AuthoritySettings, DownlinkConfig
+
+    base = Changes(authority=AuthoritySettings(), downlink=DownlinkConfig(), limits=FAST)
+    authority = AuthoritySettings(actions={"charge": "autonomous"})
+    merged = Changes(authority=authority).over(base)
+    assert merged.authority is authority and merged.downlink is base.downlink
+    assert merged.limits is FAST
+    assert sorted(merged.runtime_parts()) == ["authority", "downlink"]
+    assert Changes().empty and not Changes(limits=FAST).empty
+    assert Changes(limits=FAST).runtime_parts() == {}
