@@ -19,7 +19,8 @@ from pathlib import Path
 import nacl.exceptions
 import nacl.signing
 
-from schemas.errors import UpdateError
+from flight_bundle.bundle import read_files
+from schemas.errors import BundleError, UpdateError
 from schemas.update import UpdateManifest, canonical_bytes
 
 #: File in the bundle directory holding the ground's public key.
@@ -53,9 +54,6 @@ def bundle_files(bundle: Path | str | dict[str, bytes]) -> dict[str, bytes]:
     """A bundle's files (directory or archive) by name, as ``flight_bundle.bundle`` reads them."""
     if isinstance(bundle, dict):
         return bundle
-    from flight_bundle.bundle import read_files
-    from schemas.errors import BundleError
-
     try:
         return read_files(Path(bundle))
     except BundleError as exc:
