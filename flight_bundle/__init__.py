@@ -6,12 +6,10 @@ Imports numpy, zstandard, pydantic and small pure libraries only; never a ground
 
 from __future__ import annotations
 
-from typing import Any
-
 __all__ = ["load_bundle"]
 
 
-def __getattr__(name: str) -> Any:
+def __getattr__(name: str) -> object:
     # Lazy so that `import flight_bundle.<module>` does no work it does not need.
     if name == "load_bundle":
         from flight_bundle.bundle import load_bundle

@@ -13,6 +13,7 @@ import json
 import tarfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 from pydantic import BaseModel, ValidationError
@@ -27,6 +28,7 @@ from schemas.telemetry import TranslatorConfig
 ARCHIVE_SUFFIX = ".tar.zst"
 #: Refuse archives that would decompress to more than this (a zip bomb is not a bundle).
 MAX_BUNDLE_BYTES = 256 * 1024 * 1024
+_Model = TypeVar("_Model", bound=BaseModel)
 
 
 def sha256(data: bytes) -> str:
@@ -148,7 +150,7 @@ def verify_files(files: dict[str, bytes], where: str) -> BundleManifest:
     return manifest
 
 
-def _parse(model: type[BaseModel], data: bytes, where: str, name: str):
+def _parse(model: type[_Model], data: bytes, where: str, name: str) -> _Model:
     try:
         return model.model_validate(json.loads(data))
     except (ValueError, ValidationError) as exc:
@@ -197,7 +199,15 @@ def load_bundle(path: str | Path) -> Bundle:
     )
 
 
-def check_consistent(where, manifest, obs, actions, meta, instructions, authority) -> None:
+def check_consistent(
+    where: str,
+    manifest: BundleManifest,
+    obs: ObservationSpec,
+    actions: ActionSpec,
+    meta: PolicyMeta,
+    instructions: dict[str, tuple[str, ...]],
+    authority: AuthoritySettings,
+) -> None:
     """The specs, the policy and the manifest must name the same observation and actions."""
     problems = []
     if tuple(meta.observation_names) != obs.names:

@@ -69,7 +69,8 @@ class NumpyPolicy:
             raise BundleError(f"policy.npz: {where}: array {key!r} holds non-finite values")
         return arr
 
-    def _norm(self, arrays, key: str | None, where: str, n: int) -> np.ndarray | None:
+    def _norm(self, arrays: Mapping[str, np.ndarray], key: str | None, where: str,
+              n: int) -> np.ndarray | None:
         if key is None:
             return None
         arr = self._array(arrays, key, where)

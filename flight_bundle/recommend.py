@@ -14,8 +14,9 @@ Every cycle yields one decision record (the downlink encoder's input, keys fixed
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TypedDict
 
 import numpy as np
 
@@ -24,18 +25,32 @@ from flight_bundle.translator import Translation
 from schemas.bundle import AuthoritySettings
 from schemas.specs import ObservationSpec
 
-DECISION_KEYS = (
-    "time_s",
-    "cycle",
-    "action",
-    "action_index",
-    "probs",
-    "authority",
-    "approval",
-    "observation",
-    "telemetry",
-    "problems",
-)
+
+class DecisionRecord(TypedDict):
+    """One cycle's decision (the keys are :data:`DECISION_KEYS`, in that order)."""
+
+    time_s: float
+    cycle: int
+    action: str | None
+    action_index: int | None
+    probs: dict[str, float]
+    authority: str | None
+    approval: str
+    observation: dict[str, float]
+    telemetry: dict[str, float]
+    problems: list[str]
+
+
+class EventRecord(TypedDict):
+    """An event for the downlink: a command, a health line, a swap, an update's fate."""
+
+    time_s: float
+    kind: str
+    detail: Mapping[str, object]
+
+
+#: The keys of a decision record, in order.
+DECISION_KEYS = tuple(DecisionRecord.__annotations__)
 
 
 @dataclass(frozen=True)
@@ -48,9 +63,9 @@ class Recommendation:
         command: The command record when the action is autonomous, else None.
     """
 
-    decision: dict[str, Any]
+    decision: DecisionRecord
     instructions: tuple[str, ...]
-    command: dict[str, Any] | None
+    command: EventRecord | None
 
 
 class Recommender:
@@ -80,7 +95,7 @@ class Recommender:
         index = int(np.argmax(probs))
         action = self.policy.action_names[index]
         level = self.authority.of(action)
-        decision = {
+        decision: DecisionRecord = {
             "time_s": float(time_s),
             "cycle": int(cycle),
             "action": action,
@@ -94,7 +109,7 @@ class Recommender:
             "telemetry": dict(translation.telemetry),
             "problems": [],
         }
-        command = None
+        command: EventRecord | None = None
         if level == "autonomous":
             command = {
                 "time_s": float(time_s),
@@ -107,7 +122,7 @@ class Recommender:
     def no_recommendation(
         cycle: int, time_s: float, problems: list[str], telemetry: dict[str, float] | None = None
     ) -> Recommendation:
-        decision = {
+        decision: DecisionRecord = {
             "time_s": float(time_s),
             "cycle": int(cycle),
             "action": None,

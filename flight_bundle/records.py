@@ -18,7 +18,6 @@ import json
 import re
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
 
 from flight_bundle.translator import UNITS_KEY
 from schemas.errors import TelemetryError
@@ -26,7 +25,7 @@ from schemas.errors import TelemetryError
 _HEADER = re.compile(r"^\s*([^\[\]]+?)\s*(?:\[([^\]]*)\])?\s*$")
 
 
-def parse_json_record(text: str | bytes) -> dict[str, Any]:
+def parse_json_record(text: str | bytes) -> dict[str, object]:
     """One JSON telemetry record.
 
     Raises:
@@ -62,7 +61,7 @@ def split_header(header: list[str]) -> tuple[list[str], dict[str, str]]:
     return names, units
 
 
-def csv_records(lines: Iterator[str]) -> Iterator[dict[str, Any] | TelemetryError]:
+def csv_records(lines: Iterator[str]) -> Iterator[dict[str, object] | TelemetryError]:
     """Records of a CSV stream; a bad row yields a :class:`TelemetryError` instead of stopping."""
     reader = csv.reader(lines)
     try:
@@ -79,13 +78,13 @@ def csv_records(lines: Iterator[str]) -> Iterator[dict[str, Any] | TelemetryErro
                 f"{names}; refusing a misaligned row"
             )
             continue
-        record: dict[str, Any] = dict(zip(names, row, strict=True))
+        record: dict[str, object] = dict(zip(names, row, strict=True))
         if units:
             record[UNITS_KEY] = units
         yield record
 
 
-def file_records(path: Path) -> Iterator[dict[str, Any] | TelemetryError]:
+def file_records(path: Path) -> Iterator[dict[str, object] | TelemetryError]:
     """Records of a telemetry file: ``.csv`` or JSON lines (anything else)."""
     path = Path(path)
     try:

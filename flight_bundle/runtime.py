@@ -16,11 +16,11 @@ import time
 from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
-from typing import Any, TypeVar
+from typing import TypeVar
 
 from flight_bundle.bundle import Bundle
 from flight_bundle.inference import NumpyPolicy
-from flight_bundle.recommend import Recommendation, Recommender
+from flight_bundle.recommend import EventRecord, Recommendation, Recommender
 from flight_bundle.sink import Sink
 from flight_bundle.translator import Translator
 from schemas.bundle import AuthoritySettings, DownlinkConfig
@@ -56,6 +56,12 @@ class RuntimeParts:
 
 @dataclass
 class Stats:
+    """Counts of a serving run, reported in every health event.
+
+    Attributes:
+        cycle_us: [us] Duration of each of the most recent cycles.
+    """
+
     cycles: int = 0
     recommendations: int = 0
     refused: int = 0
@@ -63,7 +69,7 @@ class Stats:
     hook_errors: int = 0
     internal_errors: int = 0
     sink_errors: int = 0
-    cycle_us: deque = field(default_factory=lambda: deque(maxlen=1000))
+    cycle_us: deque[float] = field(default_factory=lambda: deque(maxlen=1000))
 
 
 class Runtime:
@@ -143,13 +149,13 @@ class Runtime:
 
     def event(self, kind: str, detail: Mapping[str, object], time_s: float | None = None) -> None:
         """Hand an event record (``{"time_s", "kind", "detail"}``) to the sink."""
-        record = {"time_s": float(self.clock() if time_s is None else time_s), "kind": kind,
-                  "detail": detail}
+        record: EventRecord = {"time_s": float(self.clock() if time_s is None else time_s),
+                               "kind": kind, "detail": detail}
         self._emit(self.sink.event, record)
 
     # -- one cycle --------------------------------------------------------------------------
 
-    def cycle(self, record: Mapping[str, Any] | PipelineError) -> Recommendation:
+    def cycle(self, record: Mapping[str, object] | PipelineError) -> Recommendation:
         """Translate, infer, recommend, emit. Never raises for a bad record.
 
         Args:
@@ -227,7 +233,7 @@ class Runtime:
         return detail
 
 
-def _numbers(record: Mapping[str, Any]) -> dict[str, float]:
+def _numbers(record: Mapping[str, object]) -> dict[str, float]:
     """The record's columns that are finite numbers, as received (for a refused cycle)."""
     out = {}
     for key, value in record.items():

@@ -25,10 +25,9 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 from flight_bundle.bundle import load_bundle
-from flight_bundle.recommend import operator_text
+from flight_bundle.recommend import EventRecord, operator_text
 from flight_bundle.records import file_records, parse_json_record
 from flight_bundle.runtime import Runtime
 from flight_bundle.sink import Sink, open_sink
@@ -141,7 +140,7 @@ class Server:
             return "max_cycles"
         return "end of telemetry"
 
-    def _one(self, record: Mapping[str, Any] | PipelineError) -> dict[str, Any] | None:
+    def _one(self, record: Mapping[str, object] | PipelineError) -> EventRecord | None:
         """One cycle, then the hooks. Returns the command record, if any."""
         rec = self.runtime.cycle(record)
         self._idle()
@@ -238,7 +237,7 @@ class Server:
                 sel.close()
 
 
-def _parse(data: bytes) -> dict[str, Any] | TelemetryError:
+def _parse(data: bytes) -> dict[str, object] | TelemetryError:
     try:
         return parse_json_record(data)
     except TelemetryError as exc:
