@@ -15,7 +15,7 @@ import os
 import sys
 from pathlib import Path
 
-from schemas.errors import PipelineError
+from schemas.errors import PipelineError, TelemetryError
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -69,7 +69,6 @@ def _default_heartbeat() -> Path | None:
 
 def _health(args: argparse.Namespace) -> int:
     from flight_bundle.serve import check_heartbeat
-    from schemas.errors import TelemetryError
 
     if args.heartbeat is None:
         raise TelemetryError("no heartbeat file: pass --heartbeat or set FLIGHT_BUNDLE_HEARTBEAT")
@@ -82,10 +81,12 @@ def _verify(bundle: Path) -> int:
 
     b = load_bundle(bundle)
     m = b.manifest
+    passed = m.validation.passed
+    validation = "passed" if passed else "FAILED" if passed is False else "unknown"
     print(
         f"ok {bundle}: mission {m.mission!r}, bundle {m.bundle_version}, {len(m.files)} files "
         f"verified (sha256), {m.observation_size} inputs -> {list(m.action_names)}, "
-        f"validation {'passed' if m.validation.passed else 'FAILED' if m.validation.passed is False else 'unknown'}"
+        f"validation {validation}"
         f"{' (FORCED)' if m.forced else ''}"
     )
     return 0

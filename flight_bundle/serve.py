@@ -53,7 +53,9 @@ class Source:
     def __str__(self) -> str:
         if self.port is None:
             return str(self.path)
-        return f"{self.kind}:{self.port}" if self.host == "127.0.0.1" else f"{self.kind}:{self.host}:{self.port}"
+        if self.host == "127.0.0.1":
+            return f"{self.kind}:{self.port}"
+        return f"{self.kind}:{self.host}:{self.port}"
 
 
 def parse_source(text: str) -> Source:
@@ -271,7 +273,9 @@ def serve(
     """
     bundle = load_bundle(bundle_path)
     source = parse_source(telemetry)
-    runtime = Runtime(bundle, sink if sink is not None else open_sink(outbox, bundle, outbox_format))
+    if sink is None:
+        sink = open_sink(outbox, bundle, outbox_format)
+    runtime = Runtime(bundle, sink)
     runtime.log = log
     if operator is not None:
         runtime.observers.append(lambda rec: operator(operator_text(rec)))

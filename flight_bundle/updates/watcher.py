@@ -218,8 +218,9 @@ class UpdateWatcher:
         previous = self.swapper.commit(ref, m, changes)
         moved = self.intake.archive(ready.entry, "accepted")
         self.store.collect(self.state)
+        trial = f"on trial for {self.limits.health_cycles} cycles"
         self.events.emit("update_accepted", {
-            **detail(ready.entry, m, "accepted", f"on trial for {self.limits.health_cycles} cycles"),
+            **detail(ready.entry, m, "accepted", trial),
             "moved_to": moved, "previous": previous.version if previous else "bundle",
         })
 

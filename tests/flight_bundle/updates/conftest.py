@@ -1,4 +1,4 @@
-"""Fixtures of the drop-in update tests (the helpers are in :mod:`tests.flight_bundle.updates.kit`)."""
+"""Fixtures of the drop-in update tests (helpers: :mod:`tests.flight_bundle.updates.kit`)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Swap, health trial, rollback and restore: a bad update never stays, a good one survives a restart."""
+"""Swap, health trial, rollback, restore: a bad update never stays, a good one survives restarts."""
 
 from __future__ import annotations
 
