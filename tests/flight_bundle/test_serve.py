@@ -15,9 +15,9 @@ import pytest
 from flight_bundle import load_bundle
 from flight_bundle.recommend import DECISION_KEYS
 from flight_bundle.serve import parse_source, serve
-from flight_bundle.sink import JsonLinesSink
+from flight_bundle.sink import JsonLinesSink, open_sink
 from schemas.bundle import AuthoritySettings
-from schemas.errors import TelemetryError
+from schemas.errors import BundleError, TelemetryError
 from tests.flight_bundle.conftest import build_bundle
 from tests.flight_bundle.test_translator import good_record
 
@@ -198,13 +198,19 @@ def test_sigterm_stops_the_console_script_cleanly(built, tmp_path):
     assert list((tmp_path / "out").iterdir())  # the downlink (or its stand-in) wrote records
 
 
-def test_default_sink_is_the_downlink_encoder_when_installed(built, tmp_path):
-    pytest.importorskip("flight_bundle.downlink")
-    from flight_bundle.sink import open_sink
-
+def test_default_sink_is_the_downlink_encoder(built, tmp_path):
     sink = open_sink(tmp_path / "out", load_bundle(built.directory))
     assert type(sink).__name__ == "Encoder"
     sink.close()
+
+
+def test_open_sink_gives_json_lines_and_names_the_formats_it_knows(built, tmp_path):
+    bundle = load_bundle(built.directory)
+    sink = open_sink(tmp_path / "jsonl", bundle, "jsonl")
+    assert isinstance(sink, JsonLinesSink)
+    sink.close()
+    with pytest.raises(BundleError, match=r"outbox format 'csv': expected one of \['ccsds', 'jsonl'\]"):
+        open_sink(tmp_path / "csv", bundle, "csv")
 
 
 def test_operator_console_shows_the_instructions(built, tmp_path, capsys):
