@@ -50,7 +50,7 @@ def serve_figures(bundle: Path, telemetry: Path, outbox: Path) -> dict:
     start = time.perf_counter()
     proc = subprocess.run(
         [sys.executable, "-m", "flight_bundle.onboard_cli", "serve", str(bundle), "--telemetry",
-         str(telemetry), "--outbox", str(outbox)],
+         str(telemetry), "--outbox", str(outbox), "--outbox-format", "ccsds"],
         capture_output=True, text=True, cwd=ROOT, timeout=600,
     )
     wall = time.perf_counter() - start
@@ -58,11 +58,7 @@ def serve_figures(bundle: Path, telemetry: Path, outbox: Path) -> dict:
         raise SystemExit(f"serve failed: {proc.stderr}")
     healths = [json.loads(line.split(" ", 1)[1]) for line in proc.stderr.splitlines()
                if line.startswith("health ")]
-    final = healths[-1]
-    sink = "json lines"
-    if not (outbox / "decisions.jsonl").exists():
-        sink = "downlink encoder"
-    return {"final": final, "wall_s": wall, "sink": sink}
+    return {"final": healths[-1], "wall_s": wall}
 
 
 def time_forward(mission, built, n: int = 2000) -> dict[str, float]:
@@ -154,7 +150,7 @@ def main() -> None:
     final = serve["final"]
     print(f"onboard benchmark (lime, {mission.observation_spec.size}-64-64-"
           f"{len(mission.action_spec.actions)} MLP, {n} replayed twin records, sink: "
-          f"{serve['sink']})")
+          "downlink encoder)")
     print(f"  serve: median cycle (translate + infer + encode) {final['median_cycle_us']:.0f} us"
           f" over the last {min(final['cycles'], 1000)} cycles; {final['refused']} refused")
     print(f"  serve: peak resident memory {final['max_rss_kib'] / 1024:.1f} MiB "

@@ -195,7 +195,7 @@ def test_sigterm_stops_the_console_script_cleanly(built, tmp_path):
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["cycles"] == 2 and summary["refused"] == 1
     assert any(ln.startswith("health ") for ln in err.splitlines())  # the shutdown health line
-    assert list((tmp_path / "out").iterdir())  # the downlink (or its stand-in) wrote records
+    assert list((tmp_path / "out").iterdir())  # the downlink wrote packets
 
 
 def test_default_sink_is_the_downlink_encoder(built, tmp_path):
