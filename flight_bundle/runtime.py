@@ -16,18 +16,19 @@ import time
 from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import TypeVar
 
 from flight_bundle.bundle import Bundle
 from flight_bundle.inference import NumpyPolicy
-from flight_bundle.recommend import Recommendation, Recommender
+from flight_bundle.recommend import EventRecord, Recommendation, Recommender
 from flight_bundle.sink import Sink
 from flight_bundle.translator import Translator
 from schemas.bundle import AuthoritySettings, DownlinkConfig
-from schemas.errors import PipelineError
+from schemas.errors import BundleError, PipelineError
 from schemas.specs import ObservationSpec
 
 Hook = Callable[["Runtime"], None]
+_Record = TypeVar("_Record")
 
 
 @dataclass(frozen=True)
@@ -55,6 +56,12 @@ class RuntimeParts:
 
 @dataclass
 class Stats:
+    """Counts of a serving run, reported in every health event.
+
+    Attributes:
+        cycle_us: [us] Duration of each of the most recent cycles.
+    """
+
     cycles: int = 0
     recommendations: int = 0
     refused: int = 0
@@ -62,7 +69,7 @@ class Stats:
     hook_errors: int = 0
     internal_errors: int = 0
     sink_errors: int = 0
-    cycle_us: deque = field(default_factory=lambda: deque(maxlen=1000))
+    cycle_us: deque[float] = field(default_factory=lambda: deque(maxlen=1000))
 
 
 class Runtime:
@@ -101,12 +108,12 @@ class Runtime:
 
     # -- the swap point ---------------------------------------------------------------------
 
-    def swap(self, reason: str, **changes: Any) -> RuntimeParts:
+    def swap(self, reason: str, **changes: object) -> RuntimeParts:
         """Replace parts of the runtime between cycles; returns the previous parts (rollback).
 
         Args:
             reason: Why (goes into the ``swap`` event record).
-            **changes: Any fields of :class:`RuntimeParts`.
+            **changes: Fields of :class:`RuntimeParts`.
 
         Raises:
             TelemetryError / BundleError: the new parts do not fit together; nothing changed.
@@ -114,8 +121,6 @@ class Runtime:
         old = self.parts
         new = replace(old, **changes)
         if new.policy.observation_names != new.observation_spec.names:
-            from schemas.errors import BundleError
-
             raise BundleError(
                 f"swap ({reason}): the policy takes {list(new.policy.observation_names)} but the "
                 f"observation spec is {list(new.observation_spec.names)}; nothing was swapped"
@@ -142,14 +147,15 @@ class Runtime:
                 self.event("hook_error", {"hook": getattr(hook, "__name__", repr(hook)),
                                           "error": f"{type(exc).__name__}: {exc}"})
 
-    def event(self, kind: str, detail: dict[str, Any], time_s: float | None = None) -> None:
-        record = {"time_s": float(self.clock() if time_s is None else time_s), "kind": kind,
-                  "detail": detail}
+    def event(self, kind: str, detail: Mapping[str, object], time_s: float | None = None) -> None:
+        """Hand an event record (``{"time_s", "kind", "detail"}``) to the sink."""
+        record: EventRecord = {"time_s": float(self.clock() if time_s is None else time_s),
+                               "kind": kind, "detail": detail}
         self._emit(self.sink.event, record)
 
     # -- one cycle --------------------------------------------------------------------------
 
-    def cycle(self, record: Mapping[str, Any] | PipelineError) -> Recommendation:
+    def cycle(self, record: Mapping[str, object] | PipelineError) -> Recommendation:
         """Translate, infer, recommend, emit. Never raises for a bad record.
 
         Args:
@@ -184,13 +190,14 @@ class Runtime:
             self._emit(self.sink.event, rec.command)
         stats.cycle_us.append((time.perf_counter() - start) * 1e6)
         for observe in self.observers:
-            self._emit(observe, rec)  # type: ignore[arg-type]
+            self._emit(observe, rec)
         if stats.cycles % parts.downlink.health_every_cycles == 0:
             self.health()
         return rec
 
-    def _emit(self, send: Callable[[dict[str, Any]], None], record: dict[str, Any]) -> None:
-        """Hand a record to the sink; a failing sink is counted and logged, never fatal."""
+    def _emit(self, send: Callable[[_Record], None], record: _Record) -> None:
+        """Hand a record to the sink or an observer; a failure is counted and logged, never
+        fatal."""
         try:
             send(record)
         except Exception as exc:  # disk full, encoder defect: the loop goes on
@@ -204,7 +211,7 @@ class Runtime:
                 return received[col.column] * col.si_factor
         return float(self.clock())
 
-    def health(self) -> dict[str, Any]:
+    def health(self) -> dict[str, object]:
         """Emit (and return) a health event: counts, cycle time, memory."""
         stats = self.stats
         times = sorted(stats.cycle_us)
@@ -226,7 +233,7 @@ class Runtime:
         return detail
 
 
-def _numbers(record: Mapping[str, Any]) -> dict[str, float]:
+def _numbers(record: Mapping[str, object]) -> dict[str, float]:
     """The record's columns that are finite numbers, as received (for a refused cycle)."""
     out = {}
     for key, value in record.items():

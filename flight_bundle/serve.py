@@ -22,15 +22,16 @@ import signal
 import socket
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 from flight_bundle.bundle import load_bundle
-from flight_bundle.recommend import operator_text
+from flight_bundle.recommend import EventRecord, operator_text
 from flight_bundle.records import file_records, parse_json_record
 from flight_bundle.runtime import Runtime
 from flight_bundle.sink import Sink, open_sink
+from flight_bundle.updates.watcher import make_hook
 from schemas.errors import PipelineError, TelemetryError
 
 _SOCKET = re.compile(r"^(udp|tcp):(?://)?(?:(localhost|127\.0\.0\.1|0\.0\.0\.0)(?::))?(\d{1,5})$")
@@ -52,7 +53,9 @@ class Source:
     def __str__(self) -> str:
         if self.port is None:
             return str(self.path)
-        return f"{self.kind}:{self.port}" if self.host == "127.0.0.1" else f"{self.kind}:{self.host}:{self.port}"
+        if self.host == "127.0.0.1":
+            return f"{self.kind}:{self.port}"
+        return f"{self.kind}:{self.host}:{self.port}"
 
 
 def parse_source(text: str) -> Source:
@@ -139,7 +142,7 @@ class Server:
             return "max_cycles"
         return "end of telemetry"
 
-    def _one(self, record) -> dict | None:
+    def _one(self, record: Mapping[str, object] | PipelineError) -> EventRecord | None:
         """One cycle, then the hooks. Returns the command record, if any."""
         rec = self.runtime.cycle(record)
         self._idle()
@@ -236,7 +239,7 @@ class Server:
                 sel.close()
 
 
-def _parse(data: bytes):
+def _parse(data: bytes) -> dict[str, object] | TelemetryError:
     try:
         return parse_json_record(data)
     except TelemetryError as exc:
@@ -270,7 +273,9 @@ def serve(
     """
     bundle = load_bundle(bundle_path)
     source = parse_source(telemetry)
-    runtime = Runtime(bundle, sink if sink is not None else open_sink(outbox, bundle, outbox_format))
+    if sink is None:
+        sink = open_sink(outbox, bundle, outbox_format)
+    runtime = Runtime(bundle, sink)
     runtime.log = log
     if operator is not None:
         runtime.observers.append(lambda rec: operator(operator_text(rec)))
@@ -285,16 +290,8 @@ def serve(
 
 
 def _attach_updates(runtime: Runtime, exchange: Path) -> None:
-    """Register the update watcher's hook when it is installed (its own issue)."""
-    try:
-        from flight_bundle.updates import intake as updates
-    except ImportError:
-        runtime.event("updates", {"exchange": str(exchange), "watcher": "not installed"})
-        return
-    make_hook = getattr(updates, "make_hook", None)
-    if make_hook is None:
-        runtime.event("updates", {"exchange": str(exchange), "watcher": "no make_hook"})
-        return
+    """Register the update watcher's hook; an unusable exchange directory is an event, and the
+    loop serves without updates."""
     try:
         runtime.hooks.append(make_hook(runtime, exchange))
     except PipelineError as exc:
