@@ -8,12 +8,14 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from pipeline.cli.app import app, fail, out
+from pipeline.cli.common import fail, out
 from schemas.errors import PipelineError
+
+#: ``pipeline replay`` (a top-level command); the ``pipeline downlink`` group is :data:`downlink_app`.
+app = typer.Typer()
 
 downlink_app = typer.Typer(help="Decode downlink packets to Parquet and report on them.",
                            no_args_is_help=True)
-app.add_typer(downlink_app, name="downlink")
 
 InputsArg = Annotated[list[Path], typer.Argument(help="Packet files or outbox directories.")]
 LayoutOpt = Annotated[

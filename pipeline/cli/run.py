@@ -4,102 +4,16 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated
 
 import typer
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
-from rich.table import Table
 
-from pipeline.cli.app import MissionArg, OverridesArg, app, err, fail, out
+from pipeline.cli.common import MissionArg, OverridesArg, fail, out
+from pipeline.cli.progress import RichProgress
+from pipeline.cli.summary import summary_table
 from schemas.errors import PipelineError
 
-
-class _RichTask:
-    def __init__(self, progress: Progress, task_id: Any):
-        self._progress = progress
-        self._id = task_id
-
-    def advance(self, amount: float = 1.0) -> None:
-        self._progress.advance(self._id, amount)
-
-    def update(self, completed: float, total: float | None = None) -> None:
-        if total is None:
-            self._progress.update(self._id, completed=completed)
-        else:
-            self._progress.update(self._id, completed=completed, total=total)
-
-    def done(self) -> None:
-        task = self._progress.tasks[self._progress.task_ids.index(self._id)]
-        if task.total is not None:
-            self._progress.update(self._id, completed=task.total)
-        self._progress.stop_task(self._id)
-
-
-class RichProgress:
-    """A :class:`pipeline.stages.base.Progress` drawn with rich bars on stderr."""
-
-    def __init__(self) -> None:
-        self.bars = Progress(
-            TextColumn("[bold blue]{task.description}"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TimeElapsedColumn(),
-            TimeRemainingColumn(),
-            console=err,
-            transient=False,
-        )
-
-    def __enter__(self) -> RichProgress:
-        self.bars.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.bars.stop()
-
-    def task(self, description: str, total: float | None) -> _RichTask:
-        return _RichTask(self.bars, self.bars.add_task(description, total=total))
-
-    def log(self, message: str) -> None:
-        self.bars.console.print(message, markup=False, highlight=False)
-
-
-def _fmt(value: Any) -> str:
-    if isinstance(value, float):
-        return f"{value:.4g}"
-    return str(value)
-
-
-def summary_table(results: list[Any], run_dir: Path) -> Table:
-    """One row per stage: status, time, key figures and where its artifacts are."""
-    table = Table(title=f"pipeline run: {run_dir}")
-    table.add_column("stage", style="cyan")
-    table.add_column("status")
-    table.add_column("time", justify="right")
-    table.add_column("metrics", overflow="fold")
-    table.add_column("artifacts", overflow="fold")
-    colour = {"ran": "green", "resumed": "green", "cached": "dim", "reused": "dim"}
-    for r in results:
-        metrics = r.summary.get("metrics", {}) if isinstance(r.summary, dict) else {}
-        artifacts = r.summary.get("artifacts", {}) if isinstance(r.summary, dict) else {}
-        where = [str(r.out_dir / path) for path in artifacts.values()] if r.out_dir else []
-        if r.out_dir and not where:
-            where = [str(r.out_dir)]
-        status = r.status + (f" ({r.note})" if r.note else "")
-        table.add_row(
-            r.name,
-            f"[{colour.get(r.status, 'yellow')}]{status}[/]",
-            f"{r.duration_s:.1f} s" if r.duration_s else "-",
-            "\n".join(f"{k}={_fmt(v)}" for k, v in metrics.items()),
-            "\n".join(where),
-        )
-    return table
+app = typer.Typer()
 
 
 @app.command()

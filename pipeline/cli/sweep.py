@@ -11,9 +11,7 @@ import re
 from pathlib import Path
 from typing import Any
 
-from rich.table import Table
-
-from pipeline.cli.app import err, out
+from pipeline.cli.common import err, out
 from schemas.errors import ConfigError, Problem
 
 MISSION_SUFFIXES = (".yaml", ".yml")
@@ -88,37 +86,6 @@ def wants_sweep(
     return bool(file_axes(compose(missions[0], plain)))
 
 
-def _fmt(value: Any) -> str:
-    if value is None or value == "":
-        return "-"
-    if isinstance(value, float):
-        return f"{value:.4g}"
-    return str(value)
-
-
-def sweep_table(rows: list[Any], sweep_dir: Path) -> Table:
-    """One row per trial: settings, status, survival, return, validation, wall time."""
-    table = Table(title=f"sweep: {sweep_dir}")
-    keys: list[str] = []
-    for row in rows:
-        keys.extend(k for k in row.settings if k not in keys)
-    table.add_column("trial", style="cyan")
-    for key in keys:
-        table.add_column(key)
-    for name in ("status", "survival", "return", "validation", "wall", "attempts"):
-        table.add_column(name, justify="right" if name != "status" else "left")
-    for r in rows:
-        status = ("[bold green]best[/] " if r.best else "") + (
-            r.status if r.status == "done" else f"[red]{r.status}[/]"
-        )
-        table.add_row(
-            r.trial_id, *(_fmt(r.settings.get(k)) for k in keys), status,
-            _fmt(r.survival_rate), _fmt(r.mean_return), _fmt(r.validation_pass_rate),
-            f"{r.wall_s:.1f} s", str(r.attempts),
-        )
-    return table
-
-
 def run_sweep_command(
     missions: list[Path],
     overrides: list[str],
@@ -137,7 +104,8 @@ def run_sweep_command(
         PipelineError: a bad mission or override, an executor that cannot start, no trial that
             finished, or a failing validate/bundle stage of the best trial.
     """
-    from pipeline.cli.run import RichProgress, summary_table
+    from pipeline.cli.progress import RichProgress
+    from pipeline.cli.summary import summary_table, sweep_table
     from pipeline.sweep.executors import make_executor
     from pipeline.sweep.expand import TABLE_CSV, expand, run_sweep, sweep_hash
 

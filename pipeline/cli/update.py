@@ -10,8 +10,11 @@ from typing import Annotated
 
 import typer
 
-from pipeline.cli.app import app, fail, out
+from pipeline.cli.common import fail, out
 from schemas.errors import PipelineError
+
+#: ``pipeline keygen`` (a top-level command); ``pipeline update make`` is on :data:`update_app`.
+app = typer.Typer()
 
 update_app = typer.Typer(
     name="update",
@@ -19,7 +22,6 @@ update_app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
 )
-app.add_typer(update_app, name="update")
 
 
 @app.command()

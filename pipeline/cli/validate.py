@@ -13,8 +13,10 @@ from typing import Annotated
 
 import typer
 
-from pipeline.cli.app import MissionArg, OverridesArg, app, fail, out
+from pipeline.cli.common import MissionArg, OverridesArg, fail, out
 from schemas.errors import PipelineError
+
+app = typer.Typer()
 
 
 @app.command()

@@ -102,7 +102,6 @@ def test_packets_name_the_dictionary_and_the_ground_needs_the_bundle(tmp_path, l
 
 
 def test_cli_decode_takes_the_bundle(tmp_path, lime):
-    from pipeline import commands  # noqa: F401  (registers the sub-commands)
     from pipeline.cli.app import app
 
     _, zdict_dir, _, _ = with_dictionary(tmp_path, lime)
@@ -157,7 +156,6 @@ def test_a_flight_sensor_noisier_than_the_twin_goes_as_planes_and_the_report_say
     decode exactly, and ``report`` lists them; the clean flight lists none of them."""
     import numpy as np
 
-    from pipeline import commands  # noqa: F401  (registers the sub-commands)
     from pipeline.cli.app import app
 
     _, zdict_dir, _, _ = with_dictionary(tmp_path, lime)

@@ -136,7 +136,6 @@ def test_compare_lists_every_disagreement(site):
 
 
 def test_cli_decode_plot_compare_replay(site, tmp_path):
-    from pipeline import commands  # noqa: F401  (registers the sub-commands)
     from pipeline.cli.app import app
 
     run = CliRunner().invoke

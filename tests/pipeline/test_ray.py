@@ -193,7 +193,6 @@ def test_real_training_sweep_resumes_a_killed_trial_from_its_checkpoint(cluster,
 def test_cli_runs_a_sweep_on_the_cluster(cluster, tmp_path, monkeypatch):
     from typer.testing import CliRunner
 
-    from pipeline import commands  # noqa: F401  (registers `run`)
     from pipeline.cli.app import app
     from tests.pipeline.test_sweep import _fake_split
 
@@ -261,7 +260,6 @@ def test_cli_real_stages_sweep_on_the_cluster_validates_and_bundles_the_best(clu
     """The whole registry: twin and train per trial on the cluster, validate and bundle after."""
     from typer.testing import CliRunner
 
-    from pipeline import commands  # noqa: F401  (registers `run`)
     from pipeline.cli.app import app
 
     small_validate = [

@@ -276,7 +276,6 @@ def test_ray_executor_without_ray_says_how_to_install(monkeypatch):
 
 
 def test_cli_sweep_prints_the_table(tmp_path, monkeypatch):
-    from pipeline import commands  # noqa: F401  (registers `run`)
     from pipeline.cli.app import app
 
     path = mission_dir(tmp_path, "  timesteps: 2\n  learning_rate: [1.0e-4, 3.0e-4]\n")

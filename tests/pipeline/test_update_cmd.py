@@ -11,7 +11,6 @@ from tests.flight_bundle.test_updates import build_bundle, policy_files
 
 
 def _app():
-    from pipeline import commands  # noqa: F401  (registers the sub-commands)
     from pipeline.cli.app import app
 
     return app

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from typer.testing import CliRunner
 
-from pipeline import commands  # noqa: F401  (registers the sub-commands)
 from pipeline.cli.app import app
 
 
