@@ -67,8 +67,10 @@ def main() -> None:
     )
     args = parser.parse_args()
 
+    from pipeline.sweep.driver import run_sweep
     from pipeline.sweep.executors import LocalExecutor, make_executor
-    from pipeline.sweep.expand import TABLE_JSON, expand, run_sweep
+    from pipeline.sweep.expand import expand
+    from pipeline.sweep.table import TABLE_JSON
     from schemas.errors import StageError
 
     half = max(1, args.trials // 2)

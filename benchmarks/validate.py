@@ -37,7 +37,7 @@ def threshold_policy(spec):
 
 
 def main() -> None:
-    from pipeline.stages.base import NullProgress
+    from pipeline.progress import NullProgress
     from pipeline.stages.validate import validate_policy
     from pipeline.validation.backgrounds import collect_backgrounds
     from schemas.loader import load_mission

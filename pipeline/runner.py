@@ -1,6 +1,6 @@
 """The stage runner: twin -> train -> validate -> bundle, cached by input hash.
 
-:func:`run_pipeline` walks the registered stages in order. For each it computes a key from the
+:func:`run_pipeline` walks the stages (:data:`pipeline.stages.STAGES`) in order. For each it computes a key from the
 stage's config part and the digests of its upstream outputs, then
 
 * ``cached``: a finished output with that key is in the run dir: skip it;
@@ -22,8 +22,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from pipeline.progress import NullProgress, Progress
 from pipeline.rundir import KEY_CHARS, RunDir, canonical, stage_key, write_json_atomic
-from pipeline.stages.base import NullProgress, Stage, StageContext
+from pipeline.stages import default_stages
+from pipeline.stages.base import Stage, StageContext
 from schemas.errors import PipelineError, StageError
 from schemas.mission import MissionConfig
 
@@ -88,7 +90,7 @@ def run_pipeline(
     only: str | None = None,
     from_: str | None = None,
     force: bool = False,
-    progress: Any = None,
+    progress: Progress | None = None,
     stages: Sequence[Stage] | None = None,
     composed: dict[str, Any] | None = None,
     reuse_siblings: bool = False,
@@ -101,8 +103,8 @@ def run_pipeline(
         only: Run just this stage (its upstream must be finished for this config).
         from_: Rerun this stage and every stage after it.
         force: Passed to the stages (the bundle gate uses it).
-        progress: A :class:`~pipeline.stages.base.Progress` (default: silent).
-        stages: The stages, in order (default: the registry in :mod:`pipeline.stages`).
+        progress: A :class:`~pipeline.progress.Progress` (default: silent).
+        stages: The stages, in order (default: one of each in :data:`pipeline.stages.STAGES`).
         composed: The composed mission (with units) to save as ``mission.yaml``.
         reuse_siblings: Copy a finished output with the same key from a sibling run dir (the
             CLI does so for default run dirs, which all sit in ``runs/<mission>/``).
@@ -115,12 +117,7 @@ def run_pipeline(
             failed (its partial output is left under a hidden name and never read as finished).
     """
     progress = progress if progress is not None else NullProgress()
-    missing: dict[str, str] = {}
-    if stages is None:
-        from pipeline.stages import stages as registry
-
-        stages, missing = registry()
-    stages = list(stages)
+    stages = list(stages) if stages is not None else default_stages()
     names = [s.name for s in stages]
     only = _pick(only, names, "--only")
     from_ = _pick(from_, names, "--from")
@@ -138,7 +135,7 @@ def run_pipeline(
                 reuse_siblings,
             )
             results.append(result)
-            _save_results(run, results, missing)
+            _save_results(run, results)
     return results
 
 
@@ -151,7 +148,7 @@ def _one(
     selected: set[str],
     explicit: bool,
     force: bool,
-    progress: Any,
+    progress: Progress,
     reuse_siblings: bool,
 ) -> StageResult:
     name = stage.name
@@ -251,7 +248,7 @@ def _save_mission(run: RunDir, mission: MissionConfig, composed: dict[str, Any] 
         write_text_atomic(run.root / "mission.yaml", text)
 
 
-def _save_results(run: RunDir, results: list[StageResult], missing: dict[str, str]) -> None:
+def _save_results(run: RunDir, results: list[StageResult]) -> None:
     write_json_atomic(
         run.root / "run.json",
         {
@@ -267,6 +264,5 @@ def _save_results(run: RunDir, results: list[StageResult], missing: dict[str, st
                 }
                 for r in results
             ],
-            "not_built": missing,
         },
     )

@@ -1,4 +1,4 @@
-"""``pipeline run`` for sweeps and executors: parse, call :mod:`pipeline.sweep.expand`, print.
+"""``pipeline run`` for sweeps and executors: parse, call :mod:`pipeline.sweep.driver`, print.
 
 :mod:`pipeline.cli.run` hands over here when the command is a sweep (several mission files, a
 comma list, a list where one value is expected) or asks for ``--executor ray``; a single plain
@@ -106,8 +106,10 @@ def run_sweep_command(
     """
     from pipeline.cli.progress import RichProgress
     from pipeline.cli.summary import summary_table, sweep_table
+    from pipeline.sweep.driver import run_sweep
     from pipeline.sweep.executors import make_executor
-    from pipeline.sweep.expand import TABLE_CSV, expand, run_sweep, sweep_hash
+    from pipeline.sweep.expand import expand, sweep_hash
+    from pipeline.sweep.table import TABLE_CSV
 
     if only is not None or from_ is not None:
         raise ConfigError(

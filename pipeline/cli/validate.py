@@ -14,6 +14,7 @@ from typing import Annotated
 import typer
 
 from pipeline.cli.common import MissionArg, OverridesArg, fail, out
+from pipeline.progress import NullProgress
 from schemas.errors import PipelineError
 
 app = typer.Typer()
@@ -80,11 +81,8 @@ def validate(
         raise typer.Exit(code=1)
 
 
-class _Printer:
-    def task(self, description, total):
-        from pipeline.stages.base import NullProgress
-
-        return NullProgress().task(description, total)
+class _Printer(NullProgress):
+    """No bars; the notes print on stdout."""
 
     def log(self, message: str) -> None:
         out.print(message, highlight=False, markup=False)

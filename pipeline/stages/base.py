@@ -25,50 +25,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
+from pipeline.progress import Progress
+
 if TYPE_CHECKING:
     from schemas.mission import MissionConfig
-
-
-class TaskHandle(Protocol):
-    """One progress bar."""
-
-    def advance(self, amount: float = 1.0) -> None: ...
-
-    def update(self, completed: float, total: float | None = None) -> None: ...
-
-    def done(self) -> None: ...
-
-
-class Progress(Protocol):
-    """Where a stage reports progress: bars for long work, and one-line notes."""
-
-    def task(self, description: str, total: float | None) -> TaskHandle: ...
-
-    def log(self, message: str) -> None: ...
-
-
-class _NullTask:
-    def advance(self, amount: float = 1.0) -> None:
-        pass
-
-    def update(self, completed: float, total: float | None = None) -> None:
-        pass
-
-    def done(self) -> None:
-        pass
-
-
-class NullProgress:
-    """A :class:`Progress` that shows nothing (tests, library use); keeps the log lines."""
-
-    def __init__(self) -> None:
-        self.lines: list[str] = []
-
-    def task(self, description: str, total: float | None) -> TaskHandle:
-        return _NullTask()
-
-    def log(self, message: str) -> None:
-        self.lines.append(message)
 
 
 @dataclass(frozen=True)
@@ -80,14 +40,14 @@ class StageContext:
         out_dir: This stage's output dir (write here; the runner makes it atomic).
         inputs: Finished output dirs of upstream stages, by stage name.
         force: ``pipeline run --force`` (the bundle gate uses it).
-        progress: Where to report progress (see :class:`Progress`).
+        progress: Where to report progress (see :class:`pipeline.progress.Progress`).
     """
 
     mission: MissionConfig
     out_dir: Path
     inputs: dict[str, Path]
     force: bool
-    progress: Any
+    progress: Progress
 
 
 @runtime_checkable

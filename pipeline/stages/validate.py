@@ -32,6 +32,7 @@ from schemas.errors import StageError
 if TYPE_CHECKING:
     from collections.abc import Callable
 
+    from pipeline.progress import Progress
     from pipeline.stages.base import StageContext
     from schemas.mission import MissionConfig
 
@@ -41,7 +42,7 @@ VERSION = 2  # 2: sanity cases carry the rule-based policy's pass rate
 MONOTONE_BACKGROUNDS = 64
 
 
-def _log(progress: Any, message: str) -> None:
+def _log(progress: Progress | None, message: str) -> None:
     if progress is not None:
         progress.log(message)
 
@@ -55,7 +56,7 @@ def validate_policy(
     backgrounds: Backgrounds | None = None,
     survival: Callable[..., dict[str, Any]] | None = None,
     exported: Any = None,
-    progress: Any = None,
+    progress: Progress | None = None,
 ) -> dict[str, Any]:
     """Run every check on a policy, write the report and the PNGs, return the report.
 
@@ -69,7 +70,7 @@ def validate_policy(
             default: :func:`pipeline.validation.survival.survival_comparison`.
         exported: An exported policy (the flight bundle's numpy policy) to compare with
             ``policy`` (numpy-vs-torch parity), or None.
-        progress: A :class:`pipeline.stages.base.Progress` (or None).
+        progress: A :class:`pipeline.progress.Progress` (or None).
 
     Raises:
         StageError: the policy's observation or actions disagree with the mission, or a

@@ -1,84 +1,26 @@
-"""Sweeps: expand mission files and overrides into trials, and gather trial results in one table.
+"""Sweep expansion: mission files and overrides into :class:`~pipeline.sweep.trial.Trial` s.
 
-A sweep comes from three places, combined as a Cartesian product:
-
-* **Comma lists on the command line**, Hydra's sweep syntax: ``train.learning_rate=1e-4,3e-4``
-  (also ``range(0,3)`` and any other Hydra sweep). ``train.seeds=[0,1,2]`` is a list value, not a
-  sweep; see seeds below.
-* **Lists in the mission file where the schema expects one value**: ``learning_rate: [1e-4,
-  3e-4]`` or ``capacity: ["10 W*h", "20 W*h"]``. Fields that hold a list anyway (``seeds``,
-  ``net_arch``, vectors such as ``"[0.1, 0.1, 0.34] m"``) are never read as a sweep.
-* **Several mission files** in one command (``pipeline run missions/*.yaml``).
-
-In a sweep every training seed is its own trial (``train.seeds=[0,1,2]`` gives three), so seeds
-run in parallel on a cluster. Each trial is a normal run dir (``<sweep>/trials/<trial id>/``)
-running the stages up to and including ``train``, with its own checkpoints and resume. The table
-(:data:`TABLE_CSV`, :data:`TABLE_JSON` in the sweep dir) has one row per trial: its settings,
-status, survival rate, mean return, validation pass rate (filled for the trial that was
-validated), wall time, and where its run dir is. The best trial (survival rate first, then mean
-return, the training stage's own order) goes on to validate and bundle in its run dir.
+The three sources of sweep axes (comma lists on the command line, lists in the file where the
+schema expects one value, several mission files) and the seed split are described in
+:mod:`pipeline.sweep`.
 """
 
 from __future__ import annotations
 
 import copy
 import itertools
-import json
-import time
 import types
 import typing
-import uuid
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from pydantic import BaseModel, ValidationError
 
-from pipeline.rundir import stage_key, write_json_atomic
-from pipeline.sweep.table import (
-    TABLE_CSV,
-    TABLE_JSON,
-    TRIAL_LAST_STAGE,
-    Row,
-    TrialOutcome,
-    best_row,
-    describe,
-    make_row,
-    validation_pass_rate,
-    write_table,
-)
-from schemas.errors import ConfigError, PipelineError, Problem, StageError
+from pipeline.rundir import stage_key
+from pipeline.sweep.trial import Trial
+from schemas.errors import ConfigError, Problem
 from schemas.mission import MissionConfig
-
-__all__ = [
-    "TABLE_CSV", "TABLE_JSON", "TRIALS_DIR", "TRIAL_LAST_STAGE", "SweepResult", "Trial",
-    "TrialOutcome", "expand", "file_axes", "run_sweep", "split_overrides", "sweep_hash",
-]
-
-TRIALS_DIR = "trials"
-
-
-@dataclass(frozen=True)
-class Trial:
-    """One point of a sweep: a resolved mission and what makes it differ from its siblings.
-
-    Attributes:
-        trial_id: Stable name of its run dir (``003-lime-1a2b3c4d``).
-        source: The mission file it came from.
-        settings: The swept keys and this trial's value for each (as written, with units).
-        mission: The resolved, validated mission (one seed in ``train.seeds``).
-        composed: The composed mission (with units), saved as the trial's ``mission.yaml``.
-    """
-
-    trial_id: str
-    source: str
-    settings: dict[str, Any]
-    mission: MissionConfig
-    composed: dict[str, Any]
-
-
-# --- expansion -------------------------------------------------------------------------------
 
 
 def _is_scalar(annotation: Any) -> bool:
@@ -289,107 +231,3 @@ def expand(
 def sweep_hash(trials: Sequence[Trial]) -> str:
     """A short hash of every trial's resolved mission (names the default sweep dir)."""
     return stage_key("sweep", 1, [t.mission for t in trials], {})[:12]
-
-# --- orchestration ---------------------------------------------------------------------------
-
-
-@dataclass
-class SweepResult:
-    """A finished sweep: its dir, the table rows, the best row and the best trial's stages."""
-
-    sweep_dir: Path
-    rows: list[Row]
-    best: Row | None
-    best_stages: list[Any] = field(default_factory=list)
-
-
-def run_sweep(
-    trials: Sequence[Trial],
-    executor: Any,
-    sweep_dir: Path,
-    *,
-    force: bool = False,
-    log: Callable[[str], None] = lambda _msg: None,
-    finish_best: bool = True,
-    progress: Any = None,
-    stages: Sequence[Any] | None = None,
-) -> SweepResult:
-    """Run every trial through an executor, tabulate, then validate and bundle the best.
-
-    Args:
-        trials: From :func:`expand`.
-        executor: A :class:`pipeline.sweep.executors.Executor`.
-        sweep_dir: Where the table and the trials' run dirs go (on the shared storage).
-        force: ``--force`` for the best trial's bundle gate.
-        log: One-line notes (trial finished, retried, failed).
-        finish_best: Run the stages after ``train`` for the best trial.
-        progress: Progress for the best trial's remaining stages.
-        stages: The stages (default: the registry); trials run those up to ``train``.
-
-    Returns:
-        The :class:`SweepResult`; the table is saved in ``sweep_dir`` either way.
-
-    Raises:
-        StageError: no trial finished (the table, with every error, is saved first), or the
-            best trial's validate or bundle stage failed.
-    """
-    from pipeline.sweep.executors.base import trial_stages
-
-    sweep_dir = Path(sweep_dir).absolute()
-    (sweep_dir / TRIALS_DIR).mkdir(parents=True, exist_ok=True)
-    plan = [
-        {"trial_id": t.trial_id, "source": t.source, "settings": t.settings} for t in trials
-    ]
-    extra = {"executor": executor.describe(), "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
-             "plan": plan}
-    write_json_atomic(sweep_dir / "plan.json", json.loads(json.dumps(extra, default=str)))
-    all_stages, before, _after = trial_stages(stages)
-    run_id = uuid.uuid4().hex[:12]
-    outcomes = executor.run_trials(list(trials), sweep_dir / TRIALS_DIR, before, log, run_id)
-    by_id = {o.trial_id: o for o in outcomes}
-    rows = []
-    for t in trials:
-        outcome = by_id.get(t.trial_id) or TrialOutcome(
-            trial_id=t.trial_id, status="failed", run_dir="", error="executor lost the trial"
-        )
-        rows.append(make_row(t, outcome))
-    best = best_row(rows)
-    if best is not None:
-        best.best = True
-    write_table(sweep_dir, rows, extra)
-    if best is None:
-        raise StageError(
-            f"sweep {sweep_dir}: none of {len(rows)} trials finished; see "
-            f"{sweep_dir / TABLE_CSV} for each trial's error"
-        )
-    result = SweepResult(sweep_dir=sweep_dir, rows=rows, best=best)
-    _link(sweep_dir / "best", Path(best.run_dir))
-    if finish_best and len(all_stages) > len(before):
-        from pipeline.runner import run_pipeline
-
-        trial = next(t for t in trials if t.trial_id == best.trial_id)
-        log(f"best trial {best.trial_id}: {describe(best)}; validating and bundling")
-        try:
-            result.best_stages = run_pipeline(
-                trial.mission, Path(best.run_dir), force=force, progress=progress,
-                stages=all_stages, composed=trial.composed,
-            )
-        except PipelineError:
-            write_table(sweep_dir, rows, extra)
-            raise
-        validate = next((r for r in result.best_stages if r.name == "validate"), None)
-        if validate is not None:
-            best.validation_pass_rate = validation_pass_rate(validate.summary)
-        write_table(sweep_dir, rows, extra)
-    return result
-
-def _link(link: Path, target: Path) -> None:
-    import os
-
-    try:
-        tmp = link.with_name(f".{link.name}.{os.getpid()}")
-        tmp.unlink(missing_ok=True)
-        tmp.symlink_to(os.path.relpath(target, link.parent))
-        os.replace(tmp, link)
-    except OSError:
-        pass  # a convenience link only

@@ -13,54 +13,21 @@ import io
 import json
 import math
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from pipeline.rundir import write_json_atomic, write_text_atomic
-
-if TYPE_CHECKING:
-    from pipeline.sweep.expand import Trial
+from pipeline.sweep.trial import TRIAL_LAST_STAGE, Trial, TrialOutcome
 
 TABLE_CSV = "sweep.csv"
 TABLE_JSON = "sweep.json"
-#: The last stage a trial runs; the best trial runs the rest.
-TRIAL_LAST_STAGE = "train"
 
 #: Metric names read from a train stage summary, first match wins (``metrics`` mapping).
 SURVIVAL_KEYS = ("survival_rate", "best_survival_rate", "eval_survival_rate")
 RETURN_KEYS = ("mean_return", "best_mean_return", "eval_mean_return", "return")
 #: Metric names read from a validate stage summary.
 PASS_RATE_KEYS = ("pass_rate", "checks_pass_rate", "validation_pass_rate")
-
-
-@dataclass
-class TrialOutcome:
-    """What running one trial gave.
-
-    Attributes:
-        trial_id: The trial's id.
-        status: ``done`` or ``failed``.
-        run_dir: The trial's run dir.
-        stages: Per stage: name, status (``ran``/``resumed``/``cached``/...), duration, summary.
-        wall_s: [s] Wall time of the last attempt, as the executor saw it.
-        attempts: Attempts the executor made (retries after a killed worker count).
-        error: Why it failed (empty when done).
-        node: Where the last attempt ran (host name and pid).
-    """
-
-    trial_id: str
-    status: str
-    run_dir: str
-    stages: list[dict[str, Any]] = field(default_factory=list)
-    wall_s: float = 0.0
-    attempts: int = 1
-    error: str = ""
-    node: str = ""
-
-    def stage(self, name: str) -> dict[str, Any] | None:
-        """The record of one stage, or None when the trial did not get there."""
-        return next((s for s in self.stages if s.get("name") == name), None)
 
 
 def validation_pass_rate(summary: dict[str, Any] | None) -> float | None:

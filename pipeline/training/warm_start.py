@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.stages.base import Progress
+from pipeline.progress import Progress
 from schemas.mission import MissionConfig
 
 #: Share of the states held out to measure how well the student agrees with the teacher.

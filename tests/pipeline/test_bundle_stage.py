@@ -7,7 +7,8 @@ import json
 import pytest
 
 from flight_bundle import load_bundle
-from pipeline.stages.base import NullProgress, StageContext
+from pipeline.progress import NullProgress
+from pipeline.stages.base import StageContext
 from pipeline.stages.bundle import BundleStage, archive_name
 from schemas.errors import StageError
 

@@ -21,8 +21,11 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.sweep.executors.base import read_attempts
-from pipeline.sweep.expand import TABLE_CSV, TRIALS_DIR, expand, run_sweep
+from pipeline.sweep.driver import run_sweep
+from pipeline.sweep.executors.worker import read_attempts
+from pipeline.sweep.expand import expand
+from pipeline.sweep.table import TABLE_CSV
+from pipeline.sweep.trial import TRIALS_DIR
 from tests.pipeline.test_sweep import STEP_ENV, fake_stages, mission_dir
 from tests.pipeline.tiny import SHORT_DOWNLINK_TRAINING, SMALL_WARM_START, TINY_TRAIN
 
@@ -197,7 +200,7 @@ def test_cli_runs_a_sweep_on_the_cluster(cluster, tmp_path, monkeypatch):
     from tests.pipeline.test_sweep import _fake_split
 
     path = mission_dir(tmp_path, "  timesteps: 2\n  seeds: [0, 1]\n")
-    monkeypatch.setattr("pipeline.sweep.executors.base.trial_stages", _fake_split)
+    monkeypatch.setattr("pipeline.sweep.executors.worker.trial_stages", _fake_split)
     args = ["run", str(path), "--executor", "ray", "--address", cluster.address,
             "--storage", str(tmp_path / "shared")]
     result = CliRunner().invoke(app, args)

@@ -9,9 +9,10 @@ from typing import Any
 
 import pytest
 
+from pipeline.progress import NullProgress
 from pipeline.rundir import RunDir, canonical, dir_digest, stage_key
 from pipeline.runner import default_run_dir, run_pipeline
-from pipeline.stages.base import NullProgress, Stage, StageContext
+from pipeline.stages.base import Stage, StageContext
 from schemas.errors import StageError
 
 

@@ -20,15 +20,10 @@ from typer.testing import CliRunner
 
 from pipeline.cli.sweep import split_missions, storage_root, wants_sweep
 from pipeline.rundir import write_json_atomic
+from pipeline.sweep.driver import run_sweep
 from pipeline.sweep.executors import LocalExecutor, make_executor
-from pipeline.sweep.expand import (
-    TABLE_CSV,
-    TABLE_JSON,
-    expand,
-    file_axes,
-    run_sweep,
-    split_overrides,
-)
+from pipeline.sweep.expand import expand, file_axes, split_overrides
+from pipeline.sweep.table import TABLE_CSV, TABLE_JSON
 from schemas.errors import ConfigError, StageError
 from schemas.loader import compose
 
@@ -279,7 +274,7 @@ def test_cli_sweep_prints_the_table(tmp_path, monkeypatch):
     from pipeline.cli.app import app
 
     path = mission_dir(tmp_path, "  timesteps: 2\n  learning_rate: [1.0e-4, 3.0e-4]\n")
-    monkeypatch.setattr("pipeline.sweep.executors.base.trial_stages", _fake_split)
+    monkeypatch.setattr("pipeline.sweep.executors.worker.trial_stages", _fake_split)
     result = CliRunner().invoke(app, ["run", str(path), "--out", str(tmp_path / "sw")])
     assert result.exit_code == 0, result.output
     assert "sweep of 2 trials on local" in result.output

@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from pipeline.progress import NullProgress
 from pipeline.runner import run_pipeline
-from pipeline.stages.base import NullProgress
 from pipeline.stages.train import TrainStage, checkpoints
 from pipeline.training.evaluation import Evaluation, evaluate
 from pipeline.training.trained import load_trained

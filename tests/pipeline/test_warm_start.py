@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import torch
 
+from pipeline.progress import NullProgress
 from pipeline.runner import run_pipeline
-from pipeline.stages.base import NullProgress
 from pipeline.stages.train import TrainStage, checkpoints, training_mission
 from pipeline.training.trained import load_trained
 from pipeline.training.warm_start import actor_parameters, fit_actor, teacher_states

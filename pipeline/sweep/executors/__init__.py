@@ -1,6 +1,6 @@
 """Executors: where a sweep's trials run. ``local`` (this process, the default) or ``ray``.
 
-Both run the same function, :func:`pipeline.sweep.executors.base.run_trial`, on each trial: a normal
+Both run the same function, :func:`pipeline.sweep.executors.worker.run_trial`, on each trial: a normal
 :func:`pipeline.runner.run_pipeline` into the trial's run dir on the shared storage, so a trial's
 checkpoints, resume and caching are the training stage's own. Ray is imported only when the ray
 executor is made; the local executor needs no Ray installed.
@@ -10,8 +10,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from pipeline.sweep.executors.base import Executor, run_trial, trial_stages
+from pipeline.sweep.executors.base import Executor
 from pipeline.sweep.executors.local import LocalExecutor
+from pipeline.sweep.executors.worker import run_trial, trial_stages
 from schemas.errors import ConfigError, Problem
 
 EXECUTORS = ("local", "ray")

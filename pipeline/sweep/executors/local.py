@@ -7,11 +7,11 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from pipeline.sweep.executors.base import run_trial
+from pipeline.sweep.executors.worker import run_trial
 
 if TYPE_CHECKING:
-    from pipeline.sweep.expand import Trial
-    from pipeline.sweep.table import TrialOutcome
+    from pipeline.stages.base import Stage
+    from pipeline.sweep.trial import Trial, TrialOutcome
 
 
 class LocalExecutor:
@@ -28,7 +28,7 @@ class LocalExecutor:
         self,
         trials: list[Trial],
         trials_root: Path,
-        stages: Sequence[Any],
+        stages: Sequence[Stage],
         log: Callable[[str], None],
         run_id: str = "",
     ) -> list[TrialOutcome]:

@@ -1,4 +1,4 @@
-"""The Ray executor: each trial is a Ray task that runs :func:`pipeline.sweep.executors.base.run_trial`.
+"""The Ray executor: each trial is a Ray task that runs :func:`pipeline.sweep.executors.worker.run_trial`.
 
 Ray tasks (not Tune): a trial is already a whole training stage with its own checkpoints,
 resume and evaluation, so all a trial needs from Ray is placement (``num_cpus`` per trial) and
@@ -22,11 +22,13 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from pipeline.sweep.executors.worker import read_attempts, run_trial
+from pipeline.sweep.trial import TrialOutcome
 from schemas.errors import ConfigError, Problem
 
 if TYPE_CHECKING:
-    from pipeline.sweep.expand import Trial
-    from pipeline.sweep.table import TrialOutcome
+    from pipeline.stages.base import Stage
+    from pipeline.sweep.trial import Trial
 
 #: [bytes] Object store of a Ray instance this executor starts (trials pass only small records).
 OBJECT_STORE_BYTES = 100 * 1024 * 1024
@@ -59,10 +61,8 @@ def import_ray(local: bool = False) -> Any:
 
 
 def _remote_trial(
-    trial: Trial, trials_root: str, stages: Sequence[Any] | None, run_id: str
+    trial: Trial, trials_root: str, stages: Sequence[Stage] | None, run_id: str
 ) -> TrialOutcome:
-    from pipeline.sweep.executors.base import run_trial
-
     return run_trial(trial, trials_root, stages, run_id)
 
 
@@ -155,13 +155,10 @@ class RayExecutor:
         self,
         trials: list[Trial],
         trials_root: Path,
-        stages: Sequence[Any],
+        stages: Sequence[Stage],
         log: Callable[[str], None],
         run_id: str = "",
     ) -> list[TrialOutcome]:
-        from pipeline.sweep.executors.base import read_attempts
-        from pipeline.sweep.table import TrialOutcome
-
         ray = self.ray
         started_here = self._connect()
         try:
