@@ -5,7 +5,7 @@ own training episodes (``train.starts``) in a batched twin; each state is labell
 teacher's choice, while a share ``explore`` of the steps takes a random action so that the
 states an imperfect student drifts into are labelled too. The actor of the SB3 policy is then
 fitted to the labels by cross-entropy; the critic is left for PPO, which runs its first
-``critic_updates`` updates with the actor frozen (see the train stage's callback).
+``critic_updates`` updates with the actor frozen (see :mod:`pipeline.training.callback`).
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.progress import Progress
+from pipeline.training.starts import training_mission
 from schemas.mission import MissionConfig
 
 #: Share of the states held out to measure how well the student agrees with the teacher.
@@ -118,8 +119,6 @@ def fit_actor(
 def warm_start(model: Any, mission: MissionConfig, seed: int, progress: Progress | None = None) -> dict:
     """Clone ``mission.train.warm_start``'s teacher into ``model``'s actor (in place) on the
     learner's training episodes; return what was done, for ``warm_start.json``."""
-    from pipeline.stages.train import training_mission
-
     ws = mission.train.warm_start
     started = time.time()
     xs, ys, shares = teacher_states(training_mission(mission), seed, progress)

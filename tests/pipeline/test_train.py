@@ -20,7 +20,8 @@ import pytest
 
 from pipeline.progress import NullProgress
 from pipeline.runner import run_pipeline
-from pipeline.stages.train import TrainStage, checkpoints
+from pipeline.stages.train import TrainStage
+from pipeline.training.checkpoints import checkpoints
 from pipeline.training.evaluation import Evaluation, evaluate
 from pipeline.training.trained import load_trained
 from schemas.errors import StageError
@@ -118,7 +119,7 @@ def test_several_seeds_report_their_spread(lime_path, tmp_path):
 
 
 def test_training_starts_move_only_the_learners_initial_conditions(lime_path):
-    from pipeline.stages.train import training_mission
+    from pipeline.training.starts import training_mission
     from twin.core import TwinCore
 
     mission = tiny(lime_path, "train.starts.battery_charge={low:0.05,high:0.1}",

@@ -11,7 +11,9 @@ import torch
 
 from pipeline.progress import NullProgress
 from pipeline.runner import run_pipeline
-from pipeline.stages.train import TrainStage, checkpoints, training_mission
+from pipeline.stages.train import TrainStage
+from pipeline.training.checkpoints import checkpoints
+from pipeline.training.starts import training_mission
 from pipeline.training.trained import load_trained
 from pipeline.training.warm_start import actor_parameters, fit_actor, teacher_states
 from schemas.errors import ConfigError
