@@ -27,7 +27,7 @@ from pipeline.sweep.table import TABLE_CSV, TABLE_JSON
 from schemas.errors import ConfigError, StageError
 from schemas.loader import compose
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 #: [s] Sleep per fake training step (the Ray kill test sets it to leave time to kill).
 STEP_ENV = "FAKE_TRAIN_STEP_S"
 

@@ -26,11 +26,11 @@ from pipeline.sweep.executors.worker import read_attempts
 from pipeline.sweep.expand import expand
 from pipeline.sweep.table import TABLE_CSV
 from pipeline.sweep.trial import TRIALS_DIR
-from tests.pipeline.test_sweep import STEP_ENV, fake_stages, mission_dir
+from tests.pipeline.sweep.test_sweep import STEP_ENV, fake_stages, mission_dir
 from tests.pipeline.tiny import SHORT_DOWNLINK_TRAINING, SMALL_WARM_START, TINY_TRAIN
 
 pytestmark = pytest.mark.slow
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 #: [bytes] Object store per node (Ray's floor is 75 MiB; trials pass only small records).
 STORE = 80 * 1024 * 1024
 REAL_TINY = [*TINY_TRAIN, "train.eval_episodes=2", *SMALL_WARM_START, *SHORT_DOWNLINK_TRAINING]
@@ -167,7 +167,7 @@ def _real_checkpoint(partial: Path) -> str | None:
 
 def test_real_training_sweep_resumes_a_killed_trial_from_its_checkpoint(cluster, tmp_path):
     from pipeline.stages.train import TrainStage
-    from tests.pipeline.test_sweep import FakeTwin
+    from tests.pipeline.sweep.test_sweep import FakeTwin
 
     # The real PPO train stage on the real twin env; the twin stage (a check_env and baseline
     # scoring pass) is stood in for, as the train tests do: it is not what this test is about.
@@ -197,7 +197,7 @@ def test_cli_runs_a_sweep_on_the_cluster(cluster, tmp_path, monkeypatch):
     from typer.testing import CliRunner
 
     from pipeline.cli.app import app
-    from tests.pipeline.test_sweep import _fake_split
+    from tests.pipeline.sweep.test_sweep import _fake_split
 
     path = mission_dir(tmp_path, "  timesteps: 2\n  seeds: [0, 1]\n")
     monkeypatch.setattr("pipeline.sweep.executors.worker.trial_stages", _fake_split)

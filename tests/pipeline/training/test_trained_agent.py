@@ -20,7 +20,7 @@ from tests.pipeline import validate_policies as vp
 
 pytestmark = pytest.mark.slow
 
-AGENT = Path(__file__).resolve().parents[1] / "data" / "lime_agent"
+AGENT = Path(__file__).resolve().parents[2] / "data" / "lime_agent"
 
 
 @pytest.fixture(scope="module")

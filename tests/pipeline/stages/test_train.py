@@ -29,7 +29,7 @@ from schemas.loader import load_mission
 from tests.pipeline.tiny import TINY_TRAIN, NoTwin
 from tests.pipeline.toy_env import toy_vec_env
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 TINY = [
     *TINY_TRAIN,
     "train.eval_episodes=3",
@@ -166,7 +166,7 @@ import sys
 from pathlib import Path
 sys.path.insert(0, {root!r})
 from schemas.loader import load_mission
-from tests.pipeline.test_train import train, TINY
+from tests.pipeline.stages.test_train import train, TINY
 mission = load_mission({mission!r}, [*TINY, "train.timesteps=20480"])
 train(mission, Path({out!r}))
 """

@@ -19,7 +19,7 @@ import pytest
 
 from tests.pipeline.tiny import SHORT_DOWNLINK_TRAINING, SMALL_WARM_START
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 PIPELINE = [sys.executable, "-c", "from pipeline.cli.app import main; main()"]
 TINY = [
     "train.n_envs=8",
