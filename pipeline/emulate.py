@@ -20,13 +20,16 @@ import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pipeline.telemetry_writer import telemetry_record
 from pipeline.training.export import make_manifest, write_bundle
 from schemas import bundle as layout
 from schemas.bundle import AuthoritySettings
 from schemas.errors import StageError
+
+if TYPE_CHECKING:
+    from schemas.mission import MissionConfig
 
 READY_TIMEOUT_S = 60.0
 REPLY_TIMEOUT_S = 5.0
@@ -116,7 +119,7 @@ def autonomous_copy(bundle_path: Path, out_dir: Path) -> Path:
     return target
 
 
-def fly_in_process(mission: Any, policy: Any, seed: int, duration_s: float) -> Flight:
+def fly_in_process(mission: MissionConfig, policy: Any, seed: int, duration_s: float) -> Flight:
     """The episode flown in process: the policy acts on the twin's own observation."""
     from twin import make_env
 
@@ -179,7 +182,7 @@ class _Serve:
                 self.proc.wait()
 
 
-def fly_closed_loop(mission: Any, port: int, seed: int, duration_s: float):
+def fly_closed_loop(mission: MissionConfig, port: int, seed: int, duration_s: float):
     """The twin as host bus computer: telemetry out over UDP, commands back, executed."""
     from twin import make_env
 
@@ -211,7 +214,7 @@ def fly_closed_loop(mission: Any, port: int, seed: int, duration_s: float):
 
 
 def emulate(
-    mission: Any,
+    mission: MissionConfig,
     bundle_path: Path,
     work_dir: Path,
     seed: int,

@@ -1,7 +1,7 @@
 """Where long ground work reports progress: bars for long work and one-line notes.
 
 A leaf: the stages, the training helpers and the sweep workers report through
-:class:`Progress`; the CLI draws it with rich (:mod:`pipeline.cli.progress`), a sweep worker
+:class:`Progress`; the CLI draws it with rich (:mod:`pipeline.cli.progress_bars`), a sweep worker
 appends it to the trial log, and tests and library callers pass :class:`NullProgress`.
 """
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -24,8 +24,12 @@ from flight_bundle.translator import UNITS_KEY, rpy_from_dcm
 from schemas.errors import StageError
 from schemas.telemetry import TranslatorConfig
 
+if TYPE_CHECKING:
+    from schemas.mission import MissionConfig
+    from twin.state import SatState
 
-def state_signals(state: Any, mission: Any) -> dict[str, float]:
+
+def state_signals(state: SatState, mission: MissionConfig) -> dict[str, float]:
     """[SI] Every telemetry signal (``wheel_speed[1]``, ``battery_voltage``...) of a twin state."""
     cfg: TranslatorConfig = mission.translator_config
     BN = np.asarray(state.BN, dtype=float)
@@ -58,7 +62,7 @@ def state_signals(state: Any, mission: Any) -> dict[str, float]:
     return out
 
 
-def telemetry_record(state: Any, mission: Any) -> dict[str, float]:
+def telemetry_record(state: SatState, mission: MissionConfig) -> dict[str, float]:
     """One record: each configured column's value in the column's own unit."""
     signals = state_signals(state, mission)
     record = {}
@@ -69,12 +73,12 @@ def telemetry_record(state: Any, mission: Any) -> dict[str, float]:
     return record
 
 
-def units_of(mission: Any) -> dict[str, str]:
+def units_of(mission: MissionConfig) -> dict[str, str]:
     return {c.column: c.unit for c in mission.translator_config.columns}
 
 
 def rollout_records(
-    mission: Any, seed: int, duration_s: float, policy: Any = None
+    mission: MissionConfig, seed: int, duration_s: float, policy: Any = None
 ) -> list[dict[str, float]]:
     """Records of a seeded twin episode: one at reset, then one per decision step.
 
@@ -102,7 +106,7 @@ def rollout_records(
     return records
 
 
-def write_telemetry(path: Path, mission: Any, records: list[dict[str, float]]) -> Path:
+def write_telemetry(path: Path, mission: MissionConfig, records: list[dict[str, float]]) -> Path:
     """Write records as CSV (``.csv``) or JSON lines (anything else), units in the header."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -3,8 +3,8 @@
 No Docker engine runs on this project's machines, so the production image is checked by
 rebuilding its exact dependency set: the files the Dockerfile's builder stage copies go into a
 fresh virtual environment with a plain ``pip install``, as the image's ``pip wheel`` + install
-does. Tests then look for forbidden packages and serve a bundle from it; a benchmark reports
-its installed size against the training environment.
+does. :mod:`tests.test_container` then looks for forbidden packages, checks the installed size
+and serves a bundle from it.
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 
 from pipeline.cli.common import MissionArg, OverridesArg, fail, out
-from pipeline.cli.progress import RichProgress
+from pipeline.cli.progress_bars import RichProgress
 from pipeline.cli.summary import summary_table
 from schemas.errors import PipelineError
 

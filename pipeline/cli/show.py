@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pydantic import BaseModel
 from rich.table import Table
 
 from schemas.quantity import QuantityInfo, format_si
+
+if TYPE_CHECKING:
+    from schemas.mission import MissionConfig
 
 
 def _info(model: BaseModel, name: str) -> QuantityInfo | None:
@@ -55,7 +58,7 @@ def mission_table(config: BaseModel, source: str = "") -> Table:
     return table
 
 
-def _derived(config: Any):
+def _derived(config: MissionConfig):
     """Values computed from the file, shown so a reader sees what the twin will use."""
     import math
 

@@ -104,7 +104,7 @@ def run_sweep_command(
         PipelineError: a bad mission or override, an executor that cannot start, no trial that
             finished, or a failing validate/bundle stage of the best trial.
     """
-    from pipeline.cli.progress import RichProgress
+    from pipeline.cli.progress_bars import RichProgress
     from pipeline.cli.summary import summary_table, sweep_table
     from pipeline.sweep.driver import run_sweep
     from pipeline.sweep.executors import make_executor

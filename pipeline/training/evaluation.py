@@ -8,20 +8,31 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
 from pipeline.training.trained import NumpyMlp
 from schemas.mission import MissionConfig
 
+if TYPE_CHECKING:
+    from stable_baselines3.common.vec_env import VecEnv
+
 #: Held-out evaluation seeds start here (training envs use the train seed and its successors).
 EVAL_SEED = 1_000_003
 
-EnvFactory = Callable[..., Any]
+
+class EnvFactory(Protocol):
+    """Builds ``n_envs`` batched episodes of ``mission`` (the twin's vector env, or a test's)."""
+
+    def __call__(
+        self, mission: MissionConfig, n_envs: int, seed: int | None, duration_s: float | None
+    ) -> VecEnv: ...
 
 
-def twin_vec_env(mission: MissionConfig, n_envs: int, seed: int | None, duration_s: float | None):
+def twin_vec_env(
+    mission: MissionConfig, n_envs: int, seed: int | None, duration_s: float | None
+) -> VecEnv:
     """The twin's batched vector env (imported lazily)."""
     from twin import make_vec_env
 

@@ -15,12 +15,15 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from schemas.errors import StageError
 from schemas.specs import ObservationSpec
+
+if TYPE_CHECKING:
+    from stable_baselines3 import PPO
 
 META_FORMAT = "cubesat-rl-policy/1"
 
@@ -87,7 +90,7 @@ class TrainedPolicy:
         path: The policy zip it was loaded from.
     """
 
-    model: Any
+    model: PPO
     obs_spec: ObservationSpec
     action_names: tuple[str, ...]
     meta: dict[str, Any] = field(repr=False)
@@ -124,7 +127,7 @@ class TrainedPolicy:
         return numpy_actor(self.model)
 
 
-def numpy_actor(model: Any) -> NumpyMlp:
+def numpy_actor(model: PPO) -> NumpyMlp:
     """Extract the actor of an SB3 ``MlpPolicy`` (shared nothing, ``net_arch=dict(pi=..)``)."""
     import torch.nn as nn
 

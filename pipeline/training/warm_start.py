@@ -11,7 +11,7 @@ fitted to the labels by cross-entropy; the critic is left for PPO, which runs it
 from __future__ import annotations
 
 import time
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -19,11 +19,16 @@ from pipeline.progress import Progress
 from pipeline.training.starts import training_mission
 from schemas.mission import MissionConfig
 
+if TYPE_CHECKING:
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
 #: Share of the states held out to measure how well the student agrees with the teacher.
 HELD_OUT = 0.1
 
 
-def actor_parameters(policy: Any) -> list[Any]:
+def actor_parameters(policy: ActorCriticPolicy) -> list[torch.nn.Parameter]:
     """The parameters of an SB3 actor-critic policy's actor (the policy net and its head)."""
     return [*policy.mlp_extractor.policy_net.parameters(), *policy.action_net.parameters()]
 
@@ -70,7 +75,7 @@ def teacher_states(
 
 
 def fit_actor(
-    policy: Any, xs: np.ndarray, ys: np.ndarray, mission: MissionConfig, seed: int,
+    policy: ActorCriticPolicy, xs: np.ndarray, ys: np.ndarray, mission: MissionConfig, seed: int,
     progress: Progress | None = None,
 ) -> dict[str, float]:
     """Fit ``policy``'s actor to the labels by cross-entropy; return the fit's figures
@@ -116,7 +121,7 @@ def fit_actor(
             "held_out_agreement": round(agree, 4), "held_out_states": int(n_test)}
 
 
-def warm_start(model: Any, mission: MissionConfig, seed: int, progress: Progress | None = None) -> dict:
+def warm_start(model: PPO, mission: MissionConfig, seed: int, progress: Progress | None = None) -> dict:
     """Clone ``mission.train.warm_start``'s teacher into ``model``'s actor (in place) on the
     learner's training episodes; return what was done, for ``warm_start.json``."""
     ws = mission.train.warm_start

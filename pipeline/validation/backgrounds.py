@@ -7,7 +7,7 @@ a live copy is kept, with its eclipse flag. States after a failure are never kep
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -16,6 +16,7 @@ from pipeline.validation.survival import Actor, rule_based_actor
 from schemas.errors import StageError
 
 if TYPE_CHECKING:
+    from pipeline.progress import Progress
     from schemas.mission import MissionConfig
     from schemas.settings import ValidateSettings
 
@@ -23,7 +24,7 @@ if TYPE_CHECKING:
 def collect_backgrounds(
     mission: MissionConfig,
     settings: ValidateSettings,
-    progress: Any = None,
+    progress: Progress | None = None,
     actor: Actor | None = None,
 ) -> Backgrounds:
     """Roll the twin out under the rule-based policy and keep thinned states.

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -22,6 +22,9 @@ from pipeline.validation.sampling import (
     sample_region,
 )
 from schemas.settings import MonotoneCheck, SanityCase
+
+if TYPE_CHECKING:
+    from schemas.mission import MissionConfig
 
 
 def sanity_case(
@@ -71,7 +74,7 @@ def sanity_case(
     }
 
 
-def rule_based_probs(mission: Any) -> ProbsFn | None:
+def rule_based_probs(mission: MissionConfig) -> ProbsFn | None:
     """The mission's rule-based policy as a function of observations (one-hot probabilities),
     the reference each sanity case is also scored on: a case the operator's own rule fails is
     asking for more than the rule does, which the report should say.

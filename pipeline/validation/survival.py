@@ -19,24 +19,26 @@ import numpy as np
 from pipeline.validation.sampling import ProbsFn
 
 if TYPE_CHECKING:
+    from pipeline.progress import Progress
     from schemas.mission import MissionConfig
     from schemas.settings import ValidateSettings
+    from twin.core import TwinCore
 
 #: ``act(obs [n, d], core, index [n]) -> actions [n]``: one policy over its copies.
-Actor = Callable[[np.ndarray, Any, np.ndarray], np.ndarray]
+Actor = Callable[[np.ndarray, "TwinCore", np.ndarray], np.ndarray]
 
 
 def agent_actor(probs_fn: ProbsFn) -> Actor:
     """The agent's argmax action (what the flight bundle recommends)."""
 
-    def act(obs: np.ndarray, core: Any, index: np.ndarray) -> np.ndarray:
+    def act(obs: np.ndarray, core: TwinCore, index: np.ndarray) -> np.ndarray:
         return np.argmax(np.asarray(probs_fn(obs)), axis=1)
 
     return act
 
 
 def constant_actor(action: int) -> Actor:
-    def act(obs: np.ndarray, core: Any, index: np.ndarray) -> np.ndarray:
+    def act(obs: np.ndarray, core: TwinCore, index: np.ndarray) -> np.ndarray:
         return np.full(len(obs), action, dtype=np.int64)
 
     return act
@@ -52,7 +54,7 @@ def rule_based_actor(mission: MissionConfig) -> Actor:
 
     rule = rule_based_policy(mission)
 
-    def act(obs: np.ndarray, core: Any, index: np.ndarray) -> np.ndarray:
+    def act(obs: np.ndarray, core: TwinCore, index: np.ndarray) -> np.ndarray:
         return np.asarray(rule.act_batch(core.engine.state, core.plant), dtype=np.int64)[index]
 
     return act
@@ -73,7 +75,7 @@ def fly(
     episodes: int,
     duration_s: float,
     seed: int,
-    progress: Any = None,
+    progress: Progress | None = None,
 ) -> dict[str, Any]:
     """Fly every actor on the same ``episodes`` seeded episodes; return the comparison.
 
@@ -136,7 +138,7 @@ def survival_comparison(
     probs_fn: ProbsFn,
     settings: ValidateSettings,
     engine: str,
-    progress: Any = None,
+    progress: Progress | None = None,
 ) -> dict[str, Any]:
     """The agent against every baseline on ``settings.survival_episodes`` seeded episodes."""
     if mission.twin.engine != engine:
