@@ -260,7 +260,7 @@ def test_a_lost_worker_node_is_retried_on_the_head(cluster, tmp_path):
 
 
 def test_cli_real_stages_sweep_on_the_cluster_validates_and_bundles_the_best(cluster, tmp_path):
-    """The whole registry: twin and train per trial on the cluster, validate and bundle after."""
+    """All four stages: twin and train per trial on the cluster, validate and bundle after."""
     from typer.testing import CliRunner
 
     from pipeline.cli.app import app
