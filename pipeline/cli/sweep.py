@@ -1,4 +1,4 @@
-"""``pipeline run`` for sweeps and executors: parse, call :mod:`pipeline.sweep.expand`, print.
+"""``pipeline run`` for sweeps and executors: parse, call :mod:`pipeline.sweep.driver`, print.
 
 :mod:`pipeline.cli.run` hands over here when the command is a sweep (several mission files, a
 comma list, a list where one value is expected) or asks for ``--executor ray``; a single plain
@@ -11,9 +11,7 @@ import re
 from pathlib import Path
 from typing import Any
 
-from rich.table import Table
-
-from pipeline.cli.app import err, out
+from pipeline.cli.common import err, out
 from schemas.errors import ConfigError, Problem
 
 MISSION_SUFFIXES = (".yaml", ".yml")
@@ -88,37 +86,6 @@ def wants_sweep(
     return bool(file_axes(compose(missions[0], plain)))
 
 
-def _fmt(value: Any) -> str:
-    if value is None or value == "":
-        return "-"
-    if isinstance(value, float):
-        return f"{value:.4g}"
-    return str(value)
-
-
-def sweep_table(rows: list[Any], sweep_dir: Path) -> Table:
-    """One row per trial: settings, status, survival, return, validation, wall time."""
-    table = Table(title=f"sweep: {sweep_dir}")
-    keys: list[str] = []
-    for row in rows:
-        keys.extend(k for k in row.settings if k not in keys)
-    table.add_column("trial", style="cyan")
-    for key in keys:
-        table.add_column(key)
-    for name in ("status", "survival", "return", "validation", "wall", "attempts"):
-        table.add_column(name, justify="right" if name != "status" else "left")
-    for r in rows:
-        status = ("[bold green]best[/] " if r.best else "") + (
-            r.status if r.status == "done" else f"[red]{r.status}[/]"
-        )
-        table.add_row(
-            r.trial_id, *(_fmt(r.settings.get(k)) for k in keys), status,
-            _fmt(r.survival_rate), _fmt(r.mean_return), _fmt(r.validation_pass_rate),
-            f"{r.wall_s:.1f} s", str(r.attempts),
-        )
-    return table
-
-
 def run_sweep_command(
     missions: list[Path],
     overrides: list[str],
@@ -137,9 +104,12 @@ def run_sweep_command(
         PipelineError: a bad mission or override, an executor that cannot start, no trial that
             finished, or a failing validate/bundle stage of the best trial.
     """
-    from pipeline.cli.run import RichProgress, summary_table
+    from pipeline.cli.progress_bars import RichProgress
+    from pipeline.cli.summary import summary_table, sweep_table
+    from pipeline.sweep.driver import run_sweep
     from pipeline.sweep.executors import make_executor
-    from pipeline.sweep.expand import TABLE_CSV, expand, run_sweep, sweep_hash
+    from pipeline.sweep.expand import expand, sweep_hash
+    from pipeline.sweep.table import TABLE_CSV
 
     if only is not None or from_ is not None:
         raise ConfigError(

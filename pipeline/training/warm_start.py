@@ -5,24 +5,30 @@ own training episodes (``train.starts``) in a batched twin; each state is labell
 teacher's choice, while a share ``explore`` of the steps takes a random action so that the
 states an imperfect student drifts into are labelled too. The actor of the SB3 policy is then
 fitted to the labels by cross-entropy; the critic is left for PPO, which runs its first
-``critic_updates`` updates with the actor frozen (see the train stage's callback).
+``critic_updates`` updates with the actor frozen (see :mod:`pipeline.training.callback`).
 """
 
 from __future__ import annotations
 
 import time
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from pipeline.stages.base import Progress
+from pipeline.progress import Progress
+from pipeline.training.starts import training_mission
 from schemas.mission import MissionConfig
+
+if TYPE_CHECKING:
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.policies import ActorCriticPolicy
 
 #: Share of the states held out to measure how well the student agrees with the teacher.
 HELD_OUT = 0.1
 
 
-def actor_parameters(policy: Any) -> list[Any]:
+def actor_parameters(policy: ActorCriticPolicy) -> list[torch.nn.Parameter]:
     """The parameters of an SB3 actor-critic policy's actor (the policy net and its head)."""
     return [*policy.mlp_extractor.policy_net.parameters(), *policy.action_net.parameters()]
 
@@ -69,7 +75,7 @@ def teacher_states(
 
 
 def fit_actor(
-    policy: Any, xs: np.ndarray, ys: np.ndarray, mission: MissionConfig, seed: int,
+    policy: ActorCriticPolicy, xs: np.ndarray, ys: np.ndarray, mission: MissionConfig, seed: int,
     progress: Progress | None = None,
 ) -> dict[str, float]:
     """Fit ``policy``'s actor to the labels by cross-entropy; return the fit's figures
@@ -115,11 +121,9 @@ def fit_actor(
             "held_out_agreement": round(agree, 4), "held_out_states": int(n_test)}
 
 
-def warm_start(model: Any, mission: MissionConfig, seed: int, progress: Progress | None = None) -> dict:
+def warm_start(model: PPO, mission: MissionConfig, seed: int, progress: Progress | None = None) -> dict:
     """Clone ``mission.train.warm_start``'s teacher into ``model``'s actor (in place) on the
     learner's training episodes; return what was done, for ``warm_start.json``."""
-    from pipeline.stages.train import training_mission
-
     ws = mission.train.warm_start
     started = time.time()
     xs, ys, shares = teacher_states(training_mission(mission), seed, progress)

@@ -18,9 +18,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from pipeline.progress import NullProgress
 from pipeline.runner import run_pipeline
-from pipeline.stages.base import NullProgress
-from pipeline.stages.train import TrainStage, checkpoints
+from pipeline.stages.train import TrainStage
+from pipeline.training.checkpoints import checkpoints
 from pipeline.training.evaluation import Evaluation, evaluate
 from pipeline.training.trained import load_trained
 from schemas.errors import StageError
@@ -28,7 +29,7 @@ from schemas.loader import load_mission
 from tests.pipeline.tiny import TINY_TRAIN, NoTwin
 from tests.pipeline.toy_env import toy_vec_env
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 TINY = [
     *TINY_TRAIN,
     "train.eval_episodes=3",
@@ -118,7 +119,7 @@ def test_several_seeds_report_their_spread(lime_path, tmp_path):
 
 
 def test_training_starts_move_only_the_learners_initial_conditions(lime_path):
-    from pipeline.stages.train import training_mission
+    from pipeline.training.starts import training_mission
     from twin.core import TwinCore
 
     mission = tiny(lime_path, "train.starts.battery_charge={low:0.05,high:0.1}",
@@ -165,7 +166,7 @@ import sys
 from pathlib import Path
 sys.path.insert(0, {root!r})
 from schemas.loader import load_mission
-from tests.pipeline.test_train import train, TINY
+from tests.pipeline.stages.test_train import train, TINY
 mission = load_mission({mission!r}, [*TINY, "train.timesteps=20480"])
 train(mission, Path({out!r}))
 """
