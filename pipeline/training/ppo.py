@@ -14,7 +14,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
 
 from pipeline.training.evaluation import EnvFactory
 from schemas.mission import MissionConfig
-from schemas.settings import TrainSettings
+from schemas.train_settings import TrainSettings
 
 
 def learning_rate_schedule(rate: float, schedule: str) -> float | Callable[[float], float]:
