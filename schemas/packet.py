@@ -37,19 +37,9 @@ from pydantic import Field, model_serializer, model_validator
 from schemas.specs import ActionSpec, Frozen, ObservationSpec
 from schemas.telemetry import TranslatorConfig, parse_signal, signal_dimension
 
-#: Wire format version written in every packet's secondary header. Bump on any change.
-SCHEMA_VERSION = 8  # 2: per-column predictors, zigzag residuals; 3: observation residuals
-#: against the telemetry, specials as arrays; 4: compact heads, int32 sinusoid coefficients,
-#: cross-column predictors (probability complement, action argmax, sun sensor from attitude);
-#: 5: the sun-sensor predictor's attitude cosines and sines from the half angles' (the ones
-#: the observation's MRPs use); 6: decision-tier zstd frames without magic number and
-#: dictionary id, time and cycle heads sent against the packet's headers; 7: columns with a
-#: trained prefix code (:attr:`FieldSpec.code`) send their rest rows as codewords and bits
-#: (``flight_bundle.downlink.prefix``); 8: a packet may send a coded column as byte planes
-#: (its plane width code instead of the coded one) where its codewords would take more bits
-#: Versions this package's decoder reads: 6 is 7 without prefix codes (a layout without codes
-#: has the same JSON, so the same id, as before), 7 is 8 with every coded column coded.
-READABLE_VERSIONS = (6, 7, 8)
+#: Wire format version written in every packet's secondary header; the decoder reads this one
+#: only. Bump it on any change of the wire, with ``docs/downlink.md`` in the same commit.
+SCHEMA_VERSION = 8
 #: Offsets from ``apid_base`` of the non-tier streams.
 EVENTS_OFFSET = 0x10
 META_OFFSET = 0x1F

@@ -14,8 +14,7 @@ zstd dictionary, the one the layout names), ``u16 thin_k``
 (every k-th record of the window is kept), ``u32 window_first_cycle``, ``u16 window_records``,
 then a bare zstd frame (no magic number, checksum or dictionary id: :func:`tier_compression`)
 holding the column body (:func:`encode_body`). Events: ``u8 flags`` then a zstd
-frame of JSON lines. Meta: a segment of one zstd frame holding the layout JSON (older encoders
-appended the dictionary; the decoder still reads it),
+frame of JSON lines. Meta: a segment of one zstd frame holding ``u32`` length and the layout JSON,
 split over packets with the CCSDS sequence flags (first / continuation / last).
 
 Column body (before zstd, schema version 8), little-endian: ``u16 n, u16 n_cols, u8 flags``

@@ -47,7 +47,6 @@ from pipeline.downlink.packets import (  # noqa: F401 - Packet, split_packets: t
 from schemas.errors import ConfigError, PacketError, Problem
 from schemas.packet import (
     DICTIONARY_FILE,
-    READABLE_VERSIONS,
     SCHEMA_VERSION,
     FieldSpec,
     PacketConfig,
@@ -128,10 +127,10 @@ class Decoded:
 # -- meta: layouts and dictionaries ---------------------------------------------------------
 
 
-def _read_meta(table: PacketTable, rows: np.ndarray) -> dict[int, tuple[PacketLayout, bytes | None]]:
+def _read_meta(table: PacketTable, rows: np.ndarray) -> dict[int, tuple[PacketLayout, None]]:
     """Layouts announced in meta packets among ``rows``, by layout id (segments reassembled
-    by seq)."""
-    found: dict[int, tuple[PacketLayout, bytes | None]] = {}
+    by seq), each with no dictionary (the ground has it from the bundle)."""
+    found: dict[int, tuple[PacketLayout, None]] = {}
     by_apid: dict[tuple[int, int], list[Packet]] = {}
     # a meta packet is a segment, or unsegmented and starts with the zstd magic (a tier's or
     # the events' user data starts with its flags byte): only those can take part
@@ -160,21 +159,24 @@ def _read_meta(table: PacketTable, rows: np.ndarray) -> dict[int, tuple[PacketLa
             else:
                 parsed = _parse_meta(b"".join(chunks), apid, layout_id)
                 if parsed is not None:
-                    found[layout_id] = parsed
+                    found[layout_id] = (parsed, None)
                     break
     return found
 
 
-def _parse_meta(data: bytes, apid: int, layout_id: int) -> tuple[PacketLayout, bytes | None] | None:
+def _parse_meta(data: bytes, apid: int, layout_id: int) -> PacketLayout | None:
+    """The layout a meta segment announces (``u32`` length, then its JSON), None if it is none."""
     try:
         blob = zstandard.ZstdDecompressor().decompress(data, max_output_size=MAX_BODY)
         (n,) = struct.unpack_from(">I", blob)
-        layout = _layout_from_json(blob[4 : 4 + n])
+        if len(blob) != 4 + n:
+            return None
+        layout = _layout_from_json(blob[4:])
     except Exception:  # noqa: BLE001 - any failure means "not a meta packet"
         return None
     if layout.layout_id != layout_id or layout.meta_apid != apid:
         return None
-    return layout, (blob[4 + n :] or None)
+    return layout
 
 
 @functools.lru_cache(maxsize=32)
@@ -840,14 +842,13 @@ def decode(
     compiled = downlink_kernel.kernels() if kernels else None
     T, damaged = read_packets(sources, compiled)
     known = {L.layout_id: (L, d) for L, d in layouts}
-    for j in np.flatnonzero(~np.isin(T.version, READABLE_VERSIONS)).tolist():
+    for j in np.flatnonzero(T.version != SCHEMA_VERSION).tolist():
         v = int(T.version[j])
         damaged.append(T.damaged(j, (
             f"schema version {v} is newer than this decoder's {SCHEMA_VERSION}; upgrade the ground software"
             if v > SCHEMA_VERSION else
-            f"schema version {v} is older than this decoder reads ({min(READABLE_VERSIONS)}..{SCHEMA_VERSION}); "
-            "decode it with the release that wrote it")))
-    current = np.flatnonzero(np.isin(T.version, READABLE_VERSIONS))
+            f"schema version {v} is not the wire schema {SCHEMA_VERSION} this decoder reads")))
+    current = np.flatnonzero(T.version == SCHEMA_VERSION)
     known.update(_read_meta(T, current))
     live, duplicates = unique(T, current)
     # every packet of a known layout on one of its APIDs; the rest are listed (input order)

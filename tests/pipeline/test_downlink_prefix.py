@@ -3,8 +3,6 @@ damaged stream does."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -185,28 +183,6 @@ def test_a_bundle_codes_file_that_is_not_codes_is_refused_by_name():
     for raw in (b"[1, 2]", b'{"tlm.X": "12"}', b"not json"):
         with pytest.raises(BundleError, match=CODES_FILE):
             codes_for_bundle(SimpleNamespace(files={CODES_FILE: raw}))
-
-
-def test_packets_of_the_schema_6_encoder_still_decode(lime, tmp_path):
-    """Schema 7 is schema 6 plus the prefix codes: an outbox written by the fifth session's
-    encoder (commit 2023094, 60 records of :func:`tests.pipeline.test_downlink._record`) decodes
-    to the table today's encoder's packets of the same records give."""
-    from flight_bundle.downlink import Encoder
-    from pipeline.downlink.decode import decode
-    from schemas.packet import PacketConfig, build_layout
-    from tests.pipeline.test_downlink import _record
-
-    old = decode([Path(__file__).resolve().parents[1] / "data" / "downlink_schema6"])
-    config = PacketConfig(max_packet_bytes=512, pass_interval_s=300.0 * 60)
-    layout = build_layout(config, lime.observation_spec, lime.action_spec, lime.translator_config, mission="lime")
-    enc = Encoder(config, tmp_path, layout, fsync=False)
-    for i in range(60):
-        enc.add_decision(_record(i, lime.observation_spec, lime.translator_config))
-    enc.close()
-    new = decode([tmp_path])
-    assert not old.damaged and not new.damaged and old.decisions.height == 60
-    assert {L.schema_version for L in old.layouts.values()} == {6}
-    assert old.decisions.drop("layout_id").equals(new.decisions.drop("layout_id"))
 
 
 def test_the_numpy_readers_bit_windows_read_every_offset_and_width():
