@@ -1,0 +1,219 @@
+"""docs/downlink.md against the code: its generated tables, and its worked example read as it says.
+
+The example reader below is written from the document alone (its offsets, byte orders, CRC,
+predictors and prefix code), in plain Python, sharing nothing with the codec but the zstd
+library; it must give what the project's decoder gives.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import struct
+import zlib
+
+import pytest
+import zstandard
+
+from pipeline.downlink.decode import decode
+from tests.pipeline.downlink import spec_tables
+
+ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
+
+
+def _section(name: str) -> str:
+    text = spec_tables.DOC.read_text()
+    m = re.search(rf"<!-- generated: {name} -->\n(.*?)<!-- end -->", text, re.S)
+    assert m, f"docs/downlink.md has no section {name!r}"
+    return m[1]
+
+
+def _hex_of(section: str) -> bytes:
+    dump = re.search(r"```text\n(.*?)```", section, re.S)[1]
+    return bytes.fromhex("".join(line.split(None, 1)[1] for line in dump.splitlines()))
+
+
+def test_the_generated_sections_are_what_the_code_defines():
+    text = spec_tables.DOC.read_text()
+    assert set(spec_tables.SECTIONS) == set(re.findall(r"<!-- generated: ([a-z0-9-]+) -->", text))
+    assert spec_tables.render(text) == text, (
+        "docs/downlink.md drifted from the code: run "
+        "PYTHONPATH=$PWD .venv/bin/python -m tests.pipeline.downlink.spec_tables")
+
+
+def test_the_encoder_writes_the_example_bytes_the_spec_shows():
+    name, raw = spec_tables.example_tier_packet()
+    assert raw == _hex_of(_section("example-hex"))
+    assert name in _section("example-hex")
+    body = _hex_of(_section("example-body"))
+    assert raw[26 + 5 : -2] == body  # the raw block of the frame: the body as it is
+
+
+# -- a reader written from the spec -----------------------------------------------------------
+
+
+def _crc16_ccitt_false(data: bytes) -> int:
+    crc = 0xFFFF
+    for byte in data:
+        crc ^= byte << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1021 if crc & 0x8000 else crc << 1) & 0xFFFF
+    return crc
+
+
+def _packet(raw: bytes) -> dict:
+    """Sections 2.1-2.3: the headers at their documented offsets, the CRC checked."""
+    assert _crc16_ccitt_false(raw[:-2]) == int.from_bytes(raw[-2:], "big")
+    word, seq, length = struct.unpack(">HHH", raw[:6])
+    assert length + 7 == len(raw)
+    coarse, fine, version, layout_id = struct.unpack(">IHBI", raw[6:17])
+    return {"version": word >> 13, "type": word >> 12 & 1, "secondary": word >> 11 & 1,
+            "apid": word & 0x7FF, "seq_flags": seq >> 14, "seq": seq & 0x3FFF,
+            "time": coarse + fine / 65536, "schema": version, "layout_id": layout_id,
+            "user_data": raw[17:-2]}
+
+
+def _layout(meta: dict) -> dict:
+    """Section 3: one unsegmented meta packet -> the layout JSON, its id checked."""
+    assert meta["seq_flags"] == 3 and meta["user_data"][:4] == ZSTD_MAGIC
+    blob = zstandard.ZstdDecompressor().decompress(meta["user_data"])
+    (length,) = struct.unpack(">I", blob[:4])
+    text = blob[4 : 4 + length]
+    assert zlib.crc32(text) == meta["layout_id"]
+    layout = json.loads(text)
+    assert layout["meta_apid"] == meta["apid"]
+    return layout
+
+
+def _canonical_code(lengths: list[int]) -> dict[str, int]:
+    """Section 5.5: codeword (as a bit string) -> class."""
+    out, code, prev = {}, 0, None
+    for cls in sorted(range(len(lengths)), key=lambda c: (lengths[c], c)):
+        if prev is not None:
+            code = (code + 1) << (lengths[cls] - prev)
+        prev = lengths[cls]
+        out[format(code, f"0{lengths[cls]}b")] = cls
+    return out
+
+
+def _unzigzag(u: int) -> int:
+    return (u >> 1) ^ -(u & 1)
+
+
+def _body(body: bytes, fields: list[dict], first_cycle: int, header_time: float) -> list[list[int]]:
+    """Section 5: a body (no specials, strings or Sun parameters here) -> columns of q."""
+    n, cols, flags = struct.unpack_from("<HHB", body, 0)
+    assert cols == len(fields) and flags == 0
+    at = 5
+    kind = list(body[at : at + cols])
+    at += cols
+    wcode = list(body[at : at + cols])
+    at += cols
+    coef = {}
+    for c in range(cols):
+        if kind[c] == 3:  # SINE
+            (coef[c],) = struct.unpack_from("<i", body, at)
+            at += 4
+    width = {0: 0, 1: 1, 2: 2, 3: 4, 4: 8}
+    h = min(2, n)
+    u = [[0] * n for _ in range(cols)]
+    for rows, nibble in ((range(h), 4), (range(h, n), 0)):
+        codes = [(w >> nibble) & 15 for w in wcode]
+        for w in (1, 2, 4, 8):  # byte plane, then column, then row
+            sel = [c for c in range(cols) if width.get(codes[c]) == w]
+            for b in range(w):
+                for c in sel:
+                    for r in rows:
+                        u[c][r] |= body[at] << (8 * b)
+                        at += 1
+    bits = "".join(f"{x:08b}" for x in body[at:])
+    pos = 0
+    for c in range(cols):
+        if wcode[c] & 15 != 5:
+            continue
+        table = _canonical_code(fields[c]["code"])
+        for r in range(h, n):
+            word = ""
+            while word not in table:
+                word += bits[pos]
+                pos += 1
+            cls = table[word]
+            m = max(cls - 1, 0)
+            u[c][r] = 0 if cls == 0 else (1 << m) | (int(bits[pos : pos + m], 2) if m else 0)
+            pos += m
+    assert set(bits[pos:]) <= {"0"} and len(bits) - pos < 8  # padded to a byte, nothing after
+    q = []
+    for c, f in enumerate(fields):
+        F = [_unzigzag(x) for x in u[c]]
+        if kind[c] <= 3:  # within a column: the head base (section 5.3)
+            if f["key"] == "cycle":
+                F[0] += first_cycle
+            elif f["kind"] == "float" and (f["key"] == "time_s" or f.get("signal") == "time"):
+                F[0] += round(header_time / (f["step"] * f.get("si_factor", 1.0)))
+        if kind[c] == 0:  # OFFSET
+            v = [F[0]] + [F[i] + F[0] for i in range(1, n)]
+        elif kind[c] == 1:  # DELTA
+            v = [sum(F[: i + 1]) for i in range(n)]
+        elif kind[c] == 2:  # DELTA2
+            v, d = [F[0]], 0
+            for i in range(1, n):
+                d = F[1] if i == 1 else d + F[i]
+                v.append(v[-1] + d)
+        elif kind[c] == 3:  # SINE
+            v = [F[0], F[0] + F[1]]
+            for i in range(2, n):
+                v.append(F[i] + round((coef[c] / 2**29) * float(v[i - 1])) - v[i - 2])
+        else:  # across columns: undone below
+            v = F
+        q.append(v)
+    probs = [c for c, f in enumerate(fields) if f["key"].startswith("probs/")]
+    K = round(1 / fields[probs[0]]["step"])
+    for c in range(cols):  # COMPLEMENT, then ARGMAX
+        if kind[c] == 4:
+            q[c] = [q[c][i] + K - sum(q[s][i] for s in probs[:-1]) for i in range(n)]
+    for c in range(cols):
+        if kind[c] == 5:
+            q[c] = [q[c][i] + 1 + max(range(len(probs)), key=lambda j, i=i: (q[probs[j]][i], -j))
+                    for i in range(n)]
+    assert not {6} & set(kind)  # no Sun columns in the example
+    return q
+
+
+def test_the_worked_example_decodes_by_following_the_spec():
+    packets = spec_tables.example_packets()
+    read = {name: _packet(raw) for name, raw in packets.items()}
+    (meta,) = [p for p in read.values() if p["apid"] == 0x11F]
+    (tier,) = [p for p in read.values() if p["apid"] == 0x100]
+    assert _hex_of(_section("example-hex")) == packets[next(n for n in packets if "_100_" in n)]
+    for p in (meta, tier):
+        assert (p["version"], p["type"], p["secondary"], p["schema"]) == (0, 0, 1, 8)
+    layout = _layout(meta)
+    assert tier["layout_id"] == meta["layout_id"] and tier["seq_flags"] == 3 and tier["seq"] == 0
+    (stream,) = layout["streams"]
+    fields = stream["fields"]
+    flags, k, first_cycle, records = struct.unpack(">BHIH", tier["user_data"][:9])
+    assert (flags, k, first_cycle, records) == (0, 1, 0, 6)
+    body = zstandard.ZstdDecompressor().decompress(ZSTD_MAGIC + tier["user_data"][9:])  # magicless
+    q = _body(body, fields, first_cycle, tier["time"])
+
+    decoded = decode(packets_in=list(packets.items())).decisions
+    records_in = spec_tables.example_records()
+    for c, f in enumerate(fields):
+        if f["kind"] == "enum":
+            got = [f["choices"][x] for x in q[c]]
+        elif f["kind"] == "int":
+            got = q[c]
+        else:
+            got = [x * f["step"] for x in q[c]]
+        column = "time [s]" if f["name"] == "time_s" else (
+            f["name"] if f["kind"] != "float" else f"{f['name']} [{f['unit']}]")
+        assert decoded[column].to_list() == got, f["name"]
+        where, _, sub = f["key"].partition("/")
+        for r, record in zip(range(len(got)), records_in, strict=True):
+            sent = record[where][sub] if sub else record[f["key"]]
+            if f["kind"] == "float":
+                assert got[r] == pytest.approx(sent, abs=f["step"] / 2 * (1 + 1e-9))
+            elif f["kind"] == "enum":
+                assert got[r] == layout["actions"][sent]
+            else:
+                assert got[r] == sent
