@@ -13,6 +13,8 @@ import math
 from pathlib import Path
 from typing import Any, Protocol
 
+from schemas.errors import BundleError
+
 
 class Sink(Protocol):
     def decision(self, record: dict[str, Any]) -> None: ...
@@ -66,11 +68,8 @@ def open_sink(outbox: Path, bundle: Any, fmt: str = "ccsds") -> Sink:
     """
     if fmt == "jsonl":
         return JsonLinesSink(outbox)
-    try:
-        from flight_bundle import downlink as encoder  # owned by the downlink encoder
-    except ImportError:
-        return JsonLinesSink(outbox)
-    factory = getattr(encoder, "open_sink", None)
-    if factory is None:
-        return JsonLinesSink(outbox)
-    return factory(Path(outbox), bundle.downlink, bundle=bundle, fmt=fmt)
+    if fmt != "ccsds":
+        raise BundleError(f"outbox format {fmt!r}: expected 'ccsds' (packets) or 'jsonl'")
+    from flight_bundle.downlink import sink_for_bundle
+
+    return sink_for_bundle(bundle, Path(outbox))

@@ -23,17 +23,17 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
 
 import zstandard
 
+from flight_bundle.bundle import Bundle
 from flight_bundle.downlink.encoder import Encoder, WindowReport
 from schemas.errors import BundleError
 from schemas.packet import CODES_FILE, DICTIONARY_FILE, PacketConfig, PacketLayout, build_layout
 
 __all__ = [
-    "Encoder", "WindowReport", "codes_for_bundle", "dictionary_for_bundle", "dictionary_id",
-    "layout_for_bundle", "open_sink", "sink_for_bundle",
+    "Encoder", "WindowReport", "codes_for_bundle", "config_for_bundle", "dictionary_for_bundle", "dictionary_id",
+    "layout_for_bundle", "sink_for_bundle",
 ]
 
 
@@ -43,7 +43,7 @@ def dictionary_id(dictionary: bytes | None) -> int:
 
 
 def layout_for_bundle(
-    bundle: Any, config: PacketConfig, dictionary: bytes | None = None,
+    bundle: Bundle, config: PacketConfig, dictionary: bytes | None = None,
     codes: dict[str, list[int]] | None = None,
 ) -> PacketLayout:
     """The packet layout of a loaded :class:`flight_bundle.bundle.Bundle`: with the bundle's
@@ -62,13 +62,13 @@ def layout_for_bundle(
     )
 
 
-def codes_for_bundle(bundle: Any) -> dict[str, list[int]]:
+def codes_for_bundle(bundle: Bundle) -> dict[str, list[int]]:
     """The bundle's trained prefix codes (:data:`schemas.packet.CODES_FILE`), ``{}`` if none.
 
     Raises:
         BundleError: the file is not a JSON object of field names to code lengths.
     """
-    raw = (getattr(bundle, "files", None) or {}).get(CODES_FILE)
+    raw = bundle.files.get(CODES_FILE)
     if not raw:
         return {}
     try:
@@ -81,7 +81,7 @@ def codes_for_bundle(bundle: Any) -> dict[str, list[int]]:
     return codes
 
 
-def config_for_bundle(bundle: Any) -> PacketConfig:
+def config_for_bundle(bundle: Bundle) -> PacketConfig:
     """The packet settings the bundle ships (``downlink.json`` ``settings``).
 
     A bundle built by the bundle stage carries the mission's resolved
@@ -91,9 +91,7 @@ def config_for_bundle(bundle: Any) -> PacketConfig:
     Raises:
         BundleError: ``settings`` is present but is not a packet config.
     """
-    d = getattr(bundle, "downlink", None)
-    if d is None:
-        return PacketConfig()
+    d = bundle.downlink
     if d.settings:
         try:
             return PacketConfig.model_validate(d.settings)
@@ -106,13 +104,13 @@ def config_for_bundle(bundle: Any) -> PacketConfig:
     return PacketConfig(max_packet_bytes=d.max_packet_bytes, byte_budget_per_pass=d.byte_budget_per_pass)
 
 
-def dictionary_for_bundle(bundle: Any) -> bytes | None:
+def dictionary_for_bundle(bundle: Bundle) -> bytes | None:
     """The bundle's trained zstd dictionary (:data:`schemas.packet.DICTIONARY_FILE`), if any."""
-    return (getattr(bundle, "files", None) or {}).get(DICTIONARY_FILE) or None
+    return bundle.files.get(DICTIONARY_FILE) or None
 
 
 def sink_for_bundle(
-    bundle: Any,
+    bundle: Bundle,
     outbox: Path,
     config: PacketConfig | None = None,
     dictionary: bytes | None = None,
@@ -131,20 +129,3 @@ def sink_for_bundle(
     layout = layout_for_bundle(bundle, config, dictionary)
     return Encoder(config, Path(outbox), layout, dictionary=dictionary, fsync=fsync)
 
-
-def open_sink(outbox: Path, downlink: Any = None, bundle: Any = None, fmt: str = "ccsds") -> Any:
-    """The serve loop's factory (``flight_bundle.sink.open_sink``).
-
-    ``fmt`` ``"ccsds"`` (the default, needs the bundle) gives the packet encoder; ``"jsonl"``
-    gives ``decisions.jsonl`` / ``events.jsonl`` (debugging: readable while the loop runs).
-    """
-    if fmt == "jsonl":
-        from flight_bundle.sink import JsonLinesSink
-
-        return JsonLinesSink(Path(outbox))
-    if fmt != "ccsds" or bundle is None:
-        raise BundleError(
-            f"outbox format {fmt!r}{' without a bundle' if bundle is None else ''}: expected "
-            "'ccsds' (packets, needs the bundle's layout) or 'jsonl'"
-        )
-    return sink_for_bundle(bundle, Path(outbox))

@@ -31,7 +31,9 @@ import numpy as np
 import zstandard
 from spacepackets.ccsds.spacepacket import SequenceFlags
 
-from flight_bundle.downlink import predict, prefix, wire
+import flight_bundle.downlink.predict as predict
+import flight_bundle.downlink.prefix as prefix
+import flight_bundle.downlink.wire as wire
 from flight_bundle.downlink.derive import Deriver
 from flight_bundle.downlink.slots import StateSlots
 from schemas.errors import PacketError

@@ -47,7 +47,8 @@ import numpy as np
 import zstandard
 from spacepackets.ccsds.spacepacket import SequenceFlags, SpacePacketHeader
 
-from flight_bundle.downlink import predict, prefix
+import flight_bundle.downlink.predict as predict
+import flight_bundle.downlink.prefix as prefix
 from schemas.packet import SCHEMA_VERSION
 
 PRIMARY_LEN = 6
