@@ -40,6 +40,8 @@ from schemas.packet import (
     PacketLayout,
     StreamLayout,
 )
+from schemas.specs import FeatureComponent, ObservationSpec
+from schemas.telemetry import TranslatorColumn, TranslatorConfig
 
 DOC = Path(__file__).resolve().parents[3] / "docs" / "downlink.md"
 SECTION = re.compile(r"(<!-- generated: ([a-z0-9-]+) -->\n)(.*?)(<!-- end -->)", re.S)
@@ -59,7 +61,8 @@ def struct_rows(fmt: struct.Struct, names: list[tuple[str, str]], start: int = 0
     rows, at = [], start
     for code, (name, meaning) in zip(codes, names, strict=True):
         size = struct.calcsize("<" + code)
-        rows.append([str(at), str(size), f"{_STRUCT_TYPES[code]} {order}", f"`{name}`", meaning])
+        kind = _STRUCT_TYPES[code] + (f" {order}" if size > 1 else "")
+        rows.append([str(at), str(size), kind, f"`{name}`", meaning])
         at += size
     return rows
 
@@ -229,23 +232,76 @@ def constants() -> str:
 
 
 def _type_name(annotation: typing.Any) -> str:
-    text = annotation if isinstance(annotation, str) else getattr(annotation, "__name__", str(annotation))
-    return str(text).replace("typing.", "").replace("schemas.specs.", "").replace("schemas.telemetry.", "")
+    if isinstance(annotation, type) and not typing.get_args(annotation):
+        return annotation.__name__
+    text = str(annotation)
+    for prefix_ in ("typing.", "schemas.specs.", "schemas.telemetry.", "schemas.packet."):
+        text = text.replace(prefix_, "")
+    return text.replace("NoneType", "None").replace("|", "or")
+
+
+def _attribute_docs(model: type) -> dict[str, str]:
+    """The ``Attributes:`` section of a Google-style docstring, one line per attribute."""
+    doc = (model.__doc__ or "").partition("Attributes:")[2]
+    out: dict[str, str] = {}
+    name = None
+    for line in doc.splitlines():
+        m = re.match(r"^ {8}(\w+): (.*)", line)
+        if m:
+            name = m[1]
+            out[name] = m[2].strip()
+        elif name and line.startswith(" " * 12):
+            out[name] += " " + line.strip()
+        elif line.strip():
+            name = None
+    return {k: _markdown(v) for k, v in out.items()}
+
+
+#: Meanings of the keys whose model's docstring has no ``Attributes:`` section.
+_MEANINGS = {
+    "StreamLayout": {"tier": "the tier (0 = most important, thinned last)",
+                     "apid": "the APID its packets go out on",
+                     "fields": "its columns, in body order; the first is `cycle`"},
+    "ObservationSpec": {"components": "the observation's components, in policy-input order"},
+}
+
+
+def _markdown(text: str) -> str:
+    """A docstring's reST as Markdown inside a table cell."""
+    text = re.sub(r":\w+:`~?([^`]+)`", r"`\1`", text).replace("``", "`")
+    return text.replace("|", "/")
 
 
 def _model_rows(model: type) -> list[list[str]]:
+    docs = _attribute_docs(model) or _MEANINGS.get(model.__name__, {})
     rows = []
     for name, info in model.model_fields.items():
-        default = "required" if info.is_required() else repr(info.get_default(call_default_factory=True))
-        rows.append([f"`{name}`", _type_name(info.annotation).replace("|", "or"), default])
+        default = "required" if info.is_required() else f"`{info.get_default(call_default_factory=True)!r}`"
+        rows.append([f"`{name}`", f"`{_type_name(info.annotation)}`", default, docs.get(name, "")])
     return rows
 
 
 def layout_keys() -> str:
     out = []
-    for model in (PacketLayout, StreamLayout, FieldSpec):
-        out.append(f"`{model.__name__}`:\n\n" + table(["key", "type", "default"], _model_rows(model)))
+    for model in (PacketLayout, StreamLayout, FieldSpec, TranslatorConfig, TranslatorColumn,
+                  ObservationSpec, FeatureComponent):
+        out.append(f"`{model.__name__}`:\n\n" + table(["key", "type", "default", "meaning"],
+                                                      _model_rows(model)))
     return "\n".join(out)
+
+
+def code_classes() -> str:
+    """The classes of a prefix-coded value, checked against the encoder's own classifier."""
+    rows = []
+    for c in (0, 1, 2, 3, 4, 12, CODE_CLASSES - 1):
+        lo, hi = (0, 0) if c == 0 else (1 << (c - 1), (1 << c) - 1)
+        got = prefix.classes(np.array([lo, hi], np.uint64)).tolist()
+        if got != [c, c]:
+            raise ValueError(f"class of {lo}..{hi} is {got}, the spec says {c}")
+        rows.append([str(c), f"{lo}" if lo == hi else f"{lo} .. {hi}", str(max(c - 1, 0)),
+                     "`0`" if c == 0 else f"`2^{c - 1} + mantissa`" if c > 1 else "`1`"])
+    return table(["class", "zigzag values u", "mantissa bits", "u from the mantissa"], rows) + (
+        f"\n{CODE_CLASSES} classes in all (0..{CODE_CLASSES - 1}); codewords of 1..{CODE_MAX_LEN} bits.\n")
 
 
 def telemetry_steps() -> str:
@@ -442,6 +498,7 @@ SECTIONS: dict[str, Callable[[], str]] = {
     "crc": crc,
     "constants": constants,
     "layout-keys": layout_keys,
+    "code-classes": code_classes,
     "steps": telemetry_steps,
     "files": files,
     "example-hex": example_hex,
