@@ -376,6 +376,12 @@ def example_tier_packet() -> tuple[str, bytes]:
     return name, raw
 
 
+def example_layout_json() -> str:
+    layout = example_layout()
+    return (f"Layout id `0x{layout.layout_id:08x}`, the CRC-32 of these "
+            f"{len(layout.canonical_json().encode())} bytes:\n\n```json\n{layout.canonical_json()}\n```\n")
+
+
 def _hexdump(raw: bytes) -> str:
     lines = [f"{i:04x}  " + " ".join(f"{b:02x}" for b in raw[i : i + 16]) for i in range(0, len(raw), 16)]
     return "```text\n" + "\n".join(lines) + "\n```\n"
@@ -501,6 +507,7 @@ SECTIONS: dict[str, Callable[[], str]] = {
     "code-classes": code_classes,
     "steps": telemetry_steps,
     "files": files,
+    "example-layout": example_layout_json,
     "example-hex": example_hex,
     "example-fields": example_fields,
     "example-body": example_body,

@@ -188,6 +188,8 @@ def test_the_worked_example_decodes_by_following_the_spec():
     for p in (meta, tier):
         assert (p["version"], p["type"], p["secondary"], p["schema"]) == (0, 0, 1, 8)
     layout = _layout(meta)
+    shown = re.search(r"```json\n(.*?)\n```", _section("example-layout"), re.S)[1]
+    assert json.loads(shown) == layout
     assert tier["layout_id"] == meta["layout_id"] and tier["seq_flags"] == 3 and tier["seq"] == 0
     (stream,) = layout["streams"]
     fields = stream["fields"]
