@@ -261,22 +261,18 @@ def print_by_apid(files, n: int) -> None:
     print("  by APID: " + ", ".join(f"0x{a:03x} {v / n:.1f} B/record" for a, v in sorted(per_apid.items())))
 
 
-def timed_decode(files, label: str, dictionaries=(), kernels: bool = True):
-    """Decode ``files`` five times; prints the best wall and CPU throughput, returns the result.
-
-    ``kernels``: the compiled kernels (what a long archive or a process that has loaded them
-    uses) or the numpy path (what a fresh process uses below ``KERNEL_BYTES`` of packets).
-    """
+def timed_decode(files, label: str, dictionaries=()):
+    """Decode ``files`` five times; prints the best wall and CPU throughput, returns the result."""
     import resource
 
     from pipeline.downlink.decode import decode
 
-    decode(packets_in=files[:50], dictionaries=dictionaries, kernels=kernels)  # warm: imports, numba
+    decode(packets_in=files[:50], dictionaries=dictionaries)  # warm: imports
     best = cpu = math.inf
     for _ in range(5):
         t, c = time.perf_counter(), time.process_time()
         r0 = resource.getrusage(resource.RUSAGE_SELF)
-        d = decode(packets_in=files, dictionaries=dictionaries, kernels=kernels)
+        d = decode(packets_in=files, dictionaries=dictionaries)
         r1 = resource.getrusage(resource.RUSAGE_SELF)
         best = min(best, time.perf_counter() - t)
         if time.process_time() - c < cpu:
@@ -364,10 +360,6 @@ def main() -> None:
     print(f"encode cost: {dt / n * 1e6:.1f} us/record wall, {enc.cpu_s / n * 1e6:.1f} us/record "
           "CPU (outbox writes included, no fsync)")
     d = timed_decode(files, "decode, no dictionary")
-    from pipeline.downlink.decode import KERNEL_BYTES
-
-    timed_decode(files, f"decode, no dictionary, numpy path (a fresh process's below {KERNEL_BYTES >> 20} MiB "
-                 "of packets)", kernels=False)
     worst = round_trip_worst(layout, records, d)
     print(f"round trip: worst |decoded - sent| = {worst:.4f} step (bound 0.5), "
           f"damaged {len(d.damaged)}, gaps {len(d.gaps)}")
@@ -399,8 +391,6 @@ def main() -> None:
           "us/record CPU")
     print_by_apid(files_s, n)
     ds = timed_decode(files_s, "decode, shipped codes and dictionary", dictionaries=[shipped])
-    timed_decode(files_s, "decode, shipped codes and dictionary, numpy path", dictionaries=[shipped],
-                 kernels=False)
     worst = round_trip_worst(ship_layout, records, ds)
     print(f"round trip (shipped codes and dictionary): worst |decoded - sent| = {worst:.4f} step (bound 0.5), "
           f"damaged {len(ds.damaged)}, gaps {len(ds.gaps)}; without the dictionary "

@@ -76,25 +76,18 @@ class Deriver:
         """
         return self.derive_columns(np.asarray(tlm).T).T
 
-    def derive_columns(
-        self, columns: np.ndarray, overwrite: bool = False,
-        half_attitude: tuple[np.ndarray, np.ndarray] | None = None,
-    ) -> np.ndarray:
+    def derive_columns(self, columns: np.ndarray, overwrite: bool = False) -> np.ndarray:
         """``telemetry columns x rows`` -> ``observation components x rows``.
 
         Column-major throughout: every signal and feature is a contiguous row of values, so
         each formula is one pass over contiguous memory (the onboard encoder and the ground
         decoder both call this, so they compute the same bits). ``overwrite``: convert
-        ``columns`` to SI in place (saves a copy of the telemetry). ``half_attitude``: the
-        cosines and sines of the half attitude angles of these very rows, when the caller has
-        them (:func:`flight_bundle.downlink.predict.attitude_half_trig`, the same numbers).
+        ``columns`` to SI in place (saves a copy of the telemetry).
         """
         rows = columns.shape[1]
         sig = _Signals(self, columns, overwrite)
         out = np.empty((self.spec.size, rows))
         filled = np.zeros(self.spec.size, bool)
-        if half_attitude is not None:
-            sig["attitude_rpy/half"] = half_attitude  # read by _sigma only
         with np.errstate(all="ignore"):
             for feature, where in self._features:
                 fn = _FEATURES.get(feature)
@@ -125,7 +118,7 @@ class Deriver:
 
     def _sigma(self, s: dict[str, Any]) -> np.ndarray | list[np.ndarray]:
         if "attitude_rpy" in s:
-            return mrp_from_rpy_columns(*s["attitude_rpy"], half=s.get("attitude_rpy/half"))
+            return mrp_from_rpy_columns(*s["attitude_rpy"])
         return short_mrp(s["sigma_BN"].T).T
 
     def _charge(self, s: dict[str, np.ndarray]) -> np.ndarray:
@@ -180,20 +173,10 @@ def dcm_from_rpy_columns(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -
             cr * sp * cy + sr * sy, cr * sp * sy - sr * cy, cr * cp]
 
 
-def mrp_from_rpy_columns(
-    roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray,
-    half: tuple[np.ndarray, np.ndarray] | None = None,
-) -> list[np.ndarray]:
-    """The three MRPs (``|sigma| <= 1``) of 3-2-1 Euler angle arrays [rad] (see :func:`mrp_from_rpy`).
-
-    ``half``: the cosines and sines (``3 x rows`` each) of ``0.5 * (roll, pitch, yaw)`` when the
-    caller has them (the ground decoder computes them once for the Sun predictor too).
-    """
-    if half is None:
-        h = 0.5 * np.stack([roll, pitch, yaw])
-        c, s = np.cos(h), np.sin(h)
-    else:
-        c, s = half
+def mrp_from_rpy_columns(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> list[np.ndarray]:
+    """The three MRPs (``|sigma| <= 1``) of 3-2-1 Euler angle arrays [rad] (see :func:`mrp_from_rpy`)."""
+    h = 0.5 * np.stack([roll, pitch, yaw])
+    c, s = np.cos(h), np.sin(h)
     cr, cp, cy, sr, sp, sy = c[0], c[1], c[2], s[0], s[1], s[2]
     cpcy, spsy, cpsy, spcy = cp * cy, sp * sy, cp * sy, sp * cy
     b0 = cr * cpcy + sr * spsy

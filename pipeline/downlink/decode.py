@@ -30,9 +30,7 @@ import zstandard
 from spacepackets.ccsds.spacepacket import SequenceFlags
 
 from flight_bundle.downlink import predict, prefix, wire
-from pipeline.downlink import kernel as downlink_kernel
 from pipeline.downlink import prefix_codes as downlink_prefix
-from pipeline.downlink.kernel import Kernels, half_trig, relation_arrays
 from pipeline.downlink.packets import (  # noqa: F401 - Packet, split_packets: this module's API too
     Damaged,
     Gap,
@@ -56,11 +54,6 @@ from schemas.packet import (
 
 ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
 MAX_BODY = 1 << 24
-#: [B] Packets from which :func:`decode` uses the compiled kernels in a process that has not
-#: loaded them yet. Below it the numpy path is quicker than numba's start-up (~0.5 s: the
-#: import and loading the cached kernels): six months of lime, 1.6 MB, decode in 162 ms on
-#: the numpy path and 66 ms compiled (``benchmarks/downlink.py``).
-KERNEL_BYTES = 8 << 20
 
 
 @dataclass(frozen=True)
@@ -239,9 +232,6 @@ class _Bulk:
     # per column, packets that sent a coded column as planes, and that could have coded it
     as_planes: np.ndarray
     could_code: np.ndarray
-    # cos, sin of the half attitude angles of every row (3 x rows each) when the Sun
-    # predictor computed them, for the observation's MRPs (the same numbers): None otherwise
-    half_attitude: tuple[np.ndarray, np.ndarray] | None = None
 
 
 def _planes(take, off: np.ndarray, widths: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
@@ -352,7 +342,7 @@ def _add_relations(V: np.ndarray, kind: np.ndarray, rels: tuple, params: np.ndar
 
 def _parse_bodies(
     bodies: list[bytes], heads: np.ndarray, times: np.ndarray, cols: int, rels: tuple = (),
-    kernels: Kernels | None = None, bases: tuple[tuple[int, float], ...] = (),
+    bases: tuple[tuple[int, float], ...] = (),
     codes: downlink_prefix.Tables | None = None,
 ) -> tuple[_Bulk | None, list[tuple[int, str]]]:
     """Parse and decode the bodies of one stream, vectorised over its packets.
@@ -360,9 +350,8 @@ def _parse_bodies(
     ``heads``: each packet's tier header bytes (``packets x TIER_HEADER.size``); ``times``: its
     secondary header's time. Only the body heads are read per packet; packets with the same
     row count are decoded together as ``columns x packets x rows`` arrays (predictor codes,
-    widths, byte planes and the predictors undone with array operations, or in one pass by the
-    numba kernel of :mod:`pipeline.downlink.kernel` when ``kernels`` are given), so the cost per
-    packet is a few microseconds whatever its columns' widths and predictors.
+    widths, byte planes and the predictors undone with array operations), so the cost per
+    packet is small whatever its columns' widths and predictors.
     ``bases``: the columns whose first value is sent against the packet's headers
     (:func:`flight_bundle.downlink.wire.head_bases` of the stream's fields). ``codes``: the
     decode tables of its prefix-coded columns (:func:`pipeline.downlink.prefix_codes.tables`); a body
@@ -394,7 +383,7 @@ def _parse_bodies(
         for j in np.flatnonzero(wrong):
             bad.append((int(j), f"payload damaged: bad body header n={meta[j, 0]} "
                                 f"columns={ncols[j]} (layout has {cols})"))
-        return _again(~(short | wrong), bad, bodies, heads, times, cols, rels, kernels, bases, codes)
+        return _again(~(short | wrong), bad, bodies, heads, times, cols, rels, bases, codes)
     P = len(bodies)
     n = meta[:, 0]
 
@@ -436,11 +425,6 @@ def _parse_bodies(
     row0 = np.concatenate(([0], np.cumsum(n)[:-1]))
     ints = np.empty((cols, total), np.int64)  # column-major: each column is contiguous
     off = np.zeros(P, np.int64)
-    sun = [r for r in rels if r.kind == predict.SUN]
-    half_c = half_s = None
-    if sun and kernels is not None:
-        one = len(np.unique(n)) == 1  # one bucket hands over its own arrays (no copy)
-        half_c, half_s = (np.empty(0), np.empty(0)) if one else (np.empty((3, total)), np.empty((3, total)))
     W = None  # the bodies' bits as 64-bit words from every byte, for the prefix-coded columns
     for size in np.unique(n):
         g = np.flatnonzero(n == size)
@@ -448,40 +432,19 @@ def _parse_bodies(
         hb = (hw[g] * h).sum(axis=1)
         off[g] = heads_off[g] + hb + (rw[g] * (int(size) - h)).sum(axis=1)
         pre = codes is not None and size > h  # the coded columns' bits follow the planes
-        if kernels is not None:
-            V = np.empty((cols, len(g), int(size)), np.int64)
-            rwk = rw[g]
-            if pre:
-                if W is None:
-                    W = downlink_prefix.unaligned(buf)
-                ends = np.empty(len(g), np.int64)
-                kernels.prefix_bucket(W, off[g], starts[g] + lens[g], codes.columns, codes.sym, codes.length,
-                                      codes.run, codes.zero, coded[g], broken[g], h, int(size) - h, V, ends)
-                rwk = np.where(coded[g], -1, rwk)  # filled: the kernel below leaves them
-                off[g] = ends
-            kernels.decode_bucket(buf, heads_off[g], hw[g], rwk, kind[g], coef[g], base[g], broken[g], int(size), V)
-            if rels:
-                hc, hs = half_trig(V, rels)  # numpy's cos, sin: the encoder's very numbers
-                kernels.relations(V, kind[g], *relation_arrays(rels), params[g], broken[g], int(size), hc, hs)
-                if half_c is not None and len(g) == P:  # one bucket: its arrays as they are
-                    half_c, half_s = hc.reshape(3, -1), hs.reshape(3, -1)
-                elif half_c is not None:
-                    rows = (row0[g][:, None] + np.arange(size)).ravel()
-                    half_c[:, rows], half_s[:, rows] = hc.reshape(3, -1), hs.reshape(3, -1)
-        else:
-            top, _ = _planes(take, heads_off[g], hw[g], h)
-            rest, _ = _planes(take, heads_off[g] + hb, rw[g], int(size) - h)
-            if pre:
-                if W is None:
-                    W = downlink_prefix.windows(buf)
-                got, off[g] = downlink_prefix.decode_bucket(W, off[g], starts[g] + lens[g], codes, int(size) - h,
-                                                            coded[g])
-                sent = coded[g][:, codes.columns].T[:, :, None]  # the rest came as planes
-                rest[codes.columns] = got if sent.all() else np.where(sent, got, rest[codes.columns])
-            F = wire.unzigzag(np.concatenate([top, rest], axis=2) if h < size else top)
-            with np.errstate(over="ignore"):
-                F[:, :, 0] += base[g].T
-            V = _undo(F, kind[g], coef[g], rels, params[g])
+        top, _ = _planes(take, heads_off[g], hw[g], h)
+        rest, _ = _planes(take, heads_off[g] + hb, rw[g], int(size) - h)
+        if pre:
+            if W is None:
+                W = downlink_prefix.windows(buf)
+            got, off[g] = downlink_prefix.decode_bucket(W, off[g], starts[g] + lens[g], codes, int(size) - h,
+                                                        coded[g])
+            sent = coded[g][:, codes.columns].T[:, :, None]  # the rest came as planes
+            rest[codes.columns] = got if sent.all() else np.where(sent, got, rest[codes.columns])
+        F = wire.unzigzag(np.concatenate([top, rest], axis=2) if h < size else top)
+        with np.errstate(over="ignore"):
+            F[:, :, 0] += base[g].T
+        V = _undo(F, kind[g], coef[g], rels, params[g])
         if len(g) == P:
             ints = V.reshape(cols, total)
         else:
@@ -505,11 +468,10 @@ def _parse_bodies(
         said = {j for j, _ in bad}
         bad += [(int(j), "payload damaged: body is shorter than its columns need")
                 for j in np.flatnonzero(broken) if j not in said]
-        return _again(~broken, bad, bodies, heads, times, cols, rels, kernels, bases, codes)
-    half = (half_c, half_s) if half_c is not None else None
+        return _again(~broken, bad, bodies, heads, times, cols, rels, bases, codes)
     as_planes = want & ~coded & ((wcode & 15) > 0)  # a window of zeros sends no bytes: not counted
     return _Bulk(n, ints.T, specials, strings, meta[:, 3], meta[:, 4], meta[:, 5], as_planes.sum(axis=0),
-                 want.sum(axis=0), half), bad
+                 want.sum(axis=0)), bad
 
 
 def _specials(
@@ -573,10 +535,8 @@ def _again(
 
 def _column(
     spec: FieldSpec, ints: np.ndarray, null: np.ndarray, special: tuple, inplace: bool = False,
-    kernels: Kernels | None = None, scaled: bool = False,
 ) -> pl.Series:
-    """One decoded column; ``inplace``: a float column's values are written over ``ints``;
-    ``scaled``: they already were (:class:`_Rows` ``scaled``)."""
+    """One decoded column; ``inplace``: a float column's values are written over ``ints``."""
     name = column_name(spec)
     if spec.kind == "enum":  # code -> text by one gather; a bad or missing code gathers None
         k = len(spec.choices)
@@ -585,14 +545,9 @@ def _column(
         return lut.gather(pl.Series(np.where(ok, ints, k).astype(np.uint32)))
     if spec.kind == "int":
         return _with_nulls(name, ints, null)
-    if scaled:
+    if inplace:  # the float values overwrite the integers they come from (no new column)
         values = ints.view(np.float64)
-    elif inplace:  # the float values overwrite the integers they come from (no new column)
-        values = ints.view(np.float64)
-        if kernels is not None:
-            kernels.scale_inplace(ints, values, spec.step)
-        else:
-            np.multiply(ints, spec.step, out=values)  # numpy copies the overlapping input
+        np.multiply(ints, spec.step, out=values)  # numpy copies the overlapping input
     else:
         values = ints * spec.step
     rows, vals = special
@@ -633,10 +588,6 @@ class _Rows:
     problems: dict[int, list[str]]
     ks: np.ndarray
     cycles: np.ndarray
-    half_attitude: tuple[np.ndarray, np.ndarray] | None = None  # see _Bulk
-    # float columns whose ints were already turned into their values in place (the
-    # observation's re-derivation needed them): their frame column only reads them
-    scaled: set[int] = field(default_factory=set)
 
 
 _SPECIAL_VALUE = np.array([np.nan, np.nan, np.inf, -np.inf, np.nan])
@@ -666,10 +617,7 @@ def _stream_rows(stream: StreamLayout, bulk: _Bulk) -> _Rows:
     if len(cycles) > 1 and not (cycles[1:] > cycles[:-1]).all():
         _, first = np.unique(cycles, return_index=True)
         keep = np.sort(first)
-    half = bulk.half_attitude
     if len(keep) < len(cycles):  # duplicates of a cycle (a re-sent window): keep the first
-        if half is not None:
-            half = (half[0][:, keep], half[1][:, keep])
         remap = np.full(len(cycles), -1)
         remap[keep] = np.arange(len(keep))
         ints, null, pk = ints[keep], null[keep], pk[keep]
@@ -678,10 +626,10 @@ def _stream_rows(stream: StreamLayout, bulk: _Bulk) -> _Rows:
         problems = {int(remap[r]): t for r, t in problems.items() if remap[r] >= 0}
         cycles = cycles[keep]
     special = [(rows_s[cols_s == c], vals_s[cols_s == c]) for c in range(cols)]
-    return _Rows(stream, ints, null, special, problems, bulk.k[pk], cycles, half)
+    return _Rows(stream, ints, null, special, problems, bulk.k[pk], cycles)
 
 
-def _restore_observation(layout: PacketLayout, rows: list[_Rows], kernels: Kernels | None = None) -> int:
+def _restore_observation(layout: PacketLayout, rows: list[_Rows]) -> int:
     """Add the re-derived observation back to residual rows; returns rows left unrecoverable.
 
     A row sent as a residual (``obs.basis`` 1) whose telemetry did not arrive cannot be
@@ -704,34 +652,12 @@ def _restore_observation(layout: PacketLayout, rows: list[_Rows], kernels: Kerne
     for t in targets:  # column-major throughout: each telemetry column is one contiguous row
         tlm = np.empty((len(names), len(t.cycles)))
         j = 0
-        half = None
-        in_place = False
         for r, cols in tlm_parts:
             steps = np.array([r.stream.fields[c].step for c in cols])
             same = np.array_equal(r.cycles, t.cycles)
-            if same and r.half_attitude is not None:  # the Sun predictor's cos, sin: reuse them
-                att = [i for i, f in enumerate(r.stream.fields) if f.signal.startswith("attitude_rpy[")]
-                if not r.null[:, att].any() and not any(len(r.special[c][0]) for c in att):
-                    half = r.half_attitude
-            span = _span(cols)
-            block = r.ints.T[span]
-            done = set(cols.tolist()) <= r.scaled  # an earlier target turned them into values
-            if (same and len(tlm_parts) == 1 and kernels is not None and isinstance(span, slice)
-                    and block.flags.c_contiguous):
-                # the usual case (one telemetry stream, every row): the values are computed
-                # over the integers' own memory, which the frame then reads as they are
-                vals = tlm = block.view(np.float64)
-                if not done:
-                    for k in range(len(cols)):
-                        kernels.scale_inplace(block[k], vals[k], steps[k])
-                    r.scaled.update(cols.tolist())
-                in_place = True
-            else:
-                vals = tlm[j : j + len(cols)] if same else np.empty((len(cols), len(r.cycles)))
-                if done:
-                    np.copyto(vals, block.view(np.float64))
-                else:
-                    np.multiply(block, steps[:, None], out=vals)
+            block = r.ints.T[_span(cols)]
+            vals = tlm[j : j + len(cols)] if same else np.empty((len(cols), len(r.cycles)))
+            np.multiply(block, steps[:, None], out=vals)
             null = r.null.T[_span(cols)]
             bad = [k for k, c in enumerate(cols) if len(r.special[c][0])]
             if bad or null.any():
@@ -749,18 +675,13 @@ def _restore_observation(layout: PacketLayout, rows: list[_Rows], kernels: Kerne
                 else:
                     dst[:] = np.nan
             j += len(cols)
-        derived = deriver.derive_columns(tlm, overwrite=not in_place, half_attitude=half)
+        derived = deriver.derive_columns(tlm, overwrite=True)
         rc = np.array([i for i, f in enumerate(t.stream.fields) if f.residual])
         bc = [i for i, f in enumerate(t.stream.fields) if f.key == "basis"][0]
         comps = [index[t.stream.fields[c].key.partition("/")[2]] for c in rc]
         steps = np.array([t.stream.fields[c].step for c in rc])
         basis = (t.ints[:, bc] == 1) & ~t.null[:, bc]
         T, rs = t.ints.T, _span(rc)
-        if kernels is not None and isinstance(rs, slice) and T.flags.c_contiguous:
-            lost_rows = np.zeros(len(basis), bool)
-            kernels.restore_add(T[rs], derived[_span(comps)], steps, basis, t.null.T[rs], lost_rows)
-            lost += int(lost_rows.sum())
-            continue
         with np.errstate(invalid="ignore", over="ignore"):
             scaled = derived[_span(comps)] / steps[:, None]
             good = np.abs(scaled) < 2.0**60  # False for NaN too
@@ -783,10 +704,9 @@ def _span(idx) -> slice | np.ndarray:
     return idx
 
 
-def _rows_frame(r: _Rows, layout_id: int, kernels: Kernels | None = None) -> pl.DataFrame:
+def _rows_frame(r: _Rows, layout_id: int) -> pl.DataFrame:
     stream = r.stream
-    series = [_column(f, r.ints[:, c], r.null[:, c], r.special[c], inplace=True, kernels=kernels,
-                      scaled=c in r.scaled)
+    series = [_column(f, r.ints[:, c], r.null[:, c], r.special[c], inplace=True)
               for c, f in enumerate(stream.fields)]  # r.ints is not read after its frame
     if "time [s]" in [s.name for s in series]:
         counts = np.zeros(len(r.ints) + 1, np.int32)
@@ -824,23 +744,15 @@ def decode(
     packets_in: Iterable[tuple[str, bytes]] | None = None,
     layouts: Sequence[tuple[PacketLayout, bytes | None]] = (),
     dictionaries: Iterable[bytes] = (),
-    kernels: bool | None = None,
 ) -> Decoded:
     """Decode packet files (or in-memory ``(name, bytes)`` pairs); never raises on damage.
 
     ``dictionaries``: the trained zstd dictionaries the packets may name (a bundle's
     :data:`schemas.packet.DICTIONARY_FILE`, see :func:`bundle_dictionaries`); a packet
     compressed with one that is not given is listed as damaged, with its id.
-    ``kernels``: decode with the compiled kernels (True), the numpy path (False), or the faster
-    of the two for the input (None): the kernels for :data:`KERNEL_BYTES` of packets or more,
-    or once this process has loaded them. Both give the same tables.
     """
     sources = list(packets_in or ()) + list(iter_inputs(inputs or ()))
-    if kernels is None:
-        kernels = downlink_kernel.loaded() or sum(
-            len(d) for _, d in sources if isinstance(d, bytes | bytearray)) >= KERNEL_BYTES
-    compiled = downlink_kernel.kernels() if kernels else None
-    T, damaged = read_packets(sources, compiled)
+    T, damaged = read_packets(sources)
     known = {L.layout_id: (L, d) for L, d in layouts}
     for j in np.flatnonzero(T.version != SCHEMA_VERSION).tolist():
         v = int(T.version[j])
@@ -891,7 +803,7 @@ def decode(
             heads = T.arr[ud[:, None] + np.arange(wire.TIER_HEADER.size)].astype(np.int64)
             codes = downlink_prefix.tables(stream.fields)
             bulk, bad = _parse_bodies(bodies, heads, T.time_s[used], len(stream.fields),
-                                      predict.relations(stream.fields), compiled, wire.head_bases(stream.fields),
+                                      predict.relations(stream.fields), wire.head_bases(stream.fields),
                                       codes)
             damaged += [T.damaged(used[k], why) for k, why in bad]
             if bulk is None:
@@ -908,8 +820,8 @@ def decode(
                                              int(bulk.as_planes[c]), int(bulk.could_code[c]))
                                for c in np.flatnonzero(bulk.as_planes).tolist()]
             stream_rows.append(_stream_rows(stream, bulk))
-        unrecoverable += _restore_observation(L, stream_rows, compiled)
-        tier_frames = [_rows_frame(r, layout_id, compiled) for r in stream_rows]
+        unrecoverable += _restore_observation(L, stream_rows)
+        tier_frames = [_rows_frame(r, layout_id) for r in stream_rows]
         if tier_frames:
             same = all(np.array_equal(r.cycles, stream_rows[0].cycles) for r in stream_rows)
             if same:  # every tier holds the same cycles in the same order: no join needed

@@ -16,7 +16,6 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from flight_bundle.downlink import wire
-from pipeline.downlink.kernel import Kernels
 
 
 class Packet(NamedTuple):
@@ -187,13 +186,12 @@ class PacketTable:
         return self.start[rows] + _DATA_AT, self.end[rows] - wire.CRC_LEN
 
 
-def read_packets(sources: Sequence[tuple[str, Any]], kernels: Kernels | None) -> tuple[PacketTable, list[Damaged]]:
+def read_packets(sources: Sequence[tuple[str, Any]]) -> tuple[PacketTable, list[Damaged]]:
     """The packets of every source, and the damaged runs and unreadable sources.
 
     A source that is exactly one intact packet (the outbox's one packet per file) is checked
-    with the others as arrays: the headers of all of them read at once and the CRCs computed
-    in one compiled pass (:meth:`pipeline.downlink.kernel.Kernels.crc16_many`), or per file
-    with ``binascii`` without the kernels. Any other source goes through :func:`split_packets`.
+    with the others as arrays: the headers of all of them read at once, the CRCs per file
+    with ``binascii``. Any other source goes through :func:`split_packets`.
     """
     damaged: list[Damaged] = []
     binary = (bytes, bytearray)  # by type: isinstance over a union type is several times slower
@@ -206,12 +204,9 @@ def read_packets(sources: Sequence[tuple[str, Any]], kernels: Kernels | None) ->
     ends = starts + lens
     h = buf[starts[:, None] + np.arange(_DATA_AT)].astype(np.int64) if idx else np.zeros((0, _DATA_AT), np.int64)
     word, seq = h[:, 0] << 8 | h[:, 1], h[:, 2] << 8 | h[:, 3]
-    if kernels is not None:
-        crc = kernels.crc16_many(buf, starts, ends - wire.CRC_LEN)
-    else:
-        view = memoryview(joined)
-        crc = np.fromiter((wire.crc16(view[a:b]) for a, b in zip(starts.tolist(), (ends - wire.CRC_LEN).tolist(),
-                                                                   strict=True)), np.int64, len(idx))
+    view = memoryview(joined)
+    crc = np.fromiter((wire.crc16(view[a:b]) for a, b in zip(starts.tolist(), (ends - wire.CRC_LEN).tolist(),
+                                                               strict=True)), np.int64, len(idx))
     stored = buf[ends - 2].astype(np.int64) << 8 | buf[ends - 1] if idx else np.zeros(0, np.int64)
     ok = ((h[:, 4] << 8 | h[:, 5]) + 7 == lens) & (word & 0x800 > 0) & (crc == stored)
     cols = {

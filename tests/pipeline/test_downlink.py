@@ -192,9 +192,7 @@ def test_fuzz_never_crashes_and_recovers_every_intact_packet(sent, data):
     damage = damage[:cut]
     dup_at = data.draw(st.integers(0, len(files) - 1))
     pieces = [bytes(damage), files[dup_at][1]]
-    compiled = data.draw(st.booleans())  # both decode paths
-    d = decode(packets_in=[("stream", pieces[0]), ("dup", pieces[1])], layouts=[(layout, None)],
-               kernels=compiled)
+    d = decode(packets_in=[("stream", pieces[0]), ("dup", pieces[1])], layouts=[(layout, None)])
     intact = [i for i in range(len(files)) if i not in hit and bounds[i + 1] <= cut]
     got = {(p.apid, p.seq) for p in _intact_keys(pieces)}
     cycles = set(d.decisions["cycle"].to_list()) if d.decisions.height else set()
@@ -268,26 +266,11 @@ def _predictor_stream(n):
     return ints, StreamLayout(tier=0, apid=0x100, fields=tuple(f))
 
 
-def test_batched_crc_and_headers_agree_with_the_per_file_reader(sent):
-    """The one-pass reader (numba CRC over every file, headers as arrays) finds the same
-    packets as :func:`split_packets`, in input order, and leaves damaged or concatenated files
-    to it."""
-    import binascii
-    import random
-
-    from pipeline.downlink.kernel import kernels
+def test_batched_headers_agree_with_the_per_file_reader(sent):
+    """The one-pass reader (headers of every file as arrays) finds the same packets as
+    :func:`split_packets`, in input order, and leaves damaged or concatenated files to it."""
     from pipeline.downlink.packets import read_packets, split_packets
 
-    rng = random.Random(7)
-    chunks = [bytes(rng.randrange(256) for _ in range(n)) for n in (0, 1, 7, 8, 9, 15, 16, 17, 300)]
-    chunks += [b for _, b in sent[2]]
-    lens = np.array([len(c) for c in chunks])
-    starts = np.concatenate(([0], np.cumsum(lens)[:-1]))
-    compiled = kernels()
-    if compiled is None:
-        pytest.skip("numba is not installed: the per-file reader is the only one")
-    got = compiled.crc16_many(np.frombuffer(b"".join(chunks), np.uint8), starts, starts + lens)
-    assert got.tolist() == [binascii.crc_hqx(c, 0xFFFF) for c in chunks]
     files = list(sent[2])
     flipped = bytearray(files[2][1])
     flipped[20] ^= 4
@@ -295,10 +278,9 @@ def test_batched_crc_and_headers_agree_with_the_per_file_reader(sent):
     files[3] = (files[3][0], files[3][1] + files[4][1])  # two packets in one file
     files.append(("short", files[5][1][:10]))
     want = [p for name, data in files for p in split_packets(name, data)[0]]
-    for use in (compiled, None):  # the compiled CRC pass and binascii per file
-        table, damaged = read_packets(files, use)
-        assert [table.packet(j) for j in range(len(table))] == want  # in input order
-        assert [d.source for d in damaged] == [files[2][0], "short"]
+    table, damaged = read_packets(files)
+    assert [table.packet(j) for j in range(len(table))] == want  # in input order
+    assert [d.source for d in damaged] == [files[2][0], "short"]
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 4, 57])
@@ -309,7 +291,6 @@ def test_every_predictor_round_trips_exactly(n):
 
     from flight_bundle.downlink import predict
     from pipeline.downlink.decode import _parse_bodies
-    from pipeline.downlink.kernel import kernels
 
     ints, stream = _predictor_stream(n)
     rels = predict.relations(stream.fields)
@@ -323,10 +304,9 @@ def test_every_predictor_round_trips_exactly(n):
         ud = wire.TIER_HEADER.pack(0, 1, 0, n) + zstandard.ZstdCompressor().compress(body)
         items.append((ud[: wire.TIER_HEADER.size], 0.0, body))
     want = np.concatenate([ints, ints[::-1], ints[: max(1, n // 2)]])
-    for use_numpy in (False, True):  # the numba kernel (when installed) and the numpy path
-        bulk, bad = _parse_bodies(*_bodies(items), len(stream.fields), rels, None if use_numpy else kernels())
-        assert bad == []
-        assert np.array_equal(bulk.ints, want), use_numpy
+    bulk, bad = _parse_bodies(*_bodies(items), len(stream.fields), rels)
+    assert bad == []
+    assert np.array_equal(bulk.ints, want)
     if n == 57:
         kind, _, _, _ = wire.residuals(ints, rels)
         assert kind[:3].tolist() == [predict.OFFSET, predict.DELTA2, predict.SINE]
@@ -344,7 +324,6 @@ def test_time_and_cycle_heads_are_sent_against_the_packet_headers(n):
     import zstandard
 
     from pipeline.downlink.decode import _parse_bodies
-    from pipeline.downlink.kernel import kernels
     from schemas.packet import FieldSpec
 
     fields = (FieldSpec(name="cycle", key="cycle", unit="1", step=1, kind="int"),
@@ -367,19 +346,16 @@ def test_time_and_cycle_heads_are_sent_against_the_packet_headers(n):
         ud = wire.TIER_HEADER.pack(0, 1, wfc, n) + zstandard.ZstdCompressor().compress(body)
         items.append((ud[: wire.TIER_HEADER.size], wire.cuc_seconds(t0), body))
         want.append(ints)
-    for use_numpy in (False, True):
-        compiled = None if use_numpy else kernels()
-        bulk, bad = _parse_bodies(*_bodies(items), 4, (), compiled, bases)
-        assert bad == [] and np.array_equal(bulk.ints, np.concatenate(want)), use_numpy
-        wrong, _ = _parse_bodies(*_bodies(items), 4, (), compiled)  # the bases are needed
-        assert not np.array_equal(wrong.ints, np.concatenate(want))
+    bulk, bad = _parse_bodies(*_bodies(items), 4, (), bases)
+    assert bad == [] and np.array_equal(bulk.ints, np.concatenate(want))
+    wrong, _ = _parse_bodies(*_bodies(items), 4, ())  # the bases are needed
+    assert not np.array_equal(wrong.ints, np.concatenate(want))
 
 def test_special_cells_and_texts_are_read_and_damage_to_them_is_named():
     """Special cells (missing, NaN, inf, raw doubles) and texts of several packets are read as
     one set of arrays; a body whose cells run past its end, or name a row it does not have, is
     reported by reason and the others decode."""
     from pipeline.downlink.decode import _parse_bodies
-    from pipeline.downlink.kernel import kernels
 
     ints = np.arange(12, dtype=np.int64).reshape(4, 3)
     cells = [[(1, 2, wire.MISSING, 0.0), (3, 0, wire.RAW, 1e300), (0, 1, wire.RAW, -2.5)],
@@ -387,23 +363,21 @@ def test_special_cells_and_texts_are_read_and_damage_to_them_is_named():
     texts = [[[1, ["a problem"]]], [[0, ["b"]], [3, ["c", "d"]]], []]
     bodies = [wire.encode_body(ints, c, t) for c, t in zip(cells, texts, strict=True)]
     items = [(wire.TIER_HEADER.pack(0, 1, 0, 4), 0.0, b) for b in bodies]
-    for compiled in (kernels(), None):
-        bulk, bad = _parse_bodies(*_bodies(items), 3, (), compiled)
-        assert bad == []
-        j, r, c, code, v = bulk.specials
-        assert j.tolist() == [0, 0, 0, 2, 2] and r.tolist() == [1, 3, 0, 2, 2] and c.tolist() == [2, 0, 1, 2, 1]
-        assert code.tolist() == [wire.MISSING, wire.RAW, wire.RAW, wire.POS_INF, wire.RAW]
-        assert v[[1, 2, 4]].tolist() == [1e300, -2.5, 7.25] and np.isnan(v[[0, 3]]).all()
-        assert bulk.strings == [(0, texts[0]), (1, texts[1])]
+    bulk, bad = _parse_bodies(*_bodies(items), 3, ())
+    assert bad == []
+    j, r, c, code, v = bulk.specials
+    assert j.tolist() == [0, 0, 0, 2, 2] and r.tolist() == [1, 3, 0, 2, 2] and c.tolist() == [2, 0, 1, 2, 1]
+    assert code.tolist() == [wire.MISSING, wire.RAW, wire.RAW, wire.POS_INF, wire.RAW]
+    assert v[[1, 2, 4]].tolist() == [1e300, -2.5, 7.25] and np.isnan(v[[0, 3]]).all()
+    assert bulk.strings == [(0, texts[0]), (1, texts[1])]
     cut = bodies[0][: len(bodies[0]) - len(json.dumps(texts[0], separators=(",", ":"))) - 4 - 9]
     outside = wire.encode_body(ints, [(4, 0, wire.NAN, 0.0)], [])  # row 4 of a 4-row body
     items = [(wire.TIER_HEADER.pack(0, 1, 0, 4), 0.0, b) for b in (cut, bodies[1], outside, bodies[2])]
-    for compiled in (kernels(), None):
-        bulk, bad = _parse_bodies(*_bodies(items), 3, (), compiled)
-        assert sorted(bad) == [(0, "payload damaged: its special cells run past the end of the body"),
-                               (2, "payload damaged: a special cell lies outside the body")]
-        assert bulk.n.tolist() == [4, 4] and bulk.specials[0].tolist() == [1, 1]
-        assert np.array_equal(bulk.ints, np.concatenate([ints, ints]))
+    bulk, bad = _parse_bodies(*_bodies(items), 3, ())
+    assert sorted(bad) == [(0, "payload damaged: its special cells run past the end of the body"),
+                           (2, "payload damaged: a special cell lies outside the body")]
+    assert bulk.n.tolist() == [4, 4] and bulk.specials[0].tolist() == [1, 1]
+    assert np.array_equal(bulk.ints, np.concatenate([ints, ints]))
 
 
 def _consistent_records(lime, n):
@@ -519,56 +493,3 @@ def test_odd_cells_in_a_window_decode_as_missing_and_the_rest_intact(lime, tmp_p
         assert abs(rw1[i] - want) <= 0.05 + 1e-9
 
 
-def test_the_sun_predictors_half_angles_are_the_derivations_own(lime):
-    """The ground computes the attitude's half-angle cosines and sines once (numpy, in the Sun
-    predictor) and hands them to the observation's re-derivation: the derivation gives the same
-    bits with them as without, and the kernel's arrays are the encoder's."""
-    from flight_bundle.downlink import predict
-    from flight_bundle.downlink.derive import Deriver
-    from pipeline.downlink.kernel import half_trig
-
-    layout = build_layout(PacketConfig(), lime.observation_spec, lime.action_spec,
-                          lime.translator_config, mission="lime")
-    stream = next(s for s in layout.streams if any(r.kind == predict.SUN for r in predict.relations(s.fields)))
-    rel = next(r for r in predict.relations(stream.fields) if r.kind == predict.SUN)
-    rng = np.random.default_rng(3)
-    n = 500
-    ints = rng.integers(-900, 900, (n, len(stream.fields))) * rng.integers(1, 20, (n, len(stream.fields)))
-    c, s = predict.attitude_half_trig(ints, rel)
-    hc, hs = half_trig(np.ascontiguousarray(ints.T).reshape(len(stream.fields), 5, n // 5), (rel,))
-    assert np.array_equal(hc.reshape(3, n), c) and np.array_equal(hs.reshape(3, n), s)
-    cols = [i for i, f in enumerate(stream.fields) if f.key.startswith("telemetry/")]
-    names = [stream.fields[i].key.partition("/")[2] for i in cols]
-    tlm = ints[:, cols].T * np.array([stream.fields[i].step for i in cols])[:, None]
-    deriver = Deriver(layout.translator, layout.observation, names)
-    plain = deriver.derive_columns(tlm.copy())
-    shared = deriver.derive_columns(tlm.copy(), half_attitude=(c, s))
-    assert np.array_equal(plain, shared, equal_nan=True)
-    sigma = lime.observation_spec.feature_slice("sigma_BN")
-    assert np.isfinite(plain[sigma]).all()
-
-
-def test_the_numpy_path_decodes_the_same_table_as_the_kernels(sent):
-    """Without the compiled kernels the decoder gives the same tables: the per-file reader,
-    numpy scaling, the numpy body path and the derivation's own cosines."""
-    _, _, files = sent
-    with_kernels = decode(packets_in=files, kernels=True)
-    without = decode(packets_in=files, kernels=False)
-    assert with_kernels.decisions.equals(without.decisions)
-    assert with_kernels.decisions.height == N
-    assert [d.reason for d in with_kernels.damaged] == [d.reason for d in without.damaged]
-
-
-def test_the_kernels_are_loaded_only_for_large_inputs():
-    """A fresh process decodes a few packets with the numpy path (numba's start-up would cost
-    more than it saves), loads the kernels for :data:`KERNEL_BYTES` of packets, and keeps
-    using them once loaded."""
-    import subprocess
-    import sys
-
-    code = ("import sys; from pipeline.downlink import decode as dl, kernel as dk; "
-            "dl.decode(packets_in=[('a.pkt', b'x' * 64)]); small = dk.loaded() or 'numba' in sys.modules; "
-            "dl.decode(packets_in=[('b.pkt', bytes(dl.KERNEL_BYTES))]); big = dk.loaded(); "
-            "print(small, big)")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.split() == ["False", "True"], out.stderr[-2000:]

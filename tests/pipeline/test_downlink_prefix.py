@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from flight_bundle.downlink import prefix, wire
-from pipeline.downlink import kernel as downlink_kernel
 from pipeline.downlink import prefix_codes as downlink_prefix
 from pipeline.downlink.decode import _parse_bodies
 from schemas.packet import CODE_CLASSES, CODE_MAX_LEN, FieldSpec
@@ -117,10 +116,9 @@ def test_both_readers_give_the_encoders_integers(rows):
     if rows > 3:  # (three rows: one rest row, its 64-bit residual cheaper as planes)
         assert all((np.frombuffer(b, np.uint8, 5, 10) & 15)[[1, 3, 4]].tolist() == [prefix.CODED] * 3 for b in bodies)
     tables = downlink_prefix.tables(fields)
-    for kernels in (None, downlink_kernel.kernels()):
-        bulk, bad = _parse_bodies(bodies, heads, np.zeros(len(bodies)), len(fields), (), kernels, (), tables)
-        assert not bad
-        assert np.array_equal(bulk.ints, np.concatenate(mats))
+    bulk, bad = _parse_bodies(bodies, heads, np.zeros(len(bodies)), len(fields), (), (), tables)
+    assert not bad
+    assert np.array_equal(bulk.ints, np.concatenate(mats))
 
 
 def test_a_column_far_noisier_than_its_code_goes_as_planes_and_both_readers_read_it(monkeypatch):
@@ -147,10 +145,9 @@ def test_a_column_far_noisier_than_its_code_goes_as_planes_and_both_readers_read
     assert all(len(b) < len(f) for b, f in zip(bodies[1:4], forced[1:4], strict=True))
     heads = np.array([list(wire.TIER_HEADER.pack(0, 1, 0, rows))] * 5, np.int64)
     tables = downlink_prefix.tables(fields)
-    for kernels in (None, downlink_kernel.kernels()):
-        bulk, bad = _parse_bodies(bodies, heads, np.zeros(5), len(fields), (), kernels, (), tables)
-        assert not bad
-        assert np.array_equal(bulk.ints, np.concatenate(mats))
+    bulk, bad = _parse_bodies(bodies, heads, np.zeros(5), len(fields), (), (), tables)
+    assert not bad
+    assert np.array_equal(bulk.ints, np.concatenate(mats))
 
 
 def test_a_cut_or_foreign_coded_body_is_damaged_by_name_and_the_rest_decode():
@@ -161,14 +158,13 @@ def test_a_cut_or_foreign_coded_body_is_damaged_by_name_and_the_rest_decode():
     tables = downlink_prefix.tables(fields)
     cut = list(bodies)
     cut[1] = bodies[1][: len(bodies[1]) - 40]  # inside the coded stream's bits
-    for kernels in (None, downlink_kernel.kernels()):
-        bulk, bad = _parse_bodies(cut, heads, np.zeros(4), len(fields), (), kernels, (), tables)
-        assert [j for j, _ in bad] == [1] and "prefix-coded columns run past the end" in bad[0][1]
-        assert np.array_equal(bulk.ints, np.concatenate([mats[0], mats[2], mats[3]]))
-        # a layout without these codes cannot read them: damaged, never misread
-        bulk, bad = _parse_bodies(bodies, heads, np.zeros(4), len(fields), (), kernels, (), None)
-        assert bulk is None and len(bad) == 4
-        assert all("do not match the layout's prefix-coded columns" in why for _, why in bad)
+    bulk, bad = _parse_bodies(cut, heads, np.zeros(4), len(fields), (), (), tables)
+    assert [j for j, _ in bad] == [1] and "prefix-coded columns run past the end" in bad[0][1]
+    assert np.array_equal(bulk.ints, np.concatenate([mats[0], mats[2], mats[3]]))
+    # a layout without these codes cannot read them: damaged, never misread
+    bulk, bad = _parse_bodies(bodies, heads, np.zeros(4), len(fields), (), (), None)
+    assert bulk is None and len(bad) == 4
+    assert all("do not match the layout's prefix-coded columns" in why for _, why in bad)
 
 
 def test_a_bundle_codes_file_that_is_not_codes_is_refused_by_name():
