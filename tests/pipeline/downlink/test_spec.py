@@ -7,7 +7,9 @@ library; it must give what the project's decoder gives.
 
 from __future__ import annotations
 
+import copy
 import json
+import math
 import re
 import struct
 import zlib
@@ -15,7 +17,9 @@ import zlib
 import pytest
 import zstandard
 
+from flight_bundle.downlink.encoder import Encoder
 from pipeline.downlink.decode import decode
+from schemas.packet import PacketConfig
 from tests.pipeline.downlink import spec_tables
 
 ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
@@ -100,10 +104,11 @@ def _unzigzag(u: int) -> int:
     return (u >> 1) ^ -(u & 1)
 
 
-def _body(body: bytes, fields: list[dict], first_cycle: int, header_time: float) -> list[list[int]]:
-    """Section 5: a body (no specials, strings or Sun parameters here) -> columns of q."""
+def _body(body: bytes, fields: list[dict], first_cycle: int, header_time: float) -> tuple[list, dict, dict]:
+    """Section 5: a body (without Sun parameters) -> columns of q, the special cells
+    ``{(row, column): value}`` and the strings ``{row: [text, ...]}``."""
     n, cols, flags = struct.unpack_from("<HHB", body, 0)
-    assert cols == len(fields) and flags == 0
+    assert cols == len(fields) and not flags & 4
     at = 5
     kind = list(body[at : at + cols])
     at += cols
@@ -128,6 +133,7 @@ def _body(body: bytes, fields: list[dict], first_cycle: int, header_time: float)
                         at += 1
     bits = "".join(f"{x:08b}" for x in body[at:])
     pos = 0
+    coded = False
     for c in range(cols):
         if wcode[c] & 15 != 5:
             continue
@@ -141,7 +147,30 @@ def _body(body: bytes, fields: list[dict], first_cycle: int, header_time: float)
             m = max(cls - 1, 0)
             u[c][r] = 0 if cls == 0 else (1 << m) | (int(bits[pos : pos + m], 2) if m else 0)
             pos += m
-    assert set(bits[pos:]) <= {"0"} and len(bits) - pos < 8  # padded to a byte, nothing after
+            coded = True
+    pad = -pos % 8 if coded else 0
+    assert set(bits[pos : pos + pad]) <= {"0"}  # padded with zero bits to a byte
+    at += (pos + pad) // 8
+    special = {}
+    if flags & 1:  # section 5.6
+        (count,) = struct.unpack_from("<H", body, at)
+        at += 2
+        rows = struct.unpack_from(f"<{count}H", body, at)
+        cells = struct.unpack_from(f"<{count}H", body, at + 2 * count)
+        codes = body[at + 4 * count : at + 5 * count]
+        at += 5 * count
+        for r, c, code in zip(rows, cells, codes, strict=True):
+            if code == 4:  # RAW
+                (special[r, c],) = struct.unpack_from("<d", body, at)
+                at += 8
+            else:
+                special[r, c] = (None, math.nan, math.inf, -math.inf)[code]
+    strings = {}
+    if flags & 2:  # section 5.7
+        (length,) = struct.unpack_from("<I", body, at)
+        strings = dict(json.loads(body[at + 4 : at + 4 + length].decode()))
+        at += 4 + length
+    assert at == len(body)
     q = []
     for c, f in enumerate(fields):
         F = [_unzigzag(x) for x in u[c]]
@@ -176,7 +205,35 @@ def _body(body: bytes, fields: list[dict], first_cycle: int, header_time: float)
             q[c] = [q[c][i] + 1 + max(range(len(probs)), key=lambda j, i=i: (q[probs[j]][i], -j))
                     for i in range(n)]
     assert not {6} & set(kind)  # no Sun columns in the example
-    return q
+    return q, special, strings
+
+
+def _values(q: list, special: dict, fields: list[dict]) -> list[list]:
+    """Section 3's kinds: integers -> values, the special cells over them."""
+    out = []
+    for c, f in enumerate(fields):
+        if f["kind"] == "enum":
+            got = [f["choices"][x] if 0 <= x < len(f["choices"]) else None for x in q[c]]
+        elif f["kind"] == "int":
+            got = list(q[c])
+        else:
+            got = [x * f["step"] for x in q[c]]
+        for (r, cc), v in special.items():
+            if cc == c:
+                got[r] = v
+        out.append(got)
+    return out
+
+
+def _column_name(f: dict) -> str:
+    return "time [s]" if f["name"] == "time_s" else (
+        f["name"] if f["kind"] != "float" else f"{f['name']} [{f['unit']}]")
+
+
+def _same(a: list, b: list) -> bool:
+    return len(a) == len(b) and all(
+        x == y or (isinstance(x, float) and isinstance(y, float) and math.isnan(x) and math.isnan(y))
+        for x, y in zip(a, b, strict=True))
 
 
 def test_the_worked_example_decodes_by_following_the_spec():
@@ -196,20 +253,13 @@ def test_the_worked_example_decodes_by_following_the_spec():
     flags, k, first_cycle, records = struct.unpack(">BHIH", tier["user_data"][:9])
     assert (flags, k, first_cycle, records) == (0, 1, 0, 6)
     body = zstandard.ZstdDecompressor().decompress(ZSTD_MAGIC + tier["user_data"][9:])  # magicless
-    q = _body(body, fields, first_cycle, tier["time"])
+    q, special, strings = _body(body, fields, first_cycle, tier["time"])
+    assert not special and not strings
 
     decoded = decode(packets_in=list(packets.items())).decisions
     records_in = spec_tables.example_records()
-    for c, f in enumerate(fields):
-        if f["kind"] == "enum":
-            got = [f["choices"][x] for x in q[c]]
-        elif f["kind"] == "int":
-            got = q[c]
-        else:
-            got = [x * f["step"] for x in q[c]]
-        column = "time [s]" if f["name"] == "time_s" else (
-            f["name"] if f["kind"] != "float" else f"{f['name']} [{f['unit']}]")
-        assert decoded[column].to_list() == got, f["name"]
+    for f, got in zip(fields, _values(q, special, fields), strict=True):
+        assert decoded[_column_name(f)].to_list() == got, f["name"]
         where, _, sub = f["key"].partition("/")
         for r, record in zip(range(len(got)), records_in, strict=True):
             sent = record[where][sub] if sub else record[f["key"]]
@@ -219,3 +269,36 @@ def test_the_worked_example_decodes_by_following_the_spec():
                 assert got[r] == layout["actions"][sent]
             else:
                 assert got[r] == sent
+
+
+def test_specials_and_strings_read_by_the_spec_as_the_decoder_reads_them(tmp_path):
+    records = spec_tables.example_records() * 2
+    records = [{**copy.deepcopy(r), "cycle": i, "time_s": 1000.0 + 10.0 * i} for i, r in enumerate(records)]
+    odd = {3: None, 4: math.nan, 5: math.inf, 6: -math.inf, 7: 1e300}
+    for i, v in odd.items():
+        records[i] = {**records[i], "telemetry": {"BATT_V": v}}
+    del records[8]["probs"]["charge"]
+    records[2] = {**records[2], "problems": ["BATT_V: below its valid range"]}
+    enc = Encoder(PacketConfig(use_dictionary=False), tmp_path, spec_tables.example_layout(), fsync=False)
+    for r in records:
+        enc.add_decision(r)
+    enc.close()
+    packets = {p.name: p.read_bytes() for p in sorted(tmp_path.glob("*.pkt"))}
+    read = [_packet(raw) for raw in packets.values()]
+    layout = _layout(next(p for p in read if p["apid"] == _meta_apid(read)))
+    fields = layout["streams"][0]["fields"]
+    (tier,) = [p for p in read if p["apid"] == 0x100]
+    _, _, first_cycle, _ = struct.unpack(">BHIH", tier["user_data"][:9])
+    body = zstandard.ZstdDecompressor().decompress(ZSTD_MAGIC + tier["user_data"][9:])
+    q, special, strings = _body(body, fields, first_cycle, tier["time"])
+    assert strings == {2: records[2]["problems"]}
+    assert len(special) == len(odd) + 1
+
+    got = decode(packets_in=list(packets.items())).decisions
+    for f, values in zip(fields, _values(q, special, fields), strict=True):
+        assert _same(got[_column_name(f)].to_list(), values), f["name"]
+    assert got["problems"].to_list()[2] == records[2]["problems"]
+
+
+def _meta_apid(read: list[dict]) -> int:
+    return next(p["apid"] for p in read if p["user_data"][:4] == ZSTD_MAGIC)
