@@ -10,9 +10,9 @@ import pytest
 from flight_bundle.records import csv_records
 from flight_bundle.translator import (
     Translator,
-    dcm_from_mrp,
+    dcm_from_mrp_columns,
     dcm_from_rpy,
-    mrp_from_dcm,
+    mrp_from_rpy_columns,
     rpy_from_dcm,
 )
 from schemas.errors import TelemetryError
@@ -77,9 +77,9 @@ def test_dcm_rpy_mrp_round_trip():
         BN = dcm_from_rpy(roll, pitch, yaw)
         assert np.allclose(BN @ BN.T, np.eye(3), atol=1e-12)
         assert np.allclose(rpy_from_dcm(BN), (roll, pitch, yaw), atol=1e-9)
-        sigma = mrp_from_dcm(BN)
+        sigma = np.array(mrp_from_rpy_columns(roll, pitch, yaw))
         assert np.linalg.norm(sigma) <= 1 + 1e-12
-        assert np.allclose(dcm_from_mrp(sigma), BN, atol=1e-12)
+        assert np.allclose(np.reshape(dcm_from_mrp_columns(sigma), (3, 3)), BN, atol=1e-12)
     # Schaub & Junkins: R1(roll) alone is [[1,0,0],[0,c,s],[0,-s,c]]
     assert np.allclose(dcm_from_rpy(0.3, 0, 0), [[1, 0, 0], [0, math.cos(0.3), math.sin(0.3)],
                                                 [0, -math.sin(0.3), math.cos(0.3)]])

@@ -228,7 +228,7 @@ def _bodies(items):
 def _predictor_stream(n):
     """Integer columns for every predictor: within a column, and across (probabilities,
     action, a sun sensor consistent with the attitude and the position's shadow)."""
-    from flight_bundle.downlink.derive import dcm_from_rpy
+    from flight_bundle.translator import dcm_from_rpy_columns
     from schemas.packet import FieldSpec, StreamLayout
 
     rng = np.random.default_rng(n)
@@ -249,7 +249,8 @@ def _predictor_stream(n):
     r = 6900e3 * np.stack([np.cos(u), np.sin(u), np.zeros(n)], axis=1)
     q_r = np.rint(r / 1e3 / 0.01).astype(np.int64)
     s_n = np.array([0.6, 0.8, 0.0])
-    sun = np.einsum("rij,j->ri", dcm_from_rpy(np.radians(q_a * 0.01)), s_n)
+    bn = np.stack(dcm_from_rpy_columns(*np.radians(q_a * 0.01).T), axis=-1).reshape(-1, 3, 3)
+    sun = np.einsum("rij,j->ri", bn, s_n)
     sun[(r @ s_n) < 0] = 0.0  # the shadow of a 6900 km orbit: every point with r.s < 0
     q_s = np.rint(sun / 1e-3).astype(np.int64)
     ints = np.column_stack([*cols, q_p, np.argmax(q_p, axis=1) + 1, q_a, q_r, q_s]).astype(np.int64)
