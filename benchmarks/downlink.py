@@ -6,12 +6,11 @@ the observation, and the trained lime agent flies it (``tests/data/lime_agent``,
 produces: its action probabilities are the recommendations the bundle would downlink), or with
 ``--flown-by rule`` the rule the first four sessions measured on (charge when the battery is
 low, desaturate when a wheel is high, else drift; probabilities a softmax of its scores). Prints:
-bytes per decision record with all tiers against CSV+gzip of the same records at the same
-precision (plain zstd, and with the dictionary a bundle ships: trained as the bundle stage does on
-a short twin rollout of its own, with and without the prefix codes it ships beside it), the same
-with a trained zstd dictionary in small (10-record)
-packets, encode cost per record, decode throughput, and the worst round-trip error in units of
-the declared step.
+bytes per decision record against CSV+gzip of the same records at the same precision, by packet
+size and zstd level without prefix codes, then with the prefix codes a bundle ships (trained as
+the bundle stage trains them, on a twin rollout of its own); encode cost per record, decode
+throughput, and the worst round-trip error in units of the declared step; and leaves the
+shipped outbox for a fresh-process ``pipeline downlink decode``.
 
     .venv/bin/python benchmarks/downlink.py [--days 182.5] [--cache /tmp/lime-rollout.pkl] [--flown-by rule]
 """
@@ -31,7 +30,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import zstandard
 
 #: What flies the rollouts: ``agent``, the trained lime agent that ``make run`` produces
 #: (``tests/data/lime_agent``; its probabilities are the recommendations a bundle would make),
@@ -140,8 +138,8 @@ def cached_rollout(mission, days: float, cache: Path | None, flown_by: str = "ag
 
 def lime_inputs(ap: argparse.ArgumentParser | None = None):
     """``--cache`` and ``--days`` added to ``ap`` (its own options too) and parsed; returns
-    ``(args, mission, records, plain)``: lime, its rollout (:func:`cached_rollout`) and its
-    packet settings without the dictionary, what every downlink benchmark starts from."""
+    ``(args, mission, records, config)``: lime, its rollout (:func:`cached_rollout`) and its
+    packet settings, what every downlink benchmark starts from."""
     from pipeline.downlink.decode import packet_config_for
     from schemas.loader import load_mission
 
@@ -152,37 +150,14 @@ def lime_inputs(ap: argparse.ArgumentParser | None = None):
     args = ap.parse_args()
     mission = load_mission(Path(__file__).parents[1] / "missions" / "lime.yaml")
     records = cached_rollout(mission, args.days, args.cache, args.flown_by)
-    plain = packet_config_for(mission).model_copy(update={"use_dictionary": False})
-    return args, mission, records, plain
+    return args, mission, records, packet_config_for(mission)
 
-def layout_of(mission, config, dictionary_id: int = 0, codes=None):
+def layout_of(mission, config, codes=None):
     """The packet layout ``mission``'s encoder writes under ``config`` (and its decoder reads)."""
     from schemas.packet import build_layout
 
     return build_layout(config, mission.observation_spec, mission.action_spec,
-                        mission.translator_config, mission.name, dictionary_id, codes)
-
-
-def capture_bodies(config, layout, records) -> list[tuple]:
-    """``(body, chosen residual tuple, ints, specials, strings, rels, head base)`` of every column body the
-    encoder writes for ``records`` (``wire.encode_body`` spied on during one encode)."""
-    from flight_bundle.downlink import wire
-
-    got = []
-    orig = wire.encode_body
-
-    def spy(ints, specials, strings, rels=(), choice=None, base=None, codes=()):
-        body = orig(ints, specials, strings, rels, choice, base, codes)
-        got.append((body, choice if choice is not None else wire.residuals(ints, rels), ints,
-                    specials, strings, rels, base))
-        return body
-
-    wire.encode_body = spy
-    try:
-        encode(config, layout, records, Path(tempfile.mkdtemp(prefix="capture-")))
-    finally:
-        wire.encode_body = orig
-    return got
+                        mission.translator_config, mission.name, codes)
 
 
 def csv_gzip_bytes(layout, records) -> int:
@@ -205,12 +180,11 @@ def csv_gzip_bytes(layout, records) -> int:
     return len(gzip.compress(buf.getvalue().encode(), 9))
 
 
-def encode(config, layout, records, out: Path, dictionary=None, collect=False):
+def encode(config, layout, records, out: Path, collect=False):
     from flight_bundle.downlink import Encoder
 
-    enc = Encoder(config, out, layout, dictionary=dictionary, fsync=False)
+    enc = Encoder(config, out, layout, fsync=False)
     if collect:
-        enc.collect_bodies = []
         enc.collect_inputs = []
     t, c = time.perf_counter(), time.process_time()
     for r in records:
@@ -222,21 +196,18 @@ def encode(config, layout, records, out: Path, dictionary=None, collect=False):
     return enc, dt, [(f.name, f.read_bytes()) for f in files]
 
 
-def train_shipped(mission, plain, flown_by: str, days: float | None = None, threshold_bits: float | None = None):
-    """``(dictionary, codes, trainer)``: the prefix codes and dictionary a bundle ships, trained as
-    the bundle stage trains them (``pipeline.downlink.tables.train_tables``) on a twin
-    rollout of ``days`` (default: the bundle's) with other seeds than the benchmarks' records;
-    ``trainer`` is the code-free encoder of that rollout (its ``collect_bodies`` train the
-    dictionary alone)."""
-    from pipeline.downlink.tables import CODE_THRESHOLD_BITS, TRAIN_DAYS, train_tables
+def train_shipped(mission, config, flown_by: str, days: float | None = None, threshold_bits: float | None = None):
+    """The prefix codes a bundle ships, trained as the bundle stage trains them
+    (``pipeline.downlink.tables.train_codes``) on a twin rollout of ``days`` (default: the
+    bundle's) with other seeds than the benchmarks' records, and how many bodies they saw."""
+    from pipeline.downlink.tables import CODE_THRESHOLD_BITS, TRAIN_DAYS, train_codes
 
-    layout = layout_of(mission, plain)
+    layout = layout_of(mission, config)
     training = rollout(mission, TRAIN_DAYS if days is None else days, seed0=1000, flown_by=flown_by)
-    trainer, _, _ = encode(plain, layout, training, Path(tempfile.mkdtemp(prefix="downlink-train-")), collect=True)
-    zdict, codes = train_tables(trainer.collect_inputs, layout, lambda c: layout_of(mission, plain, 0, c),
-                                plain.zstd_level,
-                                threshold_bits=CODE_THRESHOLD_BITS if threshold_bits is None else threshold_bits)
-    return zdict, codes, trainer
+    trainer, _, _ = encode(config, layout, training, Path(tempfile.mkdtemp(prefix="downlink-train-")), collect=True)
+    codes = train_codes(layout, trainer.collect_inputs,
+                        CODE_THRESHOLD_BITS if threshold_bits is None else threshold_bits)
+    return codes, len(trainer.collect_inputs)
 
 
 def csv_gzip_per_window(layout, records, window_s: float) -> int:
@@ -261,18 +232,18 @@ def print_by_apid(files, n: int) -> None:
     print("  by APID: " + ", ".join(f"0x{a:03x} {v / n:.1f} B/record" for a, v in sorted(per_apid.items())))
 
 
-def timed_decode(files, label: str, dictionaries=()):
+def timed_decode(files, label: str):
     """Decode ``files`` five times; prints the best wall and CPU throughput, returns the result."""
     import resource
 
     from pipeline.downlink.decode import decode
 
-    decode(packets_in=files[:50], dictionaries=dictionaries)  # warm: imports
+    decode(packets_in=files[:50])  # warm: imports
     best = cpu = math.inf
     for _ in range(5):
         t, c = time.perf_counter(), time.process_time()
         r0 = resource.getrusage(resource.RUSAGE_SELF)
-        d = decode(packets_in=files, dictionaries=dictionaries)
+        d = decode(packets_in=files)
         r1 = resource.getrusage(resource.RUSAGE_SELF)
         best = min(best, time.perf_counter() - t)
         if time.process_time() - c < cpu:
@@ -314,11 +285,11 @@ def main() -> None:
     ap.add_argument("--code-threshold", type=float, default=None,
                     help="[bit/value] columns costlier than this get prefix codes (default: the bundle's)")
     ap.add_argument("--train-days", type=float, default=None,
-                    help="[d] twin time the shipped codes and dictionary are trained on (default: the bundle's)")
+                    help="[d] twin time the shipped codes are trained on (default: the bundle's)")
     args = ap.parse_args()
 
-    from flight_bundle.downlink import dictionary_id
-    from pipeline.downlink.decode import decode, packet_config_for
+    from pipeline.downlink.decode import packet_config_for
+    from pipeline.downlink.tables import TRAIN_DAYS
     from schemas.loader import load_mission
 
     mission = load_mission(Path(__file__).parents[1] / "missions" / "lime.yaml")
@@ -329,108 +300,64 @@ def main() -> None:
           f"({time.perf_counter() - t:.0f} s; actions "
           + ", ".join(f"{a} {acts.count(a) / len(acts):.0%}" for a in mission.action_spec.names) + ")")
     config = packet_config_for(mission)
-    plain = config.model_copy(update={"use_dictionary": False})
-    layout = layout_of(mission, plain)
+    layout = layout_of(mission, config)
     n = len(records)
     tmp = Path(tempfile.mkdtemp(prefix="downlink-bench-"))
-    print(f"declared precisions: time {plain.time_step_s:g} s, probabilities "
-          f"{plain.probability_step:g}, observation {plain.observation_step:g}, telemetry "
+    print(f"declared precisions: time {config.time_step_s:g} s, probabilities "
+          f"{config.probability_step:g}, observation {config.observation_step:g}, telemetry "
           + ", ".join(f"{f.name.removeprefix('tlm.')} {f.step:g} {f.unit}"
                       for s in layout.streams for f in s.fields if f.name.startswith("tlm.")))
     csvgz = csv_gzip_bytes(layout, records)
-    csvgz_w = csv_gzip_per_window(layout, records, plain.pass_interval_s)
+    csvgz_w = csv_gzip_per_window(layout, records, config.pass_interval_s)
     print(f"CSV+gzip -9, same records, same precision: {csvgz / n:.1f} B/record as one file, "
-          f"{csvgz_w / n:.1f} B/record gzipped per {plain.pass_interval_s / 3600:g} h window")
-    print(f"packet size and zstd level ({plain.pass_interval_s / 3600:g} h windows, all tiers, "
+          f"{csvgz_w / n:.1f} B/record gzipped per {config.pass_interval_s / 3600:g} h window")
+    print(f"packet size and zstd level ({config.pass_interval_s / 3600:g} h windows, no prefix codes, "
           "meta packets included):")
-    for size, level in ((1024, 3), (4096, 3), (16384, 3), (plain.max_packet_bytes, 12),
-                        (plain.max_packet_bytes, 19)):
-        cfg = plain.model_copy(update={"max_packet_bytes": size, "zstd_level": level})
+    for size, level in ((1024, 3), (4096, 3), (16384, 3), (config.max_packet_bytes, 12),
+                        (config.max_packet_bytes, 19)):
+        cfg = config.model_copy(update={"max_packet_bytes": size, "zstd_level": level})
         e_, _, fs = encode(cfg, layout, records, tmp / f"size{size}-{level}")
         tot = sum(len(b) for _, b in fs)
         print(f"  max {size:5d} B, level {level:2d}: {len(fs):5d} packets, {tot / n:6.1f} B/record "
               f"({csvgz / tot:.1f}x smaller than one-file CSV+gzip, {csvgz_w / tot:.1f}x than "
               f"per-window), encode {e_.cpu_s / n * 1e6:.1f} us/record CPU")
-    enc, dt, files = encode(plain, layout, records, tmp / "full")
+    enc, dt, files = encode(config, layout, records, tmp / "full")
     total = sum(len(b) for _, b in files)
-    print(f"chosen ({plain.max_packet_bytes} B, level {plain.zstd_level}): {len(files)} packets, "
+    print(f"no prefix codes ({config.max_packet_bytes} B, level {config.zstd_level}): {len(files)} packets, "
           f"max {max(len(b) for _, b in files)} B, {total / n:.1f} B/record, "
           f"{csvgz / total:.1f}x smaller than CSV+gzip (one file), {csvgz_w / total:.1f}x (per window)")
     print_by_apid(files, n)
     print(f"encode cost: {dt / n * 1e6:.1f} us/record wall, {enc.cpu_s / n * 1e6:.1f} us/record "
           "CPU (outbox writes included, no fsync)")
-    d = timed_decode(files, "decode, no dictionary")
+    d = timed_decode(files, "decode, no prefix codes")
     worst = round_trip_worst(layout, records, d)
     print(f"round trip: worst |decoded - sent| = {worst:.4f} step (bound 0.5), "
           f"damaged {len(d.damaged)}, gaps {len(d.gaps)}")
-    # what ships: prefix codes and a dictionary trained as the bundle stage trains them
-    # (pipeline.downlink.tables), on a short twin rollout of its own (other seeds), then the
-    # six months encoded with them; and with the dictionary alone (the fifth session's bundles)
-    from pipeline.downlink.tables import TRAIN_DAYS, train
-
+    # what ships: prefix codes trained as the bundle stage trains them (pipeline.downlink.tables),
+    # on a twin rollout of its own (other seeds), then the six months encoded with them
     train_days = TRAIN_DAYS if args.train_days is None else args.train_days
     t = time.perf_counter()
-    shipped, codes, train_enc = train_shipped(mission, plain, args.flown_by, train_days, args.code_threshold)
+    codes, bodies = train_shipped(mission, config, args.flown_by, train_days, args.code_threshold)
     trained_s = time.perf_counter() - t
-    ship_layout = layout_of(mission, config, dictionary_id(shipped), codes)
-    dict_only = train(train_enc.collect_bodies, plain.zstd_level)
-    dict_layout = layout_of(mission, config, dictionary_id(dict_only))
-    enc_d, dt_d, files_d = encode(config, dict_layout, records, tmp / "dict-only", dictionary=dict_only)
-    total_d = sum(len(b) for _, b in files_d)
-    print(f"dictionary alone ({len(dict_only)} B, no prefix codes): {total_d / n:.1f} B/record "
-          f"({csvgz / total_d:.1f}x smaller than one-file CSV+gzip, {csvgz_w / total_d:.1f}x than per-window); "
-          f"encode {dt_d / n * 1e6:.1f} us/record wall, {enc_d.cpu_s / n * 1e6:.1f} us/record CPU")
-    timed_decode(files_d, "decode, dictionary alone", dictionaries=[dict_only])
-    enc_s, dt_s, files_s = encode(config, ship_layout, records, tmp / "shipped", dictionary=shipped)
+    ship_layout = layout_of(mission, config, codes)
+    enc_s, dt_s, files_s = encode(config, ship_layout, records, tmp / "shipped")
     total_s = sum(len(b) for _, b in files_s)
-    print(f"shipped codes and dictionary (prefix codes for {len(codes)} columns, a {len(shipped)} B "
-          f"dictionary, trained on {len(train_enc.collect_inputs)} bodies of a {train_days:g} d twin "
-          f"rollout with other seeds in {trained_s:.1f} s): {len(files_s)} packets, {total_s / n:.2f} "
+    print(f"shipped (prefix codes for {len(codes)} columns trained on {bodies} bodies of a {train_days:g} d "
+          f"twin rollout with other seeds in {trained_s:.1f} s): {len(files_s)} packets, {total_s / n:.2f} "
           f"B/record ({csvgz / total_s:.2f}x smaller than one-file CSV+gzip, {csvgz_w / total_s:.2f}x "
           f"than per-window); encode {dt_s / n * 1e6:.1f} us/record wall, {enc_s.cpu_s / n * 1e6:.1f} "
           "us/record CPU")
     print_by_apid(files_s, n)
-    ds = timed_decode(files_s, "decode, shipped codes and dictionary", dictionaries=[shipped])
+    ds = timed_decode(files_s, "decode, shipped")
     worst = round_trip_worst(ship_layout, records, ds)
-    print(f"round trip (shipped codes and dictionary): worst |decoded - sent| = {worst:.4f} step (bound 0.5), "
-          f"damaged {len(ds.damaged)}, gaps {len(ds.gaps)}; without the dictionary "
-          f"{len(decode(packets_in=files_s[:40]).damaged)} of the first 40 packets are refused")
-    # small packets: 10-record windows, with and without a trained dictionary
-    small = plain.model_copy(update={"pass_interval_s": 10 * mission.episode.decision_interval})
-    half = n // 2
-    train_enc, _, _ = encode(small, layout, records[:half], tmp / "train", collect=True)
-    zdict = zstandard.train_dictionary(4096, train_enc.collect_bodies, level=config.zstd_level)
-    raw = zdict.as_bytes()
-    dl = layout_of(mission, config, dictionary_id=dictionary_id(raw))
-    _, _, nodict = encode(small, layout, records[half:], tmp / "nodict")
-    _, _, withdict = encode(config.model_copy(update={"pass_interval_s": small.pass_interval_s}),
-                            dl, records[half:], tmp / "dict", dictionary=raw)
-    meta = {layout.meta_apid, dl.meta_apid}
-    def data_bytes(fs):
-        return sum(len(b) for name, b in fs if int(name.split("_")[1], 16) not in meta)
-    a, b = data_bytes(nodict), data_bytes(withdict)
-    m = n - half
-    print(f"10-record packets (second half, meta excluded): {a / m:.1f} B/record without, "
-          f"{b / m:.1f} B/record with a {len(raw)} B dictionary trained on the first half "
-          f"({(1 - b / a) * 100:.0f}% smaller)")
-    dd = decode(packets_in=withdict, dictionaries=[raw])
-    print(f"dictionary round trip: {dd.decisions.height} rows, damaged {len(dd.damaged)}")
-    # full 6 h windows with a dictionary trained on the first half's 6 h bodies
-    train6, _, _ = encode(plain, layout, records[:half], tmp / "train6", collect=True)
-    for level in (plain.zstd_level, 19):
-        z6 = zstandard.train_dictionary(4096, train6.collect_bodies, level=level).as_bytes()
-        d6 = layout_of(mission, config, dictionary_id=dictionary_id(z6))
-        c6 = config.model_copy(update={"zstd_level": level})
-        p6 = plain.model_copy(update={"zstd_level": level})
-        e_a, _, a6 = encode(p6, layout, records[half:], tmp / f"nodict6-{level}")
-        e_b, _, b6 = encode(c6, d6, records[half:], tmp / f"dict6-{level}", dictionary=z6)
-        meta6 = {layout.meta_apid, d6.meta_apid}
-        a_, b_ = (sum(len(b) for nm, b in fs if int(nm.split("_")[1], 16) not in meta6) for fs in (a6, b6))
-        print(f"6 h windows (second half, meta excluded), zstd {level}: {a_ / m:.1f} B/record without, "
-              f"{b_ / m:.1f} with a {len(z6)} B dictionary ({(1 - b_ / a_) * 100:.0f}% smaller; "
-              f"{csvgz / n / (b_ / m):.1f}x smaller than one-file CSV+gzip), encode "
-              f"{e_b.cpu_s / m * 1e6:.1f} us/record CPU; round trip damaged "
-              f"{len(decode(packets_in=b6, dictionaries=[z6]).damaged)}")
+    print(f"round trip (shipped): worst |decoded - sent| = {worst:.4f} step (bound 0.5), "
+          f"damaged {len(ds.damaged)}, gaps {len(ds.gaps)}")
+    out = tmp / "shipped-outbox"
+    out.mkdir()
+    for name, data in files_s:
+        (out / name).write_bytes(data)
+    print(f"shipped outbox for a fresh-process decode: {out} "
+          f"(/usr/bin/time pipeline downlink decode {out} --out d.parquet)")
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
 
 

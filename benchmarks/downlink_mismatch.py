@@ -1,13 +1,11 @@
 """The prefix codes on flight telemetry noisier than the twin they were trained on.
 
-The codes (and the dictionary) are trained as the bundle stage trains them, on the clean twin;
+The codes are trained as the bundle stage trains them, on the clean twin;
 the six-month lime rollout of ``benchmarks/downlink.py`` is then sent as it was and with noise
 the twin does not have added to some telemetry columns (the sun sensors and the battery
 current by default), its observation re-derived from the noisy telemetry by the mission's
 translator and the recommendation re-made from it, as onboard. Prints bytes per record with
-the codes as a bundle ships them (wire schema 8: a packet sends a coded column as byte planes
-where its codewords would take more bits), with every coded column coded whatever it costs
-(schema 7), and with the dictionary alone; and the round trip of the shipped packets.
+the codes as a bundle ships them and without them; and the round trip of the shipped packets.
 
     .venv/bin/python benchmarks/downlink_mismatch.py --cache /tmp/dl182a.pkl [--noise CSS_SUN_X=0.01 ...]
 """
@@ -60,37 +58,27 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--noise", nargs="*", default=None, metavar="COLUMN=SIGMA",
                     help=f"noise added per column (default: {NOISE})")
-    args, mission, records, plain = lime_inputs(ap)
+    args, mission, records, config = lime_inputs(ap)
     noise = NOISE if args.noise is None else {k: float(v) for k, v in (a.split("=") for a in args.noise)}
 
-    from flight_bundle.downlink import dictionary_id, prefix
-    from pipeline.downlink.decode import decode, packet_config_for
-    from pipeline.downlink.tables import TRAIN_DAYS, train
+    from pipeline.downlink.decode import decode
+    from pipeline.downlink.tables import TRAIN_DAYS
 
-    config = packet_config_for(mission)
     tmp = Path(tempfile.mkdtemp(prefix="downlink-mismatch-"))
-    shipped, codes, trainer = train_shipped(mission, plain, args.flown_by)
-    ship = layout_of(mission, config, dictionary_id(shipped), codes)
-    alone = train(trainer.collect_bodies, plain.zstd_level)
-    alone_layout = layout_of(mission, config, dictionary_id(alone))
-    print(f"codes for {len(codes)} columns and a dictionary trained on {TRAIN_DAYS:g} d of the clean twin; "
+    codes, _ = train_shipped(mission, config, args.flown_by)
+    ship = layout_of(mission, config, codes)
+    plain = layout_of(mission, config)
+    print(f"codes for {len(codes)} columns trained on {TRAIN_DAYS:g} d of the clean twin; "
           f"noise: " + ", ".join(f"{k} {v:g}" for k, v in noise.items()))
     n = len(records)
     for name, recs in (("as the twin flew it", records), ("with the noise", noisy(records, mission, args.flown_by,
                                                                                    noise))):
-        _, _, sent = encode(config, ship, recs, tmp / f"{name}-shipped", dictionary=shipped)
-        code_columns = prefix.code_columns
-        prefix.code_columns = lambda u, c, limit=None, f=code_columns: f(u, c)  # every coded column coded
-        try:
-            _, _, forced = encode(config, ship, recs, tmp / f"{name}-forced", dictionary=shipped)
-        finally:
-            prefix.code_columns = code_columns
-        _, _, plain_sent = encode(config, alone_layout, recs, tmp / f"{name}-alone", dictionary=alone)
-        b = [sum(len(x) for _, x in files) / n for files in (sent, forced, plain_sent)]
-        d = decode(packets_in=sent, dictionaries=[shipped])
-        print(f"{name}: {b[0]:.2f} B/record as shipped (schema 8), {b[1]:.2f} with every coded column coded, "
-              f"{b[2]:.2f} with the dictionary alone; round trip worst {round_trip_worst(ship, recs, d):.4f} "
-              f"step, damaged {len(d.damaged)}")
+        _, _, sent = encode(config, ship, recs, tmp / f"{name}-shipped")
+        _, _, plain_sent = encode(config, plain, recs, tmp / f"{name}-plain")
+        b = [sum(len(x) for _, x in files) / n for files in (sent, plain_sent)]
+        d = decode(packets_in=sent)
+        print(f"{name}: {b[0]:.2f} B/record as shipped, {b[1]:.2f} without the prefix codes; "
+              f"round trip worst {round_trip_worst(ship, recs, d):.4f} step, damaged {len(d.damaged)}")
     print(f"load average {os.getloadavg()[0]:.1f}")
 
 

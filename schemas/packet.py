@@ -14,9 +14,7 @@ APID                  stream              content
 ``apid_base + t``     decision tier ``t``  column-wise records (tier 0 decision, 1 observation,
                                           2 raw telemetry by default), joined on ``cycle``
 ``apid_base + 0x10``  events              update accepted/rejected/rolled back, errors, health
-``apid_base + 0x1F``  meta                this layout (JSON, with the prefix codes); the zstd
-                                          dictionary stays on the ground, in the bundle
-                                          (:data:`DICTIONARY_FILE`)
+``apid_base + 0x1F``  meta                this layout (JSON, with the prefix codes)
 ====================  ==================  =================================================
 
 Every value field is quantised to its declared ``step`` (in its unit), so decoding is exact to
@@ -39,14 +37,10 @@ from schemas.telemetry import TranslatorConfig, parse_signal, signal_dimension
 
 #: Wire format version written in every packet's secondary header; the decoder reads this one
 #: only. Bump it on any change of the wire, with ``docs/downlink.md`` in the same commit.
-SCHEMA_VERSION = 8
+SCHEMA_VERSION = 9
 #: Offsets from ``apid_base`` of the non-tier streams.
 EVENTS_OFFSET = 0x10
 META_OFFSET = 0x1F
-#: The bundle file holding the trained zstd dictionary of the decision tiers (optional): the
-#: onboard encoder compresses with it, each packet's zstd frame names its id, and the ground
-#: decoder reads it from the bundle (``pipeline downlink decode --bundle DIR``).
-DICTIONARY_FILE = "downlink.zdict"
 #: The bundle file holding the trained prefix codes (optional, JSON ``{field name: [code
 #: length of each class]}``): the bundle's layout carries them to the encoder and, in the meta
 #: packets, to the ground.
@@ -83,11 +77,8 @@ class PacketConfig(Frozen):
         pass_interval_s: [s] Record time between passes; the encoder flushes at each boundary.
         apid_base: First APID of this bundle's streams (11-bit APID space).
         zstd_level: zstd compression level of the payloads.
-        use_dictionary: Compress with the trained tables shipped in the bundle, when present:
-            the zstd dictionary (:data:`DICTIONARY_FILE`) and the prefix codes
-            (:data:`CODES_FILE`).
-        prefix_codes: With ``use_dictionary``, the prefix codes too (false: the dictionary
-            alone; the bundle stage then trains none).
+        prefix_codes: Send the columns the bundle ships prefix codes for (:data:`CODES_FILE`)
+            coded (false: the bundle stage trains none).
         time_step_s: [s] Quantisation step of ``time_s``.
         probability_step: Quantisation step of the action probabilities.
         observation_step: Quantisation step of the observation, in normalised units (the
@@ -108,7 +99,6 @@ class PacketConfig(Frozen):
     pass_interval_s: float = Field(default=6 * 3600.0, gt=0)
     apid_base: int = Field(default=0x100, ge=0, le=0x7FF - META_OFFSET)
     zstd_level: int = Field(default=3, ge=1, le=22)  # lime: 7 (missions/lime.yaml)
-    use_dictionary: bool = True
     prefix_codes: bool = True
     time_step_s: float = Field(default=1e-3, gt=0)
     probability_step: float = Field(default=1e-4, gt=0)
@@ -212,7 +202,6 @@ class PacketLayout(Frozen):
         streams: Decision tiers, tier 0 first; every stream starts with ``cycle``.
         events_apid: APID of the event stream.
         meta_apid: APID of the meta stream.
-        dictionary_id: zstd dictionary id the payloads are compressed with, 0 for none.
         translator: The bundle's translator config, when observation fields are residuals
             (the ground re-derives the observation from the decoded telemetry with it).
         observation: The observation spec the translator produces (same condition).
@@ -224,7 +213,6 @@ class PacketLayout(Frozen):
     streams: tuple[StreamLayout, ...]
     events_apid: int
     meta_apid: int
-    dictionary_id: int = 0
     translator: TranslatorConfig | None = None
     observation: ObservationSpec | None = None
 
@@ -265,7 +253,6 @@ def build_layout(
     actions: ActionSpec,
     translator: TranslatorConfig,
     mission: str = "",
-    dictionary_id: int = 0,
     codes: dict[str, Sequence[int]] | None = None,
 ) -> PacketLayout:
     """Lay out the decision streams from the bundle's specs and the resolved settings.
@@ -351,7 +338,6 @@ def build_layout(
         streams=streams,
         events_apid=config.apid_base + EVENTS_OFFSET,
         meta_apid=config.apid_base + META_OFFSET,
-        dictionary_id=dictionary_id,
         translator=translator if residual else None,
         observation=observation if residual else None,
     )

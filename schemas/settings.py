@@ -459,14 +459,10 @@ class DownlinkSettings(Frozen):
         pass_interval: [s] Record time between passes (the budget's window).
         apid_base: First APID of the bundle's streams (tiers, then +0x10 events, +0x1F meta).
         zstd_level: zstd compression level.
-        use_dictionary: Compress with the trained tables shipped in the bundle: a zstd
-            dictionary and prefix codes for the noisy columns (both trained by the bundle
-            stage on a twin rollout).
-        prefix_codes: With ``use_dictionary``, also the prefix codes (on lime ~2.7 B a record
-            fewer, the ground's decode ~10 % slower); false: the dictionary alone.
-        train_time: [s] Twin time the bundle stage flies the bundle for to train those tables
-            (six-month lime, agent-flown, trained on 7 / 28 / 56 / 91 d: 25.2 / 24.5 / 24.4 /
-            24.4 B/record; ~20 s of the bundle stage at 56 d).
+        prefix_codes: Send the noisy columns with prefix codes trained by the bundle stage
+            on a twin rollout (false: plain byte planes and zstd, and no codes trained).
+        train_time: [s] Twin time the bundle stage flies the bundle for to train the codes
+            (they need weeks to see the classes a column takes).
         time_precision: [s] Quantisation step of the record time.
         probability_precision: Quantisation step of the action probabilities.
         observation_precision: Quantisation step of the normalised observation.
@@ -484,7 +480,6 @@ class DownlinkSettings(Frozen):
     pass_interval: Q("time", positive=True) = 6 * 3600.0  # type: ignore[valid-type]
     apid_base: int = Field(default=0x100, ge=0, le=0x7E0)
     zstd_level: int = Field(default=3, ge=1, le=22)
-    use_dictionary: bool = True
     prefix_codes: bool = True
     train_time: Q("time", positive=True) = 56 * 86400.0  # type: ignore[valid-type]
     time_precision: Q("time", positive=True) = 1e-3  # type: ignore[valid-type]
@@ -544,7 +539,6 @@ class DownlinkSettings(Frozen):
             pass_interval_s=self.pass_interval,
             apid_base=self.apid_base,
             zstd_level=self.zstd_level,
-            use_dictionary=self.use_dictionary,
             prefix_codes=self.prefix_codes,
             time_step_s=self.time_precision,
             probability_step=self.probability_precision,

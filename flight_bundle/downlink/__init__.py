@@ -11,10 +11,9 @@ API for the serve loop::
 
 ``sink_for_bundle`` lays the fields out from the bundle's observation spec, action spec and
 telemetry columns (:func:`schemas.packet.build_layout`), with the bundle's packet settings
-(``downlink.json``) and its trained zstd dictionary (``downlink.zdict``) and prefix codes
-(``downlink.codes.json``) when it ships them;
+(``downlink.json``) and its trained prefix codes (``downlink.codes.json``) when it ships them;
 pass ``config=`` (a :class:`schemas.packet.PacketConfig`, e.g.
-``mission.downlink.packet_config(...)``) and ``dictionary=`` to override. Sequence counts
+``mission.downlink.packet_config(...)``) to override. Sequence counts
 persist in the outbox, so a restart continues them. The wire format is in
 :mod:`flight_bundle.downlink.wire`; the ground decoder is ``pipeline.downlink.decode``.
 """
@@ -24,31 +23,21 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import zstandard
-
 from flight_bundle.bundle import Bundle
 from flight_bundle.downlink.encoder import Encoder, WindowReport
 from schemas.errors import BundleError
-from schemas.packet import CODES_FILE, DICTIONARY_FILE, PacketConfig, PacketLayout, build_layout
+from schemas.packet import CODES_FILE, PacketConfig, PacketLayout, build_layout
 
 __all__ = [
-    "Encoder", "WindowReport", "codes_for_bundle", "config_for_bundle", "dictionary_for_bundle", "dictionary_id",
-    "layout_for_bundle", "sink_for_bundle",
+    "Encoder", "WindowReport", "codes_for_bundle", "config_for_bundle", "layout_for_bundle", "sink_for_bundle",
 ]
 
 
-def dictionary_id(dictionary: bytes | None) -> int:
-    """The zstd id of a trained dictionary (0 for none)."""
-    return zstandard.ZstdCompressionDict(dictionary).dict_id() if dictionary else 0
-
-
 def layout_for_bundle(
-    bundle: Bundle, config: PacketConfig, dictionary: bytes | None = None,
-    codes: dict[str, list[int]] | None = None,
+    bundle: Bundle, config: PacketConfig, codes: dict[str, list[int]] | None = None,
 ) -> PacketLayout:
     """The packet layout of a loaded :class:`flight_bundle.bundle.Bundle`: with the bundle's
-    trained prefix codes (:func:`codes_for_bundle`, or ``codes``) when ``use_dictionary`` and
-    ``prefix_codes`` are on."""
+    trained prefix codes (:func:`codes_for_bundle`, or ``codes``) when ``prefix_codes`` is on."""
     if codes is None:
         codes = codes_for_bundle(bundle)
     return build_layout(
@@ -57,8 +46,7 @@ def layout_for_bundle(
         bundle.action_spec,
         bundle.translator,
         mission=bundle.manifest.mission,
-        dictionary_id=dictionary_id(dictionary) if config.use_dictionary else 0,
-        codes=codes if config.use_dictionary and config.prefix_codes else None,
+        codes=codes if config.prefix_codes else None,
     )
 
 
@@ -104,28 +92,12 @@ def config_for_bundle(bundle: Bundle) -> PacketConfig:
     return PacketConfig(max_packet_bytes=d.max_packet_bytes, byte_budget_per_pass=d.byte_budget_per_pass)
 
 
-def dictionary_for_bundle(bundle: Bundle) -> bytes | None:
-    """The bundle's trained zstd dictionary (:data:`schemas.packet.DICTIONARY_FILE`), if any."""
-    return bundle.files.get(DICTIONARY_FILE) or None
-
-
 def sink_for_bundle(
     bundle: Bundle,
     outbox: Path,
     config: PacketConfig | None = None,
-    dictionary: bytes | None = None,
     fsync: bool = True,
 ) -> Encoder:
-    """An :class:`Encoder` for a loaded bundle, writing to ``outbox``.
-
-    The decision tiers are compressed with the bundle's trained dictionary when it ships one
-    (and ``use_dictionary`` is on), else with plain zstd; ``dictionary=`` overrides it.
-    """
+    """An :class:`Encoder` for a loaded bundle, writing to ``outbox``."""
     config = config or config_for_bundle(bundle)
-    if dictionary is None:
-        dictionary = dictionary_for_bundle(bundle)
-    if not config.use_dictionary:
-        dictionary = None
-    layout = layout_for_bundle(bundle, config, dictionary)
-    return Encoder(config, Path(outbox), layout, dictionary=dictionary, fsync=fsync)
-
+    return Encoder(config, Path(outbox), layout_for_bundle(bundle, config), fsync=fsync)

@@ -31,7 +31,6 @@ import numpy as np
 import zstandard
 from spacepackets.ccsds.spacepacket import SequenceFlags
 
-import flight_bundle.downlink.predict as predict
 import flight_bundle.downlink.prefix as prefix
 import flight_bundle.downlink.wire as wire
 from flight_bundle.downlink.derive import Deriver
@@ -57,7 +56,6 @@ class _Stream:
         self.tlm: list[tuple[int, str]] = []  # (column, telemetry column name)
         keys = [f.key for f in layout.fields]
         self.time_col = keys.index("time_s") if "time_s" in keys else None
-        self.relations = predict.relations(layout.fields)
         self.head_bases = wire.head_bases(layout.fields)
         self.codes = prefix.stream_codes(layout.fields)
         self.buf = np.zeros((0, len(keys)))  # the window's rows, filled at the flush
@@ -104,12 +102,11 @@ class Encoder:
         config: Resolved downlink settings (sizes, budget, window, zstd level).
         outbox: Directory the packets go to (created if missing).
         layout: Field layout (:func:`schemas.packet.build_layout`).
-        dictionary: zstd dictionary bytes; its id must match ``layout.dictionary_id``.
         fsync: fsync each packet file before its rename, and each state save before the
             packets it reserves for (off only for benchmarks and tests).
 
     Raises:
-        PacketError: the dictionary does not match the layout, or every state slot is damaged.
+        PacketError: every state slot is damaged.
     """
 
     def __init__(
@@ -117,7 +114,6 @@ class Encoder:
         config: PacketConfig,
         outbox: Path,
         layout: PacketLayout,
-        dictionary: bytes | None = None,
         fsync: bool = True,
     ):
         self.config = config
@@ -127,29 +123,13 @@ class Encoder:
         self.outbox.mkdir(parents=True, exist_ok=True)
         self.fsync = fsync
         self.reports: list[WindowReport] = []
-        self.collect_bodies: list[bytes] | None = None  # set to a list to sample payloads
         # set to a list to keep what each body was made of: (apid, ints, specials, strings,
         # predictor choice, head base), the arguments of wire.encode_body (code training)
         self.collect_inputs: list[tuple] | None = None
-        self._dict = None
-        if dictionary and config.use_dictionary:
-            self._dict = zstandard.ZstdCompressionDict(dictionary)
-            if self._dict.dict_id() != layout.dictionary_id:
-                raise PacketError(
-                    f"downlink encoder: dictionary id {self._dict.dict_id()} does not match the "
-                    f"layout's dictionary_id {layout.dictionary_id}; rebuild the layout with it"
-                )
-        elif layout.dictionary_id:
-            raise PacketError(
-                "downlink encoder: the layout names a zstd dictionary "
-                f"(id {layout.dictionary_id}) but none was given (or use_dictionary is off)"
-            )
-        self._plain = zstandard.ZstdCompressor(  # events and meta: standard frames
+        self._plain = zstandard.ZstdCompressor(  # events and meta
             level=config.zstd_level, write_checksum=False, write_dict_id=False
         )
-        self._zc = zstandard.ZstdCompressor(  # decision tiers: bare frames (wire.tier_compression)
-            compression_params=wire.tier_compression(config.zstd_level), dict_data=self._dict
-        )
+        self._zc = zstandard.ZstdCompressor(compression_params=wire.tier_compression(config.zstd_level))
         self._streams = [self._compile(s) for s in layout.streams]
         self._compile_flat()
         self._deriver: Deriver | None = None
@@ -268,7 +248,7 @@ class Encoder:
             mats = [self._tier_ints(s, p, b) for s, p, b in zip(self._streams, prep, bases, strict=True)]
             choices = None
             if changed is None and n:  # nothing thinned yet: every tier's predictors in one pass
-                choices = wire.residuals_many(mats, [s.relations for s in self._streams])
+                choices = wire.residuals_many(mats)
             for j, (s, p) in enumerate(zip(self._streams, prep, strict=True)):
                 apid = s.layout.apid
                 dependent = len(s.residual_cols) and changed in tlm_apids
@@ -521,16 +501,11 @@ class Encoder:
         base = wire.head_base_matrix(s.head_bases, ints.shape[1], np.array([wire.cuc_seconds(t0)]),
                                      np.array([header[0]]))[0]
         if self.collect_inputs is not None and choice is None:
-            choice = wire.residuals(ints, s.relations)  # kept: what the body sends
-        body = wire.encode_body(ints, specials, strings, s.relations, choice, base, s.codes)
-        if self.collect_bodies is not None:
-            self.collect_bodies.append(body)
+            choice = wire.residuals(ints)  # kept: what the body sends
+        body = wire.encode_body(ints, specials, strings, choice, base, s.codes)
         if self.collect_inputs is not None:
             self.collect_inputs.append((s.layout.apid, ints, specials, strings, choice, base))
-        flags = wire.FLAG_DICT if self._dict is not None else 0
-        return wire.TIER_HEADER.pack(flags, min(k, 0xFFFF), header[0], header[1]) + self._zc.compress(
-            body
-        )
+        return wire.TIER_HEADER.pack(0, min(k, 0xFFFF), header[0], header[1]) + self._zc.compress(body)
 
     def _event_packets(self) -> list[tuple[float, bytes]]:
         out: list[tuple[float, bytes]] = []
@@ -550,7 +525,7 @@ class Encoder:
         return out
 
     def _announce(self) -> None:
-        """Meta packets: the layout (the dictionary is not sent: the ground has the bundle)."""
+        """Meta packets: the layout."""
         text = self.layout.canonical_json().encode()
         blob = struct.pack(">I", len(text)) + text
         data = self._plain.compress(blob)

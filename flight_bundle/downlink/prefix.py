@@ -1,4 +1,4 @@
-"""Prefix codes of the residual columns zstd cannot squeeze (wire schema 7).
+"""Prefix codes of the residual columns zstd cannot squeeze.
 
 Attitude, rates, GPS and battery residuals are close to noise at their declared precision:
 byte planes and zstd leave them at ~13 bits a value where a code fitted to each column's
@@ -11,9 +11,8 @@ dictionary (:mod:`pipeline.downlink.prefix_codes`, :mod:`pipeline.downlink.table
 computer only looks up a table and packs bits, with array operations (:func:`encode_columns`,
 :func:`pack`).
 
-In the column body the coded columns of the rest block have the width code :data:`CODED`
-(since wire schema 8 a packet may send a coded column as byte planes instead, where its
-codewords would take more bits: :func:`code_columns`); their bits follow the byte planes,
+In the column body the coded columns of the rest block have the width code :data:`CODED`;
+their bits follow the byte planes,
 column after column in column order, each column's values in row order, the whole stream
 padded with zero bits to a byte.
 """
@@ -115,19 +114,9 @@ def stream_codes(fields: Sequence) -> StreamCode | None:
 def encode_columns(u: np.ndarray, code: StreamCode) -> bytes:
     """The bit stream of ``u`` (``rows x k`` unsigned residuals of the coded columns, in
     column order) under ``code``."""
-    return code_columns(u, code)[0]
-
-
-def code_columns(u: np.ndarray, code: StreamCode, limit: np.ndarray | None = None) -> tuple[bytes, np.ndarray]:
-    """The bit stream of the columns of ``u`` (as :func:`encode_columns`) whose codewords and
-    mantissas take at most ``limit`` bits (per column; None: every column), and which those are.
-
-    A column whose residuals are far off its code's training (a flight sensor noisier than the
-    twin's) can cost more coded than as its byte planes; the encoder sends such a column as
-    planes in that packet (wire schema 8) and the ground reads its width code."""
     rows, k = u.shape
     if not rows or not k:
-        return b"", np.ones(k, bool)
+        return b""
     cols = np.ascontiguousarray(u.T)  # column after column, rows in order
     cls = classes(cols)
     at = np.arange(k)[:, None]
@@ -136,11 +125,6 @@ def code_columns(u: np.ndarray, code: StreamCode, limit: np.ndarray | None = Non
     mbits = np.maximum(cls - 1, 0)
     mant = cols & ((_U1 << mbits.astype(np.uint64)) - _U1)
     nbits = length + mbits
-    keep = np.ones(k, bool) if limit is None else nbits.sum(axis=1) <= limit
-    if not keep.all():
-        word, mbits, mant, nbits, length = word[keep], mbits[keep], mant[keep], nbits[keep], length[keep]
-    if not nbits.size:
-        return b"", keep
     if int(nbits.max()) <= 64:  # the usual case: codeword and mantissa as one value
-        return pack(((word << mbits.astype(np.uint64)) | mant).ravel(), nbits.ravel()), keep
-    return pack(np.stack([word, mant], axis=-1).ravel(), np.stack([length, mbits], axis=-1).ravel()), keep
+        return pack(((word << mbits.astype(np.uint64)) | mant).ravel(), nbits.ravel())
+    return pack(np.stack([word, mant], axis=-1).ravel(), np.stack([length, mbits], axis=-1).ravel())

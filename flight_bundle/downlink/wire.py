@@ -9,30 +9,26 @@ One packet, big-endian throughout::
     user data          n B   stream-specific (see below)
     CRC                2 B   CRC-16/CCITT-FALSE (ECSS-E-70-41) over everything before it
 
-User data of a decision-tier packet: ``u8 flags`` (bit 0: compressed with the bundle's trained
-zstd dictionary, the one the layout names), ``u16 thin_k``
-(every k-th record of the window is kept), ``u32 window_first_cycle``, ``u16 window_records``,
-then a bare zstd frame (no magic number, checksum or dictionary id: :func:`tier_compression`)
-holding the column body (:func:`encode_body`). Events: ``u8 flags`` then a zstd
-frame of JSON lines. Meta: a segment of one zstd frame holding ``u32`` length and the layout JSON,
-split over packets with the CCSDS sequence flags (first / continuation / last).
+User data of a decision-tier packet: ``u8 flags`` (zero), ``u16 thin_k`` (every k-th record of the window is
+kept), ``u32 window_first_cycle``, ``u16 window_records``, then a zstd frame (no checksum or
+dictionary id: :func:`tier_compression`) holding the column body (:func:`encode_body`).
+Events: ``u8 flags`` then a zstd frame of JSON lines. Meta: a segment of one zstd frame holding
+``u32`` length and the layout JSON, split over packets with the CCSDS sequence flags (first /
+continuation / last).
 
-Column body (before zstd, schema version 8), little-endian: ``u16 n, u16 n_cols, u8 flags``
-(bit 0 specials, bit 1 strings, bit 2 Sun parameters); one predictor byte per column
-(:mod:`flight_bundle.downlink.predict`); one width byte per column (low nibble: width code of
-the residuals of rows ``2..n-1``, high nibble: of the two head rows; codes 0-4 are 0/1/2/4/8
-bytes; code 5, rest rows only: prefix coded, :mod:`flight_bundle.downlink.prefix`; a column
-with a code that would take more bits coded than as planes has its plane width: schema 8); an
-int32 coefficient per sinusoid column; six int32 Sun parameters (flag bit 2); the head rows
-(``q0``, ``q1 - q0``, or the relation's residual; a time or cycle column's ``q0`` less its
+Column body (before zstd), little-endian: ``u16 n, u16 n_cols, u8 flags`` (bit 0 specials, bit 1
+strings); one predictor byte per column (:mod:`flight_bundle.downlink.predict`); one width byte
+per column (low nibble: width code of the residuals of rows ``2..n-1``, high nibble: of the two
+head rows; codes 0-4 are 0/1/2/4/8 bytes; code 5, rest rows of a column with a prefix code in
+the layout: prefix coded, :mod:`flight_bundle.downlink.prefix`); an int32 coefficient per
+sinusoid column; the head rows (``q0``, ``q1 - q0``; a time or cycle column's ``q0`` less its
 prediction from the packet's headers, :func:`head_bases`), then the residual rows, each as
 zigzag integers (small magnitudes have zero high bytes) grouped by width, each group laid out
 byte plane, then column, then row (a byte shuffle: zstd sees runs of like bytes); then the
-prefix-coded columns' bits (schema 7; padded to a byte; inside the zstd frame: the dictionary
-learns the rest of the body around them); then the specials (``u16 count``, then ``count`` u16
-rows, ``count`` u16 columns, ``count`` u8 codes, then an f64 per code-4 cell: arrays, so the
-ground parses them without a loop), then the strings (``u32 length`` + UTF-8 JSON
-``[[row, [text, ...]], ...]``).
+prefix-coded columns' bits (padded to a byte); then the specials (``u16 count``, then ``count``
+u16 rows, ``count`` u16 columns, ``count`` u8 codes, then an f64 per code-4 cell: arrays, so the
+ground parses them without a loop), then the strings (``u32 length`` + UTF-8 JSON ``[[row,
+[text, ...]], ...]``).
 """
 
 from __future__ import annotations
@@ -58,7 +54,8 @@ CRC_LEN = 2
 OVERHEAD = PRIMARY_LEN + SECONDARY_LEN + CRC_LEN
 TIER_HEADER = struct.Struct(">BHIH")
 SEQ_MODULO = 1 << 14
-FLAG_DICT = 0x01
+#: Column body flags: special cells follow, texts follow.
+FLAG_SPECIALS, FLAG_STRINGS = 0x01, 0x02
 
 #: Special value codes in a column body.
 MISSING, NAN, POS_INF, NEG_INF, RAW = 0, 1, 2, 3, 4
@@ -91,20 +88,15 @@ def cuc_seconds(time_s: float) -> float:
 
 
 def tier_compression(level: int) -> zstandard.ZstdCompressionParameters:
-    """zstd settings of a decision-tier body: a frame without the magic number, checksum or
-    dictionary id (the tier header's flags and the layout say which dictionary), with its
-    content size (the decoder bounds its output by it)."""
+    """zstd settings of a decision-tier body: a standard frame without checksum or dictionary
+    id, with its content size (the decoder bounds its output by it)."""
     return zstandard.ZstdCompressionParameters.from_level(
-        level, format=zstandard.FORMAT_ZSTD1_MAGICLESS, write_checksum=0, write_dict_id=0,
-        write_content_size=1)
+        level, write_checksum=0, write_dict_id=0, write_content_size=1)
 
 
-def tier_decompressor(dictionary: bytes | None = None) -> zstandard.ZstdDecompressor:
+def tier_decompressor() -> zstandard.ZstdDecompressor:
     """A decompressor of decision-tier frames (:func:`tier_compression`)."""
-    if dictionary:
-        return zstandard.ZstdDecompressor(dict_data=zstandard.ZstdCompressionDict(dictionary),
-                                          format=zstandard.FORMAT_ZSTD1_MAGICLESS)
-    return zstandard.ZstdDecompressor(format=zstandard.FORMAT_ZSTD1_MAGICLESS)
+    return zstandard.ZstdDecompressor()
 
 
 def head_bases(fields: Sequence) -> tuple[tuple[int, float], ...]:
@@ -239,17 +231,19 @@ def _widths(u: np.ndarray, cols: int) -> np.ndarray:
             + 4 * (peaks >= np.uint64(1 << 32)))
 
 
-def residuals(
-    ints: np.ndarray, rels: Sequence[predict.Relation] = ()
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
-    """Choose each column's predictor; returns (predictors, residuals ``n x cols``, sine
-    coefficients of every column, Sun parameters or None)."""
+#: A body's predictor choice: per column its predictor, the residuals (``rows x cols``) and
+#: the sine coefficient of every column.
+Choice = tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+def residuals(ints: np.ndarray) -> Choice:
+    """Choose each column's predictor (:mod:`flight_bundle.downlink.predict`) for ``ints``."""
     q = ints
     n, cols = q.shape
     h = min(HEADS, n)
     coefs = np.full(cols, 2 * predict.SINE_ONE, np.int64)
     with np.errstate(over="ignore", invalid="ignore"):
-        kinds = [predict.OFFSET, predict.DELTA] + ([predict.DELTA2, predict.SINE] if n > 3 else [])
+        kinds = [predict.OFFSET, predict.DELTA] + ([predict.SINE] if n > 3 else [])
         stack = np.empty((len(kinds), n, cols), np.int64)  # the candidates' residuals
         stack[:, :h] = q[:h]
         if h == 2:
@@ -258,69 +252,36 @@ def residuals(
         np.subtract(q[2:], q[1:-1], out=stack[1, 2:])
         if n > 3:
             coefs = predict.sine_coefficients(q)
-            np.subtract(stack[1, 2:], q[1:-1] - q[:-2], out=stack[2, 2:])
-            np.subtract(q[2:], predict.sine_predict(q[1:-1], q[:-2], coefs), out=stack[3, 2:])
+            np.subtract(q[2:], predict.sine_predict(q[1:-1], q[:-2], coefs), out=stack[2, 2:])
         cost = np.log2(1.0 + np.abs(stack.astype(np.float64))).sum(axis=1)
         pick = np.argmin(cost, axis=0)
-        best = cost[pick, np.arange(cols)]
-        resid = stack[pick, :, np.arange(cols)].T.copy()
+        resid = stack[pick, :, np.arange(cols)].T
         kind = np.asarray(kinds, np.int64)[pick]
-        params = None
-        sun = [r for r in rels if r.kind == predict.SUN]
-        if sun:
-            params = predict.sun_fit(q, sun[0], [r.target for r in sun])
-        sun_q = None
-        if params is not None:
-            sun_q = predict.sun_predict(q, sun[0], np.broadcast_to(params, (n, 6)), np.arange(n))
-        for r in rels:  # a relation replaces a column's own predictor where it costs less
-            if r.kind == predict.SUN and sun_q is None:
-                continue
-            col = q[:, r.target] - predict.relation_predict(r, q, sun=sun_q)
-            c = np.log2(1.0 + np.abs(col.astype(np.float64))).sum()
-            if c < best[r.target]:
-                resid[:, r.target], kind[r.target], best[r.target] = col, r.kind, c
-    if not (kind == predict.SUN).any():
-        params = None
-    return kind, np.ascontiguousarray(resid), coefs, params
+    return kind, np.ascontiguousarray(resid), coefs
 
 
-Choice = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]
-
-
-def residuals_many(
-    mats: Sequence[np.ndarray], rels: Sequence[Sequence[predict.Relation]]
-) -> list[Choice] | None:
+def residuals_many(mats: Sequence[np.ndarray]) -> list[Choice] | None:
     """:func:`residuals` of several matrices with the same rows in one pass over their columns
-    side by side (each column's choice depends on its own stream only, so each result is what
-    :func:`residuals` gives it alone); None when more than one has Sun relations."""
-    if sum(any(r.kind == predict.SUN for r in rs) for rs in rels) > 1 or len(
-        {len(m) for m in mats}) != 1:
+    side by side (each column's choice depends on its own values only, so each result is what
+    :func:`residuals` gives it alone); None when their row counts differ."""
+    if len({len(m) for m in mats}) != 1:
         return None
     offs = np.cumsum([0] + [m.shape[1] for m in mats])
-    moved = [predict.Relation(r.kind, r.target + int(o), tuple(x + int(o) for x in r.sources), r.scales)
-             for rs, o in zip(rels, offs, strict=False) for r in rs]
-    kind, resid, coefs, params = residuals(np.hstack(mats), moved)
-    out = []
-    for a, b in zip(offs[:-1], offs[1:], strict=True):
-        k = kind[a:b]
-        out.append((k, resid[:, a:b], coefs[a:b], params if (k == predict.SUN).any() else None))
-    return out
+    kind, resid, coefs = residuals(np.hstack(mats))
+    return [(kind[a:b], resid[:, a:b], coefs[a:b]) for a, b in zip(offs[:-1], offs[1:], strict=True)]
 
 
 def sent_residuals(
-    ints: np.ndarray, rels: Sequence[predict.Relation] = (), choice: Choice | None = None,
-    base: np.ndarray | None = None,
+    ints: np.ndarray, choice: Choice | None = None, base: np.ndarray | None = None,
 ) -> tuple[Choice, np.ndarray]:
     """The predictor choice of ``ints`` and the zigzag residuals a body sends (``rows x
     cols`` uint64), heads against ``base`` (see :func:`encode_body`)."""
-    choice = choice if choice is not None else residuals(ints, rels)
-    kind, resid = choice[0], choice[1]
-    if base is not None and len(ints):
-        shift = np.where(kind <= predict.SINE, base, 0)
-        if shift.any():
-            resid = resid.copy()
-            with np.errstate(over="ignore"):
-                resid[0] -= shift
+    choice = choice if choice is not None else residuals(ints)
+    resid = choice[1]
+    if base is not None and len(ints) and base.any():
+        resid = resid.copy()
+        with np.errstate(over="ignore"):
+            resid[0] -= base
     return choice, zigzag(resid)
 
 
@@ -328,7 +289,6 @@ def encode_body(
     ints: np.ndarray,
     specials: Specials | list | None,
     strings: list[tuple[int, list[str]]],
-    rels: Sequence[predict.Relation] = (),
     choice: Choice | None = None,
     base: np.ndarray | None = None,
     codes: prefix.StreamCode | None = None,
@@ -337,10 +297,9 @@ def encode_body(
 
     ``choice``: :func:`residuals` of ``ints`` when the caller has it (:func:`residuals_many`).
     ``base``: per column, the prediction of the first value (:func:`head_base_matrix`);
-    subtracted from the head of every column with a within-column predictor.
+    subtracted from the head of every column.
     ``codes``: the stream's prefix codes (:func:`flight_bundle.downlink.prefix.stream_codes`):
-    those columns' rest rows are sent coded, each unless its codewords would take more bits
-    than its byte planes (then as planes, with its plane width code).
+    those columns' rest rows are sent coded.
     """
     if specials is None or (isinstance(specials, list) and not specials):
         specials = no_specials()
@@ -350,26 +309,23 @@ def encode_body(
     n, cols = ints.shape
     h = min(HEADS, n)
     n_special = len(specials[0])
-    (kind, _, coefs, params), u = sent_residuals(ints, rels, choice, base)
+    (kind, _, coefs), u = sent_residuals(ints, choice, base)
     hw, rw = _widths(u[:h], cols), _widths(u[h:], cols)
     rcode = _CODE_OF_WIDTH[rw]
     bits = b""
     if codes is not None and n > h:
-        # a column whose codewords would take more than its byte planes goes as planes
-        bits, kept = prefix.code_columns(u[h:, codes.columns], codes, 8 * rw[codes.columns] * (n - h))
-        coded = codes.columns[kept]
+        bits = prefix.encode_columns(u[h:, codes.columns], codes)
         rw = rw.copy()
-        rw[coded] = 0
+        rw[codes.columns] = 0
         rcode = rcode.copy()
-        rcode[coded] = prefix.CODED
+        rcode[codes.columns] = prefix.CODED
     widths = (rcode | _CODE_OF_WIDTH[hw] << 4).astype(np.uint8).tobytes()
-    flags = (1 if n_special else 0) | (2 if strings else 0) | (4 if params is not None else 0)
+    flags = (FLAG_SPECIALS if n_special else 0) | (FLAG_STRINGS if strings else 0)
     parts = [
         _BODY_HEAD.pack(n, cols, flags),
         kind.astype(np.uint8).tobytes(),
         widths,
         coefs[kind == predict.SINE].astype("<i4").tobytes(),
-        params.astype("<i4").tobytes() if params is not None else b"",
         *_planes(u[:h], hw),
         *_planes(u[h:], rw),
         bits,

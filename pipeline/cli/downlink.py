@@ -20,23 +20,17 @@ LayoutOpt = Annotated[
     list[Path] | None,
     typer.Option("--layout", help="Layout JSON, for when the meta packets were not received."),
 ]
-BundleOpt = Annotated[
-    list[Path] | None,
-    typer.Option("--bundle", help="A flight bundle (directory or archive) that wrote the packets: "
-                                  "its trained zstd dictionary (downlink.zdict). Repeatable."),
-]
 
 
-def _decode(inputs: list[Path], layout: list[Path] | None, bundle: list[Path] | None = None):
-    from pipeline.downlink.decode import bundle_dictionaries, decode, load_layout
+def _decode(inputs: list[Path], layout: list[Path] | None):
+    from pipeline.downlink.decode import decode, load_layout
 
     missing = [str(p) for p in inputs if not p.exists()]
     if missing:
         from schemas.errors import PacketError
 
         raise PacketError(f"downlink: no such input {missing}; give packet files or directories")
-    return decode(inputs, layouts=[load_layout(p) for p in layout or ()],
-                  dictionaries=bundle_dictionaries(bundle))
+    return decode(inputs, layouts=[load_layout(p) for p in layout or ()])
 
 
 @downlink_app.command("decode")
@@ -44,13 +38,12 @@ def decode_cmd(
     inputs: InputsArg,
     out_path: Annotated[Path, typer.Option("--out", help="Decision table (.parquet).")],
     layout: LayoutOpt = None,
-    bundle: BundleOpt = None,
 ) -> None:
     """Decode packets into one tidy Parquet table (+ events table and sidecar schema)."""
     from pipeline.downlink.decode import write_tables
 
     try:
-        decoded = _decode(inputs, layout, bundle)
+        decoded = _decode(inputs, layout)
     except PipelineError as exc:
         fail(exc)
     paths = write_tables(decoded, out_path)
@@ -64,11 +57,10 @@ def decode_cmd(
 
 
 @downlink_app.command("report")
-def report_cmd(inputs: InputsArg, layout: LayoutOpt = None, bundle: BundleOpt = None) -> None:
-    """Print sequence gaps, thinning, prefix codes not used, rejected packets and the onboard
-    events as tables."""
+def report_cmd(inputs: InputsArg, layout: LayoutOpt = None) -> None:
+    """Print sequence gaps, thinning, rejected packets and the onboard events as tables."""
     try:
-        d = _decode(inputs, layout, bundle)
+        d = _decode(inputs, layout)
     except PipelineError as exc:
         fail(exc)
     out.print(f"{d.packets} packets, {d.decisions.height} decision rows, "
@@ -85,16 +77,12 @@ def report_cmd(inputs: InputsArg, layout: LayoutOpt = None, bundle: BundleOpt = 
     for t in d.thinning:
         thin.add_row(f"0x{t.apid:03x}", str(t.tier), str(t.window_first_cycle),
                      str(t.window_records), str(t.k), str(t.kept), str(t.thinned))
-    planes = Table("APID", "tier", "field", "packets sent as planes", "of", title="Prefix codes not used "
-                   "(the values were unlike the twin's the bundle's codes were trained on)")
-    for p in d.planes_instead:
-        planes.add_row(f"0x{p.apid:03x}", str(p.tier), p.field, str(p.packets), str(p.of))
     bad = Table("source", "offset", "bytes", "APID", "seq", "reason", title="Rejected packets")
     for x in d.damaged:
         bad.add_row(x.source, str(x.offset), str(x.length),
                     "-" if x.apid is None else f"0x{x.apid:03x}",
                     "-" if x.seq is None else str(x.seq), x.reason)
-    for table in (gaps, thin, *([planes] if d.planes_instead else []), bad, _events_table(d.events)):
+    for table in (gaps, thin, bad, _events_table(d.events)):
         out.print(table)
 
 
@@ -125,15 +113,13 @@ def plot_cmd(
                                                       "decoded .parquet.")],
     out_path: Annotated[Path, typer.Option("--out", help="Timeline image (.png).")],
     title: Annotated[str, typer.Option(help="Figure title.")] = "",
-    bundle: BundleOpt = None,
 ) -> None:
     """Draw a timeline of battery, wheel speeds and the chosen action (PNG)."""
     from pipeline.downlink.compare import load_decisions
-    from pipeline.downlink.decode import bundle_dictionaries
     from pipeline.downlink.plot import plot_timeline
 
     try:
-        table, columns = load_decisions(inputs, bundle_dictionaries(bundle))
+        table, columns = load_decisions(inputs)
         path = plot_timeline(table, columns, out_path, title)
     except PipelineError as exc:
         fail(exc)
@@ -147,19 +133,16 @@ def compare_cmd(
     tolerance: Annotated[float, typer.Option(
         help="Largest accepted difference of a probability or observation component.")] = 1e-3,
     out_path: Annotated[Path | None, typer.Option("--out", help="Write the disagreements (.csv).")] = None,
-    bundle: BundleOpt = None,
 ) -> None:
     """Line up onboard and ground decisions on record time and list every disagreement.
 
     Exits 1 when they disagree anywhere, 0 when they agree.
     """
     from pipeline.downlink.compare import compare, load_decisions
-    from pipeline.downlink.decode import bundle_dictionaries
 
     try:
-        zdicts = bundle_dictionaries(bundle)
-        a, _ = load_decisions([onboard], zdicts)
-        b, _ = load_decisions([ground], zdicts)
+        a, _ = load_decisions([onboard])
+        b, _ = load_decisions([ground])
         result = compare(a, b, tolerance)
     except PipelineError as exc:
         fail(exc)

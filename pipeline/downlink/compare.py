@@ -55,11 +55,8 @@ class Comparison:
         return dict(zip(counts["field"].to_list(), counts["len"].to_list(), strict=True))
 
 
-def load_decisions(
-    inputs: Sequence[Path], dictionaries: Sequence[bytes] = ()
-) -> tuple[pl.DataFrame, list[dict[str, Any]]]:
-    """Decision table and column metadata from a decoded ``.parquet`` or from packets
-    (``dictionaries``: the bundle's trained zstd dictionary, for packets compressed with it).
+def load_decisions(inputs: Sequence[Path]) -> tuple[pl.DataFrame, list[dict[str, Any]]]:
+    """Decision table and column metadata from a decoded ``.parquet`` or from packets.
 
     Raises:
         PacketError: an input does not exist.
@@ -76,7 +73,7 @@ def load_decisions(
         sidecar = paths[0].with_name(paths[0].stem + ".schema.json")
         columns = json.loads(sidecar.read_text())["columns"] if sidecar.exists() else []
         return table, columns
-    decoded = decode(paths, dictionaries=dictionaries)
+    decoded = decode(paths)
     return decoded.decisions, decoded.columns
 
 

@@ -44,7 +44,6 @@ from pipeline.downlink.packets import (  # noqa: F401 - Packet, split_packets: t
 )
 from schemas.errors import ConfigError, PacketError, Problem
 from schemas.packet import (
-    DICTIONARY_FILE,
     SCHEMA_VERSION,
     FieldSpec,
     PacketConfig,
@@ -72,21 +71,6 @@ class Thinning:
         return self.window_records - self.kept
 
 
-@dataclass(frozen=True)
-class PlanesInstead:
-    """A prefix-coded column that packets sent as byte planes (wire schema 8; not counting
-    windows where it was all zeros, which need no bytes): its values there were unlike the twin's
-    its code was trained on, so its codewords would have been longer than its planes. Many such
-    packets: the flight telemetry is not what the bundle's twin flew, and a bundle trained
-    closer to it would send less."""
-
-    apid: int
-    tier: int
-    field: str
-    packets: int  # sent as planes
-    of: int  # packets that could have coded it
-
-
 @dataclass
 class Decoded:
     """The decoder's output: the tables and everything it noticed on the way."""
@@ -98,7 +82,6 @@ class Decoded:
     damaged: list[Damaged] = field(default_factory=list)
     gaps: list[Gap] = field(default_factory=list)
     thinning: list[Thinning] = field(default_factory=list)
-    planes_instead: list[PlanesInstead] = field(default_factory=list)
     duplicates: int = 0
     packets: int = 0
     observation_unrecoverable: int = 0  # residual rows whose telemetry never arrived
@@ -113,17 +96,16 @@ class Decoded:
             "damaged": [asdict(d) for d in self.damaged],
             "gaps": [asdict(g) for g in self.gaps],
             "thinning": [{**asdict(t), "thinned": t.thinned} for t in self.thinning],
-            "planes_instead": [asdict(p) for p in self.planes_instead],
         }
 
 
-# -- meta: layouts and dictionaries ---------------------------------------------------------
+# -- meta: layouts --------------------------------------------------------------------------
 
 
-def _read_meta(table: PacketTable, rows: np.ndarray) -> dict[int, tuple[PacketLayout, None]]:
+def _read_meta(table: PacketTable, rows: np.ndarray) -> dict[int, PacketLayout]:
     """Layouts announced in meta packets among ``rows``, by layout id (segments reassembled
-    by seq), each with no dictionary (the ground has it from the bundle)."""
-    found: dict[int, tuple[PacketLayout, None]] = {}
+    by seq)."""
+    found: dict[int, PacketLayout] = {}
     by_apid: dict[tuple[int, int], list[Packet]] = {}
     # a meta packet is a segment, or unsegmented and starts with the zstd magic (a tier's or
     # the events' user data starts with its flags byte): only those can take part
@@ -152,7 +134,7 @@ def _read_meta(table: PacketTable, rows: np.ndarray) -> dict[int, tuple[PacketLa
             else:
                 parsed = _parse_meta(b"".join(chunks), apid, layout_id)
                 if parsed is not None:
-                    found[layout_id] = (parsed, None)
+                    found[layout_id] = parsed
                     break
     return found
 
@@ -197,8 +179,8 @@ def packet_config_for(mission: Any) -> PacketConfig:
     return config
 
 
-def load_layout(path: Path) -> tuple[PacketLayout, bytes | None]:
-    """A layout JSON file (``pipeline downlink decode --layout``), with ``.zdict`` beside it.
+def load_layout(path: Path) -> PacketLayout:
+    """A layout JSON file (``pipeline downlink decode --layout``).
 
     Raises:
         PacketError: the file is missing or not a packet layout.
@@ -208,8 +190,7 @@ def load_layout(path: Path) -> tuple[PacketLayout, bytes | None]:
         layout = PacketLayout.model_validate_json(path.read_bytes())
     except (OSError, ValueError) as exc:
         raise PacketError(f"{path}: not a downlink packet layout ({exc})") from exc
-    zdict = path.with_suffix(".zdict")
-    return layout, (zdict.read_bytes() if zdict.exists() else None)
+    return layout
 
 
 # -- column decoding ------------------------------------------------------------------------
@@ -229,9 +210,6 @@ class _Bulk:
     k: np.ndarray
     window_first_cycle: np.ndarray
     window_records: np.ndarray
-    # per column, packets that sent a coded column as planes, and that could have coded it
-    as_planes: np.ndarray
-    could_code: np.ndarray
 
 
 def _planes(take, off: np.ndarray, widths: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
@@ -276,12 +254,6 @@ def _undo_column(F: np.ndarray, kind: np.ndarray, coef: np.ndarray) -> np.ndarra
             elif k == predict.OFFSET:
                 v = F + F[:, :1]
                 v[:, 0] = F[:, 0]
-            elif k == predict.DELTA2:
-                D = F.copy()
-                D[:, 0] = 0
-                np.cumsum(D, axis=1, out=D)
-                D[:, 0] = F[:, 0]
-                v = np.cumsum(D, axis=1)
             elif k == predict.SINE:
                 sel = kind == k
                 X = np.ascontiguousarray(F[sel].T)  # rows x packets
@@ -303,45 +275,16 @@ def _undo_column(F: np.ndarray, kind: np.ndarray, coef: np.ndarray) -> np.ndarra
     return out
 
 
-def _undo(F: np.ndarray, kind: np.ndarray, coef: np.ndarray, rels: tuple, params: np.ndarray) -> np.ndarray:
+def _undo(F: np.ndarray, kind: np.ndarray, coef: np.ndarray) -> np.ndarray:
     """``cols x G x n`` integers from their residuals ``F`` and each cell's predictor."""
     V = np.empty_like(F)
     for c in range(F.shape[0]):
         V[c] = _undo_column(F[c], kind[:, c], coef[:, c])
-    return _add_relations(V, kind, rels, params)
-
-
-def _add_relations(V: np.ndarray, kind: np.ndarray, rels: tuple, params: np.ndarray) -> np.ndarray:
-    """Add the cross-column predictions to the cells sent as their residuals (in place)."""
-    cols, G, n = V.shape
-    if not rels or not (kind >= predict.COMPLEMENT).any():
-        return V
-    flat = V.reshape(cols, G * n).T  # rows x cols view
-    sun = None
-    sun_t = [r.target for r in rels if r.kind == predict.SUN]
-    lit = (kind[:, sun_t] == predict.SUN).any(axis=1) if sun_t else np.zeros(G, bool)
-    if lit.any():  # one prediction of the three axes, on the packets that use it
-        rel = next(r for r in rels if r.kind == predict.SUN)
-        s_n = predict.sun_direction(params[lit], n)
-        if lit.all():  # the usual case: no gather of the matrix
-            sun = predict.sun_predict_from(flat, rel, s_n)
-        else:
-            rows = (np.flatnonzero(lit)[:, None] * n + np.arange(n)).ravel()
-            sun = np.zeros((G * n, 3), np.int64)
-            sun[rows] = predict.sun_predict_from(flat[rows], rel, s_n)
-    with np.errstate(over="ignore"):
-        for rel in rels:
-            use = kind[:, rel.target] == rel.kind
-            if not use.any():
-                continue
-            pred = predict.relation_predict(rel, flat, sun=sun).reshape(G, n)
-            col = V[rel.target]
-            V[rel.target] = np.where(use[:, None], col + pred, col)
     return V
 
 
 def _parse_bodies(
-    bodies: list[bytes], heads: np.ndarray, times: np.ndarray, cols: int, rels: tuple = (),
+    bodies: list[bytes], heads: np.ndarray, times: np.ndarray, cols: int,
     bases: tuple[tuple[int, float], ...] = (),
     codes: downlink_prefix.Tables | None = None,
 ) -> tuple[_Bulk | None, list[tuple[int, str]]]:
@@ -355,7 +298,7 @@ def _parse_bodies(
     ``bases``: the columns whose first value is sent against the packet's headers
     (:func:`flight_bundle.downlink.wire.head_bases` of the stream's fields). ``codes``: the
     decode tables of its prefix-coded columns (:func:`pipeline.downlink.prefix_codes.tables`); a body
-    that codes other columns is damaged (one may send a coded column as planes: schema 8).
+    whose width codes do not code exactly those columns is damaged.
     Returns the decoded bulk and the damaged bodies as ``(index into bodies, reason)``.
     """
     bad: list[tuple[int, str]] = []
@@ -383,7 +326,7 @@ def _parse_bodies(
         for j in np.flatnonzero(wrong):
             bad.append((int(j), f"payload damaged: bad body header n={meta[j, 0]} "
                                 f"columns={ncols[j]} (layout has {cols})"))
-        return _again(~(short | wrong), bad, bodies, heads, times, cols, rels, bases, codes)
+        return _again(~(short | wrong), bad, bodies, heads, times, cols, bases, codes)
     P = len(bodies)
     n = meta[:, 0]
 
@@ -396,16 +339,14 @@ def _parse_bodies(
     broken = (kind >= predict.N_PREDICTORS).any(axis=1) | ((wcode >> 4) > 4).any(axis=1)
     coded = (wcode & 15) == prefix.CODED
     want = (codes.mask if codes is not None else np.zeros(cols, bool))[None, :] & (n > wire.HEADS)[:, None]
-    foreign = ((wcode & 15) > prefix.CODED).any(axis=1) | (coded & ~want).any(axis=1)
+    foreign = ((wcode & 15) > prefix.CODED).any(axis=1) | (coded != want).any(axis=1)
     bad += [(int(j), "payload damaged: its width codes do not match the layout's prefix-coded columns")
             for j in np.flatnonzero(foreign & ~broken)]
     broken |= foreign
     rw, hw = _WIDTH_OF[wcode & 15], _WIDTH_OF[wcode >> 4]
     nsine = (kind == predict.SINE).sum(axis=1)
     coef_off = starts + head + 2 * cols
-    sun_off = coef_off + 4 * nsine
-    has_sun = (meta[:, 1] & 4) > 0
-    heads_off = sun_off + 24 * has_sun
+    heads_off = coef_off + 4 * nsine
     heads_n = np.minimum(wire.HEADS, n)
     end = heads_off + (hw * heads_n[:, None]).sum(axis=1) + (rw * (n - heads_n)[:, None]).sum(axis=1)
     broken |= end > starts + lens
@@ -415,12 +356,7 @@ def _parse_bodies(
         rank = (np.cumsum(kind == predict.SINE, axis=1) - 1)[sp, sc]
         raw = take((coef_off[sp] + 4 * rank)[:, None] + np.arange(4))
         coef[sp, sc] = np.ascontiguousarray(raw).view("<i4")[:, 0]
-    params = np.zeros((P, 6), np.int64)
-    if has_sun.any():
-        raw = take(sun_off[has_sun][:, None] + np.arange(24))
-        params[has_sun] = np.ascontiguousarray(raw).view("<i4").reshape(-1, 6)
     base = wire.head_base_matrix(bases, cols, times, meta[:, 4])
-    base[kind > predict.SINE] = 0  # a cross-column residual's head is its residual
     total = int(n.sum())
     row0 = np.concatenate(([0], np.cumsum(n)[:-1]))
     ints = np.empty((cols, total), np.int64)  # column-major: each column is contiguous
@@ -444,7 +380,7 @@ def _parse_bodies(
         F = wire.unzigzag(np.concatenate([top, rest], axis=2) if h < size else top)
         with np.errstate(over="ignore"):
             F[:, :, 0] += base[g].T
-        V = _undo(F, kind[g], coef[g], rels, params[g])
+        V = _undo(F, kind[g], coef[g])
         if len(g) == P:
             ints = V.reshape(cols, total)
         else:
@@ -468,10 +404,8 @@ def _parse_bodies(
         said = {j for j, _ in bad}
         bad += [(int(j), "payload damaged: body is shorter than its columns need")
                 for j in np.flatnonzero(broken) if j not in said]
-        return _again(~broken, bad, bodies, heads, times, cols, rels, bases, codes)
-    as_planes = want & ~coded & ((wcode & 15) > 0)  # a window of zeros sends no bytes: not counted
-    return _Bulk(n, ints.T, specials, strings, meta[:, 3], meta[:, 4], meta[:, 5], as_planes.sum(axis=0),
-                 want.sum(axis=0)), bad
+        return _again(~broken, bad, bodies, heads, times, cols, bases, codes)
+    return _Bulk(n, ints.T, specials, strings, meta[:, 3], meta[:, 4], meta[:, 5]), bad
 
 
 def _specials(
@@ -742,18 +676,15 @@ def _arrow_strings(encoded: list[bytes]) -> pa.Array:
 def decode(
     inputs: Iterable[Path | str] | None = None,
     packets_in: Iterable[tuple[str, bytes]] | None = None,
-    layouts: Sequence[tuple[PacketLayout, bytes | None]] = (),
-    dictionaries: Iterable[bytes] = (),
+    layouts: Sequence[PacketLayout] = (),
 ) -> Decoded:
     """Decode packet files (or in-memory ``(name, bytes)`` pairs); never raises on damage.
 
-    ``dictionaries``: the trained zstd dictionaries the packets may name (a bundle's
-    :data:`schemas.packet.DICTIONARY_FILE`, see :func:`bundle_dictionaries`); a packet
-    compressed with one that is not given is listed as damaged, with its id.
+    ``layouts``: layouts whose meta packets may not have been received (``--layout``).
     """
     sources = list(packets_in or ()) + list(iter_inputs(inputs or ()))
     T, damaged = read_packets(sources)
-    known = {L.layout_id: (L, d) for L, d in layouts}
+    known = {layout.layout_id: layout for layout in layouts}
     for j in np.flatnonzero(T.version != SCHEMA_VERSION).tolist():
         v = int(T.version[j])
         damaged.append(T.damaged(j, (
@@ -765,9 +696,9 @@ def decode(
     live, duplicates = unique(T, current)
     # every packet of a known layout on one of its APIDs; the rest are listed (input order)
     fits = np.zeros(len(live), bool)
-    for lid, (L, _) in known.items():
+    for lid, L in known.items():
         fits |= (T.layout_id[live] == lid) & np.isin(T.apid[live], list(L.apids))
-    apids = {a: lid for lid, (L, _) in known.items() for a in L.apids}
+    apids = {a: lid for lid, L in known.items() for a in L.apids}
     for j in live[~fits].tolist():
         apid, lid = int(T.apid[j]), int(T.layout_id[j])
         if lid not in known:
@@ -781,19 +712,16 @@ def decode(
     keep = live[fits]
     gaps = sequence_gaps(T, keep, known)
     frames, events, thinning = [], [], []
-    planes_instead: list[PlanesInstead] = []
     unrecoverable = 0
     columns: dict[str, dict[str, Any]] = {}
     dctx = wire.tier_decompressor()
-    with_dict = _dictionary_decompressors([*dictionaries, *(d for _, d in known.values() if d)])
-    for layout_id, (L, _) in known.items():
+    for layout_id, L in known.items():
         mine = keep[T.layout_id[keep] == layout_id]
         stream_rows = []
         for stream in L.streams:
             rows = mine[T.apid[mine] == stream.apid]
             rows = rows[np.lexsort((T.seq[rows], T.time_s[rows]))]  # by time, then seq (stable)
-            bodies, used, bad = _decompress(T, rows, dctx, with_dict.get(L.dictionary_id), L.dictionary_id,
-                                            sorted(with_dict))
+            bodies, used, bad = _decompress(T, rows, dctx)
             damaged += bad
             for f in stream.fields:
                 columns.setdefault(column_name(f), {"field": f.name, "unit": f.unit, "tier": stream.tier,
@@ -803,7 +731,7 @@ def decode(
             heads = T.arr[ud[:, None] + np.arange(wire.TIER_HEADER.size)].astype(np.int64)
             codes = downlink_prefix.tables(stream.fields)
             bulk, bad = _parse_bodies(bodies, heads, T.time_s[used], len(stream.fields),
-                                      predict.relations(stream.fields), wire.head_bases(stream.fields),
+                                      wire.head_bases(stream.fields),
                                       codes)
             damaged += [T.damaged(used[k], why) for k, why in bad]
             if bulk is None:
@@ -816,9 +744,6 @@ def decode(
                     stream.apid, stream.tier, int(bulk.window_first_cycle[j]),
                     int(bulk.window_records[j]), int(bulk.k[j]), kept)
             thinning += windows.values()
-            planes_instead += [PlanesInstead(stream.apid, stream.tier, stream.fields[c].name,
-                                             int(bulk.as_planes[c]), int(bulk.could_code[c]))
-                               for c in np.flatnonzero(bulk.as_planes).tolist()]
             stream_rows.append(_stream_rows(stream, bulk))
         unrecoverable += _restore_observation(L, stream_rows)
         tier_frames = [_rows_frame(r, layout_id) for r in stream_rows]
@@ -839,40 +764,9 @@ def decode(
     events_df = pl.DataFrame(events, schema={"time [s]": pl.Float64, "kind": pl.String,
                                              "detail": pl.String, "apid": pl.Int64,
                                              "seq": pl.Int64}, orient="row")
-    return Decoded(decisions, events_df, {k: v[0] for k, v in known.items()},
+    return Decoded(decisions, events_df, dict(known),
                    [{"name": k, **v} for k, v in columns.items()], damaged, gaps, thinning,
-                   planes_instead, duplicates, len(T), unrecoverable)
-
-
-def _dictionary_decompressors(raws: Iterable[bytes]) -> dict[int, zstandard.ZstdDecompressor]:
-    """Decision-tier decompressors (:func:`flight_bundle.downlink.wire.tier_decompressor`) by
-    dictionary id."""
-    out = {}
-    for raw in raws:
-        did = zstandard.ZstdCompressionDict(raw).dict_id()
-        if did not in out:
-            out[did] = wire.tier_decompressor(raw)
-    return out
-
-
-def bundle_dictionaries(paths: Path | Iterable[Path] | None) -> list[bytes]:
-    """The trained zstd dictionaries of the bundles at ``paths`` (directories or archives),
-    each verified with the onboard loader; a bundle that ships none adds none.
-
-    Raises:
-        BundleError: a bundle is missing or fails verification.
-    """
-    if paths is None:
-        return []
-    from flight_bundle.bundle import load_bundle
-    from flight_bundle.downlink import dictionary_for_bundle
-
-    out = []
-    for path in [paths] if isinstance(paths, str | Path) else paths:
-        raw = dictionary_for_bundle(load_bundle(path))
-        if raw:
-            out.append(raw)
-    return out
+                   duplicates, len(T), unrecoverable)
 
 
 def _in_order(df: pl.DataFrame) -> bool:
@@ -886,36 +780,25 @@ def _in_order(df: pl.DataFrame) -> bool:
 
 
 def _decompress(
-    table: PacketTable, rows: np.ndarray, plain: zstandard.ZstdDecompressor,
-    with_dict: zstandard.ZstdDecompressor | None, dictionary_id: int, have: list[int],
+    table: PacketTable, rows: np.ndarray, dctx: zstandard.ZstdDecompressor,
 ) -> tuple[list[bytes], np.ndarray, list[Damaged]]:
     """The decision-tier bodies of ``rows`` (in order), the rows they came from, and the rows
-    that could not be decompressed (no tier header, dictionary not given, damaged frame)."""
+    that could not be decompressed (no tier header, damaged frame)."""
     ud, ue = table.user_data(rows)
-    short = ue - ud < wire.TIER_HEADER.size
-    flag = table.arr[np.where(short, 0, ud)] & wire.FLAG_DICT > 0
     view = memoryview(table.buf)
-    decs = (plain, with_dict)
     bodies: list[bytes] = []
     used: list[int] = []
     bad: list[Damaged] = []
-    for j, start, end, s, f in zip(rows.tolist(), (ud + wire.TIER_HEADER.size).tolist(), ue.tolist(),
-                                   short.tolist(), flag.tolist(), strict=True):
-        if s:
+    for j, start, end in zip(rows.tolist(), (ud + wire.TIER_HEADER.size).tolist(), ue.tolist(), strict=True):
+        if end < start:
             bad.append(table.damaged(j, f"payload damaged: {end - start + wire.TIER_HEADER.size} bytes of "
                                         "user data, no tier header"))
-        elif f and with_dict is None:  # the layout names the dictionary
-            bad.append(table.damaged(j, (
-                f"dictionary missing: compressed with the zstd dictionary id {dictionary_id} "
-                f"(the bundle's {DICTIONARY_FILE}), which was not given"
-                + (f" (have ids {have})" if have else "")
-                + "; decode with --bundle DIR of the bundle that wrote it")))
-        else:
-            try:
-                bodies.append(decs[f].decompress(view[start:end], max_output_size=MAX_BODY))
-                used.append(j)
-            except Exception as exc:  # noqa: BLE001 - a bad payload is reported, never raised
-                bad.append(table.damaged(j, f"payload damaged: {exc}"))
+            continue
+        try:
+            bodies.append(dctx.decompress(view[start:end], max_output_size=MAX_BODY))
+            used.append(j)
+        except Exception as exc:  # noqa: BLE001 - a bad payload is reported, never raised
+            bad.append(table.damaged(j, f"payload damaged: {exc}"))
     return bodies, np.array(used, np.int64), bad
 
 

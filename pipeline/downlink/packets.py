@@ -270,7 +270,7 @@ def unique(table: PacketTable, rows: np.ndarray) -> tuple[np.ndarray, int]:
 
 def sequence_gaps(table: PacketTable, rows: np.ndarray, known: dict) -> list[Gap]:
     names = {}
-    for L, _ in known.values():
+    for L in known.values():
         names.update({s.apid: f"tier {s.tier}" for s in L.streams})
         names[L.events_apid], names[L.meta_apid] = "events", "meta"
     apid, seq, t = table.apid[rows], table.seq[rows], table.time_s[rows]

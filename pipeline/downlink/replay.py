@@ -121,12 +121,9 @@ def replay(
     tables: dict[str, Path] = {}
     packets = len(list(out_dir.glob("*.pkt")))
     if fmt != "jsonl":
-        from flight_bundle.downlink import dictionary_for_bundle
         from pipeline.downlink.decode import decode, write_tables
 
-        zdict = dictionary_for_bundle(bundle)
-        tables = write_tables(decode([out_dir], dictionaries=[zdict] if zdict else []),
-                              out_dir / REPLAY_TABLE)
+        tables = write_tables(decode([out_dir]), out_dir / REPLAY_TABLE)
     s = runtime.stats
     return ReplayResult(s.cycles, s.recommendations, s.refused, packets, tables)
 

@@ -1,62 +1,37 @@
-"""The trained tables a flight bundle ships for its downlink: prefix codes and a zstd dictionary.
+"""The trained table a flight bundle ships for its downlink: the prefix codes.
 
-The decision tiers' packets are small (one 6 h window of one tier, ~1-2 kB of column body), too
-small for zstd to learn much within one packet; a dictionary trained on bodies of the same
-layout gives it the byte statistics up front. The bundle stage trains one from the twin: a
-seeded rollout of the mission (``downlink.train_time``, chained episodes from
-:data:`TRAIN_SEED`) flown by the bundle's own policy, fed through the bundle's own
-:class:`~flight_bundle.runtime.Runtime` into a plain (dictionary-free) encoder that keeps its
-column bodies, then ``zstandard.train_dictionary``. Same bundle, same mission: same bytes.
-
-Before the dictionary, the same rollout trains the prefix codes (``downlink.codes.json``,
-:mod:`flight_bundle.downlink.prefix`): per column, a Huffman code of the classes of its
-residuals, kept for the columns it would code at more than :data:`CODE_THRESHOLD_BITS` a value
-(attitude, rates, GPS, battery, the drift probability...); the dictionary is then trained on
-the bodies as they are sent with those codes.
-
-The encoder onboard loads it from the bundle (:func:`flight_bundle.downlink.sink_for_bundle`),
-each packet's zstd frame names its id, and the ground decoder takes it from the bundle
-(``pipeline downlink decode --bundle DIR``).
+Attitude, rates, GPS and battery residuals are close to noise at their declared precision;
+a code fitted to each column's distribution sends them in fewer bits than byte planes and
+zstd. The bundle stage trains the codes from the twin: a seeded rollout of the mission
+(``downlink.train_time``, chained episodes from :data:`TRAIN_SEED`) flown by the bundle's own
+policy, fed through the bundle's own :class:`~flight_bundle.runtime.Runtime` into a code-free
+encoder that keeps what its column bodies were made of; per column, a Huffman code of the
+classes of its residuals (``downlink.codes.json``, :mod:`flight_bundle.downlink.prefix`), kept
+for the columns it would code at more than :data:`CODE_THRESHOLD_BITS` a value. Same bundle,
+same mission: same codes. The encoder onboard reads them from the bundle's layout
+(:func:`flight_bundle.downlink.sink_for_bundle`), and the ground from the meta packets.
 """
 
 from __future__ import annotations
 
 import math
 import tempfile
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 from schemas.settings import DownlinkSettings
 
-#: [d] Twin time the tables are trained on by default (the mission setting ``downlink.train_time``'s
-#: default: the prefix codes need weeks to see the classes a column takes; the dictionary alone
-#: was as good after a week).
+#: [d] Twin time the codes are trained on by default (the mission setting
+#: ``downlink.train_time``'s default: the codes need weeks to see the classes a column takes).
 TRAIN_DAYS = DownlinkSettings().train_time / 86400.0
 #: Seed of the first training episode (the next ones count up from it).
 TRAIN_SEED = 20261214
-#: Dictionary size [B] (zstd's own default is 110 kB; 4 kB is plenty for these bodies).
-DICTIONARY_BYTES = 4096
-#: Fewer bodies than this and no dictionary is trained (zstd needs samples to learn from).
-MIN_SAMPLES = 16
 #: [bit/value] A column whose trained prefix code costs no more than this is left to zstd
-#: (six-month lime, agent-flown, 7-day codes, whole packets at 0 / 1 / 1.1 / 1.6 / 2.5: 25.22 / 25.16 /
-#: 25.30 / 25.48 / 25.82 B/record; 27.2 with no codes: ``benchmarks/downlink.py --code-threshold``).
+#: (``benchmarks/downlink.py --code-threshold`` prints the bytes at another).
 CODE_THRESHOLD_BITS = 1.0
 #: Fewer coded values than this in training and a column gets no code.
 MIN_CODE_VALUES = 256
-
-
-def train(bodies: Sequence[bytes], level: int, size: int = DICTIONARY_BYTES) -> bytes | None:
-    """A zstd dictionary of ``size`` bytes from column bodies; None when there are too few."""
-    import zstandard
-
-    if len(bodies) < MIN_SAMPLES:
-        return None
-    try:
-        return zstandard.train_dictionary(size, list(bodies), level=level).as_bytes()
-    except zstandard.ZstdError:  # too little or too uniform data to train on
-        return None
 
 
 def twin_telemetry(mission: Any, policy: Any, days: float, seed: int) -> Iterator[dict[str, Any]]:
@@ -96,7 +71,7 @@ def train_codes(layout: Any, inputs: Sequence[tuple], threshold_bits: float = CO
     for apid, ints, _specials, _strings, choice, base in inputs:
         if len(ints) <= wire.HEADS:
             continue
-        _, u = wire.sent_residuals(ints, (), choice, base)
+        _, u = wire.sent_residuals(ints, choice, base)
         cls = prefix.classes(u[wire.HEADS:])
         for c in range(u.shape[1]):
             key = (apid, c)
@@ -104,7 +79,7 @@ def train_codes(layout: Any, inputs: Sequence[tuple], threshold_bits: float = CO
     out: dict[str, list[int]] = {}
     for stream in layout.streams:
         for c, f in enumerate(stream.fields):
-            if f.key in ("cycle", "basis"):  # in every stream, under one name; next to free anyway
+            if f.key in ("cycle", "basis") or f.kind == "enum":  # next to free, or rare changes: zstd's
                 continue
             n = counts.get((stream.apid, c))
             if n is None or n.sum() < MIN_CODE_VALUES:
@@ -117,27 +92,24 @@ def train_codes(layout: Any, inputs: Sequence[tuple], threshold_bits: float = CO
 
 def train_for_bundle(
     bundle: Any, mission: Any, days: float = TRAIN_DAYS, seed: int = TRAIN_SEED,
-    size: int = DICTIONARY_BYTES,
-) -> tuple[bytes | None, int, dict[str, list[int]]]:
-    """Train the bundle's prefix codes (none when its settings say ``prefix_codes: false``) and
-    dictionary; returns the dictionary (None if too little to train on), the number of column
-    bodies it was trained on and the codes.
+) -> tuple[int, dict[str, list[int]]]:
+    """Train the bundle's prefix codes (none when its settings say ``prefix_codes: false``);
+    returns the number of column bodies they were trained on and the codes.
 
     Args:
-        bundle: The loaded bundle (without a dictionary): its policy, runtime and packet
-            settings make the bodies exactly as the flight encoder would.
+        bundle: The loaded bundle (without codes): its policy, runtime and packet settings make
+            the bodies exactly as the flight encoder would.
         mission: The mission whose twin flies the training rollout.
         days: [d] Twin time to train on.
         seed: Seed of the first episode.
-        size: Dictionary size [B].
     """
     from flight_bundle.downlink import Encoder, config_for_bundle, layout_for_bundle
     from flight_bundle.runtime import Runtime
 
-    config = config_for_bundle(bundle).model_copy(update={"use_dictionary": False})
+    config = config_for_bundle(bundle)
     layout = layout_for_bundle(bundle, config, codes={})
     clock = _LastTime()
-    with tempfile.TemporaryDirectory(prefix="zdict-") as tmp:
+    with tempfile.TemporaryDirectory(prefix="codes-") as tmp:
         encoder = Encoder(config, Path(tmp), layout, fsync=False)
         encoder.collect_inputs = []
         runtime = Runtime(bundle, encoder, clock=clock)
@@ -145,40 +117,8 @@ def train_for_bundle(
             clock.see(row, bundle.translator.columns)
             runtime.cycle(row)
         encoder.close()
-    with_codes = config.model_copy(update={"use_dictionary": True})
     threshold = CODE_THRESHOLD_BITS if config.prefix_codes else math.inf  # inf: no column coded
-    zdict, codes = train_tables(encoder.collect_inputs, layout,
-                                lambda c: layout_for_bundle(bundle, with_codes, codes=c), config.zstd_level, size,
-                                threshold)
-    return zdict, len(encoder.collect_inputs), codes
-
-
-def train_tables(
-    inputs: Sequence[tuple], layout: Any, coded_layout: Callable[[dict[str, list[int]]], Any], level: int,
-    size: int = DICTIONARY_BYTES, threshold_bits: float = CODE_THRESHOLD_BITS,
-) -> tuple[bytes | None, dict[str, list[int]]]:
-    """The prefix codes (:func:`train_codes`) and the zstd dictionary trained on the bodies as
-    the coded layout sends them, from what a code-free encoder's bodies were made of.
-
-    Args:
-        inputs: :attr:`flight_bundle.downlink.encoder.Encoder.collect_inputs` of an encoder
-            of ``layout``.
-        layout: The code-free layout.
-        coded_layout: The layout with the codes ``{field name: lengths}`` it is given.
-        level: zstd level.
-        size: Dictionary size [B].
-        threshold_bits: See :func:`train_codes`.
-    """
-    from flight_bundle.downlink import predict, prefix, wire
-
-    codes = train_codes(layout, inputs, threshold_bits)
-    coded = coded_layout(codes)
-    streams = {s.apid: (predict.relations(s.fields), prefix.stream_codes(s.fields)) for s in coded.streams}
-    # the bodies as the coded layout sends them (the same predictor choices: codes only change
-    # how residuals are written)
-    bodies = [wire.encode_body(ints, specials, strings, streams[apid][0], choice, base, streams[apid][1])
-              for apid, ints, specials, strings, choice, base in inputs]
-    return train(bodies, level, size), codes
+    return len(encoder.collect_inputs), train_codes(layout, encoder.collect_inputs, threshold)
 
 
 class _LastTime:

@@ -6,9 +6,9 @@ stage writes ``bundle/`` and ``<mission>-bundle.tar.zst``, loads both back with 
 loader (hash verification included) and checks numpy-vs-torch parity on sampled observations.
 The update system's files (the ground's public key, the watcher settings) come from
 :func:`pipeline.signing.update_files_for_bundle` and are hashed with the rest. The downlink's
-prefix codes and zstd dictionary (``downlink.codes.json``, ``downlink.zdict``) are trained on a
-twin rollout of ``downlink.train_time`` flown by this bundle (:mod:`pipeline.downlink.tables`)
-unless the mission's downlink turns them off (``use_dictionary: false``).
+prefix codes (``downlink.codes.json``) are trained on a twin rollout of ``downlink.train_time``
+flown by this bundle (:mod:`pipeline.downlink.tables`) unless the mission's downlink turns them
+off (``prefix_codes: false``).
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from pipeline.training.export import (
 )
 from schemas.bundle import DownlinkConfig, ValidationSummary
 from schemas.errors import StageError
-from schemas.packet import CODES_FILE, DICTIONARY_FILE, PacketConfig
+from schemas.packet import CODES_FILE, PacketConfig
 
 BUNDLE_DIR = "bundle"
 PARITY_SEED = 20240601
@@ -160,23 +160,17 @@ class BundleStage:
         manifest = make_manifest(mission.name, files, summary, obs_spec.size, meta.action_names)
         directory = ctx.out_dir / BUNDLE_DIR
         archive = ctx.out_dir / archive_name(mission.name) if settings.archive else None
-        zdict, codes, bodies = None, {}, 0
-        if PacketConfig.model_validate(downlink.settings).use_dictionary:
-            # the downlink's zstd dictionary, trained on what this very bundle would send
+        codes, bodies = {}, 0
+        if PacketConfig.model_validate(downlink.settings).prefix_codes:
+            # the downlink's prefix codes, trained on what this very bundle would send
             write_bundle(files, manifest, directory, None)
             days = mission.downlink.train_time / 86400.0
-            zdict, bodies, codes = train_for_bundle(load_bundle(directory), mission, days=days)
+            bodies, codes = train_for_bundle(load_bundle(directory), mission, days=days)
             if codes:
                 files[CODES_FILE] = json.dumps(codes, sort_keys=True, separators=(",", ":")).encode()
-            if zdict is not None:
-                files[DICTIONARY_FILE] = zdict
             manifest = make_manifest(mission.name, files, summary, obs_spec.size, meta.action_names)
-            ctx.progress.log(
-                (f"bundle: downlink dictionary {len(zdict)} B trained on {bodies} packet bodies "
-                 f"of a {days:g} d twin rollout" if zdict is not None else
-                 f"bundle: no downlink dictionary ({bodies} packet bodies are too few to train on)")
-                + f"; prefix codes for {len(codes)} columns"
-            )
+            ctx.progress.log(f"bundle: downlink prefix codes for {len(codes)} columns, trained on "
+                             f"{bodies} packet bodies of a {days:g} d twin rollout")
         write_bundle(files, manifest, directory, archive)
         bundle = load_bundle(directory)  # the onboard loader, hashes and all
         if archive is not None:
@@ -197,7 +191,6 @@ class BundleStage:
         if archive is not None:
             artifacts["archive"] = archive.name
         metrics = {"parity_max_abs": worst, "files": len(manifest.files),
-                   "downlink_dictionary_bytes": len(zdict) if zdict else 0,
                    "downlink_coded_columns": len(codes), "downlink_training_bodies": bodies}
         if archive is not None:
             metrics["archive_bytes"] = archive.stat().st_size

@@ -21,7 +21,7 @@ SMALL_WARM_START = [
 """lime's warm start cut to a couple of seconds (the teacher flies the real twin)."""
 
 SHORT_DOWNLINK_TRAINING = ['downlink.train_time="7 day"']
-"""The bundle stage's prefix codes and dictionary trained on a week of twin (~3 s, not ~20)."""
+"""The bundle stage's prefix codes trained on a week of twin."""
 
 
 class NoTwin:

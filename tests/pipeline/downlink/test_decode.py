@@ -192,7 +192,7 @@ def test_fuzz_never_crashes_and_recovers_every_intact_packet(sent, data):
     damage = damage[:cut]
     dup_at = data.draw(st.integers(0, len(files) - 1))
     pieces = [bytes(damage), files[dup_at][1]]
-    d = decode(packets_in=[("stream", pieces[0]), ("dup", pieces[1])], layouts=[(layout, None)])
+    d = decode(packets_in=[("stream", pieces[0]), ("dup", pieces[1])], layouts=[layout])
     intact = [i for i in range(len(files)) if i not in hit and bounds[i + 1] <= cut]
     got = {(p.apid, p.seq) for p in _intact_keys(pieces)}
     cycles = set(d.decisions["cycle"].to_list()) if d.decisions.height else set()
@@ -200,7 +200,7 @@ def test_fuzz_never_crashes_and_recovers_every_intact_packet(sent, data):
     for i in intact:
         assert _key(files[i][1]) in got
         if tier0 in files[i][0]:  # its decisions are in the table
-            alone = decode(packets_in=[files[i]], layouts=[(layout, None)])
+            alone = decode(packets_in=[files[i]], layouts=[layout])
             assert set(alone.decisions["cycle"].to_list()) <= cycles
 
 
@@ -226,8 +226,8 @@ def _bodies(items):
 
 
 def _predictor_stream(n):
-    """Integer columns for every predictor: within a column, and across (probabilities,
-    action, a sun sensor consistent with the attitude and the position's shadow)."""
+    """Integer columns for every predictor, beside probabilities, an action, attitude angles,
+    a position and a sun sensor consistent with the attitude."""
     from flight_bundle.translator import dcm_from_rpy_columns
     from schemas.packet import FieldSpec, StreamLayout
 
@@ -251,7 +251,6 @@ def _predictor_stream(n):
     s_n = np.array([0.6, 0.8, 0.0])
     bn = np.stack(dcm_from_rpy_columns(*np.radians(q_a * 0.01).T), axis=-1).reshape(-1, 3, 3)
     sun = np.einsum("rij,j->ri", bn, s_n)
-    sun[(r @ s_n) < 0] = 0.0  # the shadow of a 6900 km orbit: every point with r.s < 0
     q_s = np.rint(sun / 1e-3).astype(np.int64)
     ints = np.column_stack([*cols, q_p, np.argmax(q_p, axis=1) + 1, q_a, q_r, q_s]).astype(np.int64)
     f = [FieldSpec(name=f"c{j}", key=f"telemetry/c{j}", unit="1", step=1.0) for j in range(6)]
@@ -287,32 +286,27 @@ def test_batched_headers_agree_with_the_per_file_reader(sent):
 @pytest.mark.parametrize("n", [1, 2, 3, 4, 57])
 def test_every_predictor_round_trips_exactly(n):
     """Every predictor (and extremes) decodes to the same integers, packets of one stream
-    decoded together; on a long packet each cross-column predictor is the one chosen."""
+    decoded together; on a long packet each column's own predictor is the one chosen."""
     import zstandard
 
     from flight_bundle.downlink import predict
     from pipeline.downlink.decode import _parse_bodies
 
     ints, stream = _predictor_stream(n)
-    rels = predict.relations(stream.fields)
-    assert [r.kind for r in rels] == [predict.COMPLEMENT, predict.ARGMAX] + [predict.SUN] * 3
-    from schemas.orbit import R_EARTH
-
-    assert predict.R_EARTH_M == R_EARTH  # the shadow's Earth is the twin's
     items = []
     for part in (ints, ints[::-1].copy(), ints[: max(1, n // 2)]):  # parsed together
-        body = wire.encode_body(part, [], [], rels)
+        body = wire.encode_body(part, [], [])
         ud = wire.TIER_HEADER.pack(0, 1, 0, n) + zstandard.ZstdCompressor().compress(body)
         items.append((ud[: wire.TIER_HEADER.size], 0.0, body))
     want = np.concatenate([ints, ints[::-1], ints[: max(1, n // 2)]])
-    bulk, bad = _parse_bodies(*_bodies(items), len(stream.fields), rels)
+    bulk, bad = _parse_bodies(*_bodies(items), len(stream.fields))
     assert bad == []
     assert np.array_equal(bulk.ints, want)
     if n == 57:
-        kind, _, _, _ = wire.residuals(ints, rels)
-        assert kind[:3].tolist() == [predict.OFFSET, predict.DELTA2, predict.SINE]
-        assert kind[8:10].tolist() == [predict.COMPLEMENT, predict.ARGMAX]
-        assert kind[16:].tolist() == [predict.SUN] * 3
+        kind, _, coef = wire.residuals(ints)
+        # a straight line is the sinusoid of c = 2: q[i] - (2 q[i-1] - q[i-2]) = 0
+        assert kind[:3].tolist() == [predict.OFFSET, predict.SINE, predict.SINE]
+        assert coef[1] == 2 * predict.SINE_ONE
 
 
 
@@ -341,15 +335,15 @@ def test_time_and_cycle_heads_are_sent_against_the_packet_headers(n):
         ints = np.column_stack([cycle0 + np.arange(n), np.rint(t / 1e-3), np.rint(t * 1e3 + 5.0),
                                 np.arange(n) % 3]).astype(np.int64)
         base = wire.head_base_matrix(bases, 4, np.array([wire.cuc_seconds(t0)]), np.array([wfc]))[0]
-        body = wire.encode_body(ints, [], [], (), None, base)
+        body = wire.encode_body(ints, [], [], None, base)
         if j == 0:
-            assert len(body) < len(wire.encode_body(ints, [], [], ())) - 8
+            assert len(body) < len(wire.encode_body(ints, [], [])) - 8
         ud = wire.TIER_HEADER.pack(0, 1, wfc, n) + zstandard.ZstdCompressor().compress(body)
         items.append((ud[: wire.TIER_HEADER.size], wire.cuc_seconds(t0), body))
         want.append(ints)
-    bulk, bad = _parse_bodies(*_bodies(items), 4, (), bases)
+    bulk, bad = _parse_bodies(*_bodies(items), 4, bases)
     assert bad == [] and np.array_equal(bulk.ints, np.concatenate(want))
-    wrong, _ = _parse_bodies(*_bodies(items), 4, ())  # the bases are needed
+    wrong, _ = _parse_bodies(*_bodies(items), 4)  # the bases are needed
     assert not np.array_equal(wrong.ints, np.concatenate(want))
 
 def test_special_cells_and_texts_are_read_and_damage_to_them_is_named():
@@ -364,7 +358,7 @@ def test_special_cells_and_texts_are_read_and_damage_to_them_is_named():
     texts = [[[1, ["a problem"]]], [[0, ["b"]], [3, ["c", "d"]]], []]
     bodies = [wire.encode_body(ints, c, t) for c, t in zip(cells, texts, strict=True)]
     items = [(wire.TIER_HEADER.pack(0, 1, 0, 4), 0.0, b) for b in bodies]
-    bulk, bad = _parse_bodies(*_bodies(items), 3, ())
+    bulk, bad = _parse_bodies(*_bodies(items), 3)
     assert bad == []
     j, r, c, code, v = bulk.specials
     assert j.tolist() == [0, 0, 0, 2, 2] and r.tolist() == [1, 3, 0, 2, 2] and c.tolist() == [2, 0, 1, 2, 1]
@@ -374,7 +368,7 @@ def test_special_cells_and_texts_are_read_and_damage_to_them_is_named():
     cut = bodies[0][: len(bodies[0]) - len(json.dumps(texts[0], separators=(",", ":"))) - 4 - 9]
     outside = wire.encode_body(ints, [(4, 0, wire.NAN, 0.0)], [])  # row 4 of a 4-row body
     items = [(wire.TIER_HEADER.pack(0, 1, 0, 4), 0.0, b) for b in (cut, bodies[1], outside, bodies[2])]
-    bulk, bad = _parse_bodies(*_bodies(items), 3, ())
+    bulk, bad = _parse_bodies(*_bodies(items), 3)
     assert sorted(bad) == [(0, "payload damaged: its special cells run past the end of the body"),
                            (2, "payload damaged: a special cell lies outside the body")]
     assert bulk.n.tolist() == [4, 4] and bulk.specials[0].tolist() == [1, 1]

@@ -102,7 +102,7 @@ def _coded_bodies(rng, packets, rows):
     mats[0][-1, 1], mats[0][-1, 3] = 2**61, -(2**61)  # residuals of 62-64 bits: the longest mantissas
     for m in mats:  # column 4 steps now and then: runs of zero residuals, of every length
         m[:, 4] = np.cumsum(np.where(rng.random(rows) < 0.15, rng.integers(-9, 9, rows), 0))
-    items = [(wire.TIER_HEADER.pack(0, 1, 0, rows), 0.0, wire.encode_body(m, [], [], (), None, None, codes))
+    items = [(wire.TIER_HEADER.pack(0, 1, 0, rows), 0.0, wire.encode_body(m, [], [], None, None, codes))
              for m in mats]
     return fields, mats, items
 
@@ -116,36 +116,7 @@ def test_both_readers_give_the_encoders_integers(rows):
     if rows > 3:  # (three rows: one rest row, its 64-bit residual cheaper as planes)
         assert all((np.frombuffer(b, np.uint8, 5, 10) & 15)[[1, 3, 4]].tolist() == [prefix.CODED] * 3 for b in bodies)
     tables = downlink_prefix.tables(fields)
-    bulk, bad = _parse_bodies(bodies, heads, np.zeros(len(bodies)), len(fields), (), (), tables)
-    assert not bad
-    assert np.array_equal(bulk.ints, np.concatenate(mats))
-
-
-def test_a_column_far_noisier_than_its_code_goes_as_planes_and_both_readers_read_it(monkeypatch):
-    """A flight column much noisier than the twin its code was trained on (wire schema 8): that
-    packet sends it as byte planes, smaller than its codewords, and the ground reads the mix."""
-    rng = np.random.default_rng(5)
-    counts = np.ones(CODE_CLASSES)
-    counts[:4] += 1000  # trained on residuals of a few bits
-    code = downlink_prefix.huffman_lengths(counts)
-    fields = [FieldSpec(name=f"c{c}", key=f"c{c}", unit="1", step=1.0, code=code if c in (1, 3) else ())
-              for c in range(4)]
-    codes = prefix.stream_codes(fields)
-    rows = 60
-    mats = [np.cumsum(rng.integers(-3, 4, (rows, 4)), axis=0) for _ in range(5)]
-    for m in mats[1:4]:  # in three packets column 3 is 12-bit noise: 12-bit codewords + 12 bits
-        m[:, 3] = rng.integers(-2**12, 2**12, rows)
-    bodies = [wire.encode_body(m, [], [], (), None, None, codes) for m in mats]
-    width = [(np.frombuffer(b, np.uint8, 4, 9) & 15).tolist() for b in bodies]
-    assert [w[1] for w in width] == [prefix.CODED] * 5
-    assert [w[3] for w in width] == [prefix.CODED, 2, 2, 2, prefix.CODED]  # 2: two-byte planes
-    with monkeypatch.context() as mp:  # the same bodies with every coded column coded
-        mp.setattr(prefix, "code_columns", lambda u, c, limit=None, f=prefix.code_columns: f(u, c))
-        forced = [wire.encode_body(m, [], [], (), None, None, codes) for m in mats]
-    assert all(len(b) < len(f) for b, f in zip(bodies[1:4], forced[1:4], strict=True))
-    heads = np.array([list(wire.TIER_HEADER.pack(0, 1, 0, rows))] * 5, np.int64)
-    tables = downlink_prefix.tables(fields)
-    bulk, bad = _parse_bodies(bodies, heads, np.zeros(5), len(fields), (), (), tables)
+    bulk, bad = _parse_bodies(bodies, heads, np.zeros(len(bodies)), len(fields), (), tables)
     assert not bad
     assert np.array_equal(bulk.ints, np.concatenate(mats))
 
@@ -158,11 +129,11 @@ def test_a_cut_or_foreign_coded_body_is_damaged_by_name_and_the_rest_decode():
     tables = downlink_prefix.tables(fields)
     cut = list(bodies)
     cut[1] = bodies[1][: len(bodies[1]) - 40]  # inside the coded stream's bits
-    bulk, bad = _parse_bodies(cut, heads, np.zeros(4), len(fields), (), (), tables)
+    bulk, bad = _parse_bodies(cut, heads, np.zeros(4), len(fields), (), tables)
     assert [j for j, _ in bad] == [1] and "prefix-coded columns run past the end" in bad[0][1]
     assert np.array_equal(bulk.ints, np.concatenate([mats[0], mats[2], mats[3]]))
     # a layout without these codes cannot read them: damaged, never misread
-    bulk, bad = _parse_bodies(bodies, heads, np.zeros(4), len(fields), (), (), None)
+    bulk, bad = _parse_bodies(bodies, heads, np.zeros(4), len(fields), (), None)
     assert bulk is None and len(bad) == 4
     assert all("do not match the layout's prefix-coded columns" in why for _, why in bad)
 

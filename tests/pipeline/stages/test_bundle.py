@@ -74,16 +74,16 @@ def test_bundles_a_validated_policy(tmp_path, lime, train_dir):
         assert b.manifest.packages["stable-baselines3"]
     assert summary["artifacts"] == {"bundle": "bundle", "archive": "lime-bundle.tar.zst"}
     assert {"update_key.json", "updates.json"} <= set(b.manifest.files)  # hashed with the rest
-    # the downlink dictionary, trained on the twin, is hashed with the rest and used onboard
-    from flight_bundle.downlink import dictionary_id, sink_for_bundle
-    from schemas.packet import DICTIONARY_FILE
+    # the downlink's prefix codes, trained on the twin, are hashed with the rest and used onboard
+    from flight_bundle.downlink import sink_for_bundle
+    from schemas.packet import CODES_FILE
 
-    assert DICTIONARY_FILE in b.manifest.files
-    assert summary["metrics"]["downlink_dictionary_bytes"] == len(b.files[DICTIONARY_FILE]) > 0
+    assert CODES_FILE in b.manifest.files
+    assert summary["metrics"]["downlink_coded_columns"] == len(json.loads(b.files[CODES_FILE])) > 0
     # trained on the mission's downlink.train_time (a week here): 4 windows a day, 3 tiers each
     assert summary["metrics"]["downlink_training_bodies"] == 7 * 4 * 3
     sink = sink_for_bundle(b, out / "outbox", fsync=False)
-    assert sink.layout.dictionary_id == dictionary_id(b.files[DICTIONARY_FILE]) != 0
+    assert any(f.code for s in sink.layout.streams for f in s.fields)
 
 
 @pytest.mark.slow
