@@ -31,7 +31,6 @@ from schemas.packet import (
     CODE_MAX_LEN,
     CODES_FILE,
     DEFAULT_TELEMETRY_STEP_SI,
-    DICTIONARY_FILE,
     EVENTS_OFFSET,
     META_OFFSET,
     SCHEMA_VERSION,
@@ -115,8 +114,7 @@ def secondary_header() -> str:
 
 def tier_header() -> str:
     rows = struct_rows(wire.TIER_HEADER, [
-        ("flags", f"bit 0 (`0x{wire.FLAG_DICT:02x}`): body compressed with the bundle's trained zstd "
-                  "dictionary; other bits 0"),
+        ("flags", "0 (no flag is defined; a decoder ignores them)"),
         ("thin_k", "every k-th record of the window is sent (1: none thinned)"),
         ("window_first_cycle", "`cycle` of the window's first record (modulo 2^32)"),
         ("window_records", "records in the window before thinning"),
@@ -129,7 +127,8 @@ def body_head() -> str:
     rows = struct_rows(wire._BODY_HEAD, [
         ("n", "rows (records) in this packet, at least 1"),
         ("n_cols", "columns, as many as the stream's fields"),
-        ("flags", "bit 0: specials follow; bit 1: strings follow; bit 2: Sun parameters follow"),
+        ("flags", f"`0x{wire.FLAG_SPECIALS:02x}`: specials follow; `0x{wire.FLAG_STRINGS:02x}`: strings "
+                  "follow; other bits 0"),
     ])
     return table(["offset", "bytes", "type", "field", "meaning"], rows) + (
         f"\n{wire._BODY_HEAD.size} bytes; offsets count from the first byte of the decompressed body.\n")
@@ -153,13 +152,9 @@ def apids() -> str:
 
 #: What each predictor id means (the prose of the spec explains each).
 PREDICTOR_NAMES = {
-    "OFFSET": ("within", "`q[i] - q[0]`"),
-    "DELTA": ("within", "`q[i] - q[i-1]`"),
-    "DELTA2": ("within", "`q[i] - 2 q[i-1] + q[i-2]`"),
-    "SINE": ("within", "`q[i] - (rint(c q[i-1]) - q[i-2])`, `c = coef / 2^29`"),
-    "COMPLEMENT": ("across", "`q - (K - sum(q of the other probabilities))`"),
-    "ARGMAX": ("across", "`q - (1 + argmax(q of the probabilities))`"),
-    "SUN": ("across", "`q - sun(attitude, position, s0, ds)`"),
+    "OFFSET": "`q[i] - q[0]`",
+    "DELTA": "`q[i] - q[i-1]`",
+    "SINE": "`q[i] - (rint(c q[i-1]) - q[i-2])`, `c = coef / 2^29`",
 }
 
 
@@ -167,9 +162,8 @@ def predictors() -> str:
     ids = {name: getattr(predict, name) for name in PREDICTOR_NAMES if hasattr(predict, name)}
     if sorted(ids.values()) != list(range(predict.N_PREDICTORS)):
         raise ValueError(f"predictor ids {ids} are not 0..{predict.N_PREDICTORS - 1}: name them here")
-    rows = [[str(i), f"`{name}`", PREDICTOR_NAMES[name][0], PREDICTOR_NAMES[name][1]]
-            for name, i in sorted(ids.items(), key=lambda kv: kv[1])]
-    return table(["id", "name", "family", "residual sent"], rows) + (
+    rows = [[str(i), f"`{name}`", PREDICTOR_NAMES[name]] for name, i in sorted(ids.items(), key=lambda kv: kv[1])]
+    return table(["id", "name", "residual of rows 2 .. n-1"], rows) + (
         f"\nA predictor byte of {predict.N_PREDICTORS} or more marks the body damaged.\n")
 
 
@@ -219,9 +213,6 @@ def constants() -> str:
         ["`SEQ_MODULO`", str(wire.SEQ_MODULO), "sequence counts wrap here"],
         ["`HEADS`", str(wire.HEADS), "head rows of every column"],
         ["`SINE_ONE`", f"2^{predict.SINE_ONE.bit_length() - 1}", "fixed-point scale of a sinusoid coefficient"],
-        ["`SUN_S0`", f"2^{int(predict.SUN_S0).bit_length() - 1}", "fixed-point scale of the Sun direction `s0`"],
-        ["`SUN_DS`", f"2^{int(predict.SUN_DS).bit_length() - 1}", "fixed-point scale of its drift per row `ds`"],
-        ["`R_EARTH_M`", f"{predict.R_EARTH_M} m", "radius of the cylindrical Earth shadow"],
         ["`LIMIT`", f"2^{int(predict.LIMIT).bit_length() - 1}",
          "quantised values at or beyond it are special (`RAW`); float predictions are clipped to it"],
         ["`CODE_CLASSES`", str(CODE_CLASSES), "classes of a prefix-coded residual (bit lengths 0..64)"],
@@ -318,7 +309,6 @@ def files() -> str:
              f"`{_packet_name(1, 0x100, 0)}`)"],
             ["outbox", "`.tmp-<name>`", "a packet being written (renamed when complete)"],
             *[["outbox", f"`{n}`", "encoder state slot (counts), written in turn"] for n in SLOT_FILES],
-            ["bundle", f"`{DICTIONARY_FILE}`", "trained zstd dictionary of the decision tiers"],
             ["bundle", f"`{CODES_FILE}`", "trained prefix codes `{field: [length per class]}`"]]
     return table(["where", "name", "content"], rows)
 
@@ -362,9 +352,9 @@ def example_records() -> list[dict]:
 
 
 def example_packets() -> dict[str, bytes]:
-    """The outbox files the encoder writes for :func:`example_records` (plain zstd, no dictionary)."""
+    """The outbox files the encoder writes for :func:`example_records`."""
     with tempfile.TemporaryDirectory() as tmp:
-        enc = Encoder(PacketConfig(use_dictionary=False), Path(tmp), example_layout(), fsync=False)
+        enc = Encoder(PacketConfig(), Path(tmp), example_layout(), fsync=False)
         for r in example_records():
             enc.add_decision(r)
         enc.close()
@@ -414,7 +404,7 @@ def example_fields() -> str:
         rows.append([str(at), str(size), raw[at : at + size].hex(" "), name, value])
         at += size
     frame = ud[wire.TIER_HEADER.size :]
-    rows.append([str(at), str(len(frame)), "...", "zstd frame (magicless)", "the column body below"])
+    rows.append([str(at), str(len(frame)), "...", "zstd frame", "the column body below"])
     at += len(frame)
     rows.append([str(at), "2", raw[at:].hex(" "), "CRC-16", f"0x{wire.crc16(raw[:at]):04x}"])
     return table(["offset", "bytes", "hex", "field", "value"], rows)
@@ -467,7 +457,7 @@ def example_body_fields() -> str:
     ints, _ = wire.quantise(_example_matrix(), np.array([f.step for f in fields]))
     base = wire.head_base_matrix(wire.head_bases(fields), cols, np.array([wire.cuc_seconds(1000.0)]),
                                  np.array([0]))[0]
-    _, u = wire.sent_residuals(ints, predict.relations(fields), None, base)
+    _, u = wire.sent_residuals(ints, None, base)
     coded = [c for c in range(cols) if wcode[c] & 15 == prefix.CODED]
     bits = body[at:]
     if coded:

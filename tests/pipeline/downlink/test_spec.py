@@ -50,7 +50,7 @@ def test_the_encoder_writes_the_example_bytes_the_spec_shows():
     assert raw == _hex_of(_section("example-hex"))
     assert name in _section("example-hex")
     body = _hex_of(_section("example-body"))
-    assert raw[26 + 5 : -2] == body  # the raw block of the frame: the body as it is
+    assert raw[-2 - len(body) : -2] == body  # the frame's one raw block: the body as it is
 
 
 # -- a reader written from the spec -----------------------------------------------------------
@@ -108,7 +108,7 @@ def _body(body: bytes, fields: list[dict], first_cycle: int, header_time: float)
     """Section 5: a body (without Sun parameters) -> columns of q, the special cells
     ``{(row, column): value}`` and the strings ``{row: [text, ...]}``."""
     n, cols, flags = struct.unpack_from("<HHB", body, 0)
-    assert cols == len(fields) and not flags & 4
+    assert cols == len(fields) and not flags & ~3
     at = 5
     kind = list(body[at : at + cols])
     at += cols
@@ -116,7 +116,7 @@ def _body(body: bytes, fields: list[dict], first_cycle: int, header_time: float)
     at += cols
     coef = {}
     for c in range(cols):
-        if kind[c] == 3:  # SINE
+        if kind[c] == 2:  # SINE
             (coef[c],) = struct.unpack_from("<i", body, at)
             at += 4
     width = {0: 0, 1: 1, 2: 2, 3: 4, 4: 8}
@@ -174,37 +174,20 @@ def _body(body: bytes, fields: list[dict], first_cycle: int, header_time: float)
     q = []
     for c, f in enumerate(fields):
         F = [_unzigzag(x) for x in u[c]]
-        if kind[c] <= 3:  # within a column: the head base (section 5.3)
-            if f["key"] == "cycle":
-                F[0] += first_cycle
-            elif f["kind"] == "float" and (f["key"] == "time_s" or f.get("signal") == "time"):
-                F[0] += round(header_time / (f["step"] * f.get("si_factor", 1.0)))
+        if f["key"] == "cycle":  # the head base (section 5.3)
+            F[0] += first_cycle
+        elif f["kind"] == "float" and (f["key"] == "time_s" or f.get("signal") == "time"):
+            F[0] += round(header_time / (f["step"] * f.get("si_factor", 1.0)))
         if kind[c] == 0:  # OFFSET
             v = [F[0]] + [F[i] + F[0] for i in range(1, n)]
         elif kind[c] == 1:  # DELTA
             v = [sum(F[: i + 1]) for i in range(n)]
-        elif kind[c] == 2:  # DELTA2
-            v, d = [F[0]], 0
-            for i in range(1, n):
-                d = F[1] if i == 1 else d + F[i]
-                v.append(v[-1] + d)
-        elif kind[c] == 3:  # SINE
-            v = [F[0], F[0] + F[1]]
+        else:  # SINE
+            assert kind[c] == 2
+            v = [F[0], F[0] + F[1]][:n]
             for i in range(2, n):
                 v.append(F[i] + round((coef[c] / 2**29) * float(v[i - 1])) - v[i - 2])
-        else:  # across columns: undone below
-            v = F
         q.append(v)
-    probs = [c for c, f in enumerate(fields) if f["key"].startswith("probs/")]
-    K = round(1 / fields[probs[0]]["step"])
-    for c in range(cols):  # COMPLEMENT, then ARGMAX
-        if kind[c] == 4:
-            q[c] = [q[c][i] + K - sum(q[s][i] for s in probs[:-1]) for i in range(n)]
-    for c in range(cols):
-        if kind[c] == 5:
-            q[c] = [q[c][i] + 1 + max(range(len(probs)), key=lambda j, i=i: (q[probs[j]][i], -j))
-                    for i in range(n)]
-    assert not {6} & set(kind)  # no Sun columns in the example
     return q, special, strings
 
 
@@ -243,7 +226,7 @@ def test_the_worked_example_decodes_by_following_the_spec():
     (tier,) = [p for p in read.values() if p["apid"] == 0x100]
     assert _hex_of(_section("example-hex")) == packets[next(n for n in packets if "_100_" in n)]
     for p in (meta, tier):
-        assert (p["version"], p["type"], p["secondary"], p["schema"]) == (0, 0, 1, 8)
+        assert (p["version"], p["type"], p["secondary"], p["schema"]) == (0, 0, 1, 9)
     layout = _layout(meta)
     shown = re.search(r"```json\n(.*?)\n```", _section("example-layout"), re.S)[1]
     assert json.loads(shown) == layout
@@ -252,7 +235,8 @@ def test_the_worked_example_decodes_by_following_the_spec():
     fields = stream["fields"]
     flags, k, first_cycle, records = struct.unpack(">BHIH", tier["user_data"][:9])
     assert (flags, k, first_cycle, records) == (0, 1, 0, 6)
-    body = zstandard.ZstdDecompressor().decompress(ZSTD_MAGIC + tier["user_data"][9:])  # magicless
+    assert tier["user_data"][9:13] == ZSTD_MAGIC
+    body = zstandard.ZstdDecompressor().decompress(tier["user_data"][9:])
     q, special, strings = _body(body, fields, first_cycle, tier["time"])
     assert not special and not strings
 
@@ -279,7 +263,7 @@ def test_specials_and_strings_read_by_the_spec_as_the_decoder_reads_them(tmp_pat
         records[i] = {**records[i], "telemetry": {"BATT_V": v}}
     del records[8]["probs"]["charge"]
     records[2] = {**records[2], "problems": ["BATT_V: below its valid range"]}
-    enc = Encoder(PacketConfig(use_dictionary=False), tmp_path, spec_tables.example_layout(), fsync=False)
+    enc = Encoder(PacketConfig(), tmp_path, spec_tables.example_layout(), fsync=False)
     for r in records:
         enc.add_decision(r)
     enc.close()
@@ -289,7 +273,7 @@ def test_specials_and_strings_read_by_the_spec_as_the_decoder_reads_them(tmp_pat
     fields = layout["streams"][0]["fields"]
     (tier,) = [p for p in read if p["apid"] == 0x100]
     _, _, first_cycle, _ = struct.unpack(">BHIH", tier["user_data"][:9])
-    body = zstandard.ZstdDecompressor().decompress(ZSTD_MAGIC + tier["user_data"][9:])
+    body = zstandard.ZstdDecompressor().decompress(tier["user_data"][9:])
     q, special, strings = _body(body, fields, first_cycle, tier["time"])
     assert strings == {2: records[2]["problems"]}
     assert len(special) == len(odd) + 1
