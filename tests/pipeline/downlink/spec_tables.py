@@ -295,11 +295,17 @@ def code_classes() -> str:
         f"\n{CODE_CLASSES} classes in all (0..{CODE_CLASSES - 1}); codewords of 1..{CODE_MAX_LEN} bits.\n")
 
 
+#: The SI unit of each telemetry quantity, for the steps table.
+_SI_UNITS = {"time": "s", "angle": "rad", "angular_velocity": "rad/s", "length": "m",
+             "velocity": "m/s", "voltage": "V", "current": "A", "energy": "J", "dimensionless": ""}
+
+
 def telemetry_steps() -> str:
     c = PacketConfig()
     rows = [["`time_s`", f"{c.time_step_s} s"], ["probabilities", f"{c.probability_step}"],
             ["observation (normalised)", f"{c.observation_step}"]]
-    rows += [[f"telemetry, {q}", f"{v:g} (SI)"] for q, v in DEFAULT_TELEMETRY_STEP_SI.items()]
+    rows += [[f"telemetry, {q}", f"{v:.6g} {_SI_UNITS.get(q, '(SI)')}".strip()]
+             for q, v in DEFAULT_TELEMETRY_STEP_SI.items()]
     return table(["values", "default step"], rows)
 
 
