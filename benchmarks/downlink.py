@@ -258,7 +258,7 @@ def timed_decode(files, label: str):
 
 
 def round_trip_worst(layout, records, decoded) -> float:
-    from pipeline.downlink.decode import column_name
+    from pipeline.downlink.frames import column_name
 
     df = decoded.decisions.sort("cycle")
     worst = 0.0

@@ -49,14 +49,14 @@ def classes(u: np.ndarray) -> np.ndarray:
 
 def canonical(lengths: Sequence[int]) -> np.ndarray:
     """Canonical codewords (uint64) of ``lengths``: shorter first, then by symbol."""
-    L = np.asarray(lengths, np.int64)
-    if (L < 1).any() or (L > MAX_LEN).any() or float(np.sum(2.0 ** -L)) > 1.0:
+    lens = np.asarray(lengths, np.int64)
+    if (lens < 1).any() or (lens > MAX_LEN).any() or float(np.sum(2.0 ** -lens)) > 1.0:
         raise ValueError(f"code lengths {list(lengths)} are not a prefix code of at most {MAX_LEN} bits")
-    code = np.zeros(len(L), np.uint64)
+    code = np.zeros(len(lens), np.uint64)
     next_code, prev = 0, 0
-    for s in np.lexsort((np.arange(len(L)), L)):
-        next_code <<= int(L[s]) - prev
-        prev = int(L[s])
+    for s in np.lexsort((np.arange(len(lens)), lens)):
+        next_code <<= int(lens[s]) - prev
+        prev = int(lens[s])
         code[s] = next_code
         next_code += 1
     return code
@@ -108,7 +108,7 @@ def stream_codes(fields: Sequence) -> StreamCode | None:
     if not coded:
         return None
     lengths = np.array([fields[c].code for c in coded], np.int64)
-    return StreamCode(np.array(coded, np.int64), np.stack([canonical(L) for L in lengths]), lengths)
+    return StreamCode(np.array(coded, np.int64), np.stack([canonical(lens) for lens in lengths]), lengths)
 
 
 def encode_columns(u: np.ndarray, code: StreamCode) -> bytes:

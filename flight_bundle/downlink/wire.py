@@ -54,16 +54,43 @@ CRC_LEN = 2
 OVERHEAD = PRIMARY_LEN + SECONDARY_LEN + CRC_LEN
 TIER_HEADER = struct.Struct(">BHIH")
 SEQ_MODULO = 1 << 14
+#: Both headers' fields (big-endian) as a numpy record, to read every packet's at once: the
+#: primary header's three words, then the secondary header's.
+HEADER_FIELDS = np.dtype([("id", ">u2"), ("sequence", ">u2"), ("data_length", ">u2"), ("coarse", ">u4"),
+                          ("fine", ">u2"), ("version", "u1"), ("layout_id", ">u4")])
+#: In the primary header: the packet identification word's APID bits and secondary header
+#: flag, the sequence word's count bits and where its sequence flags start.
+APID_MASK, SECONDARY_HEADER_FLAG = 0x7FF, 0x800
+SEQ_COUNT_MASK, SEQ_FLAGS_SHIFT = SEQ_MODULO - 1, 14
+#: A packet's length is its data length field plus this (the primary header and CCSDS's minus one).
+LENGTH_BEYOND_FIELD = PRIMARY_LEN + 1
+#: CUC fine time units per second.
+FINE_PER_S = 65536.0
 #: Column body flags: special cells follow, texts follow.
 FLAG_SPECIALS, FLAG_STRINGS = 0x01, 0x02
 
 #: Special value codes in a column body.
 MISSING, NAN, POS_INF, NEG_INF, RAW = 0, 1, 2, 3, 4
 _LIMIT = 2.0**62  # quantised values beyond this are sent raw (code RAW)
-_BODY_HEAD = struct.Struct("<HHB")
+#: Column body head: rows, columns, flags (little-endian).
+BODY_HEAD = struct.Struct("<HHB")
+#: The same fields as a numpy record, to read every body's head at once.
+BODY_HEAD_FIELDS = np.dtype([("rows", "<u2"), ("columns", "<u2"), ("flags", "u1")])
+#: Tier header fields (big-endian) as a numpy record (:data:`TIER_HEADER`).
+TIER_HEADER_FIELDS = np.dtype([("flags", "u1"), ("thin_k", ">u2"), ("window_first_cycle", ">u4"),
+                               ("window_records", ">u2")])
+#: Sine coefficient of a column (int32, little-endian).
+SINE_COEF = np.dtype("<i4")
+#: Special cells: their count, then per cell a row, a column and a code; a RAW cell's value.
+SPECIALS_COUNT = struct.Struct("<H")
+SPECIAL_ROW, SPECIAL_COLUMN, SPECIAL_CODE, SPECIAL_VALUE = (np.dtype(t) for t in ("<u2", "<u2", "u1", "<f8"))
+#: Length of the texts' JSON.
+STRINGS_LENGTH = struct.Struct("<I")
 HEADS = 2  # rows sent with the head width at the start of every column
-WIDTHS = (0, 1, 2, 4, 8)
-_WIDTH_CODE = {0: 0, 1: 1, 2: 2, 4: 3, 8: 4}
+WIDTHS = (0, 1, 2, 4, 8)  # bytes of each width code
+#: Width byte of a column: the rest rows' code in the low nibble, the head rows' in the high.
+WIDTH_CODE_BITS = 4
+WIDTH_CODE_MASK = (1 << WIDTH_CODE_BITS) - 1
 _CODE_OF_WIDTH = np.array([0, 1, 2, 0, 3, 0, 0, 0, 4], dtype=np.int64)  # width (bytes) -> code
 
 
@@ -77,14 +104,14 @@ def cuc_time(time_s: float) -> tuple[int, int]:
     if not math.isfinite(time_s) or time_s < 0:
         return 0, 0
     coarse = min(int(time_s), 0xFFFFFFFF)
-    fine = min(int((time_s - coarse) * 65536.0), 0xFFFF) if coarse < 0xFFFFFFFF else 0
+    fine = min(int((time_s - coarse) * FINE_PER_S), 0xFFFF) if coarse < 0xFFFFFFFF else 0
     return coarse, fine
 
 
 def cuc_seconds(time_s: float) -> float:
     """The time the secondary header carries for ``time_s``, as the ground reads it back."""
     coarse, fine = cuc_time(time_s)
-    return coarse + fine / 65536.0
+    return coarse + fine / FINE_PER_S
 
 
 def tier_compression(level: int) -> zstandard.ZstdCompressionParameters:
@@ -319,13 +346,13 @@ def encode_body(
         rw[codes.columns] = 0
         rcode = rcode.copy()
         rcode[codes.columns] = prefix.CODED
-    widths = (rcode | _CODE_OF_WIDTH[hw] << 4).astype(np.uint8).tobytes()
+    widths = (rcode | _CODE_OF_WIDTH[hw] << WIDTH_CODE_BITS).astype(np.uint8).tobytes()
     flags = (FLAG_SPECIALS if n_special else 0) | (FLAG_STRINGS if strings else 0)
     parts = [
-        _BODY_HEAD.pack(n, cols, flags),
+        BODY_HEAD.pack(n, cols, flags),
         kind.astype(np.uint8).tobytes(),
         widths,
-        coefs[kind == predict.SINE].astype("<i4").tobytes(),
+        coefs[kind == predict.SINE].astype(SINE_COEF).tobytes(),
         *_planes(u[:h], hw),
         *_planes(u[h:], rw),
         bits,
@@ -333,13 +360,13 @@ def encode_body(
     if n_special:
         srows, scols, scodes, svals = specials
         parts += [
-            struct.pack("<H", n_special),
-            np.asarray(srows, "<u2").tobytes(),
-            np.asarray(scols, "<u2").tobytes(),
-            np.asarray(scodes, np.uint8).tobytes(),
-            np.asarray(svals, "<f8")[np.asarray(scodes) == RAW].tobytes(),
+            SPECIALS_COUNT.pack(n_special),
+            np.asarray(srows, SPECIAL_ROW).tobytes(),
+            np.asarray(scols, SPECIAL_COLUMN).tobytes(),
+            np.asarray(scodes, SPECIAL_CODE).tobytes(),
+            np.asarray(svals, SPECIAL_VALUE)[np.asarray(scodes) == RAW].tobytes(),
         ]
     if strings:
         text = json.dumps(strings, separators=(",", ":"), ensure_ascii=False).encode()
-        parts.append(struct.pack("<I", len(text)) + text)
+        parts.append(STRINGS_LENGTH.pack(len(text)) + text)
     return b"".join(parts)

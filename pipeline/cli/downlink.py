@@ -23,7 +23,8 @@ LayoutOpt = Annotated[
 
 
 def _decode(inputs: list[Path], layout: list[Path] | None):
-    from pipeline.downlink.decode import decode, load_layout
+    from pipeline.downlink.decode import decode
+    from pipeline.downlink.meta import load_layout
 
     missing = [str(p) for p in inputs if not p.exists()]
     if missing:

@@ -89,7 +89,8 @@ def _header(data: bytes, pos: int) -> tuple[int, int, int, int, int] | None:
     if len(data) - pos < wire.PRIMARY_LEN:
         return None
     word, seq, length = _PRIMARY.unpack_from(data, pos)
-    return word & 0x7FF, seq & 0x3FFF, seq >> 14, length + 7, (word >> 11) & 1
+    return (word & wire.APID_MASK, seq & wire.SEQ_COUNT_MASK, seq >> wire.SEQ_FLAGS_SHIFT,
+            length + wire.LENGTH_BEYOND_FIELD, bool(word & wire.SECONDARY_HEADER_FLAG))
 
 
 def _valid_at(data: bytes, pos: int) -> bool:
@@ -110,10 +111,12 @@ def split_packets(source: str, data: bytes) -> tuple[list[Packet], list[Damaged]
     n = len(data)
     if n >= wire.OVERHEAD:  # fast path: the file is one intact packet (the outbox's layout)
         word, seq, length = _PRIMARY.unpack_from(data)
-        if length + 7 == n and word & 0x800 and wire.crc16(data[:-2]) == (data[-2] << 8 | data[-1]):
+        if (length + wire.LENGTH_BEYOND_FIELD == n and word & wire.SECONDARY_HEADER_FLAG
+                and wire.crc16(data[: -wire.CRC_LEN]) == int.from_bytes(data[-wire.CRC_LEN :], "big")):
             coarse, fine, version, layout_id = _SECONDARY_AT.unpack_from(data)
-            return [Packet(source, 0, word & 0x7FF, seq & 0x3FFF, seq >> 14, coarse + fine / 65536.0,
-                           version, layout_id, data[_DATA_AT:-2], data)], damaged
+            return [Packet(source, 0, word & wire.APID_MASK, seq & wire.SEQ_COUNT_MASK, seq >> wire.SEQ_FLAGS_SHIFT,
+                           coarse + fine / wire.FINE_PER_S, version, layout_id, data[_DATA_AT : -wire.CRC_LEN],
+                           data)], damaged
     while pos < n:
         head = _header(data, pos)
         if head is None or n - pos < wire.OVERHEAD:
@@ -132,7 +135,7 @@ def split_packets(source: str, data: bytes) -> tuple[list[Packet], list[Damaged]
         if reason is None:
             coarse, fine, version, layout_id = wire.SECONDARY.unpack_from(data, pos + wire.PRIMARY_LEN)
             start = pos + wire.PRIMARY_LEN + wire.SECONDARY_LEN
-            packets.append(Packet(source, pos, apid, seq, flags, coarse + fine / 65536.0, version,
+            packets.append(Packet(source, pos, apid, seq, flags, coarse + fine / wire.FINE_PER_S, version,
                                   layout_id, data[start : end - 2], data[pos:end]))
             pos = end
             continue
@@ -202,19 +205,20 @@ def read_packets(sources: Sequence[tuple[str, Any]]) -> tuple[PacketTable, list[
     lens = np.fromiter(map(len, datas), np.int64, len(datas))
     starts = np.concatenate(([0], np.cumsum(lens)[:-1])).astype(np.int64)
     ends = starts + lens
-    h = buf[starts[:, None] + np.arange(_DATA_AT)].astype(np.int64) if idx else np.zeros((0, _DATA_AT), np.int64)
-    word, seq = h[:, 0] << 8 | h[:, 1], h[:, 2] << 8 | h[:, 3]
+    raw = buf[starts[:, None] + np.arange(_DATA_AT)] if idx else np.zeros((0, _DATA_AT), np.uint8)
+    h = np.ascontiguousarray(raw).view(wire.HEADER_FIELDS)[:, 0]
+    word, seq = h["id"].astype(np.int64), h["sequence"].astype(np.int64)
     view = memoryview(joined)
     crc = np.fromiter((wire.crc16(view[a:b]) for a, b in zip(starts.tolist(), (ends - wire.CRC_LEN).tolist(),
                                                                strict=True)), np.int64, len(idx))
     stored = buf[ends - 2].astype(np.int64) << 8 | buf[ends - 1] if idx else np.zeros(0, np.int64)
-    ok = ((h[:, 4] << 8 | h[:, 5]) + 7 == lens) & (word & 0x800 > 0) & (crc == stored)
+    ok = ((h["data_length"].astype(np.int64) + wire.LENGTH_BEYOND_FIELD == lens)
+          & (word & wire.SECONDARY_HEADER_FLAG > 0) & (crc == stored))
     cols = {
-        "start": starts[ok], "end": ends[ok], "apid": (word & 0x7FF)[ok], "seq": (seq & 0x3FFF)[ok],
-        "flags": (seq >> 14)[ok],
-        "time_s": (h[:, 6] << 24 | h[:, 7] << 16 | h[:, 8] << 8 | h[:, 9])[ok]
-        + (h[:, 10] << 8 | h[:, 11])[ok] / 65536.0,
-        "version": h[ok, 12], "layout_id": (h[:, 13] << 24 | h[:, 14] << 16 | h[:, 15] << 8 | h[:, 16])[ok],
+        "start": starts[ok], "end": ends[ok], "apid": (word & wire.APID_MASK)[ok],
+        "seq": (seq & wire.SEQ_COUNT_MASK)[ok], "flags": (seq >> wire.SEQ_FLAGS_SHIFT)[ok],
+        "time_s": h["coarse"][ok] + h["fine"][ok] / wire.FINE_PER_S,
+        "version": h["version"][ok].astype(np.int64), "layout_id": h["layout_id"][ok].astype(np.int64),
         "src": np.array(idx, np.int64)[ok], "offset": np.zeros(int(ok.sum()), np.int64),
     }
     split: list[tuple[int, Packet]] = []

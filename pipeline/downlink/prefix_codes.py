@@ -5,11 +5,7 @@ A prefix code is read one codeword after the other, so a packet's coded columns 
 chain. :func:`decode_bucket` runs the chains of every packet of a bucket side by side: each
 step reads one codeword of every packet with array operations (a ``MAX_LEN``-bit window, cut
 from the 64-bit :func:`windows` of its byte, looked up in the code's table), and the mantissas
-are read afterwards, all at once. The compiled kernel
-(:func:`pipeline.downlink.kernel._prefix_bucket`) walks each chain in a loop instead; tests pin
-the two to the same integers. The decoder takes this path when it takes the numpy path for the
-rest (a fresh process with less than ``KERNEL_BYTES`` of packets: six months of lime in ~290 ms
-here against numba's ~0.4 s start-up), and it is the reference.
+are read afterwards, all at once.
 """
 
 from __future__ import annotations
@@ -73,15 +69,15 @@ def train_lengths(counts: np.ndarray, threshold_bits: float) -> tuple[int, ...] 
 def decode_table(lengths: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
     """``(class, codeword length)`` of every ``MAX_LEN``-bit window that starts with a
     codeword of the canonical code of ``lengths`` (uint8 arrays of ``2**MAX_LEN``)."""
-    L = np.asarray(lengths, np.int64)
-    code = prefix.canonical(L)
+    lens = np.asarray(lengths, np.int64)
+    code = prefix.canonical(lens)
     sym = np.zeros(1 << prefix.MAX_LEN, np.uint8)
     ln = np.zeros(1 << prefix.MAX_LEN, np.uint8)
-    for s in range(len(L)):
-        lo = int(code[s]) << (prefix.MAX_LEN - int(L[s]))
-        hi = lo + (1 << (prefix.MAX_LEN - int(L[s])))
+    for s in range(len(lens)):
+        lo = int(code[s]) << (prefix.MAX_LEN - int(lens[s]))
+        hi = lo + (1 << (prefix.MAX_LEN - int(lens[s])))
         sym[lo:hi] = s
-        ln[lo:hi] = L[s]
+        ln[lo:hi] = lens[s]
     return sym, ln
 
 
@@ -95,7 +91,7 @@ class Tables:
         length: ``cols x 2**MAX_LEN`` codeword length of each window (same).
         entry: ``class << 4 | length`` of each window, int64 (the numpy path's one gather).
         run: ``cols x 2**MAX_LEN`` how many class-0 codewords the window starts with, one after
-            the other (the kernel writes a run of zero residuals at once).
+            the other.
         zero: ``cols`` the class-0 codeword's length.
     """
 
@@ -142,7 +138,7 @@ def _tables(codes: tuple[tuple[int, ...], ...]) -> Tables:
 
 def unaligned(buf: np.ndarray) -> np.ndarray:
     """``buf`` as the little-endian uint64 at every byte offset (an unaligned strided view of a
-    zero-padded copy, ``len(buf) + 8`` entries): what the compiled kernel loads its bits from."""
+    zero-padded copy, ``len(buf) + 8`` entries)."""
     n = len(buf)
     base = np.zeros((n + 23) // 8 + 1, np.uint64)
     base.view(np.uint8)[:n] = buf
@@ -157,22 +153,22 @@ def windows(buf: np.ndarray) -> np.ndarray:
 
 
 def decode_bucket(
-    W: np.ndarray, start: np.ndarray, limit: np.ndarray, t: Tables, m: int, coded: np.ndarray | None = None,
+    words: np.ndarray, start: np.ndarray, limit: np.ndarray, t: Tables, m: int, coded: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The coded columns' rest rows of a bucket of packets.
 
-    ``W``: :func:`windows` of the bodies' buffer; ``start``: byte offset of each packet's bit
-    stream in it; ``limit``: the end of its body; ``coded``: ``G x cols``, the columns each packet
+    ``words``: :func:`windows` of the bodies' buffer; ``start``: byte offset of each packet's bit
+    stream in it; ``limit``: the end of its body; ``coded``: ``n_packets x cols``, the columns each packet
     sent coded (None: all of ``t.columns``; the others came as planes: zeros here). Returns
-    ``len(t.columns) x G x m`` zigzag values and each stream's end (byte offset after its
+    ``len(t.columns) x n_packets x m`` zigzag values and each stream's end (byte offset after its
     padding; -1 where the stream runs past ``limit``: a damaged body).
     """
-    G = len(start)
+    n_packets = len(start)
     k = len(t.columns)
     pos = start.astype(np.int64) * 8
-    last = len(W) - 1
-    cls = np.empty((k, m, G), np.int64)
-    at = np.empty((k, m, G), np.int64)
+    last = len(words) - 1
+    cls = np.empty((k, m, n_packets), np.int64)
+    at = np.empty((k, m, n_packets), np.int64)
     shift = np.uint64(64 - prefix.MAX_LEN)
     for j, c in enumerate(t.columns.tolist()):
         entry = t.entry[c]  # class << 4 | codeword length
@@ -182,7 +178,7 @@ def decode_bucket(
             cls[j], at[j] = 0, 0
         p = pos[g]
         for i in range(m):
-            w = (W.take(np.minimum(p >> 3, last)) << (p & 7).astype(np.uint64)) >> shift
+            w = (words.take(np.minimum(p >> 3, last)) << (p & 7).astype(np.uint64)) >> shift
             e = entry.take(w.astype(np.intp))
             s = e >> 4
             p = p + (e & 15)
@@ -192,16 +188,16 @@ def decode_bucket(
         pos[g] = p
     end = (pos + 7) >> 3
     end = np.where(end > limit, -1, end)
-    v = _read_bits(W, at, np.maximum(cls - 1, 0))
+    v = _read_bits(words, at, np.maximum(cls - 1, 0))
     top = np.where(cls > 0, _U1 << np.maximum(cls - 1, 0).astype(np.uint64), np.uint64(0))
     return (top | v).transpose(0, 2, 1), end
 
 
-def _read_bits(W: np.ndarray, at: np.ndarray, nbits: np.ndarray) -> np.ndarray:
+def _read_bits(words: np.ndarray, at: np.ndarray, nbits: np.ndarray) -> np.ndarray:
     """The ``nbits`` (0..63) bits at bit offset ``at`` (most significant first), from the
-    :func:`windows` ``W``."""
-    b = np.minimum(at >> 3, len(W) - 1)
+    :func:`windows` ``words``."""
+    b = np.minimum(at >> 3, len(words) - 1)
     s = (at & 7).astype(np.uint64)
-    after = W.take(np.minimum(b + 8, len(W) - 1))  # the byte after the window leads it
-    top = (W.take(b) << s) | ((after >> np.uint64(1)) >> (np.uint64(63) - s))
+    after = words.take(np.minimum(b + 8, len(words) - 1))  # the byte after the window leads it
+    top = (words.take(b) << s) | ((after >> np.uint64(1)) >> (np.uint64(63) - s))
     return (top >> np.uint64(1)) >> (np.uint64(63) - nbits.astype(np.uint64))

@@ -12,7 +12,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from flight_bundle.downlink import Encoder, wire
-from pipeline.downlink.decode import column_name, decode, write_tables
+from pipeline.downlink.decode import decode, write_tables
+from pipeline.downlink.frames import column_name
 from schemas.packet import SCHEMA_VERSION, PacketConfig, build_layout
 
 N = 150
@@ -212,7 +213,7 @@ def _key(data):
 
 
 def _intact_keys(pieces):
-    from pipeline.downlink.decode import split_packets
+    from pipeline.downlink.packets import split_packets
 
     for i, data in enumerate(pieces):
         yield from split_packets(str(i), data)[0]
@@ -220,7 +221,7 @@ def _intact_keys(pieces):
 
 def _bodies(items):
     """(bodies, tier headers, times) of ``(tier header bytes, time, body)`` items, as
-    :func:`pipeline.downlink.decode._parse_bodies` takes them."""
+    :func:`pipeline.downlink.decode.parse_bodies` takes them."""
     heads = np.array([list(h) for h, _, _ in items], np.int64)
     return [b for _, _, b in items], heads, np.array([t for _, t, _ in items])
 
@@ -290,7 +291,7 @@ def test_every_predictor_round_trips_exactly(n):
     import zstandard
 
     from flight_bundle.downlink import predict
-    from pipeline.downlink.decode import _parse_bodies
+    from pipeline.downlink.bodies import parse_bodies
 
     ints, stream = _predictor_stream(n)
     items = []
@@ -299,7 +300,7 @@ def test_every_predictor_round_trips_exactly(n):
         ud = wire.TIER_HEADER.pack(0, 1, 0, n) + zstandard.ZstdCompressor().compress(body)
         items.append((ud[: wire.TIER_HEADER.size], 0.0, body))
     want = np.concatenate([ints, ints[::-1], ints[: max(1, n // 2)]])
-    bulk, bad = _parse_bodies(*_bodies(items), len(stream.fields))
+    bulk, bad = parse_bodies(*_bodies(items), len(stream.fields))
     assert bad == []
     assert np.array_equal(bulk.ints, want)
     if n == 57:
@@ -318,7 +319,7 @@ def test_time_and_cycle_heads_are_sent_against_the_packet_headers(n):
     header, a thinned window's later packet)."""
     import zstandard
 
-    from pipeline.downlink.decode import _parse_bodies
+    from pipeline.downlink.bodies import parse_bodies
     from schemas.packet import FieldSpec
 
     fields = (FieldSpec(name="cycle", key="cycle", unit="1", step=1, kind="int"),
@@ -341,16 +342,16 @@ def test_time_and_cycle_heads_are_sent_against_the_packet_headers(n):
         ud = wire.TIER_HEADER.pack(0, 1, wfc, n) + zstandard.ZstdCompressor().compress(body)
         items.append((ud[: wire.TIER_HEADER.size], wire.cuc_seconds(t0), body))
         want.append(ints)
-    bulk, bad = _parse_bodies(*_bodies(items), 4, bases)
+    bulk, bad = parse_bodies(*_bodies(items), 4, bases)
     assert bad == [] and np.array_equal(bulk.ints, np.concatenate(want))
-    wrong, _ = _parse_bodies(*_bodies(items), 4)  # the bases are needed
+    wrong, _ = parse_bodies(*_bodies(items), 4)  # the bases are needed
     assert not np.array_equal(wrong.ints, np.concatenate(want))
 
 def test_special_cells_and_texts_are_read_and_damage_to_them_is_named():
     """Special cells (missing, NaN, inf, raw doubles) and texts of several packets are read as
     one set of arrays; a body whose cells run past its end, or name a row it does not have, is
     reported by reason and the others decode."""
-    from pipeline.downlink.decode import _parse_bodies
+    from pipeline.downlink.bodies import parse_bodies
 
     ints = np.arange(12, dtype=np.int64).reshape(4, 3)
     cells = [[(1, 2, wire.MISSING, 0.0), (3, 0, wire.RAW, 1e300), (0, 1, wire.RAW, -2.5)],
@@ -358,7 +359,7 @@ def test_special_cells_and_texts_are_read_and_damage_to_them_is_named():
     texts = [[[1, ["a problem"]]], [[0, ["b"]], [3, ["c", "d"]]], []]
     bodies = [wire.encode_body(ints, c, t) for c, t in zip(cells, texts, strict=True)]
     items = [(wire.TIER_HEADER.pack(0, 1, 0, 4), 0.0, b) for b in bodies]
-    bulk, bad = _parse_bodies(*_bodies(items), 3)
+    bulk, bad = parse_bodies(*_bodies(items), 3)
     assert bad == []
     j, r, c, code, v = bulk.specials
     assert j.tolist() == [0, 0, 0, 2, 2] and r.tolist() == [1, 3, 0, 2, 2] and c.tolist() == [2, 0, 1, 2, 1]
@@ -368,7 +369,7 @@ def test_special_cells_and_texts_are_read_and_damage_to_them_is_named():
     cut = bodies[0][: len(bodies[0]) - len(json.dumps(texts[0], separators=(",", ":"))) - 4 - 9]
     outside = wire.encode_body(ints, [(4, 0, wire.NAN, 0.0)], [])  # row 4 of a 4-row body
     items = [(wire.TIER_HEADER.pack(0, 1, 0, 4), 0.0, b) for b in (cut, bodies[1], outside, bodies[2])]
-    bulk, bad = _parse_bodies(*_bodies(items), 3)
+    bulk, bad = parse_bodies(*_bodies(items), 3)
     assert sorted(bad) == [(0, "payload damaged: its special cells run past the end of the body"),
                            (2, "payload damaged: a special cell lies outside the body")]
     assert bulk.n.tolist() == [4, 4] and bulk.specials[0].tolist() == [1, 1]

@@ -8,7 +8,7 @@ import pytest
 
 from flight_bundle.downlink import prefix, wire
 from pipeline.downlink import prefix_codes as downlink_prefix
-from pipeline.downlink.decode import _parse_bodies
+from pipeline.downlink.bodies import parse_bodies
 from schemas.packet import CODE_CLASSES, CODE_MAX_LEN, FieldSpec
 
 
@@ -116,7 +116,7 @@ def test_both_readers_give_the_encoders_integers(rows):
     if rows > 3:  # (three rows: one rest row, its 64-bit residual cheaper as planes)
         assert all((np.frombuffer(b, np.uint8, 5, 10) & 15)[[1, 3, 4]].tolist() == [prefix.CODED] * 3 for b in bodies)
     tables = downlink_prefix.tables(fields)
-    bulk, bad = _parse_bodies(bodies, heads, np.zeros(len(bodies)), len(fields), (), tables)
+    bulk, bad = parse_bodies(bodies, heads, np.zeros(len(bodies)), len(fields), (), tables)
     assert not bad
     assert np.array_equal(bulk.ints, np.concatenate(mats))
 
@@ -129,11 +129,11 @@ def test_a_cut_or_foreign_coded_body_is_damaged_by_name_and_the_rest_decode():
     tables = downlink_prefix.tables(fields)
     cut = list(bodies)
     cut[1] = bodies[1][: len(bodies[1]) - 40]  # inside the coded stream's bits
-    bulk, bad = _parse_bodies(cut, heads, np.zeros(4), len(fields), (), tables)
+    bulk, bad = parse_bodies(cut, heads, np.zeros(4), len(fields), (), tables)
     assert [j for j, _ in bad] == [1] and "prefix-coded columns run past the end" in bad[0][1]
     assert np.array_equal(bulk.ints, np.concatenate([mats[0], mats[2], mats[3]]))
     # a layout without these codes cannot read them: damaged, never misread
-    bulk, bad = _parse_bodies(bodies, heads, np.zeros(4), len(fields), (), None)
+    bulk, bad = parse_bodies(bodies, heads, np.zeros(4), len(fields), (), None)
     assert bulk is None and len(bad) == 4
     assert all("do not match the layout's prefix-coded columns" in why for _, why in bad)
 
