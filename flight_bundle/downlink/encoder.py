@@ -1,11 +1,9 @@
 """The onboard downlink encoder: decision and event records -> CCSDS packets in the outbox.
 
-Records accumulate in a *window* (one pass: ``pass_interval_s`` of record time). At the window's
-end (or :meth:`Encoder.flush`) every tier is encoded column-wise; if the packets exceed
-``byte_budget_per_pass``, the lowest tier keeps only every k-th record, k growing until the
-window fits or the tier is down to one record, before the next tier up is touched. Each packet
-carries its tier's k and the window's first cycle and size, so the ground can list what was
-thinned. Events are never thinned.
+Records accumulate in a *window* (one pass: ``pass_interval_s`` of record time), one flat row of
+values each. At the window's end (or :meth:`Encoder.flush`) the rows become each tier's column
+buffer and :class:`flight_bundle.downlink.window.Window` encodes them within the pass's byte
+budget. Events are never thinned.
 
 Packets are written to the outbox one per file, ``<counter>_<apid>_<seq>.pkt``, under a
 temporary name and then renamed. The sequence count of each APID and the file counter live in
@@ -31,56 +29,14 @@ import numpy as np
 import zstandard
 from spacepackets.ccsds.spacepacket import SequenceFlags
 
-import flight_bundle.downlink.prefix as prefix
 import flight_bundle.downlink.wire as wire
 from flight_bundle.downlink.derive import Deriver
 from flight_bundle.downlink.slots import StateSlots
-from schemas.errors import PacketError
+from flight_bundle.downlink.window import Stream, Window
 from schemas.packet import PacketConfig, PacketLayout, StreamLayout
 
 MAX_PROBLEM_CHARS = 240
 MAX_PROBLEMS = 16
-
-
-class _Stream:
-    """One tier: its preallocated column buffer and how a record fills a row of it."""
-
-    def __init__(self, layout: StreamLayout, steps: np.ndarray):
-        self.layout = layout
-        self.steps = steps
-        self.scalars: list[tuple[int, str, dict | None]] = []  # (column, record key, enum)
-        self.segments: list[tuple] = []  # (a, b, source, keys, getter of the keys' values)
-        self.residual_cols = np.array(
-            [i for i, f in enumerate(layout.fields) if f.residual], dtype=np.int64)
-        self.basis_col: int | None = None
-        self.tlm: list[tuple[int, str]] = []  # (column, telemetry column name)
-        keys = [f.key for f in layout.fields]
-        self.time_col = keys.index("time_s") if "time_s" in keys else None
-        self.head_bases = wire.head_bases(layout.fields)
-        self.codes = prefix.stream_codes(layout.fields)
-        self.buf = np.zeros((0, len(keys)))  # the window's rows, filled at the flush
-        self.flat = np.zeros(len(keys), np.int64)  # each column's place in the flat record row
-        self.n = 0
-        self.problems: list[list[str]] = []
-        self.bytes_per_record = 0.0
-
-    @property
-    def has_problems(self) -> bool:
-        """The stream holding ``time_s`` (tier 0) also carries the translator's problems."""
-        return self.time_col is not None
-
-
-@dataclass
-class _Prepared:
-    """One window of one stream, quantised once per flush."""
-
-    ints: np.ndarray
-    specials: wire.Specials
-    problems: list[list[str]]
-    times: np.ndarray | None
-    special_rows: np.ndarray  # rows holding any special cell
-    qder: np.ndarray | None = None  # re-derived observation (steps), residual columns
-    ok: np.ndarray | None = None  # rows whose residual can be sent, telemetry permitting
 
 
 @dataclass
@@ -133,6 +89,7 @@ class Encoder:
         self._streams = [self._compile(s) for s in layout.streams]
         self._compile_flat()
         self._deriver: Deriver | None = None
+        self._obs_index: dict[str, int] = {}
         self._tlm_names = [name for s in self._streams for _, name in s.tlm]
         if layout.translator is not None and layout.observation is not None and any(
             len(s.residual_cols) for s in self._streams
@@ -237,51 +194,10 @@ class Encoder:
             return None
         budget = self.config.byte_budget_per_pass
         events = self._event_packets()
-        prep = [self._prepare(s) for s in self._streams]
-        self._derive(prep)
-        thin = {s.layout.apid: 1 for s in self._streams}
-        packets: dict[int, list[tuple[float, bytes]]] = {}
-        tlm_apids = {s.layout.apid for s in self._streams if s.tlm}
-
-        def build(changed: int | None = None) -> None:
-            bases = [self._basis(s, p, thin) for s, p in zip(self._streams, prep, strict=True)]
-            mats = [self._tier_ints(s, p, b) for s, p, b in zip(self._streams, prep, bases, strict=True)]
-            choices = None
-            if changed is None and n:  # nothing thinned yet: every tier's predictors in one pass
-                choices = wire.residuals_many(mats)
-            for j, (s, p) in enumerate(zip(self._streams, prep, strict=True)):
-                apid = s.layout.apid
-                dependent = len(s.residual_cols) and changed in tlm_apids
-                if changed is None or apid == changed or dependent:
-                    basis = bases[j]
-                    packets[apid] = self._tier_packets(s, p, thin[apid], basis, mats[j],
-                                                       choices[j] if choices else None)
-                    if basis is not None and basis.any() and not basis[:: thin[apid]].all():
-                        # Telemetry thinned: rows alternating between residual and full
-                        # values spoil the predictors; send the window in full if smaller.
-                        full = self._tier_packets(s, p, thin[apid], np.zeros_like(basis))
-                        if sum(len(u) for _, u in full) < sum(len(u) for _, u in packets[apid]):
-                            packets[apid] = full
-
-        def total() -> int:
-            tiers = sum(len(u) for ps in packets.values() for _, u in ps)
-            evs = sum(len(u) for _, u in events)
-            count = len(events) + sum(len(ps) for ps in packets.values())
-            return tiers + evs + count * wire.OVERHEAD + self._pending_bytes
-
-        build()
-        for s in reversed(self._streams):  # lowest priority (highest tier number) first
-            apid = s.layout.apid
-            while total() > budget and thin[apid] < n:
-                size = sum(len(u) + wire.OVERHEAD for _, u in packets[apid])
-                want = size - (total() - budget)
-                k = thin[apid]
-                guess = math.ceil(k * size / want) if want > 0 else n
-                thin[apid] = min(n, max(k + 1, guess))
-                build(apid)
-            if total() <= budget:
-                break
-        spent = total()
+        window = Window(self.config, self._streams, self._deriver, self._obs_index, self._first_cycle,
+                        self._window_start, self._zc, self.collect_inputs)
+        fixed = sum(len(u) + wire.OVERHEAD for _, u in events) + self._pending_bytes
+        packets, thin, spent = window.encode(fixed)
         if self._next_cycle:
             self._state["next_cycle"] = self._next_cycle  # saved with the counts below
         ordered = [(self.layout.events_apid, t, u) for t, u in events] + [
@@ -321,8 +237,8 @@ class Encoder:
 
     # -- internals ------------------------------------------------------------------------
 
-    def _compile(self, stream: StreamLayout) -> _Stream:
-        s = _Stream(stream, np.array([f.step for f in stream.fields], dtype=np.float64))
+    def _compile(self, stream: StreamLayout) -> Stream:
+        s = Stream(stream, np.array([f.step for f in stream.fields], dtype=np.float64))
         seg: list[tuple[int, str, str]] = []
         for i, f in enumerate(stream.fields):
             where, _, sub = f.key.partition("/")
@@ -359,7 +275,7 @@ class Encoder:
 
         ``add_decision`` builds that row with a few C calls (itemgetters over the record's
         dicts); the flush turns the window's rows into one float matrix and gives each stream
-        its columns (``_Stream.flat``) of it.
+        its columns (``Stream.flat``) of it.
         """
         scalars: list[tuple[str, dict | None, bool]] = []
         by_source: dict[str, list[str]] = {src: [] for src in _SOURCES}
@@ -391,121 +307,11 @@ class Encoder:
             self.flush()
             self._window_start = math.floor(t / period) * period
 
-    def _prepare(self, s: _Stream) -> _Prepared:
-        values = s.buf[: s.n]
-        ints, specials = wire.quantise(values, s.steps)
-        times = values[:, s.time_col] if s.time_col is not None else None
-        return _Prepared(ints, specials, list(s.problems), times, np.unique(specials[0]))
 
-    def _derive(self, prep: list[_Prepared]) -> None:
-        """Re-derive the observation from the quantised telemetry, as the ground will."""
-        if self._deriver is None:
-            return
-        n = self._streams[0].n
-        tlm = np.full((n, len(self._tlm_names)), np.nan)
-        tlm_bad = np.zeros(n, bool)
-        j = 0
-        for s, p in zip(self._streams, prep, strict=True):
-            if not s.tlm:
-                continue
-            cols = np.array([c for c, _ in s.tlm])
-            tlm[:, j : j + len(cols)] = p.ints[:, cols] * s.steps[cols]
-            j += len(cols)
-            r, c, _, _ = p.specials
-            tlm_bad[r[np.isin(c, cols)]] = True
-        derived = self._deriver.derive(tlm)
-        for s, p in zip(self._streams, prep, strict=True):
-            if not len(s.residual_cols):
-                continue
-            comps = [self._obs_index[s.layout.fields[c].key.partition("/")[2]]
-                     for c in s.residual_cols]
-            with np.errstate(invalid="ignore", over="ignore"):
-                scaled = derived[:, comps] / s.steps[s.residual_cols]
-                good = np.isfinite(scaled) & (np.abs(scaled) < 2.0**60)
-            ok = good.all(axis=1) & ~tlm_bad
-            r, c, _, _ = p.specials
-            ok[r[np.isin(c, s.residual_cols)]] = False
-            p.qder = np.where(good, np.rint(np.where(good, scaled, 0.0)), 0.0).astype(np.int64)
-            p.ok = ok
 
-    def _basis(self, s: _Stream, p: _Prepared, thin: dict[int, int]) -> np.ndarray | None:
-        """Rows of ``s`` sent as residuals: derivable, and their telemetry is sent too."""
-        if p.ok is None:
-            return None
-        rows = np.arange(len(p.ok))
-        kept = p.ok.copy()
-        for t in self._streams:
-            if t.tlm:
-                kept &= rows % thin[t.layout.apid] == 0
-        return kept
 
-    def _tier_ints(self, s: _Stream, p: _Prepared, basis: np.ndarray | None) -> np.ndarray:
-        """The integers a tier sends: residual rows (``basis``) hold ``q - q(derived)``."""
-        ints = p.ints
-        if basis is not None:
-            ints = ints.copy()
-            rc = s.residual_cols
-            ints[:, rc] = np.where(basis[:, None], ints[:, rc] - p.qder, ints[:, rc])
-            ints[:, s.basis_col] = basis
-        return ints
 
-    def _tier_packets(
-        self, s: _Stream, p: _Prepared, k: int, basis: np.ndarray | None,
-        ints: np.ndarray | None = None, choice: wire.Choice | None = None,
-    ) -> list[tuple[float, bytes]]:
-        """The packets of one tier; ``choice`` (its predictors over the whole window) is used
-        when one packet holds the whole window unthinned."""
-        if ints is None:
-            ints = self._tier_ints(s, p, basis)
-        n_all = len(ints)
-        idx = np.arange(0, n_all, k)
-        header = (self._first_cycle or 0) & 0xFFFFFFFF, n_all
-        out: list[tuple[float, bytes]] = []
-        limit = self.config.max_packet_bytes - wire.OVERHEAD
-        start = 0
-        guess = max(1, int(limit / s.bytes_per_record)) if s.bytes_per_record else len(idx)
-        while start < len(idx):
-            n = min(guess, len(idx) - start, 0xFFFF)
-            t0 = float(p.times[idx[start]]) if p.times is not None else self._window_start or 0.0
-            while True:
-                sel = idx[start : start + n]
-                whole = choice if k == 1 and n == n_all else None
-                ud = self._tier_user_data(s, p, ints[sel], sel, k, header, t0, whole)
-                if len(ud) <= limit or n == 1:
-                    break
-                n = max(1, min(n - 1, int(n * limit / len(ud) * 0.97)))
-            if len(ud) > limit:
-                raise PacketError(
-                    f"downlink encoder: one record of tier {s.layout.tier} needs {len(ud)} B, more "
-                    f"than max_packet_bytes {self.config.max_packet_bytes} minus "
-                    f"{wire.OVERHEAD} B of headers; raise max_packet_bytes"
-                )
-            out.append((t0, ud))
-            start += n
-            if n > 4:  # learn the packing from full packets; short tails say little
-                s.bytes_per_record = len(ud) / n / 0.97
-            guess = n
-        return out
 
-    def _tier_user_data(self, s: _Stream, p: _Prepared, ints, sel, k, header, t0, choice=None) -> bytes:
-        specials: wire.Specials | None = None
-        r, c, code, v = p.specials
-        if len(r):
-            first, last = int(sel[0]), int(sel[-1])
-            m = (r >= first) & (r <= last) & ((r - first) % k == 0)
-            if m.any():
-                specials = ((r[m] - first) // k, c[m], code[m], v[m])
-        strings = []
-        if p.problems:
-            strings = [(j, p.problems[i]) for j, i in enumerate(sel.tolist()) if p.problems[i]]
-        base = wire.head_base_matrix(s.head_bases, ints.shape[1], np.array([wire.cuc_seconds(t0)]),
-                                     np.array([header[0]]))[0]
-        if self.collect_inputs is not None and choice is None:
-            choice = wire.residuals(ints)  # kept: what the body sends
-        body = wire.encode_body(ints, specials, strings, choice, base, s.codes)
-        if self.collect_inputs is not None:
-            self.collect_inputs.append((s.layout.apid, ints, specials, strings, choice, base))
-        return wire.TIER_HEADER.pack(0, min(k, 0xFFFF), header[0], header[1]) + self._zc.compress(body)
 
     def _event_packets(self) -> list[tuple[float, bytes]]:
         out: list[tuple[float, bytes]] = []
