@@ -15,7 +15,8 @@ telemetry columns (:func:`schemas.packet.build_layout`), with the bundle's packe
 pass ``config=`` (a :class:`schemas.packet.PacketConfig`, e.g.
 ``mission.downlink.packet_config(...)``) to override. Sequence counts
 persist in the outbox, so a restart continues them. The wire format is in
-:mod:`flight_bundle.downlink.wire`; the ground decoder is ``pipeline.downlink.decode``.
+:mod:`flight_bundle.downlink.wire` (packets) and :mod:`flight_bundle.downlink.codec` (column
+bodies); the ground decoder is ``pipeline.downlink.decode``.
 """
 
 from __future__ import annotations

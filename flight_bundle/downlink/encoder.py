@@ -29,6 +29,7 @@ import numpy as np
 import zstandard
 from spacepackets.ccsds.spacepacket import SequenceFlags
 
+import flight_bundle.downlink.codec as codec
 import flight_bundle.downlink.wire as wire
 from flight_bundle.downlink.derive import Deriver
 from flight_bundle.downlink.slots import StateSlots
@@ -80,7 +81,7 @@ class Encoder:
         self.fsync = fsync
         self.reports: list[WindowReport] = []
         # set to a list to keep what each body was made of: (apid, ints, specials, strings,
-        # predictor choice, head base), the arguments of wire.encode_body (code training)
+        # predictor choice, head base), the arguments of codec.encode_body (code training)
         self.collect_inputs: list[tuple] | None = None
         self._plain = zstandard.ZstdCompressor(  # events and meta
             level=config.zstd_level, write_checksum=False, write_dict_id=False
@@ -164,7 +165,7 @@ class Encoder:
             row.append(_cell(v))
         for keys, d in zip(self._source_keys, sources, strict=True):
             get = d.get if isinstance(d, Mapping) else (lambda k: None)
-            row += [wire.MISS if (v := get(k)) is None else v for k in keys]
+            row += [codec.MISS if (v := get(k)) is None else v for k in keys]
         return row
 
     def _materialise(self) -> None:
@@ -426,13 +427,13 @@ def _floats(row: Sequence[Any]) -> list[float] | np.ndarray:
 
 
 def _cell(v: Any) -> float:
-    """A scalar cell for the column buffer: a number, or :data:`wire.MISS` when it is not one."""
+    """A scalar cell for the column buffer: a number, or :data:`codec.MISS` when it is not one."""
     if v is None:
-        return wire.MISS
+        return codec.MISS
     try:
         return float(v)
     except (TypeError, ValueError, OverflowError):
-        return wire.MISS
+        return codec.MISS
 
 
 def _to_float(v: Any) -> float | None:

@@ -1,6 +1,6 @@
 """One pass window of decision records -> tier packets within the pass's byte budget.
 
-At the window's end every tier is quantised and encoded column-wise (:mod:`flight_bundle.downlink.wire`);
+At the window's end every tier is quantised and encoded column-wise (:mod:`flight_bundle.downlink.codec`);
 if the packets exceed ``byte_budget_per_pass``, the lowest tier keeps only every k-th record, k
 growing until the window fits or the tier is down to one record, before the next tier up is
 touched. Each packet carries its tier's k and the window's first cycle and size, so the ground
@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import zstandard
 
+import flight_bundle.downlink.codec as codec
 import flight_bundle.downlink.prefix as prefix
 import flight_bundle.downlink.wire as wire
 from flight_bundle.downlink.derive import Deriver
@@ -42,7 +43,7 @@ class Stream:
         self.tlm: list[tuple[int, str]] = []  # (column, telemetry column name)
         keys = [f.key for f in layout.fields]
         self.time_col = keys.index("time_s") if "time_s" in keys else None
-        self.head_bases = wire.head_bases(layout.fields)
+        self.head_bases = codec.head_bases(layout.fields)
         self.codes = prefix.stream_codes(layout.fields)
         self.buf = np.zeros((0, len(keys)))  # the window's rows, filled at the flush
         self.flat = np.zeros(len(keys), np.int64)  # each column's place in the flat record row
@@ -61,7 +62,7 @@ class Prepared:
     """One window of one stream, quantised once per flush."""
 
     ints: np.ndarray
-    specials: wire.Specials
+    specials: codec.Specials
     problems: list[list[str]]
     times: np.ndarray | None
     special_rows: np.ndarray  # rows holding any special cell
@@ -112,7 +113,7 @@ class Window:
             mats = [self.tier_ints(s, p, b) for s, p, b in zip(self.streams, prep, bases, strict=True)]
             choices = None
             if changed is None and n:  # nothing thinned yet: every tier's predictors in one pass
-                choices = wire.residuals_many(mats)
+                choices = codec.residuals_many(mats)
             for j, (s, p) in enumerate(zip(self.streams, prep, strict=True)):
                 apid = s.layout.apid
                 dependent = len(s.residual_cols) and changed in tlm_apids
@@ -149,7 +150,7 @@ class Window:
     @staticmethod
     def prepare(s: Stream) -> Prepared:
         values = s.buf[: s.n]
-        ints, specials = wire.quantise(values, s.steps)
+        ints, specials = codec.quantise(values, s.steps)
         times = values[:, s.time_col] if s.time_col is not None else None
         return Prepared(ints, specials, list(s.problems), times, np.unique(specials[0]))
 
@@ -208,7 +209,7 @@ class Window:
 
     def tier_packets(
         self, s: Stream, p: Prepared, k: int, basis: np.ndarray | None,
-        ints: np.ndarray | None = None, choice: wire.Choice | None = None,
+        ints: np.ndarray | None = None, choice: codec.Choice | None = None,
     ) -> list[tuple[float, bytes]]:
         """The packets of one tier; ``choice`` (its predictors over the whole window) is used
         when one packet holds the whole window unthinned."""
@@ -245,7 +246,7 @@ class Window:
         return out
 
     def tier_user_data(self, s: Stream, p: Prepared, ints, sel, k, header, t0, choice=None) -> bytes:
-        specials: wire.Specials | None = None
+        specials: codec.Specials | None = None
         r, c, code, v = p.specials
         if len(r):
             first, last = int(sel[0]), int(sel[-1])
@@ -255,11 +256,11 @@ class Window:
         strings = []
         if p.problems:
             strings = [(j, p.problems[i]) for j, i in enumerate(sel.tolist()) if p.problems[i]]
-        base = wire.head_base_matrix(s.head_bases, ints.shape[1], np.array([wire.cuc_seconds(t0)]),
+        base = codec.head_base_matrix(s.head_bases, ints.shape[1], np.array([wire.cuc_seconds(t0)]),
                                      np.array([header[0]]))[0]
         if self.collect_inputs is not None and choice is None:
-            choice = wire.residuals(ints)  # kept: what the body sends
-        body = wire.encode_body(ints, specials, strings, choice, base, s.codes)
+            choice = codec.residuals(ints)  # kept: what the body sends
+        body = codec.encode_body(ints, specials, strings, choice, base, s.codes)
         if self.collect_inputs is not None:
             self.collect_inputs.append((s.layout.apid, ints, specials, strings, choice, base))
         return wire.TIER_HEADER.pack(0, min(k, 0xFFFF), header[0], header[1]) + self.compressor.compress(body)

@@ -1,6 +1,6 @@
 """Column bodies -> integers: every intact body of one stream decoded at once, with numpy.
 
-A body (:func:`flight_bundle.downlink.wire.encode_body`) holds per column a predictor and a
+A body (:func:`flight_bundle.downlink.codec.encode_body`) holds per column a predictor and a
 width code, the sine coefficients, the zigzag residuals as byte planes grouped by width (or,
 for the layout's prefix-coded columns, their bits after the planes), then the special cells and
 the texts. Bodies with the same row count are decoded together as ``columns x packets x rows``
@@ -16,12 +16,12 @@ from typing import Any
 
 import numpy as np
 
-from flight_bundle.downlink import predict, prefix, wire
+from flight_bundle.downlink import codec, predict, prefix, wire
 from pipeline.downlink import prefix_codes as downlink_prefix
 
 #: Bytes of each width code (a nibble); codes past the table's widths read as zero bytes.
-_WIDTH_OF = np.zeros(1 << wire.WIDTH_CODE_BITS, np.int64)
-_WIDTH_OF[: len(wire.WIDTHS)] = wire.WIDTHS
+_WIDTH_OF = np.zeros(1 << codec.WIDTH_CODE_BITS, np.int64)
+_WIDTH_OF[: len(codec.WIDTHS)] = codec.WIDTHS
 
 
 @dataclass
@@ -49,7 +49,7 @@ def _planes(take, off: np.ndarray, widths: np.ndarray, m: int) -> tuple[np.ndarr
     if m == 0:
         return out, pos
     ar = np.arange(m)
-    for w in wire.WIDTHS[1:]:
+    for w in codec.WIDTHS[1:]:
         inw = widths == w
         cnt = inw.sum(axis=1)
         if not cnt.any():
@@ -73,7 +73,7 @@ def _undo_column(resid: np.ndarray, kind: np.ndarray, coef: np.ndarray) -> np.nd
     out = None
     with np.errstate(over="ignore"):
         for k in present:
-            if k == predict.DELTA or (k == predict.SINE and resid.shape[1] <= wire.HEADS):
+            if k == predict.DELTA or (k == predict.SINE and resid.shape[1] <= codec.HEADS):
                 v = np.cumsum(resid, axis=1)
             elif k == predict.OFFSET:
                 v = resid + resid[:, :1]
@@ -120,13 +120,13 @@ def parse_bodies(
     widths, byte planes and the predictors undone with array operations), so the cost per
     packet is small whatever its columns' widths and predictors.
     ``bases``: the columns whose first value is sent against the packet's headers
-    (:func:`flight_bundle.downlink.wire.head_bases` of the stream's fields). ``codes``: the
+    (:func:`flight_bundle.downlink.codec.head_bases` of the stream's fields). ``codes``: the
     decode tables of its prefix-coded columns (:func:`pipeline.downlink.prefix_codes.tables`); a body
     whose width codes do not code exactly those columns is damaged.
     Returns the decoded bulk and the damaged bodies as ``(index into bodies, reason)``.
     """
     bad: list[tuple[int, str]] = []
-    head = wire.BODY_HEAD.size
+    head = codec.BODY_HEAD.size
     if not bodies:
         return None, bad
     lens = np.fromiter(map(len, bodies), np.int64, len(bodies))
@@ -136,7 +136,7 @@ def parse_bodies(
     at = np.minimum(starts[:, None] + np.arange(head), max(len(buf) - 1, 0))
     head_bytes = buf[at] if len(buf) else np.zeros((len(bodies), head), np.uint8)
     head_bytes[lens < head] = 0
-    body_head = np.ascontiguousarray(head_bytes).view(wire.BODY_HEAD_FIELDS)[:, 0]
+    body_head = np.ascontiguousarray(head_bytes).view(codec.BODY_HEAD_FIELDS)[:, 0]
     tier = np.ascontiguousarray(np.asarray(heads, np.uint8)).view(wire.TIER_HEADER_FIELDS)[:, 0]
     n = body_head["rows"].astype(np.int64)
     body_flags = body_head["flags"].astype(np.int64)
@@ -159,10 +159,10 @@ def parse_bodies(
     ar = np.arange(cols)
     kind = buf[starts[:, None] + head + ar].astype(np.int64)  # a predictor byte per column
     wcode = buf[starts[:, None] + head + cols + ar].astype(np.int64)  # then a width byte
-    rest_code, head_code = wcode & wire.WIDTH_CODE_MASK, wcode >> wire.WIDTH_CODE_BITS
-    broken = (kind >= predict.N_PREDICTORS).any(axis=1) | (head_code >= len(wire.WIDTHS)).any(axis=1)
+    rest_code, head_code = wcode & codec.WIDTH_CODE_MASK, wcode >> codec.WIDTH_CODE_BITS
+    broken = (kind >= predict.N_PREDICTORS).any(axis=1) | (head_code >= len(codec.WIDTHS)).any(axis=1)
     coded = rest_code == prefix.CODED
-    want = (codes.mask if codes is not None else np.zeros(cols, bool))[None, :] & (n > wire.HEADS)[:, None]
+    want = (codes.mask if codes is not None else np.zeros(cols, bool))[None, :] & (n > codec.HEADS)[:, None]
     foreign = (rest_code > prefix.CODED).any(axis=1) | (coded != want).any(axis=1)
     bad += [(int(j), "payload damaged: its width codes do not match the layout's prefix-coded columns")
             for j in np.flatnonzero(foreign & ~broken)]
@@ -170,18 +170,18 @@ def parse_bodies(
     rw, hw = _WIDTH_OF[rest_code], _WIDTH_OF[head_code]
     nsine = (kind == predict.SINE).sum(axis=1)
     coef_off = starts + head + 2 * cols
-    heads_off = coef_off + wire.SINE_COEF.itemsize * nsine
-    heads_n = np.minimum(wire.HEADS, n)
+    heads_off = coef_off + codec.SINE_COEF.itemsize * nsine
+    heads_n = np.minimum(codec.HEADS, n)
     end = heads_off + (hw * heads_n[:, None]).sum(axis=1) + (rw * (n - heads_n)[:, None]).sum(axis=1)
     broken |= end > starts + lens
     coef = np.full((n_packets, cols), 2 * predict.SINE_ONE, np.int64)
     if nsine.any():
         sp, sc = np.nonzero(kind == predict.SINE)
         rank = (np.cumsum(kind == predict.SINE, axis=1) - 1)[sp, sc]
-        size = wire.SINE_COEF.itemsize
+        size = codec.SINE_COEF.itemsize
         raw = take((coef_off[sp] + size * rank)[:, None] + np.arange(size))
-        coef[sp, sc] = np.ascontiguousarray(raw).view(wire.SINE_COEF)[:, 0]
-    base = wire.head_base_matrix(bases, cols, times, window_first_cycle)
+        coef[sp, sc] = np.ascontiguousarray(raw).view(codec.SINE_COEF)[:, 0]
+    base = codec.head_base_matrix(bases, cols, times, window_first_cycle)
     total = int(n.sum())
     row0 = np.concatenate(([0], np.cumsum(n)[:-1]))
     ints = np.empty((cols, total), np.int64)  # column-major: each column is contiguous
@@ -189,7 +189,7 @@ def parse_bodies(
     words = None  # the bodies' bits as 64-bit words from every byte, for the prefix-coded columns
     for size in np.unique(n):
         g = np.flatnonzero(n == size)
-        h = min(wire.HEADS, int(size))
+        h = min(codec.HEADS, int(size))
         head_block = (hw[g] * h).sum(axis=1)
         off[g] = heads_off[g] + head_block + (rw[g] * (int(size) - h)).sum(axis=1)
         pre = codes is not None and size > h  # the coded columns' bits follow the planes
@@ -202,7 +202,7 @@ def parse_bodies(
                                                         coded[g])
             sent = coded[g][:, codes.columns].T[:, :, None]  # a damaged body may not have coded them
             rest[codes.columns] = got if sent.all() else np.where(sent, got, rest[codes.columns])
-        resid = wire.unzigzag(np.concatenate([top, rest], axis=2) if h < size else top)
+        resid = codec.unzigzag(np.concatenate([top, rest], axis=2) if h < size else top)
         with np.errstate(over="ignore"):
             resid[:, :, 0] += base[g].T
         values = _undo(resid, kind[g], coef[g])
@@ -217,11 +217,11 @@ def parse_bodies(
         off = np.maximum(off, 0)
     specials, after = _specials(buf, off, starts + lens, body_flags, n, cols, broken, bad)
     strings: list = []
-    for j in np.flatnonzero(((body_flags & wire.FLAG_STRINGS) > 0) & ~broken).tolist():  # the problems' texts
+    for j in np.flatnonzero(((body_flags & codec.FLAG_STRINGS) > 0) & ~broken).tolist():  # the problems' texts
         body, pos = bodies[j], int(after[j] - starts[j])
         try:
-            (length,) = wire.STRINGS_LENGTH.unpack_from(body, pos)
-            at = pos + wire.STRINGS_LENGTH.size
+            (length,) = codec.STRINGS_LENGTH.unpack_from(body, pos)
+            at = pos + codec.STRINGS_LENGTH.size
             strings.append((j, json.loads(body[at : at + length])))
         except (ValueError, struct.error, UnicodeDecodeError) as exc:
             broken[j] = True
@@ -243,23 +243,23 @@ def _specials(
     each packet's texts start (past its cells; ``off`` for a packet without them).
 
     A packet's cells follow its byte planes at ``off``: u16 count, count u16 rows, count u16
-    columns, count u8 codes, then an f8 for each ``RAW`` code (:func:`flight_bundle.downlink.wire.encode_body`).
+    columns, count u8 codes, then an f8 for each ``RAW`` code (:func:`flight_bundle.downlink.codec.encode_body`).
     A packet whose cells run past its body or lie outside it is marked ``broken``, with its
     reason in ``bad``. Returns ``(packet, row, column, code, value)`` arrays (value NaN unless
     ``RAW``).
     """
     after = off.copy()
-    has = np.flatnonzero(((flags & wire.FLAG_SPECIALS) > 0) & ~broken)
+    has = np.flatnonzero(((flags & codec.FLAG_SPECIALS) > 0) & ~broken)
     if not len(has):
         return (np.zeros(0, np.int64),) * 4 + (np.zeros(0),), after
 
     def take(idx: np.ndarray) -> np.ndarray:
         return buf.take(idx, mode="clip").astype(np.int64)  # damaged bodies read garbage, in range
 
-    count_size = wire.SPECIALS_COUNT.size
-    row_size, col_size = wire.SPECIAL_ROW.itemsize, wire.SPECIAL_COLUMN.itemsize
-    cell = row_size + col_size + wire.SPECIAL_CODE.itemsize  # the bytes of one cell's arrays
-    value_size = wire.SPECIAL_VALUE.itemsize
+    count_size = codec.SPECIALS_COUNT.size
+    row_size, col_size = codec.SPECIAL_ROW.itemsize, codec.SPECIAL_COLUMN.itemsize
+    cell = row_size + col_size + codec.SPECIAL_CODE.itemsize  # the bytes of one cell's arrays
+    value_size = codec.SPECIAL_VALUE.itemsize
 
     def u16(at: np.ndarray) -> np.ndarray:
         return take(at) | take(at + 1) << 8
@@ -274,16 +274,16 @@ def _specials(
     row = u16(at + row_size * within)
     col = u16(at + row_size * m + col_size * within)
     code = take(at + (row_size + col_size) * m + within)
-    raw = code == wire.RAW
+    raw = code == codec.RAW
     per = np.bincount(np.repeat(np.arange(len(has)), count), weights=raw, minlength=len(has)).astype(np.int64)
     rank = np.cumsum(raw) - 1 - np.repeat(np.cumsum(per) - per, count)
     value = np.full(len(code), np.nan)
     where = (at + cell * m + value_size * rank)[raw]
     value[raw] = np.ascontiguousarray(
-        buf.take(where[:, None] + np.arange(value_size), mode="clip")).view(wire.SPECIAL_VALUE)[:, 0]
+        buf.take(where[:, None] + np.arange(value_size), mode="clip")).view(codec.SPECIAL_VALUE)[:, 0]
     after[has] = o + count_size + cell * count + value_size * per
     past = (o + count_size > end) | (o + count_size + cell * declared > end) | (after[has] > end)
-    outside = np.unique(pk[(row >= n[pk]) | (col >= cols) | (code > wire.RAW)])
+    outside = np.unique(pk[(row >= n[pk]) | (col >= cols) | (code > codec.RAW)])
     for j in has[past].tolist():
         broken[j] = True
         bad.append((j, "payload damaged: its special cells run past the end of the body"))

@@ -25,7 +25,7 @@ import numpy as np
 import polars as pl
 import zstandard
 
-from flight_bundle.downlink import wire
+from flight_bundle.downlink import codec, wire
 from pipeline.downlink import prefix_codes as downlink_prefix
 from pipeline.downlink.bodies import parse_bodies
 from pipeline.downlink.frames import column_name, restore_observation, rows_frame, stream_rows
@@ -167,7 +167,7 @@ def decode(
             heads = table.arr[ud[:, None] + np.arange(wire.TIER_HEADER.size)].astype(np.int64)
             codes = downlink_prefix.tables(stream.fields)
             bulk, bad = parse_bodies(bodies, heads, table.time_s[used], len(stream.fields),
-                                      wire.head_bases(stream.fields),
+                                      codec.head_bases(stream.fields),
                                       codes)
             damaged += [table.damaged(used[k], why) for k, why in bad]
             if bulk is None:

@@ -9,7 +9,7 @@ import numpy as np
 import polars as pl
 import pyarrow as pa
 
-from flight_bundle.downlink import wire
+from flight_bundle.downlink import codec
 from pipeline.downlink.bodies import Bulk
 from schemas.packet import FieldSpec, PacketLayout, StreamLayout
 
@@ -82,10 +82,10 @@ def stream_rows(stream: StreamLayout, bulk: Bulk) -> Rows:
     null = np.zeros(ints.shape, bool, order="F")  # like ints: each column contiguous
     j, r, c, code, v = bulk.specials
     row = starts[j] + r
-    miss = code == wire.MISSING
+    miss = code == codec.MISSING
     null[row[miss], c[miss]] = True
     rows_s, cols_s, code = row[~miss], c[~miss], code[~miss]
-    vals_s = np.where(code == wire.RAW, v[~miss], _SPECIAL_VALUE[code])
+    vals_s = np.where(code == codec.RAW, v[~miss], _SPECIAL_VALUE[code])
     problems: dict[int, list[str]] = {}
     for j, items in bulk.strings:
         for item in items:

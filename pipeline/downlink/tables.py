@@ -64,15 +64,15 @@ def train_codes(layout: Any, inputs: Sequence[tuple], threshold_bits: float = CO
     (:attr:`flight_bundle.downlink.encoder.Encoder.collect_inputs` of a code-free layout)."""
     import numpy as np
 
-    from flight_bundle.downlink import prefix, wire
+    from flight_bundle.downlink import codec, prefix
     from pipeline.downlink import prefix_codes as downlink_prefix
 
     counts: dict[tuple[int, int], np.ndarray] = {}
     for apid, ints, _specials, _strings, choice, base in inputs:
-        if len(ints) <= wire.HEADS:
+        if len(ints) <= codec.HEADS:
             continue
-        _, u = wire.sent_residuals(ints, choice, base)
-        cls = prefix.classes(u[wire.HEADS:])
+        _, u = codec.sent_residuals(ints, choice, base)
+        cls = prefix.classes(u[codec.HEADS:])
         for c in range(u.shape[1]):
             key = (apid, c)
             counts[key] = counts.get(key, 0) + np.bincount(cls[:, c], minlength=prefix.CLASSES)

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from flight_bundle.downlink import Encoder, wire
+from flight_bundle.downlink import Encoder, codec, wire
 from pipeline.downlink.decode import decode, write_tables
 from pipeline.downlink.frames import column_name
 from schemas.packet import SCHEMA_VERSION, PacketConfig, build_layout
@@ -296,7 +296,7 @@ def test_every_predictor_round_trips_exactly(n):
     ints, stream = _predictor_stream(n)
     items = []
     for part in (ints, ints[::-1].copy(), ints[: max(1, n // 2)]):  # parsed together
-        body = wire.encode_body(part, [], [])
+        body = codec.encode_body(part, [], [])
         ud = wire.TIER_HEADER.pack(0, 1, 0, n) + zstandard.ZstdCompressor().compress(body)
         items.append((ud[: wire.TIER_HEADER.size], 0.0, body))
     want = np.concatenate([ints, ints[::-1], ints[: max(1, n // 2)]])
@@ -304,7 +304,7 @@ def test_every_predictor_round_trips_exactly(n):
     assert bad == []
     assert np.array_equal(bulk.ints, want)
     if n == 57:
-        kind, _, coef = wire.residuals(ints)
+        kind, _, coef = codec.residuals(ints)
         # a straight line is the sinusoid of c = 2: q[i] - (2 q[i-1] - q[i-2]) = 0
         assert kind[:3].tolist() == [predict.OFFSET, predict.SINE, predict.SINE]
         assert coef[1] == 2 * predict.SINE_ONE
@@ -327,7 +327,7 @@ def test_time_and_cycle_heads_are_sent_against_the_packet_headers(n):
               FieldSpec(name="tlm.T_MS", key="telemetry/T_MS", unit="ms", step=1.0, signal="time",
                         si_factor=1e-3),
               FieldSpec(name="tlm.X", key="telemetry/X", unit="1", step=1.0))
-    bases = wire.head_bases(fields)
+    bases = codec.head_bases(fields)
     assert bases == ((0, 0.0), (1, 1e-3), (2, 1e-3))
     items, want = [], []
     for j, (t0, cycle0, wfc) in enumerate([(1.5e7 + 0.3, 50_000, 50_000), (1.6e7, 7, 3),
@@ -335,10 +335,10 @@ def test_time_and_cycle_heads_are_sent_against_the_packet_headers(n):
         t = t0 + 300.0 * np.arange(n)
         ints = np.column_stack([cycle0 + np.arange(n), np.rint(t / 1e-3), np.rint(t * 1e3 + 5.0),
                                 np.arange(n) % 3]).astype(np.int64)
-        base = wire.head_base_matrix(bases, 4, np.array([wire.cuc_seconds(t0)]), np.array([wfc]))[0]
-        body = wire.encode_body(ints, [], [], None, base)
+        base = codec.head_base_matrix(bases, 4, np.array([wire.cuc_seconds(t0)]), np.array([wfc]))[0]
+        body = codec.encode_body(ints, [], [], None, base)
         if j == 0:
-            assert len(body) < len(wire.encode_body(ints, [], [])) - 8
+            assert len(body) < len(codec.encode_body(ints, [], [])) - 8
         ud = wire.TIER_HEADER.pack(0, 1, wfc, n) + zstandard.ZstdCompressor().compress(body)
         items.append((ud[: wire.TIER_HEADER.size], wire.cuc_seconds(t0), body))
         want.append(ints)
@@ -354,20 +354,20 @@ def test_special_cells_and_texts_are_read_and_damage_to_them_is_named():
     from pipeline.downlink.bodies import parse_bodies
 
     ints = np.arange(12, dtype=np.int64).reshape(4, 3)
-    cells = [[(1, 2, wire.MISSING, 0.0), (3, 0, wire.RAW, 1e300), (0, 1, wire.RAW, -2.5)],
-             [], [(2, 2, wire.POS_INF, 0.0), (2, 1, wire.RAW, 7.25)]]
+    cells = [[(1, 2, codec.MISSING, 0.0), (3, 0, codec.RAW, 1e300), (0, 1, codec.RAW, -2.5)],
+             [], [(2, 2, codec.POS_INF, 0.0), (2, 1, codec.RAW, 7.25)]]
     texts = [[[1, ["a problem"]]], [[0, ["b"]], [3, ["c", "d"]]], []]
-    bodies = [wire.encode_body(ints, c, t) for c, t in zip(cells, texts, strict=True)]
+    bodies = [codec.encode_body(ints, c, t) for c, t in zip(cells, texts, strict=True)]
     items = [(wire.TIER_HEADER.pack(0, 1, 0, 4), 0.0, b) for b in bodies]
     bulk, bad = parse_bodies(*_bodies(items), 3)
     assert bad == []
     j, r, c, code, v = bulk.specials
     assert j.tolist() == [0, 0, 0, 2, 2] and r.tolist() == [1, 3, 0, 2, 2] and c.tolist() == [2, 0, 1, 2, 1]
-    assert code.tolist() == [wire.MISSING, wire.RAW, wire.RAW, wire.POS_INF, wire.RAW]
+    assert code.tolist() == [codec.MISSING, codec.RAW, codec.RAW, codec.POS_INF, codec.RAW]
     assert v[[1, 2, 4]].tolist() == [1e300, -2.5, 7.25] and np.isnan(v[[0, 3]]).all()
     assert bulk.strings == [(0, texts[0]), (1, texts[1])]
     cut = bodies[0][: len(bodies[0]) - len(json.dumps(texts[0], separators=(",", ":"))) - 4 - 9]
-    outside = wire.encode_body(ints, [(4, 0, wire.NAN, 0.0)], [])  # row 4 of a 4-row body
+    outside = codec.encode_body(ints, [(4, 0, codec.NAN, 0.0)], [])  # row 4 of a 4-row body
     items = [(wire.TIER_HEADER.pack(0, 1, 0, 4), 0.0, b) for b in (cut, bodies[1], outside, bodies[2])]
     bulk, bad = parse_bodies(*_bodies(items), 3)
     assert sorted(bad) == [(0, "payload damaged: its special cells run past the end of the body"),

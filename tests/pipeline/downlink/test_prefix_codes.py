@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flight_bundle.downlink import prefix, wire
+from flight_bundle.downlink import codec, prefix, wire
 from pipeline.downlink import prefix_codes as downlink_prefix
 from pipeline.downlink.bodies import parse_bodies
 from schemas.packet import CODE_CLASSES, CODE_MAX_LEN, FieldSpec
@@ -102,7 +102,7 @@ def _coded_bodies(rng, packets, rows):
     mats[0][-1, 1], mats[0][-1, 3] = 2**61, -(2**61)  # residuals of 62-64 bits: the longest mantissas
     for m in mats:  # column 4 steps now and then: runs of zero residuals, of every length
         m[:, 4] = np.cumsum(np.where(rng.random(rows) < 0.15, rng.integers(-9, 9, rows), 0))
-    items = [(wire.TIER_HEADER.pack(0, 1, 0, rows), 0.0, wire.encode_body(m, [], [], None, None, codes))
+    items = [(wire.TIER_HEADER.pack(0, 1, 0, rows), 0.0, codec.encode_body(m, [], [], None, None, codes))
              for m in mats]
     return fields, mats, items
 
