@@ -1,13 +1,13 @@
 """Prefix codes of the residual columns zstd cannot squeeze.
 
 Attitude, rates, GPS and battery residuals are close to noise at their declared precision:
-byte planes and zstd leave them at ~13 bits a value where a code fitted to each column's
-distribution needs ~11. A column with a code in the layout (:attr:`schemas.packet.FieldSpec.code`)
+a code fitted to each column's distribution sends them in fewer bits than byte planes and
+zstd do. A column with a code in the layout (:attr:`schemas.packet.FieldSpec.code`)
 sends the residuals of its rows ``2..n-1`` (the head rows stay byte planes) as, per value, the
 canonical prefix codeword of its *class* (the bit length of the zigzag residual: 0 for 0, else
 ``floor(log2 u) + 1``) followed by the ``class - 1`` bits below its leading one, most
-significant first. The codes are trained on the ground, on a twin rollout with the bundle's
-dictionary (:mod:`pipeline.downlink.prefix_codes`, :mod:`pipeline.downlink.tables`), so a flight
+significant first. The codes are trained on the ground, on a twin rollout of the bundle
+(:mod:`pipeline.downlink.prefix_codes`, :mod:`pipeline.downlink.tables`), so a flight
 computer only looks up a table and packs bits, with array operations (:func:`encode_columns`,
 :func:`pack`).
 

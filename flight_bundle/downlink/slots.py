@@ -1,11 +1,9 @@
 """The downlink encoder's counters on disk: two slots written in turn (ping-pong).
 
 The encoder reserves sequence counts and file numbers before it writes the packets that use
-them, once per window. The reservation used to be a JSON file replaced through a temporary
-name; on a flash filesystem replacing a file is a journal transaction (~150 us on this
-project's ext4: the lime encode took 38-42 us/record with it, 32-34 without, side by side),
-and it was never fsync'ed, so a power cut could bring back older counts than the packets on
-disk already used.
+them, once per window. Replacing a file through a temporary name is a journal transaction on
+a flash filesystem, and without an fsync a power cut could bring back older counts than the
+packets on disk already used.
 
 Here each save overwrites the *older* of two slot files in place (one ``pwrite`` on a
 descriptor kept open, ``fsync`` when the encoder's ``fsync`` is on) with a generation number

@@ -202,8 +202,8 @@ def rows_frame(r: Rows, layout_id: int) -> pl.DataFrame:
     return pl.DataFrame(series)
 
 
-# Arrow arrays built from their buffers: ``pa.array`` imports pandas (a quarter of a second of
-# every decode command) to check whether its input is a pandas object.
+# Arrow arrays built from their buffers: ``pa.array`` imports pandas (slow to import) to check
+# whether its input is a pandas object.
 def _arrow_int32(values: np.ndarray) -> pa.Array:
     values = np.ascontiguousarray(values, np.int32)
     return pa.Array.from_buffers(pa.int32(), len(values), [None, pa.py_buffer(values)])

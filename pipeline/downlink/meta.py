@@ -83,7 +83,7 @@ def _parse_meta(data: bytes, apid: int, layout_id: int) -> PacketLayout | None:
 @functools.lru_cache(maxsize=32)
 def _layout_from_json(text: bytes) -> PacketLayout:
     """A layout from its meta packets' JSON, parsed once per text (layouts are frozen): every
-    outbox of a bundle announces the same one, and validating it costs ~1 ms."""
+    outbox of a bundle announces the same one."""
     return PacketLayout.model_validate_json(text)
 
 
