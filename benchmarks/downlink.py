@@ -198,9 +198,9 @@ def encode(config, layout, records, out: Path, collect=False):
 
 def train_shipped(mission, config, flown_by: str, days: float | None = None, threshold_bits: float | None = None):
     """The prefix codes a bundle ships, trained as the bundle stage trains them
-    (``pipeline.downlink.tables.train_codes``) on a twin rollout of ``days`` (default: the
+    (``pipeline.downlink.training.train_codes``) on a twin rollout of ``days`` (default: the
     bundle's) with other seeds than the benchmarks' records, and how many bodies they saw."""
-    from pipeline.downlink.tables import CODE_THRESHOLD_BITS, TRAIN_DAYS, train_codes
+    from pipeline.downlink.training import CODE_THRESHOLD_BITS, TRAIN_DAYS, train_codes
 
     layout = layout_of(mission, config)
     training = rollout(mission, TRAIN_DAYS if days is None else days, seed0=1000, flown_by=flown_by)
@@ -289,7 +289,7 @@ def main() -> None:
     args = ap.parse_args()
 
     from pipeline.downlink.decode import packet_config_for
-    from pipeline.downlink.tables import TRAIN_DAYS
+    from pipeline.downlink.training import TRAIN_DAYS
     from schemas.loader import load_mission
 
     mission = load_mission(Path(__file__).parents[1] / "missions" / "lime.yaml")
@@ -333,7 +333,7 @@ def main() -> None:
     worst = round_trip_worst(layout, records, d)
     print(f"round trip: worst |decoded - sent| = {worst:.4f} step (bound 0.5), "
           f"damaged {len(d.damaged)}, gaps {len(d.gaps)}")
-    # what ships: prefix codes trained as the bundle stage trains them (pipeline.downlink.tables),
+    # what ships: prefix codes trained as the bundle stage trains them (pipeline.downlink.training),
     # on a twin rollout of its own (other seeds), then the six months encoded with them
     train_days = TRAIN_DAYS if args.train_days is None else args.train_days
     t = time.perf_counter()

@@ -62,7 +62,7 @@ def main() -> None:
     noise = NOISE if args.noise is None else {k: float(v) for k, v in (a.split("=") for a in args.noise)}
 
     from pipeline.downlink.decode import decode
-    from pipeline.downlink.tables import TRAIN_DAYS
+    from pipeline.downlink.training import TRAIN_DAYS
 
     tmp = Path(tempfile.mkdtemp(prefix="downlink-mismatch-"))
     codes, _ = train_shipped(mission, config, args.flown_by)

@@ -436,16 +436,6 @@ def _cell(v: Any) -> float:
         return codec.MISS
 
 
-def _to_float(v: Any) -> float | None:
-    """A cell as float, None when it is missing or not a number."""
-    if v is None:
-        return None
-    try:
-        return float(v)
-    except (TypeError, ValueError):
-        return None
-
-
 def _problems(problems: Any) -> list[str]:
     if not problems:
         return []

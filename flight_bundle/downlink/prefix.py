@@ -7,7 +7,7 @@ sends the residuals of its rows ``2..n-1`` (the head rows stay byte planes) as, 
 canonical prefix codeword of its *class* (the bit length of the zigzag residual: 0 for 0, else
 ``floor(log2 u) + 1``) followed by the ``class - 1`` bits below its leading one, most
 significant first. The codes are trained on the ground, on a twin rollout of the bundle
-(:mod:`pipeline.downlink.prefix_codes`, :mod:`pipeline.downlink.tables`), so a flight
+(:mod:`pipeline.downlink.prefix_codes`, :mod:`pipeline.downlink.training`), so a flight
 computer only looks up a table and packs bits, with array operations (:func:`encode_columns`,
 :func:`pack`).
 

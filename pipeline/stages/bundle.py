@@ -7,7 +7,7 @@ loader (hash verification included) and checks numpy-vs-torch parity on sampled 
 The update system's files (the ground's public key, the watcher settings) come from
 :func:`pipeline.signing.update_files_for_bundle` and are hashed with the rest. The downlink's
 prefix codes (``downlink.codes.json``) are trained on a twin rollout of ``downlink.train_time``
-flown by this bundle (:mod:`pipeline.downlink.tables`) unless the mission's downlink turns them
+flown by this bundle (:mod:`pipeline.downlink.training`) unless the mission's downlink turns them
 off (``prefix_codes: false``).
 """
 
@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.downlink.tables import train_for_bundle
+from pipeline.downlink.training import train_for_bundle
 from pipeline.stages.base import StageContext
 from pipeline.training.export import (
     bundle_files,

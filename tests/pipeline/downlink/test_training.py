@@ -11,7 +11,7 @@ from flight_bundle.bundle import load_bundle
 from flight_bundle.downlink import sink_for_bundle
 from flight_bundle.runtime import Runtime
 from pipeline.downlink.decode import decode
-from pipeline.downlink.tables import train_for_bundle, twin_telemetry
+from pipeline.downlink.training import train_for_bundle, twin_telemetry
 from schemas.packet import CODES_FILE
 from tests.flight_bundle.conftest import build_bundle
 
