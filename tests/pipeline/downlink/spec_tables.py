@@ -14,7 +14,6 @@ Rewrite them after a change of the wire::
 from __future__ import annotations
 
 import re
-import struct
 import sys
 import tempfile
 import typing
@@ -23,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flight_bundle.downlink import predict, prefix, wire
+from flight_bundle.downlink import codec, predict, prefix, wire
 from flight_bundle.downlink.encoder import Encoder
 from flight_bundle.downlink.slots import SLOT_FILES
 from schemas.packet import (
@@ -51,18 +50,20 @@ _STRUCT_TYPES = {"B": "u8", "H": "u16", "I": "u32", "Q": "u64", "b": "i8", "h": 
                  "d": "f64"}
 
 
-def struct_rows(fmt: struct.Struct, names: list[tuple[str, str]], start: int = 0) -> list[list[str]]:
-    """``offset, size, type, field, meaning`` of each field of ``fmt`` (one name per field)."""
-    order = {"<": "LE", ">": "BE", "!": "BE"}[fmt.format[0]]
-    codes = fmt.format[1:]
-    if len(codes) != len(names):
-        raise ValueError(f"{fmt.format}: {len(codes)} fields, {len(names)} names")
-    rows, at = [], start
-    for code, (name, meaning) in zip(codes, names, strict=True):
-        size = struct.calcsize("<" + code)
-        kind = _STRUCT_TYPES[code] + (f" {order}" if size > 1 else "")
-        rows.append([str(at), str(size), kind, f"`{name}`", meaning])
-        at += size
+def record_rows(record: np.dtype, meanings: dict[str, str], names: list[str] | None = None,
+                start: int = 0) -> list[list[str]]:
+    """``offset, size, type, field, meaning`` of the fields ``names`` (all: None) of a numpy
+    record the codec reads its headers with; ``meanings`` must name exactly those fields."""
+    names = list(record.names) if names is None else names
+    if set(meanings) != set(names):
+        raise ValueError(f"the record's fields are {names}, the spec describes {sorted(meanings)}")
+    rows = []
+    for name in names:
+        dt, offset = record.fields[name][:2]
+        kind = {"u": "u", "i": "i", "f": "f"}[dt.kind] + str(8 * dt.itemsize)
+        if dt.itemsize > 1:
+            kind += " BE" if dt.byteorder == ">" else " LE"
+        rows.append([str(start + offset), str(dt.itemsize), kind, f"`{name}`", meanings[name]])
     return rows
 
 
@@ -96,42 +97,64 @@ def primary_header() -> str:
               "packet data length": len(raw) - wire.PRIMARY_LEN - 1}
     if got != expect:
         raise ValueError(f"the primary header is not what the spec says: {got} != {expect}")
+    word = {name: (at, width) for name, at, width, _ in PRIMARY_FIELDS}
+    masks = {"APID": wire.APID_MASK, "secondary header flag": wire.SECONDARY_HEADER_FLAG}
+    for name, mask in masks.items():  # the first 16-bit word
+        at, width = word[name]
+        if mask != ((1 << width) - 1) << (16 - at - width):
+            raise ValueError(f"{name}: mask 0x{mask:x} is not bits {at}..{at + width - 1}")
+    at, width = word["packet sequence count"]
+    flags_at, flags_width = word["sequence flags"]
+    if (1 << width) - 1 != wire.SEQ_COUNT_MASK or 32 - flags_at - flags_width != wire.SEQ_FLAGS_SHIFT:
+        raise ValueError("the sequence word's masks are not the spec's")
+    if wire.LENGTH_BEYOND_FIELD != wire.PRIMARY_LEN + 1:
+        raise ValueError("the packet data length is not CCSDS's")
     rows = [[str(at), str(width), name, value] for name, at, width, value in PRIMARY_FIELDS]
     return table(["bit", "bits", "field", "value in this downlink"], rows) + (
         f"\n{wire.PRIMARY_LEN} bytes, big-endian, bit 0 the most significant bit of byte 0.\n")
 
 
+_SECONDARY_NAMES = ["coarse", "fine", "version", "layout_id"]
+
+
 def secondary_header() -> str:
-    rows = struct_rows(wire.SECONDARY, [
-        ("time_coarse", "CUC coarse time [s]: whole seconds of the packet's time"),
-        ("time_fine", "CUC fine time [1/65536 s]: `floor((t - coarse) * 65536)`"),
-        ("schema_version", f"wire schema version, {SCHEMA_VERSION}"),
-        ("layout_id", "CRC-32 of the layout JSON (see the meta stream)"),
-    ], start=wire.PRIMARY_LEN)
+    start = wire.HEADER_FIELDS.fields["coarse"][1]
+    rows = record_rows(wire.HEADER_FIELDS, {
+        "coarse": "CUC coarse time [s]: whole seconds of the packet's time",
+        "fine": f"CUC fine time [1/{wire.FINE_PER_S:.0f} s]: `floor((t - coarse) * {wire.FINE_PER_S:.0f})`",
+        "version": f"wire schema version, {SCHEMA_VERSION}",
+        "layout_id": "CRC-32 of the layout JSON (see the meta stream)",
+    }, _SECONDARY_NAMES, start=0)
+    if start != wire.PRIMARY_LEN or wire.HEADER_FIELDS.itemsize != wire.PRIMARY_LEN + wire.SECONDARY_LEN:
+        raise ValueError("the secondary header does not follow the primary header")
     return table(["offset", "bytes", "type", "field", "meaning"], rows) + (
         f"\n{wire.SECONDARY_LEN} bytes; offsets count from the packet's first byte.\n")
 
 
 def tier_header() -> str:
-    rows = struct_rows(wire.TIER_HEADER, [
-        ("flags", "0 (no flag is defined; a decoder ignores them)"),
-        ("thin_k", "every k-th record of the window is sent (1: none thinned)"),
-        ("window_first_cycle", "`cycle` of the window's first record (modulo 2^32)"),
-        ("window_records", "records in the window before thinning"),
-    ])
+    rows = record_rows(wire.TIER_HEADER_FIELDS, {
+        "flags": "0 (no flag is defined; a decoder ignores them)",
+        "thin_k": "every k-th record of the window is sent (1: none thinned)",
+        "window_first_cycle": "`cycle` of the window's first record (modulo 2^32)",
+        "window_records": "records in the window before thinning",
+    })
+    if wire.TIER_HEADER_FIELDS.itemsize != wire.TIER_HEADER.size:
+        raise ValueError("wire.TIER_HEADER and wire.TIER_HEADER_FIELDS differ")
     return table(["offset", "bytes", "type", "field", "meaning"], rows) + (
         f"\n{wire.TIER_HEADER.size} bytes; offsets count from the first byte of the user data.\n")
 
 
 def body_head() -> str:
-    rows = struct_rows(wire._BODY_HEAD, [
-        ("n", "rows (records) in this packet, at least 1"),
-        ("n_cols", "columns, as many as the stream's fields"),
-        ("flags", f"`0x{wire.FLAG_SPECIALS:02x}`: specials follow; `0x{wire.FLAG_STRINGS:02x}`: strings "
-                  "follow; other bits 0"),
-    ])
+    rows = record_rows(codec.BODY_HEAD_FIELDS, {
+        "rows": "`n`: rows (records) in this packet, at least 1",
+        "columns": "`n_cols`: columns, as many as the stream's fields",
+        "flags": f"`0x{codec.FLAG_SPECIALS:02x}`: specials follow; `0x{codec.FLAG_STRINGS:02x}`: strings "
+                 "follow; other bits 0",
+    })
+    if codec.BODY_HEAD_FIELDS.itemsize != codec.BODY_HEAD.size:
+        raise ValueError("codec.BODY_HEAD and codec.BODY_HEAD_FIELDS differ")
     return table(["offset", "bytes", "type", "field", "meaning"], rows) + (
-        f"\n{wire._BODY_HEAD.size} bytes; offsets count from the first byte of the decompressed body.\n")
+        f"\n{codec.BODY_HEAD.size} bytes; offsets count from the first byte of the decompressed body.\n")
 
 
 # -- code tables ------------------------------------------------------------------------------
@@ -169,7 +192,7 @@ def predictors() -> str:
 
 def widths() -> str:
     rows = [[str(code), f"{w} B" if w else "0 (every value is 0, no bytes)", "heads and rest"]
-            for code, w in enumerate(wire.WIDTHS)]
+            for code, w in enumerate(codec.WIDTHS)]
     rows.append([str(prefix.CODED), "prefix coded", "rest only, columns with a code"])
     return table(["code", "width", "for"], rows) + (
         "\nLow nibble: the rest rows' code; high nibble: the head rows' code. Any other code marks "
@@ -179,8 +202,28 @@ def widths() -> str:
 def specials() -> str:
     names = [("MISSING", "missing (decodes to null)"), ("NAN", "NaN"), ("POS_INF", "+inf"),
              ("NEG_INF", "-inf"), ("RAW", "the value as an f64 (finite, too large to quantise)")]
-    rows = [[str(getattr(wire, n)), f"`{n}`", meaning] for n, meaning in names]
+    rows = [[str(getattr(codec, n)), f"`{n}`", meaning] for n, meaning in names]
     return table(["code", "name", "cell"], rows)
+
+
+def _dtype_name(dt: np.dtype) -> str:
+    name = {"u": "u", "i": "i", "f": "f"}[dt.kind] + str(8 * dt.itemsize)
+    return name + ((" BE" if dt.byteorder == ">" else " LE") if dt.itemsize > 1 else "")
+
+
+def body_tail() -> str:
+    """The specials' and strings' parts, from the records the codec writes them with."""
+    count = np.dtype(codec.SPECIALS_COUNT.format)
+    length = np.dtype(codec.STRINGS_LENGTH.format)
+    rows = [["specials", "count", _dtype_name(count), "1"],
+            ["specials", "row of each cell", _dtype_name(codec.SPECIAL_ROW), "count"],
+            ["specials", "column of each cell", _dtype_name(codec.SPECIAL_COLUMN), "count"],
+            ["specials", "code of each cell", _dtype_name(codec.SPECIAL_CODE), "count"],
+            ["specials", f"value of each `RAW` ({codec.RAW}) cell, in cell order", _dtype_name(codec.SPECIAL_VALUE),
+             "cells with code `RAW`"],
+            ["strings", "length of the JSON", _dtype_name(length), "1"],
+            ["strings", "UTF-8 JSON `[[row, [text, ...]], ...]`", "bytes", "length"]]
+    return table(["part", "field", "type", "how many"], rows)
 
 
 def _crc_reference(data: bytes, poly: int, init: int) -> int:
@@ -211,13 +254,13 @@ def constants() -> str:
     rows = [
         ["`SCHEMA_VERSION`", str(SCHEMA_VERSION), "the only version this decoder reads"],
         ["`SEQ_MODULO`", str(wire.SEQ_MODULO), "sequence counts wrap here"],
-        ["`HEADS`", str(wire.HEADS), "head rows of every column"],
+        ["`HEADS`", str(codec.HEADS), "head rows of every column"],
         ["`SINE_ONE`", f"2^{predict.SINE_ONE.bit_length() - 1}", "fixed-point scale of a sinusoid coefficient"],
         ["`LIMIT`", f"2^{int(predict.LIMIT).bit_length() - 1}",
          "quantised values at or beyond it are special (`RAW`); float predictions are clipped to it"],
         ["`CODE_CLASSES`", str(CODE_CLASSES), "classes of a prefix-coded residual (bit lengths 0..64)"],
         ["`CODE_MAX_LEN`", f"{CODE_MAX_LEN} bit", "longest codeword"],
-        ["`MISS_BITS`", f"0x{wire.MISS_BITS:016X}", "encoder-internal NaN marking a missing cell (never sent)"],
+        ["`MISS_BITS`", f"0x{codec.MISS_BITS:016X}", "encoder-internal NaN marking a missing cell (never sent)"],
     ]
     return table(["name", "value", "meaning"], rows)
 
@@ -392,19 +435,20 @@ def example_fields() -> str:
     """The example packet's headers field by field, read with the wire module's structs."""
     _, raw = example_tier_packet()
     rows = []
-    word, seq, length = struct.unpack_from(">HHH", raw)
+    head = np.frombuffer(raw, wire.HEADER_FIELDS, count=1)[0]
+    word, seq, length = (int(head[k]) for k in ("id", "sequence", "data_length"))
     rows.append(["0", "2", raw[0:2].hex(" "), "version, type, secondary header flag, APID",
                  f"{word >> 13}, {word >> 12 & 1}, {word >> 11 & 1}, 0x{word & 0x7FF:03x}"])
     rows.append(["2", "2", raw[2:4].hex(" "), "sequence flags, sequence count", f"{seq >> 14}, {seq & 0x3FFF}"])
     rows.append(["4", "2", raw[4:6].hex(" "), "packet data length", f"{length} ({length + 7} bytes in all)"])
-    coarse, fine, version, layout_id = wire.SECONDARY.unpack_from(raw, wire.PRIMARY_LEN)
+    coarse, fine, version, layout_id = (int(head[k]) for k in _SECONDARY_NAMES)
     at = wire.PRIMARY_LEN
     for name, size, value in (("CUC coarse", 4, f"{coarse} s"), ("CUC fine", 2, f"{fine} / 65536 s"),
                               ("schema version", 1, str(version)), ("layout id", 4, f"0x{layout_id:08x}")):
         rows.append([str(at), str(size), raw[at : at + size].hex(" "), name, value])
         at += size
     ud = raw[at:-wire.CRC_LEN]
-    flags, k, first, records = wire.TIER_HEADER.unpack_from(ud)
+    flags, k, first, records = (int(v) for v in np.frombuffer(ud, wire.TIER_HEADER_FIELDS, count=1)[0])
     for name, size, value in (("tier flags", 1, f"0x{flags:02x}"), ("thin_k", 2, str(k)),
                               ("window_first_cycle", 4, str(first)), ("window_records", 2, str(records))):
         rows.append([str(at), str(size), raw[at : at + size].hex(" "), name, value])
@@ -433,9 +477,9 @@ def example_body_fields() -> str:
     layout = example_layout()
     fields = layout.streams[0].fields
     names = [f.name for f in fields]
-    n, cols, flags = wire._BODY_HEAD.unpack_from(body)
-    rows = [["0", body[:wire._BODY_HEAD.size].hex(" "), f"n = {n}, n_cols = {cols}, flags = {flags}"]]
-    at = wire._BODY_HEAD.size
+    n, cols, flags = codec.BODY_HEAD.unpack_from(body)
+    rows = [["0", body[:codec.BODY_HEAD.size].hex(" "), f"n = {n}, n_cols = {cols}, flags = {flags}"]]
+    at = codec.BODY_HEAD.size
     kind = list(body[at : at + cols])
     by_id = {getattr(predict, k): k for k in PREDICTOR_NAMES if hasattr(predict, k)}
     rows.append([str(at), body[at : at + cols].hex(" "), "predictors: " + ", ".join(
@@ -447,23 +491,23 @@ def example_body_fields() -> str:
     at += cols
     for c, k in enumerate(kind):
         if k == predict.SINE:
-            (coef,) = struct.unpack_from("<i", body, at)
+            coef = int(np.frombuffer(body, codec.SINE_COEF, count=1, offset=at)[0])
             rows.append([str(at), body[at : at + 4].hex(" "),
                          f"{names[c]}: sinusoid coefficient {coef} (c = {coef / predict.SINE_ONE:.6f})"])
             at += 4
-    h = min(wire.HEADS, n)
+    h = min(codec.HEADS, n)
     for block, m, shift in (("head", h, 4), ("rest", n - h, 0)):
-        for w in wire.WIDTHS[1:]:
-            sel = [c for c in range(cols) if (wcode[c] >> shift) & 15 == wire.WIDTHS.index(w)]
+        for w in codec.WIDTHS[1:]:
+            sel = [c for c in range(cols) if (wcode[c] >> shift) & 15 == codec.WIDTHS.index(w)]
             for b in range(w):
                 for c in sel:
                     rows.append([str(at), body[at : at + m].hex(" "),
                                  f"{block} rows, {names[c]}: byte {b} of {w} of each zigzag residual"])
                     at += m
-    ints, _ = wire.quantise(_example_matrix(), np.array([f.step for f in fields]))
-    base = wire.head_base_matrix(wire.head_bases(fields), cols, np.array([wire.cuc_seconds(1000.0)]),
+    ints, _ = codec.quantise(_example_matrix(), np.array([f.step for f in fields]))
+    base = codec.head_base_matrix(codec.head_bases(fields), cols, np.array([wire.cuc_seconds(1000.0)]),
                                  np.array([0]))[0]
-    _, u = wire.sent_residuals(ints, None, base)
+    _, u = codec.sent_residuals(ints, None, base)
     coded = [c for c in range(cols) if wcode[c] & 15 == prefix.CODED]
     bits = body[at:]
     if coded:
@@ -497,6 +541,7 @@ SECTIONS: dict[str, Callable[[], str]] = {
     "predictors": predictors,
     "widths": widths,
     "specials": specials,
+    "body-tail": body_tail,
     "crc": crc,
     "constants": constants,
     "layout-keys": layout_keys,
