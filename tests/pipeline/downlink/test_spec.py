@@ -19,7 +19,9 @@ import zstandard
 
 from flight_bundle.downlink.encoder import Encoder
 from pipeline.downlink.decode import decode
-from schemas.packet import PacketConfig
+from schemas.packet import FieldSpec, PacketConfig, PacketLayout, StreamLayout
+from schemas.specs import FeatureComponent, ObservationSpec
+from schemas.telemetry import TranslatorColumn, TranslatorConfig
 from tests.pipeline.downlink import spec_tables
 
 ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
@@ -286,3 +288,53 @@ def test_specials_and_strings_read_by_the_spec_as_the_decoder_reads_them(tmp_pat
 
 def _meta_apid(read: list[dict]) -> int:
     return next(p["apid"] for p in read if p["user_data"][:4] == ZSTD_MAGIC)
+
+
+def test_the_observation_residual_reads_by_the_spec(tmp_path):
+    """Section 5.8 with one feature: the battery's charge fraction from its charge."""
+    capacity_J, scale = 72000.0, 0.5
+    translator = TranslatorConfig(
+        columns=(TranslatorColumn(column="BATT_Q", signal="battery_charge", unit="kJ", si_factor=1000.0),),
+        n_wheels=1, wheel_max_speed_rad_s=(600.0,), battery_capacity_J=capacity_J, battery_soc=(0.0, 1.0),
+        battery_ocv_V=(6.0, 8.4), battery_internal_resistance_ohm=0.1)
+    observation = ObservationSpec(components=(FeatureComponent(
+        name="battery_charge_fraction", feature="battery_charge_fraction", unit="", scale=scale),))
+    fields = (
+        FieldSpec(name="cycle", key="cycle", unit="1", step=1, kind="int"),
+        FieldSpec(name="time_s", key="time_s", unit="s", step=1e-3),
+        FieldSpec(name="obs.battery_charge_fraction", key="observation/battery_charge_fraction", unit="1",
+                  step=1e-4, residual="observation"),
+        FieldSpec(name="tlm.BATT_Q", key="telemetry/BATT_Q", unit="kJ", step=1e-3, signal="battery_charge",
+                  si_factor=1000.0),
+        FieldSpec(name="obs.basis", key="basis", unit="1", step=1, kind="int"),
+    )
+    layout = PacketLayout(mission="example", actions=(), streams=(StreamLayout(tier=0, apid=0x100, fields=fields),),
+                          events_apid=0x110, meta_apid=0x11F, translator=translator, observation=observation)
+    charge_kJ = [50.0 + 0.37 * i for i in range(8)]
+    seen = [q * 1000.0 / capacity_J / scale + (0.003 if i == 5 else 0.0) for i, q in enumerate(charge_kJ)]
+    enc = Encoder(PacketConfig(), tmp_path, layout, fsync=False)
+    for i, (q, o) in enumerate(zip(charge_kJ, seen, strict=True)):
+        enc.add_decision({"time_s": 2000.0 + i, "cycle": i, "telemetry": {"BATT_Q": q},
+                          "observation": {"battery_charge_fraction": o}, "probs": {}, "problems": []})
+    enc.close()
+    packets = {p.name: p.read_bytes() for p in sorted(tmp_path.glob("*.pkt"))}
+    read = [_packet(raw) for raw in packets.values()]
+    spec = _layout(next(p for p in read if p["apid"] == _meta_apid(read)))
+    (tier,) = [p for p in read if p["apid"] == 0x100]
+    _, _, first_cycle, _ = struct.unpack(">BHIH", tier["user_data"][:9])
+    body = zstandard.ZstdDecompressor().decompress(tier["user_data"][9:])
+    cols = spec["streams"][0]["fields"]
+    q, special, _ = _body(body, cols, first_cycle, tier["time"])
+    assert not special
+    obs, tlm, basis = (next(c for c, f in enumerate(cols) if f["name"] == n)
+                       for n in ("obs.battery_charge_fraction", "tlm.BATT_Q", "obs.basis"))
+    assert q[basis] == [1] * len(charge_kJ)
+    t, o = cols[tlm], cols[obs]
+    component = spec["observation"]["components"][0]
+    for r in range(len(charge_kJ)):  # derived = the charge in SI / capacity / the component's scale
+        derived = (q[tlm][r] * t["step"]) * t["si_factor"] / spec["translator"]["battery_capacity_J"]
+        q[obs][r] += round(derived / component["scale"] / o["step"])
+    got = decode(packets_in=list(packets.items())).decisions
+    values = _values(q, special, cols)
+    assert got["obs.battery_charge_fraction [1]"].to_list() == values[obs]
+    assert values[obs] == pytest.approx(seen, abs=o["step"] / 2 * (1 + 1e-9))
