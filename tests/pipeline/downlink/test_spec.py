@@ -79,15 +79,27 @@ def _packet(raw: bytes) -> dict:
             "user_data": raw[17:-2]}
 
 
-def _layout(meta: dict) -> dict:
-    """Section 3: one unsegmented meta packet -> the layout JSON, its id checked."""
-    assert meta["seq_flags"] == 3 and meta["user_data"][:4] == ZSTD_MAGIC
-    blob = zstandard.ZstdDecompressor().decompress(meta["user_data"])
+def _layout(read: list[dict]) -> dict:
+    """Section 3: the meta packets among ``read`` -> the layout JSON, its id checked.
+
+    The meta packets are the ones whose user data starts with the zstd magic number or that are
+    segmented; a segmented run goes first (1), continuations (0), last (2) on consecutive counts.
+    """
+    meta = [p for p in read if p["user_data"][:4] == ZSTD_MAGIC or p["seq_flags"] != 3]
+    first = next(p for p in meta if p["user_data"][:4] == ZSTD_MAGIC)
+    run = [first]
+    if first["seq_flags"] != 3:
+        assert first["seq_flags"] == 1
+        by_seq = {p["seq"]: p for p in meta if p["apid"] == first["apid"]}
+        while run[-1]["seq_flags"] != 2:
+            run.append(by_seq[(run[-1]["seq"] + 1) % 2**14])
+            assert run[-1]["seq_flags"] in (0, 2)
+    blob = zstandard.ZstdDecompressor().decompress(b"".join(p["user_data"] for p in run))
     (length,) = struct.unpack(">I", blob[:4])
     text = blob[4 : 4 + length]
-    assert zlib.crc32(text) == meta["layout_id"]
+    assert all(zlib.crc32(text) == p["layout_id"] for p in run)
     layout = json.loads(text)
-    assert layout["meta_apid"] == meta["apid"]
+    assert layout["meta_apid"] == first["apid"]
     return layout
 
 
@@ -229,7 +241,7 @@ def test_the_worked_example_decodes_by_following_the_spec():
     assert _hex_of(_section("example-hex")) == packets[next(n for n in packets if "_100_" in n)]
     for p in (meta, tier):
         assert (p["version"], p["type"], p["secondary"], p["schema"]) == (0, 0, 1, 9)
-    layout = _layout(meta)
+    layout = _layout([meta])
     shown = re.search(r"```json\n(.*?)\n```", _section("example-layout"), re.S)[1]
     assert json.loads(shown) == layout
     assert tier["layout_id"] == meta["layout_id"] and tier["seq_flags"] == 3 and tier["seq"] == 0
@@ -271,7 +283,7 @@ def test_specials_and_strings_read_by_the_spec_as_the_decoder_reads_them(tmp_pat
     enc.close()
     packets = {p.name: p.read_bytes() for p in sorted(tmp_path.glob("*.pkt"))}
     read = [_packet(raw) for raw in packets.values()]
-    layout = _layout(next(p for p in read if p["apid"] == _meta_apid(read)))
+    layout = _layout(read)
     fields = layout["streams"][0]["fields"]
     (tier,) = [p for p in read if p["apid"] == 0x100]
     _, _, first_cycle, _ = struct.unpack(">BHIH", tier["user_data"][:9])
@@ -284,10 +296,6 @@ def test_specials_and_strings_read_by_the_spec_as_the_decoder_reads_them(tmp_pat
     for f, values in zip(fields, _values(q, special, fields), strict=True):
         assert _same(got[_column_name(f)].to_list(), values), f["name"]
     assert got["problems"].to_list()[2] == records[2]["problems"]
-
-
-def _meta_apid(read: list[dict]) -> int:
-    return next(p["apid"] for p in read if p["user_data"][:4] == ZSTD_MAGIC)
 
 
 def test_the_observation_residual_reads_by_the_spec(tmp_path):
@@ -319,7 +327,7 @@ def test_the_observation_residual_reads_by_the_spec(tmp_path):
     enc.close()
     packets = {p.name: p.read_bytes() for p in sorted(tmp_path.glob("*.pkt"))}
     read = [_packet(raw) for raw in packets.values()]
-    spec = _layout(next(p for p in read if p["apid"] == _meta_apid(read)))
+    spec = _layout(read)
     (tier,) = [p for p in read if p["apid"] == 0x100]
     _, _, first_cycle, _ = struct.unpack(">BHIH", tier["user_data"][:9])
     body = zstandard.ZstdDecompressor().decompress(tier["user_data"][9:])
@@ -338,3 +346,37 @@ def test_the_observation_residual_reads_by_the_spec(tmp_path):
     values = _values(q, special, cols)
     assert got["obs.battery_charge_fraction [1]"].to_list() == values[obs]
     assert values[obs] == pytest.approx(seen, abs=o["step"] / 2 * (1 + 1e-9))
+
+
+def test_thinning_and_splitting_read_by_the_spec(tmp_path):
+    """Sections 2.4, 4 and 6: a window over budget keeps every k-th record, split over packets
+    on consecutive counts, each with the window's tier header."""
+    config = PacketConfig(max_packet_bytes=256, byte_budget_per_pass=900)
+    enc = Encoder(config, tmp_path, spec_tables.example_layout(), fsync=False)
+    records = 400
+    for i in range(records):
+        p = 0.5 + 0.4 * math.sin(i / 7.0)
+        enc.add_decision({"time_s": 1000.0 + 10.0 * i, "cycle": i, "action_index": 0 if p > 0.5 else 1,
+                          "probs": {"drift": p, "charge": 1.0 - p},
+                          "telemetry": {"BATT_V": 7.4 + 0.01 * math.cos(i / 5.0)}, "problems": []})
+    enc.close()
+    packets = {p.name: p.read_bytes() for p in sorted(tmp_path.glob("*.pkt"))}
+    read = [_packet(raw) for raw in packets.values()]
+    layout = _layout(read)
+    fields = layout["streams"][0]["fields"]
+    tier = [p for p in read if p["apid"] == 0x100]
+    assert len(tier) > 1 and all(len(raw) <= config.max_packet_bytes for raw in packets.values())
+    assert [p["seq"] for p in tier] == list(range(len(tier)))  # file order = count order here
+    heads = {struct.unpack(">BHIH", p["user_data"][:9]) for p in tier}
+    (flags, k, first_cycle, window),  = heads  # one window: the same header in every packet
+    assert (flags, first_cycle, window) == (0, 0, records) and k > 1
+    cycles = []
+    for p in tier:
+        body = zstandard.ZstdDecompressor().decompress(p["user_data"][9:])
+        q, _, _ = _body(body, fields, first_cycle, p["time"])
+        cycles += q[0]
+        assert p["time"] == 1000.0 + 10.0 * q[0][0]  # a packet's time is its first row's
+    assert cycles == list(range(0, records, k))
+    got = decode(packets_in=list(packets.items()))
+    assert got.decisions["cycle"].to_list() == cycles
+    assert [(t.k, t.window_records, t.kept) for t in got.thinning] == [(k, records, len(cycles))]
