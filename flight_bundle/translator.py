@@ -77,15 +77,16 @@ def dcm_from_rpy_columns(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -
             cr * sp * cy + sr * sy, cr * sp * sy - sr * cy, cr * cp]
 
 
-def mrp_from_rpy_columns(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> list[np.ndarray]:
-    """The three MRPs (``|sigma| <= 1``) of 3-2-1 Euler angle arrays [rad].
+def mrp_from_rpy_columns(rpy: np.ndarray) -> list[np.ndarray]:
+    """The three MRPs (``|sigma| <= 1``) of 3-2-1 Euler angles [rad], ``rpy`` = (roll, pitch,
+    yaw) as ``3 x rows`` (or ``3`` for one record).
 
     Through the Euler parameters of the half angles (Schaub & Junkins eq. 3.93): the attitude
     of ``mrp_from_dcm(dcm_from_rpy(...))`` to rounding, in fewer array passes.
     """
-    cr, sr = np.cos(0.5 * roll), np.sin(0.5 * roll)
-    cp, sp = np.cos(0.5 * pitch), np.sin(0.5 * pitch)
-    cy, sy = np.cos(0.5 * yaw), np.sin(0.5 * yaw)
+    half = 0.5 * np.asarray(rpy)
+    c, s = np.cos(half), np.sin(half)
+    cr, cp, cy, sr, sp, sy = c[0], c[1], c[2], s[0], s[1], s[2]
     cpcy, spsy, cpsy, spcy = cp * cy, sp * sy, cp * sy, sp * cy
     b0 = cr * cpcy + sr * spsy
     den = np.where(b0 < 0, -1.0, 1.0) / (1.0 + np.abs(b0))
@@ -222,7 +223,7 @@ class Derivation:
 
     def _sigma(self, s: Mapping[str, np.ndarray]) -> np.ndarray | list[np.ndarray]:
         if "attitude_rpy" in s:
-            return mrp_from_rpy_columns(*s["attitude_rpy"])
+            return mrp_from_rpy_columns(s["attitude_rpy"])
         return short_mrp_columns(s["sigma_BN"])
 
     def _charge(self, s: Mapping[str, np.ndarray]) -> np.ndarray:

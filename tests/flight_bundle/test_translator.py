@@ -77,7 +77,7 @@ def test_dcm_rpy_mrp_round_trip():
         BN = dcm_from_rpy(roll, pitch, yaw)
         assert np.allclose(BN @ BN.T, np.eye(3), atol=1e-12)
         assert np.allclose(rpy_from_dcm(BN), (roll, pitch, yaw), atol=1e-9)
-        sigma = np.array(mrp_from_rpy_columns(roll, pitch, yaw))
+        sigma = np.array(mrp_from_rpy_columns(np.array([roll, pitch, yaw])))
         assert np.linalg.norm(sigma) <= 1 + 1e-12
         assert np.allclose(np.reshape(dcm_from_mrp_columns(sigma), (3, 3)), BN, atol=1e-12)
     # Schaub & Junkins: R1(roll) alone is [[1,0,0],[0,c,s],[0,-s,c]]
