@@ -1,19 +1,18 @@
-"""Prefix codes of the residual columns zstd cannot squeeze (wire schema 7).
+"""Prefix codes of the residual columns zstd cannot squeeze.
 
 Attitude, rates, GPS and battery residuals are close to noise at their declared precision:
-byte planes and zstd leave them at ~13 bits a value where a code fitted to each column's
-distribution needs ~11. A column with a code in the layout (:attr:`schemas.packet.FieldSpec.code`)
+a code fitted to each column's distribution sends them in fewer bits than byte planes and
+zstd do. A column with a code in the layout (:attr:`schemas.packet.FieldSpec.code`)
 sends the residuals of its rows ``2..n-1`` (the head rows stay byte planes) as, per value, the
 canonical prefix codeword of its *class* (the bit length of the zigzag residual: 0 for 0, else
 ``floor(log2 u) + 1``) followed by the ``class - 1`` bits below its leading one, most
-significant first. The codes are trained on the ground, on a twin rollout with the bundle's
-dictionary (:mod:`pipeline.downlink.prefix_codes`, :mod:`pipeline.downlink.tables`), so a flight
+significant first. The codes are trained on the ground, on a twin rollout of the bundle
+(:mod:`pipeline.downlink.prefix_codes`, :mod:`pipeline.downlink.training`), so a flight
 computer only looks up a table and packs bits, with array operations (:func:`encode_columns`,
 :func:`pack`).
 
-In the column body the coded columns of the rest block have the width code :data:`CODED`
-(since wire schema 8 a packet may send a coded column as byte planes instead, where its
-codewords would take more bits: :func:`code_columns`); their bits follow the byte planes,
+In the column body the coded columns of the rest block have the width code :data:`CODED`;
+their bits follow the byte planes,
 column after column in column order, each column's values in row order, the whole stream
 padded with zero bits to a byte.
 """
@@ -50,14 +49,14 @@ def classes(u: np.ndarray) -> np.ndarray:
 
 def canonical(lengths: Sequence[int]) -> np.ndarray:
     """Canonical codewords (uint64) of ``lengths``: shorter first, then by symbol."""
-    L = np.asarray(lengths, np.int64)
-    if (L < 1).any() or (L > MAX_LEN).any() or float(np.sum(2.0 ** -L)) > 1.0:
+    lens = np.asarray(lengths, np.int64)
+    if (lens < 1).any() or (lens > MAX_LEN).any() or float(np.sum(2.0 ** -lens)) > 1.0:
         raise ValueError(f"code lengths {list(lengths)} are not a prefix code of at most {MAX_LEN} bits")
-    code = np.zeros(len(L), np.uint64)
+    code = np.zeros(len(lens), np.uint64)
     next_code, prev = 0, 0
-    for s in np.lexsort((np.arange(len(L)), L)):
-        next_code <<= int(L[s]) - prev
-        prev = int(L[s])
+    for s in np.lexsort((np.arange(len(lens)), lens)):
+        next_code <<= int(lens[s]) - prev
+        prev = int(lens[s])
         code[s] = next_code
         next_code += 1
     return code
@@ -109,25 +108,15 @@ def stream_codes(fields: Sequence) -> StreamCode | None:
     if not coded:
         return None
     lengths = np.array([fields[c].code for c in coded], np.int64)
-    return StreamCode(np.array(coded, np.int64), np.stack([canonical(L) for L in lengths]), lengths)
+    return StreamCode(np.array(coded, np.int64), np.stack([canonical(lens) for lens in lengths]), lengths)
 
 
 def encode_columns(u: np.ndarray, code: StreamCode) -> bytes:
     """The bit stream of ``u`` (``rows x k`` unsigned residuals of the coded columns, in
     column order) under ``code``."""
-    return code_columns(u, code)[0]
-
-
-def code_columns(u: np.ndarray, code: StreamCode, limit: np.ndarray | None = None) -> tuple[bytes, np.ndarray]:
-    """The bit stream of the columns of ``u`` (as :func:`encode_columns`) whose codewords and
-    mantissas take at most ``limit`` bits (per column; None: every column), and which those are.
-
-    A column whose residuals are far off its code's training (a flight sensor noisier than the
-    twin's) can cost more coded than as its byte planes; the encoder sends such a column as
-    planes in that packet (wire schema 8) and the ground reads its width code."""
     rows, k = u.shape
     if not rows or not k:
-        return b"", np.ones(k, bool)
+        return b""
     cols = np.ascontiguousarray(u.T)  # column after column, rows in order
     cls = classes(cols)
     at = np.arange(k)[:, None]
@@ -136,11 +125,6 @@ def code_columns(u: np.ndarray, code: StreamCode, limit: np.ndarray | None = Non
     mbits = np.maximum(cls - 1, 0)
     mant = cols & ((_U1 << mbits.astype(np.uint64)) - _U1)
     nbits = length + mbits
-    keep = np.ones(k, bool) if limit is None else nbits.sum(axis=1) <= limit
-    if not keep.all():
-        word, mbits, mant, nbits, length = word[keep], mbits[keep], mant[keep], nbits[keep], length[keep]
-    if not nbits.size:
-        return b"", keep
     if int(nbits.max()) <= 64:  # the usual case: codeword and mantissa as one value
-        return pack(((word << mbits.astype(np.uint64)) | mant).ravel(), nbits.ravel()), keep
-    return pack(np.stack([word, mant], axis=-1).ravel(), np.stack([length, mbits], axis=-1).ravel()), keep
+        return pack(((word << mbits.astype(np.uint64)) | mant).ravel(), nbits.ravel())
+    return pack(np.stack([word, mant], axis=-1).ravel(), np.stack([length, mbits], axis=-1).ravel())

@@ -9,46 +9,26 @@ One packet, big-endian throughout::
     user data          n B   stream-specific (see below)
     CRC                2 B   CRC-16/CCITT-FALSE (ECSS-E-70-41) over everything before it
 
-User data of a decision-tier packet: ``u8 flags`` (bit 0: compressed with the bundle's trained
-zstd dictionary, the one the layout names), ``u16 thin_k``
-(every k-th record of the window is kept), ``u32 window_first_cycle``, ``u16 window_records``,
-then a bare zstd frame (no magic number, checksum or dictionary id: :func:`tier_compression`)
-holding the column body (:func:`encode_body`). Events: ``u8 flags`` then a zstd
-frame of JSON lines. Meta: a segment of one zstd frame holding the layout JSON (older encoders
-appended the dictionary; the decoder still reads it),
-split over packets with the CCSDS sequence flags (first / continuation / last).
+User data of a decision-tier packet: ``u8 flags`` (zero), ``u16 thin_k`` (every k-th record of the window is
+kept), ``u32 window_first_cycle``, ``u16 window_records``, then a zstd frame (no checksum or
+dictionary id: :func:`tier_compression`) holding the column body (:func:`encode_body`).
+Events: ``u8 flags`` then a zstd frame of JSON lines. Meta: a segment of one zstd frame holding
+``u32`` length and the layout JSON, split over packets with the CCSDS sequence flags (first /
+continuation / last).
 
-Column body (before zstd, schema version 8), little-endian: ``u16 n, u16 n_cols, u8 flags``
-(bit 0 specials, bit 1 strings, bit 2 Sun parameters); one predictor byte per column
-(:mod:`flight_bundle.downlink.predict`); one width byte per column (low nibble: width code of
-the residuals of rows ``2..n-1``, high nibble: of the two head rows; codes 0-4 are 0/1/2/4/8
-bytes; code 5, rest rows only: prefix coded, :mod:`flight_bundle.downlink.prefix`; a column
-with a code that would take more bits coded than as planes has its plane width: schema 8); an
-int32 coefficient per sinusoid column; six int32 Sun parameters (flag bit 2); the head rows
-(``q0``, ``q1 - q0``, or the relation's residual; a time or cycle column's ``q0`` less its
-prediction from the packet's headers, :func:`head_bases`), then the residual rows, each as
-zigzag integers (small magnitudes have zero high bytes) grouped by width, each group laid out
-byte plane, then column, then row (a byte shuffle: zstd sees runs of like bytes); then the
-prefix-coded columns' bits (schema 7; padded to a byte; inside the zstd frame: the dictionary
-learns the rest of the body around them); then the specials (``u16 count``, then ``count`` u16
-rows, ``count`` u16 columns, ``count`` u8 codes, then an f64 per code-4 cell: arrays, so the
-ground parses them without a loop), then the strings (``u32 length`` + UTF-8 JSON
-``[[row, [text, ...]], ...]``).
+The column body inside a tier's zstd frame is :mod:`flight_bundle.downlink.codec`'s.
 """
 
 from __future__ import annotations
 
 import binascii
-import json
 import math
 import struct
-from collections.abc import Sequence
 
 import numpy as np
 import zstandard
 from spacepackets.ccsds.spacepacket import SequenceFlags, SpacePacketHeader
 
-from flight_bundle.downlink import predict, prefix
 from schemas.packet import SCHEMA_VERSION
 
 PRIMARY_LEN = 6
@@ -58,16 +38,21 @@ CRC_LEN = 2
 OVERHEAD = PRIMARY_LEN + SECONDARY_LEN + CRC_LEN
 TIER_HEADER = struct.Struct(">BHIH")
 SEQ_MODULO = 1 << 14
-FLAG_DICT = 0x01
-
-#: Special value codes in a column body.
-MISSING, NAN, POS_INF, NEG_INF, RAW = 0, 1, 2, 3, 4
-_LIMIT = 2.0**62  # quantised values beyond this are sent raw (code RAW)
-_BODY_HEAD = struct.Struct("<HHB")
-HEADS = 2  # rows sent with the head width at the start of every column
-WIDTHS = (0, 1, 2, 4, 8)
-_WIDTH_CODE = {0: 0, 1: 1, 2: 2, 4: 3, 8: 4}
-_CODE_OF_WIDTH = np.array([0, 1, 2, 0, 3, 0, 0, 0, 4], dtype=np.int64)  # width (bytes) -> code
+#: Both headers' fields (big-endian) as a numpy record, to read every packet's at once: the
+#: primary header's three words, then the secondary header's.
+HEADER_FIELDS = np.dtype([("id", ">u2"), ("sequence", ">u2"), ("data_length", ">u2"), ("coarse", ">u4"),
+                          ("fine", ">u2"), ("version", "u1"), ("layout_id", ">u4")])
+#: In the primary header: the packet identification word's APID bits and secondary header
+#: flag, the sequence word's count bits and where its sequence flags start.
+APID_MASK, SECONDARY_HEADER_FLAG = 0x7FF, 0x800
+SEQ_COUNT_MASK, SEQ_FLAGS_SHIFT = SEQ_MODULO - 1, 14
+#: A packet's length is its data length field plus this (the primary header and CCSDS's minus one).
+LENGTH_BEYOND_FIELD = PRIMARY_LEN + 1
+#: CUC fine time units per second.
+FINE_PER_S = 65536.0
+#: Tier header fields (big-endian) as a numpy record (:data:`TIER_HEADER`).
+TIER_HEADER_FIELDS = np.dtype([("flags", "u1"), ("thin_k", ">u2"), ("window_first_cycle", ">u4"),
+                               ("window_records", ">u2")])
 
 
 def crc16(data: bytes | bytearray | memoryview) -> int:
@@ -80,61 +65,26 @@ def cuc_time(time_s: float) -> tuple[int, int]:
     if not math.isfinite(time_s) or time_s < 0:
         return 0, 0
     coarse = min(int(time_s), 0xFFFFFFFF)
-    fine = min(int((time_s - coarse) * 65536.0), 0xFFFF) if coarse < 0xFFFFFFFF else 0
+    fine = min(int((time_s - coarse) * FINE_PER_S), 0xFFFF) if coarse < 0xFFFFFFFF else 0
     return coarse, fine
 
 
 def cuc_seconds(time_s: float) -> float:
     """The time the secondary header carries for ``time_s``, as the ground reads it back."""
     coarse, fine = cuc_time(time_s)
-    return coarse + fine / 65536.0
+    return coarse + fine / FINE_PER_S
 
 
 def tier_compression(level: int) -> zstandard.ZstdCompressionParameters:
-    """zstd settings of a decision-tier body: a frame without the magic number, checksum or
-    dictionary id (the tier header's flags and the layout say which dictionary), with its
-    content size (the decoder bounds its output by it)."""
+    """zstd settings of a decision-tier body: a standard frame without checksum or dictionary
+    id, with its content size (the decoder bounds its output by it)."""
     return zstandard.ZstdCompressionParameters.from_level(
-        level, format=zstandard.FORMAT_ZSTD1_MAGICLESS, write_checksum=0, write_dict_id=0,
-        write_content_size=1)
+        level, write_checksum=0, write_dict_id=0, write_content_size=1)
 
 
-def tier_decompressor(dictionary: bytes | None = None) -> zstandard.ZstdDecompressor:
+def tier_decompressor() -> zstandard.ZstdDecompressor:
     """A decompressor of decision-tier frames (:func:`tier_compression`)."""
-    if dictionary:
-        return zstandard.ZstdDecompressor(dict_data=zstandard.ZstdCompressionDict(dictionary),
-                                          format=zstandard.FORMAT_ZSTD1_MAGICLESS)
-    return zstandard.ZstdDecompressor(format=zstandard.FORMAT_ZSTD1_MAGICLESS)
-
-
-def head_bases(fields: Sequence) -> tuple[tuple[int, float], ...]:
-    """Columns whose first value is sent against the packet's own headers, as ``(column,
-    seconds per step)``: time columns (``time_s``, telemetry carrying the ``time`` signal)
-    against the secondary header's time, and the cycle column (``0.0``) against the window's
-    first cycle in the tier header. Both ends derive it from the layout."""
-    out = []
-    for c, f in enumerate(fields):
-        if f.key == "cycle":
-            out.append((c, 0.0))
-        elif f.kind == "float" and (f.key == "time_s" or f.signal == "time"):
-            out.append((c, f.step * f.si_factor))
-    return tuple(out)
-
-
-def head_base_matrix(
-    bases: Sequence[tuple[int, float]], cols: int, time_s: np.ndarray, first_cycle: np.ndarray
-) -> np.ndarray:
-    """``packets x cols`` int64 predictions of each packet's first values (zero elsewhere),
-    from its header time (:func:`cuc_seconds`) and window first cycle."""
-    out = np.zeros((len(time_s), cols), np.int64)
-    for c, per_step in bases:
-        if per_step == 0.0:
-            out[:, c] = first_cycle
-            continue
-        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-            x = np.asarray(time_s, np.float64) / per_step
-            out[:, c] = np.rint(np.where(np.isfinite(x) & (np.abs(x) < _LIMIT), x, 0.0)).astype(np.int64)
-    return out
+    return zstandard.ZstdDecompressor()
 
 
 def frame(
@@ -158,232 +108,3 @@ def frame(
     )
     body = header.pack() + secondary + user_data
     return bytes(body) + crc16(body).to_bytes(2, "big")
-
-
-#: Bit pattern of the NaN that marks a *missing* cell in the encoder's column buffers (a NaN
-#: value sent by the bus has the default payload and stays a NaN).
-MISS_BITS = 0x7FF8_4D49_5353_0001
-MISS = struct.unpack("<d", struct.pack("<Q", MISS_BITS))[0]
-
-#: Special cells of a matrix as four arrays: rows, columns, codes, values (values only matter
-#: for code RAW).
-Specials = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
-
-
-def no_specials() -> Specials:
-    return (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.uint8), np.zeros(0))
-
-
-def quantise(
-    values: np.ndarray, steps: np.ndarray, present: np.ndarray | None = None
-) -> tuple[np.ndarray, Specials]:
-    """Float matrix (rows x columns) -> int64 matrix of steps, and the special cells.
-
-    Non-finite, missing (``present`` False, or the :data:`MISS` NaN) and out-of-range cells
-    become specials; their integer slot holds the last ordinary value above them in the
-    column, so that deltas stay small.
-    """
-    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-        scaled = values / steps
-        finite = np.isfinite(scaled) & (np.abs(scaled) < _LIMIT)
-    if present is not None:
-        finite &= present
-    if finite.all():
-        return np.rint(scaled).astype(np.int64), no_specials()
-    ints = np.rint(np.where(finite, scaled, 0.0)).astype(np.int64)
-    rows, cols = np.nonzero(~finite)
-    v = values[rows, cols]
-    missing = v.view(np.uint64) == np.uint64(MISS_BITS)
-    if present is not None:
-        missing |= ~present[rows, cols]
-    codes = np.where(missing, MISSING, np.where(np.isnan(v), NAN, np.where(
-        v == np.inf, POS_INF, np.where(v == -np.inf, NEG_INF, RAW)))).astype(np.uint8)
-    last = np.where(finite, np.arange(len(ints))[:, None], -1)
-    np.maximum.accumulate(last, axis=0, out=last)
-    filled = np.take_along_axis(ints, np.maximum(last, 0), axis=0)
-    ints = np.where(last >= 0, filled, 0)
-    return ints, (rows.astype(np.int64), cols.astype(np.int64), codes, v)
-
-
-def zigzag(v: np.ndarray) -> np.ndarray:
-    """Signed int64 -> unsigned (0, -1, 1, -2 ... -> 0, 1, 2, 3 ...): small magnitudes, small bytes."""
-    return ((v << 1) ^ (v >> 63)).view(np.uint64)
-
-
-def unzigzag(u: np.ndarray) -> np.ndarray:
-    u = u.astype(np.uint64, copy=False)
-    return (u >> np.uint64(1)).view(np.int64) ^ -(u & np.uint64(1)).view(np.int64)
-
-
-def _width(peak: int) -> int:
-    return 0 if peak == 0 else 1 if peak < 1 << 8 else 2 if peak < 1 << 16 else 4 if peak < 1 << 32 else 8
-
-
-def _planes(u: np.ndarray, widths: np.ndarray) -> list[bytes]:
-    """``rows x cols`` unsigned values, columns of one width together, (plane, column, row)."""
-    out = []
-    for w in WIDTHS[1:]:
-        sel = np.flatnonzero(widths == w)
-        if len(sel) and len(u):
-            block = np.ascontiguousarray(u[:, sel]).astype(f"<u{w}").view(np.uint8)
-            out.append(block.reshape(len(u), len(sel), w).transpose(2, 1, 0).tobytes())
-    return out
-
-
-def _widths(u: np.ndarray, cols: int) -> np.ndarray:
-    """Bytes each column needs (0, 1, 2, 4, 8): :func:`_width` of its peak, vectorised."""
-    if not len(u):
-        return np.zeros(cols, np.int64)
-    peaks = u.max(axis=0)
-    return ((peaks > 0).astype(np.int64) + (peaks >= np.uint64(1 << 8)) + 2 * (peaks >= np.uint64(1 << 16))
-            + 4 * (peaks >= np.uint64(1 << 32)))
-
-
-def residuals(
-    ints: np.ndarray, rels: Sequence[predict.Relation] = ()
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
-    """Choose each column's predictor; returns (predictors, residuals ``n x cols``, sine
-    coefficients of every column, Sun parameters or None)."""
-    q = ints
-    n, cols = q.shape
-    h = min(HEADS, n)
-    coefs = np.full(cols, 2 * predict.SINE_ONE, np.int64)
-    with np.errstate(over="ignore", invalid="ignore"):
-        kinds = [predict.OFFSET, predict.DELTA] + ([predict.DELTA2, predict.SINE] if n > 3 else [])
-        stack = np.empty((len(kinds), n, cols), np.int64)  # the candidates' residuals
-        stack[:, :h] = q[:h]
-        if h == 2:
-            stack[:, 1] -= q[0]
-        np.subtract(q[2:], q[0], out=stack[0, 2:])
-        np.subtract(q[2:], q[1:-1], out=stack[1, 2:])
-        if n > 3:
-            coefs = predict.sine_coefficients(q)
-            np.subtract(stack[1, 2:], q[1:-1] - q[:-2], out=stack[2, 2:])
-            np.subtract(q[2:], predict.sine_predict(q[1:-1], q[:-2], coefs), out=stack[3, 2:])
-        cost = np.log2(1.0 + np.abs(stack.astype(np.float64))).sum(axis=1)
-        pick = np.argmin(cost, axis=0)
-        best = cost[pick, np.arange(cols)]
-        resid = stack[pick, :, np.arange(cols)].T.copy()
-        kind = np.asarray(kinds, np.int64)[pick]
-        params = None
-        sun = [r for r in rels if r.kind == predict.SUN]
-        if sun:
-            params = predict.sun_fit(q, sun[0], [r.target for r in sun])
-        sun_q = None
-        if params is not None:
-            sun_q = predict.sun_predict(q, sun[0], np.broadcast_to(params, (n, 6)), np.arange(n))
-        for r in rels:  # a relation replaces a column's own predictor where it costs less
-            if r.kind == predict.SUN and sun_q is None:
-                continue
-            col = q[:, r.target] - predict.relation_predict(r, q, sun=sun_q)
-            c = np.log2(1.0 + np.abs(col.astype(np.float64))).sum()
-            if c < best[r.target]:
-                resid[:, r.target], kind[r.target], best[r.target] = col, r.kind, c
-    if not (kind == predict.SUN).any():
-        params = None
-    return kind, np.ascontiguousarray(resid), coefs, params
-
-
-Choice = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]
-
-
-def residuals_many(
-    mats: Sequence[np.ndarray], rels: Sequence[Sequence[predict.Relation]]
-) -> list[Choice] | None:
-    """:func:`residuals` of several matrices with the same rows in one pass over their columns
-    side by side (each column's choice depends on its own stream only, so each result is what
-    :func:`residuals` gives it alone); None when more than one has Sun relations."""
-    if sum(any(r.kind == predict.SUN for r in rs) for rs in rels) > 1 or len(
-        {len(m) for m in mats}) != 1:
-        return None
-    offs = np.cumsum([0] + [m.shape[1] for m in mats])
-    moved = [predict.Relation(r.kind, r.target + int(o), tuple(x + int(o) for x in r.sources), r.scales)
-             for rs, o in zip(rels, offs, strict=False) for r in rs]
-    kind, resid, coefs, params = residuals(np.hstack(mats), moved)
-    out = []
-    for a, b in zip(offs[:-1], offs[1:], strict=True):
-        k = kind[a:b]
-        out.append((k, resid[:, a:b], coefs[a:b], params if (k == predict.SUN).any() else None))
-    return out
-
-
-def sent_residuals(
-    ints: np.ndarray, rels: Sequence[predict.Relation] = (), choice: Choice | None = None,
-    base: np.ndarray | None = None,
-) -> tuple[Choice, np.ndarray]:
-    """The predictor choice of ``ints`` and the zigzag residuals a body sends (``rows x
-    cols`` uint64), heads against ``base`` (see :func:`encode_body`)."""
-    choice = choice if choice is not None else residuals(ints, rels)
-    kind, resid = choice[0], choice[1]
-    if base is not None and len(ints):
-        shift = np.where(kind <= predict.SINE, base, 0)
-        if shift.any():
-            resid = resid.copy()
-            with np.errstate(over="ignore"):
-                resid[0] -= shift
-    return choice, zigzag(resid)
-
-
-def encode_body(
-    ints: np.ndarray,
-    specials: Specials | list | None,
-    strings: list[tuple[int, list[str]]],
-    rels: Sequence[predict.Relation] = (),
-    choice: Choice | None = None,
-    base: np.ndarray | None = None,
-    codes: prefix.StreamCode | None = None,
-) -> bytes:
-    """Column body of ``ints`` (rows x columns of int64), see the module docstring.
-
-    ``choice``: :func:`residuals` of ``ints`` when the caller has it (:func:`residuals_many`).
-    ``base``: per column, the prediction of the first value (:func:`head_base_matrix`);
-    subtracted from the head of every column with a within-column predictor.
-    ``codes``: the stream's prefix codes (:func:`flight_bundle.downlink.prefix.stream_codes`):
-    those columns' rest rows are sent coded, each unless its codewords would take more bits
-    than its byte planes (then as planes, with its plane width code).
-    """
-    if specials is None or (isinstance(specials, list) and not specials):
-        specials = no_specials()
-    elif isinstance(specials, list):  # (row, col, code, value) tuples
-        r_, c_, k_, v_ = zip(*specials, strict=True)
-        specials = (np.asarray(r_), np.asarray(c_), np.asarray(k_, np.uint8), np.asarray(v_, float))
-    n, cols = ints.shape
-    h = min(HEADS, n)
-    n_special = len(specials[0])
-    (kind, _, coefs, params), u = sent_residuals(ints, rels, choice, base)
-    hw, rw = _widths(u[:h], cols), _widths(u[h:], cols)
-    rcode = _CODE_OF_WIDTH[rw]
-    bits = b""
-    if codes is not None and n > h:
-        # a column whose codewords would take more than its byte planes goes as planes
-        bits, kept = prefix.code_columns(u[h:, codes.columns], codes, 8 * rw[codes.columns] * (n - h))
-        coded = codes.columns[kept]
-        rw = rw.copy()
-        rw[coded] = 0
-        rcode = rcode.copy()
-        rcode[coded] = prefix.CODED
-    widths = (rcode | _CODE_OF_WIDTH[hw] << 4).astype(np.uint8).tobytes()
-    flags = (1 if n_special else 0) | (2 if strings else 0) | (4 if params is not None else 0)
-    parts = [
-        _BODY_HEAD.pack(n, cols, flags),
-        kind.astype(np.uint8).tobytes(),
-        widths,
-        coefs[kind == predict.SINE].astype("<i4").tobytes(),
-        params.astype("<i4").tobytes() if params is not None else b"",
-        *_planes(u[:h], hw),
-        *_planes(u[h:], rw),
-        bits,
-    ]
-    if n_special:
-        srows, scols, scodes, svals = specials
-        parts += [
-            struct.pack("<H", n_special),
-            np.asarray(srows, "<u2").tobytes(),
-            np.asarray(scols, "<u2").tobytes(),
-            np.asarray(scodes, np.uint8).tobytes(),
-            np.asarray(svals, "<f8")[np.asarray(scodes) == RAW].tobytes(),
-        ]
-    if strings:
-        text = json.dumps(strings, separators=(",", ":"), ensure_ascii=False).encode()
-        parts.append(struct.pack("<I", len(text)) + text)
-    return b"".join(parts)

@@ -11,8 +11,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from flight_bundle.downlink import Encoder, wire
-from pipeline.downlink.decode import column_name, decode, write_tables
+from flight_bundle.downlink import Encoder, codec, wire
+from pipeline.downlink.decode import decode, write_tables
+from pipeline.downlink.frames import column_name
 from schemas.packet import SCHEMA_VERSION, PacketConfig, build_layout
 
 N = 150
@@ -192,9 +193,7 @@ def test_fuzz_never_crashes_and_recovers_every_intact_packet(sent, data):
     damage = damage[:cut]
     dup_at = data.draw(st.integers(0, len(files) - 1))
     pieces = [bytes(damage), files[dup_at][1]]
-    compiled = data.draw(st.booleans())  # both decode paths
-    d = decode(packets_in=[("stream", pieces[0]), ("dup", pieces[1])], layouts=[(layout, None)],
-               kernels=compiled)
+    d = decode(packets_in=[("stream", pieces[0]), ("dup", pieces[1])], layouts=[layout])
     intact = [i for i in range(len(files)) if i not in hit and bounds[i + 1] <= cut]
     got = {(p.apid, p.seq) for p in _intact_keys(pieces)}
     cycles = set(d.decisions["cycle"].to_list()) if d.decisions.height else set()
@@ -202,7 +201,7 @@ def test_fuzz_never_crashes_and_recovers_every_intact_packet(sent, data):
     for i in intact:
         assert _key(files[i][1]) in got
         if tier0 in files[i][0]:  # its decisions are in the table
-            alone = decode(packets_in=[files[i]], layouts=[(layout, None)])
+            alone = decode(packets_in=[files[i]], layouts=[layout])
             assert set(alone.decisions["cycle"].to_list()) <= cycles
 
 
@@ -214,7 +213,7 @@ def _key(data):
 
 
 def _intact_keys(pieces):
-    from pipeline.downlink.decode import split_packets
+    from pipeline.downlink.packets import split_packets
 
     for i, data in enumerate(pieces):
         yield from split_packets(str(i), data)[0]
@@ -222,15 +221,15 @@ def _intact_keys(pieces):
 
 def _bodies(items):
     """(bodies, tier headers, times) of ``(tier header bytes, time, body)`` items, as
-    :func:`pipeline.downlink.decode._parse_bodies` takes them."""
+    :func:`pipeline.downlink.decode.parse_bodies` takes them."""
     heads = np.array([list(h) for h, _, _ in items], np.int64)
     return [b for _, _, b in items], heads, np.array([t for _, t, _ in items])
 
 
 def _predictor_stream(n):
-    """Integer columns for every predictor: within a column, and across (probabilities,
-    action, a sun sensor consistent with the attitude and the position's shadow)."""
-    from flight_bundle.downlink.derive import dcm_from_rpy
+    """Integer columns for every predictor, beside probabilities, an action, attitude angles,
+    a position and a sun sensor consistent with the attitude."""
+    from flight_bundle.translator import dcm_from_rpy_columns
     from schemas.packet import FieldSpec, StreamLayout
 
     rng = np.random.default_rng(n)
@@ -251,8 +250,8 @@ def _predictor_stream(n):
     r = 6900e3 * np.stack([np.cos(u), np.sin(u), np.zeros(n)], axis=1)
     q_r = np.rint(r / 1e3 / 0.01).astype(np.int64)
     s_n = np.array([0.6, 0.8, 0.0])
-    sun = np.einsum("rij,j->ri", dcm_from_rpy(np.radians(q_a * 0.01)), s_n)
-    sun[(r @ s_n) < 0] = 0.0  # the shadow of a 6900 km orbit: every point with r.s < 0
+    bn = np.stack(dcm_from_rpy_columns(*np.radians(q_a * 0.01).T), axis=-1).reshape(-1, 3, 3)
+    sun = np.einsum("rij,j->ri", bn, s_n)
     q_s = np.rint(sun / 1e-3).astype(np.int64)
     ints = np.column_stack([*cols, q_p, np.argmax(q_p, axis=1) + 1, q_a, q_r, q_s]).astype(np.int64)
     f = [FieldSpec(name=f"c{j}", key=f"telemetry/c{j}", unit="1", step=1.0) for j in range(6)]
@@ -268,26 +267,11 @@ def _predictor_stream(n):
     return ints, StreamLayout(tier=0, apid=0x100, fields=tuple(f))
 
 
-def test_batched_crc_and_headers_agree_with_the_per_file_reader(sent):
-    """The one-pass reader (numba CRC over every file, headers as arrays) finds the same
-    packets as :func:`split_packets`, in input order, and leaves damaged or concatenated files
-    to it."""
-    import binascii
-    import random
-
-    from pipeline.downlink.kernel import kernels
+def test_batched_headers_agree_with_the_per_file_reader(sent):
+    """The one-pass reader (headers of every file as arrays) finds the same packets as
+    :func:`split_packets`, in input order, and leaves damaged or concatenated files to it."""
     from pipeline.downlink.packets import read_packets, split_packets
 
-    rng = random.Random(7)
-    chunks = [bytes(rng.randrange(256) for _ in range(n)) for n in (0, 1, 7, 8, 9, 15, 16, 17, 300)]
-    chunks += [b for _, b in sent[2]]
-    lens = np.array([len(c) for c in chunks])
-    starts = np.concatenate(([0], np.cumsum(lens)[:-1]))
-    compiled = kernels()
-    if compiled is None:
-        pytest.skip("numba is not installed: the per-file reader is the only one")
-    got = compiled.crc16_many(np.frombuffer(b"".join(chunks), np.uint8), starts, starts + lens)
-    assert got.tolist() == [binascii.crc_hqx(c, 0xFFFF) for c in chunks]
     files = list(sent[2])
     flipped = bytearray(files[2][1])
     flipped[20] ^= 4
@@ -295,43 +279,35 @@ def test_batched_crc_and_headers_agree_with_the_per_file_reader(sent):
     files[3] = (files[3][0], files[3][1] + files[4][1])  # two packets in one file
     files.append(("short", files[5][1][:10]))
     want = [p for name, data in files for p in split_packets(name, data)[0]]
-    for use in (compiled, None):  # the compiled CRC pass and binascii per file
-        table, damaged = read_packets(files, use)
-        assert [table.packet(j) for j in range(len(table))] == want  # in input order
-        assert [d.source for d in damaged] == [files[2][0], "short"]
+    table, damaged = read_packets(files)
+    assert [table.packet(j) for j in range(len(table))] == want  # in input order
+    assert [d.source for d in damaged] == [files[2][0], "short"]
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 4, 57])
 def test_every_predictor_round_trips_exactly(n):
     """Every predictor (and extremes) decodes to the same integers, packets of one stream
-    decoded together; on a long packet each cross-column predictor is the one chosen."""
+    decoded together; on a long packet each column's own predictor is the one chosen."""
     import zstandard
 
     from flight_bundle.downlink import predict
-    from pipeline.downlink.decode import _parse_bodies
-    from pipeline.downlink.kernel import kernels
+    from pipeline.downlink.bodies import parse_bodies
 
     ints, stream = _predictor_stream(n)
-    rels = predict.relations(stream.fields)
-    assert [r.kind for r in rels] == [predict.COMPLEMENT, predict.ARGMAX] + [predict.SUN] * 3
-    from schemas.orbit import R_EARTH
-
-    assert predict.R_EARTH_M == R_EARTH  # the shadow's Earth is the twin's
     items = []
     for part in (ints, ints[::-1].copy(), ints[: max(1, n // 2)]):  # parsed together
-        body = wire.encode_body(part, [], [], rels)
+        body = codec.encode_body(part, [], [])
         ud = wire.TIER_HEADER.pack(0, 1, 0, n) + zstandard.ZstdCompressor().compress(body)
         items.append((ud[: wire.TIER_HEADER.size], 0.0, body))
     want = np.concatenate([ints, ints[::-1], ints[: max(1, n // 2)]])
-    for use_numpy in (False, True):  # the numba kernel (when installed) and the numpy path
-        bulk, bad = _parse_bodies(*_bodies(items), len(stream.fields), rels, None if use_numpy else kernels())
-        assert bad == []
-        assert np.array_equal(bulk.ints, want), use_numpy
+    bulk, bad = parse_bodies(*_bodies(items), len(stream.fields))
+    assert bad == []
+    assert np.array_equal(bulk.ints, want)
     if n == 57:
-        kind, _, _, _ = wire.residuals(ints, rels)
-        assert kind[:3].tolist() == [predict.OFFSET, predict.DELTA2, predict.SINE]
-        assert kind[8:10].tolist() == [predict.COMPLEMENT, predict.ARGMAX]
-        assert kind[16:].tolist() == [predict.SUN] * 3
+        kind, _, coef = codec.residuals(ints)
+        # a straight line is the sinusoid of c = 2: q[i] - (2 q[i-1] - q[i-2]) = 0
+        assert kind[:3].tolist() == [predict.OFFSET, predict.SINE, predict.SINE]
+        assert coef[1] == 2 * predict.SINE_ONE
 
 
 
@@ -343,8 +319,7 @@ def test_time_and_cycle_heads_are_sent_against_the_packet_headers(n):
     header, a thinned window's later packet)."""
     import zstandard
 
-    from pipeline.downlink.decode import _parse_bodies
-    from pipeline.downlink.kernel import kernels
+    from pipeline.downlink.bodies import parse_bodies
     from schemas.packet import FieldSpec
 
     fields = (FieldSpec(name="cycle", key="cycle", unit="1", step=1, kind="int"),
@@ -352,7 +327,7 @@ def test_time_and_cycle_heads_are_sent_against_the_packet_headers(n):
               FieldSpec(name="tlm.T_MS", key="telemetry/T_MS", unit="ms", step=1.0, signal="time",
                         si_factor=1e-3),
               FieldSpec(name="tlm.X", key="telemetry/X", unit="1", step=1.0))
-    bases = wire.head_bases(fields)
+    bases = codec.head_bases(fields)
     assert bases == ((0, 0.0), (1, 1e-3), (2, 1e-3))
     items, want = [], []
     for j, (t0, cycle0, wfc) in enumerate([(1.5e7 + 0.3, 50_000, 50_000), (1.6e7, 7, 3),
@@ -360,50 +335,45 @@ def test_time_and_cycle_heads_are_sent_against_the_packet_headers(n):
         t = t0 + 300.0 * np.arange(n)
         ints = np.column_stack([cycle0 + np.arange(n), np.rint(t / 1e-3), np.rint(t * 1e3 + 5.0),
                                 np.arange(n) % 3]).astype(np.int64)
-        base = wire.head_base_matrix(bases, 4, np.array([wire.cuc_seconds(t0)]), np.array([wfc]))[0]
-        body = wire.encode_body(ints, [], [], (), None, base)
+        base = codec.head_base_matrix(bases, 4, np.array([wire.cuc_seconds(t0)]), np.array([wfc]))[0]
+        body = codec.encode_body(ints, [], [], None, base)
         if j == 0:
-            assert len(body) < len(wire.encode_body(ints, [], [], ())) - 8
+            assert len(body) < len(codec.encode_body(ints, [], [])) - 8
         ud = wire.TIER_HEADER.pack(0, 1, wfc, n) + zstandard.ZstdCompressor().compress(body)
         items.append((ud[: wire.TIER_HEADER.size], wire.cuc_seconds(t0), body))
         want.append(ints)
-    for use_numpy in (False, True):
-        compiled = None if use_numpy else kernels()
-        bulk, bad = _parse_bodies(*_bodies(items), 4, (), compiled, bases)
-        assert bad == [] and np.array_equal(bulk.ints, np.concatenate(want)), use_numpy
-        wrong, _ = _parse_bodies(*_bodies(items), 4, (), compiled)  # the bases are needed
-        assert not np.array_equal(wrong.ints, np.concatenate(want))
+    bulk, bad = parse_bodies(*_bodies(items), 4, bases)
+    assert bad == [] and np.array_equal(bulk.ints, np.concatenate(want))
+    wrong, _ = parse_bodies(*_bodies(items), 4)  # the bases are needed
+    assert not np.array_equal(wrong.ints, np.concatenate(want))
 
 def test_special_cells_and_texts_are_read_and_damage_to_them_is_named():
     """Special cells (missing, NaN, inf, raw doubles) and texts of several packets are read as
     one set of arrays; a body whose cells run past its end, or name a row it does not have, is
     reported by reason and the others decode."""
-    from pipeline.downlink.decode import _parse_bodies
-    from pipeline.downlink.kernel import kernels
+    from pipeline.downlink.bodies import parse_bodies
 
     ints = np.arange(12, dtype=np.int64).reshape(4, 3)
-    cells = [[(1, 2, wire.MISSING, 0.0), (3, 0, wire.RAW, 1e300), (0, 1, wire.RAW, -2.5)],
-             [], [(2, 2, wire.POS_INF, 0.0), (2, 1, wire.RAW, 7.25)]]
+    cells = [[(1, 2, codec.MISSING, 0.0), (3, 0, codec.RAW, 1e300), (0, 1, codec.RAW, -2.5)],
+             [], [(2, 2, codec.POS_INF, 0.0), (2, 1, codec.RAW, 7.25)]]
     texts = [[[1, ["a problem"]]], [[0, ["b"]], [3, ["c", "d"]]], []]
-    bodies = [wire.encode_body(ints, c, t) for c, t in zip(cells, texts, strict=True)]
+    bodies = [codec.encode_body(ints, c, t) for c, t in zip(cells, texts, strict=True)]
     items = [(wire.TIER_HEADER.pack(0, 1, 0, 4), 0.0, b) for b in bodies]
-    for compiled in (kernels(), None):
-        bulk, bad = _parse_bodies(*_bodies(items), 3, (), compiled)
-        assert bad == []
-        j, r, c, code, v = bulk.specials
-        assert j.tolist() == [0, 0, 0, 2, 2] and r.tolist() == [1, 3, 0, 2, 2] and c.tolist() == [2, 0, 1, 2, 1]
-        assert code.tolist() == [wire.MISSING, wire.RAW, wire.RAW, wire.POS_INF, wire.RAW]
-        assert v[[1, 2, 4]].tolist() == [1e300, -2.5, 7.25] and np.isnan(v[[0, 3]]).all()
-        assert bulk.strings == [(0, texts[0]), (1, texts[1])]
+    bulk, bad = parse_bodies(*_bodies(items), 3)
+    assert bad == []
+    j, r, c, code, v = bulk.specials
+    assert j.tolist() == [0, 0, 0, 2, 2] and r.tolist() == [1, 3, 0, 2, 2] and c.tolist() == [2, 0, 1, 2, 1]
+    assert code.tolist() == [codec.MISSING, codec.RAW, codec.RAW, codec.POS_INF, codec.RAW]
+    assert v[[1, 2, 4]].tolist() == [1e300, -2.5, 7.25] and np.isnan(v[[0, 3]]).all()
+    assert bulk.strings == [(0, texts[0]), (1, texts[1])]
     cut = bodies[0][: len(bodies[0]) - len(json.dumps(texts[0], separators=(",", ":"))) - 4 - 9]
-    outside = wire.encode_body(ints, [(4, 0, wire.NAN, 0.0)], [])  # row 4 of a 4-row body
+    outside = codec.encode_body(ints, [(4, 0, codec.NAN, 0.0)], [])  # row 4 of a 4-row body
     items = [(wire.TIER_HEADER.pack(0, 1, 0, 4), 0.0, b) for b in (cut, bodies[1], outside, bodies[2])]
-    for compiled in (kernels(), None):
-        bulk, bad = _parse_bodies(*_bodies(items), 3, (), compiled)
-        assert sorted(bad) == [(0, "payload damaged: its special cells run past the end of the body"),
-                               (2, "payload damaged: a special cell lies outside the body")]
-        assert bulk.n.tolist() == [4, 4] and bulk.specials[0].tolist() == [1, 1]
-        assert np.array_equal(bulk.ints, np.concatenate([ints, ints]))
+    bulk, bad = parse_bodies(*_bodies(items), 3)
+    assert sorted(bad) == [(0, "payload damaged: its special cells run past the end of the body"),
+                           (2, "payload damaged: a special cell lies outside the body")]
+    assert bulk.n.tolist() == [4, 4] and bulk.specials[0].tolist() == [1, 1]
+    assert np.array_equal(bulk.ints, np.concatenate([ints, ints]))
 
 
 def _consistent_records(lime, n):
@@ -519,56 +489,3 @@ def test_odd_cells_in_a_window_decode_as_missing_and_the_rest_intact(lime, tmp_p
         assert abs(rw1[i] - want) <= 0.05 + 1e-9
 
 
-def test_the_sun_predictors_half_angles_are_the_derivations_own(lime):
-    """The ground computes the attitude's half-angle cosines and sines once (numpy, in the Sun
-    predictor) and hands them to the observation's re-derivation: the derivation gives the same
-    bits with them as without, and the kernel's arrays are the encoder's."""
-    from flight_bundle.downlink import predict
-    from flight_bundle.downlink.derive import Deriver
-    from pipeline.downlink.kernel import half_trig
-
-    layout = build_layout(PacketConfig(), lime.observation_spec, lime.action_spec,
-                          lime.translator_config, mission="lime")
-    stream = next(s for s in layout.streams if any(r.kind == predict.SUN for r in predict.relations(s.fields)))
-    rel = next(r for r in predict.relations(stream.fields) if r.kind == predict.SUN)
-    rng = np.random.default_rng(3)
-    n = 500
-    ints = rng.integers(-900, 900, (n, len(stream.fields))) * rng.integers(1, 20, (n, len(stream.fields)))
-    c, s = predict.attitude_half_trig(ints, rel)
-    hc, hs = half_trig(np.ascontiguousarray(ints.T).reshape(len(stream.fields), 5, n // 5), (rel,))
-    assert np.array_equal(hc.reshape(3, n), c) and np.array_equal(hs.reshape(3, n), s)
-    cols = [i for i, f in enumerate(stream.fields) if f.key.startswith("telemetry/")]
-    names = [stream.fields[i].key.partition("/")[2] for i in cols]
-    tlm = ints[:, cols].T * np.array([stream.fields[i].step for i in cols])[:, None]
-    deriver = Deriver(layout.translator, layout.observation, names)
-    plain = deriver.derive_columns(tlm.copy())
-    shared = deriver.derive_columns(tlm.copy(), half_attitude=(c, s))
-    assert np.array_equal(plain, shared, equal_nan=True)
-    sigma = lime.observation_spec.feature_slice("sigma_BN")
-    assert np.isfinite(plain[sigma]).all()
-
-
-def test_the_numpy_path_decodes_the_same_table_as_the_kernels(sent):
-    """Without the compiled kernels the decoder gives the same tables: the per-file reader,
-    numpy scaling, the numpy body path and the derivation's own cosines."""
-    _, _, files = sent
-    with_kernels = decode(packets_in=files, kernels=True)
-    without = decode(packets_in=files, kernels=False)
-    assert with_kernels.decisions.equals(without.decisions)
-    assert with_kernels.decisions.height == N
-    assert [d.reason for d in with_kernels.damaged] == [d.reason for d in without.damaged]
-
-
-def test_the_kernels_are_loaded_only_for_large_inputs():
-    """A fresh process decodes a few packets with the numpy path (numba's start-up would cost
-    more than it saves), loads the kernels for :data:`KERNEL_BYTES` of packets, and keeps
-    using them once loaded."""
-    import subprocess
-    import sys
-
-    code = ("import sys; from pipeline.downlink import decode as dl, kernel as dk; "
-            "dl.decode(packets_in=[('a.pkt', b'x' * 64)]); small = dk.loaded() or 'numba' in sys.modules; "
-            "dl.decode(packets_in=[('b.pkt', bytes(dl.KERNEL_BYTES))]); big = dk.loaded(); "
-            "print(small, big)")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.split() == ["False", "True"], out.stderr[-2000:]
