@@ -15,10 +15,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TypeVar
 
-import numpy as np
 from pydantic import BaseModel, ValidationError
 
-from flight_bundle.inference import NumpyPolicy
+from flight_bundle.inference import NumpyPolicy, check_shapes
+from flight_bundle.npz import read_arrays
 from schemas import bundle as layout
 from schemas.bundle import AuthoritySettings, BundleManifest, DownlinkConfig, PolicyMeta
 from schemas.errors import BundleError
@@ -28,6 +28,8 @@ from schemas.telemetry import TranslatorConfig
 ARCHIVE_SUFFIX = ".tar.zst"
 #: Refuse archives that would decompress to more than this (a zip bomb is not a bundle).
 MAX_BUNDLE_BYTES = 256 * 1024 * 1024
+#: Most arrays in a bundle's ``policy.npz``.
+MAX_POLICY_ARRAYS = 256
 _Model = TypeVar("_Model", bound=BaseModel)
 
 
@@ -179,11 +181,12 @@ def load_bundle(path: str | Path) -> Bundle:
     except (ValueError, AttributeError, TypeError) as exc:
         raise BundleError(f"{where}: {layout.INSTRUCTIONS}: invalid ({exc})") from exc
     try:
-        with np.load(io.BytesIO(files[layout.POLICY_ARRAYS]), allow_pickle=False) as npz:
-            arrays = {k: npz[k] for k in npz.files}
-    except (ValueError, OSError) as exc:
-        raise BundleError(f"{where}: {layout.POLICY_ARRAYS}: unreadable ({exc})") from exc
-    policy = NumpyPolicy(meta, arrays)
+        arrays = read_arrays(files[layout.POLICY_ARRAYS], layout.POLICY_ARRAYS,
+                             max_entries=MAX_POLICY_ARRAYS, max_bytes=MAX_BUNDLE_BYTES,
+                             expect=lambda shapes: check_shapes(meta, shapes, exact=False))
+        policy = NumpyPolicy(meta, arrays)
+    except BundleError as exc:
+        raise BundleError(f"{where}: {exc}") from exc
     check_consistent(where, manifest, obs, actions, meta, instructions, authority)
     return Bundle(
         source=path,

@@ -21,6 +21,55 @@ _ACTIVATIONS = {
 }
 
 
+def check_shapes(meta: PolicyMeta, shapes: Mapping[str, tuple[int, ...]],
+                 exact: bool = True) -> None:
+    """The array shapes ``meta`` needs: layers that chain from the observation to the actions.
+
+    Runs on the shapes alone (an archive's headers, before any array is read), so a policy
+    that does not fit the observation and action specs is refused before it costs memory.
+
+    Raises:
+        BundleError: an array is missing, not used, or of a shape that does not chain, named.
+    """
+    width = len(meta.observation_names)
+    used: set[str] = set()
+    for i, layer in enumerate(meta.layers):
+        for key, what in ((layer.weight, "weight"), (layer.bias, "bias")):
+            if key not in shapes:
+                raise BundleError(f"policy.npz: layers[{i}].{what}: no array {key!r}; has "
+                                  f"{sorted(shapes)[:16]}")
+        W, b = tuple(shapes[layer.weight]), tuple(shapes[layer.bias])
+        if len(W) != 2 or b != (W[0],) or W[1] != width:
+            raise BundleError(
+                f"policy.npz: layers[{i}]: expected weight {layer.weight!r} (out, {width}) and "
+                f"bias {layer.bias!r} (out,), got {W} and {b}; the arrays do not chain from "
+                f"the {len(meta.observation_names)} observations to the "
+                f"{len(meta.action_names)} actions"
+            )
+        used |= {layer.weight, layer.bias}
+        width = W[0]
+    if width != len(meta.action_names):
+        raise BundleError(
+            f"policy.json: the last layer has {width} outputs but there are "
+            f"{len(meta.action_names)} actions {list(meta.action_names)}"
+        )
+    n = len(meta.observation_names)
+    for key, where in ((meta.obs_mean, "obs_mean"), (meta.obs_var, "obs_var")):
+        if key is None:
+            continue
+        if key not in shapes:
+            raise BundleError(f"policy.npz: {where}: no array {key!r}; has "
+                              f"{sorted(shapes)[:16]}")
+        if tuple(shapes[key]) != (n,):
+            raise BundleError(f"policy.npz: {where}: expected shape ({n},), got "
+                              f"{tuple(shapes[key])}")
+        used.add(key)
+    extra = sorted(set(shapes) - used)
+    if exact and extra:
+        raise BundleError(f"policy.npz: arrays {extra[:8]} are not used by policy.json; refused "
+                          "(hint: export only what inference needs)")
+
+
 class NumpyPolicy:
     """An MLP policy over a discrete action set, evaluated with numpy alone.
 
@@ -29,30 +78,20 @@ class NumpyPolicy:
         arrays: The weights and biases named by ``meta``.
 
     Raises:
-        BundleError: an array is missing, or the shapes do not chain.
+        BundleError: an array is missing, unused, non-finite, or the shapes do not chain.
     """
 
     def __init__(self, meta: PolicyMeta, arrays: Mapping[str, np.ndarray]):
         self.meta = meta
         self.action_names = meta.action_names
         self.observation_names = meta.observation_names
-        self._layers: list[tuple[np.ndarray, np.ndarray, object]] = []
-        width = len(meta.observation_names)
-        for i, layer in enumerate(meta.layers):
-            W = self._array(arrays, layer.weight, f"layers[{i}].weight")
-            b = self._array(arrays, layer.bias, f"layers[{i}].bias")
-            if W.ndim != 2 or b.shape != (W.shape[0],) or W.shape[1] != width:
-                raise BundleError(
-                    f"policy.json: layers[{i}]: expected weight (out, {width}) and bias (out,), "
-                    f"got {W.shape} and {b.shape}; the exported arrays do not chain"
-                )
-            self._layers.append((W, b, _ACTIVATIONS[layer.activation]))
-            width = W.shape[0]
-        if width != len(meta.action_names):
-            raise BundleError(
-                f"policy.json: the last layer has {width} outputs but there are "
-                f"{len(meta.action_names)} actions {list(meta.action_names)}"
-            )
+        check_shapes(meta, {k: np.shape(v) for k, v in arrays.items()}, exact=False)
+        self._layers: list[tuple[np.ndarray, np.ndarray, object]] = [
+            (self._array(arrays, layer.weight, f"layers[{i}].weight"),
+             self._array(arrays, layer.bias, f"layers[{i}].bias"),
+             _ACTIVATIONS[layer.activation])
+            for i, layer in enumerate(meta.layers)
+        ]
         n = len(meta.observation_names)
         self._mean = self._norm(arrays, meta.obs_mean, "obs_mean", n)
         self._std = None

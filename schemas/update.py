@@ -151,6 +151,9 @@ class UpdateLimits(Frozen):
         max_manifest_bytes: [byte] Largest ``update.json`` read.
         max_file_bytes: [byte] Largest single file of an update.
         max_update_bytes: [byte] Largest sum of the files of one update.
+        max_archive_entries: Most entries in a zip archive of an update (``policy.npz``).
+        max_archive_bytes: [byte] Largest DECOMPRESSED size of such an archive (all entries),
+            checked against its headers and again while decompressing (a zip bomb is refused).
         max_entries: Entries in the exchange directory looked at per scan; beyond it the rest
             is refused as a flood (oldest first are kept).
         max_moves_per_scan: Entries moved to ``rejected/`` per scan (bounds the time one scan
@@ -174,6 +177,8 @@ class UpdateLimits(Frozen):
     max_manifest_bytes: int = Field(default=64 * 1024, gt=0)
     max_file_bytes: int = Field(default=16 * 1024 * 1024, gt=0)
     max_update_bytes: int = Field(default=32 * 1024 * 1024, gt=0)
+    max_archive_entries: int = Field(default=64, gt=0)
+    max_archive_bytes: int = Field(default=16 * 1024 * 1024, gt=0)
     max_entries: int = Field(default=32, gt=0)
     max_moves_per_scan: int = Field(default=64, gt=0)
     max_events_per_scan: int = Field(default=8, gt=0)

@@ -7,7 +7,9 @@ The kinds the update system sends:
   ``update_restored``: one update's fate (its entry, kind, version, status, reason);
 * ``hook_result``: a script hook's exit status and the head of its output;
 * ``update_flood``: rejections past ``limits.max_events_per_scan`` in one scan, summed;
-* ``update_error``: the watcher itself failed (the loop goes on), or its state was recovered.
+* ``update_error``: the watcher itself failed (the loop goes on; ``count`` says how often),
+  its state was recovered, or (status ``refused``) the exchange directory's own folders were
+  tampered with.
 
 Operators and tests read them by these names, so the kinds and the detail keys are a contract.
 """
@@ -46,6 +48,8 @@ class UpdateEvents:
 
     def __init__(self, runtime: Runtime):
         self.runtime = runtime
+        self._last_failure = ""
+        self._repeats = 0
 
     def emit(self, kind: str, fields: Mapping[str, object]) -> None:
         """One event of ``kind`` with ``fields`` as its detail."""
@@ -69,6 +73,20 @@ class UpdateEvents:
             })
 
     def failed(self, exc: Exception) -> None:
-        """``update_error``: the watcher itself failed; the serve loop goes on."""
-        self.emit("update_error", {"status": "error",
-                                   "reason": f"{type(exc).__name__}: {str(exc)[:400]}"})
+        """``update_error``: the watcher itself failed; the serve loop goes on.
+
+        The same failure again and again (a state folder replaced, a full disk) is sent the
+        1st, 2nd, 4th, 8th ... time, with its ``count``, so it cannot flood the downlink.
+        """
+        reason = f"{type(exc).__name__}: {str(exc)[:400]}"
+        if reason != self._last_failure:
+            self._last_failure, self._repeats = reason, 0
+        self._repeats += 1
+        if self._repeats & (self._repeats - 1) == 0:
+            self.emit("update_error", {"status": "error", "reason": reason,
+                                       "count": self._repeats})
+
+    def refused(self, reason: str) -> None:
+        """``update_error`` with status ``refused``: the exchange directory was tampered with
+        (a reserved folder replaced by a link) and the watcher refused to follow it."""
+        self.emit("update_error", {"status": "refused", "reason": reason[:REASON_CHARS]})

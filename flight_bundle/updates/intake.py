@@ -7,7 +7,7 @@ of an idle, empty directory (:mod:`flight_bundle.updates.dirwatch`). Each scan l
 entry and gives it one verdict:
 
 * **wait**: not complete yet (no ``update.json``, a listed file missing or shorter than the
-  manifest says, or its hash not matching yet). Half-copied files are never read as content.
+  manifest says). Half-copied files are never read as content.
   An entry that stops changing and is still not an update is refused after
   ``limits.settle_s``; a *signed* manifest whose files stay incomplete gets
   ``limits.incomplete_timeout_s`` (an upload may resume on the next ground pass).
@@ -15,7 +15,14 @@ entry and gives it one verdict:
   (never followed), a hard link, a plain file at the top, a device or pipe, a file larger than
   the limits, names that are not plain, an unsigned or forged manifest, another mission or
   bundle, a hook when hooks are disabled, a version not above the last one of its kind, files
-  not listed in the manifest, more entries than ``limits.max_entries`` (a flood).
+  not listed in the manifest, more entries than ``limits.max_entries`` (a flood), and a file
+  of the signed size whose sha256 is not the signed one (altered after signing: refused at
+  once, since an upload writes the manifest last). An entry that cannot be judged at all is
+  refused with the exception named; one entry never stops the scan of the others.
+
+``archive/`` and ``rejected/`` are checked at every scan (one replaced by a link is renamed
+aside, never followed) and every move opens them relative to the exchange directory with
+``O_NOFOLLOW``, so no entry is ever moved out of the exchange directory.
 * **ready**: every file's size and sha256 match the signed manifest. The files are copied
   (opened with ``O_NOFOLLOW``) into the state directory's staging area and hashed again from the
   copy, so what is validated and installed is exactly what was signed, whatever happens to the
@@ -57,6 +64,7 @@ REJECTED_DIR = "rejected"
 #: Default state directory, inside the exchange directory (override with FLIGHT_BUNDLE_STATE).
 STATE_DIR = ".state"
 RESERVED = frozenset({ARCHIVE_DIR, REJECTED_DIR, STATE_DIR})
+_O_DIRECTORY = getattr(os, "O_DIRECTORY", 0)
 #: Most directory entries inside one update (its files, the manifest, a copier's temp files).
 MAX_CHILDREN = 24
 
@@ -136,6 +144,12 @@ class Intake:
     _hashes: dict[tuple, str] = field(default_factory=dict)
     _stuck: set[str] = field(default_factory=set)
     _moves: int = 0
+    #: Entries about to be moved by a committed acknowledgement (left alone by the scan).
+    pending: set[str] = field(default_factory=set)
+    #: Reserved folders found replaced by the last scan (:meth:`_check_reserved`).
+    displaced: list[str] = field(default_factory=list)
+    #: Why moves were refused since the caller last emptied it.
+    move_errors: list[str] = field(default_factory=list)
     #: Entries (other than the reserved folders) the last scan found; 0 means nothing to wait on.
     entries_seen: int = 0
 
@@ -166,7 +180,8 @@ class Intake:
             raise UpdateError(
                 f"{self.exchange}: cannot list the exchange directory ({exc.strerror})"
             ) from exc
-        names = [n for n in names if n not in self._stuck]
+        names = [n for n in names if n not in self._stuck and n not in self.pending]
+        self.displaced = self._check_reserved()
         self.entries_seen = len(names)
         for gone in set(self._tracks) - set(names):
             del self._tracks[gone]
@@ -196,6 +211,9 @@ class Intake:
                 ):
                     continue
                 verdict = _Verdict("wait", f"{name}: unreadable ({exc.strerror})")
+            except Exception as exc:  # noqa: BLE001 - one entry never stops the scan
+                verdict = _Verdict("reject", f"{name[:80]}: could not be judged "
+                                             f"({type(exc).__name__}: {str(exc)[:200]}); refused")
             if verdict.kind == "wait":
                 track = self._tracks.get(name)
                 patience = (
@@ -218,6 +236,12 @@ class Intake:
                     ready = self._stage(name, verdict.manifest)
                 except UpdateError as exc:
                     rejected.append(self.reject(name, str(exc), verdict.manifest))
+                except OSError as exc:  # the state directory is full or read-only
+                    rejected.append(self.reject(
+                        name, f"{name}: cannot be copied to the state directory "
+                              f"{self.staging} ({exc.strerror or exc}); refused, its version "
+                              "is not consumed (hint: free space there, then send it again)",
+                        verdict.manifest))
         return rejected, ready
 
     def _mtime(self, name: str) -> float:
@@ -341,14 +365,18 @@ class Intake:
                                     f"{[e[:40] for e in extra[:4]]}", manifest)
         for f in manifest.files:
             cst = children[f.name]
-            key = (name, f.name, cst.st_size, cst.st_mtime_ns, cst.st_ino)
+            key = (name, f.name, cst.st_size, cst.st_mtime_ns, cst.st_ctime_ns, cst.st_ino)
             digest = self._hashes.get(key)
             if digest is None:
                 digest = hash_nofollow(path / f.name, f.size)
                 self._hashes[key] = digest
             if digest != f.sha256:
-                return _Verdict("wait", f"{f.name}: sha256 {digest[:12]}... is not the signed "
-                                        f"{f.sha256[:12]}...", manifest, signed_wait=True)
+                return _Verdict("reject", f"{name}/{f.name}: altered after signing: all "
+                                          f"{f.size} bytes are there but their sha256 "
+                                          f"{digest[:16]}... is not the signed "
+                                          f"{f.sha256[:16]}...; refused (hint: rebuild the "
+                                          "update; an upload writes the manifest last)",
+                                manifest)
         return _Verdict("ready", manifest=manifest)
 
     # -- staging, archive, reject -----------------------------------------------------------
@@ -381,25 +409,103 @@ class Intake:
         moved = self._move(entry, REJECTED_DIR, reason)
         self._tracks.pop(entry, None)
         if moved is None:
-            reason = f"{reason} (could not be moved to {REJECTED_DIR}/; it is ignored from now on)"
+            why = self.move_errors[-1] if self.move_errors else "unknown"
+            reason = (f"{reason} (not moved to {REJECTED_DIR}/: {why}; it is ignored from now "
+                      "on)")
         return Rejected(entry=entry, reason=reason, manifest=manifest, moved_to=moved)
 
-    def _move(self, entry: str, folder: str, note: str) -> str | None:
-        self._moves += 1
+    def plan(self, entry: str, folder: str) -> str:
+        """A fresh name in ``folder`` for ``entry`` (a time stamp and a cleaned name)."""
         stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
         clean = "".join(c if c.isalnum() or c in "._-" else "_" for c in entry)[:64] or "_"
         clean = clean.lstrip(".") or "_"
-        dest_dir = self.exchange / folder
-        dest = dest_dir / f"{stamp}-{clean}"
-        n = 1
-        while os.path.lexists(dest) or os.path.lexists(f"{dest}.reason"):
+        dest, n = f"{stamp}-{clean}", 1
+        while os.path.lexists(self.exchange / folder / dest) or \
+                os.path.lexists(self.exchange / folder / f"{dest}.reason"):
             n += 1
-            dest = dest_dir / f"{stamp}-{clean}-{n}"
+            dest = f"{stamp}-{clean}-{n}"
+        return dest
+
+    def _move(self, entry: str, folder: str, note: str) -> str | None:
+        return self.move(entry, folder, self.plan(entry, folder), note)
+
+    def move(self, entry: str, folder: str, dest: str, note: str) -> str | None:
+        """Rename ``entry`` to ``folder/dest`` and write ``dest.reason`` beside it.
+
+        ``folder`` is opened relative to the exchange directory without following a link,
+        and the rename is made relative to both descriptors, so a ``folder`` replaced by a
+        link never takes an entry out of the exchange directory.
+
+        Returns:
+            ``folder/dest``, or None when the move was refused or failed (the entry is then
+            ignored until it goes away; :attr:`move_errors` says why).
+        """
+        self._moves += 1
         try:
-            os.rename(self.exchange / entry, dest)
-        except OSError:
-            self._stuck.add(entry)
-            return None
-        with contextlib.suppress(OSError):  # the move is what matters; the event has the reason
-            Path(f"{dest}.reason").write_text(note + "\n", encoding="utf-8")
-        return f"{folder}/{dest.name}"
+            ex_fd = os.open(self.exchange, os.O_RDONLY | _O_DIRECTORY)
+        except OSError as exc:
+            return self._unmovable(entry, f"{self.exchange}: cannot open ({exc.strerror})")
+        try:
+            try:
+                sub_fd = os.open(folder, os.O_RDONLY | _O_DIRECTORY | os.O_NOFOLLOW,
+                                 dir_fd=ex_fd)
+            except OSError as exc:
+                return self._unmovable(entry, f"{self.exchange / folder}: not a real "
+                                              f"directory ({exc.strerror}); nothing is moved "
+                                              "through it")
+            try:
+                if os.fstat(sub_fd).st_dev != os.fstat(ex_fd).st_dev:
+                    return self._unmovable(entry, f"{self.exchange / folder}: on another "
+                                                  "file system; nothing is moved there")
+                os.rename(entry, dest, src_dir_fd=ex_fd, dst_dir_fd=sub_fd)
+                with contextlib.suppress(OSError):  # the event carries the reason too
+                    fd = os.open(f"{dest}.reason", os.O_WRONLY | os.O_CREAT | os.O_EXCL |
+                                 os.O_NOFOLLOW, 0o644, dir_fd=sub_fd)
+                    with os.fdopen(fd, "w", encoding="utf-8") as fh:
+                        fh.write(note + "\n")
+            except OSError as exc:
+                return self._unmovable(entry, f"{entry[:80]}: cannot be moved to {folder}/ "
+                                              f"({exc.strerror})")
+            finally:
+                os.close(sub_fd)
+        finally:
+            os.close(ex_fd)
+        return f"{folder}/{dest}"
+
+    def _unmovable(self, entry: str, why: str) -> None:
+        self._stuck.add(entry)
+        self.move_errors.append(why)
+        return None
+
+    def _check_reserved(self) -> list[str]:
+        """Each of ``archive/`` and ``rejected/`` must be a real directory: one replaced by a
+        link or a file is renamed aside (the link itself, never followed; the next scan
+        refuses it as an entry) and made afresh. Returns what was found, one line each."""
+        found = []
+        for sub in (ARCHIVE_DIR, REJECTED_DIR):
+            path = self.exchange / sub
+            try:
+                st = os.lstat(path)
+            except FileNotFoundError:
+                with contextlib.suppress(OSError):
+                    os.mkdir(path)
+                continue
+            except OSError:
+                continue
+            if stat.S_ISDIR(st.st_mode):
+                continue
+            what = "a symbolic link" if stat.S_ISLNK(st.st_mode) else "not a directory"
+            if stat.S_ISLNK(st.st_mode):
+                with contextlib.suppress(OSError):
+                    what += f" to {os.readlink(path)[:120]!r}"
+            aside = f"{sub}.displaced-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}"
+            try:
+                os.rename(path, self.exchange / aside)
+                os.mkdir(path)
+                found.append(f"{path}: replaced by {what}; nothing was moved through it: it "
+                             f"was renamed {aside!r} (refused as an entry next) and {sub}/ "
+                             "made again")
+            except OSError as exc:
+                found.append(f"{path}: replaced by {what} and cannot be renamed aside "
+                             f"({exc.strerror}); entries are not moved there")
+        return found

@@ -20,6 +20,7 @@ import hashlib
 import json
 import os
 import shutil
+import stat
 from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -33,6 +34,15 @@ PREV_FILE = "state.prev.json"
 SLOTS_DIR = "slots"
 STAGING_DIR = "staging"
 HISTORY_LEN = 64
+
+
+def _identity(path: Path) -> tuple[int, int, bool]:
+    """Device, inode and is-a-link of ``path`` itself (links not followed)."""
+    try:
+        st = os.lstat(path)
+    except OSError:
+        return (-1, -1, False)
+    return (st.st_dev, st.st_ino, stat.S_ISLNK(st.st_mode))
 
 
 class _Model(BaseModel):
@@ -72,6 +82,31 @@ class HistoryItem(_Model):
     reason: str = ""
 
 
+class Ack(_Model):
+    """An acknowledgement decided in a commit and not yet sent (exactly-once delivery).
+
+    It is written in the same ``state.json`` commit as the outcome it reports, then the
+    entry is moved and the event sent, then it is removed in the next commit. A restart in
+    between finishes it (:meth:`flight_bundle.updates.watcher.UpdateWatcher.restore`), so the
+    ground hears the true outcome once, never a "replay" of a committed update.
+
+    Attributes:
+        event: The event kind (``update_accepted``, ``update_rejected``).
+        entry: The entry's name in the exchange directory.
+        folder: Where the entry goes (``archive`` or ``rejected``).
+        dest: Its name there, chosen before the commit.
+        note: The text of its ``.reason`` file.
+        detail: The event's detail (``moved_to`` is added when it is sent).
+    """
+
+    event: str
+    entry: str
+    folder: str
+    dest: str
+    note: str = ""
+    detail: dict[str, str | int | float | bool | None] = {}
+
+
 class StateFile(_Model):
     """What ``state.json`` holds.
 
@@ -83,6 +118,7 @@ class StateFile(_Model):
         versions: Kind -> highest version consumed (accepted, refused after its signature
             verified, or rolled back); a version at or below it is never applied again.
         history: The last few outcomes, newest last.
+        pending: Acknowledgements committed but not yet sent (:class:`Ack`).
     """
 
     format: int = 1
@@ -91,6 +127,7 @@ class StateFile(_Model):
     trial: Trial | None = None
     versions: dict[str, int] = {}
     history: list[HistoryItem] = Field(default_factory=list)
+    pending: list[Ack] = Field(default_factory=list)
 
     def last_version(self, kind: str) -> int:
         return self.versions.get(kind, 0)
@@ -116,6 +153,24 @@ class StateStore:
         self.slots.mkdir(parents=True, exist_ok=True)
         self.staging.mkdir(parents=True, exist_ok=True)
         self.recovered_from: str | None = None
+        self._identity = {p: _identity(p) for p in (self.root, self.slots, self.staging)}
+
+    def check(self) -> None:
+        """Refuse to go on if the state directory or its folders were replaced (by a link or
+        another directory) since start-up; called before every use.
+
+        Raises:
+            UpdateError: naming the folder and what it is now.
+        """
+        for path, ident in self._identity.items():
+            now = _identity(path)
+            if now != ident:
+                raise UpdateError(
+                    f"{path}: the update state folder was replaced since start-up (now "
+                    f"{'a symbolic link' if now[2] else 'another directory'}); nothing is "
+                    "read or written through it (hint: restore it on the ground side and "
+                    "restart)"
+                )
 
     def load(self) -> StateFile:
         """The committed state; falls back to the previous commit if the current is damaged.
@@ -123,6 +178,7 @@ class StateStore:
         Raises:
             UpdateError: both copies exist and are damaged (the versions would be lost).
         """
+        self.check()
         problems = []
         for name in (STATE_FILE, PREV_FILE):
             path = self.root / name
@@ -146,6 +202,7 @@ class StateStore:
 
     def commit(self, state: StateFile) -> None:
         """Write ``state.json`` so that a crash at any point leaves one complete commit."""
+        self.check()
         data = json.dumps(state.model_dump(mode="json"), indent=2).encode()
         current = self.root / STATE_FILE
         if current.exists():
@@ -156,6 +213,7 @@ class StateStore:
 
     def install_slot(self, staged: Path, manifest: UpdateManifest) -> SlotRef:
         """Move a verified staging directory into ``slots/`` (atomic rename, fsync'd)."""
+        self.check()
         name = f"{manifest.kind}-{manifest.version}"
         dest = self.slots / name
         if dest.exists():
@@ -170,6 +228,7 @@ class StateStore:
         Raises:
             UpdateError: the slot is missing, incomplete, or a file does not match.
         """
+        self.check()
         base = self.slots / ref.slot
         try:
             manifest = UpdateManifest.model_validate(
@@ -189,6 +248,7 @@ class StateStore:
 
     def collect(self, state: StateFile) -> None:
         """Remove slots and staging copies no commit refers to (left by a crash)."""
+        self.check()
         keep = {r.slot for r in state.active.values()}
         keep |= {r.slot for r in state.lkg.values() if r is not None}
         for path in self.slots.iterdir():

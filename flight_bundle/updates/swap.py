@@ -19,19 +19,20 @@ import numpy as np
 from flight_bundle.runtime import Runtime
 from flight_bundle.translator import Translator
 from flight_bundle.updates.events import REASON_CHARS, UpdateEvents
-from flight_bundle.updates.store import SlotRef, StateFile, StateStore, Trial
+from flight_bundle.updates.store import Ack, SlotRef, StateFile, StateStore, Trial
 from flight_bundle.updates.validation import Changes, build_changes
 from schemas.errors import PipelineError
 from schemas.update import UpdateLimits, UpdateManifest
 
 #: The kinds that replace runtime parts (a hook runs once and replaces nothing).
 SWAPPED_KINDS = ("policy", "translator", "config")
-#: Fault injection for the crash tests: ``slot`` or ``commit`` kills the process (SIGKILL)
-#: right after that step of a swap. Unset in flight.
+#: Fault injection for the crash tests: ``slot``, ``commit`` (of a swap), ``reject`` (the
+#: commit of a refusal) or ``moved`` (an acknowledged entry moved, its event not yet sent)
+#: kills the process (SIGKILL) right after that step. Unset in flight.
 FAULT_ENV = "FLIGHT_BUNDLE_UPDATE_FAULT"
 
 
-def _fault(point: str) -> None:
+def fault(point: str) -> None:
     if os.environ.get(FAULT_ENV) == point:
         os.kill(os.getpid(), signal.SIGKILL)
 
@@ -66,23 +67,29 @@ class Swapper:
 
     # -- commit and swap ----------------------------------------------------------------
 
-    def commit(self, ref: SlotRef, manifest: UpdateManifest, changes: Changes) -> SlotRef | None:
+    def commit(self, ref: SlotRef, manifest: UpdateManifest, changes: Changes,
+               ack: Ack | None = None) -> None:
         """Commit an installed slot as active and on trial, then swap it in.
 
-        Returns:
-            The slot it replaces (None: the bundle's own files).
+        Args:
+            ref: The installed slot.
+            manifest: Its manifest.
+            changes: What it swaps in.
+            ack: Its acknowledgement, committed with it (sent by the caller after the swap,
+                or after a restart if the process dies first).
         """
         kind = manifest.kind
-        _fault("slot")
+        fault("slot")
         previous = self.state.active.get(kind)
         self.state.lkg[kind] = previous
         self.state.active[kind] = ref
         self.state.trial = Trial(kind=kind, version=manifest.version)
         self.state.note(kind, manifest.version, ref.entry, "accepted")
+        if ack is not None:
+            self.state.pending.append(ack)
         self.store.commit(self.state)  # the commit point: a restart now runs the new version
-        _fault("commit")
+        fault("commit")
         self.apply(changes, f"update {kind} v{manifest.version} ({ref.entry})")
-        return previous
 
     def apply(self, changes: Changes, reason: str) -> None:
         """Swap the runtime parts ``changes`` sets, then its limits."""
@@ -115,7 +122,7 @@ class Swapper:
             return Changes(authority=bundle.authority, downlink=bundle.downlink,
                            limits=self.bundle_limits)
         _manifest, files = self.store.read_slot(ref)
-        changes = build_changes(kind, files, bundle)
+        changes = build_changes(kind, files, bundle, self.limits)
         if kind == "config":  # a config update replaces only what it names
             changes = changes.over(self.changes_for("config", None))
         return changes

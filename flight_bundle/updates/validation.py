@@ -11,7 +11,6 @@ recent record.
 
 from __future__ import annotations
 
-import io
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
@@ -20,7 +19,8 @@ import numpy as np
 from pydantic import ValidationError
 
 from flight_bundle.bundle import Bundle
-from flight_bundle.inference import NumpyPolicy
+from flight_bundle.inference import NumpyPolicy, check_shapes
+from flight_bundle.npz import read_arrays
 from flight_bundle.runtime import RuntimeParts
 from flight_bundle.translator import Translator
 from schemas.bundle import AuthoritySettings, DownlinkConfig, PolicyMeta
@@ -90,17 +90,29 @@ class RecentTelemetry:
         self.observations.append(np.array(list(observation.values()), dtype=float))
 
 
-def build_changes(kind: str, files: Mapping[str, bytes], bundle: Bundle) -> Changes:
+def build_changes(kind: str, files: Mapping[str, bytes], bundle: Bundle,
+                  limits: UpdateLimits | None = None) -> Changes:
     """Parse an update's files into the changes it makes (structural checks).
 
+    A policy's ``policy.npz`` is checked for structure, decompressed size and array shapes
+    against the bundle's observation and action specs before any array is decompressed
+    (:func:`flight_bundle.npz.read_arrays`). The ground runs this same function before it
+    signs (:func:`pipeline.signing.make_update`).
+
+    Args:
+        kind: The update's kind.
+        files: Its files by name.
+        bundle: The flying bundle (its specs).
+        limits: The limits in force (default :class:`UpdateLimits`).
+
     Raises:
-        UpdateError: invalid schema, shapes that do not fit the specs, non-finite weights.
+        UpdateError: invalid schema, an archive refused, shapes that do not fit the specs,
+            non-finite weights; the message names the file (and the archive's entry).
     """
+    limits = limits or UpdateLimits()
     try:
         if kind == "policy":
             meta = PolicyMeta.model_validate_json(files["policy.json"])
-            with np.load(io.BytesIO(files["policy.npz"]), allow_pickle=False) as npz:
-                arrays = {k: npz[k] for k in npz.files}
             if tuple(meta.observation_names) != bundle.observation_spec.names:
                 raise UpdateError(
                     f"policy.json: observation_names: expected the bundle's "
@@ -111,6 +123,10 @@ def build_changes(kind: str, files: Mapping[str, bytes], bundle: Bundle) -> Chan
                     f"policy.json: action_names: expected the bundle's "
                     f"{list(bundle.action_spec.names)}, got {list(meta.action_names)}"
                 )
+            arrays = read_arrays(files["policy.npz"], "policy.npz",
+                                 max_entries=limits.max_archive_entries,
+                                 max_bytes=limits.max_archive_bytes,
+                                 expect=lambda shapes: check_shapes(meta, shapes))
             return Changes(policy=NumpyPolicy(meta, arrays))
         if kind == "translator":
             config = TranslatorConfig.model_validate_json(files["translator.json"])

@@ -35,10 +35,17 @@ from flight_bundle.updates.dirwatch import make_notifier
 from flight_bundle.updates.events import UpdateEvents, detail
 from flight_bundle.updates.files import ensure_real_dir
 from flight_bundle.updates.hooks import ScriptHooks
-from flight_bundle.updates.intake import RESERVED, STATE_DIR, Intake, Ready
+from flight_bundle.updates.intake import (
+    ARCHIVE_DIR,
+    REJECTED_DIR,
+    RESERVED,
+    STATE_DIR,
+    Intake,
+    Ready,
+)
 from flight_bundle.updates.signature import bundle_id, load_public_key
-from flight_bundle.updates.store import SlotRef, StateFile, StateStore
-from flight_bundle.updates.swap import Swapper
+from flight_bundle.updates.store import Ack, SlotRef, StateFile, StateStore
+from flight_bundle.updates.swap import Swapper, fault
 from flight_bundle.updates.validation import Changes, RecentTelemetry, build_changes, dry_run
 from schemas.errors import PipelineError, UpdateError
 from schemas.update import UPDATES_FILE, BundleUpdateSettings, UpdateLimits
@@ -172,8 +179,14 @@ class UpdateWatcher:
             if self._idle(now):
                 return
             self._last_full_scan = now
+            self.store.check()
+            if self.state.pending:  # an earlier send failed (a full outbox): try again
+                self._send_acks()
             busy = self.swapper.on_trial or self.hooks.running
             rejected, ready = self.intake.scan(stage=not busy)
+            for problem in self.intake.displaced:
+                self.events.refused(problem)
+            self.intake.move_errors.clear()
             self.events.report(rejected, self.limits.max_events_per_scan)
             if ready is not None:
                 self._process(ready)
@@ -193,42 +206,81 @@ class UpdateWatcher:
         )
 
     def _process(self, ready: Ready) -> None:
-        """Validate one ready update, then refuse it, start it (a hook) or swap it in."""
+        """Validate one ready update, then refuse it, start it (a hook) or swap it in.
+
+        Whatever validation raises refuses the update (one bad update never blocks the next).
+        The outcome and its acknowledgement are committed together (:class:`Ack`); the entry
+        is moved and the event sent after that, by :meth:`_send_acks`, which a restart also
+        runs: the ground hears each outcome once, with its true reason.
+        """
         m = ready.manifest
         try:
             changes = self._validate(ready)
-        except (PipelineError, ValueError, OSError) as exc:
-            reason = str(exc)
+        except Exception as exc:  # noqa: BLE001 - any failure of an update's content refuses it
+            reason = str(exc) if isinstance(exc, PipelineError) else \
+                f"{ready.entry}: validation failed ({type(exc).__name__}: {str(exc)[:300]})"
             self.state.note(m.kind, m.version, ready.entry, "rejected", reason)
+            self.state.pending.append(self._ack(
+                "update_rejected", ready.entry, REJECTED_DIR, reason,
+                {**detail(ready.entry, m, "rejected", reason)}))
             self.store.commit(self.state)
-            r = self.intake.reject(ready.entry, reason, m)
+            fault("reject")
+            self._send_acks()
             self.store.collect(self.state)
-            self.events.rejected(ready.entry, m, reason, r.moved_to)
             return
         installed = self.store.install_slot(ready.staged, m)
         ref = SlotRef(kind=installed.kind, version=installed.version, slot=installed.slot,
                       entry=ready.entry)
         if m.kind == "hook":
-            self.hooks.start(ref, m, self.limits)
-            moved = self.intake.archive(ready.entry, "accepted: hook started")
-            self.events.emit("update_accepted", {
-                **detail(ready.entry, m, "accepted", "hook started"), "moved_to": moved,
-            })
+            self.state.pending.append(self._ack(
+                "update_accepted", ready.entry, ARCHIVE_DIR, "accepted: hook started",
+                detail(ready.entry, m, "accepted", "hook started")))
+            self.hooks.start(ref, m, self.limits)  # commits the state, the ack with it
+            self._send_acks()
             return
-        previous = self.swapper.commit(ref, m, changes)
-        moved = self.intake.archive(ready.entry, "accepted")
-        self.store.collect(self.state)
+        previous = self.state.active.get(m.kind)
         trial = f"on trial for {self.limits.health_cycles} cycles"
-        self.events.emit("update_accepted", {
+        ack = self._ack("update_accepted", ready.entry, ARCHIVE_DIR, "accepted", {
             **detail(ready.entry, m, "accepted", trial),
-            "moved_to": moved, "previous": previous.version if previous else "bundle",
+            "previous": previous.version if previous else "bundle",
         })
+        self.swapper.commit(ref, m, changes, ack)
+        self._send_acks()
+        self.store.collect(self.state)
+
+    def _ack(self, event: str, entry: str, folder: str, note: str,
+             fields: Mapping[str, object]) -> Ack:
+        dest = self.intake.plan(entry, folder)
+        self.intake.pending.add(entry)
+        return Ack(event=event, entry=entry, folder=folder, dest=dest, note=note,
+                   detail=dict(fields))
+
+    def _send_acks(self) -> None:
+        """Move the entry of each committed acknowledgement, send its event, then commit it
+        as sent. An entry no longer in the exchange directory was moved before a restart."""
+        while self.state.pending:
+            ack = self.state.pending[0]
+            where = self.exchange / ack.folder / ack.dest
+            if os.path.lexists(where):
+                moved: str | None = f"{ack.folder}/{ack.dest}"
+            elif os.path.lexists(self.exchange / ack.entry):
+                moved = self.intake.move(ack.entry, ack.folder, ack.dest, ack.note)
+            else:
+                moved = None
+            fault("moved")
+            fields: dict[str, object] = {**ack.detail, "moved_to": moved}
+            if moved is None and self.intake.move_errors:
+                fields["move_error"] = self.intake.move_errors[-1][:200]
+            self.events.emit(ack.event, fields)
+            self.state.pending.pop(0)
+            self.intake.pending.discard(ack.entry)
+            self.store.commit(self.state)
 
     def _validate(self, ready: Ready) -> Changes:
         """The changes a ready update makes, after its structural checks and dry run."""
         m = ready.manifest
         files = {f.name: (ready.staged / f.name).read_bytes() for f in m.files}
-        changes = build_changes(m.kind, files, self.runtime.bundle)
+        changes = build_changes(m.kind, files, self.runtime.bundle, self.limits)
         dry_run(m.kind, changes, self.runtime.parts, self.recent, self.limits.dry_run_samples,
                 self._rng)
         return changes
@@ -241,6 +293,8 @@ class UpdateWatcher:
             self.events.emit("update_error", {
                 "status": "recovered", "reason": "state.json unreadable; used state.prev.json",
             })
+        self.intake.pending = {a.entry for a in self.state.pending}
+        self._send_acks()  # outcomes committed before the restart, not yet acknowledged
         trial = self.swapper.count_restart()
         self.hooks.restore()
         self.swapper.restore(trial)
