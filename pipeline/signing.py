@@ -166,11 +166,13 @@ def make_update(
     out_dir: Path,
     version: int | None = None,
     description: str = "",
+    check: bool = True,
 ) -> UpdateManifest:
     """Build a signed update directory ready to drop into the exchange directory.
 
     Each input file is copied under the name its kind expects (``policy.npz``,
-    ``translator.json``, ``runtime_config.json``, ``hook.py``).
+    ``translator.json``, ``runtime_config.json``, ``hook.py``). Before anything is signed,
+    the files are validated by the code the satellite runs (:func:`check_update`).
 
     Args:
         kind: ``policy``, ``translator``, ``config`` or ``hook``.
@@ -181,9 +183,11 @@ def make_update(
         version: Update version; default the current UNIX time in seconds, which grows on its
             own from one update to the next.
         description: One line for the operators.
+        check: Validate the files first (False only to build hostile updates in tests).
 
     Raises:
-        UpdateError: unknown kind, wrong number of files, unreadable input, key mismatch.
+        UpdateError: unknown kind, wrong number of files, unreadable input, key mismatch,
+            or files the satellite would refuse (the message names the input file).
     """
     if kind not in UPDATE_KINDS:
         raise UpdateError(f"update make: KIND: expected one of {list(UPDATE_KINDS)}, got {kind!r}")
@@ -207,17 +211,19 @@ def make_update(
     out_dir = Path(out_dir)
     if out_dir.exists() and any(out_dir.iterdir()):
         raise UpdateError(f"{out_dir}: --out exists and is not empty; hint: pick a new directory")
+    contents: dict[str, bytes] = {}
+    for src, name in zip(files, names, strict=True):
+        try:
+            contents[name] = Path(src).read_bytes()
+        except OSError as exc:
+            raise UpdateError(f"{src}: cannot read ({exc.strerror})") from exc
+    if check:
+        check_update(kind, contents, bundle, sources=dict(zip(names, files, strict=True)))
     entries: list[UpdateFile] = []
     staged = out_dir.with_name(out_dir.name + ".partial")
     shutil.rmtree(staged, ignore_errors=True)
     staged.mkdir(parents=True)
-    for src, name in zip(files, names, strict=True):
-        src = Path(src)
-        try:
-            data = src.read_bytes()
-        except OSError as exc:
-            shutil.rmtree(staged, ignore_errors=True)
-            raise UpdateError(f"{src}: cannot read ({exc.strerror})") from exc
+    for name, data in contents.items():
         (staged / name).write_bytes(data)
         entries.append(
             UpdateFile(name=name, size=len(data), sha256=hashlib.sha256(data).hexdigest())
@@ -240,3 +246,51 @@ def make_update(
         out_dir.rmdir()
     staged.rename(out_dir)
     return signed
+
+
+def check_update(kind: str, files: dict[str, bytes], bundle: Path,
+                 sources: dict[str, Path] | None = None) -> None:
+    """Validate an update's files with the satellite's own code, before they are signed.
+
+    The same checks as onboard (:func:`flight_bundle.updates.validation.build_changes`:
+    archive structure and decompressed size against the bundle's limits, array dtypes and
+    shapes against its observation and action specs, finite weights, schemas), then for a
+    policy the onboard dry run on sampled observations
+    (:func:`flight_bundle.updates.validation.check_policy`; the recent-telemetry part of it
+    can only run onboard).
+
+    Args:
+        kind: The update's kind.
+        files: Its files by the names the kind expects.
+        bundle: The flying bundle.
+        sources: Name -> input path, for the message.
+
+    Raises:
+        UpdateError: ``INPUT: refused before signing: ...``, naming the input file.
+    """
+    import numpy as np
+
+    from flight_bundle.bundle import load_bundle
+    from flight_bundle.updates.validation import build_changes, check_policy
+    from schemas.errors import PipelineError
+
+    try:
+        flying = load_bundle(bundle)
+        settings = (BundleUpdateSettings.model_validate_json(flying.files[UPDATES_FILE])
+                    if UPDATES_FILE in flying.files else BundleUpdateSettings())
+    except (PipelineError, ValueError) as exc:
+        raise UpdateError(f"update make: --bundle {bundle}: cannot be loaded to check the "
+                          f"update against it ({str(exc)[:300]})") from exc
+    limits = settings.limits
+    try:
+        changes = build_changes(kind, files, flying, limits)
+        if changes.policy is not None:
+            check_policy(changes.policy, [], "new policy", limits.dry_run_samples,
+                         np.random.default_rng(0))
+    except PipelineError as exc:
+        text = str(exc)
+        sources = sources or {}
+        named = sorted((n for n in files if n in text), key=text.index) or list(files)
+        where = str(sources.get(named[0], named[0]))
+        raise UpdateError(f"{where}: refused before signing, the satellite would refuse it: "
+                          f"{text}") from exc

@@ -94,8 +94,12 @@ def record(t: float, rate_x_deg_s: float = 0.1) -> dict:
     }
 
 
-def make(kind, files: dict[str, bytes], bundle: Path, key: Path, out: Path, version: int):
-    """Write ``files`` to a scratch dir and build the signed update ``out``."""
+def make(kind, files: dict[str, bytes], bundle: Path, key: Path, out: Path, version: int,
+         check: bool = True):
+    """Write ``files`` to a scratch dir and build the signed update ``out``.
+
+    ``check=False`` skips the ground's validation: a hostile update the satellite must refuse.
+    """
     from schemas.update import KIND_FILES
 
     scratch = out.with_name(out.name + ".src")
@@ -106,7 +110,8 @@ def make(kind, files: dict[str, bytes], bundle: Path, key: Path, out: Path, vers
         paths.append(scratch / name)
     from pipeline.signing import make_update
 
-    return make_update(kind, paths, bundle=bundle, key=key, out_dir=out, version=version)
+    return make_update(kind, paths, bundle=bundle, key=key, out_dir=out, version=version,
+                       check=check)
 
 
 def drop(update: Path, exchange: Path, name: str | None = None) -> Path:

@@ -97,10 +97,10 @@ def site(tmp_path, lime):
     return {"tmp": tmp_path, "keys": keys, "bundle": bundle, "exchange": exchange, "mission": lime}
 
 
-def _policy(site, name, version, **kw):
+def _policy(site, name, version, check=True, **kw):
     npz, meta = policy_files(site["mission"], **kw)
     make("policy", {"policy.npz": npz, "policy.json": meta}, site["bundle"], site["keys"],
-         site["tmp"] / name, version=version)
+         site["tmp"] / name, version=version, check=check)
     return site["tmp"] / name
 
 
@@ -114,7 +114,7 @@ def test_serve_acknowledges_good_corrupt_replayed_hostile_and_unhealthy_updates(
         s.wait_for(lambda: s.events("update_confirmed"), "confirmation", pump=True)
         assert s.events("update_accepted")[0]["detail"]["version"] == 2
         # corrupt: passes its hash and the finiteness check, fails the dry run
-        drop(_policy(site, "p3", 3, corrupt=True), ex)
+        drop(_policy(site, "p3", 3, corrupt=True, check=False), ex)
         rej = s.wait_for(lambda: s.events("update_rejected"), "rejection", pump=True)
         assert "non-finite action probabilities" in rej[0]["detail"]["reason"]
         # replay of the accepted v2 under another name

@@ -21,7 +21,7 @@ def test_policy_passing_its_hash_but_failing_the_dry_run_is_rejected(kit):
         runtime.cycle(record(10.0 * t))
     npz, meta = policy_files(kit["mission"], seed=5, corrupt=True)
     make("policy", {"policy.npz": npz, "policy.json": meta}, kit["bundle"], kit["keys"],
-         kit["tmp"] / "p5", version=5)
+         kit["tmp"] / "p5", version=5, check=False)
     drop(kit["tmp"] / "p5", kit["exchange"])
     watcher.between_cycles()
     rej = events(kit["tmp"] / "outbox", "update_rejected")
@@ -40,7 +40,7 @@ def test_config_update_changes_authority_and_unknown_action_is_rejected(kit):
     assert runtime.parts.authority.of("charge") == "autonomous"
     bad = {"authority": {"default": "recommend", "actions": {"fire_thrusters": "autonomous"}}}
     make("config", {"runtime_config.json": json.dumps(bad).encode()}, kit["bundle"],
-         kit["keys"], kit["tmp"] / "c2", version=2)
+         kit["keys"], kit["tmp"] / "c2", version=2, check=False)
     for t in range(FAST.health_cycles):
         runtime.cycle(record(float(t)))
     drop(kit["tmp"] / "c2", kit["exchange"])
