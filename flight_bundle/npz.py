@@ -21,9 +21,7 @@ from __future__ import annotations
 
 import io
 import re
-import struct
 import zipfile
-import zlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
@@ -37,9 +35,10 @@ ENTRY_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}\.npy$")
 MAX_HEADER_BYTES = 4096
 #: Array dtypes accepted: real floats of these sizes [byte].
 FLOAT_SIZES = (2, 4, 8)
-_ZIP_ERRORS = (zipfile.BadZipFile, zipfile.LargeZipFile, zlib.error, EOFError, OSError,
-               ValueError, struct.error, NotImplementedError, UnicodeDecodeError, KeyError,
-               IndexError, TypeError, OverflowError)
+#: What parsing hostile bytes may raise: the zip reader, zlib and numpy's header parser raise
+#: many types (BadZipFile, EOFError, ValueError, SyntaxError, tokenize.TokenError, ...), and
+#: every one of them means "refused", so all are caught where such bytes are parsed.
+_ZIP_ERRORS = (Exception,)
 
 
 @dataclass(frozen=True)

@@ -257,7 +257,12 @@ class UpdateWatcher:
 
     def _send_acks(self) -> None:
         """Move the entry of each committed acknowledgement, send its event, then commit it
-        as sent. An entry no longer in the exchange directory was moved before a restart."""
+        as sent. An entry no longer in the exchange directory was moved before a restart; an
+        event the sink fails to take stays pending (tried again at the next scan).
+
+        Raises:
+            UpdateError: the sink failed to take an event.
+        """
         while self.state.pending:
             ack = self.state.pending[0]
             where = self.exchange / ack.folder / ack.dest
@@ -271,7 +276,11 @@ class UpdateWatcher:
             fields: dict[str, object] = {**ack.detail, "moved_to": moved}
             if moved is None and self.intake.move_errors:
                 fields["move_error"] = self.intake.move_errors[-1][:200]
+            errors = self.runtime.stats.sink_errors
             self.events.emit(ack.event, fields)
+            if self.runtime.stats.sink_errors != errors:
+                raise UpdateError(f"{ack.event} for {ack.entry[:80]}: the outbox refused it "
+                                  "(full or read-only?); kept, sent again at the next scan")
             self.state.pending.pop(0)
             self.intake.pending.discard(ack.entry)
             self.store.commit(self.state)
