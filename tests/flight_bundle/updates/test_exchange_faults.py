@@ -1,0 +1,179 @@
+"""The exchange directory under attack and under faults: links planted in its own folders, files
+altered after signing, a full or read-only state, exchange or outbox. Nothing leaves the
+exchange directory, nothing waits silently, the loop goes on."""
+
+from __future__ import annotations
+
+import errno
+import os
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from tests.flight_bundle.updates.kit import drop, events, make, make_watcher, policy_files, record
+
+
+def _good(kit, name, version, seed=1):
+    npz, meta = policy_files(kit["mission"], seed=seed)
+    make("policy", {"policy.npz": npz, "policy.json": meta}, kit["bundle"], kit["keys"],
+         kit["tmp"] / name, version=version)
+    return kit["tmp"] / name
+
+
+@pytest.mark.parametrize("folder", ["rejected", "archive"])
+@pytest.mark.parametrize("how", ["link", "file"])
+def test_a_reserved_folder_replaced_while_running_never_takes_entries_out(kit, folder, how):
+    runtime, watcher = make_watcher(kit)
+    ex, outside = kit["exchange"], kit["tmp"] / "outside"
+    outside.mkdir()
+    os.rename(ex / folder, kit["tmp"] / f"old-{folder}")
+    if how == "link":
+        os.symlink(outside, ex / folder)
+    else:
+        (ex / folder).write_bytes(b"not a folder")
+    (ex / "junk").write_bytes(b"x")  # refused: goes to rejected/
+    drop(_good(kit, "p2", 2), ex)  # accepted: goes to archive/
+    watcher.between_cycles()
+    outbox = kit["tmp"] / "outbox"
+    assert list(outside.iterdir()) == []  # nothing moved through the link
+    refused = [e for e in events(outbox, "update_error") if e["detail"]["status"] == "refused"]
+    assert len(refused) == 1 and f"{folder}: replaced by" in refused[0]["detail"]["reason"]
+    assert (ex / folder).is_dir() and not (ex / folder).is_symlink()
+    watcher.between_cycles()  # the displaced link or file is refused as an entry in its turn
+    left = sorted(p.name for p in ex.iterdir())
+    assert left == [".state", "archive", "rejected"], left
+    assert [e["detail"]["version"] for e in events(outbox, "update_accepted")] == [2]
+    assert list(outside.iterdir()) == []
+
+
+def test_a_folder_swapped_for_a_link_between_check_and_move_is_refused(kit, monkeypatch):
+    runtime, watcher = make_watcher(kit)
+    ex, outside = kit["exchange"], kit["tmp"] / "outside"
+    outside.mkdir()
+    monkeypatch.setattr(watcher.intake, "_check_reserved", lambda: [])  # lose the race
+    os.rename(ex / "rejected", kit["tmp"] / "old")
+    os.symlink(outside, ex / "rejected")
+    (ex / "junk").write_bytes(b"x")
+    watcher.between_cycles()
+    rej = events(kit["tmp"] / "outbox", "update_rejected")
+    assert len(rej) == 1 and rej[0]["detail"]["moved_to"] is None
+    assert "not a real directory" in rej[0]["detail"]["reason"]
+    assert list(outside.iterdir()) == [] and (ex / "junk").exists()
+    watcher.between_cycles()
+    assert len(events(kit["tmp"] / "outbox", "update_rejected")) == 1  # told once
+
+
+def test_the_state_folder_replaced_by_a_link_is_refused_and_reported_sparingly(kit):
+    runtime, watcher = make_watcher(kit)
+    ex = kit["exchange"]
+    stolen = kit["tmp"] / "stolen-state"
+    os.rename(ex / ".state", stolen)
+    os.symlink(stolen, ex / ".state")
+    drop(_good(kit, "p2", 2), ex)
+    for i in range(20):
+        (ex / f"j{i}").write_bytes(b"x")  # something to scan each time
+        watcher.between_cycles()
+        runtime.cycle(record(0.0))
+    errs = events(kit["tmp"] / "outbox", "update_error")
+    assert errs and "replaced since start-up" in errs[0]["detail"]["reason"]
+    assert [e["detail"]["count"] for e in errs] == [1, 2, 4, 8, 16]  # not 20 events
+    assert not events(kit["tmp"] / "outbox", "update_accepted") and (ex / "p2").exists()
+
+
+@settings(max_examples=12, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_a_file_altered_after_signing_but_of_the_same_size_is_refused_at_once(kit, data):
+    runtime, watcher = make_watcher(kit)
+    version = data.draw(st.integers(2, 10**6))
+    upd = kit["tmp"] / f"p{version}"
+    if not upd.exists():
+        _good(kit, upd.name, version)
+    name = data.draw(st.sampled_from(["policy.npz", "policy.json"]))
+    d = drop(upd, kit["exchange"], name=f"e{version}-{data.draw(st.integers(0, 10**9))}")
+    body = bytearray((d / name).read_bytes())
+    at = data.draw(st.integers(0, len(body) - 1))
+    body[at] ^= data.draw(st.integers(1, 255))
+    st_before = os.stat(d / name)
+    (d / name).write_bytes(bytes(body))
+    os.utime(d / name, ns=(st_before.st_atime_ns, st_before.st_mtime_ns))  # same mtime too
+    before = len(events(kit["tmp"] / "outbox", "update_rejected"))
+    watcher.between_cycles()  # one scan: no waiting
+    rej = events(kit["tmp"] / "outbox", "update_rejected")[before:]
+    assert len(rej) == 1 and "altered after signing" in rej[0]["detail"]["reason"]
+    assert name in rej[0]["detail"]["reason"] and not d.exists()
+    assert watcher.state.last_version("policy") < version  # not consumed: may be sent again
+
+
+def test_a_full_state_directory_refuses_the_update_with_an_event_and_goes_on(kit, monkeypatch):
+    import flight_bundle.updates.intake as intake_module
+
+    runtime, watcher = make_watcher(kit)
+    real = intake_module.write_durable
+
+    def full(path, data):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(intake_module, "write_durable", full)
+    drop(_good(kit, "p2", 2), kit["exchange"])
+    watcher.between_cycles()
+    rej = events(kit["tmp"] / "outbox", "update_rejected")
+    assert len(rej) == 1 and "No space left on device" in rej[0]["detail"]["reason"]
+    assert "not consumed" in rej[0]["detail"]["reason"]
+    assert runtime.cycle(record(0.0)).decision["action"] is not None
+    monkeypatch.setattr(intake_module, "write_durable", real)
+    drop(_good(kit, "p2b", 2), kit["exchange"], name="p2-again")  # the same version, resent
+    watcher.between_cycles()
+    assert [e["detail"]["version"] for e in events(kit["tmp"] / "outbox",
+                                                    "update_accepted")] == [2]
+
+
+def test_a_read_only_exchange_refuses_moves_with_an_event_and_goes_on(kit, monkeypatch):
+    runtime, watcher = make_watcher(kit)
+    real = os.rename
+
+    def read_only(src, dst, *, src_dir_fd=None, dst_dir_fd=None):
+        if src_dir_fd is None:  # the state directory (elsewhere) stays writable
+            return real(src, dst)
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS))
+
+    monkeypatch.setattr(os, "rename", read_only)
+    (kit["exchange"] / "junk").write_bytes(b"x")
+    drop(_good(kit, "p2", 2), kit["exchange"])
+    watcher.between_cycles()
+    outbox = kit["tmp"] / "outbox"
+    rej = events(outbox, "update_rejected")
+    assert len(rej) == 1 and "Read-only file system" in rej[0]["detail"]["reason"]
+    acc = events(outbox, "update_accepted")
+    assert len(acc) == 1 and acc[0]["detail"]["moved_to"] is None
+    assert "Read-only file system" in acc[0]["detail"]["move_error"]
+    watcher.between_cycles()
+    assert len(events(outbox, "update_rejected")) == 1 and len(events(outbox,
+                                                                      "update_accepted")) == 1
+    monkeypatch.setattr(os, "rename", real)
+    assert runtime.cycle(record(0.0)).decision["action"] is not None
+
+
+def test_an_outbox_that_refuses_the_acknowledgement_keeps_it_until_it_is_sent(kit):
+    runtime, watcher = make_watcher(kit)
+    sink = runtime.sink
+    real = sink.event
+    failing = {"on": True}
+
+    def event(record):
+        if failing["on"] and record["kind"].startswith("update_"):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        real(record)
+
+    sink.event = event
+    drop(_good(kit, "p2", 2), kit["exchange"])
+    watcher.between_cycles()
+    watcher.between_cycles()
+    assert not events(kit["tmp"] / "outbox", "update_accepted")
+    assert watcher.state.pending and runtime.stats.sink_errors >= 2
+    failing["on"] = False
+    watcher.between_cycles()
+    acc = events(kit["tmp"] / "outbox", "update_accepted")
+    assert [e["detail"]["version"] for e in acc] == [2] and not watcher.state.pending
+    assert acc[0]["detail"]["moved_to"].startswith("archive/")
