@@ -145,8 +145,10 @@ def test_serve_acknowledges_good_corrupt_replayed_hostile_and_unhealthy_updates(
     assert sorted(p.name for p in ex.iterdir()) == [".state", "archive", "rejected"]
 
 
-@pytest.mark.parametrize("point,expect_version", [("slot", None), ("commit", 2)])
+@pytest.mark.parametrize("point,expect_version", [("slot", None), ("commit", 2), ("moved", 2)])
 def test_kill_during_a_swap_restarts_on_old_or_new_never_a_mix(site, point, expect_version):
+    """A kill before the commit, at it, or after the entry's move: the restart runs the old or
+    the new policy whole, and ``update_accepted`` is sent exactly once (never "replay")."""
     from flight_bundle.bundle import load_bundle
     from flight_bundle.inference import NumpyPolicy
     from flight_bundle.translator import Translator
@@ -174,6 +176,11 @@ def test_kill_during_a_swap_restarts_on_old_or_new_never_a_mix(site, point, expe
         d = s.wait_for(lambda: s.decisions()[n:], "a decision")[0]
     finally:
         assert s.stop() == 0
+    acc = s.events("update_accepted")
+    assert [e["detail"]["version"] for e in acc] == [2], s.events()
+    assert acc[0]["detail"]["moved_to"].startswith("archive/")
+    assert not s.events("update_rejected") and not s.events("update_error"), s.events()
+    assert sorted(p.name for p in ex.iterdir()) == [".state", "archive", "rejected"]
     bundle = load_bundle(site["bundle"])
     meta = PolicyMeta.model_validate_json((upd / "policy.json").read_bytes())
     with np.load(upd / "policy.npz") as z:
@@ -183,3 +190,51 @@ def test_kill_during_a_swap_restarts_on_old_or_new_never_a_mix(site, point, expe
     got = np.array(list(d["probs"].values()))
     np.testing.assert_allclose(got, new.probs(obs), rtol=1e-12)  # the new policy, complete
     assert not np.allclose(got, bundle.policy.probs(obs))
+
+
+def test_kill_after_committing_a_refusal_sends_it_once_with_the_true_reason(site):
+    ex, outbox = site["exchange"], site["tmp"] / "outbox"
+    s = Serve(site["bundle"], ex, outbox, env={"FLIGHT_BUNDLE_UPDATE_FAULT": "reject"})
+    s.send(3)
+    drop(_policy(site, "p3", 3, corrupt=True, check=False), ex)
+    end = time.monotonic() + 20
+    while s.proc.poll() is None and time.monotonic() < end:
+        s.send()
+    assert s.proc.wait(timeout=5) == -signal.SIGKILL
+    s.sock.close()
+    assert not s.events("update_rejected")  # killed before it was sent
+    s = Serve(site["bundle"], ex, outbox)
+    try:
+        drop(_policy(site, "p4", 4, seed=4), ex)  # the next update is not blocked
+        s.wait_for(lambda: s.events("update_accepted"), "the next update", pump=True)
+    finally:
+        assert s.stop() == 0
+    rej = s.events("update_rejected")
+    assert len(rej) == 1, rej
+    assert "non-finite action probabilities" in rej[0]["detail"]["reason"]
+    assert rej[0]["detail"]["moved_to"].startswith("rejected/")
+    assert [e["detail"]["version"] for e in s.events("update_accepted")] == [4]
+
+
+def test_rejected_replaced_by_a_link_while_serving_moves_nothing_out(site):
+    ex, outside = site["exchange"], site["tmp"] / "outside"
+    outside.mkdir()
+    s = Serve(site["bundle"], ex, site["tmp"] / "outbox")
+    try:
+        s.send(2)
+        os.rename(ex / "rejected", site["tmp"] / "old-rejected")
+        os.symlink(outside, ex / "rejected")
+        for i in range(5):
+            (ex / f"junk{i}").write_bytes(b"x")
+        s.wait_for(lambda: len(s.events("update_rejected")) >= 6, "junk and the link refused",
+                   pump=True)
+        drop(_policy(site, "p2", 2, seed=2), ex)
+        s.wait_for(lambda: s.events("update_accepted"), "an update after it", pump=True)
+    finally:
+        assert s.stop() == 0
+    assert list(outside.iterdir()) == []
+    refused = [e for e in s.events("update_error") if e["detail"]["status"] == "refused"]
+    assert len(refused) == 1 and "rejected: replaced by a symbolic link" in \
+        refused[0]["detail"]["reason"]
+    assert sorted(p.name for p in ex.iterdir()) == [".state", "archive", "rejected"]
+    assert not (ex / "rejected").is_symlink()
