@@ -175,13 +175,17 @@ class Intake:
         self._moves = 0
         now = self.clock()
         try:
-            names = [e.name for e in os.scandir(self.exchange) if e.name not in RESERVED]
+            with os.scandir(self.exchange) as it:
+                entries = list(it)
         except OSError as exc:
             raise UpdateError(
                 f"{self.exchange}: cannot list the exchange directory ({exc.strerror})"
             ) from exc
+        names = [e.name for e in entries if e.name not in RESERVED]
+        self.displaced = self._check_reserved(
+            {e.name: e for e in entries if e.name in RESERVED}
+        )
         names = [n for n in names if n not in self._stuck and n not in self.pending]
-        self.displaced = self._check_reserved()
         self.entries_seen = len(names)
         for gone in set(self._tracks) - set(names):
             del self._tracks[gone]
@@ -477,25 +481,31 @@ class Intake:
         self.move_errors.append(why)
         return None
 
-    def _check_reserved(self) -> list[str]:
+    def _check_reserved(self, found_in_scan: dict[str, os.DirEntry]) -> list[str]:
         """Each of ``archive/`` and ``rejected/`` must be a real directory: one replaced by a
         link or a file is renamed aside (the link itself, never followed; the next scan
-        refuses it as an entry) and made afresh. Returns what was found, one line each."""
+        refuses it as an entry) and made afresh. Returns what was found, one line each.
+
+        Args:
+            found_in_scan: The reserved names the scan listed (their type comes with the
+                listing: no extra system call for the usual case).
+        """
         found = []
         for sub in (ARCHIVE_DIR, REJECTED_DIR):
             path = self.exchange / sub
-            try:
-                st = os.lstat(path)
-            except FileNotFoundError:
+            entry = found_in_scan.get(sub)
+            if entry is None:
                 with contextlib.suppress(OSError):
                     os.mkdir(path)
                 continue
+            try:
+                if entry.is_dir(follow_symlinks=False):
+                    continue
+                link = entry.is_symlink()
             except OSError:
                 continue
-            if stat.S_ISDIR(st.st_mode):
-                continue
-            what = "a symbolic link" if stat.S_ISLNK(st.st_mode) else "not a directory"
-            if stat.S_ISLNK(st.st_mode):
+            what = "a symbolic link" if link else "not a directory"
+            if link:
                 with contextlib.suppress(OSError):
                     what += f" to {os.readlink(path)[:120]!r}"
             aside = f"{sub}.displaced-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}"

@@ -51,7 +51,7 @@ def test_a_folder_swapped_for_a_link_between_check_and_move_is_refused(kit, monk
     runtime, watcher = make_watcher(kit)
     ex, outside = kit["exchange"], kit["tmp"] / "outside"
     outside.mkdir()
-    monkeypatch.setattr(watcher.intake, "_check_reserved", lambda: [])  # lose the race
+    monkeypatch.setattr(watcher.intake, "_check_reserved", lambda found: [])  # lose the race
     os.rename(ex / "rejected", kit["tmp"] / "old")
     os.symlink(outside, ex / "rejected")
     (ex / "junk").write_bytes(b"x")
