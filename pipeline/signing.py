@@ -282,6 +282,16 @@ def check_update(kind: str, files: dict[str, bytes], bundle: Path,
         raise UpdateError(f"update make: --bundle {bundle}: cannot be loaded to check the "
                           f"update against it ({str(exc)[:300]})") from exc
     limits = settings.limits
+    sources = sources or {}
+    for name, data in files.items():
+        if len(data) > limits.max_file_bytes:
+            raise UpdateError(f"{sources.get(name, name)}: {len(data)} bytes, more than the "
+                              f"bundle's max_file_bytes {limits.max_file_bytes}; the satellite "
+                              "would refuse it")
+    if sum(len(d) for d in files.values()) > limits.max_update_bytes:
+        raise UpdateError(f"update make: files add up to {sum(len(d) for d in files.values())} "
+                          f"bytes, more than the bundle's max_update_bytes "
+                          f"{limits.max_update_bytes}; the satellite would refuse it")
     try:
         changes = build_changes(kind, files, flying, limits)
         if changes.policy is not None:
@@ -289,7 +299,6 @@ def check_update(kind: str, files: dict[str, bytes], bundle: Path,
                          np.random.default_rng(0))
     except PipelineError as exc:
         text = str(exc)
-        sources = sources or {}
         named = sorted((n for n in files if n in text), key=text.index) or list(files)
         where = str(sources.get(named[0], named[0]))
         raise UpdateError(f"{where}: refused before signing, the satellite would refuse it: "

@@ -5,6 +5,8 @@ The kinds the update system sends:
 
 * ``update_accepted``, ``update_rejected``, ``update_confirmed``, ``update_rolled_back``,
   ``update_restored``: one update's fate (its entry, kind, version, status, reason);
+* ``update_leftover``: a copy of an update decided and acknowledged before (its move out of
+  the exchange directory failed or was cut short) was moved now; not a second outcome;
 * ``hook_result``: a script hook's exit status and the head of its output;
 * ``update_flood``: rejections past ``limits.max_events_per_scan`` in one scan, summed;
 * ``update_error``: the watcher itself failed (the loop goes on; ``count`` says how often),

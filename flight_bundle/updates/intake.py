@@ -109,10 +109,11 @@ class _Track:
 
 @dataclass
 class _Verdict:
-    kind: str  # "wait" | "reject" | "ready"
+    kind: str  # "wait" | "reject" | "ready" | "leftover"
     reason: str = ""
     manifest: UpdateManifest | None = None
     signed_wait: bool = False
+    folder: str = ""  # where a leftover goes
 
 
 @dataclass
@@ -128,6 +129,9 @@ class Intake:
         key: The ground public key, or None (then every update is refused as unverifiable).
         hooks_enabled: Whether script hooks may be accepted.
         last_version: Kind -> highest version consumed so far (persisted by the caller).
+        outcome_of: ``(kind, version, entry)`` -> ``accepted``/``rejected`` when that very
+            entry was decided and acknowledged before (a copy left behind is then moved
+            without a second acknowledgement), else None.
         clock: Monotonic clock [s] (injectable for tests).
     """
 
@@ -139,6 +143,7 @@ class Intake:
     key: PublicKey | None
     hooks_enabled: bool
     last_version: Callable[[str], int]
+    outcome_of: Callable[[str, int, str], str | None] = lambda kind, version, entry: None
     clock: Callable[[], float] = time.monotonic
     _tracks: dict[str, _Track] = field(default_factory=dict)
     _hashes: dict[tuple, str] = field(default_factory=dict)
@@ -148,6 +153,8 @@ class Intake:
     pending: set[str] = field(default_factory=set)
     #: Reserved folders found replaced by the last scan (:meth:`_check_reserved`).
     displaced: list[str] = field(default_factory=list)
+    #: Copies of updates decided and acknowledged before, moved by the last scan.
+    leftovers: list[Rejected] = field(default_factory=list)
     #: Why moves were refused since the caller last emptied it.
     move_errors: list[str] = field(default_factory=list)
     #: Entries (other than the reserved folders) the last scan found; 0 means nothing to wait on.
@@ -173,6 +180,7 @@ class Intake:
                 ready one is then left for a later scan).
         """
         self._moves = 0
+        self.leftovers = []
         now = self.clock()
         try:
             with os.scandir(self.exchange) as it:
@@ -234,6 +242,11 @@ class Intake:
                 continue
             if verdict.kind == "reject":
                 rejected.append(self.reject(name, verdict.reason, verdict.manifest))
+                continue
+            if verdict.kind == "leftover":  # already acknowledged: moved, not refused again
+                moved = self._move(name, verdict.folder, verdict.reason)
+                self._tracks.pop(name, None)
+                self.leftovers.append(Rejected(name, verdict.reason, verdict.manifest, moved))
                 continue
             if stage and ready is None and verdict.manifest is not None:
                 try:
@@ -312,6 +325,8 @@ class Intake:
         raw = read_nofollow(path / MANIFEST_NAME, self.limits.max_manifest_bytes)
         try:
             data = json.loads(raw)
+        except RecursionError:
+            return _Verdict("wait", f"{MANIFEST_NAME} is nested too deeply to be a manifest")
         except (ValueError, UnicodeDecodeError) as exc:
             return _Verdict("wait", f"{MANIFEST_NAME} is not (yet) valid JSON ({exc})")
         try:
@@ -340,6 +355,13 @@ class Intake:
         except UpdateError as exc:
             return _Verdict("reject", str(exc), manifest)
         last = self.last_version(manifest.kind)
+        done = self.outcome_of(manifest.kind, manifest.version, name) \
+            if manifest.version <= last else None
+        if done is not None:
+            return _Verdict("leftover", f"{where}: v{manifest.version} was {done} and "
+                                        "acknowledged before; this copy stayed behind (its "
+                                        "move failed or was interrupted)", manifest,
+                            folder=ARCHIVE_DIR if done == "accepted" else REJECTED_DIR)
         if manifest.version <= last:
             return _Verdict("reject", f"{where}: version: {manifest.version} is not above the "
                                       f"last {manifest.kind} version {last} (a replay or a "

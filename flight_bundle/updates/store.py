@@ -132,6 +132,15 @@ class StateFile(_Model):
     def last_version(self, kind: str) -> int:
         return self.versions.get(kind, 0)
 
+    def outcome(self, kind: str, version: int, entry: str) -> str | None:
+        """``accepted`` or ``rejected`` when this entry's version was decided (and so
+        acknowledged) before, as far as the history reaches; else None."""
+        for item in self.history:
+            if (item.kind, item.version, item.entry) == (kind, version, entry[:80]) and \
+                    item.status in ("accepted", "rejected"):
+                return item.status
+        return None
+
     def note(self, kind: str, version: int, entry: str, status: str, reason: str = "") -> None:
         self.versions[kind] = max(self.versions.get(kind, 0), version)
         self.history.append(HistoryItem(kind=kind, version=version, entry=entry[:80],

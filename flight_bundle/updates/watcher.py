@@ -106,7 +106,9 @@ class UpdateWatcher:
             exchange=self.exchange, staging=self.store.staging, limits=limits,
             mission=self.mission, bundle_id=self.bundle_id, key=self.key,
             hooks_enabled=self.settings.hooks_enabled,
-            last_version=lambda kind: self.state.last_version(kind), clock=clock,
+            last_version=lambda kind: self.state.last_version(kind),
+            outcome_of=lambda kind, version, entry: self.state.outcome(kind, version, entry),
+            clock=clock,
         )
         self.events = UpdateEvents(runtime)
         self.swapper = Swapper(runtime, self.store, self.state, self.events, limits,
@@ -186,6 +188,11 @@ class UpdateWatcher:
             rejected, ready = self.intake.scan(stage=not busy)
             for problem in self.intake.displaced:
                 self.events.refused(problem)
+            for left in self.intake.leftovers:
+                self.events.emit("update_leftover", {
+                    **detail(left.entry, left.manifest, "leftover", left.reason),
+                    "moved_to": left.moved_to,
+                })
             self.intake.move_errors.clear()
             self.events.report(rejected, self.limits.max_events_per_scan)
             if ready is not None:

@@ -153,6 +153,17 @@ def test_a_read_only_exchange_refuses_moves_with_an_event_and_goes_on(kit, monke
                                                                       "update_accepted")) == 1
     monkeypatch.setattr(os, "rename", real)
     assert runtime.cycle(record(0.0)).decision["action"] is not None
+    # writable again, and a restart: the accepted copy left behind is archived, not "replay"
+    runtime, watcher = make_watcher(kit)
+    watcher.between_cycles()
+    left = events(outbox, "update_leftover")
+    assert len(left) == 1 and left[0]["detail"]["moved_to"].startswith("archive/")
+    assert "was accepted and acknowledged before" in left[0]["detail"]["reason"]
+    assert len(events(outbox, "update_accepted")) == 1
+    # the junk could not be moved before, so this run refuses (and now moves) it once more
+    assert [e["detail"]["update"] for e in events(outbox, "update_rejected")] == ["junk"] * 2
+    assert sorted(p.name for p in kit["exchange"].iterdir()) == [".state", "archive",
+                                                                  "rejected"]
 
 
 def test_an_outbox_that_refuses_the_acknowledgement_keeps_it_until_it_is_sent(kit):
@@ -177,3 +188,33 @@ def test_an_outbox_that_refuses_the_acknowledgement_keeps_it_until_it_is_sent(ki
     acc = events(kit["tmp"] / "outbox", "update_accepted")
     assert [e["detail"]["version"] for e in acc] == [2] and not watcher.state.pending
     assert acc[0]["detail"]["moved_to"].startswith("archive/")
+
+
+@settings(max_examples=40, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(manifest=st.one_of(
+    st.binary(max_size=512),
+    st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
+                 lambda kids: st.lists(kids, max_size=4) | st.dictionaries(
+                     st.text(max_size=8), kids, max_size=4), max_leaves=20).map(
+        lambda v: __import__("json").dumps(v).encode()),
+    st.integers(1, 100_000).map(lambda depth: b"[" * depth + b"]" * depth),
+    st.integers(300, 5000).map(lambda digits: b'{"version": 1' + b"0" * digits + b"}"),
+))
+def test_any_manifest_bytes_end_in_a_refusal_never_an_error(kit, manifest):
+    import time
+
+    runtime, watcher = make_watcher(kit)
+    d = kit["exchange"] / f"m{time.monotonic_ns()}"
+    d.mkdir()
+    (d / "policy.npz").write_bytes(b"x")
+    (d / "update.json").write_bytes(manifest[:60_000])
+    watcher.intake.clock = lambda: 0.0
+    watcher.between_cycles()
+    watcher.intake.clock = lambda: 1e9  # past settle_s: a wait ends in a refusal
+    watcher._last_scan = -float("inf")
+    watcher.between_cycles()
+    outbox = kit["tmp"] / "outbox"
+    assert not events(outbox, "update_error"), events(outbox, "update_error")
+    assert not d.exists()
+    assert runtime.cycle(record(0.0)).decision["action"] is not None
