@@ -155,6 +155,7 @@ class Intake:
     displaced: list[str] = field(default_factory=list)
     #: Copies of updates decided and acknowledged before, moved by the last scan.
     leftovers: list[Rejected] = field(default_factory=list)
+    _start_up: list[str] = field(default_factory=list)
     #: Why moves were refused since the caller last emptied it.
     move_errors: list[str] = field(default_factory=list)
     #: Entries (other than the reserved folders) the last scan found; 0 means nothing to wait on.
@@ -163,6 +164,8 @@ class Intake:
     def __post_init__(self) -> None:
         self.exchange = Path(self.exchange)
         self.staging = Path(self.staging)
+        with os.scandir(self.exchange) as it:  # a folder replaced while down: set aside now
+            self._start_up = self._check_reserved({e.name: e for e in it if e.name in RESERVED})
         for sub in (ARCHIVE_DIR, REJECTED_DIR):
             ensure_real_dir(self.exchange / sub)
         self.staging.mkdir(parents=True, exist_ok=True)
@@ -190,9 +193,10 @@ class Intake:
                 f"{self.exchange}: cannot list the exchange directory ({exc.strerror})"
             ) from exc
         names = [e.name for e in entries if e.name not in RESERVED]
-        self.displaced = self._check_reserved(
+        self.displaced = self._start_up + self._check_reserved(
             {e.name: e for e in entries if e.name in RESERVED}
         )
+        self._start_up = []
         names = [n for n in names if n not in self._stuck and n not in self.pending]
         self.entries_seen = len(names)
         for gone in set(self._tracks) - set(names):

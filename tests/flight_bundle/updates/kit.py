@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import io
 import json
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -154,3 +155,51 @@ def events(outbox: Path, kind: str | None = None) -> list[dict]:
         return []
     out = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
     return [e for e in out if kind is None or e["kind"] == kind]
+
+
+# -- hostile policy archives (the tests of the satellite and of `pipeline update make`) ------
+
+def npz_bytes(arrays: dict[str, np.ndarray], compressed=True) -> bytes:
+    buf = io.BytesIO()
+    (np.savez_compressed if compressed else np.savez)(buf, **arrays)
+    return buf.getvalue()
+
+
+def bomb(n_bytes: int, name="w0.npy") -> bytes:
+    """A zip bomb: a valid zip whose one ``.npy`` entry of zeros decompresses to ``n_bytes``."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED, compresslevel=1) as z, \
+            z.open(name, "w", force_zip64=True) as fh:
+        header = io.BytesIO()
+        np.lib.format.write_array_header_1_0(
+            header, {"descr": "<f8", "fortran_order": False, "shape": (n_bytes // 8,)})
+        fh.write(header.getvalue())
+        chunk, left = bytes(1 << 20), n_bytes // 8 * 8
+        while left:
+            fh.write(chunk[:left])
+            left -= min(left, len(chunk))
+    return buf.getvalue()
+
+
+def hostile_npz(kind: str, mission) -> bytes:
+    good, _ = policy_files(mission)
+    if kind == "not_zip":
+        return b"\x93NUMPY this is not a zip" + bytes(64)
+    if kind == "truncated":
+        return good[: len(good) // 2]
+    if kind == "bomb":
+        return bomb(2 * 16 * 1024 * 1024)
+    with np.load(io.BytesIO(good)) as z:
+        arrays = {k: z[k] for k in z.files}
+    if kind == "wrong_shape":
+        arrays["w0"] = np.zeros((8, mission.observation_spec.size + 1))
+    elif kind == "wrong_dtype":
+        arrays["w1"] = arrays["w1"].astype(np.complex128)
+    elif kind == "nan":
+        arrays["b0"][0] = np.nan
+    return npz_bytes(arrays)
+
+
+REASONS = {"not_zip": "policy.npz: not a zip archive", "truncated": "policy.npz: damaged zip",
+           "bomb": "entry 'w0.npy': decompresses past", "wrong_shape": "layers[0]",
+           "wrong_dtype": "entry 'w1.npy': dtype", "nan": "array 'b0' holds non-finite"}

@@ -1,10 +1,9 @@
-"""Hostile policy archives: every class is refused by name before it costs memory, on the ground
-(``pipeline update make``) and onboard (the watcher), and never blocks a later update."""
+"""Hostile policy archives: every class is refused by name before it costs memory, onboard (the
+watcher) and by the reader the ground shares; a refusal never blocks a later update."""
 
 from __future__ import annotations
 
 import io
-import json
 import zipfile
 
 import numpy as np
@@ -15,8 +14,19 @@ from hypothesis import strategies as st
 from flight_bundle.inference import check_shapes
 from flight_bundle.npz import read_arrays
 from schemas.bundle import LayerMeta, PolicyMeta
-from schemas.errors import BundleError, UpdateError
-from tests.flight_bundle.updates.kit import drop, events, make, make_watcher, policy_files, record
+from schemas.errors import BundleError
+from tests.flight_bundle.updates.kit import (
+    REASONS,
+    bomb,
+    drop,
+    events,
+    hostile_npz,
+    make,
+    make_watcher,
+    npz_bytes,
+    policy_files,
+    record,
+)
 
 N_OBS, N_ACT = 5, 3
 META = PolicyMeta(
@@ -35,34 +45,12 @@ def _read(data: bytes, max_bytes: int = LIMIT, max_entries: int = 16):
                        expect=lambda shapes: check_shapes(META, shapes))
 
 
-def _npz(arrays: dict[str, np.ndarray], compressed=True) -> bytes:
-    buf = io.BytesIO()
-    (np.savez_compressed if compressed else np.savez)(buf, **arrays)
-    return buf.getvalue()
-
-
 def _good(hidden=8, seed=0, dtype=np.float64) -> dict[str, np.ndarray]:
     rng = np.random.default_rng(seed)
     return {"w0": rng.normal(size=(hidden, N_OBS)).astype(dtype),
             "b0": rng.normal(size=hidden).astype(dtype),
             "w1": rng.normal(size=(N_ACT, hidden)).astype(dtype),
             "b1": np.zeros(N_ACT, dtype)}
-
-
-def bomb(n_bytes: int, name="w0.npy") -> bytes:
-    """A valid zip whose one ``.npy`` entry of zeros decompresses to ``n_bytes``."""
-    buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED, compresslevel=1) as z, \
-            z.open(name, "w", force_zip64=True) as fh:
-        header = io.BytesIO()
-        np.lib.format.write_array_header_1_0(
-            header, {"descr": "<f8", "fortran_order": False, "shape": (n_bytes // 8,)})
-        fh.write(header.getvalue())
-        chunk, left = bytes(1 << 20), n_bytes // 8 * 8
-        while left:
-            fh.write(chunk[:left])
-            left -= min(left, len(chunk))
-    return buf.getvalue()
 
 
 # -- the reader alone: each class of hostile archive -------------------------------------------
@@ -73,7 +61,7 @@ def bomb(n_bytes: int, name="w0.npy") -> bytes:
        st.booleans())
 def test_good_archives_read_exactly_as_numpy_does(hidden, seed, dtype, compressed):
     arrays = _good(hidden, seed, dtype)
-    got = _read(_npz(arrays, compressed))
+    got = _read(npz_bytes(arrays, compressed))
     assert sorted(got) == sorted(arrays)
     for k, v in arrays.items():
         np.testing.assert_array_equal(got[k], v)
@@ -97,7 +85,7 @@ def test_random_bytes_behind_a_zip_signature_are_refused(tail):
 @HYP
 @given(st.data())
 def test_truncated_archives_are_refused_at_every_length(data):
-    full = _npz(_good(), compressed=data.draw(st.booleans()))
+    full = npz_bytes(_good(), compressed=data.draw(st.booleans()))
     cut = data.draw(st.integers(0, len(full) - 1))
     with pytest.raises(BundleError):
         _read(full[:cut])
@@ -106,7 +94,7 @@ def test_truncated_archives_are_refused_at_every_length(data):
 @HYP
 @given(st.data())
 def test_flipped_bytes_never_escape_as_another_exception(data):
-    full = bytearray(_npz(_good()))
+    full = bytearray(npz_bytes(_good()))
     for _ in range(data.draw(st.integers(1, 4))):
         full[data.draw(st.integers(0, len(full) - 1))] ^= data.draw(st.integers(1, 255))
     try:
@@ -139,7 +127,7 @@ def test_a_300_mb_bomb_is_refused_without_decompressing_it():
 
 def _lying_size(arrays: dict[str, np.ndarray], victim: str, factor: int) -> bytes:
     """An archive whose ``victim`` entry declares ``factor`` times fewer bytes than it holds."""
-    data = bytearray(_npz(arrays, compressed=False))
+    data = bytearray(npz_bytes(arrays, compressed=False))
     with zipfile.ZipFile(io.BytesIO(bytes(data))) as z:
         info = z.getinfo(f"{victim}.npy")
     real = info.file_size.to_bytes(4, "little")
@@ -162,7 +150,7 @@ def test_shapes_that_do_not_chain_name_the_layer(victim, grow, extra_dims):
     shape[-1] += grow
     arrays[victim] = np.zeros(tuple(shape) + (1,) * extra_dims)
     with pytest.raises(BundleError, match=r"layers\[\d\]|dimensions"):
-        _read(_npz(arrays))
+        _read(npz_bytes(arrays))
 
 
 @HYP
@@ -177,7 +165,7 @@ def test_wrong_dtypes_are_refused_by_name(dtype):
     if np.dtype(dtype) == np.dtype(np.float64):
         pytest.skip("long double is float64 here")
     with pytest.raises(BundleError, match=r"entry 'w1.npy': (dtype|not a readable)"):
-        _read(_npz(arrays))
+        _read(npz_bytes(arrays))
 
 
 @pytest.mark.parametrize("case", ["not_zip", "empty_zip", "dir_entry", "traversal", "not_npy",
@@ -230,41 +218,17 @@ def test_non_finite_weights_are_refused_by_the_policy(victim, value):
     arrays = _good()
     arrays[victim].flat[0] = value
     with pytest.raises(BundleError, match=f"array '{victim}' holds non-finite"):
-        NumpyPolicy(META, _read(_npz(arrays)))
+        NumpyPolicy(META, _read(npz_bytes(arrays)))
 
 
 # -- onboard: a signed hostile archive is refused, moved, and blocks nothing ------------------
-
-def _hostile_npz(kind: str, mission) -> bytes:
-    good, _ = policy_files(mission)
-    if kind == "not_zip":
-        return b"\x93NUMPY this is not a zip" + bytes(64)
-    if kind == "truncated":
-        return good[: len(good) // 2]
-    if kind == "bomb":
-        return bomb(2 * 16 * 1024 * 1024)
-    with np.load(io.BytesIO(good)) as z:
-        arrays = {k: z[k] for k in z.files}
-    if kind == "wrong_shape":
-        arrays["w0"] = np.zeros((8, mission.observation_spec.size + 1))
-    elif kind == "wrong_dtype":
-        arrays["w1"] = arrays["w1"].astype(np.complex128)
-    elif kind == "nan":
-        arrays["b0"][0] = np.nan
-    return _npz(arrays)
-
-
-REASONS = {"not_zip": "policy.npz: not a zip archive", "truncated": "policy.npz: damaged zip",
-           "bomb": "entry 'w0.npy': decompresses past", "wrong_shape": "layers[0]",
-           "wrong_dtype": "entry 'w1.npy': dtype", "nan": "array 'b0' holds non-finite"}
-
 
 @pytest.mark.parametrize("kind", sorted(REASONS))
 def test_signed_hostile_archive_is_refused_moved_and_the_next_update_is_taken(kit, kind):
     runtime, watcher = make_watcher(kit)
     runtime.cycle(record(0.0))
     _, meta = policy_files(kit["mission"])
-    make("policy", {"policy.npz": _hostile_npz(kind, kit["mission"]), "policy.json": meta},
+    make("policy", {"policy.npz": hostile_npz(kind, kit["mission"]), "policy.json": meta},
          kit["bundle"], kit["keys"], kit["tmp"] / "bad", version=2, check=False)
     drop(kit["tmp"] / "bad", kit["exchange"])
     watcher.between_cycles()
@@ -301,43 +265,3 @@ def test_validation_crashing_with_any_exception_refuses_the_update_and_goes_on(k
     rej = events(kit["tmp"] / "outbox", "update_rejected")
     assert len(rej) == 1 and "RecursionError" in rej[0]["detail"]["reason"]
     assert "p4" in rej[0]["detail"]["reason"] and not (kit["exchange"] / "p4").exists()
-
-
-# -- the ground: `pipeline update make` refuses what the satellite would ----------------------
-
-@pytest.mark.parametrize("kind", ["not_zip", "bomb", "wrong_shape", "wrong_dtype", "nan"])
-def test_update_make_refuses_what_the_satellite_would_naming_the_file(kit, kind):
-    from typer.testing import CliRunner
-
-    from pipeline.cli.app import app
-
-    _, meta = policy_files(kit["mission"])
-    src = kit["tmp"] / f"{kind}.npz"
-    src.write_bytes(_hostile_npz(kind, kit["mission"]))
-    (kit["tmp"] / "p.json").write_bytes(meta)
-    out = kit["tmp"] / "upd"
-    res = CliRunner().invoke(app, ["update", "make", "policy", str(src), str(kit["tmp"] / "p.json"),
-                                   "--bundle", str(kit["bundle"]), "--key", str(kit["keys"]),
-                                   "--out", str(out), "--version", "5"])
-    assert res.exit_code == 2, res.output
-    text = " ".join(res.output.split())
-    assert f"{kind}.npz" in text and "refused before signing" in text, text
-    assert REASONS[kind].split(": ")[-1][:20] in text, text
-    assert not out.exists() and not out.with_name("upd.partial").exists()
-
-
-def test_update_make_refuses_a_policy_of_another_shape_and_a_non_finite_dry_run(kit):
-    from pipeline.signing import make_update
-
-    npz, meta = policy_files(kit["mission"], corrupt=True)
-    (kit["tmp"] / "c.npz").write_bytes(npz)
-    (kit["tmp"] / "c.json").write_bytes(meta)
-    with pytest.raises(UpdateError, match="c.npz: refused before signing.*non-finite"):
-        make_update("policy", [kit["tmp"] / "c.npz", kit["tmp"] / "c.json"], bundle=kit["bundle"],
-                    key=kit["keys"], out_dir=kit["tmp"] / "u", version=6)
-    bad = json.loads(meta)
-    bad["action_names"] = bad["action_names"][:-1]
-    (kit["tmp"] / "c.json").write_text(json.dumps(bad))
-    with pytest.raises(UpdateError, match="c.json: refused before signing.*action_names"):
-        make_update("policy", [kit["tmp"] / "c.npz", kit["tmp"] / "c.json"], bundle=kit["bundle"],
-                    key=kit["keys"], out_dir=kit["tmp"] / "u", version=6)

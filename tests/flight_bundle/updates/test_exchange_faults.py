@@ -47,6 +47,26 @@ def test_a_reserved_folder_replaced_while_running_never_takes_entries_out(kit, f
     assert list(outside.iterdir()) == []
 
 
+def test_a_folder_replaced_while_the_watcher_was_down_is_set_aside_at_start(kit):
+    runtime, watcher = make_watcher(kit)
+    ex, outside = kit["exchange"], kit["tmp"] / "outside"
+    outside.mkdir()
+    os.rename(ex / "rejected", kit["tmp"] / "old")
+    os.symlink(outside, ex / "rejected")
+    runtime, watcher = make_watcher(kit)  # the restart still attaches the updates
+    (ex / "junk").write_bytes(b"x")
+    drop(_good(kit, "p2", 2), ex)
+    watcher.between_cycles()
+    watcher.between_cycles()
+    outbox = kit["tmp"] / "outbox"
+    refused = [e for e in events(outbox, "update_error") if e["detail"]["status"] == "refused"]
+    assert len(refused) == 1 and "rejected: replaced by a symbolic link" in \
+        refused[0]["detail"]["reason"]
+    assert [e["detail"]["version"] for e in events(outbox, "update_accepted")] == [2]
+    assert list(outside.iterdir()) == []
+    assert sorted(p.name for p in ex.iterdir()) == [".state", "archive", "rejected"]
+
+
 def test_a_folder_swapped_for_a_link_between_check_and_move_is_refused(kit, monkeypatch):
     runtime, watcher = make_watcher(kit)
     ex, outside = kit["exchange"], kit["tmp"] / "outside"
