@@ -162,10 +162,16 @@ class ScriptHooks:
         return self._running is not None
 
     def start(self, ref: SlotRef, manifest: UpdateManifest, limits: UpdateLimits) -> None:
-        """Commit the hook as active, then start it in the background."""
-        self.state.active["hook"] = ref
-        self.state.note(manifest.kind, manifest.version, ref.entry, "accepted", "hook started")
-        self.store.commit(self.state)
+        """Commit the hook as active, then start it in the background.
+
+        Raises:
+            CommitError: the state could not be committed; nothing changed, nothing started.
+        """
+        with self.store.transaction(self.state):
+            self.state.active["hook"] = ref
+            self.state.note(manifest.kind, manifest.version, ref.entry, "accepted",
+                            "hook started")
+            self.store.commit(self.state)
         run = HookRun(
             self.store.slots / ref.slot / "hook.py",
             self.store.root / "hooks" / f"hook-{manifest.version}",

@@ -16,11 +16,13 @@ its own signed manifest again when they are loaded, so a restart is never a mix.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
 import shutil
 import stat
+from collections.abc import Iterator
 from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -34,6 +36,10 @@ PREV_FILE = "state.prev.json"
 SLOTS_DIR = "slots"
 STAGING_DIR = "staging"
 HISTORY_LEN = 64
+
+
+class CommitError(UpdateError):
+    """``state.json`` could not be written; the outcome was not committed."""
 
 
 def _identity(path: Path) -> tuple[int, int, bool]:
@@ -129,6 +135,11 @@ class StateFile(_Model):
     history: list[HistoryItem] = Field(default_factory=list)
     pending: list[Ack] = Field(default_factory=list)
 
+    def restore(self, snapshot: StateFile) -> None:
+        """Put every field back as ``snapshot`` has it (in place: the state object is shared)."""
+        for name in type(self).model_fields:
+            setattr(self, name, getattr(snapshot, name))
+
     def last_version(self, kind: str) -> int:
         return self.versions.get(kind, 0)
 
@@ -208,6 +219,24 @@ class StateStore:
                 "will not replay old updates"
             )
         return StateFile()
+
+    @contextlib.contextmanager
+    def transaction(self, state: StateFile) -> Iterator[None]:
+        """Changes to ``state`` and their :meth:`commit` inside the block happen together or
+        not at all: if the state directory fails (full, read-only), ``state`` is put back.
+
+        Raises:
+            CommitError: the commit failed; nothing changed, on disk or in memory.
+        """
+        snapshot = state.model_copy(deep=True)
+        try:
+            yield
+        except OSError as exc:
+            state.restore(snapshot)
+            raise CommitError(
+                f"{self.root}: cannot commit the update state ({exc.strerror or exc}); nothing "
+                "changed (hint: free space there or make it writable)"
+            ) from exc
 
     def commit(self, state: StateFile) -> None:
         """Write ``state.json`` so that a crash at any point leaves one complete commit."""

@@ -77,17 +77,21 @@ class Swapper:
             changes: What it swaps in.
             ack: Its acknowledgement, committed with it (sent by the caller after the swap,
                 or after a restart if the process dies first).
+
+        Raises:
+            CommitError: the state could not be committed; nothing changed.
         """
         kind = manifest.kind
         fault("slot")
-        previous = self.state.active.get(kind)
-        self.state.lkg[kind] = previous
-        self.state.active[kind] = ref
-        self.state.trial = Trial(kind=kind, version=manifest.version)
-        self.state.note(kind, manifest.version, ref.entry, "accepted")
-        if ack is not None:
-            self.state.pending.append(ack)
-        self.store.commit(self.state)  # the commit point: a restart now runs the new version
+        with self.store.transaction(self.state):
+            previous = self.state.active.get(kind)
+            self.state.lkg[kind] = previous
+            self.state.active[kind] = ref
+            self.state.trial = Trial(kind=kind, version=manifest.version)
+            self.state.note(kind, manifest.version, ref.entry, "accepted")
+            if ack is not None:
+                self.state.pending.append(ack)
+            self.store.commit(self.state)  # the commit point: a restart runs the new version
         fault("commit")
         self.apply(changes, f"update {kind} v{manifest.version} ({ref.entry})")
 

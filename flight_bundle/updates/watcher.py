@@ -19,6 +19,7 @@ the cycles of a trial. Every outcome is acknowledged in the downlink
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import time
@@ -44,7 +45,7 @@ from flight_bundle.updates.intake import (
     Ready,
 )
 from flight_bundle.updates.signature import bundle_id, load_public_key
-from flight_bundle.updates.store import Ack, SlotRef, StateFile, StateStore
+from flight_bundle.updates.store import Ack, CommitError, SlotRef, StateFile, StateStore
 from flight_bundle.updates.swap import Swapper, fault
 from flight_bundle.updates.validation import Changes, RecentTelemetry, build_changes, dry_run
 from schemas.errors import PipelineError, UpdateError
@@ -226,23 +227,37 @@ class UpdateWatcher:
         except Exception as exc:  # noqa: BLE001 - any failure of an update's content refuses it
             reason = str(exc) if isinstance(exc, PipelineError) else \
                 f"{ready.entry}: validation failed ({type(exc).__name__}: {str(exc)[:300]})"
-            self.state.note(m.kind, m.version, ready.entry, "rejected", reason)
-            self.state.pending.append(self._ack(
-                "update_rejected", ready.entry, REJECTED_DIR, reason,
-                {**detail(ready.entry, m, "rejected", reason)}))
-            self.store.commit(self.state)
+            try:
+                with self.store.transaction(self.state):
+                    self.state.note(m.kind, m.version, ready.entry, "rejected", reason)
+                    self.state.pending.append(self._ack(
+                        "update_rejected", ready.entry, REJECTED_DIR, reason,
+                        {**detail(ready.entry, m, "rejected", reason)}))
+                    self.store.commit(self.state)
+            except CommitError as failed:
+                self._refuse_uncommitted(ready, f"{reason}; and {failed}")
+                return
             fault("reject")
             self._send_acks()
             self.store.collect(self.state)
             return
-        installed = self.store.install_slot(ready.staged, m)
+        try:
+            installed = self.store.install_slot(ready.staged, m)
+        except OSError as exc:
+            self._refuse_uncommitted(ready, f"{self.store.slots}: cannot install the update "
+                                            f"({exc.strerror or exc})")
+            return
         ref = SlotRef(kind=installed.kind, version=installed.version, slot=installed.slot,
                       entry=ready.entry)
         if m.kind == "hook":
-            self.state.pending.append(self._ack(
-                "update_accepted", ready.entry, ARCHIVE_DIR, "accepted: hook started",
-                detail(ready.entry, m, "accepted", "hook started")))
-            self.hooks.start(ref, m, self.limits)  # commits the state, the ack with it
+            ack = self._ack("update_accepted", ready.entry, ARCHIVE_DIR, "accepted: hook started",
+                            detail(ready.entry, m, "accepted", "hook started"))
+            self.state.pending.append(ack)
+            try:
+                self.hooks.start(ref, m, self.limits)  # commits the state, the ack with it
+            except CommitError as failed:
+                self._refuse_uncommitted(ready, str(failed))
+                return
             self._send_acks()
             return
         previous = self.state.active.get(m.kind)
@@ -251,9 +266,25 @@ class UpdateWatcher:
             **detail(ready.entry, m, "accepted", trial),
             "previous": previous.version if previous else "bundle",
         })
-        self.swapper.commit(ref, m, changes, ack)
+        try:
+            self.swapper.commit(ref, m, changes, ack)
+        except CommitError as failed:
+            self._refuse_uncommitted(ready, str(failed))
+            return
         self._send_acks()
         self.store.collect(self.state)
+
+    def _refuse_uncommitted(self, ready: Ready, why: str) -> None:
+        """Refuse an update nothing was committed for (the state directory failed): moved to
+        ``rejected/``, acknowledged, its version NOT consumed so that the ground may resend it."""
+        m = ready.manifest
+        self.state.pending = [a for a in self.state.pending if a.entry != ready.entry]
+        self.intake.pending.discard(ready.entry)
+        reason = f"{why}; refused, version {m.version} is not consumed (send it again)"
+        r = self.intake.reject(ready.entry, reason, m)
+        self.events.rejected(ready.entry, m, r.reason, r.moved_to)
+        with contextlib.suppress(OSError, PipelineError):
+            self.store.collect(self.state)
 
     def _ack(self, event: str, entry: str, folder: str, note: str,
              fields: Mapping[str, object]) -> Ack:

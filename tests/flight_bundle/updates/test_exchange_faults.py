@@ -238,3 +238,39 @@ def test_any_manifest_bytes_end_in_a_refusal_never_an_error(kit, manifest):
     assert not events(outbox, "update_error"), events(outbox, "update_error")
     assert not d.exists()
     assert runtime.cycle(record(0.0)).decision["action"] is not None
+
+
+@pytest.mark.parametrize("case", ["accept", "reject"])
+def test_a_state_commit_that_fails_changes_nothing_and_the_update_can_be_resent(kit, monkeypatch,
+                                                                                case):
+    import flight_bundle.updates.store as store_module
+
+    runtime, watcher = make_watcher(kit)
+    for t in range(3):
+        runtime.cycle(record(float(t)))
+    before = watcher.state.model_dump()
+    npz, meta = policy_files(kit["mission"], seed=2, corrupt=case == "reject")
+    make("policy", {"policy.npz": npz, "policy.json": meta}, kit["bundle"], kit["keys"],
+         kit["tmp"] / "p2", version=2, check=False)
+    real = store_module.replace_durable
+
+    def full(path, data):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(store_module, "replace_durable", full)
+    drop(kit["tmp"] / "p2", kit["exchange"])
+    watcher.between_cycles()
+    outbox = kit["tmp"] / "outbox"
+    rej = events(outbox, "update_rejected")
+    assert len(rej) == 1 and "cannot commit the update state" in rej[0]["detail"]["reason"]
+    assert "No space left on device" in rej[0]["detail"]["reason"]
+    assert "not consumed" in rej[0]["detail"]["reason"]
+    assert watcher.state.model_dump() == before  # nothing changed in memory either
+    assert runtime.parts.policy is runtime.bundle.policy
+    assert not events(outbox, "update_accepted")
+    monkeypatch.setattr(store_module, "replace_durable", real)
+    drop(kit["tmp"] / "p2", kit["exchange"], name="p2-resent")
+    watcher.between_cycles()
+    done = events(outbox, "update_accepted" if case == "accept" else "update_rejected")
+    assert [e["detail"]["version"] for e in done][-1] == 2
+    assert watcher.state.last_version("policy") == 2
