@@ -10,5 +10,6 @@ One module per job, top to bottom (an import-linter contract keeps the order):
 * ``intake``: complete, signed, fresh entries found in the exchange directory, hostile ones
   refused;
 * ``store``: the persistent state (slots, ``state.json``); ``signature``: Ed25519 verification;
-* ``files``: no-follow reads and durable writes; ``dirwatch``: inotify where it works.
+* ``files``: no-follow reads and durable writes; ``dirwatch``: inotify where it works;
+  ``folders``: moves into ``archive/`` and ``rejected/`` that never follow a link.
 """

@@ -35,7 +35,6 @@ and nothing is processed twice.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import os
@@ -48,6 +47,7 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
+from flight_bundle.updates import folders
 from flight_bundle.updates.files import (
     ensure_real_dir,
     fsync_dir,
@@ -64,7 +64,6 @@ REJECTED_DIR = "rejected"
 #: Default state directory, inside the exchange directory (override with FLIGHT_BUNDLE_STATE).
 STATE_DIR = ".state"
 RESERVED = frozenset({ARCHIVE_DIR, REJECTED_DIR, STATE_DIR})
-_O_DIRECTORY = getattr(os, "O_DIRECTORY", 0)
 #: Most directory entries inside one update (its files, the manifest, a copier's temp files).
 MAX_CHILDREN = 24
 
@@ -445,26 +444,15 @@ class Intake:
         return Rejected(entry=entry, reason=reason, manifest=manifest, moved_to=moved)
 
     def plan(self, entry: str, folder: str) -> str:
-        """A fresh name in ``folder`` for ``entry`` (a time stamp and a cleaned name)."""
-        stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
-        clean = "".join(c if c.isalnum() or c in "._-" else "_" for c in entry)[:64] or "_"
-        clean = clean.lstrip(".") or "_"
-        dest, n = f"{stamp}-{clean}", 1
-        while os.path.lexists(self.exchange / folder / dest) or \
-                os.path.lexists(self.exchange / folder / f"{dest}.reason"):
-            n += 1
-            dest = f"{stamp}-{clean}-{n}"
-        return dest
+        """A fresh name in ``folder`` for ``entry`` (:func:`folders.plan_name`)."""
+        return folders.plan_name(self.exchange, entry, folder)
 
     def _move(self, entry: str, folder: str, note: str) -> str | None:
         return self.move(entry, folder, self.plan(entry, folder), note)
 
     def move(self, entry: str, folder: str, dest: str, note: str) -> str | None:
-        """Rename ``entry`` to ``folder/dest`` and write ``dest.reason`` beside it.
-
-        ``folder`` is opened relative to the exchange directory without following a link,
-        and the rename is made relative to both descriptors, so a ``folder`` replaced by a
-        link never takes an entry out of the exchange directory.
+        """Move ``entry`` to ``folder/dest`` with its ``.reason`` (:func:`folders.move_into`:
+        never through a link).
 
         Returns:
             ``folder/dest``, or None when the move was refused or failed (the entry is then
@@ -472,76 +460,12 @@ class Intake:
         """
         self._moves += 1
         try:
-            ex_fd = os.open(self.exchange, os.O_RDONLY | _O_DIRECTORY)
-        except OSError as exc:
-            return self._unmovable(entry, f"{self.exchange}: cannot open ({exc.strerror})")
-        try:
-            try:
-                sub_fd = os.open(folder, os.O_RDONLY | _O_DIRECTORY | os.O_NOFOLLOW,
-                                 dir_fd=ex_fd)
-            except OSError as exc:
-                return self._unmovable(entry, f"{self.exchange / folder}: not a real "
-                                              f"directory ({exc.strerror}); nothing is moved "
-                                              "through it")
-            try:
-                if os.fstat(sub_fd).st_dev != os.fstat(ex_fd).st_dev:
-                    return self._unmovable(entry, f"{self.exchange / folder}: on another "
-                                                  "file system; nothing is moved there")
-                os.rename(entry, dest, src_dir_fd=ex_fd, dst_dir_fd=sub_fd)
-                with contextlib.suppress(OSError):  # the event carries the reason too
-                    fd = os.open(f"{dest}.reason", os.O_WRONLY | os.O_CREAT | os.O_EXCL |
-                                 os.O_NOFOLLOW, 0o644, dir_fd=sub_fd)
-                    with os.fdopen(fd, "w", encoding="utf-8") as fh:
-                        fh.write(note + "\n")
-            except OSError as exc:
-                return self._unmovable(entry, f"{entry[:80]}: cannot be moved to {folder}/ "
-                                              f"({exc.strerror})")
-            finally:
-                os.close(sub_fd)
-        finally:
-            os.close(ex_fd)
-        return f"{folder}/{dest}"
-
-    def _unmovable(self, entry: str, why: str) -> None:
-        self._stuck.add(entry)
-        self.move_errors.append(why)
-        return None
+            return folders.move_into(self.exchange, entry, folder, dest, note)
+        except folders.MoveRefused as exc:
+            self._stuck.add(entry)
+            self.move_errors.append(str(exc))
+            return None
 
     def _check_reserved(self, found_in_scan: dict[str, os.DirEntry]) -> list[str]:
-        """Each of ``archive/`` and ``rejected/`` must be a real directory: one replaced by a
-        link or a file is renamed aside (the link itself, never followed; the next scan
-        refuses it as an entry) and made afresh. Returns what was found, one line each.
-
-        Args:
-            found_in_scan: The reserved names the scan listed (their type comes with the
-                listing: no extra system call for the usual case).
-        """
-        found = []
-        for sub in (ARCHIVE_DIR, REJECTED_DIR):
-            path = self.exchange / sub
-            entry = found_in_scan.get(sub)
-            if entry is None:
-                with contextlib.suppress(OSError):
-                    os.mkdir(path)
-                continue
-            try:
-                if entry.is_dir(follow_symlinks=False):
-                    continue
-                link = entry.is_symlink()
-            except OSError:
-                continue
-            what = "a symbolic link" if link else "not a directory"
-            if link:
-                with contextlib.suppress(OSError):
-                    what += f" to {os.readlink(path)[:120]!r}"
-            aside = f"{sub}.displaced-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}"
-            try:
-                os.rename(path, self.exchange / aside)
-                os.mkdir(path)
-                found.append(f"{path}: replaced by {what}; nothing was moved through it: it "
-                             f"was renamed {aside!r} (refused as an entry next) and {sub}/ "
-                             "made again")
-            except OSError as exc:
-                found.append(f"{path}: replaced by {what} and cannot be renamed aside "
-                             f"({exc.strerror}); entries are not moved there")
-        return found
+        """``archive/`` and ``rejected/`` made real again (:func:`folders.check_reserved`)."""
+        return folders.check_reserved(self.exchange, found_in_scan, (ARCHIVE_DIR, REJECTED_DIR))
