@@ -155,8 +155,7 @@ class UpdateWatcher:
             except Exception as exc:
                 if not self.swapper.on_trial:
                     raise
-                self.swapper.judge(error=f"{type(exc).__name__}: {exc}", decision=None,
-                                   record=record)
+                self._judge(error=f"{type(exc).__name__}: {exc}", decision=None, record=record)
                 rec = Recommender.no_recommendation(self.runtime.stats.cycles - 1,
                                                     float(self.runtime.clock()),
                                                     [f"cycle failed: {exc}"])
@@ -166,10 +165,18 @@ class UpdateWatcher:
             if obs:
                 self.recent.add_observation(obs)
             if self.swapper.on_trial:
-                self.swapper.judge(error=None, decision=rec.decision, record=record)
+                self._judge(error=None, decision=rec.decision, record=record)
             return rec
 
         self.runtime.cycle = cycle  # type: ignore[method-assign]
+
+    def _judge(self, **kw: object) -> None:
+        """One trial cycle judged; a failure of the judging itself (the state directory full
+        at a confirmation or rollback) is an event, never an exception out of the cycle."""
+        try:
+            self.swapper.judge(**kw)  # type: ignore[arg-type]
+        except Exception as exc:  # noqa: BLE001 - the cycle must complete
+            self.events.failed(exc)
 
     # -- the scan loop --------------------------------------------------------------------
 

@@ -274,3 +274,21 @@ def test_a_state_commit_that_fails_changes_nothing_and_the_update_can_be_resent(
     done = events(outbox, "update_accepted" if case == "accept" else "update_rejected")
     assert [e["detail"]["version"] for e in done][-1] == 2
     assert watcher.state.last_version("policy") == 2
+
+
+def test_a_state_directory_failing_during_a_trial_never_breaks_a_cycle(kit, monkeypatch):
+    import flight_bundle.updates.store as store_module
+
+    runtime, watcher = make_watcher(kit)
+    drop(_good(kit, "p2", 2), kit["exchange"])
+    watcher.between_cycles()
+    assert watcher.state.trial is not None
+
+    def full(path, data):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(store_module, "replace_durable", full)
+    for t in range(5):  # the confirmation's commit fails: an event, the cycles go on
+        assert runtime.cycle(record(float(t))).decision["action"] is not None
+    errs = events(kit["tmp"] / "outbox", "update_error")
+    assert errs and "No space left on device" in errs[0]["detail"]["reason"]
