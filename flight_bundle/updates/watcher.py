@@ -63,11 +63,19 @@ def make_hook(runtime: Runtime, exchange: Path) -> Hook:
     """The serve loop's entry point: build the watcher, restore state, return the hook.
 
     Raises:
-        UpdateError: the exchange or state directory cannot be used, or the state is damaged.
+        UpdateError: the exchange or state directory cannot be used, or the state is damaged
+            (whatever the cause: the serve loop then runs without updates, with an event).
     """
     state_dir = os.environ.get(STATE_ENV)
-    watcher = UpdateWatcher(runtime, Path(exchange), Path(state_dir) if state_dir else None)
-    watcher.restore()
+    try:
+        watcher = UpdateWatcher(runtime, Path(exchange), Path(state_dir) if state_dir else None)
+        watcher.restore()
+    except PipelineError:
+        raise
+    except Exception as exc:  # a read-only or odd exchange must not stop the serve loop's start
+        raise UpdateError(f"{exchange}: the update watcher cannot start "
+                          f"({type(exc).__name__}: {str(exc)[:300]}); serving without "
+                          "updates") from exc
     return watcher.between_cycles
 
 

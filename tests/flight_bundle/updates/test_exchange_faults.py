@@ -292,3 +292,21 @@ def test_a_state_directory_failing_during_a_trial_never_breaks_a_cycle(kit, monk
         assert runtime.cycle(record(float(t))).decision["action"] is not None
     errs = events(kit["tmp"] / "outbox", "update_error")
     assert errs and "No space left on device" in errs[0]["detail"]["reason"]
+
+
+def test_an_exchange_that_cannot_be_used_at_start_leaves_serve_running(kit, monkeypatch):
+    from flight_bundle.bundle import load_bundle
+    from flight_bundle.runtime import Runtime
+    from flight_bundle.serve import _attach_updates
+    from flight_bundle.sink import JsonLinesSink
+    from flight_bundle.updates import watcher as watcher_module
+
+    def read_only(*a, **k):
+        raise PermissionError(errno.EROFS, os.strerror(errno.EROFS))
+
+    monkeypatch.setattr(watcher_module.UpdateWatcher, "restore", read_only)
+    runtime = Runtime(load_bundle(kit["bundle"]), JsonLinesSink(kit["tmp"] / "outbox"))
+    _attach_updates(runtime, kit["exchange"])
+    ev = events(kit["tmp"] / "outbox", "updates")
+    assert ev and "cannot start (PermissionError" in ev[0]["detail"]["error"]
+    assert runtime.cycle(record(0.0)).decision["action"] is not None
