@@ -19,18 +19,20 @@ entry and gives it one verdict:
   of the signed size whose sha256 is not the signed one (altered after signing: refused at
   once, since an upload writes the manifest last). An entry that cannot be judged at all is
   refused with the exception named; one entry never stops the scan of the others.
-
-``archive/`` and ``rejected/`` are checked at every scan (one replaced by a link is renamed
-aside, never followed) and every move opens them relative to the exchange directory with
-``O_NOFOLLOW``, so no entry is ever moved out of the exchange directory.
 * **ready**: every file's size and sha256 match the signed manifest. The files are copied
   (opened with ``O_NOFOLLOW``) into the state directory's staging area and hashed again from the
   copy, so what is validated and installed is exactly what was signed, whatever happens to the
   exchange directory afterwards.
 
+``archive/`` and ``rejected/`` are checked at every scan (one replaced by a link is renamed
+aside, never followed) and every move opens them relative to the exchange directory with
+``O_NOFOLLOW`` (:mod:`flight_bundle.updates.folders`), so no entry is ever moved out of the
+exchange directory. A copy of an update already decided and acknowledged under the same name
+(its move failed before) is moved without a second outcome (``leftover``).
+
 The caller (:mod:`flight_bundle.updates.watcher`) validates a ready update, installs it or
-rejects it, and then calls :meth:`Intake.archive` or :meth:`Intake.reject`: nothing is deleted,
-and nothing is processed twice.
+rejects it, and then moves it (:meth:`Intake.move`, to the name :meth:`Intake.plan` chose before
+its commit): nothing is deleted, and nothing is processed twice.
 """
 
 from __future__ import annotations
@@ -428,10 +430,6 @@ class Intake:
                        json.dumps(manifest.model_dump(mode="json"), indent=2).encode())
         fsync_dir(dest)
         return Ready(entry=name, manifest=manifest, staged=dest)
-
-    def archive(self, entry: str, status: str) -> str | None:
-        """Move a processed update to ``archive/`` (status is recorded beside it)."""
-        return self._move(entry, ARCHIVE_DIR, status)
 
     def reject(self, entry: str, reason: str, manifest: UpdateManifest | None = None) -> Rejected:
         """Move an entry to ``rejected/`` with a ``.reason`` file and return the rejection."""
