@@ -7,7 +7,7 @@ of an idle, empty directory (:mod:`flight_bundle.updates.dirwatch`). Each scan l
 entry and gives it one verdict:
 
 * **wait**: not complete yet (no ``update.json``, a listed file missing or shorter than the
-  manifest says, or its hash not matching yet). Half-copied files are never read as content.
+  manifest says). Half-copied files are never read as content.
   An entry that stops changing and is still not an update is refused after
   ``limits.settle_s``; a *signed* manifest whose files stay incomplete gets
   ``limits.incomplete_timeout_s`` (an upload may resume on the next ground pass).
@@ -15,20 +15,28 @@ entry and gives it one verdict:
   (never followed), a hard link, a plain file at the top, a device or pipe, a file larger than
   the limits, names that are not plain, an unsigned or forged manifest, another mission or
   bundle, a hook when hooks are disabled, a version not above the last one of its kind, files
-  not listed in the manifest, more entries than ``limits.max_entries`` (a flood).
+  not listed in the manifest, more entries than ``limits.max_entries`` (a flood), and a file
+  of the signed size whose sha256 is not the signed one (altered after signing: refused at
+  once, since an upload writes the manifest last). An entry that cannot be judged at all is
+  refused with the exception named; one entry never stops the scan of the others.
 * **ready**: every file's size and sha256 match the signed manifest. The files are copied
   (opened with ``O_NOFOLLOW``) into the state directory's staging area and hashed again from the
   copy, so what is validated and installed is exactly what was signed, whatever happens to the
   exchange directory afterwards.
 
+``archive/`` and ``rejected/`` are checked at every scan (one replaced by a link is renamed
+aside, never followed) and every move opens them relative to the exchange directory with
+``O_NOFOLLOW`` (:mod:`flight_bundle.updates.folders`), so no entry is ever moved out of the
+exchange directory. A copy of an update already decided and acknowledged under the same name
+(its move failed before) is moved without a second outcome (``leftover``).
+
 The caller (:mod:`flight_bundle.updates.watcher`) validates a ready update, installs it or
-rejects it, and then calls :meth:`Intake.archive` or :meth:`Intake.reject`: nothing is deleted,
-and nothing is processed twice.
+rejects it, and then moves it (:meth:`Intake.move`, to the name :meth:`Intake.plan` chose before
+its commit): nothing is deleted, and nothing is processed twice.
 """
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import os
@@ -41,6 +49,7 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
+from flight_bundle.updates import folders
 from flight_bundle.updates.files import (
     ensure_real_dir,
     fsync_dir,
@@ -101,10 +110,11 @@ class _Track:
 
 @dataclass
 class _Verdict:
-    kind: str  # "wait" | "reject" | "ready"
+    kind: str  # "wait" | "reject" | "ready" | "leftover"
     reason: str = ""
     manifest: UpdateManifest | None = None
     signed_wait: bool = False
+    folder: str = ""  # where a leftover goes
 
 
 @dataclass
@@ -120,6 +130,9 @@ class Intake:
         key: The ground public key, or None (then every update is refused as unverifiable).
         hooks_enabled: Whether script hooks may be accepted.
         last_version: Kind -> highest version consumed so far (persisted by the caller).
+        outcome_of: ``(kind, version, entry)`` -> ``accepted``/``rejected`` when that very
+            entry was decided and acknowledged before (a copy left behind is then moved
+            without a second acknowledgement), else None.
         clock: Monotonic clock [s] (injectable for tests).
     """
 
@@ -131,17 +144,29 @@ class Intake:
     key: PublicKey | None
     hooks_enabled: bool
     last_version: Callable[[str], int]
+    outcome_of: Callable[[str, int, str], str | None] = lambda kind, version, entry: None
     clock: Callable[[], float] = time.monotonic
     _tracks: dict[str, _Track] = field(default_factory=dict)
     _hashes: dict[tuple, str] = field(default_factory=dict)
     _stuck: set[str] = field(default_factory=set)
     _moves: int = 0
+    #: Entries about to be moved by a committed acknowledgement (left alone by the scan).
+    pending: set[str] = field(default_factory=set)
+    #: Reserved folders found replaced by the last scan (:meth:`_check_reserved`).
+    displaced: list[str] = field(default_factory=list)
+    #: Copies of updates decided and acknowledged before, moved by the last scan.
+    leftovers: list[Rejected] = field(default_factory=list)
+    _start_up: list[str] = field(default_factory=list)
+    #: Why moves were refused since the caller last emptied it.
+    move_errors: list[str] = field(default_factory=list)
     #: Entries (other than the reserved folders) the last scan found; 0 means nothing to wait on.
     entries_seen: int = 0
 
     def __post_init__(self) -> None:
         self.exchange = Path(self.exchange)
         self.staging = Path(self.staging)
+        with os.scandir(self.exchange) as it:  # a folder replaced while down: set aside now
+            self._start_up = self._check_reserved({e.name: e for e in it if e.name in RESERVED})
         for sub in (ARCHIVE_DIR, REJECTED_DIR):
             ensure_real_dir(self.exchange / sub)
         self.staging.mkdir(parents=True, exist_ok=True)
@@ -159,14 +184,21 @@ class Intake:
                 ready one is then left for a later scan).
         """
         self._moves = 0
+        self.leftovers = []
         now = self.clock()
         try:
-            names = [e.name for e in os.scandir(self.exchange) if e.name not in RESERVED]
+            with os.scandir(self.exchange) as it:
+                entries = list(it)
         except OSError as exc:
             raise UpdateError(
                 f"{self.exchange}: cannot list the exchange directory ({exc.strerror})"
             ) from exc
-        names = [n for n in names if n not in self._stuck]
+        names = [e.name for e in entries if e.name not in RESERVED]
+        self.displaced = self._start_up + self._check_reserved(
+            {e.name: e for e in entries if e.name in RESERVED}
+        )
+        self._start_up = []
+        names = [n for n in names if n not in self._stuck and n not in self.pending]
         self.entries_seen = len(names)
         for gone in set(self._tracks) - set(names):
             del self._tracks[gone]
@@ -196,6 +228,9 @@ class Intake:
                 ):
                     continue
                 verdict = _Verdict("wait", f"{name}: unreadable ({exc.strerror})")
+            except Exception as exc:  # noqa: BLE001 - one entry never stops the scan
+                verdict = _Verdict("reject", f"{name[:80]}: could not be judged "
+                                             f"({type(exc).__name__}: {str(exc)[:200]}); refused")
             if verdict.kind == "wait":
                 track = self._tracks.get(name)
                 patience = (
@@ -213,11 +248,22 @@ class Intake:
             if verdict.kind == "reject":
                 rejected.append(self.reject(name, verdict.reason, verdict.manifest))
                 continue
+            if verdict.kind == "leftover":  # already acknowledged: moved, not refused again
+                moved = self._move(name, verdict.folder, verdict.reason)
+                self._tracks.pop(name, None)
+                self.leftovers.append(Rejected(name, verdict.reason, verdict.manifest, moved))
+                continue
             if stage and ready is None and verdict.manifest is not None:
                 try:
                     ready = self._stage(name, verdict.manifest)
                 except UpdateError as exc:
                     rejected.append(self.reject(name, str(exc), verdict.manifest))
+                except OSError as exc:  # the state directory is full or read-only
+                    rejected.append(self.reject(
+                        name, f"{name}: cannot be copied to the state directory "
+                              f"{self.staging} ({exc.strerror or exc}); refused, its version "
+                              "is not consumed (hint: free space there, then send it again)",
+                        verdict.manifest))
         return rejected, ready
 
     def _mtime(self, name: str) -> float:
@@ -284,6 +330,8 @@ class Intake:
         raw = read_nofollow(path / MANIFEST_NAME, self.limits.max_manifest_bytes)
         try:
             data = json.loads(raw)
+        except RecursionError:
+            return _Verdict("wait", f"{MANIFEST_NAME} is nested too deeply to be a manifest")
         except (ValueError, UnicodeDecodeError) as exc:
             return _Verdict("wait", f"{MANIFEST_NAME} is not (yet) valid JSON ({exc})")
         try:
@@ -312,6 +360,13 @@ class Intake:
         except UpdateError as exc:
             return _Verdict("reject", str(exc), manifest)
         last = self.last_version(manifest.kind)
+        done = self.outcome_of(manifest.kind, manifest.version, name) \
+            if manifest.version <= last else None
+        if done is not None:
+            return _Verdict("leftover", f"{where}: v{manifest.version} was {done} and "
+                                        "acknowledged before; this copy stayed behind (its "
+                                        "move failed or was interrupted)", manifest,
+                            folder=ARCHIVE_DIR if done == "accepted" else REJECTED_DIR)
         if manifest.version <= last:
             return _Verdict("reject", f"{where}: version: {manifest.version} is not above the "
                                       f"last {manifest.kind} version {last} (a replay or a "
@@ -341,14 +396,18 @@ class Intake:
                                     f"{[e[:40] for e in extra[:4]]}", manifest)
         for f in manifest.files:
             cst = children[f.name]
-            key = (name, f.name, cst.st_size, cst.st_mtime_ns, cst.st_ino)
+            key = (name, f.name, cst.st_size, cst.st_mtime_ns, cst.st_ctime_ns, cst.st_ino)
             digest = self._hashes.get(key)
             if digest is None:
                 digest = hash_nofollow(path / f.name, f.size)
                 self._hashes[key] = digest
             if digest != f.sha256:
-                return _Verdict("wait", f"{f.name}: sha256 {digest[:12]}... is not the signed "
-                                        f"{f.sha256[:12]}...", manifest, signed_wait=True)
+                return _Verdict("reject", f"{name}/{f.name}: altered after signing: all "
+                                          f"{f.size} bytes are there but their sha256 "
+                                          f"{digest[:16]}... is not the signed "
+                                          f"{f.sha256[:16]}...; refused (hint: rebuild the "
+                                          "update; an upload writes the manifest last)",
+                                manifest)
         return _Verdict("ready", manifest=manifest)
 
     # -- staging, archive, reject -----------------------------------------------------------
@@ -372,34 +431,39 @@ class Intake:
         fsync_dir(dest)
         return Ready(entry=name, manifest=manifest, staged=dest)
 
-    def archive(self, entry: str, status: str) -> str | None:
-        """Move a processed update to ``archive/`` (status is recorded beside it)."""
-        return self._move(entry, ARCHIVE_DIR, status)
-
     def reject(self, entry: str, reason: str, manifest: UpdateManifest | None = None) -> Rejected:
         """Move an entry to ``rejected/`` with a ``.reason`` file and return the rejection."""
         moved = self._move(entry, REJECTED_DIR, reason)
         self._tracks.pop(entry, None)
         if moved is None:
-            reason = f"{reason} (could not be moved to {REJECTED_DIR}/; it is ignored from now on)"
+            why = self.move_errors[-1] if self.move_errors else "unknown"
+            reason = (f"{reason} (not moved to {REJECTED_DIR}/: {why}; it is ignored from now "
+                      "on)")
         return Rejected(entry=entry, reason=reason, manifest=manifest, moved_to=moved)
 
+    def plan(self, entry: str, folder: str) -> str:
+        """A fresh name in ``folder`` for ``entry`` (:func:`folders.plan_name`)."""
+        return folders.plan_name(self.exchange, entry, folder)
+
     def _move(self, entry: str, folder: str, note: str) -> str | None:
+        return self.move(entry, folder, self.plan(entry, folder), note)
+
+    def move(self, entry: str, folder: str, dest: str, note: str) -> str | None:
+        """Move ``entry`` to ``folder/dest`` with its ``.reason`` (:func:`folders.move_into`:
+        never through a link).
+
+        Returns:
+            ``folder/dest``, or None when the move was refused or failed (the entry is then
+            ignored until it goes away; :attr:`move_errors` says why).
+        """
         self._moves += 1
-        stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
-        clean = "".join(c if c.isalnum() or c in "._-" else "_" for c in entry)[:64] or "_"
-        clean = clean.lstrip(".") or "_"
-        dest_dir = self.exchange / folder
-        dest = dest_dir / f"{stamp}-{clean}"
-        n = 1
-        while os.path.lexists(dest) or os.path.lexists(f"{dest}.reason"):
-            n += 1
-            dest = dest_dir / f"{stamp}-{clean}-{n}"
         try:
-            os.rename(self.exchange / entry, dest)
-        except OSError:
+            return folders.move_into(self.exchange, entry, folder, dest, note)
+        except folders.MoveRefused as exc:
             self._stuck.add(entry)
+            self.move_errors.append(str(exc))
             return None
-        with contextlib.suppress(OSError):  # the move is what matters; the event has the reason
-            Path(f"{dest}.reason").write_text(note + "\n", encoding="utf-8")
-        return f"{folder}/{dest.name}"
+
+    def _check_reserved(self, found_in_scan: dict[str, os.DirEntry]) -> list[str]:
+        """``archive/`` and ``rejected/`` made real again (:func:`folders.check_reserved`)."""
+        return folders.check_reserved(self.exchange, found_in_scan, (ARCHIVE_DIR, REJECTED_DIR))

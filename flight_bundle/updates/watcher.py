@@ -10,7 +10,9 @@ the hook between cycles. Per call the watcher
 3. takes at most one ready update through validation
    (:mod:`flight_bundle.updates.validation`: schema, shapes, dry run);
 4. commits it, swaps it in and puts it on trial (:class:`flight_bundle.updates.swap.Swapper`),
-   then moves it to ``archive/``.
+   then moves it to ``archive/``. Its acknowledgement is committed with the outcome and sent
+   after the move (:class:`flight_bundle.updates.store.Ack`), at once or after a restart, so
+   the ground hears it once; a refusal likewise.
 
 It also wraps :meth:`Runtime.cycle` to keep the recent telemetry the dry runs use and to judge
 the cycles of a trial. Every outcome is acknowledged in the downlink
@@ -19,6 +21,7 @@ the cycles of a trial. Every outcome is acknowledged in the downlink
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import time
@@ -35,10 +38,17 @@ from flight_bundle.updates.dirwatch import make_notifier
 from flight_bundle.updates.events import UpdateEvents, detail
 from flight_bundle.updates.files import ensure_real_dir
 from flight_bundle.updates.hooks import ScriptHooks
-from flight_bundle.updates.intake import RESERVED, STATE_DIR, Intake, Ready
+from flight_bundle.updates.intake import (
+    ARCHIVE_DIR,
+    REJECTED_DIR,
+    RESERVED,
+    STATE_DIR,
+    Intake,
+    Ready,
+)
 from flight_bundle.updates.signature import bundle_id, load_public_key
-from flight_bundle.updates.store import SlotRef, StateFile, StateStore
-from flight_bundle.updates.swap import Swapper
+from flight_bundle.updates.store import Ack, CommitError, SlotRef, StateFile, StateStore
+from flight_bundle.updates.swap import Swapper, fault
 from flight_bundle.updates.validation import Changes, RecentTelemetry, build_changes, dry_run
 from schemas.errors import PipelineError, UpdateError
 from schemas.update import UPDATES_FILE, BundleUpdateSettings, UpdateLimits
@@ -53,11 +63,19 @@ def make_hook(runtime: Runtime, exchange: Path) -> Hook:
     """The serve loop's entry point: build the watcher, restore state, return the hook.
 
     Raises:
-        UpdateError: the exchange or state directory cannot be used, or the state is damaged.
+        UpdateError: the exchange or state directory cannot be used, or the state is damaged
+            (whatever the cause: the serve loop then runs without updates, with an event).
     """
     state_dir = os.environ.get(STATE_ENV)
-    watcher = UpdateWatcher(runtime, Path(exchange), Path(state_dir) if state_dir else None)
-    watcher.restore()
+    try:
+        watcher = UpdateWatcher(runtime, Path(exchange), Path(state_dir) if state_dir else None)
+        watcher.restore()
+    except PipelineError:
+        raise
+    except Exception as exc:  # a read-only or odd exchange must not stop the serve loop's start
+        raise UpdateError(f"{exchange}: the update watcher cannot start "
+                          f"({type(exc).__name__}: {str(exc)[:300]}); serving without "
+                          "updates") from exc
     return watcher.between_cycles
 
 
@@ -99,7 +117,9 @@ class UpdateWatcher:
             exchange=self.exchange, staging=self.store.staging, limits=limits,
             mission=self.mission, bundle_id=self.bundle_id, key=self.key,
             hooks_enabled=self.settings.hooks_enabled,
-            last_version=lambda kind: self.state.last_version(kind), clock=clock,
+            last_version=lambda kind: self.state.last_version(kind),
+            outcome_of=lambda kind, version, entry: self.state.outcome(kind, version, entry),
+            clock=clock,
         )
         self.events = UpdateEvents(runtime)
         self.swapper = Swapper(runtime, self.store, self.state, self.events, limits,
@@ -143,8 +163,7 @@ class UpdateWatcher:
             except Exception as exc:
                 if not self.swapper.on_trial:
                     raise
-                self.swapper.judge(error=f"{type(exc).__name__}: {exc}", decision=None,
-                                   record=record)
+                self._judge(error=f"{type(exc).__name__}: {exc}", decision=None, record=record)
                 rec = Recommender.no_recommendation(self.runtime.stats.cycles - 1,
                                                     float(self.runtime.clock()),
                                                     [f"cycle failed: {exc}"])
@@ -154,10 +173,18 @@ class UpdateWatcher:
             if obs:
                 self.recent.add_observation(obs)
             if self.swapper.on_trial:
-                self.swapper.judge(error=None, decision=rec.decision, record=record)
+                self._judge(error=None, decision=rec.decision, record=record)
             return rec
 
         self.runtime.cycle = cycle  # type: ignore[method-assign]
+
+    def _judge(self, **kw: object) -> None:
+        """One trial cycle judged; a failure of the judging itself (the state directory full
+        at a confirmation or rollback) is an event, never an exception out of the cycle."""
+        try:
+            self.swapper.judge(**kw)  # type: ignore[arg-type]
+        except Exception as exc:  # noqa: BLE001 - the cycle must complete
+            self.events.failed(exc)
 
     # -- the scan loop --------------------------------------------------------------------
 
@@ -172,8 +199,19 @@ class UpdateWatcher:
             if self._idle(now):
                 return
             self._last_full_scan = now
+            self.store.check()
+            if self.state.pending:  # an earlier send failed (a full outbox): try again
+                self._send_acks()
             busy = self.swapper.on_trial or self.hooks.running
             rejected, ready = self.intake.scan(stage=not busy)
+            for problem in self.intake.displaced:
+                self.events.refused(problem)
+            for left in self.intake.leftovers:
+                self.events.emit("update_leftover", {
+                    **detail(left.entry, left.manifest, "leftover", left.reason),
+                    "moved_to": left.moved_to,
+                })
+            self.intake.move_errors.clear()
             self.events.report(rejected, self.limits.max_events_per_scan)
             if ready is not None:
                 self._process(ready)
@@ -193,42 +231,120 @@ class UpdateWatcher:
         )
 
     def _process(self, ready: Ready) -> None:
-        """Validate one ready update, then refuse it, start it (a hook) or swap it in."""
+        """Validate one ready update, then refuse it, start it (a hook) or swap it in.
+
+        Whatever validation raises refuses the update (one bad update never blocks the next).
+        The outcome and its acknowledgement are committed together (:class:`Ack`); the entry
+        is moved and the event sent after that, by :meth:`_send_acks`, which a restart also
+        runs: the ground hears each outcome once, with its true reason.
+        """
         m = ready.manifest
         try:
             changes = self._validate(ready)
-        except (PipelineError, ValueError, OSError) as exc:
-            reason = str(exc)
-            self.state.note(m.kind, m.version, ready.entry, "rejected", reason)
-            self.store.commit(self.state)
-            r = self.intake.reject(ready.entry, reason, m)
+        except Exception as exc:  # noqa: BLE001 - any failure of an update's content refuses it
+            reason = str(exc) if isinstance(exc, PipelineError) else \
+                f"{ready.entry}: validation failed ({type(exc).__name__}: {str(exc)[:300]})"
+            try:
+                with self.store.transaction(self.state):
+                    self.state.note(m.kind, m.version, ready.entry, "rejected", reason)
+                    self.state.pending.append(self._ack(
+                        "update_rejected", ready.entry, REJECTED_DIR, reason,
+                        {**detail(ready.entry, m, "rejected", reason)}))
+                    self.store.commit(self.state)
+            except CommitError as failed:
+                self._refuse_uncommitted(ready, f"{reason}; and {failed}")
+                return
+            fault("reject")
+            self._send_acks()
             self.store.collect(self.state)
-            self.events.rejected(ready.entry, m, reason, r.moved_to)
             return
-        installed = self.store.install_slot(ready.staged, m)
+        try:
+            installed = self.store.install_slot(ready.staged, m)
+        except OSError as exc:
+            self._refuse_uncommitted(ready, f"{self.store.slots}: cannot install the update "
+                                            f"({exc.strerror or exc})")
+            return
         ref = SlotRef(kind=installed.kind, version=installed.version, slot=installed.slot,
                       entry=ready.entry)
         if m.kind == "hook":
-            self.hooks.start(ref, m, self.limits)
-            moved = self.intake.archive(ready.entry, "accepted: hook started")
-            self.events.emit("update_accepted", {
-                **detail(ready.entry, m, "accepted", "hook started"), "moved_to": moved,
-            })
+            ack = self._ack("update_accepted", ready.entry, ARCHIVE_DIR, "accepted: hook started",
+                            detail(ready.entry, m, "accepted", "hook started"))
+            self.state.pending.append(ack)
+            try:
+                self.hooks.start(ref, m, self.limits)  # commits the state, the ack with it
+            except CommitError as failed:
+                self._refuse_uncommitted(ready, str(failed))
+                return
+            self._send_acks()
             return
-        previous = self.swapper.commit(ref, m, changes)
-        moved = self.intake.archive(ready.entry, "accepted")
-        self.store.collect(self.state)
+        previous = self.state.active.get(m.kind)
         trial = f"on trial for {self.limits.health_cycles} cycles"
-        self.events.emit("update_accepted", {
+        ack = self._ack("update_accepted", ready.entry, ARCHIVE_DIR, "accepted", {
             **detail(ready.entry, m, "accepted", trial),
-            "moved_to": moved, "previous": previous.version if previous else "bundle",
+            "previous": previous.version if previous else "bundle",
         })
+        try:
+            self.swapper.commit(ref, m, changes, ack)
+        except CommitError as failed:
+            self._refuse_uncommitted(ready, str(failed))
+            return
+        self._send_acks()
+        self.store.collect(self.state)
+
+    def _refuse_uncommitted(self, ready: Ready, why: str) -> None:
+        """Refuse an update nothing was committed for (the state directory failed): moved to
+        ``rejected/``, acknowledged, its version NOT consumed so that the ground may resend it."""
+        m = ready.manifest
+        self.state.pending = [a for a in self.state.pending if a.entry != ready.entry]
+        self.intake.pending.discard(ready.entry)
+        reason = f"{why}; refused, version {m.version} is not consumed (send it again)"
+        r = self.intake.reject(ready.entry, reason, m)
+        self.events.rejected(ready.entry, m, r.reason, r.moved_to)
+        with contextlib.suppress(OSError, PipelineError):
+            self.store.collect(self.state)
+
+    def _ack(self, event: str, entry: str, folder: str, note: str,
+             fields: Mapping[str, object]) -> Ack:
+        dest = self.intake.plan(entry, folder)
+        self.intake.pending.add(entry)
+        return Ack(event=event, entry=entry, folder=folder, dest=dest, note=note,
+                   detail=dict(fields))
+
+    def _send_acks(self) -> None:
+        """Move the entry of each committed acknowledgement, send its event, then commit it
+        as sent. An entry no longer in the exchange directory was moved before a restart; an
+        event the sink fails to take stays pending (tried again at the next scan).
+
+        Raises:
+            UpdateError: the sink failed to take an event.
+        """
+        while self.state.pending:
+            ack = self.state.pending[0]
+            where = self.exchange / ack.folder / ack.dest
+            if os.path.lexists(where):
+                moved: str | None = f"{ack.folder}/{ack.dest}"
+            elif os.path.lexists(self.exchange / ack.entry):
+                moved = self.intake.move(ack.entry, ack.folder, ack.dest, ack.note)
+            else:
+                moved = None
+            fault("moved")
+            fields: dict[str, object] = {**ack.detail, "moved_to": moved}
+            if moved is None and self.intake.move_errors:
+                fields["move_error"] = self.intake.move_errors[-1][:200]
+            errors = self.runtime.stats.sink_errors
+            self.events.emit(ack.event, fields)
+            if self.runtime.stats.sink_errors != errors:
+                raise UpdateError(f"{ack.event} for {ack.entry[:80]}: the outbox refused it "
+                                  "(full or read-only?); kept, sent again at the next scan")
+            self.state.pending.pop(0)
+            self.intake.pending.discard(ack.entry)
+            self.store.commit(self.state)
 
     def _validate(self, ready: Ready) -> Changes:
         """The changes a ready update makes, after its structural checks and dry run."""
         m = ready.manifest
         files = {f.name: (ready.staged / f.name).read_bytes() for f in m.files}
-        changes = build_changes(m.kind, files, self.runtime.bundle)
+        changes = build_changes(m.kind, files, self.runtime.bundle, self.limits)
         dry_run(m.kind, changes, self.runtime.parts, self.recent, self.limits.dry_run_samples,
                 self._rng)
         return changes
@@ -241,6 +357,8 @@ class UpdateWatcher:
             self.events.emit("update_error", {
                 "status": "recovered", "reason": "state.json unreadable; used state.prev.json",
             })
+        self.intake.pending = {a.entry for a in self.state.pending}
+        self._send_acks()  # outcomes committed before the restart, not yet acknowledged
         trial = self.swapper.count_restart()
         self.hooks.restore()
         self.swapper.restore(trial)
