@@ -110,7 +110,9 @@ def _serve(args: argparse.Namespace) -> int:
     )
     s = runtime.stats
     print(json.dumps({"cycles": s.cycles, "recommendations": s.recommendations,
-                      "refused": s.refused, "commands": s.commands}))
+                      "refused": s.refused, "commands": s.commands,
+                      "refused_by_reason": s.refused_by_reason, "dropped": s.dropped,
+                      "columns_refused": s.columns_refused}))
     return 0
 
 

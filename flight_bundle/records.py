@@ -4,8 +4,15 @@
   ``{"TIME_S": 300.0, "RW1_SPEED": 1200.0, ..., "units": {"RW1_SPEED": "rpm"}}``;
   the ``units`` header is optional.
 * CSV: a header row of column names, each optionally with its unit in brackets
-  (``RW1_SPEED [rpm]``), then one row per record. The bracketed units become the record's
-  ``units`` header, so a file written in the wrong unit is caught by name.
+  (``RW1_SPEED [rpm]``), then one row per line. The bracketed units become the record's
+  ``units`` header, so a file written in the wrong unit is caught by name; a dimensioned column
+  without a bracket is refused (:class:`UnitBook`), the unit is never assumed.
+
+Input is bounded and parsing is total: a record longer than :data:`MAX_RECORD_BYTES`, JSON
+nested deeper than :data:`MAX_JSON_DEPTH`, a number that is not a finite float, a line that is
+not UTF-8 or a CSV row that does not parse is refused with a :class:`RefusedRecordError` that names
+its reason (one of :data:`REASONS`) and, in files, its line number. A bad CSV line never takes
+the lines after it along: every line is parsed on its own (a quoted cell cannot span lines).
 
 Parsing never raises anything but :class:`TelemetryError`.
 """
@@ -13,94 +20,297 @@ Parsing never raises anything but :class:`TelemetryError`.
 from __future__ import annotations
 
 import csv
-import io
 import json
+import math
 import re
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
+from typing import BinaryIO
+
+import numpy as np
 
 from flight_bundle.translator import UNITS_KEY
 from schemas.errors import TelemetryError
+from schemas.telemetry import TranslatorConfig
+
+#: [bytes] Longest record accepted (a datagram, a TCP line, a line of a file).
+MAX_RECORD_BYTES = 16_384
+#: Deepest nesting of JSON arrays and objects accepted in a record.
+MAX_JSON_DEPTH = 16
+#: Largest magnitude a number may have (the largest finite float).
+_MAX_FLOAT = float(np.finfo(np.float64).max)
+_BOM = b"\xef\xbb\xbf"
+
+#: Why a record is refused before translation (:attr:`RefusedRecordError.reason`).
+REASONS = {
+    "too_large": f"longer than {MAX_RECORD_BYTES} bytes",
+    "too_deep": f"JSON nested deeper than {MAX_JSON_DEPTH} levels",
+    "not_utf8": "not UTF-8 text",
+    "not_json": "not a JSON value",
+    "not_object": "not a JSON object of named columns",
+    "non_finite": "a number that is not finite (NaN, Infinity, or beyond the float range)",
+    "csv_syntax": "a CSV line that does not parse (an unbalanced quote)",
+    "csv_misaligned": "a CSV row whose cell count differs from the header's",
+    "csv_header": "a CSV file whose header cannot be read",
+    "unit_missing": "a CSV header without the unit of a dimensioned column",
+}
 
 _HEADER = re.compile(r"^\s*([^\[\]]+?)\s*(?:\[([^\]]*)\])?\s*$")
+_JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"', re.DOTALL)
+
+
+class RefusedRecordError(TelemetryError):
+    """A record refused before translation, with its reason (a key of :data:`REASONS`)."""
+
+    def __init__(self, reason: str, message: str):
+        super().__init__(message)
+        self.reason = reason
+
+
+def _shown(text: str | bytes) -> str:
+    return repr(text[:80] if isinstance(text, str) else text[:80].decode("utf-8", "replace"))
+
+
+def _depth(text: str) -> int:
+    """Deepest nesting of ``[`` and ``{`` outside JSON strings (no recursion)."""
+    bare = _JSON_STRING.sub("", text).encode("utf-8", "replace")
+    codes = np.frombuffer(bare, dtype=np.uint8)
+    steps = np.isin(codes, (91, 123)).astype(np.int32) - np.isin(codes, (93, 125))
+    return int(np.cumsum(steps).max(initial=0))
+
+
+def _parse_constant(name: str) -> float:
+    raise RefusedRecordError("non_finite", f"telemetry: the record holds {name}, which is not finite")
 
 
 def parse_json_record(text: str | bytes) -> dict[str, object]:
     """One JSON telemetry record.
 
     Raises:
-        TelemetryError: not JSON, or not an object of named columns.
+        RefusedRecordError: too long, not UTF-8, too deeply nested, not JSON, not an object, or a
+            top-level value that is not a finite number (by column name).
     """
+    if len(text) > MAX_RECORD_BYTES:
+        raise RefusedRecordError(
+            "too_large", f"telemetry: record of {len(text)} bytes, more than {MAX_RECORD_BYTES}: "
+            f"{_shown(text)}"
+        )
+    if isinstance(text, bytes | bytearray):
+        try:
+            text = bytes(text).removeprefix(_BOM).decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise RefusedRecordError(
+                "not_utf8", f"telemetry: record is not UTF-8 ({exc}): {_shown(text)}"
+            ) from exc
+    if text.count("[") + text.count("{") > MAX_JSON_DEPTH and _depth(text) > MAX_JSON_DEPTH:
+        raise RefusedRecordError(
+            "too_deep", f"telemetry: JSON nested deeper than {MAX_JSON_DEPTH} levels: {_shown(text)}"
+        )
     try:
-        record = json.loads(text)
-    except (ValueError, UnicodeDecodeError) as exc:
-        shown = text[:80] if isinstance(text, str) else text[:80].decode("utf-8", "replace")
-        raise TelemetryError(f"telemetry: not a JSON record ({exc}): {shown!r}") from exc
+        record = json.loads(text, parse_constant=_parse_constant)
+    except RefusedRecordError:
+        raise
+    except (ValueError, RecursionError) as exc:
+        raise RefusedRecordError(
+            "not_json", f"telemetry: not a JSON record ({exc}): {_shown(text)}"
+        ) from exc
     if not isinstance(record, dict):
-        raise TelemetryError(
+        raise RefusedRecordError(
+            "not_object",
             f"telemetry: expected a JSON object of named columns, got {type(record).__name__}; "
-            "columns are matched by name, never by position"
+            "columns are matched by name, never by position",
+        )
+    bad = [k for k, v in record.items() if _not_finite(v)]
+    if bad:
+        raise RefusedRecordError(
+            "non_finite",
+            f"telemetry: column(s) {bad[:8]} hold a number that is not finite or beyond the "
+            f"float range (|x| <= {_MAX_FLOAT:.4g})",
         )
     return record
 
 
+def _not_finite(value: object) -> bool:
+    kind = type(value)
+    if kind is float:
+        return not math.isfinite(value)  # type: ignore[arg-type]
+    if kind is int:
+        return not -_MAX_FLOAT <= value <= _MAX_FLOAT  # type: ignore[operator]
+    return False
+
+
+# -- CSV -------------------------------------------------------------------------------------
+
+
+class HeaderUnits(dict):
+    """The ``units`` header of a CSV row: {column: unit} for the header cells that give one.
+
+    Its type tells :class:`UnitBook` that a dimensioned column without an entry had no bracket
+    in the header (a JSON record's ``units`` header is optional and need not be complete).
+    """
+
+
 def split_header(header: list[str]) -> tuple[list[str], dict[str, str]]:
-    """CSV header cells -> (column names, {column: unit} for cells that give one)."""
-    names, units = [], {}
-    for cell in header:
+    """CSV header cells -> (column names, {column: unit} for cells that give one).
+
+    Raises:
+        TelemetryError: a malformed cell or a duplicated name (the strict reading, for files
+            read whole such as Parquet; :func:`csv_records` refuses only the bad columns).
+    """
+    names, units, problems = _read_header(header)
+    if problems:
+        raise TelemetryError("telemetry: CSV header: " + "; ".join(problems.values()))
+    return [n for n in names if n is not None], units
+
+
+def _read_header(header: list[str]) -> tuple[list[str | None], dict[str, str], dict[str, str]]:
+    """Header cells -> (name per cell, None for a refused cell; units; {cell or name: why})."""
+    names: list[str | None] = []
+    units: dict[str, str] = {}
+    problems: dict[str, str] = {}
+    for i, cell in enumerate(header, start=1):
         match = _HEADER.match(cell)
         if match is None:
-            raise TelemetryError(f"telemetry: CSV header cell {cell!r} is not 'NAME' or 'NAME [unit]'")
+            names.append(None)
+            problems[f"cell {i}"] = (
+                f"cell {i} {cell[:80]!r} is not 'NAME' or 'NAME [unit]'; column refused"
+            )
+            continue
         name, unit = match.group(1), match.group(2)
         names.append(name)
         if unit is not None:
             units[name] = unit.strip()
-    dupes = sorted({n for n in names if names.count(n) > 1})
-    if dupes:
-        raise TelemetryError(f"telemetry: CSV header names columns twice: {dupes}")
-    return names, units
+    for name in sorted({n for n in names if n is not None and names.count(n) > 1}):
+        cells = [i for i, n in enumerate(names, start=1) if n == name]
+        problems[name] = f"column {name!r} is named twice (cells {cells}); column refused"
+        names = [None if n == name else n for n in names]
+        units.pop(name, None)
+    return names, units, problems
 
 
-def csv_records(lines: Iterator[str]) -> Iterator[dict[str, object] | TelemetryError]:
-    """Records of a CSV stream; a bad row yields a :class:`TelemetryError` instead of stopping."""
-    reader = csv.reader(lines)
-    try:
-        header = next(reader)
-    except StopIteration:
-        return
-    names, units = split_header(header)
-    for lineno, row in enumerate(reader, start=2):
-        if not row:
+def _bounded_lines(fh: BinaryIO) -> Iterator[bytes | None]:
+    """Lines of a binary file, each at most :data:`MAX_RECORD_BYTES` (a longer line: None)."""
+    while True:
+        line = fh.readline(MAX_RECORD_BYTES + 2)
+        if not line:
+            return
+        if len(line) > MAX_RECORD_BYTES + 1 or (
+            len(line) == MAX_RECORD_BYTES + 1 and not line.endswith(b"\n")
+        ):
+            while line and not line.endswith(b"\n"):  # skip to the next line
+                line = fh.readline(MAX_RECORD_BYTES)
+            yield None
             continue
-        if len(row) != len(names):
-            yield TelemetryError(
-                f"telemetry: CSV line {lineno}: {len(row)} cells for {len(names)} columns "
-                f"{names}; refusing a misaligned row"
+        yield line
+
+
+def _decoded(lineno: int, line: bytes | str | None, where: str) -> str | RefusedRecordError:
+    if line is None:
+        return RefusedRecordError(
+            "too_large", f"telemetry: {where}line {lineno}: longer than {MAX_RECORD_BYTES} bytes"
+        )
+    if isinstance(line, bytes):
+        try:
+            line = line.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            return RefusedRecordError("not_utf8", f"telemetry: {where}line {lineno}: not UTF-8 ({exc})")
+    if lineno == 1:
+        line = line.removeprefix("\ufeff")
+    return line.rstrip("\r\n")
+
+
+def _cells(line: str) -> list[str]:
+    if '"' not in line:
+        return line.split(",")
+    return next(csv.reader((line,), strict=True))
+
+
+def csv_records(
+    lines: Iterable[str | bytes | None], where: str = "", on_header=None,
+) -> Iterator[dict[str, object] | TelemetryError]:
+    """Records of a CSV stream, one per line; a bad line yields a :class:`RefusedRecordError`.
+
+    Args:
+        lines: The lines (text, UTF-8 bytes, or None for a line over the size limit).
+        where: Prefix for messages (the file's path and a colon).
+        on_header: Called with {cell or column: why} when header cells are refused (the
+            rest of the header is used).
+    """
+    names: list[str | None] | None = None
+    units = HeaderUnits()
+    header_error: RefusedRecordError | None = None
+    for lineno, raw in enumerate(lines, start=1):
+        line = _decoded(lineno, raw, where)
+        if names is None and header_error is None:
+            if isinstance(line, RefusedRecordError):
+                header_error = RefusedRecordError("csv_header", f"{line}; every row refused")
+                continue
+            try:
+                cells = _cells(line)
+            except csv.Error as exc:
+                header_error = RefusedRecordError(
+                    "csv_header", f"telemetry: {where}line 1: CSV header does not parse ({exc}); "
+                    "every row refused"
+                )
+                continue
+            names, header_units, problems = _read_header(cells)
+            units.update(header_units)
+            if problems and on_header is not None:
+                on_header(problems)
+            continue
+        if isinstance(line, RefusedRecordError):
+            yield line
+            continue
+        if not line.strip():
+            continue
+        if header_error is not None:
+            yield RefusedRecordError(header_error.reason, f"{where}line {lineno}: {header_error}")
+            continue
+        try:
+            row = _cells(line)
+        except csv.Error as exc:
+            yield RefusedRecordError(
+                "csv_syntax", f"telemetry: {where}line {lineno}: CSV row does not parse ({exc}); "
+                "refused, the next line is read on its own"
             )
             continue
-        record: dict[str, object] = dict(zip(names, row, strict=True))
-        if units:
-            record[UNITS_KEY] = units
+        if len(row) != len(names):
+            yield RefusedRecordError(
+                "csv_misaligned",
+                f"telemetry: {where}line {lineno}: {len(row)} cells for {len(names)} columns; "
+                "refusing a misaligned row",
+            )
+            continue
+        record: dict[str, object] = {n: v for n, v in zip(names, row, strict=True) if n is not None}
+        record[UNITS_KEY] = units
         yield record
 
 
-def file_records(path: Path) -> Iterator[dict[str, object] | TelemetryError]:
-    """Records of a telemetry file: ``.csv`` or JSON lines (anything else)."""
+def file_records(path: Path, on_header=None) -> Iterator[dict[str, object] | TelemetryError]:
+    """Records of a telemetry file: ``.csv`` or JSON lines (anything else).
+
+    Raises:
+        TelemetryError: the file cannot be opened (a bad line is a yielded refusal).
+    """
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
+        fh = path.open("rb")
+    except OSError as exc:
         raise TelemetryError(f"{path}: cannot read the telemetry file ({exc})") from exc
-    if path.suffix.lower() == ".csv":
-        yield from csv_records(iter(io.StringIO(text)))
-        return
-    for lineno, line in enumerate(text.splitlines(), start=1):
-        if not line.strip():
-            continue
-        try:
-            yield parse_json_record(line)
-        except TelemetryError as exc:
-            yield TelemetryError(f"{path}:{lineno}: {exc}")
+    with fh:
+        lines = _bounded_lines(fh)
+        if path.suffix.lower() == ".csv":
+            yield from csv_records(lines, where=f"{path}: ", on_header=on_header)
+            return
+        for lineno, raw in enumerate(lines, start=1):
+            if raw is not None and not raw.strip():
+                continue
+            try:
+                if raw is None:
+                    raise RefusedRecordError("too_large", f"longer than {MAX_RECORD_BYTES} bytes")
+                yield parse_json_record(raw.removeprefix(_BOM) if lineno == 1 else raw)
+            except RefusedRecordError as exc:
+                yield RefusedRecordError(exc.reason, f"{path}:{lineno}: {exc}")
 
 
 def write_csv(path: Path, columns: list[str], units: dict[str, str], rows: list[dict]) -> None:
@@ -110,3 +320,93 @@ def write_csv(path: Path, columns: list[str], units: dict[str, str], rows: list[
         writer.writerow([f"{c} [{units[c]}]" if c in units else c for c in columns])
         for row in rows:
             writer.writerow([repr(float(row[c])) for c in columns])
+
+
+# -- units -----------------------------------------------------------------------------------
+
+
+def norm_unit(unit: object) -> str:
+    """A unit spelling without blanks, ``^`` written ``**`` (as the translator compares)."""
+    return "".join(str(unit).split()).replace("^", "**")
+
+
+class UnitBook:
+    """The unit spellings a bundle accepts per column, resolved on the ground with unyt.
+
+    :meth:`apply` rewrites a record's ``units`` header to each column's declared unit and
+    scales the values written in another accepted spelling (``[RPM]``, ``[rad/s]`` for an
+    ``rpm`` column); a spelling the bundle does not list is left for the translator to refuse.
+    The onboard side never parses a unit.
+    """
+
+    def __init__(self, config: TranslatorConfig):
+        self._declared = {c.column: c.unit for c in config.columns}
+        self._spellings: dict[str, dict[str, float]] = {}
+        for col in config.columns:
+            table = {norm_unit(s): float(f) for s, f in col.unit_spellings.items()}
+            table[norm_unit(col.unit)] = 1.0
+            self._spellings[col.column] = table
+        self._dimensioned = tuple(
+            c.column for c in config.columns if norm_unit(c.unit) not in ("", "dimensionless")
+        )
+        self._last: tuple[object, tuple] | None = None
+
+    def accepted(self, column: str) -> list[str]:
+        return sorted(self._spellings.get(column, {}))
+
+    def _resolve(self, units: Mapping) -> tuple[dict | None, dict[str, float], list[str]]:
+        """(resolved header or None if unchanged, {column: factor != 1}, missing units)."""
+        resolved: dict[str, object] | None = None
+        factors: dict[str, float] = {}
+        for column, said in units.items():
+            declared = self._declared.get(column)
+            if said == declared or declared is None or not isinstance(said, str):
+                continue
+            factor = self._spellings[column].get(norm_unit(said))
+            if factor is not None:
+                resolved = dict(units) if resolved is None else resolved
+                resolved[column] = declared
+                if factor != 1.0:
+                    factors[column] = factor
+        missing = []
+        if isinstance(units, HeaderUnits):
+            missing = [c for c in self._dimensioned if c not in units]
+        return resolved, factors, missing
+
+    def apply(self, record: Mapping[str, object]) -> Mapping[str, object]:
+        """The record with its units resolved (the same object when nothing changes).
+
+        Raises:
+            RefusedRecordError: a CSV header gave no unit for a dimensioned column of the record.
+        """
+        units = record.get(UNITS_KEY)
+        if not isinstance(units, Mapping):
+            return record
+        last = self._last
+        if last is not None and last[0] is units:  # every row of a CSV file shares its header
+            resolved, factors, missing = last[1]
+        else:
+            resolved, factors, missing = self._resolve(units)
+            self._last = (units, (resolved, factors, missing))
+        if missing:
+            absent = [c for c in missing if c in record]
+            if absent:
+                raise RefusedRecordError(
+                    "unit_missing",
+                    "telemetry: the CSV header gives no unit for "
+                    + ", ".join(f"{c!r} (expected [{self._declared[c]}])" for c in absent)
+                    + "; the unit must be known, never assumed",
+                )
+        if resolved is None and not factors:
+            return record
+        out = dict(record)
+        if resolved is not None:
+            out[UNITS_KEY] = resolved
+        for column, factor in factors.items():
+            if column in out:
+                try:
+                    out[column] = float(out[column]) * factor  # type: ignore[arg-type]
+                except (TypeError, ValueError, OverflowError):
+                    continue  # the translator refuses the value by name
+        return out
+

@@ -21,14 +21,45 @@ from typing import TypeVar
 from flight_bundle.bundle import Bundle
 from flight_bundle.inference import NumpyPolicy
 from flight_bundle.recommend import EventRecord, Recommendation, Recommender
+from flight_bundle.records import RefusedRecordError, UnitBook
 from flight_bundle.sink import Sink
-from flight_bundle.translator import Translator
+from flight_bundle.translator import UNITS_KEY, Translator
 from schemas.bundle import AuthoritySettings, DownlinkConfig
 from schemas.errors import BundleError, PipelineError
 from schemas.specs import ObservationSpec
+from schemas.telemetry import TranslatorConfig
 
 Hook = Callable[["Runtime"], None]
 _Record = TypeVar("_Record")
+
+#: Reasons for a record the translator refuses, by the first matching phrase of its message
+#: (in this order; a record with several problems is counted once, under the first).
+TRANSLATION_REASONS = (
+    ("missing from the record", "missing_column"),
+    ("says its unit is", "unit_mismatch"),
+    ("is not finite", "non_finite"),
+    ("expected a number", "not_a_number"),
+    ("outside the valid range", "out_of_range"),
+    ("header must map", "bad_units_header"),
+    ("never by position", "not_object"),
+)
+#: A reason's count is also sent as an ``input_refused`` event when it reaches one of these.
+_REPORT_AT = frozenset(10**k for k in range(10))
+#: [s] Shortest interval between two ``input_dropped`` events.
+DROP_EVENT_EVERY_S = 1.0
+
+
+def refusal_reason(exc: BaseException) -> str:
+    """The counted reason of a refused record."""
+    if isinstance(exc, RefusedRecordError):
+        return exc.reason
+    if not isinstance(exc, PipelineError):
+        return "internal_error"
+    text = str(exc)
+    for phrase, reason in TRANSLATION_REASONS:
+        if phrase in text:
+            return reason
+    return "translation"
 
 
 @dataclass(frozen=True)
@@ -65,6 +96,13 @@ class Stats:
     cycles: int = 0
     recommendations: int = 0
     refused: int = 0
+    #: Refused records by reason (a key of :data:`~flight_bundle.records.REASONS` or of
+    #: :data:`TRANSLATION_REASONS`); the values sum to ``refused``.
+    refused_by_reason: dict[str, int] = field(default_factory=dict)
+    #: Datagrams the kernel dropped before the loop could read them (socket statistics).
+    dropped: int = 0
+    #: CSV header cells refused (a duplicated name, a malformed cell), the rest being served.
+    columns_refused: int = 0
     commands: int = 0
     hook_errors: int = 0
     internal_errors: int = 0
@@ -78,7 +116,7 @@ class Runtime:
     Args:
         bundle: A verified bundle.
         sink: Where decision and event records go (the downlink encoder or JSON lines).
-        clock: Wall clock for records without a time column (seconds).
+        clock: Wall clock for events (seconds); never a record's time.
     """
 
     def __init__(self, bundle: Bundle, sink: Sink, clock: Callable[[], float] = time.time):
@@ -101,6 +139,11 @@ class Runtime:
             version=bundle.manifest.bundle_version,
         )
         self._recommender = self._make_recommender(self.parts)
+        self._book = (self.parts.translator, UnitBook(self.parts.translator.config))
+        #: [s] The mission time of the last record with a valid time (stamps refused records).
+        self.last_time_s: float | None = None
+        self._dropped_reported = 0
+        self._dropped_at = float("-inf")
 
     @staticmethod
     def _make_recommender(parts: RuntimeParts) -> Recommender:
@@ -169,21 +212,20 @@ class Runtime:
         try:
             if isinstance(record, PipelineError):
                 raise record
+            if isinstance(record, Mapping) and UNITS_KEY in record:
+                record = self._units(parts).apply(record)
             translation = parts.translator.translate(record)
-            time_s = translation.time_s if translation.time_s is not None else self.clock()
+            if translation.time_s is None:
+                raise RefusedRecordError(
+                    "no_time", "telemetry: the bundle's translator maps no time column, and a "
+                    "record is never stamped with the wall clock"
+                )
+            time_s = translation.time_s
             rec = self._recommender.recommend(cycle, time_s, translation)
+            self.last_time_s = time_s
             stats.recommendations += 1
-        except PipelineError as exc:  # a TelemetryError: the record is refused by name
-            stats.refused += 1
-            received = _numbers(record) if isinstance(record, Mapping) else {}
-            time_s = self._time_of(received)
-            rec = Recommender.no_recommendation(cycle, time_s, [str(exc)], received)
-        except Exception as exc:  # a defect must not stop the loop: no recommendation, reported
-            stats.refused += 1
-            stats.internal_errors += 1
-            received = _numbers(record) if isinstance(record, Mapping) else {}
-            problem = f"internal error while translating: {type(exc).__name__}: {exc}"
-            rec = Recommender.no_recommendation(cycle, self._time_of(received), [problem], received)
+        except Exception as exc:  # a bad record (or a defect) must not stop the loop
+            rec = self._refuse(cycle, record, exc)
         self._emit(self.sink.decision, rec.decision)
         if rec.command is not None:
             stats.commands += 1
@@ -195,6 +237,46 @@ class Runtime:
             self.health()
         return rec
 
+    def _units(self, parts: RuntimeParts) -> UnitBook:
+        if self._book[0] is not parts.translator:  # a swap brought another translator
+            self._book = (parts.translator, UnitBook(parts.translator.config))
+        return self._book[1]
+
+    def _refuse(self, cycle: int, record: object, exc: Exception) -> Recommendation:
+        """No recommendation for a refused record, counted by reason."""
+        stats = self.stats
+        reason = refusal_reason(exc)
+        stats.refused += 1
+        count = stats.refused_by_reason[reason] = stats.refused_by_reason.get(reason, 0) + 1
+        if isinstance(exc, PipelineError):
+            problem = str(exc)
+        else:
+            stats.internal_errors += 1
+            problem = f"internal error while translating: {type(exc).__name__}: {exc}"
+        received = _numbers(record, self.parts.translator.config) if isinstance(record, Mapping) else {}
+        time_s, stamped = self._time_of(received)
+        problems = [problem] if stamped else [
+            problem, "no valid record time: stamped with the last valid record's mission time"
+        ]
+        if count in _REPORT_AT:
+            self.event("input_refused", {"reason": reason, "count": count, "latest": problem[:300]})
+        return Recommender.no_recommendation(cycle, time_s, problems, received)
+
+    def note_dropped(self, total: int, flush: bool = False) -> None:
+        """Record the source's running count of dropped inputs; a rise is an
+        ``input_dropped`` event, at most one per :data:`DROP_EVENT_EVERY_S` (or on ``flush``)."""
+        self.stats.dropped = max(self.stats.dropped, total)
+        new = self.stats.dropped - self._dropped_reported
+        now = time.monotonic()
+        if new > 0 and (flush or now - self._dropped_at >= DROP_EVENT_EVERY_S):
+            self.event("input_dropped", {"total": self.stats.dropped, "new": new})
+            self._dropped_reported, self._dropped_at = self.stats.dropped, now
+
+    def note_header(self, source: str, problems: Mapping[str, str]) -> None:
+        """CSV header cells refused (the rest of the file is served): counted and sent."""
+        self.stats.columns_refused += len(problems)
+        self.event("csv_header", {"source": source, "refused": dict(problems)})
+
     def _emit(self, send: Callable[[_Record], None], record: _Record) -> None:
         """Hand a record to the sink or an observer; a failure is counted and logged, never
         fatal."""
@@ -205,11 +287,12 @@ class Runtime:
             if self.log is not None:
                 self.log(f"sink error: {type(exc).__name__}: {exc}")
 
-    def _time_of(self, received: dict[str, float]) -> float:
+    def _time_of(self, received: dict[str, float]) -> tuple[float, bool]:
+        """(time for a refused record's decision, whether the record gave it)."""
         for col in self.parts.translator.config.columns:
             if col.signal == "time" and col.column in received:
-                return received[col.column] * col.si_factor
-        return float(self.clock())
+                return received[col.column] * col.si_factor, True
+        return (0.0 if self.last_time_s is None else self.last_time_s), False
 
     def health(self) -> dict[str, object]:
         """Emit (and return) a health event: counts, cycle time, memory."""
@@ -220,6 +303,9 @@ class Runtime:
             "cycles": stats.cycles,
             "recommendations": stats.recommendations,
             "refused": stats.refused,
+            "refused_by_reason": dict(sorted(stats.refused_by_reason.items())),
+            "dropped": stats.dropped,
+            "columns_refused": stats.columns_refused,
             "commands": stats.commands,
             "hook_errors": stats.hook_errors,
             "internal_errors": stats.internal_errors,
@@ -233,16 +319,20 @@ class Runtime:
         return detail
 
 
-def _numbers(record: Mapping[str, object]) -> dict[str, float]:
-    """The record's columns that are finite numbers, as received (for a refused cycle)."""
+def _numbers(record: Mapping[str, object], config: TranslatorConfig) -> dict[str, float]:
+    """The record's configured columns that are finite numbers, as received (for a refused
+    cycle); other keys are not carried, whatever they hold."""
     out = {}
-    for key, value in record.items():
+    for col in config.columns:
+        value = record.get(col.column)
+        if value is None or isinstance(value, Mapping | list):
+            continue
         try:
-            number = float(value)
-        except (TypeError, ValueError):
+            number = float(value)  # type: ignore[arg-type]
+        except (TypeError, ValueError, OverflowError):
             continue
         if math.isfinite(number):
-            out[str(key)] = number
+            out[col.column] = number
     return out
 
 

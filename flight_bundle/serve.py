@@ -9,6 +9,13 @@ record. Each cycle translates, infers, recommends and hands the records to the s
 record (autonomous action) is also sent back to the sender (UDP datagram or TCP line) so the
 host bus computer can execute it. A bad record never stops the loop; SIGTERM (or SIGINT) stops it
 cleanly between cycles, closing the sink.
+
+Input is bounded (:data:`~flight_bundle.records.MAX_RECORD_BYTES` per datagram, line or file
+line; a longer TCP line is refused once and skipped to its newline) and every refusal is
+counted by reason. Datagrams the kernel drops because the socket's receive queue is full are
+counted from the socket's own statistics (``SO_RXQ_OVFL``: the drop count rides on each
+datagram received), so the bus computer's packets need no sequence number; drops before the
+socket (on the sender, on a link) are not seen here.
 """
 
 from __future__ import annotations
@@ -20,6 +27,7 @@ import re
 import selectors
 import signal
 import socket
+import sys
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -28,7 +36,12 @@ from pathlib import Path
 
 from flight_bundle.bundle import load_bundle
 from flight_bundle.recommend import EventRecord, operator_text
-from flight_bundle.records import file_records, parse_json_record
+from flight_bundle.records import (
+    MAX_RECORD_BYTES,
+    RefusedRecordError,
+    file_records,
+    parse_json_record,
+)
 from flight_bundle.runtime import Runtime
 from flight_bundle.sink import Sink, open_sink
 from flight_bundle.updates.watcher import make_hook
@@ -36,7 +49,8 @@ from schemas.errors import PipelineError, TelemetryError
 
 _SOCKET = re.compile(r"^(udp|tcp):(?://)?(?:(localhost|127\.0\.0\.1|0\.0\.0\.0)(?::))?(\d{1,5})$")
 POLL_S = 0.2
-MAX_DATAGRAM = 65_507
+#: Linux socket option that attaches the socket's drop count to each datagram received.
+SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)
 #: [s] Shortest interval between two heartbeat writes.
 HEARTBEAT_EVERY_S = 5.0
 
@@ -131,6 +145,7 @@ class Server:
         try:
             {"file": self._file, "udp": self._udp, "tcp": self._tcp}[self.source.kind]()
         finally:
+            rt.note_dropped(rt.stats.dropped, flush=True)
             detail = rt.health()
             rt.event("stop", {"cycles": detail["cycles"], "reason": self._reason()})
             rt.sink.close()
@@ -156,7 +171,9 @@ class Server:
         self._last_beat = time.monotonic()
         s = self.runtime.stats
         beat = {"time_unix": time.time(), "pid": os.getpid(), "source": str(self.source),
-                "cycles": s.cycles, "recommendations": s.recommendations, "refused": s.refused}
+                "cycles": s.cycles, "recommendations": s.recommendations, "refused": s.refused,
+                "refused_by_reason": s.refused_by_reason, "dropped": s.dropped,
+                "columns_refused": s.columns_refused}
         try:
             self.heartbeat.parent.mkdir(parents=True, exist_ok=True)
             tmp = self.heartbeat.with_name(self.heartbeat.name + ".tmp")
@@ -166,23 +183,38 @@ class Server:
             self.runtime.event("heartbeat_error", {"path": str(self.heartbeat), "error": str(exc)})
 
     def _file(self) -> None:
-        for record in file_records(self.source.path):
+        source = str(self.source.path)
+
+        def on_header(problems):
+            self.runtime.note_header(source, problems)
+
+        for record in file_records(self.source.path, on_header=on_header):
             if self.stopping:
                 return
             self._one(record)
 
     def _udp(self) -> None:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
+                counting = True
+            except OSError as exc:  # not Linux: drops cannot be counted here, and we say so
+                counting = False
+                self.runtime.event("input_dropped", {"total": None, "error": str(exc)})
             sock.bind((self.source.host, self.source.port))
             sock.settimeout(POLL_S)
             if self.on_ready:
                 self.on_ready(sock.getsockname()[1])
+            ancillary = socket.CMSG_SPACE(4) if counting else 0
             while not self.stopping:
                 try:
-                    data, sender = sock.recvfrom(MAX_DATAGRAM)
+                    data, anc, _flags, sender = sock.recvmsg(MAX_RECORD_BYTES + 1, ancillary)
                 except TimeoutError:
                     self._idle()
                     continue
+                for level, kind, value in anc:
+                    if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL and len(value) >= 4:
+                        self.runtime.note_dropped(int.from_bytes(value[:4], sys.byteorder))
                 command = self._one(_parse(data))
                 if command is not None:
                     with contextlib.suppress(OSError):  # the outbox has the command anyway
@@ -199,6 +231,7 @@ class Server:
             if self.on_ready:
                 self.on_ready(server.getsockname()[1])
             buffers: dict[socket.socket, bytearray] = {}
+            skipping: set[socket.socket] = set()  # inside a line over the size limit
             try:
                 while not self.stopping:
                     events = sel.select(timeout=POLL_S)
@@ -219,13 +252,25 @@ class Server:
                         if not data:
                             sel.unregister(conn)
                             buffers.pop(conn, None)
+                            skipping.discard(conn)
                             conn.close()
                             continue
                         buf = buffers[conn]
                         buf.extend(data)
-                        while b"\n" in buf and not self.stopping:
-                            line, _, rest = bytes(buf).partition(b"\n")
-                            buf[:] = rest
+                        while not self.stopping:
+                            end = buf.find(b"\n")
+                            if end < 0:
+                                if len(buf) > MAX_RECORD_BYTES:
+                                    buf.clear()
+                                    if conn not in skipping:
+                                        skipping.add(conn)
+                                        self._one(_too_long())
+                                break
+                            line = bytes(buf[:end])
+                            del buf[: end + 1]
+                            if conn in skipping:  # the tail of a line already refused
+                                skipping.discard(conn)
+                                continue
                             if not line.strip():
                                 continue
                             command = self._one(_parse(line))
@@ -244,6 +289,13 @@ def _parse(data: bytes) -> dict[str, object] | TelemetryError:
         return parse_json_record(data)
     except TelemetryError as exc:
         return exc
+
+
+def _too_long() -> RefusedRecordError:
+    return RefusedRecordError(
+        "too_large", f"telemetry: TCP line longer than {MAX_RECORD_BYTES} bytes; refused and "
+        "skipped to its newline"
+    )
 
 
 def serve(
@@ -313,5 +365,9 @@ def check_heartbeat(path: Path, max_age_s: float) -> str:
         raise TelemetryError(
             f"{path}: last heartbeat {age:.0f} s ago, more than {max_age_s:.0f} s (serve loop stuck?)"
         )
+    reasons = beat.get("refused_by_reason") or {}
+    by_reason = (" (" + ", ".join(f"{k} {v}" for k, v in sorted(reasons.items())) + ")"
+                 if isinstance(reasons, dict) and reasons else "")
     return (f"healthy: heartbeat {age:.0f} s ago, {beat.get('cycles')} cycles, "
-            f"{beat.get('refused')} refused, source {beat.get('source')}")
+            f"{beat.get('refused')} refused{by_reason}, {beat.get('dropped', 0)} dropped, "
+            f"source {beat.get('source')}")

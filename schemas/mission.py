@@ -19,7 +19,7 @@ from schemas.actions import ActionConfig
 from schemas.episode import Episode, Reward
 from schemas.features import FEATURE_SIGNALS, FEATURES, UNITS_SI_LABEL, Observation
 from schemas.orbit import Orbit
-from schemas.quantity import DIMENSIONS, unit_factor
+from schemas.quantity import DIMENSIONS, unit_factor, unit_spellings
 from schemas.settings import BundleSettings, DownlinkSettings, TwinSettings
 from schemas.spacecraft import (
     Battery,
@@ -253,6 +253,7 @@ class MissionConfig(Frozen):
                     si_factor=factor,
                     valid_min=None if lo is None else lo * factor,
                     valid_max=None if hi is None else hi * factor,
+                    unit_spellings=unit_spellings(spec.unit, spec.quantity),
                 )
             )
         return TranslatorConfig(

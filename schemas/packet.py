@@ -362,6 +362,6 @@ def build_layout(
         events_apid=config.apid_base + EVENTS_OFFSET,
         meta_apid=config.apid_base + META_OFFSET,
         dictionary_id=dictionary_id,
-        translator=translator if residual else None,
+        translator=translator.without_spellings() if residual else None,
         observation=observation if residual else None,
     )

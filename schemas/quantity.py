@@ -8,6 +8,7 @@ and hold the value as a float in SI units. A bare number where a unit is needed 
 from __future__ import annotations
 
 import functools
+import itertools
 import re
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Annotated, Any
@@ -114,6 +115,104 @@ def unit_factor(unit: str, dimension: str) -> float:
             f"unit {_show(unit)} is not {dim.label}; expected a unit like {_show(dim.example.split(' ', 1)[-1])}"
         )
     return float(source.get_conversion_factor(target)[0])
+
+
+_UNIT_TOKEN = re.compile(r"(\*\*-?\d+|[*/()]|\s+|\d+)")
+#: Most spellings shipped per column (the product of each symbol's spellings is capped).
+MAX_SPELLINGS = 256
+DIMENSIONLESS_SPELLINGS = ("dimensionless", "1")
+
+
+def _same_unit(a: Unit, b: Unit) -> bool:
+    return a.dimensions == b.dimensions and bool(
+        np.isclose(float(a.get_conversion_factor(b)[0]), 1.0, rtol=1e-12, atol=0.0)
+    )
+
+
+def _symbol_spellings(symbol: str) -> list[str]:
+    """Spellings of one unit symbol (``mA``): its names (``milliampere``, ``milliamp``) and
+    their case variants, each only if unyt reads it as the same unit or, not reading it, no
+    other case variant of it is a different unit (``RPM`` is ``rpm``; ``ma`` is refused,
+    as ``MA`` is megaampere)."""
+    from unyt._unit_lookup_table import default_unit_name_alternatives, unit_prefixes
+
+    base = _unit(symbol)
+    names = {symbol}
+    for prefix, (_, prefix_name) in [("", (1.0, ""))] + list(unit_prefixes.items()):
+        if not symbol.startswith(prefix):
+            continue
+        rest = symbol[len(prefix):]
+        for key, alternatives in default_unit_name_alternatives.items():
+            if rest == key or rest in alternatives:
+                names |= {prefix_name + n for n in (key, *alternatives)}
+    out = []
+    for name in sorted(names):
+        for variant in dict.fromkeys((name, name.lower(), name.upper(), name.title())):
+            if _reads_as(variant, base):
+                out.append(variant)
+    return list(dict.fromkeys(out))
+
+
+def _reads_as(spelling: str, base: Unit) -> bool:
+    for variant in {spelling, spelling.lower(), spelling.upper(), spelling.title()}:
+        try:
+            unit = _unit(variant)
+        except Exception:  # unyt raises several types for an unknown symbol
+            continue
+        if not _same_unit(unit, base):
+            return False
+    try:
+        _unit(spelling)
+    except Exception:  # unknown to unyt: a case variant whose every reading is ``base``
+        return any(_safe_same(v, base) for v in {spelling.lower(), spelling.upper(), spelling.title()})
+    return True
+
+
+def _safe_same(spelling: str, base: Unit) -> bool:
+    try:
+        return _same_unit(_unit(spelling), base)
+    except Exception:  # unknown to unyt
+        return False
+
+
+def unit_spellings(unit: str, dimension: str) -> dict[str, float]:
+    """Other spellings of ``unit`` a telemetry header may give, each with its factor to
+    ``unit`` (resolved with unyt on the ground, so the flight side only looks them up).
+
+    ``"rpm"`` -> ``{"RPM": 1.0, ...}``; ``"mA"`` -> ``{"milliampere": 1.0, "milliamp": 1.0,
+    ...}``; a dimensionless column also accepts ``"dimensionless"`` and ``"1"``. Every
+    spelling is checked with unyt to convert to ``unit`` with the factor given.
+
+    Raises:
+        UnitError: ``unit`` is not a unit of ``dimension``.
+    """
+    return dict(_spellings(unit, dimension))
+
+
+@functools.cache
+def _spellings(unit: str, dimension: str) -> tuple[tuple[str, float], ...]:
+    target = unit_factor(unit, dimension)
+    if (unit or "").strip() in ("", "dimensionless"):
+        return tuple((s, 1.0) for s in (*DIMENSIONLESS_SPELLINGS, "") if s != unit)
+    parts = [p for p in _UNIT_TOKEN.split(unit) if p]
+    choices = []
+    for part in parts:
+        if _UNIT_TOKEN.fullmatch(part):
+            choices.append([part.strip()])
+        else:
+            choices.append(_symbol_spellings(part))
+    out: dict[str, float] = {}
+    for combo in itertools.islice(itertools.product(*choices), MAX_SPELLINGS):
+        spelling = "".join(combo)
+        if spelling == unit:
+            continue
+        canonical = "".join(c if len(ch) == 1 else p for c, ch, p in zip(combo, choices, parts, strict=True))
+        try:
+            factor = unit_factor(spelling, dimension) / target
+        except UnitError:
+            factor = unit_factor(canonical, dimension) / target  # a case variant unyt does not read
+        out[spelling] = float(factor)
+    return tuple(out.items())
 
 
 def check_unit(unit: str, dimension: str) -> str:

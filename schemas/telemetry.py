@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import re
 
-from pydantic import Field
+from pydantic import Field, SerializationInfo, SerializerFunctionWrapHandler, model_serializer
 
 from schemas.specs import Frozen
 
@@ -75,6 +75,9 @@ class TranslatorColumn(Frozen):
         si_factor: Multiply the column's value by this to get SI.
         valid_min: [SI] Lowest plausible value; below it the record is refused.
         valid_max: [SI] Highest plausible value; above it the record is refused.
+        unit_spellings: Other spellings of units a record may give for this column, each
+            with the factor that converts a value in it to ``unit`` (resolved with unyt when
+            the bundle is built; onboard they are looked up, never parsed).
     """
 
     column: str
@@ -83,6 +86,17 @@ class TranslatorColumn(Frozen):
     si_factor: float
     valid_min: float | None = None
     valid_max: float | None = None
+    unit_spellings: dict[str, float] = {}
+
+    @model_serializer(mode="wrap")
+    def _omit_no_spellings(
+        self, handler: SerializerFunctionWrapHandler, info: SerializationInfo
+    ) -> dict:
+        # a column without spellings serialises as before they existed (packet layout ids)
+        data = handler(self)
+        if not self.unit_spellings:
+            data.pop("unit_spellings", None)
+        return data
 
 
 class TranslatorConfig(Frozen):
@@ -105,3 +119,8 @@ class TranslatorConfig(Frozen):
     battery_soc: tuple[float, ...]
     battery_ocv_V: tuple[float, ...]
     battery_internal_resistance_ohm: float = Field(ge=0)
+
+    def without_spellings(self) -> TranslatorConfig:
+        """The config without unit spellings (what a downlink layout needs of it)."""
+        return self.model_copy(update={"columns": tuple(
+            c.model_copy(update={"unit_spellings": {}}) for c in self.columns)})

@@ -105,14 +105,16 @@ def check_translator(translator: TranslatorConfig, obs_spec: ObservationSpec) ->
 
     For each column the factor is recomputed from the column's unit and the dimension of the
     signal it feeds (not the dimension the column claims), so a column whose unit does not
-    measure its signal, or whose factor was altered, is caught before it flies.
+    measure its signal, or whose factor was altered, is caught before it flies. Each shipped
+    unit spelling must be one :func:`~schemas.quantity.unit_spellings` derives, or a unit unyt
+    reads, with the factor unyt gives to the column's unit.
 
     Raises:
         StageError: listing every column that fails, or a feature the translator cannot derive.
     """
     from flight_bundle.translator import Translator
     from schemas.errors import PipelineError
-    from schemas.quantity import unit_factor
+    from schemas.quantity import unit_factor, unit_spellings
     from schemas.telemetry import signal_dimension
 
     problems = []
@@ -128,6 +130,19 @@ def check_translator(translator: TranslatorConfig, obs_spec: ObservationSpec) ->
                 f"column {col.column!r} ({col.signal}): si_factor {col.si_factor!r} but unyt "
                 f"converts 1 {col.unit or 'dimensionless'} to {factor!r} SI"
             )
+        derived = unit_spellings(col.unit, dimension) if col.unit_spellings else {}
+        for spelling, given in col.unit_spellings.items():
+            try:
+                expected = (derived[spelling] if spelling in derived
+                            else unit_factor(spelling, dimension) / factor)
+            except PipelineError as exc:
+                problems.append(f"column {col.column!r}: unit spelling {spelling!r}: {exc}")
+                continue
+            if not np.isclose(given, expected, rtol=1e-12, atol=0.0):
+                problems.append(
+                    f"column {col.column!r}: unit spelling {spelling!r} ships factor {given!r} "
+                    f"to {col.unit or 'dimensionless'!r}, unyt gives {expected!r}"
+                )
     if problems:
         raise StageError("bundle: translator: " + "; ".join(problems))
     try:
