@@ -51,6 +51,8 @@ _SOCKET = re.compile(r"^(udp|tcp):(?://)?(?:(localhost|127\.0\.0\.1|0\.0\.0\.0)(
 POLL_S = 0.2
 #: Linux socket option that attaches the socket's drop count to each datagram received.
 SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)
+#: [bytes] Receive buffer asked for the UDP socket (room for a burst of datagrams).
+UDP_RECEIVE_BUFFER = 4 * 1024 * 1024
 #: [s] Shortest interval between two heartbeat writes.
 HEARTBEAT_EVERY_S = 5.0
 
@@ -201,6 +203,8 @@ class Server:
             except OSError as exc:  # not Linux: drops cannot be counted here, and we say so
                 counting = False
                 self.runtime.event("input_dropped", {"total": None, "error": str(exc)})
+            with contextlib.suppress(OSError):  # the kernel caps it at net.core.rmem_max
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER)
             sock.bind((self.source.host, self.source.port))
             sock.settimeout(POLL_S)
             if self.on_ready:

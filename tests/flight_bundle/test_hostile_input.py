@@ -390,7 +390,10 @@ def servers(monkeypatch):
 
 
 @pytest.mark.slow
-def test_udp_datagrams_dropped_by_the_kernel_are_counted(built, tmp_path, servers):
+def test_udp_datagrams_dropped_by_the_kernel_are_counted(built, tmp_path, servers, monkeypatch):
+    from flight_bundle import serve as serve_mod
+
+    monkeypatch.setattr(serve_mod, "UDP_RECEIVE_BUFFER", 16_384)  # a small queue: drops happen
     sent = 3000
     th, port, box = _serve_thread(built.directory, f"udp:{free_port()}", tmp_path / "out",
                                   sink=JsonLinesSink(tmp_path / "out"))
@@ -409,6 +412,7 @@ def test_udp_datagrams_dropped_by_the_kernel_are_counted(built, tmp_path, server
     servers[0].stop()
     th.join(10)
     assert stats.cycles + stats.dropped == sent + 1 and stats.refused == 0
+    assert stats.dropped > 0
     events = read_jsonl(tmp_path / "out" / "events.jsonl")
     reported = sum(e["detail"]["new"] for e in events if e["kind"] == "input_dropped")
     assert reported == stats.dropped
