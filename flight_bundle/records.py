@@ -48,6 +48,7 @@ REASONS = {
     "not_utf8": "not UTF-8 text",
     "not_json": "not a JSON value",
     "not_object": "not a JSON object of named columns",
+    "duplicate_key": "a JSON object that names a key twice (which value is meant is unknown)",
     "non_finite": "a number that is not finite (NaN, Infinity, or beyond the float range)",
     "csv_syntax": "a CSV line that does not parse (an unbalanced quote)",
     "csv_misaligned": "a CSV row whose cell count differs from the header's",
@@ -56,6 +57,7 @@ REASONS = {
 }
 
 _HEADER = re.compile(r"^\s*([^\[\]]+?)\s*(?:\[([^\]]*)\])?\s*$")
+_QUOTE_BLANK = re.compile(r'"[ \t\n\r]')
 _JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"', re.DOTALL)
 
 
@@ -107,7 +109,7 @@ def parse_json_record(text: str | bytes) -> dict[str, object]:
             "too_deep", f"telemetry: JSON nested deeper than {MAX_JSON_DEPTH} levels: {_shown(text)}"
         )
     try:
-        record = json.loads(text, parse_constant=_parse_constant)
+        record = _DECODER.decode(text)
     except RefusedRecordError:
         raise
     except (ValueError, RecursionError) as exc:
@@ -120,6 +122,8 @@ def parse_json_record(text: str | bytes) -> dict[str, object]:
             f"telemetry: expected a JSON object of named columns, got {type(record).__name__}; "
             "columns are matched by name, never by position",
         )
+    if not _surely_unique(text, record):
+        _PAIRS_DECODER.decode(text)  # raises naming the key
     bad = [k for k, v in record.items() if _not_finite(v)]
     if bad:
         raise RefusedRecordError(
@@ -128,6 +132,37 @@ def parse_json_record(text: str | bytes) -> dict[str, object]:
             f"float range (|x| <= {_MAX_FLOAT:.4g})",
         )
     return record
+
+
+def _surely_unique(text: str, record: dict) -> bool:
+    """True when no object of ``text`` can name a key twice (a cheap, sound test).
+
+    Without a quote followed by a blank, every key's colon follows its closing quote, so
+    ``text.count('":')`` is at least the number of key/value pairs anywhere; if it equals the
+    distinct keys of the record and of its ``units`` header, there is no duplicate. Otherwise the
+    caller re-parses with :func:`_unique_pairs` to find out.
+    """
+    if _QUOTE_BLANK.search(text) is not None:
+        return False
+    units = record.get(UNITS_KEY)  # other nested objects take the exact path
+    keys = len(record) + (len(units) if type(units) is dict else 0)
+    return text.count('":') == keys
+
+
+def _unique_pairs(pairs: list[tuple[str, object]]) -> dict[str, object]:
+    record = dict(pairs)
+    if len(record) != len(pairs):
+        seen: set[str] = set()
+        twice = sorted({k for k, _ in pairs if k in seen or seen.add(k)})
+        raise RefusedRecordError(
+            "duplicate_key", f"telemetry: the record names {twice[:8]} twice; refused, as which "
+            "value is meant is unknown"
+        )
+    return record
+
+
+_DECODER = json.JSONDecoder(parse_constant=_parse_constant)
+_PAIRS_DECODER = json.JSONDecoder(parse_constant=_parse_constant, object_pairs_hook=_unique_pairs)
 
 
 def _not_finite(value: object) -> bool:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import re
 import socket
 import subprocess
 import sys
@@ -83,6 +84,13 @@ def refused_as(reason, fn, *args):
     return str(info.value)
 
 
+json_values = st.recursive(
+    st.none() | st.booleans() | st.floats(allow_nan=False) | st.integers() | st.text(max_size=8),
+    lambda kids: st.lists(kids, max_size=3) | st.dictionaries(st.text(max_size=4), kids, max_size=3),
+    max_leaves=10,
+)
+
+
 # -- JSON ------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("opener,closer", [("[", "]"), ('{"a":', "}")])
@@ -108,7 +116,7 @@ def test_brackets_inside_strings_do_not_count_as_nesting():
        digits=st.integers(309, 4300), sign=st.sampled_from(["", "-"]))
 @settings(max_examples=30, deadline=None)
 def test_a_huge_integer_in_any_key_is_refused_by_name(key, digits, sign):
-    rec = good_record()
+    rec = {k: v for k, v in good_record().items() if k != key}
     text = json.dumps(rec)[:-1] + f', "{key}": {sign}{"9" * digits}}}'
     message = refused_as("non_finite", parse_json_record, text)
     assert repr(key) in message
@@ -116,9 +124,34 @@ def test_a_huge_integer_in_any_key_is_refused_by_name(key, digits, sign):
 
 @pytest.mark.parametrize("literal", ["NaN", "Infinity", "-Infinity", "1e999", "-2.5e400"])
 def test_non_finite_numbers_are_refused_by_name(literal):
-    text = json.dumps(good_record())[:-1] + f', "EPS_BATT_V": {literal}}}'
+    rec = {k: v for k, v in good_record().items() if k != "EPS_BATT_V"}
+    text = json.dumps(rec)[:-1] + f', "EPS_BATT_V": {literal}}}'
     message = refused_as("non_finite", parse_json_record, text)
     assert "not finite" in message
+
+
+finite_values = st.recursive(
+    st.none() | st.booleans() | st.floats(allow_nan=False, allow_infinity=False)
+    | st.integers(-10**30, 10**30) | st.text(max_size=8),
+    lambda kids: st.lists(kids, max_size=3) | st.dictionaries(st.text(max_size=4), kids, max_size=3),
+    max_leaves=10,
+)
+
+
+@given(rec=st.dictionaries(st.text(max_size=4), finite_values, max_size=6),
+       dup=st.sampled_from(["TIME_S", "RW1_SPEED", "units", ""]),
+       sep=st.sampled_from([(",", ":"), (", ", ": "), (" ,", " :"), (",\t", "\t:\n")]),
+       nested=st.booleans())
+@settings(max_examples=150, deadline=None)
+def test_a_key_named_twice_is_refused_by_name_and_only_then(rec, dup, sep, nested):
+    text = json.dumps(rec, separators=sep)
+    assert parse_json_record(text) == rec  # no false refusal
+    body = json.dumps({dup: 1.0}, separators=sep)[1:-1]
+    twice = text[:-1] + (sep[0] if rec else "") + body + sep[0] + body + "}"
+    if nested:
+        twice = '{"TIME_S": 1.0, "units": ' + twice + "}"
+    message = refused_as("duplicate_key", parse_json_record, twice)
+    assert repr(dup) in message
 
 
 @given(st.binary(max_size=300))
@@ -140,11 +173,6 @@ def test_size_limit_bom_and_utf8_on_datagrams():
 
 # -- the cycle: records in == decisions + refusals by reason ---------------------------------
 
-json_values = st.recursive(
-    st.none() | st.booleans() | st.floats(allow_nan=False) | st.integers() | st.text(max_size=8),
-    lambda kids: st.lists(kids, max_size=3) | st.dictionaries(st.text(max_size=4), kids, max_size=3),
-    max_leaves=10,
-)
 
 
 def hostile_datagram(draw_rec, change, kind):
@@ -256,6 +284,22 @@ def test_a_bad_csv_line_is_refused_alone(tmp_path_factory, plan, bom, crlf):
         else:
             assert isinstance(rec, RefusedRecordError), kind
             assert f"line {lineno}" in str(rec) and rec.reason in REASONS
+
+
+@given(data=st.lists(st.binary(max_size=60) | st.sampled_from(
+           [b"\xef\xbb\xbf", b'"', b"[[[[", b"\r", b",,,", b"NaN", b"9" * 400]), max_size=40),
+       suffix=st.sampled_from([".csv", ".jsonl"]))
+@settings(max_examples=150, deadline=None)
+def test_any_file_yields_one_outcome_per_line_and_never_raises(tmp_path_factory, data, suffix):
+    path = tmp_path_factory.mktemp("any") / f"t{suffix}"
+    path.write_bytes(b"".join(data))
+    lines = path.read_bytes().split(b"\n")
+    out = list(file_records(path))
+    assert all(isinstance(r, dict) or getattr(r, "reason", None) in REASONS for r in out)
+    assert len(out) <= len(lines)
+    for refusal in (r for r in out if not isinstance(r, dict)):  # each names its line
+        where = re.search(r"(?:line |\.(?:csv|jsonl):)(\d+)", str(refusal))
+        assert where and 1 <= int(where.group(1)) <= len(lines), str(refusal)
 
 
 def test_duplicated_column_refuses_that_column_not_the_file(bundle, tmp_path):
@@ -465,6 +509,24 @@ def hostile_jsonl(path):
     return good, 30 - good
 
 
+def test_the_real_serve_survives_a_hostile_file_into_the_downlink(built, tmp_path):
+    path = tmp_path / "t.csv"
+    good, bad = hostile_csv(path)
+    proc = subprocess.run(
+        [sys.executable, "-m", "flight_bundle.onboard_cli", "serve", str(built.archive),
+         "--telemetry", str(path), "--outbox", str(tmp_path / "out")],
+        capture_output=True, text=True, timeout=60,
+    )
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert (summary["recommendations"], summary["refused"]) == (good, bad)
+    health = [json.loads(ln.split(" ", 1)[1]) for ln in proc.stderr.splitlines()
+              if ln.startswith("health ")][-1]
+    assert health["sink_errors"] == 0 and health["internal_errors"] == 0
+    assert health["refused_by_reason"] == summary["refused_by_reason"]
+    assert list((tmp_path / "out").iterdir())
+
+
 @pytest.mark.parametrize("make", [hostile_csv, hostile_jsonl], ids=["csv", "jsonl"])
 def test_the_real_serve_survives_a_hostile_file(built, tmp_path, make):
     path = tmp_path / ("t.csv" if make is hostile_csv else "t.jsonl")
@@ -478,6 +540,11 @@ def test_the_real_serve_survives_a_hostile_file(built, tmp_path, make):
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
     assert summary["recommendations"] == good and summary["refused"] == bad
     assert sum(summary["refused_by_reason"].values()) == bad
+    decided = [d for d in read_jsonl(tmp_path / "out" / "decisions.jsonl") if d["action"]]
+    assert len(decided) == good
+    assert [d["telemetry"]["TIME_S"] for d in decided] == [
+        60.0 * i for i in range(40 if make is hostile_csv else 30)
+        if (i % 8 in (0, 2, 4, 7) if make is hostile_csv else i % 6 in (0, 5))]
     decisions = read_jsonl(tmp_path / "out" / "decisions.jsonl")
     assert len(decisions) == good + bad
     assert all(d["time_s"] < 1e6 for d in decisions)  # mission time, never the wall clock
