@@ -30,7 +30,7 @@ import socket
 import sys
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -234,8 +234,7 @@ class Server:
             sel.register(server, selectors.EVENT_READ, None)
             if self.on_ready:
                 self.on_ready(server.getsockname()[1])
-            buffers: dict[socket.socket, bytearray] = {}
-            skipping: set[socket.socket] = set()  # inside a line over the size limit
+            framers: dict[socket.socket, LineFramer] = {}
             try:
                 while not self.stopping:
                     events = sel.select(timeout=POLL_S)
@@ -246,36 +245,26 @@ class Server:
                             conn, _addr = server.accept()
                             conn.setblocking(False)
                             sel.register(conn, selectors.EVENT_READ, None)
-                            buffers[conn] = bytearray()
+                            framers[conn] = LineFramer()
                             continue
                         conn = key.fileobj
                         try:
                             data = conn.recv(65536)
                         except OSError:
                             data = b""
-                        if not data:
+                        framer = framers[conn]
+                        if not data:  # closed: a last line without its newline still counts
+                            for line in framer.close():
+                                self._one(_parse(line) if isinstance(line, bytes) else line)
                             sel.unregister(conn)
-                            buffers.pop(conn, None)
-                            skipping.discard(conn)
+                            framers.pop(conn, None)
                             conn.close()
                             continue
-                        buf = buffers[conn]
-                        buf.extend(data)
-                        while not self.stopping:
-                            end = buf.find(b"\n")
-                            if end < 0:
-                                if len(buf) > MAX_RECORD_BYTES:
-                                    buf.clear()
-                                    if conn not in skipping:
-                                        skipping.add(conn)
-                                        self._one(_too_long())
+                        for line in framer.feed(data):
+                            if self.stopping:
                                 break
-                            line = bytes(buf[:end])
-                            del buf[: end + 1]
-                            if conn in skipping:  # the tail of a line already refused
-                                skipping.discard(conn)
-                                continue
-                            if not line.strip():
+                            if isinstance(line, RefusedRecordError):
+                                self._one(line)
                                 continue
                             command = self._one(_parse(line))
                             if command is not None:
@@ -283,7 +272,7 @@ class Server:
                                 with contextlib.suppress(OSError):
                                     conn.sendall(json.dumps(command).encode() + b"\n")
             finally:
-                for conn in list(buffers):
+                for conn in list(framers):
                     conn.close()
                 sel.close()
 
@@ -293,6 +282,43 @@ def _parse(data: bytes) -> dict[str, object] | TelemetryError:
         return parse_json_record(data)
     except TelemetryError as exc:
         return exc
+
+
+class LineFramer:
+    """A TCP stream -> its lines, each at most :data:`MAX_RECORD_BYTES`; a longer line is one
+    refusal (never more buffered than the limit: its bytes are skipped to the newline)."""
+
+    def __init__(self):
+        self._buf = bytearray()
+        self._skipping = False  # inside a line already refused
+
+    def feed(self, data: bytes) -> Iterator[bytes | RefusedRecordError]:
+        """The complete lines ``data`` ends (blank lines are not records)."""
+        buf = self._buf
+        buf.extend(data)
+        while True:
+            end = buf.find(b"\n")
+            if end < 0:
+                if len(buf) > MAX_RECORD_BYTES:
+                    buf.clear()
+                    if not self._skipping:
+                        self._skipping = True
+                        yield _too_long()
+                return
+            line = bytes(buf[:end])
+            del buf[: end + 1]
+            if self._skipping:
+                self._skipping = False
+            elif len(line) > MAX_RECORD_BYTES:
+                yield _too_long()
+            elif line.strip():
+                yield line
+
+    def close(self) -> Iterator[bytes | RefusedRecordError]:
+        """What the stream left after its last newline, as a last line."""
+        if not self._skipping and self._buf.strip():
+            yield from self.feed(b"\n")
+        self._buf.clear()
 
 
 def _too_long() -> RefusedRecordError:

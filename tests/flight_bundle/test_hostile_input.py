@@ -417,6 +417,25 @@ def test_a_tcp_line_without_an_end_is_refused_once_and_the_next_served(built, tm
     assert rt.stats.recommendations == 1
 
 
+@given(lines=st.lists(st.binary(max_size=40).map(lambda b: b.replace(b"\n", b"")) | st.integers(
+           MAX_RECORD_BYTES - 2, MAX_RECORD_BYTES + 3).map(lambda n: b"{" * n), max_size=12),
+       cuts=st.lists(st.integers(0, 4 * MAX_RECORD_BYTES), max_size=8), ends=st.booleans())
+@settings(max_examples=150, deadline=None)
+def test_tcp_framing_loses_nothing_and_buffers_at_most_the_limit(lines, cuts, ends):
+    from flight_bundle.serve import LineFramer
+
+    stream = b"\n".join(lines) + (b"\n" if ends else b"")
+    framer, out = LineFramer(), []
+    bounds = sorted({0, len(stream), *(c for c in cuts if c < len(stream))})
+    for a, b in zip(bounds, bounds[1:], strict=False):
+        out += framer.feed(stream[a:b])
+        assert len(framer._buf) <= MAX_RECORD_BYTES
+    out += framer.close()
+    want = ["too_large" if len(ln) > MAX_RECORD_BYTES else ln for ln in lines if ln.strip()]
+    got = [x.reason if isinstance(x, RefusedRecordError) else x for x in out]
+    assert got == want
+
+
 @pytest.fixture
 def servers(monkeypatch):
     """Every :class:`Server` the test starts (to read its counts and stop it)."""
