@@ -148,6 +148,7 @@ class Server:
             {"file": self._file, "udp": self._udp, "tcp": self._tcp}[self.source.kind]()
         finally:
             rt.note_dropped(rt.stats.dropped, flush=True)
+            self._beat(force=True)  # the final counts
             detail = rt.health()
             rt.event("stop", {"cycles": detail["cycles"], "reason": self._reason()})
             rt.sink.close()
@@ -168,7 +169,13 @@ class Server:
     def _idle(self) -> None:
         """Between cycles (or while no telemetry arrives): hooks, then the heartbeat."""
         self.runtime.between_cycles()
-        if self.heartbeat is None or time.monotonic() - self._last_beat < HEARTBEAT_EVERY_S:
+        self._beat()
+
+    def _beat(self, force: bool = False) -> None:
+        """Rewrite the heartbeat file (at most every :data:`HEARTBEAT_EVERY_S` unless forced)."""
+        if self.heartbeat is None or (
+            not force and time.monotonic() - self._last_beat < HEARTBEAT_EVERY_S
+        ):
             return
         self._last_beat = time.monotonic()
         s = self.runtime.stats

@@ -579,3 +579,15 @@ def test_the_real_serve_survives_a_hostile_file(built, tmp_path, make):
     else:
         assert summary["refused_by_reason"] == {
             "too_deep": 5, "non_finite": 10, "not_utf8": 5}
+
+
+def test_the_health_check_shows_refusals_by_reason(built, tmp_path):
+    from flight_bundle.serve import check_heartbeat, serve
+
+    path = tmp_path / "t.jsonl"
+    hostile_jsonl(path)
+    beat = tmp_path / "hb.json"
+    serve(built.directory, str(path), tmp_path / "out", install_signals=False,
+          sink=JsonLinesSink(tmp_path / "out"), heartbeat=beat)
+    status = check_heartbeat(beat, 300)
+    assert "30 cycles, 20 refused (non_finite 10, not_utf8 5, too_deep 5), 0 dropped" in status
