@@ -21,9 +21,10 @@ from typing import TypeVar
 from flight_bundle.bundle import Bundle
 from flight_bundle.inference import NumpyPolicy
 from flight_bundle.recommend import EventRecord, Recommendation, Recommender
-from flight_bundle.records import RefusedRecordError, UnitBook
+from flight_bundle.records import RefusedRecordError
 from flight_bundle.sink import Sink
 from flight_bundle.translator import UNITS_KEY, Translator
+from flight_bundle.unit_book import UnitBook
 from schemas.bundle import AuthoritySettings, DownlinkConfig
 from schemas.errors import BundleError, PipelineError
 from schemas.specs import ObservationSpec

@@ -28,7 +28,6 @@ from flight_bundle.records import (
     REASONS,
     HeaderUnits,
     RefusedRecordError,
-    UnitBook,
     csv_records,
     file_records,
     parse_json_record,
@@ -36,6 +35,7 @@ from flight_bundle.records import (
 from flight_bundle.runtime import Runtime
 from flight_bundle.serve import _parse
 from flight_bundle.sink import JsonLinesSink
+from flight_bundle.unit_book import UnitBook
 from tests.flight_bundle.test_serve import _serve_thread, free_port, read_jsonl
 from tests.flight_bundle.test_translator import good_record
 
