@@ -338,6 +338,6 @@ def build_layout(
         streams=streams,
         events_apid=config.apid_base + EVENTS_OFFSET,
         meta_apid=config.apid_base + META_OFFSET,
-        translator=translator if residual else None,
+        translator=translator.without_spellings() if residual else None,
         observation=observation if residual else None,
     )
