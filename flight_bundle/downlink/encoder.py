@@ -32,6 +32,7 @@ from spacepackets.ccsds.spacepacket import SequenceFlags
 import flight_bundle.downlink.codec as codec
 import flight_bundle.downlink.wire as wire
 from flight_bundle.downlink.derive import Deriver
+from flight_bundle.downlink.journal import JOURNAL_FILE, Journal, read_journal
 from flight_bundle.downlink.slots import StateSlots
 from flight_bundle.downlink.window import Stream, Window
 from schemas.packet import PacketConfig, PacketLayout, StreamLayout
@@ -111,6 +112,8 @@ class Encoder:
         for note in self._slots.notes:  # a damaged slot: resumed from the other, and said so
             self.add_event({"time_s": None, "kind": "downlink_state", "detail": note})
         self._announce()
+        self._journal = Journal(self.outbox, self.layout_id, self._flat_width)
+        self._recover(read_journal(self.outbox / JOURNAL_FILE))
 
     # -- public API -----------------------------------------------------------------------
 
@@ -148,8 +151,10 @@ class Encoder:
                 raise KeyError(None)
         except (KeyError, TypeError, ValueError):
             row = self._slow_row(record, c, probs, obs, tlm)
+        problems = _problems(get("problems"))
+        self._journal.append(row, problems)
         self._rows.append(row)
-        self._problems.append(_problems(get("problems")))
+        self._problems.append(problems)
         if len(self._rows) >= 0xFFFF:
             self.flush()
 
@@ -185,7 +190,11 @@ class Encoder:
 
     def add_event(self, event: Mapping[str, Any]) -> None:
         """Queue one event record ``{"time_s", "kind", "detail"}``; events are never thinned."""
-        self._events.append(dict(event))
+        event = dict(event)
+        journal = getattr(self, "_journal", None)  # None while __init__ announces
+        if journal is not None:
+            journal.append_event(event)
+        self._events.append(event)
 
     def flush(self) -> WindowReport | None:
         """Encode and write the current window; returns what was sent (None if empty)."""
@@ -205,6 +214,7 @@ class Encoder:
             (apid, t, u) for apid, ps in packets.items() for t, u in ps
         ]
         self._write(ordered)
+        self._journal.clear()  # the window's rows are packets now
         report = WindowReport(
             records=n, packets=len(ordered), bytes=spent, budget=budget, thin_k=thin,
             over_budget=spent > budget,
@@ -220,9 +230,58 @@ class Encoder:
         return report
 
     def close(self) -> None:
-        """Flush what is queued and close the state slots (call at shutdown)."""
+        """Flush what is queued, remove the write-ahead and close the state slots (call at
+        shutdown)."""
         self.flush()
+        self._journal.close(remove=True)
         self._slots.close()
+
+    def _recover(self, old: Any) -> None:
+        """Start the write-ahead; a journal left by a crash is sent first, as a window of its own.
+
+        Its rows are written to the new journal before that window is flushed, so a crash
+        during the recovery loses nothing either. A journal of another layout (the bundle
+        changed) cannot be re-encoded: its rows are reported lost.
+        """
+        self._journal.open()
+        pending = list(self._events)  # queued before the journal existed (a damaged slot)
+        for e in pending:
+            self._journal.append_event(e)
+        if old is None or (not old.rows and not old.events and not old.torn_bytes and old.note is None):
+            return
+        for e in old.events:
+            self.add_event(e)
+        detail: dict[str, Any] = {"rows_recovered": 0, "torn_bytes": old.torn_bytes,
+                                  "rows_lost": 1 if old.torn_bytes else 0, "cause": "crash"}
+        if old.note is not None or old.layout_id != self.layout_id or old.width != self._flat_width:
+            detail.update(rows_lost=len(old.rows) + detail["rows_lost"], reason=old.note or (
+                f"write-ahead of layout 0x{(old.layout_id or 0):08x} width {old.width}, this "
+                f"encoder's is 0x{self.layout_id:08x} width {self._flat_width}: not re-encoded"))
+            self.add_event({"time_s": None, "kind": "downlink_recovered", "detail": detail})
+            return
+        cyc = [k for k, _, _ in self._scalar_keys].index("cycle")
+        tim = [k for k, _, _ in self._scalar_keys].index("time_s") if any(
+            k == "time_s" for k, _, _ in self._scalar_keys) else None
+        for row, problems in zip(old.rows, old.problems, strict=True):
+            t = row[tim] if tim is not None else self._last_time
+            if math.isfinite(t):
+                self._roll_window(t)
+                self._last_time = t
+            if math.isfinite(row[cyc]):
+                c = int(row[cyc])
+                self._next_cycle = max(self._next_cycle, c + 1)
+                if self._first_cycle is None:
+                    self._first_cycle = c
+            self._journal.append(row, problems)
+            self._rows.append(row)
+            self._problems.append(problems)
+        detail["rows_recovered"] = len(old.rows)
+        detail["events_recovered"] = len(old.events)
+        self.add_event({"time_s": self._last_time if old.rows else None, "kind": "downlink_recovered",
+                        "detail": detail})
+        self.flush()
+        if self._next_cycle:  # the new run's cycles continue after the recovered ones
+            self._state["next_cycle"] = max(int(self._state.get("next_cycle", 0)), self._next_cycle)
 
     # Sink protocol of the serve loop (flight_bundle.sink.Sink).
     def decision(self, record: Mapping[str, Any]) -> None:

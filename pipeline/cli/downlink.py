@@ -22,9 +22,22 @@ LayoutOpt = Annotated[
     list[Path] | None,
     typer.Option("--layout", help="Layout JSON, for when the meta packets were not received."),
 ]
+BundleOpt = Annotated[
+    list[Path] | None,
+    typer.Option("--bundle", help="Flight bundle (directory or .tar.zst) that flew: its layout "
+                                  "decodes the packets without their meta packets."),
+]
 
 
-def _decode(inputs: list[Path], layout: list[Path] | None):
+def _bundle_layout(path: Path):
+    from flight_bundle import load_bundle
+    from flight_bundle.downlink import config_for_bundle, layout_for_bundle
+
+    bundle = load_bundle(path)
+    return layout_for_bundle(bundle, config_for_bundle(bundle))
+
+
+def _decode(inputs: list[Path], layout: list[Path] | None, bundle: list[Path] | None = None):
     from pipeline.downlink.decode import decode
     from pipeline.downlink.meta import load_layout
 
@@ -33,7 +46,8 @@ def _decode(inputs: list[Path], layout: list[Path] | None):
         from schemas.errors import PacketError
 
         raise PacketError(f"downlink: no such input {missing}; give packet files or directories")
-    return decode(inputs, layouts=[load_layout(p) for p in layout or ()])
+    return decode(inputs, layouts=[load_layout(p) for p in layout or ()]
+                  + [_bundle_layout(p) for p in bundle or ()])
 
 
 @downlink_app.command("decode")
@@ -41,12 +55,13 @@ def decode_cmd(
     inputs: InputsArg,
     out_path: Annotated[Path, typer.Option("--out", help="Decision table (.parquet).")],
     layout: LayoutOpt = None,
+    bundle: BundleOpt = None,
 ) -> None:
     """Decode packets into one tidy Parquet table (+ events table and sidecar schema)."""
     from pipeline.downlink.decode import write_tables
 
     try:
-        decoded = _decode(inputs, layout)
+        decoded = _decode(inputs, layout, bundle)
     except PipelineError as exc:
         fail(exc)
     paths = write_tables(decoded, out_path)
@@ -54,26 +69,51 @@ def decode_cmd(
         f"decoded {decoded.packets} packets: {decoded.decisions.height} decision rows, "
         f"{decoded.events.height} events; {len(decoded.damaged)} damaged, "
         f"{len(decoded.gaps)} gaps, {decoded.duplicates} duplicates, "
-        f"{decoded.observation_unrecoverable} observations unrecoverable (telemetry lost) -> "
+        f"{decoded.observation_unrecoverable} observations unrecoverable (telemetry lost); "
+        f"{len(decoded.runs)} runs; rows lost: {_lost(decoded)}; refused onboard: "
+        f"{sum(n for _, n in decoded.refused)} -> "
         + ", ".join(str(p) for p in paths.values())
     )
+    for check in decoded.checks:
+        out.print(check)
+
+
+def _lost(d) -> str:
+    lost = d.lost_rows()
+    return ", ".join(f"{cause} {n}" for cause, n in sorted(lost.items())) if lost else "none counted"
 
 
 @downlink_app.command("report")
-def report_cmd(inputs: InputsArg, layout: LayoutOpt = None) -> None:
-    """Print sequence gaps, thinning, rejected packets and the onboard events as tables."""
+def report_cmd(inputs: InputsArg, layout: LayoutOpt = None, bundle: BundleOpt = None) -> None:
+    """Print rows lost per cause, refused records by reason, sequence gaps, thinning, rejected
+    packets and the onboard events as tables."""
     try:
-        d = _decode(inputs, layout)
+        d = _decode(inputs, layout, bundle)
     except PipelineError as exc:
         fail(exc)
     out.print(f"{d.packets} packets, {d.decisions.height} decision rows, "
               f"{d.events.height} events, {d.duplicates} duplicates, "
               f"{d.observation_unrecoverable} observations sent as residuals whose telemetry "
               "was lost (null in the table)")
-    gaps = Table("APID", "stream", "after seq", "before seq", "missing", "after time [s]",
+    runs = Table("run", "directory", title="Runs")
+    for i, r in enumerate(d.runs):
+        runs.add_row(str(i), r)
+    lost = Table("cause", "rows", "run", "stream", "detail", title=f"Rows not recovered ({_lost(d)})")
+    for x in d.losses:
+        if x.cause != "refused record":
+            lost.add_row(x.cause, str(x.rows), str(x.run), x.stream, x.detail)
+    refused = Table("rows", "reason (numbers as #)",
+                    title=f"Refused records ({sum(n for _, n in d.refused)} rows, in the table)")
+    for reason, n in d.refused:
+        refused.add_row(str(n), reason)
+    for table in (runs, lost, refused):
+        out.print(table)
+    for check in d.checks:
+        out.print(check)
+    gaps = Table("run", "APID", "stream", "after seq", "before seq", "missing packets", "after time [s]",
                  "before time [s]", title="Sequence gaps")
     for g in d.gaps:
-        gaps.add_row(f"0x{g.apid:03x}", g.stream, str(g.after_seq), str(g.before_seq),
+        gaps.add_row(str(g.run), f"0x{g.apid:03x}", g.stream, str(g.after_seq), str(g.before_seq),
                      str(g.missing), f"{g.after_time_s:.0f}", f"{g.before_time_s:.0f}")
     thin = Table("APID", "tier", "window first cycle", "records", "k", "kept", "thinned",
                  title="Thinning")

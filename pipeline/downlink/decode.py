@@ -26,6 +26,7 @@ import polars as pl
 import zstandard
 
 from flight_bundle.downlink import codec, wire
+from pipeline.downlink import losses as loss
 from pipeline.downlink import prefix_codes as downlink_prefix
 from pipeline.downlink.bodies import parse_bodies
 from pipeline.downlink.frames import column_name, restore_observation, rows_frame, stream_rows
@@ -37,6 +38,7 @@ from pipeline.downlink.packets import (
     PacketTable,
     iter_inputs,
     read_packets,
+    run_of,
     sequence_gaps,
     unique,
 )
@@ -74,9 +76,26 @@ class Decoded:
     duplicates: int = 0
     packets: int = 0
     observation_unrecoverable: int = 0  # residual rows whose telemetry never arrived
+    runs: list[str] = field(default_factory=list)  # the directories the packets came from
+    losses: list[loss.Loss] = field(default_factory=list)  # rows not recovered, per cause
+    refused: list[tuple[str, int]] = field(default_factory=list)  # (reason, rows) refused onboard
+    checks: list[str] = field(default_factory=list)  # meta packets against the given layouts
+
+    def lost_rows(self) -> dict[str, int]:
+        """Rows not recovered per cause (``refused record`` rows are in the table, not lost)."""
+        out: dict[str, int] = {}
+        for x in self.losses:
+            if x.cause != "refused record":
+                out[x.cause] = out.get(x.cause, 0) + x.rows
+        return out
 
     def report(self) -> dict[str, Any]:
         return {
+            "runs": self.runs,
+            "lost_rows": self.lost_rows(),
+            "losses": [asdict(x) for x in self.losses],
+            "refused": [{"reason": r, "rows": n} for r, n in self.refused],
+            "checks": self.checks,
             "packets": self.packets,
             "decision_rows": self.decisions.height,
             "event_rows": self.events.height,
@@ -116,11 +135,20 @@ def decode(
 ) -> Decoded:
     """Decode packet files (or in-memory ``(name, bytes)`` pairs); never raises on damage.
 
-    ``layouts``: layouts whose meta packets may not have been received (``--layout``).
+    ``layouts``: layouts whose meta packets may not have been received (``--layout``,
+    ``--bundle``); a meta packet is then a check: one announcing another layout on their APIDs
+    is listed in ``checks``. Packets are grouped in runs by the directory they come from (one
+    outbox per serve run): rows are de-duplicated and tiers joined per run, sequence gaps are
+    per run and APID.
     """
-    sources = list(packets_in or ()) + list(iter_inputs(inputs or ()))
+    inputs = list(inputs or ())
+    sources = list(packets_in or ()) + list(iter_inputs(inputs))
     table, damaged = read_packets(sources)
+    runs: list[str] = []
+    src_run = np.array([_index(runs, run_of(name)) for name in table.names], np.int64)
+    run_index = src_run[table.src] if len(table) else np.zeros(0, np.int64)
     known = {layout.layout_id: layout for layout in layouts}
+    given = dict(known)
     for j in np.flatnonzero(table.version != SCHEMA_VERSION).tolist():
         v = int(table.version[j])
         damaged.append(table.damaged(j, (
@@ -128,7 +156,9 @@ def decode(
             if v > SCHEMA_VERSION else
             f"schema version {v} is not the wire schema {SCHEMA_VERSION} this decoder reads")))
     current = np.flatnonzero(table.version == SCHEMA_VERSION)
-    known.update(read_meta(table, current))
+    announced = read_meta(table, current)
+    checks = _check_meta(given, announced)
+    known.update(announced)
     live, duplicates = unique(table, current)
     # every packet of a known layout on one of its APIDs; the rest are listed (input order)
     fits = np.zeros(len(live), bool)
@@ -146,19 +176,26 @@ def decode(
             why = f"foreign APID 0x{apid:03x} for layout 0x{lid:08x}"
         damaged.append(table.damaged(j, why))
     keep = live[fits]
-    gaps = sequence_gaps(table, keep, known)
+    gaps = [g for r in range(len(runs)) for g in sequence_gaps(table, keep[run_index[keep] == r], known, r)]
+    losses = loss.missing_layout_losses(
+        table, live[~fits & ~np.isin(table.layout_id[live], list(known))], run_index)
+    bad_seqs, unreadable = loss.damaged_by_run(damaged, runs)
     frames, events, thinning = [], [], []
     unrecoverable = 0
     columns: dict[str, dict[str, Any]] = {}
     dctx = wire.tier_decompressor()
-    for layout_id, layout in known.items():
-        mine = keep[table.layout_id[keep] == layout_id]
+    for (layout_id, layout), run in ((lo, r) for lo in known.items() for r in range(len(runs))):
+        mine = keep[(table.layout_id[keep] == layout_id) & (run_index[keep] == run)]
+        if not len(mine):
+            continue
         rows_of = []
+        seen: list[tuple[dict, str, set[int]]] = []  # per stream: its windows, name, damaged seqs
         for stream in layout.streams:
             rows = mine[table.apid[mine] == stream.apid]
             rows = rows[np.lexsort((table.seq[rows], table.time_s[rows]))]  # by time, then seq (stable)
             bodies, used, bad = _decompress(table, rows, dctx)
             damaged += bad
+            bad_here = bad_seqs.get((run, stream.apid), set()) | {d.seq for d in bad}
             for f in stream.fields:
                 columns.setdefault(column_name(f), {"field": f.name, "unit": f.unit, "tier": stream.tier,
                                                      "step": f.step, "kind": f.kind,
@@ -171,7 +208,11 @@ def decode(
                                       codes)
             damaged += [table.damaged(used[k], why) for k, why in bad]
             if bulk is None:
+                seen.append(({}, f"tier {stream.tier}", bad_here | {int(table.seq[j]) for j in used.tolist()}))
                 continue
+            parsed = np.delete(used, [k for k, _ in bad]) if bad else used
+            seen.append((loss.windows_of(bulk, table.seq[parsed]), f"tier {stream.tier}",
+                         bad_here | {int(table.seq[used[k]]) for k, _ in bad}))
             windows: dict[int, Thinning] = {}
             for j in np.flatnonzero(bulk.k > 1):
                 w = windows.get(int(bulk.window_first_cycle[j]))
@@ -181,28 +222,57 @@ def decode(
                     int(bulk.window_records[j]), int(bulk.k[j]), kept)
             thinning += windows.values()
             rows_of.append(stream_rows(stream, bulk))
+        every = {f: w[0] for ws, _, _ in seen for f, w in ws.items()}
+        for ws, name, bad_here in seen:
+            losses += loss.stream_losses(ws, every, name, run, bad_here, run in unreadable)
         unrecoverable += restore_observation(layout, rows_of)
-        tier_frames = [rows_frame(r, layout_id) for r in rows_of]
+        tier_frames = [rows_frame(r, layout_id, run) for r in rows_of]
         if tier_frames:
             same = all(np.array_equal(r.cycles, rows_of[0].cycles) for r in rows_of)
             if same:  # every tier holds the same cycles in the same order: no join needed
-                joined = pl.concat([tier_frames[0]] + [f.drop("cycle") for f in tier_frames[1:]],
+                joined = pl.concat([tier_frames[0]] + [f.drop("cycle", "run") for f in tier_frames[1:]],
                                    how="horizontal")
             else:
                 joined = tier_frames[0]
                 for f in tier_frames[1:]:
-                    joined = joined.join(f, on="cycle", how="full", coalesce=True)
+                    joined = joined.join(f.drop("run"), on="cycle", how="full", coalesce=True)
+                joined = joined.with_columns(pl.col("run").fill_null(run))
             frames.append(joined)
-        events += _events([table.packet(j) for j in mine[table.apid[mine] == layout.events_apid].tolist()], damaged)
+        events += [(*e, run) for e in _events(
+            [table.packet(j) for j in mine[table.apid[mine] == layout.events_apid].tolist()], damaged)]
     decisions = pl.concat(frames, how="diagonal_relaxed") if frames else pl.DataFrame()
     if "time [s]" in decisions.columns and not _in_order(decisions):
         decisions = decisions.sort(["time [s]", "cycle"], nulls_last=True)
     events_df = pl.DataFrame(events, schema={"time [s]": pl.Float64, "kind": pl.String,
                                              "detail": pl.String, "apid": pl.Int64,
-                                             "seq": pl.Int64}, orient="row")
+                                             "seq": pl.Int64, "run": pl.Int64}, orient="row")
+    losses += loss.recovered_losses(events_df) + loss.journal_losses(inputs, runs)
+    refused_rows, reasons = loss.refused(decisions)
     return Decoded(decisions, events_df, dict(known),
                    [{"name": k, **v} for k, v in columns.items()], damaged, gaps, thinning,
-                   duplicates, len(table), unrecoverable)
+                   duplicates, len(table), unrecoverable, runs, losses + refused_rows, reasons, checks)
+
+
+def _index(items: list[str], item: str) -> int:
+    """The index of ``item`` in ``items``, appended when new (runs in input order)."""
+    if item not in items:
+        items.append(item)
+    return items.index(item)
+
+
+def _check_meta(given: dict[int, PacketLayout], announced: dict[int, PacketLayout]) -> list[str]:
+    """The meta packets against the layouts the ground was given (``--bundle``, ``--layout``)."""
+    out = []
+    for lid, layout in announced.items():
+        if lid in given:
+            out.append(f"meta packets of layout 0x{lid:08x} agree with the given layout")
+            continue
+        clash = [g for g in given.values() if set(g.apids) & set(layout.apids)]
+        for g in clash:
+            out.append(f"meta packets announce layout 0x{lid:08x} (mission {layout.mission!r}) on APIDs "
+                       f"the given layout 0x{g.layout_id:08x} (mission {g.mission!r}) uses: they "
+                       "disagree (another bundle flew); its packets are decoded by the meta packets' layout")
+    return out
 
 
 def _in_order(df: pl.DataFrame) -> bool:

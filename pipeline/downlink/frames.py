@@ -185,7 +185,7 @@ def _span(idx) -> slice | np.ndarray:
     return idx
 
 
-def rows_frame(r: Rows, layout_id: int) -> pl.DataFrame:
+def rows_frame(r: Rows, layout_id: int, run: int = 0) -> pl.DataFrame:
     stream = r.stream
     series = [_column(f, r.ints[:, c], r.null[:, c], r.special[c], inplace=True)
               for c, f in enumerate(stream.fields)]  # r.ints is not read after its frame
@@ -199,6 +199,7 @@ def rows_frame(r: Rows, layout_id: int) -> pl.DataFrame:
     series.append(pl.Series(f"thin_k.t{stream.tier}", r.ks, dtype=pl.Int32))
     if stream.tier == 0:
         series.append(pl.Series("layout_id", np.full(len(r.ints), layout_id, np.int64)))
+    series.append(pl.Series("run", np.full(len(r.ints), run, np.int64)))
     return pl.DataFrame(series)
 
 

@@ -56,6 +56,7 @@ class Gap:
     missing: int
     after_time_s: float
     before_time_s: float
+    run: int = 0  # index into Decoded.runs: the directory the packets came from
 
 
 def iter_inputs(inputs: Iterable[Path | str]) -> Iterable[tuple[str, bytes]]:
@@ -272,7 +273,12 @@ def unique(table: PacketTable, rows: np.ndarray) -> tuple[np.ndarray, int]:
     return rows[~drop], int(drop.sum())
 
 
-def sequence_gaps(table: PacketTable, rows: np.ndarray, known: dict) -> list[Gap]:
+def run_of(name: str) -> str:
+    """The run a packet belongs to: the directory its file is in (one outbox per serve run)."""
+    return str(Path(name).parent)
+
+
+def sequence_gaps(table: PacketTable, rows: np.ndarray, known: dict, run: int = 0) -> list[Gap]:
     names = {}
     for L in known.values():
         names.update({s.apid: f"tier {s.tier}" for s in L.streams})
@@ -282,4 +288,4 @@ def sequence_gaps(table: PacketTable, rows: np.ndarray, known: dict) -> list[Gap
     apid, seq, t = apid[order], seq[order], t[order]
     jump = np.flatnonzero((apid[1:] == apid[:-1]) & ((seq[1:] - seq[:-1]) % wire.SEQ_MODULO > 1))
     return [Gap(int(apid[j]), names.get(int(apid[j]), "?"), int(seq[j]), int(seq[j + 1]),
-                int((seq[j + 1] - seq[j]) % wire.SEQ_MODULO) - 1, float(t[j]), float(t[j + 1])) for j in jump]
+                int((seq[j + 1] - seq[j]) % wire.SEQ_MODULO) - 1, float(t[j]), float(t[j + 1]), run) for j in jump]

@@ -353,11 +353,15 @@ def telemetry_steps() -> str:
 
 
 def files() -> str:
+    from flight_bundle.downlink.journal import JOURNAL_FILE
+
     rows = [["outbox", "`<counter>_<apid>_<seq>.pkt`", "one packet; counter 9+ decimal digits, "
              "APID 3 lowercase hex digits, sequence count 5 decimal digits (e.g. "
              f"`{_packet_name(1, 0x100, 0)}`)"],
             ["outbox", "`.tmp-<name>`", "a packet being written (renamed when complete)"],
             *[["outbox", f"`{n}`", "encoder state slot (counts), written in turn"] for n in SLOT_FILES],
+            ["outbox", f"`{JOURNAL_FILE}`", "write-ahead of the open window (rows and events queued since "
+             "the last flush; read back at the next start, removed at a clean shutdown)"],
             ["bundle", f"`{CODES_FILE}`", "trained prefix codes `{field: [length per class]}`"]]
     return table(["where", "name", "content"], rows)
 
