@@ -92,3 +92,23 @@ def test_sigterm_flushes_the_open_window(built, tmp_path):
     d = decode([outbox])
     assert d.decisions.height == M and d.lost_rows() == {} and not d.gaps
     assert not (outbox / JOURNAL_FILE).exists()
+    # the meta packets lost: the bundle that flew gives the layout; without it, the rows are
+    # reported undecodable with their count
+    from typer.testing import CliRunner
+
+    from pipeline.cli.app import app
+
+    (layout,) = d.layouts.values()
+    bare = tmp_path / "no-meta"
+    bare.mkdir()
+    for f in outbox.glob("*.pkt"):
+        if int(f.name.split("_")[1], 16) != layout.meta_apid:
+            (bare / f.name).write_bytes(f.read_bytes())
+    run = CliRunner().invoke
+    r = run(app, ["downlink", "decode", str(bare), "--out", str(tmp_path / "d.parquet"), "--bundle",
+                  str(built.directory)])
+    assert r.exit_code == 0, r.output
+    assert f"{M} decision rows" in r.output and "rows lost: none counted" in r.output
+    r = run(app, ["downlink", "report", str(bare)])
+    assert r.exit_code == 0, r.output
+    assert "missing layout" in r.output and f"missing layout {M}" in r.output.replace("\n", " ")
