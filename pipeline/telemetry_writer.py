@@ -80,7 +80,16 @@ def units_of(mission: MissionConfig) -> dict[str, str]:
 def rollout_records(
     mission: MissionConfig, seed: int, duration_s: float, policy: Any = None
 ) -> list[dict[str, float]]:
-    """Records of a seeded twin episode: one at reset, then one per decision step.
+    """Records of a seeded twin episode: one at reset, then one per decision step (see
+    :func:`rollout`, which also says why an episode ended before ``duration_s``)."""
+    return rollout(mission, seed, duration_s, policy)[0]
+
+
+def rollout(
+    mission: MissionConfig, seed: int, duration_s: float, policy: Any = None
+) -> tuple[list[dict[str, float]], str | None]:
+    """Records of a seeded twin episode, and why it stopped before ``duration_s`` (None when
+    it ran the whole duration): the twin ends an episode at a failure.
 
     Args:
         mission: The mission.
@@ -96,14 +105,21 @@ def rollout_records(
     rng = np.random.default_rng(seed)
     records = [telemetry_record(env.unwrapped.state, mission)]
     n_actions = len(mission.action_spec.actions)
+    stopped = None
     while True:
         action = policy.act(obs) if policy is not None else int(rng.integers(n_actions))
-        obs, _, terminated, truncated, _ = env.step(action)
+        obs, _, terminated, truncated, info = env.step(action)
         records.append(telemetry_record(env.unwrapped.state, mission))
+        if terminated:
+            t = getattr(env.unwrapped.state, "sim_time_s", None)
+            when = f"at t = {t:.0f} s of {duration_s:.0f} s" if t is not None else f"after {len(records)} records"
+            stopped = (f"the spacecraft failed {when} ({info.get('failure')}) under "
+                       f"{'the policy' if policy is not None else 'random actions'}: the twin ends an "
+                       "episode at a failure (fly a bundle's policy with --bundle, or another --seed)")
         if terminated or truncated:
             break
     env.close()
-    return records
+    return records, stopped
 
 
 def write_telemetry(path: Path, mission: MissionConfig, records: list[dict[str, float]]) -> Path:

@@ -47,7 +47,7 @@ def telemetry(
     ] = None,
 ) -> None:
     """Write a twin rollout as telemetry, in the mission's own column names and units."""
-    from pipeline.telemetry_writer import rollout_records, write_telemetry
+    from pipeline.telemetry_writer import rollout, write_telemetry
     from schemas.loader import load_mission
 
     try:
@@ -57,10 +57,15 @@ def telemetry(
             from flight_bundle import load_bundle
 
             policy = load_bundle(bundle).policy
-        records = rollout_records(config, seed, days * DAY_S, policy)
+        records, stopped = rollout(config, seed, days * DAY_S, policy)
         path = write_telemetry(out_file, config, records)
     except PipelineError as exc:
         fail(exc)
+    if stopped:
+        out.print(f"[yellow]stopped early[/] {path}: {len(records)} records of the "
+                  f"{days * DAY_S / config.episode.decision_interval + 1:.0f} asked for, "
+                  f"{len(records[0])} columns: {stopped}")
+        return
     out.print(f"[green]ok[/] {path}: {len(records)} records, {len(records[0])} columns")
 
 

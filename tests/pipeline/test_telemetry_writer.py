@@ -114,3 +114,26 @@ def test_sun_sensor_columns_read_zero_in_umbra():
         assert [telemetry_record(s, sixu)[c] for c in cols] == [0.0, 0.0, 0.0]
     for s in lit:
         np.testing.assert_allclose([telemetry_record(s, sixu)[c] for c in cols], s.sun_B)
+
+
+def test_a_rollout_that_stops_early_says_why_and_the_cli_does_not_say_ok(lime, tmp_path):
+    from typer.testing import CliRunner
+
+    from pipeline.cli.app import app
+    from pipeline.telemetry_writer import rollout
+
+    day = 86400.0
+    for seed in range(4):  # random actions end most days at a failure; find one that does
+        records, stopped = rollout(lime, seed, day)
+        if stopped:
+            break
+    else:
+        pytest.skip("no seed stopped early")
+    assert len(records) < day / lime.episode.decision_interval + 1
+    assert "failed at t = " in stopped and "random actions" in stopped
+    r = CliRunner().invoke(app, ["telemetry", "missions/lime.yaml", "--out", str(tmp_path / "t.csv"),
+                                 "--seed", str(seed), "--days", "1"])
+    assert r.exit_code == 0, r.output
+    assert "stopped early" in r.output and " ok " not in f" {r.output} " and f"{len(records)} records" in r.output
+    full, none = rollout(lime, seed, 600.0)  # two decisions: no failure that soon
+    assert none is None and len(full) == 3
