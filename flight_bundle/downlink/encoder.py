@@ -106,6 +106,7 @@ class Encoder:
         self._cycle_offset: int | None = None
         self._next_cycle = 0
         self._last_time = 0.0
+        self._decided = False  # a decision was queued: _last_time is mission time
         self._pending_bytes = 0
         self._slots = StateSlots(self.outbox, fsync)
         self._state = _past_outbox(self._slots.load(), self.outbox)
@@ -128,6 +129,11 @@ class Encoder:
         t = float(t) if isinstance(t, int | float) and math.isfinite(t) else self._last_time
         self._roll_window(t)
         self._last_time = t
+        if not self._decided:
+            self._decided = True
+            for e in self._events:  # queued before any decision: the first decision's time
+                if e.get("time_s") is None:
+                    e["time_s"] = t
         c = record.get("cycle")
         if isinstance(c, int) and not isinstance(c, bool):
             if self._cycle_offset is None:
@@ -188,9 +194,17 @@ class Encoder:
             s.n = len(rows)
             s.problems = list(self._problems) if s.has_problems else []
 
-    def add_event(self, event: Mapping[str, Any]) -> None:
-        """Queue one event record ``{"time_s", "kind", "detail"}``; events are never thinned."""
+    def add_event(self, event: Mapping[str, Any], restamp: bool = True) -> None:
+        """Queue one event record ``{"time_s", "kind", "detail"}``; events are never thinned.
+
+        The downlink has one time base, the decisions' (mission time): the event's own
+        ``time_s`` (the sender's clock) is kept as ``clock_s`` and ``time_s`` becomes the time
+        of the last decision queued before it (of the window's first one when none was).
+        """
         event = dict(event)
+        if restamp:
+            event["clock_s"] = event.get("time_s")
+            event["time_s"] = self._last_time if self._decided else None
         journal = getattr(self, "_journal", None)  # None while __init__ announces
         if journal is not None:
             journal.append_event(event)
@@ -250,7 +264,7 @@ class Encoder:
         if old is None or (not old.rows and not old.events and not old.torn_bytes and old.note is None):
             return
         for e in old.events:
-            self.add_event(e)
+            self.add_event(e, restamp=False)
         detail: dict[str, Any] = {"rows_recovered": 0, "torn_bytes": old.torn_bytes,
                                   "rows_lost": 1 if old.torn_bytes else 0, "cause": "crash"}
         if old.note is not None or old.layout_id != self.layout_id or old.width != self._flat_width:

@@ -245,7 +245,8 @@ def decode(
         decisions = decisions.sort(["time [s]", "cycle"], nulls_last=True)
     events_df = pl.DataFrame(events, schema={"time [s]": pl.Float64, "kind": pl.String,
                                              "detail": pl.String, "apid": pl.Int64,
-                                             "seq": pl.Int64, "run": pl.Int64}, orient="row")
+                                             "seq": pl.Int64, "onboard clock [s]": pl.Float64,
+                                             "run": pl.Int64}, orient="row")
     losses += loss.recovered_losses(events_df) + loss.journal_losses(inputs, runs)
     refused_rows, reasons = loss.refused(decisions)
     return Decoded(decisions, events_df, dict(known),
@@ -317,8 +318,10 @@ def _events(packets: list[Packet], damaged: list[Damaged]) -> list[tuple]:
             for line in text.splitlines():
                 e = json.loads(line)
                 t = e.get("time_s")
+                c = e.get("clock_s")
                 rows.append((float(t) if isinstance(t, int | float) else None, str(e.get("kind")),
-                             json.dumps(e.get("detail"), sort_keys=True), p.apid, p.seq))
+                             json.dumps(e.get("detail"), sort_keys=True), p.apid, p.seq,
+                             float(c) if isinstance(c, int | float) else None))
         except Exception as exc:  # noqa: BLE001
             damaged.append(Damaged(p.source, p.offset, len(p.raw), p.apid, p.seq,
                                    f"payload damaged: {exc}"))

@@ -234,3 +234,18 @@ def test_journal_reader_never_raises_on_damage(tmp_path):
         p.write_bytes(head + bytes(rng.integers(0, 256, int(rng.integers(0, 300)), dtype=np.uint8)))
         rec = read_journal(p)
         assert rec is None or rec.torn_bytes >= 0
+
+
+def test_events_are_in_the_decisions_time_base(kit, tmp_path):
+    layout, records = kit
+    enc = Encoder(CONFIG, tmp_path, layout, fsync=False)
+    enc.add_event({"time_s": 1.7e9, "kind": "start", "detail": {}})  # before any decision
+    for r in records[:10]:
+        enc.add_decision(r)
+        enc.add_event({"time_s": 1.7e9 + r["cycle"], "kind": "command", "detail": {}})
+    enc.close()
+    d = decode([tmp_path])
+    ev = d.events.sort("onboard clock [s]")
+    times = d.decisions["time [s]"].to_list()
+    assert ev["time [s]"].to_list() == pytest.approx([times[0]] + times)  # mission time, not Unix
+    assert ev["onboard clock [s]"].to_list() == [1.7e9] + [1.7e9 + i for i in range(10)]

@@ -19,7 +19,7 @@ import zstandard
 
 from flight_bundle.downlink.encoder import Encoder
 from pipeline.downlink.decode import decode
-from schemas.packet import FieldSpec, PacketConfig, PacketLayout, StreamLayout
+from schemas.packet import SCHEMA_VERSION, FieldSpec, PacketConfig, PacketLayout, StreamLayout
 from schemas.specs import FeatureComponent, ObservationSpec
 from schemas.telemetry import TranslatorColumn, TranslatorConfig
 from tests.pipeline.downlink import spec_tables
@@ -240,7 +240,7 @@ def test_the_worked_example_decodes_by_following_the_spec():
     (tier,) = [p for p in read.values() if p["apid"] == 0x100]
     assert _hex_of(_section("example-hex")) == packets[next(n for n in packets if "_100_" in n)]
     for p in (meta, tier):
-        assert (p["version"], p["type"], p["secondary"], p["schema"]) == (0, 0, 1, 9)
+        assert (p["version"], p["type"], p["secondary"], p["schema"]) == (0, 0, 1, SCHEMA_VERSION)
     layout = _layout([meta])
     shown = re.search(r"```json\n(.*?)\n```", _section("example-layout"), re.S)[1]
     assert json.loads(shown) == layout
