@@ -114,6 +114,7 @@ class Encoder:
             self.add_event({"time_s": None, "kind": "downlink_state", "detail": note})
         self._announce()
         self._journal = Journal(self.outbox, self.layout_id, self._flat_width)
+        self._journal_note: str | None = None
         self._recover(read_journal(self.outbox / JOURNAL_FILE))
 
     # -- public API -----------------------------------------------------------------------
@@ -159,6 +160,8 @@ class Encoder:
             row = self._slow_row(record, c, probs, obs, tlm)
         problems = _problems(get("problems"))
         self._journal.append(row, problems)
+        if self._journal.failed is not None:
+            self._journal_failed()
         self._rows.append(row)
         self._problems.append(problems)
         if len(self._rows) >= 0xFFFF:
@@ -249,6 +252,16 @@ class Encoder:
         self.flush()
         self._journal.close(remove=True)
         self._slots.close()
+
+    def _journal_failed(self) -> None:
+        """Say once per failure spell that the open window is held in memory only."""
+        why = self._journal.failed
+        if why != self._journal_note:
+            self._journal_note = why
+            self._events.append({"time_s": self._last_time if self._decided else None, "clock_s": None,
+                                 "kind": "downlink_state",
+                                 "detail": f"write-ahead failed ({why}): the open window is held in "
+                                           "memory only until the next flush"})
 
     def _recover(self, old: Any) -> None:
         """Start the write-ahead; a journal left by a crash is sent first, as a window of its own.

@@ -120,11 +120,18 @@ class Journal:
         self._head = HEAD.pack(MAGIC, layout_id, width)
         self._fd: int | None = None
         self.rows = 0
+        #: Why the last append failed (a full or read-only outbox), None while appends work:
+        #: the window is then held in memory only (the encoder says so in an event).
+        self.failed: str | None = None
 
     def open(self) -> None:
-        """Start an empty journal (after what the old one held was taken back)."""
-        self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
-        os.write(self._fd, self._head)
+        """Start an empty journal (after what the old one held was taken back); a failure is
+        noted in :attr:`failed` (the encoder runs on without a write-ahead)."""
+        try:
+            self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+            os.write(self._fd, self._head)
+        except OSError as exc:
+            self.failed = f"{self.path}: {exc}"
         self.rows = 0
 
     def append(self, row: list, problems: list[str]) -> None:
@@ -135,20 +142,33 @@ class Journal:
             payload = array("d", [_number(v) for v in row]).tobytes()
         if problems:
             payload += json.dumps(problems).encode()
-        os.write(self._fd, ENTRY.pack(len(payload), zlib.crc32(payload)) + payload)
-        self.rows += 1
+        self._put(ENTRY.pack(len(payload), zlib.crc32(payload)) + payload)
 
     def append_event(self, event: dict) -> None:
         """One queued event (JSON; what JSON cannot hold is written as its text)."""
         payload = json.dumps(event, default=str).encode()[:MAX_ENTRY]
-        os.write(self._fd, ENTRY.pack(len(payload) | EVENT_BIT, zlib.crc32(payload)) + payload)
-        self.rows += 1
+        self._put(ENTRY.pack(len(payload) | EVENT_BIT, zlib.crc32(payload)) + payload)
+
+    def _put(self, entry: bytes) -> None:
+        """Append one entry; a failing write is noted in :attr:`failed`, never raised (the
+        record stays queued in memory)."""
+        try:
+            if self._fd is None:
+                raise OSError(f"{self.path}: not open")
+            os.write(self._fd, entry)
+            self.rows += 1
+            self.failed = None
+        except OSError as exc:
+            self.failed = f"{self.path}: {exc}"
 
     def clear(self) -> None:
         """The window's packets exist: the journal holds nothing any more."""
-        if self.rows:
-            os.ftruncate(self._fd, HEAD.size)
-            os.lseek(self._fd, HEAD.size, os.SEEK_SET)
+        if self.rows and self._fd is not None:
+            try:
+                os.ftruncate(self._fd, HEAD.size)
+                os.lseek(self._fd, HEAD.size, os.SEEK_SET)
+            except OSError as exc:
+                self.failed = f"{self.path}: {exc}"
             self.rows = 0
 
     def close(self, remove: bool) -> None:

@@ -8,6 +8,7 @@ together, a clock stepping back, refused records, a read-only outbox.
 
 from __future__ import annotations
 
+import errno
 import os
 
 import numpy as np
@@ -209,21 +210,31 @@ def test_refused_records_are_counted_by_reason_and_make_no_gap(lime, tmp_path):
     assert [(x.cause, x.rows) for x in d.losses] == [("refused record", 10)]
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into a read-only directory")
-def test_a_read_only_outbox_raises_a_named_error_and_keeps_the_window(lime, tmp_path):
-    enc = Encoder(CONFIG, tmp_path, _layout(lime), fsync=False)
-    for r in _records(lime, 10):
+def _full(*_args, **_kw):
+    raise OSError(errno.ENOSPC, "No space left on device")
+
+
+def test_a_full_outbox_keeps_the_window_and_says_why(kit, tmp_path, monkeypatch):
+    layout, records = kit
+    enc = Encoder(CONFIG, tmp_path, layout, fsync=False)
+    for r in records[:5]:
         enc.add_decision(r)
-    os.chmod(tmp_path, 0o500)
-    try:
-        with pytest.raises(OSError):
-            enc.flush()
-    finally:
-        os.chmod(tmp_path, 0o700)
-    assert len(read_journal(tmp_path / JOURNAL_FILE).rows) == 10  # still in the write-ahead
-    enc.close()
+    monkeypatch.setattr("flight_bundle.downlink.journal.os.write", _full)  # the write-ahead fails
+    for r in records[5:10]:
+        enc.add_decision(r)  # never raises: the rows stay queued in memory
+    monkeypatch.undo()
+    monkeypatch.setattr("flight_bundle.downlink.encoder.os.replace", _full)  # the packets fail
+    with pytest.raises(OSError, match="No space left"):
+        enc.flush()  # the serve loop counts it (sink_errors) and goes on
+    assert len(read_journal(tmp_path / JOURNAL_FILE).rows) == 5  # the five written before
+    monkeypatch.undo()
+    for r in records[10:12]:
+        enc.add_decision(r)
+    enc.close()  # space again: everything queued goes out
     d = decode([tmp_path])
-    assert d.decisions.height == 10 and d.lost_rows() == {}
+    assert d.decisions.height == 12 and d.lost_rows() == {}
+    notes = d.events.filter(d.events["kind"] == "downlink_state")["detail"].to_list()
+    assert len(notes) == 1 and "write-ahead failed" in notes[0] and "No space left" in notes[0]
 
 
 def test_journal_reader_never_raises_on_damage(tmp_path):
