@@ -62,8 +62,20 @@ class Translation:
     signals: dict[str, np.ndarray]
 
 
-def _norm_unit(unit: str) -> str:
-    return "".join(str(unit).split()).replace("^", "**")
+#: Unit strings already normalised: records repeat the same few, every cycle.
+_NORMALISED: dict[str, str] = {}
+
+
+def _norm_unit(unit: object) -> str:
+    """A unit string without spaces and with ``**`` for powers (cached for strings)."""
+    if not isinstance(unit, str):
+        return "".join(str(unit).split()).replace("^", "**")
+    hit = _NORMALISED.get(unit)
+    if hit is None:
+        if len(_NORMALISED) >= 1024:  # a hostile stream of unit strings must not grow it
+            _NORMALISED.clear()
+        hit = _NORMALISED[unit] = "".join(unit.split()).replace("^", "**")
+    return hit
 
 
 def dcm_from_rpy_columns(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> list[np.ndarray]:
@@ -262,6 +274,7 @@ class Translator:
         self.config = config
         self.spec = spec
         self._columns = config.columns
+        self._units = {col.column: _norm_unit(col.unit) for col in config.columns}
         self._slots: dict[str, tuple[str, int, int]] = {}  # signal -> (name, index, components)
         for col in config.columns:
             name, _, rest = col.signal.partition("[")
@@ -334,7 +347,7 @@ class Translator:
                 continue
             if units is not None and col.column in units:
                 said = _norm_unit(units[col.column])
-                if said != _norm_unit(col.unit):
+                if said != self._units[col.column]:
                     problems.append(
                         f"column {col.column!r} ({col.signal}): the record says its unit is "
                         f"{units[col.column]!r}, the bundle expects {col.unit or 'dimensionless'!r}"
