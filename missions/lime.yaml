@@ -218,7 +218,7 @@ downlink:
   max_packet_bytes: 4096     # a 6 h window of one tier fits one packet (1024 B: +16 % bytes)
   byte_budget_per_pass: 200000
   pass_interval: "6 h"
-  zstd_level: 7              # with the shipped dictionary 3.4 % fewer bytes than 3, ~3 us/record more
+  zstd_level: 7              # a little smaller than the default 3 for a little more CPU (benchmarks/downlink.py)
   time_precision: "1 ms"
   # Steps an operator accepts: probabilities to 0.1 %; GPS to 10 m and 1 cm/s (the receiver's
   # own noise is larger); wheel tachometers to 0.1 rpm; the rest as the sensors resolve.
