@@ -89,22 +89,16 @@ def validation_summary(validate_dir: Path | None, force: bool) -> ValidationSumm
     )
 
 
-def _update_key_digest() -> str | None:
-    """sha256 of the ground public key the bundle would embed (None before one exists).
+def _update_key_digest() -> str:
+    """sha256 of the ground public key the bundle will embed.
 
     Part of the stage's key, so a new ground key rebuilds the bundle rather than reusing one
-    that ships the old public key.
+    that ships the old public key. On a fresh clone the key pair is made here, before the first
+    key is computed, so the run that makes it and the next one agree on the key.
     """
-    import os
+    from pipeline.signing import public_key_for_bundle
 
-    from flight_bundle.updates.signature import PUBLIC_KEY_FILE
-    from pipeline.signing import DEFAULT_KEY_DIR, KEY_DIR_ENV
-
-    path = Path(os.environ.get(KEY_DIR_ENV) or DEFAULT_KEY_DIR) / PUBLIC_KEY_FILE
-    try:
-        return hashlib.sha256(path.read_bytes()).hexdigest()
-    except OSError:
-        return None
+    return hashlib.sha256(public_key_for_bundle().encode()).hexdigest()
 
 
 class BundleStage:

@@ -110,6 +110,8 @@ def test_config_key_follows_the_ground_signing_key(lime, key_dir):
     from pipeline.signing import keygen
 
     stage = BundleStage()
-    before = stage.config_key(lime)
-    keygen(key_dir)
-    assert stage.config_key(lime) != before
+    first = stage.config_key(lime)  # a fresh key dir: the key pair is made for it
+    assert (key_dir / "update_key.secret").exists()
+    assert stage.config_key(lime) == first  # so the next run's key is the same
+    keygen(key_dir, overwrite=True)
+    assert stage.config_key(lime) != first
