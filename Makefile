@@ -18,7 +18,7 @@ $(BIN)/.installed: pyproject.toml
 	touch $@
 
 $(BIN)/.installed-dev: $(BIN)/.installed
-	$(BIN)/pip install -q -e ".[ground,dev,ray,basilisk]"
+	$(BIN)/pip install -q -e ".[ground,dev,ray,basilisk,satnogs]"
 	touch $@
 
 install: $(BIN)/.installed
