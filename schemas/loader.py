@@ -175,8 +175,10 @@ def _valid_model_path(key: str) -> tuple[bool, str]:
     """Whether a dotted override key names a mission field; if not, a did-you-mean hint."""
     parts = key.split(".")
     model: Any = MissionConfig
+    mapping_key = False  # the next part is a key of a dict of models (a name the file chooses)
     for i, part in enumerate(parts):
-        if part.isdigit():
+        if part.isdigit() or mapping_key:
+            mapping_key = False
             continue
         if not (isinstance(model, type) and issubclass(model, BaseModel)):
             return True, ""  # inside a dict or list of plain values: let validation judge
@@ -187,7 +189,11 @@ def _valid_model_path(key: str) -> tuple[bool, str]:
             hint = f"; did you mean {'.'.join([*parts[:i], close[0]])!r}?" if close else ""
             where = f" under {prefix!r}" if prefix else ""
             return False, f"unknown key {part!r}{where}{hint}"
-        model = _unwrap(fields[part].annotation) or typing.Any
+        annotation = fields[part].annotation
+        mapping_key = typing.get_origin(annotation) is dict or any(
+            typing.get_origin(arg) is dict for arg in typing.get_args(annotation)
+        )
+        model = _unwrap(annotation) or typing.Any
     return True, ""
 
 

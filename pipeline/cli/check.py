@@ -1,18 +1,95 @@
-"""``pipeline check MISSION [OVERRIDES]``: validate a mission file and print it with units."""
+"""``pipeline check MISSION [OVERRIDES]``: validate a mission file, print it with units, and
+tell the mission's story (orbit, power and momentum per action, ranges the twin would break)."""
 
 from __future__ import annotations
 
+import math
+from typing import Annotated
+
 import typer
+from rich.console import Console
+from rich.measure import Measurement
+from rich.table import Table
 
 from pipeline.cli.common import MissionArg, OverridesArg, fail, out
 from schemas.errors import PipelineError
 
 app = typer.Typer()
 
+#: Widest a piped table is drawn; longer values fold inside their cell.
+MAX_PIPED_WIDTH = 160
+
+
+def _fitted(console: Console, renderable) -> Console:
+    """``console`` itself on a terminal; piped, a console as wide as the content (up to
+    ``MAX_PIPED_WIDTH``), so a table is not folded into a column of wrapped lines at the
+    default width."""
+    if console.is_terminal:
+        return console
+    width = Measurement.get(console, console.options.update(width=10_000), renderable).maximum
+    return Console(file=console.file, width=min(MAX_PIPED_WIDTH, max(80, width)), no_color=True,
+                   highlight=False)
+
+
+def _print(renderable) -> None:
+    _fitted(out, renderable).print(renderable)
+
+
+def _pct(x: float) -> str:
+    return "n/a" if not math.isfinite(x) else f"{100 * x:.1f} %"
+
+
+def story_lines(story) -> list[str]:
+    """The orbit in three lines."""
+    o = story.orbit
+    sso = "sun-synchronous" if o.sun_synchronous else "not sun-synchronous"
+    return [
+        f"orbit    {o.perigee_km:.0f} x {o.apogee_km:.0f} km, {o.inclination_deg:.1f} deg, "
+        f"period {o.period_s / 60:.1f} min, node drift {o.node_drift_deg_day:+.3f} deg/day ({sso})",
+        f"         ascending node at {o.ltan_h:04.1f} h local time at the epoch; beta "
+        f"{o.beta_deg[0]:+.1f} deg ({o.beta_deg[1]:+.1f} .. {o.beta_deg[2]:+.1f} over "
+        f"{o.days:g} days)",
+        f"         eclipse {_pct(o.eclipse_fraction[0])} of an orbit ({_pct(o.eclipse_fraction[1])}"
+        f" .. {_pct(o.eclipse_fraction[2])}), longest {o.longest_eclipse_s / 60:.1f} min",
+    ]
+
+
+def budget_table(story) -> Table:
+    """Each action held alone: power, depth of discharge, momentum."""
+    table = Table(title="each action held alone (native fast twin, half-full battery, still "
+                        "wheels, 3 orbits)", title_justify="left")
+    for name in ("action", "net power, orbit avg", "in eclipse", "DoD, longest eclipse",
+                 "wheel build-up / orbit", "held alone"):
+        table.add_column(name, justify="left" if name in ("action", "held alone") else "right",
+                         no_wrap=True)
+    for b in story.budgets:
+        eclipse = "n/a" if not math.isfinite(b.eclipse_power_W) else f"{b.eclipse_power_W:+.2f} W"
+        table.add_row(b.action, f"{b.net_power_W:+.2f} W", eclipse, _pct(b.longest_eclipse_dod),
+                      f"{100 * b.wheel_growth_per_orbit:+.1f} %", b.failure or "survives")
+    return table
+
+
+def warning_lines(story) -> list[str]:
+    """What the file says or declares that the twin contradicts."""
+    lines = [f"warning: {w}" for w in story.orbit.warnings]
+    for r in story.ranges:
+        unit = f" {r.unit}" if r.unit else ""
+        lines.append(
+            f"warning: telemetry.columns.{r.column}: valid_range [{r.declared[0]:g}, "
+            f"{r.declared[1]:g}]{unit} is narrower than what the twin writes in a day "
+            f"({r.produced[0]:.4g} .. {r.produced[1]:.4g}{unit}): such records would be refused"
+        )
+    return lines
+
 
 @app.command()
-def check(mission: MissionArg, overrides: OverridesArg = None) -> None:
-    """Validate a mission file and print the resolved mission with units."""
+def check(
+    mission: MissionArg,
+    overrides: OverridesArg = None,
+    story: Annotated[bool, typer.Option(help="Tell the mission's story: orbit, power and "
+                                        "momentum per action, telemetry ranges.")] = True,
+) -> None:
+    """Validate a mission file, print the resolved mission with units and its story."""
     from pipeline.cli.show import mission_table
     from schemas.loader import load_mission
 
@@ -20,5 +97,14 @@ def check(mission: MissionArg, overrides: OverridesArg = None) -> None:
         config = load_mission(mission, overrides or ())
     except PipelineError as exc:
         fail(exc)
-    out.print(mission_table(config, source=str(mission)))
+    _print(mission_table(config, source=str(mission)))
+    if story:
+        from pipeline.story import mission_story
+
+        told = mission_story(config)
+        for line in story_lines(told):
+            out.print(line, highlight=False, markup=False, soft_wrap=True)
+        _print(budget_table(told))
+        for line in warning_lines(told):
+            out.print(line, style="yellow", highlight=False, markup=False, soft_wrap=True)
     out.print(f"[green]ok[/] {mission}: mission {config.name!r} is valid")

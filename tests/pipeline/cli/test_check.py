@@ -43,3 +43,15 @@ def test_help_is_complete():
     assert "check" in result.stdout
     sub = runner.invoke(app, ["check", "--help"])
     assert "Hydra overrides" in sub.stdout
+
+
+def test_check_tells_the_story_in_lines_that_fit(lime_path):
+    result = runner.invoke(app, ["check", str(lime_path), 'episode.duration="1 day"'])
+    assert result.exit_code == 0, result.output
+    out = result.stdout
+    assert "ascending node at" in out and "eclipse" in out and "longest" in out
+    assert "each action held alone" in out and "DoD, longest eclipse" in out
+    # Piped, a row is one line: the description is not folded at 80 columns.
+    assert any("description" in line and "torque rods." in line for line in out.splitlines())
+    bare = runner.invoke(app, ["check", str(lime_path), "--no-story"])
+    assert bare.exit_code == 0 and "each action held alone" not in bare.stdout

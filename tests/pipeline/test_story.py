@@ -1,0 +1,83 @@
+"""The mission's story `pipeline check` tells: orbit geometry against closed forms, the
+description checked against the orbit, per-action budgets, ranges the twin would break."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from pipeline.story import SUN_SYNCHRONOUS_RATE, action_budgets, orbit_story, range_warnings
+from schemas.loader import load_mission
+from schemas.orbit import J2_EARTH, MU_EARTH, R_EARTH
+
+
+def _short(lime_path, *overrides):
+    return load_mission(lime_path, ["episode.duration=\"2 day\"", *overrides])
+
+
+def test_eclipse_fraction_at_zero_beta_matches_the_cylinder(lime_path):
+    # lime's epoch is the March equinox with the node at the Sun's right ascension: beta ~ 0.
+    story = orbit_story(_short(lime_path), step_s=5.0, samples=3)
+    assert abs(story.beta_deg[0]) < 1.0
+    r = R_EARTH + 500e3
+    closed = math.acos(math.sqrt(r * r - R_EARTH * R_EARTH) / r) / math.pi
+    assert story.eclipse_fraction[0] == pytest.approx(closed, abs=0.005)
+    assert story.longest_eclipse_s == pytest.approx(closed * story.period_s, abs=15.0)
+    assert abs(story.ltan_h - 12.0) < 0.2 or abs(story.ltan_h) < 0.2
+
+
+def _sso_inclination(alt_m: float) -> float:
+    a = R_EARTH + alt_m
+    n = math.sqrt(MU_EARTH / a**3)
+    return math.degrees(math.acos(-SUN_SYNCHRONOUS_RATE / (1.5 * n * J2_EARTH * (R_EARTH / a) ** 2)))
+
+
+def test_a_dawn_dusk_description_with_a_noon_node_is_flagged(lime_path):
+    inc = _sso_inclination(500e3)
+    noon = _short(lime_path, f'orbit.inclination="{inc:.4f} deg"',
+                  'description="3U in a dawn-dusk sun-synchronous orbit"')
+    story = orbit_story(noon, samples=3)
+    assert story.sun_synchronous
+    assert any("dawn-dusk" in w and "12.0 h" in w for w in story.warnings), story.warnings
+    # The node a quarter day of right ascension later is a dawn-dusk orbit: no warning.
+    dawn = _short(lime_path, f'orbit.inclination="{inc:.4f} deg"', 'orbit.raan="90 deg"',
+                  'description="3U in a dawn-dusk sun-synchronous orbit"')
+    told = orbit_story(dawn, samples=3)
+    assert abs(told.ltan_h - 18.0) < 0.2 and told.warnings == ()
+    # Near beta 66 deg at 500 km the orbit never enters the shadow.
+    assert told.eclipse_fraction[0] == 0.0
+
+
+def test_sun_synchronous_claim_on_an_iss_orbit_is_flagged(lime_path):
+    story = orbit_story(_short(lime_path, 'description="a sun-synchronous 3U"'), samples=2)
+    assert not story.sun_synchronous
+    assert any("sun-synchronous" in w and "orbit.inclination" in w for w in story.warnings)
+
+
+def test_each_action_held_alone(lime_path):
+    mission = _short(lime_path)
+    budgets = {b.action: b for b in action_budgets(mission, orbits=1, longest_eclipse_s=2000.0)}
+    assert set(budgets) == {"drift", "charge", "desaturate"}
+    # Pointing the panels at the Sun charges more than drifting; in eclipse every action drains.
+    assert budgets["charge"].net_power_W > budgets["drift"].net_power_W
+    for b in budgets.values():
+        assert b.eclipse_power_W < 0
+        capacity = float(mission.battery.capacity)
+        assert b.longest_eclipse_dod == pytest.approx(-b.eclipse_power_W * 2000.0 / capacity)
+    # A bigger battery halves the depth of discharge.
+    big = _short(lime_path, f'battery.capacity="{2 * float(mission.battery.capacity)} J"')
+    drift = next(b for b in action_budgets(big, orbits=1, longest_eclipse_s=2000.0)
+                 if b.action == "drift")
+    assert drift.longest_eclipse_dod == pytest.approx(budgets["drift"].longest_eclipse_dod / 2,
+                                                      rel=0.05)
+
+
+def test_a_valid_range_narrower_than_the_twin_is_reported(lime_path):
+    mission = _short(lime_path)
+    assert range_warnings(mission, days=0.1) == ()
+    narrow = _short(lime_path, "telemetry.columns.EPS_BATT_V.valid_range=[7.0,7.2]")
+    warnings = range_warnings(narrow, days=0.1)
+    assert [w.column for w in warnings] == ["EPS_BATT_V"]
+    lo, hi = warnings[0].produced
+    assert lo < 7.0 or hi > 7.2
