@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from schemas.quantity import Q
 from schemas.specs import ActionSpecItem, Authority, Frozen
@@ -54,6 +54,21 @@ DEFAULT_POINTING: dict[str, Pointing | None] = {
 }
 
 
+class PayloadMargin(Frozen):
+    """When the rule-based policy (the baseline and the warm start's teacher) runs a payload
+    action; otherwise it drifts. The agent itself is free: its reward and the gate judge it.
+
+    Attributes:
+        min_battery: Run only with the battery above this charge fraction.
+        in_eclipse: ``reserve`` (the default) runs in eclipse only while the energy for the
+            orbit's longest eclipse at the payload mode's draw stays above ``min_battery``;
+            ``never`` runs sunlit only; ``always`` ignores the shadow.
+    """
+
+    min_battery: float = Field(default=0.6, ge=0, le=1)
+    in_eclipse: Literal["reserve", "never", "always"] = "reserve"
+
+
 class ActionConfig(Frozen):
     """A macro action the agent may choose.
 
@@ -66,6 +81,8 @@ class ActionConfig(Frozen):
         pointing: Attitude held during the action (default by kind).
         panel: Solar panel whose normal points at the Sun (default: the largest panel).
         slew_rate: [rad/s] Slew rate limit (default: ``control.max_slew_rate``).
+        margin: Payload actions only: when the rule-based policy may run it (defaults of
+            :class:`PayloadMargin`).
     """
 
     name: str = Field(pattern=r"^[a-z][a-z0-9_]*$")
@@ -76,6 +93,17 @@ class ActionConfig(Frozen):
     pointing: Pointing | None = None
     panel: str | None = None
     slew_rate: Q("angular_velocity", positive=True) | None = None  # type: ignore[valid-type]
+    margin: PayloadMargin | None = None
+
+    @model_validator(mode="after")
+    def _margin_for_payloads(self) -> ActionConfig:
+        if self.margin is not None and self.kind != "payload":
+            raise ValueError(f"margin applies to payload actions; {self.name!r} is a {self.kind}")
+        return self
+
+    @property
+    def resolved_margin(self) -> PayloadMargin:
+        return self.margin if self.margin is not None else PayloadMargin()
 
     @property
     def resolved_pointing(self) -> Pointing | None:

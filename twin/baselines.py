@@ -7,11 +7,13 @@ The rule-based policy reads the true state, as an operator with full telemetry w
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from schemas.mission import MissionConfig
+from schemas.orbit import R_EARTH
 from twin.core import TwinCore
 from twin.plant import Plant
 from twin.state import FAILURES, BatchState, SatState
@@ -49,9 +51,20 @@ class ConstantPolicy(Policy):
         return np.full(len(batch.t_s), self.index, dtype=np.int64)
 
 
+def longest_eclipse_s(mission: MissionConfig) -> float:
+    """[s] The longest eclipse the orbit can have (Sun in the orbit plane, cylindrical shadow,
+    at the semi-major axis): the reserve a payload run in eclipse must keep."""
+    el = mission.orbit.elements
+    a = el["a"]
+    half = math.acos(min(1.0, math.sqrt(max(a * a - R_EARTH * R_EARTH, 0.0)) / a))
+    return mission.orbit.period_s * half / math.pi
+
+
 class RuleBasedPolicy(Policy):
     """What an operator would do: desaturate when the wheels are high, charge when the battery
-    is low and the spacecraft is sunlit, otherwise drift (or run the payload, if any).
+    is low and the spacecraft is sunlit, otherwise drift, or run the first payload action while
+    its :class:`~schemas.actions.PayloadMargin` holds (battery above ``min_battery``; in
+    eclipse only with the energy for the longest eclipse at the payload's draw to spare).
 
     "Wheels high" counts the momentum the body carries too, since the wheels must absorb it as
     soon as control resumes, and a slew can put all of it on one wheel: the level is
@@ -78,7 +91,14 @@ class RuleBasedPolicy(Policy):
         self.i_drift = kinds.index("drift") if "drift" in kinds else 0
         self.i_charge = kinds.index("charge") if "charge" in kinds else self.i_drift
         self.i_desat = kinds.index("desaturate") if "desaturate" in kinds else self.i_drift
-        self.i_idle = kinds.index("payload") if "payload" in kinds else self.i_drift
+        self.i_payload = kinds.index("payload") if "payload" in kinds else None
+        if self.i_payload is not None:
+            margin = mission.actions[self.i_payload].resolved_margin
+            p = self._plant
+            draw_W = p.load_base + p.load_adcs + p.load_payload
+            self.payload_min_J = margin.min_battery * p.capacity_J
+            self.payload_eclipse = margin.in_eclipse
+            self.payload_reserve_J = draw_W * longest_eclipse_s(mission) / p.eta_discharge
         self.battery_low, self.charge_until = battery_low, charge_until
         self.wheels_high, self.wheels_critical = wheels_high, wheels_critical
         self.desat_until = desat_until
@@ -103,7 +123,15 @@ class RuleBasedPolicy(Policy):
         charge_on = sunlit & (
             (soc < self.battery_low) | ((batch.action == self.i_charge) & (soc < self.charge_until))
         )
-        return np.where(desat_on, self.i_desat, np.where(charge_on, self.i_charge, self.i_idle))
+        idle = np.full(len(soc), self.i_drift, dtype=np.int64)
+        if self.i_payload is not None:
+            run = batch.charge_J > self.payload_min_J
+            if self.payload_eclipse == "never":
+                run &= sunlit
+            elif self.payload_eclipse == "reserve":
+                run &= sunlit | (batch.charge_J - self.payload_reserve_J > self.payload_min_J)
+            idle[run] = self.i_payload
+        return np.where(desat_on, self.i_desat, np.where(charge_on, self.i_charge, idle))
 
 
 def constant_policy(mission: MissionConfig, action_name: str) -> ConstantPolicy:
@@ -127,6 +155,7 @@ class Survival:
         mean_time_alive_days: [day] Mean simulated time until failure or the limit.
         failures: Failures by kind.
         mean_return: Mean episode return under the mission's reward.
+        action_shares: Share of the decisions (of copies still flying) that picked each action.
     """
 
     policy: str
@@ -135,6 +164,7 @@ class Survival:
     mean_time_alive_days: float
     failures: dict[str, int] = field(default_factory=dict)
     mean_return: float = 0.0
+    action_shares: dict[str, float] = field(default_factory=dict)
 
 
 def evaluate(
@@ -154,8 +184,11 @@ def evaluate(
     t_end = np.zeros(episodes)
     ret = np.zeros(episodes)
     code = np.zeros(episodes, dtype=np.int64)
+    names = mission.action_spec.names
+    picks = np.zeros(len(names), dtype=np.int64)
     while alive.any():
         a = policy.act_batch(core.engine.state, core.plant)
+        picks += np.bincount(np.asarray(a)[alive], minlength=len(names))[: len(names)]
         b = core.step(a)
         ret += np.where(alive, b.reward, 0.0)
         fail = alive & b.terminated
@@ -172,6 +205,8 @@ def evaluate(
         mean_time_alive_days=float(np.mean(t_end) / 86400.0),
         failures=failures,
         mean_return=float(np.mean(ret)),
+        action_shares={n: float(k) / max(1, int(picks.sum())) for n, k in zip(names, picks,
+                                                                          strict=True)},
     )
 
 

@@ -1,7 +1,8 @@
 """``pipeline baselines MISSION [OVERRIDES] [--episodes N]``: the baseline survival table.
 
 Runs each constant policy and the rule-based policy on seeded full-length episodes of the twin
-and prints survival rate, mean time alive, failures by kind and mean return.
+and prints survival rate, mean time alive, failures by kind, mean return and, for a mission
+with payload actions, the share of decisions spent in them (the payload duty cycle).
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from pipeline.cli.common import MissionArg, OverridesArg, fail, out
+from pipeline.cli.common import MissionArg, OverridesArg, fail, print_fitted
 from schemas.errors import PipelineError
 
 app = typer.Typer()
@@ -39,15 +40,18 @@ def baselines(
     duration = None if days is None else days * 86400.0
     length = (duration or float(config.episode.duration)) / 86400.0
     table = Table(title=f"{config.name}: {episodes} episodes of {length:g} days, seeds {seed}..")
-    for col in ("policy", "survival", "mean days alive", "battery", "wheels", "altitude",
-                "mean return"):
+    payloads = [a.name for a in config.actions if a.kind == "payload"]
+    columns = ["policy", "survival", "mean days alive", "battery", "wheels", "altitude",
+               "mean return"] + (["payload duty"] if payloads else [])
+    for col in columns:
         table.add_column(col, justify="left" if col == "policy" else "right", no_wrap=True)
     for policy in baseline_policies(config):
         s = evaluate(config, policy, episodes, seed=seed, duration_s=duration)
         f = s.failures
+        duty = [f"{sum(s.action_shares.get(n, 0.0) for n in payloads):.0%}"] if payloads else []
         table.add_row(
             s.policy, f"{s.survival_rate:.0%}", f"{s.mean_time_alive_days:.1f}",
             str(f["battery_depleted"]), str(f["wheel_speed_limit"]), str(f["altitude_low"]),
-            f"{s.mean_return:.3f}",
+            f"{s.mean_return:.3f}", *duty,
         )
-    out.print(table, width=120)
+    print_fitted(table)

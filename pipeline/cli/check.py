@@ -7,32 +7,12 @@ import math
 from typing import Annotated
 
 import typer
-from rich.console import Console
-from rich.measure import Measurement
 from rich.table import Table
 
-from pipeline.cli.common import MissionArg, OverridesArg, fail, out
+from pipeline.cli.common import MissionArg, OverridesArg, fail, out, print_fitted
 from schemas.errors import PipelineError
 
 app = typer.Typer()
-
-#: Widest a piped table is drawn; longer values fold inside their cell.
-MAX_PIPED_WIDTH = 160
-
-
-def _fitted(console: Console, renderable) -> Console:
-    """``console`` itself on a terminal; piped, a console as wide as the content (up to
-    ``MAX_PIPED_WIDTH``), so a table is not folded into a column of wrapped lines at the
-    default width."""
-    if console.is_terminal:
-        return console
-    width = Measurement.get(console, console.options.update(width=10_000), renderable).maximum
-    return Console(file=console.file, width=min(MAX_PIPED_WIDTH, max(80, width)), no_color=True,
-                   highlight=False)
-
-
-def _print(renderable) -> None:
-    _fitted(out, renderable).print(renderable)
 
 
 def _pct(x: float) -> str:
@@ -97,14 +77,14 @@ def check(
         config = load_mission(mission, overrides or ())
     except PipelineError as exc:
         fail(exc)
-    _print(mission_table(config, source=str(mission)))
+    print_fitted(mission_table(config, source=str(mission)))
     if story:
         from pipeline.story import mission_story
 
         told = mission_story(config)
         for line in story_lines(told):
             out.print(line, highlight=False, markup=False, soft_wrap=True)
-        _print(budget_table(told))
+        print_fitted(budget_table(told))
         for line in warning_lines(told):
             out.print(line, style="yellow", highlight=False, markup=False, soft_wrap=True)
     out.print(f"[green]ok[/] {mission}: mission {config.name!r} is valid")

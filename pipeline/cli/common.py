@@ -12,6 +12,7 @@ from typing import Annotated, NoReturn
 
 import typer
 from rich.console import Console
+from rich.measure import Measurement
 
 from schemas.errors import ConfigError, PipelineError
 
@@ -27,6 +28,20 @@ class CliState:
 
 
 state = CliState()
+
+#: Widest a piped table is drawn; longer values fold inside their cell.
+MAX_PIPED_WIDTH = 160
+
+
+def print_fitted(renderable, console: Console = out) -> None:
+    """Print a table as wide as its content when piped (up to :data:`MAX_PIPED_WIDTH`), not
+    folded at the default 80 columns; on a terminal, at the terminal's width."""
+    if console.is_terminal:
+        console.print(renderable)
+        return
+    width = Measurement.get(console, console.options.update(width=10_000), renderable).maximum
+    Console(file=console.file, width=min(MAX_PIPED_WIDTH, max(80, width)), no_color=True,
+            highlight=False).print(renderable)
 
 MissionArg = Annotated[Path, typer.Argument(help="Mission YAML file, e.g. missions/lime.yaml.")]
 OverridesArg = Annotated[
