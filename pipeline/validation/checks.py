@@ -110,7 +110,7 @@ def rule_based_probs(mission: MissionConfig) -> ProbsFn | None:
             b.sunlit[:] = np.linalg.norm(raw[:, spec.feature_slice("sun_B")], axis=1) > 0.5
         else:
             b.sunlit[:] = raw[:, spec.feature_slice("eclipse")][:, 0] < 0.5
-        b.action[:] = rule.i_idle
+        b.action[:] = rule.i_drift
         return np.eye(n_actions)[rule.act_batch(b, plant)]
 
     return probs
