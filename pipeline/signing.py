@@ -4,6 +4,11 @@ Keys live in a directory (``pipeline keygen --out DIR``)::
 
     DIR/update_key.secret   # Ed25519 seed (hex), mode 0600: never leaves the ground
     DIR/update_key.json     # the public half, in the form the bundle ships
+    DIR/operators/NAME.secret, NAME.json   # one approval key pair per operator
+                                           # (``pipeline keygen --operator NAME --out DIR``)
+
+The mission's update key signs policy, translator, config and hook updates (promotion and
+demotion are config updates); an operator's key signs that operator's approvals only.
 
 The bundle stage embeds the public half by calling :func:`public_key_for_bundle` and writing
 the returned text as ``flight_bundle.updates.signature.PUBLIC_KEY_FILE`` in the bundle directory.
@@ -29,13 +34,19 @@ from flight_bundle.updates.signature import (
     key_id,
 )
 from flight_bundle.updates.signature import bundle_files as _files
+from schemas.bundle import AuthoritySettings
 from schemas.errors import UpdateError
 from schemas.update import (
     KIND_FILES,
     MANIFEST_NAME,
+    OPERATOR_NAME,
     UPDATE_KINDS,
     UPDATES_FILE,
+    ActionPhase,
+    ApprovalSettings,
     BundleUpdateSettings,
+    OperatorKey,
+    RuntimeConfigUpdate,
     UpdateFile,
     UpdateLimits,
     UpdateManifest,
@@ -43,6 +54,8 @@ from schemas.update import (
 from schemas.update import canonical_bytes as _canonical
 
 SECRET_FILE = "update_key.secret"
+#: Folder of the key directory holding one approval key pair per operator.
+OPERATORS_DIR = "operators"
 
 #: Where the bundle stage looks for the ground key pair unless told otherwise.
 KEY_DIR_ENV = "CUBESAT_UPDATE_KEY_DIR"
@@ -71,6 +84,56 @@ def keygen(out_dir: Path, *, overwrite: bool = False) -> PublicKey:
     pub = PublicKey(key_id=key_id(bytes(sk.verify_key)), verify_key=sk.verify_key)
     (out_dir / PUBLIC_KEY_FILE).write_text(pub.to_json(), encoding="utf-8")
     return pub
+
+
+def operator_keygen(key_dir: Path, name: str, *, overwrite: bool = False) -> PublicKey:
+    """Make operator ``name``'s approval key pair in ``key_dir/operators/`` (secret mode 0600).
+
+    The public half (``NAME.json``) is what the bundle (:func:`update_files_for_bundle`) or a
+    config update (:func:`operator_keys`) lists under ``approvals.operators``.
+
+    Raises:
+        UpdateError: a bad name, or a key for ``name`` exists and ``overwrite`` is False.
+    """
+    if not OPERATOR_NAME.match(name):
+        raise UpdateError(f"keygen --operator: {name!r} is not a plain name (letters, digits, "
+                          "'._-', at most 32 characters)")
+    folder = Path(key_dir) / OPERATORS_DIR
+    secret = folder / f"{name}.secret"
+    if secret.exists() and not overwrite:
+        raise UpdateError(f"{secret}: operator {name!r} already has a key; hint: pass --force "
+                          "to replace it (then send the new public key in a config update)")
+    folder.mkdir(parents=True, exist_ok=True)
+    sk = nacl.signing.SigningKey.generate()
+    fd = os.open(secret, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as fh:
+        fh.write(bytes(sk).hex() + "\n")
+    os.chmod(secret, 0o600)
+    pub = PublicKey(key_id=key_id(bytes(sk.verify_key)), verify_key=sk.verify_key)
+    body = {**json.loads(pub.to_json()), "operator": name}
+    (folder / f"{name}.json").write_text(json.dumps(body, indent=2) + "\n", encoding="utf-8")
+    return pub
+
+
+def operator_keys(key_dir: Path | None = None) -> dict[str, OperatorKey]:
+    """The operators' public keys found in ``key_dir/operators/*.json`` (name -> key).
+
+    Args:
+        key_dir: Key directory; default ``$CUBESAT_UPDATE_KEY_DIR`` or ``./keys``.
+
+    Raises:
+        UpdateError: a public key file that cannot be read.
+    """
+    if key_dir is None:
+        key_dir = Path(os.environ.get(KEY_DIR_ENV) or DEFAULT_KEY_DIR)
+    folder = Path(key_dir) / OPERATORS_DIR
+    keys: dict[str, OperatorKey] = {}
+    if not folder.is_dir():
+        return keys
+    for path in sorted(folder.glob("*.json")):
+        pub = PublicKey.from_json(path.read_text(encoding="utf-8"), str(path))
+        keys[path.stem] = OperatorKey(public_key=bytes(pub.verify_key).hex())
+    return keys
 
 
 def load_signing_key(path: Path) -> nacl.signing.SigningKey:
@@ -122,14 +185,19 @@ def update_files_for_bundle(
     hooks_enabled: bool = False,
     key_dir: Path | None = None,
     limits: UpdateLimits | None = None,
+    approvals: ApprovalSettings | None = None,
 ) -> dict[str, bytes]:
     """The bundle files of the update system, for the bundle stage to add before hashing.
 
     Returns ``{"update_key.json": ..., "updates.json": ...}``: the ground public key
     (:func:`public_key_for_bundle`) and :class:`schemas.update.BundleUpdateSettings`
-    (``hooks_enabled`` from ``bundle.hooks_enabled``, the watcher limits).
+    (``hooks_enabled`` from ``bundle.hooks_enabled``, the watcher limits, and the approval
+    settings: by default the operators of ``key_dir/operators/`` with the default bounds).
     """
-    settings = BundleUpdateSettings(hooks_enabled=hooks_enabled, limits=limits or UpdateLimits())
+    if approvals is None:
+        approvals = ApprovalSettings(operators=operator_keys(key_dir))
+    settings = BundleUpdateSettings(hooks_enabled=hooks_enabled, limits=limits or UpdateLimits(),
+                                    approvals=approvals)
     return {
         PUBLIC_KEY_FILE: public_key_for_bundle(key_dir).encode(),
         UPDATES_FILE: (json.dumps(settings.model_dump(mode="json"), indent=2, sort_keys=True)
@@ -171,14 +239,15 @@ def make_update(
     """Build a signed update directory ready to drop into the exchange directory.
 
     Each input file is copied under the name its kind expects (``policy.npz``,
-    ``translator.json``, ``runtime_config.json``, ``hook.py``). Before anything is signed,
-    the files are validated by the code the satellite runs (:func:`check_update`).
+    ``translator.json``, ``runtime_config.json``, ``hook.py``, ``approvals.json``). Before
+    anything is signed, the files are validated by the code the satellite runs
+    (:func:`check_update`).
 
     Args:
-        kind: ``policy``, ``translator``, ``config`` or ``hook``.
+        kind: ``policy``, ``translator``, ``config``, ``hook`` or ``approval``.
         files: The input files, one per expected name (in that order).
         bundle: The bundle directory the update is for (mission and identity come from it).
-        key: The signing key (file or key directory).
+        key: The signing key (file or key directory); for ``approval`` an operator's key.
         out_dir: The update directory to write (must not exist or be empty).
         version: Update version; default the current UNIX time in seconds, which grows on its
             own from one update to the next.
@@ -197,28 +266,75 @@ def make_update(
             f"update make: FILES: a {kind} update takes {len(names)} file(s) {list(names)}, "
             f"got {len(files)}"
         )
-    bundle = Path(bundle)
-    sk = load_signing_key(key)
-    bundle_files = _files(bundle)
-    if PUBLIC_KEY_FILE in bundle_files:
-        trusted = PublicKey.from_json(bundle_files[PUBLIC_KEY_FILE].decode(),
-                                      f"{bundle}: {PUBLIC_KEY_FILE}")
-        if trusted.key_id != key_id(bytes(sk.verify_key)):
-            raise UpdateError(
-                f"{key}: key {key_id(bytes(sk.verify_key))} is not the one bundle {bundle} trusts "
-                f"({trusted.key_id}); the satellite would refuse this update"
-            )
-    out_dir = Path(out_dir)
-    if out_dir.exists() and any(out_dir.iterdir()):
-        raise UpdateError(f"{out_dir}: --out exists and is not empty; hint: pick a new directory")
     contents: dict[str, bytes] = {}
     for src, name in zip(files, names, strict=True):
         try:
             contents[name] = Path(src).read_bytes()
         except OSError as exc:
             raise UpdateError(f"{src}: cannot read ({exc.strerror})") from exc
-    if check:
-        check_update(kind, contents, bundle, sources=dict(zip(names, files, strict=True)))
+    return sign_update(kind, contents, bundle=bundle, key=key, out_dir=out_dir, version=version,
+                       description=description, check=check,
+                       sources=dict(zip(names, files, strict=True)))
+
+
+def sign_update(
+    kind: str,
+    contents: dict[str, bytes],
+    *,
+    bundle: Path,
+    key: Path,
+    out_dir: Path,
+    version: int | None = None,
+    description: str = "",
+    check: bool = True,
+    sources: dict[str, Path] | None = None,
+    operators: ApprovalSettings | None = None,
+) -> UpdateManifest:
+    """:func:`make_update` from file contents already in memory (name -> bytes).
+
+    Args:
+        operators: For ``approval``: the approval settings in force onboard, when a config
+            update changed the bundle's (default: the bundle's ``updates.json``).
+        sources: Name -> input path, for messages.
+
+    Raises:
+        UpdateError: as :func:`make_update`.
+    """
+    if kind not in UPDATE_KINDS:
+        raise UpdateError(f"update make: KIND: expected one of {list(UPDATE_KINDS)}, got {kind!r}")
+    if sorted(contents) != sorted(KIND_FILES[kind]):
+        raise UpdateError(f"update make: a {kind} update carries exactly "
+                          f"{list(KIND_FILES[kind])}, got {sorted(contents)}")
+    bundle = Path(bundle)
+    sk = load_signing_key(key)
+    signer = key_id(bytes(sk.verify_key))
+    bundle_files = _files(bundle)
+    if kind == "approval":
+        settings = operators or _bundle_settings(bundle_files, bundle).approvals
+        if settings.operator_of(signer) is None:
+            raise UpdateError(
+                f"{key}: key {signer} is no operator's approval key in bundle {bundle} (its "
+                f"operators: {sorted(settings.operators) or 'none'}); the satellite would refuse "
+                "these approvals (hint: `pipeline keygen --operator NAME`, then list the key "
+                "in the bundle or in a config update's approvals.operators)"
+            )
+    elif PUBLIC_KEY_FILE in bundle_files:
+        trusted = PublicKey.from_json(bundle_files[PUBLIC_KEY_FILE].decode(),
+                                      f"{bundle}: {PUBLIC_KEY_FILE}")
+        if trusted.key_id != signer:
+            raise UpdateError(
+                f"{key}: key {signer} is not the one bundle {bundle} trusts "
+                f"({trusted.key_id}); the satellite would refuse this update"
+            )
+    out_dir = Path(out_dir)
+    if out_dir.exists() and any(out_dir.iterdir()):
+        raise UpdateError(f"{out_dir}: --out exists and is not empty; hint: pick a new directory")
+    if kind == "approval":
+        if check:
+            _check_approvals(contents["approvals.json"], settings, signer,
+                             (sources or {}).get("approvals.json", "approvals.json"))
+    elif check:
+        check_update(kind, contents, bundle, sources=sources)
     entries: list[UpdateFile] = []
     staged = out_dir.with_name(out_dir.name + ".partial")
     shutil.rmtree(staged, ignore_errors=True)
@@ -236,7 +352,7 @@ def make_update(
         created_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         description=description,
         files=tuple(entries),
-        key_id=key_id(bytes(sk.verify_key)),
+        key_id=signer,
     )
     signed = sign_manifest(manifest, sk)
     (staged / MANIFEST_NAME).write_text(
@@ -246,6 +362,84 @@ def make_update(
         out_dir.rmdir()
     staged.rename(out_dir)
     return signed
+
+
+def _check_approvals(data: bytes, settings: ApprovalSettings, signer: str,
+                     where: Path | str) -> None:
+    """The checks the satellite makes of an approval file before it looks at the decisions."""
+    from schemas.update import ApprovalFile
+
+    try:
+        approvals = ApprovalFile.model_validate_json(data).approvals
+    except ValueError as exc:
+        raise UpdateError(f"{where}: refused before signing, not an approval file: "
+                          f"{str(exc)[:400]}") from exc
+    if len(approvals) > settings.max_per_file:
+        raise UpdateError(f"{where}: {len(approvals)} approvals, more than the "
+                          f"{settings.max_per_file} one file may carry; split them")
+    name = settings.operator_of(signer)
+    others = sorted({a.operator for a in approvals} - {name})
+    if others:
+        raise UpdateError(f"{where}: approvals by {others} cannot be signed with {name!r}'s key; "
+                          "every approval in a file is by the operator who signs it")
+
+
+def _bundle_settings(files: dict[str, bytes], bundle: Path) -> BundleUpdateSettings:
+    try:
+        return (BundleUpdateSettings.model_validate_json(files[UPDATES_FILE])
+                if UPDATES_FILE in files else BundleUpdateSettings())
+    except ValueError as exc:
+        raise UpdateError(f"{bundle}: {UPDATES_FILE}: invalid ({str(exc)[:300]})") from exc
+
+
+def authority_update(phases: dict[str, ActionPhase], default: str = "recommend",
+                     **other: object) -> RuntimeConfigUpdate:
+    """A config update setting every action's authority from its phase, with the phases.
+
+    Args:
+        phases: Action -> :class:`ActionPhase` (its phase is the authority it gets).
+        default: Authority of the actions not named.
+        **other: Further :class:`RuntimeConfigUpdate` fields (``downlink``, ``updates``,
+            ``approvals``).
+    """
+    authority = AuthoritySettings(default=default,  # type: ignore[arg-type]
+                                  actions={a: p.phase for a, p in phases.items()})
+    return RuntimeConfigUpdate.model_validate(
+        {"authority": authority, "phases": dict(phases), **other})
+
+
+def make_config_update(
+    config: RuntimeConfigUpdate,
+    *,
+    bundle: Path,
+    key: Path,
+    out_dir: Path,
+    version: int | None = None,
+    description: str = "",
+) -> UpdateManifest:
+    """Write the signed ``config`` update carrying ``config`` (what ``pipeline update make
+    config`` does from a file), checked first with the satellite's own code.
+
+    The authority update of a promotion or demotion is ``make_config_update(
+    authority_update({action: ActionPhase(...), ...}), bundle=..., key=..., out_dir=...)``.
+
+    Args:
+        config: The runtime config (:func:`authority_update` builds one from phases).
+        bundle: The flying bundle.
+        key: The mission's update key (file or key directory).
+        out_dir: The update directory to write.
+        version: Config update version; default the UNIX time in seconds. It must be above
+            the last config version the satellite took: two config updates within one second
+            need explicit versions.
+        description: One line for the operators.
+
+    Raises:
+        UpdateError: as :func:`make_update`.
+    """
+    body = json.dumps(config.model_dump(mode="json", exclude_none=True), indent=2,
+                      sort_keys=True) + "\n"
+    return sign_update("config", {"runtime_config.json": body.encode()}, bundle=bundle, key=key,
+                       out_dir=out_dir, version=version, description=description)
 
 
 def check_update(kind: str, files: dict[str, bytes], bundle: Path,

@@ -14,14 +14,16 @@ use it.
 
 from __future__ import annotations
 
+import hashlib
 import json
+import math
 import re
 from typing import Any, Literal
 
 from pydantic import Field, field_validator, model_validator
 
 from schemas.bundle import AuthoritySettings, DownlinkConfig
-from schemas.specs import Frozen
+from schemas.specs import Authority, Frozen
 
 #: Manifest file name inside an update directory.
 MANIFEST_NAME = "update.json"
@@ -29,8 +31,8 @@ MANIFEST_NAME = "update.json"
 #: Manifest format understood by this runtime; a newer one is refused with a hint.
 FORMAT_VERSION = 1
 
-UpdateKind = Literal["policy", "translator", "config", "hook"]
-UPDATE_KINDS: tuple[str, ...] = ("policy", "translator", "config", "hook")
+UpdateKind = Literal["policy", "translator", "config", "hook", "approval"]
+UPDATE_KINDS: tuple[str, ...] = ("policy", "translator", "config", "hook", "approval")
 
 #: Plain names only: no separators, no leading dot, no "..", at most 64 characters.
 SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
@@ -41,7 +43,14 @@ KIND_FILES: dict[str, tuple[str, ...]] = {
     "translator": ("translator.json",),
     "config": ("runtime_config.json",),
     "hook": ("hook.py",),
+    "approval": ("approvals.json",),
 }
+
+#: An operator's name: a plain identifier (it travels in every approved command's event).
+OPERATOR_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,31}$")
+
+#: The hard ceiling on approvals in one file, whatever a bundle's settings say.
+MAX_APPROVALS_PER_FILE = 1024
 
 
 def safe_name(name: str) -> bool:
@@ -78,14 +87,18 @@ class UpdateManifest(Frozen):
 
     Attributes:
         format: Manifest format version (:data:`FORMAT_VERSION`).
-        kind: ``policy``, ``translator``, ``config`` (runtime config) or ``hook`` (script).
+        kind: ``policy``, ``translator``, ``config`` (runtime config), ``hook`` (script) or
+            ``approval`` (operators' approvals of pending recommendations).
         mission: Mission name the update is for; another mission's update is refused.
         bundle_id: Identity of the target bundle (:func:`flight_bundle.updates.signature.bundle_id`).
-        version: Must be greater than every version of this kind seen before.
+        version: Must be greater than every version of this kind seen before (not for
+            ``approval``: approvals are not a versioned configuration; their ids, kept in the
+            state directory, and their expiry protect them from replay).
         created_utc: ISO-8601 time the ground built it (informational).
         description: One line for the operators.
         files: The files, each with size and sha256.
-        key_id: Which ground key signed it (first 16 hex digits of sha256 of the public key).
+        key_id: Which key signed it (first 16 hex digits of sha256 of the public key): the
+            ground's update key, or for ``approval`` the approving operator's key.
         signature: Ed25519 signature (hex) over :func:`canonical_bytes` of the other fields.
     """
 
@@ -190,22 +203,200 @@ class UpdateLimits(Frozen):
     hook_output_bytes: int = Field(default=2048, gt=0)
 
 
+class ActionPhase(Frozen):
+    """Where one action stands in the trust process, and what it was promoted (or demoted) on.
+
+    Phase ``recommend`` is the paper's phase 5 (a human approves each action), ``autonomous``
+    its phase 6 (the action type is pre-approved). It travels in the authority update so that
+    an audit can replay the decision: ``evidence`` is the sha256 of the ledger rows the
+    decision was taken on (the ground's ledger says how they are hashed).
+
+    Attributes:
+        phase: ``recommend`` or ``autonomous``; must be the authority the same update gives.
+        evidence: sha256 (64 lower-case hex digits) of the evidence, or None (e.g. a demotion
+            by hand, the bundle's initial state).
+        decided_utc: ISO-8601 time the ground decided (informational).
+        note: One line (who decided, the criterion that demoted it ...).
+    """
+
+    phase: Authority
+    evidence: str | None = Field(default=None, pattern=r"^[0-9a-f]{64}$")
+    decided_utc: str = Field(default="", max_length=40)
+    note: str = Field(default="", max_length=200)
+
+    @property
+    def number(self) -> int:
+        """The paper's phase number: 5 (recommend) or 6 (autonomous)."""
+        return PHASE_NUMBER[self.phase]
+
+
+#: The paper's deployment phase of each authority level.
+PHASE_NUMBER: dict[str, int] = {"recommend": 5, "autonomous": 6}
+
+
+class OperatorKey(Frozen):
+    """One operator's Ed25519 public key, which approvals by that operator must be signed with.
+
+    Attributes:
+        public_key: The raw 32-byte key as 64 lower-case hex digits.
+    """
+
+    public_key: str = Field(pattern=r"^[0-9a-f]{64}$")
+
+    @property
+    def key_id(self) -> str:
+        """First 16 hex digits of sha256 of the raw key (as ``UpdateManifest.key_id``)."""
+        return hashlib.sha256(bytes.fromhex(self.public_key)).hexdigest()[:16]
+
+
+class ApprovalSettings(Frozen):
+    """Who may approve recommendations, and the bounds of the approval path onboard.
+
+    Attributes:
+        operators: Operator name -> public key. An approval file is signed by one operator's
+            key and every approval in it names that operator. The mission's update key never
+            signs approvals (see docs/bundle-and-updates.md, "Key custody").
+        max_per_file: Most approvals in one file; a file with more is refused whole.
+        max_pending: Recent ``recommend`` decisions the runtime remembers (cycle -> time,
+            action); an approval of an older one is refused as unknown.
+        max_seen: Approval ids (and approval files) remembered in the state directory, so that
+            a replayed approval is refused as a duplicate, also after a restart.
+        max_lifetime_s: [s] Longest span from a decision's time to its approval's expiry.
+        time_tolerance_s: [s] How far an approval's decision time may be from the decision's
+            (the downlink sends ``time_s`` in steps of 1 ms).
+    """
+
+    operators: dict[str, OperatorKey] = {}
+    max_per_file: int = Field(default=128, ge=1, le=MAX_APPROVALS_PER_FILE)
+    max_pending: int = Field(default=1024, ge=1, le=65536)
+    max_seen: int = Field(default=4096, ge=16, le=65536)
+    max_lifetime_s: float = Field(default=86400.0, gt=0)
+    time_tolerance_s: float = Field(default=0.001, ge=0)
+
+    @model_validator(mode="after")
+    def _operators(self) -> ApprovalSettings:
+        for name in self.operators:
+            if not OPERATOR_NAME.match(name):
+                raise ValueError(f"operators: name {name!r} is not a plain name (letters, "
+                                 "digits, '._-', at most 32 characters)")
+        ids: dict[str, str] = {}
+        for name, key in self.operators.items():
+            if key.key_id in ids:
+                raise ValueError(f"operators: {name!r} and {ids[key.key_id]!r} have the same "
+                                 "key (every operator signs with a key of their own)")
+            ids[key.key_id] = name
+        return self
+
+    def operator_of(self, key_id: str) -> str | None:
+        """The operator whose key has ``key_id``, or None."""
+        for name, key in self.operators.items():
+            if key.key_id == key_id:
+                return name
+        return None
+
+
+class Approval(Frozen):
+    """An operator's approval of one pending recommendation.
+
+    The bundle is named by the signed file that carries the approval (``UpdateManifest.
+    bundle_id``, the sha256 of the bundle's ``manifest.json``). The decision is named by its
+    ``cycle``, its ``time_s`` and its ``action`` exactly as the decision record had them.
+
+    Attributes:
+        id: A random identifier (16 to 32 lower-case hex digits), never reused: a second
+            approval with the same id is refused as a duplicate.
+        cycle: The decision's cycle.
+        time_s: [s] The decision's mission time.
+        action: The action approved (the decision's action).
+        operator: Who approved; must be the operator whose key signed the file.
+        expires_s: [s] Mission time after which the approval is void.
+        note: One line from the operator.
+    """
+
+    id: str = Field(pattern=r"^[0-9a-f]{16,32}$")
+    cycle: int = Field(ge=0, lt=2**63)
+    time_s: float
+    action: str = Field(min_length=1, max_length=64)
+    operator: str
+    expires_s: float
+    note: str = Field(default="", max_length=200)
+
+    @field_validator("operator")
+    @classmethod
+    def _name(cls, v: str) -> str:
+        if not OPERATOR_NAME.match(v):
+            raise ValueError(f"operator {v!r} is not a plain name (letters, digits, '._-', at "
+                             "most 32 characters)")
+        return v
+
+    @model_validator(mode="after")
+    def _times(self) -> Approval:
+        if not (math.isfinite(self.time_s) and math.isfinite(self.expires_s)):
+            raise ValueError(f"approval {self.id}: time_s and expires_s must be finite, got "
+                             f"{self.time_s!r} and {self.expires_s!r}")
+        if self.expires_s < self.time_s:
+            raise ValueError(f"approval {self.id}: expires_s {self.expires_s:g} s is before the "
+                             f"decision's time_s {self.time_s:g} s")
+        return self
+
+
+class ApprovalFile(Frozen):
+    """The content of an ``approval`` update (``approvals.json``): a pass's worth of approvals.
+
+    Attributes:
+        approvals: One or more approvals, ids unique.
+    """
+
+    approvals: tuple[Approval, ...] = Field(min_length=1, max_length=MAX_APPROVALS_PER_FILE)
+
+    @model_validator(mode="after")
+    def _unique(self) -> ApprovalFile:
+        ids = [a.id for a in self.approvals]
+        if len(set(ids)) != len(ids):
+            twice = sorted({i for i in ids if ids.count(i) > 1})
+            raise ValueError(f"approvals: ids listed twice: {twice[:4]}")
+        return self
+
+
 class RuntimeConfigUpdate(Frozen):
     """The content of a ``config`` update (``runtime_config.json``); absent keys stay as they are.
 
     Attributes:
         authority: New authority settings (as ``authority.json``); every action named must be
             in the bundle's action spec.
+        phases: Per action, its phase and the hash of the evidence it was promoted or demoted
+            on (:class:`ActionPhase`); needs ``authority`` in the same update, and each phase
+            must be the authority that update gives the action. The flying bundle's manifest
+            is not changed.
         downlink: New downlink settings (as ``downlink.json``: tiers, budget, packet size,
             health line cadence).
         updates: New watcher limits (a full :class:`UpdateLimits`).
+        approvals: New approval settings (a full :class:`ApprovalSettings`: operators and
+            bounds), e.g. to add or revoke an operator's key.
 
     There is no cycle period: the serve loop is paced by the telemetry it receives.
     """
 
     authority: AuthoritySettings | None = None
+    phases: dict[str, ActionPhase] | None = None
     downlink: DownlinkConfig | None = None
     updates: UpdateLimits | None = None
+    approvals: ApprovalSettings | None = None
+
+    @model_validator(mode="after")
+    def _phases_match(self) -> RuntimeConfigUpdate:
+        if self.phases is None:
+            return self
+        if self.authority is None:
+            raise ValueError("phases: needs authority in the same update (the phase of an "
+                             "action is its authority)")
+        wrong = {a: (p.phase, self.authority.of(a)) for a, p in self.phases.items()
+                 if p.phase != self.authority.of(a)}
+        if wrong:
+            action, (phase, level) = next(iter(sorted(wrong.items())))
+            raise ValueError(f"phases.{action}.phase: {phase!r}, but authority gives {action!r} "
+                             f"{level!r}; they must agree")
+        return self
 
 
 #: Optional bundle file with the bundle's update settings (:class:`BundleUpdateSettings`).
@@ -218,7 +409,9 @@ class BundleUpdateSettings(Frozen):
     Attributes:
         hooks_enabled: Script-hook updates may run (off unless the mission enables them).
         limits: The watcher's limits.
+        approvals: Operators' keys and the bounds of the approval path.
     """
 
     hooks_enabled: bool = False
     limits: UpdateLimits = UpdateLimits()
+    approvals: ApprovalSettings = ApprovalSettings()

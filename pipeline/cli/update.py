@@ -28,25 +28,39 @@ update_app = typer.Typer(
 def keygen(
     out_dir: Annotated[Path, typer.Option("--out", help="Directory for the key pair.")],
     force: Annotated[bool, typer.Option("--force", help="Replace an existing key.")] = False,
+    operator: Annotated[str | None, typer.Option(
+        "--operator", help="Make operator NAME's approval key (in DIR/operators/) instead of "
+                           "the mission's update key.")] = None,
 ) -> None:
     """Make an Ed25519 key pair for signing updates (the bundle stage embeds the public half)."""
-    from pipeline.signing import SECRET_FILE
+    from pipeline.signing import OPERATORS_DIR, SECRET_FILE, operator_keygen
     from pipeline.signing import keygen as make_key
 
     try:
-        pub = make_key(out_dir, overwrite=force)
+        if operator is not None:
+            pub = operator_keygen(out_dir, operator, overwrite=force)
+        else:
+            pub = make_key(out_dir, overwrite=force)
     except PipelineError as exc:
         fail(exc)
+    if operator is not None:
+        where = out_dir / OPERATORS_DIR
+        out.print(f"[green]ok[/] operator {operator!r} key {pub.key_id}: secret "
+                  f"{where / (operator + '.secret')} (mode 0600, the console signs this "
+                  f"operator's approvals with it), public {where / (operator + '.json')} (the "
+                  "next bundle lists it; a flying one needs a config update)", highlight=False)
+        return
     out.print(f"[green]ok[/] key {pub.key_id}: secret {out_dir / SECRET_FILE} (mode 0600, keep "
               f"it on the ground), public {out_dir / 'update_key.json'}", highlight=False)
 
 
 @update_app.command("make")
 def make(
-    kind: Annotated[str, typer.Argument(help="policy, translator, config or hook.")],
+    kind: Annotated[str, typer.Argument(help="policy, translator, config, hook or approval.")],
     files: Annotated[list[Path], typer.Argument(
         help="policy: policy.npz policy.json; translator: translator.json; config: "
-             "runtime_config.json; hook: hook.py.")],
+             "runtime_config.json; hook: hook.py; approval: approvals.json (signed with an "
+             "operator's key).")],
     bundle: Annotated[Path, typer.Option("--bundle", help="The flying bundle (dir or archive).")],
     key: Annotated[Path, typer.Option("--key", help="Secret key file or key directory.")],
     out_dir: Annotated[Path, typer.Option("--out", help="Update directory to write.")],

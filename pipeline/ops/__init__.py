@@ -1,0 +1,1 @@
+"""Operations after launch: the ledger, trust criteria, approvals and the operator console."""
