@@ -18,6 +18,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import TypeVar
 
+from flight_bundle.approvals import PendingDecisions, Verdict
 from flight_bundle.bundle import Bundle
 from flight_bundle.inference import NumpyPolicy
 from flight_bundle.recommend import EventRecord, Recommendation, Recommender
@@ -29,6 +30,7 @@ from schemas.bundle import AuthoritySettings, DownlinkConfig
 from schemas.errors import BundleError, PipelineError
 from schemas.specs import ObservationSpec
 from schemas.telemetry import TranslatorConfig
+from schemas.update import UPDATES_FILE, ApprovalSettings, BundleUpdateSettings
 
 Hook = Callable[["Runtime"], None]
 _Record = TypeVar("_Record")
@@ -75,6 +77,7 @@ class RuntimeParts:
         authority: Authority per action.
         downlink: Downlink settings.
         version: A label for what is running (bundle version, then update ids).
+        approvals: Who may approve recommendations, and the approval path's bounds.
     """
 
     policy: NumpyPolicy
@@ -84,6 +87,7 @@ class RuntimeParts:
     authority: AuthoritySettings
     downlink: DownlinkConfig
     version: str
+    approvals: ApprovalSettings = ApprovalSettings()
 
 
 @dataclass
@@ -105,6 +109,9 @@ class Stats:
     #: CSV header cells refused (a duplicated name, a malformed cell), the rest being served.
     columns_refused: int = 0
     commands: int = 0
+    #: Operators' approvals that commanded their action, and those refused.
+    approved: int = 0
+    approvals_refused: int = 0
     hook_errors: int = 0
     internal_errors: int = 0
     sink_errors: int = 0
@@ -138,8 +145,14 @@ class Runtime:
             authority=bundle.authority,
             downlink=bundle.downlink,
             version=bundle.manifest.bundle_version,
+            approvals=bundle_update_settings(bundle).approvals,
         )
         self._recommender = self._make_recommender(self.parts)
+        #: The recent ``recommend`` decisions an operator may approve.
+        self.pending = PendingDecisions(self.parts.approvals.max_pending)
+        #: Commands decided between cycles (approved ones), for the serve loop to send to the
+        #: bus computer; the oldest are dropped if nobody takes them (they are in the outbox).
+        self.outgoing: deque[EventRecord] = deque(maxlen=256)
         self._book = (self.parts.translator, UnitBook(self.parts.translator.config))
         #: [s] The mission time of the last record with a valid time (stamps refused records).
         self.last_time_s: float | None = None
@@ -171,6 +184,8 @@ class Runtime:
             )
         recommender = self._make_recommender(new)
         self.parts, self._recommender = new, recommender
+        if new.approvals.max_pending != self.pending.size:
+            self.pending.resize(new.approvals.max_pending)
         self.sink.event(
             {
                 "time_s": float(self.clock()),
@@ -223,6 +238,7 @@ class Runtime:
                 )
             time_s = translation.time_s
             rec = self._recommender.recommend(cycle, time_s, translation)
+            self.pending.note(rec.decision)
             self.last_time_s = time_s
             stats.recommendations += 1
         except Exception as exc:  # a bad record (or a defect) must not stop the loop
@@ -262,6 +278,38 @@ class Runtime:
         if count in _REPORT_AT:
             self.event("input_refused", {"reason": reason, "count": count, "latest": problem[:300]})
         return Recommender.no_recommendation(cycle, time_s, problems, received)
+
+    def command_approved(self, verdicts: list[Verdict]) -> None:
+        """Command the actions of accepted approvals and send every refusal with why.
+
+        An accepted approval's ``command`` event is the autonomous one's (``cycle``,
+        ``action``, ``action_index``) plus who approved it (``approved_by``, ``approval``) and
+        the decision's time (``decided_s``); it is also queued in :attr:`outgoing` for the
+        bus computer. A refusal is an ``approval_refused`` event.
+        """
+        names = self.parts.policy.action_names
+        for v in verdicts:
+            a = v.approval
+            if v.accepted:
+                entry = self.pending.get(a.cycle)
+                if entry is not None:
+                    self.pending.mark_commanded(entry[2], a.id)
+                record: EventRecord = {
+                    "time_s": float(self.clock()), "kind": "command",
+                    "detail": {"cycle": a.cycle, "action": a.action,
+                               "action_index": names.index(a.action), "approved_by": a.operator,
+                               "approval": a.id, "decided_s": a.time_s},
+                }
+                self.stats.commands += 1
+                self.stats.approved += 1
+                self._emit(self.sink.event, record)
+                self.outgoing.append(record)
+            else:
+                self.stats.approvals_refused += 1
+                self.event("approval_refused", {
+                    "approval": a.id, "cycle": a.cycle, "action": a.action[:64],
+                    "operator": a.operator, "reason": v.reason, "why": v.why[:200],
+                })
 
     def note_dropped(self, total: int, flush: bool = False) -> None:
         """Record the source's running count of dropped inputs; a rise is an
@@ -308,6 +356,8 @@ class Runtime:
             "dropped": stats.dropped,
             "columns_refused": stats.columns_refused,
             "commands": stats.commands,
+            "approved": stats.approved,
+            "approvals_refused": stats.approvals_refused,
             "hook_errors": stats.hook_errors,
             "internal_errors": stats.internal_errors,
             "sink_errors": stats.sink_errors,
@@ -318,6 +368,21 @@ class Runtime:
         if self.log is not None:
             self.log("health " + json.dumps(detail))
         return detail
+
+
+def bundle_update_settings(bundle: Bundle) -> BundleUpdateSettings:
+    """The bundle's ``updates.json`` (defaults when it has none).
+
+    Raises:
+        BundleError: the file is there and invalid.
+    """
+    raw = bundle.files.get(UPDATES_FILE)
+    if raw is None:
+        return BundleUpdateSettings()
+    try:
+        return BundleUpdateSettings.model_validate_json(raw)
+    except ValueError as exc:
+        raise BundleError(f"{bundle.source}: {UPDATES_FILE}: invalid ({str(exc)[:300]})") from exc
 
 
 def _numbers(record: Mapping[str, object], config: TranslatorConfig) -> dict[str, float]:

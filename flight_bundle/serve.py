@@ -131,6 +131,9 @@ class Server:
         self.heartbeat = heartbeat
         self._last_beat = float("-inf")
         self._stop = threading.Event()
+        #: Sends one command to the bus computer that sent the latest record (None: nobody to
+        #: answer, e.g. a replayed file).
+        self._reply: Callable[[bytes], None] | None = None
 
     def stop(self, *_args) -> None:
         self._stop.set()
@@ -167,8 +170,15 @@ class Server:
         return rec.command
 
     def _idle(self) -> None:
-        """Between cycles (or while no telemetry arrives): hooks, then the heartbeat."""
+        """Between cycles (or while no telemetry arrives): hooks, commands decided by them
+        (approved ones) to the bus computer, then the heartbeat."""
         self.runtime.between_cycles()
+        outgoing = self.runtime.outgoing
+        while outgoing:
+            command = outgoing.popleft()
+            if self._reply is not None:
+                with contextlib.suppress(OSError):  # the outbox has the command anyway
+                    self._reply(json.dumps(command).encode())
         self._beat()
 
     def _beat(self, force: bool = False) -> None:
@@ -226,6 +236,7 @@ class Server:
                 for level, kind, value in anc:
                     if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL and len(value) >= 4:
                         self.runtime.note_dropped(int.from_bytes(value[:4], sys.byteorder))
+                self._reply = lambda data, to=sender: sock.sendto(data, to)  # type: ignore[misc]
                 command = self._one(_parse(data))
                 if command is not None:
                     with contextlib.suppress(OSError):  # the outbox has the command anyway
@@ -266,7 +277,9 @@ class Server:
                             sel.unregister(conn)
                             framers.pop(conn, None)
                             conn.close()
+                            self._reply = None
                             continue
+                        self._reply = lambda data, c=conn: c.sendall(data + b"\n")  # type: ignore[misc]
                         for line in framer.feed(data):
                             if self.stopping:
                                 break

@@ -366,17 +366,15 @@ def sign_update(
 
 def _check_approvals(data: bytes, settings: ApprovalSettings, signer: str,
                      where: Path | str) -> None:
-    """The checks the satellite makes of an approval file before it looks at the decisions."""
-    from schemas.update import ApprovalFile
+    """The checks the satellite makes of an approval file before it looks at the decisions
+    (:func:`flight_bundle.updates.validation.parse_approvals`), and the operator's name."""
+    from flight_bundle.updates.validation import parse_approvals
 
     try:
-        approvals = ApprovalFile.model_validate_json(data).approvals
-    except ValueError as exc:
-        raise UpdateError(f"{where}: refused before signing, not an approval file: "
-                          f"{str(exc)[:400]}") from exc
-    if len(approvals) > settings.max_per_file:
-        raise UpdateError(f"{where}: {len(approvals)} approvals, more than the "
-                          f"{settings.max_per_file} one file may carry; split them")
+        approvals = parse_approvals(data, settings)
+    except UpdateError as exc:
+        raise UpdateError(f"{where}: refused before signing, the satellite would refuse it: "
+                          f"{exc}") from exc
     name = settings.operator_of(signer)
     others = sorted({a.operator for a in approvals} - {name})
     if others:

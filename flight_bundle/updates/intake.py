@@ -70,6 +70,12 @@ RESERVED = frozenset({ARCHIVE_DIR, REJECTED_DIR, STATE_DIR})
 MAX_CHILDREN = 24
 
 
+def approval_file_id(manifest: UpdateManifest) -> str:
+    """An approval file's identity: the head of its Ed25519 signature (which covers every
+    field and file hash), remembered in the state directory against replay."""
+    return manifest.signature[:32]
+
+
 @dataclass(frozen=True)
 class Ready:
     """A complete, signed, fresh update whose files were copied and re-hashed.
@@ -134,6 +140,9 @@ class Intake:
             entry was decided and acknowledged before (a copy left behind is then moved
             without a second acknowledgement), else None.
         clock: Monotonic clock [s] (injectable for tests).
+        approval_key: Key id -> the operator's public key that signs approvals, or None.
+        approval_outcome: An approval file's id (:func:`approval_file_id`) -> the entry it
+            came as and its outcome, when it was decided before (a replay or a leftover).
     """
 
     exchange: Path
@@ -146,6 +155,10 @@ class Intake:
     last_version: Callable[[str], int]
     outcome_of: Callable[[str, int, str], str | None] = lambda kind, version, entry: None
     clock: Callable[[], float] = time.monotonic
+    #: key_id -> the operator's key that signs approvals (None: no operator holds it).
+    approval_key: Callable[[str], PublicKey | None] = lambda key_id: None
+    #: approval file id -> (entry, ``accepted``/``rejected``) when it was decided before.
+    approval_outcome: Callable[[str], tuple[str, str] | None] = lambda file_id: None
     _tracks: dict[str, _Track] = field(default_factory=dict)
     _hashes: dict[tuple, str] = field(default_factory=dict)
     _stuck: set[str] = field(default_factory=set)
@@ -253,7 +266,9 @@ class Intake:
                 self._tracks.pop(name, None)
                 self.leftovers.append(Rejected(name, verdict.reason, verdict.manifest, moved))
                 continue
-            if stage and ready is None and verdict.manifest is not None:
+            # approvals do not wait for a trial or a running hook: they touch neither
+            if (stage or (verdict.manifest is not None and verdict.manifest.kind == "approval")) \
+                    and ready is None and verdict.manifest is not None:
                 try:
                     ready = self._stage(name, verdict.manifest)
                 except UpdateError as exc:
@@ -352,25 +367,14 @@ class Intake:
                                       f"{manifest.bundle_id[:16]}, this is {self.bundle_id[:16]}; "
                                       "hint: build it with --bundle pointing at the flying bundle",
                             manifest)
-        if self.key is None:
-            return _Verdict("reject", f"{where}: this bundle carries no ground key, so no update "
-                                      "can be verified; refused", manifest)
-        try:
-            verify_manifest(manifest, self.key, where)
-        except UpdateError as exc:
-            return _Verdict("reject", str(exc), manifest)
-        last = self.last_version(manifest.kind)
-        done = self.outcome_of(manifest.kind, manifest.version, name) \
-            if manifest.version <= last else None
-        if done is not None:
-            return _Verdict("leftover", f"{where}: v{manifest.version} was {done} and "
-                                        "acknowledged before; this copy stayed behind (its "
-                                        "move failed or was interrupted)", manifest,
-                            folder=ARCHIVE_DIR if done == "accepted" else REJECTED_DIR)
-        if manifest.version <= last:
-            return _Verdict("reject", f"{where}: version: {manifest.version} is not above the "
-                                      f"last {manifest.kind} version {last} (a replay or a "
-                                      "stale update); refused", manifest)
+        if manifest.kind == "approval":
+            verdict = self._approval_freshness(name, manifest, where)
+            if verdict is not None:
+                return verdict
+        else:
+            verdict = self._freshness(name, manifest, where)
+            if verdict is not None:
+                return verdict
         if manifest.kind == "hook" and not self.hooks_enabled:
             return _Verdict("reject", f"{where}: kind: script hooks are disabled in this bundle "
                                       "(bundle.hooks_enabled is false); refused", manifest)
@@ -409,6 +413,58 @@ class Intake:
                                           "update; an upload writes the manifest last)",
                                 manifest)
         return _Verdict("ready", manifest=manifest)
+
+    def _freshness(self, name: str, manifest: UpdateManifest, where: str) -> _Verdict | None:
+        """Signed by the ground key and a version above the last of its kind (else a verdict)."""
+        if self.key is None:
+            return _Verdict("reject", f"{where}: this bundle carries no ground key, so no update "
+                                      "can be verified; refused", manifest)
+        try:
+            verify_manifest(manifest, self.key, where)
+        except UpdateError as exc:
+            return _Verdict("reject", str(exc), manifest)
+        last = self.last_version(manifest.kind)
+        done = self.outcome_of(manifest.kind, manifest.version, name) \
+            if manifest.version <= last else None
+        if done is not None:
+            return _Verdict("leftover", f"{where}: v{manifest.version} was {done} and "
+                                        "acknowledged before; this copy stayed behind (its "
+                                        "move failed or was interrupted)", manifest,
+                            folder=ARCHIVE_DIR if done == "accepted" else REJECTED_DIR)
+        if manifest.version <= last:
+            return _Verdict("reject", f"{where}: version: {manifest.version} is not above the "
+                                      f"last {manifest.kind} version {last} (a replay or a "
+                                      "stale update); refused", manifest)
+        return None
+
+    def _approval_freshness(self, name: str, manifest: UpdateManifest,
+                            where: str) -> _Verdict | None:
+        """Signed by an operator's key and not processed before (else a verdict).
+
+        Approvals carry no growing version (operators sign independently); a file is known by
+        its signature (:func:`approval_file_id`), which the state directory remembers.
+        """
+        key = self.approval_key(manifest.key_id)
+        if key is None:
+            return _Verdict("reject", f"{where}: key_id: signed by key {manifest.key_id}, which is "
+                                      "no operator's approval key in this bundle (approvals are "
+                                      "signed by an operator listed in approvals.operators, "
+                                      "never by the update key); refused", manifest)
+        try:
+            verify_manifest(manifest, key, where)
+        except UpdateError as exc:
+            return _Verdict("reject", str(exc), manifest)
+        done = self.approval_outcome(approval_file_id(manifest))
+        if done is None:
+            return None
+        entry, status = done
+        if entry == name[:80]:
+            return _Verdict("leftover", f"{where}: this approval file was {status} and "
+                                        "acknowledged before; this copy stayed behind (its "
+                                        "move failed or was interrupted)", manifest,
+                            folder=ARCHIVE_DIR if status == "accepted" else REJECTED_DIR)
+        return _Verdict("reject", f"{where}: this approval file was processed before (as "
+                                  f"{entry!r}, {status}): a replay; refused", manifest)
 
     # -- staging, archive, reject -----------------------------------------------------------
 

@@ -36,6 +36,8 @@ PREV_FILE = "state.prev.json"
 SLOTS_DIR = "slots"
 STAGING_DIR = "staging"
 HISTORY_LEN = 64
+#: Approval files remembered by their id (a replayed file is refused by it).
+APPROVAL_FILES_LEN = 64
 
 
 class CommitError(UpdateError):
@@ -88,6 +90,14 @@ class HistoryItem(_Model):
     reason: str = ""
 
 
+class SeenApprovalFile(_Model):
+    """An approval file decided before: its id (head of its signature), entry and outcome."""
+
+    file_id: str
+    entry: str
+    status: str
+
+
 class Ack(_Model):
     """An acknowledgement decided in a commit and not yet sent (exactly-once delivery).
 
@@ -125,6 +135,9 @@ class StateFile(_Model):
             verified, or rolled back); a version at or below it is never applied again.
         history: The last few outcomes, newest last.
         pending: Acknowledgements committed but not yet sent (:class:`Ack`).
+        approval_files: The last approval files decided (a replayed one is refused).
+        approval_ids: The ids of the last approvals received, accepted or refused (a
+            replayed approval is refused as a duplicate, also after a restart).
     """
 
     format: int = 1
@@ -134,6 +147,24 @@ class StateFile(_Model):
     versions: dict[str, int] = {}
     history: list[HistoryItem] = Field(default_factory=list)
     pending: list[Ack] = Field(default_factory=list)
+    approval_files: list[SeenApprovalFile] = Field(default_factory=list)
+    approval_ids: list[str] = Field(default_factory=list)
+
+    def approval_outcome(self, file_id: str) -> tuple[str, str] | None:
+        """(entry, status) of the approval file ``file_id`` if it was decided before."""
+        for item in self.approval_files:
+            if item.file_id == file_id:
+                return item.entry, item.status
+        return None
+
+    def note_approvals(self, file_id: str, entry: str, status: str, ids: list[str],
+                       max_seen: int) -> None:
+        """Remember an approval file and its approvals' ids (the newest ``max_seen`` ids)."""
+        self.approval_files.append(SeenApprovalFile(file_id=file_id, entry=entry[:80],
+                                                    status=status))
+        del self.approval_files[:-APPROVAL_FILES_LEN]
+        self.approval_ids.extend(ids)
+        del self.approval_ids[:-max_seen]
 
     def restore(self, snapshot: StateFile) -> None:
         """Put every field back as ``snapshot`` has it (in place: the state object is shared)."""

@@ -16,7 +16,7 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 
-from flight_bundle.runtime import Runtime
+from flight_bundle.runtime import Runtime, bundle_update_settings
 from flight_bundle.translator import Translator
 from flight_bundle.updates.events import REASON_CHARS, UpdateEvents
 from flight_bundle.updates.store import Ack, SlotRef, StateFile, StateStore, Trial
@@ -124,7 +124,8 @@ class Swapper:
             if kind == "translator":
                 return Changes(translator=Translator(bundle.translator, bundle.observation_spec))
             return Changes(authority=bundle.authority, downlink=bundle.downlink,
-                           limits=self.bundle_limits)
+                           limits=self.bundle_limits,
+                           approvals=bundle_update_settings(bundle).approvals)
         _manifest, files = self.store.read_slot(ref)
         changes = build_changes(kind, files, bundle, self.limits)
         if kind == "config":  # a config update replaces only what it names

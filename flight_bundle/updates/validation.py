@@ -26,7 +26,14 @@ from flight_bundle.translator import Translator
 from schemas.bundle import AuthoritySettings, DownlinkConfig, PolicyMeta
 from schemas.errors import PipelineError, TelemetryError, UpdateError
 from schemas.telemetry import TranslatorConfig
-from schemas.update import RuntimeConfigUpdate, UpdateLimits
+from schemas.update import (
+    ActionPhase,
+    Approval,
+    ApprovalFile,
+    ApprovalSettings,
+    RuntimeConfigUpdate,
+    UpdateLimits,
+)
 
 #: Largest deviation from 1 allowed in a row of action probabilities.
 PROBABILITY_SUM_TOLERANCE = 1e-6
@@ -41,14 +48,19 @@ class Changes:
         translator: A new telemetry translator.
         authority: New authority settings.
         downlink: New downlink settings.
+        approvals: New approval settings (operators' keys, bounds).
         limits: New limits of the update system itself (not a runtime part).
+        phases: The phase and evidence of each action an authority update names (not a
+            runtime part: acknowledged in the downlink for the audit).
     """
 
     policy: NumpyPolicy | None = None
     translator: Translator | None = None
     authority: AuthoritySettings | None = None
     downlink: DownlinkConfig | None = None
+    approvals: ApprovalSettings | None = None
     limits: UpdateLimits | None = None
+    phases: dict[str, ActionPhase] | None = None
 
     @property
     def empty(self) -> bool:
@@ -58,12 +70,18 @@ class Changes:
     def runtime_parts(self) -> dict[str, object]:
         """The :class:`RuntimeParts` fields to swap (every part set but the limits)."""
         return {f.name: getattr(self, f.name) for f in fields(self)
-                if f.name != "limits" and getattr(self, f.name) is not None}
+                if f.name not in _NOT_PARTS and getattr(self, f.name) is not None}
 
     def over(self, base: Changes) -> Changes:
         """``base`` with every part this one sets replaced."""
         return replace(base, **{f.name: getattr(self, f.name) for f in fields(self)
                                 if getattr(self, f.name) is not None})
+
+
+_NOT_PARTS = ("limits", "phases")
+#: [byte] Room for one approval in ``approvals.json`` (an approval with the longest note
+#: takes about half of it).
+APPROVAL_BYTES = 1024
 
 
 @dataclass
@@ -148,16 +166,37 @@ def build_changes(kind: str, files: Mapping[str, bytes], bundle: Bundle,
 
 
 def _config_changes(cfg: RuntimeConfigUpdate, bundle: Bundle) -> Changes:
-    if cfg.authority is not None:
-        unknown = sorted(set(cfg.authority.actions) - set(bundle.action_spec.names))
+    known = list(bundle.action_spec.names)
+    for where, names in (("authority.actions", cfg.authority.actions if cfg.authority else {}),
+                         ("phases", cfg.phases or {})):
+        unknown = sorted(set(names) - set(known))
         if unknown:
             raise UpdateError(
-                f"runtime_config.json: authority.actions: unknown actions {unknown}; "
-                f"known: {list(bundle.action_spec.names)}"
+                f"runtime_config.json: {where}: unknown actions {unknown}; known: {known}"
             )
-    if cfg.authority is None and cfg.downlink is None and cfg.updates is None:
+    if all(getattr(cfg, f) is None for f in type(cfg).model_fields):
         raise UpdateError("runtime_config.json: changes nothing (all keys absent)")
-    return Changes(authority=cfg.authority, downlink=cfg.downlink, limits=cfg.updates)
+    return Changes(authority=cfg.authority, downlink=cfg.downlink, limits=cfg.updates,
+                   approvals=cfg.approvals, phases=cfg.phases)
+
+
+def parse_approvals(data: bytes, settings: ApprovalSettings) -> tuple[Approval, ...]:
+    """The approvals of an ``approval`` update's ``approvals.json``, at most
+    ``settings.max_per_file`` of them.
+
+    Raises:
+        UpdateError: not an approval file, or too many approvals (the file is refused whole:
+            none of them is applied).
+    """
+    try:
+        approvals = ApprovalFile.model_validate_json(data).approvals
+    except (ValidationError, ValueError) as exc:
+        raise UpdateError(f"approvals.json: invalid content: {str(exc)[:400]}") from exc
+    if len(approvals) > settings.max_per_file:
+        raise UpdateError(f"approvals.json: too_many: {len(approvals)} approvals, more than "
+                          f"max_per_file {settings.max_per_file}; none applied (hint: split "
+                          "them over several files)")
+    return approvals
 
 
 def dry_run(kind: str, changes: Changes, parts: RuntimeParts, recent: RecentTelemetry,

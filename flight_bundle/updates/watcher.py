@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 from pydantic import ValidationError
 
+from flight_bundle.approvals import judge_file
 from flight_bundle.bundle import read_files
 from flight_bundle.recommend import Recommendation, Recommender
 from flight_bundle.runtime import Hook, Runtime
@@ -45,11 +46,18 @@ from flight_bundle.updates.intake import (
     STATE_DIR,
     Intake,
     Ready,
+    approval_file_id,
 )
-from flight_bundle.updates.signature import bundle_id, load_public_key
+from flight_bundle.updates.signature import PublicKey, bundle_id, load_public_key
 from flight_bundle.updates.store import Ack, CommitError, SlotRef, StateFile, StateStore
 from flight_bundle.updates.swap import Swapper, fault
-from flight_bundle.updates.validation import Changes, RecentTelemetry, build_changes, dry_run
+from flight_bundle.updates.validation import (
+    Changes,
+    RecentTelemetry,
+    build_changes,
+    dry_run,
+    parse_approvals,
+)
 from schemas.errors import PipelineError, UpdateError
 from schemas.update import UPDATES_FILE, BundleUpdateSettings, UpdateLimits
 
@@ -120,7 +128,12 @@ class UpdateWatcher:
             last_version=lambda kind: self.state.last_version(kind),
             outcome_of=lambda kind, version, entry: self.state.outcome(kind, version, entry),
             clock=clock,
+            approval_key=self._approval_key,
+            approval_outcome=lambda file_id: self.state.approval_outcome(file_id),
         )
+        #: Ids of the approvals received before (mirrors ``state.approval_ids``).
+        self._seen_ids = set(self.state.approval_ids)
+        self._keys: tuple[object, dict[str, PublicKey]] = (None, {})
         self.events = UpdateEvents(runtime)
         self.swapper = Swapper(runtime, self.store, self.state, self.events, limits,
                                on_limits=self._set_limits)
@@ -143,6 +156,18 @@ class UpdateWatcher:
 
     def _set_limits(self, limits: UpdateLimits) -> None:
         self.intake.limits = limits
+
+    def _approval_key(self, key_id: str) -> PublicKey | None:
+        """The public key of the operator with ``key_id`` in the approval settings in force."""
+        import nacl.signing
+
+        settings = self.runtime.parts.approvals
+        if self._keys[0] is not settings:  # a config update changed the operators
+            self._keys = (settings, {
+                k.key_id: PublicKey(key_id=k.key_id,
+                                    verify_key=nacl.signing.VerifyKey(bytes.fromhex(k.public_key)))
+                for k in settings.operators.values()})
+        return self._keys[1].get(key_id)
 
     # -- observing the cycles -------------------------------------------------------------
 
@@ -239,6 +264,9 @@ class UpdateWatcher:
         runs: the ground hears each outcome once, with its true reason.
         """
         m = ready.manifest
+        if m.kind == "approval":
+            self._approve(ready)
+            return
         try:
             changes = self._validate(ready)
         except Exception as exc:  # noqa: BLE001 - any failure of an update's content refuses it
@@ -282,12 +310,79 @@ class UpdateWatcher:
         ack = self._ack("update_accepted", ready.entry, ARCHIVE_DIR, "accepted", {
             **detail(ready.entry, m, "accepted", trial),
             "previous": previous.version if previous else "bundle",
+            **_authority_detail(changes),
         })
         try:
             self.swapper.commit(ref, m, changes, ack)
         except CommitError as failed:
             self._refuse_uncommitted(ready, str(failed))
             return
+        self._send_acks()
+        self.store.collect(self.state)
+
+    def _approve(self, ready: Ready) -> None:
+        """Judge an approval file against the runtime's pending decisions, commit, command.
+
+        The file's id and its approvals' ids are committed with the outcome and its
+        acknowledgement (so a replay is refused, also after a restart); the accepted
+        approvals' actions are commanded right after the commit: at most once (a kill between
+        the commit and the command events loses those commands, never repeats one).
+        """
+        m = ready.manifest
+        settings = self.runtime.parts.approvals
+        file_id = approval_file_id(m)
+        try:
+            approvals = parse_approvals((ready.staged / "approvals.json").read_bytes(), settings)
+            signer = settings.operator_of(m.key_id)
+            if signer is None:
+                raise UpdateError(f"{ready.entry}: key {m.key_id} is no operator's any more (a "
+                                  "config update revoked it while the file waited); refused")
+        except Exception as exc:  # noqa: BLE001 - any failure of the file refuses it whole
+            reason = str(exc) if isinstance(exc, PipelineError) else \
+                f"{ready.entry}: approvals unreadable ({type(exc).__name__}: {str(exc)[:300]})"
+            try:
+                with self.store.transaction(self.state):
+                    self.state.note_approvals(file_id, ready.entry, "rejected", [],
+                                              settings.max_seen)
+                    self.state.pending.append(self._ack(
+                        "update_rejected", ready.entry, REJECTED_DIR, reason,
+                        detail(ready.entry, m, "rejected", reason)))
+                    self.store.commit(self.state)
+            except CommitError as failed:
+                self._refuse_uncommitted(ready, f"{reason}; and {failed}")
+                return
+            self._send_acks()
+            self.store.collect(self.state)
+            return
+        parts = self.runtime.parts
+        verdicts = judge_file(approvals, table=self.runtime.pending, seen=self._seen_ids,
+                              signer=signer, now_s=self.runtime.last_time_s,
+                              authority=parts.authority, settings=settings)
+        approved = sum(v.accepted for v in verdicts)
+        by_reason: dict[str, int] = {}
+        for v in verdicts:
+            if not v.accepted:
+                by_reason[v.reason] = by_reason.get(v.reason, 0) + 1
+        status = "accepted" if approved else "rejected"
+        note = f"{approved} of {len(verdicts)} approved" + (
+            "; refused: " + ", ".join(f"{k} {n}" for k, n in sorted(by_reason.items()))
+            if by_reason else "")
+        ack = self._ack("update_accepted" if approved else "update_rejected", ready.entry,
+                        ARCHIVE_DIR if approved else REJECTED_DIR, note, {
+                            **detail(ready.entry, m, status, note), "operator": signer,
+                            "approved": approved, "refused": len(verdicts) - approved})
+        try:
+            with self.store.transaction(self.state):
+                self.state.note_approvals(file_id, ready.entry, status,
+                                          [a.id for a in approvals], settings.max_seen)
+                self.state.pending.append(ack)
+                self.store.commit(self.state)
+        except CommitError as failed:
+            self._refuse_uncommitted(ready, str(failed))
+            return
+        self._seen_ids = set(self.state.approval_ids)
+        fault("approve")
+        self.runtime.command_approved(verdicts)
         self._send_acks()
         self.store.collect(self.state)
 
@@ -370,3 +465,19 @@ class UpdateWatcher:
             "key_id": self.key.key_id if self.key else None,
             "hooks_enabled": self.settings.hooks_enabled,
         })
+
+
+def _authority_detail(changes: Changes) -> dict[str, str]:
+    """For an update that sets authority: each action's level, phase number and the head of
+    its evidence hash, as one JSON text (the acknowledgement an audit lines up with the
+    ground's promotion record)."""
+    if changes.authority is None:
+        return {}
+    phases = changes.phases or {}
+    names = sorted(set(changes.authority.actions) | set(phases))
+    body = {"default": changes.authority.default}
+    for name in names:
+        p = phases.get(name)
+        body[name] = {"authority": changes.authority.of(name),
+                      **({"phase": p.number, "evidence": (p.evidence or "")[:16]} if p else {})}
+    return {"authority": json.dumps(body, sort_keys=True, separators=(",", ":"))}

@@ -96,9 +96,11 @@ def _update_key_digest() -> str:
     that ships the old public key. On a fresh clone the key pair is made here, before the first
     key is computed, so the run that makes it and the next one agree on the key.
     """
-    from pipeline.signing import public_key_for_bundle
+    from pipeline.signing import operator_keys, public_key_for_bundle
 
-    return hashlib.sha256(public_key_for_bundle().encode()).hexdigest()
+    operators = sorted((n, k.public_key) for n, k in operator_keys().items())  # approval keys
+    return hashlib.sha256((public_key_for_bundle() + (repr(operators) if operators else ""))
+                          .encode()).hexdigest()
 
 
 class BundleStage:
