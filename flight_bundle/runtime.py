@@ -5,7 +5,9 @@ downlink settings). A cycle (:meth:`Runtime.cycle`) translates one record, infer
 and hands the records to the sink. Between cycles the serve loop calls
 :meth:`Runtime.between_cycles`, which runs the registered hooks (the update watcher is one);
 a hook changes the runtime only through :meth:`Runtime.swap`, so a cycle never sees half an
-update.
+update. Every ``recommend`` decision is also noted in :attr:`Runtime.pending`, the table an
+operator's approval is judged against (:mod:`flight_bundle.approvals`);
+:meth:`Runtime.command_approved` commands the approved ones.
 """
 
 from __future__ import annotations

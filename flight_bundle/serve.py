@@ -7,7 +7,9 @@ SOURCE is ``udp:PORT`` or ``tcp:PORT`` (bound to 127.0.0.1, as the host bus comp
 the path of a telemetry file to replay (``.csv`` or JSON lines). Each datagram or line is one
 record. Each cycle translates, infers, recommends and hands the records to the sink; a command
 record (autonomous action) is also sent back to the sender (UDP datagram or TCP line) so the
-host bus computer can execute it. A bad record never stops the loop; SIGTERM (or SIGINT) stops it
+host bus computer can execute it; a command approved by an operator (an ``approval`` update,
+taken between cycles) is sent to the sender of the latest record. A bad record never stops
+the loop; SIGTERM (or SIGINT) stops it
 cleanly between cycles, closing the sink.
 
 Input is bounded (:data:`~flight_bundle.records.MAX_RECORD_BYTES` per datagram, line or file

@@ -259,8 +259,9 @@ class ApprovalSettings(Frozen):
         max_per_file: Most approvals in one file; a file with more is refused whole.
         max_pending: Recent ``recommend`` decisions the runtime remembers (cycle -> time,
             action); an approval of an older one is refused as unknown.
-        max_seen: Approval ids (and approval files) remembered in the state directory, so that
-            a replayed approval is refused as a duplicate, also after a restart.
+        max_seen: Approval ids remembered in the state directory (``state.json``, rewritten at
+            every commit: keep it modest), so that a replayed approval is refused as a
+            duplicate, also after a restart.
         max_lifetime_s: [s] Longest span from a decision's time to its approval's expiry.
         time_tolerance_s: [s] How far an approval's decision time may be from the decision's
             (the downlink sends ``time_s`` in steps of 1 ms).
@@ -269,7 +270,7 @@ class ApprovalSettings(Frozen):
     operators: dict[str, OperatorKey] = {}
     max_per_file: int = Field(default=128, ge=1, le=MAX_APPROVALS_PER_FILE)
     max_pending: int = Field(default=1024, ge=1, le=65536)
-    max_seen: int = Field(default=4096, ge=16, le=65536)
+    max_seen: int = Field(default=1024, ge=16, le=65536)
     max_lifetime_s: float = Field(default=86400.0, gt=0)
     time_tolerance_s: float = Field(default=0.001, ge=0)
 

@@ -4,7 +4,12 @@ An event is ``{"time_s", "kind", "detail"}`` (:meth:`flight_bundle.runtime.Runti
 The kinds the update system sends:
 
 * ``update_accepted``, ``update_rejected``, ``update_confirmed``, ``update_rolled_back``,
-  ``update_restored``: one update's fate (its entry, kind, version, status, reason);
+  ``update_restored``: one update's fate (its entry, kind, version, status, reason; an
+  approval file's adds ``operator``, ``approved``, ``refused``; an authority update's adds
+  ``authority``, each action's level, phase and evidence head);
+* ``approval_refused``: one approval of an approval file refused (``approval``, ``cycle``,
+  ``action``, ``operator``, ``reason``, ``why``); an accepted one is a ``command`` event
+  (:meth:`flight_bundle.runtime.Runtime.command_approved`);
 * ``update_leftover``: a copy of an update decided and acknowledged before (its move out of
   the exchange directory failed or was cut short) was moved now; not a second outcome;
 * ``hook_result``: a script hook's exit status and the head of its output;

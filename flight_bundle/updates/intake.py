@@ -14,7 +14,8 @@ entry and gives it one verdict:
 * **reject** (moved to ``rejected/`` with a ``.reason`` file beside it): a symbolic link
   (never followed), a hard link, a plain file at the top, a device or pipe, a file larger than
   the limits, names that are not plain, an unsigned or forged manifest, another mission or
-  bundle, a hook when hooks are disabled, a version not above the last one of its kind, files
+  bundle, a hook when hooks are disabled, a version not above the last one of its kind (an
+  ``approval`` file: signed by no operator's key, or processed before), files
   not listed in the manifest, more entries than ``limits.max_entries`` (a flood), and a file
   of the signed size whose sha256 is not the signed one (altered after signing: refused at
   once, since an upload writes the manifest last). An entry that cannot be judged at all is

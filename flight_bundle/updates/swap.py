@@ -27,8 +27,9 @@ from schemas.update import UpdateLimits, UpdateManifest
 #: The kinds that replace runtime parts (a hook runs once and replaces nothing).
 SWAPPED_KINDS = ("policy", "translator", "config")
 #: Fault injection for the crash tests: ``slot``, ``commit`` (of a swap), ``reject`` (the
-#: commit of a refusal) or ``moved`` (an acknowledged entry moved, its event not yet sent)
-#: kills the process (SIGKILL) right after that step. Unset in flight.
+#: commit of a refusal), ``approve`` (the commit of an approval file, its commands not yet
+#: sent) or ``moved`` (an acknowledged entry moved, its event not yet sent) kills the
+#: process (SIGKILL) right after that step. Unset in flight.
 FAULT_ENV = "FLIGHT_BUNDLE_UPDATE_FAULT"
 
 

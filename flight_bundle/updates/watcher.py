@@ -10,9 +10,12 @@ the hook between cycles. Per call the watcher
 3. takes at most one ready update through validation
    (:mod:`flight_bundle.updates.validation`: schema, shapes, dry run);
 4. commits it, swaps it in and puts it on trial (:class:`flight_bundle.updates.swap.Swapper`),
-   then moves it to ``archive/``. Its acknowledgement is committed with the outcome and sent
-   after the move (:class:`flight_bundle.updates.store.Ack`), at once or after a restart, so
-   the ground hears it once; a refusal likewise.
+   then moves it to ``archive/``; an ``approval`` update is judged against the runtime's
+   pending decisions instead (:mod:`flight_bundle.approvals`), committed, and its accepted
+   approvals commanded (no swap, no trial; taken even while another update is on trial).
+   Its acknowledgement is committed with the outcome and sent after the move
+   (:class:`flight_bundle.updates.store.Ack`), at once or after a restart, so the ground
+   hears it once; a refusal likewise.
 
 It also wraps :meth:`Runtime.cycle` to keep the recent telemetry the dry runs use and to judge
 the cycles of a trial. Every outcome is acknowledged in the downlink
