@@ -71,6 +71,11 @@ RESERVED = frozenset({ARCHIVE_DIR, REJECTED_DIR, STATE_DIR})
 MAX_CHILDREN = 24
 
 
+def _write_plain(path: Path, data: bytes) -> None:
+    with open(path, "wb") as fh:
+        fh.write(data)
+
+
 def approval_file_id(manifest: UpdateManifest) -> str:
     """An approval file's identity: the head of its Ed25519 signature (which covers every
     field and file hash), remembered in the state directory against replay."""
@@ -470,6 +475,10 @@ class Intake:
     # -- staging, archive, reject -----------------------------------------------------------
 
     def _stage(self, name: str, manifest: UpdateManifest) -> Ready:
+        # An approval file is read once, right away, and never installed: its copy need not
+        # survive a crash (the entry is still in the exchange directory until its commit).
+        durable = manifest.kind != "approval"
+        write = write_durable if durable else _write_plain
         dest = self.staging / f"{manifest.kind}-{manifest.version}"
         shutil.rmtree(dest, ignore_errors=True)
         dest.mkdir(parents=True)
@@ -482,10 +491,10 @@ class Intake:
                     f"{name}/{f.name}: changed while being copied (sha256 {digest[:12]}..., "
                     f"signed {f.sha256[:12]}...); refused"
                 )
-            write_durable(dest / f.name, data)
-        write_durable(dest / MANIFEST_NAME,
-                       json.dumps(manifest.model_dump(mode="json"), indent=2).encode())
-        fsync_dir(dest)
+            write(dest / f.name, data)
+        write(dest / MANIFEST_NAME, json.dumps(manifest.model_dump(mode="json"), indent=2).encode())
+        if durable:
+            fsync_dir(dest)
         return Ready(entry=name, manifest=manifest, staged=dest)
 
     def reject(self, entry: str, reason: str, manifest: UpdateManifest | None = None) -> Rejected:
