@@ -93,3 +93,47 @@ def test_the_approved_command_is_downlinked_in_packets(tmp_path, lime):
     assert commands == [{"action": d["action"], "action_index": d["action_index"],
                          "approval": a.id, "approved_by": "alice", "cycle": d["cycle"],
                          "decided_s": d["time_s"]}]
+
+
+@pytest.mark.slow
+def test_kill_after_committing_approvals_commands_at_most_once(tmp_path, lime):
+    """Killed between the commit of an approval file and its command events: after the
+    restart the acknowledgement is sent once, no command is ever sent, and the same file
+    dropped again is refused as a replay."""
+    import signal
+
+    from pipeline.ops.approvals import make_approvals
+
+    kit = approval_kit(tmp_path, lime, limits=LIMITS)
+    outbox = tmp_path / "outbox"
+    s = Serve(kit["bundle"], kit["exchange"], outbox,
+              env={"FLIGHT_BUNDLE_UPDATE_FAULT": "approve"})
+    t = [0.0]
+
+    def pump(server):
+        t[0] += 0.1
+        server.sock.sendto(json.dumps(record(t[0])).encode(), ("127.0.0.1", server.port))
+        time.sleep(0.02)
+
+    for _ in range(3):
+        pump(s)
+    s.wait_for(lambda: len(s.decisions()) >= 3, "three decisions")
+    up = tmp_path / "up" / "pass-1"
+    make_approvals(kit["bundle"], [approve(s.decisions()[-1])], operator_key(kit, "alice"), up)
+    drop(up, kit["exchange"])
+    end = time.monotonic() + 20
+    while s.proc.poll() is None and time.monotonic() < end:
+        pump(s)
+    assert s.proc.wait(timeout=5) == -signal.SIGKILL
+    s.sock.close()
+    s = Serve(kit["bundle"], kit["exchange"], outbox)
+    try:
+        [ack] = s.wait_for(lambda: s.events("update_accepted"), "the acknowledgement")
+        assert ack["detail"]["kind"] == "approval" and ack["detail"]["approved"] == 1
+        drop(up, kit["exchange"], name="pass-1-again")
+        s.wait_for(lambda: pump(s) or s.events("update_rejected"), "the replay's refusal")
+    finally:
+        assert s.stop() == 0
+    assert "processed before" in s.events("update_rejected")[0]["detail"]["reason"]
+    assert len(s.events("update_accepted")) == 1
+    assert not s.events("command")  # lost with the kill, never repeated
