@@ -395,7 +395,8 @@ class UpdateWatcher:
         m = ready.manifest
         self.state.pending = [a for a in self.state.pending if a.entry != ready.entry]
         self.intake.pending.discard(ready.entry)
-        reason = f"{why}; refused, version {m.version} is not consumed (send it again)"
+        reason = (f"{why}; refused, nothing recorded (send it again)" if m.kind == "approval"
+                  else f"{why}; refused, version {m.version} is not consumed (send it again)")
         r = self.intake.reject(ready.entry, reason, m)
         self.events.rejected(ready.entry, m, r.reason, r.moved_to)
         with contextlib.suppress(OSError, PipelineError):

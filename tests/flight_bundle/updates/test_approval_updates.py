@@ -316,3 +316,36 @@ def test_phases_must_agree_with_authority_and_name_known_actions(akit):
     _scan(watcher, clock)
     [rej] = events(akit["tmp"] / "outbox", "update_rejected")
     assert "unknown actions ['warp']" in rej["detail"]["reason"]
+
+
+def test_a_failing_state_commit_commands_nothing_and_the_file_can_be_resent(akit, monkeypatch):
+    import errno
+    import os
+
+    import flight_bundle.updates.store as store_module
+
+    clock = Clock()
+    runtime, watcher = watcher_for(akit, clock)
+    d = run_cycles(runtime, 2)[-1]
+    a = approve(d)
+    up = akit["tmp"] / "uplink" / "full-disk"
+    from pipeline.ops.approvals import make_approvals
+
+    make_approvals(akit["bundle"], [a], operator_key(akit, "alice"), up)
+    real = store_module.replace_durable
+
+    def full(path, data):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(store_module, "replace_durable", full)
+    drop(up, akit["exchange"])
+    _scan(watcher, clock)
+    out = akit["tmp"] / "outbox"
+    [rej] = events(out, "update_rejected")
+    assert "cannot commit the update state" in rej["detail"]["reason"]
+    assert "nothing recorded (send it again)" in rej["detail"]["reason"]
+    assert not events(out, "command") and not watcher.state.approval_ids
+    monkeypatch.setattr(store_module, "replace_durable", real)
+    drop(up, akit["exchange"], name="full-disk-resent")
+    _scan(watcher, clock)
+    assert [e["detail"]["approval"] for e in events(out, "command")] == [a.id]
