@@ -82,7 +82,11 @@ def test_the_approved_command_is_downlinked_in_packets(tmp_path, lime):
     watcher = UpdateWatcher(runtime, kit["exchange"], clock=clock)
     watcher.restore()
     d = run_cycles(runtime, 3, dt=0.5)[-1]
-    a = approve(d, "alice")
+    runtime.sink.flush()  # a window goes down; the operator approves from the decoded row
+    rows = decode([outbox]).decisions
+    row = rows.filter(rows["cycle"] == d["cycle"]).to_dicts()[0]
+    assert row["time [s]"] == pytest.approx(d["time_s"], abs=5e-4)  # sent in 1 ms steps
+    a = approve(row, "alice")
     send(kit, [a])
     clock.t += 1.0
     watcher.between_cycles()
@@ -92,7 +96,7 @@ def test_the_approved_command_is_downlinked_in_packets(tmp_path, lime):
     commands = [json.loads(x) for x in events.filter(events["kind"] == "command")["detail"]]
     assert commands == [{"action": d["action"], "action_index": d["action_index"],
                          "approval": a.id, "approved_by": "alice", "cycle": d["cycle"],
-                         "decided_s": d["time_s"]}]
+                         "decided_s": row["time [s]"]}]
 
 
 @pytest.mark.slow
