@@ -137,6 +137,13 @@ class Recommender:
         return Recommendation(decision, (), None)
 
 
+def approved_text(command: EventRecord) -> str:
+    """What an operator console shows for a command an operator's approval gave."""
+    d = command["detail"]
+    return (f"cycle {d['cycle']} t={d['decided_s']:g} s: COMMANDED (approved by "
+            f"{d['approved_by']}, approval {d['approval']}) {d['action']}")
+
+
 def operator_text(rec: Recommendation) -> str:
     """What an operator console shows for one cycle: the action, why, and what to do."""
     d = rec.decision

@@ -138,6 +138,8 @@ class Runtime:
         self.log: Callable[[str], None] | None = None
         #: Called with every cycle's :class:`Recommendation` (e.g. the operator console).
         self.observers: list[Callable[[Recommendation], None]] = []
+        #: Called with every command an operator's approval gave (e.g. the operator console).
+        self.approved_observers: list[Callable[[EventRecord], None]] = []
         self.stats = Stats()
         self.parts = RuntimeParts(
             policy=bundle.policy,
@@ -306,6 +308,8 @@ class Runtime:
                 self.stats.approved += 1
                 self._emit(self.sink.event, record)
                 self.outgoing.append(record)
+                for observe in self.approved_observers:
+                    self._emit(observe, record)
             else:
                 self.stats.approvals_refused += 1
                 self.event("approval_refused", {

@@ -37,7 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from flight_bundle.bundle import load_bundle
-from flight_bundle.recommend import EventRecord, operator_text
+from flight_bundle.recommend import EventRecord, approved_text, operator_text
 from flight_bundle.records import (
     MAX_RECORD_BYTES,
     RefusedRecordError,
@@ -372,7 +372,8 @@ def serve(
 
     ``outbox_format`` is ``ccsds`` (downlink packets, the default) or ``jsonl`` (JSON lines,
     readable while the loop runs: for debugging). ``log`` receives each health line;
-    ``operator`` each cycle's operator text (action, probabilities, instructions);
+    ``operator`` each cycle's operator text (action, probabilities, instructions) and each
+    command an operator's approval gave;
     ``heartbeat`` is the file the container's health check reads.
     """
     bundle = load_bundle(bundle_path)
@@ -383,6 +384,7 @@ def serve(
     runtime.log = log
     if operator is not None:
         runtime.observers.append(lambda rec: operator(operator_text(rec)))
+        runtime.approved_observers.append(lambda cmd: operator(approved_text(cmd)))
     if exchange is not None:
         _attach_updates(runtime, Path(exchange))
     server = Server(runtime, source, max_cycles=max_cycles, on_ready=on_ready, heartbeat=heartbeat)

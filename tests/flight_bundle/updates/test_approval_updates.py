@@ -50,6 +50,10 @@ def test_approved_decision_is_commanded_naming_who_approved(akit):
     assert ack["detail"]["kind"] == "approval" and ack["detail"]["approved"] == 1
     assert ack["detail"]["operator"] == "alice" and ack["detail"]["moved_to"].startswith("archive/")
     assert list(runtime.outgoing) == [cmd]  # for the bus computer
+    from flight_bundle.recommend import approved_text
+
+    assert approved_text(cmd) == (f"cycle {d['cycle']} t={d['time_s']:g} s: COMMANDED (approved "
+                                  f"by alice, approval {a.id}) {d['action']}")
     assert runtime.stats.approved == 1 and runtime.stats.commands == 1
 
 
