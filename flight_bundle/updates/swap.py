@@ -16,7 +16,7 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 
-from flight_bundle.runtime import Runtime
+from flight_bundle.runtime import Runtime, bundle_update_settings
 from flight_bundle.translator import Translator
 from flight_bundle.updates.events import REASON_CHARS, UpdateEvents
 from flight_bundle.updates.store import Ack, SlotRef, StateFile, StateStore, Trial
@@ -27,8 +27,9 @@ from schemas.update import UpdateLimits, UpdateManifest
 #: The kinds that replace runtime parts (a hook runs once and replaces nothing).
 SWAPPED_KINDS = ("policy", "translator", "config")
 #: Fault injection for the crash tests: ``slot``, ``commit`` (of a swap), ``reject`` (the
-#: commit of a refusal) or ``moved`` (an acknowledged entry moved, its event not yet sent)
-#: kills the process (SIGKILL) right after that step. Unset in flight.
+#: commit of a refusal), ``approve`` (the commit of an approval file, its commands not yet
+#: sent) or ``moved`` (an acknowledged entry moved, its event not yet sent) kills the
+#: process (SIGKILL) right after that step. Unset in flight.
 FAULT_ENV = "FLIGHT_BUNDLE_UPDATE_FAULT"
 
 
@@ -124,7 +125,8 @@ class Swapper:
             if kind == "translator":
                 return Changes(translator=Translator(bundle.translator, bundle.observation_spec))
             return Changes(authority=bundle.authority, downlink=bundle.downlink,
-                           limits=self.bundle_limits)
+                           limits=self.bundle_limits,
+                           approvals=bundle_update_settings(bundle).approvals)
         _manifest, files = self.store.read_slot(ref)
         changes = build_changes(kind, files, bundle, self.limits)
         if kind == "config":  # a config update replaces only what it names
