@@ -32,6 +32,40 @@ class InitialConditions(Frozen):
     _inside = field_validator("wheel_speed_fraction")(wheel_fraction_range)
 
 
+class WheelSpeedRule(Frozen):
+    """When a reaction wheel at its speed limit ends the mission.
+
+    A wheel at its limit produces no torque that would spin it faster (the motor's cut-off,
+    modelled on every engine), so it can touch the limit and come back. The episode fails
+    once a wheel has stayed at or beyond its limit for ``hold`` without a break, timed at the
+    engine's failure checks (its integrator ticks).
+
+    Attributes:
+        hold: [s] How long a wheel may stay at its limit; ``"0 s"`` (the default) fails the
+            episode at the first touch.
+    """
+
+    hold: Q("time") = 0.0  # type: ignore[valid-type]
+
+    @field_validator("hold")
+    @classmethod
+    def _not_negative(cls, v: float) -> float:
+        if v < 0.0:
+            raise ValueError("hold must not be negative (0 s fails at the first touch)")
+        return v
+
+
+class FailureRule(Frozen):
+    """What ends an episode besides an empty battery and a low orbit (a property of the
+    spacecraft, declared with the mission).
+
+    Attributes:
+        wheel_speed_limit: The reaction-wheel rule.
+    """
+
+    wheel_speed_limit: WheelSpeedRule = WheelSpeedRule()
+
+
 class Episode(Frozen):
     """Episode length and decision cadence.
 
@@ -39,11 +73,13 @@ class Episode(Frozen):
         duration: [s] Episode length (six months by default); reaching it is truncation.
         decision_interval: [s] Each macro action is held this long.
         initial: Randomised initial conditions.
+        failure: The failure rule (a wheel at its limit fails at once by default).
     """
 
     duration: Q("time", positive=True) = 182.5 * 86400.0  # type: ignore[valid-type]
     decision_interval: Q("time", positive=True) = 300.0  # type: ignore[valid-type]
     initial: InitialConditions = InitialConditions()
+    failure: FailureRule = FailureRule()
 
     @model_validator(mode="after")
     def _fits(self) -> Episode:

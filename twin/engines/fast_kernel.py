@@ -377,7 +377,7 @@ def _panel_power(sun_B, normals, gain):
 def advance_fast(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, arguments as NativeEngine holds them
     action, t_s, start_offset_s, M0_rad, BN, hold_BN, omega_B, wheel_speeds, charge_J,
     battery_power_W, r_N, v_N, sun_N, sunlit, B_N, last_action,
-    failure, failure_time_s, magnetorquer_energy_J, slew_angle_rad,
+    failure, failure_time_s, magnetorquer_energy_J, slew_angle_rad, wheel_since_s,
     orbit, epoch_j2000_s, min_radius_m, offsets, k_sub, m_samples, interval_s,
     action_kind, action_pointing, action_panel, action_slew_rate,
     J, constant_torque, gravity_gradient, residual_dipole, residual_dipole_on,
@@ -386,11 +386,13 @@ def advance_fast(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, argument
     thruster_torque_max, thruster_power, desat_gain,
     K, P, mrp_decay, capacity_J, eta_charge, eta_discharge,
     load_base, load_adcs, load_payload, load_desat, drift_max_angle, drift_max_splits,
+    wheel_hold_s,
 ):
     """Hold ``action[i]`` on every copy ``i`` for one decision interval, in place.
 
     The state arrays are a :class:`~twin.state.BatchState`'s, the outcome arrays a
-    :class:`~twin.engines.base.StepOutcome`'s (zero / NaN on entry); the rest is the plant.
+    :class:`~twin.engines.base.StepOutcome`'s (zero / NaN on entry), ``wheel_since_s`` the
+    wheel rule's clocks (:class:`~twin.engines.wheel_rule.WheelHold`); the rest is the plant.
     """
     n = len(t_s)
     n_w = wheel_speeds.shape[1]
@@ -539,6 +541,13 @@ def advance_fast(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, argument
                                                + hw_c[1] * wheel_pinv[w, 1]
                                                + hw_c[2] * wheel_pinv[w, 2])
                 omega_new[:] = omega_c
+                # NativeEngine._cut_off: a wheel at its limit takes up no more momentum.
+                for w in range(n_w):
+                    dO = Omega_new[w] - Omega[w]
+                    if abs(Omega[w]) >= wheel_max_speed[w] and Omega[w] * dO > 0.0:
+                        Omega_new[w] = Omega[w]
+                        for k in range(3):
+                            omega_new[k] += wheel_G[k, w] * dO / J[k]
             _matvec(BN_new, sun_j, tmp)
             gen_new = _panel_power(tmp, panel_normals, panel_gain)
             gen = (0.5 * env_flux[jm] * lit_frac) * (gen_prev + gen_new)
@@ -567,10 +576,16 @@ def advance_fast(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, argument
                 code = 0
                 if q1 <= 0.0:
                     code = BATTERY_DEPLETED
-                else:
-                    for w in range(n_w):
-                        if abs(Omega[w]) >= wheel_max_speed[w]:
+                t_check = t_s[i] + (j + 1) * dt
+                # WheelHold.check: the clocks run for every live copy.
+                for w in range(n_w):
+                    if abs(Omega[w]) >= wheel_max_speed[w]:
+                        if math.isnan(wheel_since_s[i, w]):
+                            wheel_since_s[i, w] = t_check
+                        if code == 0 and t_check - wheel_since_s[i, w] >= wheel_hold_s:
                             code = WHEEL_SPEED_LIMIT
+                    else:
+                        wheel_since_s[i, w] = np.nan
                 if code:
                     failure[i] = code
                     failure_time_s[i] = t_s[i] + (j + 1) * dt

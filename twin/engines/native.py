@@ -45,6 +45,7 @@ import numpy as np
 
 from schemas.mission import MissionConfig
 from twin.engines.base import StepOutcome
+from twin.engines.wheel_rule import WheelHold
 from twin.physics.attitude import (
     cross,
     dcm_error_axis_angle,
@@ -125,6 +126,8 @@ class NativeEngine:
         self._offsets = np.append((np.arange(K) + 0.5) * (self.interval_s / K), self.interval_s)
         self._mid = np.arange(self.k_sub) * self.m_samples + self.m_samples // 2
         self._mrp_decay = math.exp(-p.K * self.dt_sub / (4.0 * p.P))
+        #: The wheel-speed failure rule's clocks (twin.engines.wheel_rule).
+        self.wheel_hold = WheelHold(n, p.n_wheels, mission.episode.failure.wheel_speed_limit.hold)
         #: Run the fast fidelity through the compiled kernel (twin.engines.fast_kernel) when numba is
         #: installed; False runs the numpy path below, the reference.
         self.use_kernel = self.fidelity == "fast" and _kernel_available()
@@ -154,6 +157,7 @@ class NativeEngine:
         s.action[index] = -1
         s.battery_power_W[index] = 0.0
         s.hold_BN[index] = s.BN[index]
+        self.wheel_hold.clear(index)
         self._refresh_environment(index)
 
     def set_state(self, i: int, state: SatState) -> None:
@@ -181,6 +185,7 @@ class NativeEngine:
         argp = orb.argp_rad + orb.argp_rate * t
         nu = u - argp
         s.M0_rad[i] = orb.mean_anomaly_of(nu) - orb.mean_motion * t
+        self.wheel_hold.clear(np.array([i]))
         self._refresh_environment(np.array([i]))
 
     def _refresh_environment(self, index: np.ndarray) -> None:
@@ -266,6 +271,7 @@ class NativeEngine:
             f64(p.desat_gain), f64(p.K), f64(p.P), f64(self._mrp_decay), f64(p.capacity_J),
             f64(p.eta_charge), f64(p.eta_discharge), f64(p.load_base), f64(p.load_adcs),
             f64(p.load_payload), f64(p.load_desat), f64(DRIFT_MAX_ANGLE), f64(DRIFT_MAX_SPLITS),
+            f64(self.wheel_hold.hold_s),
         )
 
     def _advance_kernel(self, action: np.ndarray) -> StepOutcome:
@@ -282,7 +288,8 @@ class NativeEngine:
             np.ascontiguousarray(action, dtype=np.int64), s.t_s, s.start_offset_s, s.M0_rad,
             s.BN, s.hold_BN, s.omega_B, s.wheel_speeds, s.charge_J, s.battery_power_W, s.r_N,
             s.v_N, s.sun_N, s.sunlit, s.B_N, s.action, out.failure, out.failure_time_s,
-            out.magnetorquer_energy_J, out.slew_angle_rad, *self._kernel_plant,
+            out.magnetorquer_energy_J, out.slew_angle_rad, self.wheel_hold.since_s,
+            *self._kernel_plant,
         )
         return out
 
@@ -328,6 +335,7 @@ class NativeEngine:
                     mtq_W = np.where(desat, mtq_W, 0.0)
                     hw_c = hw_c + tau_d * dt
                 Omega_c = Omega + (hw_c - h_w) @ p.wheel_pinv.T
+                omega_c = self._cut_off(Omega, Omega_c, omega_c)
                 if any_drift:
                     BN_d, omega_d, Omega_d = self._drift(BN, omega, Omega, h_w, tau, dt)
                     BN_new = np.where(drift[:, None, None], BN_d, BN_c)
@@ -348,6 +356,19 @@ class NativeEngine:
             out.magnetorquer_energy_J += mtq_W * dt
             s.BN, s.omega_B, s.wheel_speeds = BN_new, omega_new, Omega_new
             self._check(out, s.t_s + (j + 1) * dt)
+
+    def _cut_off(self, Omega: np.ndarray, Omega_c: np.ndarray, omega_c: np.ndarray) -> np.ndarray:
+        """The motor's cut-off on a controlled substep, as Basilisk applies it per tick
+        (:func:`twin.engines.wheel_rule.cut_off`): a wheel at its limit at the substep's start
+        does not take up momentum that would spin it faster; the body keeps it. Updates
+        ``Omega_c`` in place; returns the body rate."""
+        p = self.plant
+        cut = (np.abs(Omega) >= p.wheel_max_speed) & (Omega * (Omega_c - Omega) > 0.0)
+        if not cut.any():
+            return omega_c
+        excess = np.where(cut, Omega_c - Omega, 0.0) @ self._G.T  # [N*m*s] body axes
+        Omega_c[cut] = Omega[cut]
+        return omega_c + excess / p.inertia
 
     def _mode_loads(self, kind: np.ndarray) -> np.ndarray:
         p = self.plant
@@ -460,7 +481,7 @@ class NativeEngine:
         s, p = self.state, self.plant
         alive = out.failure == 0
         empty = alive & (s.charge_J <= 0.0)
-        wheel = alive & np.any(np.abs(s.wheel_speeds) >= p.wheel_max_speed, axis=-1)
+        wheel = self.wheel_hold.check(s.wheel_speeds, p.wheel_max_speed, t_s, alive)
         for mask, code in ((empty, BATTERY_DEPLETED), (wheel & ~empty, WHEEL_SPEED_LIMIT)):
             if mask.any():
                 out.failure[mask] = code
