@@ -30,6 +30,9 @@ the minimum-norm inverse and clipped to each wheel's torque limit.
   belongs to the previous action's software: nothing after reset or drift; the previous
   command held otherwise).
 - Drift: no wheel torque (on purpose; Basilisk keeps applying the last command).
+- The motor's cut-off, as Basilisk's wheel effector applies it when it reads the command: a
+  wheel at its speed limit at the tick's start gets no torque that would spin it faster
+  (:func:`twin.engines.wheel_rule.cut_off`); the tick's integration can still carry it past.
 
 The magnetorquer command (cross-product law) and the environment are held over each step.
 """
@@ -41,6 +44,7 @@ from typing import Protocol
 import numpy as np
 
 from twin.engines.base import StepOutcome
+from twin.engines.wheel_rule import cut_off
 from twin.physics.attitude import (
     cross,
     dcm_to_mrp,
@@ -231,7 +235,7 @@ def advance_high(  # noqa: PLR0915 - one integrator loop
             tau += np.where(desat[:, None], tau_d, 0.0)
             mtq_W = np.where(desat, mtq_W, 0.0)
         # The wheels apply the command written one step ago; the software writes the next one.
-        u = np.where(controlled[:, None], mem.u_next, 0.0)
+        u = cut_off(np.where(controlled[:, None], mem.u_next, 0.0), Omega, p.wheel_max_speed)
         run = controlled & ~started if i == 0 else controlled
         u_new = control(omega, BN, r_N, v_N, sun_N, run)
         mem.u_next = np.where((started & controlled)[:, None], carried, u_new) if i == 0 else u_new

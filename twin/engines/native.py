@@ -128,10 +128,12 @@ class NativeEngine:
         self._mrp_decay = math.exp(-p.K * self.dt_sub / (4.0 * p.P))
         #: The wheel-speed failure rule's clocks (twin.engines.wheel_rule).
         self.wheel_hold = WheelHold(n, p.n_wheels, mission.episode.failure.wheel_speed_limit.hold)
-        #: Run the fast fidelity through the compiled kernel (twin.engines.fast_kernel) when numba is
-        #: installed; False runs the numpy path below, the reference.
-        self.use_kernel = self.fidelity == "fast" and _kernel_available()
-        self._kernel_plant = self._kernel_arguments() if self.use_kernel else ()
+        #: Run the compiled kernel (twin.engines.fast_kernel, or twin.engines.high_kernel at
+        #: high fidelity) when numba is installed; False runs the numpy path, the reference.
+        self.use_kernel = _kernel_available()
+        self._kernel_plant = (
+            self._kernel_arguments() if self.fidelity == "fast" else self._high_kernel_arguments()
+        ) if self.use_kernel else ()
 
     # ----------------------------------------------------------------------------------- reset
     def reset(self, index: np.ndarray, rngs: Sequence[np.random.Generator]) -> None:
@@ -274,9 +276,31 @@ class NativeEngine:
             f64(self.wheel_hold.hold_s),
         )
 
-    def _advance_kernel(self, action: np.ndarray) -> StepOutcome:
-        from twin.engines.fast_kernel import advance_fast
+    def _high_kernel_arguments(self) -> tuple:
+        """The plant as :func:`twin.engines.high_kernel.advance_high` takes it."""
+        p, f64 = self.plant, np.float64
 
+        def arr(x, dtype=f64):
+            return np.ascontiguousarray(x, dtype=dtype)
+
+        fast = self._kernel_arguments()
+        return (
+            fast[0], fast[1], fast[2], arr(self._offsets), self.k_high, f64(self.interval_s),
+            arr(p.action_kind, np.int64), arr(p.action_pointing, np.int64),
+            arr(p.action_panel, np.int64),
+            arr(p.inertia), arr(p.constant_torque), bool(p.gravity_gradient),
+            arr(p.residual_dipole), bool(p.residual_dipole_on),
+            arr(p.wheel_axes), arr(p.wheel_Js), arr(np.linalg.pinv(p.wheel_axes.T)),
+            arr(p.wheel_max_torque), arr(p.wheel_max_speed), arr(p.wheel_efficiency),
+            f64(self._wheel_base_W), arr(p.panel_normals), arr(p.panel_gain), bool(self._has_rods),
+            arr(p.rod_axes.reshape(-1, 3)), arr(p.rod_pinv.reshape(-1, 3)), arr(p.rod_max),
+            arr(p.rod_power), arr(p.thruster_torque_max), f64(p.thruster_power),
+            f64(p.desat_gain), f64(p.K), f64(p.P), f64(p.capacity_J), f64(p.eta_charge),
+            f64(p.eta_discharge), f64(p.load_base), f64(p.load_adcs), f64(p.load_payload),
+            f64(p.load_desat), f64(self.wheel_hold.hold_s),
+        )
+
+    def _advance_kernel(self, action: np.ndarray) -> StepOutcome:
         s, n = self.state, self.n
         out = StepOutcome(
             failure=np.zeros(n, dtype=np.int64),
@@ -284,6 +308,22 @@ class NativeEngine:
             magnetorquer_energy_J=np.zeros(n),
             slew_angle_rad=np.zeros(n),
         )
+        if self.fidelity == "high":
+            from twin.engines.high_fidelity import flight_memory
+            from twin.engines.high_kernel import advance_high
+
+            mem = flight_memory(self)
+            advance_high(
+                np.ascontiguousarray(action, dtype=np.int64), s.t_s, s.start_offset_s, s.M0_rad,
+                s.BN, s.hold_BN, s.omega_B, s.wheel_speeds, s.charge_J, s.battery_power_W,
+                s.r_N, s.v_N, s.sun_N, s.sunlit, s.B_N, s.action, out.failure,
+                out.failure_time_s, out.magnetorquer_energy_J, self.wheel_hold.since_s,
+                mem.u_next, mem.sigma_BR_old, mem.has_old, mem.t_s, mem.action,
+                *self._kernel_plant,
+            )
+            return out
+        from twin.engines.fast_kernel import advance_fast
+
         advance_fast(
             np.ascontiguousarray(action, dtype=np.int64), s.t_s, s.start_offset_s, s.M0_rad,
             s.BN, s.hold_BN, s.omega_B, s.wheel_speeds, s.charge_J, s.battery_power_W, s.r_N,
