@@ -16,7 +16,16 @@ dipole (Basilisk's ``simSetPlanetEnvironment.centeredDipoleMagField``), instead 
 IGRF-13 dipole, to show how much of the dumping error is that difference (on purpose: the twin
 keeps the current field).
 
+``--captures N`` adds the tumbling Sun captures: N random tumbling starts (3-6 deg/s, the
+wheels loaded so that the capture drives some to their limit), each flown for 60 s under
+``charge`` at 1 s samples by the high fidelity and by a reference built from Basilisk's own
+modules in BSK-RL's order (:func:`capture_reference`: the spacecraft integrates, then the wheel
+effector reads the command, then locationPointing, mrpFeedback and rwMotorTorque write the
+next; the first tick runs no flight software). It prints the wheel-fraction error through each
+run's first touch of a limit and how many touch times agree to the second.
+
     .venv/bin/python benchmarks/twin_fidelity.py [--fast-only] [--trace-field] [--reference DIR]
+        [--captures N]
 """
 
 from __future__ import annotations
@@ -100,6 +109,184 @@ def run(mission, start: dict, action: str, steps: int) -> dict[str, np.ndarray]:
     arr = np.array(rows)
     return {"battery": arr[:, 0], "wheels": arr[:, 1:4], "lit": arr[:, 4], "cos": arr[:, 5],
             "h_mNms": arr[:, 6], "r": arr[:, 7:10]}
+
+
+#: [s] Length of a tumbling capture run and its sample step.
+CAPTURE_S, CAPTURE_DT = 60, 1.0
+
+
+def capture_mission(path: Path = ROOT / "missions" / "reference_3u.yaml"):
+    """The mission the captures fly: ``path`` at high fidelity, 1 s decisions (so every tick is
+    a sample), the wheel rule's hold long enough that a touch does not end the run."""
+    return load_mission(path, ["twin.fidelity=high", "episode.decision_interval=1 s",
+                               "episode.failure.wheel_speed_limit.hold=1 h"])
+
+
+def capture_starts(mission, n: int, seed: int = 0) -> list[dict[str, np.ndarray]]:
+    """``n`` random tumbling starts: attitude uniform, body rate 3-6 deg/s about a random axis,
+    wheel speeds drawn so that the body's and wheels' momentum is 0.8-1.1 of one wheel's."""
+    from twin.physics.attitude import dcm_to_mrp, random_dcm
+
+    rng = np.random.default_rng(seed)
+    J = np.array(mission.spacecraft.inertia_B, dtype=float).diagonal()
+    wheels = mission.reaction_wheels
+    Js = np.array([w.inertia for w in wheels])
+    w_max = np.array([w.max_speed for w in wheels])
+    axes = np.array([w.axis_B for w in wheels], dtype=float)
+    cap = float(np.min(Js * w_max))
+    out = []
+    for _ in range(n):
+        axis = rng.normal(size=3)
+        omega = np.radians(rng.uniform(3.0, 6.0)) * axis / np.linalg.norm(axis)
+        h_w = rng.normal(size=3)
+        h_w *= rng.uniform(0.8, 1.1) * cap / np.linalg.norm(h_w)
+        speeds = np.clip((np.linalg.pinv(axes.T) @ (h_w - J * omega)) / Js, -0.95 * w_max,
+                         0.95 * w_max)
+        out.append({"sigma_BN": dcm_to_mrp(random_dcm(rng)), "omega_BN_B": omega,
+                    "wheel_speeds": speeds})
+    return out
+
+
+def capture_twin(mission, start: dict[str, np.ndarray], seed: int = 0) -> dict[str, np.ndarray]:
+    """The native engine's capture from ``start`` after a reset: wheel speeds at every second
+    (row 0 the start), and the position and Sun it started at."""
+    from twin.engines.native import NativeEngine
+    from twin.physics.attitude import mrp_to_dcm
+
+    eng = NativeEngine(mission, 1, CAPTURE_S)
+    eng.reset(np.array([0]), [np.random.default_rng(seed)])
+    s = eng.state
+    s.BN[0] = s.hold_BN[0] = mrp_to_dcm(np.asarray(start["sigma_BN"], dtype=float))
+    s.omega_B[0] = start["omega_BN_B"]
+    s.wheel_speeds[0] = start["wheel_speeds"]
+    r, sun = s.r_N[0].copy(), s.sun_N[0].copy()
+    a = np.array([mission.action_spec.index("charge")])
+    rows = [s.wheel_speeds[0].copy()]
+    for _ in range(int(CAPTURE_S / CAPTURE_DT)):
+        eng.advance(a)
+        rows.append(s.wheel_speeds[0].copy())
+    return {"wheel_speeds": np.array(rows), "r_N": r, "sun_N": sun}
+
+
+def capture_reference(mission, start: dict[str, np.ndarray], r_N: np.ndarray,
+                      sun_N: np.ndarray) -> np.ndarray:
+    """Wheel speeds at every second of a Sun capture from ``start`` made with Basilisk's
+    modules as BSK-RL orders them (see the module docstring): the hub at ``r_N`` (no gravity:
+    over a minute only the Sun's direction matters, ``sun_N`` from there), the mission's
+    wheels in ``ReactionWheelStateEffector`` (its torque and speed limits, so its own cut-off),
+    its constant torque, ``simpleNav``, ``locationPointing`` with boresight rate damping,
+    ``mrpFeedback`` (integral off) and ``rwMotorTorque``, all at 1 s."""
+    from Basilisk.architecture import messaging
+    from Basilisk.fswAlgorithms import locationPointing, mrpFeedback, rwMotorTorque
+    from Basilisk.simulation import (
+        extForceTorque,
+        reactionWheelStateEffector,
+        simpleNav,
+        spacecraft,
+    )
+    from Basilisk.utilities import SimulationBaseClass, macros, simIncludeRW
+
+    step = macros.sec2nano(CAPTURE_DT)
+    sim = SimulationBaseClass.SimBaseClass()
+    sim.CreateNewProcess("dynamics", 200).addTask(sim.CreateNewTask("dynTask", step))
+    sim.CreateNewProcess("fsw", 100).addTask(sim.CreateNewTask("fswTask", step))
+    sc = spacecraft.Spacecraft()
+    sc.ModelTag = "spacecraft"
+    sc.hub.mHub = float(mission.spacecraft.mass)
+    sc.hub.r_BcB_B = [[0.0], [0.0], [0.0]]
+    inertia = np.asarray(mission.spacecraft.inertia_B, dtype=float)
+    sc.hub.IHubPntBc_B = inertia.tolist()
+    sc.hub.r_CN_NInit = [[float(x)] for x in r_N]
+    sc.hub.v_CN_NInit = [[0.0], [0.0], [0.0]]
+    sc.hub.sigma_BNInit = [[float(x)] for x in start["sigma_BN"]]
+    sc.hub.omega_BN_BInit = [[float(x)] for x in start["omega_BN_B"]]
+    factory = simIncludeRW.rwFactory()
+    rpm = 60.0 / (2 * np.pi)
+    for w, speed in zip(mission.reaction_wheels, start["wheel_speeds"], strict=True):
+        factory.create("custom", list(w.axis_B), Js=float(w.inertia), Omega=float(speed) * rpm,
+                       Omega_max=float(w.max_speed) * rpm, u_max=float(w.max_torque),
+                       RWModel=messaging.BalancedWheels)
+    rw = reactionWheelStateEffector.ReactionWheelStateEffector()
+    factory.addToSpacecraft("reactionWheels", rw, sc)
+    ext = extForceTorque.ExtForceTorque()
+    ext.extTorquePntB_B = [[float(x)] for x in mission.disturbances.constant_torque_B]
+    sc.addDynamicEffector(ext)
+    # BSK-RL's priorities: the spacecraft integrates before the wheel effector reads.
+    sim.AddModelToTask("dynTask", sc, 2000)
+    sim.AddModelToTask("dynTask", ext, 1999)
+    sim.AddModelToTask("dynTask", rw, 997)
+    nav = simpleNav.SimpleNav()
+    nav.scStateInMsg.subscribeTo(sc.scStateOutMsg)
+    sim.AddModelToTask("dynTask", nav, 996)
+    sun_pay = messaging.EphemerisMsgPayload()
+    sun_pay.r_BdyZero_N = [float(x) for x in np.asarray(r_N) + AU_SUN_M * np.asarray(sun_N)]
+    sun_msg = messaging.EphemerisMsg().write(sun_pay)
+    point = locationPointing.locationPointing()
+    point.pHat_B = [float(x) for x in mission.solar_panels[
+        [p.name for p in mission.solar_panels].index(
+            mission.actions[mission.action_spec.index("charge")].panel
+            or mission.solar_panels[0].name)].normal_B]
+    point.useBoresightRateDamping = 1
+    point.scAttInMsg.subscribeTo(nav.attOutMsg)
+    point.scTransInMsg.subscribeTo(nav.transOutMsg)
+    point.celBodyInMsg.subscribeTo(sun_msg)
+    vc = messaging.VehicleConfigMsgPayload()
+    vc.ISCPntB_B = [float(x) for x in inertia.ravel()]
+    vc_msg = messaging.VehicleConfigMsg().write(vc)
+    mrp = mrpFeedback.mrpFeedback()
+    mrp.guidInMsg.subscribeTo(point.attGuidOutMsg)
+    mrp.vehConfigInMsg.subscribeTo(vc_msg)
+    mrp.K, mrp.P = float(mission.control.K), float(mission.control.P)
+    mrp.Ki, mrp.integralLimit = -1.0, 0.0
+    motor = rwMotorTorque.rwMotorTorque()
+    motor.rwParamsInMsg.subscribeTo(factory.getConfigMessage())
+    motor.vehControlInMsg.subscribeTo(mrp.cmdTorqueOutMsg)
+    motor.controlAxes_B = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+    rw.rwMotorCmdInMsg.subscribeTo(motor.rwMotorTorqueOutMsg)
+    for k, mod in enumerate((point, mrp, motor)):
+        sim.AddModelToTask("fswTask", mod, 10 - k)
+    rec = rw.rwSpeedOutMsg.recorder()
+    sim.AddModelToTask("dynTask", rec)
+    sim.InitializeSimulation()
+    # BSK-RL's reset: the first tick runs without flight software.
+    sim.disableTask("fswTask")
+    sim.ConfigureStopTime(0)
+    sim.ExecuteSimulation()
+    sim.enableTask("fswTask")
+    sim.ConfigureStopTime(macros.sec2nano(float(CAPTURE_S)))
+    sim.ExecuteSimulation()
+    return np.asarray(rec.wheelSpeeds, dtype=float)[:, : len(mission.reaction_wheels)]
+
+
+#: [m] The Sun's distance for the capture reference's ephemeris (its direction is what counts).
+AU_SUN_M = 1.496e11
+
+
+def first_touch(speeds: np.ndarray, w_max: np.ndarray) -> int:
+    """Sample index of the first wheel at its limit (-1: none)."""
+    at = np.any(np.abs(speeds) >= w_max, axis=1)
+    return int(np.argmax(at)) if at.any() else -1
+
+
+def capture_comparison(mission, n: int, seed: int = 0) -> list[dict[str, float]]:
+    """Per start: the twin's and the reference's first touch [s] (-1: none), the largest
+    wheel-fraction difference through the first touch and over the whole run (past a touch:
+    the cut-off), and whether a wheel is still at its limit at the end."""
+    w_max = np.array([w.max_speed for w in mission.reaction_wheels])
+    rows = []
+    for k, start in enumerate(capture_starts(mission, n, seed)):
+        tw = capture_twin(mission, start, seed + k)
+        ref = capture_reference(mission, start, tw["r_N"], tw["sun_N"])
+        m = min(len(ref), len(tw["wheel_speeds"]))
+        t_tw, t_ref = first_touch(tw["wheel_speeds"][:m], w_max), first_touch(ref[:m], w_max)
+        upto = m if max(t_tw, t_ref) < 0 else max(t_tw, t_ref) + 1
+        err = np.abs(tw["wheel_speeds"][:m] - ref[:m]) / w_max
+        rows.append({"touch_twin_s": t_tw * CAPTURE_DT if t_tw >= 0 else -1.0,
+                     "touch_ref_s": t_ref * CAPTURE_DT if t_ref >= 0 else -1.0,
+                     "wheel_error": float(err[:upto].max()), "wheel_error_run": float(err.max()),
+                     "touching_end_twin": bool(np.any(np.abs(tw["wheel_speeds"][m - 1]) >= w_max)),
+                     "touching_end_ref": bool(np.any(np.abs(ref[m - 1]) >= w_max))})
+    return rows
 
 
 def crossings(t: np.ndarray, lit: np.ndarray) -> list[tuple[str, float]]:

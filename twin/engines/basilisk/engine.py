@@ -22,6 +22,7 @@ import numpy as np
 from schemas.errors import ConfigError, Problem
 from schemas.mission import MissionConfig
 from twin.engines.base import StepOutcome
+from twin.engines.wheel_rule import WheelHold
 from twin.physics.attitude import dcm_error_axis_angle, dcm_to_mrp, mrp_to_dcm
 from twin.state import ALTITUDE_LOW, BATTERY_DEPLETED, WHEEL_SPEED_LIMIT, BatchState, SatState
 
@@ -74,6 +75,8 @@ class BasiliskEngine:
         self._kinds = [a.kind for a in mission.actions]
         self._sims: list[BasiliskSim | None] = [None] * n
         self._t0_s = np.zeros(n)  # [s] each copy's t_s when its simulation was built
+        self.wheel_hold = WheelHold(n, len(mission.reaction_wheels),
+                                    mission.episode.failure.wheel_speed_limit.hold)
 
     # --------------------------------------------------------------------------------- set-up
     def _build(self, i: int) -> None:
@@ -115,6 +118,7 @@ class BasiliskEngine:
         d, s = self._drawer.state, self.state
         for name, value in vars(d).items():
             getattr(s, name)[index] = value[index]
+        self.wheel_hold.clear(index)
         for i in index:
             self._build(int(i))
 
@@ -128,6 +132,7 @@ class BasiliskEngine:
         s.v_N[i] = np.asarray(state.v_BN_N, dtype=float)
         s.BN[i] = mrp_to_dcm(np.asarray(state.sigma_BN, dtype=float))
         s.hold_BN[i] = s.BN[i]
+        self.wheel_hold.clear(np.array([i]))
         self._build(i)
         if state.action >= 0:
             self._sims[i].apply(int(state.action))
@@ -154,7 +159,7 @@ class BasiliskEngine:
             sim.apply(a)
             interval = sim.run(self.interval_s)
             out.magnetorquer_energy_J[i] = interval.magnetorquer_energy_J
-            code, when = self._first_failure(interval)
+            code, when = self._first_failure(interval, i)
             if code:
                 out.failure[i] = code
                 out.failure_time_s[i] = self._t0_s[i] + when
@@ -167,12 +172,15 @@ class BasiliskEngine:
                 out.slew_angle_rad[i] = float(angle)
         return out
 
-    def _first_failure(self, interval: Interval) -> tuple[int, float]:
-        """The first failure code in an interval and its simulation time [s] (0 if none)."""
+    def _first_failure(self, interval: Interval, i: int) -> tuple[int, float]:
+        """The first failure code in copy ``i``'s interval and its simulation time [s] (0 if
+        none); the wheel rule's clocks run on the copy's ``t_s``."""
+        k = self.wheel_hold.first(i, interval.wheel_speeds, self.wheel_max_speed,
+                                  self._t0_s[i] + interval.t_s)
+        wheel = np.arange(len(interval.t_s)) == k
         checks = (
             (BATTERY_DEPLETED, interval.charge_J <= 0.0),
-            (WHEEL_SPEED_LIMIT, np.any(np.abs(interval.wheel_speeds) >= self.wheel_max_speed,
-                                       axis=1)),
+            (WHEEL_SPEED_LIMIT, wheel),
             (ALTITUDE_LOW, interval.radius_m < self.min_radius_m),
         )
         best, when = 0, np.inf
