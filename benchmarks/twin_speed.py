@@ -2,13 +2,17 @@
 
 Prints: microseconds per step and wall seconds per six-month episode for one env under the
 rule-based policy; simulated seconds per wall second of the 256-env vector env; reset time;
-memory per env beyond the process baseline. Both fidelities unless ``--fast-only``. The fast
-fidelity runs compiled (twin/engines/fast_kernel.py) when numba is installed; ``--numpy`` adds the
-same rows for the numpy path, side by side. The first step's time (numba's compile, or its
-cache load) is printed apart and left out of the per-step figures.
+memory per env beyond the process baseline. Both fidelities unless ``--fast-only``. Both run
+compiled (twin/engines/fast_kernel.py, twin/engines/high_kernel.py) when numba is installed;
+``--numpy`` adds the same rows for the numpy paths, side by side. The first step's time (numba's
+compile, or its cache load) is printed apart and left out of the per-step figures.
+
+Unless ``--fast-only``, the high fidelity and the Basilisk engine (``twin.engine=basilisk``, its
+1 s step) then fly the same mission one env each under the rule-based policy for
+``--side-steps`` steps (100 by default), in this run, and the ratio of their rates is printed.
 
     .venv/bin/python benchmarks/twin_speed.py [missions/lime.yaml] [--fast-only] [--steps N]
-        [--numpy]
+        [--numpy] [--side-steps N]
 """
 
 from __future__ import annotations
@@ -79,6 +83,42 @@ def memory_per_env(mission, n_envs: int) -> float:
     return grown / n_envs
 
 
+def side_by_side(path: str, steps: int) -> None:
+    """The high fidelity against the Basilisk engine on the same mission, one env each, the
+    rule-based policy, ``steps`` steps; an episode that ends is reset from the next seed (the
+    reset, a new Basilisk simulation, is left out of the time)."""
+    try:
+        import Basilisk  # noqa: F401
+    except ImportError:
+        print("[high vs basilisk] skipped: the basilisk extra is not installed")
+        return
+    rates = {}
+    for name, overrides in (("native high", ["twin.fidelity=high"]),
+                            ("basilisk", ["twin.engine=basilisk"])):
+        mission = load_mission(path, overrides)
+        env = twin.make_env(mission)
+        core = env.unwrapped.core
+        policy = rule_based_policy(mission)
+        env.reset(seed=0)
+        env.step(0)  # the compile or cache load
+        env.reset(seed=0)
+        wall, ends = 0.0, 0
+        for _ in range(steps):
+            start = time.perf_counter()
+            a = int(policy.act_batch(core.engine.state, core.plant)[0])
+            _, _, term, trunc, _ = env.step(a)
+            wall += time.perf_counter() - start
+            if term or trunc:
+                ends += 1
+                env.reset(seed=ends)
+        sim = steps * float(mission.episode.decision_interval)
+        rates[name] = sim / wall
+        print(f"[high vs basilisk] {name}: {steps} steps ({sim / 3600:.1f} h, {ends} episodes "
+              f"ended) in {wall:.2f} s = {sim / wall:,.0f} sim s per wall s")
+    print(f"[high vs basilisk] native high / basilisk: "
+          f"{rates['native high'] / rates['basilisk']:.1f}x")
+
+
 def reset_time(mission) -> float:
     env = twin.make_env(mission)
     start = time.perf_counter()
@@ -92,16 +132,19 @@ def main() -> None:
     ap.add_argument("mission", nargs="?", default="missions/lime.yaml")
     ap.add_argument("--fast-only", action="store_true")
     ap.add_argument("--steps", type=int, default=0, help="cut the single episode (0 = full)")
-    ap.add_argument("--numpy", action="store_true", help="also time the fast numpy path")
+    ap.add_argument("--numpy", action="store_true", help="also time the numpy paths")
+    ap.add_argument("--side-steps", type=int, default=100,
+                    help="steps of the high fidelity vs Basilisk comparison")
     args = ap.parse_args()
     runs = [("fast", True)] + ([("fast", False)] if args.numpy else [])
-    runs += [] if args.fast_only else [("high", False)]
+    if not args.fast_only:
+        runs += [("high", True)] + ([("high", False)] if args.numpy else [])
     for fidelity, kernel in runs:
         mission = load_mission(args.mission, [f"twin.fidelity={fidelity}"])
         budget = args.steps or (None if fidelity == "fast" else 300)
         wall, steps, sim, first = single_episode(mission, budget, kernel)
-        path = fidelity if fidelity == "high" else ("fast, numpy" if not kernel else (
-            "fast, compiled" if fast_kernel.available() else "fast, numpy (no numba)"))
+        path = f"{fidelity}, numpy" if not kernel else (
+            f"{fidelity}, compiled" if fast_kernel.available() else f"{fidelity}, numpy (no numba)")
         per_step = wall / steps
         six_months = per_step * float(mission.episode.duration) / float(
             mission.episode.decision_interval
@@ -109,10 +152,12 @@ def main() -> None:
         print(f"[{path}] one env, rule-based: {steps} steps ({sim / 86400:.1f} days) in "
               f"{wall:.2f} s = {per_step * 1e6:.0f} us/step -> six months in {six_months:.1f} s "
               f"({sim / wall:,.0f} sim s per wall s); first step {first * 1e3:.0f} ms")
-        vsteps = 40 if fidelity == "fast" else 3
+        vsteps = 40 if fidelity == "fast" else (3 if kernel else 1)
         rate, ms = vec_rate(mission, 256, vsteps, kernel)
         print(f"[{path}] vec env 256: {ms:.1f} ms per batched step = {rate:,.0f} sim s per "
               "wall s")
+    if not args.fast_only:
+        side_by_side(args.mission, args.side_steps)
     mission = load_mission(args.mission)
     print(f"reset: {reset_time(mission) * 1e6:.0f} us; memory per env (256-env vec env): "
           f"{memory_per_env(mission, 256) / 1e3:.1f} kB")

@@ -187,18 +187,30 @@ def advance_high(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, argument
     battery_power_W, r_N, v_N, sun_N, sunlit, B_N, last_action,
     failure, failure_time_s, magnetorquer_energy_J, wheel_since_s,
     mem_u_next, mem_sigma_old, mem_has_old, mem_t_s, mem_action,
-    orbit, epoch_j2000_s, min_radius_m, offsets, k_high, interval_s,
-    action_kind, action_pointing, action_panel,
-    J, constant_torque, gravity_gradient, residual_dipole, residual_dipole_on,
-    wheel_axes, wheel_Js, wheel_pinv_axes, wheel_max_torque, wheel_max_speed, wheel_efficiency,
-    wheel_base_W, panel_normals, panel_gain, has_rods, rod_axes, rod_pinv, rod_max, rod_power,
-    thruster_torque_max, thruster_power, desat_gain, K, P, capacity_J, eta_charge, eta_discharge,
-    load_base, load_adcs, load_payload, load_desat, wheel_hold_s,
+    orbit, offsets, actions, vectors, wheels, panels, rods, fparams, iparams,
 ):
     """Hold ``action[i]`` on every copy ``i`` for one decision interval at high fidelity, in
     place: the state arrays are a :class:`~twin.state.BatchState`'s, the outcome arrays a
     :class:`~twin.engines.base.StepOutcome`'s, ``wheel_since_s`` the wheel rule's clocks,
-    ``mem_*`` a :class:`~twin.engines.high_fidelity.FlightMemory`'s; the rest is the plant."""
+    ``mem_*`` a :class:`~twin.engines.high_fidelity.FlightMemory`'s; the rest is the plant,
+    packed in a few arrays (fewer arguments to pass per call) as :func:`pack_plant` lays it out.
+    """
+    (epoch_j2000_s, min_radius_m, interval_s, wheel_base_W, thruster_power, desat_gain, K, P,
+     capacity_J, eta_charge, eta_discharge, load_base, load_adcs, load_payload, load_desat,
+     wheel_hold_s) = (fparams[0], fparams[1], fparams[2], fparams[3], fparams[4], fparams[5],
+                      fparams[6], fparams[7], fparams[8], fparams[9], fparams[10], fparams[11],
+                      fparams[12], fparams[13], fparams[14], fparams[15])
+    k_high = iparams[0]
+    gravity_gradient, residual_dipole_on, has_rods = iparams[1] != 0, iparams[2] != 0, iparams[3] != 0
+    action_kind, action_pointing, action_panel = actions[:, 0], actions[:, 1], actions[:, 2]
+    J, constant_torque, residual_dipole, thruster_torque_max = (
+        vectors[0], vectors[1], vectors[2], vectors[3])
+    wheel_axes = wheels[:, 0:3]
+    wheel_pinv_axes = wheels[:, 3:6]
+    wheel_Js, wheel_max_torque, wheel_max_speed, wheel_efficiency = (
+        wheels[:, 6], wheels[:, 7], wheels[:, 8], wheels[:, 9])
+    panel_normals, panel_gain = panels[:, 0:3], panels[:, 3]
+    rod_axes, rod_pinv, rod_max, rod_power = rods[:, 0:3], rods[:, 3:6], rods[:, 6], rods[:, 7]
     n = len(t_s)
     n_w = wheel_speeds.shape[1]
     dt = interval_s / k_high
@@ -430,4 +442,35 @@ def advance_high(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, argument
         last_action[i] = a
 
 
-__all__ = ["advance_high", "available"]
+def pack_plant(engine) -> tuple:
+    """A :class:`~twin.engines.native.NativeEngine`'s plant and settings as the trailing
+    arguments of :func:`advance_high`: ``orbit`` (the fast kernel's), ``offsets`` (the altitude
+    check's sample times), then per action (kind, pointing, panel), the vectors (inertia,
+    constant torque, residual dipole, thruster torque limits), per wheel (axis, minimum-norm
+    row from body torque, Js, torque limit, speed limit, efficiency), per panel (normal, gain),
+    per rod (axis, minimum-norm row, limit, power), the float and the integer settings."""
+    p = engine.plant
+
+    def arr(x, dtype=np.float64):
+        return np.ascontiguousarray(x, dtype=dtype)
+
+    actions = arr(np.stack((p.action_kind, p.action_pointing, p.action_panel), axis=1), np.int64)
+    vectors = arr(np.stack((p.inertia, p.constant_torque, p.residual_dipole,
+                            p.thruster_torque_max)))
+    pinv = np.linalg.pinv(p.wheel_axes.T)  # (W, 3): body torque -> wheel torques
+    wheels = arr(np.column_stack((p.wheel_axes, pinv, p.wheel_Js, p.wheel_max_torque,
+                                  p.wheel_max_speed, p.wheel_efficiency)))
+    panels = arr(np.column_stack((p.panel_normals, p.panel_gain)))
+    rods = arr(np.column_stack((p.rod_axes.reshape(-1, 3), p.rod_pinv.reshape(-1, 3),
+                                p.rod_max, p.rod_power)).reshape(-1, 8))
+    fparams = arr([engine.epoch_j2000_s, p.min_radius_m, engine.interval_s,
+                   float(np.sum(p.wheel_base_power)), p.thruster_power, p.desat_gain, p.K, p.P,
+                   p.capacity_J, p.eta_charge, p.eta_discharge, p.load_base, p.load_adcs,
+                   p.load_payload, p.load_desat, engine.wheel_hold.hold_s])
+    iparams = arr([engine.k_high, bool(p.gravity_gradient), bool(p.residual_dipole_on),
+                   len(p.rod_max) > 0], np.int64)
+    return (engine._kernel_arguments()[0], arr(engine._offsets), actions, vectors, wheels,
+            panels, rods, fparams, iparams)
+
+
+__all__ = ["advance_high", "available", "pack_plant"]

@@ -278,27 +278,9 @@ class NativeEngine:
 
     def _high_kernel_arguments(self) -> tuple:
         """The plant as :func:`twin.engines.high_kernel.advance_high` takes it."""
-        p, f64 = self.plant, np.float64
+        from twin.engines.high_kernel import pack_plant
 
-        def arr(x, dtype=f64):
-            return np.ascontiguousarray(x, dtype=dtype)
-
-        fast = self._kernel_arguments()
-        return (
-            fast[0], fast[1], fast[2], arr(self._offsets), self.k_high, f64(self.interval_s),
-            arr(p.action_kind, np.int64), arr(p.action_pointing, np.int64),
-            arr(p.action_panel, np.int64),
-            arr(p.inertia), arr(p.constant_torque), bool(p.gravity_gradient),
-            arr(p.residual_dipole), bool(p.residual_dipole_on),
-            arr(p.wheel_axes), arr(p.wheel_Js), arr(np.linalg.pinv(p.wheel_axes.T)),
-            arr(p.wheel_max_torque), arr(p.wheel_max_speed), arr(p.wheel_efficiency),
-            f64(self._wheel_base_W), arr(p.panel_normals), arr(p.panel_gain), bool(self._has_rods),
-            arr(p.rod_axes.reshape(-1, 3)), arr(p.rod_pinv.reshape(-1, 3)), arr(p.rod_max),
-            arr(p.rod_power), arr(p.thruster_torque_max), f64(p.thruster_power),
-            f64(p.desat_gain), f64(p.K), f64(p.P), f64(p.capacity_J), f64(p.eta_charge),
-            f64(p.eta_discharge), f64(p.load_base), f64(p.load_adcs), f64(p.load_payload),
-            f64(p.load_desat), f64(self.wheel_hold.hold_s),
-        )
+        return pack_plant(self)
 
     def _advance_kernel(self, action: np.ndarray) -> StepOutcome:
         s, n = self.state, self.n
