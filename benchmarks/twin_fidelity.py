@@ -406,13 +406,37 @@ def stats(err: np.ndarray) -> str:
     return f"mean {np.mean(err):.4f}  max {np.max(err):.4f}"
 
 
+def print_captures(n: int, seed: int = 0) -> None:
+    """The tumbling-capture rows (see the module docstring)."""
+    rows = capture_comparison(capture_mission(), n, seed)
+    touched = [r for r in rows if r["touch_ref_s"] >= 0 or r["touch_twin_s"] >= 0]
+    same = sum(r["touch_ref_s"] == r["touch_twin_s"] for r in touched)
+    err = np.array([r["wheel_error"] for r in rows])
+    recover_ref = sum(r["touch_ref_s"] >= 0 and not r["touching_end_ref"] for r in rows)
+    recover_tw = sum(r["touch_twin_s"] >= 0 and not r["touching_end_twin"] for r in rows)
+    print(f"== tumbling Sun captures: {n} starts, {CAPTURE_S} s of charge at 1 s, high fidelity "
+          "vs Basilisk's modules in BSK-RL's order ==")
+    print(f"  runs touching a wheel limit: reference {sum(r['touch_ref_s'] >= 0 for r in rows)}, "
+          f"twin {sum(r['touch_twin_s'] >= 0 for r in rows)}; first touch at the same second: "
+          f"{same} of {len(touched)}")
+    print(f"  wheel fraction error through the first touch: {stats(err)}")
+    print(f"  touched and back under the limit at {CAPTURE_S} s: reference {recover_ref}, "
+          f"twin {recover_tw}")
+    print(f"  wheel fraction error over the whole run (past the touch): "
+          f"{stats(np.array([r['wheel_error_run'] for r in rows]))}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--reference", type=Path, default=DEFAULT_REF)
     ap.add_argument("--fast-only", action="store_true")
     ap.add_argument("--trace-field", action="store_true",
                     help="high fidelity's magnetorquers in BSK-RL's centred dipole")
+    ap.add_argument("--captures", type=int, default=0,
+                    help="tumbling Sun captures against Basilisk's modules (e.g. 100)")
     args = ap.parse_args()
+    if args.captures:
+        print_captures(args.captures)
     params = json.loads((args.reference / "params_cubesat3u.json").read_text())
     start = params["initial_state"]
     for fidelity in ("fast",) if args.fast_only else ("fast", "high"):
