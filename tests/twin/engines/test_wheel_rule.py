@@ -173,3 +173,10 @@ def test_fast_fidelity_keeps_a_wheel_at_its_limit_from_spinning_faster(kernel):
     H1 = np.einsum("nji,nj->ni", s.BN, p.inertia * s.omega_B + s.wheel_speeds @ p.wheel_matrix.T)
     impulse = np.linalg.norm(mission.disturbances.constant_torque_B) * 60.0
     assert np.max(np.linalg.norm(H1 - H0, axis=1)) < 1.5 * impulse
+
+
+def test_a_negative_hold_is_an_error_naming_the_field():
+    from schemas.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"failure\.wheel_speed_limit\.hold"):
+        load_mission(REFERENCE, ["episode.failure.wheel_speed_limit.hold=-1 s"])
