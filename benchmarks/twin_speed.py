@@ -115,6 +115,16 @@ def side_by_side(path: str, steps: int) -> None:
         rates[name] = sim / wall
         print(f"[high vs basilisk] {name}: {steps} steps ({sim / 3600:.1f} h, {ends} episodes "
               f"ended) in {wall:.2f} s = {sim / wall:,.0f} sim s per wall s")
+        if name == "native high":  # the engine alone, without the env's per-step work
+            env.reset(seed=0)
+            start = time.perf_counter()
+            for _ in range(steps):
+                a = policy.act_batch(core.engine.state, core.plant)
+                if core.engine.advance(a).failure[0]:
+                    core.reset(np.array([0]))
+            engine = time.perf_counter() - start
+            print(f"[high vs basilisk] native high, engine alone (advance): "
+                  f"{sim / engine:,.0f} sim s per wall s")
     print(f"[high vs basilisk] native high / basilisk: "
           f"{rates['native high'] / rates['basilisk']:.1f}x")
 
