@@ -67,3 +67,27 @@ def test_basilisk_engine_fails_after_the_hold():
     first = _basilisk_held_failure(0.0)
     assert first <= 1.0
     assert _basilisk_held_failure(100.0) == pytest.approx(first + 100.0)
+
+
+def test_basilisk_engine_cuts_the_motor_at_the_limit():
+    """Charge from random attitudes with wheel x started at its limit: in no 1 s tick that
+    starts at the limit does the wheel gain more than the body's coupling could give it
+    (the motor's step would be u_max dt / Js = 62.5 rad/s); somewhere it is held there."""
+    mission = load_mission(ROOT / "missions" / "reference_3u.yaml", [
+        "twin.engine=basilisk", "episode.failure.wheel_speed_limit.hold=1 h"])
+    w_max = mission.reaction_wheels[0].max_speed
+    charge = mission.action_spec.index("charge")
+    held = 0
+    for seed in range(4):
+        core = TwinCore(mission, 1, 86400.0)
+        core.seed(0, seed)
+        core.reset(np.array([0]))
+        core.engine.set_state(0, dataclasses.replace(
+            core.state(0), wheel_speeds=np.array([w_max, 0.0, 0.0]), omega_BN_B=np.zeros(3)))
+        sim = core.engine._sims[0]
+        sim.apply(charge)
+        x = np.abs(sim.run(120.0).wheel_speeds[:, 0])
+        at = x[:-1] >= w_max
+        assert np.all(x[1:][at] - x[:-1][at] < 1.0)
+        held += int(at.sum())
+    assert held >= 3
