@@ -35,6 +35,7 @@ from schemas.spacecraft import (
 from schemas.specs import ActionSpec, FeatureComponent, Frozen, ObservationSpec
 from schemas.telemetry import TranslatorColumn, TranslatorConfig, parse_signal, signal_dimension
 from schemas.train_settings import TrainSettings
+from schemas.trust import Trust
 from schemas.validate_settings import ValidateSettings
 
 
@@ -115,6 +116,7 @@ class MissionConfig(Frozen):
     validate_: ValidateSettings = Field(default=ValidateSettings(), alias="validate")
     bundle: BundleSettings = BundleSettings()
     downlink: DownlinkSettings = DownlinkSettings()
+    trust: Trust = Trust()
 
     model_config = {**Frozen.model_config, "populate_by_name": True}
 
@@ -165,6 +167,9 @@ class MissionConfig(Frozen):
                     f"reward.terms[{i}].action",
                     f"no action {term.action!r}; have {sorted(action_names)}",
                 )
+        for name in self.trust.actions:
+            if name not in action_names:
+                yield f"trust.actions.{name}", f"no action {name!r}; have {sorted(action_names)}"
         yield from self._telemetry_problems()
 
     def _telemetry_problems(self):

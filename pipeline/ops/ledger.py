@@ -1,0 +1,319 @@
+"""The ledger's API: what the CLI and the operator console read and write.
+
+``Ledger.open(ops_dir)`` (or ``Ledger(url)``) opens the database and migrates it. Reads:
+:meth:`Ledger.pending` (recommendations nobody reviewed yet), :meth:`Ledger.decision`,
+:meth:`Ledger.timeline`, :meth:`Ledger.phases`, :meth:`Ledger.evidence` and
+:meth:`Ledger.per_action_status` (the criteria, :mod:`pipeline.ops.criteria`). Writes:
+:meth:`Ledger.record_review` (an operator's approval or rejection, with the reason),
+:meth:`Ledger.record_promotion`, :meth:`Ledger.add_operator`. Ingest lives in
+:mod:`pipeline.ops.ingest`.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import sqlalchemy as sa
+
+from pipeline.ops import db
+from pipeline.ops.criteria import Evidence, Outcome, Review, Status, evaluate
+from pipeline.ops.db import LedgerError, utc_now
+
+PHASES = ("recommend", "autonomous")
+VERDICTS = ("approve", "reject")
+
+
+class Ledger:
+    """One mission's operations database.
+
+    Args:
+        url: SQLAlchemy database URL (``sqlite:///path``, ``postgresql+psycopg://...``).
+    """
+
+    def __init__(self, url: str):
+        self.url = url
+        self.engine = db.connect(url)
+
+    @classmethod
+    def open(cls, ops_dir: Path | None = None, url: str | None = None) -> Ledger:
+        """The ledger at ``url``, ``$CUBESAT_LEDGER_URL``, or ``<ops_dir>/ledger.sqlite``."""
+        return cls(db.url_for(ops_dir, url))
+
+    def close(self) -> None:
+        self.engine.dispose()
+
+    # -- reads ---------------------------------------------------------------------------
+
+    def latest_time_s(self) -> float | None:
+        """[s] Mission time of the latest decision in the ledger ("now" for every window)."""
+        with self.engine.connect() as conn:
+            return conn.execute(sa.select(sa.func.max(db.decisions.c.time_s))).scalar()
+
+    def counts(self) -> dict[str, int]:
+        """Rows per table (the ledger's size at a glance; also what a test compares)."""
+        with self.engine.connect() as conn:
+            return {t.name: conn.execute(sa.select(sa.func.count()).select_from(t)).scalar_one()
+                    for t in db._V1}
+
+    def pending(self, limit: int = 100, action: str | None = None) -> list[dict[str, Any]]:
+        """Recommendations awaiting an operator (no approval, rejection or override), newest
+        first: each a decision dict (:meth:`decision`'s keys) plus ``superseded`` (a later
+        decision exists, so the runtime would refuse an approval of it as stale)."""
+        d = db.decisions
+        q = (sa.select(d).where(d.c.authority == "recommend", d.c.approval == "pending",
+                                ~_reviewed(d.c.id))
+             .order_by(d.c.time_s.desc(), d.c.cycle.desc()).limit(limit))
+        if action is not None:
+            q = q.where(d.c.action == action)
+        with self.engine.connect() as conn:
+            rows = [_decision(r) for r in conn.execute(q).mappings()]
+            latest = conn.execute(sa.select(sa.func.max(d.c.time_s))).scalar()
+        for r in rows:
+            r["superseded"] = latest is not None and r["time_s"] < latest
+        return rows
+
+    def decision(self, decision_id: int) -> dict[str, Any]:
+        """One decision with its review, override and command, if any.
+
+        Raises:
+            LedgerError: no such decision.
+        """
+        d = db.decisions
+        with self.engine.connect() as conn:
+            row = conn.execute(sa.select(d).where(d.c.id == decision_id)).mappings().first()
+            if row is None:
+                raise LedgerError(f"ledger: no decision {decision_id}")
+            out = _decision(row)
+            out["review"] = _review_of(conn, decision_id)
+            cmd = conn.execute(sa.select(db.commands).where(
+                db.commands.c.decision_id == decision_id)).mappings().first()
+            out["command"] = dict(cmd) if cmd else None
+        return out
+
+    def timeline(self, limit: int = 200, since_s: float | None = None,
+                 until_s: float | None = None) -> list[dict[str, Any]]:
+        """The ledger's recent history, newest first: decisions (with their verdict),
+        commands, gaps and promotions, each ``{"kind", "time_s", ...}``."""
+        d, c, g, p = db.decisions, db.commands, db.gaps, db.promotions
+
+        def window(col):
+            cond = sa.true()
+            if since_s is not None:
+                cond = sa.and_(cond, col >= since_s)
+            if until_s is not None:
+                cond = sa.and_(cond, col <= until_s)
+            return cond
+
+        verdict = _verdict_column(d.c.id)
+        with self.engine.connect() as conn:
+            items = [
+                {"kind": "decision", "time_s": r.time_s, "id": r.id, "cycle": r.cycle,
+                 "action": r.action, "authority": r.authority, "approval": r.approval,
+                 "verdict": r.verdict}
+                for r in conn.execute(
+                    sa.select(d.c.id, d.c.time_s, d.c.cycle, d.c.action, d.c.authority,
+                              d.c.approval, verdict.label("verdict"))
+                    .where(window(d.c.time_s)).order_by(d.c.time_s.desc()).limit(limit))]
+            items += [{"kind": "command", "time_s": r.time_s, "id": r.id, "cycle": r.cycle,
+                       "action": r.action, "approved_by": r.approved_by}
+                      for r in conn.execute(sa.select(c).where(window(c.c.time_s))
+                                            .order_by(c.c.time_s.desc()).limit(limit))]
+            items += [{"kind": "gap", "time_s": r.after_time_s, "id": r.id, "apid": r.apid,
+                       "stream": r.stream, "missing": r.missing, "until_s": r.before_time_s}
+                      for r in conn.execute(sa.select(g).where(window(g.c.after_time_s))
+                                            .order_by(g.c.after_time_s.desc()).limit(limit))]
+            items += [{"kind": "promotion", "time_s": r.mission_time_s, "id": r.id,
+                       "action": r.action, "phase": r.phase, "operator": r.operator,
+                       "evidence_hash": r.evidence_hash}
+                      for r in conn.execute(sa.select(p).where(window(p.c.mission_time_s))
+                                            .order_by(p.c.mission_time_s.desc()).limit(limit))]
+        items.sort(key=lambda x: (x["time_s"], x["kind"] == "command"), reverse=True)
+        return items[:limit]
+
+    def promotions(self, action: str | None = None) -> list[dict[str, Any]]:
+        """Every promotion and demotion, oldest first."""
+        p = db.promotions
+        q = sa.select(p).order_by(p.c.id)
+        if action is not None:
+            q = q.where(p.c.action == action)
+        with self.engine.connect() as conn:
+            return [dict(r) for r in conn.execute(q).mappings()]
+
+    def phases(self, actions: Iterable[str], authority: Any = None) -> dict[str, str]:
+        """Each action's phase: its latest promotion or demotion in the ledger, else the
+        bundle's authority (``AuthoritySettings``; None: ``recommend``)."""
+        out = {a: (authority.of(a) if authority is not None else "recommend") for a in actions}
+        for row in self.promotions():
+            if row["action"] in out:
+                out[row["action"]] = row["phase"]
+        return out
+
+    def evidence(self, action: str, phase: str, gate_passed: bool | None = None) -> Evidence:
+        """What the ledger holds about ``action`` since its current phase began."""
+        d, c, o, p = db.decisions, db.commands, db.outcomes, db.promotions
+        with self.engine.connect() as conn:
+            latest = conn.execute(sa.select(sa.func.max(d.c.time_s))).scalar()
+            last = conn.execute(sa.select(sa.func.max(p.c.mission_time_s))
+                                .where(p.c.action == action)).scalar()
+            first = conn.execute(sa.select(sa.func.min(d.c.time_s)).where(
+                d.c.action == action, d.c.authority == "recommend")).scalar()
+            start = last if last is not None else first
+            verdict = _verdict_column(d.c.id)
+            q = (sa.select(d.c.id, d.c.layout_id, d.c.time_s, d.c.cycle, verdict.label("v"))
+                 .where(d.c.action == action, d.c.authority == "recommend", verdict.is_not(None))
+                 .order_by(d.c.time_s, d.c.cycle, d.c.id))
+            if start is not None:
+                q = q.where(d.c.time_s >= start)
+            reviews = tuple(Review(r.id, r.layout_id, r.time_s, r.cycle, r.v)
+                            for r in conn.execute(q))
+            q = (sa.select(c.c.id, c.c.time_s, o.c.min_battery_fraction, o.c.max_wheel_fraction)
+                 .join(o, o.c.command_id == c.c.id)
+                 .where(c.c.action == action, c.c.approved_by.is_(None)).order_by(c.c.time_s))
+            if start is not None:
+                q = q.where(c.c.time_s >= start)
+            outcomes = tuple(Outcome(*r) for r in conn.execute(q))
+        return Evidence(action, phase, latest, start, reviews, outcomes, gate_passed)
+
+    def per_action_status(self, trust: Any, actions: Iterable[str], authority: Any = None,
+                          gate_passed: bool | None = None) -> list[Status]:
+        """Per action: its phase, each criterion against the evidence, the demotion flags.
+
+        Args:
+            trust: The mission's :class:`schemas.trust.Trust`.
+            actions: The bundle's action names, in policy order.
+            authority: The bundle's ``AuthoritySettings`` (the phase before any promotion).
+            gate_passed: The flying bundle passed its validation gate (None: not known).
+        """
+        actions = list(actions)
+        phases = self.phases(actions, authority)
+        return [evaluate(self.evidence(a, phases[a], gate_passed), trust.actions.get(a),
+                         trust.demote_when) for a in actions]
+
+    def operator_hash(self, name: str) -> str | None:
+        """The stored password hash of operator ``name`` (None: no such operator)."""
+        with self.engine.connect() as conn:
+            return conn.execute(sa.select(db.operators.c.password_hash)
+                                .where(db.operators.c.name == name)).scalar()
+
+    # -- writes --------------------------------------------------------------------------
+
+    def record_review(self, decision_id: int, verdict: str, operator: str, reason: str = "",
+                      approval_file: str | None = None) -> dict[str, Any]:
+        """Record an operator's verdict on one recommendation.
+
+        Args:
+            decision_id: The decision (``decisions.id``).
+            verdict: ``approve`` or ``reject``.
+            operator: Who decided.
+            reason: Why (required for a rejection).
+            approval_file: The signed approval drop-in written for an approval, if any.
+
+        Raises:
+            LedgerError: no such decision, not a pending recommendation, already reviewed,
+                a rejection without a reason, or an unknown verdict.
+        """
+        if verdict not in VERDICTS:
+            raise LedgerError(f"review: verdict: expected one of {list(VERDICTS)}, got {verdict!r}")
+        if not operator.strip():
+            raise LedgerError("review: operator: expected a name, got nothing")
+        if verdict == "reject" and not reason.strip():
+            raise LedgerError(f"review of decision {decision_id}: a rejection needs a reason")
+        d = db.decisions
+        with self.engine.begin() as conn:
+            row = conn.execute(sa.select(d).where(d.c.id == decision_id)).mappings().first()
+            if row is None:
+                raise LedgerError(f"review: no decision {decision_id}")
+            if row["authority"] != "recommend":
+                raise LedgerError(
+                    f"review of decision {decision_id}: action {row['action']!r} was "
+                    f"{row['authority'] or 'not recommended (no action)'}, nothing to approve")
+            done = _review_of(conn, decision_id)
+            if done is not None:
+                raise LedgerError(f"review of decision {decision_id}: already {done['verdict']} "
+                                  f"by {done.get('operator') or 'the spacecraft'}")
+            now = utc_now()
+            if verdict == "approve":
+                conn.execute(db.approvals.insert().values(
+                    decision_id=decision_id, operator=operator, reviewed_utc=now,
+                    approval_file=approval_file, command_id=_command_for(conn, row)))
+            else:
+                conn.execute(db.rejections.insert().values(
+                    decision_id=decision_id, operator=operator, reason=reason, reviewed_utc=now))
+            return _review_of(conn, decision_id)
+
+    def record_promotion(self, action: str, phase: str, operator: str, evidence_hash: str,
+                         evidence: dict[str, Any], reason: str, update_dir: str | None = None,
+                         update_version: int | None = None) -> int:
+        """Record a promotion (``phase`` ``autonomous``) or demotion (``recommend``)."""
+        if phase not in PHASES:
+            raise LedgerError(f"promotion: phase: expected one of {list(PHASES)}, got {phase!r}")
+        with self.engine.begin() as conn:
+            latest = conn.execute(sa.select(sa.func.max(db.decisions.c.time_s))).scalar()
+            res = conn.execute(db.promotions.insert().values(
+                action=action, phase=phase, operator=operator, decided_utc=utc_now(),
+                mission_time_s=float(latest or 0.0), evidence_hash=evidence_hash,
+                evidence=json.dumps(evidence, sort_keys=True), reason=reason,
+                update_dir=update_dir, update_version=update_version))
+            return int(res.inserted_primary_key[0])
+
+    def add_operator(self, name: str, password_hash: str, replace: bool = False) -> None:
+        """Store an operator's password hash (the console hashes; the ledger never sees the
+        password).
+
+        Raises:
+            LedgerError: the operator exists and ``replace`` is False.
+        """
+        o = db.operators
+        with self.engine.begin() as conn:
+            if conn.execute(sa.select(o.c.name).where(o.c.name == name)).first() is not None:
+                if not replace:
+                    raise LedgerError(f"operator {name!r} exists; hint: pass --replace")
+                conn.execute(o.update().where(o.c.name == name).values(password_hash=password_hash))
+                return
+            conn.execute(o.insert().values(name=name, password_hash=password_hash,
+                                           created_utc=utc_now()))
+
+
+# -- helpers ---------------------------------------------------------------------------------
+
+
+def _reviewed(decision_id):
+    """SQL: the decision has an approval, a rejection or an override."""
+    return sa.or_(*(sa.exists().where(t.c.decision_id == decision_id)
+                    for t in (db.approvals, db.rejections, db.overrides)))
+
+
+def _verdict_column(decision_id):
+    """SQL: ``overridden`` / ``rejected`` / ``approved`` / NULL for a decision id."""
+    return sa.case(
+        (sa.exists().where(db.overrides.c.decision_id == decision_id), "overridden"),
+        (sa.exists().where(db.rejections.c.decision_id == decision_id), "rejected"),
+        (sa.exists().where(db.approvals.c.decision_id == decision_id), "approved"),
+        else_=sa.null(),
+    )
+
+
+def _decision(row) -> dict[str, Any]:
+    out = dict(row)
+    for key in ("probs", "observation", "telemetry", "problems"):
+        out[key] = json.loads(out[key])
+    return out
+
+
+def _review_of(conn, decision_id: int) -> dict[str, Any] | None:
+    for table, verdict in ((db.overrides, "overridden"), (db.rejections, "rejected"),
+                           (db.approvals, "approved")):
+        row = conn.execute(sa.select(table).where(table.c.decision_id == decision_id)).mappings().first()
+        if row is not None:
+            return {"verdict": verdict, **dict(row)}
+    return None
+
+
+def _command_for(conn, decision) -> int | None:
+    c = db.commands
+    return conn.execute(sa.select(c.c.id).where(
+        c.c.layout_id == decision["layout_id"], c.c.time_s == decision["time_s"],
+        c.c.cycle == decision["cycle"])).scalar()
