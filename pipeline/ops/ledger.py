@@ -21,6 +21,8 @@ import sqlalchemy as sa
 from pipeline.ops import db
 from pipeline.ops.criteria import Evidence, Outcome, Review, Status, evaluate
 from pipeline.ops.db import LedgerError, utc_now
+from pipeline.ops.ingest import IngestReport
+from pipeline.ops.ingest import ingest as ingest_paths
 
 PHASES = ("recommend", "autonomous")
 VERDICTS = ("approve", "reject")
@@ -44,6 +46,11 @@ class Ledger:
 
     def close(self) -> None:
         self.engine.dispose()
+
+    def ingest(self, paths: Iterable[Path], outcome_decisions: int,
+               scales: dict[str, float] | None = None) -> IngestReport:
+        """Ingest outboxes / packet files or one decoded Parquet table (:mod:`.ingest`)."""
+        return ingest_paths(self.engine, list(paths), outcome_decisions, scales)
 
     # -- reads ---------------------------------------------------------------------------
 

@@ -1,0 +1,344 @@
+"""Downlink -> ledger: every decision, command event, gap; overrides and outcomes derived.
+
+``pipeline ops ingest OUTBOX|PARQUET`` decodes packets with the ground decoder
+(:func:`pipeline.downlink.decode.decode`) or reads the tables ``pipeline downlink decode``
+wrote (``X.parquet`` beside ``X.events.parquet`` and ``X.schema.json``), then writes:
+
+- a ``decisions`` row per decoded decision, keyed ``(layout_id, time_s, cycle)``; a row whose
+  key columns did not arrive (its tier-0 packet was lost) cannot be keyed and is counted in
+  the report as ``unkeyed`` (the decoder already lists the loss);
+- a ``commands`` row per ``command`` event (autonomous, or approved: the event then names
+  the operator), linked to its decision; a command naming another action than its decision
+  is an ``overrides`` row (source ``event``);
+- a ``gaps`` row per sequence gap the decoder found;
+- an ``outcomes`` row per command: the lowest battery charge fraction and the highest wheel
+  speed fraction over the next N decisions (``trust.outcome_decisions``), recomputed until all
+  N have arrived;
+- ground approvals recorded at review time are matched with their command event.
+
+Idempotent: every insert skips rows whose key exists, so ingesting the same packets twice
+changes nothing (and records no second ingest).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import polars as pl
+import sqlalchemy as sa
+
+from pipeline.ops import db
+from pipeline.ops.db import LedgerError, insert_ignore, utc_now
+
+BATTERY = "battery_charge_fraction"
+WHEEL = "wheel_speed_fraction"
+_KEY = ("layout_id", "time_s", "cycle")
+
+
+@dataclass
+class IngestReport:
+    """What one ingest read and what it added."""
+
+    source: str
+    decisions_read: int = 0
+    decisions_new: int = 0
+    unkeyed: int = 0
+    commands_read: int = 0
+    commands_new: int = 0
+    overrides_new: int = 0
+    approvals_matched: int = 0
+    gaps_new: int = 0
+    outcomes_updated: int = 0
+    lost_rows: dict[str, int] = field(default_factory=dict)
+    ingest_id: int | None = None
+
+    @property
+    def changed(self) -> bool:
+        return bool(self.decisions_new or self.commands_new or self.gaps_new
+                    or self.overrides_new or self.approvals_matched or self.outcomes_updated)
+
+
+@dataclass
+class Tables:
+    """Decoded downlink tables, from packets or from Parquet."""
+
+    decisions: pl.DataFrame
+    events: pl.DataFrame
+    gaps: list[dict[str, Any]]
+    lost_rows: dict[str, int]
+
+
+def read_source(paths: list[Path]) -> Tables:
+    """Decode outbox directories / packet files, or read one decoded Parquet table.
+
+    Raises:
+        LedgerError: a path does not exist, or a Parquet table lacks its sidecar files.
+    """
+    for p in paths:
+        if not Path(p).exists():
+            raise LedgerError(f"ingest: {p}: no such file or directory")
+    if len(paths) == 1 and Path(paths[0]).suffix == ".parquet":
+        return _read_parquet(Path(paths[0]))
+    from dataclasses import asdict
+
+    from pipeline.downlink.decode import decode
+
+    decoded = decode(paths)
+    return Tables(decoded.decisions, decoded.events, [asdict(g) for g in decoded.gaps],
+                  decoded.lost_rows())
+
+
+def _read_parquet(path: Path) -> Tables:
+    events = path.with_name(path.stem + ".events.parquet")
+    schema = path.with_name(path.stem + ".schema.json")
+    for p in (events, schema):
+        if not p.exists():
+            raise LedgerError(f"ingest: {path}: {p.name} is missing beside it (write the tables "
+                              "with `pipeline downlink decode --out`)")
+    try:
+        report = json.loads(schema.read_text())["report"]
+        return Tables(pl.read_parquet(path), pl.read_parquet(events), list(report["gaps"]),
+                      dict(report.get("lost_rows", {})))
+    except (OSError, ValueError, KeyError) as exc:
+        raise LedgerError(f"ingest: {path}: cannot read the decoded tables: {exc}") from exc
+
+
+def ingest(engine: sa.Engine, paths: list[Path], outcome_decisions: int,
+           scales: dict[str, float] | None = None) -> IngestReport:
+    """Ingest downlink into the ledger (one transaction).
+
+    Args:
+        engine: The ledger's engine (:class:`pipeline.ops.ledger.Ledger`'s ``engine``).
+        paths: Outbox directories or packet files, or one decoded ``.parquet`` table.
+        outcome_decisions: N, the decisions after a command its outcome spans.
+        scales: Observation component -> normalisation scale (the mission's observation spec),
+            to read battery and wheel fractions back from the normalised observation.
+    """
+    tables = read_source([Path(p) for p in paths])
+    return ingest_tables(engine, tables, ", ".join(str(p) for p in paths), outcome_decisions,
+                         scales)
+
+
+def ingest_tables(engine: sa.Engine, tables: Tables, source: str, outcome_decisions: int,
+                  scales: dict[str, float] | None = None) -> IngestReport:
+    report = IngestReport(source, lost_rows=tables.lost_rows)
+    bundles = _run_versions(tables.events)
+    rows, report.unkeyed = decision_rows(tables.decisions, bundles, scales or {})
+    report.decisions_read = len(rows)
+    layouts = _run_layouts(tables.decisions)
+    cmds = command_rows(tables.events, layouts)
+    report.commands_read = len(cmds)
+    gap_rows = [{k: g[k] for k in ("apid", "stream", "after_seq", "before_seq", "missing",
+                                   "after_time_s", "before_time_s")} for g in tables.gaps]
+    with engine.begin() as conn:
+        ingest_id = conn.execute(db.ingests.insert().values(
+            source=source, ingested_utc=utc_now(), decisions_new=0, commands_new=0,
+            gaps_new=0)).inserted_primary_key[0]
+        for r in rows:
+            r["ingest_id"] = ingest_id
+        for g in gap_rows:
+            g["ingest_id"] = ingest_id
+        for start in range(0, len(rows), 5000):  # bounded statements for the server drivers
+            report.decisions_new += insert_ignore(conn, db.decisions, rows[start:start + 5000], _KEY)
+        report.commands_new = insert_ignore(conn, db.commands, cmds, _KEY)
+        report.gaps_new = insert_ignore(conn, db.gaps, gap_rows,
+                                        ("apid", "after_seq", "before_seq", "after_time_s"))
+        report.overrides_new, report.approvals_matched = _link_commands(conn)
+        report.outcomes_updated = update_outcomes(conn, outcome_decisions)
+        if report.changed:
+            conn.execute(db.ingests.update().where(db.ingests.c.id == ingest_id).values(
+                decisions_new=report.decisions_new, commands_new=report.commands_new,
+                gaps_new=report.gaps_new))
+            report.ingest_id = int(ingest_id)
+        else:  # nothing new: the ledger stays exactly as it was
+            conn.execute(db.ingests.delete().where(db.ingests.c.id == ingest_id))
+    return report
+
+
+# -- rows ------------------------------------------------------------------------------------
+
+
+def decision_rows(df: pl.DataFrame, bundles: dict[int, str], scales: dict[str, float],
+                  ) -> tuple[list[dict[str, Any]], int]:
+    """The ``decisions`` rows of a decoded table, and how many rows had no key."""
+    if df.is_empty():
+        return [], 0
+    for col in ("cycle", "time [s]", "layout_id"):
+        if col not in df.columns:
+            raise LedgerError(f"ingest: the decoded decisions have no {col!r} column "
+                              f"(have {df.columns[:8]}...)")
+    keyed = df.filter(pl.col("cycle").is_not_null() & pl.col("time [s]").is_not_null()
+                      & pl.col("layout_id").is_not_null() & pl.col("time [s]").is_finite())
+    unkeyed = df.height - keyed.height
+    probs = [c for c in keyed.columns if c.startswith("prob.")]
+    obs = [c for c in keyed.columns if c.startswith("obs.") and c != "obs.basis"]
+    tlm = [c for c in keyed.columns if c.startswith("tlm.")]
+    obs_names = [_bare(c[4:]) for c in obs]
+    battery = [i for i, n in enumerate(obs_names) if n == BATTERY]
+    wheels = [i for i, n in enumerate(obs_names) if n.startswith(WHEEL + "[")]
+    obs_scale = np.array([scales.get(n, 1.0) for n in obs_names])
+    obs_mat = keyed.select(obs).to_numpy().astype(np.float64) if obs else np.zeros((keyed.height, 0))
+    raw = obs_mat * obs_scale
+    with np.errstate(invalid="ignore"):
+        bat = raw[:, battery[0]] if battery else np.full(keyed.height, np.nan)
+        wheel = (np.nanmax(np.abs(raw[:, wheels]), axis=1) if wheels
+                 else np.full(keyed.height, np.nan))
+    cols = {c: keyed[c].to_list() for c in ("cycle", "time [s]", "layout_id", "action",
+                                            "authority", "approval", "problems", "run")
+            if c in keyed.columns}
+    prob_lists = {c[5:].rsplit(" [", 1)[0]: keyed[c].to_list() for c in probs}
+    tlm_mat = keyed.select(tlm).to_numpy().astype(np.float64) if tlm else None
+    out = []
+    for i in range(keyed.height):
+        run = cols.get("run", [0] * keyed.height)[i]
+        out.append({
+            "layout_id": int(cols["layout_id"][i]),
+            "time_s": float(cols["time [s]"][i]),
+            "cycle": int(cols["cycle"][i]),
+            "bundle": bundles.get(run),
+            "action": cols.get("action", [None] * keyed.height)[i],
+            "authority": cols.get("authority", [None] * keyed.height)[i],
+            "approval": cols.get("approval", ["none"] * keyed.height)[i] or "none",
+            "probs": _json({a: v[i] for a, v in prob_lists.items()}),
+            "observation": _json(dict(zip(obs_names, obs_mat[i].tolist(), strict=True))),
+            "telemetry": _json(dict(zip((c[4:] for c in tlm), tlm_mat[i].tolist(), strict=True))
+                               if tlm_mat is not None else {}),
+            "problems": json.dumps(list(cols.get("problems", [[]] * keyed.height)[i] or [])),
+            "battery_fraction": _finite(bat[i]),
+            "wheel_fraction": _finite(wheel[i]),
+        })
+    return out, unkeyed
+
+
+def command_rows(events: pl.DataFrame, layouts: dict[int, int]) -> list[dict[str, Any]]:
+    """The ``commands`` rows of the ``command`` events (their run's layout keys them)."""
+    out = []
+    if events.is_empty():
+        return out
+    for e in events.filter(pl.col("kind") == "command").iter_rows(named=True):
+        try:
+            detail = json.loads(e["detail"])
+        except (TypeError, ValueError):
+            continue
+        layout = layouts.get(e["run"])
+        if (not isinstance(detail, dict) or layout is None or e["time [s]"] is None
+                or not isinstance(detail.get("cycle"), int) or not detail.get("action")):
+            continue
+        who = detail.get("approved_by") or detail.get("operator")
+        out.append({"layout_id": layout, "time_s": float(e["time [s]"]),
+                    "cycle": int(detail["cycle"]), "action": str(detail["action"]),
+                    "approved_by": str(who) if who else None})
+    return out
+
+
+def _run_versions(events: pl.DataFrame) -> dict[int, str]:
+    """Per run, the runtime's version label from its ``start`` event."""
+    out: dict[int, str] = {}
+    if events.is_empty():
+        return out
+    for e in events.filter(pl.col("kind") == "start").iter_rows(named=True):
+        try:
+            v = json.loads(e["detail"]).get("version")
+        except (TypeError, ValueError, AttributeError):
+            continue
+        if v:
+            out.setdefault(e["run"], str(v))
+    return out
+
+
+def _run_layouts(df: pl.DataFrame) -> dict[int, int]:
+    """Per run, the layout of its decisions (the latest when a run holds several)."""
+    if df.is_empty() or "run" not in df.columns:
+        return {}
+    last = (df.filter(pl.col("layout_id").is_not_null()).group_by("run")
+            .agg(pl.col("layout_id").last()))
+    return {int(r): int(lid) for r, lid in last.iter_rows()}
+
+
+def _link_commands(conn) -> tuple[int, int]:
+    """Link new commands to their decisions; record overrides, match ground approvals."""
+    d, c, a, o = db.decisions, db.commands, db.approvals, db.overrides
+    pairs = conn.execute(
+        sa.select(c.c.id, d.c.id, c.c.action, d.c.action, c.c.approved_by)
+        .join(d, sa.and_(d.c.layout_id == c.c.layout_id, d.c.time_s == c.c.time_s,
+                         d.c.cycle == c.c.cycle))
+        .where(c.c.decision_id.is_(None))).all()
+    overrides = []
+    for cmd_id, dec_id, commanded, decided, _who in pairs:
+        conn.execute(c.update().where(c.c.id == cmd_id).values(decision_id=dec_id))
+        if commanded != decided:
+            overrides.append({"decision_id": dec_id, "commanded": commanded, "source": "event"})
+    n_over = insert_ignore(conn, o, overrides, ("decision_id",))
+    matched = 0
+    for app_id, cmd_id in conn.execute(
+            sa.select(a.c.id, c.c.id).join(c, c.c.decision_id == a.c.decision_id)
+            .where(a.c.command_id.is_(None))).all():
+        conn.execute(a.update().where(a.c.id == app_id).values(command_id=cmd_id))
+        matched += 1
+    # an approved command whose approval the ledger never saw (made outside this ground)
+    rows = conn.execute(
+        sa.select(c.c.id, c.c.decision_id, c.c.approved_by).where(
+            c.c.approved_by.is_not(None), c.c.decision_id.is_not(None),
+            ~sa.exists().where(a.c.decision_id == c.c.decision_id),
+            ~sa.exists().where(db.rejections.c.decision_id == c.c.decision_id))).all()
+    for cmd_id, dec_id, who in rows:
+        conn.execute(a.insert().values(decision_id=dec_id, operator=who, reviewed_utc=utc_now(),
+                                       approval_file=None, command_id=cmd_id))
+        matched += 1
+    return n_over, matched
+
+
+def update_outcomes(conn, n: int) -> int:
+    """(Re)compute the outcome of every command whose outcome is not complete yet."""
+    c, d, o = db.commands, db.decisions, db.outcomes
+    todo = conn.execute(
+        sa.select(c.c.id, c.c.time_s).outerjoin(o, o.c.command_id == c.c.id)
+        .where(sa.or_(o.c.complete.is_(None), o.c.complete.is_(False)))
+        .order_by(c.c.time_s)).all()
+    if not todo:
+        return 0
+    t0 = min(t for _, t in todo)
+    series = conn.execute(
+        sa.select(d.c.time_s, d.c.battery_fraction, d.c.wheel_fraction)
+        .where(d.c.time_s > t0).order_by(d.c.time_s, d.c.cycle)).all()
+    times = np.array([r[0] for r in series], np.float64)
+    bat = np.array([np.nan if r[1] is None else r[1] for r in series], np.float64)
+    wheel = np.array([np.nan if r[2] is None else r[2] for r in series], np.float64)
+    have = {r[0] for r in conn.execute(sa.select(o.c.command_id))}
+    updated = 0
+    for cmd_id, t in todo:
+        i = int(np.searchsorted(times, t, side="right"))
+        j = min(i + n, len(times))
+        b, w = bat[i:j], wheel[i:j]
+        values = {"decisions": j - i, "complete": j - i >= n,
+                  "min_battery_fraction": _finite(np.nanmin(b)) if np.isfinite(b).any() else None,
+                  "max_wheel_fraction": _finite(np.nanmax(w)) if np.isfinite(w).any() else None}
+        if cmd_id in have:
+            res = conn.execute(o.update().where(o.c.command_id == cmd_id,
+                                                o.c.decisions != values["decisions"]).values(**values))
+            updated += res.rowcount
+        else:
+            conn.execute(o.insert().values(command_id=cmd_id, **values))
+            updated += 1
+    return updated
+
+
+def _bare(name: str) -> str:
+    """``battery_charge_fraction [1]`` -> ``battery_charge_fraction``."""
+    return name.rsplit(" [", 1)[0] if name.endswith("]") and " [" in name else name
+
+
+def _finite(x: Any) -> float | None:
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _json(d: dict[str, Any]) -> str:
+    """JSON with non-finite numbers as null (JSON has no NaN)."""
+    return json.dumps({k: (v if not isinstance(v, float) or math.isfinite(v) else None)
+                       for k, v in d.items()}, separators=(",", ":"))
