@@ -148,6 +148,7 @@ promotions = sa.Table(
     sa.Column("reason", sa.Text, nullable=False),
     sa.Column("update_dir", sa.Text),  # the signed authority update written
     sa.Column("update_version", sa.BigInteger),
+    sa.Column("ack", sa.String(32)),  # the onboard acknowledgement of the update, once ingested
 )
 
 operators = sa.Table(

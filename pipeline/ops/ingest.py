@@ -54,13 +54,15 @@ class IngestReport:
     approvals_matched: int = 0
     gaps_new: int = 0
     outcomes_updated: int = 0
+    acks: int = 0
     lost_rows: dict[str, int] = field(default_factory=dict)
     ingest_id: int | None = None
 
     @property
     def changed(self) -> bool:
         return bool(self.decisions_new or self.commands_new or self.gaps_new
-                    or self.overrides_new or self.approvals_matched or self.outcomes_updated)
+                    or self.overrides_new or self.approvals_matched or self.outcomes_updated
+                    or self.acks)
 
 
 @dataclass
@@ -150,6 +152,7 @@ def ingest_tables(engine: sa.Engine, tables: Tables, source: str, outcome_decisi
                                         ("apid", "after_seq", "before_seq", "after_time_s"))
         report.overrides_new, report.approvals_matched = _link_commands(conn)
         report.outcomes_updated = update_outcomes(conn, outcome_decisions)
+        report.acks = _acknowledge(conn, tables.events)
         if report.changed:
             conn.execute(db.ingests.update().where(db.ingests.c.id == ingest_id).values(
                 decisions_new=report.decisions_new, commands_new=report.commands_new,
@@ -291,6 +294,34 @@ def _link_commands(conn) -> tuple[int, int]:
                                        approval_file=None, command_id=cmd_id))
         matched += 1
     return n_over, matched
+
+
+#: The update events that say how an authority update fared, in the order they happen.
+UPDATE_FATES = ("update_rejected", "update_accepted", "update_rolled_back", "update_confirmed")
+
+
+def _acknowledge(conn, events: pl.DataFrame) -> int:
+    """Set each promotion's ``ack`` from the onboard events about its config update."""
+    if events.is_empty():
+        return 0
+    fates: dict[int, str] = {}
+    for e in events.filter(pl.col("kind").is_in(UPDATE_FATES)).sort(
+            "time [s]", nulls_last=True).iter_rows(named=True):
+        try:
+            detail = json.loads(e["detail"])
+        except (TypeError, ValueError):
+            continue
+        if isinstance(detail, dict) and detail.get("kind") == "config" and \
+                isinstance(detail.get("version"), int):
+            fates[detail["version"]] = e["kind"]
+    p = db.promotions
+    changed = 0
+    for version, fate in fates.items():
+        res = conn.execute(p.update().where(p.c.update_version == version,
+                                            sa.or_(p.c.ack.is_(None), p.c.ack != fate))
+                           .values(ack=fate))
+        changed += res.rowcount
+    return changed
 
 
 def update_outcomes(conn, n: int) -> int:

@@ -199,6 +199,18 @@ class Ledger:
         return [evaluate(self.evidence(a, phases[a], gate_passed), trust.actions.get(a),
                          trust.demote_when) for a in actions]
 
+    def verdicts(self, decision_ids: Iterable[int]) -> dict[int, str]:
+        """The current verdict (``approved``/``rejected``/``overridden``) of each decision that
+        has one."""
+        ids = list(decision_ids)
+        d = db.decisions
+        out: dict[int, str] = {}
+        with self.engine.connect() as conn:
+            for start in range(0, len(ids), 500):
+                q = sa.select(d.c.id, _verdict_column(d.c.id)).where(d.c.id.in_(ids[start:start + 500]))
+                out.update({i: v for i, v in conn.execute(q) if v is not None})
+        return out
+
     def operator_hash(self, name: str) -> str | None:
         """The stored password hash of operator ``name`` (None: no such operator)."""
         with self.engine.connect() as conn:
