@@ -17,7 +17,7 @@ An action without an entry is never promoted (``pipeline ops promote`` refuses i
 
 from __future__ import annotations
 
-from pydantic import Field
+from pydantic import Field, field_serializer
 
 from schemas.quantity import Q
 from schemas.specs import Frozen
@@ -33,6 +33,10 @@ class RejectionLimit(Frozen):
 
     count: int = Field(default=0, ge=0)
     window: Q("time", positive=True) = 14 * 86400.0  # type: ignore[valid-type]
+
+    @field_serializer("window")
+    def _with_unit(self, v: float) -> str:  # a dump validates again (a bare number would not)
+        return f"{v!r} s"
 
 
 class ActionTrust(Frozen):

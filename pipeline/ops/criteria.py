@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -177,8 +178,8 @@ def _criteria(ev: Evidence, c: ActionTrust, counts: dict[str, int]):
 def _approvals_to_reach(approved: int, reviewed: int, share: float) -> int | None:
     if share >= 1.0:
         return None if approved < reviewed else 0
-    k = (share * reviewed - approved) / (1.0 - share)
-    return max(0, int(-(-k // 1)))
+    k = math.ceil((share * reviewed - approved) / (1.0 - share) - 1e-9)  # float noise
+    return max(0, k)
 
 
 def _demote_flags(ev: Evidence, d: DemoteWhen, verdicts: list[str]) -> tuple[str, ...]:

@@ -3,9 +3,10 @@
 :func:`promote` refuses unless every criterion of the action holds
 (:meth:`pipeline.ops.ledger.Ledger.per_action_status`); :func:`demote` needs none. Both build
 the whole authority the bundle should fly with (the bundle's own ``authority.json`` with every
-action's ledger phase applied), write it as a ``config`` drop-in signed with the mission's
-update key (:func:`pipeline.signing.make_update`, the same machinery as ``pipeline update make
-config``) into the uplink directory, and record the change with its evidence and hash.
+action's ledger phase applied) with each action's phase and evidence hash
+(:class:`schemas.update.ActionPhase`), write it as a ``config`` drop-in signed with the
+mission's update key (:func:`pipeline.signing.make_config_update`, the machinery of ``pipeline
+update make config``) into the uplink directory, and record the change with its evidence and hash.
 
 Audit: a promotion row holds the evidence it was decided on (``evidence``: the action's phase,
 the ledger's latest mission time, the phase start, the gate, and every reviewed decision as
@@ -18,14 +19,13 @@ re-evaluates the criteria: a promotion is sound when both agree with the record.
 from __future__ import annotations
 
 import json
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from pipeline.ops.criteria import Evidence, Review, Status, evaluate, evidence_hash
-from pipeline.ops.db import LedgerError
+from pipeline.ops.db import LedgerError, utc_now
 from pipeline.ops.ledger import Ledger
 from schemas.trust import ActionTrust, Trust
 
@@ -110,34 +110,45 @@ def _one(ledger: Ledger, trust: Trust, bundle: Path, action: str) -> Status:
     return rows[action]
 
 
-def authority_for(ledger: Ledger, bundle: Path, changed: dict[str, str]) -> dict[str, Any]:
-    """The authority settings the bundle should fly: its own, the ledger's phases, ``changed``."""
+def phases_for(ledger: Ledger, bundle: Path, action: str, phase: str, evidence: str,
+               note: str) -> tuple[str, dict[str, Any]]:
+    """The bundle's default authority and every action's :class:`ActionPhase` after the change:
+    the bundle's own authority, the ledger's promotions and demotions, then ``action``."""
+    from schemas.update import ActionPhase
+
     b, authority, _ = _bundle_facts(bundle)
-    phases = ledger.phases(b.action_spec.names, authority)
-    phases.update(changed)
-    return {"default": authority.default,
-            "actions": {a: p for a, p in phases.items() if p != authority.default}}
+    phases = {a: ActionPhase(phase=authority.of(a)) for a in b.action_spec.names}
+    for row in ledger.promotions():
+        if row["action"] in phases:
+            phases[row["action"]] = ActionPhase(phase=row["phase"], evidence=row["evidence_hash"],
+                                                decided_utc=row["decided_utc"],
+                                                note=f"by {row['operator']}"[:200])
+    phases[action] = ActionPhase(phase=phase, evidence=evidence, decided_utc=utc_now(),
+                                 note=note[:200])
+    return authority.default, phases
 
 
 def _change(ledger: Ledger, trust: Trust, action: str, phase: str, found: Status, *,
             bundle: Path, key: Path, uplink: Path, operator: str, version: int | None,
             reason: str) -> Change:
-    from pipeline.signing import make_update
+    from pipeline.signing import authority_update, make_config_update
 
-    authority = authority_for(ledger, bundle, {action: phase})
-    version = int(time.time()) if version is None else version
-    out = Path(uplink) / f"authority-{action}-{phase}-{version}"
     evidence = ledger.evidence(action, found.phase, _bundle_facts(bundle)[2])
     digest = evidence_hash(evidence, trust.actions.get(action))
-    with tempfile.TemporaryDirectory() as tmp:
-        cfg = Path(tmp) / "runtime_config.json"
-        cfg.write_text(json.dumps({"authority": authority}, indent=2, sort_keys=True) + "\n")
-        make_update("config", [cfg], bundle=bundle, key=key, out_dir=out, version=version,
-                    description=f"{action} -> {phase} by {operator}; evidence {digest[:16]}")
+    default, phases = phases_for(ledger, bundle, action, phase, digest,
+                                 f"{phase} by {operator}: {reason}")
+    config = authority_update(phases, default=default)
+    version = int(time.time()) if version is None else version
+    latest = max((p["update_version"] or 0 for p in ledger.promotions()), default=0)
+    version = max(version, latest + 1)  # config versions must grow from one update to the next
+    out = Path(uplink) / f"authority-{action}-{phase}-{version}"
+    make_config_update(config, bundle=bundle, key=key, out_dir=out, version=version,
+                       description=f"{action} -> {phase} by {operator}; evidence {digest[:16]}")
     record = {"evidence": evidence.canonical(),
               "criteria": (trust.actions[action].model_dump(mode="json")
                            if action in trust.actions else None),
-              "status": found.to_json(), "authority": authority}
+              "status": found.to_json(),
+              "update": config.model_dump(mode="json")}
     pid = ledger.record_promotion(action, phase, operator, digest, record, reason,
                                   update_dir=str(out), update_version=version)
     return Change(pid, action, phase, out, version, digest, found)

@@ -1,0 +1,77 @@
+"""Fixtures: a lime bundle that trusts a test update key, and a real outbox it wrote."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+
+@dataclass
+class Flown:
+    bundle: Path
+    keys: Path
+    outbox: Path
+    mission: object
+
+
+def make_bundle(out: Path, mission, keys: Path, authority=None, pass_interval_s=None,
+                seed: int = 5) -> Path:
+    """A lime bundle (seeded SB3 policy) with the update files of key dir ``keys``."""
+    import gymnasium as gym
+    import numpy as np
+    import torch
+    import torch.nn as nn
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    from pipeline.downlink.decode import packet_config_for
+    from pipeline.signing import keygen, operator_keygen, update_files_for_bundle
+    from pipeline.training.export import bundle_files, export_policy, make_manifest, write_bundle
+    from schemas.bundle import DownlinkConfig, ValidationSummary
+
+    if not (keys / "update_key.secret").exists():
+        keygen(keys)
+        operator_keygen(keys, "alice")
+    torch.manual_seed(seed)
+    spec = mission.observation_spec
+    policy = ActorCriticPolicy(
+        gym.spaces.Box(-np.inf, np.inf, shape=(spec.size,), dtype=np.float32),
+        gym.spaces.Discrete(len(mission.action_spec.actions)),
+        lr_schedule=lambda _: 3e-4, net_arch=dict(pi=[64, 64], vf=[64, 64]),
+        activation_fn=nn.Tanh,
+    )
+    with torch.no_grad():
+        policy.action_net.weight.mul_(300.0)
+    meta, arrays = export_policy(policy, spec, mission.action_spec.names)
+    settings = packet_config_for(mission)
+    if pass_interval_s is not None:
+        settings = settings.model_copy(update={"pass_interval_s": pass_interval_s})
+    downlink = DownlinkConfig(health_every_cycles=50, settings=settings.model_dump(mode="json"))
+    files = bundle_files(meta, arrays, spec, mission.action_spec, mission.translator_config,
+                         downlink, authority=authority)
+    files.update(update_files_for_bundle(key_dir=keys))
+    manifest = make_manifest(mission.name, files, ValidationSummary(passed=True), spec.size,
+                             meta.action_names)
+    write_bundle(files, manifest, out / "bundle", None)
+    return out / "bundle"
+
+
+def fly(bundle: Path, mission, outbox: Path, days: float, seed: int = 3) -> Path:
+    """Serve the bundle in process on a twin rollout's telemetry file; returns the outbox."""
+    from flight_bundle.serve import serve
+    from pipeline.telemetry_writer import rollout, write_telemetry
+
+    records, _ = rollout(mission, seed, days * 86400.0, None)
+    tlm = write_telemetry(outbox.parent / "telemetry.csv", mission, records)
+    serve(bundle, str(tlm), outbox, install_signals=False)
+    return outbox
+
+
+@pytest.fixture(scope="session")
+def flown(tmp_path_factory, lime) -> Flown:
+    root = tmp_path_factory.mktemp("ops-flown")
+    keys = root / "keys"
+    bundle = make_bundle(root, lime, keys)
+    outbox = fly(bundle, lime, root / "outbox", days=1.0)
+    return Flown(bundle, keys, outbox, lime)
