@@ -228,3 +228,21 @@ downlink:
                         velocity: "1 cm/s", voltage: "1 mV", current: "1 mA"}
   column_precision: {RW1_SPEED: "0.1 rpm", RW2_SPEED: "0.1 rpm", RW3_SPEED: "0.1 rpm"}
   tiers: {decision: 0, observation: 1, telemetry: 2}
+
+# What earns autonomy (pipeline ops status / promote; docs/operations.md). Windows are mission
+# time, so an emulated month counts as a month. Drift (the quiet mode) asks least: the
+# operators of a month-long phase-5 campaign that agree with every drift meet it; charge and
+# desaturate move the attitude and need a clean fortnight and a higher count.
+trust:
+  outcome_decisions: 6       # a command's outcome: the margins over the next 30 min
+  demote_when: {battery_below: 0.2, wheel_above: 0.9, rejection_streak: 3}
+  actions:
+    drift: {min_reviewed: 200, min_agreement: 0.98,
+            max_rejections_last: {count: 0, window: "7 day"},
+            min_days_recommend: 28, requires_gate: true}
+    charge: {min_reviewed: 500, min_agreement: 0.99,
+             max_rejections_last: {count: 0, window: "14 day"},
+             min_days_recommend: 30, requires_gate: true}
+    desaturate: {min_reviewed: 100, min_agreement: 0.99,
+                 max_rejections_last: {count: 0, window: "14 day"},
+                 min_days_recommend: 30, requires_gate: true}

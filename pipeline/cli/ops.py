@@ -64,14 +64,20 @@ def ingest(
     mission: MissionArg,
     sources: Annotated[list[Path], typer.Argument(
         help="Outbox directories or packet files, or one decoded .parquet table.")],
+    bundle: Annotated[Path | None, typer.Option(
+        "--bundle", help="The bundle that flew: its downlink layout, for packets whose meta "
+                         "packets are not among SOURCES.")] = None,
     ops: OpsOpt = None,
     db_url: DbOpt = None,
 ) -> None:
     """Ingest downlink into the ledger: decisions, commands, outcomes, overrides, gaps."""
+    from pipeline.ops.ingest import bundle_layouts
+
     try:
         config, _, ledger = _open(mission, ops, db_url)
         scales = {c.name: c.scale for c in config.observation_spec.components}
-        report = ledger.ingest(sources, config.trust.outcome_decisions, scales)
+        layouts = bundle_layouts(bundle) if bundle is not None else ()
+        report = ledger.ingest(sources, config.trust.outcome_decisions, scales, layouts)
     except PipelineError as exc:
         fail(exc)
     if not report.changed:

@@ -38,6 +38,8 @@ from pipeline.ops.db import LedgerError, insert_ignore, utc_now
 BATTERY = "battery_charge_fraction"
 WHEEL = "wheel_speed_fraction"
 _KEY = ("layout_id", "time_s", "cycle")
+#: [s] How far a command's decision time may be from the decoded decision's to link them.
+LINK_TOLERANCE_S = 0.5
 
 
 @dataclass
@@ -75,8 +77,11 @@ class Tables:
     lost_rows: dict[str, int]
 
 
-def read_source(paths: list[Path]) -> Tables:
+def read_source(paths: list[Path], layouts: tuple = ()) -> Tables:
     """Decode outbox directories / packet files, or read one decoded Parquet table.
+
+    ``layouts``: the flying bundle's downlink layouts (``PacketLayout``), for packets whose
+    meta packets are not among ``paths`` (an ingest of one pass's new files).
 
     Raises:
         LedgerError: a path does not exist, or a Parquet table lacks its sidecar files.
@@ -90,7 +95,7 @@ def read_source(paths: list[Path]) -> Tables:
 
     from pipeline.downlink.decode import decode
 
-    decoded = decode(paths)
+    decoded = decode(paths, layouts=layouts)
     return Tables(decoded.decisions, decoded.events, [asdict(g) for g in decoded.gaps],
                   decoded.lost_rows())
 
@@ -111,7 +116,7 @@ def _read_parquet(path: Path) -> Tables:
 
 
 def ingest(engine: sa.Engine, paths: list[Path], outcome_decisions: int,
-           scales: dict[str, float] | None = None) -> IngestReport:
+           scales: dict[str, float] | None = None, layouts: tuple = ()) -> IngestReport:
     """Ingest downlink into the ledger (one transaction).
 
     Args:
@@ -120,8 +125,10 @@ def ingest(engine: sa.Engine, paths: list[Path], outcome_decisions: int,
         outcome_decisions: N, the decisions after a command its outcome spans.
         scales: Observation component -> normalisation scale (the mission's observation spec),
             to read battery and wheel fractions back from the normalised observation.
+        layouts: The bundle's downlink layouts (:func:`bundle_layouts`), for packets whose
+            meta packets are elsewhere.
     """
-    tables = read_source([Path(p) for p in paths])
+    tables = read_source([Path(p) for p in paths], layouts)
     return ingest_tables(engine, tables, ", ".join(str(p) for p in paths), outcome_decisions,
                          scales)
 
@@ -133,7 +140,12 @@ def ingest_tables(engine: sa.Engine, tables: Tables, source: str, outcome_decisi
     rows, report.unkeyed = decision_rows(tables.decisions, bundles, scales or {})
     report.decisions_read = len(rows)
     layouts = _run_layouts(tables.decisions)
-    cmds = command_rows(tables.events, layouts)
+    with engine.connect() as conn:  # a run with events but no decisions in this batch
+        fallback = conn.execute(sa.select(db.decisions.c.layout_id)
+                                .order_by(db.decisions.c.time_s.desc()).limit(1)).scalar()
+    if len(set(layouts.values())) == 1:
+        fallback = next(iter(layouts.values()))
+    cmds = command_rows(tables.events, layouts, fallback)
     report.commands_read = len(cmds)
     gap_rows = [{k: g[k] for k in ("apid", "stream", "after_seq", "before_seq", "missing",
                                    "after_time_s", "before_time_s")} for g in tables.gaps]
@@ -218,8 +230,10 @@ def decision_rows(df: pl.DataFrame, bundles: dict[int, str], scales: dict[str, f
     return out, unkeyed
 
 
-def command_rows(events: pl.DataFrame, layouts: dict[int, int]) -> list[dict[str, Any]]:
-    """The ``commands`` rows of the ``command`` events (their run's layout keys them)."""
+def command_rows(events: pl.DataFrame, layouts: dict[int, int],
+                 fallback: int | None = None) -> list[dict[str, Any]]:
+    """The ``commands`` rows of the ``command`` events (their run's layout keys them; a run
+    without decisions in this batch takes ``fallback``, the ledger's latest layout)."""
     out = []
     if events.is_empty():
         return out
@@ -228,15 +242,28 @@ def command_rows(events: pl.DataFrame, layouts: dict[int, int]) -> list[dict[str
             detail = json.loads(e["detail"])
         except (TypeError, ValueError):
             continue
-        layout = layouts.get(e["run"])
+        layout = layouts.get(e["run"], fallback)
         if (not isinstance(detail, dict) or layout is None or e["time [s]"] is None
                 or not isinstance(detail.get("cycle"), int) or not detail.get("action")):
             continue
         who = detail.get("approved_by") or detail.get("operator")
-        out.append({"layout_id": layout, "time_s": float(e["time [s]"]),
+        # an approved command is keyed by its decision's time (``decided_s``), so it links to
+        # the decision it carries out; an autonomous one has its decision's time already
+        decided = detail.get("decided_s")
+        t = float(decided) if who and isinstance(decided, int | float) else float(e["time [s]"])
+        out.append({"layout_id": layout, "time_s": t,
                     "cycle": int(detail["cycle"]), "action": str(detail["action"]),
                     "approved_by": str(who) if who else None})
     return out
+
+
+def bundle_layouts(bundle: Path) -> tuple:
+    """The downlink layout a bundle flies with (as ``pipeline downlink decode --bundle``)."""
+    from flight_bundle import load_bundle
+    from flight_bundle.downlink import config_for_bundle, layout_for_bundle
+
+    b = load_bundle(bundle)
+    return (layout_for_bundle(b, config_for_bundle(b)),)
 
 
 def _run_versions(events: pl.DataFrame) -> dict[int, str]:
@@ -268,8 +295,10 @@ def _link_commands(conn) -> tuple[int, int]:
     d, c, a, o = db.decisions, db.commands, db.approvals, db.overrides
     pairs = conn.execute(
         sa.select(c.c.id, d.c.id, c.c.action, d.c.action, c.c.approved_by)
-        .join(d, sa.and_(d.c.layout_id == c.c.layout_id, d.c.time_s == c.c.time_s,
-                         d.c.cycle == c.c.cycle))
+        .join(d, sa.and_(d.c.layout_id == c.c.layout_id, d.c.cycle == c.c.cycle,
+                         # the downlink quantises time (1 ms in lime); an approval's decided_s
+                         # is the onboard float
+                         sa.func.abs(d.c.time_s - c.c.time_s) < LINK_TOLERANCE_S))
         .where(c.c.decision_id.is_(None))).all()
     overrides = []
     for cmd_id, dec_id, commanded, decided, _who in pairs:

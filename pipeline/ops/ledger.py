@@ -21,7 +21,7 @@ import sqlalchemy as sa
 from pipeline.ops import db
 from pipeline.ops.criteria import Evidence, Outcome, Review, Status, evaluate
 from pipeline.ops.db import LedgerError, utc_now
-from pipeline.ops.ingest import IngestReport
+from pipeline.ops.ingest import LINK_TOLERANCE_S, IngestReport
 from pipeline.ops.ingest import ingest as ingest_paths
 
 PHASES = ("recommend", "autonomous")
@@ -48,9 +48,9 @@ class Ledger:
         self.engine.dispose()
 
     def ingest(self, paths: Iterable[Path], outcome_decisions: int,
-               scales: dict[str, float] | None = None) -> IngestReport:
+               scales: dict[str, float] | None = None, layouts: tuple = ()) -> IngestReport:
         """Ingest outboxes / packet files or one decoded Parquet table (:mod:`.ingest`)."""
-        return ingest_paths(self.engine, list(paths), outcome_decisions, scales)
+        return ingest_paths(self.engine, list(paths), outcome_decisions, scales, layouts)
 
     # -- reads ---------------------------------------------------------------------------
 
@@ -234,34 +234,22 @@ class Ledger:
             LedgerError: no such decision, not a pending recommendation, already reviewed,
                 a rejection without a reason, or an unknown verdict.
         """
-        if verdict not in VERDICTS:
-            raise LedgerError(f"review: verdict: expected one of {list(VERDICTS)}, got {verdict!r}")
-        if not operator.strip():
-            raise LedgerError("review: operator: expected a name, got nothing")
-        if verdict == "reject" and not reason.strip():
-            raise LedgerError(f"review of decision {decision_id}: a rejection needs a reason")
-        d = db.decisions
+        return self.record_reviews([(decision_id, verdict, reason, approval_file)], operator)[0]
+
+    def record_reviews(self, reviews: Iterable[tuple[int, str, str, str | None]],
+                       operator: str) -> list[dict[str, Any]]:
+        """Record a pass's verdicts by one operator, all or none (one transaction).
+
+        Args:
+            reviews: ``(decision_id, verdict, reason, approval_file)`` each.
+            operator: Who decided.
+
+        Raises:
+            LedgerError: as :meth:`record_review`, for the first review that fails (then
+                nothing is recorded).
+        """
         with self.engine.begin() as conn:
-            row = conn.execute(sa.select(d).where(d.c.id == decision_id)).mappings().first()
-            if row is None:
-                raise LedgerError(f"review: no decision {decision_id}")
-            if row["authority"] != "recommend":
-                raise LedgerError(
-                    f"review of decision {decision_id}: action {row['action']!r} was "
-                    f"{row['authority'] or 'not recommended (no action)'}, nothing to approve")
-            done = _review_of(conn, decision_id)
-            if done is not None:
-                raise LedgerError(f"review of decision {decision_id}: already {done['verdict']} "
-                                  f"by {done.get('operator') or 'the spacecraft'}")
-            now = utc_now()
-            if verdict == "approve":
-                conn.execute(db.approvals.insert().values(
-                    decision_id=decision_id, operator=operator, reviewed_utc=now,
-                    approval_file=approval_file, command_id=_command_for(conn, row)))
-            else:
-                conn.execute(db.rejections.insert().values(
-                    decision_id=decision_id, operator=operator, reason=reason, reviewed_utc=now))
-            return _review_of(conn, decision_id)
+            return [_record(conn, operator, *r) for r in reviews]
 
     def record_promotion(self, action: str, phase: str, operator: str, evidence_hash: str,
                          evidence: dict[str, Any], reason: str, update_dir: str | None = None,
@@ -299,6 +287,37 @@ class Ledger:
 # -- helpers ---------------------------------------------------------------------------------
 
 
+def _record(conn, operator: str, decision_id: int, verdict: str, reason: str = "",
+            approval_file: str | None = None) -> dict[str, Any]:
+    if verdict not in VERDICTS:
+        raise LedgerError(f"review: verdict: expected one of {list(VERDICTS)}, got {verdict!r}")
+    if not operator.strip():
+        raise LedgerError("review: operator: expected a name, got nothing")
+    if verdict == "reject" and not reason.strip():
+        raise LedgerError(f"review of decision {decision_id}: a rejection needs a reason")
+    d = db.decisions
+    row = conn.execute(sa.select(d).where(d.c.id == decision_id)).mappings().first()
+    if row is None:
+        raise LedgerError(f"review: no decision {decision_id}")
+    if row["authority"] != "recommend":
+        raise LedgerError(
+            f"review of decision {decision_id}: action {row['action']!r} was "
+            f"{row['authority'] or 'not recommended (no action)'}, nothing to approve")
+    done = _review_of(conn, decision_id)
+    if done is not None:
+        raise LedgerError(f"review of decision {decision_id}: already {done['verdict']} "
+                          f"by {done.get('operator') or 'the spacecraft'}")
+    now = utc_now()
+    if verdict == "approve":
+        conn.execute(db.approvals.insert().values(
+            decision_id=decision_id, operator=operator, reviewed_utc=now,
+            approval_file=approval_file, command_id=_command_for(conn, row)))
+    else:
+        conn.execute(db.rejections.insert().values(
+            decision_id=decision_id, operator=operator, reason=reason, reviewed_utc=now))
+    return _review_of(conn, decision_id)
+
+
 def _reviewed(decision_id):
     """SQL: the decision has an approval, a rejection or an override."""
     return sa.or_(*(sa.exists().where(t.c.decision_id == decision_id)
@@ -334,5 +353,5 @@ def _review_of(conn, decision_id: int) -> dict[str, Any] | None:
 def _command_for(conn, decision) -> int | None:
     c = db.commands
     return conn.execute(sa.select(c.c.id).where(
-        c.c.layout_id == decision["layout_id"], c.c.time_s == decision["time_s"],
-        c.c.cycle == decision["cycle"])).scalar()
+        c.c.layout_id == decision["layout_id"], c.c.cycle == decision["cycle"],
+        sa.func.abs(c.c.time_s - decision["time_s"]) < LINK_TOLERANCE_S).limit(1)).scalar()

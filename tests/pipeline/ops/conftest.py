@@ -16,15 +16,14 @@ class Flown:
     mission: object
 
 
-def make_bundle(out: Path, mission, keys: Path, authority=None, pass_interval_s=None,
-                seed: int = 5) -> Path:
-    """A lime bundle (seeded SB3 policy) with the update files of key dir ``keys``."""
-    import gymnasium as gym
-    import numpy as np
-    import torch
-    import torch.nn as nn
-    from stable_baselines3.common.policies import ActorCriticPolicy
+#: lime's default trained agent (tests/data/lime_agent/README: where it comes from).
+LIME_AGENT = Path(__file__).resolve().parents[2] / "data" / "lime_agent"
 
+
+def make_bundle(out: Path, mission, keys: Path, authority=None, pass_interval_s=None,
+                seed: int = 5, trained: bool = False) -> Path:
+    """A lime bundle with the update files of key dir ``keys`` (operator ``alice``): a seeded
+    untrained SB3 policy, or (``trained``) lime's trained agent."""
     from pipeline.downlink.decode import packet_config_for
     from pipeline.signing import keygen, operator_keygen, update_files_for_bundle
     from pipeline.training.export import bundle_files, export_policy, make_manifest, write_bundle
@@ -33,16 +32,13 @@ def make_bundle(out: Path, mission, keys: Path, authority=None, pass_interval_s=
     if not (keys / "update_key.secret").exists():
         keygen(keys)
         operator_keygen(keys, "alice")
-    torch.manual_seed(seed)
     spec = mission.observation_spec
-    policy = ActorCriticPolicy(
-        gym.spaces.Box(-np.inf, np.inf, shape=(spec.size,), dtype=np.float32),
-        gym.spaces.Discrete(len(mission.action_spec.actions)),
-        lr_schedule=lambda _: 3e-4, net_arch=dict(pi=[64, 64], vf=[64, 64]),
-        activation_fn=nn.Tanh,
-    )
-    with torch.no_grad():
-        policy.action_net.weight.mul_(300.0)
+    if trained:
+        from pipeline.training.trained import load_trained
+
+        policy = load_trained(LIME_AGENT).model.policy
+    else:
+        policy = _seeded_policy(mission, seed)
     meta, arrays = export_policy(policy, spec, mission.action_spec.names)
     settings = packet_config_for(mission)
     if pass_interval_s is not None:
@@ -55,6 +51,26 @@ def make_bundle(out: Path, mission, keys: Path, authority=None, pass_interval_s=
                              meta.action_names)
     write_bundle(files, manifest, out / "bundle", None)
     return out / "bundle"
+
+
+def _seeded_policy(mission, seed: int):
+    import gymnasium as gym
+    import numpy as np
+    import torch
+    import torch.nn as nn
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    torch.manual_seed(seed)
+    spec = mission.observation_spec
+    policy = ActorCriticPolicy(
+        gym.spaces.Box(-np.inf, np.inf, shape=(spec.size,), dtype=np.float32),
+        gym.spaces.Discrete(len(mission.action_spec.actions)),
+        lr_schedule=lambda _: 3e-4, net_arch=dict(pi=[64, 64], vf=[64, 64]),
+        activation_fn=nn.Tanh,
+    )
+    with torch.no_grad():  # spread the logits so that probabilities are far from uniform
+        policy.action_net.weight.mul_(300.0)
+    return policy
 
 
 def fly(bundle: Path, mission, outbox: Path, days: float, seed: int = 3) -> Path:
