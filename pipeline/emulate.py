@@ -351,7 +351,7 @@ def phase5(
     operator: Any,
     seed: int = 0,
     days: float = 30.0,
-    pass_every: int = 1,
+    pass_every: int = 72,
     promote: bool = True,
     after_days: float = 1.0,
     db_url: str | None = None,
@@ -362,16 +362,20 @@ def phase5(
     The bundle flies its own authority in ``flight-bundle serve --exchange --operator`` (a
     ground-test copy, :func:`phase5_copy`); the twin plays the bus computer, streaming
     telemetry as fast as the loop answers and executing every command the runtime sends
-    back; with none it holds its mode. Every ``pass_every`` decisions is a pass, at which the
-    scripted operator (:class:`pipeline.ops.scripted.ScriptedOperator`)
+    back; with none it holds its mode. The scripted operator
+    (:class:`pipeline.ops.scripted.ScriptedOperator`)
 
-    1. answers the live recommendation (the serve loop's ``--operator`` line): an approval is
-       a signed ``approval`` drop-in (signed with ``<key>/operators/<name>.secret``) moved into
-       the exchange directory; the emulator waits for the runtime to command it back. A
-       rejection makes the operator command its own choice to the bus directly;
-    2. ingests the pass's downlink into the ledger (:mod:`pipeline.ops.ingest`) and reviews
-       every recommendation brought down (:meth:`ScriptedOperator.review_pass`), with the same
-       verdicts.
+    1. watches the live recommendations (the serve loop's ``--operator`` lines) and answers
+       each new standing recommendation (an action other than the one the bus flies) at once:
+       an approval is a signed ``approval`` drop-in (signed with
+       ``<key>/operators/<name>.secret``) moved into the exchange directory, and the emulator
+       waits for the runtime to command it back; a rejection makes the operator command its
+       own choice to the bus directly. (lime's margins allow no wait for a pass: drifting
+       through an eclipse empties its battery within the hour.)
+    2. every ``pass_every`` decisions (a pass; the copy's downlink flushes then) ingests the
+       pass's downlink into the ledger (:mod:`pipeline.ops.ingest`) and reviews every
+       recommendation brought down (:meth:`ScriptedOperator.review_pass`), with the same
+       verdicts as it gave live.
 
     After ``days`` (mission time): ``ops status``; the eligible action with the most reviews
     is promoted (its signed authority update moved into the exchange directory), flown
@@ -448,7 +452,8 @@ def phase5(
                     live = _read_live(server.proc.stdout)
                     if live.verb == "COMMANDED":
                         held = _take_command(sock, held, counts, live.action)
-                    elif live.verb == "RECOMMEND" and steps % pass_every == 0:
+                    elif live.verb == "RECOMMEND" and live.action != names[held]:
+                        # a new standing recommendation: the operator answers it at once
                         v = operator.verdict(live.cycle, live.action, live.probs)
                         if v.approve:
                             try:

@@ -42,6 +42,25 @@ class Outcome:
     max_wheel_fraction: float | None
 
 
+#: Most recent verdicts a :class:`Tally` keeps (the longest rejection streak it can see).
+STREAK_MAX = 64
+
+
+@dataclass(frozen=True)
+class Tally:
+    """The evidence summarised: what the criteria need, without every row (fast status).
+
+    Attributes:
+        counts: Verdict -> reviews with it.
+        rejection_times_s: [s] Mission times of the rejected decisions.
+        last_verdicts: The most recent verdicts, oldest first (at most :data:`STREAK_MAX`).
+    """
+
+    counts: dict[str, int]
+    rejection_times_s: tuple[float, ...]
+    last_verdicts: tuple[str, ...]
+
+
 @dataclass(frozen=True)
 class Evidence:
     """What the ledger holds about one action since its phase began.
@@ -52,9 +71,11 @@ class Evidence:
         latest_s: [s] Mission time of the ledger's latest decision ("now").
         phase_start_s: [s] Mission time the current phase began (first recommendation of
             the action, or its last promotion or demotion); None: never recommended.
-        reviews: The reviewed recommendations since the phase began, oldest first.
+        reviews: The reviewed recommendations since the phase began, oldest first (empty
+            with a ``tally``: then no evidence hash is computed).
         outcomes: Outcomes of the action's commands since the phase began.
         gate_passed: The flying bundle passed its validation gate (None: not known).
+        tally: The reviews summarised by the database instead of listed.
     """
 
     action: str
@@ -64,6 +85,17 @@ class Evidence:
     reviews: tuple[Review, ...] = ()
     outcomes: tuple[Outcome, ...] = ()
     gate_passed: bool | None = None
+    tally: Tally | None = None
+
+    def counted(self) -> Tally:
+        """The verdict counts: the ``tally`` (a summary the database counted), else from the
+        review rows."""
+        if self.tally is not None:
+            return self.tally
+        verdicts = [r.verdict for r in self.reviews]
+        return Tally({v: verdicts.count(v) for v in ("approved", "rejected", "overridden")},
+                     tuple(r.time_s for r in self.reviews if r.verdict == "rejected"),
+                     tuple(verdicts[-STREAK_MAX:]))
 
     def canonical(self) -> dict[str, Any]:
         return {"action": self.action, "phase": self.phase, "latest_s": self.latest_s,
@@ -124,20 +156,20 @@ def evidence_hash(evidence: Evidence, criteria: ActionTrust | None) -> str:
 
 def evaluate(evidence: Evidence, criteria: ActionTrust | None, demote: DemoteWhen) -> Status:
     """One action's criteria and demotion flags against its evidence."""
-    verdicts = [r.verdict for r in evidence.reviews]
-    counts = {v: verdicts.count(v) for v in ("approved", "rejected", "overridden")}
-    counts["reviewed"] = len(verdicts)
-    flags = _demote_flags(evidence, demote, verdicts)
-    digest = evidence_hash(evidence, criteria)
+    tally = evidence.counted()
+    counts = {v: tally.counts.get(v, 0) for v in ("approved", "rejected", "overridden")}
+    counts["reviewed"] = sum(counts.values())
+    flags = _demote_flags(evidence, demote, list(tally.last_verdicts))
+    digest = "" if evidence.tally is not None else evidence_hash(evidence, criteria)
     if criteria is None:
         none = Criterion("trust", "a trust: entry for this action", "none", False,
                          "the mission file declares no criteria for it (trust.actions)")
         return Status(evidence.action, evidence.phase, (none,), flags, digest, False, counts)
-    return Status(evidence.action, evidence.phase, tuple(_criteria(evidence, criteria, counts)),
-                  flags, digest, True, counts)
+    return Status(evidence.action, evidence.phase,
+                  tuple(_criteria(evidence, criteria, counts, tally)), flags, digest, True, counts)
 
 
-def _criteria(ev: Evidence, c: ActionTrust, counts: dict[str, int]):
+def _criteria(ev: Evidence, c: ActionTrust, counts: dict[str, int], tally: Tally):
     reviewed = counts["reviewed"]
     yield Criterion("min_reviewed", f">= {c.min_reviewed}", str(reviewed),
                     reviewed >= c.min_reviewed,
@@ -155,11 +187,8 @@ def _criteria(ev: Evidence, c: ActionTrust, counts: dict[str, int]):
     yield Criterion("min_agreement", f">= {c.min_agreement}", have, ok, short)
     limit = c.max_rejections_last
     days = limit.window / DAY_S
-    if ev.latest_s is None:
-        recent = 0
-    else:
-        recent = sum(1 for r in ev.reviews
-                     if r.verdict == "rejected" and r.time_s >= ev.latest_s - limit.window)
+    since = float("inf") if ev.latest_s is None else ev.latest_s - limit.window
+    recent = sum(1 for t in tally.rejection_times_s if t >= since)
     yield Criterion("max_rejections_last", f"<= {limit.count} in {days:g} day", str(recent),
                     recent <= limit.count,
                     f"{recent - limit.count} rejections too many in the last {days:g} day")

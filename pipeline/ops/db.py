@@ -17,7 +17,8 @@ Tables (version :data:`SCHEMA_VERSION`):
   counter that restarts with the serve process).
 - ``approvals`` / ``rejections``: an operator's verdict on one decision (at most one of either);
   a rejection carries the reason. An approval's ``command_id`` links the onboard command event
-  it produced once that is ingested.
+  it produced once that is ingested. The decision's ``verdict`` column repeats the verdict
+  (and ``overridden``) for fast queries; the three tables are the record.
 - ``overrides``: the spacecraft did something other than the decision's action (a mode signal
   in telemetry or a command event naming another action).
 - ``commands``: every command event (autonomous or approved), unique like decisions; their
@@ -65,10 +66,14 @@ decisions = sa.Table(
     sa.Column("battery_fraction", sa.Float),  # [1] observed battery charge fraction
     sa.Column("wheel_fraction", sa.Float),  # [1] largest |wheel speed| / max speed
     sa.Column("ingest_id", sa.Integer, sa.ForeignKey("ingests.id")),
+    # the verdict the approvals / rejections / overrides rows hold, kept beside the decision
+    # so that pending and evidence queries need no subquery: approved, rejected, overridden
+    sa.Column("verdict", sa.String(16)),
     sa.UniqueConstraint("layout_id", "time_s", "cycle", name="uq_decisions_key"),
 )
 sa.Index("ix_decisions_action_time", decisions.c.action, decisions.c.time_s)
 sa.Index("ix_decisions_time", decisions.c.time_s)
+sa.Index("ix_decisions_pending", decisions.c.authority, decisions.c.verdict, decisions.c.time_s)
 
 approvals = sa.Table(
     "approvals", metadata,

@@ -306,6 +306,7 @@ def _link_commands(conn) -> tuple[int, int]:
         if commanded != decided:
             overrides.append({"decision_id": dec_id, "commanded": commanded, "source": "event"})
     n_over = insert_ignore(conn, o, overrides, ("decision_id",))
+    _verdicts(conn, [(r["decision_id"], "overridden") for r in overrides])
     matched = 0
     for app_id, cmd_id in conn.execute(
             sa.select(a.c.id, c.c.id).join(c, c.c.decision_id == a.c.decision_id)
@@ -322,7 +323,18 @@ def _link_commands(conn) -> tuple[int, int]:
         conn.execute(a.insert().values(decision_id=dec_id, operator=who, reviewed_utc=utc_now(),
                                        approval_file=None, command_id=cmd_id))
         matched += 1
+    _verdicts(conn, [(dec_id, "approved") for _, dec_id, _ in rows])
     return n_over, matched
+
+
+def _verdicts(conn, pairs: list[tuple[int, str]]) -> None:
+    """The decisions' ``verdict`` column; an override outranks an approval or a rejection."""
+    if pairs:
+        d = db.decisions
+        conn.execute(d.update().where(d.c.id == sa.bindparam("b_id"),
+                                      sa.or_(d.c.verdict.is_(None), sa.bindparam("b_v") == "overridden"))
+                     .values(verdict=sa.bindparam("b_v")),
+                     [{"b_id": i, "b_v": v} for i, v in pairs])
 
 
 #: The update events that say how an authority update fared, in the order they happen.

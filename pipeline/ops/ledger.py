@@ -19,9 +19,9 @@ from typing import Any
 import sqlalchemy as sa
 
 from pipeline.ops import db
-from pipeline.ops.criteria import Evidence, Outcome, Review, Status, evaluate
+from pipeline.ops.criteria import STREAK_MAX, Evidence, Outcome, Review, Status, Tally, evaluate
 from pipeline.ops.db import LedgerError, utc_now
-from pipeline.ops.ingest import LINK_TOLERANCE_S, IngestReport
+from pipeline.ops.ingest import IngestReport
 from pipeline.ops.ingest import ingest as ingest_paths
 
 PHASES = ("recommend", "autonomous")
@@ -70,8 +70,8 @@ class Ledger:
         first: each a decision dict (:meth:`decision`'s keys) plus ``superseded`` (a later
         decision exists, so the runtime would refuse an approval of it as stale)."""
         d = db.decisions
-        q = (sa.select(d).where(d.c.authority == "recommend", d.c.approval == "pending",
-                                ~_reviewed(d.c.id))
+        q = (sa.select(d).where(d.c.authority == "recommend", d.c.verdict.is_(None),
+                                d.c.approval == "pending")
              .order_by(d.c.time_s.desc(), d.c.cycle.desc()).limit(limit))
         if action is not None:
             q = q.where(d.c.action == action)
@@ -114,7 +114,7 @@ class Ledger:
                 cond = sa.and_(cond, col <= until_s)
             return cond
 
-        verdict = _verdict_column(d.c.id)
+        verdict = d.c.verdict
         with self.engine.connect() as conn:
             items = [
                 {"kind": "decision", "time_s": r.time_s, "id": r.id, "cycle": r.cycle,
@@ -158,8 +158,13 @@ class Ledger:
                 out[row["action"]] = row["phase"]
         return out
 
-    def evidence(self, action: str, phase: str, gate_passed: bool | None = None) -> Evidence:
-        """What the ledger holds about ``action`` since its current phase began."""
+    def evidence(self, action: str, phase: str, gate_passed: bool | None = None,
+                 rows: bool = True) -> Evidence:
+        """What the ledger holds about ``action`` since its current phase began.
+
+        ``rows``: list every reviewed decision (what the evidence hash covers; promotion and
+        audit need it); False: only the database's summary (:class:`Tally`), for a fast status.
+        """
         d, c, o, p = db.decisions, db.commands, db.outcomes, db.promotions
         with self.engine.connect() as conn:
             latest = conn.execute(sa.select(sa.func.max(d.c.time_s))).scalar()
@@ -168,24 +173,32 @@ class Ledger:
             first = conn.execute(sa.select(sa.func.min(d.c.time_s)).where(
                 d.c.action == action, d.c.authority == "recommend")).scalar()
             start = last if last is not None else first
-            verdict = _verdict_column(d.c.id)
-            q = (sa.select(d.c.id, d.c.layout_id, d.c.time_s, d.c.cycle, verdict.label("v"))
-                 .where(d.c.action == action, d.c.authority == "recommend", verdict.is_not(None))
-                 .order_by(d.c.time_s, d.c.cycle, d.c.id))
+            mine = [d.c.action == action, d.c.authority == "recommend", d.c.verdict.is_not(None)]
             if start is not None:
-                q = q.where(d.c.time_s >= start)
-            reviews = tuple(Review(r.id, r.layout_id, r.time_s, r.cycle, r.v)
-                            for r in conn.execute(q))
+                mine.append(d.c.time_s >= start)
             q = (sa.select(c.c.id, c.c.time_s, o.c.min_battery_fraction, o.c.max_wheel_fraction)
                  .join(o, o.c.command_id == c.c.id)
                  .where(c.c.action == action, c.c.approved_by.is_(None)).order_by(c.c.time_s))
             if start is not None:
                 q = q.where(c.c.time_s >= start)
             outcomes = tuple(Outcome(*r) for r in conn.execute(q))
-        return Evidence(action, phase, latest, start, reviews, outcomes, gate_passed)
+            if rows:
+                q = (sa.select(d.c.id, d.c.layout_id, d.c.time_s, d.c.cycle, d.c.verdict)
+                     .where(*mine).order_by(d.c.time_s, d.c.cycle, d.c.id))
+                reviews = tuple(Review(*r) for r in conn.execute(q).all())
+                return Evidence(action, phase, latest, start, reviews, outcomes, gate_passed)
+            counts = dict(conn.execute(sa.select(d.c.verdict, sa.func.count())
+                                       .where(*mine).group_by(d.c.verdict)).all())
+            rejected = tuple(t for (t,) in conn.execute(
+                sa.select(d.c.time_s).where(*mine, d.c.verdict == "rejected")))
+            last_v = [v for (v,) in conn.execute(
+                sa.select(d.c.verdict).where(*mine)
+                .order_by(d.c.time_s.desc(), d.c.cycle.desc(), d.c.id.desc()).limit(STREAK_MAX))]
+        tally = Tally(counts, rejected, tuple(reversed(last_v)))
+        return Evidence(action, phase, latest, start, (), outcomes, gate_passed, tally)
 
     def per_action_status(self, trust: Any, actions: Iterable[str], authority: Any = None,
-                          gate_passed: bool | None = None) -> list[Status]:
+                          gate_passed: bool | None = None, rows: bool = True) -> list[Status]:
         """Per action: its phase, each criterion against the evidence, the demotion flags.
 
         Args:
@@ -193,10 +206,13 @@ class Ledger:
             actions: The bundle's action names, in policy order.
             authority: The bundle's ``AuthoritySettings`` (the phase before any promotion).
             gate_passed: The flying bundle passed its validation gate (None: not known).
+            rows: Read every reviewed decision and hash the evidence; False: the database's
+                counts only (the same verdicts, ``evidence_hash`` empty; for a page that
+                must load fast).
         """
         actions = list(actions)
         phases = self.phases(actions, authority)
-        return [evaluate(self.evidence(a, phases[a], gate_passed), trust.actions.get(a),
+        return [evaluate(self.evidence(a, phases[a], gate_passed, rows), trust.actions.get(a),
                          trust.demote_when) for a in actions]
 
     def verdicts(self, decision_ids: Iterable[int]) -> dict[int, str]:
@@ -207,7 +223,7 @@ class Ledger:
         out: dict[int, str] = {}
         with self.engine.connect() as conn:
             for start in range(0, len(ids), 500):
-                q = sa.select(d.c.id, _verdict_column(d.c.id)).where(d.c.id.in_(ids[start:start + 500]))
+                q = sa.select(d.c.id, d.c.verdict).where(d.c.id.in_(ids[start:start + 500]))
                 out.update({i: v for i, v in conn.execute(q) if v is not None})
         return out
 
@@ -249,7 +265,7 @@ class Ledger:
                 nothing is recorded).
         """
         with self.engine.begin() as conn:
-            return [_record(conn, operator, *r) for r in reviews]
+            return _record_all(conn, operator, list(reviews))
 
     def record_promotion(self, action: str, phase: str, operator: str, evidence_hash: str,
                          evidence: dict[str, Any], reason: str, update_dir: str | None = None,
@@ -287,51 +303,64 @@ class Ledger:
 # -- helpers ---------------------------------------------------------------------------------
 
 
-def _record(conn, operator: str, decision_id: int, verdict: str, reason: str = "",
-            approval_file: str | None = None) -> dict[str, Any]:
-    if verdict not in VERDICTS:
-        raise LedgerError(f"review: verdict: expected one of {list(VERDICTS)}, got {verdict!r}")
+def _record_all(conn, operator: str, reviews: list[tuple]) -> list[dict[str, Any]]:
+    """Check every review first, then write them all (approvals, rejections, verdicts)."""
     if not operator.strip():
         raise LedgerError("review: operator: expected a name, got nothing")
-    if verdict == "reject" and not reason.strip():
-        raise LedgerError(f"review of decision {decision_id}: a rejection needs a reason")
-    d = db.decisions
-    row = conn.execute(sa.select(d).where(d.c.id == decision_id)).mappings().first()
-    if row is None:
-        raise LedgerError(f"review: no decision {decision_id}")
-    if row["authority"] != "recommend":
-        raise LedgerError(
-            f"review of decision {decision_id}: action {row['action']!r} was "
-            f"{row['authority'] or 'not recommended (no action)'}, nothing to approve")
-    done = _review_of(conn, decision_id)
-    if done is not None:
-        raise LedgerError(f"review of decision {decision_id}: already {done['verdict']} "
-                          f"by {done.get('operator') or 'the spacecraft'}")
-    now = utc_now()
-    if verdict == "approve":
-        conn.execute(db.approvals.insert().values(
-            decision_id=decision_id, operator=operator, reviewed_utc=now,
-            approval_file=approval_file, command_id=_command_for(conn, row)))
-    else:
-        conn.execute(db.rejections.insert().values(
-            decision_id=decision_id, operator=operator, reason=reason, reviewed_utc=now))
-    return _review_of(conn, decision_id)
+    d, c = db.decisions, db.commands
+    ids = [int(r[0]) for r in reviews]
+    rows: dict[int, Any] = {}
+    commands: dict[int, int] = {}
+    for start in range(0, len(ids), 500):
+        part = ids[start:start + 500]
+        rows.update({r.id: r for r in conn.execute(
+            sa.select(d.c.id, d.c.action, d.c.authority, d.c.verdict).where(d.c.id.in_(part)))})
+        commands.update({dec: cid for cid, dec in conn.execute(
+            sa.select(c.c.id, c.c.decision_id).where(c.c.decision_id.in_(part)))})
+    now, seen = utc_now(), set()
+    approvals, rejections = [], []
+    for decision_id, verdict, reason, approval_file in reviews:
+        if verdict not in VERDICTS:
+            raise LedgerError(f"review: verdict: expected one of {list(VERDICTS)}, got {verdict!r}")
+        if verdict == "reject" and not (reason or "").strip():
+            raise LedgerError(f"review of decision {decision_id}: a rejection needs a reason")
+        row = rows.get(int(decision_id))
+        if row is None:
+            raise LedgerError(f"review: no decision {decision_id}")
+        if row.authority != "recommend":
+            raise LedgerError(
+                f"review of decision {decision_id}: action {row.action!r} was "
+                f"{row.authority or 'not recommended (no action)'}, nothing to approve")
+        if row.verdict is not None or decision_id in seen:
+            done = _review_of(conn, decision_id) or {"verdict": "reviewed in this batch"}
+            raise LedgerError(f"review of decision {decision_id}: already {done['verdict']} "
+                              f"by {done.get('operator') or 'the spacecraft'}")
+        seen.add(decision_id)
+        if verdict == "approve":
+            approvals.append({"decision_id": decision_id, "operator": operator, "reviewed_utc": now,
+                              "approval_file": approval_file,
+                              "command_id": commands.get(int(decision_id))})
+        else:
+            rejections.append({"decision_id": decision_id, "operator": operator,
+                               "reason": reason, "reviewed_utc": now})
+    if approvals:
+        conn.execute(db.approvals.insert(), approvals)
+    if rejections:
+        conn.execute(db.rejections.insert(), rejections)
+    set_verdicts(conn, [(a["decision_id"], "approved") for a in approvals]
+                 + [(r["decision_id"], "rejected") for r in rejections])
+    if len(reviews) <= 100:  # one pass of the console: hand the rows back
+        return [_review_of(conn, int(r[0])) for r in reviews]
+    return [{"decision_id": int(r[0]), "verdict": "approved" if r[1] == "approve" else "rejected",
+             "operator": operator} for r in reviews]
 
 
-def _reviewed(decision_id):
-    """SQL: the decision has an approval, a rejection or an override."""
-    return sa.or_(*(sa.exists().where(t.c.decision_id == decision_id)
-                    for t in (db.approvals, db.rejections, db.overrides)))
-
-
-def _verdict_column(decision_id):
-    """SQL: ``overridden`` / ``rejected`` / ``approved`` / NULL for a decision id."""
-    return sa.case(
-        (sa.exists().where(db.overrides.c.decision_id == decision_id), "overridden"),
-        (sa.exists().where(db.rejections.c.decision_id == decision_id), "rejected"),
-        (sa.exists().where(db.approvals.c.decision_id == decision_id), "approved"),
-        else_=sa.null(),
-    )
+def set_verdicts(conn, pairs: list[tuple[int, str]]) -> None:
+    """Write each decision's ``verdict`` column (``approved``, ``rejected``, ``overridden``)."""
+    if pairs:
+        conn.execute(db.decisions.update().where(db.decisions.c.id == sa.bindparam("b_id"))
+                     .values(verdict=sa.bindparam("b_v")),
+                     [{"b_id": i, "b_v": v} for i, v in pairs])
 
 
 def _decision(row) -> dict[str, Any]:
@@ -348,10 +377,3 @@ def _review_of(conn, decision_id: int) -> dict[str, Any] | None:
         if row is not None:
             return {"verdict": verdict, **dict(row)}
     return None
-
-
-def _command_for(conn, decision) -> int | None:
-    c = db.commands
-    return conn.execute(sa.select(c.c.id).where(
-        c.c.layout_id == decision["layout_id"], c.c.cycle == decision["cycle"],
-        sa.func.abs(c.c.time_s - decision["time_s"]) < LINK_TOLERANCE_S).limit(1)).scalar()

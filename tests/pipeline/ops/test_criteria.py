@@ -92,3 +92,15 @@ def test_evidence_hash_covers_rows_and_criteria():
                                  CRITERIA)
     assert base != evidence_hash(good(), CRITERIA.model_copy(update={"min_reviewed": 11}))
     assert base != evidence_hash(good(latest_s=11 * DAY_S), CRITERIA)
+
+
+def test_a_tally_gives_the_same_verdicts_as_the_rows():
+    from pipeline.ops.criteria import STREAK_MAX
+
+    for ev in (good(), good(reviews=reviews(20, rejected_at=(5, 17, 18, 19), start_s=9 * DAY_S)),
+               good(reviews=reviews(9, overridden_at=(2,), start_s=9 * DAY_S))):
+        fast = good(reviews=(), tally=ev.counted(), phase_start_s=ev.phase_start_s)
+        a, b = evaluate(ev, CRITERIA, DemoteWhen()), evaluate(fast, CRITERIA, DemoteWhen())
+        assert a.criteria == b.criteria and a.demote_flags == b.demote_flags
+        assert a.counts == b.counts and b.evidence_hash == "" and len(a.evidence_hash) == 64
+    assert len(good(reviews=reviews(100)).counted().last_verdicts) == STREAK_MAX

@@ -165,3 +165,17 @@ def test_promote_is_refused_until_every_criterion_holds_then_demote(flown, ledge
     # after the demotion the action starts over: its old reviews no longer count
     again = {s.action: s for s in status(ledger, trust, flown.bundle)}[action]
     assert not again.eligible and again.counts["reviewed"] < 20
+
+
+def test_a_fast_status_agrees_with_the_full_one(flown, ledger):
+    ledger.ingest([flown.outbox], 6, scales(flown.mission))
+    rows = ledger.pending(limit=1000)
+    ledger.record_reviews([(r["id"], "reject" if i % 7 == 0 else "approve", "rule", None)
+                           for i, r in enumerate(rows)], "alice")
+    trust = Trust(actions={a: {"min_reviewed": 5} for a in flown.mission.action_spec.names})
+    names = flown.mission.action_spec.names
+    full = ledger.per_action_status(trust, names)
+    fast = ledger.per_action_status(trust, names, rows=False)
+    for a, b in zip(full, fast, strict=True):
+        assert a.criteria == b.criteria and a.counts == b.counts and a.demote_flags == b.demote_flags
+    assert sum(s.counts["rejected"] for s in full) == len(rows[::7])
