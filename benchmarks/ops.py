@@ -86,8 +86,8 @@ def ledger_reads(days: float) -> None:
 
 
 def campaign(days: float, pass_every: int, after_days: float) -> None:
-    from pipeline.emulate import phase5
     from pipeline.ops.scripted import ScriptedOperator
+    from pipeline.phase5 import phase5
     from schemas.loader import load_mission
     from tests.pipeline.ops.conftest import make_bundle
 

@@ -140,8 +140,8 @@ def emulate(
 
 def _phase5(config, bundle, work_dir, ops, key, name, disagree, pass_every, promote, after_days,
             seed, days) -> None:
-    from pipeline.emulate import phase5
     from pipeline.ops.scripted import ScriptedOperator
+    from pipeline.phase5 import phase5
 
     shares = {}
     for item in disagree:

@@ -10,9 +10,9 @@ pytestmark = pytest.mark.slow
 
 
 def test_a_short_campaign_promotes_an_action_and_demotes_it(tmp_path, lime):
-    from pipeline.emulate import phase5
     from pipeline.ops.ledger import Ledger
     from pipeline.ops.scripted import ScriptedOperator
+    from pipeline.phase5 import phase5
     from tests.pipeline.ops.conftest import make_bundle
 
     easy = {"min_reviewed": 10, "min_agreement": 0.98, "min_days_recommend": 0.4,
