@@ -104,3 +104,18 @@ def test_a_tally_gives_the_same_verdicts_as_the_rows():
         assert a.criteria == b.criteria and a.demote_flags == b.demote_flags
         assert a.counts == b.counts and b.evidence_hash == "" and len(a.evidence_hash) == 64
     assert len(good(reviews=reviews(100)).counted().last_verdicts) == STREAK_MAX
+
+
+def test_the_scripted_operator_rejects_its_declared_share_the_same_way_twice():
+    from pipeline.ops.scripted import ScriptedOperator
+
+    op = ScriptedOperator("alice", {"charge": 0.1}, seed=4)
+    probs = {"drift": 0.2, "charge": 0.7, "desaturate": 0.1}
+    verdicts = [op.verdict(c, "charge", probs) for c in range(5000)]
+    share = sum(not v.approve for v in verdicts) / len(verdicts)
+    assert 0.08 < share < 0.12
+    assert all(v.command == "drift" for v in verdicts if not v.approve)  # the runner-up
+    assert verdicts == [op.verdict(c, "charge", probs) for c in range(5000)]
+    assert all(op.verdict(c, "drift", probs).approve for c in range(500))
+    with pytest.raises(Exception, match="share in"):
+        ScriptedOperator("x", {"charge": 1.5})
