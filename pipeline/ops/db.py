@@ -71,7 +71,9 @@ decisions = sa.Table(
     sa.Column("verdict", sa.String(16)),
     sa.UniqueConstraint("layout_id", "time_s", "cycle", name="uq_decisions_key"),
 )
-sa.Index("ix_decisions_action_time", decisions.c.action, decisions.c.time_s)
+# covers the evidence queries (per action, reviewed, in a window) without reading the rows
+sa.Index("ix_decisions_evidence", decisions.c.action, decisions.c.authority, decisions.c.verdict,
+         decisions.c.time_s)
 sa.Index("ix_decisions_time", decisions.c.time_s)
 sa.Index("ix_decisions_pending", decisions.c.authority, decisions.c.verdict, decisions.c.time_s)
 
