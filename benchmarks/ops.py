@@ -47,7 +47,7 @@ def ingest(days: float) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         bundle = make_bundle(root, mission, root / "keys", trained=True)
-        outbox = fly(bundle, mission, root / "outbox", days)
+        outbox = fly(bundle, mission, root / "outbox", days, own_policy=True)
         ledger = Ledger.open(root / "ops")
         t0 = time.perf_counter()
         first = ledger.ingest([outbox], mission.trust.outcome_decisions, scales)

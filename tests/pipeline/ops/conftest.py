@@ -73,12 +73,16 @@ def _seeded_policy(mission, seed: int):
     return policy
 
 
-def fly(bundle: Path, mission, outbox: Path, days: float, seed: int = 3) -> Path:
-    """Serve the bundle in process on a twin rollout's telemetry file; returns the outbox."""
+def fly(bundle: Path, mission, outbox: Path, days: float, seed: int = 3,
+        own_policy: bool = False) -> Path:
+    """Serve the bundle in process on a twin rollout's telemetry file (random actions, or
+    ``own_policy``: the bundle's policy flies the rollout); returns the outbox."""
+    from flight_bundle import load_bundle
     from flight_bundle.serve import serve
     from pipeline.telemetry_writer import rollout, write_telemetry
 
-    records, _ = rollout(mission, seed, days * 86400.0, None)
+    policy = load_bundle(bundle).policy if own_policy else None
+    records, _ = rollout(mission, seed, days * 86400.0, policy)
     tlm = write_telemetry(outbox.parent / "telemetry.csv", mission, records)
     serve(bundle, str(tlm), outbox, install_signals=False)
     return outbox
