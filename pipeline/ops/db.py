@@ -71,6 +71,7 @@ decisions = sa.Table(
     sa.Column("verdict", sa.String(16)),
     sa.UniqueConstraint("layout_id", "time_s", "cycle", name="uq_decisions_key"),
 )
+sa.Index("ix_decisions_action_time", decisions.c.action, decisions.c.time_s)  # the latest ones
 # covers the evidence queries (per action, reviewed, in a window) without reading the rows
 sa.Index("ix_decisions_evidence", decisions.c.action, decisions.c.authority, decisions.c.verdict,
          decisions.c.time_s)

@@ -193,7 +193,7 @@ class Ledger:
                 sa.select(d.c.time_s).where(*mine, d.c.verdict == "rejected")))
             last_v = [v for (v,) in conn.execute(
                 sa.select(d.c.verdict).where(*mine)
-                .order_by(d.c.time_s.desc(), d.c.cycle.desc(), d.c.id.desc()).limit(STREAK_MAX))]
+                .order_by(d.c.time_s.desc()).limit(STREAK_MAX))]  # walks (action, time_s)
         tally = Tally(counts, rejected, tuple(reversed(last_v)))
         return Evidence(action, phase, latest, start, (), outcomes, gate_passed, tally)
 
