@@ -77,8 +77,8 @@ def _read_live(stdout) -> _Live:
         line = stdout.readline()
         if not line:
             raise StageError("emulate --phase 5: flight-bundle serve stopped (stdout closed)")
-        if not line.startswith("cycle "):
-            continue
+        if not line.startswith("cycle ") or ": COMMANDED (approved by " in line:
+            continue  # instruction lines; an approved command's line (the reply carries it)
         head, _, rest = line.partition(": ")
         parts = head.split()
         cycle, time_s = int(parts[1]), float(parts[2].removeprefix("t="))
