@@ -9,6 +9,10 @@ translator, policy and serve loop that would fly.
 
 The same seeded episode is also flown in process (the bundle's numpy policy on the twin's own
 observation); the two survival times must match.
+
+``--phase 5`` (:func:`pipeline.phase5.phase5`) flies the bundle's own authority instead (a
+human approves each ``recommend`` action) in a time-accelerated campaign with a scripted
+operator.
 """
 
 from __future__ import annotations
@@ -144,13 +148,13 @@ def _flight(actions: list[int], terminated: bool, info: dict, no_command: int = 
                   no_command)
 
 
-class _Serve:
-    """A ``flight-bundle serve`` subprocess on a localhost UDP port."""
+class ServeProcess:
+    """A ``flight-bundle serve`` subprocess on a localhost UDP port (``extra``: more options)."""
 
-    def __init__(self, bundle: Path, outbox: Path):
+    def __init__(self, bundle: Path, outbox: Path, extra: tuple[str, ...] = ()):
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "flight_bundle.onboard_cli", "serve", str(bundle),
-             "--telemetry", "udp:0", "--outbox", str(outbox), "--announce"],
+             "--telemetry", "udp:0", "--outbox", str(outbox), "--announce", *extra],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )
         self.port = self._wait_ready()
@@ -250,7 +254,7 @@ def emulate(
         closed, rtt = fly_closed_loop(mission, port, seed, duration_s)
     else:
         copy = autonomous_copy(bundle_path, work_dir)
-        server = _Serve(copy, work_dir / "outbox")
+        server = ServeProcess(copy, work_dir / "outbox")
         try:
             closed, rtt = fly_closed_loop(mission, server.port, seed, duration_s)
         finally:
@@ -259,3 +263,4 @@ def emulate(
     result = Emulation(closed, in_process, seed, duration_s, rtt)
     (work_dir / "emulation.json").write_text(json.dumps(result.summary(), indent=2) + "\n")
     return result
+
