@@ -6,20 +6,20 @@ Its sections live beside it: the hardware in :mod:`schemas.spacecraft`, the orbi
 :mod:`schemas.orbit`, the actions in :mod:`schemas.actions`, the episode and reward in
 :mod:`schemas.episode`, the observation in :mod:`schemas.features`, the stage settings in
 :mod:`schemas.settings`, :mod:`schemas.train_settings` and :mod:`schemas.validate_settings`;
-the telemetry map is here.
+the telemetry map in :mod:`schemas.conversions`.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from pydantic import Field, field_validator, model_validator
+from pydantic import Field, model_validator
 from pydantic_core import PydanticCustomError
 
 from schemas.actions import ActionConfig
+from schemas.conversions import Telemetry
 from schemas.episode import Episode, Reward
-from schemas.features import FEATURE_SIGNALS, FEATURES, UNITS_SI_LABEL, Observation
+from schemas.features import FEATURES, UNITS_SI_LABEL, Observation
 from schemas.orbit import Orbit
-from schemas.quantity import DIMENSIONS, unit_factor, unit_spellings
 from schemas.settings import BundleSettings, DownlinkSettings, TwinSettings
 from schemas.spacecraft import (
     Battery,
@@ -33,61 +33,9 @@ from schemas.spacecraft import (
     Thruster,
 )
 from schemas.specs import ActionSpec, FeatureComponent, Frozen, ObservationSpec
-from schemas.telemetry import TranslatorColumn, TranslatorConfig, parse_signal, signal_dimension
+from schemas.telemetry import TranslatorConfig
 from schemas.train_settings import TrainSettings
 from schemas.validate_settings import ValidateSettings
-
-
-class TelemetryColumn(Frozen):
-    """One telemetry column of the bus computer's records.
-
-    Attributes:
-        quantity: Dimension of what the column carries (``angular_velocity``, ``voltage``...).
-        unit: Unit the column is written in (``rpm``, ``mV``...), checked against ``quantity``.
-        feeds: Translator signal it carries, e.g. ``wheel_speed[0]`` or ``battery_voltage``.
-        valid_range: Plausible range in ``unit``; a value outside it refuses the record.
-    """
-
-    quantity: str
-    unit: str = ""
-    feeds: str
-    valid_range: tuple[float, float] | None = None
-
-    @field_validator("quantity")
-    @classmethod
-    def _known(cls, v: str) -> str:
-        if v not in DIMENSIONS:
-            import difflib
-
-            close = difflib.get_close_matches(v, list(DIMENSIONS), n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise ValueError(f"unknown quantity {v!r}{hint}; known: {', '.join(DIMENSIONS)}")
-        return v
-
-    @model_validator(mode="after")
-    def _unit_matches(self) -> TelemetryColumn:
-        from schemas.errors import UnitError
-
-        try:
-            unit_factor(self.unit, self.quantity)
-        except UnitError as exc:
-            raise PydanticCustomError(
-                "telemetry_unit",
-                f"unit {self.unit!r} is incompatible with quantity {self.quantity!r}: {exc}",
-            ) from exc
-        if self.valid_range is not None and self.valid_range[0] > self.valid_range[1]:
-            raise ValueError(f"valid_range low > high: {list(self.valid_range)}")
-        return self
-
-
-class Telemetry(Frozen):
-    """The telemetry map: column name -> quantity, unit, and the signal it feeds.
-
-    Attributes:
-        columns: One entry per column the bus computer reports.
-    """
-
-    columns: dict[str, TelemetryColumn]
 
 
 class MissionConfig(Frozen):
@@ -168,50 +116,9 @@ class MissionConfig(Frozen):
         yield from self._telemetry_problems()
 
     def _telemetry_problems(self):
-        n_wheels = len(self.reaction_wheels)
-        fed: dict[str, str] = {}
-        for column, spec in self.telemetry.columns.items():
-            where = f"telemetry.columns.{column}"
-            try:
-                signal, index = parse_signal(spec.feeds, n_wheels)
-            except ValueError as exc:
-                yield f"{where}.feeds", str(exc)
-                continue
-            if signal_dimension(signal) != spec.quantity:
-                yield (
-                    f"{where}.quantity",
-                    f"signal {spec.feeds!r} carries {signal_dimension(signal)}, "
-                    f"but the column says {spec.quantity!r}",
-                )
-            key = spec.feeds.replace(" ", "")
-            if key in fed:
-                yield (
-                    f"{where}.feeds",
-                    f"signal {key!r} is fed twice, by columns {fed[key]!r} and {column!r}",
-                )
-            fed[key] = column
-        have = {k.split("[")[0] for k in fed}
-        for feature in self.observation.features:
-            options = FEATURE_SIGNALS[feature.name]
-            if not any(all(s in have for s in option) for option in options):
-                need = " or ".join("+".join(o) for o in options)
-                yield "telemetry.columns", f"feature {feature.name!r} needs telemetry for {need}"
-            for option in options:
-                if all(s in have for s in option):
-                    for s in option:
-                        missing = self._missing_components(s, fed, n_wheels)
-                        if missing:
-                            yield "telemetry.columns", f"no column feeds {', '.join(missing)}"
-                    break
+        from schemas.conversions import telemetry_problems
 
-    @staticmethod
-    def _missing_components(signal: str, fed: dict[str, str], n_wheels: int) -> list[str]:
-        from schemas.telemetry import SIGNALS
-
-        count = SIGNALS[signal][1] or n_wheels
-        if count == 1:
-            return [] if signal in fed else [signal]
-        return [f"{signal}[{i}]" for i in range(count) if f"{signal}[{i}]" not in fed]
+        yield from telemetry_problems(self)
 
     @property
     def validate_settings(self) -> ValidateSettings:
@@ -240,28 +147,8 @@ class MissionConfig(Frozen):
 
     @property
     def translator_config(self) -> TranslatorConfig:
-        """The onboard translator's config, with every column's unit resolved to an SI factor."""
-        columns = []
-        for column, spec in self.telemetry.columns.items():
-            factor = unit_factor(spec.unit, spec.quantity)
-            lo, hi = spec.valid_range if spec.valid_range is not None else (None, None)
-            columns.append(
-                TranslatorColumn(
-                    column=column,
-                    signal=spec.feeds.replace(" ", ""),
-                    unit=spec.unit,
-                    si_factor=factor,
-                    valid_min=None if lo is None else lo * factor,
-                    valid_max=None if hi is None else hi * factor,
-                    unit_spellings=unit_spellings(spec.unit, spec.quantity),
-                )
-            )
-        return TranslatorConfig(
-            columns=tuple(columns),
-            n_wheels=len(self.reaction_wheels),
-            wheel_max_speed_rad_s=tuple(w.max_speed for w in self.reaction_wheels),
-            battery_capacity_J=self.battery.capacity,
-            battery_soc=self.battery.soc_curve,
-            battery_ocv_V=self.battery.ocv_curve,
-            battery_internal_resistance_ohm=self.battery.internal_resistance,
-        )
+        """The onboard translator's config, every unit and conversion resolved to plain numbers
+        (:func:`schemas.conversions.translator_config`)."""
+        from schemas.conversions import translator_config
+
+        return translator_config(self)

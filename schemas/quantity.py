@@ -72,6 +72,7 @@ DIMENSIONS: dict[str, Dimension] = {
         Dimension("charge", "a", "C", "2.6 A*h"),
         Dimension("resistance", "a", "ohm", "0.1 ohm"),
         Dimension("magnetic_field", "a", "T", "30000 nT"),
+        Dimension("temperature", "a", "K", "20 degC"),
         Dimension("rate", "a", "1/s", "0.003 1/s"),
         Dimension("dimensionless", "a", "dimensionless", "0.5"),
     ]
@@ -101,9 +102,27 @@ _NUMBER_UNIT = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*(.
 def unit_factor(unit: str, dimension: str) -> float:
     """Return the factor that converts a value in ``unit`` to SI for ``dimension``.
 
+    An affine unit (``degC``, ``degF``) has an offset too: see :func:`unit_affine`; this
+    factor alone converts differences in it.
+
     Raises:
         UnitError: the unit is unknown or has another dimension.
     """
+    return unit_affine(unit, dimension)[0]
+
+
+def unit_affine(unit: str, dimension: str) -> tuple[float, float]:
+    """``(factor, offset)`` with ``SI = value * factor + offset`` for a value in ``unit``
+    (offset 0 but for affine units: ``degC`` -> ``(1.0, 273.15)``), evaluated with unyt.
+
+    Raises:
+        UnitError: the unit is unknown or has another dimension.
+    """
+    return _affine(unit or "", dimension)
+
+
+@functools.cache
+def _affine(unit: str, dimension: str) -> tuple[float, float]:
     dim = DIMENSIONS[dimension]
     target = _unit(dim.si)
     try:
@@ -114,7 +133,11 @@ def unit_factor(unit: str, dimension: str) -> float:
         raise UnitError(
             f"unit {_show(unit)} is not {dim.label}; expected a unit like {_show(dim.example.split(' ', 1)[-1])}"
         )
-    return float(source.get_conversion_factor(target)[0])
+    from unyt import unyt_array
+
+    factor = float(source.get_conversion_factor(target)[0])
+    offset = float(unyt_array(0.0, source).to_value(target))  # nonzero for degC, degF only
+    return factor, offset
 
 
 _UNIT_TOKEN = re.compile(r"(\*\*-?\d+|[*/()]|\s+|\d+)")
@@ -244,10 +267,10 @@ def parse_quantity(value: Any, dimension: str) -> float:
     if not unit and dimension != "dimensionless":
         raise UnitError(f"{expected}, got {_show(value)} (no unit)")
     try:
-        factor = unit_factor(unit, dimension)
+        factor, offset = unit_affine(unit, dimension)
     except UnitError as exc:
         raise UnitError(f"{expected}, got {_show(value)} ({exc})") from exc
-    result = number * factor
+    result = number * factor + offset
     if not np.isfinite(result):
         raise UnitError(f"{expected}, got {_show(value)} (not finite)")
     return result

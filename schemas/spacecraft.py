@@ -7,6 +7,7 @@ docstrings give that SI unit in brackets.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from pydantic import Field, field_validator, model_validator
@@ -212,7 +213,8 @@ class Battery(Frozen):
     """The battery.
 
     Attributes:
-        capacity: [J] Usable stored energy when full.
+        capacity: [J] Usable stored energy when full; a capacity in ``A*h`` (as cell datasheets
+            give it) is turned into energy with ``nominal_voltage``.
         initial_charge: Charge fraction at reset, drawn uniformly from this range.
         charge_efficiency: Fraction of input power stored, 0-1.
         discharge_efficiency: Fraction of drawn energy delivered to loads, 0-1.
@@ -232,6 +234,22 @@ class Battery(Frozen):
     nominal_voltage: Q("voltage", positive=True) = 7.4  # type: ignore[valid-type]
 
     _fraction = field_validator("initial_charge")(charge_range)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _charge_capacity(cls, data: Any) -> Any:
+        # "2.6 A*h" -> the energy it holds at the nominal voltage
+        if isinstance(data, dict) and isinstance(data.get("capacity"), str):
+            from schemas.errors import UnitError
+            from schemas.quantity import parse_quantity
+
+            try:
+                charge = parse_quantity(data["capacity"], "charge")
+            except UnitError:
+                return data  # an energy (or an error the field reports)
+            volts = parse_quantity(data.get("nominal_voltage", "7.4 V"), "voltage")
+            return {**data, "capacity": f"{charge * volts!r} J"}
+        return data
 
     @model_validator(mode="after")
     def _curve(self) -> Battery:
