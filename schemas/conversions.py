@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import re
 from datetime import UTC, datetime
-from typing import TYPE_CHECKING, Literal
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import Field, field_validator, model_validator
@@ -41,8 +41,9 @@ from schemas.telemetry import (
     signal_dimension,
 )
 
-if TYPE_CHECKING:
-    from schemas.mission import MissionConfig
+#: The functions below read a :class:`~schemas.mission.MissionConfig` (typed ``Any``: the
+#: mission module imports this one).
+MissionConfig = Any
 
 #: ``int16``, ``uint8``, ``int12``: a two's-complement or unsigned field of N bits.
 DECODE = re.compile(r"^(u?)int(\d+)$")
