@@ -107,7 +107,7 @@ class Recommender:
                 n: float(v) for n, v in zip(self.names, translation.observation, strict=True)
             },
             "telemetry": dict(translation.telemetry),
-            "problems": [],
+            "problems": list(translation.notes),  # a recommendation's notes (an uptime reset)
         }
         command: EventRecord | None = None
         if level == "autonomous":

@@ -42,6 +42,12 @@ TRANSLATION_REASONS = (
     ("expected a number", "not_a_number"),
     ("outside the valid range", "out_of_range"),
     ("header must map", "bad_units_header"),
+    ("is stale", "stale_signal"),
+    ("is missing: no value received", "stale_signal"),
+    ("is void", "void_signal"),
+    ("quaternion (columns", "bad_quaternion"),
+    ("integer decoding", "bad_integer"),
+    ("not one of the declared states", "unknown_state"),
     ("never by position", "not_object"),
 )
 #: A reason's count is also sent as an ``input_refused`` event when it reaches one of these.
@@ -292,7 +298,7 @@ class Runtime:
         """(time for a refused record's decision, whether the record gave it)."""
         for col in self.parts.translator.config.columns:
             if col.signal == "time" and col.column in received:
-                return received[col.column] * col.si_factor, True
+                return self.parts.translator.clock.peek(received[col.column] * col.si_factor), True
         return (0.0 if self.last_time_s is None else self.last_time_s), False
 
     def health(self) -> dict[str, object]:

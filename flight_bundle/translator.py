@@ -34,12 +34,23 @@ from typing import Any
 
 import numpy as np
 
+from flight_bundle.conversions import (
+    Clock,
+    ColumnError,
+    Decoding,
+    map_state,
+    mrp_from_quaternion_columns,
+    quaternion_problem,
+    state_table,
+)
 from schemas.errors import TelemetryError
 from schemas.specs import ObservationSpec
-from schemas.telemetry import SIGNALS, TranslatorConfig
+from schemas.telemetry import MOUNTED, SIGNALS, TranslatorColumn, TranslatorConfig
 
 #: Key of the optional units header inside a record: {column: unit}.
 UNITS_KEY = "units"
+#: Units header entries a raw-count column may carry (normalised): none of its own.
+RAW_UNITS = frozenset(("", "1", "dimensionless", "count", "counts"))
 #: How far (as a fraction of the curve's span) the corrected OCV may fall outside the curve
 #: before the record is refused rather than clipped to empty or full.
 OCV_MARGIN = 0.05
@@ -52,14 +63,17 @@ class Translation:
     Attributes:
         time_s: [s] The record's time (its ``time`` column), or None without one.
         observation: The policy input, in the observation spec's order.
-        telemetry: Every configured column's value as received (before unit conversion).
-        signals: [SI] Every signal the columns carry.
+        telemetry: Every column the record carries, in its declared unit (after integer
+            decoding, scale and offset; a state column's raw code), housekeeping included.
+        signals: [SI] Every signal the columns carry (sensor frames; held values included).
+        notes: What the record should say about itself (an uptime reset).
     """
 
     time_s: float | None
     observation: np.ndarray
     telemetry: dict[str, float]
     signals: dict[str, np.ndarray]
+    notes: tuple[str, ...] = ()
 
 
 #: Unit strings already normalised: records repeat the same few, every cycle.
@@ -184,6 +198,15 @@ class Derivation:
         self._ocv = np.asarray(config.battery_ocv_V, dtype=np.float64)
         self._soc = np.asarray(config.battery_soc, dtype=np.float64)
         self._wmax = np.asarray(config.wheel_max_speed_rad_s, dtype=np.float64)
+        # sensor mountings by signal ([B S], or the wheel channels' map), identity left out
+        self._mount = {MOUNTED[group]: np.asarray(m, dtype=np.float64).reshape(
+            int(round(len(m) ** 0.5)), -1) for group, m in config.mounting.items()}
+        q = config.quaternion
+        self._qmatrix = None if q is None else np.asarray(q.matrix, dtype=np.float64).reshape(4, 4)
+        self._vector_only = q is not None and q.order == "vector_only"
+        self._current_sign = next(
+            (c.sign for c in config.columns if c.signal == "battery_current" and c.sign), 0.0)
+        self.sources = feature_sources(config)
 
     def observation(self, signals: Mapping[str, np.ndarray], rows: int | None = None) -> np.ndarray:
         """``observation components x rows``, each divided by its scale; with ``rows`` None, one
@@ -217,50 +240,110 @@ class Derivation:
                 out[where] = value
 
     def ocv(self, signals: Mapping[str, np.ndarray]) -> np.ndarray:
-        """[V] The open-circuit voltage of every row: ``V - dir * |I| * R``."""
+        """[V] The open-circuit voltage of every row: ``V - dir * |I| * R`` (a signed current:
+        ``V - sign * I * R``, ``sign`` +1 when a positive current charges)."""
         V = signals["battery_voltage"][0]
+        R = self.config.battery_internal_resistance_ohm
+        if self._current_sign:
+            return V - self._current_sign * signals["battery_current"][0] * R
         current = np.abs(signals["battery_current"][0])
         direction = signals["battery_current_direction"][0]
-        return V - np.copysign(1.0, direction) * current * self.config.battery_internal_resistance_ohm
+        return V - np.copysign(1.0, direction) * current * R
 
-    def charges_by_count(self, signals: Mapping[str, np.ndarray]) -> bool:
-        """True when the charge comes from a reported charge, not the battery's voltage and current."""
-        return "battery_charge" in signals and not (
-            "battery_voltage" in signals and "battery_current" in signals)
+    @property
+    def battery_source(self) -> str:
+        """Where the charge fraction comes from: ``battery_soc``, ``battery_charge_remaining``,
+        ``battery_voltage`` (with the current) or ``battery_charge`` (none: not observed)."""
+        return self.sources.get("battery_charge_fraction", ("",))[0]
 
-    def _dcm(self, s: Mapping[str, np.ndarray]) -> list[np.ndarray]:
-        if "attitude_rpy" in s:
-            return dcm_from_rpy_columns(*s["attitude_rpy"])
-        return dcm_from_mrp_columns(short_mrp_columns(s["sigma_BN"]))
+    def _mounted(self, s: Mapping[str, np.ndarray], name: str) -> np.ndarray:
+        value = s[name]
+        m = self._mount.get(name)
+        return value if m is None else m @ value
 
-    def _sigma(self, s: Mapping[str, np.ndarray]) -> np.ndarray | list[np.ndarray]:
-        if "attitude_rpy" in s:
+    def _sigma_columns(self, s: Mapping[str, np.ndarray]) -> np.ndarray | list[np.ndarray]:
+        source = self.sources.get("sigma_BN", self.sources.get("BN", ("",)))[0]
+        if source == "attitude_rpy":
             return mrp_from_rpy_columns(s["attitude_rpy"])
+        if source == "quaternion":
+            return mrp_from_quaternion_columns(s["quaternion"], self._qmatrix, self._vector_only)
         return short_mrp_columns(s["sigma_BN"])
 
+    def _dcm(self, s: Mapping[str, np.ndarray]) -> list[np.ndarray]:
+        if self.sources["BN"][0] == "attitude_rpy":
+            return dcm_from_rpy_columns(*s["attitude_rpy"])
+        return dcm_from_mrp_columns(np.asarray(self._sigma_columns(s)))
+
+    def _sigma(self, s: Mapping[str, np.ndarray]) -> np.ndarray | list[np.ndarray]:
+        return self._sigma_columns(s)
+
     def _charge(self, s: Mapping[str, np.ndarray]) -> np.ndarray:
-        if self.charges_by_count(s):
+        source = self.battery_source
+        if source == "battery_soc":
+            return s["battery_soc"][0]
+        if source == "battery_charge_remaining":
+            energy = s["battery_charge_remaining"][0] * (self.config.battery_nominal_voltage_V or np.nan)
+            return energy / self.config.battery_capacity_J
+        if source == "battery_charge":
             return s["battery_charge"][0] / self.config.battery_capacity_J
         ocv = self.ocv(s)
         return np.where(np.isfinite(ocv), np.interp(ocv, self._ocv, self._soc), np.nan)
 
 
+def feature_sources(config: TranslatorConfig) -> dict[str, tuple[str, ...]]:
+    """Per derivable feature, the signals it is derived from with this config (the first
+    alternative the columns feed; an EPS's own state of charge before the voltage curve)."""
+    fed = {c.signal.split("[")[0] for c in config.columns if not c.carried}
+    signed = any(c.signal == "battery_current" and c.sign for c in config.columns)
+    current = ("battery_voltage", "battery_current") + (() if signed else ("battery_current_direction",))
+    options = {
+        "BN": [("attitude_rpy",), ("sigma_BN",), ("quaternion",)],
+        "sigma_BN": [("attitude_rpy",), ("sigma_BN",), ("quaternion",)],
+        "battery_charge_fraction": [("battery_soc",), ("battery_charge_remaining",), current,
+                                    ("battery_charge",)],
+        "wheel_speed_fraction": [("wheel_speed",)],
+        "orbit_phase": [("r_BN_N", "v_BN_N")],
+    }
+    out = {}
+    for feature in _FEATURES:
+        for option in options.get(feature, [(feature,)]):
+            if all(sig in fed for sig in option):
+                out[feature] = option
+                break
+    return out
+
+
 _FEATURES = {
     "BN": lambda d, s: d._dcm(s),
     "sigma_BN": lambda d, s: d._sigma(s),
-    "omega_BN_B": lambda d, s: s["omega_BN_B"],
+    "omega_BN_B": lambda d, s: d._mounted(s, "omega_BN_B"),
     "r_BN_N": lambda d, s: s["r_BN_N"],
     "v_BN_N": lambda d, s: s["v_BN_N"],
     "battery_charge_fraction": lambda d, s: d._charge(s),
-    "wheel_speed_fraction": lambda d, s: (s["wheel_speed"].T / d._wmax).T,
-    "sun_B": lambda d, s: s["sun_B"],
+    "wheel_speed_fraction": lambda d, s: (d._mounted(s, "wheel_speed").T / d._wmax).T,
+    "sun_B": lambda d, s: d._mounted(s, "sun_B"),
     "eclipse": lambda d, s: s["eclipse"],
     "orbit_phase": lambda d, s: orbit_phase_columns(s["r_BN_N"], s["v_BN_N"]),
 }
 
 
+@dataclass(frozen=True)
+class _Plan:
+    """One column as the cycle reads it: the bundle's numbers, looked up once."""
+
+    col: TranslatorColumn
+    kind: str  # "signal", "housekeeping", "validity" or "time"
+    decode: Decoding | None
+    affine: bool  # a scale or offset to apply
+    states: dict[float, float | None] | None  # a mapped column's code -> value
+    needed: bool  # the policy's observation reads its signal
+
+
 class Translator:
     """Turns telemetry records into the policy's observation vector.
+
+    Stateful across records: it keeps the latest value of each column that may be absent
+    (``max_age``) with its time, and the clock's boot time (uptime resets).
 
     Args:
         config: The translator config from the bundle (columns, SI factors, ranges, battery).
@@ -277,40 +360,54 @@ class Translator:
         self._units = {col.column: _norm_unit(col.unit) for col in config.columns}
         self._slots: dict[str, tuple[str, int, int]] = {}  # signal -> (name, index, components)
         for col in config.columns:
+            if col.carried:
+                continue
             name, _, rest = col.signal.partition("[")
             count = SIGNALS[name][1] or config.n_wheels
             self._slots[col.signal] = (name, int(rest[:-1]) if rest else 0, count)
-        self._have = {c.signal.split("[")[0] for c in config.columns}
+        self._have = {c.signal.split("[")[0] for c in config.columns if not c.carried}
         self.derivation = Derivation(config, spec)
         self._have_features = {feature for feature, _ in self.derivation.features}
         for feature in self._have_features:
             self._check_feature(feature)
         self._ocv = self.derivation._ocv
+        self._needed = {sig for f in self._have_features for sig in self.derivation.sources.get(f, ())}
+        if self.derivation.battery_source == "battery_voltage" and not self.derivation._current_sign:
+            self._needed.add("battery_current_direction")
+        self._plans = tuple(self._plan(col) for col in config.columns)
+        self._quaternion = config.quaternion if "quaternion" in self._needed else None
+        self.clock = Clock(config.clock)
+        #: column -> (value as carried, SI value, mission time [s]) of the latest good value
+        self.held: dict[str, tuple[float, float, float]] = {}
+
+    def _plan(self, col: TranslatorColumn) -> _Plan:
+        base = col.signal.split("[")[0]
+        kind = col.signal if col.carried else ("time" if base == "time" else "signal")
+        mapped = bool(col.states) or col.threshold is not None
+        return _Plan(
+            col=col, kind=kind, decode=Decoding.of(col.decode),
+            affine=col.scale != 1.0 or col.offset != 0.0,
+            states=state_table(col) if mapped else None,
+            needed=base in self._needed,
+        )
 
     def _check_feature(self, feature: str) -> None:
-        needs = {
-            "BN": [("attitude_rpy",), ("sigma_BN",)],
-            "sigma_BN": [("attitude_rpy",), ("sigma_BN",)],
-            "battery_charge_fraction": [
-                ("battery_voltage", "battery_current", "battery_current_direction"),
-                ("battery_charge",),
-            ],
-            "wheel_speed_fraction": [("wheel_speed",)],
-            "orbit_phase": [("r_BN_N", "v_BN_N")],
-        }.get(feature, [(feature,)])
         if feature not in _FEATURES:
             raise TelemetryError(
                 f"translator: feature {feature!r}: the onboard translator cannot derive it; "
                 f"derivable: {sorted(_FEATURES)}"
             )
-        if not any(all(s in self._have for s in opt) for opt in needs):
-            need = " or ".join("+".join(o) for o in needs)
-            raise TelemetryError(f"translator: feature {feature!r} needs telemetry for {need}")
+        if feature not in self.derivation.sources:
+            raise TelemetryError(f"translator: feature {feature!r}: no telemetry column feeds "
+                                 "the signals it is derived from")
 
     # -- per record -------------------------------------------------------------------------
 
     def translate(self, record: Mapping[str, Any]) -> Translation:
         """Translate one record (a mapping of column -> value, optional ``units`` header).
+
+        A column the record lacks is taken from the latest value within its ``max_age``;
+        a signal the policy needs that is stale, missing or void refuses the record.
 
         Raises:
             TelemetryError: every problem with the record, by column name.
@@ -328,58 +425,63 @@ class Translator:
         problems: list[str] = []
         telemetry: dict[str, float] = {}
         signals: dict[str, np.ndarray] = {}
-        missing = []
-        for col in self._columns:
+        missing: list[_Plan] = []
+        received: list[tuple[_Plan, float, float]] = []
+        voids: dict[str, str] = {}  # signal or component -> why it is void
+        counter: float | None = None
+        week: float | None = None
+        for plan in self._plans:
+            col = plan.col
             if col.column not in record:
-                missing.append(col)
+                missing.append(plan)
                 continue
             raw = record[col.column]
             try:
-                value = float(raw)
-            except (TypeError, ValueError):
-                problems.append(
-                    f"column {col.column!r} ({col.signal}): expected a number in "
-                    f"{col.unit or 'dimensionless'}, got {raw!r}"
-                )
-                continue
-            if not math.isfinite(value):
-                problems.append(f"column {col.column!r} ({col.signal}): value {raw!r} is not finite")
-                continue
-            if units is not None and col.column in units:
-                said = _norm_unit(units[col.column])
-                if said != self._units[col.column]:
-                    problems.append(
-                        f"column {col.column!r} ({col.signal}): the record says its unit is "
-                        f"{units[col.column]!r}, the bundle expects {col.unit or 'dimensionless'!r}"
-                        "; fix the bus computer's units or rebuild the bundle's telemetry map"
-                    )
-                    continue
-            si = value * col.si_factor
-            if (col.valid_min is not None and si < col.valid_min) or (
-                col.valid_max is not None and si > col.valid_max
-            ):
-                lo = "-inf" if col.valid_min is None else f"{col.valid_min / col.si_factor:g}"
-                hi = "inf" if col.valid_max is None else f"{col.valid_max / col.si_factor:g}"
-                problems.append(
-                    f"column {col.column!r} ({col.signal}): {value:g} {col.unit} is outside the "
-                    f"valid range [{lo}, {hi}] {col.unit} (wrong unit or a failed sensor?)"
-                )
+                value, si = self._convert(plan, raw, units)
+            except ColumnError as exc:
+                problems.append(f"column {col.column!r} ({col.signal}): {exc}")
                 continue
             telemetry[col.column] = value
-            self._put(signals, col.signal, si)
+            if plan.kind == "validity":
+                if si == 0.0:
+                    for target in col.voids:
+                        voids[target] = f"voided by the flag {col.column!r}"
+                continue
+            if plan.kind == "housekeeping":
+                continue
+            if si is None:  # a state "unknown": the signal is void for this record
+                voids[col.signal] = f"column {col.column!r} reads {raw!r} (unknown)"
+                continue
+            if plan.kind == "time":
+                counter = si
+            elif col.signal == "gps_week":
+                week = si
+                continue
+            received.append((plan, value, si))
+        notes: list[str] = []
+        time_s: float | None = None
+        if counter is not None and not problems:
+            time_s, note = self.clock.mission_time(counter, week)
+            if note is not None:
+                notes.append(note)
+        for plan, _, si in received:
+            if plan.kind != "time":
+                self._put(signals, plan.col.signal, si)
+        if time_s is not None:
+            signals["time"] = np.array([time_s])
         if missing:
-            known = {c.column for c in self._columns} | {UNITS_KEY}
-            unexpected = [k for k in record if k not in known]
-            for col in missing:
-                close = difflib.get_close_matches(col.column, unexpected, n=1, cutoff=0.6)
-                hint = f"; the record has {close[0]!r} instead (renamed?)" if close else ""
-                problems.append(
-                    f"column {col.column!r} ({col.signal}, {col.unit or 'dimensionless'}): "
-                    f"missing from the record{hint}"
-                )
+            self._fill_missing(missing, record, time_s, signals, problems)
+        if voids:
+            self._void(voids, signals, problems)
         if problems:
             raise TelemetryError("telemetry: " + "; ".join(problems))
-        if "battery_charge_fraction" in self._have_features and not self.derivation.charges_by_count(signals):
+        if time_s is not None:
+            for plan, value, si in received:
+                if plan.col.max_age_s is not None:
+                    self.held[plan.col.column] = (value, si, time_s)
+        if self._quaternion is not None:
+            self._check_quaternion(signals)
+        if self.derivation.battery_source == "battery_voltage":
             self._check_battery(signals)
         observation = self.derivation.observation(signals)
         if not np.all(np.isfinite(observation)):
@@ -387,13 +489,116 @@ class Translator:
             hint = ("; r_BN_N and v_BN_N are parallel: no orbit plane"
                     if any(n.startswith("orbit_phase") for n in bad) else "")
             raise TelemetryError(f"telemetry: derived observation {bad} is not finite{hint}")
-        time = signals.get("time")
         return Translation(
-            time_s=None if time is None else float(time[0]),
+            time_s=time_s,
             observation=observation,
             telemetry=telemetry,
             signals=signals,
+            notes=tuple(notes),
         )
+
+    def _convert(self, plan: _Plan, raw: object, units: Mapping | None) -> tuple[float, float | None]:
+        """(value as carried, SI value; None for an ``unknown`` state) of one column.
+
+        Raises:
+            ColumnError: the value is not a number, not an integer for its decoding, not a
+                declared state, not finite, in another unit, or out of its valid range.
+        """
+        col = plan.col
+        try:
+            value = float(raw)  # type: ignore[arg-type]
+        except (TypeError, ValueError, OverflowError):
+            what = (f"scale {col.scale:g} and offset {col.offset:g} apply to a number"
+                    if plan.affine else f"expected a number in {col.unit or 'dimensionless'}")
+            raise ColumnError(f"{what}, got {raw!r}") from None
+        if not math.isfinite(value):
+            raise ColumnError(f"value {raw!r} is not finite")
+        if plan.states is not None:
+            return value, map_state(col, plan.states, value)
+        if plan.decode is not None:
+            value = plan.decode(value)
+        if plan.affine:
+            value = col.scale * value + col.offset
+        if units is not None and col.column in units:
+            said = _norm_unit(units[col.column])
+            if col.raw:
+                if said not in RAW_UNITS:
+                    raise ColumnError(
+                        f"the record says its unit is {units[col.column]!r}, but the column "
+                        f"carries raw counts or codes (converted to {col.unit or 'dimensionless'} "
+                        "by the bundle); give it no unit"
+                    )
+            elif said != self._units[col.column]:
+                raise ColumnError(
+                    f"the record says its unit is {units[col.column]!r}, the bundle expects "
+                    f"{col.unit or 'dimensionless'!r}; fix the bus computer's units or rebuild "
+                    "the bundle's telemetry map"
+                )
+        si = value * col.si_factor + col.si_offset
+        if (col.valid_min is not None and si < col.valid_min) or (
+            col.valid_max is not None and si > col.valid_max
+        ):
+            lo = "-inf" if col.valid_min is None else f"{(col.valid_min - col.si_offset) / col.si_factor:g}"
+            hi = "inf" if col.valid_max is None else f"{(col.valid_max - col.si_offset) / col.si_factor:g}"
+            raise ColumnError(
+                f"{value:g} {col.unit} is outside the valid range [{lo}, {hi}] {col.unit} "
+                "(wrong unit or a failed sensor?)"
+            )
+        return value, si
+
+    def _fill_missing(self, missing: list[_Plan], record: Mapping[str, Any], time_s: float | None,
+                      signals: dict[str, np.ndarray], problems: list[str]) -> None:
+        """Columns the record lacks: the latest value within ``max_age``, else a problem (for a
+        column without ``max_age``, or a stale signal the policy needs)."""
+        required = [p for p in missing if p.col.max_age_s is None]
+        for plan in missing:
+            col = plan.col
+            if col.max_age_s is None:
+                continue
+            held = self.held.get(col.column)
+            if held is not None and time_s is not None and time_s - held[2] <= col.max_age_s:
+                if plan.kind == "signal":
+                    self._put(signals, col.signal, held[1])
+                continue
+            if not plan.needed:
+                continue
+            if held is None:
+                problems.append(f"signal {col.signal} (column {col.column!r}) is missing: no "
+                                "value received yet")
+            elif time_s is None:
+                problems.append(f"signal {col.signal} (column {col.column!r}): its latest value "
+                                "cannot be aged without the record's time")
+            else:
+                problems.append(
+                    f"signal {col.signal} (column {col.column!r}) is stale: its latest value is "
+                    f"{time_s - held[2]:g} s old, max_age {col.max_age_s:g} s"
+                )
+        if required:
+            known = {c.column for c in self._columns} | {UNITS_KEY}
+            unexpected = [k for k in record if k not in known]
+            for plan in required:
+                col = plan.col
+                close = difflib.get_close_matches(col.column, unexpected, n=1, cutoff=0.6)
+                hint = f"; the record has {close[0]!r} instead (renamed?)" if close else ""
+                problems.append(
+                    f"column {col.column!r} ({col.signal}, {col.unit or 'dimensionless'}): "
+                    f"missing from the record{hint}"
+                )
+
+    def _void(self, voids: dict[str, str], signals: dict[str, np.ndarray], problems: list[str]) -> None:
+        """Drop void signals (and their held values); a void signal the policy needs refuses."""
+        for target, why in voids.items():
+            base = target.split("[")[0]
+            for plan in self._plans:
+                if plan.col.signal == target or plan.col.signal.split("[")[0] == target:
+                    self.held.pop(plan.col.column, None)
+            if base in signals:
+                if "[" in target:
+                    signals[base][self._slots[target][1]] = np.nan
+                else:
+                    del signals[base]
+            if base in self._needed:
+                problems.append(f"signal {target} is void: {why}")
 
     def _put(self, signals: dict[str, np.ndarray], signal: str, si: float) -> None:
         name, index, count = self._slots[signal]
@@ -401,12 +606,24 @@ class Translator:
             signals[name] = np.full(count, np.nan)
         signals[name][index] = si
 
+    def _check_quaternion(self, signals: Mapping[str, np.ndarray]) -> None:
+        q = self._quaternion
+        assert q is not None
+        why = quaternion_problem(signals["quaternion"], q.order == "vector_only", q.norm_tolerance)
+        if why is not None:
+            cols = [p.col.column for p in self._plans if p.col.signal.startswith("quaternion[")]
+            raise TelemetryError(f"telemetry: quaternion (columns {cols}): refused, {why}")
+
     def _check_battery(self, signals: Mapping[str, np.ndarray]) -> None:
         """Refuse a current direction that is neither +1 nor -1 while current flows, and an
         open-circuit voltage outside the battery's curve (a unit error, not an empty battery)."""
         V = float(signals["battery_voltage"][0])
-        current = abs(float(signals["battery_current"][0]))
-        direction = float(signals["battery_current_direction"][0])
+        current = float(signals["battery_current"][0])
+        if self.derivation._current_sign:
+            direction = self.derivation._current_sign * math.copysign(1.0, current)
+        else:
+            direction = float(signals["battery_current_direction"][0])
+        current = abs(current)
         if current > 0 and abs(abs(direction) - 1.0) > 1e-6:
             raise TelemetryError(
                 f"telemetry: battery_current_direction: expected +1 (charging) or -1 "

@@ -29,14 +29,16 @@ class UnitBook:
     """
 
     def __init__(self, config: TranslatorConfig):
-        self._declared = {c.column: c.unit for c in config.columns}
+        # raw counts and codes have no unit of their own: the translator checks their header
+        cooked = [c for c in config.columns if not c.raw]
+        self._declared = {c.column: c.unit for c in cooked}
         self._spellings: dict[str, dict[str, float]] = {}
-        for col in config.columns:
+        for col in cooked:
             table = {norm_unit(s): float(f) for s, f in col.unit_spellings.items()}
             table[norm_unit(col.unit)] = 1.0
             self._spellings[col.column] = table
         self._dimensioned = tuple(
-            c.column for c in config.columns if norm_unit(c.unit) not in ("", "dimensionless")
+            c.column for c in cooked if norm_unit(c.unit) not in ("", "dimensionless")
         )
         self._last: tuple[object, tuple] | None = None
 

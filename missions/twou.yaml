@@ -28,11 +28,11 @@ solar_panels:
 
 reaction_wheels:
   - {name: rw_x, axis_B: [1, 0, 0], inertia: "2.5e-6 kg*m**2", max_speed: "6500 rpm",
-     max_torque: "0.23 mN*m", base_power: "0.15 W", efficiency: 0.4}
+     max_torque: "0.23 mN*m", base_power: "0.05 W", efficiency: 0.4}
   - {name: rw_y, axis_B: [0, 1, 0], inertia: "2.5e-6 kg*m**2", max_speed: "6500 rpm",
-     max_torque: "0.23 mN*m", base_power: "0.15 W", efficiency: 0.4}
+     max_torque: "0.23 mN*m", base_power: "0.05 W", efficiency: 0.4}
   - {name: rw_z, axis_B: [0, 0, 1], inertia: "2.5e-6 kg*m**2", max_speed: "6500 rpm",
-     max_torque: "0.23 mN*m", base_power: "0.15 W", efficiency: 0.4}
+     max_torque: "0.23 mN*m", base_power: "0.05 W", efficiency: 0.4}
 
 magnetorquers:
   - {name: mtq_x, axis_B: [1, 0, 0], max_dipole: "0.2 A*m**2", power: "0.2 W"}
@@ -50,8 +50,8 @@ battery:
   internal_resistance: "0.12 ohm"
 
 loads:
-  base: "1.1 W"
-  adcs: "0.45 W"
+  base: "0.75 W"
+  adcs: "0.3 W"
   payload: "0 W"
   desaturation: "0.6 W"
 

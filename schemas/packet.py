@@ -64,6 +64,10 @@ DEFAULT_TELEMETRY_STEP_SI: dict[str, float] = {
     "voltage": 1e-3,  # 1 mV
     "current": 1e-3,  # 1 mA
     "energy": 1.0,  # 1 J
+    "charge": 0.36,  # 0.1 mA*h
+    "temperature": 0.01,  # 0.01 K
+    "magnetic_field": 1e-9,  # 1 nT
+    "power": 1e-3,  # 1 mW
     "dimensionless": 1e-3,
 }
 
@@ -295,7 +299,7 @@ def build_layout(
         raise ValueError(f"downlink.column_step: no telemetry column {unknown}; have {sorted(columns)}")
     for col in translator.columns:
         signal, _ = parse_signal(col.signal, translator.n_wheels)
-        dimension = signal_dimension(signal)
+        dimension = col.quantity or signal_dimension(signal)  # housekeeping: its own quantity
         if col.column in config.column_step:
             step = config.column_step[col.column]
         else:

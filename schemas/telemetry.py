@@ -161,6 +161,13 @@ class TranslatorColumn(Frozen):
         return _drop_defaults(self, handler(self), _COLUMN_OPTIONAL)
 
     @property
+    def raw(self) -> bool:
+        """True for a column of raw counts or codes (decoded, scaled or state-mapped): its
+        value has no unit of its own, and a record's units header names none for it."""
+        return bool(self.decode or self.states) or self.scale != 1.0 or self.offset != 0.0 or (
+            self.threshold is not None)
+
+    @property
     def carried(self) -> bool:
         """True for a column that feeds no signal (housekeeping or a validity flag)."""
         return self.signal in CARRIED

@@ -36,13 +36,18 @@ class Deriver:
         by_name = {c.column: c for c in config.columns}
         self._slots: list[tuple[int, str, int, float]] = []  # (input column, signal, index, si)
         self._counts: dict[str, int] = {}
+        self._offsets: dict[int, float] = {}  # input column -> SI offset (affine units)
         for j, name in enumerate(columns):
             col = by_name.get(name)
-            if col is None:
+            # housekeeping and flags feed no signal; a state-coded column's code is not its
+            # value: its signal is left underivable (the observation then goes in full)
+            if col is None or col.carried or col.states or col.threshold is not None:
                 continue
             sig, _, rest = col.signal.partition("[")
             self._counts[sig] = SIGNALS[sig][1] or config.n_wheels
             self._slots.append((j, sig, int(rest[:-1]) if rest else 0, col.si_factor))
+            if col.si_offset:
+                self._offsets[j] = col.si_offset
         self._si = np.ones(len(columns))
         for j, _, _, si in self._slots:
             self._si[j] = si
@@ -54,7 +59,7 @@ class Deriver:
             j0 = mine[0][0]
             if [index for _, index in mine] == list(range(count)) and [j for j, _ in mine] == list(
                 range(j0, j0 + count)
-            ):
+            ) and not any(j in self._offsets for j, _ in mine):
                 self._views[name] = j0
 
     def derive(self, tlm: np.ndarray) -> np.ndarray:
@@ -100,5 +105,7 @@ class _Signals(dict):
             for j, sig, index, si in d._slots:
                 if sig == name:
                     np.multiply(cols[j], si, out=value[index])
+                    if j in d._offsets:
+                        value[index] += d._offsets[j]
         self[name] = value
         return value

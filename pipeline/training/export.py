@@ -119,7 +119,7 @@ def check_translator(translator: TranslatorConfig, obs_spec: ObservationSpec) ->
 
     problems = []
     for col in translator.columns:
-        dimension = signal_dimension(col.signal.split("[")[0])
+        dimension = col.quantity or signal_dimension(col.signal.split("[")[0])
         try:
             factor = unit_factor(col.unit, dimension)
         except PipelineError as exc:
