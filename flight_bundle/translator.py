@@ -337,6 +337,18 @@ class _Plan:
     affine: bool  # a scale or offset to apply
     states: dict[float, float | None] | None  # a mapped column's code -> value
     needed: bool  # the policy's observation reads its signal
+    # the plain path's numbers: a number in the column's unit times a factor, range-checked
+    column: str = ""
+    plain: bool = False
+    factor: float = 1.0
+    vmin: float = -math.inf
+    vmax: float = math.inf
+    base: str = ""
+    index: int = 0
+    count: int = 0
+    max_age: bool = False
+    unit: str = ""
+    norm_unit: str = ""
 
 
 class Translator:
@@ -376,6 +388,7 @@ class Translator:
             self._needed.add("battery_current_direction")
         self._plans = tuple(self._plan(col) for col in config.columns)
         self._quaternion = config.quaternion if "quaternion" in self._needed else None
+        self._by_voltage = self.derivation.battery_source == "battery_voltage"
         self.clock = Clock(config.clock)
         #: column -> (value as carried, SI value, mission time [s]) of the latest good value
         self.held: dict[str, tuple[float, float, float]] = {}
@@ -384,11 +397,20 @@ class Translator:
         base = col.signal.split("[")[0]
         kind = col.signal if col.carried else ("time" if base == "time" else "signal")
         mapped = bool(col.states) or col.threshold is not None
+        name, index, count = self._slots.get(col.signal, ("", 0, 0))
         return _Plan(
             col=col, kind=kind, decode=Decoding.of(col.decode),
             affine=col.scale != 1.0 or col.offset != 0.0,
             states=state_table(col) if mapped else None,
             needed=base in self._needed,
+            column=col.column,
+            plain=kind in ("signal", "time") and not col.raw and not col.si_offset
+            and col.signal != "gps_week",
+            factor=col.si_factor,
+            vmin=-math.inf if col.valid_min is None else col.valid_min,
+            vmax=math.inf if col.valid_max is None else col.valid_max,
+            base=name, index=index, count=count, max_age=col.max_age_s is not None,
+            unit=col.unit, norm_unit=_norm_unit(col.unit),
         )
 
     def _check_feature(self, feature: str) -> None:
@@ -430,58 +452,79 @@ class Translator:
         voids: dict[str, str] = {}  # signal or component -> why it is void
         counter: float | None = None
         week: float | None = None
+        isfinite = math.isfinite
         for plan in self._plans:
-            col = plan.col
-            if col.column not in record:
+            name = plan.column
+            if name not in record:
                 missing.append(plan)
                 continue
-            raw = record[col.column]
+            raw = record[name]
+            if plan.plain:  # the common column: a number in its unit, in range (no call)
+                try:
+                    value = float(raw)
+                except (TypeError, ValueError, OverflowError):
+                    value = math.nan
+                si = value * plan.factor
+                said = None if units is None else units.get(name)
+                if isfinite(si) and plan.vmin <= si <= plan.vmax and (
+                        said is None or said == plan.unit or _norm_unit(said) == plan.norm_unit):
+                    telemetry[name] = value
+                    if plan.kind == "time":
+                        counter = si
+                    else:
+                        if plan.max_age:
+                            received.append((plan, value, si))
+                        arr = signals.get(plan.base)
+                        if arr is None:
+                            arr = signals[plan.base] = np.full(plan.count, np.nan)
+                        arr[plan.index] = si
+                    continue
+            col = plan.col
             try:
                 value, si = self._convert(plan, raw, units)
             except ColumnError as exc:
-                problems.append(f"column {col.column!r} ({col.signal}): {exc}")
+                problems.append(f"column {name!r} ({col.signal}): {exc}")
                 continue
-            telemetry[col.column] = value
+            telemetry[name] = value
             if plan.kind == "validity":
                 if si == 0.0:
                     for target in col.voids:
-                        voids[target] = f"voided by the flag {col.column!r}"
+                        voids[target] = f"voided by the flag {name!r}"
                 continue
             if plan.kind == "housekeeping":
                 continue
             if si is None:  # a state "unknown": the signal is void for this record
-                voids[col.signal] = f"column {col.column!r} reads {raw!r} (unknown)"
+                voids[col.signal] = f"column {name!r} reads {raw!r} (unknown)"
                 continue
             if plan.kind == "time":
                 counter = si
-            elif col.signal == "gps_week":
+                continue
+            if col.signal == "gps_week":
                 week = si
                 continue
-            received.append((plan, value, si))
+            if plan.max_age:
+                received.append((plan, value, si))
+            self._put(signals, col.signal, si)
         notes: list[str] = []
         time_s: float | None = None
+        bad_values = bool(problems)  # a record with a bad value lends no value to later ones
         if counter is not None and not problems:
             time_s, note = self.clock.mission_time(counter, week)
             if note is not None:
                 notes.append(note)
-        for plan, _, si in received:
-            if plan.kind != "time":
-                self._put(signals, plan.col.signal, si)
-        if time_s is not None:
             signals["time"] = np.array([time_s])
         if missing:
             self._fill_missing(missing, record, time_s, signals, problems)
+        if time_s is not None and not bad_values:
+            for plan, value, si in received:
+                self.held[plan.column] = (value, si, time_s)
         if voids:
             self._void(voids, signals, problems)
         if problems:
             raise TelemetryError("telemetry: " + "; ".join(problems))
-        if time_s is not None:
-            for plan, value, si in received:
-                if plan.col.max_age_s is not None:
-                    self.held[plan.col.column] = (value, si, time_s)
         if self._quaternion is not None:
             self._check_quaternion(signals)
-        if self.derivation.battery_source == "battery_voltage":
+        if self._by_voltage:
             self._check_battery(signals)
         observation = self.derivation.observation(signals)
         if not np.all(np.isfinite(observation)):

@@ -438,3 +438,26 @@ def test_pipeline_check_names_the_column(tmp_path):
         load_mission(bad)
     assert "telemetry.columns.rw_y_count.decode" in str(info.value)
     assert "unknown integer decoding 'int17x'" in str(info.value)
+
+
+def test_two_beacon_types_each_carrying_half_the_signals(twou_data):
+    """Beacon A carries the attitude, beacon B the power: after one of each, every record of
+    either type is translated with the other's latest values."""
+    attitude = ("adcs_q_s", "adcs_q_x", "adcs_q_y", "adcs_q_z", "adcs_gyro_x", "adcs_gyro_y",
+                "adcs_gyro_z", "adcs_eclipse")
+
+    def ages(d):
+        for name, col in d["telemetry"]["columns"].items():
+            if name != "obc_gps_time":
+                col["max_age"] = "300 s"
+
+    tr = translator_of(twou(twou_data, ages))
+    full = record()
+    a = {k: v for k, v in full.items() if k in attitude or k == "obc_gps_time"}
+    b = {k: v for k, v in full.items() if k not in attitude}
+    err = refused(tr, a)  # the power signals were never received
+    assert "signal battery_soc (column 'eps_soc_pct') is missing" in str(err)
+    first = tr.translate({**b, "obc_gps_time": GPS_AT_EPOCH + 660.0})  # A's values held
+    second = tr.translate({**a, "obc_gps_time": GPS_AT_EPOCH + 720.0})  # B's values held
+    np.testing.assert_array_equal(first.observation, second.observation)
+    np.testing.assert_array_equal(first.observation, translator_of(twou(twou_data)).translate(full).observation)
