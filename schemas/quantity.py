@@ -276,6 +276,21 @@ def parse_quantity(value: Any, dimension: str) -> float:
     return result
 
 
+def parse_difference(value: Any, dimension: str) -> float:
+    """Parse a step or an interval (``"0.1 degC"`` -> 0.1 K): an affine unit's offset does not
+    apply to a difference.
+
+    Raises:
+        UnitError: as :func:`parse_quantity`.
+    """
+    si = parse_quantity(value, dimension)  # checks it, and is the answer but for affine units
+    if isinstance(value, str):
+        match = _NUMBER_UNIT.match(value)
+        if match is not None and match.group(2):
+            return float(match.group(1)) * unit_affine(match.group(2), dimension)[0]
+    return si
+
+
 def parse_vector(value: Any, dimension: str, length: int = 3) -> tuple[float, ...]:
     """Parse a vector: ``["1 mN*m", "0 mN*m", ...]`` or ``"[1, 0, 2] mN*m"``.
 

@@ -104,12 +104,12 @@ class DownlinkSettings(Frozen):
     @field_validator("telemetry_precision")
     @classmethod
     def _quantities(cls, v: dict[str, str | float]) -> dict[str, str | float]:
-        from schemas.quantity import DIMENSIONS, parse_quantity
+        from schemas.quantity import DIMENSIONS, parse_difference
 
         for quantity, step in v.items():
             if quantity not in DIMENSIONS:
                 raise ValueError(f"unknown quantity {quantity!r}; known: {', '.join(DIMENSIONS)}")
-            if parse_quantity(step, quantity) <= 0:
+            if parse_difference(step, quantity) <= 0:
                 raise ValueError(f"{quantity}: the step must be positive, got {step!r}")
         return v
 
@@ -126,10 +126,10 @@ class DownlinkSettings(Frozen):
         """
         from schemas.errors import ConfigError, Problem
         from schemas.packet import DEFAULT_TELEMETRY_STEP_SI
-        from schemas.quantity import parse_quantity, unit_factor
+        from schemas.quantity import parse_difference, unit_factor
 
         steps = dict(DEFAULT_TELEMETRY_STEP_SI)
-        steps.update({q: parse_quantity(s, q) for q, s in self.telemetry_precision.items()})
+        steps.update({q: parse_difference(s, q) for q, s in self.telemetry_precision.items()})
         column_step: dict[str, float] = {}
         columns = columns or {}
         for column, step in self.column_precision.items():
@@ -139,7 +139,7 @@ class DownlinkSettings(Frozen):
                              f"no telemetry column {column!r}; have {sorted(columns)}")]
                 )
             quantity, unit = columns[column]
-            column_step[column] = parse_quantity(step, quantity) / unit_factor(unit, quantity)
+            column_step[column] = parse_difference(step, quantity) / unit_factor(unit, quantity)
         return PacketConfig(
             max_packet_bytes=self.max_packet_bytes,
             byte_budget_per_pass=self.byte_budget_per_pass,
