@@ -17,9 +17,21 @@ from __future__ import annotations
 
 import numpy as np
 
+from flight_bundle.conversions import state_table
 from flight_bundle.translator import Derivation
 from schemas.specs import ObservationSpec
-from schemas.telemetry import SIGNALS, TranslatorConfig
+from schemas.telemetry import SIGNALS, STATE_VALUES, TranslatorColumn, TranslatorConfig
+
+
+def states_of(col: TranslatorColumn, codes: np.ndarray) -> np.ndarray:
+    """The onboard value of each raw state code (NaN for ``unknown`` and undeclared codes)."""
+    if col.threshold is not None:
+        values = STATE_VALUES[col.signal.split("[")[0]]
+        return np.where(codes >= col.threshold, values[col.above], values[col.below])
+    out = np.full(codes.shape, np.nan)
+    for code, value in state_table(col).items():
+        out[codes == code] = np.nan if value is None else value
+    return out
 
 
 class Deriver:
@@ -37,17 +49,18 @@ class Deriver:
         self._slots: list[tuple[int, str, int, float]] = []  # (input column, signal, index, si)
         self._counts: dict[str, int] = {}
         self._offsets: dict[int, float] = {}  # input column -> SI offset (affine units)
+        self._maps: dict[int, TranslatorColumn] = {}  # input column -> its state codes
         for j, name in enumerate(columns):
             col = by_name.get(name)
-            # housekeeping and flags feed no signal; a state-coded column's code is not its
-            # value: its signal is left underivable (the observation then goes in full)
-            if col is None or col.carried or col.states or col.threshold is not None:
+            if col is None or col.carried:  # housekeeping and flags feed no signal
                 continue
             sig, _, rest = col.signal.partition("[")
             self._counts[sig] = SIGNALS[sig][1] or config.n_wheels
             self._slots.append((j, sig, int(rest[:-1]) if rest else 0, col.si_factor))
             if col.si_offset:
                 self._offsets[j] = col.si_offset
+            if col.states or col.threshold is not None:
+                self._maps[j] = col
         self._si = np.ones(len(columns))
         for j, _, _, si in self._slots:
             self._si[j] = si
@@ -59,7 +72,7 @@ class Deriver:
             j0 = mine[0][0]
             if [index for _, index in mine] == list(range(count)) and [j for j, _ in mine] == list(
                 range(j0, j0 + count)
-            ) and not any(j in self._offsets for j, _ in mine):
+            ) and not any(j in self._offsets or j in self._maps for j, _ in mine):
                 self._views[name] = j0
 
     def derive(self, tlm: np.ndarray) -> np.ndarray:
@@ -104,6 +117,9 @@ class _Signals(dict):
             value = np.full((count, cols.shape[1]), np.nan)
             for j, sig, index, si in d._slots:
                 if sig == name:
+                    if j in d._maps:
+                        value[index] = states_of(d._maps[j], cols[j])
+                        continue
                     np.multiply(cols[j], si, out=value[index])
                     if j in d._offsets:
                         value[index] += d._offsets[j]
