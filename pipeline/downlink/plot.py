@@ -1,6 +1,7 @@
 """A timeline of a decoded downlink for a person to look at: battery, wheels, chosen action.
 
-Three panels sharing the time axis (days since the first record): the battery (charge
+Three panels (four when the mission declares housekeeping columns: their values by unit)
+sharing the time axis (days since the first record): the battery (charge
 fraction the policy saw, and the terminal voltage when downlinked), the wheel speeds (in the
 telemetry's unit when downlinked, else as fractions of the limit), and the chosen action as
 coloured bands with the refused cycles (no recommendation) marked. Columns are found by the
@@ -25,6 +26,26 @@ def _by_signal(columns: list[dict[str, Any]], table: pl.DataFrame) -> dict[str, 
     return {c["signal"]: c["name"] for c in columns if c.get("signal") and c["name"] in table.columns}
 
 
+def _housekeeping(columns: list[dict[str, Any]], table: pl.DataFrame) -> dict[str, list[str]]:
+    """The mission's housekeeping columns present in the table, grouped by unit."""
+    out: dict[str, list[str]] = {}
+    for c in columns:
+        if c.get("signal") == "housekeeping" and c["name"] in table.columns:
+            out.setdefault(c.get("unit", ""), []).append(c["name"])
+    return out
+
+
+def _draw_housekeeping(ax: Any, days: np.ndarray, table: pl.DataFrame,
+                       groups: dict[str, list[str]]) -> None:
+    """Housekeeping on one panel: the first unit on the left axis, a second on the right."""
+    axes = [ax, ax.twinx()] if len(groups) > 1 else [ax]
+    for axis, (unit, names) in zip(axes, list(groups.items())[:2], strict=False):
+        for name in names:
+            axis.plot(days, table[name].to_numpy(), lw=0.8, label=name.removeprefix("tlm."))
+        axis.set_ylabel(f"housekeeping [{unit}]")
+        axis.legend(loc="upper left" if axis is ax else "upper right", fontsize=8)
+
+
 def plot_timeline(table: pl.DataFrame, columns: list[dict[str, Any]], out: Path,
                   title: str = "") -> Path:
     """Draw the timeline PNG of a decision table; returns ``out``.
@@ -44,8 +65,13 @@ def plot_timeline(table: pl.DataFrame, columns: list[dict[str, Any]], out: Path,
     t0 = float(table["time [s]"][0])
     days = (table["time [s]"].to_numpy() - t0) / 86400.0
     signals = _by_signal(columns, table)
-    fig, (ax_b, ax_w, ax_a) = plt.subplots(3, 1, sharex=True, figsize=(11, 7.5),
-                                           gridspec_kw={"height_ratios": [2, 2, 1]})
+    housekeeping = _housekeeping(columns, table)
+    rows = 4 if housekeeping else 3
+    fig, axes = plt.subplots(rows, 1, sharex=True, figsize=(11, 7.5 + 2.0 * (rows - 3)),
+                             gridspec_kw={"height_ratios": [2, 2, 2, 1][-rows:] if rows == 4 else [2, 2, 1]})
+    ax_b, ax_w, ax_a = axes[0], axes[1], axes[-1]
+    if housekeeping:
+        _draw_housekeeping(axes[2], days, table, housekeeping)
     # battery
     charge = "obs.battery_charge_fraction [1]"
     if charge in table.columns:
