@@ -37,7 +37,7 @@ from schemas.telemetry import TranslatorConfig, parse_signal, signal_dimension
 
 #: Wire format version written in every packet's secondary header; the decoder reads this one
 #: only. Bump it on any change of the wire, with ``docs/downlink.md`` in the same commit.
-SCHEMA_VERSION = 10
+SCHEMA_VERSION = 11
 #: Offsets from ``apid_base`` of the non-tier streams.
 EVENTS_OFFSET = 0x10
 META_OFFSET = 0x1F
