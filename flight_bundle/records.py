@@ -4,7 +4,8 @@
   ``{"TIME_S": 300.0, "RW1_SPEED": 1200.0, ..., "units": {"RW1_SPEED": "rpm"}}``;
   the ``units`` header is optional.
 * CSV: a header row of column names, each optionally with its unit in brackets
-  (``RW1_SPEED [rpm]``), then one row per line. The bracketed units become the record's
+  (``RW1_SPEED [rpm]``), then one row per line; an empty cell is a column the row does not
+  carry (a partial record). The bracketed units become the record's
   ``units`` header, so a file written in the wrong unit is caught by name; a dimensioned column
   without a bracket is refused (:class:`~flight_bundle.unit_book.UnitBook`), never assumed.
 
@@ -315,7 +316,10 @@ def csv_records(
                 "refusing a misaligned row",
             )
             continue
-        record: dict[str, object] = {n: v for n, v in zip(names, row, strict=True) if n is not None}
+        # an empty cell is a column this row does not carry (a partial record: another beacon
+        # type), never a zero; the translator decides whether its latest value may stand in
+        record: dict[str, object] = {
+            n: v for n, v in zip(names, row, strict=True) if n is not None and v.strip()}
         record[UNITS_KEY] = units
         yield record
 

@@ -461,3 +461,20 @@ def test_two_beacon_types_each_carrying_half_the_signals(twou_data):
     second = tr.translate({**a, "obc_gps_time": GPS_AT_EPOCH + 720.0})  # B's values held
     np.testing.assert_array_equal(first.observation, second.observation)
     np.testing.assert_array_equal(first.observation, translator_of(twou(twou_data)).translate(full).observation)
+
+
+def test_an_empty_csv_cell_is_a_column_the_row_does_not_carry(twou_data):
+    from flight_bundle.records import csv_records
+
+    def ages(d):
+        d["telemetry"]["columns"]["adcs_gyro_x"]["max_age"] = "90 s"
+
+    tr = translator_of(twou(twou_data, ages))
+    names = list(record())
+    rows = [",".join(repr(float(v)) for v in record().values()),
+            ",".join("" if n == "adcs_gyro_x" else repr(float(v))
+                     for n, v in record(obc_gps_time=GPS_AT_EPOCH + 660.0).items())]
+    first, second = [r for r in csv_records([",".join(names), *rows])]
+    assert "adcs_gyro_x" not in second
+    first_obs = tr.translate(first).observation
+    np.testing.assert_array_equal(tr.translate(second).observation, first_obs)
