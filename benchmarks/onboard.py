@@ -1,9 +1,9 @@
 """Onboard runtime figures: cycle time, inference time, serving memory, installed size.
 
-    .venv/bin/python benchmarks/onboard.py [--records 2000]
+    .venv/bin/python benchmarks/onboard.py [--records 2000] [--mission lime]
 
 1. Builds a lime bundle (an SB3 64-64 tanh MLP exported to arrays) and a telemetry file from a
-   seeded twin rollout.
+   seeded twin rollout (``--mission twou``: the 2U, whose telemetry runs every conversion).
 2. Replays the file through ``flight-bundle serve`` in its own process, which reports the
    median cycle time (translate + infer + encode/write) and its peak resident memory (VmHWM).
 3. Times one forward pass side by side in this process: numpy bundle policy, torch actor, SB3
@@ -30,7 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def build(tmp: Path, n_records: int):
+def build(tmp: Path, n_records: int, name: str = "lime"):
     import torch
 
     from pipeline.telemetry_writer import rollout_records, write_telemetry
@@ -38,7 +38,7 @@ def build(tmp: Path, n_records: int):
     from tests.flight_bundle.conftest import build_bundle
 
     torch.set_num_threads(1)
-    mission = load_mission(ROOT / "missions" / "lime.yaml")
+    mission = load_mission(ROOT / "missions" / f"{name}.yaml")
     built = build_bundle(tmp, mission, seed=0)
     interval = mission.episode.decision_interval
     records = rollout_records(mission, seed=1, duration_s=interval * (n_records - 1))
@@ -140,15 +140,17 @@ def installed_sizes() -> dict[str, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--records", type=int, default=2000)
+    parser.add_argument("--mission", default="lime", help="A mission of missions/ (twou: every "
+                        "telemetry conversion: quaternion, raw counts, clock, housekeeping)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
-        mission, built, telemetry, n = build(tmp, args.records)
+        mission, built, telemetry, n = build(tmp, args.records, args.mission)
         serve = serve_figures(built.archive, telemetry, tmp / "outbox")
         forward = time_forward(mission, built)
     sizes = installed_sizes()
     final = serve["final"]
-    print(f"onboard benchmark (lime, {mission.observation_spec.size}-64-64-"
+    print(f"onboard benchmark ({mission.name}, {mission.observation_spec.size}-64-64-"
           f"{len(mission.action_spec.actions)} MLP, {n} replayed twin records, sink: "
           "downlink encoder)")
     print(f"  serve: median cycle (translate + infer + encode) {final['median_cycle_us']:.0f} us"
