@@ -101,8 +101,9 @@ class Clock:
         config: The resolved clock (None: the column is mission time already).
     """
 
-    def __init__(self, config: ClockConfig | None):
+    def __init__(self, config: ClockConfig | None, column: str = "time"):
         self.config = config
+        self.column = column
         self._boot_s = 0.0 if config is None else config.offset_s
         self._last_counter: float | None = None
         self._last_time: float | None = None
@@ -129,7 +130,8 @@ class Clock:
             last = self._last_counter
             if last is not None and counter_s < last and self._last_time is not None:
                 self._boot_s = self._last_time
-                note = (f"uptime reset: the clock went from {last:g} s back to {counter_s:g} s "
+                note = (f"uptime reset: column {self.column!r} went from {last:g} s back to "
+                        f"{counter_s:g} s "
                         f"(a reboot); mission time continues from the last good time "
                         f"{self._last_time:g} s plus {counter_s:g} s")
             time_s = self._boot_s + counter_s

@@ -389,7 +389,8 @@ class Translator:
         self._plans = tuple(self._plan(col) for col in config.columns)
         self._quaternion = config.quaternion if "quaternion" in self._needed else None
         self._by_voltage = self.derivation.battery_source == "battery_voltage"
-        self.clock = Clock(config.clock)
+        self.clock = Clock(config.clock, next(
+            (c.column for c in config.columns if c.signal == "time"), "time"))
         #: column -> (value as carried, SI value, mission time [s]) of the latest good value
         self.held: dict[str, tuple[float, float, float]] = {}
 

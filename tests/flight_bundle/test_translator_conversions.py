@@ -384,7 +384,8 @@ def test_an_uptime_reset_is_detected_and_said(twou_data):
     assert tr.translate(record(obc_gps_time=1_300_000.0)).time_s == pytest.approx(1300.0)
     after = tr.translate(record(obc_gps_time=50_000.0))  # the counter went back: a reboot
     assert after.time_s == pytest.approx(1350.0)
-    assert after.notes and "uptime reset" in after.notes[0] and "1300" in after.notes[0]
+    assert after.notes and "uptime reset: column 'obc_gps_time' went from 1300 s back to 50 s" \
+        in after.notes[0] and "last good time 1300 s plus 50 s" in after.notes[0]
     assert tr.translate(record(obc_gps_time=350_000.0)).time_s == pytest.approx(1650.0)
 
 
