@@ -9,6 +9,7 @@ works over arrays, so the downlink's re-derivation runs the same arithmetic.
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass
 
@@ -158,6 +159,21 @@ def mrp_from_quaternion_columns(q: np.ndarray, matrix: np.ndarray, vector_only: 
         b = matrix @ (q / norm)
         sign = np.where(b[0] < 0, -1.0, 1.0)
         return b[1:] * (sign / (1.0 + np.abs(b[0])))
+
+
+def mrp_from_quaternion(q: list[float], rows: list[list[float]], vector_only: bool) -> list[float]:
+    """One record's :func:`mrp_from_quaternion_columns` in scalar arithmetic (``rows``: the
+    map's rows); a zero quaternion gives NaN."""
+    q0, q1, q2, q3 = q
+    if vector_only:
+        q3 = max(0.0, 1.0 - q0 * q0 - q1 * q1 - q2 * q2) ** 0.5
+    norm = (q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3) ** 0.5
+    if norm == 0.0:
+        return [math.nan] * 3
+    q0, q1, q2, q3 = q0 / norm, q1 / norm, q2 / norm, q3 / norm
+    b = [r[0] * q0 + r[1] * q1 + r[2] * q2 + r[3] * q3 for r in rows]
+    d = (1.0 if b[0] >= 0 else -1.0) / (1.0 + abs(b[0]))
+    return [b[1] * d, b[2] * d, b[3] * d]
 
 
 def quaternion_problem(q: np.ndarray, vector_only: bool, tolerance: float) -> str | None:

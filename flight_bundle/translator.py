@@ -39,6 +39,7 @@ from flight_bundle.conversions import (
     ColumnError,
     Decoding,
     map_state,
+    mrp_from_quaternion,
     mrp_from_quaternion_columns,
     quaternion_problem,
     state_table,
@@ -204,6 +205,7 @@ class Derivation:
         q = config.quaternion
         self._qmatrix = None if q is None else np.asarray(q.matrix, dtype=np.float64).reshape(4, 4)
         self._vector_only = q is not None and q.order == "vector_only"
+        self._qrows = None if q is None else [list(q.matrix[4 * i: 4 * i + 4]) for i in range(4)]
         self._current_sign = next(
             (c.sign for c in config.columns if c.signal == "battery_current" and c.sign), 0.0)
         self.sources = feature_sources(config)
@@ -266,7 +268,10 @@ class Derivation:
         if source == "attitude_rpy":
             return mrp_from_rpy_columns(s["attitude_rpy"])
         if source == "quaternion":
-            return mrp_from_quaternion_columns(s["quaternion"], self._qmatrix, self._vector_only)
+            q = s["quaternion"]
+            if q.ndim == 1:  # one record: scalar arithmetic, no array passes
+                return mrp_from_quaternion(q.tolist(), self._qrows, self._vector_only)
+            return mrp_from_quaternion_columns(q, self._qmatrix, self._vector_only)
         return short_mrp_columns(s["sigma_BN"])
 
     def _dcm(self, s: Mapping[str, np.ndarray]) -> list[np.ndarray]:
@@ -405,8 +410,8 @@ class Translator:
             states=state_table(col) if mapped else None,
             needed=base in self._needed,
             column=col.column,
-            plain=kind in ("signal", "time") and not col.raw and not col.si_offset
-            and col.signal != "gps_week",
+            plain=kind in ("signal", "time", "housekeeping") and not col.raw
+            and not col.si_offset and col.signal != "gps_week",
             factor=col.si_factor,
             vmin=-math.inf if col.valid_min is None else col.valid_min,
             vmax=math.inf if col.valid_max is None else col.valid_max,
@@ -472,6 +477,8 @@ class Translator:
                     telemetry[name] = value
                     if plan.kind == "time":
                         counter = si
+                    elif plan.kind == "housekeeping":
+                        pass
                     else:
                         if plan.max_age:
                             received.append((plan, value, si))
