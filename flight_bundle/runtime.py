@@ -28,7 +28,6 @@ from flight_bundle.unit_book import UnitBook
 from schemas.bundle import AuthoritySettings, DownlinkConfig
 from schemas.errors import BundleError, PipelineError
 from schemas.specs import ObservationSpec
-from schemas.telemetry import TranslatorConfig
 
 Hook = Callable[["Runtime"], None]
 _Record = TypeVar("_Record")
@@ -260,7 +259,7 @@ class Runtime:
         else:
             stats.internal_errors += 1
             problem = f"internal error while translating: {type(exc).__name__}: {exc}"
-        received = _numbers(record, self.parts.translator.config) if isinstance(record, Mapping) else {}
+        received = _numbers(record, self.parts.translator) if isinstance(record, Mapping) else {}
         time_s, stamped = self._time_of(received)
         problems = [problem] if stamped else [
             problem, "no valid record time: stamped with the last valid record's mission time"
@@ -326,13 +325,19 @@ class Runtime:
         return detail
 
 
-def _numbers(record: Mapping[str, object], config: TranslatorConfig) -> dict[str, float]:
+def _numbers(record: Mapping[str, object], translator: Translator) -> dict[str, float]:
     """The record's configured columns that are finite numbers, as received (for a refused
-    cycle); other keys are not carried, whatever they hold."""
+    cycle; raw counts decoded and scaled to their declared unit); other keys are not
+    carried, whatever they hold."""
     out = {}
-    for col in config.columns:
+    for col in translator.config.columns:
         value = record.get(col.column)
         if value is None or isinstance(value, Mapping | list):
+            continue
+        if col.raw:
+            number = translator.carried_value(col.column, value)
+            if number is not None:
+                out[col.column] = number
             continue
         try:
             number = float(value)  # type: ignore[arg-type]

@@ -392,6 +392,7 @@ class Translator:
         if self.derivation.battery_source == "battery_voltage" and not self.derivation._current_sign:
             self._needed.add("battery_current_direction")
         self._plans = tuple(self._plan(col) for col in config.columns)
+        self._by_column = {p.column: p for p in self._plans}
         self._quaternion = config.quaternion if "quaternion" in self._needed else None
         self._by_voltage = self.derivation.battery_source == "battery_voltage"
         self.clock = Clock(config.clock, next(
@@ -596,6 +597,24 @@ class Translator:
                 "(wrong unit or a failed sensor?)"
             )
         return value, si
+
+    def carried_value(self, column: str, raw: object) -> float | None:
+        """A refused record's column in its declared unit (raw counts decoded and scaled, a
+        state code as is), or None when it does not convert: what the decision record carries."""
+        plan = self._by_column.get(column)
+        if plan is None:
+            return None
+        try:
+            value = float(raw)  # type: ignore[arg-type]
+            if not math.isfinite(value):
+                return None
+            if plan.states is None and plan.decode is not None:
+                value = plan.decode(value)
+            if plan.states is None and plan.affine:
+                value = plan.col.scale * value + plan.col.offset
+        except (TypeError, ValueError, OverflowError):  # ColumnError is a ValueError
+            return None
+        return value
 
     def _fill_missing(self, missing: list[_Plan], record: Mapping[str, Any], time_s: float | None,
                       signals: dict[str, np.ndarray], problems: list[str]) -> None:

@@ -479,3 +479,15 @@ def test_an_empty_csv_cell_is_a_column_the_row_does_not_carry(twou_data):
     assert "adcs_gyro_x" not in second
     first_obs = tr.translate(first).observation
     np.testing.assert_array_equal(tr.translate(second).observation, first_obs)
+
+
+def test_a_refused_record_carries_its_raw_columns_in_their_unit(mission, tmp_path):
+    """The downlink labels rw_x_count [rpm]: a refused record must not send raw counts there."""
+    from flight_bundle.runtime import _numbers
+
+    tr = translator_of(mission)
+    carried = _numbers(record(adcs_q_s=0.0, adcs_q_z=0.0, rw_y_count=12.5), tr)
+    assert carried["rw_x_count"] == 1200.0  # 2400 counts of 0.5 rpm
+    assert "rw_y_count" not in carried  # no integer: not carried at all
+    assert carried["eps_tbat_raw"] == pytest.approx(0.372434 * 800 - 273.15)
+    assert carried["adcs_eclipse"] == 1.0
