@@ -295,20 +295,26 @@ class Derivation:
         return np.where(np.isfinite(ocv), np.interp(ocv, self._ocv, self._soc), np.nan)
 
 
+#: The signals each feature may be derived from, in order of preference.
+_OPTIONS: dict[str, list[tuple[str, ...]]] = {
+    "BN": [("attitude_rpy",), ("sigma_BN",), ("quaternion",)],
+    "sigma_BN": [("attitude_rpy",), ("sigma_BN",), ("quaternion",)],
+    "battery_charge_fraction": [("battery_soc",), ("battery_charge_remaining",),
+                                ("battery_voltage", "battery_current", "battery_current_direction"),
+                                ("battery_charge",)],
+    "wheel_speed_fraction": [("wheel_speed",)],
+    "orbit_phase": [("r_BN_N", "v_BN_N")],
+}
+
+
 def feature_sources(config: TranslatorConfig) -> dict[str, tuple[str, ...]]:
     """Per derivable feature, the signals it is derived from with this config (the first
     alternative the columns feed; an EPS's own state of charge before the voltage curve)."""
     fed = {c.signal.split("[")[0] for c in config.columns if not c.carried}
     signed = any(c.signal == "battery_current" and c.sign for c in config.columns)
     current = ("battery_voltage", "battery_current") + (() if signed else ("battery_current_direction",))
-    options = {
-        "BN": [("attitude_rpy",), ("sigma_BN",), ("quaternion",)],
-        "sigma_BN": [("attitude_rpy",), ("sigma_BN",), ("quaternion",)],
-        "battery_charge_fraction": [("battery_soc",), ("battery_charge_remaining",), current,
-                                    ("battery_charge",)],
-        "wheel_speed_fraction": [("wheel_speed",)],
-        "orbit_phase": [("r_BN_N", "v_BN_N")],
-    }
+    options = {**_OPTIONS, "battery_charge_fraction": [
+        ("battery_soc",), ("battery_charge_remaining",), current, ("battery_charge",)]}
     out = {}
     for feature in _FEATURES:
         for option in options.get(feature, [(feature,)]):
@@ -427,8 +433,8 @@ class Translator:
                 f"derivable: {sorted(_FEATURES)}"
             )
         if feature not in self.derivation.sources:
-            raise TelemetryError(f"translator: feature {feature!r}: no telemetry column feeds "
-                                 "the signals it is derived from")
+            need = " or ".join("+".join(o) for o in _OPTIONS.get(feature, [(feature,)]))
+            raise TelemetryError(f"translator: feature {feature!r} needs telemetry for {need}")
 
     # -- per record -------------------------------------------------------------------------
 
