@@ -116,7 +116,7 @@ class MissionConfig(Frozen):
         yield from self._telemetry_problems()
 
     def _telemetry_problems(self):
-        from schemas.conversions import telemetry_problems
+        from schemas.telemetry_resolution import telemetry_problems
 
         yield from telemetry_problems(self)
 
@@ -148,7 +148,7 @@ class MissionConfig(Frozen):
     @property
     def translator_config(self) -> TranslatorConfig:
         """The onboard translator's config, every unit and conversion resolved to plain numbers
-        (:func:`schemas.conversions.translator_config`)."""
-        from schemas.conversions import translator_config
+        (:func:`schemas.telemetry_resolution.translator_config`)."""
+        from schemas.telemetry_resolution import translator_config
 
         return translator_config(self)

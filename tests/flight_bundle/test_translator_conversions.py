@@ -20,9 +20,10 @@ from hypothesis import strategies as st
 from flight_bundle.conversions import ColumnError, Decoding, mrp_from_quaternion_columns
 from flight_bundle.runtime import refusal_reason
 from flight_bundle.translator import Translator, dcm_from_mrp_columns
-from schemas.conversions import QuaternionConvention, quaternion_matrix
+from schemas.conversions import QuaternionConvention
 from schemas.errors import ConfigError, TelemetryError
 from schemas.frames import teme_to_j2000
+from schemas.telemetry_resolution import quaternion_matrix
 from tests.conftest import MISSIONS
 
 EPOCH = datetime(2025, 6, 1, tzinfo=UTC)

@@ -8,10 +8,11 @@ from datetime import UTC, datetime
 import numpy as np
 import pytest
 
-from schemas.conversions import Clock, Rotation, TelemetryColumn, clock_offset_s
+from schemas.conversions import Clock, Rotation, TelemetryColumn
 from schemas.frames import teme_to_j2000
 from schemas.leap_seconds import tai_minus_utc
 from schemas.quantity import parse_quantity, unit_affine
+from schemas.telemetry_resolution import clock_offset_s
 from tests.conftest import MISSIONS
 
 
