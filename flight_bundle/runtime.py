@@ -31,7 +31,6 @@ from flight_bundle.unit_book import UnitBook
 from schemas.bundle import AuthoritySettings, DownlinkConfig
 from schemas.errors import BundleError, PipelineError
 from schemas.specs import ObservationSpec
-from schemas.telemetry import TranslatorConfig
 from schemas.update import UPDATES_FILE, ApprovalSettings, BundleUpdateSettings
 
 Hook = Callable[["Runtime"], None]
@@ -46,6 +45,12 @@ TRANSLATION_REASONS = (
     ("expected a number", "not_a_number"),
     ("outside the valid range", "out_of_range"),
     ("header must map", "bad_units_header"),
+    ("is stale", "stale_signal"),
+    ("is missing: no value received", "stale_signal"),
+    ("is void", "void_signal"),
+    ("quaternion (columns", "bad_quaternion"),
+    ("integer decoding", "bad_integer"),
+    ("not one of the declared states", "unknown_state"),
     ("never by position", "not_object"),
 )
 #: A reason's count is also sent as an ``input_refused`` event when it reaches one of these.
@@ -274,7 +279,7 @@ class Runtime:
         else:
             stats.internal_errors += 1
             problem = f"internal error while translating: {type(exc).__name__}: {exc}"
-        received = _numbers(record, self.parts.translator.config) if isinstance(record, Mapping) else {}
+        received = _numbers(record, self.parts.translator) if isinstance(record, Mapping) else {}
         time_s, stamped = self._time_of(received)
         problems = [problem] if stamped else [
             problem, "no valid record time: stamped with the last valid record's mission time"
@@ -346,7 +351,7 @@ class Runtime:
         """(time for a refused record's decision, whether the record gave it)."""
         for col in self.parts.translator.config.columns:
             if col.signal == "time" and col.column in received:
-                return received[col.column] * col.si_factor, True
+                return self.parts.translator.clock.peek(received[col.column] * col.si_factor), True
         return (0.0 if self.last_time_s is None else self.last_time_s), False
 
     def health(self) -> dict[str, object]:
@@ -391,13 +396,19 @@ def bundle_update_settings(bundle: Bundle) -> BundleUpdateSettings:
         raise BundleError(f"{bundle.source}: {UPDATES_FILE}: invalid ({str(exc)[:300]})") from exc
 
 
-def _numbers(record: Mapping[str, object], config: TranslatorConfig) -> dict[str, float]:
+def _numbers(record: Mapping[str, object], translator: Translator) -> dict[str, float]:
     """The record's configured columns that are finite numbers, as received (for a refused
-    cycle); other keys are not carried, whatever they hold."""
+    cycle; raw counts decoded and scaled to their declared unit); other keys are not
+    carried, whatever they hold."""
     out = {}
-    for col in config.columns:
+    for col in translator.config.columns:
         value = record.get(col.column)
         if value is None or isinstance(value, Mapping | list):
+            continue
+        if col.raw:
+            number = translator.carried_value(col.column, value)
+            if number is not None:
+                out[col.column] = number
             continue
         try:
             number = float(value)  # type: ignore[arg-type]
