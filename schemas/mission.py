@@ -21,6 +21,7 @@ from schemas.features import FEATURE_SIGNALS, FEATURES, UNITS_SI_LABEL, Observat
 from schemas.orbit import Orbit
 from schemas.quantity import DIMENSIONS, unit_factor, unit_spellings
 from schemas.settings import BundleSettings, DownlinkSettings, TwinSettings
+from schemas.sources import Sources, SourcesField
 from schemas.spacecraft import (
     Battery,
     Bus,
@@ -85,9 +86,11 @@ class Telemetry(Frozen):
 
     Attributes:
         columns: One entry per column the bus computer reports.
+        sources: Other sources of these columns (SatNOGS beacons), :mod:`schemas.sources`.
     """
 
     columns: dict[str, TelemetryColumn]
+    sources: SourcesField = Sources()
 
 
 class MissionConfig(Frozen):

@@ -16,7 +16,7 @@ from typing import Annotated
 
 import typer
 
-from pipeline.cli import baselines, check, downlink, flight, run, update, validate
+from pipeline.cli import baselines, beacons, check, downlink, flight, run, update, validate
 from pipeline.cli.common import err, state
 from schemas.errors import PipelineError
 
@@ -37,6 +37,7 @@ app.add_typer(baselines.app)  # baselines
 app.add_typer(downlink.app)  # replay
 app.add_typer(update.update_app, name="update")  # update make
 app.add_typer(downlink.downlink_app, name="downlink")  # downlink decode|report|plot|compare
+app.add_typer(beacons.app, name="beacons")  # beacons decode
 
 
 @app.callback()
