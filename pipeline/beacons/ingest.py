@@ -111,13 +111,13 @@ def resolve_decoder(source: SatnogsSource, name: str | None, mission: str) -> De
     if name is None and source.decoder is None:
         raise ConfigError([Problem(mission, f"{SECTION}.decoder", "no decoder named; give "
                                    "--decoder NAME or set it in the mission")])
+    decoder = load_decoder(name or source.decoder or "", where="--decoder" if name else
+                           f"{SECTION}.decoder")
     if name is not None and source.decoder is not None and (
-            name.replace("_", "").lower() != source.decoder.replace("_", "").lower()):
+            load_decoder(source.decoder, f"{SECTION}.decoder").name != decoder.name):
         raise ConfigError([Problem(mission, f"{SECTION}.decoder", f"the mission's decoder is "
                                    f"{source.decoder!r}, --decoder says {name!r}; its field map "
                                    "is written for its own decoder")])
-    decoder = load_decoder(name or source.decoder or "", where="--decoder" if name else
-                           f"{SECTION}.decoder")
     unknown = decoder.unknown_fields(list(source.fields))
     if unknown:
         raise ConfigError([
