@@ -28,8 +28,8 @@ from typing import Any
 
 from pipeline.beacons.decoder import Decoder, load_decoder
 from pipeline.beacons.frames import Frame, Refusal, read_frames
+from schemas.conversions import SCALES
 from schemas.errors import ConfigError, Problem
-from schemas.quantity import unit_factor
 from schemas.sources import SatnogsSource
 
 SECTION = "telemetry.sources.satnogs"
@@ -45,7 +45,7 @@ class BeaconRecord:
         station: The receiving station, if the input says.
         values: Column -> value, in the column's declared unit (only the columns the frame
             carries).
-        origin: Column -> the decoder field (or ``station_time``) its value came from.
+        origin: Column -> the decoder field (or ``station time``) its value came from.
     """
 
     frame: int
@@ -143,12 +143,14 @@ def ingest(config: Any, frames_path: Path, decoder: str | None = None) -> Ingest
     """
     source = satnogs_source(config)
     dec = resolve_decoder(source, decoder, config.name)
-    mapped = set(source.columns())
+    mapper = _Mapper(source, config)
+    mapped = set(source.columns()) | ({mapper.time_column} - {None})
     columns = [c for c in config.telemetry.columns if c in mapped]
-    units = {c: config.telemetry.columns[c].unit for c in columns}
+    # each column's unit as the bundle's translator expects it (a clock's count: its scale)
+    declared = {c.column: c.unit for c in config.translator_config.columns}
+    units = {c: declared.get(c, config.telemetry.columns[c].unit) for c in columns}
     frames, refused = read_frames(frames_path)
     result = Ingest(dec.name, dec.version, columns, units, frames=len(frames), refused=refused)
-    mapper = _Mapper(source, config)
     first: dict[bytes, Frame] = {}
     for frame in sorted(frames, key=_reception):
         if frame.data in first:
@@ -191,11 +193,15 @@ class _Mapper:
         self.by_column: dict[str, list[str]] = {}
         for name, column in source.fields.items():
             self.by_column.setdefault(column, []).append(name)
-        self.time_column = source.station_time
-        self.epoch = config.orbit.epoch_utc
-        if self.time_column is not None:
-            unit = config.telemetry.columns[self.time_column].unit
-            self.time_factor = unit_factor(unit, "time")
+        # with telemetry.clock's source: station, the time column counts the station's
+        # reception time in the clock's scale since its epoch (UTC)
+        clock = config.telemetry.clock
+        self.time_column: str | None = None
+        if clock is not None and clock.source == "station":
+            self.time_column = next(c for c, spec in config.telemetry.columns.items()
+                                    if spec.feeds == "time")
+            self.epoch = clock.epoch
+            self.time_factor = SCALES[clock.scale]
 
     def record(self, frame: Frame, fields: dict[str, Any]) -> tuple[BeaconRecord | None, list]:
         values: dict[str, float] = {}
@@ -232,7 +238,7 @@ class _Mapper:
             else:
                 seconds = (frame.station_time - self.epoch).total_seconds()
                 values[self.time_column] = seconds / self.time_factor
-                origin[self.time_column] = "station_time"
+                origin[self.time_column] = "station time"
         return BeaconRecord(frame.index, frame.station_time, frame.station, values, origin), notes
 
 

@@ -25,21 +25,22 @@ def test_csv_is_what_flight_bundle_reads(satnogs, tmp_path):
     from flight_bundle.records import file_records
 
     result = _decode(tmp_path / "b.csv")
-    assert "4 records from 10 frames (Cpsat, satnogs-decoders" in result.stdout
-    assert "refused 0, skipped 6, duplicates 0" in result.stdout
-    assert result.stderr.count("skipped: frame") == 6
+    assert "5 records from 10 frames (Cpsat, satnogs-decoders" in result.stdout
+    assert "refused 0, skipped 5, duplicates 0" in result.stdout
+    assert result.stderr.count("skipped: frame") == 5
     header = (tmp_path / "b.csv").read_text().splitlines()[0]
-    assert header == ("satnogs_frame,satnogs_station_time,satnogs_station,T_RX [s],GYRO_X [deg/s],"
-                      "GYRO_Y [deg/s],GYRO_Z [deg/s],RW_X [rpm],RW_Y [rpm],RW_Z [rpm],SUN_X,SUN_Y,"
-                      "SUN_Z,BATT_V [V]")
+    assert header == ("satnogs_frame,satnogs_station_time,satnogs_station,T_RX [s],Q_W,Q_X,Q_Y,"
+                      "Q_Z,GYRO_X [deg/s],GYRO_Y [deg/s],GYRO_Z [deg/s],RW_X [rpm],RW_Y [rpm],"
+                      "RW_Z [rpm],SUN_X,SUN_Y,SUN_Z,ECLIPSE,SOC [%],BATT_V [V],BATT_I [mA],BATT_DIR,"
+                      "T_BATT [degC]")
     records = list(file_records(tmp_path / "b.csv"))
-    assert len(records) == 4
-    first = records[0]  # mode 1 at 11:25:15, the earliest reception: the voltage only
-    assert first["satnogs_station_time"] == "2026-10-07T11:25:15Z"
-    assert first["T_RX"] == repr(41115.0)  # 11:25:15 after the mission epoch, in s
-    assert first["units"]["BATT_V"] == "V"
-    assert float(first["BATT_V"]) == pytest.approx(8.165644)
-    assert first["GYRO_X"] == ""  # not in this beacon type: empty, never zero
+    assert len(records) == 5
+    first = records[0]  # mode 4 at 11:22:55, the earliest reception: the SOC only
+    assert first["satnogs_station_time"] == "2026-10-07T11:22:55Z"
+    assert first["T_RX"] == repr(40975.0)  # 11:22:55 after the clock's epoch, in s
+    assert first["units"]["T_RX"] == "s" and first["units"]["SOC"] == "%"
+    assert float(first["SOC"]) == 89
+    assert first["GYRO_X"] == first["BATT_V"] == ""  # not in this beacon type: empty, never zero
 
 
 def test_jsonl_omits_absent_columns(satnogs, tmp_path):
@@ -47,12 +48,12 @@ def test_jsonl_omits_absent_columns(satnogs, tmp_path):
 
     _decode(tmp_path / "b.jsonl")
     lines = [json.loads(line) for line in (tmp_path / "b.jsonl").read_text().splitlines()]
-    assert len(lines) == 4
+    assert len(lines) == 5
     sun = next(line for line in lines if "SUN_X" in line)
     assert set(sun) == {"satnogs_frame", "satnogs_station_time", "satnogs_station", "T_RX",
-                        "SUN_X", "SUN_Y", "SUN_Z", "units"}
+                        "SUN_X", "SUN_Y", "SUN_Z", "ECLIPSE", "units"}
     assert sun["units"] == {"T_RX": "s"} and sun["SUN_Z"] == pytest.approx(0.767)
-    assert len(list(file_records(tmp_path / "b.jsonl"))) == 4
+    assert len(list(file_records(tmp_path / "b.jsonl"))) == 5
 
 
 def test_parquet_is_what_replay_reads(satnogs, tmp_path):
@@ -60,7 +61,7 @@ def test_parquet_is_what_replay_reads(satnogs, tmp_path):
 
     _decode(tmp_path / "b.parquet", "--format", "parquet")
     records = list(telemetry_records(tmp_path / "b.parquet"))
-    assert len(records) == 4
+    assert len(records) == 5
     gyro = next(r for r in records if r["GYRO_X"] is not None)
     assert gyro["units"]["GYRO_X"] == "deg/s"
     assert gyro["GYRO_X"] == pytest.approx(-0.79) and gyro["BATT_V"] == pytest.approx(8.138665)

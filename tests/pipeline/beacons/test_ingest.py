@@ -41,9 +41,9 @@ def test_cpsat_export_values_by_hand(satnogs, cpsat_mission):
     export = json.loads((DATA / "cpsat_db_export.json").read_text())
     mode_of = {i: bytes.fromhex(e["frame"])[32] for i, e in enumerate(export, start=1)}
     records = {mode_of[r.frame]: r for r in result.records}
-    # modes 1, 2, 5 carry the battery voltage, 2 the gyro and wheels, 7 the Sun vector
-    assert sorted(records) == [1, 2, 5, 7]
-    assert sorted(mode_of[s.index] for s in result.skipped) == [3, 4, 6, 8, 9, 10]
+    # modes 1, 2, 5 carry the battery voltage, 2 the attitude, 2 and 4 the SOC, 7 the Sun
+    assert sorted(records) == [1, 2, 4, 5, 7]
+    assert sorted(mode_of[s.index] for s in result.skipped) == [3, 6, 8, 9, 10]
     m2, m5, m7 = modes[2], modes[5], modes[7]
     # mode 2: battery voltage u16 at 23 x 0.008993 V; gyro s16 at 41, 43, 45 x 0.01 deg/s
     r2 = records[2].values
@@ -54,15 +54,32 @@ def test_cpsat_export_values_by_hand(satnogs, cpsat_mission):
     # wheel speeds: signed counts at 35, 37, 39 (zero: the wheels are off)
     assert [r2["RW_X"], r2["RW_Y"], r2["RW_Z"]] == [_s16(m2, 35 + 2 * i) for i in range(3)]
     assert records[2].origin["BATT_V"] == "m02_v_battery_voltage"
-    # mode 5: battery voltage u16 at 15 x 0.008993 V, under another decoder name
-    assert records[5].values["BATT_V"] == pytest.approx(_u16(m5, 15) * 0.008993)
+    # mode 2: SOC u8 at 134 [%]; the ADCS quaternion, four u32 at 87 (all zero: estimator off)
+    assert r2["SOC"] == m2[PAYLOAD + 134] == 89
+    assert [r2[c] for c in ("Q_W", "Q_X", "Q_Y", "Q_Z")] == list(
+        struct.unpack_from("<4I", m2, PAYLOAD + 87)) == [0, 0, 0, 0]
+    # current magnitude u16 at 25 x 14.662757 mA (no direction in this mode)
+    assert r2["BATT_I"] == pytest.approx(_u16(m2, 25) * 14.662757)
+    assert "BATT_DIR" not in r2
+    assert records[4].values["SOC"] == 89 and records[4].origin["SOC"] == "m04_soc_pct"
+    # mode 5: battery voltage u16 at 15 x 0.008993 V, under another decoder name; current
+    # magnitude u16 at 17 x 14.662757 mA; direction u16 at 19, 0 below a raw 512 (charging)
+    r5 = records[5].values
+    assert r5["BATT_V"] == pytest.approx(_u16(m5, 15) * 0.008993)
     assert records[5].origin["BATT_V"] == "m05_battery_output_voltage"
+    assert r5["BATT_I"] == pytest.approx(_u16(m5, 17) * 14.662757) == pytest.approx(395.894439)
+    assert _u16(m5, 19) < 512 and r5["BATT_DIR"] == 0
+    # the battery board's temperature: u16 at 21, 0.372434 x raw - 273.15 degC
+    assert r5["T_BATT"] == pytest.approx(0.372434 * _u16(m5, 21) - 273.15)
     # mode 7: the Sun unit vector, s16 at 175, 177, 179 / 1000
     r7 = records[7].values
     sun = [_s16(m7, 175 + 2 * i) / 1000 for i in range(3)]
     assert [r7["SUN_X"], r7["SUN_Y"], r7["SUN_Z"]] == pytest.approx(sun)
     assert sum(s * s for s in sun) == pytest.approx(1.0, abs=0.01)
-    assert set(r7) == {"SUN_X", "SUN_Y", "SUN_Z", "T_RX"}  # a partial record: nothing filled in
+    # eclipse s8 at 187: -1, the ADCS does not know
+    assert r7["ECLIPSE"] == struct.unpack_from("<b", m7, PAYLOAD + 187)[0] == -1
+    # a partial record: nothing filled in
+    assert set(r7) == {"SUN_X", "SUN_Y", "SUN_Z", "ECLIPSE", "T_RX"}
     # time: the station's reception, in seconds since the mission epoch (2026-10-07T00:00Z)
     t_rx = datetime(2026, 10, 7, 11, 25, 35, tzinfo=UTC)  # mode 2's SatNOGS timestamp
     assert records[2].station_time == t_rx
@@ -71,9 +88,8 @@ def test_cpsat_export_values_by_hand(satnogs, cpsat_mission):
     # reception order, whatever order the export lists them in
     times = [r.values["T_RX"] for r in result.records]
     assert times == sorted(times)
-    assert result.coverage() == {"T_RX": 4, "GYRO_X": 1, "GYRO_Y": 1, "GYRO_Z": 1, "RW_X": 1,
-                                 "RW_Y": 1, "RW_Z": 1, "SUN_X": 1, "SUN_Y": 1, "SUN_Z": 1,
-                                 "BATT_V": 3}
+    coverage = result.coverage()
+    assert (coverage["T_RX"], coverage["BATT_V"], coverage["SOC"], coverage["SUN_X"]) == (5, 3, 2, 1)
 
 
 def test_bad_frames_are_counted_and_listed_never_fatal(satnogs, cpsat_mission, tmp_path):
@@ -197,11 +213,11 @@ def test_mission_without_source_says_so(satnogs):
 @pytest.mark.parametrize(("old", "new", "field", "message"), [
     ("m02_gyro_w_y: GYRO_Y", "m02_gyro_w_y: GYRO_YY", "telemetry.sources.satnogs.fields.m02_gyro_w_y",
      "no telemetry column 'GYRO_YY'; did you mean 'GYRO_Y'?"),
-    ("station_time: T_RX", "station_time: BATT_V", "telemetry.sources.satnogs.station_time",
-     "column 'BATT_V' feeds 'battery_voltage'; the station's timestamp goes to a column that feeds"),
     ("        m02_gyro_w_x: GYRO_X ", "        spacecraft_seconds_raw: T_RX\n        m02_gyro_w_x: GYRO_X ",
-     "telemetry.sources.satnogs.station_time",
-     "also mapped from the decoder field(s) ['spacecraft_seconds_raw']"),
+     "telemetry.sources.satnogs.fields.spacecraft_seconds_raw",
+     "column 'T_RX' is the time column, which telemetry.clock takes from the receiving station"),
+    ("decoder: Cpsat", "decoder: Cp-sat", "telemetry.sources.satnogs.decoder",
+     "expected a decoder class name like 'Cpsat', got 'Cp-sat'"),
 ])
 def test_source_section_checked_at_pipeline_check(tmp_path, old, new, field, message):
     path = _mission(tmp_path, old, new)
