@@ -52,7 +52,8 @@ def parquet_records(path: Path) -> Iterator[dict[str, Any] | TelemetryError]:
         raise TelemetryError(f"{path}: cannot read the telemetry as Parquet ({exc})") from exc
     names, units = split_header(frame.columns)
     for row in frame.iter_rows():
-        record: dict[str, Any] = dict(zip(names, row, strict=True))
+        # a null is a column the record does not carry (a partial record), not a value
+        record: dict[str, Any] = {n: v for n, v in zip(names, row, strict=True) if v is not None}
         if units:
             record[UNITS_KEY] = units
         yield record

@@ -39,8 +39,7 @@ observation:
     - {name: omega_BN_B, scale: "5 deg/s"}
     - battery_charge_fraction
     - wheel_speed_fraction
-    - sun_B
-    - eclipse
+    - sun_B     # (eclipse is read, not observed: CPSat's ADCS reports -1, unknown)
 
 telemetry:
   # CPSat's own clock (spacecraft_seconds_raw) reads 2016-10-07 as Unix time on frames received

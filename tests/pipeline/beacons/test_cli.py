@@ -62,10 +62,10 @@ def test_parquet_is_what_replay_reads(satnogs, tmp_path):
     _decode(tmp_path / "b.parquet", "--format", "parquet")
     records = list(telemetry_records(tmp_path / "b.parquet"))
     assert len(records) == 5
-    gyro = next(r for r in records if r["GYRO_X"] is not None)
+    gyro = next(r for r in records if "GYRO_X" in r)
     assert gyro["units"]["GYRO_X"] == "deg/s"
     assert gyro["GYRO_X"] == pytest.approx(-0.79) and gyro["BATT_V"] == pytest.approx(8.138665)
-    assert gyro["SUN_X"] is None
+    assert "SUN_X" not in gyro  # a null is a column the record lacks, as onboard
 
 
 def test_errors_exit_2_with_one_line(satnogs, tmp_path):
