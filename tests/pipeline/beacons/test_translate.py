@@ -149,8 +149,9 @@ def test_cpsat_round_converts_the_rest(satnogs, cpsat_mission):
 
 
 @pytest.mark.slow
-def test_erminaz2_ingest_then_pipeline_replay(satnogs, erminaz2, tmp_path):
-    """Frames -> ``pipeline beacons decode`` -> Parquet -> ``pipeline replay`` on a bundle."""
+def test_erminaz2_ingest_then_pipeline_replay_and_serve(satnogs, erminaz2, tmp_path):
+    """Frames -> ``pipeline beacons decode`` -> Parquet -> ``pipeline replay`` on a bundle, and
+    -> JSON lines -> the onboard serve loop."""
     from tests.flight_bundle.conftest import build_bundle
 
     built = build_bundle(tmp_path, erminaz2)
@@ -175,3 +176,18 @@ def test_erminaz2_ingest_then_pipeline_replay(satnogs, erminaz2, tmp_path):
                                   "POWER_SOC": 94.0, "POWER_TEMP": 20.0}
     assert second["telemetry"]["SB_TEMP"] == -10.875 and second["telemetry"]["MAG_Y"] == -36.9375
     assert second["telemetry"]["ROT_REAL"] == 0.6357421875
+    # the JSON lines output is what the onboard serve loop reads from a file
+    from flight_bundle.serve import serve
+    from flight_bundle.sink import JsonLinesSink
+
+    lines = tmp_path / "beacons.jsonl"
+    result = runner.invoke(app, ["beacons", "decode", str(DATA / "erminaz2.yaml"),
+                                 str(DATA / "erminaz2_db_export.csv"), "--out", str(lines)])
+    assert result.exit_code == 0, result.output
+    served = tmp_path / "served"
+    runtime = serve(built.directory, str(lines), served, install_signals=False,
+                    sink=JsonLinesSink(served))
+    assert runtime.stats.cycles == 2 and runtime.stats.internal_errors == 0
+    onboard = [json.loads(line) for line in (served / "decisions.jsonl").read_text().splitlines()]
+    assert [d["problems"] for d in onboard] == [d["problems"] for d in decisions]
+    assert [d["telemetry"] for d in onboard] == [d["telemetry"] for d in decisions]
