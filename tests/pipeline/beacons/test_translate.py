@@ -101,9 +101,6 @@ def test_erminaz2_stream_names_what_is_missing(satnogs, erminaz2):
     assert "POWER" not in str(first.value)
 
 
-@pytest.mark.xfail(strict=True, reason="the translator holds a column's value only from a record "
-                   "that translates whole, so beacon types that each carry a part never combine "
-                   "(flight_bundle/translator.py, H-telem's)")
 def test_erminaz2_stream_combines_packets_within_max_age(satnogs, erminaz2):
     result = ingest(erminaz2, DATA / "erminaz2_db_export.csv")
     translator = _translator(erminaz2)
@@ -111,16 +108,30 @@ def test_erminaz2_stream_combines_packets_within_max_age(satnogs, erminaz2):
     with pytest.raises(TelemetryError):
         translator.translate(basic)
     translation = translator.translate(sensors)  # the SOC of 65 s ago is within max_age
-    assert translation.signals["battery_soc"][0] == 0.94
+    merged = _translator(erminaz2).translate(_record(result, result.records))
+    assert translation.signals["battery_soc"][0] == pytest.approx(0.94)
+    assert translation.observation == pytest.approx(merged.observation, abs=1e-12)
+    assert translation.time_s == merged.time_s
 
 
-def test_cpsat_round_with_a_zero_quaternion_is_refused_naming_it(satnogs, cpsat_mission):
+def test_cpsat_stream_is_refused_naming_what_is_missing_then_the_zero_quaternion(
+        satnogs, cpsat_mission):
     result = ingest(cpsat_mission, DATA / "cpsat_db_export.json")
-    record = _record(result, result.records)  # one round of beacon modes 1, 2, 4, 5, 7
-    assert [record[c] for c in ("Q_W", "Q_X", "Q_Y", "Q_Z")] == [0, 0, 0, 0]
-    with pytest.raises(TelemetryError, match=r"quaternion \(columns \['Q_W', 'Q_X', 'Q_Y', 'Q_Z'\]\)"
-                                             r": refused, it is all zero"):
-        _translator(cpsat_mission).translate(record)
+    translator = _translator(cpsat_mission)
+    refusals = []
+    for record in result.records:  # reception order: modes 4, 1, 2, 5, 7
+        with pytest.raises(TelemetryError) as info:
+            translator.translate(_record(result, [record]))
+        refusals.append(str(info.value))
+    # before mode 2 nothing carried the attitude; until mode 7, nothing the Sun vector
+    assert all("(column 'Q_W') is missing: no value received yet" in r for r in refusals[:2])
+    assert all("(column 'SUN_X') is missing: no value received yet" in r for r in refusals[2:4])
+    # mode 7 completes the round (every other value held within max_age 600 s): what is left
+    # is the ADCS's all-zero quaternion of mode 2, 300 s earlier
+    assert refusals[4] == ("telemetry: quaternion (columns ['Q_W', 'Q_X', 'Q_Y', 'Q_Z']): refused, "
+                           "it is all zero (the attitude estimator is off?)")
+    merged = _record(result, result.records)
+    assert [merged[c] for c in ("Q_W", "Q_X", "Q_Y", "Q_Z")] == [0, 0, 0, 0]
 
 
 def test_cpsat_round_converts_the_rest(satnogs, cpsat_mission):
@@ -176,6 +187,11 @@ def test_erminaz2_ingest_then_pipeline_replay_and_serve(satnogs, erminaz2, tmp_p
                                   "POWER_SOC": 94.0, "POWER_TEMP": 20.0}
     assert second["telemetry"]["SB_TEMP"] == -10.875 and second["telemetry"]["MAG_Y"] == -36.9375
     assert second["telemetry"]["ROT_REAL"] == 0.6357421875
+    # the sensor packet, with the power packet's values held (65 s, max_age 90 s): a
+    # recommendation from the observation the round gives
+    assert second["problems"] == [] and second["action"] in erminaz2.action_spec.names
+    assert second["observation"]["battery_charge_fraction"] == pytest.approx(0.94)
+    assert sum(second["probs"].values()) == pytest.approx(1.0)
     # the JSON lines output is what the onboard serve loop reads from a file
     from flight_bundle.serve import serve
     from flight_bundle.sink import JsonLinesSink
