@@ -40,7 +40,10 @@ def test_csv_is_what_flight_bundle_reads(satnogs, tmp_path):
     assert first["T_RX"] == repr(40975.0)  # 11:22:55 after the clock's epoch, in s
     assert first["units"]["T_RX"] == "s" and first["units"]["SOC"] == "%"
     assert float(first["SOC"]) == 89
-    assert first["GYRO_X"] == first["BATT_V"] == ""  # not in this beacon type: empty, never zero
+    # not in this beacon type: an empty cell, which the onboard reader takes for absent
+    assert "GYRO_X" not in first and "BATT_V" not in first
+    assert (tmp_path / "b.csv").read_text().splitlines()[1] == (
+        "10,2026-10-07T11:22:55Z,1664,40975.0" + "," * 15 + "89.0" + "," * 4)
 
 
 def test_jsonl_omits_absent_columns(satnogs, tmp_path):

@@ -162,7 +162,7 @@ def test_cpsat_round_converts_the_rest(satnogs, cpsat_mission):
 @pytest.mark.slow
 def test_erminaz2_ingest_then_pipeline_replay_and_serve(satnogs, erminaz2, tmp_path):
     """Frames -> ``pipeline beacons decode`` -> Parquet -> ``pipeline replay`` on a bundle, and
-    -> JSON lines -> the onboard serve loop."""
+    -> JSON lines and CSV -> the onboard serve loop."""
     from tests.flight_bundle.conftest import build_bundle
 
     built = build_bundle(tmp_path, erminaz2)
@@ -196,14 +196,15 @@ def test_erminaz2_ingest_then_pipeline_replay_and_serve(satnogs, erminaz2, tmp_p
     from flight_bundle.serve import serve
     from flight_bundle.sink import JsonLinesSink
 
-    lines = tmp_path / "beacons.jsonl"
-    result = runner.invoke(app, ["beacons", "decode", str(DATA / "erminaz2.yaml"),
-                                 str(DATA / "erminaz2_db_export.csv"), "--out", str(lines)])
-    assert result.exit_code == 0, result.output
-    served = tmp_path / "served"
-    runtime = serve(built.directory, str(lines), served, install_signals=False,
-                    sink=JsonLinesSink(served))
-    assert runtime.stats.cycles == 2 and runtime.stats.internal_errors == 0
-    onboard = [json.loads(line) for line in (served / "decisions.jsonl").read_text().splitlines()]
-    assert [d["problems"] for d in onboard] == [d["problems"] for d in decisions]
-    assert [d["telemetry"] for d in onboard] == [d["telemetry"] for d in decisions]
+    for suffix in ("jsonl", "csv"):  # both files the serve loop reads
+        lines = tmp_path / f"beacons.{suffix}"
+        result = runner.invoke(app, ["beacons", "decode", str(DATA / "erminaz2.yaml"),
+                                     str(DATA / "erminaz2_db_export.csv"), "--out", str(lines)])
+        assert result.exit_code == 0, result.output
+        served = tmp_path / f"served-{suffix}"
+        runtime = serve(built.directory, str(lines), served, install_signals=False,
+                        sink=JsonLinesSink(served))
+        assert runtime.stats.cycles == 2 and runtime.stats.internal_errors == 0
+        onboard = [json.loads(line) for line in (served / "decisions.jsonl").read_text().splitlines()]
+        for key in ("problems", "telemetry", "action", "probs"):
+            assert [d[key] for d in onboard] == [d[key] for d in decisions], (suffix, key)
