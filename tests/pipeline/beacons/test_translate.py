@@ -21,7 +21,7 @@ from typer.testing import CliRunner
 from pipeline.beacons.ingest import ingest
 from pipeline.cli.app import app
 from schemas.errors import TelemetryError
-from tests.pipeline.beacons.conftest import DATA
+from tests.pipeline.beacons.conftest import DATA, cpsat_frames
 
 runner = CliRunner()
 
@@ -208,3 +208,33 @@ def test_erminaz2_ingest_then_pipeline_replay_and_serve(satnogs, erminaz2, tmp_p
         onboard = [json.loads(line) for line in (served / "decisions.jsonl").read_text().splitlines()]
         for key in ("problems", "telemetry", "action", "probs"):
             assert [d[key] for d in onboard] == [d[key] for d in decisions], (suffix, key)
+
+
+@pytest.mark.slow
+def test_cpsat_ingest_then_pipeline_replay(satnogs, cpsat_mission, tmp_path):
+    """CPSat's DB export -> ``pipeline beacons decode`` -> ``pipeline replay``: one cycle per
+    record, no recommendation (the ADCS is off), the decoded values in the decision records."""
+    from tests.flight_bundle.conftest import build_bundle
+    from tests.pipeline.beacons.test_ingest import _s16, _u16
+
+    built = build_bundle(tmp_path, cpsat_mission)
+    csv = tmp_path / "beacons.csv"
+    result = runner.invoke(app, ["beacons", "decode", str(DATA / "cpsat.yaml"),
+                                 str(DATA / "cpsat_db_export.json"), "--out", str(csv)])
+    assert result.exit_code == 0, result.output
+    out = tmp_path / "replay"
+    result = runner.invoke(app, ["replay", str(built.directory), str(csv), "--out", str(out),
+                                 "--format", "jsonl"])
+    assert result.exit_code == 0, result.output
+    decisions = [json.loads(line) for line in (out / "decisions.jsonl").read_text().splitlines()]
+    assert [d["time_s"] for d in decisions] == [40975.0, 41115.0, 41135.0, 41395.0, 41435.0]
+    assert all(d["action"] is None for d in decisions)
+    assert "it is all zero" in decisions[-1]["problems"][0]
+    modes = cpsat_frames()
+    mode2, mode5 = decisions[2]["telemetry"], decisions[3]["telemetry"]
+    assert mode2["BATT_V"] == pytest.approx(_u16(modes[2], 23) * 0.008993)
+    assert mode2["GYRO_Y"] == pytest.approx(_s16(modes[2], 43) * 0.01)
+    assert mode2["SOC"] == 89 and mode2["Q_W"] == 0
+    assert mode5["BATT_I"] == pytest.approx(_u16(modes[5], 17) * 14.662757)
+    assert mode5["BATT_DIR"] == 0 and mode5["T_BATT"] == pytest.approx(
+        0.372434 * _u16(modes[5], 21) - 273.15)
