@@ -60,3 +60,23 @@ def test_erminaz2_values_by_hand(satnogs, erminaz2):
     # time: the station's reception, s since the clock's epoch (2026-10-11T00:00Z)
     assert result.records[0].station_time == datetime(2026, 10, 11, 21, 54, 37, tzinfo=UTC)
     assert [r["T_RX"] for r in (r1, r2)] == [21 * 3600 + 54 * 60 + 37, 21 * 3600 + 55 * 60 + 42]
+
+
+def test_time_from_a_decoder_field(satnogs, tmp_path):
+    """The spacecraft's own clock instead of the station's: ERMINAZ-2's uptime counter (u32 at
+    payload offset 46, after the power and antenna blocks) feeds an uptime clock's column."""
+    from schemas.loader import load_mission
+
+    text = (DATA / "erminaz2.yaml").read_text()
+    old_clock = 'clock: {system: utc, epoch: "2026-10-11T00:00:00Z", scale: s, source: station}'
+    assert old_clock in text
+    text = text.replace(old_clock, "clock: {system: uptime, scale: s}")
+    text = text.replace("        power_voltage: POWER_V\n", "        power_voltage: POWER_V\n"
+                                                            "        uptime: T_RX\n")
+    path = tmp_path / "uptime.yaml"
+    path.write_text(text)
+    result = ingest(load_mission(path), DATA / "erminaz2_db_export.csv")
+    basic, sensors = result.records
+    assert basic.values["T_RX"] == struct.unpack_from(">I", _frames()[0], PAYLOAD + 46)[0] == 78470
+    assert basic.origin["T_RX"] == "uptime"
+    assert "T_RX" not in sensors.values  # the sensor board's packet carries no uptime
