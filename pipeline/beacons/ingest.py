@@ -24,13 +24,16 @@ import math
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pipeline.beacons.decoder import Decoder, load_decoder
 from pipeline.beacons.frames import Frame, Refusal, read_frames
 from schemas.conversions import SCALES
 from schemas.errors import ConfigError, Problem
 from schemas.sources import SatnogsSource
+
+if TYPE_CHECKING:
+    from schemas.mission import MissionConfig
 
 SECTION = "telemetry.sources.satnogs"
 
@@ -88,7 +91,7 @@ class Ingest:
         return {c: sum(c in r.values for r in self.records) for c in self.columns}
 
 
-def satnogs_source(config: Any) -> SatnogsSource:
+def satnogs_source(config: MissionConfig) -> SatnogsSource:
     """The mission's ``telemetry.sources.satnogs`` section.
 
     Raises:
@@ -129,11 +132,11 @@ def resolve_decoder(source: SatnogsSource, name: str | None, mission: str) -> De
     return decoder
 
 
-def ingest(config: Any, frames_path: Path, decoder: str | None = None) -> Ingest:
+def ingest(config: MissionConfig, frames_path: Path, decoder: str | None = None) -> Ingest:
     """Decode a frames file and map it to the mission's telemetry columns.
 
     Args:
-        config: The mission (a :class:`~schemas.mission.MissionConfig`).
+        config: The mission.
         frames_path: Hex lines, or a SatNOGS DB export (``.json``, ``.csv``).
         decoder: The decoder's name (default: the mission's).
 
@@ -188,7 +191,7 @@ def _reception(frame: Frame) -> tuple:
 class _Mapper:
     """Decoder fields -> column values for one source."""
 
-    def __init__(self, source: SatnogsSource, config: Any):
+    def __init__(self, source: SatnogsSource, config: MissionConfig):
         self.source = source
         self.by_column: dict[str, list[str]] = {}
         for name, column in source.fields.items():
