@@ -26,6 +26,7 @@ from pydantic_core import PydanticCustomError
 
 from schemas.errors import UnitError
 from schemas.quantity import DIMENSIONS, Q, parse_quantity, unit_affine
+from schemas.sources import Sources, SourcesField
 from schemas.specs import Frozen
 from schemas.telemetry import (
     STATE_VALUES,
@@ -295,9 +296,11 @@ class Telemetry(Frozen):
         attitude: The attitude quaternion's convention (needed when columns feed ``quaternion``).
         mounting: Sensor mountings (identity by default).
         clock: The clock of the ``time`` column (None: the column is mission time).
+        sources: Other sources of these columns (SatNOGS beacons), :mod:`schemas.sources`.
     """
 
     columns: dict[str, TelemetryColumn]
     attitude: Attitude | None = None
     mounting: Mounting = Mounting()
     clock: Clock | None = None
+    sources: SourcesField = Sources()
