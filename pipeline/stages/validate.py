@@ -37,9 +37,11 @@ if TYPE_CHECKING:
     from schemas.mission import MissionConfig
 
 #: Bump when the report's content or layout changes (reruns the stage).
-VERSION = 2  # 2: sanity cases carry the rule-based policy's pass rate
+VERSION = 3  # 3: the attribution section; 2: sanity cases carry the rule-based pass rate
 #: Backgrounds held fixed for each monotone sweep point.
 MONOTONE_BACKGROUNDS = 64
+#: Background states per grid cell for the aggregated attribution.
+ATTRIBUTION_BACKGROUNDS = 2
 
 
 def _log(progress: Progress | None, message: str) -> None:
@@ -110,6 +112,7 @@ def validate_policy(
         "figures": {},
         "responsiveness": [],
         "randomized": {"grids": []},
+        "attribution": [],
     }
     fresh = checks.randomized_probs(policy, seed=seed + 7919)
     if fresh is None:
@@ -147,6 +150,8 @@ def validate_policy(
             )
         obs, _, _, _ = grid_observations(space, grid, backgrounds, per_cell, grid_seed)
         parity_states.append(obs)
+        out["attribution"].append(_attribution(mission, probs_fn, space, grid, backgrounds,
+                                               grid_seed, out_dir))
     _log(progress, f"validate: grids sampled in {time.perf_counter() - t0:.1f} s")
 
     rule_based = checks.rule_based_probs(mission)  # scored on every case's states, ungated
@@ -189,6 +194,20 @@ def validate_policy(
     report.write_json(out_dir, out)
     report.write_markdown(out_dir, out)
     return out
+
+
+def _attribution(mission, probs_fn, space, grid, backgrounds, seed, out_dir) -> dict[str, Any]:
+    """The grid's aggregated attribution (:mod:`pipeline.explain.grid`) and its PNG."""
+    from pipeline.explain import grid as explain_grid
+
+    obs, _, _, _ = grid_observations(space, grid, backgrounds, ATTRIBUTION_BACKGROUNDS, seed)
+    item = explain_grid.grid_attribution(
+        probs_fn, mission.observation_spec, mission.action_spec.names, obs, grid=grid.name,
+        wheel_names=[w.name for w in mission.reaction_wheels],
+    )
+    fig = explain_grid.render(item, out_dir / f"{grid.name}_attribution.png", mission.name)
+    item["figure"] = fig.name
+    return item
 
 
 def _check_policy_specs(policy: Any, obs_names: tuple[str, ...], actions: tuple[str, ...]):

@@ -18,6 +18,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from pipeline.explain.grid import markdown_section
 from schemas.errors import StageError
 
 REPORT_FORMAT = "cubesat-rl-validation/1"
@@ -245,6 +246,7 @@ def markdown(report: dict[str, Any]) -> str:
         )
     else:
         lines.append(par.get("skipped", "no bundle compared"))
+    lines += ["", *markdown_section(report)]
     lines += ["", "## Survival against baselines", ""]
     for engine, surv in report.get("survival", {}).items():
         lines.append(
