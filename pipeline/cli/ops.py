@@ -24,6 +24,7 @@ from typing import Annotated
 
 import typer
 
+from pipeline.cli import ops_console
 from pipeline.cli.common import MissionArg, fail, out
 from schemas.errors import PipelineError
 
@@ -33,6 +34,8 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
 )
+app.add_typer(ops_console.app)  # serve (H-console)
+app.add_typer(ops_console.operator_app, name="operator")  # operator add (H-console)
 
 OpsOpt = Annotated[Path | None, typer.Option(
     "--ops", help="Ops directory (default runs/<mission>/ops): the SQLite ledger, the uplink.")]

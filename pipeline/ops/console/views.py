@@ -1,0 +1,167 @@
+"""The pages' contents: plain dicts built from the ledger, the bundle and the validate report.
+
+No HTTP here: :mod:`pipeline.ops.console.app` renders these with Jinja2 and the JSON API returns
+them as they are, so a page and the API never disagree.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipeline.explain.attribution import explain
+from pipeline.explain.groups import readings
+from pipeline.explain.sanity import nearest_case
+
+#: Recommendations the pending page lists at most (newest first).
+PENDING_LIMIT = 50
+#: Timeline items the bundle page lists.
+TIMELINE_LIMIT = 60
+
+
+@dataclass
+class Sources:
+    """What the views read besides the ledger, loaded once when the app starts.
+
+    Attributes:
+        bundle: The flying bundle (:class:`flight_bundle.bundle.Bundle`).
+        wheel_names: Reaction wheel names (the mission's), for operator labels.
+        report: The validate report (``report.json``), or None.
+        validate_dir: Where its PNGs are, or None.
+        approval_expiry_s: [s] Approval lifetime after its decision (mission time).
+        trust: The mission's ``trust:`` section (None: the mission declares none).
+    """
+
+    bundle: Any
+    wheel_names: tuple[str, ...] = ()
+    report: dict[str, Any] | None = None
+    validate_dir: Path | None = None
+    approval_expiry_s: float = 3600.0
+    trust: Any = None
+    explained: dict[int, dict[str, Any]] = field(default_factory=dict)
+
+    @classmethod
+    def load(cls, bundle_path: Path, mission: Any, validate_dir: Path | None,
+             approval_expiry_s: float) -> Sources:
+        from flight_bundle.bundle import load_bundle
+
+        report = None
+        if validate_dir is not None and (Path(validate_dir) / "report.json").is_file():
+            report = json.loads((Path(validate_dir) / "report.json").read_text(encoding="utf-8"))
+        return cls(
+            bundle=load_bundle(bundle_path),
+            wheel_names=tuple(w.name for w in mission.reaction_wheels),
+            report=report,
+            validate_dir=Path(validate_dir) if validate_dir is not None else None,
+            approval_expiry_s=approval_expiry_s,
+            trust=getattr(mission, "trust", None),
+        )
+
+    def plots(self) -> list[str]:
+        """The validate stage's PNG file names."""
+        if self.validate_dir is None or not self.validate_dir.is_dir():
+            return []
+        return sorted(p.name for p in self.validate_dir.glob("*.png"))
+
+
+def _vector(spec: Any, observation: dict[str, float]) -> np.ndarray | None:
+    """The observation dict of a decision as the policy's vector (None if incomplete)."""
+    try:
+        return np.array([float(observation[n]) for n in spec.names])
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def explanation(src: Sources, decision: dict[str, Any]) -> dict[str, Any]:
+    """Which operator features moved a recommendation, and the nearest sanity case.
+
+    Cached per decision id (a decision never changes once ingested).
+    """
+    key = decision.get("id")
+    if key is not None and key in src.explained:
+        return src.explained[key]
+    b = src.bundle
+    x = _vector(b.observation_spec, decision.get("observation") or {})
+    out: dict[str, Any] = {"available": False, "groups": [], "nearest": None}
+    if x is None or decision.get("action") not in b.action_spec.names:
+        out["why_not"] = "the downlink did not bring this decision's full observation"
+    else:
+        exp = explain(b.policy.probs, b.observation_spec, b.action_spec.names, x,
+                      action=decision["action"], wheel_names=src.wheel_names)
+        total = sum(abs(g.value) for g in exp.groups) or 1.0
+        out.update(
+            available=True,
+            probability=exp.probability,
+            baseline_probability=exp.baseline_probability,
+            completeness_gap=exp.completeness_gap,
+            groups=[{**asdict(g), "share": abs(g.value) / total} for g in exp.groups],
+            readings=readings(b.observation_spec, x, src.wheel_names),
+        )
+        cases = (src.report or {}).get("sanity_cases", [])
+        near = nearest_case(cases, b.observation_spec, x, decision.get("probs"), src.wheel_names)
+        out["nearest"] = asdict(near) if near is not None else None
+    if key is not None:
+        src.explained[key] = out
+    return out
+
+
+def pending(src: Sources, ledger: Any, limit: int = PENDING_LIMIT) -> dict[str, Any]:
+    """The pending recommendations, newest first, each with its explanation and time left."""
+    now = ledger.latest_time_s()
+    items = []
+    for d in ledger.pending(limit=limit):
+        left = d["time_s"] + src.approval_expiry_s - (now if now is not None else d["time_s"])
+        probs = sorted((d.get("probs") or {}).items(), key=lambda kv: -kv[1])
+        items.append({
+            **d,
+            "probs_sorted": probs,
+            "instructions": list(src.bundle.instructions.get(d["action"], ())),
+            "time_left_s": left,
+            "expired": left <= 0,
+            "explanation": explanation(src, d),
+        })
+    return {"now_s": now, "items": items, "expiry_s": src.approval_expiry_s}
+
+
+def actions(src: Sources, ledger: Any) -> dict[str, Any]:
+    """Per action: phase, each criterion against the ledger, what is missing, history."""
+    names = src.bundle.action_spec.names
+    gate = (src.bundle.manifest.validation.passed if src.bundle.manifest.validation else None)
+    rows = []
+    statuses = ([] if src.trust is None
+                else ledger.per_action_status(src.trust, names, src.bundle.authority, gate))
+    by_name = {s.action: s for s in statuses}
+    phases = ledger.phases(names, src.bundle.authority)
+    for name in names:
+        s = by_name.get(name)
+        rows.append({
+            "action": name,
+            "phase": s.phase if s is not None else phases[name],
+            "eligible": bool(s is not None and s.eligible),
+            "criteria": [asdict(c) for c in s.criteria] if s is not None else [],
+            "missing": s.missing if s is not None else ["the mission file has no trust: section"],
+            "demote_flags": list(s.demote_flags) if s is not None else [],
+            "counts": dict(s.counts) if s is not None else {},
+            "evidence_hash": s.evidence_hash if s is not None else "",
+            "history": ledger.promotions(name),
+        })
+    return {"actions": rows}
+
+
+def bundle(src: Sources, ledger: Any, limit: int = TIMELINE_LIMIT) -> dict[str, Any]:
+    """The bundle in flight: manifest, the validation gate and its plots, the recent downlink."""
+    m = src.bundle.manifest
+    report = src.report or {}
+    return {
+        "manifest": m.model_dump(mode="json"),
+        "gate": report.get("gate") or {"passed": m.validation.passed,
+                                        "reasons": list(m.validation.reasons), "checks": {}},
+        "plots": src.plots(),
+        "attribution": report.get("attribution") or [],
+        "timeline": ledger.timeline(limit=limit),
+        "counts": ledger.counts(),
+    }
