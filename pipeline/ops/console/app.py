@@ -173,7 +173,12 @@ def create_app(settings: ConsoleSettings, ledger: Any = None,
     def pending_page(request: Request):
         if signed_in(request) is None:
             return RedirectResponse("/login", status_code=303)
-        return page(request, "pending.html", view=views.pending(src, ledger), tab="pending")
+        action = request.query_params.get("action")
+        if action is not None and action not in src.bundle.action_spec.names:
+            raise _RefusedError(404, f"no action {action!r}; the bundle has "
+                                     f"{list(src.bundle.action_spec.names)}")
+        return page(request, "pending.html", view=views.pending(src, ledger, action=action),
+                    tab="pending")
 
     @app.post("/pending/approve")
     async def approve_form(request: Request):

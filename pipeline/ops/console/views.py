@@ -43,6 +43,7 @@ class Sources:
     approval_expiry_s: float = 3600.0
     trust: Any = None
     explained: dict[int, dict[str, Any]] = field(default_factory=dict)
+    statuses: tuple[Any, list[Any]] | None = None
 
     @classmethod
     def load(cls, bundle_path: Path, mission: Any, validate_dir: Path | None,
@@ -109,22 +110,46 @@ def explanation(src: Sources, decision: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def pending(src: Sources, ledger: Any, limit: int = PENDING_LIMIT) -> dict[str, Any]:
-    """The pending recommendations, newest first, each with its explanation and time left."""
+def _superseding(ledger: Any, items: list[dict[str, Any]]) -> dict[int, dict[str, Any]]:
+    """Per pending decision id, the later decision that superseded it by the runtime's rule
+    (a newer decision recommended another action), if any."""
+    if not items:
+        return {}
+    since = min(d["time_s"] for d in items)
+    later = sorted((t for t in ledger.timeline(limit=10_000, since_s=since)
+                    if t["kind"] == "decision" and t.get("action")),
+                   key=lambda t: (t["time_s"], t["cycle"]))
+    out: dict[int, dict[str, Any]] = {}
+    for d in items:
+        for t in later:
+            if (t["time_s"], t["cycle"]) > (d["time_s"], d["cycle"]) and t["action"] != d["action"]:
+                out[d["id"]] = t
+                break
+    return out
+
+
+def pending(src: Sources, ledger: Any, limit: int = PENDING_LIMIT,
+            action: str | None = None) -> dict[str, Any]:
+    """The pending recommendations, newest first, each with its explanation, the time left
+    before its approval would expire, and whether a later decision superseded it."""
     now = ledger.latest_time_s()
+    rows = ledger.pending(limit=limit, action=action)
+    superseded = _superseding(ledger, rows)
     items = []
-    for d in ledger.pending(limit=limit):
+    for d in rows:
         left = d["time_s"] + src.approval_expiry_s - (now if now is not None else d["time_s"])
         probs = sorted((d.get("probs") or {}).items(), key=lambda kv: -kv[1])
         items.append({
             **d,
+            "superseded_by": superseded.get(d["id"]),
             "probs_sorted": probs,
             "instructions": list(src.bundle.instructions.get(d["action"], ())),
             "time_left_s": left,
             "expired": left <= 0,
             "explanation": explanation(src, d),
         })
-    return {"now_s": now, "items": items, "expiry_s": src.approval_expiry_s}
+    return {"now_s": now, "items": items, "expiry_s": src.approval_expiry_s, "action": action,
+            "actions": list(src.bundle.action_spec.names)}
 
 
 def actions(src: Sources, ledger: Any) -> dict[str, Any]:
@@ -132,8 +157,7 @@ def actions(src: Sources, ledger: Any) -> dict[str, Any]:
     names = src.bundle.action_spec.names
     gate = (src.bundle.manifest.validation.passed if src.bundle.manifest.validation else None)
     rows = []
-    statuses = ([] if src.trust is None
-                else ledger.per_action_status(src.trust, names, src.bundle.authority, gate))
+    statuses = [] if src.trust is None else _statuses(src, ledger, names, gate)
     by_name = {s.action: s for s in statuses}
     phases = ledger.phases(names, src.bundle.authority)
     for name in names:
@@ -150,6 +174,17 @@ def actions(src: Sources, ledger: Any) -> dict[str, Any]:
             "history": ledger.promotions(name),
         })
     return {"actions": rows}
+
+
+def _statuses(src: Sources, ledger: Any, names: Any, gate: bool | None) -> list[Any]:
+    """The ledger's per-action status, recomputed only when the ledger changed: every write
+    (ingest, review, promotion) adds rows, so the row counts and the latest decision time
+    identify the state the status was computed on."""
+    key = (tuple(sorted(ledger.counts().items())), ledger.latest_time_s())
+    if src.statuses is None or src.statuses[0] != key:
+        src.statuses = (key, ledger.per_action_status(src.trust, names, src.bundle.authority,
+                                                      gate))
+    return src.statuses[1]
 
 
 def bundle(src: Sources, ledger: Any, limit: int = TIMELINE_LIMIT) -> dict[str, Any]:

@@ -55,20 +55,20 @@ def demo_policy(spec, action_names):
 
     unit({bat: -10.0}, 2.5)  # 0: battery low (> 0 below 25 %)
     for i in wheels:  # 1-6: |wheel| high, each sign
-        unit({i: 10.0}, -7.5)
-        unit({i: -10.0}, -7.5)
+        unit({i: 10.0}, -8.5)
+        unit({i: -10.0}, -8.5)
     for i in sun:  # 7-12: sun in view along an axis
         unit({i: 6.0}, -2.0)
         unit({i: -6.0}, -2.0)
     W0, b0 = np.array(rows), np.array(bias)
     W1 = np.zeros((len(action_names), len(rows)))
     a = {n: i for i, n in enumerate(action_names)}
-    W1[a["charge"], 0] = 4.0
+    W1[a["charge"], 0] = 5.5
     W1[a["charge"], 7:13] = 0.8
     W1[a["desaturate"], 1:7] = 2.2
     W1[a["drift"], 0] = -1.0
     b1 = np.zeros(len(action_names))
-    b1[a["charge"]], b1[a["desaturate"]], b1[a["drift"]] = 0.3, 6.0, 2.0
+    b1[a["charge"]], b1[a["desaturate"]], b1[a["drift"]] = 0.3, 14.0, 2.0
     arrays = {"pi.0.weight": W0, "pi.0.bias": b0, "action.weight": W1, "action.bias": b1}
     meta = PolicyMeta(
         layers=(LayerMeta(weight="pi.0.weight", bias="pi.0.bias", activation="tanh"),
@@ -109,7 +109,7 @@ def trajectory(spec, n: int, period_s: float, seed: int = 0):
         creep = rng.uniform(0.001, 0.004) * period_s / 60.0
         for k in range(n):
             level = level + creep + rng.normal(0, 0.002)
-            if level > 0.97:
+            if level > 0.93:
                 level = rng.uniform(0.05, 0.2)
             w[k] = sign * max(0.0, level)
         raw[:, spec.index(f"wheel_speed_fraction[{i}]")] = w
@@ -229,6 +229,12 @@ def build_world(root: Path, mission, *, days: float = 2.0, period_s: float = 600
     bundle = load_bundle(bundle_dir)
     n = int(days * 86400.0 / period_s)
     t, obs, sunlit = trajectory(spec, n, period_s, seed)
+    # the latest pass: a wheel near its limit, so the newest recommendations (still within an
+    # approval's lifetime) ask to desaturate
+    last = max(1, int(1800.0 / period_s))
+    w0 = spec.index("wheel_speed_fraction[0]")
+    obs[-last:, w0] = 0.93 / spec.components[w0].scale
+    obs[-last:, spec.index("battery_charge_fraction")] = 0.62
     ops_dir = root / "ops"
     ops_dir.mkdir(parents=True, exist_ok=True)
     url = url_for(ops_dir)

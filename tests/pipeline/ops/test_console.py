@@ -68,7 +68,7 @@ def test_sign_in_shows_pending_with_explanations(client):
     assert r.status_code == 200 and r.url.path == "/pending"
     assert 'id="operator">ana<' in r.text
     assert "left to decide" in r.text and "Operator instructions" in r.text
-    assert "battery %" in r.text and "Nearest validation sanity case" in r.text
+    assert "wheel rw_x saturation %" in r.text and "Nearest validation sanity case" in r.text
 
 
 def test_forms_without_the_session_token_are_refused(client, ledger):
@@ -205,3 +205,13 @@ def test_operator_add_stores_an_argon2_hash(world, ledger):
     assert stored.startswith("$argon2id$") and "long enough pw" not in stored
     res = CliRunner().invoke(app, [*base, "bo", "--password-stdin"], input="long enough pw\n")
     assert res.exit_code == 2 and "exists" in res.output
+
+
+def test_pending_filters_by_action_and_marks_superseded(client, ledger):
+    sign_in(client)
+    r = client.get("/pending?action=charge")
+    assert r.status_code == 200
+    ids = re.findall(r'id="decision-(\d+)"', r.text)
+    assert ids and all(ledger.decision(int(i))["action"] == "charge" for i in ids)
+    assert "superseded: cycle" in r.text  # the newest decisions desaturate: charge is stale
+    assert client.get("/pending?action=slew").status_code == 404
