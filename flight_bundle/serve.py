@@ -7,7 +7,9 @@ SOURCE is ``udp:PORT`` or ``tcp:PORT`` (bound to 127.0.0.1, as the host bus comp
 the path of a telemetry file to replay (``.csv`` or JSON lines). Each datagram or line is one
 record. Each cycle translates, infers, recommends and hands the records to the sink; a command
 record (autonomous action) is also sent back to the sender (UDP datagram or TCP line) so the
-host bus computer can execute it. A bad record never stops the loop; SIGTERM (or SIGINT) stops it
+host bus computer can execute it; a command approved by an operator (an ``approval`` update,
+taken between cycles) is sent to the sender of the latest record. A bad record never stops
+the loop; SIGTERM (or SIGINT) stops it
 cleanly between cycles, closing the sink.
 
 Input is bounded (:data:`~flight_bundle.records.MAX_RECORD_BYTES` per datagram, line or file
@@ -131,6 +133,9 @@ class Server:
         self.heartbeat = heartbeat
         self._last_beat = float("-inf")
         self._stop = threading.Event()
+        #: Sends one command to the bus computer that sent the latest record (None: nobody to
+        #: answer, e.g. a replayed file).
+        self._reply: Callable[[bytes], None] | None = None
 
     def stop(self, *_args) -> None:
         self._stop.set()
@@ -167,8 +172,15 @@ class Server:
         return rec.command
 
     def _idle(self) -> None:
-        """Between cycles (or while no telemetry arrives): hooks, then the heartbeat."""
+        """Between cycles (or while no telemetry arrives): hooks, commands decided by them
+        (approved ones) to the bus computer, then the heartbeat."""
         self.runtime.between_cycles()
+        outgoing = self.runtime.outgoing
+        while outgoing:
+            command = outgoing.popleft()
+            if self._reply is not None:
+                with contextlib.suppress(OSError):  # the outbox has the command anyway
+                    self._reply(json.dumps(command).encode())
         self._beat()
 
     def _beat(self, force: bool = False) -> None:
@@ -226,6 +238,7 @@ class Server:
                 for level, kind, value in anc:
                     if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL and len(value) >= 4:
                         self.runtime.note_dropped(int.from_bytes(value[:4], sys.byteorder))
+                self._reply = lambda data, to=sender: sock.sendto(data, to)  # type: ignore[misc]
                 command = self._one(_parse(data))
                 if command is not None:
                     with contextlib.suppress(OSError):  # the outbox has the command anyway
@@ -266,7 +279,9 @@ class Server:
                             sel.unregister(conn)
                             framers.pop(conn, None)
                             conn.close()
+                            self._reply = None
                             continue
+                        self._reply = lambda data, c=conn: c.sendall(data + b"\n")  # type: ignore[misc]
                         for line in framer.feed(data):
                             if self.stopping:
                                 break

@@ -4,5 +4,5 @@
 migrations, :mod:`pipeline.ops.ledger` the read and write API the CLI and the console call,
 :mod:`pipeline.ops.ingest` feeds it from the downlink, :mod:`pipeline.ops.criteria` weighs the
 evidence against a mission's ``trust:`` section, :mod:`pipeline.ops.promote` writes the signed
-authority updates.
+authority updates, :mod:`pipeline.ops.approvals` the signed approval files.
 """
