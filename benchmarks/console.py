@@ -113,9 +113,14 @@ def main() -> None:
             approve_ms = (time.perf_counter() - t0) * 1e3
             assert "approval file ready" in r.text, r.text[:400]
             t0 = time.perf_counter()
-            c.get("/actions")
-            print(f"approve one (sign, record, next page) {approve_ms:7.1f} ms; "
-                  f"/actions after it {(time.perf_counter() - t0) * 1e3:7.1f} ms")
+            stale = 'id="stale"' in c.get("/actions").text
+            after_ms = (time.perf_counter() - t0) * 1e3
+            t0 = time.perf_counter()
+            while 'id="stale"' in c.get("/actions").text:
+                time.sleep(0.2)
+            print(f"approve one (sign, record, next page) {approve_ms:7.1f} ms; /actions after "
+                  f"it {after_ms:7.1f} ms ({'stale figures, ' if stale else ''}criteria weighed "
+                  f"again in the background in {time.perf_counter() - t0:.1f} s more)")
         ledger.close()
 
 

@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 PACKAGES = ("schemas", "twin", "pipeline", "flight_bundle", "missions", "tests", "benchmarks", "docs")
-GROUPS = {"downlink", "update"}
+GROUPS = {"downlink", "update", "ops"}
 
 LINK = re.compile(r"\]\(([^)\s]+)\)")
 PATH = re.compile(r"`((?:" + "|".join(PACKAGES) + r")/[\w./-]*)`")

@@ -13,6 +13,7 @@ operator's name. What an operation did (or why it stopped) is shown on the next 
 from __future__ import annotations
 
 import logging
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -89,6 +90,8 @@ def create_app(settings: ConsoleSettings, ledger: Any = None,
     templates.env.filters["dur"] = _fmt_s
     templates.env.filters["mtime"] = _fmt_t
     app.state.settings, app.state.ledger, app.state.sources = settings, ledger, src
+    if src.trust is not None:  # weigh the criteria once before the first page asks
+        threading.Thread(target=views.actions, args=(src, ledger), daemon=True).start()
 
     def page(request: Request, name: str, **context: Any) -> HTMLResponse:
         flash = request.session.pop("flash", None)

@@ -7,6 +7,8 @@ them as they are, so a page and the API never disagree.
 from __future__ import annotations
 
 import json
+import threading
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,6 +23,56 @@ from pipeline.explain.sanity import nearest_case
 PENDING_LIMIT = 50
 #: Timeline items the bundle page lists.
 TIMELINE_LIMIT = 60
+
+
+class StatusCache:
+    """The per-action status (criteria against the ledger), computed in a background thread.
+
+    Weighing the criteria reads every reviewed decision of an action (months of them), so it
+    is computed once per ledger state, off the request: every write (ingest, review,
+    promotion) adds rows, so the row counts and the latest decision time name the state. A
+    page asked for while the ledger has changed gets the last status, marked stale, and the
+    new one is computed meanwhile; only the very first request waits.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._key: Any = None
+        self._value: list[Any] | None = None
+        self._running: Any = None
+        self._done = threading.Event()
+        self.error: str = ""
+
+    def get(self, key: Any, compute: Callable[[], list[Any]], first_wait_s: float = 60.0,
+            stale_wait_s: float = 0.25) -> tuple[list[Any], bool]:
+        """``(status, stale)`` for ledger state ``key``: waits up to ``first_wait_s`` when
+        there is no status yet, ``stale_wait_s`` for a new one when there is."""
+        with self._lock:
+            if self._key == key and self._value is not None:
+                return self._value, False
+            if self._running != key:
+                self._running = key
+                self._done.clear()
+                threading.Thread(target=self._run, args=(key, compute), daemon=True).start()
+            first = self._value is None
+        self._done.wait(first_wait_s if first else stale_wait_s)
+        with self._lock:
+            if self._value is None:
+                return [], True
+            return self._value, self._key != key
+
+    def _run(self, key: Any, compute: Callable[[], list[Any]]) -> None:
+        try:
+            value, error = compute(), ""
+        except Exception as exc:  # shown in the page; the previous status stays
+            value, error = None, f"{type(exc).__name__}: {exc}"
+        with self._lock:
+            if value is not None:
+                self._key, self._value = key, value
+            self.error = error
+            if self._running == key:
+                self._running = None
+            self._done.set()
 
 
 @dataclass
@@ -43,7 +95,7 @@ class Sources:
     approval_expiry_s: float = 3600.0
     trust: Any = None
     explained: dict[int, dict[str, Any]] = field(default_factory=dict)
-    statuses: tuple[Any, list[Any]] | None = None
+    status: StatusCache = field(default_factory=lambda: StatusCache())
 
     @classmethod
     def load(cls, bundle_path: Path, mission: Any, validate_dir: Path | None,
@@ -157,14 +209,14 @@ def actions(src: Sources, ledger: Any) -> dict[str, Any]:
     names = src.bundle.action_spec.names
     gate = (src.bundle.manifest.validation.passed if src.bundle.manifest.validation else None)
     rows = []
-    statuses = [] if src.trust is None else _statuses(src, ledger, names, gate)
+    statuses, stale = ([], False) if src.trust is None else _statuses(src, ledger, names, gate)
     by_name = {s.action: s for s in statuses}
     phases = ledger.phases(names, src.bundle.authority)
     for name in names:
         s = by_name.get(name)
         rows.append({
             "action": name,
-            "phase": s.phase if s is not None else phases[name],
+            "phase": phases[name],  # always the ledger's current phase (cheap), never stale
             "eligible": bool(s is not None and s.eligible),
             "criteria": [asdict(c) for c in s.criteria] if s is not None else [],
             "missing": s.missing if s is not None else ["the mission file has no trust: section"],
@@ -173,18 +225,15 @@ def actions(src: Sources, ledger: Any) -> dict[str, Any]:
             "evidence_hash": s.evidence_hash if s is not None else "",
             "history": ledger.promotions(name),
         })
-    return {"actions": rows}
+    return {"actions": rows, "stale": stale, "error": src.status.error}
 
 
-def _statuses(src: Sources, ledger: Any, names: Any, gate: bool | None) -> list[Any]:
-    """The ledger's per-action status, recomputed only when the ledger changed: every write
-    (ingest, review, promotion) adds rows, so the row counts and the latest decision time
-    identify the state the status was computed on."""
+def _statuses(src: Sources, ledger: Any, names: Any, gate: bool | None,
+              ) -> tuple[list[Any], bool]:
+    """The per-action status for the ledger's current state (see :class:`StatusCache`)."""
     key = (tuple(sorted(ledger.counts().items())), ledger.latest_time_s())
-    if src.statuses is None or src.statuses[0] != key:
-        src.statuses = (key, ledger.per_action_status(src.trust, names, src.bundle.authority,
-                                                      gate))
-    return src.statuses[1]
+    return src.status.get(key, lambda: ledger.per_action_status(
+        src.trust, names, src.bundle.authority, gate))
 
 
 def bundle(src: Sources, ledger: Any, limit: int = TIMELINE_LIMIT) -> dict[str, Any]:
