@@ -215,3 +215,32 @@ def test_pending_filters_by_action_and_marks_superseded(client, ledger):
     assert ids and all(ledger.decision(int(i))["action"] == "charge" for i in ids)
     assert "superseded: cycle" in r.text  # the newest decisions desaturate: charge is stale
     assert client.get("/pending?action=slew").status_code == 404
+
+
+def test_status_cache_serves_the_last_figures_while_weighing_new_ones():
+    import threading
+    import time
+
+    from pipeline.ops.console.views import StatusCache
+
+    cache = StatusCache()
+    assert cache.get("a", lambda: ["A"]) == (["A"], False)  # the first request waits
+    release = threading.Event()
+
+    def weigh_b():
+        release.wait(5)
+        return ["B"]
+
+    assert cache.get("b", weigh_b, stale_wait_s=0.01) == (["A"], True)
+    release.set()
+    deadline = time.monotonic() + 5
+    while cache.get("b", weigh_b, stale_wait_s=0.01) != (["B"], False):
+        assert time.monotonic() < deadline, "the new figures never arrived"
+        time.sleep(0.01)
+
+    def broken():
+        raise RuntimeError("database is locked")
+
+    cache.get("c", broken, stale_wait_s=1.0)
+    assert cache.get("c", broken, stale_wait_s=1.0)[0] == ["B"]
+    assert "database is locked" in cache.error
