@@ -69,6 +69,7 @@ def test_sign_in_shows_pending_with_explanations(client):
     assert 'id="operator">ana<' in r.text
     assert "left to decide" in r.text and "Operator instructions" in r.text
     assert "wheel rw_x saturation %" in r.text and "Nearest validation sanity case" in r.text
+    assert "The observation the agent saw" in r.text and "<code>battery_charge_fraction" in r.text
 
 
 def test_forms_without_the_session_token_are_refused(client, ledger):
