@@ -3,7 +3,7 @@
 Builds a lime world (keys, bundle, validate report) whose ledger holds six months of synthetic
 downlink at lime's decision interval (300 s: 52,416 decisions, through the real ingest), with
 the operators' reviews of every decision older than the last day (95 % approved, 5 % rejected
-with a reason; written in bulk into the ledger's tables), then times each page through the
+with a reason; the ledger's batch review), then times each page through the
 app in-process (Starlette's TestClient: routing, the ledger's queries, attribution of the
 recommendations shown, template rendering; no network): the first load and the median of the
 warm ones.
@@ -26,31 +26,23 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 PAGES = ("/pending", "/actions", "/bundle")
 
 
-def review_in_bulk(url: str, before_s: float, seed: int = 0) -> int:
-    """Approve 95 % and reject 5 % of the decisions older than ``before_s`` (one statement each)."""
+def review_in_bulk(ledger, before_s: float, seed: int = 0) -> int:
+    """Review every recommendation older than ``before_s``: 95 % approved, 5 % rejected with a
+    reason (the ledger's batch review, one transaction per 5,000)."""
     import numpy as np
     import sqlalchemy as sa
 
     from pipeline.ops import db
 
-    engine = db.connect(url)
     d = db.decisions
-    with engine.begin() as conn:
+    with ledger.engine.connect() as conn:
         ids = [r.id for r in conn.execute(sa.select(d.c.id).where(
             d.c.authority == "recommend", d.c.time_s < before_s))]
-        rng = np.random.default_rng(seed)
-        rejected = rng.random(len(ids)) < 0.05
-        now = db.utc_now()
-        ok = [{"decision_id": i, "operator": "ana", "reviewed_utc": now}
-              for i, r in zip(ids, rejected, strict=True) if not r]
-        bad = [{"decision_id": i, "operator": "ana", "reviewed_utc": now,
-                "reason": "scripted: the pass ends before it completes"}
-               for i, r in zip(ids, rejected, strict=True) if r]
-        for start in range(0, len(ok), 5000):
-            conn.execute(db.approvals.insert(), ok[start:start + 5000])
-        for start in range(0, len(bad), 5000):
-            conn.execute(db.rejections.insert(), bad[start:start + 5000])
-    engine.dispose()
+    rejected = np.random.default_rng(seed).random(len(ids)) < 0.05
+    reviews = [(i, "reject", "scripted: the pass ends before it completes", None) if r
+               else (i, "approve", "", None) for i, r in zip(ids, rejected, strict=True)]
+    for start in range(0, len(reviews), 5000):
+        ledger.record_reviews(reviews[start:start + 5000], "ana")
     return len(ids)
 
 
@@ -77,8 +69,8 @@ def main() -> None:
                                trust=cw.small_trust())
         built = time.perf_counter() - t0
         last_s = world.decisions * mission.episode.decision_interval
-        reviewed = review_in_bulk(world.ledger_url, last_s - 86400.0)
         ledger = Ledger(world.ledger_url)
+        reviewed = review_in_bulk(ledger, last_s - 86400.0)
         counts = ledger.counts()
         print(f"ledger: {args.days:g} days, {counts['decisions']} decisions, "
               f"{counts['approvals']} approvals, {counts['rejections']} rejections "

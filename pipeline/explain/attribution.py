@@ -9,7 +9,9 @@ remainder is reported as ``completeness_gap``.
 The gradient is taken by central differences through the policy's own ``probs`` (one batched
 call per observation), so the same code explains the flight bundle's numpy policy, the torch
 training policy in the validate stage, and hand-written test policies. The integral uses
-Gauss-Legendre nodes on [0, 1]. Components the baseline holds at the observed value are not
+Gauss-Legendre nodes on [0, 1], refined (more segments of the path) for a state whose
+attributions miss the change in probability by more than :data:`GAP_TOL`: a trained policy's
+softmax can switch within a few per cent of the path. Components the baseline holds at the observed value are not
 perturbed (their attribution is zero by construction).
 """
 
@@ -28,6 +30,12 @@ from schemas.specs import ObservationSpec
 ProbsFn = Callable[[np.ndarray], np.ndarray]
 #: Quadrature nodes along the path from the baseline to the observation.
 STEPS = 24
+#: Largest accepted completeness gap (probability); beyond it the path is refined.
+GAP_TOL = 0.01
+#: The refinement: (segments, Gauss-Legendre nodes per segment), tried in order while a
+#: state's gap exceeds GAP_TOL (a trained policy's softmax can switch within a few per cent
+#: of the path, which a single set of nodes steps over).
+REFINE = ((1, STEPS), (8, 12), (32, 12), (128, 8))
 #: Central-difference step, in normalised observation units.
 STEP = 1e-3
 #: Rows per policy call.
@@ -40,6 +48,7 @@ def integrated_gradients(
     baseline: np.ndarray,
     *,
     steps: int = STEPS,
+    segments: int = 1,
     h: float = STEP,
 ) -> np.ndarray:
     """Attributions of every action's probability to every input component.
@@ -48,7 +57,8 @@ def integrated_gradients(
         probs_fn: ``probs(obs[N, d]) -> [N, n_actions]``.
         x: Observations ``[n, d]`` (or one ``(d,)``).
         baseline: Baselines, same shape as ``x``.
-        steps: Gauss-Legendre nodes along the path.
+        steps: Gauss-Legendre nodes per segment of the path.
+        segments: Equal segments the path is split into (composite quadrature).
         h: Central-difference step.
 
     Returns:
@@ -67,7 +77,10 @@ def integrated_gradients(
     delta = X - B
     active = np.flatnonzero(np.any(delta != 0.0, axis=0))
     nodes, weights = np.polynomial.legendre.leggauss(steps)
-    t, w = 0.5 * (nodes + 1.0), 0.5 * weights
+    lo = np.arange(segments)[:, None] / segments
+    t = (lo + 0.5 * (nodes + 1.0) / segments).ravel()
+    w = np.tile(0.5 * weights / segments, segments)
+    steps = len(t)
     k = len(active)
     probe = np.asarray(probs_fn(X[:1]), dtype=np.float64)
     if probe.ndim != 2 or probe.shape[0] != 1:
@@ -91,6 +104,36 @@ def integrated_gradients(
             np.einsum("s,bska->bak", w, grad) * dj[:, None, active]
         )
     return out[0] if single else out
+
+
+def complete_gradients(
+    probs_fn: ProbsFn, x: np.ndarray, baseline: np.ndarray, *,
+    refine: tuple[tuple[int, int], ...] = REFINE, tol: float = GAP_TOL,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Integrated gradients refined per state until complete to ``tol``.
+
+    Each state starts with the first ``(segments, nodes)`` of ``refine``; a state whose
+    attributions miss ``p(x) - p(baseline)`` by more than ``tol`` (any action) is computed
+    again with the next, finer quadrature.
+
+    Returns:
+        ``(attributions [n, n_actions, d], completeness gap [n])`` (the largest over actions).
+    """
+    X = np.atleast_2d(np.asarray(x, dtype=np.float64))
+    B = np.atleast_2d(np.asarray(baseline, dtype=np.float64))
+    change = (np.asarray(probs_fn(X), dtype=np.float64)
+              - np.asarray(probs_fn(B), dtype=np.float64))
+    attr = np.zeros((*change.shape, X.shape[1]))
+    gap = np.full(len(X), np.inf)
+    todo = np.arange(len(X))
+    for segments, nodes in refine:
+        if not len(todo):
+            break
+        a = integrated_gradients(probs_fn, X[todo], B[todo], steps=nodes, segments=segments)
+        attr[todo] = a
+        gap[todo] = np.abs(change[todo] - a.sum(axis=2)).max(axis=1)
+        todo = todo[gap[todo] > tol]
+    return attr, gap
 
 
 @dataclass(frozen=True)
@@ -150,7 +193,7 @@ def explain(
     action: str | None = None,
     baseline: HealthyBaseline | None = None,
     wheel_names: Sequence[str] = (),
-    steps: int = STEPS,
+    refine: tuple[tuple[int, int], ...] = REFINE,
 ) -> Explanation:
     """Explain one recommendation from its (normalised, downlinked) observation.
 
@@ -162,7 +205,7 @@ def explain(
         action: The action to explain (default: the most probable one).
         baseline: The healthy baseline (default: :class:`HealthyBaseline`).
         wheel_names: Reaction wheel names for the labels.
-        steps: Quadrature nodes.
+        refine: The quadratures tried until the attribution is complete (:data:`REFINE`).
 
     Raises:
         StageError: the observation's length or the action is not the policy's.
@@ -181,7 +224,7 @@ def explain(
         a = list(action_names).index(action)
     else:
         raise StageError(f"explain: no action {action!r}; the policy has {list(action_names)}")
-    attr = integrated_gradients(probs_fn, x, base_state, steps=steps)[a]
+    attr = complete_gradients(probs_fn, x, base_state, refine=refine)[0][0, a]
     groups = feature_groups(spec, wheel_names)
     sums = group_sums(attr, groups)
     now, then = readings(spec, x, wheel_names), readings(spec, base_state, wheel_names)

@@ -16,13 +16,13 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.explain.attribution import ProbsFn, group_sums, integrated_gradients
+from pipeline.explain.attribution import ProbsFn, complete_gradients, group_sums
 from pipeline.explain.baseline import HealthyBaseline
 from pipeline.explain.groups import feature_groups
 from schemas.specs import ObservationSpec
 
-#: Quadrature nodes for the grid (many states: fewer nodes than for one recommendation).
-GRID_STEPS = 12
+#: Quadratures for the grid (many states: a coarser start than for one recommendation).
+GRID_REFINE = ((1, 12), (8, 12), (32, 12), (128, 8))
 
 
 def grid_attribution(
@@ -34,7 +34,7 @@ def grid_attribution(
     grid: str,
     wheel_names: Sequence[str] = (),
     baseline: HealthyBaseline | None = None,
-    steps: int = GRID_STEPS,
+    refine: tuple[tuple[int, int], ...] = GRID_REFINE,
 ) -> dict[str, Any]:
     """Attribution of every state's most probable action, aggregated per action.
 
@@ -46,7 +46,7 @@ def grid_attribution(
         grid: The grid's name.
         wheel_names: Wheel names for the labels.
         baseline: The healthy baseline (default :class:`HealthyBaseline`).
-        steps: Quadrature nodes.
+        refine: The quadratures tried per state until its attribution is complete.
 
     Returns:
         ``{"grid", "states", "baseline", "features": [label], "by_action": {action: {"states",
@@ -55,7 +55,7 @@ def grid_attribution(
     base = baseline or HealthyBaseline()
     obs = np.asarray(obs, dtype=np.float64)
     b = base.state(spec, obs)
-    attr = integrated_gradients(probs_fn, obs, b, steps=steps)  # [N, A, d]
+    attr, _ = complete_gradients(probs_fn, obs, b, refine=refine)  # [N, A, d]
     p_x = np.asarray(probs_fn(obs), dtype=np.float64)
     p_b = np.asarray(probs_fn(b), dtype=np.float64)
     chosen = np.argmax(p_x, axis=1)

@@ -77,9 +77,9 @@ def approve(settings: Any, ledger: Any, decision_ids: list[int], operator: str) 
         make_approvals(Path(settings.bundle), approvals, key, partial)
         out.steps.append(f"signed {len(approvals)} approval(s) with {operator}'s key "
                          f"(expires {settings.approval_expiry_s:g} s after each decision)")
-        try:
-            for d in decisions:
-                ledger.record_review(d["id"], "approve", operator, approval_file=str(final))
+        try:  # all or none, one transaction
+            ledger.record_reviews([(d["id"], "approve", "", str(final)) for d in decisions],
+                                  operator)
         except Exception:
             shutil.rmtree(partial, ignore_errors=True)
             raise

@@ -28,8 +28,9 @@ TIMELINE_LIMIT = 60
 class StatusCache:
     """The per-action status (criteria against the ledger), computed in a background thread.
 
-    Weighing the criteria reads every reviewed decision of an action (months of them), so it
-    is computed once per ledger state, off the request: every write (ingest, review,
+    The page weighs the criteria on the ledger's counts (``rows=False``: the same verdicts as
+    ``pipeline ops status``, without reading and hashing every reviewed decision, which
+    promote does); still, it is computed once per ledger state, off the request: every write (ingest, review,
     promotion) adds rows, so the row counts and the latest decision time name the state. A
     page asked for while the ledger has changed gets the last status, marked stale, and the
     new one is computed meanwhile; only the very first request waits.
@@ -233,7 +234,7 @@ def _statuses(src: Sources, ledger: Any, names: Any, gate: bool | None,
     """The per-action status for the ledger's current state (see :class:`StatusCache`)."""
     key = (tuple(sorted(ledger.counts().items())), ledger.latest_time_s())
     return src.status.get(key, lambda: ledger.per_action_status(
-        src.trust, names, src.bundle.authority, gate))
+        src.trust, names, src.bundle.authority, gate, rows=False))
 
 
 def bundle(src: Sources, ledger: Any, limit: int = TIMELINE_LIMIT) -> dict[str, Any]:

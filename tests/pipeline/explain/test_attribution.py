@@ -139,3 +139,19 @@ def test_nearest_sanity_case(lime):
     assert near.name == "wheels_high_desaturate"  # in umbra the sunlit case is far
     assert near.distance == pytest.approx(0.85 - 0.2)
     assert nearest_case([], spec, _obs(spec)) is None
+
+
+def test_a_steep_trained_policy_is_refined_until_complete(lime):
+    from pipeline.explain.attribution import GAP_TOL, complete_gradients
+    from tests.pipeline.ops import console_world as cw
+
+    spec = lime.observation_spec
+    policy = NumpyPolicy(*cw.lime_agent(spec, lime.action_spec.names))
+    _, obs, _ = cw.trajectory(spec, 96, 600.0, seed=2)
+    base = HealthyBaseline().state(spec, obs)
+    change = policy.probs(obs) - policy.probs(base)
+    coarse = integrated_gradients(policy.probs, obs, base)  # one set of nodes
+    assert np.abs(coarse.sum(axis=2) - change).max() > GAP_TOL  # steps over a switch
+    attr, gap = complete_gradients(policy.probs, obs, base)
+    assert gap.max() <= GAP_TOL
+    np.testing.assert_allclose(attr.sum(axis=2), change, atol=GAP_TOL)

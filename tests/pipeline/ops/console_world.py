@@ -1,10 +1,8 @@
-"""A console world for the tests and benchmarks/console.py: keys, a bundle with a hand-built
-numpy policy, a validate report computed on it, and a ledger fed through the real ingest.
+"""A console world for the tests and benchmarks/console.py: keys, a bundle carrying lime's
+trained agent, a validate report computed on it, and a ledger fed through the real ingest.
 
-The policy is a small tanh MLP whose weights are written by hand so that it behaves like lime's
-agent (charge a low sunlit battery, desaturate wheels near their limit, drift otherwise): the
-explanations and sanity cases then have something to find. The downlink is synthetic: a
-circular-orbit day/night cycle (sunlit 60 of every 95 minutes), a battery that charges in
+The policy is lime's trained agent (``tests/data/lime_agent_numpy``). The downlink is
+synthetic: a circular-orbit day/night cycle (sunlit 60 of every 95 minutes), a battery that charges in
 sunlight and drains in umbra, wheels that creep up and are dumped, one decision per
 ``period_s``; each decision's probabilities and action are the bundle policy's own on its
 observation, as onboard.
@@ -35,45 +33,21 @@ class World:
     decisions: int
 
 
-def demo_policy(spec, action_names):
-    """The hand-built MLP (meta, arrays): see the module docstring."""
-    from schemas.bundle import LayerMeta, PolicyMeta
+#: lime's trained agent as the bundle carries it (tests/data/lime_agent_numpy/README.md).
+AGENT = Path(__file__).resolve().parents[2] / "data" / "lime_agent_numpy"
 
-    d = spec.size
-    scale = np.array([c.scale for c in spec.components])
-    bat = spec.index("battery_charge_fraction")
-    wheels = [spec.index(f"wheel_speed_fraction[{i}]") for i in range(3)]
-    sun = [spec.index(f"sun_B[{i}]") for i in range(3)]
-    rows, bias = [], []
 
-    def unit(weights: dict[int, float], b: float):
-        w = np.zeros(d)
-        for i, v in weights.items():
-            w[i] = v * scale[i]  # the weights act on raw fractions
-        rows.append(w)
-        bias.append(b)
+def lime_agent(spec, action_names):
+    """lime's trained agent (meta, arrays), checked against the mission's specs."""
+    from schemas.bundle import PolicyMeta
 
-    unit({bat: -10.0}, 2.5)  # 0: battery low (> 0 below 25 %)
-    for i in wheels:  # 1-6: |wheel| high, each sign
-        unit({i: 10.0}, -8.5)
-        unit({i: -10.0}, -8.5)
-    for i in sun:  # 7-12: sun in view along an axis
-        unit({i: 6.0}, -2.0)
-        unit({i: -6.0}, -2.0)
-    W0, b0 = np.array(rows), np.array(bias)
-    W1 = np.zeros((len(action_names), len(rows)))
-    a = {n: i for i, n in enumerate(action_names)}
-    W1[a["charge"], 0] = 5.5
-    W1[a["charge"], 7:13] = 0.8
-    W1[a["desaturate"], 1:7] = 2.2
-    W1[a["drift"], 0] = -1.0
-    b1 = np.zeros(len(action_names))
-    b1[a["charge"]], b1[a["desaturate"]], b1[a["drift"]] = 0.3, 14.0, 2.0
-    arrays = {"pi.0.weight": W0, "pi.0.bias": b0, "action.weight": W1, "action.bias": b1}
-    meta = PolicyMeta(
-        layers=(LayerMeta(weight="pi.0.weight", bias="pi.0.bias", activation="tanh"),
-                LayerMeta(weight="action.weight", bias="action.bias", activation="identity")),
-        observation_names=spec.names, action_names=tuple(action_names))
+    meta = PolicyMeta.model_validate_json((AGENT / "policy.json").read_text())
+    if tuple(meta.observation_names) != tuple(spec.names) or tuple(meta.action_names) != tuple(
+            action_names):
+        raise ValueError(f"{AGENT}: the agent's observation or actions are not lime's; "
+                         "re-export it (see the README there)")
+    with np.load(AGENT / "policy.npz") as z:
+        arrays = {k: z[k] for k in z.files}
     return meta, arrays
 
 
@@ -154,8 +128,8 @@ def decision_frame(bundle, obs, times, sunlit, layout_id: int = 7):
 
 
 def validate_light(mission, policy, out_dir: Path, backgrounds) -> dict:
-    """The validate report's sanity cases, a grid's plots and its attribution, on the demo
-    policy (no survival episodes: the world needs the report's shape, quickly)."""
+    """The validate report's sanity cases, a grid's plots and its attribution, on the agent over
+    synthetic backgrounds (no survival episodes: the world needs the report's shape, quickly)."""
     from pipeline.explain import grid as eg
     from pipeline.validation import checks, plots, report
     from pipeline.validation.sampling import InputSpace, grid_observations, sample_grid
@@ -174,7 +148,7 @@ def validate_light(mission, policy, out_dir: Path, backgrounds) -> dict:
     att = eg.grid_attribution(policy.probs, spec, names, obs, grid=grid.name, wheel_names=wheels)
     att["figure"] = eg.render(att, out_dir / f"{grid.name}_attribution.png", mission.name).name
     out = {
-        "format": report.REPORT_FORMAT, "mission": mission.name, "policy": "demo",
+        "format": report.REPORT_FORMAT, "mission": mission.name, "policy": str(AGENT),
         "sanity_cases": [checks.sanity_case(policy.probs, space, backgrounds, c, names, kinds,
                                             11 + i) for i, c in
                          enumerate(mission.validate_settings.sanity_cases)],
@@ -212,7 +186,7 @@ def build_world(root: Path, mission, *, days: float = 2.0, period_s: float = 600
     keygen(keys)
     operator_keygen(keys, OPERATOR)
     spec, actions = mission.observation_spec, mission.action_spec
-    meta, arrays = demo_policy(spec, actions.names)
+    meta, arrays = lime_agent(spec, actions.names)
     files = bundle_files(meta, arrays, spec, actions, mission.translator_config,
                          DownlinkConfig())
     files.update(update_files_for_bundle(key_dir=keys))
