@@ -245,3 +245,16 @@ def test_status_cache_serves_the_last_figures_while_weighing_new_ones():
     cache.get("c", broken, stale_wait_s=1.0)
     assert cache.get("c", broken, stale_wait_s=1.0)[0] == ["B"]
     assert "database is locked" in cache.error
+
+
+def test_a_pass_worth_of_approvals_goes_in_one_signed_file(client, ledger, tmp_path):
+    import json
+
+    page = sign_in(client).text
+    assert 'form="approve-many"' in page
+    ids = [d["id"] for d in ledger.pending(limit=3)]
+    r = client.post("/pending/approve", data={"id": [str(i) for i in ids], "csrf": csrf_of(page)})
+    assert "signed 3 approval(s)" in r.text, r.text[-2000:]
+    (upd,) = list((tmp_path / "uplink").iterdir())
+    assert len(json.loads((upd / "approvals.json").read_text())["approvals"]) == 3
+    assert all(ledger.decision(i)["review"]["approval_file"] == str(upd) for i in ids)
