@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import threading
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -23,6 +24,8 @@ from pipeline.explain.sanity import nearest_case
 PENDING_LIMIT = 50
 #: Timeline items the bundle page lists.
 TIMELINE_LIMIT = 60
+#: Explanations kept in memory (the pages show the newest recommendations).
+EXPLAINED_CACHE = 2000
 
 
 class StatusCache:
@@ -95,7 +98,7 @@ class Sources:
     validate_dir: Path | None = None
     approval_expiry_s: float = 3600.0
     trust: Any = None
-    explained: dict[int, dict[str, Any]] = field(default_factory=dict)
+    explained: OrderedDict[int, dict[str, Any]] = field(default_factory=OrderedDict)
     status: StatusCache = field(default_factory=lambda: StatusCache())
 
     @classmethod
@@ -133,10 +136,12 @@ def _vector(spec: Any, observation: dict[str, float]) -> np.ndarray | None:
 def explanation(src: Sources, decision: dict[str, Any]) -> dict[str, Any]:
     """Which operator features moved a recommendation, and the nearest sanity case.
 
-    Cached per decision id (a decision never changes once ingested).
+    Cached per decision id (a decision never changes once ingested), the most recent
+    :data:`EXPLAINED_CACHE` of them.
     """
     key = decision.get("id")
     if key is not None and key in src.explained:
+        src.explained.move_to_end(key)
         return src.explained[key]
     b = src.bundle
     x = _vector(b.observation_spec, decision.get("observation") or {})
@@ -160,6 +165,8 @@ def explanation(src: Sources, decision: dict[str, Any]) -> dict[str, Any]:
         out["nearest"] = asdict(near) if near is not None else None
     if key is not None:
         src.explained[key] = out
+        while len(src.explained) > EXPLAINED_CACHE:
+            src.explained.popitem(last=False)
     return out
 
 
