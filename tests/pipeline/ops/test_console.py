@@ -35,9 +35,17 @@ def settings_of(world, tmp_path, **kw) -> ConsoleSettings:
         validate_dir=world.validate_dir, **kw)
 
 
+@pytest.fixture(scope="module")
+def sources(world):
+    """The bundle and report, loaded once: explanations are cached across the tests."""
+    from pipeline.ops.console.views import Sources
+
+    return Sources.load(world.bundle, world.mission, world.validate_dir, 3600.0)
+
+
 @pytest.fixture
-def client(world, ledger, tmp_path):
-    app = create_app(settings_of(world, tmp_path), ledger=ledger)
+def client(world, ledger, sources, tmp_path):
+    app = create_app(settings_of(world, tmp_path), ledger=ledger, sources=sources)
     with TestClient(app, base_url="http://127.0.0.1") as c:
         yield c
 
