@@ -90,6 +90,20 @@ def create_app(settings: ConsoleSettings, ledger: Any = None,
     templates.env.filters["dur"] = _fmt_s
     templates.env.filters["mtime"] = _fmt_t
     app.state.settings, app.state.ledger, app.state.sources = settings, ledger, src
+    throttle = auth.SignInThrottle()
+
+    def check_password(name: str, password: str) -> str | None:
+        """None when the operator may sign in, else what the page says."""
+        wait = throttle.wait_s(name)
+        if wait > 0:
+            log.warning("sign-in of %r refused: too many wrong passwords", name)
+            return f"too many wrong passwords for {name!r}; try again in {wait / 60:.0f} min"
+        if not auth.verify_password(ledger.operator_hash(name), password):
+            throttle.failed(name)
+            log.warning("sign-in refused for %r", name)
+            return "wrong operator name or password"
+        throttle.succeeded(name)
+        return None
     if src.trust is not None:  # weigh the criteria once before the first page asks
         threading.Thread(target=views.actions, args=(src, ledger), daemon=True).start()
 
@@ -153,9 +167,9 @@ def create_app(settings: ConsoleSettings, ledger: Any = None,
     async def login(request: Request):
         form = await form_checked(request)
         name, password = str(form.get("operator", "")), str(form.get("password", ""))
-        if not auth.verify_password(ledger.operator_hash(name), password):
-            log.warning("sign-in refused for %r", name)
-            return page(request, "login.html", error="wrong operator name or password")
+        refused = check_password(name, password)
+        if refused is not None:
+            return page(request, "login.html", error=refused)
         request.session.clear()  # a fresh session (and CSRF token) per sign-in
         request.session["operator"] = name
         return RedirectResponse("/pending", status_code=303)
@@ -242,8 +256,9 @@ def create_app(settings: ConsoleSettings, ledger: Any = None,
             raise _RefusedError(415, "send JSON: {\"operator\": ..., \"password\": ...}")
         body = await request.json()
         name, password = str(body.get("operator", "")), str(body.get("password", ""))
-        if not auth.verify_password(ledger.operator_hash(name), password):
-            raise _RefusedError(401, "wrong operator name or password")
+        refused = check_password(name, password)
+        if refused is not None:
+            raise _RefusedError(401, refused)
         request.session.clear()
         request.session["operator"] = name
         return {"operator": name, "csrf": csrf.token(request.session)}

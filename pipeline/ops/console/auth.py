@@ -3,12 +3,13 @@
 Passwords are hashed with argon2-cffi's :class:`~argon2.PasswordHasher` (argon2id, its default
 parameters); only the hash is stored (the ledger's ``operators`` table). A sign-in with an
 unknown name costs the same hash verification as a wrong password, so the answer does not tell
-which names exist.
+which names exist; :class:`SignInThrottle` makes a name wait after repeated wrong passwords.
 """
 
 from __future__ import annotations
 
 import re
+import time
 
 from argon2 import PasswordHasher
 from argon2.exceptions import InvalidHashError, VerificationError, VerifyMismatchError
@@ -52,3 +53,33 @@ def verify_password(stored_hash: str | None, password: str) -> bool:
         return _hasher.verify(stored_hash or _DUMMY, password) and stored_hash is not None
     except (VerifyMismatchError, VerificationError, InvalidHashError):
         return False
+
+
+class SignInThrottle:
+    """Refuses sign-ins for a name after ``max_failures`` wrong passwords within ``window_s``
+    (in memory, per console process): guessing costs a wait, not only argon2's time.
+
+    Args:
+        max_failures: Wrong passwords allowed within the window.
+        window_s: [s] How far back failures count.
+    """
+
+    def __init__(self, max_failures: int = 5, window_s: float = 900.0):
+        self.max_failures = max_failures
+        self.window_s = window_s
+        self._failures: dict[str, list[float]] = {}
+
+    def wait_s(self, name: str, now: float | None = None) -> float:
+        """[s] How long ``name`` must wait before trying again (0: may try now)."""
+        now = time.monotonic() if now is None else now
+        recent = [t for t in self._failures.get(name, []) if now - t < self.window_s]
+        self._failures[name] = recent
+        if len(recent) < self.max_failures:
+            return 0.0
+        return self.window_s - (now - recent[-self.max_failures])
+
+    def failed(self, name: str, now: float | None = None) -> None:
+        self._failures.setdefault(name, []).append(time.monotonic() if now is None else now)
+
+    def succeeded(self, name: str) -> None:
+        self._failures.pop(name, None)

@@ -266,3 +266,18 @@ def test_a_pass_worth_of_approvals_goes_in_one_signed_file(client, ledger, tmp_p
     (upd,) = list((tmp_path / "uplink").iterdir())
     assert len(json.loads((upd / "approvals.json").read_text())["approvals"]) == 3
     assert all(ledger.decision(i)["review"]["approval_file"] == str(upd) for i in ids)
+
+
+def test_repeated_wrong_passwords_make_the_name_wait(client):
+    from pipeline.ops.console.auth import SignInThrottle
+
+    for _ in range(5):
+        assert "wrong operator name or password" in sign_in(client, password="guess guess").text
+    r = sign_in(client)  # the right password, too late
+    assert "too many wrong passwords for" in r.text and "try again in 15 min" in r.text
+    assert client.get("/pending", follow_redirects=False).status_code == 303
+    t = SignInThrottle(max_failures=2, window_s=60.0)
+    t.failed("bo", now=0.0)
+    t.failed("bo", now=10.0)
+    assert t.wait_s("bo", now=20.0) == pytest.approx(40.0)
+    assert t.wait_s("bo", now=61.0) == 0.0  # the first failure left the window
