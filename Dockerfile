@@ -11,16 +11,20 @@
 # Cross-build for the satellite's ARM computer with buildx and QEMU:
 #   docker buildx build --platform linux/arm64 --target production -t flight:arm64 .
 ARG PYTHON_VERSION=3.11
+# Another base of the same Python (container/build.py passes an arm64 stand-in's tag).
+ARG BASE_IMAGE=python:${PYTHON_VERSION}-slim
 
 # ---------------------------------------------------------------- onboard venv (builder)
-FROM python:${PYTHON_VERSION}-slim AS builder
+FROM ${BASE_IMAGE} AS builder
 # 0: use the index (plus the wheelhouse); 1: the wheelhouse only (offline builds).
 ARG PIP_NO_INDEX=0
+# The onboard wheel set for the target's platform (container/build.py fills it).
+ARG WHEELHOUSE=container/wheels/onboard
 ENV PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_FIND_LINKS=/wheelhouse
 WORKDIR /src
 # Only the onboard packages enter this stage: the production image cannot contain ground code
 # because it never sees it. The wheelhouse holds the onboard dependency set only.
-COPY container/wheels/onboard/ /wheelhouse/
+COPY ${WHEELHOUSE}/ /wheelhouse/
 COPY pyproject.toml README.md ./
 COPY schemas/ schemas/
 COPY flight_bundle/ flight_bundle/
@@ -35,7 +39,7 @@ RUN python -m venv /opt/venv \
     && mkdir -p /skel/bundle /skel/exchange /skel/outbox
 
 # ---------------------------------------------------------------- production (onboard)
-FROM python:${PYTHON_VERSION}-slim AS production
+FROM ${BASE_IMAGE} AS production
 ARG APP_UID=10001
 ARG VERSION=unknown
 ARG REVISION=unknown
@@ -59,7 +63,7 @@ ENTRYPOINT ["flight-bundle", "serve"]
 CMD ["/bundle", "--telemetry", "udp:0.0.0.0:5005", "--exchange", "/exchange", "--outbox", "/outbox"]
 
 # ---------------------------------------------------------------- ground (pipeline)
-FROM python:${PYTHON_VERSION}-slim AS ground
+FROM ${BASE_IMAGE} AS ground
 ARG PIP_NO_INDEX=0
 # A CPU-only torch keeps this image a few hundred MB instead of several GB: point
 # TORCH_INDEX_URL at PyTorch's CPU wheel index when building online on x86_64 (offline, the

@@ -7,7 +7,7 @@ BIN := $(VENV)/bin
 MISSION ?= missions/lime.yaml
 RUN_ARGS ?=
 
-.PHONY: install install-dev run test test-fast lint bench clean
+.PHONY: install install-dev run test test-fast lint bench clean image
 
 # `make run` needs the ground side only; `make test` adds the tools and the optional engines
 # (Ray, Basilisk) so their tests run instead of skipping.
@@ -37,6 +37,11 @@ test: install-dev
 
 test-fast: install-dev
 	$(BIN)/python -m pytest -q -m "not slow"
+
+# The onboard and ground images, built offline from wheels the host downloads; a stand-in base
+# from debootstrap when no registry has python:3.11-slim (docs/container.md).
+image: install
+	$(BIN)/python container/build.py
 
 bench: install-dev
 	for b in benchmarks/*.py; do $(BIN)/python $$b || exit 1; done

@@ -41,6 +41,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 WHEELS = ROOT / "container" / "wheels"
 BASE_TAG = "python:3.11-slim"
+#: The stand-in base per platform (one tag holds one architecture in Docker's image store).
+BASE_TAGS = {"linux/amd64": BASE_TAG, "linux/arm64": "local/python-arm64:3.11-slim"}
 SUITE = "bookworm"  # Debian 12 ships Python 3.11, as the official base does
 #: Image names per Dockerfile target; the tag is the project version.
 IMAGES = {"production": "cubesat-flight", "ground": "cubesat-ground"}
@@ -167,7 +169,7 @@ def _apt_sources(suite: str) -> str:
     return "".join(f"deb {line} main\n" for line in lines)
 
 
-def ensure_base(docker: str, mode: str = "auto", log=print) -> str:
+def ensure_base(docker: str, mode: str = "auto", log=print, platform: str = "linux/amd64") -> str:
     """Make sure ``python:3.11-slim`` exists locally; return where it came from.
 
     ``mode``: ``official`` pulls it (fails without a registry), ``debootstrap`` builds the
@@ -177,9 +179,12 @@ def ensure_base(docker: str, mode: str = "auto", log=print) -> str:
         BuildError: the pull (``official``) or the stand-in's build failed.
     """
     recipe = _recipe_hash()
-    if image_exists(docker, BASE_TAG) and mode != "debootstrap":
+    tag = BASE_TAGS[platform]
+    if platform != "linux/amd64":
+        mode = "debootstrap" if mode == "auto" and not image_exists(docker, tag) else mode
+    if image_exists(docker, tag) and mode != "debootstrap":
         label = _run([docker, "image", "inspect", "--format",
-                      f'{{{{index .Config.Labels "{RECIPE_LABEL}"}}}}', BASE_TAG],
+                      f'{{{{index .Config.Labels "{RECIPE_LABEL}"}}}}', tag],
                      "inspecting the base").stdout.strip()
         if label in ("", "<no value>"):
             return "present (not built here)"
@@ -194,26 +199,35 @@ def ensure_base(docker: str, mode: str = "auto", log=print) -> str:
             if mode == "official":
                 raise
             log(f"no registry ({str(exc).splitlines()[-1][:160]}): building a stand-in base")
-    _build_stand_in(docker, recipe, log)
+    _build_stand_in(docker, recipe, log, platform)
     return "stand-in, built"
 
 
-def _build_stand_in(docker: str, recipe: str, log) -> None:
+def _build_stand_in(docker: str, recipe: str, log, platform: str = "linux/amd64") -> None:
     if shutil.which("debootstrap") is None:
         raise BuildError(f"no {BASE_TAG} image and no debootstrap to make one "
                          "(apt-get install debootstrap)")
     with tempfile.TemporaryDirectory(prefix="base-rootfs-") as tmp:
         rootfs = Path(tmp) / "rootfs"
         t0 = time.monotonic()
-        _run(["debootstrap", "--variant=minbase", SUITE, str(rootfs), _apt_site(SUITE)],
-             "debootstrap of the base", timeout=1800)
+        arch = platform.split("/")[1]
+        if platform == "linux/amd64":
+            _run(["debootstrap", "--variant=minbase", SUITE, str(rootfs), _apt_site(SUITE)],
+                 "debootstrap of the base", timeout=1800)
+        else:  # foreign: the second stage runs under QEMU user emulation (binfmt)
+            _run(["debootstrap", "--variant=minbase", "--foreign", f"--arch={arch}", SUITE,
+                  str(rootfs), _apt_site(SUITE)], f"debootstrap of the {arch} base",
+                 timeout=3600)
+            _run(["chroot", str(rootfs), "/debootstrap/debootstrap", "--second-stage"],
+                 f"the {arch} base's second stage (needs a qemu binfmt handler)", timeout=7200,
+                 env={**os.environ, "PATH": "/usr/sbin:/usr/bin:/sbin:/bin"})
         log(f"debootstrap {SUITE}: {time.monotonic() - t0:.0f} s")
         (rootfs / "etc/apt/sources.list").write_text(_apt_sources(SUITE))
         script = ("set -e; export DEBIAN_FRONTEND=noninteractive; apt-get update -q; "
                   "apt-get -y -q upgrade; apt-get install -y -q --no-install-recommends "
                   f"{' '.join(BASE_PACKAGES)}; apt-get clean")
         _run(["chroot", str(rootfs), "sh", "-c", script], "installing Python in the base",
-             timeout=1800, env={**os.environ, "PATH": "/usr/sbin:/usr/bin:/sbin:/bin"})
+             timeout=7200, env={**os.environ, "PATH": "/usr/sbin:/usr/bin:/sbin:/bin"})
         for junk in ("var/lib/apt/lists", "var/log/apt", "var/cache/apt"):
             for p in (rootfs / junk).glob("*"):
                 if p.is_file():
@@ -227,12 +241,13 @@ def _build_stand_in(docker: str, recipe: str, log) -> None:
                    "ENV LANG=C.UTF-8", 'CMD ["python3"]', f"LABEL {RECIPE_LABEL}={recipe}",
                    f'LABEL org.opencontainers.image.description="stand-in for {BASE_TAG}, '
                    f'debootstrap {SUITE}"']
-        cmd = [docker, "import"] + [a for c in changes for a in ("--change", c)] + ["-", BASE_TAG]
+        cmd = [docker, "import"] + ([] if platform == "linux/amd64" else [f"--platform={platform}"])
+        cmd += [a for c in changes for a in ("--change", c)] + ["-", BASE_TAGS[platform]]
         result = subprocess.run(cmd, stdin=tar.stdout, capture_output=True, text=True)
         tar.stdout.close()
         if tar.wait() != 0 or result.returncode != 0:
             raise BuildError(f"importing the base: {' '.join(cmd)}: {result.stderr.strip()}")
-        log(f"stand-in {BASE_TAG} imported: {time.monotonic() - t0:.0f} s")
+        log(f"stand-in {BASE_TAGS[platform]} imported: {time.monotonic() - t0:.0f} s")
 
 
 def project_version() -> str:
@@ -322,12 +337,13 @@ def build_image(docker: str, target: str, platform: str = "linux/amd64", log=pri
         BuildError: the build failed (with the tail of its output).
     """
     wheel_set = "onboard" if target == "production" else "ground"
-    download_wheels(wheel_set, platform, log=log)
+    wheels = download_wheels(wheel_set, platform, log=log)
     refs = tags(target, platform)
     cmd = [docker, "build", "--network=none", "--target", target, "--build-arg", "PIP_NO_INDEX=1",
            "--build-arg", f"VERSION={project_version()}", "--build-arg", f"REVISION={revision()}"]
     if platform != "linux/amd64":
-        cmd += ["--platform", platform]
+        cmd += ["--platform", platform, "--build-arg", f"BASE_IMAGE={BASE_TAGS[platform]}",
+                "--build-arg", f"WHEELHOUSE={wheels.relative_to(ROOT)}"]
     cmd += [a for r in refs for a in ("-t", r)] + [str(ROOT)]
     t0 = time.monotonic()
     _run(cmd, f"building the {target} image", timeout=3600,
@@ -341,7 +357,7 @@ def build(targets: list[str], base: str = "auto", platform: str = "linux/amd64",
     """Engine, base, wheels, images: the whole of ``make image``. Returns target -> tag."""
     engine = start_engine()
     log(f"engine: {'started dockerd, pid ' + str(engine.process.pid) if engine.process else 'running'}")
-    log(f"base {BASE_TAG}: {ensure_base(engine.docker, base, log=log)}")
+    log(f"base {BASE_TAGS[platform]}: {ensure_base(engine.docker, base, log, platform)}")
     return {t: build_image(engine.docker, t, platform, log=log) for t in targets}
 
 

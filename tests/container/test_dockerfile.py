@@ -19,17 +19,23 @@ GROUND_PACKAGES = {"twin", "pipeline", "missions", "tests"}
 
 
 def stage_sources(stage: str, text: str | None = None) -> list[str]:
-    """The build-context paths a stage ``COPY``s or bind-mounts, in order."""
+    """The build-context paths a stage ``COPY``s or bind-mounts, in order (its ``ARG``
+    defaults substituted)."""
     sources: list[str] = []
     current = None
+    args: dict[str, str] = {}
     for raw in (text if text is not None else DOCKERFILE.read_text()).splitlines():
         line = raw.strip()
         start = re.match(r"FROM\s+\S+\s+AS\s+(\S+)", line, re.IGNORECASE)
         if start:
-            current = start.group(1)
+            current, args = start.group(1), {}
             continue
         if current != stage:
             continue
+        arg = re.match(r"ARG\s+(\w+)=(\S+)", line)
+        if arg:
+            args[arg.group(1)] = arg.group(2)
+        line = re.sub(r"\$\{(\w+)\}", lambda m, a=args: a.get(m.group(1), m.group(0)), line)
         if line.upper().startswith("COPY ") and "--from" not in line:
             sources.extend(p.rstrip("/") for p in line.split()[1:-1] if not p.startswith("--"))
         sources.extend(re.findall(r"--mount=type=bind,source=([^,\s]+)", line))
