@@ -41,12 +41,6 @@ RUN python -m venv /opt/venv \
 # ---------------------------------------------------------------- production (onboard)
 FROM ${BASE_IMAGE} AS production
 ARG APP_UID=10001
-ARG VERSION=unknown
-ARG REVISION=unknown
-LABEL org.opencontainers.image.title="cubesat-rl-pipeline flight runtime" \
-      org.opencontainers.image.version="${VERSION}" \
-      org.opencontainers.image.revision="${REVISION}" \
-      org.opencontainers.image.description="flight-bundle serve: the onboard runtime of a flight bundle"
 ENV PATH=/opt/venv/bin:$PATH PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 \
     FLIGHT_BUNDLE_HEARTBEAT=/tmp/flight-bundle.heartbeat
 COPY --from=builder /opt/venv /opt/venv
@@ -61,6 +55,13 @@ HEALTHCHECK --interval=60s --timeout=10s --start-period=30s --retries=3 \
     CMD ["flight-bundle", "health", "--max-age", "300"]
 ENTRYPOINT ["flight-bundle", "serve"]
 CMD ["/bundle", "--telemetry", "udp:0.0.0.0:5005", "--exchange", "/exchange", "--outbox", "/outbox"]
+# The project version and git revision, last: a new commit relabels without rebuilding a layer.
+ARG VERSION=unknown
+ARG REVISION=unknown
+LABEL org.opencontainers.image.title="cubesat-rl-pipeline flight runtime" \
+      org.opencontainers.image.version="${VERSION}" \
+      org.opencontainers.image.revision="${REVISION}" \
+      org.opencontainers.image.description="flight-bundle serve: the onboard runtime of a flight bundle"
 
 # ---------------------------------------------------------------- ground (pipeline)
 FROM ${BASE_IMAGE} AS ground
@@ -69,11 +70,6 @@ ARG PIP_NO_INDEX=0
 # TORCH_INDEX_URL at PyTorch's CPU wheel index when building online on x86_64 (offline, the
 # wheelhouse holds the CPU wheel).
 ARG TORCH_INDEX_URL=
-ARG VERSION=unknown
-ARG REVISION=unknown
-LABEL org.opencontainers.image.title="cubesat-rl-pipeline ground pipeline" \
-      org.opencontainers.image.version="${VERSION}" \
-      org.opencontainers.image.revision="${REVISION}"
 ENV PATH=/opt/venv/bin:$PATH PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_FIND_LINKS=/wheelhouse MPLBACKEND=Agg
 WORKDIR /work
@@ -95,3 +91,8 @@ RUN --mount=type=bind,source=container/wheels/ground,target=/wheelhouse \
 USER 10001:10001
 ENTRYPOINT ["pipeline"]
 CMD ["--help"]
+ARG VERSION=unknown
+ARG REVISION=unknown
+LABEL org.opencontainers.image.title="cubesat-rl-pipeline ground pipeline" \
+      org.opencontainers.image.version="${VERSION}" \
+      org.opencontainers.image.revision="${REVISION}"

@@ -37,8 +37,9 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+# this script's own folder first on the path would shadow the ``container`` package
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != ROOT / "benchmarks"]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from container import build  # noqa: E402
 from tests.container.harness import RUN_FLAGS, own  # noqa: E402
@@ -90,9 +91,13 @@ def sizes(docker: str, image: str, ground: str | None) -> None:
 
 
 def make_bundle(tmp: Path, n_records: int):
-    from onboard import build as make  # the same bundle and telemetry as benchmarks/onboard.py
+    import importlib.util
 
-    mission, built, telemetry, n = make(tmp, n_records)
+    # the same bundle and telemetry as benchmarks/onboard.py
+    spec = importlib.util.spec_from_file_location("onboard_bench", ROOT / "benchmarks/onboard.py")
+    onboard = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(onboard)
+    mission, built, telemetry, n = onboard.build(tmp, n_records)
     return mission, built, telemetry, n
 
 
