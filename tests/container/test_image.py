@@ -163,11 +163,15 @@ def test_signed_update_applied_and_a_forged_one_refused(agent, site):
     assert update_state(ex)["versions"]["policy"] == 2  # the forgery consumed nothing
 
 
-@pytest.mark.parametrize("point,expect", [("slot", None), ("commit", 2)])
+@pytest.mark.parametrize("point,expect", [("slot", {None}), ("commit", {2}),
+                                          ("docker-kill", {None, 2})])
 def test_killed_during_a_swap_restarts_on_old_or_new_never_a_mix(agent, site, point, expect):
-    """The serve process killed (SIGKILL) right after the slot is written (before the commit)
-    or right after the commit: the container dies; a new container on the same mounts runs the
-    old or the new policy whole, and the outbox loses no more than the declared bound."""
+    """Killed during a swap: the serve process SIGKILLed right after the slot is written (before
+    the commit) or right after the commit (``FLIGHT_BUNDLE_UPDATE_FAULT``), or the container
+    ``docker kill``ed from the host as soon as the slot copy starts (either side of the
+    commit). A new container on the same mounts restarts on the old or the new policy whole,
+    takes an uncommitted update again, acknowledges it once, and the outbox loses no more than
+    the declared bound."""
     from flight_bundle.bundle import load_bundle
     from flight_bundle.inference import NumpyPolicy
     from flight_bundle.translator import Translator
@@ -175,23 +179,27 @@ def test_killed_during_a_swap_restarts_on_old_or_new_never_a_mix(agent, site, po
     from schemas.bundle import PolicyMeta
 
     ex, outbox = site["exchange"], site["outbox"]
-    agent.run(env={"FLIGHT_BUNDLE_UPDATE_FAULT": point})
+    agent.run(env={} if point == "docker-kill" else {"FLIGHT_BUNDLE_UPDATE_FAULT": point})
     agent.pump(3, record)
     upd = _policy_update(site, "p2", 2, seed=2)
     _drop(upd, ex)
-    agent.wait_for(lambda: not agent.state().get("Running"), "the kill at " + point,
-                   pump=lambda: agent.pump(1, record))
+    if point == "docker-kill":
+        state = ex / ".state"
+        agent.wait_for(lambda: any((state / d).is_dir() and any((state / d).iterdir())
+                                   for d in ("staging", "slots")), "the swap to start",
+                       pump=lambda: agent.pump(1, record))
+        agent.kill()
+    else:
+        agent.wait_for(lambda: not agent.state().get("Running"), "the kill at " + point,
+                       pump=lambda: agent.pump(1, record))
     assert agent.state()["ExitCode"] == 128 + signal.SIGKILL
     journal = read_journal(outbox / JOURNAL_FILE)
     assert journal is not None and journal.rows  # the open window's write-ahead
     queued, t_kill = len(journal.rows), agent.t
     agent.run()  # the restart: the same mounts, no fault
-    agent.pump(1, record)
-    agent.wait_for(lambda: update_state(ex).get("active", {}).get("policy") if expect else True,
-                   "the state after the restart")
-    if expect is None:  # nothing was committed: the update is taken again, whole
-        agent.wait_for(lambda: (update_state(ex).get("active") or {}).get("policy"),
-                       "re-acceptance", pump=lambda: agent.pump(1, record))
+    # uncommitted: the update is taken again, whole; committed: it is in force from the start
+    agent.wait_for(lambda: (update_state(ex).get("active") or {}).get("policy"),
+                   "the update in force", pump=lambda: agent.pump(1, record))
     before = agent.t
     agent.pump(4, record)
     assert agent.stop() < 10
@@ -199,6 +207,13 @@ def test_killed_during_a_swap_restarts_on_old_or_new_never_a_mix(agent, site, po
     assert d.lost_rows().get("crash", 0) <= 1, d.losses  # the declared bound: one row
     # every row the killed process had queued went down after the restart
     assert d.decisions.filter(d.decisions["time [s]"] <= t_kill).height == queued
+    events = list(zip(d.events["kind"].to_list(), map(json.loads, d.events["detail"].to_list()),
+                      strict=True))
+    restored = [json.loads(x["active"]) for k, x in events if k == "update_restored"]
+    assert len(restored) == 2 and restored[0] == {}, restored  # the first start, the restart
+    assert restored[1].get("policy") in expect, restored[1]
+    assert [x["version"] for k, x in events if k == "update_accepted"] == [2], events
+    assert not [k for k, _ in events if k in ("update_rejected", "update_error")], events
     bundle = load_bundle(site["bundle"])
     meta = PolicyMeta.model_validate_json((upd / "policy.json").read_bytes())
     with np.load(upd / "policy.npz") as z:
