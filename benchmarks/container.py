@@ -262,7 +262,6 @@ def main() -> None:
                 arm64(docker, tmp, telemetry, built.directory)
                 return
             ground = None if args.no_ground else build.build_image(docker, "ground", log=print)
-            sizes(docker, image, ground)
             inside, outside = [], []
             for _ in range(args.rounds):  # alternating, so both see the same machine load
                 outside.append(replay_outside(built.directory, telemetry, tmp))
@@ -284,6 +283,7 @@ def main() -> None:
                      for _ in range(args.rounds)]
             print(f"start-up, docker run to the first recommendation: median "
                   f"{statistics.median(times):.2f} s ({', '.join(f'{x:.2f}' for x in times)})")
+            sizes(docker, image, ground)  # last: compressing takes the longest
     finally:
         engine.stop()
 

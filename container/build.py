@@ -138,10 +138,11 @@ def start_engine(log_dir: Path | None = None, wait_s: float = 60.0) -> Engine:
         if process.poll() is not None:
             break
         time.sleep(0.5)
+    code = process.poll()
     engine.stop()
     tail = "\n".join(log.read_text(errors="replace").splitlines()[-20:])
-    raise BuildError(f"dockerd did not start within {wait_s:.0f} s (exit {process.poll()}); "
-                     f"its log {log}:\n{tail}")
+    what = f"dockerd exited {code}" if code is not None else f"no answer within {wait_s:.0f} s"
+    raise BuildError(f"the Docker engine did not start ({what}); {log}: {tail}")
 
 
 def image_exists(docker: str, ref: str) -> bool:

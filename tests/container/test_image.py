@@ -164,7 +164,8 @@ def test_signed_update_applied_and_a_forged_one_refused(agent, site):
 
 
 @pytest.mark.parametrize("point,expect", [("slot", {None}), ("commit", {2}),
-                                          ("docker-kill", {None, 2})])
+                                          ("docker-kill", {None, 2})],
+                         ids=["slot", "commit", "docker-kill"])
 def test_killed_during_a_swap_restarts_on_old_or_new_never_a_mix(agent, site, point, expect):
     """Killed during a swap: the serve process SIGKILLed right after the slot is written (before
     the commit) or right after the commit (``FLIGHT_BUNDLE_UPDATE_FAULT``), or the container
