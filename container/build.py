@@ -209,46 +209,58 @@ def _build_stand_in(docker: str, recipe: str, log, platform: str = "linux/amd64"
         raise BuildError(f"no {BASE_TAG} image and no debootstrap to make one "
                          "(apt-get install debootstrap)")
     with tempfile.TemporaryDirectory(prefix="base-rootfs-") as tmp:
-        rootfs = Path(tmp) / "rootfs"
-        t0 = time.monotonic()
-        arch = platform.split("/")[1]
-        if platform == "linux/amd64":
-            _run(["debootstrap", "--variant=minbase", SUITE, str(rootfs), _apt_site(SUITE)],
-                 "debootstrap of the base", timeout=1800)
-        else:  # foreign: the second stage runs under QEMU user emulation (binfmt)
-            _run(["debootstrap", "--variant=minbase", "--foreign", f"--arch={arch}", SUITE,
-                  str(rootfs), _apt_site(SUITE)], f"debootstrap of the {arch} base",
-                 timeout=3600)
-            _run(["chroot", str(rootfs), "/debootstrap/debootstrap", "--second-stage"],
-                 f"the {arch} base's second stage (needs a qemu binfmt handler)", timeout=7200,
-                 env={**os.environ, "PATH": "/usr/sbin:/usr/bin:/sbin:/bin"})
-        log(f"debootstrap {SUITE}: {time.monotonic() - t0:.0f} s")
-        (rootfs / "etc/apt/sources.list").write_text(_apt_sources(SUITE))
-        script = ("set -e; export DEBIAN_FRONTEND=noninteractive; apt-get update -q; "
-                  "apt-get -y -q upgrade; apt-get install -y -q --no-install-recommends "
-                  f"{' '.join(BASE_PACKAGES)}; apt-get clean")
-        _run(["chroot", str(rootfs), "sh", "-c", script], "installing Python in the base",
-             timeout=7200, env={**os.environ, "PATH": "/usr/sbin:/usr/bin:/sbin:/bin"})
-        for junk in ("var/lib/apt/lists", "var/log/apt", "var/cache/apt"):
-            for p in (rootfs / junk).glob("*"):
-                if p.is_file():
-                    p.unlink()
-        for p in (rootfs / "var/cache/debconf").glob("*-old"):
-            p.unlink()
-        log(f"base packages: {time.monotonic() - t0:.0f} s")
-        tar = subprocess.Popen(["tar", "--numeric-owner", "-C", str(rootfs), "-c", "."],
-                               stdout=subprocess.PIPE)
-        changes = ["ENV PATH=/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin",
-                   "ENV LANG=C.UTF-8", 'CMD ["python3"]', f"LABEL {RECIPE_LABEL}={recipe}",
-                   f'LABEL org.opencontainers.image.description="stand-in for {BASE_TAG}, '
-                   f'debootstrap {SUITE}"']
-        cmd = [docker, "import"] + ([] if platform == "linux/amd64" else [f"--platform={platform}"])
-        cmd += [a for c in changes for a in ("--change", c)] + ["-", BASE_TAGS[platform]]
-        result = subprocess.run(cmd, stdin=tar.stdout, capture_output=True, text=True)
-        tar.stdout.close()
-        if tar.wait() != 0 or result.returncode != 0:
-            raise BuildError(f"importing the base: {' '.join(cmd)}: {result.stderr.strip()}")
-        log(f"stand-in {BASE_TAGS[platform]} imported: {time.monotonic() - t0:.0f} s")
+        try:
+            _stand_in_rootfs(docker, recipe, log, platform, Path(tmp) / "rootfs")
+        finally:  # debootstrap mounts proc and sys in the target; never delete through them
+            _unmount_under(Path(tmp))
+
+
+def _unmount_under(path: Path) -> None:
+    mounts = [line.split()[1] for line in Path("/proc/mounts").read_text().splitlines()]
+    for point in sorted((m for m in mounts if m.startswith(str(path) + "/")), reverse=True):
+        subprocess.run(["umount", "--lazy", point], capture_output=True)
+
+
+def _stand_in_rootfs(docker: str, recipe: str, log, platform: str, rootfs: Path) -> None:
+    t0 = time.monotonic()
+    arch = platform.split("/")[1]
+    if platform == "linux/amd64":
+        _run(["debootstrap", "--variant=minbase", SUITE, str(rootfs), _apt_site(SUITE)],
+             "debootstrap of the base", timeout=1800)
+    else:  # foreign: the second stage runs under QEMU user emulation (binfmt)
+        _run(["debootstrap", "--variant=minbase", "--foreign", f"--arch={arch}", SUITE,
+              str(rootfs), _apt_site(SUITE)], f"debootstrap of the {arch} base",
+             timeout=3600)
+        _run(["chroot", str(rootfs), "/debootstrap/debootstrap", "--second-stage"],
+             f"the {arch} base's second stage (needs a qemu binfmt handler)", timeout=7200,
+             env={**os.environ, "PATH": "/usr/sbin:/usr/bin:/sbin:/bin"})
+    log(f"debootstrap {SUITE}: {time.monotonic() - t0:.0f} s")
+    (rootfs / "etc/apt/sources.list").write_text(_apt_sources(SUITE))
+    script = ("set -e; export DEBIAN_FRONTEND=noninteractive; apt-get update -q; "
+              "apt-get -y -q upgrade; apt-get install -y -q --no-install-recommends "
+              f"{' '.join(BASE_PACKAGES)}; apt-get clean")
+    _run(["chroot", str(rootfs), "sh", "-c", script], "installing Python in the base",
+         timeout=7200, env={**os.environ, "PATH": "/usr/sbin:/usr/bin:/sbin:/bin"})
+    for junk in ("var/lib/apt/lists", "var/log/apt", "var/cache/apt"):
+        for p in (rootfs / junk).glob("*"):
+            if p.is_file():
+                p.unlink()
+    for p in (rootfs / "var/cache/debconf").glob("*-old"):
+        p.unlink()
+    log(f"base packages: {time.monotonic() - t0:.0f} s")
+    tar = subprocess.Popen(["tar", "--numeric-owner", "-C", str(rootfs), "-c", "."],
+                           stdout=subprocess.PIPE)
+    changes = ["ENV PATH=/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin",
+               "ENV LANG=C.UTF-8", 'CMD ["python3"]', f"LABEL {RECIPE_LABEL}={recipe}",
+               f'LABEL org.opencontainers.image.description="stand-in for {BASE_TAG}, '
+               f'debootstrap {SUITE}"']
+    cmd = [docker, "import"] + ([] if platform == "linux/amd64" else [f"--platform={platform}"])
+    cmd += [a for c in changes for a in ("--change", c)] + ["-", BASE_TAGS[platform]]
+    result = subprocess.run(cmd, stdin=tar.stdout, capture_output=True, text=True)
+    tar.stdout.close()
+    if tar.wait() != 0 or result.returncode != 0:
+        raise BuildError(f"importing the base: {' '.join(cmd)}: {result.stderr.strip()}")
+    log(f"stand-in {BASE_TAGS[platform]} imported: {time.monotonic() - t0:.0f} s")
 
 
 def project_version() -> str:
