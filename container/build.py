@@ -260,7 +260,32 @@ def _stand_in_rootfs(docker: str, recipe: str, log, platform: str, rootfs: Path)
     tar.stdout.close()
     if tar.wait() != 0 or result.returncode != 0:
         raise BuildError(f"importing the base: {' '.join(cmd)}: {result.stderr.strip()}")
+    if platform != "linux/amd64":
+        _set_architecture(docker, BASE_TAGS[platform], platform.split("/")[1])
     log(f"stand-in {BASE_TAGS[platform]} imported: {time.monotonic() - t0:.0f} s")
+
+
+def _set_architecture(docker: str, tag: str, arch: str) -> None:
+    """Give an imported image its architecture: Docker 20.10 ignores ``docker import
+    --platform`` without an experimental daemon, and BuildKit then looks for the base in a
+    registry. The ``docker save`` archive's config is rewritten and loaded back."""
+    with tempfile.TemporaryDirectory(prefix="base-arch-") as tmp:
+        root = Path(tmp) / "x"
+        root.mkdir()
+        _run([docker, "save", "-o", str(Path(tmp) / "in.tar"), tag], "saving the base")
+        _run(["tar", "-xf", str(Path(tmp) / "in.tar"), "-C", str(root)], "unpacking the base")
+        manifest = json.loads((root / "manifest.json").read_text())
+        old = root / manifest[0]["Config"]
+        config = json.loads(old.read_text())
+        config["architecture"] = arch
+        data = json.dumps(config).encode()
+        name = hashlib.sha256(data).hexdigest() + ".json"
+        old.unlink()
+        (root / name).write_bytes(data)
+        manifest[0]["Config"] = name
+        (root / "manifest.json").write_text(json.dumps(manifest))
+        _run(["tar", "-cf", str(Path(tmp) / "out.tar"), "-C", str(root), "."], "packing the base")
+        _run([docker, "load", "-i", str(Path(tmp) / "out.tar")], "loading the base")
 
 
 def project_version() -> str:
