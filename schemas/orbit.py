@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from datetime import UTC, datetime, timedelta
+from typing import Literal
 
 from pydantic import Field, field_validator, model_validator
 
@@ -32,7 +33,12 @@ class Orbit(Frozen):
         raan: [rad] Right ascension of the ascending node.
         arg_perigee: [rad] Argument of perigee.
         true_anomaly: [rad] True anomaly at epoch.
-        tle: Two-line element set; replaces the elements above when given.
+        elements: What the elements above are: ``osculating`` (the default: the instantaneous
+            orbit at the epoch, as a numerical propagator such as Basilisk reads them) or
+            ``mean`` (Brouwer's mean elements, J2 short-period terms averaged out). Every engine
+            starts from the same osculating state either way.
+        tle: Two-line element set; replaces the elements above when given (its state is SGP4's
+            at the TLE's epoch, so ``elements`` does not apply).
         min_altitude: [m] Below this altitude the episode fails.
         j2: Include the J2 perturbation.
     """
@@ -45,6 +51,7 @@ class Orbit(Frozen):
     raan: Q("angle") = 0.0  # type: ignore[valid-type]
     arg_perigee: Q("angle") = 0.0  # type: ignore[valid-type]
     true_anomaly: Q("angle") = 0.0  # type: ignore[valid-type]
+    elements: Literal["osculating", "mean"] | None = None
     tle: tuple[str, str] | None = None
     min_altitude: Q("length", positive=True) = 200e3  # type: ignore[valid-type]
     j2: bool = True
@@ -72,6 +79,11 @@ class Orbit(Frozen):
             raise ValueError("Keplerian elements need an epoch, e.g. epoch: \"2021-03-20T12:00:00Z\"")
         if self.tle is not None and self.epoch is not None:
             raise ValueError("a TLE carries its own epoch; remove orbit.epoch")
+        if self.tle is not None and self.elements is not None:
+            raise ValueError(
+                "a TLE's elements are SGP4's own (its state comes from SGP4 at the TLE's epoch); "
+                "remove orbit.elements"
+            )
         if self.tle is None and self.perigee_altitude_m <= self.min_altitude:
             raise ValueError(
                 f"perigee altitude {self.perigee_altitude_m / 1e3:.1f} km is below min_altitude "
@@ -80,8 +92,9 @@ class Orbit(Frozen):
         return self
 
     @property
-    def elements(self) -> dict[str, float]:
-        """Keplerian elements in SI: a [m], e, i, raan, argp, nu [rad], and epoch."""
+    def keplerian(self) -> dict[str, float]:
+        """Keplerian elements as the file gives them, in SI: a [m], e, i, raan, argp, nu [rad]
+        (a TLE's are its mean elements; the twin's start state is ``twin.physics.orbit``'s)."""
         if self.tle is not None:
             return parse_tle(self.tle)
         a = self.semi_major_axis if self.semi_major_axis is not None else R_EARTH + self.altitude
@@ -95,6 +108,14 @@ class Orbit(Frozen):
         }
 
     @property
+    def element_kind(self) -> Literal["osculating", "mean", "tle"]:
+        """How the twin reads the elements: ``tle`` (SGP4), else ``elements`` (default
+        ``osculating``)."""
+        if self.tle is not None:
+            return "tle"
+        return self.elements or "osculating"
+
+    @property
     def epoch_utc(self) -> datetime:
         """Epoch of the elements (the TLE's own epoch when a TLE is given)."""
         if self.tle is not None:
@@ -106,13 +127,13 @@ class Orbit(Frozen):
     @property
     def perigee_altitude_m(self) -> float:
         """[m] Perigee altitude above the equatorial radius."""
-        el = self.elements
+        el = self.keplerian
         return el["a"] * (1 - el["e"]) - R_EARTH
 
     @property
     def period_s(self) -> float:
         """[s] Two-body orbital period."""
-        return 2 * math.pi * math.sqrt(self.elements["a"] ** 3 / MU_EARTH)
+        return 2 * math.pi * math.sqrt(self.keplerian["a"] ** 3 / MU_EARTH)
 
 
 def _tle_checksum(line: str) -> int:

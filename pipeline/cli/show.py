@@ -63,10 +63,10 @@ def _derived(config: MissionConfig):
     import math
 
     orbit = config.orbit
-    el = orbit.elements
+    el = orbit.keplerian
     yield "(derived) orbit.epoch_utc", orbit.epoch_utc.isoformat()
     yield (
-        "(derived) orbit.elements",
+        "(derived) orbit.keplerian",
         f"a={el['a']:.1f} m, e={el['e']:.5f}, i={math.degrees(el['i']):.3f} deg, "
         f"raan={math.degrees(el['raan']):.3f} deg, argp={math.degrees(el['argp']):.3f} deg, "
         f"nu={math.degrees(el['nu']):.3f} deg",

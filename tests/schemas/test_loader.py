@@ -15,7 +15,7 @@ def test_lime_is_in_si(lime, lime_path):
     wh = float(re.search(r'capacity: "([\d.]+) W\*h"', lime_path.read_text()).group(1))
     assert lime.battery.capacity == pytest.approx(wh * 3600)  # 1 W*h = 3600 J
     assert lime.reaction_wheels[0].max_speed == pytest.approx(6000 * 2 * math.pi / 60)
-    assert lime.orbit.elements["a"] == pytest.approx(6378136.6 + 500e3)
+    assert lime.orbit.keplerian["a"] == pytest.approx(6378136.6 + 500e3)
     assert lime.orbit.inclination == pytest.approx(math.radians(51.6))
     # The base file's control gains arrive through the defaults list.
     assert lime.control.max_slew_rate == pytest.approx(math.radians(1))
@@ -123,6 +123,6 @@ def test_tle_orbit(tmp_path):
     m = load_mission(MISSIONS / "sixu.yaml")
     assert m.orbit.epoch_utc.year == 2021
     # 15.489 rev/day -> a = (mu / n^2)^(1/3), about 6797 km (ISS-like)
-    assert m.orbit.elements["a"] == pytest.approx(6797e3, rel=2e-3)
+    assert m.orbit.keplerian["a"] == pytest.approx(6797e3, rel=2e-3)
     assert m.orbit.inclination == 0.0  # unused with a TLE; the elements come from it
-    assert m.orbit.elements["i"] == pytest.approx(math.radians(51.6443))
+    assert m.orbit.keplerian["i"] == pytest.approx(math.radians(51.6443))
