@@ -56,6 +56,9 @@ loads:
 
 orbit:
   epoch: "2021-03-20T12:00:00Z"
+  # Mean elements: the orbit the default agent was trained on (the twin then read every file's
+  # elements as mean). Every engine starts from this mean orbit's osculating state.
+  elements: mean
   altitude: "500 km"
   eccentricity: 0.0
   inclination: "51.6 deg"

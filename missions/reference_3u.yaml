@@ -1,14 +1,11 @@
 # The 3U CubeSat of tests/data/basilisk/ (BSK-RL 1.3.8, Basilisk 2.12.1) as a mission,
-# every value from params_cubesat3u.json but one: benchmarks/twin_fidelity.py runs the twin on it and
-# compares with the Basilisk traces. The one: semi_major_axis is the *mean* semi-major axis of the
-# trace's osculating start (a = 6871 km at the ascending node), because the twin propagates mean
-# elements: first-order J2 short-period theory, a_mean = a_osc - 3/2 J2 R^2/a sin^2(i) cos(2u) with
-# u = 0 (Brouwer 1959; Vallado sec. 9.6), 5.905 km less. With 6871 km the twin falls 56 km a
-# revolution behind the trace along track and its eclipses come 11 s late by the second orbit.
-# Differences on purpose: gravity is point mass + J2 here (GGM03S degree 10 there), the Sun is the
-# low-precision almanac (SPICE there), the field is the IGRF-13 tilted dipole (BSK-RL's centred
-# dipole there, g10 = -30926 nT; the benchmark's --trace-field shows what it costs), and Drift
-# applies no wheel torque here (Basilisk keeps the last command).
+# every value from params_cubesat3u.json: benchmarks/twin_fidelity.py runs the twin on it and
+# compares with the Basilisk traces. The orbit is the trace's osculating start (a = 6871 km at the
+# ascending node); the twin turns it into Brouwer mean elements. Differences on purpose: gravity
+# is point mass + J2 here (GGM03S degree 10 there), the Sun is the low-precision almanac (SPICE
+# there), the field is the IGRF-13 tilted dipole (BSK-RL's centred dipole there, g10 = -30926 nT;
+# the benchmark's --trace-field shows what it costs), and Drift applies no wheel torque here
+# (Basilisk keeps the last command).
 name: reference_3u
 description: BSK-RL reference 3U CubeSat (fidelity benchmark), 60 s decisions.
 
@@ -45,7 +42,8 @@ loads:
 
 orbit:
   epoch: "2021-03-20T12:00:00Z"
-  semi_major_axis: "6865.095 km"  # mean; osculating 6871 km at the start (see the top)
+  elements: osculating
+  semi_major_axis: "6871 km"
   eccentricity: 0.0
   inclination: "51.6 deg"
   raan: "0 deg"

@@ -47,7 +47,8 @@ loads:
   desaturation: "1 W"
 
 orbit:
-  # ISS-like orbit, as a TLE (the epoch comes from the TLE itself).
+  # ISS-like orbit, as a TLE (the epoch comes from the TLE itself). Its elements are SGP4's:
+  # the twin's start is SGP4's state at the TLE's epoch, rotated from TEME to J2000.
   tle:
     - "1 25544U 98067A   21079.50000000  .00001264  00000-0  31621-4 0  9994"
     - "2 25544  51.6443 208.9163 0003083 281.4546 196.8665 15.48919393274329"

@@ -31,6 +31,7 @@ from twin.physics.environment import (
     IGRF_H11_T,
     SOLAR_FLUX_1AU,
 )
+from twin.physics.orbit import eccentric_anomaly, mean_to_osculating_raw
 from twin.state import ALTITUDE_LOW, BATTERY_DEPLETED, WHEEL_SPEED_LIMIT
 
 try:
@@ -58,44 +59,29 @@ def _jit(fn):
 def _orbit_state(orbit, M0, t, out_r, out_v):
     """Position and velocity at ``t`` (``twin.physics.orbit.OrbitModel.state`` for one time).
 
-    ``orbit``: a, e, cos i, sin i, raan, argp, raan rate, argp rate, mean motion,
-    sqrt(1 + e), sqrt(1 - e).
+    ``orbit``: mean a, e, i, raan, argp at the epoch, raan rate, argp rate, mean motion, J2 of
+    the short-period terms (0: two-body).
     """
-    a, e, ci, si = orbit[0], orbit[1], orbit[2], orbit[3]
-    M = M0 + orbit[8] * t
-    raan = orbit[4] + orbit[6] * t
-    argp = orbit[5] + orbit[7] * t
-    if e == 0.0:
-        u = argp + M
-        r_mag = a
-        rdot = 0.0
-        h = math.sqrt(MU_EARTH * a)
+    a, e, i = orbit[0], orbit[1], orbit[2]
+    M = M0 + orbit[7] * t
+    raan = orbit[3] + orbit[5] * t
+    argp = orbit[4] + orbit[6] * t
+    if orbit[8] != 0.0:
+        a, e, i, raan, argp, M, E = mean_to_osculating_raw(a, e, i, raan, argp, M, orbit[8])
     else:
-        E = M
-        for _ in range(8):
-            step = (E - e * math.sin(E) - M) / (1.0 - e * math.cos(E))
-            if step == 0.0:  # converged: the remaining iterations would change nothing
-                break
-            E = E - step
-        nu = 2.0 * math.atan2(orbit[9] * math.sin(E / 2), orbit[10] * math.cos(E / 2))
-        p = a * (1.0 - e * e)
-        r_mag = p / (1.0 + e * math.cos(nu))
-        h = math.sqrt(MU_EARTH * p)
-        rdot = MU_EARTH / h * e * math.sin(nu)
-        u = argp + nu
-    cu, su = math.cos(u), math.sin(u)
-    cO, sO = math.cos(raan), math.sin(raan)
-    rh0 = cO * cu - sO * su * ci
-    rh1 = sO * cu + cO * su * ci
-    rh2 = su * si
-    th0 = -cO * su - sO * cu * ci
-    th1 = -sO * su + cO * cu * ci
-    th2 = cu * si
-    out_r[0], out_r[1], out_r[2] = r_mag * rh0, r_mag * rh1, r_mag * rh2
-    w = h / r_mag
-    out_v[0] = rdot * rh0 + w * th0
-    out_v[1] = rdot * rh1 + w * th1
-    out_v[2] = rdot * rh2 + w * th2
+        E = eccentric_anomaly(M, e)
+    eta = math.sqrt(1.0 - e * e)
+    cE, sE = math.cos(E), math.sin(E)
+    r_mag = a * (1.0 - e * cE)
+    x, y = a * (cE - e), a * eta * sE
+    k = math.sqrt(MU_EARTH * a) / r_mag
+    vx, vy = -k * sE, k * eta * cE
+    cO, sO, ci, si = math.cos(raan), math.sin(raan), math.cos(i), math.sin(i)
+    cw, sw = math.cos(argp), math.sin(argp)
+    p0, p1, p2 = cO * cw - sO * sw * ci, sO * cw + cO * sw * ci, sw * si
+    q0, q1, q2 = -cO * sw - sO * cw * ci, -sO * sw + cO * cw * ci, cw * si
+    out_r[0], out_r[1], out_r[2] = x * p0 + y * q0, x * p1 + y * q1, x * p2 + y * q2
+    out_v[0], out_v[1], out_v[2] = vx * p0 + vy * q0, vx * p1 + vy * q1, vx * p2 + vy * q2
 
 
 @_jit

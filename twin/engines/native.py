@@ -135,7 +135,6 @@ class NativeEngine:
         """Fresh initial conditions for the copies in ``index`` (see :mod:`twin.engines.base`)."""
         s, p, m = self.state, self.plant, self.mission
         init, battery = m.episode.initial, m.battery
-        nu_file = m.orbit.elements["nu"]
         for j, i in enumerate(np.asarray(index, dtype=int)):
             rng = rngs[j]
             frac = rng.uniform(init.wheel_speed_fraction.low, init.wheel_speed_fraction.high,
@@ -143,8 +142,9 @@ class NativeEngine:
             s.wheel_speeds[i] = frac * p.wheel_max_speed
             s.omega_B[i] = rng.uniform(-init.max_body_rate, init.max_body_rate, 3)
             s.BN[i] = random_dcm(rng) if init.random_attitude else np.eye(3)
-            nu = rng.uniform(0.0, 2 * np.pi) if init.random_orbit_phase else nu_file
-            s.M0_rad[i] = p.orbit.mean_anomaly_of(nu)
+            # The file's phase, or a random point of the same mean orbit.
+            s.M0_rad[i] = (p.orbit.mean_anomaly_of(rng.uniform(0.0, 2 * np.pi))
+                           if init.random_orbit_phase else p.orbit.M0_rad)
             s.charge_J[i] = rng.uniform(battery.initial_charge.low, battery.initial_charge.high) * (
                 p.capacity_J
             )
@@ -170,17 +170,8 @@ class NativeEngine:
         offset = (state.epoch - self.mission.orbit.epoch_utc).total_seconds()
         s.start_offset_s[i] = offset
         # Orbit phase: the mean anomaly that puts the copy where ``state`` says it is.
-        orb = p.orbit
-        t = offset + state.sim_time_s
-        r = np.asarray(state.r_BN_N, dtype=float)
-        raan = orb.raan_rad + orb.raan_rate * t
-        ci, si = math.cos(orb.i_rad), math.sin(orb.i_rad)
-        node = np.array([math.cos(raan), math.sin(raan), 0.0])
-        normal = np.array([math.sin(raan) * si, -math.cos(raan) * si, ci])
-        u = math.atan2(float(r @ np.cross(normal, node)), float(r @ node))
-        argp = orb.argp_rad + orb.argp_rate * t
-        nu = u - argp
-        s.M0_rad[i] = orb.mean_anomaly_of(nu) - orb.mean_motion * t
+        s.M0_rad[i] = p.orbit.phase_of(np.asarray(state.r_BN_N, dtype=float),
+                                       offset + state.sim_time_s)
         self._refresh_environment(np.array([i]))
 
     def _refresh_environment(self, index: np.ndarray) -> None:
@@ -244,9 +235,8 @@ class NativeEngine:
         """The plant and settings as :func:`twin.engines.fast_kernel.advance_fast` takes them."""
         p, o = self.plant, self.plant.orbit
         f64 = np.float64
-        orbit = np.array([o.a_m, o.e, np.cos(o.i_rad), np.sin(o.i_rad), o.raan_rad, o.argp_rad,
-                          o.raan_rate, o.argp_rate, o.mean_motion, np.sqrt(1 + o.e),
-                          np.sqrt(1 - o.e)], dtype=f64)
+        orbit = np.array([o.a_m, o.e, o.i_rad, o.raan_rad, o.argp_rad, o.raan_rate, o.argp_rate,
+                          o.mean_motion, o.j2], dtype=f64)
 
         def arr(x, dtype=f64):
             return np.ascontiguousarray(x, dtype=dtype)

@@ -1,37 +1,420 @@
-"""The orbit: analytic two-body motion with J2 secular drift of the node, perigee and mean motion.
+"""The orbit: Brouwer mean elements drifting secularly under J2, with the first-order
+short-period terms added back wherever a position is evaluated.
 
-Mean elements advance linearly (Vallado, *Fundamentals of Astrodynamics*, eqs. 9-41):
+One mission file means one orbit on every engine. The file's elements are read as osculating
+(the default), as mean (``orbit.elements: mean``), or come from SGP4 at a TLE's epoch; they are
+turned into Brouwer mean elements once, and the position at any time is
 
-- ``dRAAN/dt = -3/2 n J2 (R/p)^2 cos i``
-- ``dargp/dt = 3/4 n J2 (R/p)^2 (5 cos^2 i - 1)``
-- ``dM/dt = n [1 + 3/4 J2 (R/p)^2 sqrt(1 - e^2) (3 cos^2 i - 1)]``
+1. the mean elements advanced at Brouwer's secular rates, J2 to second order (Brouwer 1959,
+   eqs. for ``l''``, ``g''``, ``h''`` with J3..J5 dropped):
 
-and the position follows from Kepler's equation. Short-period J2 terms (about 10 km in
-position at 500 km) are left out; that is a few seconds in eclipse timing.
+   - ``dM/dt = n [1 + 3/2 g eta (3c^2 - 1) + 3/32 g^2 eta (-15 + 16 eta + 25 eta^2
+     + (30 - 96 eta - 90 eta^2) c^2 + (105 + 144 eta + 25 eta^2) c^4)]``
+   - ``dargp/dt = n [3/2 g (5c^2 - 1) + 3/32 g^2 (-35 + 24 eta + 25 eta^2
+     + (90 - 192 eta - 126 eta^2) c^2 + (385 + 360 eta + 45 eta^2) c^4)]``
+   - ``dRAAN/dt = n [-3 g c + 3/8 g^2 ((-5 + 12 eta + 9 eta^2) c + (-35 - 36 eta - 5 eta^2) c^3)]``
+
+   with ``g = J2/2 (R/p)^2``, ``eta = sqrt(1 - e^2)``, ``c = cos i``, ``n = sqrt(mu/a^3)``;
+2. mapped to osculating elements by the first-order Brouwer-Lyddane map (Schaub & Junkins,
+   *Analytical Mechanics of Space Systems*, appendix F, eqs. F.1-F.22; Lyddane's form, so small
+   eccentricities are regular), which :func:`osculating_to_mean` inverts by iteration;
+3. turned into position and velocity by Kepler's equation.
+
+The result follows a point mass + J2 orbit (the force model of the Basilisk engine); what is
+left is of order J2^2 in the periodic terms. The long-period terms divide by ``1 - 5 cos^2 i``,
+so inclinations within :data:`CRITICAL_MARGIN` of the critical 63.43 deg (116.57 deg) are refused.
+
+Frames: every engine's inertial axes are the Earth's mean equator and equinox of J2000 (EME2000).
+A TLE's SGP4 state is in TEME; :func:`teme_to_j2000` rotates it by the equation of the equinoxes
+(TEME -> true of date), the IAU 1980 nutation's largest terms (-> mean of date) and the IAU 1976
+precession (-> J2000), Vallado's TEME -> J2000 route; the frame bias J2000 -> GCRF (about 20 mas)
+and the nutation terms below 0.05 arcsec are left out.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from datetime import datetime
+from typing import NamedTuple
 
 import numpy as np
 
 from schemas.orbit import J2_EARTH, MU_EARTH, R_EARTH, Orbit
 
+try:  # the map below also runs compiled inside twin.engines.fast_kernel
+    from numba.extending import register_jitable
+except ImportError:  # pragma: no cover - numba is optional; the functions stay plain numpy
+
+    def register_jitable(fn):
+        return fn
+
+#: Newton iterations of Kepler's equation from a second-order start (enough for e < 0.3).
+KEPLER_ITERATIONS = 5
+#: Fixed-point iterations of the mean -> osculating map's inverse.
+INVERSE_ITERATIONS = 12
+#: Smallest ``|1 - 5 cos^2 i|`` the long-period terms accept (about 1.3 deg from critical).
+CRITICAL_MARGIN = 0.05
+
+
+class Elements(NamedTuple):
+    """Classical elements, SI (scalars or arrays of one shape).
+
+    Attributes:
+        a: [m] Semi-major axis.
+        e: Eccentricity.
+        i: [rad] Inclination.
+        raan: [rad] Right ascension of the ascending node.
+        argp: [rad] Argument of perigee.
+        M: [rad] Mean anomaly.
+    """
+
+    a: np.ndarray
+    e: np.ndarray
+    i: np.ndarray
+    raan: np.ndarray
+    argp: np.ndarray
+    M: np.ndarray
+
+
+# ------------------------------------------------------------------------------------ Kepler
+@register_jitable
+def eccentric_anomaly(M, e):
+    """[rad] Eccentric anomaly of mean anomaly ``M``: a fixed number of Newton steps, so the
+    same code runs on arrays and compiled on scalars (``twin.engines.fast_kernel``)."""
+    E = M + e * np.sin(M) * (1.0 + e * np.cos(M))
+    for _ in range(KEPLER_ITERATIONS):
+        E = E - (E - e * np.sin(E) - M) / (1.0 - e * np.cos(E))
+    return E
+
+
+@register_jitable
+def true_from_eccentric(E, e):
+    """[rad] True anomaly, continuous with ``E`` (no wrap between them)."""
+    beta = e / (1.0 + np.sqrt(1.0 - e * e))
+    return E + 2.0 * np.arctan2(beta * np.sin(E), 1.0 - beta * np.cos(E))
+
+
+def eccentric_from_true(f, e):
+    """[rad] Eccentric anomaly of a true anomaly, continuous with ``f``."""
+    beta = e / (1.0 + np.sqrt(1.0 - e * e))
+    return f - 2.0 * np.arctan2(beta * np.sin(f), 1.0 + beta * np.cos(f))
+
+
+# ------------------------------------------------------------------------- the J2 short period
+@register_jitable
+def mean_to_osculating_raw(a, e, i, raan, argp, M, gamma):
+    """The Brouwer-Lyddane map, S&J eqs. F.1-F.22, on plain floats or arrays.
+
+    ``gamma = +J2`` maps mean to osculating elements, ``-J2`` is the first-order inverse. Returns
+    ``(a, e, i, raan, argp, M, E)`` of the result (``E`` its eccentric anomaly). Written with
+    numpy ufuncs only, so ``twin.engines.fast_kernel`` compiles this very function.
+    """
+    E0 = eccentric_anomaly(M, e)
+    f = true_from_eccentric(E0, e)
+    g2 = 0.5 * gamma * (R_EARTH / a) ** 2
+    e2 = e * e
+    eta2 = 1.0 - e2
+    eta = np.sqrt(eta2)
+    eta3 = eta2 * eta
+    gp = g2 / (eta2 * eta2)
+    c = np.cos(i)
+    c2 = c * c
+    c4 = c2 * c2
+    s2 = 1.0 - c2
+    q = 1.0 - 5.0 * c2
+    cf, sf = np.cos(f), np.sin(f)
+    a_r = (1.0 + e * cf) / eta2
+    w2 = 2.0 * argp
+    c2w, s2w = np.cos(w2), np.sin(w2)
+    c2wf, s2wf = np.cos(w2 + f), np.sin(w2 + f)
+    c2w2f, s2w2f = np.cos(w2 + 2.0 * f), np.sin(w2 + 2.0 * f)
+    c2w3f, s2w3f = np.cos(w2 + 3.0 * f), np.sin(w2 + 3.0 * f)
+    center = f - M + e * sf  # f - M + e sin f, with f continuous with M
+    long1 = 1.0 - 11.0 * c2 - 40.0 * c4 / q
+    long2 = 11.0 + 80.0 * c2 / q + 200.0 * c4 / (q * q)
+    cube = 3.0 * cf + 3.0 * e * cf * cf + e2 * cf * cf * cf
+    a_new = a + a * g2 * ((3.0 * c2 - 1.0) * (a_r**3 - 1.0 / eta3) + 3.0 * s2 * a_r**3 * c2w2f)
+    de1 = gp / 8.0 * e * eta2 * long1 * c2w
+    de = de1 + 0.5 * eta2 * (
+        g2 * ((3.0 * c2 - 1.0) / (eta3 * eta3) * (e * eta + e / (1.0 + eta) + cube)
+              + 3.0 * s2 / (eta3 * eta3) * (e + cube) * c2w2f)
+        - gp * s2 * (3.0 * c2wf + c2w3f)
+    )
+    sin_i = np.sqrt(s2)
+    di = (-e * de1 / eta2 * c / np.maximum(sin_i, 1e-12)
+          + 0.5 * gp * c * sin_i * (3.0 * c2w2f + 3.0 * e * c2wf + e * c2w3f))
+    short = 3.0 * s2w2f + 3.0 * e * s2wf + e * s2w3f
+    d_raan = -gp / 8.0 * e2 * c * long2 * s2w - 0.5 * gp * c * (6.0 * center - short)
+    lam = (M + argp + raan + gp / 8.0 * eta3 * long1 * s2w
+           - gp / 16.0 * (2.0 + e2 - 11.0 * (2.0 + 3.0 * e2) * c2 - 40.0 * (2.0 + 5.0 * e2) * c4 / q
+                          - 400.0 * e2 * c4 * c2 / (q * q)) * s2w
+           + gp / 4.0 * (-6.0 * q * center + (3.0 - 5.0 * c2) * short)
+           + d_raan)
+    are = a_r * eta
+    e_dM = (gp / 8.0 * e * eta3 * long1 * s2w
+            - gp / 4.0 * eta3 * (2.0 * (3.0 * c2 - 1.0) * (are * are + a_r + 1.0) * sf
+                                 + 3.0 * s2 * ((-are * are - a_r + 1.0) * s2wf
+                                               + (are * are + a_r + 1.0 / 3.0) * s2w3f)))
+    sM, cM = np.sin(M), np.cos(M)
+    d1 = (e + de) * sM + e_dM * cM
+    d2 = (e + de) * cM - e_dM * sM
+    M_new = np.arctan2(d1, d2)
+    e_new = np.sqrt(d1 * d1 + d2 * d2)
+    si2, ci2 = np.sin(0.5 * i), np.cos(0.5 * i)
+    sO, cO = np.sin(raan), np.cos(raan)
+    k = si2 + 0.5 * ci2 * di
+    d3 = k * sO + si2 * d_raan * cO
+    d4 = k * cO - si2 * d_raan * sO
+    raan_new = np.arctan2(d3, d4)
+    i_new = 2.0 * np.arcsin(np.minimum(np.sqrt(d3 * d3 + d4 * d4), 1.0))
+    argp_new = lam - M_new - raan_new
+    E_new = eccentric_anomaly(M_new, e_new)
+    return a_new, e_new, i_new, raan_new, argp_new, M_new, E_new
+
+
+def check_inclination(i_rad: float) -> None:
+    """Refuse inclinations where the long-period terms blow up (see the module docstring)."""
+    if abs(1.0 - 5.0 * math.cos(i_rad) ** 2) < CRITICAL_MARGIN:
+        raise ValueError(
+            f"orbit.inclination: {math.degrees(i_rad):.2f} deg is within "
+            f"{math.degrees(math.acos(math.sqrt((1 - CRITICAL_MARGIN) / 5)) - math.acos(math.sqrt(0.2))):.1f}"
+            " deg of the critical inclination (63.43 or 116.57 deg), where the twin's J2 "
+            "theory is singular"
+        )
+
+
+def mean_to_osculating(mean: Elements, j2: float = J2_EARTH) -> Elements:
+    """Osculating elements of Brouwer mean elements (first order in J2)."""
+    a, e, i, raan, argp, M, _ = mean_to_osculating_raw(*(np.asarray(x, float) for x in mean), j2)
+    return Elements(a, e, i, raan, argp, M)
+
+
+def _nonsingular(el: Elements) -> np.ndarray:
+    return np.stack([el.a, el.e * np.cos(el.argp), el.e * np.sin(el.argp), el.i, el.raan,
+                     el.argp + el.M], axis=-1)
+
+
+def _wrap(x):
+    return (x + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def osculating_to_mean(osc: Elements, j2: float = J2_EARTH) -> Elements:
+    """Brouwer mean elements whose :func:`mean_to_osculating` image is ``osc``.
+
+    Fixed-point iteration on the map itself (a contraction of order J2), in the nonsingular
+    variables ``(a, e cos w, e sin w, i, raan, w + M)``, so near-circular orbits converge.
+    """
+    osc = Elements(*(np.asarray(x, dtype=float) for x in osc))
+    target = _nonsingular(osc)
+    x = target.copy()
+    for _ in range(INVERSE_ITERATIONS):
+        e = np.hypot(x[..., 1], x[..., 2])
+        argp = np.arctan2(x[..., 2], x[..., 1])
+        guess = Elements(x[..., 0], e, x[..., 3], x[..., 4], argp, x[..., 5] - argp)
+        err = target - _nonsingular(mean_to_osculating(guess, j2))
+        err[..., 4:] = _wrap(err[..., 4:])
+        x = x + err
+    e = np.hypot(x[..., 1], x[..., 2])
+    argp = np.arctan2(x[..., 2], x[..., 1])
+    return Elements(x[..., 0], e, x[..., 3], x[..., 4], argp, x[..., 5] - argp)
+
+
+# ------------------------------------------------------------------------ elements <-> state
+def state_from_elements(el: Elements, E=None) -> tuple[np.ndarray, np.ndarray]:
+    """Position [m] and velocity [m/s] (two-body) of classical elements; shape (..., 3)."""
+    a, e, i, raan, argp, M = (np.asarray(x, dtype=float) for x in el)
+    if E is None:
+        E = eccentric_anomaly(M, e)
+    eta = np.sqrt(1.0 - e * e)
+    cE, sE = np.cos(E), np.sin(E)
+    r_mag = a * (1.0 - e * cE)
+    x, y = a * (cE - e), a * eta * sE
+    k = np.sqrt(MU_EARTH * a) / r_mag
+    vx, vy = -k * sE, k * eta * cE
+    cO, sO, ci, si, cw, sw = (np.cos(raan), np.sin(raan), np.cos(i), np.sin(i), np.cos(argp),
+                              np.sin(argp))
+    P = np.stack((cO * cw - sO * sw * ci, sO * cw + cO * sw * ci, sw * si), axis=-1)
+    Q = np.stack((-cO * sw - sO * cw * ci, -sO * sw + cO * cw * ci, cw * si), axis=-1)
+    r = x[..., None] * P + y[..., None] * Q
+    v = vx[..., None] * P + vy[..., None] * Q
+    return r, v
+
+
+def elements_from_state(r_N: np.ndarray, v_N: np.ndarray) -> Elements:
+    """Osculating classical elements of one position [m] and velocity [m/s] (two-body).
+
+    A circular orbit gets ``argp = 0`` and its argument of latitude as ``M``.
+    """
+    r = np.asarray(r_N, dtype=float)
+    v = np.asarray(v_N, dtype=float)
+    h = np.cross(r, v)
+    node = np.cross([0.0, 0.0, 1.0], h)
+    rn, hn = float(np.linalg.norm(r)), float(np.linalg.norm(h))
+    e_vec = np.cross(v, h) / MU_EARTH - r / rn
+    e = float(np.linalg.norm(e_vec))
+    a = 1.0 / (2.0 / rn - float(v @ v) / MU_EARTH)
+    i = math.acos(max(-1.0, min(1.0, h[2] / hn)))
+    raan = math.atan2(node[1], node[0]) if np.linalg.norm(node) > 1e-12 * hn else 0.0
+    n_hat = np.array([math.cos(raan), math.sin(raan), 0.0])
+    m_hat = np.cross(h / hn, n_hat)
+    u = math.atan2(float(r @ m_hat), float(r @ n_hat))  # argument of latitude
+    if e < 1e-12:
+        return Elements(a, 0.0, i, raan, 0.0, u % (2 * math.pi))
+    argp = math.atan2(float(e_vec @ m_hat), float(e_vec @ n_hat))
+    f = u - argp
+    E = eccentric_from_true(f, e)
+    return Elements(a, e, i, raan, argp % (2 * math.pi), (E - e * math.sin(E)) % (2 * math.pi))
+
+
+# -------------------------------------------------------------------------------- TEME, TLE
+_ARCSEC = math.pi / (180.0 * 3600.0)
+#: IAU 1980 nutation, the terms above 0.05 arcsec: multipliers of (l, l', F, D, Omega) and
+#: the coefficients of sin (dpsi) and cos (deps) in arcsec (Seidelmann 1982, table 1).
+_NUTATION = (
+    ((0, 0, 0, 0, 1), -17.1996, -0.01742, 9.2025, 0.00089),
+    ((0, 0, 2, -2, 2), -1.3187, -0.00016, 0.5736, -0.00031),
+    ((0, 0, 2, 0, 2), -0.2274, -0.00002, 0.0977, -0.00005),
+    ((0, 0, 0, 0, 2), 0.2062, 0.00002, -0.0895, 0.00005),
+    ((0, 1, 0, 0, 0), 0.1426, -0.00034, 0.0054, -0.00001),
+    ((1, 0, 0, 0, 0), 0.0712, 0.00001, -0.0007, 0.0),
+    ((0, 1, 2, -2, 2), -0.0517, 0.00012, 0.0224, -0.00006),
+    ((0, 0, 2, 0, 1), -0.0386, -0.00004, 0.0200, 0.0),
+    ((1, 0, 2, 0, 2), -0.0301, 0.0, 0.0129, -0.00001),
+    ((0, -1, 2, -2, 2), 0.0217, -0.00005, -0.0095, 0.00003),
+)
+
+
+def _rot(axis: int, angle: float) -> np.ndarray:
+    """Frame (passive) rotation by ``angle`` about coordinate ``axis`` (0, 1, 2)."""
+    c, s = math.cos(angle), math.sin(angle)
+    j, k = (axis + 1) % 3, (axis + 2) % 3
+    R = np.eye(3)
+    R[j, j], R[j, k], R[k, j], R[k, k] = c, s, -s, c
+    return R
+
+
+def teme_to_j2000(when: datetime) -> np.ndarray:
+    """The rotation ``r_J2000 = R r_TEME`` at UTC ``when`` (see the module docstring).
+
+    UTC stands in for TT and UT1 (a minute in the precession angles: micro-arcseconds).
+    """
+    from twin.physics.environment import seconds_since_j2000
+
+    T = float(seconds_since_j2000(when)) / (86400.0 * 36525.0)
+    zeta = (2306.2181 * T + 0.30188 * T**2 + 0.017998 * T**3) * _ARCSEC
+    theta = (2004.3109 * T - 0.42665 * T**2 - 0.041833 * T**3) * _ARCSEC
+    z = (2306.2181 * T + 1.09468 * T**2 + 0.018203 * T**3) * _ARCSEC
+    precession = _rot(2, -z) @ _rot(1, theta) @ _rot(2, -zeta)  # J2000 -> mean of date
+    deg = math.pi / 180.0
+    args = np.array([
+        134.96340251 + 477198.8675605 * T,  # l, the Moon's mean anomaly
+        357.52910918 + 35999.0502911 * T,  # l', the Sun's
+        93.27209062 + 483202.0174577 * T,  # F
+        297.85019547 + 445267.1114469 * T,  # D
+        125.04455501 - 1934.1362619 * T,  # Omega, the Moon's node
+    ]) * deg
+    dpsi = deps = 0.0
+    for mult, s0, s1, c0, c1 in _NUTATION:
+        x = float(np.dot(mult, args))
+        dpsi += (s0 + s1 * T) * math.sin(x)
+        deps += (c0 + c1 * T) * math.cos(x)
+    dpsi, deps = dpsi * _ARCSEC, deps * _ARCSEC
+    eps = (84381.448 - 46.8150 * T - 0.00059 * T**2 + 0.001813 * T**3) * _ARCSEC
+    nutation = _rot(0, -(eps + deps)) @ _rot(2, -dpsi) @ _rot(0, eps)  # mean -> true of date
+    equinoxes = _rot(2, -dpsi * math.cos(eps))  # TEME -> true of date
+    return precession.T @ nutation.T @ equinoxes
+
+
+def tle_state(tle: tuple[str, str]) -> tuple[datetime, np.ndarray, np.ndarray]:
+    """SGP4's state at a TLE's epoch in J2000 axes: (epoch UTC, r [m], v [m/s])."""
+    from sgp4.api import Satrec
+
+    from schemas.orbit import tle_epoch
+
+    sat = Satrec.twoline2rv(*tle)
+    err, r_km, v_km_s = sat.sgp4(sat.jdsatepoch, sat.jdsatepochF)
+    if err:
+        raise ValueError(f"orbit.tle: SGP4 cannot propagate this TLE (sgp4 error code {err})")
+    epoch = tle_epoch(tle)
+    R = teme_to_j2000(epoch)
+    return epoch, R @ (np.array(r_km) * 1e3), R @ (np.array(v_km_s) * 1e3)
+
+
+def sgp4_positions(tle: tuple[str, str], t_s: np.ndarray) -> np.ndarray:
+    """[m] SGP4's positions ``t_s`` seconds after the TLE's epoch, J2000 axes, shape (k, 3)."""
+    from datetime import timedelta
+
+    from sgp4.api import Satrec
+
+    from schemas.orbit import tle_epoch
+
+    sat = Satrec.twoline2rv(*tle)
+    epoch = tle_epoch(tle)
+    out = np.empty((len(t_s), 3))
+    for k, t in enumerate(np.asarray(t_s, dtype=float)):
+        err, r_km, _ = sat.sgp4(sat.jdsatepoch, sat.jdsatepochF + t / 86400.0)
+        if err:
+            raise ValueError(f"orbit.tle: SGP4 fails {t:.0f} s after the epoch (code {err})")
+        out[k] = teme_to_j2000(epoch + timedelta(seconds=float(t))) @ (np.array(r_km) * 1e3)
+    return out
+
+
+# ------------------------------------------------------------------------------- the model
+def secular_rates(a: float, e: float, i: float, j2: float = J2_EARTH) -> tuple[float, float, float]:
+    """[rad/s] Brouwer's secular rates of (RAAN, argp, M), J2 to second order (module docstring)."""
+    n = math.sqrt(MU_EARTH / a**3)
+    eta2 = 1.0 - e * e
+    eta = math.sqrt(eta2)
+    g = 0.5 * j2 * (R_EARTH / (a * eta2)) ** 2
+    c = math.cos(i)
+    c2 = c * c
+    dM = n * (1.0 + 1.5 * g * eta * (3.0 * c2 - 1.0) + 3.0 / 32.0 * g * g * eta * (
+        -15.0 + 16.0 * eta + 25.0 * eta2 + (30.0 - 96.0 * eta - 90.0 * eta2) * c2
+        + (105.0 + 144.0 * eta + 25.0 * eta2) * c2 * c2))
+    dw = n * (1.5 * g * (5.0 * c2 - 1.0) + 3.0 / 32.0 * g * g * (
+        -35.0 + 24.0 * eta + 25.0 * eta2 + (90.0 - 192.0 * eta - 126.0 * eta2) * c2
+        + (385.0 + 360.0 * eta + 45.0 * eta2) * c2 * c2))
+    dO = n * (-3.0 * g * c + 3.0 / 8.0 * g * g * (
+        (-5.0 + 12.0 * eta + 9.0 * eta2) * c + (-35.0 - 36.0 * eta - 5.0 * eta2) * c2 * c))
+    return dO, dw, dM
+
+
+def initial_mean_elements(orbit: Orbit) -> Elements:
+    """The Brouwer mean elements at ``orbit``'s epoch, however the file gives them."""
+    kind = orbit.element_kind
+    if kind == "tle":
+        _, r, v = tle_state(orbit.tle)
+        given = elements_from_state(r, v)
+    else:
+        el = orbit.keplerian
+        e = el["e"]
+        E = eccentric_from_true(el["nu"], e)
+        given = Elements(el["a"], e, el["i"], el["raan"], el["argp"], E - e * math.sin(E))
+    given = Elements(*(float(x) for x in given))
+    if not orbit.j2:
+        return given
+    check_inclination(given.i)
+    if kind == "mean":
+        return given
+    return Elements(*(float(x) for x in osculating_to_mean(given)))
+
 
 @dataclass(frozen=True)
 class OrbitModel:
-    """Mean elements and their secular rates.
+    """Mean elements, their secular rates, and the short-period map (module docstring).
 
     Attributes:
-        a_m: [m] Semi-major axis.
-        e: Eccentricity.
-        i_rad: [rad] Inclination.
-        raan_rad: [rad] RAAN at epoch.
-        argp_rad: [rad] Argument of perigee at epoch.
+        a_m: [m] Mean semi-major axis.
+        e: Mean eccentricity.
+        i_rad: [rad] Mean inclination.
+        raan_rad: [rad] Mean RAAN at epoch.
+        argp_rad: [rad] Mean argument of perigee at epoch.
+        M0_rad: [rad] Mean anomaly at epoch (the file's phase).
         raan_rate: [rad/s] Nodal regression rate.
         argp_rate: [rad/s] Apsidal rotation rate.
-        mean_motion: [rad/s] Mean-anomaly rate including the J2 correction.
+        mean_motion: [rad/s] Mean-anomaly rate.
+        j2: [1] J2 of the short-period terms (0: two-body).
     """
 
     a_m: float
@@ -39,74 +422,73 @@ class OrbitModel:
     i_rad: float
     raan_rad: float
     argp_rad: float
+    M0_rad: float
     raan_rate: float
     argp_rate: float
     mean_motion: float
+    j2: float
 
     @classmethod
     def from_orbit(cls, orbit: Orbit) -> OrbitModel:
-        el = orbit.elements
-        a, e, i = el["a"], el["e"], el["i"]
-        n = np.sqrt(MU_EARTH / a**3)
-        raan_rate = argp_rate = 0.0
-        mean_motion = n
+        mean = initial_mean_elements(orbit)
+        a, e, i = mean.a, mean.e, mean.i
         if orbit.j2:
-            p = a * (1.0 - e * e)
-            k = J2_EARTH * (R_EARTH / p) ** 2
-            ci = np.cos(i)
-            raan_rate = -1.5 * n * k * ci
-            argp_rate = 0.75 * n * k * (5.0 * ci * ci - 1.0)
-            mean_motion = n * (1.0 + 0.75 * k * np.sqrt(1.0 - e * e) * (3.0 * ci * ci - 1.0))
-        return cls(a, e, i, el["raan"], el["argp"], raan_rate, argp_rate, float(mean_motion))
+            raan_rate, argp_rate, mean_motion = secular_rates(a, e, i)
+        else:
+            raan_rate, argp_rate, mean_motion = 0.0, 0.0, math.sqrt(MU_EARTH / a**3)
+        return cls(a, e, i, mean.raan, mean.argp, mean.M % (2 * math.pi), raan_rate, argp_rate,
+                   mean_motion, J2_EARTH if orbit.j2 else 0.0)
 
     @property
     def period_s(self) -> float:
-        """[s] Anomalistic period (two-body with the J2 mean-motion correction)."""
+        """[s] Anomalistic period (the mean anomaly's)."""
         return 2.0 * np.pi / self.mean_motion
 
     def mean_anomaly_of(self, true_anomaly_rad: np.ndarray) -> np.ndarray:
-        """[rad] Mean anomaly of a true anomaly."""
-        e = self.e
-        E = 2.0 * np.arctan2(np.sqrt(1 - e) * np.sin(true_anomaly_rad / 2),
-                             np.sqrt(1 + e) * np.cos(true_anomaly_rad / 2))
-        return E - e * np.sin(E)
+        """[rad] Mean anomaly of a true anomaly (of the mean orbit)."""
+        E = eccentric_from_true(np.asarray(true_anomaly_rad, dtype=float), self.e)
+        return E - self.e * np.sin(E)
+
+    def mean_elements(self, M0_rad: np.ndarray, t_s: np.ndarray) -> Elements:
+        """Mean elements ``t_s`` after the epoch from mean anomaly ``M0_rad`` at the epoch."""
+        t = np.asarray(t_s, dtype=float)
+        M = np.asarray(M0_rad, dtype=float) + self.mean_motion * t
+        shape = np.broadcast(M, t).shape
+        return Elements(np.full(shape, self.a_m), np.full(shape, self.e),
+                        np.full(shape, self.i_rad), np.broadcast_to(
+                            self.raan_rad + self.raan_rate * t, shape),
+                        np.broadcast_to(self.argp_rad + self.argp_rate * t, shape),
+                        np.broadcast_to(M, shape))
 
     def state(self, M0_rad: np.ndarray, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Position [m] and velocity [m/s] in inertial axes at ``t_s`` after the epoch.
+        """Position [m] and velocity [m/s] in inertial axes (J2000) at ``t_s`` after the epoch.
 
         Args:
             M0_rad: Mean anomaly at the epoch, broadcastable against ``t_s``.
             t_s: [s] Time since the orbit epoch.
         """
-        e = self.e
-        M = M0_rad + self.mean_motion * t_s
-        raan = self.raan_rad + self.raan_rate * t_s
-        argp = self.argp_rad + self.argp_rate * t_s
-        if e == 0.0:
-            u = argp + M
-            r_mag = np.full_like(u, self.a_m)
-            rdot = np.zeros_like(u)
-            h = np.sqrt(MU_EARTH * self.a_m)
-        else:
-            E = M.copy() if isinstance(M, np.ndarray) else np.array(M, dtype=float)
-            for _ in range(8):
-                E = E - (E - e * np.sin(E) - M) / (1.0 - e * np.cos(E))
-            nu = 2.0 * np.arctan2(np.sqrt(1 + e) * np.sin(E / 2), np.sqrt(1 - e) * np.cos(E / 2))
-            p = self.a_m * (1.0 - e * e)
-            r_mag = p / (1.0 + e * np.cos(nu))
-            h = np.sqrt(MU_EARTH * p)
-            rdot = MU_EARTH / h * e * np.sin(nu)
-            u = argp + nu
-        cu, su = np.cos(u), np.sin(u)
-        cO, sO = np.cos(raan), np.sin(raan)
-        ci, si = np.cos(self.i_rad), np.sin(self.i_rad)
-        # Unit radial and along-track (in-plane, perpendicular to r) directions.
-        r_hat = np.stack((cO * cu - sO * su * ci, sO * cu + cO * su * ci, su * si), axis=-1)
-        t_hat = np.stack((-cO * su - sO * cu * ci, -sO * su + cO * cu * ci, cu * si), axis=-1)
-        r = r_mag[..., None] * r_hat
-        v = rdot[..., None] * r_hat + (h / r_mag)[..., None] * t_hat
-        return r, v
+        mean = self.mean_elements(M0_rad, t_s)
+        if self.j2 == 0.0:
+            return state_from_elements(mean)
+        a, e, i, raan, argp, M, E = mean_to_osculating_raw(*mean, self.j2)
+        return state_from_elements(Elements(a, e, i, raan, argp, M), E)
 
-    def argument_of_latitude(self, M0_rad: np.ndarray, t_s: np.ndarray) -> np.ndarray:
-        """[rad] Argument of latitude (exact for circular orbits, mean for eccentric ones)."""
-        return self.argp_rad + self.argp_rate * t_s + M0_rad + self.mean_motion * t_s
+    def phase_of(self, r_N: np.ndarray, t_s: float) -> float:
+        """[rad] The mean anomaly at the epoch that puts the model at ``r_N`` at ``t_s``
+        (its argument of latitude in the model's plane; a few Newton steps on the map)."""
+        r = np.asarray(r_N, dtype=float)
+
+        def latitude(x: np.ndarray, t: float) -> float:
+            raan = self.raan_rad + self.raan_rate * t
+            ci, si = math.cos(self.i_rad), math.sin(self.i_rad)
+            node = np.array([math.cos(raan), math.sin(raan), 0.0])
+            m_hat = np.array([-math.sin(raan) * ci, math.cos(raan) * ci, si])
+            return math.atan2(float(x @ m_hat), float(x @ node))
+
+        u_target = latitude(r, t_s)
+        argp = self.argp_rad + self.argp_rate * t_s
+        M0 = float(self.mean_anomaly_of(u_target - argp)) - self.mean_motion * t_s
+        for _ in range(8):
+            r_model, _ = self.state(np.array(M0), np.array(t_s))
+            M0 += float(_wrap(u_target - latitude(r_model, t_s)))
+        return M0 % (2 * math.pi)
