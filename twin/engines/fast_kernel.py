@@ -91,7 +91,8 @@ def _sun(tj, out_sun):
     n = tj / 86400.0
     L = (280.460 + 0.9856474 * n) * _DEG
     g = (357.528 + 0.9856003 * n) * _DEG
-    lam = L + (1.915 * math.sin(g) + 0.020 * math.sin(2.0 * g)) * _DEG
+    lam = (L + (1.915 * math.sin(g) + 0.020 * math.sin(2.0 * g)) * _DEG
+           - 1.396971 * n / 36525.0 * _DEG)
     eps = (23.439 - 4.0e-7 * n) * _DEG
     dist_au = 1.00014 - 0.01671 * math.cos(g) - 0.00014 * math.cos(2.0 * g)
     s = math.sin(lam)

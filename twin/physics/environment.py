@@ -41,12 +41,14 @@ def sun_direction_N(t_j2000_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Unit Sun direction in inertial axes and the Sun distance [m], at each time.
 
     Astronomical Almanac low-precision formulas (also Vallado, *Fundamentals of Astrodynamics*,
-    algorithm 29).
+    algorithm 29), the ecliptic longitude moved from the equinox of date back to J2000's by the
+    general precession (1.397 deg per century): the orbit's axes (``twin.physics.orbit``).
     """
     n = np.asarray(t_j2000_s) / 86400.0
     L = (280.460 + 0.9856474 * n) * _DEG
     g = (357.528 + 0.9856003 * n) * _DEG
-    lam = L + (1.915 * np.sin(g) + 0.020 * np.sin(2.0 * g)) * _DEG
+    lam = (L + (1.915 * np.sin(g) + 0.020 * np.sin(2.0 * g)) * _DEG
+           - 1.396971 * n / 36525.0 * _DEG)
     eps = (23.439 - 4.0e-7 * n) * _DEG
     dist_au = 1.00014 - 0.01671 * np.cos(g) - 0.00014 * np.cos(2.0 * g)
     s = np.sin(lam)

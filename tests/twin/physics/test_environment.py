@@ -28,7 +28,8 @@ def test_eclipse_fraction_cylindrical_beta_zero():
     r, _ = model.state(np.zeros_like(t), t)
     t0 = seconds_since_j2000(datetime(2021, 3, 20, 9, 37, tzinfo=UTC))  # March equinox
     sun, _ = sun_direction_N(np.full_like(t, t0))
-    assert abs(sun[0, 2]) < 1e-3  # the Sun is in the equatorial plane: beta ~ 0
+    # The Sun is in the equatorial plane of date: beta ~ 0 (0.1 deg off J2000's equator).
+    assert abs(sun[0, 2]) < 3e-3
     fraction = 1.0 - sunlit_cylindrical(r, sun).mean()
     expected = math.asin(R_EARTH / (R_EARTH + 500e3)) / math.pi
     assert expected == pytest.approx(0.3779, abs=5e-4)
