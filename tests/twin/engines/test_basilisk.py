@@ -242,3 +242,98 @@ def test_runs_with_no_network_and_no_support_data(tmp_path):
     assert done.returncode == 0, done.stderr[-2000:]
     assert "OK 1200.0" in done.stdout
     assert list(cache.iterdir()) == []
+
+
+# ------------------------------------------------------------- issue 24: order, start, orbit
+THRUSTERS = (
+    'thrusters=[{name: t1, position_B: ["0.1 m", "0 m", "0 m"], direction_B: [0, 1, 0], '
+    'max_thrust: "1 mN", power: "2 W"}]'
+)
+
+
+def _engines(overrides: list[str], seed: int):
+    """A native and a Basilisk engine of lime, reset from the same seed."""
+    from twin.engines import make_engine
+
+    out = []
+    for engine in ("native", "basilisk"):
+        mission = load_mission(LIME, [*overrides, f"twin.engine={engine}"])
+        e = make_engine(mission, 1, 86400.0)
+        e.reset(np.array([0]), [np.random.default_rng(seed)])
+        out.append(e)
+    return out
+
+
+def _assert_same_environment(native, bsk):
+    n, b = native.state, bsk.state
+    np.testing.assert_allclose(b.r_N[0], n.r_N[0], atol=1e-3)
+    assert b.sunlit[0] == n.sunlit[0]  # full Sun or umbra, not the unwritten message's 0
+    assert float(b.sun_N[0] @ n.sun_N[0]) > 1 - 1e-6  # the Sun, not the Earth's centre
+    np.testing.assert_allclose(b.B_N[0], n.B_N[0], rtol=1e-3, atol=1e-9)  # the same dipole
+
+
+def test_first_observation_is_complete_after_reset_and_set_state():
+    from twin.state import sat_state
+
+    # Seed 3 starts lime sunlit, seed 5 in the umbra: both read as the native engine reads them.
+    for seed in (3, 5):
+        native, bsk = _engines([], seed)
+        _assert_same_environment(native, bsk)
+    native.advance(np.array([1]))
+    mission = native.mission
+    state = sat_state(native.state, 0, mission.orbit.epoch_utc, native.plant.capacity_J,
+                      native.plant.wheel_max_speed)
+    bsk.set_state(0, state)
+    _assert_same_environment(native, bsk)
+
+
+def test_wheel_command_acts_one_tick_after_the_software_writes_it(tmp_path):
+    # BSK-RL's order: the command the software writes at tick 1 (its first, after the reset's
+    # software-free tick 0) is read by the wheels at tick 2, after the spacecraft has moved, and
+    # drives [2, 3]. Run before the spacecraft (the old order) it would drive [1, 2].
+    sim = reference_sim(tmp_path)
+    sim.apply(1)  # charge: a large pointing error, the wheels at their torque limit
+    speeds = [sim.read()["wheel_speeds"]]
+    for _ in range(3):
+        sim.run(1.0)
+        speeds.append(sim.read()["wheel_speeds"])
+    step = np.abs(np.diff(np.array(speeds), axis=0)).max(axis=1)  # [rad/s] per tick
+    assert step[2] > 1.0  # the command's first second
+    assert step[0] < 1e-3 * step[2] and step[1] < 1e-3 * step[2]  # nothing before it
+
+
+def test_thrusters_without_magnetorquers_is_a_config_error():
+    from schemas.errors import ConfigError
+    from twin.engines import make_engine
+
+    mission = load_mission(LIME, ["twin.engine=basilisk", "magnetorquers=[]", THRUSTERS])
+    with pytest.raises(ConfigError, match=r"thrusters: engine 'basilisk' dumps momentum with "
+                                          r"magnetorquers only"):
+        make_engine(mission, 1, 3600.0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mission_file", ["lime.yaml", "reference_3u.yaml", "sixu.yaml"])
+def test_native_and_basilisk_fly_the_same_orbit(mission_file):
+    """The same start, point mass + J2 on both: within the 1 km/day aim scaled to 3 h."""
+    from twin.engines.basilisk.sim import BasiliskSim, InitialState
+    from twin.engines.native import NativeEngine
+
+    mission = load_mission(ROOT / "missions" / mission_file)
+    native = NativeEngine(mission, 1, 86400.0)
+    native.reset(np.array([0]), [np.random.default_rng(0)])
+    s = native.state
+    from datetime import timedelta
+
+    init = InitialState(
+        epoch=mission.orbit.epoch_utc + timedelta(seconds=float(s.start_offset_s[0])),
+        r_BN_N=s.r_N[0].copy(), v_BN_N=s.v_N[0].copy(), sigma_BN=np.zeros(3),
+        omega_BN_B=np.zeros(3), wheel_speeds=s.wheel_speeds[0].copy(),
+        battery_charge_J=float(s.charge_J[0]))
+    sim = BasiliskSim(mission, init, disturbances=False)
+    sim.apply(0)
+    interval = sim.run(3 * 3600.0)
+    t = s.start_offset_s[0] + interval.t_s
+    r, _ = native.plant.orbit.state(np.full_like(t, s.M0_rad[0]), t)
+    err = np.linalg.norm(r - interval.r_BN_N, axis=1)
+    assert err.max() < 125.0

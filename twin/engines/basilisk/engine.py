@@ -50,6 +50,25 @@ def require_basilisk(where: str = "twin.engine") -> None:
         ) from exc
 
 
+def require_supported(mission: MissionConfig) -> None:
+    """Raise a :class:`ConfigError` for what this engine does not model: momentum dumping with
+    thrusters (the native engines dump with thrusters when a mission has no magnetorquers)."""
+    desaturates = any(a.kind == "desaturate" for a in mission.actions)
+    if desaturates and mission.thrusters and not mission.magnetorquers:
+        raise ConfigError(
+            [
+                Problem(
+                    f"mission {mission.name!r}",
+                    "thrusters",
+                    "engine 'basilisk' dumps momentum with magnetorquers only, and this mission "
+                    f"desaturates with {len(mission.thrusters)} thruster(s) and no "
+                    "magnetorquers, so its desaturate would dump nothing; use twin.engine=native "
+                    "or give the mission magnetorquers",
+                )
+            ]
+        )
+
+
 class BasiliskEngine:
     """``n`` copies of one mission, each its own Basilisk simulation (see the module docstring).
 
@@ -61,6 +80,7 @@ class BasiliskEngine:
 
     def __init__(self, mission: MissionConfig, n: int, duration_s: float):
         require_basilisk()
+        require_supported(mission)
         from twin.engines.native import NativeEngine
 
         self.mission = mission

@@ -25,6 +25,12 @@ wheel-torque, rod-dipole and guidance commands pass through *gateway* messages t
 whenever the action changes (Drift then applies no wheel torque; BSK-RL's Drift keeps the last
 command). An action's set-up is re-applied only when the action changes.
 
+Order in each tick, as BSK-RL orders its modules: the world, then the spacecraft integrates,
+then the reaction-wheel effector reads the command, then the flight software writes a new one,
+so a command computed from the state at ``t`` acts over ``[t + 1, t + 2]``. As BSK-RL's reset
+does, a new simulation runs one tick at ``t = 0`` with no flight software, so every message
+(eclipse, Sun, field) is written before the first observation.
+
 The battery's charge is integrated here from the bus's net power at every simulation step, with
 the mission's charge and discharge efficiencies and the rods' power (linear in |dipole|, as in the
 native twin); ``simpleBattery`` itself has neither.
@@ -104,6 +110,8 @@ class Interval:
         t_s: [s] Simulation time of each sample.
         wheel_speeds: [rad/s] Shape (k, W).
         radius_m: [m] Orbital radius, shape (k,).
+        r_BN_N: [m] Position, inertial axes, shape (k, 3).
+        shadow_factor: Sunlit fraction of the Sun's disc (0 in umbra), shape (k,).
         charge_J: [J] Stored energy after each step, shape (k,).
         battery_power_W: [W] Power into the battery at the last step.
         magnetorquer_energy_J: [J] Rod energy used over the interval.
@@ -112,6 +120,8 @@ class Interval:
     t_s: np.ndarray
     wheel_speeds: np.ndarray
     radius_m: np.ndarray
+    r_BN_N: np.ndarray
+    shadow_factor: np.ndarray
     charge_J: np.ndarray
     battery_power_W: float
     magnetorquer_energy_J: float
@@ -225,6 +235,12 @@ class BasiliskSim:
         self.sim.InitializeSimulation()
         for name in self._fsw_tasks:
             self.sim.disableTask(name)
+        # BSK-RL's reset: one tick at t = 0 with no flight software, which writes every message
+        # (eclipse, Sun, field, states) before the first observation is read.
+        self.sim.ConfigureStopTime(0)
+        self.sim.ExecuteSimulation()
+        for rec in self._recorders:
+            rec.clear()
 
     # ------------------------------------------------------------------------------- tasks
     def _add_processes(self) -> None:
@@ -352,7 +368,9 @@ class BasiliskSim:
             )
         self.rw = reactionWheelStateEffector.ReactionWheelStateEffector()
         self.rwFactory.addToSpacecraft("reactionWheels", self.rw, self.sc)
-        self.sim.AddModelToTask("dynTask", self.rw, 201)
+        # After the spacecraft (200), as BSK-RL orders them (spacecraft 2000, wheels 997): the
+        # command the wheels read at tick t drives the integration over [t, t + 1].
+        self.sim.AddModelToTask("dynTask", self.rw, 198)
         self.rwConfigMsg = self.rwFactory.getConfigMessage()
 
     def _add_disturbance_torques(self, disturbances: bool) -> None:
@@ -633,9 +651,9 @@ class BasiliskSim:
         self.rec_sc = self.sc.scStateOutMsg.recorder()
         self.rec_bus = self.battery.batPowerOutMsg.recorder()
         self.rec_mtb = self.mtbCmdMsg.recorder() if self.mission.magnetorquers else None
-        for rec in (self.rec_rw, self.rec_sc, self.rec_bus, self.rec_mtb):
-            if rec is not None:
-                self.sim.AddModelToTask("dynTask", rec)
+        self.rec_ecl = self.eclipseMsg.recorder()
+        for rec in self._recorders:
+            self.sim.AddModelToTask("dynTask", rec)
 
     # ------------------------------------------------------------------------------- actions
     def _zero_gateways(self) -> None:
@@ -702,8 +720,8 @@ class BasiliskSim:
         self.sim.ExecuteSimulation()
         net = np.asarray(self.rec_bus.currentNetPower, dtype=float)
         times = np.asarray(self.rec_bus.times(), dtype=np.int64)
-        keep = times > self.t_ns - macros.sec2nano(duration_s) - 1
-        # The recorders hold every tick since the last clear (the first run also holds t = 0).
+        # The recorders hold every tick since the last clear: (start, end] of this run.
+        keep = times > self.t_ns - macros.sec2nano(duration_s)
         net = net[keep]
         wheels = np.asarray(self.rec_rw.wheelSpeeds, dtype=float)[keep][:, : len(
             self.mission.reaction_wheels)]
@@ -728,16 +746,22 @@ class BasiliskSim:
             t_s=times[keep] * 1e-9,
             wheel_speeds=wheels,
             radius_m=np.linalg.norm(r, axis=1),
+            r_BN_N=r,
+            shadow_factor=np.asarray(self.rec_ecl.shadowFactor, dtype=float)[keep],
             charge_J=charges,
             battery_power_W=delivered,
             magnetorquer_energy_J=float(np.sum(rod_W) * self.dt_s),
         )
-        for rec in (self.rec_rw, self.rec_sc, self.rec_bus, self.rec_mtb):
-            if rec is not None:
-                rec.clear()
+        for rec in self._recorders:
+            rec.clear()
         return out
 
     # ------------------------------------------------------------------------------- reading
+    @property
+    def _recorders(self) -> list:
+        recs = (self.rec_rw, self.rec_sc, self.rec_bus, self.rec_mtb, self.rec_ecl)
+        return [rec for rec in recs if rec is not None]
+
     @property
     def sim_time_s(self) -> float:
         return self.t_ns * 1e-9
