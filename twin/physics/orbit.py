@@ -49,11 +49,11 @@ except ImportError:  # pragma: no cover - numba is optional; the functions stay 
     def register_jitable(fn):
         return fn
 
-#: Newton iterations of Kepler's equation from a second-order start (enough for e < 0.3).
-KEPLER_ITERATIONS = 5
+#: Newton iterations of Kepler's equation from a second-order start (to rounding for e <= 0.3).
+KEPLER_ITERATIONS = 3
 #: Fixed-point iterations of the mean -> osculating map's inverse.
 INVERSE_ITERATIONS = 12
-#: Smallest ``|1 - 5 cos^2 i|`` the long-period terms accept (about 1.3 deg from critical).
+#: Smallest ``|1 - 5 cos^2 i|`` the long-period terms accept (about 0.7 deg from critical).
 CRITICAL_MARGIN = 0.05
 
 
@@ -173,15 +173,26 @@ def mean_to_osculating_raw(a, e, i, raan, argp, M, gamma):
     return a_new, e_new, i_new, raan_new, argp_new, M_new, E_new
 
 
-def check_inclination(i_rad: float) -> None:
-    """Refuse inclinations where the long-period terms blow up (see the module docstring)."""
+#: Largest eccentricity the fixed Kepler iterations solve to rounding.
+MAX_ECCENTRICITY = 0.5
+
+
+def check_elements(e: float, i_rad: float) -> None:
+    """Refuse what the model cannot follow: an eccentricity past :data:`MAX_ECCENTRICITY`, an
+    inclination where the long-period terms blow up (see the module docstring)."""
+    if e > MAX_ECCENTRICITY:
+        _refuse("orbit.eccentricity",
+                f"{e:.3f}, but the twin's orbit model takes e <= {MAX_ECCENTRICITY}")
     if abs(1.0 - 5.0 * math.cos(i_rad) ** 2) < CRITICAL_MARGIN:
-        raise ValueError(
-            f"orbit.inclination: {math.degrees(i_rad):.2f} deg is within "
-            f"{math.degrees(math.acos(math.sqrt((1 - CRITICAL_MARGIN) / 5)) - math.acos(math.sqrt(0.2))):.1f}"
-            " deg of the critical inclination (63.43 or 116.57 deg), where the twin's J2 "
-            "theory is singular"
-        )
+        _refuse("orbit.inclination",
+                f"{math.degrees(i_rad):.2f} deg is within about 0.7 deg of the critical "
+                "inclination (63.43 or 116.57 deg), where the twin's J2 theory is singular")
+
+
+def _refuse(field: str, message: str) -> None:
+    from schemas.errors import ConfigError, Problem
+
+    raise ConfigError([Problem("mission", field, message)])
 
 
 def mean_to_osculating(mean: Elements, j2: float = J2_EARTH) -> Elements:
@@ -393,8 +404,9 @@ def initial_mean_elements(orbit: Orbit) -> Elements:
         given = Elements(el["a"], e, el["i"], el["raan"], el["argp"], E - e * math.sin(E))
     given = Elements(*(float(x) for x in given))
     if not orbit.j2:
+        check_elements(given.e, math.pi / 2)
         return given
-    check_inclination(given.i)
+    check_elements(given.e, given.i)
     if kind == "mean":
         return given
     return Elements(*(float(x) for x in osculating_to_mean(given)))

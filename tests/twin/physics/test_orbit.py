@@ -166,7 +166,9 @@ def test_phase_of_puts_the_model_back_where_it_was():
 
 
 def test_critical_inclination_is_refused():
-    with pytest.raises(ValueError, match="critical inclination"):
+    from schemas.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="orbit.inclination: 63.40 deg .* critical inclination"):
         OrbitModel.from_orbit(_orbit(altitude="500 km", inclination="63.4 deg"))
 
 
@@ -189,3 +191,11 @@ def test_tle_model_follows_sgp4_over_a_day():
     err = np.linalg.norm(r - ref, axis=1)
     assert err[0] < 1.0
     assert err.max() < 10e3
+
+
+def test_an_eccentricity_past_the_kepler_solver_is_refused():
+    from schemas.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"orbit.eccentricity: 0.600, but .* e <= 0.5"):
+        OrbitModel.from_orbit(_orbit(semi_major_axis="20000 km", eccentricity=0.6,
+                                     inclination="28 deg"))
