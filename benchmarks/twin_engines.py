@@ -7,8 +7,15 @@ Prints, per mission and native fidelity: max and final error of battery charge f
 wheel speed fraction, attitude (principal angle), position, and eclipse-flag mismatches; then the
 simulated seconds per wall second of each engine, measured side by side in this run.
 
+Then the orbit alone (``--orbit-hours``, default one day; 0 skips it), for every mission given
+and sixu: the native orbit (both fidelities share it) against Basilisk's point mass + J2
+integration from the same start at the file's phase, every 1 s tick: position error after 1 h
+and its maximum, and the eclipse entries and exits matched one to one (native: cylindrical
+shadow at 1 s; Basilisk: its conical shadow's factor crossing 0.5), largest timing difference.
+For a TLE mission, both against SGP4 itself (every 60 s).
+
     .venv/bin/python benchmarks/twin_engines.py [missions/lime.yaml missions/reference_3u.yaml]
-        [--steps 60] [--block 10] [--seed 0]
+        [--steps 60] [--block 10] [--seed 0] [--orbit-hours 24] [--orbit-only]
 """
 
 from __future__ import annotations
@@ -63,6 +70,61 @@ def compare(path: str, steps: int, block: int, seed: int) -> None:
               f"basilisk {simulated / wall_b:,.0f} (ratio {wall_b / wall_n:.1f}x)")
 
 
+def _events(flag: np.ndarray, t: np.ndarray) -> list[tuple[bool, float]]:
+    """(entering shadow?, time [s]) of every change of ``flag`` (True in shadow)."""
+    k = np.flatnonzero(flag[1:] != flag[:-1]) + 1
+    return [(bool(flag[j]), float(t[j])) for j in k]
+
+
+def orbit_rows(path: str, hours: float) -> None:
+    """Native orbit vs Basilisk (and SGP4 for a TLE) over ``hours`` (see the module docstring)."""
+    from datetime import timedelta
+
+    from twin.engines.basilisk.sim import BasiliskSim, InitialState
+    from twin.engines.native import NativeEngine
+    from twin.physics.environment import seconds_since_j2000, sun_direction_N, sunlit_cylindrical
+    from twin.physics.orbit import sgp4_positions
+
+    mission = load_mission(path, ["episode.initial.random_orbit_phase=false"])
+    native = NativeEngine(mission, 1, float(mission.episode.duration))
+    native.reset(np.array([0]), [np.random.default_rng(0)])
+    s = native.state
+    epoch = mission.orbit.epoch_utc + timedelta(seconds=float(s.start_offset_s[0]))
+    init = InitialState(epoch=epoch, r_BN_N=s.r_N[0].copy(), v_BN_N=s.v_N[0].copy(),
+                        sigma_BN=np.zeros(3), omega_BN_B=np.zeros(3),
+                        wheel_speeds=s.wheel_speeds[0].copy(),
+                        battery_charge_J=float(s.charge_J[0]))
+    sim = BasiliskSim(mission, init, disturbances=False)
+    sim.apply(0)
+    t0 = time.perf_counter()
+    interval = sim.run(hours * 3600.0)
+    wall = time.perf_counter() - t0
+    t = interval.t_s
+    t_orb = s.start_offset_s[0] + t
+    r, _ = native.plant.orbit.state(np.full_like(t_orb, s.M0_rad[0]), t_orb)
+    err = np.linalg.norm(r - interval.r_BN_N, axis=1) / 1e3
+    sun, _ = sun_direction_N(native.epoch_j2000_s + t_orb)
+    ev_n = _events(sunlit_cylindrical(r, sun) < 0.5, t)
+    ev_b = _events(interval.shadow_factor < 0.5, t)
+    worst = max((min(abs(tn - tb) for eb, tb in ev_b if eb == en) for en, tn in ev_n),
+                default=float("nan"))
+    hour = int(np.searchsorted(t, 3600.0))
+    print(f"{mission.name:>14} ({mission.orbit.element_kind:>10}): position native vs basilisk "
+          f"{err[min(hour, len(err) - 1)]:6.3f} km after 1 h, max {err.max():6.3f} km over "
+          f"{hours:g} h; eclipse events {len(ev_n)} native / {len(ev_b)} basilisk, worst "
+          f"{worst:4.1f} s  (basilisk {hours * 3600 / wall:,.0f} sim s per wall s)")
+    if mission.orbit.tle is not None:
+        k = np.arange(0, len(t), 60)
+        since = (epoch - mission.orbit.epoch_utc).total_seconds() + t[k]
+        ref = sgp4_positions(mission.orbit.tle, since)
+        e_n = np.linalg.norm(r[k] - ref, axis=1) / 1e3
+        e_b = np.linalg.norm(interval.r_BN_N[k] - ref, axis=1) / 1e3
+        print(f"{'':>14} against SGP4 itself: native max {e_n.max():6.3f} km (final "
+              f"{e_n[-1]:6.3f}), basilisk max {e_b.max():6.3f} km (final {e_b[-1]:6.3f}); "
+              f"start {e_n[0] * 1e3:.2f} m; epoch J2000 + "
+              f"{seconds_since_j2000(epoch) / 86400:.2f} d")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("missions", nargs="*",
@@ -70,9 +132,16 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=60)
     parser.add_argument("--block", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--orbit-hours", type=float, default=24.0)
+    parser.add_argument("--orbit-only", action="store_true")
     args = parser.parse_args()
-    for path in args.missions:
-        compare(path, args.steps, args.block, args.seed)
+    if not args.orbit_only:
+        for path in args.missions:
+            compare(path, args.steps, args.block, args.seed)
+    if args.orbit_hours > 0:
+        print(f"\norbit: the same start at the file's phase, drift, {args.orbit_hours:g} h")
+        for path in dict.fromkeys([*args.missions, "missions/sixu.yaml"]):
+            orbit_rows(path, args.orbit_hours)
 
 
 if __name__ == "__main__":
