@@ -56,20 +56,9 @@ def _jit(fn):
 
 # ------------------------------------------------------------------------------ environment
 @_jit
-def _orbit_state(orbit, M0, t, out_r, out_v):
-    """Position and velocity at ``t`` (``twin.physics.orbit.OrbitModel.state`` for one time).
-
-    ``orbit``: mean a, e, i, raan, argp at the epoch, raan rate, argp rate, mean motion, J2 of
-    the short-period terms (0: two-body).
-    """
-    a, e, i = orbit[0], orbit[1], orbit[2]
-    M = M0 + orbit[7] * t
-    raan = orbit[3] + orbit[5] * t
-    argp = orbit[4] + orbit[6] * t
-    if orbit[8] != 0.0:
-        a, e, i, raan, argp, M, E = mean_to_osculating_raw(a, e, i, raan, argp, M, orbit[8])
-    else:
-        E = eccentric_anomaly(M, e)
+def _two_body(a, e, i, raan, argp, E, out_r, out_v):
+    """Position and velocity of classical elements at eccentric anomaly ``E``
+    (``twin.physics.orbit.state_from_elements`` for one state)."""
     eta = math.sqrt(1.0 - e * e)
     cE, sE = math.cos(E), math.sin(E)
     r_mag = a * (1.0 - e * cE)
@@ -82,6 +71,74 @@ def _orbit_state(orbit, M0, t, out_r, out_v):
     q0, q1, q2 = -cO * sw - sO * cw * ci, -sO * sw + cO * cw * ci, cw * si
     out_r[0], out_r[1], out_r[2] = x * p0 + y * q0, x * p1 + y * q1, x * p2 + y * q2
     out_v[0], out_v[1], out_v[2] = vx * p0 + vy * q0, vx * p1 + vy * q1, vx * p2 + vy * q2
+
+
+@_jit
+def _orbit_state(orbit, M0, t, out_r, out_v):
+    """Osculating position and velocity at ``t`` (``twin.physics.orbit.OrbitModel.state``).
+
+    ``orbit``: mean a, e, i, raan, argp at the epoch, raan rate, argp rate, mean motion, J2 of
+    the short-period terms (0: two-body).
+    """
+    a, e, i = orbit[0], orbit[1], orbit[2]
+    M = M0 + orbit[7] * t
+    raan = orbit[3] + orbit[5] * t
+    argp = orbit[4] + orbit[6] * t
+    if orbit[8] != 0.0:
+        a, e, i, raan, argp, M, E = mean_to_osculating_raw(a, e, i, raan, argp, M, orbit[8])
+    else:
+        E = eccentric_anomaly(M, e)
+    _two_body(a, e, i, raan, argp, E, out_r, out_v)
+
+
+@_jit
+def _mean_state(orbit, M0, t, out_r, out_v):
+    """Mean-element position and its rate at ``t`` (``OrbitModel.mean_state``)."""
+    a, e = orbit[0], orbit[1]
+    M = M0 + orbit[7] * t
+    raan = orbit[3] + orbit[5] * t
+    argp = orbit[4] + orbit[6] * t
+    E = M if e == 0.0 else eccentric_anomaly(M, e)  # the same value: Newton stays at M
+    _two_body(a, e, orbit[2], raan, argp, E, out_r, out_v)
+    r0, r1, r2 = out_r[0], out_r[1], out_r[2]
+    h0 = r1 * out_v[2] - r2 * out_v[1]
+    h1 = r2 * out_v[0] - r0 * out_v[2]
+    h2 = r0 * out_v[1] - r1 * out_v[0]
+    hn = math.sqrt(h0 * h0 + h1 * h1 + h2 * h2)
+    h0, h1, h2 = h0 / hn, h1 / hn, h2 / hn
+    scale = orbit[7] / math.sqrt(MU_EARTH / (a * a * a))
+    out_v[0] = out_v[0] * scale + orbit[5] * -r1 + orbit[6] * (h1 * r2 - h2 * r1)
+    out_v[1] = out_v[1] * scale + orbit[5] * r0 + orbit[6] * (h2 * r0 - h0 * r2)
+    out_v[2] = out_v[2] * scale + orbit[6] * (h0 * r1 - h1 * r0)
+
+
+@_jit
+def _interval_orbit(orbit, M0, t0, offsets, nodes, segment, x, node_D, node_Dd, tmp_r, tmp_v,
+                    env_r, env_v):
+    """Every sample's state of one interval (``OrbitModel.interval_states`` for one copy)."""
+    n_s = len(offsets)
+    for k in range(n_s):
+        _mean_state(orbit, M0, t0 + offsets[k], env_r[k], env_v[k])
+    if orbit[8] == 0.0:
+        return
+    for j in range(len(nodes)):
+        _orbit_state(orbit, M0, t0 + nodes[j], node_D[j], node_Dd[j])
+        _mean_state(orbit, M0, t0 + nodes[j], tmp_r, tmp_v)
+        for c in range(3):
+            node_D[j, c] -= tmp_r[c]
+            node_Dd[j, c] -= tmp_v[c]
+    for k in range(n_s):
+        j = segment[k]
+        h = nodes[j + 1] - nodes[j]
+        s = x[k]
+        s2 = s * s
+        s3 = s2 * s
+        h00, h10, h01, h11 = 2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, 3 * s2 - 2 * s3, s3 - s2
+        d00, d10, d01, d11 = 6 * s2 - 6 * s, 3 * s2 - 4 * s + 1, 6 * s - 6 * s2, 3 * s2 - 2 * s
+        for c in range(3):
+            D0, D1, Dd0, Dd1 = node_D[j, c], node_D[j + 1, c], node_Dd[j, c], node_Dd[j + 1, c]
+            env_r[k, c] += h00 * D0 + h10 * h * Dd0 + h01 * D1 + h11 * h * Dd1
+            env_v[k, c] += (d00 * D0 + d01 * D1) / h + d10 * Dd0 + d11 * Dd1
 
 
 @_jit
@@ -373,6 +430,7 @@ def advance_fast(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, argument
     thruster_torque_max, thruster_power, desat_gain,
     K, P, mrp_decay, capacity_J, eta_charge, eta_discharge,
     load_base, load_adcs, load_payload, load_desat, drift_max_angle, drift_max_splits,
+    orbit_nodes, sample_segment, sample_x,
 ):
     """Hold ``action[i]`` on every copy ``i`` for one decision interval, in place.
 
@@ -385,6 +443,10 @@ def advance_fast(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, argument
     dt = interval_s / k_sub
     sJ = np.sqrt(J)
     det = math.sqrt(J[0] * J[1] * J[2])
+    node_D = np.empty((len(orbit_nodes), 3))
+    node_Dd = np.empty((len(orbit_nodes), 3))
+    tmp_r = np.empty(3)
+    tmp_v = np.empty(3)
     env_r = np.empty((n_s, 3))
     env_v = np.empty((n_s, 3))
     env_sun = np.empty((n_s, 3))
@@ -417,9 +479,10 @@ def advance_fast(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, argument
         # The environment at every sample of the interval (the last one is its end).
         t0 = start_offset_s[i] + t_s[i]
         low = False
+        _interval_orbit(orbit, M0_rad[i], t0, offsets, orbit_nodes, sample_segment, sample_x,
+                        node_D, node_Dd, tmp_r, tmp_v, env_r, env_v)
         for k in range(n_s):
             t = t0 + offsets[k]
-            _orbit_state(orbit, M0_rad[i], t, env_r[k], env_v[k])
             tj = epoch_j2000_s + t
             env_tj[k] = tj
             dist = _sun(tj, env_sun[k])

@@ -5,7 +5,8 @@ Two fidelities (``mission.twin.fidelity``):
 ``fast`` (default, reduced order). Each decision interval is cut into substeps of
 ``twin.integrator_step`` (60 s by default); the orbit, Sun and shadow are evaluated analytically
 at ``twin.eclipse_step`` samples in one array call, so eclipse entry and exit are resolved to
-that step.
+that step (the orbit's short-period terms exactly at the interval's ends, interpolated between:
+``OrbitModel.interval_states``).
 
 - Controlled actions (charge, desaturate, payload) *slew at rate then hold*: each substep the
   body turns about the eigenaxis toward the reference (the action's panel normal at the Sun,
@@ -124,6 +125,12 @@ class NativeEngine:
         K = self.k_sub * self.m_samples
         self._offsets = np.append((np.arange(K) + 0.5) * (self.interval_s / K), self.interval_s)
         self._mid = np.arange(self.k_sub) * self.m_samples + self.m_samples // 2
+        # The interval's exact orbit nodes, each sample's segment between two and where in it.
+        self._orbit_nodes = p.orbit.interval_nodes(self.interval_s)
+        seg = np.searchsorted(self._orbit_nodes, self._offsets, side="right") - 1
+        self._sample_segment = np.clip(seg, 0, len(self._orbit_nodes) - 2)
+        self._sample_x = (self._offsets - self._orbit_nodes[self._sample_segment]) / np.diff(
+            self._orbit_nodes)[self._sample_segment]
         self._mrp_decay = math.exp(-p.K * self.dt_sub / (4.0 * p.P))
         #: Run the fast fidelity through the compiled kernel (twin.engines.fast_kernel) when numba is
         #: installed; False runs the numpy path below, the reference.
@@ -204,7 +211,8 @@ class NativeEngine:
         )
         # Environment at every sample time of the interval, in one call.
         t_orb = (s.start_offset_s + s.t_s)[:, None] + self._offsets[None, :]
-        r, v = p.orbit.state(s.M0_rad[:, None], t_orb)
+        r, v = p.orbit.interval_states(s.M0_rad, s.start_offset_s + s.t_s, self._offsets,
+                                       self._orbit_nodes)
         tj = self.epoch_j2000_s + t_orb
         sun, dist = sun_direction_N(tj)
         lit = sunlit_cylindrical(r, sun)
@@ -256,6 +264,7 @@ class NativeEngine:
             f64(p.desat_gain), f64(p.K), f64(p.P), f64(self._mrp_decay), f64(p.capacity_J),
             f64(p.eta_charge), f64(p.eta_discharge), f64(p.load_base), f64(p.load_adcs),
             f64(p.load_payload), f64(p.load_desat), f64(DRIFT_MAX_ANGLE), f64(DRIFT_MAX_SPLITS),
+            arr(self._orbit_nodes), arr(self._sample_segment, np.int64), arr(self._sample_x),
         )
 
     def _advance_kernel(self, action: np.ndarray) -> StepOutcome:

@@ -53,6 +53,9 @@ except ImportError:  # pragma: no cover - numba is optional; the functions stay 
 KEPLER_ITERATIONS = 3
 #: Fixed-point iterations of the mean -> osculating map's inverse.
 INVERSE_ITERATIONS = 12
+#: [rad] Largest phase of the short-period terms (twice the mean anomaly's) between two exact
+#: nodes of ``OrbitModel.interval_states``.
+NODE_PHASE = 0.7
 #: Smallest ``|1 - 5 cos^2 i|`` the long-period terms accept (about 0.7 deg from critical).
 CRITICAL_MARGIN = 0.05
 
@@ -484,6 +487,63 @@ class OrbitModel:
             return state_from_elements(mean)
         a, e, i, raan, argp, M, E = mean_to_osculating_raw(*mean, self.j2)
         return state_from_elements(Elements(a, e, i, raan, argp, M), E)
+
+    def mean_state(self, M0_rad: np.ndarray, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Position [m] of the mean elements (two-body, no short-period terms) and its time
+        derivative [m/s] (the secular drift of the node and perigee included)."""
+        mean = self.mean_elements(M0_rad, t_s)
+        r, v = state_from_elements(mean)
+        n0 = math.sqrt(MU_EARTH / self.a_m**3)
+        h = np.cross(r, v)
+        h /= np.sqrt(np.sum(h * h, axis=-1, keepdims=True))
+        z_cross_r = np.stack((-r[..., 1], r[..., 0], np.zeros_like(r[..., 0])), axis=-1)
+        rdot = v * (self.mean_motion / n0) + self.raan_rate * z_cross_r + self.argp_rate * np.cross(
+            h, r)
+        return r, rdot
+
+    def interval_states(
+        self, M0_rad: np.ndarray, t0_s: np.ndarray, offsets_s: np.ndarray, nodes_s: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`state` at ``t0_s[:, None] + offsets_s``, the short-period part interpolated.
+
+        The osculating state is exact at the ``nodes_s`` (offsets from ``t0_s``, the first 0,
+        the last the interval's end); in between, its difference from :meth:`mean_state` (a
+        smooth function with the orbit's twice-per-revolution period) is interpolated by cubic
+        Hermite polynomials on its values and rates at the nodes. This is what the fast engine
+        samples at every eclipse step (``twin.engines.fast_kernel`` does the same arithmetic).
+
+        Returns:
+            Position [m] and velocity [m/s], shape ``(n, len(offsets_s), 3)``.
+        """
+        M0 = np.asarray(M0_rad, dtype=float)[:, None]
+        t0 = np.asarray(t0_s, dtype=float)[:, None]
+        r_m, rd_m = self.mean_state(M0, t0 + offsets_s[None, :])
+        if self.j2 == 0.0:
+            return r_m, rd_m
+        r_o, v_o = self.state(M0, t0 + nodes_s[None, :])
+        r_n, rd_n = self.mean_state(M0, t0 + nodes_s[None, :])
+        D, Dd = r_o - r_n, v_o - rd_n
+        seg = np.clip(np.searchsorted(nodes_s, offsets_s, side="right") - 1, 0, len(nodes_s) - 2)
+        h = np.diff(nodes_s)[seg]  # (k,)
+        x = (offsets_s - nodes_s[seg]) / h
+        x2, x3 = x * x, x * x * x
+        h00, h10, h01, h11 = 2 * x3 - 3 * x2 + 1, x3 - 2 * x2 + x, 3 * x2 - 2 * x3, x3 - x2
+        d00, d10, d01, d11 = 6 * x2 - 6 * x, 3 * x2 - 4 * x + 1, 6 * x - 6 * x2, 3 * x2 - 2 * x
+        D0, D1, Dd0, Dd1 = D[:, seg], D[:, seg + 1], Dd[:, seg], Dd[:, seg + 1]
+        hh = h[None, :, None]
+
+        def w(c):
+            return c[None, :, None]
+
+        r = r_m + w(h00) * D0 + w(h10) * hh * Dd0 + w(h01) * D1 + w(h11) * hh * Dd1
+        v = rd_m + (w(d00) * D0 + w(d01) * D1) / hh + w(d10) * Dd0 + w(d11) * Dd1
+        return r, v
+
+    def interval_nodes(self, interval_s: float) -> np.ndarray:
+        """[s] The exact-state nodes of :meth:`interval_states` for one decision interval:
+        evenly spaced, at most :data:`NODE_PHASE` rad of the short-period terms' phase apart."""
+        count = max(1, math.ceil(2.0 * self.mean_motion * interval_s / NODE_PHASE - 1e-9))
+        return np.linspace(0.0, interval_s, count + 1)
 
     def phase_of(self, r_N: np.ndarray, t_s: float) -> float:
         """[rad] The mean anomaly at the epoch that puts the model at ``r_N`` at ``t_s``

@@ -199,3 +199,22 @@ def test_an_eccentricity_past_the_kepler_solver_is_refused():
     with pytest.raises(ConfigError, match=r"orbit.eccentricity: 0.600, but .* e <= 0.5"):
         OrbitModel.from_orbit(_orbit(semi_major_axis="20000 km", eccentricity=0.6,
                                      inclination="28 deg"))
+
+
+def test_interval_states_interpolate_the_short_period_terms_to_metres():
+    # What the fast engine samples inside a decision interval: exact at the nodes, within a few
+    # metres (and cm/s) of the exact map between them, for 60 s to 30 min intervals.
+    model = OrbitModel.from_orbit(_orbit(semi_major_axis="6871 km", inclination="51.6 deg"))
+    t0, M0 = np.array([0.0, 1234.0, 5e4]), np.array([0.1, 2.0, 4.0])
+    for interval in (60.0, 300.0, 1800.0):
+        nodes = model.interval_nodes(interval)
+        offsets = np.append((np.arange(30) + 0.5) * interval / 30, interval)
+        r, v = model.interval_states(M0, t0, offsets, nodes)
+        r_ref, v_ref = model.state(M0[:, None], t0[:, None] + offsets)
+        assert np.abs(r - r_ref).max() < 5.0
+        assert np.abs(v - v_ref).max() < 0.05
+        np.testing.assert_allclose(r[:, -1], r_ref[:, -1], atol=1e-6)  # the end is a node
+        np.testing.assert_allclose(v[:, -1], v_ref[:, -1], atol=1e-9)
+    # Without the interpolated part the samples would be kilometres off.
+    r_mean, _ = model.mean_state(M0[:, None], t0[:, None] + offsets)
+    assert np.abs(r_mean - r_ref).max() > 1e3
