@@ -275,9 +275,11 @@ def _assert_same_environment(native, bsk):
 def test_first_observation_is_complete_after_reset_and_set_state():
     from twin.state import sat_state
 
-    # Seed 3 starts lime sunlit, seed 5 in the umbra: both read as the native engine reads them.
-    for seed in (3, 5):
+    # Seed 3 starts lime in the umbra, seed 5 sunlit: both read as the native engine reads them
+    # (before its first tick Basilisk read every start as umbra, the Sun at the Earth's centre).
+    for seed, lit in ((3, 0.0), (5, 1.0)):
         native, bsk = _engines([], seed)
+        assert native.state.sunlit[0] == lit
         _assert_same_environment(native, bsk)
     native.advance(np.array([1]))
     mission = native.mission
