@@ -83,7 +83,7 @@ def orbit_rows(path: str, hours: float) -> None:
     from twin.engines.basilisk.sim import BasiliskSim, InitialState
     from twin.engines.native import NativeEngine
     from twin.physics.environment import seconds_since_j2000, sun_direction_N, sunlit_cylindrical
-    from twin.physics.orbit import sgp4_positions
+    from twin.physics.tle import sgp4_positions
 
     mission = load_mission(path, ["episode.initial.random_orbit_phase=false"])
     native = NativeEngine(mission, 1, float(mission.episode.duration))

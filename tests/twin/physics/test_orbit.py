@@ -44,10 +44,9 @@ from twin.physics.orbit import (  # noqa: E402
     Elements,
     mean_to_osculating,
     osculating_to_mean,
-    sgp4_positions,
     state_from_elements,
-    teme_to_j2000,
 )
+from twin.physics.tle import sgp4_positions, teme_to_j2000  # noqa: E402
 
 SIXU_TLE = (
     "1 25544U 98067A   21079.50000000  .00001264  00000-0  31621-4 0  9994",
