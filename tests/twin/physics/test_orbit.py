@@ -217,3 +217,12 @@ def test_interval_states_interpolate_the_short_period_terms_to_metres():
     # Without the interpolated part the samples would be kilometres off.
     r_mean, _ = model.mean_state(M0[:, None], t0[:, None] + offsets)
     assert np.abs(r_mean - r_ref).max() > 1e3
+
+
+def test_orbit_elements_default_to_osculating_and_a_tle_refuses_them():
+    from pydantic import ValidationError
+
+    assert _orbit(altitude="500 km").element_kind == "osculating"
+    assert Orbit(tle=SIXU_TLE).element_kind == "tle"
+    with pytest.raises(ValidationError, match="a TLE's elements are SGP4's own"):
+        Orbit(tle=SIXU_TLE, elements="mean")
