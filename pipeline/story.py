@@ -139,7 +139,7 @@ def orbit_story(mission: MissionConfig, step_s: float = 10.0, samples: int = 60)
     t0 = seconds_since_j2000(epoch)
     days = float(mission.episode.duration) / 86400.0
     period = model.period_s
-    M0 = float(model.mean_anomaly_of(np.array(orbit.elements["nu"])))
+    M0 = float(model.M0_rad)
     offsets = np.linspace(0.0, max(0.0, float(mission.episode.duration) - period), samples)
     t_orbit = np.arange(0.0, period, step_s)
     betas, fractions, longest = [], [], 0.0
@@ -165,7 +165,7 @@ def orbit_story(mission: MissionConfig, step_s: float = 10.0, samples: int = 60)
     ltan = (12.0 + math.degrees(model.raan_rad - _sun_ra(t0)) / 15.0) % 24.0
     drift = model.raan_rate * 86400.0
     sso = abs(model.raan_rate - SUN_SYNCHRONOUS_RATE) < 0.05 * SUN_SYNCHRONOUS_RATE
-    el = orbit.elements
+    el = orbit.keplerian
     warnings = []
     text = (mission.description or "").lower()
     for word, times in _LTAN_WORDS.items():

@@ -54,7 +54,7 @@ class ConstantPolicy(Policy):
 def longest_eclipse_s(mission: MissionConfig) -> float:
     """[s] The longest eclipse the orbit can have (Sun in the orbit plane, cylindrical shadow,
     at the semi-major axis): the reserve a payload run in eclipse must keep."""
-    el = mission.orbit.elements
+    el = mission.orbit.keplerian
     a = el["a"]
     half = math.acos(min(1.0, math.sqrt(max(a * a - R_EARTH * R_EARTH, 0.0)) / a))
     return mission.orbit.period_s * half / math.pi

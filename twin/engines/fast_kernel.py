@@ -31,6 +31,7 @@ from twin.physics.environment import (
     IGRF_H11_T,
     SOLAR_FLUX_1AU,
 )
+from twin.physics.orbit import eccentric_anomaly, mean_to_osculating_raw
 from twin.state import ALTITUDE_LOW, BATTERY_DEPLETED, WHEEL_SPEED_LIMIT
 
 try:
@@ -55,47 +56,89 @@ def _jit(fn):
 
 # ------------------------------------------------------------------------------ environment
 @_jit
-def _orbit_state(orbit, M0, t, out_r, out_v):
-    """Position and velocity at ``t`` (``twin.physics.orbit.OrbitModel.state`` for one time).
+def _two_body(a, e, i, raan, argp, E, out_r, out_v):
+    """Position and velocity of classical elements at eccentric anomaly ``E``
+    (``twin.physics.orbit.state_from_elements`` for one state)."""
+    eta = math.sqrt(1.0 - e * e)
+    cE, sE = math.cos(E), math.sin(E)
+    r_mag = a * (1.0 - e * cE)
+    x, y = a * (cE - e), a * eta * sE
+    k = math.sqrt(MU_EARTH * a) / r_mag
+    vx, vy = -k * sE, k * eta * cE
+    cO, sO, ci, si = math.cos(raan), math.sin(raan), math.cos(i), math.sin(i)
+    cw, sw = math.cos(argp), math.sin(argp)
+    p0, p1, p2 = cO * cw - sO * sw * ci, sO * cw + cO * sw * ci, sw * si
+    q0, q1, q2 = -cO * sw - sO * cw * ci, -sO * sw + cO * cw * ci, cw * si
+    out_r[0], out_r[1], out_r[2] = x * p0 + y * q0, x * p1 + y * q1, x * p2 + y * q2
+    out_v[0], out_v[1], out_v[2] = vx * p0 + vy * q0, vx * p1 + vy * q1, vx * p2 + vy * q2
 
-    ``orbit``: a, e, cos i, sin i, raan, argp, raan rate, argp rate, mean motion,
-    sqrt(1 + e), sqrt(1 - e).
+
+@_jit
+def _orbit_state(orbit, M0, t, out_r, out_v):
+    """Osculating position and velocity at ``t`` (``twin.physics.orbit.OrbitModel.state``).
+
+    ``orbit``: mean a, e, i, raan, argp at the epoch, raan rate, argp rate, mean motion, J2 of
+    the short-period terms (0: two-body).
     """
-    a, e, ci, si = orbit[0], orbit[1], orbit[2], orbit[3]
-    M = M0 + orbit[8] * t
-    raan = orbit[4] + orbit[6] * t
-    argp = orbit[5] + orbit[7] * t
-    if e == 0.0:
-        u = argp + M
-        r_mag = a
-        rdot = 0.0
-        h = math.sqrt(MU_EARTH * a)
+    a, e, i = orbit[0], orbit[1], orbit[2]
+    M = M0 + orbit[7] * t
+    raan = orbit[3] + orbit[5] * t
+    argp = orbit[4] + orbit[6] * t
+    if orbit[8] != 0.0:
+        a, e, i, raan, argp, M, E = mean_to_osculating_raw(a, e, i, raan, argp, M, orbit[8])
     else:
-        E = M
-        for _ in range(8):
-            step = (E - e * math.sin(E) - M) / (1.0 - e * math.cos(E))
-            if step == 0.0:  # converged: the remaining iterations would change nothing
-                break
-            E = E - step
-        nu = 2.0 * math.atan2(orbit[9] * math.sin(E / 2), orbit[10] * math.cos(E / 2))
-        p = a * (1.0 - e * e)
-        r_mag = p / (1.0 + e * math.cos(nu))
-        h = math.sqrt(MU_EARTH * p)
-        rdot = MU_EARTH / h * e * math.sin(nu)
-        u = argp + nu
-    cu, su = math.cos(u), math.sin(u)
-    cO, sO = math.cos(raan), math.sin(raan)
-    rh0 = cO * cu - sO * su * ci
-    rh1 = sO * cu + cO * su * ci
-    rh2 = su * si
-    th0 = -cO * su - sO * cu * ci
-    th1 = -sO * su + cO * cu * ci
-    th2 = cu * si
-    out_r[0], out_r[1], out_r[2] = r_mag * rh0, r_mag * rh1, r_mag * rh2
-    w = h / r_mag
-    out_v[0] = rdot * rh0 + w * th0
-    out_v[1] = rdot * rh1 + w * th1
-    out_v[2] = rdot * rh2 + w * th2
+        E = eccentric_anomaly(M, e)
+    _two_body(a, e, i, raan, argp, E, out_r, out_v)
+
+
+@_jit
+def _mean_state(orbit, M0, t, out_r, out_v):
+    """Mean-element position and its rate at ``t`` (``OrbitModel.mean_state``)."""
+    a, e = orbit[0], orbit[1]
+    M = M0 + orbit[7] * t
+    raan = orbit[3] + orbit[5] * t
+    argp = orbit[4] + orbit[6] * t
+    E = M if e == 0.0 else eccentric_anomaly(M, e)  # the same value: Newton stays at M
+    _two_body(a, e, orbit[2], raan, argp, E, out_r, out_v)
+    r0, r1, r2 = out_r[0], out_r[1], out_r[2]
+    h0 = r1 * out_v[2] - r2 * out_v[1]
+    h1 = r2 * out_v[0] - r0 * out_v[2]
+    h2 = r0 * out_v[1] - r1 * out_v[0]
+    hn = math.sqrt(h0 * h0 + h1 * h1 + h2 * h2)
+    h0, h1, h2 = h0 / hn, h1 / hn, h2 / hn
+    scale = orbit[7] / math.sqrt(MU_EARTH / (a * a * a))
+    out_v[0] = out_v[0] * scale + orbit[5] * -r1 + orbit[6] * (h1 * r2 - h2 * r1)
+    out_v[1] = out_v[1] * scale + orbit[5] * r0 + orbit[6] * (h2 * r0 - h0 * r2)
+    out_v[2] = out_v[2] * scale + orbit[6] * (h0 * r1 - h1 * r0)
+
+
+@_jit
+def _interval_orbit(orbit, M0, t0, offsets, nodes, segment, x, node_D, node_Dd, tmp_r, tmp_v,
+                    env_r, env_v):
+    """Every sample's state of one interval (``OrbitModel.interval_states`` for one copy)."""
+    n_s = len(offsets)
+    for k in range(n_s):
+        _mean_state(orbit, M0, t0 + offsets[k], env_r[k], env_v[k])
+    if orbit[8] == 0.0:
+        return
+    for j in range(len(nodes)):
+        _orbit_state(orbit, M0, t0 + nodes[j], node_D[j], node_Dd[j])
+        _mean_state(orbit, M0, t0 + nodes[j], tmp_r, tmp_v)
+        for c in range(3):
+            node_D[j, c] -= tmp_r[c]
+            node_Dd[j, c] -= tmp_v[c]
+    for k in range(n_s):
+        j = segment[k]
+        h = nodes[j + 1] - nodes[j]
+        s = x[k]
+        s2 = s * s
+        s3 = s2 * s
+        h00, h10, h01, h11 = 2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, 3 * s2 - 2 * s3, s3 - s2
+        d00, d10, d01, d11 = 6 * s2 - 6 * s, 3 * s2 - 4 * s + 1, 6 * s - 6 * s2, 3 * s2 - 2 * s
+        for c in range(3):
+            D0, D1, Dd0, Dd1 = node_D[j, c], node_D[j + 1, c], node_Dd[j, c], node_Dd[j + 1, c]
+            env_r[k, c] += h00 * D0 + h10 * h * Dd0 + h01 * D1 + h11 * h * Dd1
+            env_v[k, c] += (d00 * D0 + d01 * D1) / h + d10 * Dd0 + d11 * Dd1
 
 
 @_jit
@@ -105,7 +148,8 @@ def _sun(tj, out_sun):
     n = tj / 86400.0
     L = (280.460 + 0.9856474 * n) * _DEG
     g = (357.528 + 0.9856003 * n) * _DEG
-    lam = L + (1.915 * math.sin(g) + 0.020 * math.sin(2.0 * g)) * _DEG
+    lam = (L + (1.915 * math.sin(g) + 0.020 * math.sin(2.0 * g)) * _DEG
+           - 1.396971 * n / 36525.0 * _DEG)
     eps = (23.439 - 4.0e-7 * n) * _DEG
     dist_au = 1.00014 - 0.01671 * math.cos(g) - 0.00014 * math.cos(2.0 * g)
     s = math.sin(lam)
@@ -386,7 +430,7 @@ def advance_fast(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, argument
     thruster_torque_max, thruster_power, desat_gain,
     K, P, mrp_decay, capacity_J, eta_charge, eta_discharge,
     load_base, load_adcs, load_payload, load_desat, drift_max_angle, drift_max_splits,
-    wheel_hold_s,
+    wheel_hold_s, orbit_nodes, sample_segment, sample_x,
 ):
     """Hold ``action[i]`` on every copy ``i`` for one decision interval, in place.
 
@@ -400,6 +444,10 @@ def advance_fast(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, argument
     dt = interval_s / k_sub
     sJ = np.sqrt(J)
     det = math.sqrt(J[0] * J[1] * J[2])
+    node_D = np.empty((len(orbit_nodes), 3))
+    node_Dd = np.empty((len(orbit_nodes), 3))
+    tmp_r = np.empty(3)
+    tmp_v = np.empty(3)
     env_r = np.empty((n_s, 3))
     env_v = np.empty((n_s, 3))
     env_sun = np.empty((n_s, 3))
@@ -432,9 +480,10 @@ def advance_fast(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, argument
         # The environment at every sample of the interval (the last one is its end).
         t0 = start_offset_s[i] + t_s[i]
         low = False
+        _interval_orbit(orbit, M0_rad[i], t0, offsets, orbit_nodes, sample_segment, sample_x,
+                        node_D, node_Dd, tmp_r, tmp_v, env_r, env_v)
         for k in range(n_s):
             t = t0 + offsets[k]
-            _orbit_state(orbit, M0_rad[i], t, env_r[k], env_v[k])
             tj = epoch_j2000_s + t
             env_tj[k] = tj
             dist = _sun(tj, env_sun[k])

@@ -5,7 +5,8 @@ Two fidelities (``mission.twin.fidelity``):
 ``fast`` (default, reduced order). Each decision interval is cut into substeps of
 ``twin.integrator_step`` (60 s by default); the orbit, Sun and shadow are evaluated analytically
 at ``twin.eclipse_step`` samples in one array call, so eclipse entry and exit are resolved to
-that step.
+that step (the orbit's short-period terms exactly at the interval's ends, interpolated between:
+``OrbitModel.interval_states``).
 
 - Controlled actions (charge, desaturate, payload) *slew at rate then hold*: each substep the
   body turns about the eigenaxis toward the reference (the action's panel normal at the Sun,
@@ -125,6 +126,12 @@ class NativeEngine:
         K = self.k_sub * self.m_samples
         self._offsets = np.append((np.arange(K) + 0.5) * (self.interval_s / K), self.interval_s)
         self._mid = np.arange(self.k_sub) * self.m_samples + self.m_samples // 2
+        # The interval's exact orbit nodes, each sample's segment between two and where in it.
+        self._orbit_nodes = p.orbit.interval_nodes(self.interval_s)
+        seg = np.searchsorted(self._orbit_nodes, self._offsets, side="right") - 1
+        self._sample_segment = np.clip(seg, 0, len(self._orbit_nodes) - 2)
+        self._sample_x = (self._offsets - self._orbit_nodes[self._sample_segment]) / np.diff(
+            self._orbit_nodes)[self._sample_segment]
         self._mrp_decay = math.exp(-p.K * self.dt_sub / (4.0 * p.P))
         #: The wheel-speed failure rule's clocks (twin.engines.wheel_rule).
         self.wheel_hold = WheelHold(n, p.n_wheels, mission.episode.failure.wheel_speed_limit.hold)
@@ -140,7 +147,6 @@ class NativeEngine:
         """Fresh initial conditions for the copies in ``index`` (see :mod:`twin.engines.base`)."""
         s, p, m = self.state, self.plant, self.mission
         init, battery = m.episode.initial, m.battery
-        nu_file = m.orbit.elements["nu"]
         for j, i in enumerate(np.asarray(index, dtype=int)):
             rng = rngs[j]
             frac = rng.uniform(init.wheel_speed_fraction.low, init.wheel_speed_fraction.high,
@@ -148,8 +154,9 @@ class NativeEngine:
             s.wheel_speeds[i] = frac * p.wheel_max_speed
             s.omega_B[i] = rng.uniform(-init.max_body_rate, init.max_body_rate, 3)
             s.BN[i] = random_dcm(rng) if init.random_attitude else np.eye(3)
-            nu = rng.uniform(0.0, 2 * np.pi) if init.random_orbit_phase else nu_file
-            s.M0_rad[i] = p.orbit.mean_anomaly_of(nu)
+            # The file's phase, or a random point of the same mean orbit.
+            s.M0_rad[i] = (p.orbit.mean_anomaly_of(rng.uniform(0.0, 2 * np.pi))
+                           if init.random_orbit_phase else p.orbit.M0_rad)
             s.charge_J[i] = rng.uniform(battery.initial_charge.low, battery.initial_charge.high) * (
                 p.capacity_J
             )
@@ -176,17 +183,8 @@ class NativeEngine:
         offset = (state.epoch - self.mission.orbit.epoch_utc).total_seconds()
         s.start_offset_s[i] = offset
         # Orbit phase: the mean anomaly that puts the copy where ``state`` says it is.
-        orb = p.orbit
-        t = offset + state.sim_time_s
-        r = np.asarray(state.r_BN_N, dtype=float)
-        raan = orb.raan_rad + orb.raan_rate * t
-        ci, si = math.cos(orb.i_rad), math.sin(orb.i_rad)
-        node = np.array([math.cos(raan), math.sin(raan), 0.0])
-        normal = np.array([math.sin(raan) * si, -math.cos(raan) * si, ci])
-        u = math.atan2(float(r @ np.cross(normal, node)), float(r @ node))
-        argp = orb.argp_rad + orb.argp_rate * t
-        nu = u - argp
-        s.M0_rad[i] = orb.mean_anomaly_of(nu) - orb.mean_motion * t
+        s.M0_rad[i] = p.orbit.phase_of(np.asarray(state.r_BN_N, dtype=float),
+                                       offset + state.sim_time_s)
         self.wheel_hold.clear(np.array([i]))
         self._refresh_environment(np.array([i]))
 
@@ -220,7 +218,8 @@ class NativeEngine:
         )
         # Environment at every sample time of the interval, in one call.
         t_orb = (s.start_offset_s + s.t_s)[:, None] + self._offsets[None, :]
-        r, v = p.orbit.state(s.M0_rad[:, None], t_orb)
+        r, v = p.orbit.interval_states(s.M0_rad, s.start_offset_s + s.t_s, self._offsets,
+                                       self._orbit_nodes)
         tj = self.epoch_j2000_s + t_orb
         sun, dist = sun_direction_N(tj)
         lit = sunlit_cylindrical(r, sun)
@@ -251,9 +250,8 @@ class NativeEngine:
         """The plant and settings as :func:`twin.engines.fast_kernel.advance_fast` takes them."""
         p, o = self.plant, self.plant.orbit
         f64 = np.float64
-        orbit = np.array([o.a_m, o.e, np.cos(o.i_rad), np.sin(o.i_rad), o.raan_rad, o.argp_rad,
-                          o.raan_rate, o.argp_rate, o.mean_motion, np.sqrt(1 + o.e),
-                          np.sqrt(1 - o.e)], dtype=f64)
+        orbit = np.array([o.a_m, o.e, o.i_rad, o.raan_rad, o.argp_rad, o.raan_rate, o.argp_rate,
+                          o.mean_motion, o.j2], dtype=f64)
 
         def arr(x, dtype=f64):
             return np.ascontiguousarray(x, dtype=dtype)
@@ -274,6 +272,7 @@ class NativeEngine:
             f64(p.eta_charge), f64(p.eta_discharge), f64(p.load_base), f64(p.load_adcs),
             f64(p.load_payload), f64(p.load_desat), f64(DRIFT_MAX_ANGLE), f64(DRIFT_MAX_SPLITS),
             f64(self.wheel_hold.hold_s),
+            arr(self._orbit_nodes), arr(self._sample_segment, np.int64), arr(self._sample_x),
         )
 
     def _high_kernel_arguments(self) -> tuple:
