@@ -64,9 +64,10 @@ def telemetry(
     if stopped:
         out.print(f"[yellow]stopped early[/] {path}: {len(records)} records of the "
                   f"{days * DAY_S / config.episode.decision_interval + 1:.0f} asked for, "
-                  f"{len(records[0])} columns: {stopped}")
+                  f"{len(records[0])} columns: {stopped}", soft_wrap=True, highlight=False)
         return
-    out.print(f"[green]ok[/] {path}: {len(records)} records, {len(records[0])} columns")
+    out.print(f"[green]ok[/] {path}: {len(records)} records, {len(records[0])} columns",
+              soft_wrap=True, highlight=False)
 
 
 @app.command()
