@@ -1,10 +1,11 @@
 """TAI - UTC over time: the leap-second table, resolved on the ground when a bundle is built.
 
 Source: IERS Bulletin C (``Leap_Second.dat``, IERS Earth Orientation Centre, Paris
-Observatory), every leap second from 1972 to the last one, at the end of 2016. Bulletin C 70
-(July 2025) announced none before 2026-06-28 at the earliest; :data:`VALID_UNTIL` says how far
-this copy is known to hold. Onboard nothing reads it: a clock's offset is a plain number in
-the bundle (:class:`schemas.telemetry.ClockConfig`).
+Observatory), every leap second from 1972 to the last one, at the end of 2016. Checked against
+the IERS ``leap-seconds.list`` in Debian's tzdata 2026f ("File expires on 28 June 2027": no leap
+second announced before then); :data:`VALID_UNTIL` says how far this copy is known to hold.
+Onboard nothing reads it: a clock's offset is a plain number in the bundle
+(:class:`schemas.telemetry.ClockConfig`).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ TAI_MINUS_UTC: tuple[tuple[datetime, int], ...] = tuple(
     )
 )
 #: The table is known to hold until this date (the latest Bulletin C it follows).
-VALID_UNTIL = datetime(2026, 6, 28, tzinfo=UTC)
+VALID_UNTIL = datetime(2027, 6, 28, tzinfo=UTC)
 #: [s] TAI - GPS time (GPS time was UTC at its epoch, 1980-01-06, when TAI - UTC was 19 s).
 TAI_MINUS_GPS = 19
 

@@ -141,6 +141,18 @@ def test_leap_seconds_and_clock_offsets():
         Clock(system="tai")
 
 
+def test_a_clock_past_the_leap_second_table_is_refused():
+    """TAI and GPS clocks need TAI - UTC at the epoch: past the table, refuse; UTC clocks do not."""
+    from schemas.errors import UnitError
+    from schemas.leap_seconds import VALID_UNTIL
+
+    assert tai_minus_utc(VALID_UNTIL) == 37
+    late = VALID_UNTIL.replace(year=VALID_UNTIL.year + 1)
+    with pytest.raises(UnitError, match="leap-second table holds until"):
+        clock_offset_s(Clock(system="gps"), late)
+    assert clock_offset_s(Clock(system="utc", epoch=late), late) == 0.0
+
+
 def test_teme_to_j2000_matches_vallados_example():
     """Vallado, *Fundamentals of Astrodynamics*, example 3-15 (2004-04-06 07:51:28.386 UTC)."""
     M = teme_to_j2000(datetime(2004, 4, 6, 7, 51, 28, 386009, tzinfo=UTC))
