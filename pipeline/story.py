@@ -11,7 +11,10 @@ prints is what training will see:
   battery and still wheels (orbit-average net battery power, the eclipse discharge rate and the
   depth of discharge over the longest eclipse, wheel momentum build-up per orbit);
 - a day of the twin under random actions written as telemetry, each column's extremes against
-  its declared ``valid_range`` (a range narrower than the twin's produces refused records).
+  its declared ``valid_range`` (a range narrower than the twin's produces refused records);
+- the validate stage's sanity cases and monotone checks in words, each case scored on the
+  mission's own rule-based policy over a short nominal rollout: a case the operator's rule
+  fails asks for more than the rule does, and every agent the gate judges would be failed by it.
 """
 
 from __future__ import annotations
@@ -111,12 +114,38 @@ class RangeWarning:
 
 
 @dataclass(frozen=True)
+class CaseStory:
+    """A sanity case or a monotone check of ``validate:``, in words.
+
+    Attributes:
+        name: Case or check name.
+        kind: ``sanity`` or ``monotone``.
+        text: What it asks, e.g. ``battery 0-15 %, wheels 0-25 %, sunlit -> charge``.
+        rule_pass_rate: Sanity cases: the rule-based policy's pass rate on the case's states
+            (None for monotone checks, or when the observation lacks what the rule reads).
+        needed: Sanity cases: the pass rate the gate needs.
+    """
+
+    name: str
+    kind: str
+    text: str
+    rule_pass_rate: float | None = None
+    needed: float | None = None
+
+    @property
+    def rule_fails(self) -> bool:
+        return (self.rule_pass_rate is not None and self.needed is not None
+                and self.rule_pass_rate < self.needed)
+
+
+@dataclass(frozen=True)
 class MissionStory:
     """What :func:`mission_story` found."""
 
     orbit: OrbitStory
     budgets: tuple[ActionBudget, ...]
     ranges: tuple[RangeWarning, ...] = field(default=())
+    cases: tuple[CaseStory, ...] = field(default=())
 
 
 def _sun_ra(t_j2000_s: float) -> float:
@@ -270,15 +299,20 @@ def range_warnings(mission: MissionConfig, seed: int = 0, days: float = 1.0) -> 
                                                                                        ...]:
     """A day of the twin under random actions as telemetry, each column against its declared
     ``valid_range``."""
+    from flight_bundle.conversions import Decoding
     from pipeline.telemetry_writer import rollout_records
 
     records = rollout_records(_native_fast(mission), seed, days * 86400.0)
     out = []
     for column, spec in mission.telemetry.columns.items():
-        if spec.valid_range is None:
+        if spec.valid_range is None or spec.states is not None or spec.threshold is not None:
             continue
         values = np.array([r[column] for r in records if column in r], dtype=float)
         values = values[np.isfinite(values)]
+        decode = Decoding.of(spec.decode or "")
+        if decode is not None:  # the range is in the unit, after decoding and scaling
+            values = np.array([decode(v) for v in values])
+        values = values * (1.0 if spec.scale is None else spec.scale) + (spec.offset or 0.0)
         if values.size == 0:
             continue
         lo, hi = float(values.min()), float(values.max())
@@ -287,13 +321,74 @@ def range_warnings(mission: MissionConfig, seed: int = 0, days: float = 1.0) -> 
     return tuple(out)
 
 
+def _feature_words(feature: str) -> str:
+    if feature == "battery_charge":
+        return "battery"
+    if feature == "wheel_saturation":
+        return "wheels"
+    return "wheel " + feature[len("wheel_saturation["):-1]
+
+
+def _span_words(feature: str, low: float, high: float) -> str:
+    return f"{_feature_words(feature)} {100 * low:g}-{100 * high:g} %"
+
+
+def case_stories(mission: MissionConfig, episodes: int = 2, days: float = 1.0) -> tuple[
+        CaseStory, ...]:
+    """``validate:``'s cases and checks in words; each sanity case scored on the rule-based
+    policy over ``episodes`` nominal rollouts of ``days`` (the validate stage scores it again on
+    its own, longer backgrounds)."""
+    from pipeline.validation.backgrounds import collect_backgrounds
+    from pipeline.validation.checks import rule_based_probs, sanity_case
+    from pipeline.validation.sampling import InputSpace, resolve_action
+
+    settings = mission.validate_settings
+    names = mission.action_spec.names
+    kinds = tuple(a.kind for a in mission.actions)
+    rule = rule_based_probs(_native_fast(mission))
+    backgrounds = None
+    if rule is not None and settings.sanity_cases:
+        short = settings.model_copy(update={
+            "background_episodes": episodes,
+            "background_duration": min(float(settings.background_duration), days * 86400.0),
+        })
+        backgrounds = collect_backgrounds(_native_fast(mission), short)
+    space = InputSpace(mission.observation_spec, [w.name for w in mission.reaction_wheels])
+    out = []
+    for i, case in enumerate(settings.sanity_cases):
+        where = f"validate.sanity_cases[{case.name}]"
+        action = names[resolve_action(case.expect or str(case.forbid), names, kinds, where)]
+        region = ", ".join(_span_words(k, v.low, v.high) for k, v in case.region.items())
+        light = "" if case.lighting == "any" else f", {case.lighting}"
+        verb = action if case.expect is not None else f"not {action}"
+        text = (f"{region}{light} -> {verb} (p >= {case.min_probability:.2f} in "
+                f"{100 * case.min_pass_rate:g} % of states)")
+        rate = None
+        if backgrounds is not None:
+            rate = sanity_case(rule, space, backgrounds, case, names, kinds,
+                               settings.seed + 211 * (i + 1))["pass_rate"]
+        out.append(CaseStory(case.name, "sanity", text, rate, case.min_pass_rate))
+    for check in settings.monotone:
+        where = f"validate.monotone[{check.name}]"
+        action = names[resolve_action(check.action, names, kinds, where)]
+        a, b = (check.low, check.high) if check.toward == "high" else (check.high, check.low)
+        held = "".join(f", {_span_words(k, v.low, v.high)}" for k, v in check.region.items())
+        light = "" if check.lighting == "any" else f", {check.lighting}"
+        out.append(CaseStory(check.name, "monotone", (
+            f"p({action}) rises by >= {check.margin:.2f} as {_feature_words(check.sweep)} "
+            f"{'go' if check.sweep == 'wheel_saturation' else 'goes'} "
+            f"{100 * a:g} -> {100 * b:g} %{held}{light}")))
+    return tuple(out)
+
+
 def mission_story(mission: MissionConfig) -> MissionStory:
-    """The orbit, the per-action budgets and the range warnings of ``mission``."""
+    """The orbit, the per-action budgets, the range warnings and the cases of ``mission``."""
     orbit = orbit_story(mission)
     return MissionStory(
         orbit=orbit,
         budgets=action_budgets(mission, longest_eclipse_s=orbit.longest_eclipse_s),
         ranges=range_warnings(mission),
+        cases=case_stories(mission),
     )
 
 

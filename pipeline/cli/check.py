@@ -49,9 +49,27 @@ def budget_table(story) -> Table:
     return table
 
 
+def case_lines(story) -> list[str]:
+    """The validate stage's cases and checks in words, with the rule-based policy's score."""
+    lines = ["validate (the gate's cases; rule = the mission's rule-based policy on a short "
+             "rollout's states)"]
+    for c in story.cases:
+        rule = "" if c.rule_pass_rate is None else f"  [rule {_pct(c.rule_pass_rate)}]"
+        lines.append(f"  {c.name}: {c.text}{rule}")
+    return lines
+
+
 def warning_lines(story) -> list[str]:
     """What the file says or declares that the twin contradicts."""
     lines = [f"warning: {w}" for w in story.orbit.warnings]
+    for c in story.cases:
+        if c.rule_fails:
+            lines.append(
+                f"warning: validate.sanity_cases[{c.name}]: the mission's rule-based policy "
+                f"passes it in {_pct(c.rule_pass_rate)} of states, {_pct(c.needed)} needed: the "
+                "case asks for more than the operator's rule does (every agent taught by the rule "
+                "would fail it); hint: narrow its region or change its action"
+            )
     for r in story.ranges:
         unit = f" {r.unit}" if r.unit else ""
         lines.append(
@@ -85,6 +103,8 @@ def check(
         for line in story_lines(told):
             out.print(line, highlight=False, markup=False, soft_wrap=True)
         print_fitted(budget_table(told))
+        for line in case_lines(told):
+            out.print(line, highlight=False, markup=False, soft_wrap=True)
         for line in warning_lines(told):
             out.print(line, style="yellow", highlight=False, markup=False, soft_wrap=True)
     out.print(f"[green]ok[/] {mission}: mission {config.name!r} is valid")

@@ -7,9 +7,16 @@ import math
 
 import pytest
 
-from pipeline.story import SUN_SYNCHRONOUS_RATE, action_budgets, orbit_story, range_warnings
+from pipeline.story import (
+    SUN_SYNCHRONOUS_RATE,
+    action_budgets,
+    case_stories,
+    orbit_story,
+    range_warnings,
+)
 from schemas.loader import load_mission
 from schemas.orbit import J2_EARTH, MU_EARTH, R_EARTH
+from tests.conftest import MISSIONS
 
 
 def _short(lime_path, *overrides):
@@ -81,3 +88,26 @@ def test_a_valid_range_narrower_than_the_twin_is_reported(lime_path):
     assert [w.column for w in warnings] == ["EPS_BATT_V"]
     lo, hi = warnings[0].produced
     assert lo < 7.0 or hi > 7.2
+
+
+def test_ranges_are_compared_in_the_unit_after_decoding_and_scaling():
+    """The 2U writes raw counts (wheels in counts of 0.5 rpm, uint16; temperatures as codes):
+    its ranges are in rpm and degC, so a day of the twin breaks none of them."""
+    twou = load_mission(MISSIONS / "twou.yaml", ['episode.duration="2 day"'])
+    assert range_warnings(twou, days=0.1) == ()
+    narrow = load_mission(MISSIONS / "twou.yaml", [
+        'episode.duration="2 day"', "telemetry.columns.rw_x_count.valid_range=[-1,1]"])
+    assert [w.column for w in range_warnings(narrow, days=0.1)] == ["rw_x_count"]
+
+
+def test_cases_in_words_and_scored_on_the_rule(lime_path):
+    cases = {c.name: c for c in case_stories(_short(lime_path))}
+    low = cases["battery_low_sunlit_charge"]
+    assert low.text.startswith("battery 0-15 %, wheels 0-25 %, sunlit -> charge")
+    assert cases["wheels_low_not_desaturate"].text.split(" -> ")[1].startswith("not desaturate")
+    assert cases["charge_rises_as_battery_falls"].kind == "monotone"
+    assert not any(c.rule_fails for c in cases.values())
+    # The schema's default region (wheels up to 50 %) asks the rule to charge where it dumps.
+    wide = _short(lime_path, "validate.sanity_cases.0.region.wheel_saturation.high=0.5")
+    low = {c.name: c for c in case_stories(wide)}["battery_low_sunlit_charge"]
+    assert low.rule_fails and low.rule_pass_rate < 0.9
