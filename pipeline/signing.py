@@ -75,15 +75,21 @@ def keygen(out_dir: Path, *, overwrite: bool = False) -> PublicKey:
             f"{secret}: a signing key already exists; hint: pass --force to replace it (every "
             "bundle that trusts the old key will refuse updates signed with the new one)"
         )
-    out_dir.mkdir(parents=True, exist_ok=True)
+    pub = _new_secret(secret)
+    (out_dir / PUBLIC_KEY_FILE).write_text(pub.to_json(), encoding="utf-8")
+    return pub
+
+
+def _new_secret(secret: Path) -> PublicKey:
+    """A fresh Ed25519 key: the secret half written to ``secret`` (mode 0600 from creation on),
+    the public half returned."""
+    secret.parent.mkdir(parents=True, exist_ok=True)
     sk = nacl.signing.SigningKey.generate()
     fd = os.open(secret, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
     with os.fdopen(fd, "w") as fh:
         fh.write(bytes(sk).hex() + "\n")
     os.chmod(secret, 0o600)
-    pub = PublicKey(key_id=key_id(bytes(sk.verify_key)), verify_key=sk.verify_key)
-    (out_dir / PUBLIC_KEY_FILE).write_text(pub.to_json(), encoding="utf-8")
-    return pub
+    return PublicKey(key_id=key_id(bytes(sk.verify_key)), verify_key=sk.verify_key)
 
 
 def operator_keygen(key_dir: Path, name: str, *, overwrite: bool = False) -> PublicKey:
@@ -103,13 +109,7 @@ def operator_keygen(key_dir: Path, name: str, *, overwrite: bool = False) -> Pub
     if secret.exists() and not overwrite:
         raise UpdateError(f"{secret}: operator {name!r} already has a key; hint: pass --force "
                           "to replace it (then send the new public key in a config update)")
-    folder.mkdir(parents=True, exist_ok=True)
-    sk = nacl.signing.SigningKey.generate()
-    fd = os.open(secret, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "w") as fh:
-        fh.write(bytes(sk).hex() + "\n")
-    os.chmod(secret, 0o600)
-    pub = PublicKey(key_id=key_id(bytes(sk.verify_key)), verify_key=sk.verify_key)
+    pub = _new_secret(secret)
     body = {**json.loads(pub.to_json()), "operator": name}
     (folder / f"{name}.json").write_text(json.dumps(body, indent=2) + "\n", encoding="utf-8")
     return pub

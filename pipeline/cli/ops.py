@@ -179,6 +179,17 @@ def review(
               highlight=False)
 
 
+def _change(do, mission, action, bundle, key, operator, uplink, ops, db_url, **extra):
+    """Run a promotion or demotion against the ledger; its signed update goes to ``uplink``."""
+    try:
+        config, ops_dir, ledger = _open(mission, ops, db_url)
+        return do(ledger, config.trust, action, bundle=bundle, key=key,
+                  uplink=uplink or ops_dir / "uplink", operator=operator or getpass.getuser(),
+                  **extra)
+    except PipelineError as exc:
+        fail(exc)
+
+
 @app.command()
 def promote(
     mission: MissionArg,
@@ -194,13 +205,7 @@ def promote(
     """Promote ACTION to autonomous: refused unless every criterion holds."""
     from pipeline.ops.promote import promote as do_promote
 
-    try:
-        config, ops_dir, ledger = _open(mission, ops, db_url)
-        change = do_promote(ledger, config.trust, action, bundle=bundle, key=key,
-                            uplink=uplink or ops_dir / "uplink",
-                            operator=operator or getpass.getuser())
-    except PipelineError as exc:
-        fail(exc)
+    change = _change(do_promote, mission, action, bundle, key, operator, uplink, ops, db_url)
     out.print(f"[green]ok[/] {action} promoted to autonomous (promotion {change.promotion_id}, "
               f"evidence {change.evidence_hash[:16]}): signed update {change.update_dir}; drop it "
               "into the exchange directory", highlight=False)
@@ -222,13 +227,8 @@ def demote(
     """Return ACTION to recommend (no criteria needed)."""
     from pipeline.ops.promote import demote as do_demote
 
-    try:
-        config, ops_dir, ledger = _open(mission, ops, db_url)
-        change = do_demote(ledger, config.trust, action, bundle=bundle, key=key,
-                           uplink=uplink or ops_dir / "uplink",
-                           operator=operator or getpass.getuser(), reason=reason)
-    except PipelineError as exc:
-        fail(exc)
+    change = _change(do_demote, mission, action, bundle, key, operator, uplink, ops, db_url,
+                     reason=reason)
     out.print(f"[green]ok[/] {action} demoted to recommend (promotion {change.promotion_id}): "
               f"signed update {change.update_dir}", highlight=False)
 
