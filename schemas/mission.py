@@ -127,8 +127,11 @@ class MissionConfig(Frozen):
 
     @property
     def validate_settings(self) -> ValidateSettings:
-        """The ``validate`` section (the attribute name ``validate`` belongs to pydantic)."""
-        return self.validate_
+        """The ``validate`` section (the attribute name ``validate`` belongs to pydantic), its
+        default sanity cases' wheel bounds derived from the wheels (:mod:`schemas.derived_cases`)."""
+        from schemas.derived_cases import derived_validate
+
+        return derived_validate(self)
 
     @property
     def observation_spec(self) -> ObservationSpec:
