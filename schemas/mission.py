@@ -12,7 +12,7 @@ the telemetry map in :mod:`schemas.conversions`.
 from __future__ import annotations
 
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import Field, model_serializer, model_validator
 from pydantic_core import PydanticCustomError
 
 from schemas.actions import ActionConfig
@@ -36,6 +36,7 @@ from schemas.specs import ActionSpec, FeatureComponent, Frozen, ObservationSpec
 from schemas.telemetry import TranslatorConfig
 from schemas.train_settings import TrainSettings
 from schemas.trust import Trust
+from schemas.uncertainty import UncertaintyConfig
 from schemas.validate_settings import ValidateSettings
 
 
@@ -65,6 +66,7 @@ class MissionConfig(Frozen):
     bundle: BundleSettings = BundleSettings()
     downlink: DownlinkSettings = DownlinkSettings()
     trust: Trust = Trust()
+    uncertainty: UncertaintyConfig = UncertaintyConfig()
 
     model_config = {**Frozen.model_config, "populate_by_name": True}
 
@@ -75,6 +77,14 @@ class MissionConfig(Frozen):
             text = "; ".join(f"{path}: {msg}" for path, msg in problems)
             raise PydanticCustomError("mission", text, {"problems": problems})
         return self
+
+    @model_serializer(mode="wrap")
+    def _drop_empty_uncertainty(self, handler):
+        # an empty section is left out: dumps (cache keys, run records) read as before it existed
+        data = handler(self)
+        if isinstance(data, dict) and self.uncertainty.empty:
+            data.pop("uncertainty", None)
+        return data
 
     def _problems(self):  # noqa: C901 - one flat list of cross-field checks reads best
         names = [w.name for w in self.reaction_wheels]
@@ -119,6 +129,10 @@ class MissionConfig(Frozen):
             if name not in action_names:
                 yield f"trust.actions.{name}", f"no action {name!r}; have {sorted(action_names)}"
         yield from self._telemetry_problems()
+        if not self.uncertainty.empty:
+            from schemas.uncertainty import uncertainty_problems
+
+            yield from uncertainty_problems(self)
 
     def _telemetry_problems(self):
         from schemas.telemetry_resolution import telemetry_problems
