@@ -431,19 +431,22 @@ def advance_fast(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, argument
     K, P, mrp_decay, capacity_J, eta_charge, eta_discharge,
     load_base, load_adcs, load_payload, load_desat, drift_max_angle, drift_max_splits,
     wheel_hold_s, orbit_nodes, sample_segment, sample_x,
+    inertia_c, torque_c, dipole_c, gain_c, capacity_c, wheel_live_c, rod_live_c,
 ):
     """Hold ``action[i]`` on every copy ``i`` for one decision interval, in place.
 
     The state arrays are a :class:`~twin.state.BatchState`'s, the outcome arrays a
     :class:`~twin.engines.base.StepOutcome`'s (zero / NaN on entry), ``wheel_since_s`` the
-    wheel rule's clocks (:class:`~twin.engines.wheel_rule.WheelHold`); the rest is the plant.
+    wheel rule's clocks (:class:`~twin.engines.wheel_rule.WheelHold`); the rest is the plant,
+    and last each copy's drawn spacecraft (``*_c``, :class:`~twin.uncertainty.Perturbation`:
+    inertia, constant torque, residual dipole, panel gains, capacity, working wheels and rods)
+    in place of the plant's ``J``, ``constant_torque``, ``residual_dipole``, ``panel_gain`` and
+    ``capacity_J``.
     """
     n = len(t_s)
     n_w = wheel_speeds.shape[1]
     n_s = len(offsets)  # K samples and the interval's end
     dt = interval_s / k_sub
-    sJ = np.sqrt(J)
-    det = math.sqrt(J[0] * J[1] * J[2])
     node_D = np.empty((len(orbit_nodes), 3))
     node_Dd = np.empty((len(orbit_nodes), 3))
     tmp_r = np.empty(3)
@@ -470,6 +473,13 @@ def advance_fast(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, argument
     w3 = np.empty((8, 3, 3))
     w1 = np.empty((8, 4))
     for i in range(n):
+        J = inertia_c[i]
+        sJ = np.sqrt(J)
+        det = math.sqrt(J[0] * J[1] * J[2])
+        constant_torque = torque_c[i]
+        residual_dipole = dipole_c[i]
+        panel_gain = gain_c[i]
+        capacity_J = capacity_c[i]
         a = action[i]
         kind = action_kind[a]
         pointing = action_pointing[a]
@@ -564,7 +574,7 @@ def advance_fast(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, argument
                         mx = my = mz = 0.0
                         for k in range(len(rod_max)):
                             d = m0 * rod_pinv[k, 0] + m1 * rod_pinv[k, 1] + m2 * rod_pinv[k, 2]
-                            d = min(max(d, -rod_max[k]), rod_max[k])
+                            d = min(max(d, -rod_max[k]), rod_max[k]) * rod_live_c[i, k]
                             mtq_W += abs(d) / rod_max[k] * rod_power[k]
                             mx += d * rod_axes[k, 0]
                             my += d * rod_axes[k, 1]
@@ -597,6 +607,13 @@ def advance_fast(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, argument
                         Omega_new[w] = Omega[w]
                         for k in range(3):
                             omega_new[k] += wheel_G[k, w] * dO / J[k]
+            # NativeEngine._lock_dead_wheels: a stopped wheel keeps its speed.
+            for w in range(n_w):
+                if wheel_live_c[i, w] < 1.0:
+                    dO = Omega_new[w] - Omega[w]
+                    Omega_new[w] = Omega[w]
+                    for k in range(3):
+                        omega_new[k] += wheel_G[k, w] * dO / J[k]
             _matvec(BN_new, sun_j, tmp)
             gen_new = _panel_power(tmp, panel_normals, panel_gain)
             gen = (0.5 * env_flux[jm] * lit_frac) * (gen_prev + gen_new)

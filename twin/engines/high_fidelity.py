@@ -62,9 +62,10 @@ from twin.physics.environment import (
     sun_direction_N,
     sunlit_cylindrical,
 )
-from twin.physics.power import battery_update, panel_power
+from twin.physics.power import battery_update
 from twin.plant import Plant
 from twin.state import BatchState
+from twin.uncertainty import Perturbation
 
 
 class Host(Protocol):
@@ -77,6 +78,13 @@ class Host(Protocol):
     k_high: int
     interval_s: float
     epoch_j2000_s: float
+    perturbation: Perturbation | None
+    _J: np.ndarray
+    _capacity: float | np.ndarray
+
+    def _panel_gain(self) -> np.ndarray: ...
+
+    def _panel_power(self, sun_B: np.ndarray, gain: np.ndarray) -> np.ndarray: ...
 
     def _mode_loads(self, kind: np.ndarray) -> np.ndarray: ...
 
@@ -168,7 +176,13 @@ def advance_high(  # noqa: PLR0915 - one integrator loop
     s, p = engine.state, engine.plant
     n, k = engine.n, engine.k_high
     dt = engine.interval_s / k
-    J, Js, G = p.inertia, p.wheel_Js, p.wheel_axes.T  # G: (3, W)
+    J, Js, G = engine._J, p.wheel_Js, p.wheel_axes.T  # G: (3, W); J per copy when drawn
+    pert = engine.perturbation
+    torque = p.constant_torque if pert is None else pert.constant_torque
+    dipole = p.residual_dipole if pert is None else pert.residual_dipole
+    gain = engine._panel_gain()
+    # a stopped wheel takes no torque and keeps its speed (zero)
+    live = None if pert is None or not (pert.wheel_live < 1.0).any() else pert.wheel_live
     t_rel = np.arange(k) * dt
     t_orb = (s.start_offset_s + s.t_s)[:, None] + t_rel[None, :]
     r_all, v_all = p.orbit.state(s.M0_rad[:, None], t_orb)
@@ -217,6 +231,8 @@ def advance_high(  # noqa: PLR0915 - one integrator loop
         H = J * w + (Om * Js) @ G.T
         wdot = (-cross(w, H) - u @ G.T + tau_ext) / J
         Omdot = u / Js - wdot @ G
+        if live is not None:
+            Omdot = Omdot * live
         return mrp_rate(sig, w), wdot, Omdot
 
     mtq_energy = np.zeros(n)
@@ -224,11 +240,11 @@ def advance_high(  # noqa: PLR0915 - one integrator loop
         r_N, v_N, sun_N, B_N = r_all[:, i], v_all[:, i], sun_all[:, i], B_all[:, i]
         BN = mrp_to_dcm(sigma)
         B_B = matvec(BN, B_N)
-        tau = np.broadcast_to(p.constant_torque, (n, 3)).copy()
+        tau = np.broadcast_to(torque, (n, 3)).copy()
         if p.gravity_gradient:
             tau += gravity_gradient_torque(matvec(BN, r_N), J)
         if p.residual_dipole_on:
-            tau += cross(np.broadcast_to(p.residual_dipole, (n, 3)), B_B)
+            tau += cross(np.broadcast_to(dipole, (n, 3)), B_B)
         mtq_W = np.zeros(n)
         if desat.any():
             tau_d, mtq_W = engine._dump((Omega * Js) @ G.T, B_B)
@@ -236,6 +252,8 @@ def advance_high(  # noqa: PLR0915 - one integrator loop
             mtq_W = np.where(desat, mtq_W, 0.0)
         # The wheels apply the command written one step ago; the software writes the next one.
         u = cut_off(np.where(controlled[:, None], mem.u_next, 0.0), Omega, p.wheel_max_speed)
+        if live is not None:
+            u = u * live
         run = controlled & ~started if i == 0 else controlled
         u_new = control(omega, BN, r_N, v_N, sun_N, run)
         mem.u_next = np.where((started & controlled)[:, None], carried, u_new) if i == 0 else u_new
@@ -250,12 +268,12 @@ def advance_high(  # noqa: PLR0915 - one integrator loop
         )
         sigma = mrp_shadow(sigma)
         BN_new = mrp_to_dcm(sigma)
-        gen = panel_power(matvec(BN_new, sun_N), p.panel_normals, p.panel_gain, 1.0)
+        gen = engine._panel_power(matvec(BN_new, sun_N), gain)
         gen = gen * flux_all[:, i] * lit_all[:, i]
         mech = np.sum(np.maximum(u * 0.5 * (Omega + Omega_old), 0.0) / p.wheel_efficiency, axis=-1)
         net = gen - loads - mech - mtq_W
         charge, s.battery_power_W = battery_update(
-            charge, net, dt, p.capacity_J, p.eta_charge, p.eta_discharge
+            charge, net, dt, engine._capacity, p.eta_charge, p.eta_discharge
         )
         mtq_energy += mtq_W * dt
         s.charge_J, s.omega_B, s.wheel_speeds = charge, omega, Omega

@@ -188,12 +188,16 @@ def advance_high(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, argument
     failure, failure_time_s, magnetorquer_energy_J, wheel_since_s,
     mem_u_next, mem_sigma_old, mem_has_old, mem_t_s, mem_action,
     orbit, offsets, actions, vectors, wheels, panels, rods, fparams, iparams,
+    inertia_c, torque_c, dipole_c, gain_c, capacity_c, wheel_live_c, rod_live_c,
 ):
     """Hold ``action[i]`` on every copy ``i`` for one decision interval at high fidelity, in
     place: the state arrays are a :class:`~twin.state.BatchState`'s, the outcome arrays a
     :class:`~twin.engines.base.StepOutcome`'s, ``wheel_since_s`` the wheel rule's clocks,
     ``mem_*`` a :class:`~twin.engines.high_fidelity.FlightMemory`'s; the rest is the plant,
-    packed in a few arrays (fewer arguments to pass per call) as :func:`pack_plant` lays it out.
+    packed in a few arrays (fewer arguments to pass per call) as :func:`pack_plant` lays it out,
+    and last each copy's drawn spacecraft (``*_c``, as :func:`twin.engines.fast_kernel.advance_fast`
+    takes them) in place of the plant's inertia, constant torque, residual dipole, panel gains
+    and capacity.
     """
     (epoch_j2000_s, min_radius_m, interval_s, wheel_base_W, thruster_power, desat_gain, K, P,
      capacity_J, eta_charge, eta_discharge, load_base, load_adcs, load_payload, load_desat,
@@ -239,6 +243,12 @@ def advance_high(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, argument
     m3 = np.empty((3, 3, 3))
     sig_old = np.empty(3)
     for i in range(n):
+        J = inertia_c[i]
+        constant_torque = torque_c[i]
+        residual_dipole = dipole_c[i]
+        panel_gain = gain_c[i]
+        capacity_J = capacity_c[i]
+        live = wheel_live_c[i]
         a = action[i]
         kind = action_kind[a]
         pointing = action_pointing[a]
@@ -324,7 +334,7 @@ def advance_high(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, argument
                     mx = my = mz = 0.0
                     for k in range(len(rod_max)):
                         d = mb0 * rod_pinv[k, 0] + mb1 * rod_pinv[k, 1] + mb2 * rod_pinv[k, 2]
-                        d = min(max(d, -rod_max[k]), rod_max[k])
+                        d = min(max(d, -rod_max[k]), rod_max[k]) * rod_live_c[i, k]
                         mtq_W += abs(d) / rod_max[k] * rod_power[k]
                         mx += d * rod_axes[k, 0]
                         my += d * rod_axes[k, 1]
@@ -347,7 +357,7 @@ def advance_high(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, argument
                 uk = mem_u_next[i, k] if controlled else 0.0
                 if abs(Om[k]) >= wheel_max_speed[k] and Om[k] * uk >= 0.0:
                     uk = 0.0
-                u[k] = uk
+                u[k] = uk * live[k]  # a stopped wheel takes no torque
             run = controlled and not started if step == 0 else controlled
             if run:
                 if _control(w, C, r, v, sun, hold_BN[i], pointing, panel, sig_old, has_old,
@@ -362,6 +372,8 @@ def advance_high(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, argument
                 mem_u_next[i, :] = u_new
             # RK4
             _deriv(sig, w, Om, u, tau, J, wheel_axes, wheel_Js, ks[0], kw[0], kO[0])
+            for k in range(n_w):
+                kO[0, k] *= live[k]  # and keeps its speed
             for st in range(1, 4):
                 h = 0.5 * dt if st < 3 else dt
                 for k in range(3):
@@ -370,6 +382,8 @@ def advance_high(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, argument
                 for k in range(n_w):
                     tO[k] = Om[k] + h * kO[st - 1, k]
                 _deriv(ts, tw, tO, u, tau, J, wheel_axes, wheel_Js, ks[st], kw[st], kO[st])
+                for k in range(n_w):
+                    kO[st, k] *= live[k]
             Om_old[:] = Om
             for k in range(3):
                 sig[k] = sig[k] + dt / 6.0 * (ks[0, k] + 2 * ks[1, k] + 2 * ks[2, k] + ks[3, k])

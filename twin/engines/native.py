@@ -84,6 +84,7 @@ from twin.state import (
     BatchState,
     SatState,
 )
+from twin.uncertainty import Perturbation
 
 
 def _kernel_available() -> bool:
@@ -135,6 +136,12 @@ class NativeEngine:
         self._mrp_decay = math.exp(-p.K * self.dt_sub / (4.0 * p.P))
         #: The wheel-speed failure rule's clocks (twin.engines.wheel_rule).
         self.wheel_hold = WheelHold(n, p.n_wheels, mission.episode.failure.wheel_speed_limit.hold)
+        #: Each copy's drawn spacecraft (twin.uncertainty); None: the plant's, for every copy.
+        self.perturbation = Perturbation.of(mission, p, n)
+        pert = self.perturbation
+        self._J = p.inertia if pert is None else pert.inertia
+        self._capacity = p.capacity_J if pert is None else pert.capacity_J
+        self._per_copy = self._per_copy_arguments()
         #: Run the compiled kernel (twin.engines.fast_kernel, or twin.engines.high_kernel at
         #: high fidelity) when numba is installed; False runs the numpy path, the reference.
         self.use_kernel = _kernel_available()
@@ -167,6 +174,10 @@ class NativeEngine:
         s.battery_power_W[index] = 0.0
         s.hold_BN[index] = s.BN[index]
         self.wheel_hold.clear(index)
+        if self.perturbation is not None:
+            self.perturbation.draw(index, rngs)
+            # the same drawn fraction of the drawn capacity
+            s.charge_J[index] *= self.perturbation.capacity_J[index] / p.capacity_J
         self._refresh_environment(index)
 
     def set_state(self, i: int, state: SatState) -> None:
@@ -201,6 +212,8 @@ class NativeEngine:
     # --------------------------------------------------------------------------------- advance
     def advance(self, action: np.ndarray) -> StepOutcome:
         """Hold each copy's action for one decision interval (see :mod:`twin.engines.base`)."""
+        if self.perturbation is not None:
+            self._apply_faults()
         if self.use_kernel:
             return self._advance_kernel(action)
         s, p = self.state, self.plant
@@ -244,6 +257,57 @@ class NativeEngine:
         s.B_N[:] = magnetic_field_N(r[:, -1], tj[:, -1])
         s.action[:] = action
         return out
+
+    def _apply_faults(self) -> None:
+        """The faults due at this interval's start (twin.uncertainty): a stopped wheel seizes."""
+        pert, s = self.perturbation, self.state
+        wheel, _ = pert.due_faults(s.t_s)
+        if len(wheel):
+            pert.seize(s.omega_B, s.wheel_speeds, wheel)
+
+    def _panel_gain(self) -> np.ndarray:
+        """[m**2] Panel gains over this interval: the plant's (P,), or per copy (n, P)."""
+        if self.perturbation is None:
+            return self.plant.panel_gain
+        return self.perturbation.panel_gain(self.state.t_s)
+
+    def _panel_power(self, sun_B: np.ndarray, gain: np.ndarray) -> np.ndarray:
+        p = self.plant
+        if gain.ndim == 1:
+            return panel_power(sun_B, p.panel_normals, gain, 1.0)
+        return np.sum(np.maximum(sun_B @ p.panel_normals.T, 0.0) * gain, axis=-1)
+
+    def _lock_dead_wheels(self, Omega: np.ndarray, Omega_new: np.ndarray,
+                          omega_new: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A stopped wheel keeps its speed (zero); what the substep gave it stays in the body."""
+        pert = self.perturbation
+        if pert is None or not (pert.wheel_live < 1.0).any():
+            return Omega_new, omega_new
+        dO = np.where(pert.wheel_live < 1.0, Omega_new - Omega, 0.0)
+        return Omega_new - dO, omega_new + (dO @ self._G.T) / self._J
+
+    def _per_copy_arguments(self) -> tuple:
+        """Each copy's drawn spacecraft as the kernels' trailing arguments (the plant's values
+        repeated when nothing is uncertain)."""
+        pert, p, n = self.perturbation, self.plant, self.n
+
+        def arr(x):
+            return np.ascontiguousarray(x, dtype=np.float64)
+
+        if pert is None:
+            return (arr(np.tile(p.inertia, (n, 1))), arr(np.tile(p.constant_torque, (n, 1))),
+                    arr(np.tile(p.residual_dipole, (n, 1))), arr(np.tile(p.panel_gain, (n, 1))),
+                    arr(np.full(n, p.capacity_J)), arr(np.ones((n, p.n_wheels))),
+                    arr(np.ones((n, len(p.rod_max)))))
+        return (pert.inertia, pert.constant_torque, pert.residual_dipole, None,
+                pert.capacity_J, pert.wheel_live, pert.rod_live)
+
+    def _kernel_copies(self) -> tuple:
+        if self.perturbation is None:
+            return self._per_copy
+        args = list(self._per_copy)
+        args[3] = np.ascontiguousarray(self._panel_gain())
+        return tuple(args)
 
     # -------------------------------------------------------------------- fast path, compiled
     def _kernel_arguments(self) -> tuple:
@@ -300,7 +364,7 @@ class NativeEngine:
                 s.r_N, s.v_N, s.sun_N, s.sunlit, s.B_N, s.action, out.failure,
                 out.failure_time_s, out.magnetorquer_energy_J, self.wheel_hold.since_s,
                 mem.u_next, mem.sigma_BR_old, mem.has_old, mem.t_s, mem.action,
-                *self._kernel_plant,
+                *self._kernel_plant, *self._kernel_copies(),
             )
             return out
         from twin.engines.fast_kernel import advance_fast
@@ -310,7 +374,7 @@ class NativeEngine:
             s.BN, s.hold_BN, s.omega_B, s.wheel_speeds, s.charge_J, s.battery_power_W, s.r_N,
             s.v_N, s.sun_N, s.sunlit, s.B_N, s.action, out.failure, out.failure_time_s,
             out.magnetorquer_energy_J, out.slew_angle_rad, self.wheel_hold.since_s,
-            *self._kernel_plant,
+            *self._kernel_plant, *self._kernel_copies(),
         )
         return out
 
@@ -328,9 +392,10 @@ class NativeEngine:
         panel_B = p.panel_normals[p.action_panel[action]]
         pointing = p.action_pointing[action]
         loads = self._mode_loads(kind)
-        J = p.inertia
+        J = self._J
+        gain = self._panel_gain()
         sun_B_prev = matvec(s.BN, env.sun[:, env.mid[0]])
-        gen_prev = panel_power(sun_B_prev, p.panel_normals, p.panel_gain, 1.0)
+        gen_prev = self._panel_power(sun_B_prev, gain)
         B_all = magnetic_field_N(env.r[:, env.mid], env.tj[:, env.mid])
         lit_all = env.lit[:, : self.k_sub * self.m_samples].reshape(self.n, self.k_sub, -1).mean(-1)
         for j in range(self.k_sub):
@@ -364,7 +429,8 @@ class NativeEngine:
                     Omega_new = np.where(drift[:, None], Omega_d, Omega_c)
                 else:
                     BN_new, omega_new, Omega_new = BN_c, omega_c, Omega_c
-            gen_new = panel_power(matvec(BN_new, sun_N), p.panel_normals, p.panel_gain, 1.0)
+            Omega_new, omega_new = self._lock_dead_wheels(Omega, Omega_new, omega_new)
+            gen_new = self._panel_power(matvec(BN_new, sun_N), gain)
             gen = (0.5 * env.flux[:, jm] * lit_all[:, j]) * (gen_prev + gen_new)
             gen_prev = gen_new
             mech_W = np.sum(
@@ -372,7 +438,7 @@ class NativeEngine:
             ) / dt
             net = gen - loads - mech_W - mtq_W
             s.charge_J, s.battery_power_W = battery_update(
-                s.charge_J, net, dt, p.capacity_J, p.eta_charge, p.eta_discharge
+                s.charge_J, net, dt, self._capacity, p.eta_charge, p.eta_discharge
             )
             out.magnetorquer_energy_J += mtq_W * dt
             s.BN, s.omega_B, s.wheel_speeds = BN_new, omega_new, Omega_new
@@ -389,7 +455,7 @@ class NativeEngine:
             return omega_c
         excess = np.where(cut, Omega_c - Omega, 0.0) @ self._G.T  # [N*m*s] body axes
         Omega_c[cut] = Omega[cut]
-        return omega_c + excess / p.inertia
+        return omega_c + excess / self._J
 
     def _mode_loads(self, kind: np.ndarray) -> np.ndarray:
         p = self.plant
@@ -402,19 +468,23 @@ class NativeEngine:
         )
 
     def _disturbance(self, BN: np.ndarray, r_N: np.ndarray, B_N: np.ndarray) -> np.ndarray:
-        p = self.plant
-        tau = np.broadcast_to(p.constant_torque, (self.n, 3))
+        p, pert = self.plant, self.perturbation
+        torque = p.constant_torque if pert is None else pert.constant_torque
+        dipole = p.residual_dipole if pert is None else pert.residual_dipole
+        tau = np.broadcast_to(torque, (self.n, 3))
         if p.gravity_gradient:
-            tau = tau + gravity_gradient_torque(matvec(BN, r_N), p.inertia)
+            tau = tau + gravity_gradient_torque(matvec(BN, r_N), self._J)
         if p.residual_dipole_on:
-            tau = tau + cross(np.broadcast_to(p.residual_dipole, (self.n, 3)), matvec(BN, B_N))
+            tau = tau + cross(np.broadcast_to(dipole, (self.n, 3)), matvec(BN, B_N))
         return tau
 
     def _dump(self, hw_B: np.ndarray, B_B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Dumping torque [N*m] and power [W] (magnetorquers, else thrusters)."""
         p = self.plant
         if self._has_rods:
-            rods = magnetorquer_dipoles(hw_B, B_B, p.desat_gain, p.rod_pinv, p.rod_max)
+            # a failed rod's limit is zero (its power is still per the declared limit)
+            live = p.rod_max if self.perturbation is None else p.rod_max * self.perturbation.rod_live
+            rods = magnetorquer_dipoles(hw_B, B_B, p.desat_gain, p.rod_pinv, live)
             return (
                 magnetorquer_torque(rods, p.rod_axes, B_B),
                 magnetorquer_power(rods, p.rod_max, p.rod_power),
@@ -465,9 +535,9 @@ class NativeEngine:
         for the attitude. The split length follows ``|omega|`` only.
         """
         p = self.plant
-        J = p.inertia
+        J = self._J
         sJ = np.sqrt(J)
-        det = math.sqrt(float(np.prod(J)))
+        det = math.sqrt(float(np.prod(J))) if J.ndim == 1 else np.sqrt(np.prod(J, axis=-1))[:, None]
         omega0 = omega
         omega = omega + tau * (dt / J)  # torque kick
         splits = np.clip(np.ceil(np.max(np.abs(omega), axis=-1) * dt / DRIFT_MAX_ANGLE), 1,
