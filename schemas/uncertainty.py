@@ -15,7 +15,7 @@ or one rod at a sampled time.
 from __future__ import annotations
 
 import functools
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 from pydantic import Field, model_serializer, model_validator
@@ -24,9 +24,6 @@ from pydantic_core import PydanticCustomError
 from schemas.errors import UnitError
 from schemas.quantity import DIMENSIONS, Q, parse_difference, parse_quantity
 from schemas.specs import Frozen
-
-if TYPE_CHECKING:
-    from schemas.mission import MissionConfig
 
 
 class Distribution(Frozen):
@@ -206,7 +203,9 @@ class UncertaintyConfig(Frozen):
             episode time ``t`` (held over each decision interval).
         battery_capacity: Scale on the battery's capacity (fade).
         battery_resistance: Scale on the battery's internal resistance.
-        inertia: Scale on each principal moment of inertia, drawn per axis.
+        inertia: Scale on the mass's second moment along each body axis (``integral(x^2 dm)``),
+            drawn per axis; the moments follow (``J_x = S_y + S_z``), so they always form a
+            physical inertia tensor.
         residual_dipole: [A*m**2] Added to the declared residual dipole, drawn per axis.
         disturbance_torque: Scale on the constant disturbance torque.
         sensors: Telemetry column -> its noise and bias.
@@ -244,14 +243,16 @@ class UncertaintyConfig(Frozen):
         return data
 
 
-def nominal(mission: MissionConfig) -> MissionConfig:
-    """``mission`` with its ``uncertainty:`` section emptied (the declared spacecraft)."""
+def nominal(mission: Any) -> Any:
+    """A :class:`~schemas.mission.MissionConfig` with its ``uncertainty:`` section emptied
+    (the declared spacecraft). Typed ``Any``: this module is the leaf ``schemas.mission``
+    imports."""
     if mission.uncertainty.empty:
         return mission
     return mission.model_copy(update={"uncertainty": UncertaintyConfig()})
 
 
-def uncertainty_problems(mission: MissionConfig):
+def uncertainty_problems(mission: Any):
     """``(path, message)`` for each entry that does not fit the mission: an unknown column, a
     noise in the wrong dimension, a fault naming a wheel or rod the spacecraft lacks."""
     u = mission.uncertainty
@@ -281,7 +282,7 @@ def uncertainty_problems(mission: MissionConfig):
         yield "uncertainty.faults.rod_fails.rod", f"no rod {fail.rod!r}; have {rods}"
 
 
-def _column_dimension(mission: MissionConfig, column: str) -> str:
+def _column_dimension(mission: Any, column: str) -> str:
     """The dimension a column's values measure (its declared ``quantity``); ValueError for a
     column that carries a state, a flag or a clock."""
     col = mission.telemetry.columns[column]
@@ -310,7 +311,7 @@ def _resolve(err: SensorError, dimension: str) -> tuple[float, Distribution | No
     return noise, bias
 
 
-def sensor_errors(mission: MissionConfig) -> dict[str, tuple[float, Distribution | None]]:
+def sensor_errors(mission: Any) -> dict[str, tuple[float, Distribution | None]]:
     """Column -> ``(noise std [SI], bias distribution [SI] or None)``, checked against the
     columns (the mission validator has already refused what does not fit)."""
     return {name: _resolve(err, _column_dimension(mission, name))

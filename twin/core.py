@@ -17,6 +17,7 @@ from twin.engines.base import StepOutcome
 from twin.observation import Observer
 from twin.plant import Plant
 from twin.reward import RewardModel
+from twin.sensors import SensorModel
 from twin.state import FAILURES, SatState, sat_state
 
 
@@ -56,6 +57,13 @@ class TwinCore:
         self.observer = Observer(mission.observation_spec, self.plant)
         self.reward_model = RewardModel(mission, self.plant, self.duration_s)
         self.rngs = [np.random.default_rng() for _ in range(n)]
+        u = mission.uncertainty
+        #: The telemetry columns' errors (uncertainty.sensors; None without sensor errors or
+        #: an uncertain battery resistance), and each copy's errors at its last observation.
+        self.sensors = (SensorModel(mission, self.plant, n)
+                        if u.sensors or u.battery_resistance is not None else None)
+        self.sensor_errors = (np.zeros((n, len(self.sensors.columns)))
+                              if self.sensors is not None else None)
         self.steps = np.zeros(n, dtype=np.int64)
         self.failure_names = FAILURES
         self._n_actions = len(mission.actions)
@@ -70,7 +78,23 @@ class TwinCore:
         index = np.asarray(index, dtype=int)
         self.engine.reset(index, [self.rngs[i] for i in index])
         self.steps[index] = 0
-        return self.observer(self.engine.state)
+        if self.sensors is not None:
+            self.sensors.draw(index, [self.rngs[i] for i in index])
+        return self._observe(index)
+
+    def _observe(self, rows: np.ndarray) -> np.ndarray:
+        """The observations of all copies; sensor errors drawn for ``rows`` only (the others'
+        rows are not read, and their generators stay untouched)."""
+        batch = self.engine.state
+        if self.sensors is None:
+            return self.observer(batch)
+        raw = self.observer.raw(batch)
+        errors = self.sensors.errors(rows, self.rngs)
+        self.sensor_errors[rows] = errors
+        pert = getattr(self.engine, "perturbation", None)
+        self.sensors.apply(raw, batch, rows, errors,
+                           None if pert is None else pert.resistance_scale)
+        return self.observer.finish(raw)
 
     def step(self, action: np.ndarray) -> StepBatch:
         """Advance every copy one decision interval (no auto-reset here)."""
@@ -87,7 +111,7 @@ class TwinCore:
         terminated = out.failure != 0
         truncated = (self.steps >= self.max_steps) & ~terminated
         return StepBatch(
-            obs=self.observer(batch),
+            obs=self._observe(np.arange(self.n)),
             reward=reward,
             terminated=terminated,
             truncated=truncated,

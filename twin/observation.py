@@ -78,9 +78,17 @@ class Observer:
         self._scale = np.array([c.scale for c in spec.components])
 
     def __call__(self, batch: BatchState) -> np.ndarray:
+        return self.finish(self.raw(batch))
+
+    def raw(self, batch: BatchState) -> np.ndarray:
+        """[SI] The features before scaling, shape (n, spec.size) (sensor errors act here)."""
         raw = np.empty((len(batch.t_s), self.spec.size))
         for fn, sl in self._parts:
             raw[:, sl] = fn(batch)
+        return raw
+
+    def finish(self, raw: np.ndarray) -> np.ndarray:
+        """Observation vectors from :meth:`raw` features: each divided by its scale."""
         return (raw / self._scale).astype(np.float32)
 
 

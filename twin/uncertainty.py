@@ -12,21 +12,16 @@ of the first interval that begins at or after ``t`` (:meth:`Perturbation.due_fau
 wheel seizes: its speed is held at zero from then on and the momentum it held passes to the body
 (:meth:`Perturbation.seize`); a failed rod produces no dipole.
 
-:class:`SensorModel` draws each telemetry column's bias per episode and its noise per reading,
-as an error on the column's value in SI (``errors``), and maps those errors onto the observation
-features the translator derives from the column (``apply``), as the bundle would on orbit.
+Sensor errors (the section's ``sensors:``) act on the observation: :mod:`twin.sensors`.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 
-from schemas.errors import ConfigError, Problem
 from schemas.mission import MissionConfig
-from schemas.uncertainty import sensor_errors
 from twin.plant import Plant
 
 #: Smallest drawn scale of a positive quantity (capacity, inertia): a draw below it is raised
@@ -34,11 +29,22 @@ from twin.plant import Plant
 MIN_SCALE = 1e-3
 
 
+def _scaled_inertia(J: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """[kg*m**2] Principal moments with the mass's second moments ``S_k = integral(x_k^2 dm)``
+    scaled per body axis (``J_x = S_y + S_z``, ...): any positive scales give a physical
+    tensor (each moment at most the sum of the other two), as a scale on each moment would not
+    for a slender body."""
+    S = 0.5 * np.sum(J) - J
+    S = np.maximum(S, 0.0) * scale
+    return np.sum(S) - S
+
+
 class Perturbation:
     """The drawn spacecraft of ``n`` copies (see the module docstring).
 
     Attributes:
-        inertia: [kg*m**2] Principal moments per copy, shape (n, 3).
+        inertia: [kg*m**2] Principal moments per copy, shape (n, 3) (``uncertainty.inertia``
+            scales the second moments of the mass along each body axis).
         constant_torque: [N*m] Constant disturbance torque per copy, shape (n, 3).
         residual_dipole: [A*m**2] Residual dipole per copy, shape (n, 3).
         panel_gain0: [m**2] Area times efficiency per copy and panel at episode start, (n, P).
@@ -101,8 +107,9 @@ class Perturbation:
                 if u.battery_capacity is not None else 1.0)
             self.resistance_scale[i] = (max(float(u.battery_resistance.sample(rng)), 0.0)
                                         if u.battery_resistance is not None else 1.0)
-            self.inertia[i] = p.inertia * (np.maximum(u.inertia.sample(rng, 3), MIN_SCALE)
-                                           if u.inertia is not None else 1.0)
+            if u.inertia is not None:
+                self.inertia[i] = _scaled_inertia(p.inertia, np.maximum(u.inertia.sample(rng, 3),
+                                                                        MIN_SCALE))
             self.residual_dipole[i] = p.residual_dipole + (
                 u.residual_dipole.sample(rng, 3) if u.residual_dipole is not None else 0.0)
             self.constant_torque[i] = p.constant_torque * (
@@ -176,148 +183,4 @@ class Perturbation:
                                     "battery": battery, "disturbances": disturbances})
 
 
-# ----------------------------------------------------------------------------------- sensors
-#: Signals whose column error the twin maps onto its observation.
-_DIRECT = {"omega_BN_B": ("omega_BN_B", "gyro"), "r_BN_N": ("r_BN_N", None),
-           "v_BN_N": ("v_BN_N", None), "sun_B": ("sun_B", "sun_sensor"),
-           "wheel_speed": ("wheel_speed_fraction", "wheels")}
-_BATTERY = ("battery_voltage", "battery_current", "battery_charge", "battery_soc",
-            "battery_charge_remaining")
-
-
-@dataclass(frozen=True)
-class _Column:
-    name: str
-    signal: str
-    index: int
-    noise: float
-    bias: object  # schemas.uncertainty.Distribution | None
-
-
-class SensorModel:
-    """Bias and noise of the mission's telemetry columns, and their effect on the observation
-    (see the module docstring). Built only for a mission whose section names sensors."""
-
-    def __init__(self, mission: MissionConfig, plant: Plant, n: int):
-        self.mission = mission
-        self.plant = plant
-        self.n = n
-        n_w = plant.n_wheels
-        cols = []
-        problems = []
-        features = {c.feature for c in mission.observation_spec.components}
-        for name, (noise, bias) in sensor_errors(mission).items():
-            feeds = mission.telemetry.columns[name].feeds.strip()
-            signal, _, rest = feeds.partition("[")
-            index = int(rest.rstrip("]")) if rest else 0
-            if signal in ("attitude_rpy", "sigma_BN", "quaternion") and {"sigma_BN", "BN"} & features:
-                problems.append(Problem("uncertainty.sensors", name,
-                                        f"the twin does not apply errors to {signal!r} columns yet "
-                                        "(noise on attitude signals); leave this column out"))
-                continue
-            cols.append(_Column(name, signal, index, noise, bias))
-        if problems:
-            raise ConfigError(problems)
-        self.columns = tuple(cols)
-        self.noise = np.array([c.noise for c in cols])
-        self.bias = np.zeros((n, len(cols)))
-        self._any_noise = bool(np.any(self.noise > 0.0))
-        self._n_w = n_w
-        self._spec = mission.observation_spec
-        cfg = mission.translator_config
-        self._mount = {g: np.asarray(m, dtype=float).reshape(int(round(len(m) ** 0.5)), -1)
-                       for g, m in cfg.mounting.items()}
-        self._soc = np.asarray(cfg.battery_soc, dtype=float)
-        self._ocv = np.asarray(cfg.battery_ocv_V, dtype=float)
-        self._R = cfg.battery_internal_resistance_ohm
-        self._cap = cfg.battery_capacity_J
-        self._v_nom = mission.battery.nominal_voltage
-        sources = {c.signal.split("[")[0] for c in cfg.columns}
-        self._battery_source = next(
-            (s for s in ("battery_soc", "battery_charge_remaining", "battery_charge")
-             if s in sources), "battery_voltage" if "battery_voltage" in sources else "")
-        self._signed = next((c.sign for c in cfg.columns
-                             if c.signal == "battery_current" and c.sign), 0.0)
-
-    def draw(self, index: np.ndarray, rngs: Sequence[np.random.Generator]) -> None:
-        """Each column's bias for the copies in ``index`` (copy ``index[j]`` from ``rngs[j]``)."""
-        for j, i in enumerate(np.asarray(index, dtype=int)):
-            for k, c in enumerate(self.columns):
-                self.bias[i, k] = float(c.bias.sample(rngs[j])) if c.bias is not None else 0.0
-
-    def errors(self, rows: np.ndarray, rngs: Sequence[np.random.Generator]) -> np.ndarray:
-        """[SI] The error on each column's reading for the copies in ``rows``: its bias plus a
-        fresh noise draw from the copy's generator, shape (len(rows), columns)."""
-        out = self.bias[rows].copy()
-        if self._any_noise:
-            for j, i in enumerate(rows):
-                out[j] += self.noise * rngs[i].standard_normal(len(self.columns))
-        return out
-
-    def column_errors(self, errors_row: np.ndarray) -> dict[str, float]:
-        """``column -> error [SI]`` of one copy's row of :meth:`errors` (for telemetry)."""
-        return {c.name: float(e) for c, e in zip(self.columns, errors_row, strict=True)}
-
-    def apply(self, raw: np.ndarray, batch, rows: np.ndarray, errors: np.ndarray,
-              resistance_scale: np.ndarray | None = None) -> None:
-        """Add the column ``errors`` of ``rows`` to the raw SI features ``raw`` in place, as
-        the translator derives each feature from its columns; ``resistance_scale`` is the
-        drawn spacecraft's (its battery voltage drops by the true resistance, the translator
-        corrects by the declared one)."""
-        spec, plant = self._spec, self.plant
-        by_signal: dict[str, np.ndarray] = {}
-        for k, c in enumerate(self.columns):
-            width = self._n_w if c.signal == "wheel_speed" else 3
-            vec = by_signal.setdefault(c.signal, np.zeros((len(rows), max(width, 1))))
-            vec[:, min(c.index, vec.shape[1] - 1)] += errors[:, k]
-        names = {comp.feature for comp in spec.components}
-        for signal, err in by_signal.items():
-            if signal in _DIRECT:
-                feature, group = _DIRECT[signal]
-                if group in self._mount:  # the sensor's axes -> body axes
-                    err = err @ self._mount[group].T
-                if feature == "wheel_speed_fraction":
-                    err = err / plant.wheel_max_speed
-                if feature in names:
-                    raw[rows, spec.feature_slice(feature)] += err
-        if "battery_charge_fraction" in names and (
-                any(s in by_signal for s in _BATTERY)
-                or (resistance_scale is not None and np.any(resistance_scale[rows] != 1.0))):
-            raw[rows, spec.feature_slice("battery_charge_fraction")] = self._battery(
-                batch, rows, by_signal, resistance_scale)[:, None]
-        if "orbit_phase" in names and ("r_BN_N" in by_signal or "v_BN_N" in by_signal):
-            from twin.observation import _orbit_phase
-
-            r = batch.r_N[rows] + by_signal.get("r_BN_N", 0.0)
-            v = batch.v_N[rows] + by_signal.get("v_BN_N", 0.0)
-            raw[rows, spec.feature_slice("orbit_phase")] = _orbit_phase(r, v)
-
-    def _battery(self, batch, rows, by_signal, resistance_scale) -> np.ndarray:
-        """The charge fraction the translator derives from the erred battery columns."""
-        def err(name):
-            return by_signal[name][:, 0] if name in by_signal else 0.0
-
-        charge = batch.charge_J[rows]
-        source = self._battery_source
-        if source == "battery_soc":
-            return charge / self._cap + err("battery_soc")
-        if source == "battery_charge_remaining":
-            return (charge / self._v_nom + err("battery_charge_remaining")) * self._v_nom / self._cap
-        if source == "battery_charge":
-            return (charge + err("battery_charge")) / self._cap
-        power = batch.battery_power_W[rows]
-        current = np.abs(power) / self._v_nom
-        direction = np.where(power > 0.0, 1.0, -1.0)
-        scale = resistance_scale[rows] if resistance_scale is not None else 1.0
-        ocv = np.interp(charge / self._cap, self._soc, self._ocv)
-        V = ocv + direction * current * self._R * scale + err("battery_voltage")
-        if self._signed:
-            I_meas = self._signed * direction * current + err("battery_current")
-            ocv_est = V - self._signed * I_meas * self._R
-        else:
-            I_meas = np.abs(current + err("battery_current"))
-            ocv_est = V - direction * I_meas * self._R
-        return np.interp(ocv_est, self._ocv, self._soc)
-
-
-__all__ = ["Perturbation", "SensorModel"]
+__all__ = ["Perturbation"]

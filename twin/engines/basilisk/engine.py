@@ -53,7 +53,16 @@ def require_basilisk(where: str = "twin.engine") -> None:
 
 def require_supported(mission: MissionConfig) -> None:
     """Raise a :class:`ConfigError` for what this engine does not model: momentum dumping with
-    thrusters (the native engines dump with thrusters when a mission has no magnetorquers)."""
+    thrusters (the native engines dump with thrusters when a mission has no magnetorquers) and
+    actuator faults (``uncertainty.faults``)."""
+    faults = mission.uncertainty.faults
+    for name in ("wheel_stops", "rod_fails"):
+        if getattr(faults, name) is not None:
+            raise ConfigError([Problem(
+                f"mission {mission.name!r}", f"uncertainty.faults.{name}",
+                "engine 'basilisk' does not model actuator faults (its wheel and rod effectors "
+                "take no fault mid-run); fly them on twin.engine=native, or leave the faults "
+                "out of the section for this engine")])
     desaturates = any(a.kind == "desaturate" for a in mission.actions)
     if desaturates and mission.thrusters and not mission.magnetorquers:
         raise ConfigError(
@@ -89,6 +98,8 @@ class BasiliskEngine:
         self.interval_s = float(mission.episode.decision_interval)
         self.dt_s = STEP_S[mission.twin.fidelity]
         self._drawer = NativeEngine(mission, n, duration_s)
+        #: Each copy's drawn spacecraft (the drawer draws it at reset); None: the mission's.
+        self.perturbation = self._drawer.perturbation
         self.state = BatchState.zeros(n, len(mission.reaction_wheels))
         self.wheel_max_speed = np.array([w.max_speed for w in mission.reaction_wheels])
         self.min_radius_m = self._drawer.plant.min_radius_m
@@ -115,7 +126,9 @@ class BasiliskEngine:
             wheel_speeds=s.wheel_speeds[i].copy(),
             battery_charge_J=float(s.charge_J[i]),
         )
-        self._sims[i] = BasiliskSim(self.mission, init, dt_s=self.dt_s)
+        pert = self.perturbation
+        mission = self.mission if pert is None else pert.mission_of(i)
+        self._sims[i] = BasiliskSim(mission, init, dt_s=self.dt_s)
         self._t0_s[i] = float(s.t_s[i])
         self._refresh(i)
 
@@ -176,6 +189,8 @@ class BasiliskEngine:
                 s.hold_BN[i] = s.BN[i]
             BN_before = s.BN[i].copy()
             t_before = float(s.t_s[i])
+            if self.perturbation is not None and self.perturbation.degradation[i] > 0.0:
+                self._degrade(i)
             sim.apply(a)
             interval = sim.run(self.interval_s)
             out.magnetorquer_energy_J[i] = interval.magnetorquer_energy_J
@@ -191,6 +206,12 @@ class BasiliskEngine:
                 _, angle = dcm_error_axis_angle(s.BN[i] @ BN_before.T)
                 out.slew_angle_rad[i] = float(angle)
         return out
+
+    def _degrade(self, i: int) -> None:
+        """Copy ``i``'s panel efficiencies over the coming interval (``uncertainty.panel_degradation``)."""
+        gain = self.perturbation.panel_gain(self.state.t_s)[i]
+        for panel, sp, g in zip(self._sims[i].panels, self.mission.solar_panels, gain, strict=True):
+            panel.panelEfficiency = float(g / sp.area)
 
     def _first_failure(self, interval: Interval, i: int) -> tuple[int, float]:
         """The first failure code in copy ``i``'s interval and its simulation time [s] (0 if
