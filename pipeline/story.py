@@ -288,7 +288,11 @@ def range_warnings(mission: MissionConfig, seed: int = 0, days: float = 1.0) -> 
 
 
 def mission_story(mission: MissionConfig) -> MissionStory:
-    """The orbit, the per-action budgets and the range warnings of ``mission``."""
+    """The orbit, the per-action budgets and the range warnings of ``mission`` (its declared
+    spacecraft: the ``uncertainty:`` section's draws are left out)."""
+    from schemas.uncertainty import nominal
+
+    mission = nominal(mission)
     orbit = orbit_story(mission)
     return MissionStory(
         orbit=orbit,

@@ -34,9 +34,10 @@ if TYPE_CHECKING:
 
 
 def state_signals(state: SatState, mission: MissionConfig,
-                  cfg: TranslatorConfig | None = None) -> dict[str, float]:
+                  cfg: TranslatorConfig | None = None, resistance_scale: float = 1.0) -> dict[str, float]:
     """[SI] Every telemetry signal (``wheel_speed[1]``, ``battery_voltage``...) of a twin state,
-    in the sensor frames the mission's mountings declare and the clock it counts."""
+    in the sensor frames the mission's mountings declare and the clock it counts;
+    ``resistance_scale`` is the drawn battery's (``uncertainty.battery_resistance``)."""
     cfg = mission.translator_config if cfg is None else cfg
     BN = np.asarray(state.BN, dtype=float)
     soc = float(state.battery_charge_J) / cfg.battery_capacity_J
@@ -47,7 +48,8 @@ def state_signals(state: SatState, mission: MissionConfig,
     sign = next((c.sign for c in cfg.columns if c.signal == "battery_current" and c.sign), 0.0)
     out: dict[str, float] = {
         "time": float(state.sim_time_s),
-        "battery_voltage": ocv + direction * current * cfg.battery_internal_resistance_ohm,
+        "battery_voltage": ocv + direction * current * cfg.battery_internal_resistance_ohm
+        * resistance_scale,
         # a signed current column: + when the declared direction (charging or discharging) flows
         "battery_current": sign * direction * current if sign else current,
         "battery_current_direction": direction,
@@ -114,18 +116,27 @@ def _clock_reading(state: SatState, mission: MissionConfig, cfg: TranslatorConfi
 
 
 def telemetry_record(state: SatState, mission: MissionConfig,
-                     cfg: TranslatorConfig | None = None) -> dict[str, float]:
+                     cfg: TranslatorConfig | None = None, errors: dict[str, float] | None = None,
+                     resistance_scale: float = 1.0) -> dict[str, float]:
     """One record: each configured column's value as the bus computer writes it (its unit,
-    then the inverse of its scale and offset, its integer encoding or its state code)."""
+    then the inverse of its scale and offset, its integer encoding or its state code).
+
+    Args:
+        errors: [SI] Column -> the sensor's error on this reading (bias plus noise,
+            :class:`twin.sensors.SensorModel`), added to the column's true value.
+        resistance_scale: The drawn battery's internal resistance over the declared one.
+    """
     cfg = mission.translator_config if cfg is None else cfg
-    signals = state_signals(state, mission, cfg)
+    signals = state_signals(state, mission, cfg, resistance_scale)
+    errors = errors or {}
     record = {}
     for col in cfg.columns:
-        record[col.column] = _raw(col, signals, mission)
+        record[col.column] = _raw(col, signals, mission, errors.get(col.column, 0.0))
     return record
 
 
-def _raw(col: TranslatorColumn, signals: dict[str, float], mission: MissionConfig) -> float:
+def _raw(col: TranslatorColumn, signals: dict[str, float], mission: MissionConfig,
+         error: float = 0.0) -> float:
     if col.signal == "validity":
         return _code(col, 1.0)
     if col.signal == "housekeeping":
@@ -142,6 +153,7 @@ def _raw(col: TranslatorColumn, signals: dict[str, float], mission: MissionConfi
         si = signals[col.signal]
     if col.states or col.threshold is not None:
         return _code(col, si)
+    si = si + error
     value = (si - col.si_offset) / col.si_factor
     if col.scale != 1.0 or col.offset != 0.0:
         value = (value - col.offset) / col.scale
@@ -194,13 +206,23 @@ def rollout(
     obs, _ = env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     cfg = mission.translator_config
-    records = [telemetry_record(env.unwrapped.state, mission, cfg)]
+    core = env.unwrapped.core
+
+    def record() -> dict[str, float]:
+        # the columns carry the errors the twin's observation of this state had
+        errors = (core.sensors.column_errors(core.sensor_errors[0])
+                  if core.sensors is not None else None)
+        pert = getattr(core.engine, "perturbation", None)
+        scale = float(pert.resistance_scale[0]) if pert is not None else 1.0
+        return telemetry_record(env.unwrapped.state, mission, cfg, errors, scale)
+
+    records = [record()]
     n_actions = len(mission.action_spec.actions)
     stopped = None
     while True:
         action = policy.act(obs) if policy is not None else int(rng.integers(n_actions))
         obs, _, terminated, truncated, info = env.step(action)
-        records.append(telemetry_record(env.unwrapped.state, mission, cfg))
+        records.append(record())
         if terminated:
             t = getattr(env.unwrapped.state, "sim_time_s", None)
             when = f"at t = {t:.0f} s of {duration_s:.0f} s" if t is not None else f"after {len(records)} records"

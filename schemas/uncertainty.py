@@ -316,3 +316,37 @@ def sensor_errors(mission: Any) -> dict[str, tuple[float, Distribution | None]]:
     columns (the mission validator has already refused what does not fit)."""
     return {name: _resolve(err, _column_dimension(mission, name))
             for name, err in mission.uncertainty.sensors.items()}
+
+
+def describe(mission: Any) -> list[str]:
+    """The section as ``pipeline check`` prints it, one entry a line (SI); ``uncertainty:
+    none`` when it is empty."""
+    u = mission.uncertainty
+    if u.empty:
+        return ["uncertainty: none (every episode flies the declared spacecraft)"]
+    lines = ["uncertainty: drawn afresh for every episode from its seed"]
+    for name, unit in (("panel_efficiency", "(scale, per panel)"),
+                       ("panel_degradation", "1/s"), ("battery_capacity", "(scale)"),
+                       ("battery_resistance", "(scale)"),
+                       ("inertia", "(scale on each axis's second moment)"),
+                       ("residual_dipole", "A*m**2 (added, per axis)"),
+                       ("disturbance_torque", "(scale on the constant torque)")):
+        dist = getattr(u, name)
+        if dist is not None:
+            si, _, note = unit.partition(" ") if not unit.startswith("(") else ("", "", unit)
+            lines.append(f"  {name}: {dist.describe(si)}{' ' + note if note else ''}")
+    for column, (noise, bias) in sensor_errors(mission).items():
+        dim = DIMENSIONS[_column_dimension(mission, column)]
+        si = "" if dim.si == "dimensionless" else dim.si
+        parts = [f"noise std {noise:.6g}{' ' + si if si else ''}"] if noise else []
+        if bias is not None:
+            parts.append(f"bias {bias.describe(si)}")
+        lines.append(f"  sensors.{column}: {', '.join(parts)}")
+    for name, fault, what in (("wheel_stops", u.faults.wheel_stops, "wheel"),
+                              ("rod_fails", u.faults.rod_fails, "rod")):
+        if fault is None:
+            continue
+        when = f"at {fault.at:g} s" if fault.at is not None else f"uniformly within {fault.within:g} s"
+        unit = getattr(fault, what) or f"one {what} at random"
+        lines.append(f"  faults.{name}: probability {fault.probability:g} per episode, {when}, {unit}")
+    return lines

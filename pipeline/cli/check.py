@@ -78,6 +78,10 @@ def check(
     except PipelineError as exc:
         fail(exc)
     print_fitted(mission_table(config, source=str(mission)))
+    from schemas.uncertainty import describe
+
+    for line in describe(config):
+        out.print(line, highlight=False, markup=False, soft_wrap=True)
     if story:
         from pipeline.story import mission_story
 

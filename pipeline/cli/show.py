@@ -28,6 +28,8 @@ def _info(model: BaseModel, name: str) -> QuantityInfo | None:
 def _rows(value: Any, path: str, info: QuantityInfo | None = None):
     if isinstance(value, BaseModel):
         for name in type(value).model_fields:
+            if not path and name == "uncertainty":
+                continue  # its own lines (schemas.uncertainty.describe)
             field = type(value).model_fields[name]
             key = field.alias or name
             yield from _rows(getattr(value, name), f"{path}.{key}" if path else key, _info(value, name))

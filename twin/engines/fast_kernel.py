@@ -408,6 +408,28 @@ def _drift(BN, omega, Omega, h_w, tau, dt, J, sJ, det, wheel_axes, max_angle, ma
 
 
 @_jit
+def _turn(C, theta, R, out):
+    """``C <- frame_rotation(theta / |theta|, |theta|) @ C`` in place: the body turned by the
+    rotation vector ``theta`` (NativeEngine._lock_dead_wheels)."""
+    angle = math.sqrt(theta[0] * theta[0] + theta[1] * theta[1] + theta[2] * theta[2])
+    if angle == 0.0:
+        return
+    e0, e1, e2 = theta[0] / angle, theta[1] / angle, theta[2] / angle
+    cs, sn = math.cos(angle), math.sin(angle)
+    R[0, 0] = cs + (1.0 - cs) * e0 * e0
+    R[0, 1] = (1.0 - cs) * e0 * e1 + sn * e2
+    R[0, 2] = (1.0 - cs) * e0 * e2 - sn * e1
+    R[1, 0] = (1.0 - cs) * e1 * e0 - sn * e2
+    R[1, 1] = cs + (1.0 - cs) * e1 * e1
+    R[1, 2] = (1.0 - cs) * e1 * e2 + sn * e0
+    R[2, 0] = (1.0 - cs) * e2 * e0 + sn * e1
+    R[2, 1] = (1.0 - cs) * e2 * e1 - sn * e0
+    R[2, 2] = cs + (1.0 - cs) * e2 * e2
+    _matmul(R, C, out)
+    C[:, :] = out
+
+
+@_jit
 def _panel_power(sun_B, normals, gain):
     total = 0.0
     for p in range(len(gain)):
@@ -607,13 +629,24 @@ def advance_fast(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, argument
                         Omega_new[w] = Omega[w]
                         for k in range(3):
                             omega_new[k] += wheel_G[k, w] * dO / J[k]
-            # NativeEngine._lock_dead_wheels: a stopped wheel keeps its speed.
+            # NativeEngine._lock_dead_wheels: a stopped wheel keeps its speed; the body
+            # keeps the momentum and turns with it.
+            dead = False
+            for k in range(3):
+                tmp[k] = 0.0
             for w in range(n_w):
                 if wheel_live_c[i, w] < 1.0:
+                    dead = True
                     dO = Omega_new[w] - Omega[w]
                     Omega_new[w] = Omega[w]
                     for k in range(3):
-                        omega_new[k] += wheel_G[k, w] * dO / J[k]
+                        tmp[k] += wheel_G[k, w] * dO
+            if dead:
+                for k in range(3):
+                    tmp[k] = tmp[k] / J[k]
+                    omega_new[k] += tmp[k]
+                    tmp[k] = tmp[k] * dt
+                _turn(BN_new, tmp, w3[7], w3[6])
             _matvec(BN_new, sun_j, tmp)
             gen_new = _panel_power(tmp, panel_normals, panel_gain)
             gen = (0.5 * env_flux[jm] * lit_frac) * (gen_prev + gen_new)

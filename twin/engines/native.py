@@ -277,14 +277,22 @@ class NativeEngine:
             return panel_power(sun_B, p.panel_normals, gain, 1.0)
         return np.sum(np.maximum(sun_B @ p.panel_normals.T, 0.0) * gain, axis=-1)
 
-    def _lock_dead_wheels(self, Omega: np.ndarray, Omega_new: np.ndarray,
-                          omega_new: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """A stopped wheel keeps its speed (zero); what the substep gave it stays in the body."""
+    def _lock_dead_wheels(
+        self, Omega: np.ndarray, Omega_new: np.ndarray, omega_new: np.ndarray,
+        BN_new: np.ndarray, dt: float,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A stopped wheel keeps its speed (zero): the momentum the substep gave it stays in the
+        body, whose extra rate also turns it over the substep (the guidance cannot hold an axis
+        without its wheel). Returns the new wheel speeds, body rate and DCM."""
         pert = self.perturbation
         if pert is None or not (pert.wheel_live < 1.0).any():
-            return Omega_new, omega_new
+            return Omega_new, omega_new, BN_new
         dO = np.where(pert.wheel_live < 1.0, Omega_new - Omega, 0.0)
-        return Omega_new - dO, omega_new + (dO @ self._G.T) / self._J
+        extra = (dO @ self._G.T) / self._J
+        theta = extra * dt
+        angle = np.sqrt(np.sum(theta * theta, axis=-1))
+        axis = theta / np.maximum(angle, 1e-300)[:, None]
+        return Omega_new - dO, omega_new + extra, frame_rotation(axis, angle) @ BN_new
 
     def _per_copy_arguments(self) -> tuple:
         """Each copy's drawn spacecraft as the kernels' trailing arguments (the plant's values
@@ -429,7 +437,8 @@ class NativeEngine:
                     Omega_new = np.where(drift[:, None], Omega_d, Omega_c)
                 else:
                     BN_new, omega_new, Omega_new = BN_c, omega_c, Omega_c
-            Omega_new, omega_new = self._lock_dead_wheels(Omega, Omega_new, omega_new)
+            Omega_new, omega_new, BN_new = self._lock_dead_wheels(Omega, Omega_new, omega_new,
+                                                                  BN_new, dt)
             gen_new = self._panel_power(matvec(BN_new, sun_N), gain)
             gen = (0.5 * env.flux[:, jm] * lit_all[:, j]) * (gen_prev + gen_new)
             gen_prev = gen_new
