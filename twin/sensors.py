@@ -68,7 +68,9 @@ class SensorModel:
         self.bias = np.zeros((n, len(cols)))
         self._any_noise = bool(np.any(self.noise > 0.0))
         self._n_w = n_w
-        self._spec = mission.observation_spec
+        self._spec = spec = mission.observation_spec
+        self._features = {comp.feature for comp in spec.components}
+        self._slices = {f: spec.feature_slice(f) for f in self._features}
         cfg = mission.translator_config
         self._mount = {g: np.asarray(m, dtype=float).reshape(int(round(len(m) ** 0.5)), -1)
                        for g, m in cfg.mounting.items()}
@@ -93,10 +95,10 @@ class SensorModel:
     def errors(self, rows: np.ndarray, rngs: Sequence[np.random.Generator]) -> np.ndarray:
         """[SI] The error on each column's reading for the copies in ``rows``: its bias plus a
         fresh noise draw from the copy's generator, shape (len(rows), columns)."""
-        out = self.bias[rows].copy()
-        if self._any_noise:
-            for j, i in enumerate(rows):
-                out[j] += self.noise * rngs[i].standard_normal(len(self.columns))
+        out = self.bias[rows]
+        if self._any_noise and len(rows):
+            k = len(self.columns)
+            out = out + self.noise * np.array([rngs[i].standard_normal(k) for i in rows])
         return out
 
     def column_errors(self, errors_row: np.ndarray) -> dict[str, float]:
@@ -109,13 +111,13 @@ class SensorModel:
         the translator derives each feature from its columns; ``resistance_scale`` is the
         drawn spacecraft's (its battery voltage drops by the true resistance, the translator
         corrects by the declared one)."""
-        spec, plant = self._spec, self.plant
+        plant, slices = self.plant, self._slices
         by_signal: dict[str, np.ndarray] = {}
         for k, c in enumerate(self.columns):
             width = self._n_w if c.signal == "wheel_speed" else 3
             vec = by_signal.setdefault(c.signal, np.zeros((len(rows), max(width, 1))))
             vec[:, min(c.index, vec.shape[1] - 1)] += errors[:, k]
-        names = {comp.feature for comp in spec.components}
+        names = self._features
         for signal, err in by_signal.items():
             if signal in _DIRECT:
                 feature, group = _DIRECT[signal]
@@ -124,16 +126,16 @@ class SensorModel:
                 if feature == "wheel_speed_fraction":
                     err = err / plant.wheel_max_speed
                 if feature in names:
-                    raw[rows, spec.feature_slice(feature)] += err
+                    raw[rows, slices[feature]] += err
         if "battery_charge_fraction" in names and (
                 any(s in by_signal for s in _BATTERY)
                 or (resistance_scale is not None and np.any(resistance_scale[rows] != 1.0))):
-            raw[rows, spec.feature_slice("battery_charge_fraction")] = self._battery(
+            raw[rows, slices["battery_charge_fraction"]] = self._battery(
                 batch, rows, by_signal, resistance_scale)[:, None]
         if "orbit_phase" in names and ("r_BN_N" in by_signal or "v_BN_N" in by_signal):
             r = batch.r_N[rows] + by_signal.get("r_BN_N", 0.0)
             v = batch.v_N[rows] + by_signal.get("v_BN_N", 0.0)
-            raw[rows, spec.feature_slice("orbit_phase")] = _orbit_phase(r, v)
+            raw[rows, slices["orbit_phase"]] = _orbit_phase(r, v)
 
     def _battery(self, batch, rows, by_signal, resistance_scale) -> np.ndarray:
         """The charge fraction the translator derives from the erred battery columns."""
