@@ -10,7 +10,8 @@ from pipeline.cli.app import app
 from schemas.loader import load_mission
 from tests.conftest import MISSIONS
 
-NOISE = 'uncertainty.sensors={RW2_SPEED: {noise: "30 rpm"}, EPS_BATT_I: {bias: {uniform: {low: "50 mA", high: "60 mA"}}}}'
+NOISE = ('uncertainty.sensors={RW2_SPEED: {noise: "30 rpm"}, '
+         'EPS_BATT_I: {bias: {uniform: {low: "50 mA", high: "60 mA"}}}}')
 
 
 def test_a_rollout_writes_the_sensor_errors_into_their_columns_only():
