@@ -1,9 +1,13 @@
 # Randomised physics for a robustness run: what a team does not know exactly about its
 # spacecraft, drawn afresh for every episode (training and validation) from the episode's seed.
-# Compose it into a mission with a Hydra override, e.g.
-#   pipeline check missions/lime.yaml +base@_here_=uncertainty
-# or list `base/uncertainty@_here_` in a copy of the mission's `defaults:`. Column names under
-# `sensors:` are lime's; another mission names its own columns.
+# Compose it into a mission by listing it in the mission's `defaults:` after the base file:
+#   defaults:
+#     - base/cubesat@_here_
+#     - base/uncertainty@_here_
+#     - _self_
+# (in a copy of lime.yaml next to it, so lime's own file stays as it is), or override single
+# entries: pipeline check missions/lime.yaml 'uncertainty.inertia={normal: {mean: 1.0, std: 0.05}}'
+# Column names under `sensors:` are lime's; another mission names its own columns.
 uncertainty:
   panel_efficiency: {normal: {mean: 1.0, std: 0.03}}
   panel_degradation: {uniform: {low: "0 %/year", high: "3 %/year"}}
