@@ -154,6 +154,8 @@ def _raw(col: TranslatorColumn, signals: dict[str, float], mission: MissionConfi
     if col.states or col.threshold is not None:
         return _code(col, si)
     si = si + error
+    if col.signal == "battery_current" and not col.sign:
+        si = abs(si)  # a magnitude reads no negative current, noise or not
     value = (si - col.si_offset) / col.si_factor
     if col.scale != 1.0 or col.offset != 0.0:
         value = (value - col.offset) / col.scale

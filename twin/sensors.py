@@ -20,6 +20,7 @@ from schemas.errors import ConfigError, Problem
 from schemas.mission import MissionConfig
 from schemas.uncertainty import sensor_errors
 from twin.observation import _orbit_phase
+from twin.physics.attitude import dcm_to_mrp, dcm_to_rpy
 from twin.plant import Plant
 
 #: Signals whose column error the twin maps onto its observation.
@@ -55,10 +56,11 @@ class SensorModel:
             feeds = mission.telemetry.columns[name].feeds.strip()
             signal, _, rest = feeds.partition("[")
             index = int(rest.rstrip("]")) if rest else 0
-            if signal in ("attitude_rpy", "sigma_BN", "quaternion") and {"sigma_BN", "BN"} & features:
+            if signal in ("sigma_BN", "quaternion") and {"sigma_BN", "BN"} & features:
                 problems.append(Problem("uncertainty.sensors", name,
-                                        f"the twin does not apply errors to {signal!r} columns yet "
-                                        "(noise on attitude signals); leave this column out"))
+                                        f"the twin applies attitude errors to attitude_rpy columns "
+                                        f"only, not yet to {signal!r} columns; leave this column "
+                                        "out or give the errors as roll, pitch and yaw"))
                 continue
             cols.append(_Column(name, signal, index, noise, bias))
         if problems:
@@ -80,9 +82,14 @@ class SensorModel:
         self._cap = cfg.battery_capacity_J
         self._v_nom = mission.battery.nominal_voltage
         sources = {c.signal.split("[")[0] for c in cfg.columns}
+        # the translator's order of preference (flight_bundle.translator.feature_sources)
+        voltage = {"battery_voltage", "battery_current"} <= sources
         self._battery_source = next(
-            (s for s in ("battery_soc", "battery_charge_remaining", "battery_charge")
-             if s in sources), "battery_voltage" if "battery_voltage" in sources else "")
+            (s for s in ("battery_soc", "battery_charge_remaining", "battery_voltage",
+                         "battery_charge")
+             if s in sources and (s != "battery_voltage" or voltage)), "")
+        self._attitude_source = next(
+            (s for s in ("attitude_rpy", "sigma_BN", "quaternion") if s in sources), "")
         self._signed = next((c.sign for c in cfg.columns
                              if c.signal == "battery_current" and c.sign), 0.0)
 
@@ -132,6 +139,13 @@ class SensorModel:
                 or (resistance_scale is not None and np.any(resistance_scale[rows] != 1.0))):
             raw[rows, slices["battery_charge_fraction"]] = self._battery(
                 batch, rows, by_signal, resistance_scale)[:, None]
+        if "attitude_rpy" in by_signal and self._attitude_source == "attitude_rpy" and (
+                {"sigma_BN", "BN"} & names):
+            C = _dcm_from_rpy(dcm_to_rpy(batch.BN[rows]) + by_signal["attitude_rpy"])
+            if "BN" in names:
+                raw[rows, slices["BN"]] = C.reshape(-1, 9)
+            if "sigma_BN" in names:
+                raw[rows, slices["sigma_BN"]] = dcm_to_mrp(C)
         if "orbit_phase" in names and ("r_BN_N" in by_signal or "v_BN_N" in by_signal):
             r = batch.r_N[rows] + by_signal.get("r_BN_N", 0.0)
             v = batch.v_N[rows] + by_signal.get("v_BN_N", 0.0)
@@ -163,6 +177,17 @@ class SensorModel:
             I_meas = np.abs(current + err("battery_current"))
             ocv_est = V - direction * I_meas * self._R
         return np.interp(ocv_est, self._ocv, self._soc)
+
+
+def _dcm_from_rpy(rpy: np.ndarray) -> np.ndarray:
+    """``[BN] = R1(roll) R2(pitch) R3(yaw)`` of 3-2-1 angles [rad], shape (..., 3, 3)."""
+    cr, sr = np.cos(rpy[..., 0]), np.sin(rpy[..., 0])
+    cp, sp = np.cos(rpy[..., 1]), np.sin(rpy[..., 1])
+    cy, sy = np.cos(rpy[..., 2]), np.sin(rpy[..., 2])
+    rows = [cp * cy, cp * sy, -sp,
+            sr * sp * cy - cr * sy, sr * sp * sy + cr * cy, sr * cp,
+            cr * sp * cy + sr * sy, cr * sp * sy - sr * cy, cr * cp]
+    return np.stack(rows, axis=-1).reshape(*rpy.shape[:-1], 3, 3)
 
 
 __all__ = ["SensorModel"]

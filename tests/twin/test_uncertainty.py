@@ -232,7 +232,7 @@ SENSORS = ('uncertainty.sensors={'
            'RW1_SPEED: {noise: "20 rpm", bias: {normal: {mean: "0 rpm", std: "50 rpm"}}}, '
            'ADCS_RATE_Y: {noise: "0.05 deg/s"}, GPS_POS_X: {bias: {uniform: {low: "1 km", high: "2 km"}}}, '
            'EPS_BATT_V: {noise: "0.02 V", bias: {normal: {mean: "0 V", std: "0.05 V"}}}, '
-           'EPS_BATT_I: {noise: "20 mA"}}')
+           'EPS_BATT_I: {noise: "20 mA"}, ADCS_EST_PITCH: {noise: "0.5 deg"}}')
 
 
 def test_sensor_errors_act_on_the_observation_as_the_columns_would():
@@ -264,7 +264,7 @@ def test_sensor_errors_act_on_the_observation_as_the_columns_would():
     # the erred columns move their features; the others stay the declared ones
     moved = {n for n, d in zip(names, np.abs(diffs).max(axis=0), strict=True) if d > 1e-6}
     assert moved == {"wheel_speed_fraction[0]", "omega_BN_B[1]", "r_BN_N[0]",
-                     "battery_charge_fraction"}
+                     "battery_charge_fraction", "sigma_BN[0]", "sigma_BN[1]", "sigma_BN[2]"}
     # a bias holds for the episode: the position's error is the same at every reading
     r0 = diffs[:, names.index("r_BN_N[0]")] * mission.observation_spec.components[
         names.index("r_BN_N[0]")].scale
