@@ -150,6 +150,7 @@ def test_every_native_path_flies_the_drawn_craft(fidelity, kernel):
     check_respected(respected(DRAWS, fidelity=fidelity, kernel=kernel, steps=2))
 
 
+@pytest.mark.slow
 def test_the_basilisk_engine_flies_the_drawn_craft():
     pytest.importorskip("Basilisk")
     bsk = check_respected(respected(DRAWS, engine="basilisk", fidelity="high", steps=1))
