@@ -382,7 +382,11 @@ def case_stories(mission: MissionConfig, episodes: int = 2, days: float = 1.0) -
 
 
 def mission_story(mission: MissionConfig) -> MissionStory:
-    """The orbit, the per-action budgets, the range warnings and the cases of ``mission``."""
+    """The orbit, the per-action budgets, the range warnings and the cases of ``mission`` (its
+    declared spacecraft: the ``uncertainty:`` section's draws are left out)."""
+    from schemas.uncertainty import nominal
+
+    mission = nominal(mission)
     orbit = orbit_story(mission)
     return MissionStory(
         orbit=orbit,
