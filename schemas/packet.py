@@ -28,6 +28,7 @@ from __future__ import annotations
 import json
 import zlib
 from collections.abc import Sequence
+from datetime import datetime
 from typing import Literal
 
 from pydantic import Field, model_serializer, model_validator
@@ -37,7 +38,7 @@ from schemas.telemetry import TranslatorConfig, parse_signal, signal_dimension
 
 #: Wire format version written in every packet's secondary header; the decoder reads this one
 #: only. Bump it on any change of the wire, with ``docs/downlink.md`` in the same commit.
-SCHEMA_VERSION = 11
+SCHEMA_VERSION = 12
 #: Offsets from ``apid_base`` of the non-tier streams.
 EVENTS_OFFSET = 0x10
 META_OFFSET = 0x1F
@@ -96,6 +97,8 @@ class PacketConfig(Frozen):
             from the (quantised) telemetry through the translator, so a consistent observation
             costs next to nothing; a record whose telemetry is thinned away, missing or
             special is sent in full (its ``obs.basis`` is 0).
+        epoch_utc: ISO 8601 UTC instant of mission time 0 (the orbit epoch), carried to the
+            ground in the layout so its tables give UTC alongside mission time; None: unknown.
     """
 
     max_packet_bytes: int = Field(default=1024, ge=256, le=65542)
@@ -116,6 +119,7 @@ class PacketConfig(Frozen):
     )
     field_tiers: dict[str, int] = Field(default_factory=dict)
     observation_residual: bool = True
+    epoch_utc: str | None = None
 
     @model_validator(mode="after")
     def _checks(self) -> PacketConfig:
@@ -127,6 +131,7 @@ class PacketConfig(Frozen):
                 raise ValueError(f"tier of {name!r} must be in 0..{EVENTS_OFFSET - 1}, got {tier}")
         if self.tiers.get("decision", 0) != 0:
             raise ValueError("the decision group must be tier 0 (it is thinned last)")
+        _check_epoch(self.epoch_utc)
         return self
 
 
@@ -209,6 +214,9 @@ class PacketLayout(Frozen):
         translator: The bundle's translator config, when observation fields are residuals
             (the ground re-derives the observation from the decoded telemetry with it).
         observation: The observation spec the translator produces (same condition).
+        epoch_utc: ISO 8601 UTC instant of mission time 0 (``time_s`` counts SI seconds from
+            it); None when the bundle does not know it (the ground's tables then give mission
+            time only).
     """
 
     schema_version: int = SCHEMA_VERSION
@@ -219,6 +227,12 @@ class PacketLayout(Frozen):
     meta_apid: int
     translator: TranslatorConfig | None = None
     observation: ObservationSpec | None = None
+    epoch_utc: str | None = None
+
+    @model_validator(mode="after")
+    def _epoch(self) -> PacketLayout:
+        _check_epoch(self.epoch_utc)
+        return self
 
     @property
     def layout_id(self) -> int:
@@ -245,6 +259,18 @@ class PacketLayout(Frozen):
                     return f
         known = [f.name for s in self.streams for f in s.fields]
         raise KeyError(f"no downlink field {name!r}; known: {known}")
+
+
+def _check_epoch(text: str | None) -> None:
+    """An epoch must be an ISO 8601 instant with its UTC offset (never a local time)."""
+    if text is None:
+        return
+    try:
+        when = datetime.fromisoformat(text)
+    except ValueError as exc:
+        raise ValueError(f"epoch_utc {text!r}: not an ISO 8601 time ({exc})") from exc
+    if when.utcoffset() is None:
+        raise ValueError(f"epoch_utc {text!r}: no UTC offset (write it as 2026-01-01T00:00:00+00:00)")
 
 
 def _unit_label(unit: str) -> str:
@@ -344,4 +370,5 @@ def build_layout(
         meta_apid=config.apid_base + META_OFFSET,
         translator=translator.without_spellings() if residual else None,
         observation=observation if residual else None,
+        epoch_utc=config.epoch_utc,
     )

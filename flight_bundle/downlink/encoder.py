@@ -19,6 +19,7 @@ import math
 import operator
 import os
 import re
+import secrets
 import struct
 from collections.abc import Hashable, Mapping, Sequence
 from dataclasses import dataclass
@@ -62,6 +63,9 @@ class Encoder:
         layout: Field layout (:func:`schemas.packet.build_layout`).
         fsync: fsync each packet file before its rename, and each state save before the
             packets it reserves for (off only for benchmarks and tests).
+        run_id: The run id of a new outbox (None: drawn at random); an outbox whose state
+            has one keeps it. Every packet carries it, so the ground tells runs apart even
+            when their packets arrive in one stream.
 
     Raises:
         PacketError: every state slot is damaged.
@@ -73,6 +77,7 @@ class Encoder:
         outbox: Path,
         layout: PacketLayout,
         fsync: bool = True,
+        run_id: int | None = None,
     ):
         self.config = config
         self.layout = layout
@@ -110,6 +115,9 @@ class Encoder:
         self._pending_bytes = 0
         self._slots = StateSlots(self.outbox, fsync)
         self._state = _past_outbox(self._slots.load(), self.outbox)
+        if not isinstance(self._state.get("run"), int):  # a new outbox (or its state was lost)
+            self._state["run"] = secrets.randbits(32) if run_id is None else run_id & 0xFFFFFFFF
+        self.run_id: int = self._state["run"]
         for note in self._slots.notes:  # a damaged slot: resumed from the other, and said so
             self.add_event({"time_s": None, "kind": "downlink_state", "detail": note})
         self._announce()
@@ -449,7 +457,7 @@ class Encoder:
                     else SequenceFlags.LAST_SEGMENT if i == len(packets) - 1
                     else SequenceFlags.CONTINUATION_SEGMENT
                 )
-            data = wire.frame(apid, seq, t, self.layout_id, ud, flags)
+            data = wire.frame(apid, seq, t, self.layout_id, ud, flags, run_id=self.run_id)
             name = _packet_name(file_no + i, apid, seq)
             tmp = self.outbox / f".tmp-{name}"
             with tmp.open("wb") as fh:

@@ -130,4 +130,6 @@ def _parse(raw: bytes) -> tuple[int, dict[str, Any]]:
 def _checked(state: dict[str, Any]) -> dict[str, Any]:
     state["seq"] = {str(k): int(v) for k, v in state["seq"].items()}
     state["files"] = int(state["files"])
+    if "run" in state:
+        state["run"] = int(state["run"])
     return state

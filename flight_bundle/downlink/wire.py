@@ -4,8 +4,9 @@ One packet, big-endian throughout::
 
     primary header     6 B   CCSDS 133.0-B (spacepackets): version 0, TM, secondary header
                              flag set, APID, sequence flags, 14-bit sequence count, length
-    secondary header  11 B   CUC time of the first record (u32 s + u16 1/65536 s),
-                             schema version (u8), layout id (u32, CRC-32 of the layout JSON)
+    secondary header  15 B   CUC time of the first record (u32 s + u16 1/65536 s),
+                             schema version (u8), layout id (u32, CRC-32 of the layout JSON),
+                             run id (u32, drawn when the outbox starts, kept across restarts)
     user data          n B   stream-specific (see below)
     CRC                2 B   CRC-16/CCITT-FALSE (ECSS-E-70-41) over everything before it
 
@@ -32,7 +33,7 @@ from spacepackets.ccsds.spacepacket import SequenceFlags, SpacePacketHeader
 from schemas.packet import SCHEMA_VERSION
 
 PRIMARY_LEN = 6
-SECONDARY = struct.Struct(">IHBI")
+SECONDARY = struct.Struct(">IHBII")
 SECONDARY_LEN = SECONDARY.size
 CRC_LEN = 2
 OVERHEAD = PRIMARY_LEN + SECONDARY_LEN + CRC_LEN
@@ -41,7 +42,7 @@ SEQ_MODULO = 1 << 14
 #: Both headers' fields (big-endian) as a numpy record, to read every packet's at once: the
 #: primary header's three words, then the secondary header's.
 HEADER_FIELDS = np.dtype([("id", ">u2"), ("sequence", ">u2"), ("data_length", ">u2"), ("coarse", ">u4"),
-                          ("fine", ">u2"), ("version", "u1"), ("layout_id", ">u4")])
+                          ("fine", ">u2"), ("version", "u1"), ("layout_id", ">u4"), ("run_id", ">u4")])
 #: In the primary header: the packet identification word's APID bits and secondary header
 #: flag, the sequence word's count bits and where its sequence flags start.
 APID_MASK, SECONDARY_HEADER_FLAG = 0x7FF, 0x800
@@ -95,10 +96,11 @@ def frame(
     user_data: bytes,
     seq_flags: SequenceFlags = SequenceFlags.UNSEGMENTED,
     schema_version: int = SCHEMA_VERSION,
+    run_id: int = 0,
 ) -> bytes:
     """One complete Space Packet: headers, user data and CRC."""
     coarse, fine = cuc_time(time_s)
-    secondary = SECONDARY.pack(coarse, fine, schema_version, layout_id & 0xFFFFFFFF)
+    secondary = SECONDARY.pack(coarse, fine, schema_version, layout_id & 0xFFFFFFFF, run_id & 0xFFFFFFFF)
     header = SpacePacketHeader.tm(
         apid=apid,
         seq_count=seq_count % SEQ_MODULO,

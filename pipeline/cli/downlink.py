@@ -95,9 +95,9 @@ def report_cmd(inputs: InputsArg, layout: LayoutOpt = None, bundle: BundleOpt = 
               f"{d.events.height} events, {d.duplicates} duplicates, "
               f"{d.observation_unrecoverable} observations sent as residuals whose telemetry "
               "was lost (null in the table)")
-    runs = Table("run", "directory", title="Runs")
-    for i, r in enumerate(d.runs):
-        runs.add_row(str(i), r)
+    runs = Table("run", "run id", "directories", title="Runs")
+    for i, (r, rid) in enumerate(zip(d.runs, d.run_ids, strict=True)):
+        runs.add_row(str(i), f"0x{rid:08x}" if rid >= 0 else "-", r)
     lost = Table("cause", "rows", "run", "stream", "detail", title=f"Rows not recovered ({_lost(d)})")
     for x in d.losses:
         if x.cause != "refused record":

@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
+from datetime import UTC
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +43,7 @@ from pipeline.downlink.packets import (
     sequence_gaps,
     unique,
 )
+from pipeline.downlink.timebase import with_utc
 from schemas.errors import ConfigError, Problem
 from schemas.packet import SCHEMA_VERSION, PacketConfig, PacketLayout
 
@@ -76,7 +78,8 @@ class Decoded:
     duplicates: int = 0
     packets: int = 0
     observation_unrecoverable: int = 0  # residual rows whose telemetry never arrived
-    runs: list[str] = field(default_factory=list)  # the directories the packets came from
+    runs: list[str] = field(default_factory=list)  # per run: the directories its packets came from
+    run_ids: list[int] = field(default_factory=list)  # per run: the run id its packets carry
     losses: list[loss.Loss] = field(default_factory=list)  # rows not recovered, per cause
     refused: list[tuple[str, int]] = field(default_factory=list)  # (reason, rows) refused onboard
     checks: list[str] = field(default_factory=list)  # meta packets against the given layouts
@@ -92,6 +95,7 @@ class Decoded:
     def report(self) -> dict[str, Any]:
         return {
             "runs": self.runs,
+            "run_ids": [f"0x{r:08x}" if r >= 0 else None for r in self.run_ids],
             "lost_rows": self.lost_rows(),
             "losses": [asdict(x) for x in self.losses],
             "refused": [{"reason": r, "rows": n} for r, n in self.refused],
@@ -116,7 +120,10 @@ def packet_config_for(mission: Any) -> PacketConfig:
     from schemas.packet import build_layout
 
     columns = {k: (v.quantity, v.unit) for k, v in mission.telemetry.columns.items()}
-    config = mission.downlink.packet_config(columns)
+    epoch = mission.orbit.epoch_utc
+    epoch = epoch if epoch.tzinfo is not None else epoch.replace(tzinfo=UTC)
+    config = mission.downlink.packet_config(columns).model_copy(
+        update={"epoch_utc": epoch.astimezone(UTC).isoformat()})
     try:
         build_layout(config, mission.observation_spec, mission.action_spec,
                      mission.translator_config, mission.name)
@@ -137,16 +144,13 @@ def decode(
 
     ``layouts``: layouts whose meta packets may not have been received (``--layout``,
     ``--bundle``); a meta packet is then a check: one announcing another layout on their APIDs
-    is listed in ``checks``. Packets are grouped in runs by the directory they come from (one
-    outbox per serve run): rows are de-duplicated and tiers joined per run, sequence gaps are
-    per run and APID.
+    is listed in ``checks``. Packets are grouped in runs by the run id each carries (drawn when
+    an outbox starts, kept across its restarts), wherever they were read from: rows are
+    de-duplicated and tiers joined per run, sequence gaps are per run and APID.
     """
     inputs = list(inputs or ())
     sources = list(packets_in or ()) + list(iter_inputs(inputs))
     table, damaged = read_packets(sources)
-    runs: list[str] = []
-    src_run = np.array([_index(runs, run_of(name)) for name in table.names], np.int64)
-    run_index = src_run[table.src] if len(table) else np.zeros(0, np.int64)
     known = {layout.layout_id: layout for layout in layouts}
     given = dict(known)
     for j in np.flatnonzero(table.version != SCHEMA_VERSION).tolist():
@@ -156,6 +160,8 @@ def decode(
             if v > SCHEMA_VERSION else
             f"schema version {v} is not the wire schema {SCHEMA_VERSION} this decoder reads")))
     current = np.flatnonzero(table.version == SCHEMA_VERSION)
+    run_ids, run_index, dir_runs = _runs(table, current)
+    runs = [", ".join(d for d, rs in dir_runs.items() if r in rs) for r in range(len(run_ids))]
     announced = read_meta(table, current)
     checks = _check_meta(given, announced)
     known.update(announced)
@@ -179,7 +185,7 @@ def decode(
     gaps = [g for r in range(len(runs)) for g in sequence_gaps(table, keep[run_index[keep] == r], known, r)]
     losses = loss.missing_layout_losses(
         table, live[~fits & ~np.isin(table.layout_id[live], list(known))], run_index)
-    bad_seqs, unreadable = loss.damaged_by_run(damaged, runs)
+    bad_seqs, unreadable = loss.damaged_by_run(damaged, dir_runs)
     frames, events, thinning = [], [], []
     unrecoverable = 0
     columns: dict[str, dict[str, Any]] = {}
@@ -237,8 +243,8 @@ def decode(
                 for f in tier_frames[1:]:
                     joined = joined.join(f.drop("run"), on="cycle", how="full", coalesce=True)
                 joined = joined.with_columns(pl.col("run").fill_null(run))
-            frames.append(joined)
-        events += [(*e, run) for e in _events(
+            frames.append(with_utc(joined, layout.epoch_utc))
+        events += [(*e, run, layout.epoch_utc) for e in _events(
             [table.packet(j) for j in mine[table.apid[mine] == layout.events_apid].tolist()], damaged)]
     decisions = pl.concat(frames, how="diagonal_relaxed") if frames else pl.DataFrame()
     if "time [s]" in decisions.columns and not _in_order(decisions):
@@ -246,19 +252,43 @@ def decode(
     events_df = pl.DataFrame(events, schema={"time [s]": pl.Float64, "kind": pl.String,
                                              "detail": pl.String, "apid": pl.Int64,
                                              "seq": pl.Int64, "onboard clock [s]": pl.Float64,
-                                             "run": pl.Int64}, orient="row")
-    losses += loss.recovered_losses(events_df) + loss.journal_losses(inputs, runs)
+                                             "run": pl.Int64, "epoch": pl.String}, orient="row")
+    events_df = _events_utc(events_df)
+    losses += loss.recovered_losses(events_df) + loss.journal_losses(inputs, runs, run_ids, dir_runs)
     refused_rows, reasons = loss.refused(decisions)
     return Decoded(decisions, events_df, dict(known),
                    [{"name": k, **v} for k, v in columns.items()], damaged, gaps, thinning,
-                   duplicates, len(table), unrecoverable, runs, losses + refused_rows, reasons, checks)
+                   duplicates, len(table), unrecoverable, runs, run_ids, losses + refused_rows, reasons,
+                   checks)
 
 
-def _index(items: list[str], item: str) -> int:
-    """The index of ``item`` in ``items``, appended when new (runs in input order)."""
-    if item not in items:
-        items.append(item)
-    return items.index(item)
+def _runs(table: PacketTable, rows: np.ndarray) -> tuple[list[int], np.ndarray, dict[str, list[int]]]:
+    """The runs of ``rows`` by the run id every packet carries, in input order: their ids,
+    each packet's run index (-1 outside ``rows``), and each input directory's runs."""
+    run_index = np.full(len(table), -1, np.int64)
+    ids = table.run_id[rows]
+    uniq, first, inverse = np.unique(ids, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")  # runs in the order their first packet came
+    rank = np.empty(len(order), np.int64)
+    rank[order] = np.arange(len(order))
+    run_index[rows] = rank[inverse.reshape(-1)]
+    dir_runs: dict[str, list[int]] = {}
+    pairs = np.unique(np.stack([table.src[rows], run_index[rows]]), axis=1) if len(rows) else np.zeros((2, 0))
+    for src, run in sorted(zip(pairs[0].tolist(), pairs[1].tolist(), strict=True)):
+        got = dir_runs.setdefault(run_of(table.names[int(src)]), [])
+        if int(run) not in got:
+            got.append(int(run))
+    return [int(x) for x in uniq[order]], run_index, dir_runs
+
+
+def _events_utc(events: pl.DataFrame) -> pl.DataFrame:
+    """The events table with ``time [UTC]`` beside ``time [s]``, each row by its layout's epoch."""
+    epochs = events["epoch"].unique(maintain_order=True).to_list()
+    if len(epochs) <= 1:
+        return with_utc(events.drop("epoch"), epochs[0] if epochs else None)
+    indexed = events.with_row_index("_row")
+    parts = [with_utc(indexed.filter(pl.col("epoch").eq_missing(e)).drop("epoch"), e) for e in epochs]
+    return pl.concat(parts).sort("_row").drop("_row")
 
 
 def _check_meta(given: dict[int, PacketLayout], announced: dict[int, PacketLayout]) -> list[str]:

@@ -32,7 +32,9 @@ import polars as pl
 
 from flight_bundle.downlink import codec, wire
 from flight_bundle.downlink.journal import JOURNAL_FILE, read_journal
+from flight_bundle.downlink.slots import StateSlots
 from pipeline.downlink.packets import Damaged, PacketTable, run_of
+from schemas.errors import PacketError
 
 
 @dataclass(frozen=True)
@@ -133,8 +135,12 @@ def missing_layout_losses(table: PacketTable, rows: np.ndarray, run_index: np.nd
     return out
 
 
-def journal_losses(inputs: Iterable[Path | str], runs: list[str]) -> list[Loss]:
-    """Rows of open windows found in the outboxes' write-ahead (not in any packet yet)."""
+def journal_losses(inputs: Iterable[Path | str], runs: list[str], run_ids: list[int],
+                   dir_runs: dict[str, list[int]]) -> list[Loss]:
+    """Rows of open windows found in the outboxes' write-ahead (not in any packet yet).
+
+    A write-ahead belongs to the run its outbox's state slots name (their run id); a run whose
+    packets are not among the inputs is added to ``runs`` and ``run_ids``."""
     out = []
     for item in inputs:
         path = Path(item)
@@ -144,15 +150,29 @@ def journal_losses(inputs: Iterable[Path | str], runs: list[str]) -> list[Loss]:
             rec = read_journal(j)
             if rec is None or not (rec.rows or rec.torn_bytes):
                 continue
-            run = runs.index(run_of(str(j))) if run_of(str(j)) in runs else len(runs)
-            if run == len(runs):
-                runs.append(run_of(str(j)))
+            run = _journal_run(j.parent, runs, run_ids, dir_runs)
             out.append(Loss("crash", len(rec.rows) + (1 if rec.torn_bytes else 0), run, "all tiers",
                             f"{j}: {len(rec.rows)} rows of the open window in the write-ahead, not in "
                             "packets (the encoder was killed, or is still running): sent at that "
                             "outbox's next start" + (f"; {rec.torn_bytes} bytes torn (one row)"
                                                      if rec.torn_bytes else "")))
     return out
+
+
+def _journal_run(outbox: Path, runs: list[str], run_ids: list[int], dir_runs: dict[str, list[int]]) -> int:
+    """The run of an outbox's write-ahead: the run id its state slots hold (-1 unreadable)."""
+    try:
+        rid = int(StateSlots(outbox, fsync=False).load().get("run", -1))
+    except (PacketError, OSError, ValueError, TypeError):
+        rid = -1
+    if rid >= 0 and rid in run_ids:
+        return run_ids.index(rid)
+    if rid < 0 and dir_runs.get(str(outbox)):  # no run id to go by: the directory's last run
+        return dir_runs[str(outbox)][-1]
+    runs.append(str(outbox))
+    run_ids.append(rid)
+    dir_runs.setdefault(str(outbox), []).append(len(runs) - 1)
+    return len(runs) - 1
 
 
 def recovered_losses(events: pl.DataFrame) -> list[Loss]:
@@ -191,20 +211,19 @@ def refused(decisions: pl.DataFrame) -> tuple[list[Loss], list[tuple[str, int]]]
     return losses, sorted(reasons.items(), key=lambda x: (-x[1], x[0]))
 
 
-def damaged_by_run(damaged: list[Damaged], runs: list[str]) -> tuple[dict[tuple[int, int], set[int]], set[int]]:
+def damaged_by_run(damaged: list[Damaged], dir_runs: dict[str, list[int]],
+                   ) -> tuple[dict[tuple[int, int], set[int]], set[int]]:
     """Seq counts of damaged packets per (run, APID), and the runs with a damaged run of bytes
-    whose header could not be read."""
+    whose header could not be read. A damaged packet's run id is not trusted (its CRC failed):
+    it counts for every run of the directory it came from."""
     seqs: dict[tuple[int, int], set[int]] = {}
     unreadable: set[int] = set()
     for d in damaged:
         if d.reason.startswith(NOT_DAMAGE):
             continue
-        r = run_of(d.source)
-        if r not in runs:
-            continue
-        run = runs.index(r)
-        if d.apid is None or d.seq is None:
-            unreadable.add(run)
-        else:
-            seqs.setdefault((run, d.apid), set()).add(d.seq)
+        for run in dir_runs.get(run_of(d.source), ()):
+            if d.apid is None or d.seq is None:
+                unreadable.add(run)
+            else:
+                seqs.setdefault((run, d.apid), set()).add(d.seq)
     return seqs, unreadable

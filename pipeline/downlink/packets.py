@@ -31,6 +31,7 @@ class Packet(NamedTuple):
     layout_id: int
     user_data: bytes
     raw: bytes
+    run_id: int = 0
 
 
 @dataclass(frozen=True)
@@ -114,10 +115,10 @@ def split_packets(source: str, data: bytes) -> tuple[list[Packet], list[Damaged]
         word, seq, length = _PRIMARY.unpack_from(data)
         if (length + wire.LENGTH_BEYOND_FIELD == n and word & wire.SECONDARY_HEADER_FLAG
                 and wire.crc16(data[: -wire.CRC_LEN]) == int.from_bytes(data[-wire.CRC_LEN :], "big")):
-            coarse, fine, version, layout_id = _SECONDARY_AT.unpack_from(data)
+            coarse, fine, version, layout_id, run_id = _SECONDARY_AT.unpack_from(data)
             return [Packet(source, 0, word & wire.APID_MASK, seq & wire.SEQ_COUNT_MASK, seq >> wire.SEQ_FLAGS_SHIFT,
                            coarse + fine / wire.FINE_PER_S, version, layout_id, data[_DATA_AT : -wire.CRC_LEN],
-                           data)], damaged
+                           data, run_id)], damaged
     while pos < n:
         head = _header(data, pos)
         if head is None or n - pos < wire.OVERHEAD:
@@ -134,10 +135,10 @@ def split_packets(source: str, data: bytes) -> tuple[list[Packet], list[Damaged]
         elif wire.crc16(data[pos : end - 2]) != int.from_bytes(data[end - 2 : end], "big"):
             reason = "CRC mismatch (flipped bits)"
         if reason is None:
-            coarse, fine, version, layout_id = wire.SECONDARY.unpack_from(data, pos + wire.PRIMARY_LEN)
+            coarse, fine, version, layout_id, run_id = wire.SECONDARY.unpack_from(data, pos + wire.PRIMARY_LEN)
             start = pos + wire.PRIMARY_LEN + wire.SECONDARY_LEN
             packets.append(Packet(source, pos, apid, seq, flags, coarse + fine / wire.FINE_PER_S, version,
-                                  layout_id, data[start : end - 2], data[pos:end]))
+                                  layout_id, data[start : end - 2], data[pos:end], run_id))
             pos = end
             continue
         # Resynchronise on the first valid packet after this one. The damaged header's length
@@ -168,6 +169,7 @@ class PacketTable:
     time_s: np.ndarray
     version: np.ndarray
     layout_id: np.ndarray
+    run_id: np.ndarray
     src: np.ndarray
     offset: np.ndarray
     names: list[str]
@@ -179,7 +181,7 @@ class PacketTable:
         raw = self.buf[int(self.start[j]) : int(self.end[j])]
         return Packet(self.names[self.src[j]], int(self.offset[j]), int(self.apid[j]), int(self.seq[j]),
                       int(self.flags[j]), float(self.time_s[j]), int(self.version[j]),
-                      int(self.layout_id[j]), raw[_DATA_AT:-2], raw)
+                      int(self.layout_id[j]), raw[_DATA_AT:-2], raw, int(self.run_id[j]))
 
     def damaged(self, j: int, reason: str) -> Damaged:
         return Damaged(self.names[self.src[j]], int(self.offset[j]), int(self.end[j] - self.start[j]),
@@ -220,7 +222,8 @@ def read_packets(sources: Sequence[tuple[str, Any]]) -> tuple[PacketTable, list[
         "seq": (seq & wire.SEQ_COUNT_MASK)[ok], "flags": (seq >> wire.SEQ_FLAGS_SHIFT)[ok],
         "time_s": h["coarse"][ok] + h["fine"][ok] / wire.FINE_PER_S,
         "version": h["version"][ok].astype(np.int64), "layout_id": h["layout_id"][ok].astype(np.int64),
-        "src": np.array(idx, np.int64)[ok], "offset": np.zeros(int(ok.sum()), np.int64),
+        "run_id": h["run_id"][ok].astype(np.int64), "src": np.array(idx, np.int64)[ok],
+        "offset": np.zeros(int(ok.sum()), np.int64),
     }
     split: list[tuple[int, Packet]] = []
     rest = np.ones(len(sources), bool)
@@ -242,7 +245,8 @@ def read_packets(sources: Sequence[tuple[str, Any]]) -> tuple[PacketTable, list[
         add = {"start": at, "end": at + more, "apid": [p.apid for _, p in split], "seq": [p.seq for _, p in split],
                "flags": [p.seq_flags for _, p in split], "time_s": [p.time_s for _, p in split],
                "version": [p.version for _, p in split], "layout_id": [p.layout_id for _, p in split],
-               "src": [j for j, _ in split], "offset": [p.offset for _, p in split]}
+               "run_id": [p.run_id for _, p in split], "src": [j for j, _ in split],
+               "offset": [p.offset for _, p in split]}
         cols = {k: np.concatenate([v, np.asarray(add[k], v.dtype)]) for k, v in cols.items()}
         order = np.lexsort((cols["offset"], cols["src"]))  # input order: by source, then offset
         cols = {k: v[order] for k, v in cols.items()}
@@ -274,7 +278,8 @@ def unique(table: PacketTable, rows: np.ndarray) -> tuple[np.ndarray, int]:
 
 
 def run_of(name: str) -> str:
-    """The run a packet belongs to: the directory its file is in (one outbox per serve run)."""
+    """The directory a packet file is in (a damaged packet's run is a run of its directory:
+    its run id, in the header the CRC failed on, is not trusted)."""
     return str(Path(name).parent)
 
 

@@ -114,7 +114,7 @@ def primary_header() -> str:
         f"\n{wire.PRIMARY_LEN} bytes, big-endian, bit 0 the most significant bit of byte 0.\n")
 
 
-_SECONDARY_NAMES = ["coarse", "fine", "version", "layout_id"]
+_SECONDARY_NAMES = ["coarse", "fine", "version", "layout_id", "run_id"]
 
 
 def secondary_header() -> str:
@@ -124,6 +124,7 @@ def secondary_header() -> str:
         "fine": f"CUC fine time [1/{wire.FINE_PER_S:.0f} s]: `floor((t - coarse) * {wire.FINE_PER_S:.0f})`",
         "version": f"wire schema version, {SCHEMA_VERSION}",
         "layout_id": "CRC-32 of the layout JSON (see the meta stream)",
+        "run_id": "the outbox's run: drawn at random when it starts, kept across restarts",
     }, _SECONDARY_NAMES, start=0)
     if start != wire.PRIMARY_LEN or wire.HEADER_FIELDS.itemsize != wire.PRIMARY_LEN + wire.SECONDARY_LEN:
         raise ValueError("the secondary header does not follow the primary header")
@@ -378,6 +379,9 @@ def _packet_name(file_no: int, apid: int, seq: int) -> str:
 EXAMPLE_CODE = (1, 2, 3, 4, 5) + (12,) * (CODE_CLASSES - 5)
 EXAMPLE_VOLTS = (7.400, 7.402, 7.405, 7.404, 7.401, 7.399)
 EXAMPLE_DRIFT = (0.8123, 0.7, 0.35, 0.2, 0.6, 0.9)
+#: The example outbox's run id (a real outbox draws one at random) and mission epoch.
+EXAMPLE_RUN_ID = 0x5EED0001
+EXAMPLE_EPOCH = "2026-03-20T12:00:00+00:00"
 
 
 def example_layout() -> PacketLayout:
@@ -394,7 +398,8 @@ def example_layout() -> PacketLayout:
     )
     return PacketLayout(mission="example", actions=("drift", "charge"),
                         streams=(StreamLayout(tier=0, apid=0x100, fields=fields),),
-                        events_apid=0x100 + EVENTS_OFFSET, meta_apid=0x100 + META_OFFSET)
+                        events_apid=0x100 + EVENTS_OFFSET, meta_apid=0x100 + META_OFFSET,
+                        epoch_utc=EXAMPLE_EPOCH)
 
 
 def example_records() -> list[dict]:
@@ -407,7 +412,7 @@ def example_records() -> list[dict]:
 def example_packets() -> dict[str, bytes]:
     """The outbox files the encoder writes for :func:`example_records`."""
     with tempfile.TemporaryDirectory() as tmp:
-        enc = Encoder(PacketConfig(), Path(tmp), example_layout(), fsync=False)
+        enc = Encoder(PacketConfig(), Path(tmp), example_layout(), fsync=False, run_id=EXAMPLE_RUN_ID)
         for r in example_records():
             enc.add_decision(r)
         enc.close()
@@ -445,10 +450,11 @@ def example_fields() -> str:
                  f"{word >> 13}, {word >> 12 & 1}, {word >> 11 & 1}, 0x{word & 0x7FF:03x}"])
     rows.append(["2", "2", raw[2:4].hex(" "), "sequence flags, sequence count", f"{seq >> 14}, {seq & 0x3FFF}"])
     rows.append(["4", "2", raw[4:6].hex(" "), "packet data length", f"{length} ({length + 7} bytes in all)"])
-    coarse, fine, version, layout_id = (int(head[k]) for k in _SECONDARY_NAMES)
+    coarse, fine, version, layout_id, run_id = (int(head[k]) for k in _SECONDARY_NAMES)
     at = wire.PRIMARY_LEN
     for name, size, value in (("CUC coarse", 4, f"{coarse} s"), ("CUC fine", 2, f"{fine} / 65536 s"),
-                              ("schema version", 1, str(version)), ("layout id", 4, f"0x{layout_id:08x}")):
+                              ("schema version", 1, str(version)), ("layout id", 4, f"0x{layout_id:08x}"),
+                              ("run id", 4, f"0x{run_id:08x}")):
         rows.append([str(at), str(size), raw[at : at + size].hex(" "), name, value])
         at += size
     ud = raw[at:-wire.CRC_LEN]

@@ -72,11 +72,11 @@ def _packet(raw: bytes) -> dict:
     assert _crc16_ccitt_false(raw[:-2]) == int.from_bytes(raw[-2:], "big")
     word, seq, length = struct.unpack(">HHH", raw[:6])
     assert length + 7 == len(raw)
-    coarse, fine, version, layout_id = struct.unpack(">IHBI", raw[6:17])
+    coarse, fine, version, layout_id, run_id = struct.unpack(">IHBII", raw[6:21])
     return {"version": word >> 13, "type": word >> 12 & 1, "secondary": word >> 11 & 1,
             "apid": word & 0x7FF, "seq_flags": seq >> 14, "seq": seq & 0x3FFF,
             "time": coarse + fine / 65536, "schema": version, "layout_id": layout_id,
-            "user_data": raw[17:-2]}
+            "run_id": run_id, "user_data": raw[21:-2]}
 
 
 def _layout(read: list[dict]) -> dict:
@@ -245,6 +245,7 @@ def test_the_worked_example_decodes_by_following_the_spec():
     shown = re.search(r"```json\n(.*?)\n```", _section("example-layout"), re.S)[1]
     assert json.loads(shown) == layout
     assert tier["layout_id"] == meta["layout_id"] and tier["seq_flags"] == 3 and tier["seq"] == 0
+    assert tier["run_id"] == meta["run_id"] == spec_tables.EXAMPLE_RUN_ID
     (stream,) = layout["streams"]
     fields = stream["fields"]
     flags, k, first_cycle, records = struct.unpack(">BHIH", tier["user_data"][:9])
