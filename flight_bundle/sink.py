@@ -47,6 +47,10 @@ def _clean(value: object) -> object:
 class JsonLinesSink:
     """``decisions.jsonl`` and ``events.jsonl`` in the outbox, one record per line, flushed.
 
+    One time base, as in the downlink: an event's ``time_s`` is mission time, the ``time_s``
+    of the last decision written before it (null before the first one); the time its sender
+    stamped (the onboard clock, Unix time on a host computer) is kept as ``clock_s``.
+
     Args:
         outbox: The outbox directory (created if needed).
     """
@@ -56,13 +60,18 @@ class JsonLinesSink:
         self.outbox.mkdir(parents=True, exist_ok=True)
         self._decisions = (self.outbox / "decisions.jsonl").open("a", encoding="utf-8")
         self._events = (self.outbox / "events.jsonl").open("a", encoding="utf-8")
+        self._last_time: float | None = None  # mission time of the last decision
 
     def decision(self, record: Mapping[str, object]) -> None:
+        t = record.get("time_s")
+        if isinstance(t, int | float) and not isinstance(t, bool) and math.isfinite(t):
+            self._last_time = float(t)
         self._decisions.write(json.dumps(_clean(record), allow_nan=False) + "\n")
         self._decisions.flush()
 
     def event(self, record: Mapping[str, object]) -> None:
-        self._events.write(json.dumps(_clean(record), allow_nan=False) + "\n")
+        stamped = {**record, "time_s": self._last_time, "clock_s": record.get("time_s")}
+        self._events.write(json.dumps(_clean(stamped), allow_nan=False) + "\n")
         self._events.flush()
 
     def close(self) -> None:
