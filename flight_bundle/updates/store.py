@@ -20,6 +20,7 @@ import contextlib
 import hashlib
 import json
 import os
+import secrets
 import shutil
 import stat
 from collections.abc import Iterator
@@ -113,6 +114,9 @@ class Ack(_Model):
         dest: Its name there, chosen before the commit.
         note: The text of its ``.reason`` file.
         detail: The event's detail (``moved_to`` is added when it is sent).
+        id: Random 64-bit id, committed with the outcome and sent in the event's detail as
+            ``ack``: a kill after the sink took the event and before the next commit sends it
+            again after the restart with the same id, and the ground keeps the first.
     """
 
     event: str
@@ -121,6 +125,7 @@ class Ack(_Model):
     dest: str
     note: str = ""
     detail: dict[str, str | int | float | bool | None] = {}
+    id: str = Field(default_factory=lambda: secrets.token_hex(8))
 
 
 class StateFile(_Model):

@@ -427,7 +427,7 @@ class UpdateWatcher:
             else:
                 moved = None
             fault("moved")
-            fields: dict[str, object] = {**ack.detail, "moved_to": moved}
+            fields: dict[str, object] = {**ack.detail, "moved_to": moved, "ack": ack.id}
             if moved is None and self.intake.move_errors:
                 fields["move_error"] = self.intake.move_errors[-1][:200]
             errors = self.runtime.stats.sink_errors
@@ -435,6 +435,7 @@ class UpdateWatcher:
             if self.runtime.stats.sink_errors != errors:
                 raise UpdateError(f"{ack.event} for {ack.entry[:80]}: the outbox refused it "
                                   "(full or read-only?); kept, sent again at the next scan")
+            fault("sent")  # taken by the sink, not yet committed as sent
             self.state.pending.pop(0)
             self.intake.pending.discard(ack.entry)
             self.store.commit(self.state)

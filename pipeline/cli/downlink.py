@@ -93,6 +93,7 @@ def report_cmd(inputs: InputsArg, layout: LayoutOpt = None, bundle: BundleOpt = 
         fail(exc)
     out.print(f"{d.packets} packets, {d.decisions.height} decision rows, "
               f"{d.events.height} events, {d.duplicates} duplicates, "
+              f"{d.repeated_acks} update acknowledgements repeated after a restart (kept once), "
               f"{d.observation_unrecoverable} observations sent as residuals whose telemetry "
               "was lost (null in the table)")
     runs = Table("run", "run id", "directories", title="Runs")

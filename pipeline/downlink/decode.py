@@ -76,6 +76,7 @@ class Decoded:
     gaps: list[Gap] = field(default_factory=list)
     thinning: list[Thinning] = field(default_factory=list)
     duplicates: int = 0
+    repeated_acks: int = 0  # update acknowledgements sent again after a restart (dropped)
     packets: int = 0
     observation_unrecoverable: int = 0  # residual rows whose telemetry never arrived
     runs: list[str] = field(default_factory=list)  # per run: the directories its packets came from
@@ -104,6 +105,7 @@ class Decoded:
             "decision_rows": self.decisions.height,
             "event_rows": self.events.height,
             "duplicates": self.duplicates,
+            "repeated_acks": self.repeated_acks,
             "observation_unrecoverable": self.observation_unrecoverable,
             "damaged": [asdict(d) for d in self.damaged],
             "gaps": [asdict(g) for g in self.gaps],
@@ -253,12 +255,12 @@ def decode(
                                              "detail": pl.String, "apid": pl.Int64,
                                              "seq": pl.Int64, "onboard clock [s]": pl.Float64,
                                              "run": pl.Int64, "epoch": pl.String}, orient="row")
-    events_df = _events_utc(events_df)
+    events_df, repeated = _drop_repeated_acks(_events_utc(events_df))
     losses += loss.recovered_losses(events_df) + loss.journal_losses(inputs, runs, run_ids, dir_runs)
     refused_rows, reasons = loss.refused(decisions)
     return Decoded(decisions, events_df, dict(known),
                    [{"name": k, **v} for k, v in columns.items()], damaged, gaps, thinning,
-                   duplicates, len(table), unrecoverable, runs, run_ids, losses + refused_rows, reasons,
+                   duplicates, repeated, len(table), unrecoverable, runs, run_ids, losses + refused_rows, reasons,
                    checks)
 
 
@@ -279,6 +281,21 @@ def _runs(table: PacketTable, rows: np.ndarray) -> tuple[list[int], np.ndarray, 
         if int(run) not in got:
             got.append(int(run))
     return [int(x) for x in uniq[order]], run_index, dir_runs
+
+
+def _drop_repeated_acks(events: pl.DataFrame) -> tuple[pl.DataFrame, int]:
+    """The events without the repeats of an update acknowledgement, and how many were dropped.
+
+    The update watcher commits each outcome with a random id and sends it as ``ack`` in the
+    event's detail; killed after the sink took the event but before it committed it as sent,
+    it sends the event again after the restart with the same id. The first is kept.
+    """
+    if not events.height:
+        return events, 0
+    ack = pl.col("detail").str.json_path_match("$.ack")
+    keep = ack.is_null() | pl.struct(pl.col("kind"), ack).is_first_distinct()
+    kept = events.filter(keep)
+    return kept, events.height - kept.height
 
 
 def _events_utc(events: pl.DataFrame) -> pl.DataFrame:
