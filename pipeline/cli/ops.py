@@ -83,6 +83,8 @@ def ingest(
         report = ledger.ingest(sources, config.trust.outcome_decisions, scales, layouts)
     except PipelineError as exc:
         fail(exc)
+    for why, n in sorted(report.refused.items()):  # hostile or damaged input, counted
+        out.print(f"[yellow]{n} x {why}: not in the ledger[/]", highlight=False)
     if not report.changed:
         out.print(f"[green]ok[/] nothing new: {report.decisions_read} decisions and "
                   f"{report.commands_read} commands already in the ledger", highlight=False)

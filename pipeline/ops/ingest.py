@@ -18,6 +18,14 @@ wrote (``X.parquet`` beside ``X.events.parquet`` and ``X.schema.json``), then wr
 
 Idempotent: every insert skips rows whose key exists, so ingesting the same packets twice
 changes nothing (and records no second ingest).
+
+Hostile input never crashes an ingest and is never dropped silently: packets go through the
+decoder (which lists what it cannot read); an event the ledger cannot take (a ``command``
+without an integer cycle in range or an action, a detail that is not a JSON object, a time
+that is not finite, an update acknowledgement whose version is out of range) and a gap entry
+of a decoded table that is not one are counted by reason in :attr:`IngestReport.refused`; a
+decoded table whose key columns have the wrong type is refused whole with a
+:class:`~pipeline.ops.db.LedgerError` naming the column.
 """
 
 from __future__ import annotations
@@ -38,6 +46,10 @@ from pipeline.ops.db import LedgerError, insert_ignore, utc_now
 BATTERY = "battery_charge_fraction"
 WHEEL = "wheel_speed_fraction"
 _KEY = ("layout_id", "time_s", "cycle")
+#: The ledger's integer columns are 64-bit signed (SQLite INTEGER, PostgreSQL BIGINT).
+INT64 = (-(1 << 63), (1 << 63) - 1)
+#: Longest action name a command row takes (the ledger's action column).
+MAX_ACTION_CHARS = 64
 #: [s] How far a command's decision time may be from the decoded decision's to link them.
 LINK_TOLERANCE_S = 0.5
 
@@ -58,6 +70,7 @@ class IngestReport:
     outcomes_updated: int = 0
     acks: int = 0
     lost_rows: dict[str, int] = field(default_factory=dict)
+    refused: dict[str, int] = field(default_factory=dict)  # events and gap entries not taken
     ingest_id: int | None = None
 
     @property
@@ -75,6 +88,7 @@ class Tables:
     events: pl.DataFrame
     gaps: list[dict[str, Any]]
     lost_rows: dict[str, int]
+    refused: dict[str, int] = field(default_factory=dict)  # what reading the source left out
 
 
 def read_source(paths: list[Path], layouts: tuple = ()) -> Tables:
@@ -109,10 +123,19 @@ def _read_parquet(path: Path) -> Tables:
                               "with `pipeline downlink decode --out`)")
     try:
         report = json.loads(schema.read_text())["report"]
-        return Tables(pl.read_parquet(path), pl.read_parquet(events), list(report["gaps"]),
-                      dict(report.get("lost_rows", {})))
-    except (OSError, ValueError, KeyError) as exc:
-        raise LedgerError(f"ingest: {path}: cannot read the decoded tables: {exc}") from exc
+        decisions, events_df = pl.read_parquet(path), pl.read_parquet(events)
+        gaps, lost = report["gaps"], report.get("lost_rows", {})
+        if not isinstance(gaps, list) or not isinstance(lost, dict):
+            raise TypeError(f"report: gaps is {type(gaps).__name__}, lost_rows {type(lost).__name__}")
+    except (OSError, ValueError, KeyError, TypeError, IndexError, pl.exceptions.PolarsError) as exc:
+        raise LedgerError(f"ingest: {path}: cannot read the decoded tables: "
+                          f"{type(exc).__name__}: {str(exc)[:300]}") from exc
+    refused: dict[str, int] = {}
+    lost_rows = {str(k): int(v) for k, v in lost.items() if _int64(v)}
+    if len(lost_rows) < len(lost):
+        _count(refused, "lost_rows entry of the schema JSON that is not a row count", len(lost) - len(lost_rows))
+    _check_events(events_df, events)
+    return Tables(decisions, events_df, gaps, lost_rows, refused)
 
 
 def ingest(engine: sa.Engine, paths: list[Path], outcome_decisions: int,
@@ -135,7 +158,7 @@ def ingest(engine: sa.Engine, paths: list[Path], outcome_decisions: int,
 
 def ingest_tables(engine: sa.Engine, tables: Tables, source: str, outcome_decisions: int,
                   scales: dict[str, float] | None = None) -> IngestReport:
-    report = IngestReport(source, lost_rows=tables.lost_rows)
+    report = IngestReport(source, lost_rows=dict(tables.lost_rows), refused=dict(tables.refused))
     bundles = _run_versions(tables.events)
     rows, report.unkeyed = decision_rows(tables.decisions, bundles, scales or {})
     report.decisions_read = len(rows)
@@ -145,10 +168,9 @@ def ingest_tables(engine: sa.Engine, tables: Tables, source: str, outcome_decisi
                                 .order_by(db.decisions.c.time_s.desc()).limit(1)).scalar()
     if len(set(layouts.values())) == 1:
         fallback = next(iter(layouts.values()))
-    cmds = command_rows(tables.events, layouts, fallback)
+    cmds = command_rows(tables.events, layouts, fallback, report.refused)
     report.commands_read = len(cmds)
-    gap_rows = [{k: g[k] for k in ("apid", "stream", "after_seq", "before_seq", "missing",
-                                   "after_time_s", "before_time_s")} for g in tables.gaps]
+    gap_rows = _gap_rows(tables.gaps, report.refused)
     with engine.begin() as conn:
         ingest_id = conn.execute(db.ingests.insert().values(
             source=source, ingested_utc=utc_now(), decisions_new=0, commands_new=0,
@@ -164,7 +186,7 @@ def ingest_tables(engine: sa.Engine, tables: Tables, source: str, outcome_decisi
                                         ("apid", "after_seq", "before_seq", "after_time_s"))
         report.overrides_new, report.approvals_matched = _link_commands(conn)
         report.outcomes_updated = update_outcomes(conn, outcome_decisions)
-        report.acks = _acknowledge(conn, tables.events)
+        report.acks = _acknowledge(conn, tables.events, report.refused)
         if report.changed:
             conn.execute(db.ingests.update().where(db.ingests.c.id == ingest_id).values(
                 decisions_new=report.decisions_new, commands_new=report.commands_new,
@@ -183,10 +205,21 @@ def decision_rows(df: pl.DataFrame, bundles: dict[int, str], scales: dict[str, f
     """The ``decisions`` rows of a decoded table, and how many rows had no key."""
     if df.is_empty():
         return [], 0
-    for col in ("cycle", "time [s]", "layout_id"):
+    for col, ok in (("cycle", _is_int), ("time [s]", _is_number), ("layout_id", _is_int),
+                    ("run", _is_int), ("action", _is_text), ("authority", _is_text),
+                    ("approval", _is_text), ("problems", _is_text_list)):
         if col not in df.columns:
+            if col in ("run", "action", "authority", "approval", "problems"):
+                continue
             raise LedgerError(f"ingest: the decoded decisions have no {col!r} column "
                               f"(have {df.columns[:8]}...)")
+        if not ok(df.schema[col]):
+            raise LedgerError(f"ingest: the decoded decisions' column {col!r} is "
+                              f"{df.schema[col]}, not what the decoder writes; refused whole")
+    for col in df.columns:
+        if col.startswith(("prob.", "obs.", "tlm.")) and not _is_number(df.schema[col]):
+            raise LedgerError(f"ingest: the decoded decisions' column {col!r} is "
+                              f"{df.schema[col]}, not a number; refused whole")
     keyed = df.filter(pl.col("cycle").is_not_null() & pl.col("time [s]").is_not_null()
                       & pl.col("layout_id").is_not_null() & pl.col("time [s]").is_finite())
     unkeyed = df.height - keyed.height
@@ -231,29 +264,41 @@ def decision_rows(df: pl.DataFrame, bundles: dict[int, str], scales: dict[str, f
 
 
 def command_rows(events: pl.DataFrame, layouts: dict[int, int],
-                 fallback: int | None = None) -> list[dict[str, Any]]:
+                 fallback: int | None = None, refused: dict[str, int] | None = None,
+                 ) -> list[dict[str, Any]]:
     """The ``commands`` rows of the ``command`` events (their run's layout keys them; a run
-    without decisions in this batch takes ``fallback``, the ledger's latest layout)."""
-    out = []
+    without decisions in this batch takes ``fallback``, the ledger's latest layout). A command
+    event that cannot be a row is counted by reason in ``refused``."""
+    out: list[dict[str, Any]] = []
+    refused = {} if refused is None else refused
     if events.is_empty():
         return out
     for e in events.filter(pl.col("kind") == "command").iter_rows(named=True):
-        try:
-            detail = json.loads(e["detail"])
-        except (TypeError, ValueError):
-            continue
-        layout = layouts.get(e["run"], fallback)
-        if (not isinstance(detail, dict) or layout is None or e["time [s]"] is None
-                or not isinstance(detail.get("cycle"), int) or not detail.get("action")):
+        detail = _detail(e.get("detail"))
+        layout = layouts.get(e.get("run"), fallback)
+        why = None
+        if not isinstance(detail, dict):
+            why = "command event: its detail is not a JSON object"
+        elif layout is None:
+            why = "command event: no decision of its run to take the layout from"
+        elif not _finite_number(e.get("time [s]")):
+            why = "command event: no finite mission time"
+        elif not (isinstance(detail.get("cycle"), int) and not isinstance(detail.get("cycle"), bool)
+                  and _int64(detail["cycle"])):
+            why = "command event: no cycle that is a 64-bit integer"
+        elif not isinstance(detail.get("action"), str) or not 0 < len(detail["action"]) <= MAX_ACTION_CHARS:
+            why = f"command event: no action name (text of 1 to {MAX_ACTION_CHARS} characters)"
+        if why is not None:
+            _count(refused, why)
             continue
         who = detail.get("approved_by") or detail.get("operator")
         # an approved command is keyed by its decision's time (``decided_s``), so it links to
         # the decision it carries out; an autonomous one has its decision's time already
         decided = detail.get("decided_s")
-        t = float(decided) if who and isinstance(decided, int | float) else float(e["time [s]"])
+        t = float(decided) if who and _finite_number(decided) else float(e["time [s]"])
         out.append({"layout_id": layout, "time_s": t,
-                    "cycle": int(detail["cycle"]), "action": str(detail["action"]),
-                    "approved_by": str(who) if who else None})
+                    "cycle": int(detail["cycle"]), "action": detail["action"],
+                    "approved_by": str(who)[:200] if who else None})
     return out
 
 
@@ -341,20 +386,25 @@ def _verdicts(conn, pairs: list[tuple[int, str]]) -> None:
 UPDATE_FATES = ("update_rejected", "update_accepted", "update_rolled_back", "update_confirmed")
 
 
-def _acknowledge(conn, events: pl.DataFrame) -> int:
+def _acknowledge(conn, events: pl.DataFrame, refused: dict[str, int] | None = None) -> int:
     """Set each promotion's ``ack`` from the onboard events about its config update."""
+    refused = {} if refused is None else refused
     if events.is_empty():
         return 0
     fates: dict[int, str] = {}
     for e in events.filter(pl.col("kind").is_in(UPDATE_FATES)).sort(
             "time [s]", nulls_last=True).iter_rows(named=True):
-        try:
-            detail = json.loads(e["detail"])
-        except (TypeError, ValueError):
+        detail = _detail(e.get("detail"))
+        if not isinstance(detail, dict):
+            _count(refused, "update event: its detail is not a JSON object")
             continue
-        if isinstance(detail, dict) and detail.get("kind") == "config" and \
-                isinstance(detail.get("version"), int):
-            fates[detail["version"]] = e["kind"]
+        if detail.get("kind") != "config":
+            continue  # another kind's update: no promotion to acknowledge
+        version = detail.get("version")
+        if not (isinstance(version, int) and not isinstance(version, bool) and _int64(version)):
+            _count(refused, "config update event: no version that is a 64-bit integer")
+            continue
+        fates[version] = e["kind"]
     p = db.promotions
     changed = 0
     for version, fate in fates.items():
@@ -398,6 +448,80 @@ def update_outcomes(conn, n: int) -> int:
             conn.execute(o.insert().values(command_id=cmd_id, **values))
             updated += 1
     return updated
+
+
+_GAP_INTS = ("apid", "after_seq", "before_seq", "missing")
+
+
+def _gap_rows(gaps: list[Any], refused: dict[str, int]) -> list[dict[str, Any]]:
+    """The ``gaps`` rows of the decoder's gap list; an entry that is not a gap is counted."""
+    out = []
+    for g in gaps:
+        try:
+            row = {k: g[k] for k in ("apid", "stream", "after_seq", "before_seq", "missing",
+                                     "after_time_s", "before_time_s")}
+            ok = (all(isinstance(row[k], int) and not isinstance(row[k], bool) and _int64(row[k])
+                      for k in _GAP_INTS) and isinstance(row["stream"], str)
+                  and all(_finite_number(row[k]) for k in ("after_time_s", "before_time_s")))
+        except (KeyError, TypeError, IndexError):
+            ok = False
+        if not ok:
+            _count(refused, "gap entry that is not a gap (integer APID, counts; finite times)")
+            continue
+        row["stream"] = row["stream"][:32]
+        row["after_time_s"], row["before_time_s"] = float(row["after_time_s"]), float(row["before_time_s"])
+        out.append(row)
+    return out
+
+
+def _check_events(events: pl.DataFrame, path: Path) -> None:
+    """A decoded events table must have the decoder's columns and types."""
+    for col, ok in (("kind", _is_text), ("detail", _is_text), ("time [s]", _is_number), ("run", _is_int)):
+        if col not in events.columns or not ok(events.schema[col]):
+            got = events.schema.get(col, "missing")
+            raise LedgerError(f"ingest: {path}: column {col!r} is {got}, not what the decoder "
+                              "writes; refused whole")
+
+
+def _detail(text: Any) -> Any:
+    """An event's detail (JSON text) parsed; None when it is not JSON (or nests too deep)."""
+    if not isinstance(text, str):
+        return None
+    try:
+        return json.loads(text)
+    except (ValueError, RecursionError):
+        return None
+
+
+def _count(refused: dict[str, int], why: str, n: int = 1) -> None:
+    refused[why] = refused.get(why, 0) + n
+
+
+def _int64(x: Any) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool) and INT64[0] <= x <= INT64[1]
+
+
+def _finite_number(x: Any) -> bool:
+    """A JSON number a float column takes (an int of any size is compared, never converted)."""
+    if isinstance(x, bool) or not isinstance(x, int | float):
+        return False
+    return abs(x) < 1e300 if isinstance(x, int) else math.isfinite(x) and abs(x) < 1e300
+
+
+def _is_int(dtype: Any) -> bool:
+    return dtype.is_integer() or dtype == pl.Null
+
+
+def _is_number(dtype: Any) -> bool:
+    return dtype.is_numeric() or dtype == pl.Null
+
+
+def _is_text(dtype: Any) -> bool:
+    return dtype in (pl.String, pl.Null, pl.Categorical) or isinstance(dtype, pl.Enum)
+
+
+def _is_text_list(dtype: Any) -> bool:
+    return dtype == pl.Null or (isinstance(dtype, pl.List) and _is_text(dtype.inner))
 
 
 def _bare(name: str) -> str:

@@ -49,7 +49,11 @@ def test_approved_decision_is_commanded_naming_who_approved(akit):
     [ack] = events(out, "update_accepted")
     assert ack["detail"]["kind"] == "approval" and ack["detail"]["approved"] == 1
     assert ack["detail"]["operator"] == "alice" and ack["detail"]["moved_to"].startswith("archive/")
-    assert list(runtime.outgoing) == [cmd]  # for the bus computer
+    # for the bus computer: the command as the runtime stamped it (the outbox's line carries
+    # mission time, the runtime's stamp as clock_s)
+    assert cmd["time_s"] == d["time_s"]
+    sent = {k: v for k, v in cmd.items() if k != "clock_s"} | {"time_s": cmd["clock_s"]}
+    assert list(runtime.outgoing) == [sent]
     from flight_bundle.recommend import approved_text
 
     assert approved_text(cmd) == (f"cycle {d['cycle']} t={d['time_s']:g} s: COMMANDED (approved "
