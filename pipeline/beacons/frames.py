@@ -88,12 +88,16 @@ def parse_time(text: object) -> datetime:
         ValueError: not a timestamp.
     """
     if not isinstance(text, str):
-        raise ValueError(f"timestamp {text!r} is not text")
+        raise ValueError(f"timestamp {str(text)[:64]!r} is not text")
+    shown = text if len(text) <= 64 else text[:64] + "..."
     try:
         when = datetime.fromisoformat(text.strip().replace("Z", "+00:00"))
     except ValueError as exc:
-        raise ValueError(f"timestamp {text!r} is not ISO 8601 (e.g. 2026-10-07T11:25:15Z)") from exc
-    return when.replace(tzinfo=UTC) if when.tzinfo is None else when.astimezone(UTC)
+        raise ValueError(f"timestamp {shown!r} is not ISO 8601 (e.g. 2026-10-07T11:25:15Z)") from exc
+    try:
+        return when.replace(tzinfo=UTC) if when.tzinfo is None else when.astimezone(UTC)
+    except OverflowError as exc:  # a local time at the edge of the calendar
+        raise ValueError(f"timestamp {shown!r} is outside the years 1-9999 in UTC") from exc
 
 
 def read_frames(path: Path) -> tuple[list[Frame], list[Refusal]]:
@@ -173,6 +177,10 @@ def _csv_frames(text: str) -> tuple[list[Frame], list[Refusal]]:
 def _json_frames(path: Path, text: str) -> tuple[list[Frame], list[Refusal]]:
     try:
         doc = json.loads(text)
+    except RecursionError as exc:
+        raise TelemetryError(f"{path}: JSON nested deeper than the parser's limit; expected the "
+                             "SatNOGS DB telemetry export, a list of objects with 'frame' and "
+                             "'timestamp'") from exc
     except ValueError as exc:
         raise TelemetryError(f"{path}: not JSON ({exc}); expected the SatNOGS DB telemetry "
                              "export, a list of objects with 'frame' and 'timestamp'") from exc

@@ -219,7 +219,7 @@ class _Mapper:
                 value = _number(fields[name])
                 if value is None:
                     notes.append(Refusal(frame.index, f"{where}: field {name!r} is "
-                                         f"{fields[name]!r}, not a finite number; column "
+                                         f"{_shown(fields[name])}, not a finite number; column "
                                          f"{column!r} left out"))
                     continue
                 got[name] = value
@@ -245,11 +245,22 @@ class _Mapper:
         return BeaconRecord(frame.index, frame.station_time, frame.station, values, origin), notes
 
 
+def _shown(value: Any) -> str:
+    """A decoder's value for a message, bounded (an integer too long for ``repr`` included)."""
+    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 64:
+        return f"an integer of {value.bit_length()} bits"
+    text = repr(value)
+    return text if len(text) <= 80 else text[:80] + "..."
+
+
 def _number(value: Any) -> float | None:
     """A decoder's value as a float (a flag is 0 or 1); None for text or a non-finite number."""
     if isinstance(value, bool):
         return float(value)
     if isinstance(value, int | float):
-        number = float(value)
+        try:
+            number = float(value)
+        except OverflowError:  # an integer beyond any float
+            return None
         return number if math.isfinite(number) else None
     return None
