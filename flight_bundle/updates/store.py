@@ -28,7 +28,6 @@ from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from flight_bundle.updates.files import fsync_dir, replace_durable
 from schemas.errors import UpdateError
 from schemas.update import MANIFEST_NAME, UpdateManifest
 
@@ -198,6 +197,12 @@ class StateFile(_Model):
 class StateStore:
     """Reads and commits :class:`StateFile` atomically; owns the slot directories.
 
+    The state directory and its ``slots/`` and ``staging/`` are opened once, at start-up, as
+    directory descriptors (the folders below the state directory with ``O_NOFOLLOW``), and
+    every read, write, rename and removal goes relative to them: a folder replaced by a link
+    or another directory while the loop runs is never written through, not even between
+    :meth:`check` and the use. :meth:`check` still says so, so the watcher reports it.
+
     Args:
         root: The state directory (created if missing).
     """
@@ -206,14 +211,35 @@ class StateStore:
         self.root = Path(root)
         self.slots = self.root / SLOTS_DIR
         self.staging = self.root / STAGING_DIR
-        self.slots.mkdir(parents=True, exist_ok=True)
-        self.staging.mkdir(parents=True, exist_ok=True)
+        self.root.mkdir(parents=True, exist_ok=True)
+        self._fds: dict[str, int] = {}
+        self._fds["root"] = os.open(self.root, _DIR_FLAGS & ~os.O_NOFOLLOW)  # as configured
+        for key, name in (("slots", SLOTS_DIR), ("staging", STAGING_DIR)):
+            with contextlib.suppress(FileExistsError):
+                os.mkdir(name, dir_fd=self._fds["root"])
+            try:
+                self._fds[key] = os.open(name, _DIR_FLAGS, dir_fd=self._fds["root"])
+            except OSError as exc:
+                self.close()
+                raise UpdateError(f"{self.root / name}: not a real directory of the update state "
+                                  f"({exc.strerror or exc}); the watcher will not use it (hint: "
+                                  "remove it on the ground side)") from exc
         self.recovered_from: str | None = None
         self._identity = {p: _identity(p) for p in (self.root, self.slots, self.staging)}
 
+    def close(self) -> None:
+        """Close the directory descriptors (the store is unusable after)."""
+        for key in list(self._fds):
+            with contextlib.suppress(OSError):
+                os.close(self._fds.pop(key))
+
+    def __del__(self) -> None:
+        self.close()
+
     def check(self) -> None:
         """Refuse to go on if the state directory or its folders were replaced (by a link or
-        another directory) since start-up; called before every use.
+        another directory) since start-up; called before every use. (The uses go through the
+        descriptors opened at start-up in any case.)
 
         Raises:
             UpdateError: naming the folder and what it is now.
@@ -236,16 +262,19 @@ class StateStore:
         """
         self.check()
         problems = []
+        root = self._fds["root"]
         for name in (STATE_FILE, PREV_FILE):
             path = self.root / name
-            if not path.exists():
+            try:
+                raw = _read_at(root, name)
+            except FileNotFoundError:
                 continue
             try:
-                state = StateFile.model_validate(json.loads(path.read_text(encoding="utf-8")))
+                state = StateFile.model_validate(json.loads(raw.decode("utf-8")))
             except (OSError, ValueError, ValidationError) as exc:
                 problems.append(f"{path}: {str(exc)[:200]}")
                 continue
-            if name == PREV_FILE and (self.root / STATE_FILE).exists():
+            if name == PREV_FILE and _exists_at(root, STATE_FILE):
                 self.recovered_from = PREV_FILE
             return state
         if problems:
@@ -278,10 +307,14 @@ class StateStore:
         """Write ``state.json`` so that a crash at any point leaves one complete commit."""
         self.check()
         data = json.dumps(state.model_dump(mode="json"), indent=2).encode()
-        current = self.root / STATE_FILE
-        if current.exists():
-            replace_durable(self.root / PREV_FILE, current.read_bytes())
-        replace_durable(current, data)
+        root = self._fds["root"]
+        try:
+            previous = _read_at(root, STATE_FILE)
+        except FileNotFoundError:
+            previous = None
+        if previous is not None:
+            replace_at(root, PREV_FILE, previous)
+        replace_at(root, STATE_FILE, data)
 
     # -- slots ------------------------------------------------------------------------------
 
@@ -289,11 +322,11 @@ class StateStore:
         """Move a verified staging directory into ``slots/`` (atomic rename, fsync'd)."""
         self.check()
         name = f"{manifest.kind}-{manifest.version}"
-        dest = self.slots / name
-        if dest.exists():
-            shutil.rmtree(dest)
-        os.rename(staged, dest)
-        fsync_dir(self.slots)
+        slots = self._fds["slots"]
+        if _exists_at(slots, name):
+            _remove_at(slots, name)
+        os.rename(Path(staged).name, name, src_dir_fd=self._fds["staging"], dst_dir_fd=slots)
+        os.fsync(slots)
         return SlotRef(kind=manifest.kind, version=manifest.version, slot=name)
 
     def read_slot(self, ref: SlotRef) -> tuple[UpdateManifest, dict[str, bytes]]:
@@ -305,10 +338,18 @@ class StateStore:
         self.check()
         base = self.slots / ref.slot
         try:
-            manifest = UpdateManifest.model_validate(
-                json.loads((base / MANIFEST_NAME).read_text(encoding="utf-8"))
-            )
-            files = {f.name: (base / f.name).read_bytes() for f in manifest.files}
+            if not _plain(ref.slot):
+                raise ValueError(f"slot name {ref.slot!r} is not a plain name")
+            fd = os.open(ref.slot, _DIR_FLAGS, dir_fd=self._fds["slots"])
+            try:
+                manifest = UpdateManifest.model_validate(
+                    json.loads(_read_at(fd, MANIFEST_NAME).decode("utf-8")))
+                bad = [f.name for f in manifest.files if not _plain(f.name)]
+                if bad:
+                    raise ValueError(f"file names {bad[:3]} are not plain names")
+                files = {f.name: _read_at(fd, f.name) for f in manifest.files}
+            finally:
+                os.close(fd)
         except (OSError, ValueError, ValidationError) as exc:
             raise UpdateError(f"{base}: slot unreadable ({str(exc)[:200]})") from exc
         for f in manifest.files:
@@ -325,8 +366,65 @@ class StateStore:
         self.check()
         keep = {r.slot for r in state.active.values()}
         keep |= {r.slot for r in state.lkg.values() if r is not None}
-        for path in self.slots.iterdir():
-            if path.name not in keep:
-                shutil.rmtree(path, ignore_errors=True)
-        for path in self.staging.iterdir():
-            shutil.rmtree(path, ignore_errors=True)
+        for key, spare in (("slots", keep), ("staging", set())):
+            fd = self._fds[key]
+            for name in os.listdir(fd):
+                if name not in spare:
+                    with contextlib.suppress(OSError):
+                        _remove_at(fd, name)
+
+
+#: Flags of a directory opened for the ``*_at`` calls: never a link.
+_DIR_FLAGS = os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | getattr(os, "O_CLOEXEC", 0)
+
+
+def _plain(name: str) -> bool:
+    return bool(name) and name not in (".", "..") and "/" not in name and "\0" not in name
+
+
+def _read_at(dir_fd: int, name: str) -> bytes:
+    """The bytes of the regular file ``name`` in the directory ``dir_fd`` (a link is refused)."""
+    fd = os.open(name, os.O_RDONLY | os.O_NOFOLLOW | getattr(os, "O_CLOEXEC", 0), dir_fd=dir_fd)
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise OSError(f"{name}: not a regular file")
+        chunks = []
+        while chunk := os.read(fd, 1 << 20):
+            chunks.append(chunk)
+        return b"".join(chunks)
+    finally:
+        os.close(fd)
+
+
+def _exists_at(dir_fd: int, name: str) -> bool:
+    try:
+        os.lstat(name, dir_fd=dir_fd)
+    except FileNotFoundError:
+        return False
+    return True
+
+
+def replace_at(dir_fd: int, name: str, data: bytes) -> None:
+    """Replace ``name`` in ``dir_fd`` with ``data`` (fsync'd, then one rename, then the
+    directory fsync'd): a crash leaves the old or the new."""
+    tmp = name + ".tmp"
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW
+                 | getattr(os, "O_CLOEXEC", 0), 0o644, dir_fd=dir_fd)
+    try:
+        view = memoryview(data)
+        while view:
+            view = view[os.write(fd, view):]
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+    os.replace(tmp, name, src_dir_fd=dir_fd, dst_dir_fd=dir_fd)
+    os.fsync(dir_fd)
+
+
+def _remove_at(dir_fd: int, name: str) -> None:
+    """Remove ``name`` from ``dir_fd``: a directory tree (never following a link), else the entry."""
+    st = os.lstat(name, dir_fd=dir_fd)
+    if stat.S_ISDIR(st.st_mode):
+        shutil.rmtree(name, dir_fd=dir_fd)
+    else:
+        os.unlink(name, dir_fd=dir_fd)

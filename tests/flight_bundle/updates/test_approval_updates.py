@@ -340,12 +340,12 @@ def test_a_failing_state_commit_commands_nothing_and_the_file_can_be_resent(akit
     from pipeline.ops.approvals import make_approvals
 
     make_approvals(akit["bundle"], [a], operator_key(akit, "alice"), up)
-    real = store_module.replace_durable
+    real = store_module.replace_at
 
-    def full(path, data):
+    def full(*_args):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
-    monkeypatch.setattr(store_module, "replace_durable", full)
+    monkeypatch.setattr(store_module, "replace_at", full)
     drop(up, akit["exchange"])
     _scan(watcher, clock)
     out = akit["tmp"] / "outbox"
@@ -353,7 +353,7 @@ def test_a_failing_state_commit_commands_nothing_and_the_file_can_be_resent(akit
     assert "cannot commit the update state" in rej["detail"]["reason"]
     assert "nothing recorded (send it again)" in rej["detail"]["reason"]
     assert not events(out, "command") and not watcher.state.approval_ids
-    monkeypatch.setattr(store_module, "replace_durable", real)
+    monkeypatch.setattr(store_module, "replace_at", real)
     drop(up, akit["exchange"], name="full-disk-resent")
     _scan(watcher, clock)
     assert [e["detail"]["approval"] for e in events(out, "command")] == [a.id]

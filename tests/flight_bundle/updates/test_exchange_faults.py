@@ -153,9 +153,12 @@ def test_a_read_only_exchange_refuses_moves_with_an_event_and_goes_on(kit, monke
     runtime, watcher = make_watcher(kit)
     real = os.rename
 
+    exchange = str(kit["exchange"].resolve())
+
     def read_only(src, dst, *, src_dir_fd=None, dst_dir_fd=None):
-        if src_dir_fd is None:  # the state directory (elsewhere) stays writable
-            return real(src, dst)
+        where = os.readlink(f"/proc/self/fd/{src_dir_fd}") if src_dir_fd is not None else ""
+        if where != exchange:  # the state directory (its own descriptors) stays writable
+            return real(src, dst, src_dir_fd=src_dir_fd, dst_dir_fd=dst_dir_fd)
         raise OSError(errno.EROFS, os.strerror(errno.EROFS))
 
     monkeypatch.setattr(os, "rename", read_only)
@@ -252,12 +255,12 @@ def test_a_state_commit_that_fails_changes_nothing_and_the_update_can_be_resent(
     npz, meta = policy_files(kit["mission"], seed=2, corrupt=case == "reject")
     make("policy", {"policy.npz": npz, "policy.json": meta}, kit["bundle"], kit["keys"],
          kit["tmp"] / "p2", version=2, check=False)
-    real = store_module.replace_durable
+    real = store_module.replace_at
 
-    def full(path, data):
+    def full(*_args):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
-    monkeypatch.setattr(store_module, "replace_durable", full)
+    monkeypatch.setattr(store_module, "replace_at", full)
     drop(kit["tmp"] / "p2", kit["exchange"])
     watcher.between_cycles()
     outbox = kit["tmp"] / "outbox"
@@ -268,7 +271,7 @@ def test_a_state_commit_that_fails_changes_nothing_and_the_update_can_be_resent(
     assert watcher.state.model_dump() == before  # nothing changed in memory either
     assert runtime.parts.policy is runtime.bundle.policy
     assert not events(outbox, "update_accepted")
-    monkeypatch.setattr(store_module, "replace_durable", real)
+    monkeypatch.setattr(store_module, "replace_at", real)
     drop(kit["tmp"] / "p2", kit["exchange"], name="p2-resent")
     watcher.between_cycles()
     done = events(outbox, "update_accepted" if case == "accept" else "update_rejected")
@@ -284,10 +287,10 @@ def test_a_state_directory_failing_during_a_trial_never_breaks_a_cycle(kit, monk
     watcher.between_cycles()
     assert watcher.state.trial is not None
 
-    def full(path, data):
+    def full(*_args):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
-    monkeypatch.setattr(store_module, "replace_durable", full)
+    monkeypatch.setattr(store_module, "replace_at", full)
     for t in range(5):  # the confirmation's commit fails: an event, the cycles go on
         assert runtime.cycle(record(float(t))).decision["action"] is not None
     errs = events(kit["tmp"] / "outbox", "update_error")
