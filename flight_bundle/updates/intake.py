@@ -89,12 +89,16 @@ class Ready:
     Attributes:
         entry: Its name in the exchange directory.
         manifest: The verified manifest.
-        staged: Directory holding the verified copies of its files.
+        staged: Directory holding the verified copies of its files (by name: the state store
+            moves it through its own descriptors).
+        files: The verified bytes of its files (validation reads these, never the copies'
+            path again).
     """
 
     entry: str
     manifest: UpdateManifest
     staged: Path
+    files: dict[str, bytes] = field(default_factory=dict, repr=False)
 
 
 @dataclass(frozen=True)
@@ -180,6 +184,9 @@ class Intake:
     move_errors: list[str] = field(default_factory=list)
     #: Entries (other than the reserved folders) the last scan found; 0 means nothing to wait on.
     entries_seen: int = 0
+    #: Where the copies are written: the staging folder through the state store's descriptor
+    #: (None: by the ``staging`` path).
+    staging_via: Callable[[], Path] | None = None
 
     def __post_init__(self) -> None:
         self.exchange = Path(self.exchange)
@@ -479,9 +486,11 @@ class Intake:
         # survive a crash (the entry is still in the exchange directory until its commit).
         durable = manifest.kind != "approval"
         write = write_durable if durable else _write_plain
-        dest = self.staging / f"{manifest.kind}-{manifest.version}"
+        sub = f"{manifest.kind}-{manifest.version}"
+        dest = (self.staging_via() if self.staging_via is not None else self.staging) / sub
         shutil.rmtree(dest, ignore_errors=True)
         dest.mkdir(parents=True)
+        copied: dict[str, bytes] = {}
         for f in manifest.files:
             data = read_nofollow(self.exchange / name / f.name, f.size)
             digest = hashlib.sha256(data).hexdigest()
@@ -492,10 +501,11 @@ class Intake:
                     f"signed {f.sha256[:12]}...); refused"
                 )
             write(dest / f.name, data)
+            copied[f.name] = data
         write(dest / MANIFEST_NAME, json.dumps(manifest.model_dump(mode="json"), indent=2).encode())
         if durable:
             fsync_dir(dest)
-        return Ready(entry=name, manifest=manifest, staged=dest)
+        return Ready(entry=name, manifest=manifest, staged=self.staging / sub, files=copied)
 
     def reject(self, entry: str, reason: str, manifest: UpdateManifest | None = None) -> Rejected:
         """Move an entry to ``rejected/`` with a ``.reason`` file and return the rejection."""

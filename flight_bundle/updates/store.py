@@ -227,6 +227,12 @@ class StateStore:
         self.recovered_from: str | None = None
         self._identity = {p: _identity(p) for p in (self.root, self.slots, self.staging)}
 
+    def staging_via(self) -> Path:
+        """The staging folder as its descriptor's path (``/proc/self/fd/N``: the folder opened
+        at start-up, whatever its name points to now); its name where there is no ``/proc``."""
+        proc = Path(f"/proc/self/fd/{self._fds['staging']}")
+        return proc if proc.is_dir() else self.staging
+
     def close(self) -> None:
         """Close the directory descriptors (the store is unusable after)."""
         for key in list(self._fds):

@@ -125,7 +125,8 @@ class UpdateWatcher:
         self.store = StateStore(state_dir)
         self.state: StateFile = self.store.load()
         self.intake = Intake(
-            exchange=self.exchange, staging=self.store.staging, limits=limits,
+            exchange=self.exchange, staging=self.store.staging, staging_via=self.store.staging_via,
+            limits=limits,
             mission=self.mission, bundle_id=self.bundle_id, key=self.key,
             hooks_enabled=self.settings.hooks_enabled,
             last_version=lambda kind: self.state.last_version(kind),
@@ -335,7 +336,7 @@ class UpdateWatcher:
         settings = self.runtime.parts.approvals
         file_id = approval_file_id(m)
         try:
-            approvals = parse_approvals((ready.staged / "approvals.json").read_bytes(), settings)
+            approvals = parse_approvals(ready.files["approvals.json"], settings)
             signer = settings.operator_of(m.key_id)
             if signer is None:
                 raise UpdateError(f"{ready.entry}: key {m.key_id} is no operator's any more (a "
@@ -443,7 +444,7 @@ class UpdateWatcher:
     def _validate(self, ready: Ready) -> Changes:
         """The changes a ready update makes, after its structural checks and dry run."""
         m = ready.manifest
-        files = {f.name: (ready.staged / f.name).read_bytes() for f in m.files}
+        files = {f.name: ready.files[f.name] for f in m.files}
         changes = build_changes(m.kind, files, self.runtime.bundle, self.limits)
         dry_run(m.kind, changes, self.runtime.parts, self.recent, self.limits.dry_run_samples,
                 self._rng)
