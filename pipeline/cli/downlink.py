@@ -111,11 +111,16 @@ def report_cmd(inputs: InputsArg, layout: LayoutOpt = None, bundle: BundleOpt = 
         out.print(table)
     for check in d.checks:
         out.print(check)
+    from pipeline.downlink.timebase import utc_text
+
+    epochs = {lo.epoch_utc for lo in d.layouts.values()} - {None}
+    epoch = next(iter(epochs)) if len(epochs) == 1 else None  # UTC only when it is unambiguous
     gaps = Table("run", "APID", "stream", "after seq", "before seq", "missing packets", "after time [s]",
-                 "before time [s]", title="Sequence gaps")
+                 "before time [s]", "after [UTC]", "before [UTC]", title="Sequence gaps")
     for g in d.gaps:
         gaps.add_row(str(g.run), f"0x{g.apid:03x}", g.stream, str(g.after_seq), str(g.before_seq),
-                     str(g.missing), f"{g.after_time_s:.0f}", f"{g.before_time_s:.0f}")
+                     str(g.missing), f"{g.after_time_s:.0f}", f"{g.before_time_s:.0f}",
+                     utc_text(g.after_time_s, epoch), utc_text(g.before_time_s, epoch))
     thin = Table("APID", "tier", "window first cycle", "records", "k", "kept", "thinned",
                  title="Thinning")
     for t in d.thinning:
@@ -141,11 +146,16 @@ def _events_table(events) -> Table:
     import polars as pl
 
     kinds = events.group_by("kind").len().sort("kind").iter_rows()
-    table = Table("time [s]", "kind", "detail", title="Onboard events ("
+    table = Table("time [s]", "time [UTC]", "kind", "detail", title="Onboard events ("
                   + (", ".join(f"{k} {n}" for k, n in kinds) or "none") + ")")
     listed = events.filter(~pl.col("kind").is_in(ROUTINE_EVENTS))
-    for t, kind, detail in listed.head(MAX_EVENT_ROWS).select("time [s]", "kind", "detail").iter_rows():
-        table.add_row("-" if t is None else f"{t:.0f}", kind, detail if len(detail) <= 240 else detail[:237] + "...")
+    if "time [UTC]" not in listed.columns:
+        listed = listed.with_columns(pl.lit(None).alias("time [UTC]"))
+    for t, utc, kind, detail in listed.head(MAX_EVENT_ROWS).select(
+            "time [s]", "time [UTC]", "kind", "detail").iter_rows():
+        table.add_row("-" if t is None else f"{t:.0f}",
+                      "-" if utc is None else utc.strftime("%Y-%m-%dT%H:%M:%SZ"), kind,
+                      detail if len(detail) <= 240 else detail[:237] + "...")
     if listed.height > MAX_EVENT_ROWS:
         table.add_row("", "", f"... {listed.height - MAX_EVENT_ROWS} more in the events table (decode --out)")
     return table

@@ -139,3 +139,19 @@ def test_an_epoch_without_its_utc_offset_is_refused(lime):
 
     with pytest.raises(ValueError, match="UTC offset"):
         PacketConfig(epoch_utc="2026-01-01T00:00:00")
+
+
+def test_the_report_lists_runs_by_id_and_times_in_utc(lime, tmp_path):
+    from typer.testing import CliRunner
+
+    from pipeline.cli.app import app
+
+    enc = _run(lime, tmp_path / "o", 10, close=False, epoch=EPOCH)
+    enc.add_event({"time_s": 1.7e9, "kind": "swap", "detail": {}})
+    enc.close()
+    layout = tmp_path / "layout.json"
+    layout.write_text(enc.layout.canonical_json())
+    r = CliRunner().invoke(app, ["downlink", "report", str(tmp_path / "o"), "--layout", str(layout)],
+                           terminal_width=250)
+    assert r.exit_code == 0, r.output
+    assert f"0x{enc.run_id:08x}" in r.output and "2026-03-20T12:" in r.output, r.output
