@@ -122,12 +122,13 @@ def _read_parquet(path: Path) -> Tables:
             raise LedgerError(f"ingest: {path}: {p.name} is missing beside it (write the tables "
                               "with `pipeline downlink decode --out`)")
     try:
-        report = json.loads(schema.read_text())["report"]
+        report = json.loads(schema.read_text())["report"]  # RecursionError: caught below
         decisions, events_df = pl.read_parquet(path), pl.read_parquet(events)
         gaps, lost = report["gaps"], report.get("lost_rows", {})
         if not isinstance(gaps, list) or not isinstance(lost, dict):
             raise TypeError(f"report: gaps is {type(gaps).__name__}, lost_rows {type(lost).__name__}")
-    except (OSError, ValueError, KeyError, TypeError, IndexError, pl.exceptions.PolarsError) as exc:
+    except (OSError, ValueError, KeyError, TypeError, IndexError, RecursionError,
+            pl.exceptions.PolarsError) as exc:
         raise LedgerError(f"ingest: {path}: cannot read the decoded tables: "
                           f"{type(exc).__name__}: {str(exc)[:300]}") from exc
     refused: dict[str, int] = {}
@@ -288,6 +289,9 @@ def command_rows(events: pl.DataFrame, layouts: dict[int, int],
             why = "command event: no cycle that is a 64-bit integer"
         elif not isinstance(detail.get("action"), str) or not 0 < len(detail["action"]) <= MAX_ACTION_CHARS:
             why = f"command event: no action name (text of 1 to {MAX_ACTION_CHARS} characters)"
+        elif any(k in detail and detail[k] not in (None, "") and not isinstance(detail[k], str)
+                 for k in ("approved_by", "operator")):
+            why = "command event: its approver is not a name (text)"
         if why is not None:
             _count(refused, why)
             continue
@@ -298,7 +302,7 @@ def command_rows(events: pl.DataFrame, layouts: dict[int, int],
         t = float(decided) if who and _finite_number(decided) else float(e["time [s]"])
         out.append({"layout_id": layout, "time_s": t,
                     "cycle": int(detail["cycle"]), "action": detail["action"],
-                    "approved_by": str(who)[:200] if who else None})
+                    "approved_by": who[:200] if who else None})
     return out
 
 
@@ -317,12 +321,10 @@ def _run_versions(events: pl.DataFrame) -> dict[int, str]:
     if events.is_empty():
         return out
     for e in events.filter(pl.col("kind") == "start").iter_rows(named=True):
-        try:
-            v = json.loads(e["detail"]).get("version")
-        except (TypeError, ValueError, AttributeError):
-            continue
-        if v:
-            out.setdefault(e["run"], str(v))
+        detail = _detail(e.get("detail"))
+        v = detail.get("version") if isinstance(detail, dict) else None
+        if isinstance(v, str) and v:  # no version text names no bundle: the bundle stays null
+            out.setdefault(e["run"], v[:80])
     return out
 
 

@@ -105,6 +105,8 @@ def test_every_command_reason_is_named(tmp_path):
             (float("inf"), "command", json.dumps({"cycle": 1, "action": "drift"}), 0),
             (10.0, "command", "[" * 3000 + "]" * 3000, 0),
             (10.0, "command", json.dumps({"cycle": 1, "action": "drift"}), 0),
+            (10.0, "command", json.dumps({"cycle": 2, "action": "drift", "approved_by": 2**70}), 0),
+            (10.0, "start", "[" * 3000 + "]" * 3000, 0),  # a start names the run's bundle
             (10.0, "update_accepted", json.dumps({"kind": "config", "version": 10**30}), 0)]
     try:
         r = ingest_tables(ledger.engine, Tables(_decisions(), _table(rows), [], {}), "named", 5)
@@ -115,6 +117,7 @@ def test_every_command_reason_is_named(tmp_path):
         "command event: no action name (text of 1 to 64 characters)": 1,
         "command event: no finite mission time": 1,
         "command event: its detail is not a JSON object": 1,
+        "command event: its approver is not a name (text)": 1,
         "config update event: no version that is a 64-bit integer": 1,
     }
 
