@@ -113,6 +113,7 @@ class BundleStage:
         return {
             "bundle": mission.bundle.model_dump(mode="json"),
             "downlink": mission.downlink.model_dump(mode="json"),
+            "epoch": mission.orbit.epoch_utc.isoformat(),  # the downlink layout carries it
             "observation": mission.observation_spec.model_dump(mode="json"),
             "actions": mission.action_spec.model_dump(mode="json"),
             "translator": mission.translator_config.model_dump(mode="json"),
