@@ -49,7 +49,11 @@ def test_approved_decision_is_commanded_naming_who_approved(akit):
     [ack] = events(out, "update_accepted")
     assert ack["detail"]["kind"] == "approval" and ack["detail"]["approved"] == 1
     assert ack["detail"]["operator"] == "alice" and ack["detail"]["moved_to"].startswith("archive/")
-    assert list(runtime.outgoing) == [cmd]  # for the bus computer
+    # for the bus computer: the command as the runtime stamped it (the outbox's line carries
+    # mission time, the runtime's stamp as clock_s)
+    assert cmd["time_s"] == d["time_s"]
+    sent = {k: v for k, v in cmd.items() if k != "clock_s"} | {"time_s": cmd["clock_s"]}
+    assert list(runtime.outgoing) == [sent]
     from flight_bundle.recommend import approved_text
 
     assert approved_text(cmd) == (f"cycle {d['cycle']} t={d['time_s']:g} s: COMMANDED (approved "
@@ -336,12 +340,12 @@ def test_a_failing_state_commit_commands_nothing_and_the_file_can_be_resent(akit
     from pipeline.ops.approvals import make_approvals
 
     make_approvals(akit["bundle"], [a], operator_key(akit, "alice"), up)
-    real = store_module.replace_durable
+    real = store_module.replace_at
 
-    def full(path, data):
+    def full(*_args):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
-    monkeypatch.setattr(store_module, "replace_durable", full)
+    monkeypatch.setattr(store_module, "replace_at", full)
     drop(up, akit["exchange"])
     _scan(watcher, clock)
     out = akit["tmp"] / "outbox"
@@ -349,7 +353,7 @@ def test_a_failing_state_commit_commands_nothing_and_the_file_can_be_resent(akit
     assert "cannot commit the update state" in rej["detail"]["reason"]
     assert "nothing recorded (send it again)" in rej["detail"]["reason"]
     assert not events(out, "command") and not watcher.state.approval_ids
-    monkeypatch.setattr(store_module, "replace_durable", real)
+    monkeypatch.setattr(store_module, "replace_at", real)
     drop(up, akit["exchange"], name="full-disk-resent")
     _scan(watcher, clock)
     assert [e["detail"]["approval"] for e in events(out, "command")] == [a.id]
