@@ -36,6 +36,7 @@ from schemas.specs import ActionSpec, FeatureComponent, Frozen, ObservationSpec
 from schemas.telemetry import TranslatorConfig
 from schemas.train_settings import TrainSettings
 from schemas.trust import Trust
+from schemas.tune_settings import TuneSettings
 from schemas.validate_settings import ValidateSettings
 
 
@@ -65,6 +66,8 @@ class MissionConfig(Frozen):
     bundle: BundleSettings = BundleSettings()
     downlink: DownlinkSettings = DownlinkSettings()
     trust: Trust = Trust()
+    # Read by `pipeline tune` only; left out of dumps so no stage's cache key depends on it.
+    tune: TuneSettings = Field(default=TuneSettings(), exclude=True)
 
     model_config = {**Frozen.model_config, "populate_by_name": True}
 

@@ -17,6 +17,7 @@ from typing import Annotated
 import typer
 
 from pipeline.cli import baselines, beacons, check, downlink, flight, ops, run, update, validate
+from pipeline.cli import tune as tune_cli
 from pipeline.cli.common import err, state
 from schemas.errors import PipelineError
 
@@ -31,6 +32,7 @@ app = typer.Typer(
 app.add_typer(check.app)  # check
 app.add_typer(validate.app)  # validate
 app.add_typer(run.app)  # run
+app.add_typer(tune_cli.app)  # tune
 app.add_typer(update.app)  # keygen
 app.add_typer(flight.app)  # telemetry, emulate
 app.add_typer(baselines.app)  # baselines

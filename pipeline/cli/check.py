@@ -4,6 +4,7 @@ tell the mission's story (orbit, power and momentum per action, ranges the twin 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -68,12 +69,18 @@ def check(
     overrides: OverridesArg = None,
     story: Annotated[bool, typer.Option(help="Tell the mission's story: orbit, power and "
                                         "momentum per action, telemetry ranges.")] = True,
+    override: Annotated[Path | None, typer.Option("--override", help="A mission override file "
+                                                  "(as `pipeline tune` writes).")] = None,
 ) -> None:
     """Validate a mission file, print the resolved mission with units and its story."""
     from pipeline.cli.show import mission_table
     from schemas.loader import load_mission
 
     try:
+        if override is not None:
+            from pipeline.tune.overrides import override_args
+
+            overrides = [*override_args(override), *(overrides or ())]
         config = load_mission(mission, overrides or ())
     except PipelineError as exc:
         fail(exc)

@@ -50,6 +50,10 @@ def run(
     max_retries: Annotated[
         int | None, typer.Option("--max-retries", help="Ray retries of a killed trial (3).")
     ] = None,
+    override: Annotated[
+        Path | None,
+        typer.Option("--override", help="A mission override file (as `pipeline tune` writes)."),
+    ] = None,
 ) -> None:
     """Run twin -> train -> validate -> bundle; finished stages with unchanged inputs are skipped.
 
@@ -61,6 +65,10 @@ def run(
     from schemas.loader import compose, load_mission
 
     try:
+        if override is not None:
+            from pipeline.tune.overrides import override_args
+
+            overrides = [*override_args(override), *(overrides or [])]
         missions, overrides = split_missions(mission, overrides)
         ray_options = {"address": address, "cpus_per_trial": cpus_per_trial,
                        "max_retries": max_retries}

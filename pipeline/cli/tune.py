@@ -1,0 +1,133 @@
+"""``pipeline tune MISSION [OVERRIDES]``: search training settings and reward weights (Optuna),
+print the ranked trials, write the best as a mission override file (:mod:`pipeline.tune`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from pipeline.cli.common import MissionArg, OverridesArg, err, fail, out, print_fitted
+from schemas.errors import ConfigError, PipelineError, Problem
+
+app = typer.Typer()
+
+
+def parse_budget(text: str | None) -> float | None:
+    """``--budget "20 min"`` in seconds (a unit is required).
+
+    Raises:
+        ConfigError: not a time with a unit.
+    """
+    if text is None:
+        return None
+    from schemas.quantity import parse_quantity
+
+    try:
+        seconds = parse_quantity(text, "time")
+    except Exception as exc:  # the quantity parser's own errors, said as an option problem
+        raise ConfigError(
+            [Problem("--budget", "", f'expected a time like "20 min" or "1 h", got {text!r}')]
+        ) from exc
+    if seconds <= 0:
+        raise ConfigError([Problem("--budget", "", f"expected a positive time, got {text!r}")])
+    return seconds
+
+
+def _short(key: str) -> str:
+    return key.removeprefix("train.")
+
+
+def _value(v) -> str:
+    return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+
+def ranked_table(results, best_number: int | None) -> Table:
+    """The trials, best first: gate, failed checks, survival vs rule, return, settings."""
+    table = Table(title="trials, best first (gate, then failed checks, then survival vs the "
+                        "rule-based policy, then held-out return)", title_justify="left")
+    for name in ("#", "trial", "state", "gate", "failed checks", "survival vs rule", "return",
+                 "ckpts", "time", "settings"):
+        table.add_column(name, justify="left" if name in ("state", "gate", "settings") else
+                         "right", no_wrap=name != "settings")
+    for rank, r in enumerate(results, 1):
+        gate = "-" if r.gate_passed is None else ("passed" if r.gate_passed else "FAILED")
+        checks = "-" if r.failed_checks is None else f"{r.failed_checks}/{r.checks}"
+        surv = "-" if r.agent_survival is None else (
+            f"{100 * r.agent_survival:.0f} % vs {100 * (r.rule_survival or 0):.0f} %"
+            if r.rule_survival is not None else f"{100 * r.agent_survival:.0f} %")
+        ret = "-" if r.mean_return is None else f"{r.mean_return:.4g}"
+        mark = " *" if r.number == best_number else ""
+        state = r.state + (" (cached)" if r.cached else "")
+        settings = ", ".join(f"{_short(k)}={_value(v)}" for k, v in r.values.items())
+        table.add_row(str(rank), f"{r.number}{mark}", state, gate, checks, surv, ret,
+                      str(r.checkpoints), f"{r.wall_s:.0f} s", settings)
+    return table
+
+
+@app.command()
+def tune(
+    mission: MissionArg,
+    overrides: OverridesArg = None,
+    trials: Annotated[
+        int | None, typer.Option("--trials", min=1, help="Trials the study should have "
+                                 "(default: tune.trials); a rerun resumes and continues.")
+    ] = None,
+    executor: Annotated[
+        str, typer.Option("--executor", help="Where trials run: local (default) or ray.")
+    ] = "local",
+    budget: Annotated[
+        str | None, typer.Option("--budget", help='Stop starting trials after this long, e.g. '
+                                 '"20 min".')
+    ] = None,
+    out_dir: Annotated[
+        Path | None, typer.Option("--out", help="Tune dir (default runs/tune/<mission>/): the "
+                                  "study, the trials' run dirs, the override file.")
+    ] = None,
+    address: Annotated[
+        str | None, typer.Option("--address", help="Ray cluster to join (default: start one).")
+    ] = None,
+    cpus_per_trial: Annotated[
+        float | None, typer.Option("--cpus-per-trial", help="Ray CPUs per trial (default 1).")
+    ] = None,
+    max_retries: Annotated[
+        int | None, typer.Option("--max-retries", help="Ray retries of a killed trial (3).")
+    ] = None,
+) -> None:
+    """Search training settings and reward weights (Optuna TPE, median pruning on the held-out
+    evaluation); rank by the validate gate, then survival, then return; write the best trial
+    as a mission override file for `pipeline check/run MISSION --override FILE`.
+
+    OVERRIDES are fixed for every trial (e.g. train.timesteps=200000).
+    """
+    from pipeline.cli.progress_bars import RichProgress
+    from pipeline.tune.study import run_study
+    from schemas.loader import load_mission
+
+    try:
+        seconds = parse_budget(budget)
+        config = load_mission(mission, overrides or ())
+        where = out_dir if out_dir is not None else Path("runs") / "tune" / config.name
+        out.print(f"tune {config.name!r} on {executor} -> {where}", highlight=False)
+        ray_options = {"address": address, "cpus_per_trial": cpus_per_trial,
+                       "max_retries": max_retries}
+        with RichProgress() as progress:
+            result = run_study(
+                mission, overrides or (), where, trials=trials, executor=executor,
+                budget_s=seconds, ray_options=ray_options, progress=progress, log=progress.log,
+            )
+    except PipelineError as exc:
+        fail(exc)
+    print_fitted(ranked_table(result.results, result.best.number if result.best else None))
+    if result.budget_stopped:
+        err.print(f"[yellow]note:[/] the budget stopped the study at {len(result.results)} "
+                  "trials; the same command resumes it", highlight=False)
+    best = result.best
+    out.print(f"study {result.study_name} in {result.out_dir / 'study.db'}", highlight=False)
+    verdict = "passes the gate" if best.gate_passed else "does not pass the gate"
+    out.print(f"best: trial {best.number} {verdict}; override file {result.override_file}",
+              highlight=False)
+    out.print(f"review it, then: pipeline check {mission} --override {result.override_file}",
+              highlight=False, soft_wrap=True)
