@@ -5,7 +5,9 @@ two-trial study (PPO on the toy env, the real validate stage) whose override fil
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import time
 from pathlib import Path
 
 import pytest
@@ -24,6 +26,8 @@ from tests.pipeline.tiny import TINY_TRAIN, NoTwin
 from tests.pipeline.toy_env import toy_vec_env
 
 ROOT = Path(__file__).resolve().parents[2]
+#: [s] Sleep per stand-in checkpoint (the Ray test leaves the driver time to read them).
+STEP_ENV = "FAKE_TUNE_STEP_S"
 LIME = ROOT / "missions" / "lime.yaml"
 TINY_VALIDATE = [
     "validate.survival_episodes=1", 'validate.survival_duration="0.5 day"',
@@ -180,7 +184,9 @@ class FakeTrain:
         score = max(0.0, 1 - abs(math.log10(lr) + 3) / 3)
         seed_dir = ctx.out_dir / "checkpoints" / "seed-0"
         seed_dir.mkdir(parents=True, exist_ok=True)
+        delay = float(os.environ.get(STEP_ENV, "0"))
         for k in range(4):
+            time.sleep(delay)
             ev = {"survival_rate": score * (k + 1) / 4, "mean_return": score}
             write_json_atomic(seed_dir / f"ckpt-{k * 100:09d}.json", {"evaluation": ev})
             ctx.progress.log(f"train: checkpoint {k}")
@@ -246,3 +252,49 @@ def test_tune_refuses_a_budget_without_a_unit():
     result = CliRunner().invoke(app, ["tune", str(LIME), "--budget", "20"])
     assert result.exit_code == 2
     assert '--budget: expected a time like "20 min"' in result.output
+
+
+@pytest.mark.slow
+def test_trials_run_as_ray_tasks_and_the_driver_prunes_them(tmp_path, monkeypatch):
+    pytest.importorskip("ray")
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(ROOT),
+                                                                    os.environ.get("PYTHONPATH")])))
+    monkeypatch.setenv(STEP_ENV, "1.5")
+    monkeypatch.setenv("RAY_USAGE_STATS_ENABLED", "0")
+    mission = _mission_with_space(
+        tmp_path, "    train.learning_rate: {low: 1.0e-6, high: 1.0, log: true}\n",
+        extra="  startup_trials: 8\n  prune_after_trials: 2\n  warmup_checkpoints: 1\n",
+    )
+    notes: list[str] = []
+    result = run_study(mission, [], tmp_path / "tune", trials=5, executor="ray",
+                       ray_options={"num_cpus": 2}, stages=[FakeTwin(), FakeTrain(), FakeValidate()],
+                       log=notes.append)
+    assert len(result.results) == 5 and result.ran == 5, notes
+    assert any("Ray tasks, 2 at a time" in n for n in notes)
+    assert {r.state for r in result.results} <= {"complete", "pruned"}, notes
+    done = [r for r in result.results if r.state == "complete"]
+    assert len(done) >= 2 and all(r.checks == 9 for r in done)
+    for r in result.results:
+        if r.state == "pruned":  # cancelled mid-training: its partial train dir is kept
+            assert 1 < r.checkpoints < 4
+            assert list(Path(r.run_dir).glob(".train.partial-*"))
+    assert result.override_file.is_file()
+
+
+@pytest.mark.slow
+def test_pipeline_tune_on_the_real_twin_then_pipeline_check_accepts_its_file(tmp_path):
+    twou = ROOT / "missions" / "twou.yaml"
+    tiny = ['episode.duration="1 day"', "train.timesteps=1024", "train.n_envs=4",
+            "train.n_steps=128", "train.batch_size=256", "train.n_epochs=1",
+            "train.eval_episodes=1", 'train.episode_duration="0.5 day"',
+            "train.checkpoint_every_episodes=1", *TINY_VALIDATE]
+    out = tmp_path / "tune"
+    runner = CliRunner()
+    tuned = runner.invoke(app, ["tune", str(twou), *tiny, "--trials", "2", "--out", str(out),
+                                "--budget", "30 min"])
+    assert tuned.exit_code == 0, tuned.output
+    assert "trials, best first" in tuned.output and "override file" in tuned.output
+    path = out / "twou.tuned.yaml"
+    assert "train.timesteps: 1024" in path.read_text()
+    checked = runner.invoke(app, ["check", str(twou), "--override", str(path), "--no-story"])
+    assert checked.exit_code == 0, checked.output
