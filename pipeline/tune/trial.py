@@ -54,10 +54,11 @@ def rank_key(r: TrialResult) -> tuple:
 
 
 def objective(r: TrialResult) -> float:
-    """The number TPE maximises: the ranking folded into one value (checks count most)."""
+    """The number TPE maximises: the ranking folded into one value (each failed check outweighs
+    any survival margin and return)."""
     margin = max(-1.0, min(1.0, r.margin or 0.0))
     ret = math.tanh(r.mean_return or 0.0)
-    return -float(r.failed_checks or 0) + 0.5 * margin + 0.05 * ret
+    return -2.0 * float(r.failed_checks or 0) + 0.5 * margin + 0.05 * ret
 
 
 def measure(results: Sequence[Any], result: TrialResult) -> None:
