@@ -33,12 +33,13 @@ TINY_VALIDATE = [
     "validate.survival_episodes=1", 'validate.survival_duration="0.5 day"',
     "validate.background_episodes=1", 'validate.background_duration="0.5 day"',
     "validate.backgrounds_per_cell=4",
-    "validate.grids.0.x.points=6", "validate.grids.0.y.points=6",
 ]
+#: lime's grid (written in its file) at 6 x 6 points.
+SMALL_GRID = ["validate.grids.0.x.points=6", "validate.grids.0.y.points=6"]
 #: lime on the toy env: PPO for 512 steps (one checkpoint, at the end), no warm start (the toy is not the
 #: twin the teacher flies), and a validate stage cut to seconds.
 TINY = [*TINY_TRAIN, "train.timesteps=512", "train.eval_episodes=2", "train.warm_start=null",
-        *TINY_VALIDATE]
+        *TINY_VALIDATE, *SMALL_GRID]
 
 
 def real_stages():
