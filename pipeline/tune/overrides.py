@@ -35,6 +35,7 @@ def hydra_literal(value: Any) -> str:
 
 
 def lookup(data: Any, key: str) -> tuple[bool, Any]:
+    """``(found, value)`` at a dotted key of composed mission data (list items by index)."""
     node = data
     for part in key.split("."):
         if isinstance(node, dict) and part in node:
