@@ -8,7 +8,7 @@ telemetry (integer steps times the step, what the ground decodes), so the residu
 consistent record is 0 and the observation still decodes to within half its step whatever the
 translator did: a record the translator treated differently only costs a larger residual.
 
-The arithmetic is the onboard translator's own (:class:`flight_bundle.translator.Derivation`);
+The arithmetic is the onboard translator's own (:class:`flight_bundle.derivation.Derivation`);
 this module only lays a telemetry matrix out as its signals. A row it cannot derive comes out
 NaN and the encoder sends that row's observation in full. Unit-free and numpy-only (onboard rule).
 """
@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from flight_bundle.conversions import state_table
-from flight_bundle.translator import Derivation
+from flight_bundle.derivation import Derivation
 from schemas.specs import ObservationSpec
 from schemas.telemetry import SIGNALS, STATE_VALUES, TranslatorColumn, TranslatorConfig
 
