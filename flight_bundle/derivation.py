@@ -58,6 +58,23 @@ def mrp_from_rpy_columns(rpy: np.ndarray) -> list[np.ndarray]:
             (cr * cpsy - sr * spcy) * den]
 
 
+def mrp_from_rpy(roll: float, pitch: float, yaw: float) -> list[float]:
+    """One record's :func:`mrp_from_rpy_columns` in scalar arithmetic (the same bits)."""
+    cr, cp, cy = math.cos(0.5 * roll), math.cos(0.5 * pitch), math.cos(0.5 * yaw)
+    sr, sp, sy = math.sin(0.5 * roll), math.sin(0.5 * pitch), math.sin(0.5 * yaw)
+    cpcy, spsy, cpsy, spcy = cp * cy, sp * sy, cp * sy, sp * cy
+    b0 = cr * cpcy + sr * spsy
+    den = (-1.0 if b0 < 0 else 1.0) / (1.0 + abs(b0))
+    return [(sr * cpcy - cr * spsy) * den, (cr * spcy + sr * cpsy) * den,
+            (cr * cpsy - sr * spcy) * den]
+
+
+def short_mrp(s0: float, s1: float, s2: float) -> list[float]:
+    """One record's :func:`short_mrp_columns` in scalar arithmetic (the same bits)."""
+    q = s0 * s0 + s1 * s1 + s2 * s2
+    return [-s0 / q, -s1 / q, -s2 / q] if q > 1.0 else [s0, s1, s2]
+
+
 def short_mrp_columns(sigma: np.ndarray) -> np.ndarray:
     """``3 x rows`` MRPs switched to the shadow set where ``|sigma| > 1``."""
     s2 = (sigma * sigma).sum(axis=0)
@@ -98,6 +115,24 @@ def orbit_phase_columns(r_N: np.ndarray, v_N: np.ndarray) -> np.ndarray:
     return np.where(h_norm > 0, np.stack([np.cos(u), np.sin(u)]), np.nan)
 
 
+def orbit_phase(r_N: list[float], v_N: list[float]) -> list[float]:
+    """One record's :func:`orbit_phase_columns` in scalar arithmetic (the same bits)."""
+    r0, r1, r2 = r_N
+    v0, v1, v2 = v_N
+    h0, h1, h2 = r1 * v2 - r2 * v1, r2 * v0 - r0 * v2, r0 * v1 - r1 * v0
+    h_norm = math.sqrt(h0 * h0 + h1 * h1 + h2 * h2)
+    if not h_norm > 0:
+        return [math.nan, math.nan]
+    n_norm = math.sqrt(h0 * h0 + h1 * h1)
+    if n_norm > 1e-12 * h_norm:
+        n0, n1 = -h1 / n_norm, h0 / n_norm
+    else:
+        n0, n1 = 1.0, 0.0
+    y = (h0 * n1 * r2 - h1 * n0 * r2 + h2 * (n0 * r1 - n1 * r0)) / h_norm
+    u = math.atan2(y, n0 * r0 + n1 * r1)
+    return [math.cos(u), math.sin(u)]
+
+
 def dcm_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """[BN] = R1(roll) R2(pitch) R3(yaw), angles in rad (Schaub & Junkins, 3-2-1 set)."""
     return np.array(dcm_from_rpy_columns(roll, pitch, yaw), dtype=float).reshape(3, 3)
@@ -136,6 +171,7 @@ class Derivation:
         self._ocv = np.asarray(config.battery_ocv_V, dtype=np.float64)
         self._soc = np.asarray(config.battery_soc, dtype=np.float64)
         self._wmax = np.asarray(config.wheel_max_speed_rad_s, dtype=np.float64)
+        self._wmax_list = self._wmax.tolist()
         # sensor mountings by signal ([B S], or the wheel channels' map), identity left out
         self._mount = {MOUNTED[group]: np.asarray(m, dtype=np.float64).reshape(
             int(round(len(m) ** 0.5)), -1) for group, m in config.mounting.items()}
@@ -154,11 +190,11 @@ class Derivation:
         ``signals`` may compute a signal when it is first read (a mapping whose ``in`` says
         whether the telemetry carries it).
         """
-        out = np.empty(self.spec.size if rows is None else (self.spec.size, rows))
         if rows is None:  # one checked record: nothing to hide
-            self._fill(out, signals)
+            out = np.array(self.values(signals))
             out /= self._scales
             return out
+        out = np.empty((self.spec.size, rows))
         with np.errstate(all="ignore"):  # NaN and inf of underivable rows are results
             self._fill(out, signals)
             for i in self._scaled:  # row by row: in place, no gather of the scaled rows
@@ -177,6 +213,62 @@ class Derivation:
                     out[k] = row
             else:
                 out[where] = value
+
+    def values(self, signals: Mapping[str, np.ndarray]) -> list[float]:
+        """One record's observation before scaling, as floats: each feature in scalar
+        arithmetic where it has a twin in :data:`ONE_RECORD` (the same operations in the same
+        order as its array form, so the same bits), else its array form."""
+        values: list[float] = []
+        for feature, where in self.features:
+            one = ONE_RECORD.get(feature)
+            try:
+                if one is not None:
+                    values += one(self, signals)
+                    continue
+                value = FEATURES[feature](self, signals)
+            except KeyError:  # the signals this feature needs are not in the telemetry
+                values += [math.nan] * (where.stop - where.start)
+                continue
+            part = np.empty(where.stop - where.start)
+            if isinstance(value, list):
+                for k, row in enumerate(value):
+                    part[k] = row
+            else:
+                part[:] = value
+            values += part.tolist()
+        return values
+
+    def _mounted_one(self, s: Mapping[str, np.ndarray], name: str) -> list[float]:
+        value = s[name]
+        m = self._mount.get(name)
+        return (value if m is None else m @ value).tolist()
+
+    def _sigma_one(self, s: Mapping[str, np.ndarray]) -> list[float]:
+        source = self.sources.get("sigma_BN", self.sources.get("BN", ("",)))[0]
+        if source == "attitude_rpy":
+            return mrp_from_rpy(*s["attitude_rpy"].tolist())
+        if source == "quaternion":
+            return mrp_from_quaternion(s["quaternion"].tolist(), self._qrows, self._vector_only)
+        return short_mrp(*s["sigma_BN"].tolist())
+
+    def _charge_one(self, s: Mapping[str, np.ndarray]) -> list[float]:
+        source = self.battery_source
+        if source == "battery_soc":
+            return [float(s["battery_soc"][0])]
+        if source == "battery_charge_remaining":
+            energy = float(s["battery_charge_remaining"][0]) * (
+                self.config.battery_nominal_voltage_V or math.nan)
+            return [energy / self.config.battery_capacity_J]
+        if source == "battery_charge":
+            return [float(s["battery_charge"][0]) / self.config.battery_capacity_J]
+        V = float(s["battery_voltage"][0])
+        current = float(s["battery_current"][0])
+        R = self.config.battery_internal_resistance_ohm
+        if self._current_sign:
+            ocv = V - self._current_sign * current * R
+        else:
+            ocv = V - math.copysign(1.0, float(s["battery_current_direction"][0])) * abs(current) * R
+        return [float(np.interp(ocv, self._ocv, self._soc)) if math.isfinite(ocv) else math.nan]
 
     def ocv(self, signals: Mapping[str, np.ndarray]) -> np.ndarray:
         """[V] The open-circuit voltage of every row: ``V - dir * |I| * R`` (a signed current:
@@ -272,4 +364,20 @@ FEATURES = {
     "sun_B": lambda d, s: d._mounted(s, "sun_B"),
     "eclipse": lambda d, s: s["eclipse"],
     "orbit_phase": lambda d, s: orbit_phase_columns(s["r_BN_N"], s["v_BN_N"]),
+}
+
+#: One record's features in scalar arithmetic (:meth:`Derivation.values`): per feature, the
+#: same operations as its entry in :data:`FEATURES`, on floats; a feature not listed takes its
+#: array form.
+ONE_RECORD = {
+    "sigma_BN": lambda d, s: d._sigma_one(s),
+    "omega_BN_B": lambda d, s: d._mounted_one(s, "omega_BN_B"),
+    "r_BN_N": lambda d, s: s["r_BN_N"].tolist(),
+    "v_BN_N": lambda d, s: s["v_BN_N"].tolist(),
+    "battery_charge_fraction": lambda d, s: d._charge_one(s),
+    "wheel_speed_fraction": lambda d, s: [
+        w / m for w, m in zip(d._mounted_one(s, "wheel_speed"), d._wmax_list, strict=True)],
+    "sun_B": lambda d, s: d._mounted_one(s, "sun_B"),
+    "eclipse": lambda d, s: s["eclipse"].tolist(),
+    "orbit_phase": lambda d, s: orbit_phase(s["r_BN_N"].tolist(), s["v_BN_N"].tolist()),
 }

@@ -214,7 +214,9 @@ class Translator:
             )
         problems: list[str] = []
         telemetry: dict[str, float] = {}
-        signals: dict[str, np.ndarray] = {}
+        # each signal's components as floats while the columns are read (NaN: not carried),
+        # one array per signal after the loop: an item set on a small array costs more
+        parts: dict[str, list[float]] = {}
         missing: list[_Plan] = []
         received: list[tuple[_Plan, float, float]] = []
         voids: dict[str, str] = {}  # signal or component -> why it is void
@@ -244,10 +246,10 @@ class Translator:
                     else:
                         if plan.max_age:
                             received.append((plan, value, si))
-                        arr = signals.get(plan.base)
-                        if arr is None:
-                            arr = signals[plan.base] = np.full(plan.count, np.nan)
-                        arr[plan.index] = si
+                        comps = parts.get(plan.base)
+                        if comps is None:
+                            comps = parts[plan.base] = [math.nan] * plan.count
+                        comps[plan.index] = si
                     continue
             col = plan.col
             try:
@@ -274,7 +276,11 @@ class Translator:
                 continue
             if plan.max_age:
                 received.append((plan, value, si))
-            self._put(signals, col.signal, si)
+            comps = parts.get(plan.base)
+            if comps is None:
+                comps = parts[plan.base] = [math.nan] * plan.count
+            comps[plan.index] = si
+        signals = {name: np.array(comps) for name, comps in parts.items()}
         notes: list[str] = []
         time_s: float | None = None
         bad_values = bool(problems)  # a record with a bad value lends no value to later ones
