@@ -261,14 +261,17 @@ class Derivation:
             return [energy / self.config.battery_capacity_J]
         if source == "battery_charge":
             return [float(s["battery_charge"][0]) / self.config.battery_capacity_J]
+        ocv = self.ocv_one(s)
+        return [float(np.interp(ocv, self._ocv, self._soc)) if math.isfinite(ocv) else math.nan]
+
+    def ocv_one(self, s: Mapping[str, np.ndarray]) -> float:
+        """One record's :meth:`ocv` in scalar arithmetic (the same bits)."""
         V = float(s["battery_voltage"][0])
         current = float(s["battery_current"][0])
         R = self.config.battery_internal_resistance_ohm
         if self._current_sign:
-            ocv = V - self._current_sign * current * R
-        else:
-            ocv = V - math.copysign(1.0, float(s["battery_current_direction"][0])) * abs(current) * R
-        return [float(np.interp(ocv, self._ocv, self._soc)) if math.isfinite(ocv) else math.nan]
+            return V - self._current_sign * current * R
+        return V - math.copysign(1.0, float(s["battery_current_direction"][0])) * abs(current) * R
 
     def ocv(self, signals: Mapping[str, np.ndarray]) -> np.ndarray:
         """[V] The open-circuit voltage of every row: ``V - dir * |I| * R`` (a signed current:

@@ -18,8 +18,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TypedDict
 
-import numpy as np
-
 from flight_bundle.inference import NumpyPolicy
 from flight_bundle.translator import Translation
 from schemas.bundle import AuthoritySettings
@@ -91,21 +89,21 @@ class Recommender:
         self.authority = authority
 
     def recommend(self, cycle: int, time_s: float, translation: Translation) -> Recommendation:
+        names = self.policy.action_names
         probs = self.policy.probs(translation.observation)
-        index = int(np.argmax(probs))
-        action = self.policy.action_names[index]
+        index = int(probs.argmax())
+        action = names[index]
         level = self.authority.of(action)
+        # tolist(): the same floats as float() of each element, in one call
         decision: DecisionRecord = {
             "time_s": float(time_s),
             "cycle": int(cycle),
             "action": action,
             "action_index": index,
-            "probs": {a: float(p) for a, p in zip(self.policy.action_names, probs, strict=True)},
+            "probs": dict(zip(names, probs.tolist(), strict=True)),
             "authority": level,
             "approval": "autonomous" if level == "autonomous" else "pending",
-            "observation": {
-                n: float(v) for n, v in zip(self.names, translation.observation, strict=True)
-            },
+            "observation": dict(zip(self.names, translation.observation.tolist(), strict=True)),
             "telemetry": dict(translation.telemetry),
             "problems": list(translation.notes),  # a recommendation's notes (an uptime reset)
         }

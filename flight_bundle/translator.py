@@ -154,6 +154,9 @@ class Translator:
             self._needed.add("battery_current_direction")
         self._plans = tuple(self._plan(col) for col in config.columns)
         self._by_column = {p.column: p for p in self._plans}
+        # what the cycle's loop reads of each plan first, unpacked once per column
+        self._rows = tuple((p, p.column, p.plain, p.factor, p.vmin, p.vmax, p.unit, p.norm_unit)
+                           for p in self._plans)
         self._quaternion = config.quaternion if "quaternion" in self._needed else None
         self._by_voltage = self.derivation.battery_source == "battery_voltage"
         self.clock = Clock(config.clock, next(
@@ -223,27 +226,25 @@ class Translator:
         counter: float | None = None
         week: float | None = None
         isfinite = math.isfinite
-        for plan in self._plans:
-            name = plan.column
+        for plan, name, plain, factor, vmin, vmax, unit, norm_unit in self._rows:
             if name not in record:
                 missing.append(plan)
                 continue
             raw = record[name]
-            if plan.plain:  # the common column: a number in its unit, in range (no call)
+            if plain:  # the common column: a number in its unit, in range (no call)
                 try:
                     value = float(raw)
                 except (TypeError, ValueError, OverflowError):
                     value = math.nan
-                si = value * plan.factor
+                si = value * factor
                 said = None if units is None else units.get(name)
-                if isfinite(si) and plan.vmin <= si <= plan.vmax and (
-                        said is None or said == plan.unit or _norm_unit(said) == plan.norm_unit):
+                if isfinite(si) and vmin <= si <= vmax and (
+                        said is None or said == unit or _norm_unit(said) == norm_unit):
                     telemetry[name] = value
-                    if plan.kind == "time":
+                    kind = plan.kind
+                    if kind == "time":
                         counter = si
-                    elif plan.kind == "housekeeping":
-                        pass
-                    else:
+                    elif kind != "housekeeping":
                         if plan.max_age:
                             received.append((plan, value, si))
                         comps = parts.get(plan.base)
@@ -303,7 +304,7 @@ class Translator:
         if self._by_voltage:
             self._check_battery(signals)
         observation = self.derivation.observation(signals)
-        if not np.all(np.isfinite(observation)):
+        if not np.isfinite(observation).all():
             bad = [n for n, v in zip(self.spec.names, observation, strict=True) if not np.isfinite(v)]
             hint = ("; r_BN_N and v_BN_N are parallel: no orbit plane"
                     if any(n.startswith("orbit_phase") for n in bad) else "")
@@ -466,7 +467,7 @@ class Translator:
                 f"telemetry: battery_current_direction: expected +1 (charging) or -1 "
                 f"(discharging) while {current:g} A flows, got {direction:g}"
             )
-        ocv = float(self.derivation.ocv(signals))
+        ocv = self.derivation.ocv_one(signals)
         lo, hi = self._ocv[0], self._ocv[-1]
         margin = OCV_MARGIN * (hi - lo)
         if ocv < lo - margin or ocv > hi + margin:

@@ -74,11 +74,14 @@ class UnitBook:
         if not isinstance(units, Mapping):
             return record
         last = self._last
-        if last is not None and last[0] is units:  # every row of a CSV file shares its header
+        # every row of a CSV file shares its header; JSON records repeat an equal one
+        if last is not None and (last[0] is units or (
+                type(last[0]) is type(units) and last[0] == units)):
             resolved, factors, missing = last[1]
         else:
             resolved, factors, missing = self._resolve(units)
-            self._last = (units, (resolved, factors, missing))
+            self._last = (units if type(units) is HeaderUnits else dict(units),
+                          (resolved, factors, missing))
         if missing:
             absent = [c for c in missing if c in record]
             if absent:
