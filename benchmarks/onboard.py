@@ -1,6 +1,7 @@
 """Onboard runtime figures: cycle time, inference time, serving memory, installed size.
 
-    .venv/bin/python benchmarks/onboard.py [--records 2000] [--mission lime]
+    .venv/bin/python benchmarks/onboard.py [--records 2000] [--mission lime] [--source udp]
+        [--phases] [--compare OTHER_TREE --runs 3]
 
 1. Builds a lime bundle (an SB3 64-64 tanh MLP exported to arrays) and a telemetry file from a
    seeded twin rollout (``--mission twou``: the 2U, whose telemetry runs every conversion).
@@ -10,16 +11,29 @@
    ``predict``.
 4. Sums the installed size of the flight runtime's dependency closure (``pip install .``)
    against the training environment's (``.[ground]``).
+
+``--source udp`` serves the same records as datagrams on localhost (``udp:0``) at ``--rate``
+records per second instead of replaying the file. ``--phases`` times each part of the cycle in
+this process (units header, translate, policy, recommend, sink; a timer around each call, no
+profiler) on the same records. ``--compare TREE`` serves the same bundle and telemetry with
+another checkout's code (e.g. ``git -C MAIN archive HEAD | tar -x -C /tmp/base``), alternating
+with this tree ``--runs`` times each, and prints each run's median cycle and the median of
+each side: on a shared machine only such alternating runs compare two trees fairly.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
+import signal
+import socket
+import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from importlib import metadata
 from pathlib import Path
@@ -46,19 +60,106 @@ def build(tmp: Path, n_records: int, name: str = "lime"):
     return mission, built, path, len(records[:n_records])
 
 
-def serve_figures(bundle: Path, telemetry: Path, outbox: Path) -> dict:
+def serve_figures(bundle: Path, telemetry: Path, outbox: Path, tree: Path = ROOT,
+                  source: str = "file", rate: float = 200.0) -> dict:
+    """Run ``flight-bundle serve`` with ``tree``'s code; its last health line and wall time."""
+    cmd = [sys.executable, "-m", "flight_bundle.onboard_cli", "serve", str(bundle), "--outbox",
+           str(outbox), "--outbox-format", "ccsds"]
+    env = {**os.environ, "PYTHONPATH": str(tree)}
     start = time.perf_counter()
-    proc = subprocess.run(
-        [sys.executable, "-m", "flight_bundle.onboard_cli", "serve", str(bundle), "--telemetry",
-         str(telemetry), "--outbox", str(outbox), "--outbox-format", "ccsds"],
-        capture_output=True, text=True, cwd=ROOT, timeout=600,
-    )
+    if source == "file":
+        proc = subprocess.run(cmd + ["--telemetry", str(telemetry)], capture_output=True,
+                              text=True, cwd=tree, env=env, timeout=600)
+        stderr, code = proc.stderr, proc.returncode
+    else:
+        stderr, code = _serve_udp(cmd, env, tree, telemetry, rate)
     wall = time.perf_counter() - start
-    if proc.returncode != 0:
-        raise SystemExit(f"serve failed: {proc.stderr}")
-    healths = [json.loads(line.split(" ", 1)[1]) for line in proc.stderr.splitlines()
+    if code != 0:
+        raise SystemExit(f"serve failed ({tree}): {stderr[-2000:]}")
+    healths = [json.loads(line.split(" ", 1)[1]) for line in stderr.splitlines()
                if line.startswith("health ")]
     return {"final": healths[-1], "wall_s": wall}
+
+
+def _serve_udp(cmd: list[str], env: dict, tree: Path, telemetry: Path, rate: float) -> tuple[str, int]:
+    """Serve over ``udp:0``; send each line of ``telemetry`` as a datagram at ``rate`` per second,
+    wait until every one is decided (or dropped), stop with SIGTERM."""
+    proc = subprocess.Popen(cmd + ["--telemetry", "udp:0", "--announce"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=tree, env=env)
+    lines: list[str] = []
+    port = None
+    while port is None:
+        line = proc.stderr.readline()
+        if not line:
+            proc.wait(timeout=60)
+            return "".join(lines), proc.returncode or 1
+        lines.append(line)
+        if line.startswith("ready udp:"):
+            port = int(line.strip().rsplit(":", 1)[1])
+    drain = threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True)
+    drain.start()
+    datagrams = [line.encode() for line in telemetry.read_text().splitlines() if line.strip()]
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        start = time.monotonic()
+        for i, data in enumerate(datagrams):
+            sock.sendto(data, ("127.0.0.1", port))
+            delay = (i + 1) / rate - (time.monotonic() - start)
+            if delay > 0:
+                time.sleep(delay)
+    time.sleep(1.0)  # the last datagrams' cycles
+    proc.send_signal(signal.SIGTERM)
+    proc.communicate(timeout=120)
+    drain.join(timeout=10)
+    return "".join(lines), proc.returncode
+
+
+def compare(bundle: Path, telemetry: Path, tmp: Path, other: Path, runs: int, source: str,
+            rate: float) -> dict[str, list[float]]:
+    """Median cycle [us] of each run, this tree and ``other`` alternating."""
+    out: dict[str, list[float]] = {"this": [], "other": []}
+    for i in range(runs):
+        for label, tree in (("other", other), ("this", ROOT)):
+            fig = serve_figures(bundle, telemetry, tmp / f"outbox-{label}-{i}", tree, source, rate)
+            out[label].append(fig["final"]["median_cycle_us"])
+            print(f"  run {i + 1} {label:5s} ({tree}): median cycle "
+                  f"{out[label][-1]:.0f} us over {fig['final']['cycles']} cycles", flush=True)
+    return out
+
+
+def phase_times(bundle: Path, telemetry: Path, outbox: Path) -> dict[str, float]:
+    """Median [us] of each part of the cycle, timed around each call on the same records."""
+    from flight_bundle.bundle import load_bundle
+    from flight_bundle.downlink import sink_for_bundle
+    from flight_bundle.records import file_records
+    from flight_bundle.runtime import Runtime
+
+    loaded = load_bundle(bundle)
+    records = list(file_records(telemetry))
+    sink = sink_for_bundle(loaded, outbox)
+    runtime = Runtime(loaded, sink)
+    parts = runtime.parts
+    book, translator = runtime._units(parts), parts.translator
+    recommender = runtime._recommender
+    clock = time.perf_counter
+    times: dict[str, list[float]] = {k: [] for k in ("units", "translate", "policy", "recommend",
+                                                      "sink", "sum")}
+    for cycle, record in enumerate(records):
+        t0 = clock()
+        record = book.apply(record)
+        t1 = clock()
+        translation = translator.translate(record)
+        t2 = clock()
+        recommender.policy.probs(translation.observation)
+        t3 = clock()
+        rec = recommender.recommend(cycle, translation.time_s, translation)
+        t4 = clock()
+        sink.decision(rec.decision)
+        t5 = clock()
+        for key, dt in zip(times, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4,
+                                   t5 - t0 - (t3 - t2)), strict=True):
+            times[key].append(dt * 1e6)
+    sink.close()
+    return {k: statistics.median(v[-1000:]) for k, v in times.items()}
 
 
 def time_forward(mission, built, n: int = 2000) -> dict[str, float]:
@@ -142,21 +243,43 @@ def main() -> None:
     parser.add_argument("--records", type=int, default=2000)
     parser.add_argument("--mission", default="lime", help="A mission of missions/ (twou: every "
                         "telemetry conversion: quaternion, raw counts, clock, housekeeping)")
+    parser.add_argument("--source", choices=("file", "udp"), default="file",
+                        help="replay the file, or send its records as localhost UDP datagrams")
+    parser.add_argument("--rate", type=float, default=200.0, help="UDP: records per second")
+    parser.add_argument("--phases", action="store_true", help="also time each part of the cycle")
+    parser.add_argument("--compare", type=Path, help="another tree to serve with, alternating")
+    parser.add_argument("--runs", type=int, default=3, help="--compare: runs of each tree")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
         mission, built, telemetry, n = build(tmp, args.records, args.mission)
-        serve = serve_figures(built.archive, telemetry, tmp / "outbox")
+        if args.compare is not None:
+            print(f"onboard cycle, {mission.name}, {n} records, source {args.source}: this tree "
+                  f"vs {args.compare}, alternating", flush=True)
+            runs = compare(built.archive, telemetry, tmp, args.compare.resolve(), args.runs,
+                           args.source, args.rate)
+            print(f"  median of {args.runs} runs: this {statistics.median(runs['this']):.0f} us, "
+                  f"other {statistics.median(runs['other']):.0f} us")
+            return
+        serve = serve_figures(built.archive, telemetry, tmp / "outbox", source=args.source,
+                              rate=args.rate)
+        phases = phase_times(built.archive, telemetry, tmp / "outbox-phases") if args.phases else None
         forward = time_forward(mission, built)
     sizes = installed_sizes()
     final = serve["final"]
+    where = "replayed file" if args.source == "file" else f"UDP datagrams at {args.rate:g}/s"
     print(f"onboard benchmark ({mission.name}, {mission.observation_spec.size}-64-64-"
-          f"{len(mission.action_spec.actions)} MLP, {n} replayed twin records, sink: "
+          f"{len(mission.action_spec.actions)} MLP, {n} twin records as {where}, sink: "
           "downlink encoder)")
     print(f"  serve: median cycle (translate + infer + encode) {final['median_cycle_us']:.0f} us"
-          f" over the last {min(final['cycles'], 1000)} cycles; {final['refused']} refused")
+          f" over the last {min(final['cycles'], 1000)} cycles; {final['refused']} refused, "
+          f"{final.get('dropped', 0)} dropped")
     print(f"  serve: peak resident memory {final['max_rss_kib'] / 1024:.1f} MiB "
           f"(whole process, wall {serve['wall_s']:.1f} s incl. start-up)")
+    if phases is not None:
+        print("  cycle parts, median us (in this process): " + ", ".join(
+            f"{k} {v:.1f}" for k, v in phases.items()) + " (sum: all but policy, which "
+            "recommend runs again)")
     print(f"  forward pass, one observation, same process: numpy {forward['numpy']:.1f} us, "
           f"torch {forward['torch']:.1f} us, SB3 predict {forward['sb3_predict']:.1f} us "
           f"(torch / numpy = {forward['torch'] / forward['numpy']:.1f}x)")
