@@ -231,11 +231,13 @@ class Derivation:
                 continue
             part = np.empty(where.stop - where.start)
             if isinstance(value, list):
-                for k, row in enumerate(value):
+                for k, row in zip(range(len(part)), value, strict=True):
                     part[k] = row
             else:
                 part[:] = value
             values += part.tolist()
+        if len(values) != self.spec.size:  # a twin of the wrong width: never misaligned
+            raise ValueError(f"derivation: {len(values)} values for {self.spec.size} components")
         return values
 
     def _mounted_one(self, s: Mapping[str, np.ndarray], name: str) -> list[float]:
