@@ -178,12 +178,13 @@ def mrp_from_quaternion(q: list[float], rows: list[list[float]], vector_only: bo
 
 def quaternion_problem(q: np.ndarray, vector_only: bool, tolerance: float) -> str | None:
     """Why a reported quaternion is refused, or None (a zero one: the estimator is off)."""
-    v2 = float(q[0] * q[0] + q[1] * q[1] + q[2] * q[2])
+    q0, q1, q2, q3 = q.tolist() if isinstance(q, np.ndarray) else q  # floats: the same bits
+    v2 = float(q0 * q0 + q1 * q1 + q2 * q2)
     if vector_only:
         if v2 > (1.0 + tolerance) ** 2:
             return f"its vector part has norm {v2 ** 0.5:.4g} > 1 (beyond the tolerance {tolerance:g})"
         return None
-    norm = (v2 + float(q[3] * q[3])) ** 0.5
+    norm = (v2 + float(q3 * q3)) ** 0.5
     if norm == 0.0:
         return "it is all zero (the attitude estimator is off?)"
     if abs(norm - 1.0) > tolerance:

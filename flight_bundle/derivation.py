@@ -21,6 +21,7 @@ Each observation component is then divided by its scale.
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 from collections.abc import Mapping
 
 import numpy as np
@@ -133,6 +134,25 @@ def orbit_phase(r_N: list[float], v_N: list[float]) -> list[float]:
     return [math.cos(u), math.sin(u)]
 
 
+def interp(x: float, xp: list[float], fp: list[float]) -> float:
+    """``np.interp`` of one finite ``x`` over increasing ``xp``, in scalar arithmetic: numpy's
+    own steps (the ends held, a knot's value exact, else ``slope * (x - xp[j]) + fp[j]``)."""
+    j = bisect_right(xp, x) - 1
+    if j < 0:
+        return fp[0]
+    if j >= len(xp) - 1:
+        return fp[-1]
+    if xp[j] == x:
+        return fp[j]
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    value = slope * (x - xp[j]) + fp[j]
+    if math.isnan(value):  # numpy's fallback for an infinite slope
+        value = slope * (x - xp[j + 1]) + fp[j + 1]
+        if math.isnan(value) and fp[j] == fp[j + 1]:
+            value = fp[j]
+    return value
+
+
 def dcm_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """[BN] = R1(roll) R2(pitch) R3(yaw), angles in rad (Schaub & Junkins, 3-2-1 set)."""
     return np.array(dcm_from_rpy_columns(roll, pitch, yaw), dtype=float).reshape(3, 3)
@@ -170,6 +190,7 @@ class Derivation:
         self._scaled = np.flatnonzero(self._scales != 1.0)  # x / 1.0 is x: skip those rows
         self._ocv = np.asarray(config.battery_ocv_V, dtype=np.float64)
         self._soc = np.asarray(config.battery_soc, dtype=np.float64)
+        self._ocv_list, self._soc_list = self._ocv.tolist(), self._soc.tolist()
         self._wmax = np.asarray(config.wheel_max_speed_rad_s, dtype=np.float64)
         self._wmax_list = self._wmax.tolist()
         # sensor mountings by signal ([B S], or the wheel channels' map), identity left out
@@ -264,7 +285,7 @@ class Derivation:
         if source == "battery_charge":
             return [float(s["battery_charge"][0]) / self.config.battery_capacity_J]
         ocv = self.ocv_one(s)
-        return [float(np.interp(ocv, self._ocv, self._soc)) if math.isfinite(ocv) else math.nan]
+        return [interp(ocv, self._ocv_list, self._soc_list) if math.isfinite(ocv) else math.nan]
 
     def ocv_one(self, s: Mapping[str, np.ndarray]) -> float:
         """One record's :meth:`ocv` in scalar arithmetic (the same bits)."""

@@ -17,6 +17,7 @@ from flight_bundle.derivation import (
     FEATURES,
     ONE_RECORD,
     Derivation,
+    interp,
     mrp_from_rpy,
     mrp_from_rpy_columns,
     orbit_phase,
@@ -70,6 +71,20 @@ def test_orbit_phase_is_its_columns_bit_for_bit():
     assert np.isnan(columns[:, 300:310]).all()
     for k in range(n):
         assert _same(orbit_phase(r[:, k].tolist(), v[:, k].tolist()), columns[:, k]), k
+
+
+def test_interp_is_numpys_bit_for_bit(lime):
+    rng = np.random.default_rng(6)
+    curves = [(list(lime.translator_config.battery_ocv_V), list(lime.translator_config.battery_soc))]
+    for _ in range(20):
+        xp = np.cumsum(rng.uniform(1e-3, 1.0, rng.integers(2, 30)))
+        curves.append((xp.tolist(), rng.normal(size=xp.size).tolist()))
+    for xp, fp in curves:
+        x = np.concatenate([rng.uniform(xp[0] - 1.0, xp[-1] + 1.0, 2000), xp,
+                            np.nextafter(np.array(xp), np.inf), np.nextafter(np.array(xp), -np.inf)])
+        expected = np.interp(x, xp, fp)
+        got = [interp(v, xp, fp) for v in x.tolist()]
+        assert _same(got, expected), (xp, fp)
 
 
 def _signals(derivation: Derivation, config, rng) -> dict[str, np.ndarray]:
@@ -133,3 +148,24 @@ def test_a_feature_without_its_signals_is_nan_on_both_paths(lime):
     where = lime.observation_spec.feature_slice("sun_B")
     assert all(math.isnan(x) for x in one[where])
     assert np.isfinite(np.delete(one, np.arange(where.start, where.stop))).all()
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_a_derived_observation_that_is_not_finite_refuses_the_record(lime, bad):
+    from flight_bundle.translator import Translator
+    from schemas.errors import TelemetryError
+    from tests.flight_bundle.test_translator import good_record
+
+    translator = Translator(lime.translator_config, lime.observation_spec)
+    good = translator.translate(good_record()).observation
+    assert np.isfinite(good).all()
+    derive = translator.derivation.observation
+
+    def broken(signals, rows=None):
+        out = derive(signals, rows)
+        out[4] = bad
+        return out
+
+    translator.derivation.observation = broken
+    with pytest.raises(TelemetryError, match=r"derived observation \['omega_BN_B\[1\]'\] is not finite"):
+        translator.translate(good_record())
