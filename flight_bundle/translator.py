@@ -154,7 +154,6 @@ class Translator:
             self._needed.add("battery_current_direction")
         self._plans = tuple(self._plan(col) for col in config.columns)
         self._by_column = {p.column: p for p in self._plans}
-        self._zeros = np.zeros(spec.size)
         # what the cycle's loop reads of each plan first, unpacked once per column
         self._rows = tuple((p, p.column, p.plain, p.factor, p.vmin, p.vmax, p.unit, p.norm_unit)
                            for p in self._plans)
@@ -305,7 +304,7 @@ class Translator:
         if self._by_voltage:
             self._check_battery(signals)
         observation = self.derivation.observation(signals)
-        if not math.isfinite(observation @ self._zeros):  # 0 * x is NaN only for inf and NaN
+        if not all(map(math.isfinite, observation.tolist())):
             bad = [n for n, v in zip(self.spec.names, observation, strict=True) if not np.isfinite(v)]
             hint = ("; r_BN_N and v_BN_N are parallel: no orbit plane"
                     if any(n.startswith("orbit_phase") for n in bad) else "")
