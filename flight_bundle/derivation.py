@@ -244,8 +244,11 @@ class Derivation:
             one = ONE_RECORD.get(feature)
             try:
                 if one is not None:
-                    values += one(self, signals)
-                    continue
+                    try:
+                        values += one(self, signals)
+                        continue
+                    except ZeroDivisionError:  # numpy's inf or NaN, from the array form
+                        pass
                 value = FEATURES[feature](self, signals)
             except KeyError:  # the signals this feature needs are not in the telemetry
                 values += [math.nan] * (where.stop - where.start)

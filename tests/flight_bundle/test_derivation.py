@@ -169,3 +169,19 @@ def test_a_derived_observation_that_is_not_finite_refuses_the_record(lime, bad):
     translator.derivation.observation = broken
     with pytest.raises(TelemetryError, match=r"derived observation \['omega_BN_B\[1\]'\] is not finite"):
         translator.translate(good_record())
+
+
+def test_a_zero_divisor_gives_the_array_forms_value(lime):
+    """A wheel limit of zero (not a valid mission, but the arithmetic must not raise): the
+    one-record path gives what numpy gives, inf or NaN, not an exception."""
+    config = lime.translator_config.model_copy(update={"wheel_max_speed_rad_s": (0.0, 100.0, 100.0)})
+    derivation = Derivation(config, lime.observation_spec)
+    signals = _signals(derivation, config, np.random.default_rng(7))
+    signals["wheel_speed"][1] = 0.0
+    with np.errstate(all="ignore"):  # numpy says so for the array form, as it always did
+        one = derivation.values(signals)
+        rows = derivation.observation({k: v[:, None] for k, v in signals.items()}, rows=1)[:, 0]
+    scales = np.array([c.scale for c in lime.observation_spec.components])
+    assert _same(np.array(one) / scales, rows)
+    where = lime.observation_spec.feature_slice("wheel_speed_fraction")
+    assert math.isinf(one[where.start])
