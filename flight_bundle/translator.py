@@ -11,6 +11,7 @@ Anything wrong (a missing or renamed column, a unit header that disagrees, a val
 range or not finite) raises a :class:`TelemetryError` that lists every problem; it never
 guesses. The derivation's functions are importable from here too, as before the split.
 """
+
 from __future__ import annotations
 
 import difflib
