@@ -19,6 +19,9 @@ profiler) on the same records. ``--compare TREE`` serves the same bundle and tel
 another checkout's code (e.g. ``git -C MAIN archive HEAD | tar -x -C /tmp/base``), alternating
 with this tree ``--runs`` times each, and prints each run's median cycle and the median of
 each side: on a shared machine only such alternating runs compare two trees fairly.
+``--hash`` (with ``--compare``) replays the telemetry, as it is and with one record in four
+made hostile, through each tree's runtime and encoder with a fixed clock, and prints the hash
+of the decision and event stream and of the outbox bytes: equal hashes, same behaviour.
 """
 
 from __future__ import annotations
@@ -124,6 +127,79 @@ def compare(bundle: Path, telemetry: Path, tmp: Path, other: Path, runs: int, so
             print(f"  run {i + 1} {label:5s} ({tree}): median cycle "
                   f"{out[label][-1]:.0f} us over {fig['final']['cycles']} cycles", flush=True)
     return out
+
+
+#: Run with a tree on PYTHONPATH: replays a file through Runtime + Encoder with fixed clocks
+#: (wall time, cycle timer, memory) and prints the hashes of the records and the outbox.
+_REPLAY = """
+import hashlib, itertools, json, sys, types
+from pathlib import Path
+import flight_bundle.runtime as rtm
+from flight_bundle.bundle import load_bundle
+from flight_bundle.serve import Server, parse_source
+from flight_bundle.sink import open_sink
+bundle_path, telemetry, out = sys.argv[1:4]
+ticks = itertools.count()
+rtm.time = types.SimpleNamespace(perf_counter=lambda: next(ticks) * 1e-4,
+                                 monotonic=lambda: 1000.0, time=lambda: 1.7e9)
+rtm.max_rss_kib = lambda: 0
+bundle = load_bundle(Path(bundle_path))
+sink = open_sink(Path(out), bundle, "ccsds")
+stream = hashlib.sha256()
+class Tap:
+    def decision(self, r):
+        stream.update(json.dumps(r, sort_keys=True, default=repr).encode()); sink.decision(r)
+    def event(self, r):
+        stream.update(json.dumps(r, sort_keys=True, default=repr).encode()); sink.event(r)
+    def close(self):
+        sink.close()
+runtime = rtm.Runtime(bundle, Tap(), clock=lambda: 1.7e9)
+Server(runtime, parse_source(telemetry)).run()
+h = hashlib.sha256()
+for p in sorted(Path(out).rglob("*")):
+    if p.is_file():
+        h.update(str(p.relative_to(out)).encode()); h.update(p.read_bytes())
+print(stream.hexdigest()[:16], h.hexdigest()[:16], runtime.stats.cycles,
+      json.dumps(runtime.stats.refused_by_reason, sort_keys=True))
+"""
+
+
+def hostile_copy(telemetry: Path, out: Path) -> Path:
+    """The telemetry with one record in four made hostile (a column dropped, a text, a
+    wrong unit, the time column dropped, an out-of-range value, no units header)."""
+    import random
+
+    rnd = random.Random(1)
+    lines = []
+    for i, line in enumerate(telemetry.read_text().splitlines()):
+        r = json.loads(line)
+        cols = [k for k in r if k != "units"]
+        if i % 7 == 3:
+            del r[rnd.choice(cols)]
+        elif i % 11 == 5:
+            r[rnd.choice(cols)] = "abc"
+        elif i % 13 == 2 and "units" in r:
+            r["units"][rnd.choice(list(r["units"]))] = "furlong"
+        elif i % 17 == 0:
+            del r[cols[0]]
+        elif i % 19 == 4:
+            r[rnd.choice(cols)] = 1e30
+        elif i % 23 == 6:
+            r.pop("units", None)
+        lines.append(json.dumps(r))
+    out.write_text("\n".join(lines) + "\n")
+    return out
+
+
+def replay_hashes(bundle: Path, telemetry: Path, tmp: Path, tree: Path) -> str:
+    """``stream-hash outbox-hash cycles refusals`` of ``tree``'s code on ``telemetry``."""
+    out = tmp / f"hash-{abs(hash((str(tree), str(telemetry))))}"
+    proc = subprocess.run([sys.executable, "-c", _REPLAY, str(bundle), str(telemetry), str(out)],
+                          capture_output=True, text=True, cwd=tree, timeout=600,
+                          env={**os.environ, "PYTHONPATH": str(tree)})
+    if proc.returncode != 0:
+        raise SystemExit(f"replay failed ({tree}): {proc.stderr[-2000:]}")
+    return proc.stdout.strip()
 
 
 def phase_times(bundle: Path, telemetry: Path, outbox: Path) -> dict[str, float]:
@@ -249,10 +325,19 @@ def main() -> None:
     parser.add_argument("--phases", action="store_true", help="also time each part of the cycle")
     parser.add_argument("--compare", type=Path, help="another tree to serve with, alternating")
     parser.add_argument("--runs", type=int, default=3, help="--compare: runs of each tree")
+    parser.add_argument("--hash", action="store_true", help="--compare: hash each tree's "
+                        "decisions, events and outbox on a deterministic replay instead")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
         mission, built, telemetry, n = build(tmp, args.records, args.mission)
+        if args.compare is not None and args.hash:
+            hostile = hostile_copy(telemetry, tmp / "hostile.jsonl")
+            for label, path in (("clean", telemetry), ("hostile", hostile)):
+                for tree in (ROOT, args.compare.resolve()):
+                    print(f"  replay {label:7s} {tree}: "
+                          f"{replay_hashes(built.archive, path, tmp, tree)}", flush=True)
+            return
         if args.compare is not None:
             print(f"onboard cycle, {mission.name}, {n} records, source {args.source}: this tree "
                   f"vs {args.compare}, alternating", flush=True)
