@@ -6,7 +6,7 @@ from __future__ import annotations
 import re
 from typing import Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from schemas.quantity import Q
 from schemas.specs import Frozen
@@ -22,6 +22,15 @@ safe speed: every wheel is set to that magnitude (each keeping its background si
 
 _OPERATOR_FEATURE = r"^(wheel_saturation(\[[a-z][a-z0-9_]*\])?|battery_charge)$"
 Lighting = Literal["sunlit", "eclipse", "any"]
+Engine = Literal["native_fast", "native_high", "basilisk"]
+#: What each ``validate.engines`` entry sets in the mission's ``twin:`` section.
+ENGINE_TWIN: dict[str, dict[str, str]] = {
+    "native_fast": {"engine": "native", "fidelity": "fast"},
+    "native_high": {"engine": "native", "fidelity": "high"},
+    "basilisk": {"engine": "basilisk"},
+}
+#: Older spellings still accepted in ``validate.engines``.
+ENGINE_ALIASES = {"native": "native_fast"}
 
 
 class Span(Frozen):
@@ -207,6 +216,19 @@ DEFAULT_MONOTONE = (
 )
 
 
+class EngineSurvival(Frozen):
+    """Survival episodes on one engine, when they differ from the section's defaults (a slow
+    engine flies fewer or shorter episodes).
+
+    Attributes:
+        episodes: Seeded episodes (default: ``survival_episodes``).
+        duration: [s] Length of each episode (default: ``survival_duration``).
+    """
+
+    episodes: int | None = Field(default=None, gt=0)
+    duration: Q("time", positive=True) | None = None  # type: ignore[valid-type]
+
+
 class ValidateSettings(Frozen):
     """Validation by sampling the policy's input space; the gate the bundle stage obeys.
 
@@ -232,7 +254,19 @@ class ValidateSettings(Frozen):
         parity_tolerance: Largest accepted probability difference between the exported
             (numpy) and the training policy.
         seed: Seed of every draw (backgrounds, samples, episodes).
-        engines: Twin engines to evaluate on.
+        engines: Engines (engine and fidelity) the agent and the baselines fly the survival
+            episodes on: ``native_fast``, ``native_high``, ``basilisk`` (``native`` is read
+            as ``native_fast``). Each flies the nominal mission; a mission with an
+            ``uncertainty:`` section also flies the randomised twin (native fast).
+        engine_survival: Per engine (or ``randomised``), its own episode count or length
+            (``{basilisk: {episodes: 5, duration: "10 day"}}``).
+        randomised_twin: Also fly the survival episodes on the randomised twin (native
+            fast, every episode drawing the mission's ``uncertainty:``); a mission without
+            that section reports the flight as skipped.
+        survival_vs_rule: Where the agent must survive at least as often as the rule-based
+            policy (within ``survival_margin``): on ``every_engine`` listed (and the
+            randomised twin), or on the ``first_engine`` only (the others are reported, not
+            gated).
     """
 
     grids: tuple[Grid, ...] = Field(default=(Grid(),), min_length=1)
@@ -249,7 +283,22 @@ class ValidateSettings(Frozen):
     survival_margin: float = Field(default=0.0, ge=0, le=1)
     parity_tolerance: float = Field(default=1e-4, gt=0)
     seed: int = 0
-    engines: tuple[Literal["native", "basilisk"], ...] = ("native",)
+    engines: tuple[Engine, ...] = Field(default=("native_fast",), min_length=1)
+    engine_survival: dict[Engine | Literal["randomised"], EngineSurvival] = {}
+    randomised_twin: bool = False
+    survival_vs_rule: Literal["every_engine", "first_engine"] = "every_engine"
+
+    @field_validator("engines", mode="before")
+    @classmethod
+    def _engine_aliases(cls, value):
+        if isinstance(value, str):
+            value = (value,)
+        if isinstance(value, list | tuple):
+            value = tuple(ENGINE_ALIASES.get(v, v) if isinstance(v, str) else v for v in value)
+            dupes = sorted({v for v in value if value.count(v) > 1})
+            if dupes:
+                raise ValueError(f"engines listed twice: {dupes}")
+        return value
 
     @model_validator(mode="after")
     def _unique_names(self) -> ValidateSettings:

@@ -37,7 +37,7 @@ if TYPE_CHECKING:
     from schemas.mission import MissionConfig
 
 #: Bump when the report's content or layout changes (reruns the stage).
-VERSION = 3  # 3: the attribution section; 2: sanity cases carry the rule-based pass rate
+VERSION = 4  # 4: engines name a fidelity, the robustness table; 3: the attribution section
 #: Backgrounds held fixed for each monotone sweep point.
 MONOTONE_BACKGROUNDS = 64
 #: Background states per grid cell for the aggregated attribution.
@@ -58,6 +58,7 @@ def validate_policy(
     backgrounds: Backgrounds | None = None,
     survival: Callable[..., dict[str, Any]] | None = None,
     exported: Any = None,
+    against: dict[str, Any] | None = None,
     progress: Progress | None = None,
 ) -> dict[str, Any]:
     """Run every check on a policy, write the report and the PNGs, return the report.
@@ -72,6 +73,8 @@ def validate_policy(
             default: :func:`pipeline.validation.survival.survival_comparison`.
         exported: An exported policy (the flight bundle's numpy policy) to compare with
             ``policy`` (numpy-vs-torch parity), or None.
+        against: With an agent of another mission (:mod:`pipeline.validation.against`), how it
+            was mapped (``Mapped.info``); written to the report.
         progress: A :class:`pipeline.progress.Progress` (or None).
 
     Raises:
@@ -114,6 +117,8 @@ def validate_policy(
         "randomized": {"grids": []},
         "attribution": [],
     }
+    if against is not None:
+        out["against"] = against
     fresh = checks.randomized_probs(policy, seed=seed + 7919)
     if fresh is None:
         out["randomized"]["skipped"] = "the policy has no weights to randomise (hand-written)"
@@ -180,15 +185,19 @@ def validate_policy(
     else:
         out["parity"] = {"skipped": "no bundle compared (the bundle stage compares after export)"}
 
+    from pipeline.validation.survival import flights
+
     if survival is None:
         from pipeline.validation.survival import survival_comparison as survival
     out["survival"] = {}
-    for engine in settings.engines:
+    for flight in flights(mission, settings):
         t1 = time.perf_counter()
-        out["survival"][engine] = survival(mission, probs_fn, settings, engine, progress)
-        _log(progress, f"validate: survival on {engine} in {time.perf_counter() - t1:.1f} s")
+        out["survival"][flight] = survival(mission, probs_fn, settings, flight, progress)
+        _log(progress, f"validate: survival on {flight} in {time.perf_counter() - t1:.1f} s")
 
-    out["gate"] = report.gate(out, settings.survival_margin)
+    gated = None if settings.survival_vs_rule == "every_engine" else (settings.engines[0],)
+    out["robustness"] = report.robustness(out, gated)
+    out["gate"] = report.gate(out, settings.survival_margin, gated)
     out["headline"] = headline(out)
     out["duration_s"] = time.perf_counter() - t0
     report.write_json(out_dir, out)

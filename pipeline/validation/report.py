@@ -15,6 +15,7 @@ output dir for the bundle stage.
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -30,13 +31,17 @@ def _pct(x: float) -> str:
     return f"{100.0 * x:.0f} %"
 
 
-def gate(report: dict[str, Any], survival_margin: float) -> dict[str, Any]:
+def gate(
+    report: dict[str, Any], survival_margin: float, survival_gated: Iterable[str] | None = None
+) -> dict[str, Any]:
     """Decide the gate from a report's checks; returns ``{"passed", "reasons", "checks"}``.
 
     Gated: every sanity case, every monotone check, responsiveness of every grid, the
     randomised-weights comparison (when the policy has weights), numpy-vs-torch parity (when a
-    bundle was compared), and survival against the rule-based policy.
+    bundle was compared), and survival against the rule-based policy on every flight in
+    ``survival_gated`` (None: on every flight flown; ``validate.survival_vs_rule``).
     """
+    gated_flights = None if survival_gated is None else set(survival_gated)
     checks: dict[str, bool] = {}
     reasons: list[str] = []
     for case in report.get("sanity_cases", []):
@@ -87,6 +92,8 @@ def gate(report: dict[str, Any], survival_margin: float) -> dict[str, Any]:
         policies = surv.get("policies", {})
         if "agent" not in policies or "rule_based" not in policies:
             continue
+        if gated_flights is not None and engine not in gated_flights:
+            continue
         agent, rule = policies["agent"], policies["rule_based"]
         ok = agent["survival_rate"] >= rule["survival_rate"] - survival_margin
         checks[f"survival:{engine}"] = ok
@@ -97,6 +104,92 @@ def gate(report: dict[str, Any], survival_margin: float) -> dict[str, Any]:
                 + (f" (margin {_pct(survival_margin)})" if survival_margin else "")
             )
     return {"passed": bool(checks) and all(checks.values()), "reasons": reasons, "checks": checks}
+
+
+def robustness(report: dict[str, Any], survival_gated: Iterable[str] | None = None) -> dict:
+    """The robustness table: per flight (engine, or the randomised twin), the agent's and the
+    rule-based policy's survival, failures by cause and action shares, and whether the gate
+    holds the agent to the rule there.
+
+    Returns ``{"rows": [{"flight", "engine", "fidelity", "uncertainty", "episodes",
+    "duration_s", "gated", "agent_minus_rule", "policies": {name: {...}}}], "skipped":
+    {flight: reason}}``.
+    """
+    gated_flights = None if survival_gated is None else set(survival_gated)
+    rows: list[dict[str, Any]] = []
+    skipped: dict[str, str] = {}
+    for flight, surv in report.get("survival", {}).items():
+        if "skipped" in surv:
+            skipped[flight] = surv["skipped"]
+            continue
+        pol = surv.get("policies", {})
+        eng = surv.get("engine", {})
+        row = {
+            "flight": flight,
+            "engine": eng.get("engine", flight),
+            "fidelity": eng.get("fidelity"),
+            "uncertainty": bool(eng.get("uncertainty", False)),
+            "episodes": surv["episodes"],
+            "duration_s": surv["duration_s"],
+            "gated": gated_flights is None or flight in gated_flights,
+            "agent_minus_rule": (
+                pol["agent"]["survival_rate"] - pol["rule_based"]["survival_rate"]
+                if "agent" in pol and "rule_based" in pol else None
+            ),
+            "policies": {
+                name: {k: p.get(k) for k in
+                       ("survival_rate", "mean_time_alive_s", "failures", "action_shares")}
+                for name, p in pol.items()
+            },
+        }
+        rows.append(row)
+    return {"rows": rows, "skipped": skipped}
+
+
+def _shares(shares: dict[str, float] | None) -> str:
+    if not shares:
+        return "n/a"
+    return " / ".join(f"{a} {v:.2f}" for a, v in shares.items())
+
+
+def _failures(failures: dict[str, int] | None) -> str:
+    if not failures:
+        return "none"
+    return ", ".join(f"{k} {v}" for k, v in sorted(failures.items()))
+
+
+def robustness_markdown(rob: dict[str, Any]) -> list[str]:
+    """The robustness section of report.md (one row per flight and policy)."""
+    if not rob or (not rob.get("rows") and not rob.get("skipped")):
+        return []
+    lines = ["## Robustness: every engine, and the randomised twin", ""]
+    lines += _table(
+        ["flight", "episodes x days", "policy", "survival", "failures by cause",
+         "action shares (decisions alive)", "gated"],
+        [
+            [
+                f"`{r['flight']}`" if j == 0 else "",
+                f"{r['episodes']} x {r['duration_s'] / 86400.0:.1f}" if j == 0 else "",
+                name,
+                _pct(p["survival_rate"]),
+                _failures(p["failures"]),
+                _shares(p["action_shares"]),
+                ("yes" if r["gated"] else "no (reported)") if name == "agent" else "",
+            ]
+            for r in rob["rows"]
+            for j, (name, p) in enumerate(r["policies"].items())
+        ],
+    )
+    lines.append("")
+    lines.append(
+        "Each engine flies the nominal mission; `randomised` is native fast with every episode "
+        "drawing the mission's `uncertainty:`. Every flight flies the same seeds. Gated: the "
+        "agent must survive at least as often as the rule-based policy there."
+    )
+    for flight, why in rob.get("skipped", {}).items():
+        lines.append(f"- `{flight}`: skipped ({why})")
+    lines.append("")
+    return lines
 
 
 def write_json(out_dir: Path, report: dict[str, Any]) -> Path:
@@ -141,6 +234,18 @@ def markdown(report: dict[str, Any]) -> str:
         "",
         f"Policy: `{report.get('policy') or '(in-memory policy)'}`",
         "",
+    ]
+    ag = report.get("against")
+    if ag:
+        lines += [
+            f"An agent trained on mission `{ag['trained_on']}` flown on `{ag['flown_on']}`'s "
+            "twin, observation and actions mapped by name. Observed although "
+            f"`{ag['flown_on']}`'s file does not: {ag['observation_added'] or 'nothing'}; "
+            f"scaled as on `{ag['trained_on']}`: {ag['observation_rescaled'] or 'nothing'}; "
+            f"actions it never chooses: {ag['actions_unused'] or 'none'}.",
+            "",
+        ]
+    lines += [
         f"**Gate: {'PASSED' if g['passed'] else 'FAILED'}**"
         + ("" if g["passed"] else " (the bundle stage refuses this policy unless `--force`)"),
         "",
@@ -249,6 +354,9 @@ def markdown(report: dict[str, Any]) -> str:
     lines += ["", *markdown_section(report)]
     lines += ["", "## Survival against baselines", ""]
     for engine, surv in report.get("survival", {}).items():
+        if "skipped" in surv:
+            lines += [f"Flight `{engine}`: skipped ({surv['skipped']}).", ""]
+            continue
         lines.append(
             f"Engine `{engine}`: {surv['episodes']} seeded episodes of "
             f"{surv['duration_s'] / 86400.0:.1f} days (seeds {surv['seeds'][0]}..."
@@ -269,6 +377,7 @@ def markdown(report: dict[str, Any]) -> str:
             ],
         )
         lines.append("")
+    lines += robustness_markdown(report.get("robustness", {}))
     return "\n".join(lines) + "\n"
 
 

@@ -5,8 +5,14 @@ Every policy flies the same seeded episodes (copy ``e`` of every policy is seede
 paired: a policy that dies where another survives met exactly the same start, orbit and
 disturbances. The agent flies its argmax action, as the flight bundle does.
 
-Per policy: survival rate, mean time alive [s], and failures by kind (``battery_depleted``,
-``wheel_speed_limit``, ``altitude_low``: the twin's failure checks).
+Per policy: survival rate, mean time alive [s], failures by kind (``battery_depleted``,
+``wheel_speed_limit``, ``altitude_low``: the twin's failure checks) and the share of its
+decisions (alive) that chose each action.
+
+The comparison runs once per *flight* (:func:`flights`): every engine of ``validate.engines``
+(``native_fast``, ``native_high``, ``basilisk``) on the nominal mission, and with
+``validate.randomised_twin`` the randomised twin (:data:`RANDOMISED`: native fast, each
+episode drawing the mission's ``uncertainty:``).
 """
 
 from __future__ import annotations
@@ -17,12 +23,16 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from pipeline.validation.sampling import ProbsFn
+from schemas.validate_settings import ENGINE_TWIN
 
 if TYPE_CHECKING:
     from pipeline.progress import Progress
     from schemas.mission import MissionConfig
     from schemas.validate_settings import ValidateSettings
     from twin.core import TwinCore
+
+#: The flight label of the randomised twin (native fast with the mission's uncertainty).
+RANDOMISED = "randomised"
 
 #: ``act(obs [n, d], core, index [n]) -> actions [n]``: one policy over its copies.
 Actor = Callable[[np.ndarray, "TwinCore", np.ndarray], np.ndarray]
@@ -100,11 +110,14 @@ def fly(
     groups = [np.arange(p * episodes, (p + 1) * episodes) for p in range(len(names))]
     task = progress.task("validate: survival", core.max_steps) if progress is not None else None
     actions = np.zeros(n, dtype=np.int64)
+    n_actions = len(mission.action_spec.names)
+    chosen = np.zeros((len(names), n_actions), dtype=np.int64)
     for _ in range(core.max_steps):
-        for name, idx in zip(names, groups, strict=True):
+        for p, (name, idx) in enumerate(zip(names, groups, strict=True)):
             live = idx[alive[idx]]
             if len(live):
                 actions[live] = actors[name](obs[live], core, live)
+                chosen[p] += np.bincount(actions[live], minlength=n_actions)[:n_actions]
         batch = core.step(actions)
         obs = batch.obs
         died = alive & batch.terminated
@@ -119,7 +132,7 @@ def fly(
     if task is not None:
         task.done()
     policies: dict[str, Any] = {}
-    for name, idx in zip(names, groups, strict=True):
+    for p, (name, idx) in enumerate(zip(names, groups, strict=True)):
         kinds: dict[str, int] = {}
         for code in failure[idx]:
             if code:
@@ -128,9 +141,57 @@ def fly(
             "survival_rate": float(np.mean(failure[idx] == 0)),
             "mean_time_alive_s": float(np.mean(time_alive[idx])),
             "failures": kinds,
+            "action_shares": {
+                a: float(chosen[p, j] / max(1, chosen[p].sum()))
+                for j, a in enumerate(mission.action_spec.names)
+            },
             "time_alive_s": time_alive[idx].tolist(),
         }
     return {"episodes": episodes, "duration_s": duration_s, "seeds": seeds, "policies": policies}
+
+
+def nominal(mission: MissionConfig) -> MissionConfig:
+    """The mission without its ``uncertainty:`` draws (the nominal physics)."""
+    unc = getattr(mission, "uncertainty", None)
+    if unc is None or unc.empty:
+        return mission
+    from schemas.uncertainty import nominal as without_uncertainty
+
+    return without_uncertainty(mission)
+
+
+def has_uncertainty(mission: MissionConfig) -> bool:
+    unc = getattr(mission, "uncertainty", None)
+    return unc is not None and not unc.empty
+
+
+def flight_mission(mission: MissionConfig, flight: str) -> MissionConfig:
+    """The mission a flight flies: an engine of :data:`ENGINE_TWIN` on the nominal mission, or
+    :data:`RANDOMISED` (native fast, the mission's uncertainty kept)."""
+    if flight == RANDOMISED:
+        update = ENGINE_TWIN["native_fast"]
+    else:
+        mission = nominal(mission)
+        update = ENGINE_TWIN[flight]
+    if any(getattr(mission.twin, k) != v for k, v in update.items()):
+        mission = mission.model_copy(update={"twin": mission.twin.model_copy(update=update)})
+    return mission
+
+
+def flights(mission: MissionConfig, settings: ValidateSettings) -> list[str]:
+    """The flights the validate stage flies, in order: the engines, then the randomised twin."""
+    out = list(settings.engines)
+    if settings.randomised_twin:
+        out.append(RANDOMISED)
+    return out
+
+
+def flight_episodes(settings: ValidateSettings, flight: str, default_duration: float):
+    """``(episodes, duration_s)`` of a flight (``validate.engine_survival`` overrides)."""
+    per = settings.engine_survival.get(flight)
+    episodes = (per.episodes if per is not None else None) or settings.survival_episodes
+    duration = (per.duration if per is not None else None) or settings.survival_duration
+    return episodes, float(duration or default_duration)
 
 
 def survival_comparison(
@@ -140,11 +201,18 @@ def survival_comparison(
     engine: str,
     progress: Progress | None = None,
 ) -> dict[str, Any]:
-    """The agent against every baseline on ``settings.survival_episodes`` seeded episodes."""
-    if mission.twin.engine != engine:
-        twin = mission.twin.model_copy(update={"engine": engine})
-        mission = mission.model_copy(update={"twin": twin})
-    duration = settings.survival_duration or mission.episode.duration
-    actors = {"agent": agent_actor(probs_fn), **baseline_actors(mission)}
-    return fly(mission, actors, settings.survival_episodes, float(duration),
-               settings.seed + 10_000, progress)
+    """The agent against every baseline on one flight's seeded episodes.
+
+    ``engine`` is a flight (:func:`flights`): an engine name, or :data:`RANDOMISED`, which
+    needs the mission's ``uncertainty:`` section (without one the result says ``skipped``).
+    """
+    if engine == RANDOMISED and not has_uncertainty(mission):
+        return {"skipped": "the mission has no uncertainty: section (nothing to randomise)"}
+    flown = flight_mission(mission, engine)
+    episodes, duration = flight_episodes(settings, engine, float(flown.episode.duration))
+    actors = {"agent": agent_actor(probs_fn), **baseline_actors(flown)}
+    result = fly(flown, actors, episodes, duration, settings.seed + 10_000, progress)
+    twin = flown.twin
+    result["engine"] = {"engine": twin.engine, "fidelity": twin.fidelity,
+                        "uncertainty": engine == RANDOMISED}
+    return result

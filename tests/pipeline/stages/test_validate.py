@@ -55,8 +55,8 @@ def test_gate_passes_a_responsive_policy(quick, backgrounds, tmp_path):
     assert out["gate"]["passed"], out["gate"]["reasons"]
     assert out["gate"]["reasons"] == []
     assert {"sanity:wheels_high_desaturate", "monotone:desaturate_rises_with_wheels",
-            "survival:native"} <= set(out["gate"]["checks"])
-    surv = out["survival"]["native"]["policies"]
+            "survival:native_fast"} <= set(out["gate"]["checks"])
+    surv = out["survival"]["native_fast"]["policies"]
     assert set(surv) == {"agent", "always_drift", "always_charge", "always_desaturate",
                          "rule_based"}
     assert out["randomized"]["skipped"].startswith("the policy has no weights")
@@ -156,7 +156,7 @@ def test_validate_on_the_twin_blocks_drift_and_checks_a_responsive_policy(lime, 
     assert 0.2 < float(np.mean(bg.eclipse)) < 0.5  # a 500 km orbit spends ~35 % in shadow
     drift = validate_policy(mission, vp.constant_policy(0), tmp_path / "drift", backgrounds=bg)
     assert not drift["gate"]["passed"]
-    surv = drift["survival"]["native"]["policies"]
+    surv = drift["survival"]["native_fast"]["policies"]
     assert surv["agent"]["failures"] == {"battery_depleted": 4}
     assert surv["agent"] == surv["always_drift"]  # the same seeded episodes
     good = validate_policy(mission, vp.good_policy(mission.observation_spec),
@@ -166,8 +166,8 @@ def test_validate_on_the_twin_blocks_drift_and_checks_a_responsive_policy(lime, 
     # rule-based baseline, which reads the true state; the gate reports that as it should.)
     checks = {k: v for k, v in good["gate"]["checks"].items() if not k.startswith("survival")}
     assert checks and all(checks.values()), good["gate"]["reasons"]
-    rule = good["survival"]["native"]["policies"]["rule_based"]
+    rule = good["survival"]["native_fast"]["policies"]["rule_based"]
     assert rule["survival_rate"] == 1.0
-    assert good["gate"]["checks"]["survival:native"] == (
-        good["survival"]["native"]["policies"]["agent"]["survival_rate"] >= 1.0
+    assert good["gate"]["checks"]["survival:native_fast"] == (
+        good["survival"]["native_fast"]["policies"]["agent"]["survival_rate"] >= 1.0
     )

@@ -35,7 +35,7 @@ def test_the_gate_lets_the_trained_lime_agent_through(mission, tmp_path):
     assert out["gate"]["passed"], out["gate"]["reasons"]
     assert all(c["passed"] for c in out["sanity_cases"])
     assert all(m["passed"] for m in out["monotone"])
-    surv = out["survival"]["native"]["policies"]
+    surv = out["survival"]["native_fast"]["policies"]
     assert surv["agent"]["survival_rate"] >= surv["rule_based"]["survival_rate"]
     assert max(surv[f"always_{a}"]["survival_rate"] for a in ("drift", "charge", "desaturate")) < 0.5
 
@@ -44,4 +44,4 @@ def test_the_gate_blocks_always_drift_on_the_same_settings(mission, tmp_path):
     out = validate_policy(mission, vp.constant_policy(0), tmp_path, policy_label="always drift")
     assert not out["gate"]["passed"]
     assert not out["gate"]["checks"]["sanity:battery_low_sunlit_charge"]
-    assert not out["gate"]["checks"]["survival:native"]
+    assert not out["gate"]["checks"]["survival:native_fast"]
