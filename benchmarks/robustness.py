@@ -11,7 +11,8 @@ flight prints its wall time, simulated copy-seconds per wall second, then the ta
 ``report.md`` draws it. Defaults: lime's agent in ``tests/data/lime_agent``, six months on
 native fast and native high, one day on Basilisk (its speed: about 5,000 simulated s per wall s
 for ten copies on this machine). ``pipeline validate MISSION --robustness`` runs the same
-flights inside the whole validate stage.
+flights inside the whole validate stage. The agent flies as its numpy actor
+(:meth:`pipeline.training.trained.TrainedPolicy.numpy_mlp`, the flight bundle's arithmetic).
 """
 
 from __future__ import annotations
@@ -78,10 +79,11 @@ def main() -> None:
 
     mission = load_mission(args.mission, args.overrides)
     policy = load_trained(args.policy)
+    # Shortest first, so a cut-short run still prints whole flights.
     plan = {
-        "native_fast": (args.fast_episodes, args.fast_days),
-        "native_high": (args.high_episodes, args.high_days),
         "basilisk": (args.basilisk_episodes, args.basilisk_days),
+        "native_high": (args.high_episodes, args.high_days),
+        "native_fast": (args.fast_episodes, args.fast_days),
         RANDOMISED: (args.fast_episodes, args.fast_days),
     }
     settings = mission.validate_settings.model_copy(update={
@@ -89,14 +91,16 @@ def main() -> None:
             k: EngineSurvival(episodes=e, duration=f"{d} day") for k, (e, d) in plan.items()
         },
     })
-    print(f"agent {policy.path} on {mission.name}", flush=True)
+    # The numpy actor (what the flight bundle flies): torch's threads crawl on a shared machine.
+    probs = policy.numpy_mlp().probs
+    print(f"agent {policy.path} on {mission.name} (numpy actor)", flush=True)
     out = {"survival": {}}
     for flight, (episodes, days) in plan.items():
         if flight in args.skip:
             continue
         print(f"{flight}: {episodes} episodes x {days:g} days x 5 policies", flush=True)
         t0 = time.perf_counter()
-        res = survival_comparison(mission, policy.probs, settings, flight, _Ticker())
+        res = survival_comparison(mission, probs, settings, flight, _Ticker())
         dt = time.perf_counter() - t0
         out["survival"][flight] = res
         if "skipped" in res:
@@ -108,9 +112,7 @@ def main() -> None:
         for name, p in res["policies"].items():
             print(f"  {name}: survival {p['survival_rate']:.2f}, failures {p['failures']}",
                   flush=True)
-    rob = report.robustness(out)
-    print()
-    print("\n".join(report.robustness_markdown(rob)))
+        print("\n".join(report.robustness_markdown(report.robustness(out))), flush=True)
 
 
 if __name__ == "__main__":

@@ -101,7 +101,8 @@ def map_onto(
         if comp.feature not in FEATURES:
             problems.append(f"observation feature {comp.feature!r} is not one the twin emits")
         elif not any(f.name == comp.feature for f in features):
-            features.append(FeatureConfig(name=comp.feature, scale=comp.scale))
+            # The scale is already SI (from a validated spec): no unit to parse.
+            features.append(FeatureConfig.model_construct(name=comp.feature, scale=comp.scale))
     if problems:
         raise StageError(f"{where}: does not map: " + "; ".join(problems))
     mission = target.model_copy(update={"observation": Observation(features=tuple(features))})

@@ -62,7 +62,7 @@ def test_fly_counts_action_shares_of_live_decisions(lime):
     n = len(lime.action_spec.names)
     actors = {"charge": sv.constant_actor(1), **sv.baseline_actors(lime)}
     res = sv.fly(lime, actors, 2, 6 * HOUR, seed=3)
-    for name, p in res["policies"].items():
+    for p in res["policies"].values():
         assert len(p["action_shares"]) == n
         assert sum(p["action_shares"].values()) == pytest.approx(1.0)
     assert res["policies"]["charge"]["action_shares"]["charge"] == 1.0
