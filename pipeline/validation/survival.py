@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from pipeline.validation.sampling import ProbsFn
+from schemas.uncertainty import nominal
 from schemas.validate_settings import ENGINE_TWIN
 
 if TYPE_CHECKING:
@@ -150,19 +151,9 @@ def fly(
     return {"episodes": episodes, "duration_s": duration_s, "seeds": seeds, "policies": policies}
 
 
-def nominal(mission: MissionConfig) -> MissionConfig:
-    """The mission without its ``uncertainty:`` draws (the nominal physics)."""
-    unc = getattr(mission, "uncertainty", None)
-    if unc is None or unc.empty:
-        return mission
-    from schemas.uncertainty import nominal as without_uncertainty
-
-    return without_uncertainty(mission)
-
-
 def has_uncertainty(mission: MissionConfig) -> bool:
-    unc = getattr(mission, "uncertainty", None)
-    return unc is not None and not unc.empty
+    """Whether the mission's ``uncertainty:`` section draws anything."""
+    return not mission.uncertainty.empty
 
 
 def flight_mission(mission: MissionConfig, flight: str) -> MissionConfig:

@@ -171,3 +171,21 @@ def test_survival_on_basilisk_pairs_with_native(lime):
                                     "always_desaturate", "rule_based"}
     assert res["policies"]["agent"]["action_shares"]["drift"] == 1.0
     assert np.isfinite(res["policies"]["rule_based"]["mean_time_alive_s"])
+
+
+def test_engines_fly_the_nominal_craft_and_the_randomised_twin_draws(lime_path):
+    # Capacity fade to a third: the randomised twin's drifting copies die sooner.
+    faded = load_mission(lime_path, ["uncertainty.battery_capacity={uniform:{low:0.3,high:0.35}}"])
+    assert sv.has_uncertainty(faded) and not sv.has_uncertainty(sv.flight_mission(faded,
+                                                                                  "native_fast"))
+    settings = faded.validate_settings.model_copy(update={
+        "survival_episodes": 2, "survival_duration": 6 * HOUR})
+    drift = vp.constant_policy(0)
+    nominal = sv.survival_comparison(faded, drift, settings, "native_fast")
+    randomised = sv.survival_comparison(faded, drift, settings, sv.RANDOMISED)
+    assert randomised["engine"] == {"engine": "native", "fidelity": "fast", "uncertainty": True}
+    alive_nominal = nominal["policies"]["agent"]["time_alive_s"]
+    alive_randomised = randomised["policies"]["agent"]["time_alive_s"]
+    assert all(r < n for r, n in zip(alive_randomised, alive_nominal, strict=True))
+    again = sv.survival_comparison(faded, drift, settings, sv.RANDOMISED)
+    assert again["policies"] == randomised["policies"]  # the draws come from the seeds
