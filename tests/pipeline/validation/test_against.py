@@ -112,3 +112,26 @@ def test_cli_refuses_an_agent_that_does_not_map(tmp_path):
                                       "--agent", str(AGENT), "--out", str(tmp_path)])
     assert result.exit_code == 2, result.output
     assert "does not map" in result.output and "wheel_speed_fraction[3]" in result.output
+
+
+def test_the_mapped_agent_runs_the_whole_validate_stage(agent, twou, tmp_path):
+    from pipeline.stages.validate import validate_policy
+    from schemas.validate_settings import Grid, GridAxis
+    from tests.pipeline import validate_policies as vp
+
+    mapped = map_onto(twou, agent, trained_on="lime")
+    small = Grid(x=GridAxis(feature="wheel_saturation", points=5),
+                 y=GridAxis(feature="battery_charge", points=5))
+    settings = mapped.mission.validate_settings.model_copy(update={
+        "grids": (small,), "backgrounds_per_cell": 4, "survival_episodes": 2,
+        "survival_duration": 7200.0})
+    mission = mapped.mission.model_copy(update={"validate_": settings})
+    out = validate_policy(mission, mapped.policy, tmp_path, policy_label=str(AGENT),
+                          against=mapped.info,
+                          backgrounds=vp.synthetic_backgrounds(mission.observation_spec))
+    assert out["mission"] == "twou" and out["against"]["trained_on"] == "lime"
+    surv = out["survival"]["native_fast"]["policies"]
+    assert set(surv) == {"agent", "always_drift", "always_charge", "always_desaturate",
+                         "rule_based"}
+    assert "An agent trained on mission `lime` flown on `twou`'s twin" in (
+        tmp_path / "report.md").read_text()
