@@ -164,14 +164,15 @@ def robustness_markdown(rob: dict[str, Any]) -> list[str]:
         return []
     lines = ["## Robustness: every engine, and the randomised twin", ""]
     lines += _table(
-        ["flight", "episodes x days", "policy", "survival", "failures by cause",
-         "action shares (decisions alive)", "gated"],
+        ["flight", "episodes x days", "policy", "survival", "mean days alive",
+         "failures by cause", "action shares (decisions alive)", "gated"],
         [
             [
                 f"`{r['flight']}`" if j == 0 else "",
                 f"{r['episodes']} x {r['duration_s'] / 86400.0:.1f}" if j == 0 else "",
                 name,
                 _pct(p["survival_rate"]),
+                f"{p['mean_time_alive_s'] / 86400.0:.1f}",
                 _failures(p["failures"]),
                 _shares(p["action_shares"]),
                 ("yes" if r["gated"] else "no (reported)") if name == "agent" else "",

@@ -116,7 +116,7 @@ def test_robustness_table_rows_and_markdown():
     assert rob["rows"][1]["fidelity"] == "high"
     assert rob["skipped"] == {"randomised": "no uncertainty"}
     md = "\n".join(rep.robustness_markdown(rob))
-    assert "| `native_high` | 2 x 1.0 | agent | 50 % | wheel_speed_limit 1 | drift 0.25 / " \
+    assert "| `native_high` | 2 x 1.0 | agent | 50 % | 0.0 | wheel_speed_limit 1 | drift 0.25 / " \
            "charge 0.75 | no (reported) |" in md
     assert "- `randomised`: skipped (no uncertainty)" in md
 
