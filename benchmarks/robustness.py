@@ -9,9 +9,10 @@ The survival flights of the validate stage (:func:`pipeline.validation.survival.
 survival_comparison`, the same seeds on every flight), without its input-space checks; each
 flight prints its wall time, simulated copy-seconds per wall second, then the table as
 ``report.md`` draws it. Defaults: lime's agent in ``tests/data/lime_agent``, six months on
-native fast and native high, one day on Basilisk (its speed: about 5,000 simulated s per wall s
-for ten copies on this machine). ``pipeline validate MISSION --robustness`` runs the same
-flights inside the whole validate stage. The agent flies as its numpy actor
+native fast and native high, one day on Basilisk (its speed; figures in docs/validation.md). A
+flight stops when every copy has failed, so a flight where all fail early costs little.
+``pipeline validate MISSION --robustness`` runs the same flights inside the whole validate
+stage. The agent flies as its numpy actor
 (:meth:`pipeline.training.trained.TrainedPolicy.numpy_mlp`, the flight bundle's arithmetic).
 """
 

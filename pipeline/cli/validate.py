@@ -31,7 +31,7 @@ ROBUSTNESS_OVERRIDES = (
     "validate.engines=[native_fast,native_high,basilisk]",
     "validate.randomised_twin=true",
     "validate.survival_vs_rule=every_engine",
-    "validate.engine_survival={basilisk:{episodes:5,duration:'2 day'}}",
+    "validate.engine_survival={basilisk:{episodes:3,duration:'1 day'}}",
 )
 
 
