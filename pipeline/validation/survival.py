@@ -92,7 +92,8 @@ def fly(
 
     Returns:
         ``{"episodes", "duration_s", "seeds", "policies": {name: {"survival_rate",
-        "mean_time_alive_s", "failures": {kind: count}, "time_alive_s": [per episode]}}}``.
+        "mean_time_alive_s", "failures": {kind: count}, "action_shares": {action: share of
+        live decisions}, "time_alive_s": [per episode]}}}``.
     """
     from twin.core import TwinCore
     from twin.state import FAILURES
