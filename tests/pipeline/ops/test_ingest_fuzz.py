@@ -167,10 +167,14 @@ def test_damaged_packets_of_a_real_outbox_never_crash_and_every_row_is_counted(
     rng = random.Random(seed)
     pkts = [(p.name, bytearray(p.read_bytes())) for p in sorted(flown.outbox.glob("*.pkt"))]
     for _ in range(flips):  # flipped bits, truncations, dropped packets
+        if not pkts:
+            break
         j = rng.randrange(len(pkts))
         name, raw = pkts[j]
         what = rng.random()
-        if what < 0.6:
+        if not raw:  # truncated to nothing earlier: only dropping it is left
+            pkts.pop(j)
+        elif what < 0.6:
             raw[rng.randrange(len(raw))] ^= 1 << rng.randrange(8)
         elif what < 0.8:
             del raw[rng.randrange(len(raw)):]
