@@ -69,6 +69,28 @@ class PayloadMargin(Frozen):
     in_eclipse: Literal["reserve", "never", "always"] = "reserve"
 
 
+class Requires(Frozen):
+    """Preconditions of an action, read from the observation (so the onboard runtime applies
+    the same mask): while one fails, the action is masked. ``maskable_ppo`` never samples a
+    masked action in training; every algorithm's bundle (and the validate stage) gives it
+    probability 0.
+
+    Attributes:
+        min_battery: Only with ``battery_charge_fraction`` at least this.
+        max_wheels: Only with every ``|wheel_speed_fraction|`` at most this.
+        sunlit: Only in sunlight (the ``eclipse`` feature below 0.5, or without it a
+            ``sun_B`` of length above 0.5: the sun sensor reads zero in umbra).
+    """
+
+    min_battery: float | None = Field(default=None, ge=0, le=1)
+    max_wheels: float | None = Field(default=None, gt=0, le=1.5)
+    sunlit: bool = False
+
+    @property
+    def empty(self) -> bool:
+        return self.min_battery is None and self.max_wheels is None and not self.sunlit
+
+
 class ActionConfig(Frozen):
     """A macro action the agent may choose.
 
@@ -83,6 +105,8 @@ class ActionConfig(Frozen):
         slew_rate: [rad/s] Slew rate limit (default: ``control.max_slew_rate``).
         margin: Payload actions only: when the rule-based policy may run it (defaults of
             :class:`PayloadMargin`).
+        requires: Preconditions on the observation; the action is masked while one fails
+            (see :class:`Requires`).
     """
 
     name: str = Field(pattern=r"^[a-z][a-z0-9_]*$")
@@ -94,6 +118,7 @@ class ActionConfig(Frozen):
     panel: str | None = None
     slew_rate: Q("angular_velocity", positive=True) | None = None  # type: ignore[valid-type]
     margin: PayloadMargin | None = None
+    requires: Requires | None = None
 
     @model_validator(mode="after")
     def _margin_for_payloads(self) -> ActionConfig:
@@ -117,3 +142,22 @@ class ActionConfig(Frozen):
             instructions=self.instructions or DEFAULT_INSTRUCTIONS[self.kind],
             authority=self.authority,
         )
+
+
+def mask_problems(actions: tuple[ActionConfig, ...], features: set[str]):
+    """``(path, message)`` for preconditions the observation cannot evaluate, and for a set of
+    actions that could all be masked at once (one action must stay free of ``requires``)."""
+    needs = {"min_battery": "battery_charge_fraction", "max_wheels": "wheel_speed_fraction"}
+    for i, action in enumerate(actions):
+        if action.requires is None:
+            continue
+        for field, feature in needs.items():
+            if getattr(action.requires, field) is not None and feature not in features:
+                yield (f"actions[{i}].requires.{field}",
+                       f"needs the observation feature {feature}; add it to observation.features")
+        if action.requires.sunlit and not {"eclipse", "sun_B"} & features:
+            yield (f"actions[{i}].requires.sunlit",
+                   "needs the observation feature eclipse or sun_B; add one to "
+                   "observation.features")
+    if all(a.requires is not None and not a.requires.empty for a in actions):
+        yield "actions", "every action has requires: leave one free so an action is always allowed"

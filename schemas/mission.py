@@ -15,7 +15,7 @@ import numpy as np
 from pydantic import Field, model_validator
 from pydantic_core import PydanticCustomError
 
-from schemas.actions import ActionConfig
+from schemas.actions import ActionConfig, mask_problems
 from schemas.conversions import Telemetry
 from schemas.episode import Episode, Reward
 from schemas.features import FEATURES, UNITS_SI_LABEL, Observation
@@ -118,6 +118,7 @@ class MissionConfig(Frozen):
         for name in self.trust.actions:
             if name not in action_names:
                 yield f"trust.actions.{name}", f"no action {name!r}; have {sorted(action_names)}"
+        yield from mask_problems(self.actions, {f.name for f in self.observation.features})
         yield from self._telemetry_problems()
 
     def _telemetry_problems(self):

@@ -1,4 +1,4 @@
-"""The ``train:`` section: PPO, where training episodes start, and the warm start before PPO."""
+"""The ``train:`` section: the algorithm, where training episodes start, the warm start."""
 
 from __future__ import annotations
 
@@ -87,10 +87,53 @@ class WarmStart(Frozen):
         return value
 
 
-class TrainSettings(Frozen):
-    """PPO training (stable-baselines3).
+Algorithm = Literal["ppo", "a2c", "dqn", "maskable_ppo", "recurrent_ppo", "rule_based"]
+"""The learners ``train.algorithm`` names (see ``pipeline.training.algorithms``)."""
+
+#: Algorithms named in :data:`Algorithm` whose learner is not built yet.
+NOT_BUILT: dict[str, str] = {
+    "recurrent_ppo": "recurrent_ppo (an LSTM policy, its state carried onboard) is not built yet; "
+    "hint: use ppo, a2c, dqn, maskable_ppo or rule_based",
+}
+
+
+class DqnSettings(Frozen):
+    """DQN only (``train.algorithm: dqn``); the shared fields (learning rate, gamma, network,
+    batch size) come from :class:`TrainSettings`.
+
+    A DQN policy has Q values, not probabilities. The validate stage, its plots and the onboard
+    runtime read ``softmax(Q / temperature)`` as its action probabilities; the greedy action
+    (what flies) is their argmax, whatever the temperature.
 
     Attributes:
+        buffer_size: Replay buffer size in transitions.
+        learning_starts: Transitions collected before the first gradient step.
+        gradient_steps: Gradient steps per collection of ``n_envs * n_steps`` transitions (the
+            collection is the unit of the checkpoint cadence, as a PPO update is).
+        target_update_interval: Environment steps between target network updates.
+        exploration_fraction: Share of ``timesteps`` over which epsilon falls to its final value.
+        exploration_final_eps: Final epsilon of the epsilon-greedy collection.
+        temperature: The softmax temperature of the Q values that gives the probabilities, in
+            the learner's (scaled) reward units.
+    """
+
+    buffer_size: int = Field(default=200_000, gt=0)
+    learning_starts: int = Field(default=5_000, ge=0)
+    gradient_steps: int = Field(default=64, gt=0)
+    target_update_interval: int = Field(default=10_000, gt=0)
+    exploration_fraction: float = Field(default=0.3, gt=0, le=1)
+    exploration_final_eps: float = Field(default=0.02, ge=0, le=1)
+    temperature: float = Field(default=1.0, gt=0)
+
+
+class TrainSettings(Frozen):
+    """Training (stable-baselines3 and sb3-contrib), or the mission's rule.
+
+    Attributes:
+        algorithm: ``ppo`` (default), ``a2c``, ``dqn``, ``maskable_ppo`` (PPO that never
+            samples an action whose ``requires`` precondition fails), or ``rule_based``
+            (no training: the mission's rule-based policy with ``warm_start.thresholds``
+            flies through the same bundle). ``recurrent_ppo`` is refused until it is built.
         timesteps: Total environment steps per seed.
         n_envs: Batched environments in the vector env.
         n_steps: Steps per environment per update.
@@ -120,10 +163,12 @@ class TrainSettings(Frozen):
         reward_scale: PPO learns from rewards times this (default: the steps of one training
             episode, so the duration-normalised survival term is worth 1 per step; the value
             net learns poorly from the raw ~1e-4 per-step rewards). Reported returns are raw.
+        dqn: DQN's own settings (see :class:`DqnSettings`).
         torch_threads: Torch intra-op threads.
         tensorboard: Also write a TensorBoard log directory.
     """
 
+    algorithm: Algorithm = "ppo"
     timesteps: int = Field(default=2_000_000, gt=0)
     n_envs: int = Field(default=64, gt=0)
     n_steps: int = Field(default=256, gt=0)
@@ -145,5 +190,13 @@ class TrainSettings(Frozen):
     eval_episodes: int = Field(default=20, gt=0)
     eval_duration: Q("time", positive=True) | None = None  # type: ignore[valid-type]
     reward_scale: float | None = Field(default=None, gt=0)
+    dqn: DqnSettings = DqnSettings()
     torch_threads: int = Field(default=1, gt=0)
     tensorboard: bool = False
+
+    @field_validator("algorithm")
+    @classmethod
+    def _built(cls, value: str) -> str:
+        if value in NOT_BUILT:
+            raise ValueError(NOT_BUILT[value])
+        return value

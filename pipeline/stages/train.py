@@ -45,6 +45,7 @@ from typing import Any
 
 from pipeline.rundir import write_json_atomic
 from pipeline.stages.base import StageContext
+from pipeline.training.algorithms import algorithm
 from pipeline.training.checkpoints import (
     EVAL_FIELDS,
     METRIC_FIELDS,
@@ -94,6 +95,9 @@ class TrainStage:
                     "train.tensorboard: true needs the tensorboard package; hint: "
                     "`pip install tensorboard`, or set train.tensorboard=false"
                 ) from exc
+        algo = algorithm(settings.algorithm)
+        if not algo.learns:
+            raise StageError(f"train.algorithm {algo.name}: its train stage is not built yet")
         out = ctx.out_dir
         per_seed = []
         for seed in settings.seeds:
@@ -102,7 +106,7 @@ class TrainStage:
 
     def _train_seed(self, ctx: StageContext, seed: int) -> dict[str, Any]:
         from pipeline.training.callback import TrainingCallback
-        from pipeline.training.ppo import learner_env, new_model, resumed_model
+        from pipeline.training.learner import learner_env, new_model, resumed_model
 
         mission = ctx.mission
         t = mission.train
@@ -123,7 +127,7 @@ class TrainStage:
             tb = str(ctx.out_dir / "tensorboard") if t.tensorboard else None
             if found:
                 timesteps, zip_path = found[-1]
-                model = resumed_model(zip_path, vec, seed, timesteps, tb)
+                model = resumed_model(t, zip_path, vec, seed, timesteps, tb)
                 metrics = [r for r in read_csv(seed_dir / "metrics.csv")
                            if int(r["timesteps"]) <= timesteps]
                 ctx.progress.log(
@@ -138,7 +142,7 @@ class TrainStage:
                 mission, seed, seed_dir, every_updates, metrics, evals, self.env_factory,
                 ctx.progress,
             )
-            if t.warm_start is not None:
+            if t.warm_start is not None and algorithm(t.algorithm).has_actor:
                 callback.frozen_until = t.warm_start.critic_updates * per_update
                 if not checkpoints(seed_dir):
                     from pipeline.training.warm_start import warm_start

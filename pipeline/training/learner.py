@@ -1,0 +1,59 @@
+"""The learner's wiring: its vector env (raw returns monitored, rewards scaled, action masks),
+a new model and a resumed one of ``train.algorithm`` (see :mod:`pipeline.training.algorithms`).
+
+Imports SB3 at module level: the train stage imports this module only when it runs.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
+
+from pipeline.training.algorithms import algorithm
+from pipeline.training.evaluation import EnvFactory
+from schemas.mission import MissionConfig
+from schemas.train_settings import TrainSettings
+
+
+class ScaleReward(VecEnvWrapper):
+    """Multiplies rewards for the learner; VecMonitor inside keeps raw returns."""
+
+    def __init__(self, venv: VecEnv, scale: float):
+        super().__init__(venv)
+        self.scale = scale
+
+    def reset(self):
+        return self.venv.reset()
+
+    def step_wait(self):
+        obs, reward, done, infos = self.venv.step_wait()
+        return obs, reward * self.scale, done, infos
+
+
+def learner_env(
+    env_factory: EnvFactory, mission: MissionConfig, n: int, seed: int, duration_s: float
+) -> ScaleReward:
+    """The learner's vector env: monitored (raw returns), rewards scaled by ``train.reward_scale``
+    (default: the number of decisions in an episode of ``duration_s``)."""
+    vec = VecMonitor(env_factory(mission, n, seed, duration_s))
+    scale = mission.train.reward_scale
+    if scale is None:
+        scale = duration_s / mission.episode.decision_interval
+    return ScaleReward(vec, float(scale))
+
+
+def new_model(settings: TrainSettings, vec: VecEnv, seed: int, tensorboard: str | None) -> Any:
+    """A fresh learner of ``train.algorithm`` with the mission's hyperparameters."""
+    return algorithm(settings.algorithm).new(settings, vec, seed, tensorboard)
+
+
+def resumed_model(
+    settings: TrainSettings, zip_path: Path, vec: VecEnv, seed: int, timesteps: int,
+    tensorboard: str | None,
+) -> Any:
+    """A learner loaded from a checkpoint, its random streams reseeded from where it stopped."""
+    model = algorithm(settings.algorithm).load(zip_path, vec, tensorboard)
+    model.set_random_seed(seed + timesteps)
+    return model
