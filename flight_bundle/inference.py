@@ -1,8 +1,14 @@
-"""Numpy inference of the exported policy: dense layers, activations, softmax.
+"""Numpy inference of the exported policy: dense layers, activations, softmax; or the rule.
 
 The arrays come from ``policy.npz`` and the layer order from ``policy.json``
 (:class:`schemas.bundle.PolicyMeta`). Inference runs in float64 so that the result agrees with
 the float32 training network to well within 1e-5.
+
+By kind: ``actor`` probabilities are the softmax of the logits, ``q_values`` the softmax of
+``Q / temperature``, ``rule`` a one-hot of :mod:`flight_bundle.rule`'s choice. Then every
+kind applies the action masks: a masked action gets probability 0 and the rest are
+renormalised (should the policy give all its weight to masked actions, the allowed ones share
+it equally), so a masked action is never the most probable.
 """
 
 from __future__ import annotations
@@ -11,7 +17,8 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from schemas.bundle import PolicyMeta
+from flight_bundle.rule import RulePolicy
+from schemas.bundle import Masker, PolicyMeta
 from schemas.errors import BundleError
 
 _ACTIVATIONS = {
@@ -33,6 +40,8 @@ def check_shapes(meta: PolicyMeta, shapes: Mapping[str, tuple[int, ...]],
     """
     width = len(meta.observation_names)
     used: set[str] = set()
+    if meta.kind == "rule":
+        width = len(meta.action_names)
     for i, layer in enumerate(meta.layers):
         for key, what in ((layer.weight, "weight"), (layer.bias, "bias")):
             if key not in shapes:
@@ -71,20 +80,28 @@ def check_shapes(meta: PolicyMeta, shapes: Mapping[str, tuple[int, ...]],
 
 
 class NumpyPolicy:
-    """An MLP policy over a discrete action set, evaluated with numpy alone.
+    """A policy over a discrete action set (an MLP of either kind, or the rule), numpy alone.
 
     Args:
-        meta: Layer order, activations, names and optional observation normalisation.
-        arrays: The weights and biases named by ``meta``.
+        meta: Kind, layer order, activations, names, masks and optional normalisation.
+        arrays: The weights and biases named by ``meta`` (none for a rule).
 
     Raises:
-        BundleError: an array is missing, unused, non-finite, or the shapes do not chain.
+        BundleError: an array is missing, unused, non-finite, or the shapes do not chain; a
+            mask or the rule reads an observation component the bundle does not have.
     """
 
     def __init__(self, meta: PolicyMeta, arrays: Mapping[str, np.ndarray]):
         self.meta = meta
         self.action_names = meta.action_names
         self.observation_names = meta.observation_names
+        try:
+            self.masker = Masker(meta.masks, meta.observation_names, meta.action_names)
+            self.rule = (RulePolicy(meta.rule, meta.observation_names, len(meta.action_names))
+                         if meta.rule is not None else None)
+        except ValueError as exc:
+            raise BundleError(f"policy.json: {exc}") from exc
+        self._scale = 1.0 / meta.temperature if meta.kind == "q_values" else 1.0
         check_shapes(meta, {k: np.shape(v) for k, v in arrays.items()}, exact=False)
         self._layers: list[tuple[np.ndarray, np.ndarray, object]] = [
             (self._array(arrays, layer.weight, f"layers[{i}].weight"),
@@ -132,13 +149,35 @@ class NumpyPolicy:
             x = act(x @ W.T + b)  # type: ignore[operator]
         return x
 
-    def probs(self, obs: np.ndarray) -> np.ndarray:
-        """Action probabilities (softmax of the logits), same leading shape as ``obs``."""
-        z = self.logits(obs)
+    def unmasked_probs(self, obs: np.ndarray) -> np.ndarray:
+        """Action probabilities before the masks, same leading shape as ``obs``."""
+        if self.rule is not None:
+            return self.rule.probs(obs)
+        z = self.logits(obs) * self._scale
         z = z - z.max(axis=-1, keepdims=True)
         e = np.exp(z)
         return e / e.sum(axis=-1, keepdims=True)
 
+    def _masked(self, p: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        if not self.masker:
+            return p
+        allowed = self.masker.allowed(obs)
+        p = np.where(allowed, p, 0.0)
+        total = p.sum(axis=-1, keepdims=True)
+        even = allowed / allowed.sum(axis=-1, keepdims=True)
+        return np.where(total > 0, p / np.where(total > 0, total, 1.0), even)
+
+    def probs(self, obs: np.ndarray) -> np.ndarray:
+        """Action probabilities, masked actions at 0; same leading shape as ``obs``."""
+        return self._masked(self.unmasked_probs(obs), obs)
+
+    def masked(self, obs: np.ndarray) -> tuple[str, ...]:
+        """Names of the actions the masks exclude for one observation ``(n,)``."""
+        if not self.masker:
+            return ()
+        allowed = self.masker.allowed(obs)
+        return tuple(n for n, ok in zip(self.action_names, allowed, strict=True) if not ok)
+
     def act(self, obs: np.ndarray) -> int:
-        """The most probable action's index for one observation."""
-        return int(np.argmax(self.logits(obs)))
+        """The most probable allowed action's index for one observation."""
+        return int(np.argmax(self.probs(obs)))

@@ -92,6 +92,7 @@ class Recommender:
 
     def recommend(self, cycle: int, time_s: float, translation: Translation) -> Recommendation:
         probs = self.policy.probs(translation.observation)
+        masked = self.policy.masked(translation.observation)
         index = int(np.argmax(probs))
         action = self.policy.action_names[index]
         level = self.authority.of(action)
@@ -107,7 +108,8 @@ class Recommender:
                 n: float(v) for n, v in zip(self.names, translation.observation, strict=True)
             },
             "telemetry": dict(translation.telemetry),
-            "problems": list(translation.notes),  # a recommendation's notes (an uptime reset)
+            # A recommendation's notes (an uptime reset), and the actions masks excluded.
+            "problems": [*translation.notes, *(["masked: " + ", ".join(masked)] if masked else [])],
         }
         command: EventRecord | None = None
         if level == "autonomous":

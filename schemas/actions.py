@@ -11,8 +11,9 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
+from schemas.bundle import ActionMask, Condition
 from schemas.quantity import Q
-from schemas.specs import ActionSpecItem, Authority, Frozen
+from schemas.specs import ActionSpecItem, Authority, Frozen, ObservationSpec
 
 ActionKind = Literal["drift", "charge", "desaturate", "payload"]
 Pointing = Literal["sun", "nadir", "inertial"]
@@ -161,3 +162,44 @@ def mask_problems(actions: tuple[ActionConfig, ...], features: set[str]):
                    "observation.features")
     if all(a.requires is not None and not a.requires.empty for a in actions):
         yield "actions", "every action has requires: leave one free so an action is always allowed"
+
+
+def sunlit_condition(obs_spec: ObservationSpec) -> Condition:
+    """"Sunlit" on the observation: ``eclipse`` below 0.5, or a sun sensor ``sun_B`` of length
+    above 0.5 (it reads zero in umbra)."""
+    features = {c.feature for c in obs_spec.components}
+    if "eclipse" in features:
+        i = obs_spec.index("eclipse")
+        return Condition(components=("eclipse",), high=0.5 / obs_spec.components[i].scale)
+    if "sun_B" in features:
+        comps = [c for c in obs_spec.components if c.feature == "sun_B"]
+        return Condition(components=tuple(c.name for c in comps), measure="norm",
+                         low=0.5 / comps[0].scale)
+    raise ValueError("sunlit needs the observation feature eclipse or sun_B")
+
+
+def action_masks(actions: tuple[ActionConfig, ...], obs_spec: ObservationSpec) -> tuple[ActionMask, ...]:
+    """The ``requires`` of ``actions`` as :class:`~schemas.bundle.ActionMask` rows on the
+    normalised observation ``obs_spec`` describes (bounds divided by each component's scale)."""
+    out = []
+    for action in actions:
+        r = action.requires
+        if r is None or r.empty:
+            continue
+        conds, said = [], []
+        if r.min_battery is not None:
+            i = obs_spec.index("battery_charge_fraction")
+            conds.append(Condition(components=("battery_charge_fraction",),
+                                   low=r.min_battery / obs_spec.components[i].scale))
+            said.append(f"battery >= {r.min_battery:g}")
+        if r.max_wheels is not None:
+            comps = [c for c in obs_spec.components if c.feature == "wheel_speed_fraction"]
+            conds.append(Condition(components=tuple(c.name for c in comps), measure="max_abs",
+                                   high=r.max_wheels / comps[0].scale))
+            said.append(f"every wheel <= {r.max_wheels:g} of its limit")
+        if r.sunlit:
+            conds.append(sunlit_condition(obs_spec))
+            said.append("sunlit")
+        out.append(ActionMask(action=action.name, conditions=tuple(conds),
+                              requires=", ".join(said)))
+    return tuple(out)

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import Field, field_validator
+import numpy as np
+from pydantic import Field, field_validator, model_validator
 
 from schemas.specs import Authority, Frozen
 
@@ -54,10 +55,162 @@ class LayerMeta(Frozen):
     activation: Activation
 
 
-class PolicyMeta(Frozen):
-    """How to run the exported arrays: layers in order, then a softmax over the actions.
+PolicyKind = Literal["actor", "q_values", "rule"]
+
+
+class Condition(Frozen):
+    """One precondition on the normalised observation (bounds already divided by the scale).
 
     Attributes:
+        components: Observation component names it reads.
+        measure: ``value`` (the one component), ``max_abs`` (the largest ``|component|``) or
+            ``norm`` (the Euclidean length of the components).
+        low: The measure must be at least this (or None).
+        high: The measure must be at most this (or None).
+    """
+
+    components: tuple[str, ...] = Field(min_length=1)
+    measure: Literal["value", "max_abs", "norm"] = "value"
+    low: float | None = None
+    high: float | None = None
+
+
+class ActionMask(Frozen):
+    """An action allowed only while all its conditions hold (the mission's ``requires``).
+
+    Attributes:
+        action: The action's name.
+        conditions: All must hold.
+        requires: The precondition as the mission file says it (for events and operators).
+    """
+
+    action: str
+    conditions: tuple[Condition, ...] = Field(min_length=1)
+    requires: str = ""
+
+
+class Masker:
+    """Evaluates :class:`ActionMask` rows on normalised observations (numpy only).
+
+    Args:
+        masks: The masks.
+        observation_names: The observation vector's component names, in order.
+        action_names: The actions, in order.
+    """
+
+    def __init__(self, masks: tuple[ActionMask, ...], observation_names: tuple[str, ...],
+                 action_names: tuple[str, ...]):
+        self.masks = masks
+        self.n_actions = len(action_names)
+        self._rows = []
+        for m in masks:
+            if m.action not in action_names:
+                raise ValueError(f"masks: no action {m.action!r}; have {list(action_names)}")
+            conds = []
+            for c in m.conditions:
+                missing = [n for n in c.components if n not in observation_names]
+                if missing:
+                    raise ValueError(f"masks[{m.action}]: no observation component(s) {missing}")
+                idx = np.array([observation_names.index(n) for n in c.components])
+                conds.append((idx, c.measure, c.low, c.high))
+            self._rows.append((action_names.index(m.action), conds))
+
+    def __bool__(self) -> bool:
+        return bool(self._rows)
+
+    def allowed(self, obs: np.ndarray) -> np.ndarray:
+        """Boolean ``[..., n_actions]``: True where the action may be chosen."""
+        x = np.asarray(obs, dtype=np.float64)
+        out = np.ones((*x.shape[:-1], self.n_actions), dtype=bool)
+        for a, conds in self._rows:
+            ok = np.ones(x.shape[:-1], dtype=bool)
+            for idx, measure, low, high in conds:
+                v = x[..., idx]
+                if measure == "value":
+                    v = v[..., 0]
+                elif measure == "max_abs":
+                    v = np.abs(v).max(axis=-1)
+                else:
+                    v = np.sqrt(np.sum(v * v, axis=-1))
+                if low is not None:
+                    ok &= v >= low
+                if high is not None:
+                    ok &= v <= high
+            out[..., a] = ok
+        return out
+
+
+class RuleThresholds(Frozen):
+    """The rule-based policy's thresholds and modes (``flight_bundle.rule.decide``; the twin's
+    ``RuleBasedPolicy`` decides with the same code). Fractions are of the battery's capacity
+    and of the smallest wheel's momentum capacity.
+
+    Attributes:
+        battery_low: Charge (sunlit) below this.
+        charge_until: Keep charging up to this.
+        wheels_high: Desaturate (sunlit) above this momentum level.
+        wheels_critical: Desaturate above this level, even in eclipse.
+        desat_until: Keep desaturating down to this level.
+        battery_critical: With it set, a sunlit battery below it charges first unless the
+            wheels are critical.
+        drift, charge, desaturate: Action indices of the three modes.
+        payload: Index of the payload action run while its margin holds (or None).
+        payload_min_battery: The payload runs only above this charge.
+        payload_eclipse: ``reserve``, ``never`` or ``always`` (see ``PayloadMargin``).
+        payload_reserve: Charge the longest eclipse at the payload's draw takes.
+    """
+
+    battery_low: float
+    charge_until: float
+    wheels_high: float
+    wheels_critical: float
+    desat_until: float
+    battery_critical: float | None = None
+    drift: int = Field(ge=0)
+    charge: int = Field(ge=0)
+    desaturate: int = Field(ge=0)
+    payload: int | None = None
+    payload_min_battery: float = 0.0
+    payload_eclipse: Literal["reserve", "never", "always"] = "reserve"
+    payload_reserve: float = 0.0
+
+
+class RuleMeta(Frozen):
+    """The rule onboard: its thresholds and what it reads from the normalised observation.
+
+    Attributes:
+        thresholds: See :class:`RuleThresholds`.
+        battery: Observation component of the charge fraction.
+        omega: Observation components of the body rate.
+        wheels: Observation components of the wheel speed fractions.
+        body_inertia: Diagonal of the body inertia times the body-rate scale (so that times
+            the normalised rate gives momentum).
+        wheel_momentum: ``[wheel][axis]`` momentum per unit of normalised wheel speed.
+        wheel_capacity: The smallest wheel's momentum capacity.
+        sunlit: The condition that says sunlit.
+    """
+
+    thresholds: RuleThresholds
+    battery: str
+    omega: tuple[str, str, str]
+    wheels: tuple[str, ...] = Field(min_length=1)
+    body_inertia: tuple[float, float, float]
+    wheel_momentum: tuple[tuple[float, float, float], ...]
+    wheel_capacity: float = Field(gt=0)
+    sunlit: Condition
+
+
+class PolicyMeta(Frozen):
+    """How to run the exported policy: its kind, its layers, its action masks.
+
+    ``kind`` ``actor`` (PPO, A2C, MaskablePPO): the layers give logits, the probabilities are
+    their softmax. ``q_values`` (DQN): the layers give Q values, the probabilities are
+    ``softmax(Q / temperature)`` (the greedy action is the same at any temperature). ``rule``:
+    no layers; :class:`RuleMeta` decides, the chosen action has probability 1. Masked actions
+    (:class:`ActionMask`) get probability 0 in every kind.
+
+    Attributes:
+        kind: ``actor`` (default), ``q_values`` or ``rule``.
         layers: Hidden layers, then the action-logit layer (activation ``identity``).
         observation_names: Names of the inputs, in the order the first layer expects.
         action_names: Names of the outputs, in the order of the logits.
@@ -65,15 +218,33 @@ class PolicyMeta(Frozen):
         obs_var: Key of a running-variance array in ``policy.npz``, or None.
         obs_clip: Clip of the normalised observation (VecNormalize ``clip_obs``), or None.
         obs_epsilon: Epsilon added to the variance before the square root.
+        temperature: ``q_values`` only: the softmax temperature of the Q values.
+        masks: Actions allowed only under conditions on the observation.
+        rule: ``rule`` only: the rule's thresholds and inputs.
+        algorithm: The ``train.algorithm`` that made it (for operators; not read onboard).
     """
 
-    layers: tuple[LayerMeta, ...] = Field(min_length=1)
+    kind: PolicyKind = "actor"
+    layers: tuple[LayerMeta, ...] = ()
     observation_names: tuple[str, ...]
     action_names: tuple[str, ...]
     obs_mean: str | None = None
     obs_var: str | None = None
     obs_clip: float | None = None
     obs_epsilon: float = 1e-8
+    temperature: float = Field(default=1.0, gt=0)
+    masks: tuple[ActionMask, ...] = ()
+    rule: RuleMeta | None = None
+    algorithm: str = "ppo"
+
+    @model_validator(mode="after")
+    def _kind_has_its_parts(self) -> PolicyMeta:
+        if self.kind == "rule":
+            if self.rule is None or self.layers:
+                raise ValueError("kind rule: needs rule and no layers")
+        elif not self.layers or self.rule is not None:
+            raise ValueError(f"kind {self.kind}: needs layers (and no rule)")
+        return self
 
 
 class AuthoritySettings(Frozen):

@@ -12,8 +12,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from flight_bundle.rule import decide
+from schemas.actions import sunlit_condition
+from schemas.bundle import RuleMeta, RuleThresholds
 from schemas.mission import MissionConfig
 from schemas.orbit import R_EARTH
+from schemas.specs import ObservationSpec
 from twin.core import TwinCore
 from twin.plant import Plant
 from twin.state import FAILURES, BatchState, SatState
@@ -86,52 +90,78 @@ class RuleBasedPolicy(Policy):
         battery_critical: float | None = None,
     ):
         self.name = "rule-based"
-        self._plant = Plant.from_mission(mission)
+        self._plant = p = Plant.from_mission(mission)
         kinds = [a.kind for a in mission.actions]
-        self.i_drift = kinds.index("drift") if "drift" in kinds else 0
-        self.i_charge = kinds.index("charge") if "charge" in kinds else self.i_drift
-        self.i_desat = kinds.index("desaturate") if "desaturate" in kinds else self.i_drift
-        self.i_payload = kinds.index("payload") if "payload" in kinds else None
-        if self.i_payload is not None:
-            margin = mission.actions[self.i_payload].resolved_margin
-            p = self._plant
+        i_drift = kinds.index("drift") if "drift" in kinds else 0
+        i_payload = kinds.index("payload") if "payload" in kinds else None
+        payload: dict = {}
+        if i_payload is not None:
+            margin = mission.actions[i_payload].resolved_margin
             draw_W = p.load_base + p.load_adcs + p.load_payload
-            self.payload_min_J = margin.min_battery * p.capacity_J
-            self.payload_eclipse = margin.in_eclipse
-            self.payload_reserve_J = draw_W * longest_eclipse_s(mission) / p.eta_discharge
-        self.battery_low, self.charge_until = battery_low, charge_until
-        self.wheels_high, self.wheels_critical = wheels_high, wheels_critical
-        self.desat_until = desat_until
-        self.battery_critical = battery_critical
+            reserve_J = draw_W * longest_eclipse_s(mission) / p.eta_discharge
+            payload = {
+                "payload": i_payload,
+                "payload_min_battery": margin.min_battery,
+                "payload_eclipse": margin.in_eclipse,
+                "payload_reserve": reserve_J / p.capacity_J,
+            }
+        #: Thresholds and action indices, shared with the onboard rule (``flight_bundle.rule``).
+        self.thresholds = RuleThresholds(
+            battery_low=battery_low,
+            charge_until=charge_until,
+            wheels_high=wheels_high,
+            wheels_critical=wheels_critical,
+            desat_until=desat_until,
+            battery_critical=battery_critical,
+            drift=i_drift,
+            charge=kinds.index("charge") if "charge" in kinds else i_drift,
+            desaturate=kinds.index("desaturate") if "desaturate" in kinds else i_drift,
+            **payload,
+        )
+        self.i_drift = i_drift
+
+    def rule_meta(self, obs_spec: ObservationSpec) -> RuleMeta:
+        """The rule as the flight bundle runs it on observations of ``obs_spec``.
+
+        Raises:
+            ValueError: the observation lacks what the rule reads (battery, body rate, wheels,
+                and ``eclipse`` or ``sun_B`` for the lighting).
+        """
+        p = self._plant
+        comps = obs_spec.components
+        scale = {c.name: c.scale for c in comps}
+        try:
+            battery = comps[obs_spec.index("battery_charge_fraction")].name
+            omega = tuple(c.name for c in comps[obs_spec.feature_slice("omega_BN_B")])
+            wheels = tuple(c.name for c in comps[obs_spec.feature_slice("wheel_speed_fraction")])
+        except KeyError as exc:
+            raise ValueError(f"the rule reads the battery, body rate and wheels: {exc}") from exc
+        # wheel_speed_fraction * scale * max speed = speed; speed @ G^T Js = momentum.
+        per_wheel = (np.array([scale[w] for w in wheels]) * p.wheel_max_speed)[:, None]
+        return RuleMeta(
+            thresholds=self.thresholds,
+            battery=battery,
+            omega=omega,
+            wheels=wheels,
+            body_inertia=tuple(float(v) for v in p.inertia * np.array([scale[o] for o in omega])),
+            wheel_momentum=tuple(tuple(float(v) for v in row)
+                                 for row in per_wheel * p._wheel_matrix_T),
+            wheel_capacity=p.wheel_capacity,
+            sunlit=sunlit_condition(obs_spec),
+        )
 
     def wheel_level(self, batch: BatchState, plant: Plant) -> np.ndarray:
         """Momentum the wheels must hold once control resumes, per the smallest wheel's limit."""
         return plant.momentum_level(batch.omega_B, batch.wheel_speeds)
 
     def act_batch(self, batch: BatchState, plant: Plant) -> np.ndarray:
-        soc = batch.charge_J / plant.capacity_J
-        wheels = self.wheel_level(batch, plant)
-        sunlit = batch.sunlit > 0.5
-        critical = wheels > self.wheels_critical
-        desat_on = critical | (
-            sunlit
-            & ((wheels > self.wheels_high)
-               | ((batch.action == self.i_desat) & (wheels > self.desat_until)))
+        return decide(
+            self.thresholds,
+            batch.charge_J / plant.capacity_J,
+            self.wheel_level(batch, plant),
+            batch.sunlit > 0.5,
+            batch.action,
         )
-        if self.battery_critical is not None:
-            desat_on &= critical | ~(sunlit & (soc < self.battery_critical))
-        charge_on = sunlit & (
-            (soc < self.battery_low) | ((batch.action == self.i_charge) & (soc < self.charge_until))
-        )
-        idle = np.full(len(soc), self.i_drift, dtype=np.int64)
-        if self.i_payload is not None:
-            run = batch.charge_J > self.payload_min_J
-            if self.payload_eclipse == "never":
-                run &= sunlit
-            elif self.payload_eclipse == "reserve":
-                run &= sunlit | (batch.charge_J - self.payload_reserve_J > self.payload_min_J)
-            idle[run] = self.i_payload
-        return np.where(desat_on, self.i_desat, np.where(charge_on, self.i_charge, idle))
 
 
 def constant_policy(mission: MissionConfig, action_name: str) -> ConstantPolicy:

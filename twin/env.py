@@ -7,6 +7,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from schemas.actions import action_masks
+from schemas.bundle import Masker
 from schemas.mission import MissionConfig
 from twin.core import TwinCore
 from twin.state import SatState
@@ -35,7 +37,8 @@ class CubeSatEnv(gym.Env):
     ## Actions
 
     ``Discrete(len(mission.actions))``: action ``i`` is ``mission.actions[i]`` (kinds drift,
-    charge, desaturate, payload), held for ``episode.decision_interval``.
+    charge, desaturate, payload), held for ``episode.decision_interval``. ``action_masks()``
+    says which actions' ``requires`` preconditions hold on the last observation.
 
     ## Rewards
 
@@ -75,6 +78,9 @@ class CubeSatEnv(gym.Env):
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (d,), np.float32)
         self.action_space = gym.spaces.Discrete(len(mission.actions))
         self._needs_reset = True
+        masks = action_masks(mission.actions, mission.observation_spec)
+        self._masker = Masker(masks, mission.observation_spec.names, mission.action_spec.names)
+        self._obs = np.zeros(d, dtype=np.float32)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -93,6 +99,7 @@ class CubeSatEnv(gym.Env):
                 np.max(np.abs(s.wheel_speeds[0]) / self.core.plant.wheel_max_speed)
             ),
         }
+        self._obs = obs[0]
         return obs[0], info
 
     def step(self, action: int | np.integer) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -101,7 +108,13 @@ class CubeSatEnv(gym.Env):
         b = self.core.step(np.array([int(action)]))
         terminated, truncated = bool(b.terminated[0]), bool(b.truncated[0])
         self._needs_reset = terminated or truncated
+        self._obs = b.obs[0]
         return b.obs[0], float(b.reward[0]), terminated, truncated, self.core.info(b, 0)
+
+    def action_masks(self) -> np.ndarray:
+        """``(n_actions,)`` bool: the actions whose ``requires`` hold on the last observation
+        (sb3-contrib's MaskablePPO protocol; the flight bundle masks the same way)."""
+        return self._masker.allowed(self._obs)
 
     @property
     def state(self) -> SatState:
@@ -111,4 +124,5 @@ class CubeSatEnv(gym.Env):
     def set_state(self, state: SatState) -> np.ndarray:
         """Overwrite the state (e.g. from a reference scenario); returns the observation."""
         self.core.engine.set_state(0, state)
-        return self.core.observer(self.core.engine.state)[0]
+        self._obs = self.core.observer(self.core.engine.state)[0]
+        return self._obs

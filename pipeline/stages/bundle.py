@@ -138,7 +138,7 @@ class BundleStage:
                 f"not the mission's {list(obs_spec.names)}; retrain"
             )
         ctx.progress.log(f"bundle: exporting {trained.path}")
-        meta, arrays = export_policy(trained.model, obs_spec, trained.action_names)
+        meta, arrays = export_policy(trained, obs_spec, trained.action_names)
         downlink = DownlinkConfig(
             health_every_cycles=settings.health_every_cycles,
             max_packet_bytes=mission.downlink.max_packet_bytes,

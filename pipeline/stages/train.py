@@ -95,10 +95,9 @@ class TrainStage:
                     "train.tensorboard: true needs the tensorboard package; hint: "
                     "`pip install tensorboard`, or set train.tensorboard=false"
                 ) from exc
-        algo = algorithm(settings.algorithm)
-        if not algo.learns:
-            raise StageError(f"train.algorithm {algo.name}: its train stage is not built yet")
         out = ctx.out_dir
+        if not algorithm(settings.algorithm).learns:
+            return _fly_rule(ctx, self.env_factory, _rule_based(ctx.inputs.get("twin")))
         per_seed = []
         for seed in settings.seeds:
             per_seed.append(self._train_seed(ctx, seed))
@@ -227,6 +226,31 @@ def _finish(
             "seed_survival_min": min(rates),
             "seed_survival_max": max(rates),
             "resumed_from": resumed[0] if resumed else 0,
+            **({"rule_based_survival": rule} if rule is not None else {}),
+        },
+    }
+
+
+def _fly_rule(ctx: StageContext, env_factory: EnvFactory, rule: float | None) -> dict[str, Any]:
+    """``train.algorithm: rule_based``: the rule as ``best/meta.json``, scored, no training."""
+    from pipeline.training.rule import rule_meta, score_rule
+
+    best_dir = ctx.out_dir / "best"
+    best_dir.mkdir(parents=True, exist_ok=True)
+    meta = rule_meta(ctx.mission)
+    row = score_rule(ctx.mission, meta, best_dir / "policy.zip", env_factory, ctx.progress)
+    meta["chosen"] = {"rule": "rule_based: the mission's rule, nothing trained",
+                      "survival_rate": row["survival_rate"], "mean_return": row["mean_return"]}
+    write_json_atomic(best_dir / "meta.json", meta)
+    write_csv(ctx.out_dir / "evaluation.csv", EVAL_FIELDS, [row])
+    write_csv(ctx.out_dir / "metrics.csv", METRIC_FIELDS, [])
+    return {
+        "artifacts": {"meta": "best/meta.json", "evaluation": "evaluation.csv",
+                      "metrics": "metrics.csv"},
+        "metrics": {
+            "algorithm": "rule_based",
+            "survival_rate": row["survival_rate"],
+            "mean_return": row["mean_return"],
             **({"rule_based_survival": rule} if rule is not None else {}),
         },
     }

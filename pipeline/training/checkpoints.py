@@ -21,7 +21,8 @@ import numpy as np
 from pipeline.progress import Progress
 from pipeline.rundir import write_json_atomic, write_text_atomic
 from pipeline.training.evaluation import EnvFactory, Evaluation, evaluate, greedy
-from pipeline.training.trained import META_FORMAT, numpy_actor
+from pipeline.training.trained import META_FORMAT, TrainedPolicy
+from schemas.actions import action_masks
 from schemas.mission import MissionConfig
 
 if TYPE_CHECKING:
@@ -56,8 +57,17 @@ def versions() -> dict[str, str]:
 def policy_meta(mission: MissionConfig, seed: int, timesteps: int) -> dict[str, Any]:
     """The meta every checkpoint and the best policy carry."""
     t = mission.train
+    extra: dict[str, Any] = {}
+    if t.algorithm == "dqn":
+        extra["temperature"] = t.dqn.temperature
+        extra["probability"] = (f"softmax(Q / {t.dqn.temperature:g}), Q in the learner's "
+                                "scaled reward units")
     return {
         "format": META_FORMAT,
+        "algorithm": t.algorithm,
+        **extra,
+        "masks": [m.model_dump(mode="json")
+                  for m in action_masks(mission.actions, mission.observation_spec)],
         "mission_name": mission.name,
         "observation_spec": mission.observation_spec.model_dump(mode="json"),
         "normalisation": "each observation component is its raw SI value divided by its scale "
@@ -121,6 +131,17 @@ def read_evaluation(zip_path: Path) -> dict[str, Any]:
     return json.loads(zip_path.with_suffix(".json").read_text())["evaluation"]
 
 
+def flight_policy(model: Any, mission: MissionConfig, meta: dict[str, Any], path: Path) -> Any:
+    """The policy as the flight bundle runs it (numpy, masks applied): what a checkpoint's
+    evaluation flies."""
+    from flight_bundle.inference import NumpyPolicy
+    from pipeline.training.export import export_policy
+
+    trained = TrainedPolicy(model=model, obs_spec=mission.observation_spec,
+                            action_names=mission.action_spec.names, meta=meta, path=path)
+    return NumpyPolicy(*export_policy(trained, mission.observation_spec, trained.action_names))
+
+
 def save_checkpoint(
     model: PPO,
     mission: MissionConfig,
@@ -140,9 +161,10 @@ def save_checkpoint(
     zip_path = seed_dir / f"{name}.zip"
     tmp = seed_dir / f".{name}.tmp.zip"
     model.save(tmp)
+    meta = policy_meta(mission, seed, steps)
     started = time.time()
     ev = evaluate(
-        greedy(numpy_actor(model)),
+        greedy(flight_policy(model, mission, meta, zip_path)),
         mission,
         mission.train.eval_episodes,
         env_factory=env_factory,
@@ -150,7 +172,6 @@ def save_checkpoint(
     )
     row = evaluation_row(seed, name, steps, ev, time.time() - started)
     write_csv(seed_dir / "metrics.csv", METRIC_FIELDS, metrics)
-    meta = policy_meta(mission, seed, steps)
     meta["evaluation"] = row
     meta["failures"] = ev.failures
     tmp.replace(zip_path)

@@ -8,11 +8,10 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from pipeline.training.trained import NumpyMlp
 from schemas.mission import MissionConfig
 
 if TYPE_CHECKING:
@@ -124,8 +123,9 @@ def evaluate(
     )
 
 
-def greedy(mlp: NumpyMlp) -> Callable[[np.ndarray], np.ndarray]:
-    """The deterministic (argmax) policy of a numpy actor."""
-    return lambda obs: mlp.probs(obs).argmax(axis=-1)
+def greedy(policy: Any) -> Callable[[np.ndarray], np.ndarray]:
+    """The deterministic (argmax) policy of anything with ``probs(obs)`` (a numpy actor, the
+    flight bundle's policy)."""
+    return lambda obs: policy.probs(obs).argmax(axis=-1)
 
 

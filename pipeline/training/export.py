@@ -1,9 +1,10 @@
 """Export a trained policy into a flight bundle: plain arrays, JSON specs, a hashed manifest.
 
-:func:`export_policy` turns an SB3 ``MlpPolicy`` actor into arrays and a
-:class:`~schemas.bundle.PolicyMeta`; :func:`bundle_files` assembles every file of a bundle
-from the mission and the policy; :func:`write_bundle` writes the directory, its manifest (with
-the sha256 of every file) and a single-file ``.tar.zst`` archive of it.
+:func:`export_policy` turns a trained policy (an actor's logits, DQN's Q values, or the rule)
+into arrays and a :class:`~schemas.bundle.PolicyMeta` with its action masks;
+:func:`bundle_files` assembles every file of a bundle from the mission and the policy;
+:func:`write_bundle` writes the directory, its manifest (with the sha256 of every file) and a
+single-file ``.tar.zst`` archive of it.
 """
 
 from __future__ import annotations
@@ -40,33 +41,13 @@ RECORDED_PACKAGES = (
 )
 
 
-def export_policy(model: Any, obs_spec: ObservationSpec, action_names: tuple[str, ...]):
-    """The actor of an SB3 PPO ``MlpPolicy`` as arrays.
-
-    Args:
-        model: The SB3 model (``PPO``) or its ``policy``.
-        obs_spec: Observation spec the network consumes (already-normalised inputs).
-        action_names: Action ``i`` is ``action_names[i]``.
-
-    Returns:
-        ``(PolicyMeta, {array name: float32 array})``.
-
-    Raises:
-        StageError: a layer the numpy runtime cannot run (anything but Linear/Tanh/ReLU), or a
-            feature extractor that is not a plain flatten.
-    """
+def _dense(modules, head, what: str) -> tuple[list[Any], list[str]]:
+    """Linear layers and their activations of an SB3 MLP, then its head."""
     import torch.nn as nn
 
-    policy = getattr(model, "policy", model)
-    extractor = getattr(policy, "pi_features_extractor", policy.features_extractor)
-    if type(extractor).__name__ != "FlattenExtractor":
-        raise StageError(
-            f"bundle: export: feature extractor {type(extractor).__name__} is not a plain "
-            "flatten; the numpy runtime runs MLP policies only"
-        )
     linears: list[nn.Linear] = []
     activations: list[str] = []
-    for module in policy.mlp_extractor.policy_net:
+    for module in modules:
         if isinstance(module, nn.Linear):
             linears.append(module)
             activations.append("identity")
@@ -76,11 +57,67 @@ def export_policy(model: Any, obs_spec: ObservationSpec, action_names: tuple[str
             activations[-1] = "tanh" if isinstance(module, nn.Tanh) else "relu"
         else:
             raise StageError(
-                f"bundle: export: layer {type(module).__name__} in the actor is not supported "
+                f"bundle: export: layer {type(module).__name__} in the {what} is not supported "
                 "by the numpy runtime (Linear, Tanh, ReLU only)"
             )
-    linears.append(policy.action_net)
-    activations.append("identity")
+    if head is not None:
+        linears.append(head)
+        activations.append("identity")
+    if not linears or activations[-1] != "identity":
+        raise StageError(f"bundle: export: the {what} does not end in a Linear layer")
+    return linears, activations
+
+
+def _flatten_only(extractor: Any) -> None:
+    if type(extractor).__name__ != "FlattenExtractor":
+        raise StageError(
+            f"bundle: export: feature extractor {type(extractor).__name__} is not a plain "
+            "flatten; the numpy runtime runs MLP policies only"
+        )
+
+
+def export_policy(model: Any, obs_spec: ObservationSpec, action_names: tuple[str, ...]):
+    """A policy as arrays and a :class:`~schemas.bundle.PolicyMeta`.
+
+    Args:
+        model: A :class:`~pipeline.training.trained.TrainedPolicy` (any algorithm, its masks
+            and DQN temperature from its meta), or an SB3 actor-critic model (PPO, A2C,
+            MaskablePPO) or its ``policy`` (no masks).
+        obs_spec: Observation spec the network consumes (already-normalised inputs).
+        action_names: Action ``i`` is ``action_names[i]``.
+
+    Returns:
+        ``(PolicyMeta, {array name: float32 array})`` (no arrays for a rule).
+
+    Raises:
+        StageError: a layer the numpy runtime cannot run (anything but Linear/Tanh/ReLU), or a
+            feature extractor that is not a plain flatten.
+    """
+    from pipeline.training.trained import TrainedPolicy
+
+    common: dict[str, Any] = {
+        "observation_names": obs_spec.names, "action_names": tuple(action_names),
+    }
+    if isinstance(model, TrainedPolicy):
+        common["masks"] = model.masks
+        common["algorithm"] = model.algorithm
+        if model.model is None:
+            return PolicyMeta(kind="rule", rule=model.rule, **common), {}
+        if model.algorithm == "dqn":
+            q = model.model.policy.q_net
+            _flatten_only(q.features_extractor)
+            linears, activations = _dense(q.q_net, None, "Q network")
+            return _layers(linears, activations, obs_spec,
+                           kind="q_values", temperature=model.temperature, **common)
+        model = model.model
+    policy = getattr(model, "policy", model)
+    _flatten_only(getattr(policy, "pi_features_extractor", policy.features_extractor))
+    linears, activations = _dense(policy.mlp_extractor.policy_net, policy.action_net, "actor")
+    return _layers(linears, activations, obs_spec, kind="actor", **common)
+
+
+def _layers(linears, activations, obs_spec, **meta_fields):
+    action_names = meta_fields["action_names"]
     arrays: dict[str, np.ndarray] = {}
     layers = []
     for i, (lin, act) in enumerate(zip(linears, activations, strict=True)):
@@ -94,10 +131,7 @@ def export_policy(model: Any, obs_spec: ObservationSpec, action_names: tuple[str
             f"{arrays[f'W{len(layers) - 1}'].shape[0]} actions, the specs say {obs_spec.size} "
             f"inputs and {len(action_names)} actions"
         )
-    meta = PolicyMeta(
-        layers=tuple(layers), observation_names=obs_spec.names, action_names=tuple(action_names)
-    )
-    return meta, arrays
+    return PolicyMeta(layers=tuple(layers), **meta_fields), arrays
 
 
 def check_translator(translator: TranslatorConfig, obs_spec: ObservationSpec) -> None:

@@ -2,9 +2,14 @@
 
 A policy is saved as an SB3 ``policy.zip`` with a ``meta.json`` beside it (for a checkpoint,
 ``ckpt-<timesteps>.zip`` with ``ckpt-<timesteps>.json``). The meta carries what inference and
-export need: the observation spec (names, units and the fixed scales the twin divides raw SI
-values by; there is no running normaliser), the action names, the network shape, the resolved
-mission, the seed, and the SB3 / torch versions.
+export need: the algorithm, the observation spec (names, units and the fixed scales the twin
+divides raw SI values by; there is no running normaliser), the action names and their masks,
+the network shape, the resolved mission, the seed, and the SB3 / torch versions. A
+``rule_based`` policy is its ``meta.json`` alone (the rule's thresholds are in it).
+
+What "probability" means per algorithm (the validate stage's plots and cases read it): an
+actor's softmax (PPO, A2C, MaskablePPO), ``softmax(Q / train.dqn.temperature)`` for DQN, a
+one-hot of the rule's choice for ``rule_based``; masked actions get 0 in all of them.
 
 Observations given to :meth:`TrainedPolicy.probs` are already normalised, exactly as the twin
 emits them.
@@ -19,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from schemas.bundle import ActionMask, Masker, RuleMeta
 from schemas.errors import StageError
 from schemas.specs import ObservationSpec
 
@@ -34,6 +40,14 @@ def _meta_path(policy_zip: Path) -> Path:
     return policy_zip.with_suffix(".json")
 
 
+def _is_rule(policy_zip: Path) -> bool:
+    try:
+        return json.loads(_meta_path(policy_zip).read_text(encoding="utf-8")).get(
+            "algorithm") == "rule_based"
+    except (OSError, json.JSONDecodeError):
+        return False
+
+
 def _resolve(path: Path) -> Path:
     """The policy zip behind a train dir, a ``best/`` dir, a checkpoint or a zip."""
     path = Path(path)
@@ -45,6 +59,8 @@ def _resolve(path: Path) -> Path:
     for candidate in candidates:
         if candidate.is_file() and candidate.suffix == ".zip":
             return candidate
+        if candidate.suffix == ".zip" and _meta_path(candidate).is_file() and _is_rule(candidate):
+            return candidate  # a rule has no SB3 zip: its meta is the policy
     tried = ", ".join(str(c) for c in candidates)
     raise StageError(
         f"{path}: no trained policy found (looked for {tried}); "
@@ -80,21 +96,40 @@ class NumpyMlp:
 
 @dataclass(frozen=True)
 class TrainedPolicy:
-    """A loaded PPO policy with the specs it was trained on.
+    """A loaded policy with the specs it was trained on.
 
     Attributes:
-        model: The stable-baselines3 ``PPO``.
+        model: The stable-baselines3 / sb3-contrib model (None for ``rule_based``).
         obs_spec: The observation spec (order, units, scales).
         action_names: Action ``i`` of the policy is ``action_names[i]``.
         meta: The whole ``meta.json``.
-        path: The policy zip it was loaded from.
+        path: The policy zip it was loaded from (for a rule, where it would be).
     """
 
-    model: PPO
+    model: Any
     obs_spec: ObservationSpec
     action_names: tuple[str, ...]
     meta: dict[str, Any] = field(repr=False)
     path: Path
+
+    @property
+    def algorithm(self) -> str:
+        """The ``train.algorithm`` that made it (``ppo`` for a meta from before the field)."""
+        return str(self.meta.get("algorithm", "ppo"))
+
+    @property
+    def masks(self) -> tuple[ActionMask, ...]:
+        return tuple(ActionMask.model_validate(m) for m in self.meta.get("masks", ()))
+
+    @property
+    def temperature(self) -> float:
+        """DQN's softmax temperature (1 for the others, unused)."""
+        return float(self.meta.get("temperature", 1.0))
+
+    @property
+    def rule(self) -> RuleMeta | None:
+        raw = self.meta.get("rule")
+        return RuleMeta.model_validate(raw) if raw is not None else None
 
     def _check(self, obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs, dtype=np.float32)
@@ -107,23 +142,53 @@ class TrainedPolicy:
             )
         return obs
 
+    def allowed(self, obs: np.ndarray) -> np.ndarray:
+        """``[N, n_actions]`` bool: the actions the masks allow."""
+        return Masker(self.masks, self.obs_spec.names, self.action_names).allowed(self._check(obs))
+
     def probs(self, obs: np.ndarray) -> np.ndarray:
-        """Action probabilities ``[N, n_actions]`` from the torch policy (the reference)."""
+        """Action probabilities ``[N, n_actions]`` from the training library (the reference),
+        masked actions at 0 (see the module docstring for what each algorithm's mean)."""
         import torch
 
         obs = self._check(obs)
-        policy = self.model.policy
-        with torch.no_grad():
-            dist = policy.get_distribution(torch.as_tensor(obs, device=policy.device))
-            return dist.distribution.probs.cpu().numpy().astype(np.float64)
+        allowed = self.allowed(obs)
+        if self.model is None:
+            from flight_bundle.rule import RulePolicy
+
+            p = RulePolicy(self.rule, self.obs_spec.names, len(self.action_names)).probs(obs)
+        else:
+            policy = self.model.policy
+            x = torch.as_tensor(obs, device=policy.device)
+            with torch.no_grad():
+                if self.algorithm == "dqn":
+                    q = policy.q_net(x).double() / self.temperature
+                    p = torch.softmax(q, dim=-1).cpu().numpy()
+                elif self.algorithm == "maskable_ppo":
+                    dist = policy.get_distribution(x, action_masks=allowed)
+                    return dist.distribution.probs.cpu().numpy().astype(np.float64)
+                else:
+                    dist = policy.get_distribution(x)
+                    p = dist.distribution.probs.cpu().numpy().astype(np.float64)
+        p = np.where(allowed, p, 0.0)
+        total = p.sum(axis=-1, keepdims=True)
+        even = allowed / allowed.sum(axis=-1, keepdims=True)
+        return np.where(total > 0, p / np.where(total > 0, total, 1.0), even)
 
     def predict(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
-        """Action indices ``[N]`` (argmax when deterministic, else sampled)."""
-        action, _ = self.model.predict(self._check(obs), deterministic=deterministic)
-        return np.asarray(action, dtype=np.int64).reshape(-1)
+        """Action indices ``[N]`` (the most probable allowed action when deterministic, else
+        sampled from :meth:`probs`)."""
+        p = self.probs(obs)
+        if deterministic:
+            return p.argmax(axis=-1).astype(np.int64)
+        rng = np.random.default_rng()
+        u = rng.random((len(p), 1))
+        return (np.cumsum(p, axis=-1) < u).sum(axis=-1).clip(0, p.shape[1] - 1).astype(np.int64)
 
     def numpy_mlp(self) -> NumpyMlp:
-        """The actor's weights as a :class:`NumpyMlp` (for fast evaluation and export)."""
+        """The actor's weights as a :class:`NumpyMlp` (actor-critic algorithms only)."""
+        if self.algorithm not in ("ppo", "a2c", "maskable_ppo"):
+            raise StageError(f"{self.path}: {self.algorithm} has no actor network")
         return numpy_actor(self.model)
 
 
@@ -172,18 +237,25 @@ def load_trained(path: str | Path) -> TrainedPolicy:
             ``ckpt-<t>.zip`` or its ``.json``, or any ``policy.zip`` with ``meta.json`` beside it.
 
     Raises:
-        StageError: no policy there, a missing or foreign meta, or a zip SB3 cannot read.
+        StageError: no policy there, a missing or foreign meta, or a zip the library cannot
+            read, or an algorithm not built.
     """
-    from stable_baselines3 import PPO
+    from pipeline.training.algorithms import algorithm
 
     policy_zip = _resolve(Path(path))
     meta = read_meta(policy_zip)
-    try:
-        model = PPO.load(policy_zip, device="cpu")
-    except Exception as exc:  # SB3 raises many kinds for a damaged zip
-        raise StageError(f"{policy_zip}: cannot load the SB3 policy: {exc}") from exc
     obs_spec = ObservationSpec.model_validate(meta["observation_spec"])
     action_names = tuple(meta["action_names"])
+    algo = algorithm(str(meta.get("algorithm", "ppo")))
+    if not algo.learns:
+        if meta.get("rule") is None:
+            raise StageError(f"{_meta_path(policy_zip)}: a rule_based policy needs its rule")
+        return TrainedPolicy(model=None, obs_spec=obs_spec, action_names=action_names, meta=meta,
+                             path=policy_zip)
+    try:
+        model = algo.load(policy_zip)
+    except Exception as exc:  # SB3 raises many kinds for a damaged zip
+        raise StageError(f"{policy_zip}: cannot load the {algo.name} policy: {exc}") from exc
     n_obs = int(np.prod(model.observation_space.shape))
     if n_obs != obs_spec.size or model.action_space.n != len(action_names):
         raise StageError(
