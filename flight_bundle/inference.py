@@ -40,8 +40,9 @@ def check_shapes(meta: PolicyMeta, shapes: Mapping[str, tuple[int, ...]],
     """
     width = len(meta.observation_names)
     used: set[str] = set()
-    if meta.kind == "rule":
+    if meta.kind == "rule" and meta.rule is not None:
         width = len(meta.action_names)
+        used |= {meta.rule.body_inertia, meta.rule.wheel_momentum}
     for i, layer in enumerate(meta.layers):
         for key, what in ((layer.weight, "weight"), (layer.bias, "bias")):
             if key not in shapes:
@@ -97,8 +98,8 @@ class NumpyPolicy:
         self.observation_names = meta.observation_names
         try:
             self.masker = Masker(meta.masks, meta.observation_names, meta.action_names)
-            self.rule = (RulePolicy(meta.rule, meta.observation_names, len(meta.action_names))
-                         if meta.rule is not None else None)
+            self.rule = (RulePolicy(meta.rule, meta.observation_names, len(meta.action_names),
+                                    arrays) if meta.rule is not None else None)
         except ValueError as exc:
             raise BundleError(f"policy.json: {exc}") from exc
         self._scale = 1.0 / meta.temperature if meta.kind == "q_values" else 1.0

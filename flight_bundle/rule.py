@@ -14,6 +14,8 @@ drift: a rule without memory, a function of the observation like every trained p
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 
 from schemas.bundle import ActionMask, Masker, RuleMeta, RuleThresholds
@@ -60,12 +62,14 @@ class RulePolicy:
         rule: The rule.
         observation_names: The observation's component names, in order.
         n_actions: Number of actions.
+        arrays: The arrays ``rule`` names (body inertia, wheel momentum).
 
     Raises:
-        ValueError: a component the rule reads is not in the observation.
+        ValueError: a component or an array the rule reads is missing, or of the wrong shape.
     """
 
-    def __init__(self, rule: RuleMeta, observation_names: tuple[str, ...], n_actions: int):
+    def __init__(self, rule: RuleMeta, observation_names: tuple[str, ...], n_actions: int,
+                 arrays: Mapping[str, np.ndarray]):
         self.rule = rule
         self.n_actions = n_actions
         names = list(observation_names)
@@ -76,8 +80,12 @@ class RulePolicy:
         self._battery = names.index(rule.battery)
         self._omega = np.array([names.index(n) for n in rule.omega])
         self._wheels = np.array([names.index(n) for n in rule.wheels])
-        self._inertia = np.asarray(rule.body_inertia, dtype=np.float64)
-        self._wheel_momentum = np.asarray(rule.wheel_momentum, dtype=np.float64)
+        for key, shape in ((rule.body_inertia, (3,)), (rule.wheel_momentum, (len(rule.wheels), 3))):
+            if key not in arrays or np.shape(arrays[key]) != shape:
+                got = np.shape(arrays[key]) if key in arrays else "none"
+                raise ValueError(f"rule: expected an array {key!r} of shape {shape}, got {got}")
+        self._inertia = np.asarray(arrays[rule.body_inertia], dtype=np.float64)
+        self._wheel_momentum = np.asarray(arrays[rule.wheel_momentum], dtype=np.float64)
         # The sunlit condition evaluated as the one mask row of a one-action set.
         self._sunlit = Masker(
             (ActionMask(action="sunlit", conditions=(rule.sunlit,)),), observation_names,

@@ -183,9 +183,10 @@ class RuleMeta(Frozen):
         battery: Observation component of the charge fraction.
         omega: Observation components of the body rate.
         wheels: Observation components of the wheel speed fractions.
-        body_inertia: Diagonal of the body inertia times the body-rate scale (so that times
-            the normalised rate gives momentum).
-        wheel_momentum: ``[wheel][axis]`` momentum per unit of normalised wheel speed.
+        body_inertia: Key of the array (3,) in ``policy.npz``: the diagonal of the body inertia
+            times the body-rate scale (times the normalised rate it gives momentum).
+        wheel_momentum: Key of the array ``(wheels, 3)`` in ``policy.npz``: the momentum per
+            unit of normalised wheel speed.
         wheel_capacity: The smallest wheel's momentum capacity.
         sunlit: The condition that says sunlit.
     """
@@ -194,8 +195,8 @@ class RuleMeta(Frozen):
     battery: str
     omega: tuple[str, str, str]
     wheels: tuple[str, ...] = Field(min_length=1)
-    body_inertia: tuple[float, float, float]
-    wheel_momentum: tuple[tuple[float, float, float], ...]
+    body_inertia: str = "rule_body_inertia"
+    wheel_momentum: str = "rule_wheel_momentum"
     wheel_capacity: float = Field(gt=0)
     sunlit: Condition
 

@@ -120,8 +120,9 @@ class RuleBasedPolicy(Policy):
         )
         self.i_drift = i_drift
 
-    def rule_meta(self, obs_spec: ObservationSpec) -> RuleMeta:
-        """The rule as the flight bundle runs it on observations of ``obs_spec``.
+    def rule_meta(self, obs_spec: ObservationSpec) -> tuple[RuleMeta, dict[str, np.ndarray]]:
+        """The rule as the flight bundle runs it on observations of ``obs_spec``, and the arrays
+        it names (``policy.npz``).
 
         Raises:
             ValueError: the observation lacks what the rule reads (battery, body rate, wheels,
@@ -138,17 +139,19 @@ class RuleBasedPolicy(Policy):
             raise ValueError(f"the rule reads the battery, body rate and wheels: {exc}") from exc
         # wheel_speed_fraction * scale * max speed = speed; speed @ G^T Js = momentum.
         per_wheel = (np.array([scale[w] for w in wheels]) * p.wheel_max_speed)[:, None]
-        return RuleMeta(
+        meta = RuleMeta(
             thresholds=self.thresholds,
             battery=battery,
             omega=omega,
             wheels=wheels,
-            body_inertia=tuple(float(v) for v in p.inertia * np.array([scale[o] for o in omega])),
-            wheel_momentum=tuple(tuple(float(v) for v in row)
-                                 for row in per_wheel * p._wheel_matrix_T),
             wheel_capacity=p.wheel_capacity,
             sunlit=sunlit_condition(obs_spec),
         )
+        arrays = {
+            meta.body_inertia: p.inertia * np.array([scale[o] for o in omega]),
+            meta.wheel_momentum: per_wheel * p._wheel_matrix_T,
+        }
+        return meta, arrays
 
     def wheel_level(self, batch: BatchState, plant: Plant) -> np.ndarray:
         """Momentum the wheels must hold once control resumes, per the smallest wheel's limit."""

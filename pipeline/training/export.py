@@ -87,7 +87,7 @@ def export_policy(model: Any, obs_spec: ObservationSpec, action_names: tuple[str
         action_names: Action ``i`` is ``action_names[i]``.
 
     Returns:
-        ``(PolicyMeta, {array name: float32 array})`` (no arrays for a rule).
+        ``(PolicyMeta, {array name: float32 array})``.
 
     Raises:
         StageError: a layer the numpy runtime cannot run (anything but Linear/Tanh/ReLU), or a
@@ -102,7 +102,8 @@ def export_policy(model: Any, obs_spec: ObservationSpec, action_names: tuple[str
         common["masks"] = model.masks
         common["algorithm"] = model.algorithm
         if model.model is None:
-            return PolicyMeta(kind="rule", rule=model.rule, **common), {}
+            arrays = model.rule_arrays  # float64: the rule compares against thresholds
+            return PolicyMeta(kind="rule", rule=model.rule, **common), arrays
         if model.algorithm == "dqn":
             q = model.model.policy.q_net
             _flatten_only(q.features_extractor)

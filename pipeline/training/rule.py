@@ -14,6 +14,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from pipeline.progress import Progress
 from pipeline.training.checkpoints import evaluation_row, flight_policy, policy_meta
 from pipeline.training.evaluation import EnvFactory, evaluate, greedy
@@ -22,7 +24,8 @@ from schemas.mission import MissionConfig
 
 
 def rule_meta(mission: MissionConfig) -> dict[str, Any]:
-    """The policy meta of the mission's rule (``meta["rule"]`` holds it).
+    """The policy meta of the mission's rule (``meta["rule"]`` holds it, ``meta["rule_arrays"]``
+    the arrays it names).
 
     Raises:
         StageError: the observation lacks what the rule reads.
@@ -32,12 +35,13 @@ def rule_meta(mission: MissionConfig) -> dict[str, Any]:
     ws = mission.train.warm_start
     rule = rule_based_policy(mission, **(ws.thresholds if ws is not None else {}))
     try:
-        meta_rule = rule.rule_meta(mission.observation_spec)
+        meta_rule, arrays = rule.rule_meta(mission.observation_spec)
     except ValueError as exc:
         raise StageError(f"train.algorithm rule_based: {exc}") from exc
     meta = policy_meta(mission, 0, 0)
     meta["network"] = None
     meta["rule"] = meta_rule.model_dump(mode="json")
+    meta["rule_arrays"] = {k: np.asarray(v).tolist() for k, v in arrays.items()}
     return meta
 
 

@@ -131,6 +131,12 @@ class TrainedPolicy:
         raw = self.meta.get("rule")
         return RuleMeta.model_validate(raw) if raw is not None else None
 
+    @property
+    def rule_arrays(self) -> dict[str, np.ndarray]:
+        """The arrays the rule names (float64 as written)."""
+        return {k: np.asarray(v, dtype=np.float64)
+                for k, v in self.meta.get("rule_arrays", {}).items()}
+
     def _check(self, obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs, dtype=np.float32)
         if obs.ndim == 1:
@@ -156,7 +162,8 @@ class TrainedPolicy:
         if self.model is None:
             from flight_bundle.rule import RulePolicy
 
-            p = RulePolicy(self.rule, self.obs_spec.names, len(self.action_names)).probs(obs)
+            p = RulePolicy(self.rule, self.obs_spec.names, len(self.action_names),
+                           self.rule_arrays).probs(obs)
         else:
             policy = self.model.policy
             x = torch.as_tensor(obs, device=policy.device)
