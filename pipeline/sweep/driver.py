@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING
 from pipeline.progress import Progress
 from pipeline.rundir import write_json_atomic
 from pipeline.runner import StageResult, run_pipeline
+from pipeline.sweep.compare import compare_algorithms, is_algorithm_sweep
 from pipeline.sweep.executors import worker
 from pipeline.sweep.executors.base import Executor
 from pipeline.sweep.table import (
@@ -107,6 +108,8 @@ def run_sweep(
         )
     result = SweepResult(sweep_dir=sweep_dir, rows=rows, best=best)
     _link(sweep_dir / "best", Path(best.run_dir))
+    if is_algorithm_sweep(trials):  # one row per algorithm: gate, survival, bundle, cycle
+        compare_algorithms(trials, rows, all_stages, sweep_dir, log)
     if finish_best and len(all_stages) > len(before):
         trial = next(t for t in trials if t.trial_id == best.trial_id)
         log(f"best trial {best.trial_id}: {describe(best)}; validating and bundling")

@@ -211,6 +211,8 @@ def randomized_probs(policy: Any, seed: int) -> ProbsFn | None:
     ``hidden``/``logits`` weights (:class:`pipeline.training.trained.NumpyMlp`: PyTorch's default
     uniform(+-1/sqrt(fan_in)) draw). Hand-written policies have no weights: None.
     """
+    if hasattr(policy, "randomized"):  # a TrainedPolicy of any algorithm knows its network
+        return policy.randomized(seed)
     model = getattr(policy, "model", None)
     if model is not None and hasattr(model, "policy"):
         import torch
