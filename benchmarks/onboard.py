@@ -1,6 +1,6 @@
 """Onboard runtime figures: cycle time, inference time, serving memory, installed size.
 
-    .venv/bin/python benchmarks/onboard.py [--records 2000] [--mission lime]
+    .venv/bin/python benchmarks/onboard.py [--records 2000] [--mission lime] [--algorithm ppo]
 
 1. Builds a lime bundle (an SB3 64-64 tanh MLP exported to arrays) and a telemetry file from a
    seeded twin rollout (``--mission twou``: the 2U, whose telemetry runs every conversion).
@@ -8,6 +8,8 @@
    median cycle time (translate + infer + encode/write) and its peak resident memory (VmHWM).
 3. Times one forward pass side by side in this process: numpy bundle policy, torch actor, SB3
    ``predict``.
+   With ``--algorithm`` other than ppo the bundle is that algorithm's (a seeded, untrained
+   network of its kind, or the mission's rule), and step 3 times the numpy policy alone.
 4. Sums the installed size of the flight runtime's dependency closure (``pip install .``)
    against the training environment's (``.[ground]``).
 """
@@ -30,7 +32,40 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def build(tmp: Path, n_records: int, name: str = "lime"):
+def algorithm_bundle(tmp: Path, mission, algo: str):
+    """A bundle of ``algo``: a seeded, untrained network of its kind, or the mission's rule."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from pipeline.training.algorithms import algorithm
+    from pipeline.training.checkpoints import policy_meta
+    from pipeline.training.export import bundle_files, export_policy, make_manifest, write_bundle
+    from pipeline.training.rule import rule_meta
+    from pipeline.training.trained import TrainedPolicy
+    from schemas.bundle import DownlinkConfig, ValidationSummary
+    from tests.flight_bundle.conftest import Built
+    from twin.env import CubeSatEnv
+
+    mission = mission.model_copy(
+        update={"train": mission.train.model_copy(update={"algorithm": algo})})
+    spec = mission.observation_spec
+    if algo == "rule_based":
+        model, meta = None, rule_meta(mission)
+    else:
+        vec = DummyVecEnv([lambda: CubeSatEnv(mission, 86400.0)])
+        model, meta = algorithm(algo).new(mission.train, vec, 0, None), policy_meta(mission, 0, 0)
+    trained = TrainedPolicy(model=model, obs_spec=spec, action_names=mission.action_spec.names,
+                            meta=meta, path=tmp / "policy.zip")
+    pmeta, arrays = export_policy(trained, spec, trained.action_names)
+    files = bundle_files(pmeta, arrays, spec, mission.action_spec, mission.translator_config,
+                         DownlinkConfig(health_every_cycles=5))
+    manifest = make_manifest(mission.name, files, ValidationSummary(passed=True), spec.size,
+                             pmeta.action_names)
+    directory, archive = tmp / "bundle", tmp / "b.tar.zst"
+    write_bundle(files, manifest, directory, archive)
+    return Built(directory, archive, None, mission)
+
+
+def build(tmp: Path, n_records: int, name: str = "lime", algo: str = "ppo"):
     import torch
 
     from pipeline.telemetry_writer import rollout_records, write_telemetry
@@ -39,7 +74,8 @@ def build(tmp: Path, n_records: int, name: str = "lime"):
 
     torch.set_num_threads(1)
     mission = load_mission(ROOT / "missions" / f"{name}.yaml")
-    built = build_bundle(tmp, mission, seed=0)
+    built = (build_bundle(tmp, mission, seed=0) if algo == "ppo"
+             else algorithm_bundle(tmp, mission, algo))
     interval = mission.episode.decision_interval
     records = rollout_records(mission, seed=1, duration_s=interval * (n_records - 1))
     path = write_telemetry(tmp / "telemetry.jsonl", mission, records[:n_records])
@@ -79,6 +115,8 @@ def time_forward(mission, built, n: int = 2000) -> dict[str, float]:
         return float(np.median(times) * 1e6)
 
     model = built.model
+    if model is None:  # another algorithm's bundle: the numpy policy alone
+        return {"numpy": median_us(lambda i: policy.probs(obs[i]))}
 
     def torch_forward(i):
         with torch.no_grad():
@@ -142,24 +180,30 @@ def main() -> None:
     parser.add_argument("--records", type=int, default=2000)
     parser.add_argument("--mission", default="lime", help="A mission of missions/ (twou: every "
                         "telemetry conversion: quaternion, raw counts, clock, housekeeping)")
+    parser.add_argument("--algorithm", default="ppo", choices=["ppo", "a2c", "dqn",
+                        "maskable_ppo", "rule_based"], help="Whose bundle to serve")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
-        mission, built, telemetry, n = build(tmp, args.records, args.mission)
+        mission, built, telemetry, n = build(tmp, args.records, args.mission, args.algorithm)
         serve = serve_figures(built.archive, telemetry, tmp / "outbox")
         forward = time_forward(mission, built)
     sizes = installed_sizes()
     final = serve["final"]
-    print(f"onboard benchmark ({mission.name}, {mission.observation_spec.size}-64-64-"
-          f"{len(mission.action_spec.actions)} MLP, {n} replayed twin records, sink: "
-          "downlink encoder)")
+    kind = (f"{mission.observation_spec.size}-64-64-{len(mission.action_spec.actions)} MLP"
+            if args.algorithm != "rule_based" else "the rule")
+    print(f"onboard benchmark ({mission.name}, {args.algorithm}: {kind}, {n} replayed twin "
+          "records, sink: downlink encoder)")
     print(f"  serve: median cycle (translate + infer + encode) {final['median_cycle_us']:.0f} us"
           f" over the last {min(final['cycles'], 1000)} cycles; {final['refused']} refused")
     print(f"  serve: peak resident memory {final['max_rss_kib'] / 1024:.1f} MiB "
           f"(whole process, wall {serve['wall_s']:.1f} s incl. start-up)")
-    print(f"  forward pass, one observation, same process: numpy {forward['numpy']:.1f} us, "
-          f"torch {forward['torch']:.1f} us, SB3 predict {forward['sb3_predict']:.1f} us "
-          f"(torch / numpy = {forward['torch'] / forward['numpy']:.1f}x)")
+    if "torch" in forward:
+        print(f"  forward pass, one observation, same process: numpy {forward['numpy']:.1f} us, "
+              f"torch {forward['torch']:.1f} us, SB3 predict {forward['sb3_predict']:.1f} us "
+              f"(torch / numpy = {forward['torch'] / forward['numpy']:.1f}x)")
+    else:
+        print(f"  policy, one observation, same process: numpy {forward['numpy']:.1f} us")
     print(f"  installed size: flight runtime {sizes['flight']:.1f} MiB "
           f"({sizes['flight_packages']} distributions) vs training env {sizes['training']:.0f} "
           f"MiB ({sizes['training_packages']}); ratio {sizes['training'] / sizes['flight']:.0f}x; "

@@ -18,7 +18,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from schemas.bundle import ActionMask, Masker, RuleMeta, RuleThresholds
+from schemas.bundle import RuleMeta, RuleThresholds, holds
 
 
 def decide(
@@ -73,6 +73,7 @@ class RulePolicy:
         self.rule = rule
         self.n_actions = n_actions
         names = list(observation_names)
+        self._names = names
         wanted = [rule.battery, *rule.omega, *rule.wheels]
         missing = [n for n in wanted if n not in names]
         if missing:
@@ -86,19 +87,18 @@ class RulePolicy:
                 raise ValueError(f"rule: expected an array {key!r} of shape {shape}, got {got}")
         self._inertia = np.asarray(arrays[rule.body_inertia], dtype=np.float64)
         self._wheel_momentum = np.asarray(arrays[rule.wheel_momentum], dtype=np.float64)
-        # The sunlit condition evaluated as the one mask row of a one-action set.
-        self._sunlit = Masker(
-            (ActionMask(action="sunlit", conditions=(rule.sunlit,)),), observation_names,
-            ("sunlit",),
-        )
+        sun = rule.sunlit
+        missing = [n for n in sun.components if n not in names]
+        if missing:
+            raise ValueError(f"rule: sunlit: observation component(s) {missing} missing")
+        self._sun = np.array([names.index(n) for n in sun.components])
 
     def inputs(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(soc, wheel momentum level, sunlit)`` per row of normalised observations."""
-        x = np.atleast_2d(np.asarray(obs, dtype=np.float64))
+        x = np.asarray(obs, dtype=np.float64).reshape(-1, len(self._names))
         h = self._inertia * x[:, self._omega] + x[:, self._wheels] @ self._wheel_momentum
-        level = np.sqrt(np.sum(h * h, axis=-1)) / self.rule.wheel_capacity
-        sunlit = self._sunlit.allowed(x)[:, 0]
-        return x[:, self._battery], level, sunlit
+        level = np.sqrt(np.einsum("ij,ij->i", h, h)) / self.rule.wheel_capacity
+        return x[:, self._battery], level, holds(x, self._sun, self.rule.sunlit)
 
     def choose(self, obs: np.ndarray, previous: np.ndarray | int | None = None) -> np.ndarray:
         """Action indices ``[N]``; ``previous`` (default: drift) gives the hysteresis."""

@@ -89,6 +89,24 @@ class ActionMask(Frozen):
     requires: str = ""
 
 
+def holds(x: np.ndarray, idx: np.ndarray, c: Condition) -> np.ndarray:
+    """Where :class:`Condition` ``c`` holds, per row of ``x`` ``[..., d]`` (``idx``: the
+    positions of ``c.components``)."""
+    v = x[..., idx]
+    if c.measure == "value":
+        v = v[..., 0]
+    elif c.measure == "max_abs":
+        v = np.abs(v).max(axis=-1)
+    else:
+        v = np.sqrt(np.sum(v * v, axis=-1))
+    ok = np.ones(v.shape, dtype=bool)
+    if c.low is not None:
+        ok &= v >= c.low
+    if c.high is not None:
+        ok &= v <= c.high
+    return ok
+
+
 class Masker:
     """Evaluates :class:`ActionMask` rows on normalised observations (numpy only).
 
@@ -111,8 +129,7 @@ class Masker:
                 missing = [n for n in c.components if n not in observation_names]
                 if missing:
                     raise ValueError(f"masks[{m.action}]: no observation component(s) {missing}")
-                idx = np.array([observation_names.index(n) for n in c.components])
-                conds.append((idx, c.measure, c.low, c.high))
+                conds.append((np.array([observation_names.index(n) for n in c.components]), c))
             self._rows.append((action_names.index(m.action), conds))
 
     def __bool__(self) -> bool:
@@ -124,18 +141,8 @@ class Masker:
         out = np.ones((*x.shape[:-1], self.n_actions), dtype=bool)
         for a, conds in self._rows:
             ok = np.ones(x.shape[:-1], dtype=bool)
-            for idx, measure, low, high in conds:
-                v = x[..., idx]
-                if measure == "value":
-                    v = v[..., 0]
-                elif measure == "max_abs":
-                    v = np.abs(v).max(axis=-1)
-                else:
-                    v = np.sqrt(np.sum(v * v, axis=-1))
-                if low is not None:
-                    ok &= v >= low
-                if high is not None:
-                    ok &= v <= high
+            for idx, c in conds:
+                ok &= holds(x, idx, c)
             out[..., a] = ok
         return out
 

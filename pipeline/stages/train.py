@@ -98,6 +98,9 @@ class TrainStage:
         out = ctx.out_dir
         if not algorithm(settings.algorithm).learns:
             return _fly_rule(ctx, self.env_factory, _rule_based(ctx.inputs.get("twin")))
+        if settings.warm_start is not None and not algorithm(settings.algorithm).has_actor:
+            ctx.progress.log(f"train: {settings.algorithm} has no actor to clone the rule into: "
+                             "train.warm_start is skipped")
         per_seed = []
         for seed in settings.seeds:
             per_seed.append(self._train_seed(ctx, seed))

@@ -233,3 +233,19 @@ def test_sixu_observes_its_sun_sensor_through_an_orbit(lime_path):
         if term or trunc:
             break
     assert seen[True] > 0 and seen[False] > 0
+
+
+def test_action_masks_follow_the_declared_preconditions(lime_path):
+    from dataclasses import replace
+
+    from schemas.loader import load_mission
+    from twin.env import CubeSatEnv
+
+    mission = load_mission(lime_path, ["actions.1.requires={min_battery: 0.5}",
+                                       "battery.initial_charge={low: 0.3, high: 0.3}"])
+    env = CubeSatEnv(mission, 3600.0)
+    env.reset(seed=0)
+    assert env.action_masks().tolist() == [True, False, True]
+    obs = env.set_state(replace(env.state, battery_charge_J=env.core.plant.capacity_J))
+    assert obs[mission.observation_spec.index("battery_charge_fraction")] == 1.0
+    assert env.action_masks().tolist() == [True, True, True]
