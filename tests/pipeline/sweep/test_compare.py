@@ -30,7 +30,7 @@ def test_the_table_has_a_row_per_algorithm_and_dashes_for_missing_figures(tmp_pa
     md = write_comparison(tmp_path, rows)
     lines = md.splitlines()
     assert lines[0].startswith("| algorithm | gate |") and len(lines) == 4
-    assert "| ppo | passed | - | 1 | 0.95 | - | 412 | 24953 | 61.2 |" == lines[2]
+    assert lines[2] == "| ppo | passed | - | 1 | 0.95 | - | 412 | 24953 | 61.2 |"
     assert lines[3].startswith("| dqn | trial failed | -")
     assert (tmp_path / COMPARE_MD).read_text() == md
     csv_lines = (tmp_path / COMPARE_CSV).read_text().splitlines()
