@@ -92,7 +92,8 @@ class Recommender:
 
     def recommend(self, cycle: int, time_s: float, translation: Translation) -> Recommendation:
         probs = self.policy.probs(translation.observation)
-        masked = self.policy.masked(translation.observation)
+        # A policy without masks (a stand-in with probs alone) masks nothing.
+        masked = getattr(self.policy, "masked", lambda _obs: ())(translation.observation)
         index = int(np.argmax(probs))
         action = self.policy.action_names[index]
         level = self.authority.of(action)
