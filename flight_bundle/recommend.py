@@ -91,6 +91,8 @@ class Recommender:
     def recommend(self, cycle: int, time_s: float, translation: Translation) -> Recommendation:
         names = self.policy.action_names
         probs = self.policy.probs(translation.observation)
+        # A policy without masks (a stand-in with probs alone) masks nothing.
+        masked = getattr(self.policy, "masked", lambda _obs: ())(translation.observation)
         index = int(probs.argmax())
         action = names[index]
         level = self.authority.of(action)
@@ -105,7 +107,8 @@ class Recommender:
             "approval": "autonomous" if level == "autonomous" else "pending",
             "observation": dict(zip(self.names, translation.observation.tolist(), strict=True)),
             "telemetry": dict(translation.telemetry),
-            "problems": list(translation.notes),  # a recommendation's notes (an uptime reset)
+            # A recommendation's notes (an uptime reset), and the actions masks excluded.
+            "problems": [*translation.notes, *(["masked: " + ", ".join(masked)] if masked else [])],
         }
         command: EventRecord | None = None
         if level == "autonomous":

@@ -11,8 +11,9 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
+from schemas.bundle import ActionMask, Condition
 from schemas.quantity import Q
-from schemas.specs import ActionSpecItem, Authority, Frozen
+from schemas.specs import ActionSpecItem, Authority, Frozen, ObservationSpec
 
 ActionKind = Literal["drift", "charge", "desaturate", "payload"]
 Pointing = Literal["sun", "nadir", "inertial"]
@@ -69,6 +70,28 @@ class PayloadMargin(Frozen):
     in_eclipse: Literal["reserve", "never", "always"] = "reserve"
 
 
+class Requires(Frozen):
+    """Preconditions of an action, read from the observation (so the onboard runtime applies
+    the same mask): while one fails, the action is masked. ``maskable_ppo`` never samples a
+    masked action in training; every algorithm's bundle (and the validate stage) gives it
+    probability 0.
+
+    Attributes:
+        min_battery: Only with ``battery_charge_fraction`` at least this.
+        max_wheels: Only with every ``|wheel_speed_fraction|`` at most this.
+        sunlit: Only in sunlight (the ``eclipse`` feature below 0.5, or without it a
+            ``sun_B`` of length above 0.5: the sun sensor reads zero in umbra).
+    """
+
+    min_battery: float | None = Field(default=None, ge=0, le=1)
+    max_wheels: float | None = Field(default=None, gt=0, le=1.5)
+    sunlit: bool = False
+
+    @property
+    def empty(self) -> bool:
+        return self.min_battery is None and self.max_wheels is None and not self.sunlit
+
+
 class ActionConfig(Frozen):
     """A macro action the agent may choose.
 
@@ -83,6 +106,8 @@ class ActionConfig(Frozen):
         slew_rate: [rad/s] Slew rate limit (default: ``control.max_slew_rate``).
         margin: Payload actions only: when the rule-based policy may run it (defaults of
             :class:`PayloadMargin`).
+        requires: Preconditions on the observation; the action is masked while one fails
+            (see :class:`Requires`).
     """
 
     name: str = Field(pattern=r"^[a-z][a-z0-9_]*$")
@@ -94,6 +119,7 @@ class ActionConfig(Frozen):
     panel: str | None = None
     slew_rate: Q("angular_velocity", positive=True) | None = None  # type: ignore[valid-type]
     margin: PayloadMargin | None = None
+    requires: Requires | None = None
 
     @model_validator(mode="after")
     def _margin_for_payloads(self) -> ActionConfig:
@@ -117,3 +143,63 @@ class ActionConfig(Frozen):
             instructions=self.instructions or DEFAULT_INSTRUCTIONS[self.kind],
             authority=self.authority,
         )
+
+
+def mask_problems(actions: tuple[ActionConfig, ...], features: set[str]):
+    """``(path, message)`` for preconditions the observation cannot evaluate, and for a set of
+    actions that could all be masked at once (one action must stay free of ``requires``)."""
+    needs = {"min_battery": "battery_charge_fraction", "max_wheels": "wheel_speed_fraction"}
+    for i, action in enumerate(actions):
+        if action.requires is None:
+            continue
+        for field, feature in needs.items():
+            if getattr(action.requires, field) is not None and feature not in features:
+                yield (f"actions[{i}].requires.{field}",
+                       f"needs the observation feature {feature}; add it to observation.features")
+        if action.requires.sunlit and not {"eclipse", "sun_B"} & features:
+            yield (f"actions[{i}].requires.sunlit",
+                   "needs the observation feature eclipse or sun_B; add one to "
+                   "observation.features")
+    if all(a.requires is not None and not a.requires.empty for a in actions):
+        yield "actions", "every action has requires: leave one free so an action is always allowed"
+
+
+def sunlit_condition(obs_spec: ObservationSpec) -> Condition:
+    """"Sunlit" on the observation: ``eclipse`` below 0.5, or a sun sensor ``sun_B`` of length
+    above 0.5 (it reads zero in umbra)."""
+    features = {c.feature for c in obs_spec.components}
+    if "eclipse" in features:
+        i = obs_spec.index("eclipse")
+        return Condition(components=("eclipse",), high=0.5 / obs_spec.components[i].scale)
+    if "sun_B" in features:
+        comps = [c for c in obs_spec.components if c.feature == "sun_B"]
+        return Condition(components=tuple(c.name for c in comps), measure="norm",
+                         low=0.5 / comps[0].scale)
+    raise ValueError("sunlit needs the observation feature eclipse or sun_B")
+
+
+def action_masks(actions: tuple[ActionConfig, ...], obs_spec: ObservationSpec) -> tuple[ActionMask, ...]:
+    """The ``requires`` of ``actions`` as :class:`~schemas.bundle.ActionMask` rows on the
+    normalised observation ``obs_spec`` describes (bounds divided by each component's scale)."""
+    out = []
+    for action in actions:
+        r = action.requires
+        if r is None or r.empty:
+            continue
+        conds, said = [], []
+        if r.min_battery is not None:
+            i = obs_spec.index("battery_charge_fraction")
+            conds.append(Condition(components=("battery_charge_fraction",),
+                                   low=r.min_battery / obs_spec.components[i].scale))
+            said.append(f"battery >= {r.min_battery:g}")
+        if r.max_wheels is not None:
+            comps = [c for c in obs_spec.components if c.feature == "wheel_speed_fraction"]
+            conds.append(Condition(components=tuple(c.name for c in comps), measure="max_abs",
+                                   high=r.max_wheels / comps[0].scale))
+            said.append(f"every wheel <= {r.max_wheels:g} of its limit")
+        if r.sunlit:
+            conds.append(sunlit_condition(obs_spec))
+            said.append("sunlit")
+        out.append(ActionMask(action=action.name, conditions=tuple(conds),
+                              requires=", ".join(said)))
+    return tuple(out)

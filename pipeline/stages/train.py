@@ -45,6 +45,7 @@ from typing import Any
 
 from pipeline.rundir import write_json_atomic
 from pipeline.stages.base import StageContext
+from pipeline.training.algorithms import algorithm
 from pipeline.training.checkpoints import (
     EVAL_FIELDS,
     METRIC_FIELDS,
@@ -95,6 +96,11 @@ class TrainStage:
                     "`pip install tensorboard`, or set train.tensorboard=false"
                 ) from exc
         out = ctx.out_dir
+        if not algorithm(settings.algorithm).learns:
+            return _fly_rule(ctx, self.env_factory, _rule_based(ctx.inputs.get("twin")))
+        if settings.warm_start is not None and not algorithm(settings.algorithm).has_actor:
+            ctx.progress.log(f"train: {settings.algorithm} has no actor to clone the rule into: "
+                             "train.warm_start is skipped")
         per_seed = []
         for seed in settings.seeds:
             per_seed.append(self._train_seed(ctx, seed))
@@ -102,7 +108,7 @@ class TrainStage:
 
     def _train_seed(self, ctx: StageContext, seed: int) -> dict[str, Any]:
         from pipeline.training.callback import TrainingCallback
-        from pipeline.training.ppo import learner_env, new_model, resumed_model
+        from pipeline.training.learner import learner_env, new_model, resumed_model
 
         mission = ctx.mission
         t = mission.train
@@ -123,7 +129,7 @@ class TrainStage:
             tb = str(ctx.out_dir / "tensorboard") if t.tensorboard else None
             if found:
                 timesteps, zip_path = found[-1]
-                model = resumed_model(zip_path, vec, seed, timesteps, tb)
+                model = resumed_model(t, zip_path, vec, seed, timesteps, tb)
                 metrics = [r for r in read_csv(seed_dir / "metrics.csv")
                            if int(r["timesteps"]) <= timesteps]
                 ctx.progress.log(
@@ -138,7 +144,7 @@ class TrainStage:
                 mission, seed, seed_dir, every_updates, metrics, evals, self.env_factory,
                 ctx.progress,
             )
-            if t.warm_start is not None:
+            if t.warm_start is not None and algorithm(t.algorithm).has_actor:
                 callback.frozen_until = t.warm_start.critic_updates * per_update
                 if not checkpoints(seed_dir):
                     from pipeline.training.warm_start import warm_start
@@ -223,6 +229,31 @@ def _finish(
             "seed_survival_min": min(rates),
             "seed_survival_max": max(rates),
             "resumed_from": resumed[0] if resumed else 0,
+            **({"rule_based_survival": rule} if rule is not None else {}),
+        },
+    }
+
+
+def _fly_rule(ctx: StageContext, env_factory: EnvFactory, rule: float | None) -> dict[str, Any]:
+    """``train.algorithm: rule_based``: the rule as ``best/meta.json``, scored, no training."""
+    from pipeline.training.rule import rule_meta, score_rule
+
+    best_dir = ctx.out_dir / "best"
+    best_dir.mkdir(parents=True, exist_ok=True)
+    meta = rule_meta(ctx.mission)
+    row = score_rule(ctx.mission, meta, best_dir / "policy.zip", env_factory, ctx.progress)
+    meta["chosen"] = {"rule": "rule_based: the mission's rule, nothing trained",
+                      "survival_rate": row["survival_rate"], "mean_return": row["mean_return"]}
+    write_json_atomic(best_dir / "meta.json", meta)
+    write_csv(ctx.out_dir / "evaluation.csv", EVAL_FIELDS, [row])
+    write_csv(ctx.out_dir / "metrics.csv", METRIC_FIELDS, [])
+    return {
+        "artifacts": {"meta": "best/meta.json", "evaluation": "evaluation.csv",
+                      "metrics": "metrics.csv"},
+        "metrics": {
+            "algorithm": "rule_based",
+            "survival_rate": row["survival_rate"],
+            "mean_return": row["mean_return"],
             **({"rule_based_survival": rule} if rule is not None else {}),
         },
     }
