@@ -54,6 +54,36 @@ class LayerMeta(Frozen):
     activation: Activation
 
 
+class LstmLayerMeta(Frozen):
+    """One LSTM layer of a recurrent policy (PyTorch's ``nn.LSTM``; gates i, f, g, o).
+
+    Attributes:
+        weight_ih: Key of the input weights (``4 * hidden x in``) in ``policy.npz``.
+        weight_hh: Key of the recurrent weights (``4 * hidden x hidden``).
+        bias: Key of the summed biases ``b_ih + b_hh`` (``4 * hidden``).
+    """
+
+    weight_ih: str
+    weight_hh: str
+    bias: str
+
+
+class RecurrentMeta(Frozen):
+    """The LSTM in front of a recurrent policy's layers (``train.algorithm: recurrent_ppo``).
+
+    Attributes:
+        layers: The LSTM layers, input first; ``PolicyMeta.layers`` then run on the last one's
+            output.
+        hidden_size: Units per LSTM layer.
+        steady_steps: The probabilities *at* an input (validation sampling, explanations) are
+            those after this many decisions holding the input from the zero state.
+    """
+
+    layers: tuple[LstmLayerMeta, ...] = Field(min_length=1)
+    hidden_size: int = Field(gt=0)
+    steady_steps: int = Field(default=1, gt=0)
+
+
 class PolicyMeta(Frozen):
     """How to run the exported arrays: layers in order, then a softmax over the actions.
 
