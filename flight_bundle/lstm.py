@@ -217,15 +217,24 @@ class RecurrentNumpyPolicy:
         return int(np.argmax(self.probs(obs)))
 
 
+#: The note a refused cycle's decision carries when it zeroed a recurrent policy's state.
+STATE_RESET_NOTE = ("recurrent policy: hidden state reset to zero (no observation this cycle); "
+                    "the next decision starts a new sequence")
+
+
 class CarriedState:
     """A recurrent policy with the hidden state the onboard runtime carries between cycles.
 
     :meth:`probs` advances the state by one decision; :meth:`reset` zeroes it (after a policy
     swap, and whenever a cycle gives no observation: the LSTM must not join two pieces of
-    telemetry across a gap as if they were consecutive).
+    telemetry across a gap as if they were consecutive). Everything else (names, masks) is the
+    policy's.
+
+    Args:
+        policy: Anything with ``zero_state()`` and ``step(obs, state) -> (probs, state)``.
     """
 
-    def __init__(self, policy: RecurrentNumpyPolicy):
+    def __init__(self, policy):
         self.policy = policy
         self.action_names = policy.action_names
         self.observation_names = policy.observation_names
@@ -234,6 +243,9 @@ class CarriedState:
         self.steps = 0
         #: Resets of a non-zero state so far.
         self.resets = 0
+
+    def __getattr__(self, name: str):
+        return getattr(self.policy, name)
 
     def probs(self, obs: np.ndarray) -> np.ndarray:
         p, self.state = self.policy.step(obs, self.state)
@@ -248,3 +260,8 @@ class CarriedState:
         self.steps = 0
         self.resets += 1
         return True
+
+
+def carried_state(policy) -> CarriedState | None:
+    """The state carrier of a recurrent policy, None for a feedforward one."""
+    return CarriedState(policy) if getattr(policy, "recurrent", None) is not None else None

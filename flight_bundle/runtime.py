@@ -23,6 +23,7 @@ from typing import TypeVar
 from flight_bundle.approvals import PendingDecisions, Verdict
 from flight_bundle.bundle import Bundle
 from flight_bundle.inference import NumpyPolicy
+from flight_bundle.lstm import STATE_RESET_NOTE, CarriedState, carried_state
 from flight_bundle.recommend import EventRecord, Recommendation, Recommender
 from flight_bundle.records import RefusedRecordError
 from flight_bundle.sink import Sink
@@ -156,7 +157,9 @@ class Runtime:
             version=bundle.manifest.bundle_version,
             approvals=bundle_update_settings(bundle).approvals,
         )
-        self._recommender = self._make_recommender(self.parts)
+        #: A recurrent policy's hidden state, carried between cycles (None for a feedforward one).
+        self._carried: CarriedState | None = carried_state(self.parts.policy)
+        self._recommender = self._make_recommender(self.parts, self._carried)
         #: The recent ``recommend`` decisions an operator may approve.
         self.pending = PendingDecisions(self.parts.approvals.max_pending)
         #: Commands decided between cycles (approved ones), for the serve loop to send to the
@@ -169,8 +172,9 @@ class Runtime:
         self._dropped_at = float("-inf")
 
     @staticmethod
-    def _make_recommender(parts: RuntimeParts) -> Recommender:
-        return Recommender(parts.policy, parts.observation_spec, parts.instructions, parts.authority)
+    def _make_recommender(parts: RuntimeParts, carried: CarriedState | None) -> Recommender:
+        return Recommender(carried or parts.policy, parts.observation_spec, parts.instructions,
+                           parts.authority)
 
     # -- the swap point ---------------------------------------------------------------------
 
@@ -191,8 +195,12 @@ class Runtime:
                 f"swap ({reason}): the policy takes {list(new.policy.observation_names)} but the "
                 f"observation spec is {list(new.observation_spec.names)}; nothing was swapped"
             )
-        recommender = self._make_recommender(new)
-        self.parts, self._recommender = new, recommender
+        carried, state_reset = self._carried, False
+        if new.policy is not old.policy:  # a recurrent policy starts from the zero state
+            carried = carried_state(new.policy)
+            state_reset = carried is not None or self._carried is not None
+        recommender = self._make_recommender(new, carried)
+        self.parts, self._recommender, self._carried = new, recommender, carried
         if new.approvals.max_pending != self.pending.size:
             self.pending.resize(new.approvals.max_pending)
         self.sink.event(
@@ -200,7 +208,8 @@ class Runtime:
                 "time_s": float(self.clock()),
                 "kind": "swap",
                 "detail": {"reason": reason, "from": old.version, "to": new.version,
-                           "changed": sorted(changes)},
+                           "changed": sorted(changes),
+                           **({"policy_state": "reset"} if state_reset else {})},
             }
         )
         return old
@@ -284,6 +293,8 @@ class Runtime:
         problems = [problem] if stamped else [
             problem, "no valid record time: stamped with the last valid record's mission time"
         ]
+        if self._carried is not None and self._carried.reset():  # no observation: a gap
+            problems.append(STATE_RESET_NOTE)
         if count in _REPORT_AT:
             self.event("input_refused", {"reason": reason, "count": count, "latest": problem[:300]})
         return Recommender.no_recommendation(cycle, time_s, problems, received)
@@ -375,6 +386,8 @@ class Runtime:
             "median_cycle_us": times[len(times) // 2] if times else None,
             "max_rss_kib": max_rss_kib(),
         }
+        if self._carried is not None:
+            detail["policy_state_resets"] = self._carried.resets
         self.event("health", detail)
         if self.log is not None:
             self.log("health " + json.dumps(detail))

@@ -91,10 +91,24 @@ Algorithm = Literal["ppo", "a2c", "dqn", "maskable_ppo", "recurrent_ppo", "rule_
 """The learners ``train.algorithm`` names (see ``pipeline.training.algorithms``)."""
 
 #: Algorithms named in :data:`Algorithm` whose learner is not built yet.
-NOT_BUILT: dict[str, str] = {
-    "recurrent_ppo": "recurrent_ppo (an LSTM policy, its state carried onboard) is not built yet; "
-    "hint: use ppo, a2c, dqn, maskable_ppo or rule_based",
-}
+NOT_BUILT: dict[str, str] = {}
+
+
+class RecurrentSettings(Frozen):
+    """RecurrentPPO only (``train.algorithm: recurrent_ppo``): the LSTM in front of the actor's
+    and the critic's ``net_arch``; the PPO fields come from :class:`TrainSettings`.
+
+    Attributes:
+        lstm_hidden_size: Units per LSTM layer.
+        lstm_layers: Stacked LSTM layers.
+        steady_steps: The probabilities *at* an input (the validate stage's sampling, the
+            plots, the explanations) are those after this many decisions holding the input
+            from the zero state; 1 is the first decision after a reset.
+    """
+
+    lstm_hidden_size: int = Field(default=32, gt=0)
+    lstm_layers: int = Field(default=1, gt=0)
+    steady_steps: int = Field(default=8, gt=0)
 
 
 class DqnSettings(Frozen):
@@ -133,7 +147,7 @@ class TrainSettings(Frozen):
         algorithm: ``ppo`` (default), ``a2c``, ``dqn``, ``maskable_ppo`` (PPO that never
             samples an action whose ``requires`` precondition fails), or ``rule_based``
             (no training: the mission's rule-based policy with ``warm_start.thresholds``
-            flies through the same bundle). ``recurrent_ppo`` is refused until it is built.
+            flies through the same bundle). ``recurrent_ppo``: PPO with an LSTM actor (see :class:`RecurrentSettings`).
         timesteps: Total environment steps per seed.
         n_envs: Batched environments in the vector env.
         n_steps: Steps per environment per update.
@@ -164,6 +178,7 @@ class TrainSettings(Frozen):
             episode, so the duration-normalised survival term is worth 1 per step; the value
             net learns poorly from the raw ~1e-4 per-step rewards). Reported returns are raw.
         dqn: DQN's own settings (see :class:`DqnSettings`).
+        recurrent: RecurrentPPO's own settings (see :class:`RecurrentSettings`).
         torch_threads: Torch intra-op threads.
         tensorboard: Also write a TensorBoard log directory.
     """
@@ -191,6 +206,7 @@ class TrainSettings(Frozen):
     eval_duration: Q("time", positive=True) | None = None  # type: ignore[valid-type]
     reward_scale: float | None = Field(default=None, gt=0)
     dqn: DqnSettings = DqnSettings()
+    recurrent: RecurrentSettings = RecurrentSettings()
     torch_threads: int = Field(default=1, gt=0)
     tensorboard: bool = False
 

@@ -87,6 +87,15 @@ def _dqn_kwargs(t: TrainSettings) -> dict[str, Any]:
     }
 
 
+def _recurrent_kwargs(t: TrainSettings) -> dict[str, Any]:
+    """PPO's, with the LSTM of ``train.recurrent`` (see :mod:`pipeline.training.recurrent`)."""
+    kwargs = _ppo_kwargs(t)
+    r = t.recurrent
+    kwargs["policy_kwargs"] = {**kwargs["policy_kwargs"], "lstm_hidden_size": r.lstm_hidden_size,
+                               "n_lstm_layers": r.lstm_layers, "enable_critic_lstm": True}
+    return kwargs
+
+
 def _sb3(name: str):
     if name == "ppo":
         from stable_baselines3 import PPO
@@ -100,6 +109,10 @@ def _sb3(name: str):
         from stable_baselines3 import DQN
 
         return DQN
+    if name == "recurrent_ppo":
+        from sb3_contrib import RecurrentPPO
+
+        return RecurrentPPO
     from sb3_contrib import MaskablePPO
 
     return MaskablePPO
@@ -115,6 +128,7 @@ class Algorithm:
         has_actor: An actor-critic policy (its actor can be warm started).
         masked: Trains with action masks (the learner env must expose ``action_masks``).
         learns: False for ``rule_based`` (nothing to train).
+        sb3_policy: The SB3 policy class name the learner is built with.
     """
 
     name: str
@@ -123,6 +137,7 @@ class Algorithm:
     masked: bool
     learns: bool
     _kwargs: Callable[[TrainSettings], dict[str, Any]] | None = None
+    sb3_policy: str = "MlpPolicy"
 
     @property
     def sb3_class(self):
@@ -136,7 +151,7 @@ class Algorithm:
         if self._kwargs is None:
             raise StageError(f"train.algorithm {self.name}: has no SB3 learner")
         return self.sb3_class(
-            "MlpPolicy", vec, **self._kwargs(settings), seed=seed, device="cpu", verbose=0,
+            self.sb3_policy, vec, **self._kwargs(settings), seed=seed, device="cpu", verbose=0,
             tensorboard_log=tensorboard,
         )
 
@@ -151,6 +166,8 @@ ALGORITHMS: dict[str, Algorithm] = {
     "maskable_ppo": Algorithm("maskable_ppo", "actor", True, True, True, _ppo_kwargs),
     "dqn": Algorithm("dqn", "q_values", False, False, True, _dqn_kwargs),
     "rule_based": Algorithm("rule_based", "rule", False, False, False),
+    "recurrent_ppo": Algorithm("recurrent_ppo", "recurrent", True, False, True,
+                               _recurrent_kwargs, "MlpLstmPolicy"),
 }
 
 

@@ -141,8 +141,15 @@ def save_checkpoint(
     tmp = seed_dir / f".{name}.tmp.zip"
     model.save(tmp)
     started = time.time()
+    if mission.train.algorithm == "recurrent_ppo":  # the state carried along each episode
+        from pipeline.training.recurrent import carried_greedy, numpy_recurrent
+
+        act = carried_greedy(numpy_recurrent(model, mission.observation_spec,
+                                             mission.action_spec.names, 1))
+    else:
+        act = greedy(numpy_actor(model))
     ev = evaluate(
-        greedy(numpy_actor(model)),
+        act,
         mission,
         mission.train.eval_episodes,
         env_factory=env_factory,

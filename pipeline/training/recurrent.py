@@ -32,22 +32,15 @@ from schemas.specs import ObservationSpec
 
 if TYPE_CHECKING:
     import torch
-    from twin.core import TwinCore
 
     from pipeline.progress import Progress
     from schemas.mission import MissionConfig
+    from twin.core import TwinCore
 
 #: Decisions per sequence the warm start fits along (each from the zero state).
 CLONE_SEQUENCE = 32
 #: Decisions per sequence the parity check compares along.
 PARITY_SEQUENCE = 16
-
-
-def lstm_policy_kwargs(t: Any) -> dict[str, Any]:
-    """The LSTM part of ``policy_kwargs`` from ``train.recurrent``."""
-    r = t.recurrent
-    return {"lstm_hidden_size": r.lstm_hidden_size, "n_lstm_layers": r.lstm_layers,
-            "enable_critic_lstm": True, "shared_lstm": False}
 
 
 # -- export ----------------------------------------------------------------------------------
@@ -278,22 +271,24 @@ def clone_sequences(xs: np.ndarray, ys: np.ndarray, n_envs: int,
 
 
 def fit_recurrent_actor(policy: Any, xs: np.ndarray, ys: np.ndarray, mission: MissionConfig,
-                        seed: int, progress: Progress | None = None) -> dict[str, float]:
+                        seed: int, progress: Progress | None = None,
+                        held_out: float = 0.1) -> dict[str, float]:
     """Fit ``policy``'s actor (LSTM, MLP, head) to the teacher's labels along sequences;
-    return the fit's figures (held-out agreement of the greedy student, losses)."""
+    return the fit's figures (agreement of the greedy student on the ``held_out`` share of
+    the sequences, losses). The counterpart of :func:`pipeline.training.warm_start.fit_actor`."""
     import torch
-
-    from pipeline.training.warm_start import HELD_OUT, actor_parameters
 
     ws = mission.train.warm_start
     xseq, yseq = clone_sequences(xs, ys, mission.train.n_envs)
     gen = torch.Generator().manual_seed(seed)
     order = torch.randperm(len(xseq), generator=gen)
-    n_test = max(1, int(len(xseq) * HELD_OUT))
+    n_test = max(1, int(len(xseq) * held_out))
     test, train = order[:n_test], order[n_test:]
     x, y = torch.as_tensor(xseq), torch.as_tensor(yseq)
     ref = TorchRecurrent(policy, 1)
-    opt = torch.optim.Adam(actor_parameters(policy), lr=ws.learning_rate)
+    actor = [*policy.lstm_actor.parameters(), *policy.mlp_extractor.policy_net.parameters(),
+             *policy.action_net.parameters()]
+    opt = torch.optim.Adam(actor, lr=ws.learning_rate)
     per_batch = max(1, ws.batch_size // CLONE_SEQUENCE)  # batch_size counts decisions
 
     def dist(idx: torch.Tensor):

@@ -29,8 +29,11 @@ HELD_OUT = 0.1
 
 
 def actor_parameters(policy: ActorCriticPolicy) -> list[torch.nn.Parameter]:
-    """The parameters of an SB3 actor-critic policy's actor (the policy net and its head)."""
-    return [*policy.mlp_extractor.policy_net.parameters(), *policy.action_net.parameters()]
+    """The parameters of an SB3 actor-critic policy's actor (the policy net and its head, and
+    a recurrent policy's actor LSTM)."""
+    lstm = getattr(policy, "lstm_actor", None)
+    return [*(lstm.parameters() if lstm is not None else ()),
+            *policy.mlp_extractor.policy_net.parameters(), *policy.action_net.parameters()]
 
 
 def teacher_states(
@@ -128,7 +131,12 @@ def warm_start(model: PPO, mission: MissionConfig, seed: int, progress: Progress
     started = time.time()
     xs, ys, shares = teacher_states(training_mission(mission), seed, progress)
     collected = time.time()
-    fit = fit_actor(model.policy, xs, ys, mission, seed, progress)
+    if mission.train.algorithm == "recurrent_ppo":  # an LSTM actor learns along sequences
+        from pipeline.training.recurrent import fit_recurrent_actor
+
+        fit = fit_recurrent_actor(model.policy, xs, ys, mission, seed, progress, HELD_OUT)
+    else:
+        fit = fit_actor(model.policy, xs, ys, mission, seed, progress)
     summary = {
         "teacher": ws.teacher,
         "thresholds": dict(ws.thresholds),

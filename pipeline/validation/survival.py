@@ -29,7 +29,11 @@ Actor = Callable[[np.ndarray, "TwinCore", np.ndarray], np.ndarray]
 
 
 def agent_actor(probs_fn: ProbsFn) -> Actor:
-    """The agent's argmax action (what the flight bundle recommends)."""
+    """The agent's argmax action (what the flight bundle recommends); a recurrent policy's
+    own actor (its ``actor()``), which carries its state along each episode."""
+    stateful = getattr(probs_fn, "actor", None)
+    if callable(stateful):
+        return stateful()
 
     def act(obs: np.ndarray, core: TwinCore, index: np.ndarray) -> np.ndarray:
         return np.argmax(np.asarray(probs_fn(obs)), axis=1)
