@@ -21,6 +21,7 @@ import this module only when the algorithm is ``recurrent_ppo``.
 from __future__ import annotations
 
 import copy
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -158,10 +159,22 @@ class TorchRecurrent:
     Attributes:
         policy: The sb3-contrib ``RecurrentActorCriticPolicy``.
         steady_steps: Decisions an input is held for its steady probabilities.
+        allowed: ``allowed(obs [..., d]) -> bool [..., n_actions]``, the action masks (masked
+            actions get 0, the rest renormalised, as onboard), or None.
     """
 
     policy: Any
     steady_steps: int
+    allowed: Callable[[np.ndarray], np.ndarray] | None = None
+
+    def _masked(self, p: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        if self.allowed is None:
+            return p
+        ok = self.allowed(obs)
+        p = np.where(ok, p, 0.0)
+        total = p.sum(axis=-1, keepdims=True)
+        even = ok / ok.sum(axis=-1, keepdims=True)
+        return np.where(total > 0, p / np.where(total > 0, total, 1.0), even)
 
     def _zero(self, batch: int):
         import torch
@@ -175,7 +188,7 @@ class TorchRecurrent:
         x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
         with torch.no_grad():
             dist, state = self.policy.get_distribution(x, state, torch.zeros(len(x)))
-        return dist.distribution.probs.numpy().astype(np.float64), state
+        return self._masked(dist.distribution.probs.numpy().astype(np.float64), obs), state
 
     def sequences(self, obs: np.ndarray) -> np.ndarray:
         """Probabilities ``[batch, T, n_actions]`` along sequences ``[batch, T, d]`` that each
@@ -188,7 +201,8 @@ class TorchRecurrent:
         x = torch.as_tensor(seq.reshape(b * t, d))
         with torch.no_grad():
             dist, _ = self.policy.get_distribution(x, self._zero(b), torch.zeros(b * t))
-        return dist.distribution.probs.numpy().astype(np.float64).reshape(b, t, -1)
+        p = dist.distribution.probs.numpy().astype(np.float64).reshape(b, t, -1)
+        return self._masked(p, seq)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         x = np.asarray(obs, dtype=np.float32)
@@ -222,24 +236,41 @@ class TorchRecurrent:
                 module.reset_parameters()
         torch.random.set_rng_state(saved)
         net.eval()
-        return TorchRecurrent(net, self.steady_steps)
+        return TorchRecurrent(net, self.steady_steps, self.allowed)
 
 
 def sequence_parity(reference: Any, exported: Any, states: np.ndarray, tolerance: float,
+                    reference_names: Sequence[str] | None = None,
                     length: int = PARITY_SEQUENCE) -> dict[str, Any]:
     """Largest probability difference along sequences of the given states, in their order
-    (``states[:m * length]`` cut into ``m`` sequences from the zero state).
+    (``states[:m * length]`` cut into ``m`` sequences, each from the zero state).
+
+    Args:
+        reference: The torch policy's probabilities (with ``sequences``).
+        exported: The numpy policy (``sequence_probs``, ``observation_names``).
+        states: ``[N, d]`` in ``reference_names`` order.
+        tolerance: The largest difference that passes.
+        reference_names: The states' component names (default: the exported policy's); the
+            exported policy gets them in its own order.
+        length: Decisions per sequence.
 
     Raises:
-        StageError: fewer states than one sequence.
+        StageError: fewer states than one sequence, or a side that has no sequences.
     """
+    if not callable(getattr(reference, "sequences", None)) or not callable(
+            getattr(exported, "sequence_probs", None)):
+        raise StageError("parity: a recurrent policy compared with a feedforward one (both "
+                         "sides must run sequences)")
     states = np.asarray(states, dtype=np.float64)
     m = len(states) // length
     if m == 0:
         raise StageError(f"parity: {len(states)} states, fewer than one sequence of {length}")
     seq = states[: m * length].reshape(m, length, states.shape[1])
+    names = list(exported.observation_names)
+    ref_names = list(reference_names) if reference_names is not None else names
+    idx = [ref_names.index(n) for n in names]
     p = reference.sequences(seq)
-    q = exported.sequence_probs(seq)
+    q = exported.sequence_probs(seq[..., idx])
     diff = np.abs(p - q)
     return {
         "sequences": int(m),
