@@ -21,7 +21,8 @@ import numpy as np
 from pipeline.progress import Progress
 from pipeline.rundir import write_json_atomic, write_text_atomic
 from pipeline.training.evaluation import EnvFactory, Evaluation, evaluate, greedy
-from pipeline.training.trained import META_FORMAT, numpy_actor
+from pipeline.training.trained import META_FORMAT, TrainedPolicy
+from schemas.actions import action_masks
 from schemas.mission import MissionConfig
 
 if TYPE_CHECKING:
@@ -56,8 +57,22 @@ def versions() -> dict[str, str]:
 def policy_meta(mission: MissionConfig, seed: int, timesteps: int) -> dict[str, Any]:
     """The meta every checkpoint and the best policy carry."""
     t = mission.train
+    extra: dict[str, Any] = {}
+    if t.algorithm == "recurrent_ppo":
+        r = t.recurrent
+        extra["recurrent"] = r.model_dump(mode="json")
+        extra["probability"] = (f"the softmax after {r.steady_steps} decisions holding the input "
+                                "from the zero state (flights carry the state along)")
+    if t.algorithm == "dqn":
+        extra["temperature"] = t.dqn.temperature
+        extra["probability"] = (f"softmax(Q / {t.dqn.temperature:g}), Q in the learner's "
+                                "scaled reward units")
     return {
         "format": META_FORMAT,
+        "algorithm": t.algorithm,
+        **extra,
+        "masks": [m.model_dump(mode="json")
+                  for m in action_masks(mission.actions, mission.observation_spec)],
         "mission_name": mission.name,
         "observation_spec": mission.observation_spec.model_dump(mode="json"),
         "normalisation": "each observation component is its raw SI value divided by its scale "
@@ -121,6 +136,17 @@ def read_evaluation(zip_path: Path) -> dict[str, Any]:
     return json.loads(zip_path.with_suffix(".json").read_text())["evaluation"]
 
 
+def flight_policy(model: Any, mission: MissionConfig, meta: dict[str, Any], path: Path) -> Any:
+    """The policy as the flight bundle runs it (numpy, masks applied): what a checkpoint's
+    evaluation flies."""
+    from flight_bundle.inference import NumpyPolicy
+    from pipeline.training.export import export_policy
+
+    trained = TrainedPolicy(model=model, obs_spec=mission.observation_spec,
+                            action_names=mission.action_spec.names, meta=meta, path=path)
+    return NumpyPolicy(*export_policy(trained, mission.observation_spec, trained.action_names))
+
+
 def save_checkpoint(
     model: PPO,
     mission: MissionConfig,
@@ -140,14 +166,15 @@ def save_checkpoint(
     zip_path = seed_dir / f"{name}.zip"
     tmp = seed_dir / f".{name}.tmp.zip"
     model.save(tmp)
+    meta = policy_meta(mission, seed, steps)
     started = time.time()
-    if mission.train.algorithm == "recurrent_ppo":  # the state carried along each episode
-        from pipeline.training.recurrent import carried_greedy, numpy_recurrent
+    flight = flight_policy(model, mission, meta, zip_path)
+    if flight.recurrent is not None:  # the LSTM's state carried along each episode
+        from pipeline.training.recurrent import carried_greedy
 
-        act = carried_greedy(numpy_recurrent(model, mission.observation_spec,
-                                             mission.action_spec.names, 1))
+        act = carried_greedy(flight)
     else:
-        act = greedy(numpy_actor(model))
+        act = greedy(flight)
     ev = evaluate(
         act,
         mission,
@@ -157,7 +184,6 @@ def save_checkpoint(
     )
     row = evaluation_row(seed, name, steps, ev, time.time() - started)
     write_csv(seed_dir / "metrics.csv", METRIC_FIELDS, metrics)
-    meta = policy_meta(mission, seed, steps)
     meta["evaluation"] = row
     meta["failures"] = ev.failures
     tmp.replace(zip_path)

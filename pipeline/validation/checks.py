@@ -209,8 +209,12 @@ def randomized_probs(policy: Any, seed: int) -> ProbsFn | None:
     Handles the torch training policy (:class:`pipeline.training.trained.TrainedPolicy`: every layer's
     ``reset_parameters`` under a fixed torch seed, on a deep copy) and numpy MLPs with
     ``hidden``/``logits`` weights (:class:`pipeline.training.trained.NumpyMlp`: PyTorch's default
-    uniform(+-1/sqrt(fan_in)) draw). Hand-written policies have no weights: None.
+    uniform(+-1/sqrt(fan_in)) draw). Hand-written policies have no weights: None. A policy whose
+    ``probs`` re-initialises itself (``probs.randomized(seed)``, the recurrent one) does so.
     """
+    own = getattr(getattr(policy, "probs", None), "randomized", None)
+    if callable(own):
+        return own(seed)
     model = getattr(policy, "model", None)
     if model is not None and hasattr(model, "policy"):
         import torch
