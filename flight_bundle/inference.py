@@ -51,6 +51,7 @@ def check_shapes(meta: PolicyMeta, shapes: Mapping[str, tuple[int, ...]],
                               "(obs_mean / obs_var are not supported)")
         used = check_recurrent_shapes(meta.recurrent, meta.layers, width,
                                       len(meta.action_names), shapes)
+        width = len(meta.action_names)  # checked there: the head chains from the LSTM
     for i, layer in enumerate(() if meta.recurrent is not None else meta.layers):
         for key, what in ((layer.weight, "weight"), (layer.bias, "bias")):
             if key not in shapes:
