@@ -125,13 +125,15 @@ def autonomous_copy(bundle_path: Path, out_dir: Path) -> Path:
 
 def fly_in_process(mission: MissionConfig, policy: Any, seed: int, duration_s: float) -> Flight:
     """The episode flown in process: the policy acts on the twin's own observation."""
+    from flight_bundle.lstm import carried_state
     from twin import make_env
 
     env = make_env(mission, seed=seed, duration_s=duration_s)
     obs, _ = env.reset(seed=seed)
     actions: list[int] = []
+    carried = carried_state(policy)  # a recurrent policy carries its state, as onboard
     while True:
-        action = policy.act(obs)
+        action = int(carried.probs(obs).argmax()) if carried is not None else policy.act(obs)
         actions.append(action)
         obs, _, terminated, truncated, info = env.step(action)
         if terminated or truncated:

@@ -197,8 +197,14 @@ def rollout(
     records = [telemetry_record(env.unwrapped.state, mission, cfg)]
     n_actions = len(mission.action_spec.actions)
     stopped = None
+    from flight_bundle.lstm import carried_state
+
+    carried = carried_state(policy)  # a recurrent policy carries its state, as onboard
     while True:
-        action = policy.act(obs) if policy is not None else int(rng.integers(n_actions))
+        if carried is not None:
+            action = int(np.argmax(carried.probs(obs)))
+        else:
+            action = policy.act(obs) if policy is not None else int(rng.integers(n_actions))
         obs, _, terminated, truncated, info = env.step(action)
         records.append(telemetry_record(env.unwrapped.state, mission, cfg))
         if terminated:
