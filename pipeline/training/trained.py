@@ -149,6 +149,12 @@ class TrainedPolicy:
         raw = self.meta.get("rule")
         return RuleMeta.model_validate(raw) if raw is not None else None
 
+    @property
+    def rule_arrays(self) -> dict[str, np.ndarray]:
+        """The arrays the rule names (float64 as written)."""
+        return {k: np.asarray(v, dtype=np.float64)
+                for k, v in self.meta.get("rule_arrays", {}).items()}
+
     def _check(self, obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs, dtype=np.float32)
         if obs.ndim == 1:
@@ -174,7 +180,8 @@ class TrainedPolicy:
         if self.model is None:
             from flight_bundle.rule import RulePolicy
 
-            p = RulePolicy(self.rule, self.obs_spec.names, len(self.action_names)).probs(obs)
+            p = RulePolicy(self.rule, self.obs_spec.names, len(self.action_names),
+                           self.rule_arrays).probs(obs)
         else:
             policy = self.model.policy
             x = torch.as_tensor(obs, device=policy.device)
@@ -192,6 +199,28 @@ class TrainedPolicy:
         total = p.sum(axis=-1, keepdims=True)
         even = allowed / allowed.sum(axis=-1, keepdims=True)
         return np.where(total > 0, p / np.where(total > 0, total, 1.0), even)
+
+    def randomized(self, seed: int):
+        """``probs`` of the same network with freshly initialised weights (every layer's
+        ``reset_parameters`` under a fixed torch seed, on a copy), masks and the DQN
+        temperature kept; None for a rule (it has no weights)."""
+        import copy
+        import dataclasses
+        import types
+
+        import torch
+
+        if self.model is None:
+            return None
+        net = copy.deepcopy(self.model.policy)
+        state = torch.random.get_rng_state()
+        torch.manual_seed(seed)
+        for module in net.modules():
+            if hasattr(module, "reset_parameters"):
+                module.reset_parameters()
+        torch.random.set_rng_state(state)
+        net.eval()
+        return dataclasses.replace(self, model=types.SimpleNamespace(policy=net)).probs
 
     def predict(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
         """Action indices ``[N]`` (the most probable allowed action when deterministic, else
