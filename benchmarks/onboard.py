@@ -9,7 +9,8 @@
 3. Times one forward pass side by side in this process: numpy bundle policy, torch actor, SB3
    ``predict``.
    With ``--algorithm`` other than ppo the bundle is that algorithm's (a seeded, untrained
-   network of its kind, or the mission's rule), and step 3 times the numpy policy alone.
+   network of its kind, or the mission's rule), and step 3 times the numpy policy alone (for
+   ``recurrent_ppo`` one decision: one LSTM step with the state carried).
 4. Sums the installed size of the flight runtime's dependency closure (``pip install .``)
    against the training environment's (``.[ground]``).
 """
@@ -115,6 +116,13 @@ def time_forward(mission, built, n: int = 2000) -> dict[str, float]:
         return float(np.median(times) * 1e6)
 
     model = built.model
+    if policy.recurrent is not None:  # one decision is one step, the state carried
+        state = [policy.zero_state()]
+
+        def step(i):
+            _, state[0] = policy.step(obs[i], state[0])
+
+        return {"numpy": median_us(step)}
     if model is None:  # another algorithm's bundle: the numpy policy alone
         return {"numpy": median_us(lambda i: policy.probs(obs[i]))}
 
@@ -181,7 +189,8 @@ def main() -> None:
     parser.add_argument("--mission", default="lime", help="A mission of missions/ (twou: every "
                         "telemetry conversion: quaternion, raw counts, clock, housekeeping)")
     parser.add_argument("--algorithm", default="ppo", choices=["ppo", "a2c", "dqn",
-                        "maskable_ppo", "rule_based"], help="Whose bundle to serve")
+                        "maskable_ppo", "rule_based", "recurrent_ppo"],
+                        help="Whose bundle to serve")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
@@ -192,6 +201,10 @@ def main() -> None:
     final = serve["final"]
     kind = (f"{mission.observation_spec.size}-64-64-{len(mission.action_spec.actions)} MLP"
             if args.algorithm != "rule_based" else "the rule")
+    if args.algorithm == "recurrent_ppo":
+        r = mission.train.recurrent
+        kind = (f"LSTM {r.lstm_layers}x{r.lstm_hidden_size}, then 64-64-"
+                f"{len(mission.action_spec.actions)}, state carried")
     print(f"onboard benchmark ({mission.name}, {args.algorithm}: {kind}, {n} replayed twin "
           "records, sink: downlink encoder)")
     print(f"  serve: median cycle (translate + infer + encode) {final['median_cycle_us']:.0f} us"
@@ -203,7 +216,8 @@ def main() -> None:
               f"torch {forward['torch']:.1f} us, SB3 predict {forward['sb3_predict']:.1f} us "
               f"(torch / numpy = {forward['torch'] / forward['numpy']:.1f}x)")
     else:
-        print(f"  policy, one observation, same process: numpy {forward['numpy']:.1f} us")
+        what = "one step" if args.algorithm == "recurrent_ppo" else "one observation"
+        print(f"  policy, {what}, same process: numpy {forward['numpy']:.1f} us")
     print(f"  installed size: flight runtime {sizes['flight']:.1f} MiB "
           f"({sizes['flight_packages']} distributions) vs training env {sizes['training']:.0f} "
           f"MiB ({sizes['training_packages']}); ratio {sizes['training'] / sizes['flight']:.0f}x; "
