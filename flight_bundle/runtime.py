@@ -159,6 +159,8 @@ class Runtime:
         )
         #: A recurrent policy's hidden state, carried between cycles (None for a feedforward one).
         self._carried: CarriedState | None = carried_state(self.parts.policy)
+        #: Times that state was zeroed (a policy swap, a cycle without an observation).
+        self.policy_state_resets = 0
         self._recommender = self._make_recommender(self.parts, self._carried)
         #: The recent ``recommend`` decisions an operator may approve.
         self.pending = PendingDecisions(self.parts.approvals.max_pending)
@@ -199,6 +201,7 @@ class Runtime:
         if new.policy is not old.policy:  # a recurrent policy starts from the zero state
             carried = carried_state(new.policy)
             state_reset = carried is not None or self._carried is not None
+            self.policy_state_resets += int(state_reset)
         recommender = self._make_recommender(new, carried)
         self.parts, self._recommender, self._carried = new, recommender, carried
         if new.approvals.max_pending != self.pending.size:
@@ -294,6 +297,7 @@ class Runtime:
             problem, "no valid record time: stamped with the last valid record's mission time"
         ]
         if self._carried is not None and self._carried.reset():  # no observation: a gap
+            self.policy_state_resets += 1
             problems.append(STATE_RESET_NOTE)
         if count in _REPORT_AT:
             self.event("input_refused", {"reason": reason, "count": count, "latest": problem[:300]})
@@ -387,7 +391,7 @@ class Runtime:
             "max_rss_kib": max_rss_kib(),
         }
         if self._carried is not None:
-            detail["policy_state_resets"] = self._carried.resets
+            detail["policy_state_resets"] = self.policy_state_resets
         self.event("health", detail)
         if self.log is not None:
             self.log("health " + json.dumps(detail))

@@ -164,6 +164,7 @@ def test_the_runtime_carries_the_state_and_resets_it(trained, exported, tmp_path
     assert swap["detail"]["policy_state"] == "reset"
     swapped = runtime.cycle(_record(5)).decision
     assert swapped["probs"] == pytest.approx(first["probs"], abs=1e-12)
+    assert runtime.health()["policy_state_resets"] == 2  # the gap, then the swap
     # a swap that keeps the policy keeps its state
     runtime.swap("config", version="v3")
     assert "policy_state" not in runtime.sink.events[-1]["detail"]
