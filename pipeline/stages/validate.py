@@ -268,8 +268,10 @@ class ValidateStage:
         if train_dir is None:
             raise StageError("validate: no train stage output; run the train stage first")
         policy = load_trained(train_dir)
+        meaning = policy.meta.get("probability")  # what "probability" is for DQN, an LSTM
         out = validate_policy(
-            ctx.mission, policy, ctx.out_dir, policy_label=str(policy.path),
+            ctx.mission, policy, ctx.out_dir,
+            policy_label=str(policy.path) + (f"; probability: {meaning}" if meaning else ""),
             progress=ctx.progress,
         )
         return summary(out)
