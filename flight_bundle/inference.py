@@ -5,7 +5,9 @@ The arrays come from ``policy.npz`` and the layer order from ``policy.json``
 the float32 training network to well within 1e-5.
 
 By kind: ``actor`` probabilities are the softmax of the logits, ``q_values`` the softmax of
-``Q / temperature``, ``rule`` a one-hot of :mod:`flight_bundle.rule`'s choice. Then every
+``Q / temperature``, ``rule`` a one-hot of :mod:`flight_bundle.rule`'s choice, ``recurrent``
+the softmax after :mod:`flight_bundle.lstm`'s LSTM (a hidden state carried between decisions:
+:meth:`NumpyPolicy.step`; :meth:`NumpyPolicy.probs` gives its steady probabilities). Then every
 kind applies the action masks: a masked action gets probability 0 and the rest are
 renormalised (should the policy give all its weight to masked actions, the allowed ones share
 it equally), so a masked action is never the most probable.
@@ -17,6 +19,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from flight_bundle.lstm import RecurrentNumpyPolicy, State, check_recurrent_shapes
 from flight_bundle.rule import RulePolicy
 from schemas.bundle import Masker, PolicyMeta
 from schemas.errors import BundleError
@@ -43,7 +46,14 @@ def check_shapes(meta: PolicyMeta, shapes: Mapping[str, tuple[int, ...]],
     if meta.kind == "rule" and meta.rule is not None:
         width = len(meta.action_names)
         used |= {meta.rule.body_inertia, meta.rule.wheel_momentum}
-    for i, layer in enumerate(meta.layers):
+    if meta.recurrent is not None:
+        if meta.obs_mean is not None or meta.obs_var is not None:
+            raise BundleError("policy.json: a recurrent policy takes the observation as it is "
+                              "(obs_mean / obs_var are not supported)")
+        used = check_recurrent_shapes(meta.recurrent, meta.layers, width,
+                                      len(meta.action_names), shapes)
+        width = len(meta.action_names)  # checked there: the head chains from the LSTM
+    for i, layer in enumerate(() if meta.recurrent is not None else meta.layers):
         for key, what in ((layer.weight, "weight"), (layer.bias, "bias")):
             if key not in shapes:
                 raise BundleError(f"policy.npz: layers[{i}].{what}: no array {key!r}; has "
@@ -116,6 +126,10 @@ class NumpyPolicy:
         var = self._norm(arrays, meta.obs_var, "obs_var", n)
         if var is not None:
             self._std = np.sqrt(var + meta.obs_epsilon)
+        #: The LSTM policy of kind ``recurrent`` (None for the others).
+        self.recurrent = (RecurrentNumpyPolicy(meta.recurrent, meta.layers, self.observation_names,
+                                               self.action_names, arrays)
+                          if meta.recurrent is not None else None)
 
     @staticmethod
     def _array(arrays: Mapping[str, np.ndarray], key: str, where: str) -> np.ndarray:
@@ -141,6 +155,8 @@ class NumpyPolicy:
 
     def logits(self, obs: np.ndarray) -> np.ndarray:
         """Action logits for one observation ``(n,)`` or a batch ``(m, n)``."""
+        if self.recurrent is not None:
+            return self.recurrent.logits(obs)
         x = np.asarray(obs, dtype=np.float64)
         if self._mean is not None:
             x = (x - self._mean) / self._std
@@ -154,6 +170,8 @@ class NumpyPolicy:
         """Action probabilities before the masks, same leading shape as ``obs``."""
         if self.rule is not None:
             return self.rule.probs(obs)
+        if self.recurrent is not None:
+            return self.recurrent.probs(obs)
         z = self.logits(obs) * self._scale
         z = z - z.max(axis=-1, keepdims=True)
         e = np.exp(z)
@@ -171,6 +189,27 @@ class NumpyPolicy:
     def probs(self, obs: np.ndarray) -> np.ndarray:
         """Action probabilities, masked actions at 0; same leading shape as ``obs``."""
         return self._masked(self.unmasked_probs(obs), obs)
+
+    # -- kind recurrent: the hidden state (the onboard runtime carries it, flight_bundle.lstm) --
+
+    def zero_state(self, batch: int | None = None) -> State:
+        """A recurrent policy's state at a start or after a reset."""
+        return self._lstm().zero_state(batch)
+
+    def step(self, obs: np.ndarray, state: State) -> tuple[np.ndarray, State]:
+        """One decision of a recurrent policy: masked probabilities and the next state."""
+        p, state = self._lstm().step(obs, state)
+        return self._masked(p, obs), state
+
+    def sequence_probs(self, obs: np.ndarray) -> np.ndarray:
+        """A recurrent policy's masked probabilities along sequences ``[batch, T, d]``, each
+        from the zero state."""
+        return self._masked(self._lstm().sequence_probs(obs), np.asarray(obs))
+
+    def _lstm(self) -> RecurrentNumpyPolicy:
+        if self.recurrent is None:
+            raise BundleError(f"policy of kind {self.meta.kind!r} has no hidden state")
+        return self.recurrent
 
     def masked(self, obs: np.ndarray) -> tuple[str, ...]:
         """Names of the actions the masks exclude for one observation ``(n,)``."""

@@ -221,8 +221,14 @@ def rollout(
     records = [record()]
     n_actions = len(mission.action_spec.actions)
     stopped = None
+    from flight_bundle.lstm import carried_state
+
+    carried = carried_state(policy)  # a recurrent policy carries its state, as onboard
     while True:
-        action = policy.act(obs) if policy is not None else int(rng.integers(n_actions))
+        if carried is not None:
+            action = int(np.argmax(carried.probs(obs)))
+        else:
+            action = policy.act(obs) if policy is not None else int(rng.integers(n_actions))
         obs, _, terminated, truncated, info = env.step(action)
         records.append(record())
         if terminated:

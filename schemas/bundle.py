@@ -55,7 +55,37 @@ class LayerMeta(Frozen):
     activation: Activation
 
 
-PolicyKind = Literal["actor", "q_values", "rule"]
+class LstmLayerMeta(Frozen):
+    """One LSTM layer of a recurrent policy (PyTorch's ``nn.LSTM``; gates i, f, g, o).
+
+    Attributes:
+        weight_ih: Key of the input weights (``4 * hidden x in``) in ``policy.npz``.
+        weight_hh: Key of the recurrent weights (``4 * hidden x hidden``).
+        bias: Key of the summed biases ``b_ih + b_hh`` (``4 * hidden``).
+    """
+
+    weight_ih: str
+    weight_hh: str
+    bias: str
+
+
+class RecurrentMeta(Frozen):
+    """The LSTM in front of a recurrent policy's layers (``train.algorithm: recurrent_ppo``).
+
+    Attributes:
+        layers: The LSTM layers, input first; ``PolicyMeta.layers`` then run on the last one's
+            output.
+        hidden_size: Units per LSTM layer.
+        steady_steps: The probabilities *at* an input (validation sampling, explanations) are
+            those after this many decisions holding the input from the zero state.
+    """
+
+    layers: tuple[LstmLayerMeta, ...] = Field(min_length=1)
+    hidden_size: int = Field(gt=0)
+    steady_steps: int = Field(default=1, gt=0)
+
+
+PolicyKind = Literal["actor", "q_values", "rule", "recurrent"]
 
 
 class Condition(Frozen):
@@ -214,11 +244,13 @@ class PolicyMeta(Frozen):
     ``kind`` ``actor`` (PPO, A2C, MaskablePPO): the layers give logits, the probabilities are
     their softmax. ``q_values`` (DQN): the layers give Q values, the probabilities are
     ``softmax(Q / temperature)`` (the greedy action is the same at any temperature). ``rule``:
-    no layers; :class:`RuleMeta` decides, the chosen action has probability 1. Masked actions
+    no layers; :class:`RuleMeta` decides, the chosen action has probability 1. ``recurrent``
+    (RecurrentPPO): :class:`RecurrentMeta`'s LSTM runs first, carrying a hidden state from one
+    decision to the next, and the layers give logits over its output. Masked actions
     (:class:`ActionMask`) get probability 0 in every kind.
 
     Attributes:
-        kind: ``actor`` (default), ``q_values`` or ``rule``.
+        kind: ``actor`` (default), ``q_values``, ``rule`` or ``recurrent``.
         layers: Hidden layers, then the action-logit layer (activation ``identity``).
         observation_names: Names of the inputs, in the order the first layer expects.
         action_names: Names of the outputs, in the order of the logits.
@@ -229,6 +261,7 @@ class PolicyMeta(Frozen):
         temperature: ``q_values`` only: the softmax temperature of the Q values.
         masks: Actions allowed only under conditions on the observation.
         rule: ``rule`` only: the rule's thresholds and inputs.
+        recurrent: ``recurrent`` only: the LSTM before the layers.
         algorithm: The ``train.algorithm`` that made it (for operators; not read onboard).
     """
 
@@ -243,6 +276,7 @@ class PolicyMeta(Frozen):
     temperature: float = Field(default=1.0, gt=0)
     masks: tuple[ActionMask, ...] = ()
     rule: RuleMeta | None = None
+    recurrent: RecurrentMeta | None = None
     algorithm: str = "ppo"
 
     @model_validator(mode="after")
@@ -252,6 +286,9 @@ class PolicyMeta(Frozen):
                 raise ValueError("kind rule: needs rule and no layers")
         elif not self.layers or self.rule is not None:
             raise ValueError(f"kind {self.kind}: needs layers (and no rule)")
+        if (self.kind == "recurrent") != (self.recurrent is not None):
+            raise ValueError(f"kind {self.kind}: recurrent (the LSTM) is given with kind "
+                             "recurrent and only then")
         return self
 
 

@@ -44,10 +44,17 @@ def archive_name(mission_name: str) -> str:
 
 
 def parity(trained: Any, numpy_policy: Any, n: int, size: int, seed: int = PARITY_SEED) -> float:
-    """Largest |p_numpy - p_torch| over ``n`` uniformly sampled observations."""
+    """Largest |p_numpy - p_torch| over ``n`` uniformly sampled observations (a recurrent
+    policy: also along sequences of them, its state carried)."""
     rng = np.random.default_rng(seed)
     obs = rng.uniform(-PARITY_RANGE, PARITY_RANGE, size=(n, size)).astype(np.float32)
-    return float(np.max(np.abs(numpy_policy.probs(obs) - trained.probs(obs))))
+    worst = float(np.max(np.abs(numpy_policy.probs(obs) - trained.probs(obs))))
+    if getattr(numpy_policy, "recurrent", None) is not None:  # and along sequences of them
+        from pipeline.training.recurrent import sequence_parity
+
+        seq = sequence_parity(trained.probs, numpy_policy, obs, 0.0, trained.obs_spec.names)
+        worst = max(worst, seq["max_abs_difference"])
+    return worst
 
 
 def validation_summary(validate_dir: Path | None, force: bool) -> ValidationSummary:

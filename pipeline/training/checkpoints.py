@@ -58,6 +58,11 @@ def policy_meta(mission: MissionConfig, seed: int, timesteps: int) -> dict[str, 
     """The meta every checkpoint and the best policy carry."""
     t = mission.train
     extra: dict[str, Any] = {}
+    if t.algorithm == "recurrent_ppo":
+        r = t.recurrent
+        extra["recurrent"] = r.model_dump(mode="json")
+        extra["probability"] = (f"the softmax after {r.steady_steps} decisions holding the input "
+                                "from the zero state (flights carry the state along)")
     if t.algorithm == "dqn":
         extra["temperature"] = t.dqn.temperature
         extra["probability"] = (f"softmax(Q / {t.dqn.temperature:g}), Q in the learner's "
@@ -163,8 +168,15 @@ def save_checkpoint(
     model.save(tmp)
     meta = policy_meta(mission, seed, steps)
     started = time.time()
+    flight = flight_policy(model, mission, meta, zip_path)
+    if flight.recurrent is not None:  # the LSTM's state carried along each episode
+        from pipeline.training.recurrent import carried_greedy
+
+        act = carried_greedy(flight)
+    else:
+        act = greedy(flight)
     ev = evaluate(
-        greedy(flight_policy(model, mission, meta, zip_path)),
+        act,
         mission,
         mission.train.eval_episodes,
         env_factory=env_factory,

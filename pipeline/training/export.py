@@ -104,6 +104,13 @@ def export_policy(model: Any, obs_spec: ObservationSpec, action_names: tuple[str
         if model.model is None:
             arrays = model.rule_arrays  # float64: the rule compares against thresholds
             return PolicyMeta(kind="rule", rule=model.rule, **common), arrays
+        if model.algorithm == "recurrent_ppo":
+            from pipeline.training.recurrent import export_recurrent
+
+            recurrent, head, arrays = export_recurrent(model.model, obs_spec, tuple(action_names),
+                                                       model.steady_steps)
+            return PolicyMeta(kind="recurrent", layers=head, recurrent=recurrent,
+                              **common), arrays
         if model.algorithm == "dqn":
             q = model.model.policy.q_net
             _flatten_only(q.features_extractor)
@@ -112,6 +119,9 @@ def export_policy(model: Any, obs_spec: ObservationSpec, action_names: tuple[str
                            kind="q_values", temperature=model.temperature, **common)
         model = model.model
     policy = getattr(model, "policy", model)
+    if hasattr(policy, "lstm_actor"):
+        raise StageError("bundle: export: a recurrent policy exports from its TrainedPolicy "
+                         "(pipeline.training.trained.load_trained), which knows its steady_steps")
     _flatten_only(getattr(policy, "pi_features_extractor", policy.features_extractor))
     linears, activations = _dense(policy.mlp_extractor.policy_net, policy.action_net, "actor")
     return _layers(linears, activations, obs_spec, kind="actor", **common)

@@ -9,7 +9,9 @@ the network shape, the resolved mission, the seed, and the SB3 / torch versions.
 
 What "probability" means per algorithm (the validate stage's plots and cases read it): an
 actor's softmax (PPO, A2C, MaskablePPO), ``softmax(Q / train.dqn.temperature)`` for DQN, a
-one-hot of the rule's choice for ``rule_based``; masked actions get 0 in all of them.
+one-hot of the rule's choice for ``rule_based``, for ``recurrent_ppo`` the softmax after
+``train.recurrent.steady_steps`` decisions holding the input from the zero state; masked actions
+get 0 in all of them.
 
 Observations given to :meth:`TrainedPolicy.probs` are already normalised, exactly as the twin
 emits them.
@@ -111,6 +113,22 @@ class TrainedPolicy:
     action_names: tuple[str, ...]
     meta: dict[str, Any] = field(repr=False)
     path: Path
+
+    def __post_init__(self) -> None:
+        if self.algorithm == "recurrent_ppo" and self.model is not None:
+            # probs is then the LSTM's torch reference: called, the steady probabilities; it
+            # also runs sequences (parity), flies with the state carried (survival) and
+            # re-initialises (the randomised-weights check): pipeline.training.recurrent.
+            from pipeline.training.recurrent import TorchRecurrent
+
+            masker = Masker(self.masks, self.obs_spec.names, self.action_names)
+            object.__setattr__(self, "probs", TorchRecurrent(
+                self.model.policy, self.steady_steps, masker.allowed if masker else None))
+
+    @property
+    def steady_steps(self) -> int:
+        """``recurrent_ppo``: decisions an input is held for its probabilities (else 1)."""
+        return int(self.meta.get("recurrent", {}).get("steady_steps", 1))
 
     @property
     def algorithm(self) -> str:

@@ -1,7 +1,8 @@
 """Numpy-vs-torch parity: the exported flight-bundle policy against the training policy.
 
 The same validation states (every grid cell over its backgrounds, plus the raw backgrounds)
-run through both policies; the report holds the largest probability difference. The bundle's
+run through both policies; the report holds the largest probability difference. A recurrent
+policy is also compared along sequences of those states (in their order), its state carried. The bundle's
 inputs are matched to the training observation **by component name**, so an export whose
 ``observation_names`` disagree with its weights (a misaligned translator) or whose weights are
 wrong shows up as a large difference here, not on orbit.
@@ -75,6 +76,15 @@ def export_parity(
     result = parity(reference, fn, states, len(actions), tolerance)
     result["observation_names"] = list(names)
     result["reordered"] = list(names) != list(reference_names)
+    if getattr(exported, "recurrent", None) is not None or hasattr(reference, "sequences"):
+        # A recurrent policy: also along sequences of the states, the state carried.
+        from pipeline.training.recurrent import sequence_parity
+
+        seq = sequence_parity(reference, exported, states, tolerance, reference_names)
+        result["sequences"] = seq
+        result["max_abs_difference"] = max(result["max_abs_difference"],
+                                           seq["max_abs_difference"])
+        result["passed"] = bool(result["passed"] and seq["passed"])
     return result
 
 

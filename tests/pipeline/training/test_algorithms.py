@@ -75,13 +75,14 @@ def observations(mission, n=400, seed=0):
     return obs
 
 
-@pytest.mark.parametrize("algo", ["ppo", "a2c", "dqn", "maskable_ppo", "rule_based"])
+@pytest.mark.parametrize("algo", ["ppo", "a2c", "dqn", "maskable_ppo", "rule_based",
+                                  "recurrent_ppo"])
 def test_each_algorithm_trains_exports_and_flies_with_parity(masked, tmp_path, algo):
     mission = with_train(masked, algorithm=algo)
     trained = train(mission, tmp_path)
     assert trained.algorithm == algo
     loaded = bundle(mission, trained, tmp_path)
-    kind = {"dqn": "q_values", "rule_based": "rule"}.get(algo, "actor")
+    kind = {"dqn": "q_values", "rule_based": "rule", "recurrent_ppo": "recurrent"}.get(algo, "actor")
     assert loaded.policy.meta.kind == kind
     obs = observations(mission)
     reference, onboard = trained.probs(obs), loaded.policy.probs(obs)
@@ -178,12 +179,13 @@ def test_a_precondition_the_observation_cannot_read_is_refused(lime_path):
         load_mission(lime_path, [f"actions.{i}.requires={{min_battery: 0.1}}" for i in range(3)])
 
 
-def test_recurrent_ppo_is_refused_until_built(lime_path):
-    with pytest.raises(ConfigError, match="recurrent_ppo .* is not built yet"):
-        load_mission(lime_path, ["train.algorithm=recurrent_ppo"])
-    with pytest.raises(StageError, match="not built yet"):
-        algorithm("recurrent_ppo")
-    assert set(ALGORITHMS) == {"ppo", "a2c", "dqn", "maskable_ppo", "rule_based"}
+def test_every_named_algorithm_is_built(lime_path):
+    assert load_mission(lime_path, ["train.algorithm=recurrent_ppo"]).train.algorithm == (
+        "recurrent_ppo")
+    assert algorithm("recurrent_ppo").sb3_policy == "MlpLstmPolicy"
+    assert set(ALGORITHMS) == {"ppo", "a2c", "dqn", "maskable_ppo", "rule_based", "recurrent_ppo"}
+    with pytest.raises(StageError, match="unknown 'sac'"):
+        algorithm("sac")
 
 
 def test_the_onboard_rule_decides_as_the_twins_rule(lime):
