@@ -159,7 +159,8 @@ def format_validation_error(exc: ValidationError, where: str) -> list[Problem]:
     return problems
 
 
-def _known_path(data: Any, key: str) -> bool:
+def lookup(data: Any, key: str) -> tuple[bool, Any]:
+    """``(found, value)`` at a dotted key of composed mission data (list items by index)."""
     node = data
     for part in key.split("."):
         if isinstance(node, dict) and part in node:
@@ -167,8 +168,12 @@ def _known_path(data: Any, key: str) -> bool:
         elif isinstance(node, list) and part.isdigit() and int(part) < len(node):
             node = node[int(part)]
         else:
-            return False
-    return True
+            return False, None
+    return True, node
+
+
+def _known_path(data: Any, key: str) -> bool:
+    return lookup(data, key)[0]
 
 
 def _valid_model_path(key: str) -> tuple[bool, str]:

@@ -14,6 +14,7 @@ import yaml
 from pipeline.rundir import write_text_atomic
 from pipeline.tune.space import current_value
 from schemas.errors import ConfigError, Problem
+from schemas.loader import lookup
 from schemas.mission import MissionConfig
 
 
@@ -32,19 +33,6 @@ def hydra_literal(value: Any) -> str:
     if isinstance(value, dict):
         return "{" + ", ".join(f"{k}: {hydra_literal(v)}" for k, v in value.items()) + "}"
     raise ConfigError([Problem("override", "", f"cannot write a {type(value).__name__} value")])
-
-
-def lookup(data: Any, key: str) -> tuple[bool, Any]:
-    """``(found, value)`` at a dotted key of composed mission data (list items by index)."""
-    node = data
-    for part in key.split("."):
-        if isinstance(node, dict) and part in node:
-            node = node[part]
-        elif isinstance(node, list) and part.isdigit() and int(part) < len(node):
-            node = node[int(part)]
-        else:
-            return False, None
-    return True, node
 
 
 def _unset_dropped(value: Any) -> Any:
