@@ -19,16 +19,11 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from flight_bundle.layers import ACTIVATIONS, check_dense_chain
 from flight_bundle.lstm import RecurrentNumpyPolicy, State, check_recurrent_shapes
 from flight_bundle.rule import RulePolicy
 from schemas.bundle import Masker, PolicyMeta
 from schemas.errors import BundleError
-
-_ACTIVATIONS = {
-    "tanh": np.tanh,
-    "relu": lambda x: np.maximum(x, 0.0),
-    "identity": lambda x: x,
-}
 
 
 def check_shapes(meta: PolicyMeta, shapes: Mapping[str, tuple[int, ...]],
@@ -53,21 +48,12 @@ def check_shapes(meta: PolicyMeta, shapes: Mapping[str, tuple[int, ...]],
         used = check_recurrent_shapes(meta.recurrent, meta.layers, width,
                                       len(meta.action_names), shapes)
         width = len(meta.action_names)  # checked there: the head chains from the LSTM
-    for i, layer in enumerate(() if meta.recurrent is not None else meta.layers):
-        for key, what in ((layer.weight, "weight"), (layer.bias, "bias")):
-            if key not in shapes:
-                raise BundleError(f"policy.npz: layers[{i}].{what}: no array {key!r}; has "
-                                  f"{sorted(shapes)[:16]}")
-        W, b = tuple(shapes[layer.weight]), tuple(shapes[layer.bias])
-        if len(W) != 2 or b != (W[0],) or W[1] != width:
-            raise BundleError(
-                f"policy.npz: layers[{i}]: expected weight {layer.weight!r} (out, {width}) and "
-                f"bias {layer.bias!r} (out,), got {W} and {b}; the arrays do not chain from "
-                f"the {len(meta.observation_names)} observations to the "
-                f"{len(meta.action_names)} actions"
-            )
-        used |= {layer.weight, layer.bias}
-        width = W[0]
+    else:
+        mlp_used, width = check_dense_chain(
+            meta.layers, width, shapes,
+            f"the arrays do not chain from the {len(meta.observation_names)} observations to "
+            f"the {len(meta.action_names)} actions")
+        used |= mlp_used
     if width != len(meta.action_names):
         raise BundleError(
             f"policy.json: the last layer has {width} outputs but there are "
@@ -117,7 +103,7 @@ class NumpyPolicy:
         self._layers: list[tuple[np.ndarray, np.ndarray, object]] = [
             (self._array(arrays, layer.weight, f"layers[{i}].weight"),
              self._array(arrays, layer.bias, f"layers[{i}].bias"),
-             _ACTIVATIONS[layer.activation])
+             ACTIVATIONS[layer.activation])
             for i, layer in enumerate(meta.layers)
         ]
         n = len(meta.observation_names)

@@ -22,18 +22,12 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from flight_bundle.layers import ACTIVATIONS, check_dense_chain
 from schemas.bundle import LayerMeta, RecurrentMeta
 from schemas.errors import BundleError
 
 #: ``(h, c)``, each ``[n_layers, hidden]`` (one sequence) or ``[n_layers, batch, hidden]``.
 State = tuple[np.ndarray, np.ndarray]
-
-_ACTIVATIONS = {
-    "tanh": np.tanh,
-    "relu": lambda x: np.maximum(x, 0.0),
-    "identity": lambda x: x,
-}
-
 
 def check_recurrent_shapes(recurrent: RecurrentMeta, head: Sequence[LayerMeta],
                            n_obs: int, n_actions: int,
@@ -60,20 +54,10 @@ def check_recurrent_shapes(recurrent: RecurrentMeta, head: Sequence[LayerMeta],
                 )
         used |= set(want)
         width = hidden
-    for i, layer in enumerate(head):
-        for key, what in ((layer.weight, "weight"), (layer.bias, "bias")):
-            if key not in shapes:
-                raise BundleError(f"policy.npz: layers[{i}].{what}: no array {key!r}; has "
-                                  f"{sorted(shapes)[:16]}")
-        W, b = tuple(shapes[layer.weight]), tuple(shapes[layer.bias])
-        if len(W) != 2 or b != (W[0],) or W[1] != width:
-            raise BundleError(
-                f"policy.npz: layers[{i}]: expected weight {layer.weight!r} (out, {width}) and "
-                f"bias {layer.bias!r} (out,), got {W} and {b}; the head does not chain from "
-                f"the LSTM's {hidden} outputs to the {n_actions} actions"
-            )
-        used |= {layer.weight, layer.bias}
-        width = W[0]
+    head_used, width = check_dense_chain(
+        head, width, shapes,
+        f"the head does not chain from the LSTM's {hidden} outputs to the {n_actions} actions")
+    used |= head_used
     if width != n_actions:
         raise BundleError(f"policy.json: the last layer has {width} outputs but there are "
                           f"{n_actions} actions")
@@ -114,7 +98,7 @@ class RecurrentNumpyPolicy:
         ]
         self._head = [
             (self._array(arrays, layer.weight).T.copy(), self._array(arrays, layer.bias),
-             _ACTIVATIONS[layer.activation])
+             ACTIVATIONS[layer.activation])
             for layer in head
         ]
 

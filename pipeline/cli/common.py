@@ -48,6 +48,19 @@ OverridesArg = Annotated[
     list[str] | None,
     typer.Argument(help='Hydra overrides, e.g. battery.capacity="10 W*h" train.timesteps=50000.'),
 ]
+# Where trials run (`pipeline run`, `pipeline tune`): the executor and the Ray cluster's options.
+ExecutorOpt = Annotated[
+    str, typer.Option("--executor", help="Where trials run: local (default) or ray.")
+]
+AddressOpt = Annotated[
+    str | None, typer.Option("--address", help="Ray cluster to join (default: start one).")
+]
+CpusPerTrialOpt = Annotated[
+    float | None, typer.Option("--cpus-per-trial", help="Ray CPUs per trial (default 1).")
+]
+MaxRetriesOpt = Annotated[
+    int | None, typer.Option("--max-retries", help="Ray retries of a killed trial (3).")
+]
 
 
 def fail(exc: PipelineError) -> NoReturn:

@@ -8,7 +8,16 @@ from typing import Annotated
 
 import typer
 
-from pipeline.cli.common import MissionArg, OverridesArg, fail, out
+from pipeline.cli.common import (
+    AddressOpt,
+    CpusPerTrialOpt,
+    ExecutorOpt,
+    MaxRetriesOpt,
+    MissionArg,
+    OverridesArg,
+    fail,
+    out,
+)
 from pipeline.cli.progress_bars import RichProgress
 from pipeline.cli.summary import summary_table
 from schemas.errors import PipelineError
@@ -34,22 +43,14 @@ def run(
     force: Annotated[
         bool, typer.Option("--force", help="Bundle even if validation fails its gate.")
     ] = False,
-    executor: Annotated[
-        str, typer.Option("--executor", help="Where trials run: local (default) or ray.")
-    ] = "local",
-    address: Annotated[
-        str | None, typer.Option("--address", help="Ray cluster to join (default: start one).")
-    ] = None,
+    executor: ExecutorOpt = "local",
+    address: AddressOpt = None,
     storage: Annotated[
         str | None,
         typer.Option("--storage", help="Artifact root every node can reach (default runs/)."),
     ] = None,
-    cpus_per_trial: Annotated[
-        float | None, typer.Option("--cpus-per-trial", help="Ray CPUs per trial (default 1).")
-    ] = None,
-    max_retries: Annotated[
-        int | None, typer.Option("--max-retries", help="Ray retries of a killed trial (3).")
-    ] = None,
+    cpus_per_trial: CpusPerTrialOpt = None,
+    max_retries: MaxRetriesOpt = None,
     override: Annotated[
         Path | None,
         typer.Option("--override", help="A mission override file (as `pipeline tune` writes)."),

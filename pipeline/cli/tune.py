@@ -9,7 +9,18 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from pipeline.cli.common import MissionArg, OverridesArg, err, fail, out, print_fitted
+from pipeline.cli.common import (
+    AddressOpt,
+    CpusPerTrialOpt,
+    ExecutorOpt,
+    MaxRetriesOpt,
+    MissionArg,
+    OverridesArg,
+    err,
+    fail,
+    out,
+    print_fitted,
+)
 from schemas.errors import ConfigError, PipelineError, Problem
 
 app = typer.Typer()
@@ -75,9 +86,7 @@ def tune(
         int | None, typer.Option("--trials", min=1, help="Trials the study should have "
                                  "(default: tune.trials); a rerun resumes and continues.")
     ] = None,
-    executor: Annotated[
-        str, typer.Option("--executor", help="Where trials run: local (default) or ray.")
-    ] = "local",
+    executor: ExecutorOpt = "local",
     budget: Annotated[
         str | None, typer.Option("--budget", help='Stop starting trials after this long, e.g. '
                                  '"20 min".')
@@ -86,15 +95,9 @@ def tune(
         Path | None, typer.Option("--out", help="Tune dir (default runs/tune/<mission>/): the "
                                   "study, the trials' run dirs, the override file.")
     ] = None,
-    address: Annotated[
-        str | None, typer.Option("--address", help="Ray cluster to join (default: start one).")
-    ] = None,
-    cpus_per_trial: Annotated[
-        float | None, typer.Option("--cpus-per-trial", help="Ray CPUs per trial (default 1).")
-    ] = None,
-    max_retries: Annotated[
-        int | None, typer.Option("--max-retries", help="Ray retries of a killed trial (3).")
-    ] = None,
+    address: AddressOpt = None,
+    cpus_per_trial: CpusPerTrialOpt = None,
+    max_retries: MaxRetriesOpt = None,
 ) -> None:
     """Search training settings and reward weights (Optuna TPE, median pruning on the held-out
     evaluation); rank by the validate gate, then survival, then return; write the best trial
