@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from pipeline.training.cloning import clone_epochs
 from schemas.bundle import LayerMeta, LstmLayerMeta, RecurrentMeta
 from schemas.errors import StageError
 from schemas.specs import ObservationSpec
@@ -319,7 +320,6 @@ def fit_recurrent_actor(policy: Any, xs: np.ndarray, ys: np.ndarray, mission: Mi
     ref = TorchRecurrent(policy, 1)
     actor = [*policy.lstm_actor.parameters(), *policy.mlp_extractor.policy_net.parameters(),
              *policy.action_net.parameters()]
-    opt = torch.optim.Adam(actor, lr=ws.learning_rate)
     per_batch = max(1, ws.batch_size // CLONE_SEQUENCE)  # batch_size counts decisions
 
     def dist(idx: torch.Tensor):
@@ -327,26 +327,9 @@ def fit_recurrent_actor(policy: Any, xs: np.ndarray, ys: np.ndarray, mission: Mi
         flat = x[idx].reshape(b * CLONE_SEQUENCE, -1)
         return policy.get_distribution(flat, ref._zero(b), torch.zeros(b * CLONE_SEQUENCE))[0]
 
-    bar = progress.task("warm start: cloning", total=ws.epochs) if progress else None
-    policy.set_training_mode(True)
-    loss_value = float("nan")
-    for epoch in range(ws.epochs):
-        perm = train[torch.randperm(len(train), generator=gen)]
-        total, count = 0.0, 0
-        for i in range(0, len(perm), per_batch):
-            idx = perm[i:i + per_batch]
-            loss = -dist(idx).log_prob(y[idx].reshape(-1)).mean()
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            total += loss.item() * len(idx)
-            count += len(idx)
-        loss_value = total / max(count, 1)
-        if bar is not None:
-            bar.update(epoch + 1)
-    if bar is not None:
-        bar.done()
-    policy.set_training_mode(False)
+    loss_value = clone_epochs(policy, actor, train, gen, per_batch,
+                              lambda idx: -dist(idx).log_prob(y[idx].reshape(-1)).mean(), ws,
+                              progress)
     with torch.no_grad():
         d = dist(test)
         labels = y[test].reshape(-1)

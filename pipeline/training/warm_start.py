@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from pipeline.progress import Progress
+from pipeline.training.cloning import clone_epochs
 from pipeline.training.starts import training_mission
 from schemas.mission import MissionConfig
 
@@ -92,29 +93,9 @@ def fit_actor(
     test, train = order[:n_test], order[n_test:]
     x = torch.as_tensor(xs)
     y = torch.as_tensor(ys)
-    params = actor_parameters(policy)
-    opt = torch.optim.Adam(params, lr=ws.learning_rate)
-    bar = progress.task("warm start: cloning", total=ws.epochs) if progress else None
-    policy.set_training_mode(True)
-    loss_value = float("nan")
-    for epoch in range(ws.epochs):
-        perm = train[torch.randperm(len(train), generator=gen)]
-        total, count = 0.0, 0
-        for i in range(0, len(perm), ws.batch_size):
-            idx = perm[i:i + ws.batch_size]
-            dist = policy.get_distribution(x[idx])
-            loss = -dist.log_prob(y[idx]).mean()
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            total += loss.item() * len(idx)
-            count += len(idx)
-        loss_value = total / max(count, 1)
-        if bar is not None:
-            bar.update(epoch + 1)
-    if bar is not None:
-        bar.done()
-    policy.set_training_mode(False)
+    loss_value = clone_epochs(
+        policy, actor_parameters(policy), train, gen, ws.batch_size,
+        lambda idx: -policy.get_distribution(x[idx]).log_prob(y[idx]).mean(), ws, progress)
     with torch.no_grad():
         dist = policy.get_distribution(x[test])
         probs = dist.distribution.probs
