@@ -20,7 +20,6 @@ import this module only when the algorithm is ``recurrent_ppo``.
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -28,6 +27,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from pipeline.training.cloning import clone_epochs
+from pipeline.training.reinit import reinitialised
 from schemas.bundle import LayerMeta, LstmLayerMeta, RecurrentMeta
 from schemas.errors import StageError
 from schemas.specs import ObservationSpec
@@ -227,17 +227,7 @@ class TorchRecurrent:
 
     def randomized(self, seed: int) -> TorchRecurrent:
         """The same network with every layer re-initialised under ``seed`` (own torch RNG)."""
-        import torch
-
-        net = copy.deepcopy(self.policy)
-        saved = torch.random.get_rng_state()
-        torch.manual_seed(seed)
-        for module in net.modules():
-            if hasattr(module, "reset_parameters"):
-                module.reset_parameters()
-        torch.random.set_rng_state(saved)
-        net.eval()
-        return TorchRecurrent(net, self.steady_steps, self.allowed)
+        return TorchRecurrent(reinitialised(self.policy, seed), self.steady_steps, self.allowed)
 
 
 def sequence_parity(reference: Any, exported: Any, states: np.ndarray, tolerance: float,

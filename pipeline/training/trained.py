@@ -204,22 +204,14 @@ class TrainedPolicy:
         """``probs`` of the same network with freshly initialised weights (every layer's
         ``reset_parameters`` under a fixed torch seed, on a copy), masks and the DQN
         temperature kept; None for a rule (it has no weights)."""
-        import copy
         import dataclasses
         import types
 
-        import torch
+        from pipeline.training.reinit import reinitialised
 
         if self.model is None:
             return None
-        net = copy.deepcopy(self.model.policy)
-        state = torch.random.get_rng_state()
-        torch.manual_seed(seed)
-        for module in net.modules():
-            if hasattr(module, "reset_parameters"):
-                module.reset_parameters()
-        torch.random.set_rng_state(state)
-        net.eval()
+        net = reinitialised(self.model.policy, seed)
         return dataclasses.replace(self, model=types.SimpleNamespace(policy=net)).probs
 
     def predict(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:

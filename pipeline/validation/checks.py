@@ -217,14 +217,9 @@ def randomized_probs(policy: Any, seed: int) -> ProbsFn | None:
     if model is not None and hasattr(model, "policy"):
         import torch
 
-        net = copy.deepcopy(model.policy)
-        gen_state = torch.random.get_rng_state()
-        torch.manual_seed(seed)
-        for module in net.modules():
-            if hasattr(module, "reset_parameters"):
-                module.reset_parameters()
-        torch.random.set_rng_state(gen_state)
-        net.eval()
+        from pipeline.training.reinit import reinitialised
+
+        net = reinitialised(model.policy, seed)
 
         def probs(obs: np.ndarray) -> np.ndarray:
             with torch.no_grad():
