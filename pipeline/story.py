@@ -10,8 +10,12 @@ prints is what training will see:
 - per action, the native fast engine holding that action alone for a few orbits from a half-full
   battery and still wheels (orbit-average net battery power, the eclipse discharge rate and the
   depth of discharge over the longest eclipse, wheel momentum build-up per orbit);
+- the battery's charger as the twin models it (constant current, then constant voltage: the
+  terminal voltage is held at the charge voltage while the current tapers,
+  :mod:`twin.physics.battery`);
 - a day of the twin under random actions written as telemetry, each column's extremes against
-  its declared ``valid_range`` (a range narrower than the twin's produces refused records);
+  its declared ``valid_range`` (a range narrower than the twin's produces refused records; the
+  battery voltage is the CC-CV model's, so it never passes the charge voltage);
 - the validate stage's sanity cases and monotone checks in words, each case scored on the
   mission's own rule-based policy over a short nominal rollout: a case the operator's rule
   fails asks for more than the rule does, and every agent the gate judges would be failed by it.
@@ -139,6 +143,25 @@ class CaseStory:
 
 
 @dataclass(frozen=True)
+class BatteryStory:
+    """The battery and its charger as the twin models them (CC-CV).
+
+    Attributes:
+        capacity_J: [J] Capacity.
+        charge_voltage_V: [V] The constant-voltage limit.
+        voltage_declared: ``battery.charge_voltage`` is declared (else the OCV curve's top).
+        charge_current_A: [A] The constant-current limit (``inf``: the panels limit it).
+        full_fraction: The charge fraction where the open-circuit voltage reaches the limit.
+    """
+
+    capacity_J: float
+    charge_voltage_V: float
+    voltage_declared: bool
+    charge_current_A: float
+    full_fraction: float
+
+
+@dataclass(frozen=True)
 class MissionStory:
     """What :func:`mission_story` found."""
 
@@ -146,6 +169,14 @@ class MissionStory:
     budgets: tuple[ActionBudget, ...]
     ranges: tuple[RangeWarning, ...] = field(default=())
     cases: tuple[CaseStory, ...] = field(default=())
+    battery: BatteryStory | None = None
+
+
+def battery_story(mission: MissionConfig) -> BatteryStory:
+    """The battery's capacity and charger limits (:class:`BatteryStory`)."""
+    b = mission.battery
+    return BatteryStory(float(b.capacity), b.charge_voltage_V, b.charge_voltage is not None,
+                        b.charge_current_A, b.full_charge_fraction)
 
 
 def _sun_ra(t_j2000_s: float) -> float:
@@ -393,6 +424,7 @@ def mission_story(mission: MissionConfig) -> MissionStory:
         budgets=action_budgets(mission, longest_eclipse_s=orbit.longest_eclipse_s),
         ranges=range_warnings(mission),
         cases=case_stories(mission),
+        battery=battery_story(mission),
     )
 
 

@@ -3,11 +3,13 @@
 This is what the host bus computer would report, computed from the twin's true state the way
 the sensors and the EPS would: the attitude as 3-2-1 Euler angles of [BN] or the quaternion in
 the mission's convention, the battery as a terminal voltage ``V = OCV(soc) + dir * |I| *
-R_internal`` with ``|I| = |P| / V_nominal`` and ``dir = +1`` charging / ``-1`` discharging (or a
-signed current), wheel speeds in the column's unit, and so on. Every conversion of the mission
-file is inverted: SI -> the column's unit, then its scale and offset, its integer encoding (raw
-counts, two's complement written unsigned), its state codes, its sensor mounting and its clock.
-The factors are the bundle translator's own (resolved with unyt), so translating a record gives
+R_internal`` with ``|P| = V |I|``, ``dir = +1`` charging / ``-1`` discharging (or a signed
+current) and a charging current held within the charger's CC-CV limits
+(:func:`twin.physics.battery.terminal_current_A`, so ``V`` stays at or below the charge
+voltage), wheel speeds in the column's unit, and so on. Every conversion of the mission file is
+inverted: SI -> the column's unit, then its scale and offset, its integer encoding (raw counts,
+two's complement written unsigned), its state codes, its sensor mounting and its clock. The
+factors are the bundle translator's own (resolved with unyt), so translating a record gives
 back the twin's own observation within the columns' precision.
 
 ``pipeline telemetry MISSION --out FILE`` writes a file from a seeded twin rollout (``.csv``
@@ -27,6 +29,7 @@ from flight_bundle.records import write_csv
 from flight_bundle.translator import UNITS_KEY, rpy_from_dcm
 from schemas.errors import StageError
 from schemas.telemetry import STATE_VALUES, TranslatorColumn, TranslatorConfig
+from twin.physics.battery import terminal_current_A
 
 if TYPE_CHECKING:
     from schemas.mission import MissionConfig
@@ -42,14 +45,16 @@ def state_signals(state: SatState, mission: MissionConfig,
     BN = np.asarray(state.BN, dtype=float)
     soc = float(state.battery_charge_J) / cfg.battery_capacity_J
     power = float(state.battery_power_W)
-    current = abs(power) / mission.battery.nominal_voltage
     direction = 1.0 if power > 0 else -1.0
     ocv = float(np.interp(soc, cfg.battery_soc, cfg.battery_ocv_V))
+    b = mission.battery
+    current, voltage = (float(x) for x in terminal_current_A(
+        power, ocv, cfg.battery_internal_resistance_ohm * resistance_scale, b.charge_voltage_V,
+        b.charge_current_A))
     sign = next((c.sign for c in cfg.columns if c.signal == "battery_current" and c.sign), 0.0)
     out: dict[str, float] = {
         "time": float(state.sim_time_s),
-        "battery_voltage": ocv + direction * current * cfg.battery_internal_resistance_ohm
-        * resistance_scale,
+        "battery_voltage": voltage,
         # a signed current column: + when the declared direction (charging or discharging) flows
         "battery_current": sign * direction * current if sign else current,
         "battery_current_direction": direction,

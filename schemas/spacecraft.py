@@ -10,7 +10,7 @@ import math
 from typing import Any
 
 import numpy as np
-from pydantic import Field, field_validator, model_validator
+from pydantic import Field, ValidationInfo, field_validator, model_validator
 
 from schemas.quantity import Q
 from schemas.specs import Frozen
@@ -221,7 +221,13 @@ class Battery(Frozen):
         soc_curve: State-of-charge points of the open-circuit voltage curve (ascending, 0-1).
         ocv_curve: [V] Open-circuit voltage at each ``soc_curve`` point (ascending).
         internal_resistance: [ohm] Series resistance (terminal voltage = OCV + I R).
-        nominal_voltage: [V] Voltage used to turn power into current for telemetry.
+        nominal_voltage: [V] Voltage that turns charge (``A*h``) into energy: a capacity, a
+            remaining-capacity telemetry column.
+        charge_voltage: [V] The charger's constant-voltage limit: the terminal voltage the
+            charge current tapers to hold (CC-CV). Default: the top of ``ocv_curve``, the
+            cell's full-charge open-circuit voltage.
+        charge_current: [A] The charger's constant-current limit; default none (the panels'
+            power limits the current).
     """
 
     capacity: Q("energy", positive=True)  # type: ignore[valid-type]
@@ -232,8 +238,30 @@ class Battery(Frozen):
     ocv_curve: tuple[Q("voltage", positive=True), ...] = (6.0, 6.8, 7.4, 8.0, 8.4)  # type: ignore
     internal_resistance: Q("resistance") = 0.1  # type: ignore[valid-type]
     nominal_voltage: Q("voltage", positive=True) = 7.4  # type: ignore[valid-type]
+    charge_voltage: Q("voltage", positive=True) | None = None  # type: ignore[valid-type]
+    charge_current: Q("current", positive=True) | None = None  # type: ignore[valid-type]
 
     _fraction = field_validator("initial_charge")(charge_range)
+
+    @field_validator("charge_voltage")
+    @classmethod
+    def _charge_voltage(cls, value: float | None, info: ValidationInfo) -> float | None:
+        # the battery starts at up to initial_charge.high: the charger's limit must be above it
+        d = info.data
+        if value is None or not {"initial_charge", "soc_curve", "ocv_curve"} <= d.keys():
+            return value
+        soc, ocv = d["soc_curve"], d["ocv_curve"]
+        if len(soc) != len(ocv) or len(soc) < 2:
+            return value  # the curve's own error says it
+        start = float(np.interp(d["initial_charge"].high, soc, ocv))
+        if value < start:
+            raise ValueError(
+                f"{value:g} V is below the open-circuit voltage {start:.4g} V at "
+                f"initial_charge.high ({d['initial_charge'].high:g}): the battery would start "
+                "above the charger's limit; hint: give the cell's charge voltage (the top of "
+                "ocv_curve when omitted) or lower initial_charge.high"
+            )
+        return value
 
     @model_validator(mode="before")
     @classmethod
@@ -263,6 +291,22 @@ class Battery(Frozen):
         if soc[0] > 0 or soc[-1] < 1:
             raise ValueError(f"soc_curve must span 0 to 1, got {soc[0]} to {soc[-1]}")
         return self
+
+    @property
+    def charge_voltage_V(self) -> float:
+        """[V] The constant-voltage limit, ``charge_voltage`` or the top of ``ocv_curve``."""
+        return float(self.ocv_curve[-1] if self.charge_voltage is None else self.charge_voltage)
+
+    @property
+    def charge_current_A(self) -> float:
+        """[A] The constant-current limit, ``inf`` when none is declared."""
+        return math.inf if self.charge_current is None else float(self.charge_current)
+
+    @property
+    def full_charge_fraction(self) -> float:
+        """The state of charge where the open-circuit voltage reaches the charge voltage: the
+        most the charger fills (1 unless ``charge_voltage`` is below the curve's top)."""
+        return float(np.interp(self.charge_voltage_V, self.ocv_curve, self.soc_curve))
 
 
 class Loads(Frozen):

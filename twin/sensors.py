@@ -21,6 +21,7 @@ from schemas.mission import MissionConfig
 from schemas.uncertainty import sensor_errors
 from twin.observation import _orbit_phase
 from twin.physics.attitude import dcm_to_mrp, dcm_to_rpy
+from twin.physics.battery import terminal_current_A
 from twin.plant import Plant
 
 #: Signals whose column error the twin maps onto its observation.
@@ -81,6 +82,8 @@ class SensorModel:
         self._R = cfg.battery_internal_resistance_ohm
         self._cap = cfg.battery_capacity_J
         self._v_nom = mission.battery.nominal_voltage
+        self._v_cv = mission.battery.charge_voltage_V
+        self._i_cc = mission.battery.charge_current_A
         sources = {c.signal.split("[")[0] for c in cfg.columns}
         # the translator's order of preference (flight_bundle.translator.feature_sources)
         voltage = {"battery_voltage", "battery_current"} <= sources
@@ -165,11 +168,12 @@ class SensorModel:
         if source == "battery_charge":
             return (charge + err("battery_charge")) / self._cap
         power = batch.battery_power_W[rows]
-        current = np.abs(power) / self._v_nom
         direction = np.where(power > 0.0, 1.0, -1.0)
         scale = resistance_scale[rows] if resistance_scale is not None else 1.0
         ocv = np.interp(charge / self._cap, self._soc, self._ocv)
-        V = ocv + direction * current * self._R * scale + err("battery_voltage")
+        # the true cell's current and voltage (CC-CV while charging), as the EPS measures them
+        current, V = terminal_current_A(power, ocv, self._R * scale, self._v_cv, self._i_cc)
+        V = V + err("battery_voltage")
         if self._signed:
             I_meas = self._signed * direction * current + err("battery_current")
             ocv_est = V - self._signed * I_meas * self._R

@@ -35,6 +35,19 @@ def story_lines(story) -> list[str]:
     ]
 
 
+def battery_lines(story) -> list[str]:
+    """The battery and its charger (CC-CV) in one line."""
+    b = story.battery
+    if b is None:
+        return []
+    current = ("the panels' power" if not math.isfinite(b.charge_current_A)
+               else f"{b.charge_current_A:.3g} A")
+    source = "declared" if b.voltage_declared else "the OCV curve's top"
+    return [f"battery  {b.capacity_J / 3600.0:.3g} W*h, charged CC-CV: current up to {current}, "
+            f"then held at {b.charge_voltage_V:.3f} V ({source}), tapering to zero at "
+            f"{_pct(b.full_fraction)} charge"]
+
+
 def budget_table(story) -> Table:
     """Each action held alone: power, depth of discharge, momentum."""
     table = Table(title="each action held alone (native fast twin, half-full battery, still "
@@ -111,7 +124,7 @@ def check(
         from pipeline.story import mission_story
 
         told = mission_story(config)
-        for line in story_lines(told):
+        for line in story_lines(told) + battery_lines(told):
             out.print(line, highlight=False, markup=False, soft_wrap=True)
         print_fitted(budget_table(told))
         for line in case_lines(told):

@@ -111,3 +111,32 @@ def test_cases_in_words_and_scored_on_the_rule(lime_path):
     wide = _short(lime_path, "validate.sanity_cases.0.region.wheel_saturation.high=0.5")
     low = {c.name: c for c in case_stories(wide)}["battery_low_sunlit_charge"]
     assert low.rule_fails and low.rule_pass_rate < 0.9
+
+
+def test_the_charging_voltage_stops_at_the_charger_limit(lime_path):
+    """lime charges to full within hours: its voltage reaches the CC-CV limit (the OCV curve's
+    top, 8.4 V) and never passes it, so a range up to the limit refuses nothing."""
+    at_limit = _short(lime_path, "telemetry.columns.EPS_BATT_V.valid_range=[5,8.4]")
+    assert [w.column for w in range_warnings(at_limit, days=0.1)] == []
+    below = _short(lime_path, "telemetry.columns.EPS_BATT_V.valid_range=[5,8.39]")
+    (warning,) = range_warnings(below, days=0.1)
+    assert warning.produced[1] == pytest.approx(8.4, abs=1e-9)
+    # a declared charger voltage moves the ceiling with it
+    higher = _short(lime_path, "battery.charge_voltage=8.45 V",
+                    "telemetry.columns.EPS_BATT_V.valid_range=[5,8.4]")
+    (warning,) = range_warnings(higher, days=0.1)
+    assert 8.4 < warning.produced[1] <= 8.45 + 1e-9
+
+
+def test_the_battery_line_states_the_charger(lime_path):
+    from pipeline.cli.check import battery_lines
+    from pipeline.story import MissionStory, battery_story
+
+    story = MissionStory(orbit=None, budgets=(), battery=battery_story(_short(lime_path)))
+    (line,) = battery_lines(story)
+    assert "5 W*h" in line and "8.400 V (the OCV curve's top)" in line
+    assert "current up to the panels' power" in line and "100.0 % charge" in line
+    declared = battery_story(_short(lime_path, "battery.charge_voltage=8.45 V",
+                                    "battery.charge_current=2 A"))
+    (line,) = battery_lines(MissionStory(orbit=None, budgets=(), battery=declared))
+    assert "current up to 2 A" in line and "8.450 V (declared)" in line

@@ -24,6 +24,7 @@ import math
 import numpy as np
 
 from schemas.orbit import MU_EARTH, R_EARTH
+from twin.physics.battery import charge_acceptance_W
 from twin.physics.environment import (
     AU_M,
     IGRF_G10_T,
@@ -52,6 +53,9 @@ def _jit(fn):
     if numba is None:
         return fn
     return numba.njit(cache=True, error_model="numpy")(fn)
+
+
+_acceptance = _jit(charge_acceptance_W)
 
 
 # ------------------------------------------------------------------------------ environment
@@ -454,6 +458,7 @@ def advance_fast(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, argument
     load_base, load_adcs, load_payload, load_desat, drift_max_angle, drift_max_splits,
     wheel_hold_s, orbit_nodes, sample_segment, sample_x,
     inertia_c, torque_c, dipole_c, gain_c, capacity_c, wheel_live_c, rod_live_c,
+    soc_curve, ocv_curve, resistance_ohm, charge_voltage_V, charge_current_A, resistance_c,
 ):
     """Hold ``action[i]`` on every copy ``i`` for one decision interval, in place.
 
@@ -463,7 +468,8 @@ def advance_fast(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, argument
     and last each copy's drawn spacecraft (``*_c``, :class:`~twin.uncertainty.Perturbation`:
     inertia, constant torque, residual dipole, panel gains, capacity, working wheels and rods)
     in place of the plant's ``J``, ``constant_torque``, ``residual_dipole``, ``panel_gain`` and
-    ``capacity_J``.
+    ``capacity_J``; after them the battery's CC-CV charging (:mod:`twin.physics.battery`:
+    its curve, resistance, limits and each copy's resistance scale ``resistance_c``).
     """
     n = len(t_s)
     n_w = wheel_speeds.shape[1]
@@ -659,6 +665,10 @@ def advance_fast(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, argument
             net = gen - loads - mech - mtq_W
             # battery_update
             q0 = charge_J[i]
+            if net > 0.0:
+                net = min(net, _acceptance(q0, capacity_J, dt, eta_charge, soc_curve, ocv_curve,
+                                           resistance_ohm * resistance_c[i], charge_voltage_V,
+                                           charge_current_A))
             stored = (net * eta_charge if net > 0.0 else net / eta_discharge) * dt
             q1 = min(max(q0 + stored, 0.0), capacity_J)
             if q1 >= capacity_J and net > 0.0:

@@ -92,6 +92,8 @@ class Host(Protocol):
 
     def _check(self, out: StepOutcome, t_s: np.ndarray) -> None: ...
 
+    def _charge_acceptance(self, charge_J: np.ndarray, dt_s: float) -> np.ndarray: ...
+
 
 class FlightMemory:
     """What the high fidelity's flight software carries from one step to the next, per copy.
@@ -271,7 +273,7 @@ def advance_high(  # noqa: PLR0915 - one integrator loop
         gen = engine._panel_power(matvec(BN_new, sun_N), gain)
         gen = gen * flux_all[:, i] * lit_all[:, i]
         mech = np.sum(np.maximum(u * 0.5 * (Omega + Omega_old), 0.0) / p.wheel_efficiency, axis=-1)
-        net = gen - loads - mech - mtq_W
+        net = np.minimum(gen - loads - mech - mtq_W, engine._charge_acceptance(charge, dt))
         charge, s.battery_power_W = battery_update(
             charge, net, dt, engine._capacity, p.eta_charge, p.eta_discharge
         )

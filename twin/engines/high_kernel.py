@@ -20,6 +20,7 @@ import numpy as np
 
 from schemas.orbit import MU_EARTH, R_EARTH
 from twin.engines.fast_kernel import (
+    _acceptance,
     _dcm_to_quaternion,
     _jit,
     _magnetic_field,
@@ -189,6 +190,7 @@ def advance_high(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, argument
     mem_u_next, mem_sigma_old, mem_has_old, mem_t_s, mem_action,
     orbit, offsets, actions, vectors, wheels, panels, rods, fparams, iparams,
     inertia_c, torque_c, dipole_c, gain_c, capacity_c, wheel_live_c, rod_live_c,
+    soc_curve, ocv_curve, resistance_ohm, charge_voltage_V, charge_current_A, resistance_c,
 ):
     """Hold ``action[i]`` on every copy ``i`` for one decision interval at high fidelity, in
     place: the state arrays are a :class:`~twin.state.BatchState`'s, the outcome arrays a
@@ -197,7 +199,7 @@ def advance_high(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, argument
     packed in a few arrays (fewer arguments to pass per call) as :func:`pack_plant` lays it out,
     and last each copy's drawn spacecraft (``*_c``, as :func:`twin.engines.fast_kernel.advance_fast`
     takes them) in place of the plant's inertia, constant torque, residual dipole, panel gains
-    and capacity.
+    and capacity, and after them the battery's CC-CV charging (as ``advance_fast`` takes it).
     """
     (epoch_j2000_s, min_radius_m, interval_s, wheel_base_W, thruster_power, desat_gain, K, P,
      capacity_J, eta_charge, eta_discharge, load_base, load_adcs, load_payload, load_desat,
@@ -408,6 +410,10 @@ def advance_high(  # noqa: PLR0913, PLR0912, PLR0915 - one flat kernel, argument
                 mech += max(u[k] * 0.5 * (Om[k] + Om_old[k]), 0.0) / wheel_efficiency[k]
             net = gen - loads - mech - mtq_W
             # battery_update
+            if net > 0.0:
+                net = min(net, _acceptance(q, capacity_J, dt, eta_charge, soc_curve, ocv_curve,
+                                           resistance_ohm * resistance_c[i], charge_voltage_V,
+                                           charge_current_A))
             stored = (net * eta_charge if net > 0.0 else net / eta_discharge) * dt
             q1 = min(max(q + stored, 0.0), capacity_J)
             if q1 >= capacity_J and net > 0.0:

@@ -62,6 +62,7 @@ from twin.physics.attitude import (
     random_dcm,
     slew_axis_angle,
 )
+from twin.physics.battery import charge_acceptance_W
 from twin.physics.environment import (
     magnetic_field_N,
     seconds_since_j2000,
@@ -142,6 +143,14 @@ class NativeEngine:
         self._J = p.inertia if pert is None else pert.inertia
         self._capacity = p.capacity_J if pert is None else pert.capacity_J
         self._per_copy = self._per_copy_arguments()
+        #: The battery's CC-CV charging (twin.physics.battery) as the kernels' last arguments:
+        #: curve, declared resistance, limits, and each copy's resistance scale (drawn in place).
+        b = mission.battery
+        self._battery = (
+            np.ascontiguousarray(b.soc_curve, dtype=np.float64),
+            np.ascontiguousarray(b.ocv_curve, dtype=np.float64), np.float64(b.internal_resistance),
+            np.float64(b.charge_voltage_V), np.float64(b.charge_current_A),
+            pert.resistance_scale if pert is not None else np.ones(n))
         #: Run the compiled kernel (twin.engines.fast_kernel, or twin.engines.high_kernel at
         #: high fidelity) when numba is installed; False runs the numpy path, the reference.
         self.use_kernel = _kernel_available()
@@ -312,10 +321,16 @@ class NativeEngine:
 
     def _kernel_copies(self) -> tuple:
         if self.perturbation is None:
-            return self._per_copy
+            return self._per_copy + self._battery
         args = list(self._per_copy)
         args[3] = np.ascontiguousarray(self._panel_gain())
-        return tuple(args)
+        return tuple(args) + self._battery
+
+    def _charge_acceptance(self, charge_J: np.ndarray, dt_s: float) -> np.ndarray:
+        """[W] The most power each copy's battery accepts over ``dt_s`` (CC-CV)."""
+        soc, ocv, R, V_cv, I_cc, scale = self._battery
+        return charge_acceptance_W(charge_J, self._capacity, dt_s, self.plant.eta_charge, soc,
+                                   ocv, R * scale, V_cv, I_cc)
 
     # -------------------------------------------------------------------- fast path, compiled
     def _kernel_arguments(self) -> tuple:
@@ -445,7 +460,7 @@ class NativeEngine:
             mech_W = np.sum(
                 np.maximum(self._half_Js_over_eff * (Omega_new**2 - Omega**2), 0.0), axis=-1
             ) / dt
-            net = gen - loads - mech_W - mtq_W
+            net = np.minimum(gen - loads - mech_W - mtq_W, self._charge_acceptance(s.charge_J, dt))
             s.charge_J, s.battery_power_W = battery_update(
                 s.charge_J, net, dt, self._capacity, p.eta_charge, p.eta_discharge
             )

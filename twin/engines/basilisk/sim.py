@@ -32,8 +32,9 @@ does, a new simulation runs one tick at ``t = 0`` with no flight software, so ev
 (eclipse, Sun, field) is written before the first observation.
 
 The battery's charge is integrated here from the bus's net power at every simulation step, with
-the mission's charge and discharge efficiencies and the rods' power (linear in |dipole|, as in the
-native twin); ``simpleBattery`` itself has neither.
+the mission's charge and discharge efficiencies, the rods' power (linear in |dipole|, as in the
+native twin) and the charger's CC-CV taper (:func:`twin.physics.battery.charge_acceptance_W`, the
+native engines' rule); ``simpleBattery`` itself has none of them.
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ import numpy as np
 from schemas.mission import MissionConfig
 from schemas.orbit import J2_EARTH, MU_EARTH, R_EARTH
 from twin.physics.attitude import dcm_to_mrp, mrp_to_dcm
+from twin.physics.battery import charge_acceptance_W
 from twin.physics.environment import (
     AU_M,
     IGRF_G10_T,
@@ -733,13 +735,19 @@ class BasiliskSim:
         net = net - rod_W
         charges = np.empty(len(net))
         q = self.charge_J
+        b = self.mission.battery
+        taper = (np.asarray(b.soc_curve, dtype=float), np.asarray(b.ocv_curve, dtype=float),
+                 float(b.internal_resistance), b.charge_voltage_V, b.charge_current_A)
+        delivered = 0.0
         for k, p in enumerate(net):
-            q = q + (p * self.eta_c if p > 0.0 else p / self.eta_d) * self.dt_s
+            if p > 0.0:  # CC-CV: the battery takes no more than its charger lets through
+                p = min(p, float(charge_acceptance_W(q, self.capacity_J, self.dt_s, self.eta_c,
+                                                     *taper)))
+            q0, q = q, q + (p * self.eta_c if p > 0.0 else p / self.eta_d) * self.dt_s
             q = min(max(q, 0.0), self.capacity_J)
             charges[k] = q
-        delivered = float(net[-1]) if len(net) else 0.0
-        if len(net) and charges[-1] >= self.capacity_J and delivered > 0.0:
-            delivered = 0.0
+            delivered = (q - q0) / (self.dt_s * self.eta_c) if q >= self.capacity_J and p > 0.0 \
+                else float(p)
         self.charge_J = q
         self.battery_power_W = delivered
         out = Interval(
