@@ -140,3 +140,12 @@ def test_the_battery_line_states_the_charger(lime_path):
                                     "battery.charge_current=2 A"))
     (line,) = battery_lines(MissionStory(orbit=None, budgets=(), battery=declared))
     assert "current up to 2 A" in line and "8.450 V (declared)" in line
+
+
+def test_a_pyramid_rule_passes_the_wheels_high_case():
+    """sixu's four wheels start at the minimum-norm split of their momentum (no null motion), so
+    the backgrounds' wheel signs never cancel: every wheel high is momentum the rule dumps."""
+    sixu = load_mission(MISSIONS / "sixu.yaml", ['episode.duration="2 day"'])
+    cases = {c.name: c for c in case_stories(sixu)}
+    case = cases["wheels_high_desaturate"]
+    assert case.rule_pass_rate >= case.needed, case.rule_pass_rate

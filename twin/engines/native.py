@@ -77,6 +77,7 @@ from twin.physics.momentum import (
     thruster_torque,
 )
 from twin.physics.power import battery_update, panel_power
+from twin.physics.wheels import has_null_space, minimum_norm_speeds
 from twin.plant import Plant
 from twin.state import (
     ALTITUDE_LOW,
@@ -121,6 +122,8 @@ class NativeEngine:
         self.state = BatchState.zeros(n, self.plant.n_wheels)
         p = self.plant
         self._G = p.wheel_matrix  # (3, W)
+        #: More wheels than axes: a reset's draw is put at its minimum-norm split.
+        self._wheel_null = has_null_space(self._G)
         self._wheel_base_W = float(np.sum(p.wheel_base_power))
         self._half_Js_over_eff = 0.5 * p.wheel_Js / p.wheel_efficiency
         self._has_rods = len(p.rod_max) > 0
@@ -168,6 +171,8 @@ class NativeEngine:
             frac = rng.uniform(init.wheel_speed_fraction.low, init.wheel_speed_fraction.high,
                                p.n_wheels)
             s.wheel_speeds[i] = frac * p.wheel_max_speed
+            if self._wheel_null:  # as null-motion control leaves them (twin.physics.wheels)
+                s.wheel_speeds[i] = minimum_norm_speeds(s.wheel_speeds[i], self._G, p.wheel_pinv)
             s.omega_B[i] = rng.uniform(-init.max_body_rate, init.max_body_rate, 3)
             s.BN[i] = random_dcm(rng) if init.random_attitude else np.eye(3)
             # The file's phase, or a random point of the same mean orbit.
