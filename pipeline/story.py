@@ -12,7 +12,8 @@ prints is what training will see:
   depth of discharge over the longest eclipse, wheel momentum build-up per orbit);
 - the battery's charger as the twin models it (constant current, then constant voltage: the
   terminal voltage is held at the charge voltage while the current tapers,
-  :mod:`twin.physics.battery`);
+  :mod:`twin.physics.battery`), and the ``battery_voltage`` columns whose ``valid_range`` tops
+  out below that voltage;
 - a day of the twin under random actions written as telemetry, each column's extremes against
   its declared ``valid_range`` (a range narrower than the twin's produces refused records; the
   battery voltage is the CC-CV model's, so it never passes the charge voltage);
@@ -152,6 +153,9 @@ class BatteryStory:
         voltage_declared: ``battery.charge_voltage`` is declared (else the OCV curve's top).
         charge_current_A: [A] The constant-current limit (``inf``: the panels limit it).
         full_fraction: The charge fraction where the open-circuit voltage reaches the limit.
+        below_limit: ``battery_voltage`` columns whose ``valid_range`` tops out below the
+            limit, each ``(column, unit, declared range, the limit in the column's unit)``: a
+            battery the charger holds at its limit writes records they refuse.
     """
 
     capacity_J: float
@@ -159,6 +163,7 @@ class BatteryStory:
     voltage_declared: bool
     charge_current_A: float
     full_fraction: float
+    below_limit: tuple[tuple[str, str, tuple[float, float], float], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -175,8 +180,14 @@ class MissionStory:
 def battery_story(mission: MissionConfig) -> BatteryStory:
     """The battery's capacity and charger limits (:class:`BatteryStory`)."""
     b = mission.battery
+    below = []
+    for col in mission.translator_config.columns:
+        if col.signal == "battery_voltage" and col.valid_max < b.charge_voltage_V:
+            spec = mission.telemetry.columns[col.column]
+            limit = (b.charge_voltage_V - col.si_offset) / col.si_factor
+            below.append((col.column, col.unit, tuple(spec.valid_range), limit))
     return BatteryStory(float(b.capacity), b.charge_voltage_V, b.charge_voltage is not None,
-                        b.charge_current_A, b.full_charge_fraction)
+                        b.charge_current_A, b.full_charge_fraction, tuple(below))
 
 
 def _sun_ra(t_j2000_s: float) -> float:

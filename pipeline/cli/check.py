@@ -84,6 +84,13 @@ def warning_lines(story) -> list[str]:
                 "case asks for more than the operator's rule does (every agent taught by the rule "
                 "would fail it); hint: narrow its region or change its action"
             )
+    for column, unit, declared, limit in (story.battery.below_limit if story.battery else ()):
+        lines.append(
+            f"warning: telemetry.columns.{column}: valid_range [{declared[0]:g}, {declared[1]:g}] "
+            f"{unit} tops out below the charge voltage ({limit:.4g} {unit}, battery."
+            "charge_voltage or the OCV curve's top): a full battery held there by its charger "
+            "writes records this range refuses"
+        )
     for r in story.ranges:
         unit = f" {r.unit}" if r.unit else ""
         lines.append(

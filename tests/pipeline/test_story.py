@@ -149,3 +149,24 @@ def test_a_pyramid_rule_passes_the_wheels_high_case():
     cases = {c.name: c for c in case_stories(sixu)}
     case = cases["wheels_high_desaturate"]
     assert case.rule_pass_rate >= case.needed, case.rule_pass_rate
+
+
+def test_a_voltage_range_below_the_charge_voltage_is_flagged():
+    """twou's cell charges to 8.4 V: a range that tops out at 8.3 V refuses a full battery's
+    records whether or not a day of random actions fills it."""
+    from pipeline.cli.check import warning_lines
+    from pipeline.story import MissionStory, battery_story
+
+    assert battery_story(load_mission(MISSIONS / "twou.yaml")).below_limit == ()
+    narrow = load_mission(MISSIONS / "twou.yaml",
+                          ["telemetry.columns.eps_vbat_mv.valid_range=[5500,8300]"])
+    ((column, unit, declared, limit),) = battery_story(narrow).below_limit
+    assert (column, unit, declared) == ("eps_vbat_mv", "mV", (5500.0, 8300.0))
+    assert limit == pytest.approx(8400.0)
+
+    class Orbit:
+        warnings = ()
+
+    (line,) = warning_lines(MissionStory(orbit=Orbit(), budgets=(), battery=battery_story(narrow)))
+    assert line.startswith("warning: telemetry.columns.eps_vbat_mv: valid_range [5500, 8300] mV "
+                           "tops out below the charge voltage (8400 mV")
