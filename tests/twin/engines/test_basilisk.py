@@ -43,7 +43,8 @@ magnetorquers:
   - {name: mtq_x, axis_B: [1, 0, 0], max_dipole: "0.2 A*m**2", power: "0 W"}
   - {name: mtq_y, axis_B: [0, 1, 0], max_dipole: "0.2 A*m**2", power: "0 W"}
   - {name: mtq_z, axis_B: [0, 0, 1], max_dipole: "0.2 A*m**2", power: "0 W"}
-battery: {capacity: "20 W*h", initial_charge: {low: 0.5, high: 0.5}}
+# BSK-RL's simpleBattery has no charger: a CC-CV limit the cell never reaches reproduces it
+battery: {capacity: "20 W*h", initial_charge: {low: 0.5, high: 0.5}, charge_voltage: "1000 V"}
 loads: {base: "5 W", adcs: "0 W", payload: "0 W", desaturation: "1.5 W"}
 orbit: {epoch: "2021-03-20T12:00:00Z", semi_major_axis: "6871 km", inclination: "51.6 deg"}
 control: {K: "1e-4 N*m", P: "2e-3 N*m*s", max_slew_rate: "1 deg/s", desat_gain: "0.003 1/s"}

@@ -746,8 +746,8 @@ class BasiliskSim:
             q0, q = q, q + (p * self.eta_c if p > 0.0 else p / self.eta_d) * self.dt_s
             q = min(max(q, 0.0), self.capacity_J)
             charges[k] = q
-            delivered = (q - q0) / (self.dt_s * self.eta_c) if q >= self.capacity_J and p > 0.0 \
-                else float(p)
+            full = q >= self.capacity_J and p > 0.0
+            delivered = (q - q0) / (self.dt_s * self.eta_c) if full else float(p)
         self.charge_J = q
         self.battery_power_W = delivered
         out = Interval(
