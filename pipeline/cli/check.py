@@ -35,6 +35,19 @@ def story_lines(story) -> list[str]:
     ]
 
 
+def battery_lines(story) -> list[str]:
+    """The battery and its charger (CC-CV) in one line."""
+    b = story.battery
+    if b is None:
+        return []
+    current = ("the panels' power" if not math.isfinite(b.charge_current_A)
+               else f"{b.charge_current_A:.3g} A")
+    source = "declared" if b.voltage_declared else "the OCV curve's top"
+    return [f"battery  {b.capacity_J / 3600.0:.3g} W*h, charged CC-CV: current up to {current}, "
+            f"then held at {b.charge_voltage_V:.3f} V ({source}), tapering to zero at "
+            f"{_pct(b.full_fraction)} charge"]
+
+
 def budget_table(story) -> Table:
     """Each action held alone: power, depth of discharge, momentum."""
     table = Table(title="each action held alone (native fast twin, half-full battery, still "
@@ -71,6 +84,13 @@ def warning_lines(story) -> list[str]:
                 "case asks for more than the operator's rule does (every agent taught by the rule "
                 "would fail it); hint: narrow its region or change its action"
             )
+    for column, unit, declared, limit in (story.battery.below_limit if story.battery else ()):
+        lines.append(
+            f"warning: telemetry.columns.{column}: valid_range [{declared[0]:g}, {declared[1]:g}] "
+            f"{unit} tops out below the charge voltage ({limit:.4g} {unit}, battery."
+            "charge_voltage or the OCV curve's top): a full battery held there by its charger "
+            "writes records this range refuses"
+        )
     for r in story.ranges:
         unit = f" {r.unit}" if r.unit else ""
         lines.append(
@@ -111,7 +131,7 @@ def check(
         from pipeline.story import mission_story
 
         told = mission_story(config)
-        for line in story_lines(told):
+        for line in story_lines(told) + battery_lines(told):
             out.print(line, highlight=False, markup=False, soft_wrap=True)
         print_fitted(budget_table(told))
         for line in case_lines(told):
