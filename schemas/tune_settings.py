@@ -6,6 +6,7 @@ from typing import Any
 
 from pydantic import Field, model_validator
 
+from schemas.quantity import Q
 from schemas.specs import Frozen
 
 
@@ -49,6 +50,24 @@ class TuneParam(Frozen):
         return self
 
 
+class ScreenSettings(Frozen):
+    """The screening profile of the validate stage that ranks trials (``tune.screen``).
+
+    The same grids, sanity cases, monotone checks and thresholds as the mission's ``validate:``
+    section; only the survival comparison is flown on fewer and shorter episodes (on every
+    engine, never more or longer than the full gate's). Validate's cost is nearly all survival
+    episodes, so the defaults (6 episodes of 30 days against 20 of the mission's length)
+    cost about 5 % of a full validate on a six-month mission.
+
+    Attributes:
+        survival_episodes: Survival episodes of the screen (at most the full gate's).
+        survival_duration: [s] Length of each screening episode (at most the full gate's).
+    """
+
+    survival_episodes: int = Field(default=6, gt=0)
+    survival_duration: Q("time", positive=True) = 30 * 86400.0  # type: ignore[valid-type]
+
+
 class TuneSettings(Frozen):
     """How ``pipeline tune`` searches (see docs/training.md, "Tuning").
 
@@ -63,6 +82,10 @@ class TuneSettings(Frozen):
         prune_after_trials: Finished trials before the median pruner stops any.
         warmup_checkpoints: Checkpoints of a trial before it may be pruned (the warm start's
             checkpoint 0 counts).
+        screen: The validate profile every trial is ranked on (``null``: every trial runs the
+            full validate stage).
+        confirm: Trials validated in full after the screen: the best this many by the screen
+            among those whose screen passed. Only a full gate decides whether a trial passes.
     """
 
     space: dict[str, TuneParam] = Field(default_factory=dict)
@@ -71,3 +94,5 @@ class TuneSettings(Frozen):
     startup_trials: int = Field(default=5, ge=0)
     prune_after_trials: int = Field(default=3, ge=0)
     warmup_checkpoints: int = Field(default=2, ge=0)
+    screen: ScreenSettings | None = ScreenSettings()
+    confirm: int = Field(default=1, ge=1)

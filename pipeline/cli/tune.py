@@ -55,25 +55,41 @@ def _value(v) -> str:
     return f"{v:.4g}" if isinstance(v, float) else str(v)
 
 
+def _surv(agent, rule) -> str:
+    if agent is None:
+        return "-"
+    if rule is None:
+        return f"{100 * agent:.0f} %"
+    return f"{100 * agent:.0f} % vs {100 * rule:.0f} %"
+
+
+def _gate(passed, failed, checks) -> str:
+    if checks is None:
+        return "-"
+    return "passed" if passed else f"FAILED {failed}/{checks}"
+
+
 def ranked_table(results, best_number: int | None) -> Table:
-    """The trials, best first: gate, failed checks, survival vs rule, return, settings."""
-    table = Table(title="trials, best first (gate, then failed checks, then survival vs the "
-                        "rule-based policy, then held-out return)", title_justify="left")
-    for name in ("#", "trial", "state", "gate", "failed checks", "survival vs rule", "return",
-                 "ckpts", "time", "settings"):
-        table.add_column(name, justify="left" if name in ("state", "gate", "settings") else
-                         "right", no_wrap=name != "settings")
+    """The trials, best first: the screen's gate and survival vs rule, the full gate's (when
+    confirmed), return, settings."""
+    table = Table(title="trials, best first (full gate passed, then the screen: gate, failed "
+                        "checks, survival vs the rule-based policy; then held-out return)",
+                  title_justify="left")
+    for name in ("#", "trial", "state", "screen", "screen survival", "full gate",
+                 "full survival", "return", "ckpts", "time", "settings"):
+        table.add_column(name, justify="left" if name in ("state", "screen", "full gate",
+                                                          "settings") else "right",
+                         no_wrap=name != "settings")
     for rank, r in enumerate(results, 1):
-        gate = "-" if r.gate_passed is None else ("passed" if r.gate_passed else "FAILED")
-        checks = "-" if r.failed_checks is None else f"{r.failed_checks}/{r.checks}"
-        surv = "-" if r.agent_survival is None else (
-            f"{100 * r.agent_survival:.0f} % vs {100 * (r.rule_survival or 0):.0f} %"
-            if r.rule_survival is not None else f"{100 * r.agent_survival:.0f} %")
         ret = "-" if r.mean_return is None else f"{r.mean_return:.4g}"
         mark = " *" if r.number == best_number else ""
         state = r.state + (" (cached)" if r.cached else "")
         settings = ", ".join(f"{_short(k)}={_value(v)}" for k, v in r.values.items())
-        table.add_row(str(rank), f"{r.number}{mark}", state, gate, checks, surv, ret,
+        table.add_row(str(rank), f"{r.number}{mark}", state,
+                      _gate(r.screen_passed, r.screen_failed, r.screen_checks),
+                      _surv(r.screen_agent, r.screen_rule),
+                      _gate(r.gate_passed, r.failed_checks, r.checks),
+                      _surv(r.agent_survival, r.rule_survival), ret,
                       str(r.checkpoints), f"{r.wall_s:.0f} s", settings)
     return table
 
@@ -129,7 +145,9 @@ def tune(
                   "trials; the same command resumes it", highlight=False)
     best = result.best
     out.print(f"study {result.study_name} in {result.out_dir / 'study.db'}", highlight=False)
-    verdict = "passes the gate" if best.gate_passed else "does not pass the gate"
+    verdict = ("passes the full gate" if best.gate_passed else "does not pass the full gate"
+               if best.checks is not None else "was not validated in full: not a passing "
+               "configuration")
     out.print(f"best: trial {best.number} {verdict}; override file {result.override_file}",
               highlight=False)
     out.print(f"review it, then: pipeline check {mission} --override {result.override_file}",

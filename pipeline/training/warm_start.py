@@ -6,11 +6,20 @@ teacher's choice, while a share ``explore`` of the steps takes a random action s
 states an imperfect student drifts into are labelled too. The actor of the SB3 policy is then
 fitted to the labels by cross-entropy; the critic is left for PPO, which runs its first
 ``critic_updates`` updates with the actor frozen (see :mod:`pipeline.training.callback`).
+
+With the environment variable :data:`CACHE_ENV` naming a directory (``pipeline tune`` sets it
+to ``<tune dir>/clones``), a clone is kept there by its inputs (:func:`clone_inputs`) and a
+later run with the same inputs loads it instead of cloning again.
 """
 
 from __future__ import annotations
 
+import json
+import os
+import shutil
 import time
+import uuid
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -27,6 +36,14 @@ if TYPE_CHECKING:
 
 #: Share of the states held out to measure how well the student agrees with the teacher.
 HELD_OUT = 0.1
+#: Environment variable naming a directory of clones kept by their inputs (unset: none kept).
+CACHE_ENV = "PIPELINE_WARM_START_CACHE"
+#: Training settings the clone does not depend on (the learner's own, read after it).
+_NOT_CLONE_INPUTS = (
+    "timesteps", "n_steps", "batch_size", "n_epochs", "learning_rate", "lr_schedule", "gamma",
+    "gae_lambda", "ent_coef", "clip_range", "seeds", "checkpoint_every_episodes",
+    "eval_episodes", "eval_duration", "reward_scale", "tensorboard", "dqn",
+)
 
 
 def actor_parameters(policy: ActorCriticPolicy) -> list[torch.nn.Parameter]:
@@ -105,9 +122,66 @@ def fit_actor(
             "held_out_agreement": round(agree, 4), "held_out_states": int(n_test)}
 
 
+def clone_inputs(mission: MissionConfig, seed: int) -> dict:
+    """Everything a clone depends on: the twin (the mission less reward, validation and
+    packaging), the teacher and its settings, the learner's episodes, starts, envs and network,
+    and the seed; not the learner's hyperparameters nor ``critic_updates``."""
+    data = mission.model_dump(mode="json", by_alias=True, exclude={
+        "validate_", "bundle", "downlink", "telemetry", "description", "tune", "reward"})
+    train = {k: v for k, v in data.pop("train").items() if k not in _NOT_CLONE_INPUTS}
+    train["warm_start"].pop("critic_updates", None)
+    return {"mission": data, "train": train, "seed": seed}
+
+
+def _cache_entry(mission: MissionConfig, seed: int) -> Path | None:
+    root = os.environ.get(CACHE_ENV)
+    if not root:
+        return None
+    from pipeline.rundir import stage_key
+
+    return Path(root) / stage_key("warm_start", 1, clone_inputs(mission, seed), {})[:16]
+
+
+def _load_clone(model: PPO, entry: Path, progress: Progress | None) -> dict | None:
+    import torch
+
+    try:
+        summary = json.loads((entry / "warm_start.json").read_text(encoding="utf-8"))
+        state = torch.load(entry / "policy.pt", weights_only=True)
+    except (OSError, json.JSONDecodeError):
+        return None
+    model.policy.load_state_dict(state)
+    model.policy.set_training_mode(False)
+    if progress is not None:
+        progress.log(f"train: warm start: the clone of the same inputs reused from {entry}")
+    return {**summary, "reused_from": str(entry)}
+
+
+def _keep_clone(model: PPO, entry: Path, summary: dict) -> None:
+    import torch
+
+    if entry.exists():
+        return
+    entry.parent.mkdir(parents=True, exist_ok=True)
+    tmp = entry.with_name(f".{entry.name}.{uuid.uuid4().hex[:8]}.tmp")
+    tmp.mkdir()
+    torch.save(model.policy.state_dict(), tmp / "policy.pt")
+    (tmp / "warm_start.json").write_text(json.dumps(summary, indent=2), encoding="utf-8")
+    try:
+        os.rename(tmp, entry)
+    except OSError:  # another run kept the same clone first
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 def warm_start(model: PPO, mission: MissionConfig, seed: int, progress: Progress | None = None) -> dict:
     """Clone ``mission.train.warm_start``'s teacher into ``model``'s actor (in place) on the
-    learner's training episodes; return what was done, for ``warm_start.json``."""
+    learner's training episodes; return what was done, for ``warm_start.json``. With
+    :data:`CACHE_ENV` set, a clone of the same :func:`clone_inputs` is loaded instead."""
+    entry = _cache_entry(mission, seed)
+    if entry is not None:
+        reused = _load_clone(model, entry, progress)
+        if reused is not None:
+            return reused
     ws = mission.train.warm_start
     started = time.time()
     xs, ys, shares = teacher_states(training_mission(mission), seed, progress)
@@ -133,4 +207,6 @@ def warm_start(model: PPO, mission: MissionConfig, seed: int, progress: Progress
             f"train: seed {seed}: warm start from the {ws.teacher} teacher on {len(xs)} states: "
             f"agrees on {fit['held_out_agreement']:.1%} of held-out states"
         )
+    if entry is not None:
+        _keep_clone(model, entry, summary)
     return summary

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import statistics
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -37,6 +39,7 @@ from pipeline.tune.trial import (
     rank_key,
     remote_trial,
     run_one,
+    screen_key,
 )
 from schemas.errors import ConfigError, PipelineError, Problem, StageError
 from schemas.mission import MissionConfig
@@ -47,6 +50,8 @@ if TYPE_CHECKING:
 STUDY_DB = "study.db"
 TRIALS_DIR = "trials"
 RESULTS_JSON = "tune.json"
+#: Clones of the warm start kept by their inputs (see :mod:`pipeline.training.warm_start`).
+CLONES_DIR = "clones"
 
 
 @dataclass
@@ -61,6 +66,7 @@ class TuneResult:
         override_file: The best trial's override file (None when none finished).
         ran: Trials this command ran (the rest were in the study before).
         budget_stopped: The budget ran out before every trial started.
+        confirmed: Trial numbers validated in full after the screen.
     """
 
     out_dir: Path
@@ -70,6 +76,7 @@ class TuneResult:
     override_file: Path | None
     ran: int
     budget_stopped: bool
+    confirmed: list[int] = field(default_factory=list)
 
 
 @dataclass
@@ -133,6 +140,7 @@ class Study:
         self.name = f"{self.mission.name}-" + stage_key(
             "tune", 1, {"mission": self.composed, "space": space}, {})[:10]
         self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.confirmed: dict[int, TrialResult] = {}
         optuna.logging.set_verbosity(optuna.logging.WARNING)
         s = self.mission.tune
         storage = optuna.storages.RDBStorage(f"sqlite:///{self.out_dir / STUDY_DB}")
@@ -247,13 +255,56 @@ class Study:
     # -- results
 
     def results(self) -> list[TrialResult]:
-        """Every trial with a row, best first."""
+        """Every trial with a row (its full validate when confirmed), best first."""
         rows = []
         for t in self.study.get_trials(deepcopy=False):
             data = t.user_attrs.get("result")
             if data:
-                rows.append(TrialResult(**data))
+                row = TrialResult(**data)
+                rows.append(self.confirmed.get(row.number, row))
         return sorted(rows, key=rank_key, reverse=True)
+
+    # -- confirmation
+
+    def to_confirm(self) -> list[TrialResult]:
+        """The best ``tune.confirm`` complete trials by the screen among those it passed."""
+        if self.mission.tune.screen is None:
+            return []
+        passed = [r for r in self.results() if r.state == "complete" and r.screen_passed]
+        return sorted(passed, key=screen_key, reverse=True)[: self.mission.tune.confirm]
+
+    def full_validate_s(self) -> float:
+        """[s] A full validate's expected time: the screens' median scaled by the episode-days
+        flown (0 before any screen finished, or without a screen)."""
+        screen = self.mission.tune.screen
+        times = [r.screen_s for r in self.results() if r.screen_s]
+        if screen is None or not times:
+            return 0.0
+        from pipeline.tune.screen import screened
+
+        v, cut = self.mission.validate_, screened(self.mission, screen).validate_
+        full_days = v.survival_episodes * (v.survival_duration or self.mission.episode.duration)
+        return statistics.median(times) * full_days / (cut.survival_episodes
+                                                       * cut.survival_duration)
+
+    def confirm(self, r: TrialResult) -> TrialResult:
+        """Run a trial's full validate stage in its run dir (cached when it ran before)."""
+        from pipeline.sweep.executors.worker import TRIAL_LOG, FileProgress
+
+        started = time.time()
+        run_dir = Path(r.run_dir)
+        composed = apply_entries(self.composed, override_entries(self.composed, self.mission,
+                                                                 r.values))
+        mission = _validate(f"{self.mission_path} (trial {r.number})", composed)
+        full = TrialResult(**{**r.__dict__, "overrides": list(r.overrides)})
+        try:
+            measure(run_one(mission, composed, run_dir, FileProgress(run_dir / TRIAL_LOG),
+                            self.stages, full=True), full)
+        except PipelineError as exc:
+            full.error = f"full validate: {exc}"
+        self.confirmed[r.number] = full
+        self.log(f"trial {r.number} confirmed: {_verdict(full)} ({time.time() - started:.0f} s)")
+        return full
 
     def write_best(self, best: TrialResult, total: int) -> Path:
         """Write the best trial's override file into the tune dir; returns its path."""
@@ -271,9 +322,13 @@ class Study:
             known, old = lookup(self.file, key)
             was[key] = old if known else f"default {current_value(file_mission, key)}"
         path = self.out_dir / f"{self.mission.name}.tuned.yaml"
+        passes = ("PASSES the full validate gate" if best.gate_passed else
+                  "does NOT pass: " + ("its full validate gate failed" if best.checks is not None
+                                       else "its full validate gate was not run"))
         header = [
             f"pipeline tune {self.mission_path}: study {self.name} ({self.out_dir / STUDY_DB})",
-            f"best of {total} trials: trial {best.number}; {_verdict(best)}",
+            f"best of {total} trials: trial {best.number}; {passes}",
+            f"verdicts: {_verdict(best)}",
             f"trial run dir: {best.run_dir}",
             "Only the settings that differ from the mission file; review, then: pipeline check "
             f"{self.mission_path} --override {path.name}",
@@ -286,13 +341,21 @@ def _pct(x: float | None) -> str:
     return "-" if x is None else f"{100 * x:.0f} %"
 
 
+def _gate_text(passed: bool | None, failed: int | None, checks: int | None) -> str:
+    if checks is None:
+        return "not run"
+    return "gate passed" if passed else f"gate failed ({failed} of {checks} checks)"
+
+
 def _verdict(r: TrialResult) -> str:
-    gate = ("gate passed" if r.gate_passed else
-            f"gate failed ({r.failed_checks} of {r.checks} checks)") if r.checks is not None \
-        else "not validated"
     ret = "-" if r.mean_return is None else f"{r.mean_return:.4g}"
-    return f"{gate}; survival {_pct(r.agent_survival)} vs rule {_pct(r.rule_survival)}; " \
-           f"return {ret}"
+    full = (f"full: {_gate_text(r.gate_passed, r.failed_checks, r.checks)}, survival "
+            f"{_pct(r.agent_survival)} vs rule {_pct(r.rule_survival)}")
+    if not r.screened:
+        return f"{full}; return {ret}"
+    screen = (f"screen: {_gate_text(r.screen_passed, r.screen_failed, r.screen_checks)}, "
+              f"survival {_pct(r.screen_agent)} vs rule {_pct(r.screen_rule)}")
+    return f"{screen}; {full}; return {ret}"
 
 
 def run_study(
@@ -316,7 +379,8 @@ def run_study(
         out_dir: The tune dir (the study, the trials' run dirs, the override file).
         trials: Trials the study should have (default ``tune.trials``); a rerun continues.
         executor: ``local`` (one trial after another here) or ``ray`` (Ray tasks).
-        budget_s: [s] Stop starting trials after this long.
+        budget_s: [s] Stop starting trials once this long, less the time kept for the
+            confirmations' full validates (estimated from the screens), has passed.
         ray_options: Options of :class:`pipeline.sweep.executors.ray_cluster.RayExecutor`.
         progress: Where the bar over trials goes.
         log: One-line notes.
@@ -326,9 +390,27 @@ def run_study(
         ConfigError: a bad mission, override or search space, or an executor that cannot start.
         StageError: no trial finished.
     """
-    from pipeline.progress import NullProgress
+    from pipeline.training.warm_start import CACHE_ENV
 
     study = Study(mission_path, overrides, out_dir, log, stages)
+    clones = str(study.out_dir / CLONES_DIR)
+    before_env = os.environ.get(CACHE_ENV)
+    os.environ[CACHE_ENV] = clones  # trials with the same warm start inputs clone once
+    try:
+        return _run(study, mission_path, overrides, trials, executor, budget_s, ray_options,
+                    progress, log, clones)
+    finally:
+        if before_env is None:
+            os.environ.pop(CACHE_ENV, None)
+        else:
+            os.environ[CACHE_ENV] = before_env
+
+
+def _run(study: Study, mission_path: Path, overrides: Sequence[str], trials: int | None,
+         executor: str, budget_s: float | None, ray_options: dict[str, Any] | None,
+         progress: Progress | None, log: Callable[[str], None], clones: str) -> TuneResult:
+    from pipeline.progress import NullProgress
+
     target = trials if trials is not None else study.mission.tune.trials
     bar = (progress or NullProgress()).task("tune trials", total=target)
     bar.update(study.counted())
@@ -338,9 +420,12 @@ def run_study(
     def may_start(running: int = 0) -> bool:
         if study.counted() + running >= target:
             return False
-        if budget_s is not None and time.time() - started >= budget_s:
+        # The confirmations' full validates are kept inside the budget.
+        reserve = study.mission.tune.confirm * study.full_validate_s()
+        if budget_s is not None and time.time() - started + reserve >= budget_s:
             if not state["budget"]:
-                log(f"budget of {budget_s / 60:.1f} min spent: no more trials started")
+                kept = f", {reserve / 60:.1f} min kept to confirm" if reserve else ""
+                log(f"budget of {budget_s / 60:.1f} min spent{kept}: no more trials started")
             state["budget"] = True
             return False
         return True
@@ -358,10 +443,11 @@ def run_study(
             if plan is not None:
                 done(study.run_local(plan), plan)
     elif executor == "ray":
-        _run_ray(study, may_start, done, ray_options or {})
+        _run_ray(study, may_start, done, ray_options or {}, clones)
     else:
         raise ConfigError([Problem("--executor", "", f"expected local or ray, got {executor!r}")])
     bar.done()
+    confirmed = [study.confirm(r).number for r in study.to_confirm()]
     results = study.results()
     best = next((r for r in results if r.state == "complete"), None)
     path = study.write_best(best, len(results)) if best is not None else None
@@ -375,11 +461,12 @@ def run_study(
         raise StageError(f"tune {study.out_dir}: no trial finished; see {RESULTS_JSON} and each "
                          f"trial's trial.log under {study.out_dir / TRIALS_DIR}")
     return TuneResult(study.out_dir, study.name, results, best, path, state["ran"],
-                      state["budget"])
+                      state["budget"], confirmed)
 
 
 def _run_ray(study: Study, may_start: Callable[[int], bool],
-             done: Callable[[TrialResult, _Plan], None], options: dict[str, Any]) -> None:
+             done: Callable[[TrialResult, _Plan], None], options: dict[str, Any],
+             clones: str) -> None:
     """Trials as Ray tasks; the driver reports their checkpoints and cancels pruned ones."""
     from pipeline.sweep.executors.ray_cluster import RayExecutor
 
@@ -398,7 +485,8 @@ def _run_ray(study: Study, may_start: Callable[[int], bool],
             while len(running) < slots and may_start(len(running)):
                 plan = study.plan()
                 if plan is not None:
-                    running[task.remote(plan.composed, str(plan.run_dir), study.stages)] = plan
+                    running[task.remote(plan.composed, str(plan.run_dir), study.stages,
+                                        clones)] = plan
             if not running:
                 return
             finished, _ = ray.wait(list(running), num_returns=1, timeout=2.0)

@@ -36,55 +36,111 @@ class TrialResult:
     error: str = ""
     cached: bool = False
     overrides: list[str] = field(default_factory=list)
+    screen_passed: bool | None = None
+    screen_failed: int | None = None
+    screen_checks: int | None = None
+    screen_agent: float | None = None
+    screen_rule: float | None = None
+    screen_s: float | None = None
+    validate_s: float | None = None
+
+    # The gate fields (gate_passed .. rule_survival) are the FULL validate stage's, None until
+    # it ran; the screen_* fields are the screen's. A study without a screen ranks on the full.
+
+    @property
+    def screened(self) -> bool:
+        return self.screen_checks is not None
+
+    @property
+    def ranked_passed(self) -> bool:
+        return bool(self.screen_passed if self.screened else self.gate_passed)
+
+    @property
+    def ranked_failed(self) -> int | None:
+        return self.screen_failed if self.screened else self.failed_checks
 
     @property
     def margin(self) -> float | None:
-        if self.agent_survival is None or self.rule_survival is None:
+        agent, rule = ((self.screen_agent, self.screen_rule) if self.screened
+                       else (self.agent_survival, self.rule_survival))
+        if agent is None or rule is None:
             return None
-        return self.agent_survival - self.rule_survival
+        return agent - rule
 
 
 def rank_key(r: TrialResult) -> tuple:
-    """Sort key, best last: gate passed, fewest failed checks, survival vs rule, return."""
+    """Sort key, best last: the full gate passed, then the screen (its gate passed, fewest
+    failed checks, survival vs rule), then the held-out return. Without a screen the full
+    validate stands in for it."""
     def num(x: float | None) -> float:
         return -math.inf if x is None or math.isnan(x) else x
 
-    return (r.state == "complete", bool(r.gate_passed), -num(r.failed_checks), num(r.margin),
-            num(r.mean_return))
+    return (r.state == "complete", r.gate_passed is True, r.ranked_passed,
+            -num(r.ranked_failed), num(r.margin), num(r.mean_return))
+
+
+def screen_key(r: TrialResult) -> tuple:
+    """:func:`rank_key` without the full gate: the order trials are confirmed in."""
+    return rank_key(r)[:1] + rank_key(r)[2:]
 
 
 def objective(r: TrialResult) -> float:
-    """The number TPE maximises: the ranking folded into one value (each failed check outweighs
-    any survival margin and return)."""
+    """The number TPE maximises: the screen's ranking folded into one value (each failed check
+    outweighs any survival margin and return)."""
     margin = max(-1.0, min(1.0, r.margin or 0.0))
     ret = math.tanh(r.mean_return or 0.0)
-    return -2.0 * float(r.failed_checks or 0) + 0.5 * margin + 0.05 * ret
+    return -2.0 * float(r.ranked_failed or 0) + 0.5 * margin + 0.05 * ret
+
+
+def _gate(stage: Any) -> tuple[bool, int, int, float | None, float | None]:
+    """A validate (or screen) stage's verdict: passed, failed checks, checks, agent and rule
+    survival (the first engine's episodes)."""
+    report = json.loads((stage.out_dir / "report.json").read_text(encoding="utf-8"))
+    gate = report.get("gate", {})
+    checks = gate.get("checks", {})
+    agent = rule = None
+    for surv in report.get("survival", {}).values():
+        policies = surv.get("policies", {})
+        if "agent" in policies and "rule_based" in policies:
+            agent = policies["agent"]["survival_rate"]
+            rule = policies["rule_based"]["survival_rate"]
+            break
+    return bool(gate.get("passed")), sum(not ok for ok in checks.values()), len(checks), \
+        agent, rule
+
+
+def _seconds(stage: Any) -> float | None:
+    """[s] How long a stage took when it ran (its record's, also when cached)."""
+    try:
+        record = json.loads((stage.out_dir / "stage.json").read_text(encoding="utf-8"))
+    except (OSError, TypeError, json.JSONDecodeError):
+        return None
+    value = record.get("duration_s")
+    return None if value is None else round(float(value), 1)
 
 
 def measure(results: Sequence[Any], result: TrialResult) -> None:
-    """Fill ``result`` from the stage results of a trial's run (train and validate)."""
+    """Fill ``result`` from the stage results of a trial's run (train, screen, validate)."""
+    from pipeline.tune.screen import SCREEN_STAGE
+
     by = {r.name: r for r in results}
     train, validate = by.get("train"), by.get(TRIAL_LAST_STAGE)
+    screen = by.get(SCREEN_STAGE)
     result.cached = all(r.status in ("cached", "reused") for r in results)
     if train is not None:
         metrics = train.summary.get("metrics", {})
         result.mean_return = metrics.get("mean_return")
-        result.rule_survival = metrics.get("rule_based_survival")
-        result.agent_survival = metrics.get("survival_rate")
-    if validate is None or validate.out_dir is None:
-        return
-    report = json.loads((validate.out_dir / "report.json").read_text(encoding="utf-8"))
-    gate = report.get("gate", {})
-    checks = gate.get("checks", {})
-    result.gate_passed = bool(gate.get("passed"))
-    result.checks = len(checks)
-    result.failed_checks = sum(not ok for ok in checks.values())
-    for surv in report.get("survival", {}).values():  # the first engine's six-month episodes
-        policies = surv.get("policies", {})
-        if "agent" in policies and "rule_based" in policies:
-            result.agent_survival = policies["agent"]["survival_rate"]
-            result.rule_survival = policies["rule_based"]["survival_rate"]
-            break
+        if screen is None and validate is None:
+            result.rule_survival = metrics.get("rule_based_survival")
+            result.agent_survival = metrics.get("survival_rate")
+    if screen is not None and screen.out_dir is not None:
+        (result.screen_passed, result.screen_failed, result.screen_checks, result.screen_agent,
+         result.screen_rule) = _gate(screen)
+        result.screen_s = _seconds(screen)
+    if validate is not None and validate.out_dir is not None:
+        (result.gate_passed, result.failed_checks, result.checks, result.agent_survival,
+         result.rule_survival) = _gate(validate)
+        result.validate_s = _seconds(validate)
 
 
 class CheckpointReporter:
@@ -145,8 +201,13 @@ class PruningProgress:
 
 
 def run_one(mission: MissionConfig, composed: dict[str, Any], trial_dir: Path,
-            progress: Progress, stages: Sequence[Any] | None = None) -> list[Any]:
-    """Run a trial's stages (twin, train, validate) into its run dir; returns the stage results.
+            progress: Progress, stages: Sequence[Any] | None = None, full: bool = False
+            ) -> list[Any]:
+    """Run a trial's stages into its run dir; returns the stage results.
+
+    With ``tune.screen`` the trial runs twin, train and the screen, and ``full`` adds the full
+    validate stage (the confirmation; the rest is cached by then). Without a screen it runs
+    twin, train and validate.
 
     Args:
         stages: The pipeline's stages (default :func:`pipeline.stages.default_stages`); a trial
@@ -154,17 +215,31 @@ def run_one(mission: MissionConfig, composed: dict[str, Any], trial_dir: Path,
     """
     from pipeline.runner import run_pipeline
     from pipeline.sweep.executors.worker import trial_stages
+    from pipeline.tune.screen import SCREEN_STAGE, with_screen
 
     _all, before, _after = trial_stages(stages, last=TRIAL_LAST_STAGE)
+    screen = mission.tune.screen
+    if screen is not None:
+        before = with_screen(before, screen, TRIAL_LAST_STAGE)
+        if not full:
+            names = [s.name for s in before]
+            if SCREEN_STAGE in names:
+                before = before[: names.index(SCREEN_STAGE) + 1]
     return run_pipeline(mission, trial_dir, stages=before, composed=composed, progress=progress,
                         reuse_siblings=True)
 
 
 def remote_trial(composed: dict[str, Any], trial_dir: str,
-                 stages: Sequence[Any] | None = None) -> dict[str, Any]:
+                 stages: Sequence[Any] | None = None, clone_cache: str | None = None
+                 ) -> dict[str, Any]:
     """A Ray task's body: run the trial, return its measures (no Optuna on the worker)."""
-    from pipeline.sweep.executors.worker import TRIAL_LOG, FileProgress
+    import os
 
+    from pipeline.sweep.executors.worker import TRIAL_LOG, FileProgress
+    from pipeline.training.warm_start import CACHE_ENV
+
+    if clone_cache:
+        os.environ[CACHE_ENV] = clone_cache
     started = time.time()
     result = TrialResult(number=-1, state="complete", values={}, run_dir=trial_dir)
     Path(trial_dir).mkdir(parents=True, exist_ok=True)

@@ -127,11 +127,13 @@ def test_two_trials_write_an_override_file_that_pipeline_check_accepts(tmp_path)
     assert [r.state for r in result.results] == ["complete", "complete"], notes
     assert result.ran == 2 and (out / STUDY_DB).is_file()
     best = result.best
-    assert best.checks and best.failed_checks is not None and best.checkpoints == 1
+    assert best.screen_checks and best.screen_failed is not None and best.checkpoints == 1
     assert best is result.results[0]
     text = result.override_file.read_text()
     assert f"study {result.study_name}" in text and f"trial {best.number}" in text
-    assert ("gate passed" if best.gate_passed else "gate failed") in text
+    assert ("screen: gate passed" if best.screen_passed else "screen: gate failed") in text
+    if best.checks is None:  # the screen failed: never confirmed, never called passing
+        assert "does NOT pass: its full validate gate was not run" in text
     # The file holds only what differs from lime.yaml, and it reproduces the best trial.
     args = override_args(result.override_file)
     keys = [a.split("=", 1)[0] for a in args]
