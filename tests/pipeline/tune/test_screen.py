@@ -66,7 +66,7 @@ class FakeValidate:
 
     def run(self, ctx):
         metrics = json.loads((ctx.inputs["train"] / "stage.json").read_text())["summary"]
-        score, lr = metrics["metrics"]["survival_rate"], metrics["metrics"]["lr"]
+        score, lr = metrics["metrics"]["survival_rate"], metrics["metrics"].get("lr")
         v = ctx.mission.validate_
         full = v.survival_episodes == 20
         passed = score > 0.9 and not (full and lr in self.full_fails)
