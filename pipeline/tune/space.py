@@ -69,10 +69,11 @@ def default_space(mission: MissionConfig) -> list[Param]:
 
     PPO's learning rate (x1/3 .. x3, log), entropy bonus (1e-4 .. 0.05, log), discount
     (0.95 .. 0.999), clip range (0.1 .. 0.3), epochs (3 .. 15), learning-rate schedule, reward
-    scale (1 .. the steps of a training episode, log), the warm start's exploration and frozen
-    critic updates when it has one, and every reward weight but the first survival term's (the
-    anchor the others are relative to) at x1/3 .. x3 of its own value. Each range is widened to
-    hold the mission's value.
+    scale (1 .. the steps of a training episode, log), the warm start's exploration (0.1, its
+    own, 0.3: a few values, so that trials share clones) and frozen critic updates when it has
+    one, and every reward weight but the first survival term's (the anchor the others are
+    relative to) at x1/3 .. x3 of its own value. Each range is widened to hold the mission's
+    value.
     """
     t = mission.train
     steps = max(1.0, t.episode_duration / mission.episode.decision_interval)
@@ -89,7 +90,9 @@ def default_space(mission: MissionConfig) -> list[Param]:
     ]
     if t.warm_start is not None:
         w = t.warm_start
-        space.append(_around("train.warm_start.explore", w.explore, 0.05, 0.4, False))
+        # Three values, not a range: trials with the same exploration share one clone.
+        space.append(Param("train.warm_start.explore",
+                           choices=tuple(sorted({0.1, round(w.explore, 4), 0.3}))))
         space.append(_around("train.warm_start.critic_updates", w.critic_updates, 0, 30, False,
                              integer=True))
     anchor = next((i for i, term in enumerate(mission.reward.terms) if term.kind == "survival"),
