@@ -104,8 +104,9 @@ def tune(
     ] = None,
     executor: ExecutorOpt = "local",
     budget: Annotated[
-        str | None, typer.Option("--budget", help='Stop starting trials after this long, e.g. '
-                                 '"20 min".')
+        str | None, typer.Option("--budget", help='Wall-clock budget, e.g. "30 min": '
+                                 "no trial starts once only the confirmations' full validates "
+                                 "fit in what is left.")
     ] = None,
     out_dir: Annotated[
         Path | None, typer.Option("--out", help="Tune dir (default runs/tune/<mission>/): the "
@@ -116,7 +117,8 @@ def tune(
     max_retries: MaxRetriesOpt = None,
 ) -> None:
     """Search training settings and reward weights (Optuna TPE, median pruning on the held-out
-    evaluation); rank by the validate gate, then survival, then return; write the best trial
+    evaluation); rank trials on a validate screen (tune.screen), validate the best in full
+    (tune.confirm), rank by the full gate, then the screen, then return; write the best trial
     as a mission override file for `pipeline check/run MISSION --override FILE`.
 
     OVERRIDES are fixed for every trial (e.g. train.timesteps=200000).

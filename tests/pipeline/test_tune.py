@@ -247,7 +247,7 @@ def test_the_median_pruner_stops_trailing_trials_and_a_rerun_resumes_the_study(t
     trial0 = next(r for r in result.results if r.number == 0)
     assert trial0.values == {"train.learning_rate": 3e-4}  # the mission's own settings first
     done = [r for r in result.results if r.state == "complete"]
-    assert result.best.agent_survival == max(r.agent_survival for r in done)
+    assert result.best.screen_agent == max(r.screen_agent for r in done)  # ranked on the screen
     assert f"trial {result.best.number};" in result.override_file.read_text()
 
 
