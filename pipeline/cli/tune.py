@@ -151,6 +151,6 @@ def tune(
                if best.checks is not None else "was not validated in full: not a passing "
                "configuration")
     out.print(f"best: trial {best.number} {verdict}; override file {result.override_file}",
-              highlight=False)
+              highlight=False, soft_wrap=True)
     out.print(f"review it, then: pipeline check {mission} --override {result.override_file}",
               highlight=False, soft_wrap=True)
