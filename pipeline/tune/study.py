@@ -420,8 +420,9 @@ def _run(study: Study, mission_path: Path, overrides: Sequence[str], trials: int
     def may_start(running: int = 0) -> bool:
         if study.counted() + running >= target:
             return False
-        # The confirmations' full validates are kept inside the budget.
-        reserve = study.mission.tune.confirm * study.full_validate_s()
+        # The confirmations' full validates are kept inside the budget (one per trial whose
+        # screen passed, up to tune.confirm: nothing is kept while there is none to confirm).
+        reserve = len(study.to_confirm()) * study.full_validate_s()
         if budget_s is not None and time.time() - started + reserve >= budget_s:
             if not state["budget"]:
                 kept = f", {reserve / 60:.1f} min kept to confirm" if reserve else ""

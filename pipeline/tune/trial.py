@@ -116,7 +116,7 @@ def _seconds(stage: Any) -> float | None:
     except (OSError, TypeError, json.JSONDecodeError):
         return None
     value = record.get("duration_s")
-    return None if value is None else round(float(value), 1)
+    return None if value is None else round(float(value), 3)
 
 
 def measure(results: Sequence[Any], result: TrialResult) -> None:

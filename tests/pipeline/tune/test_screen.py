@@ -6,7 +6,10 @@ from __future__ import annotations
 import json
 import math
 import shutil
+import statistics
 from pathlib import Path
+
+import pytest
 
 from pipeline.rundir import write_json_atomic
 from pipeline.tune.screen import SCREEN_STAGE, screened
@@ -142,6 +145,14 @@ def test_trials_rank_on_the_screen_and_only_the_confirmed_trials_full_gate_passe
     assert "screen: gate passed" in text and "full: gate passed" in text
     table = json.loads((out / "tune.json").read_text())["trials"]
     assert table[0]["screen_passed"] and table[0]["gate_passed"]
+
+    # The budget keeps a full validate per trial to confirm: the screens' median, scaled.
+    lime = load_mission(mission)
+    days = lime.validate_.survival_duration or lime.episode.duration
+    median = statistics.median(r.screen_s for r in result.results if r.screen_s)
+    study = Study(mission, [], out)
+    assert study.full_validate_s() == pytest.approx(median * 20 * days / (4 * 10 * 86400.0))
+    assert [r.number for r in study.to_confirm()] == [best.number]
 
     again = _run(mission, out, FakeValidate())  # resumed: the confirmation is cached
     assert again.ran == 0 and again.confirmed == [best.number] and again.best.cached
