@@ -12,7 +12,7 @@ the telemetry map in :mod:`schemas.conversions`.
 from __future__ import annotations
 
 import numpy as np
-from pydantic import Field, model_serializer, model_validator
+from pydantic import Field, PrivateAttr, model_serializer, model_validator
 from pydantic_core import PydanticCustomError
 
 from schemas.actions import ActionConfig, mask_problems
@@ -72,6 +72,7 @@ class MissionConfig(Frozen):
     tune: TuneSettings = Field(default=TuneSettings(), exclude=True)
 
     model_config = {**Frozen.model_config, "populate_by_name": True}
+    _train_derived: dict[str, str] = PrivateAttr(default_factory=dict)
 
     @model_validator(mode="after")
     def _consistent(self) -> MissionConfig:
@@ -79,7 +80,18 @@ class MissionConfig(Frozen):
         if problems:
             text = "; ".join(f"{path}: {msg}" for path, msg in problems)
             raise PydanticCustomError("mission", text, {"problems": problems})
+        from schemas.derived_train import resolve_train
+
+        # the train defaults that depend on the mission, derived once the mission is known
+        train, self._train_derived = resolve_train(self)
+        object.__setattr__(self, "train", train)
         return self
+
+    @property
+    def train_derived(self) -> dict[str, str]:
+        """``{train field: rule}`` for the train settings derived from the mission
+        (:mod:`schemas.derived_train`), empty when the file set them all."""
+        return dict(self._train_derived)
 
     @model_serializer(mode="wrap")
     def _drop_empty_uncertainty(self, handler):

@@ -56,8 +56,9 @@ class WarmStart(Frozen):
     Attributes:
         teacher: ``rule_based``: the twin's rule-based policy.
         thresholds: The teacher's thresholds (names in :data:`RULE_THRESHOLDS`, fractions);
-            unset ones keep the baseline's.
-        states: Teacher-labelled states to collect.
+            unset ones keep the baseline's (derived: ``battery_critical`` at the top of the
+            ``battery_low_sunlit_charge`` case's battery range).
+        states: Teacher-labelled states to collect (derived: ``train.timesteps``).
         explore: Probability that a collection step takes a random action instead of the
             teacher's (the label stays the teacher's).
         epochs: Passes of cross-entropy fitting over the states.
@@ -71,7 +72,7 @@ class WarmStart(Frozen):
     thresholds: dict[str, float] = Field(default_factory=dict)
     states: int = Field(default=200_000, gt=0)
     explore: float = Field(default=0.2, ge=0, lt=1)
-    epochs: int = Field(default=10, gt=0)
+    epochs: int = Field(default=30, gt=0)
     batch_size: int = Field(default=1024, gt=0)
     learning_rate: float = Field(default=1e-3, gt=0)
     critic_updates: int = Field(default=10, ge=0)
@@ -143,6 +144,11 @@ class DqnSettings(Frozen):
 class TrainSettings(Frozen):
     """Training (stable-baselines3 and sb3-contrib), or the mission's rule.
 
+    The defaults are lime's recipe, the one that passes the gate; the numbers that depend on the
+    mission (``gamma``, ``checkpoint_every_episodes``, ``eval_duration``, ``starts``,
+    ``warm_start``) are derived from it where the mission is known, for the fields the file
+    leaves unset (:mod:`schemas.derived_train`; ``pipeline check`` prints them with their rule).
+
     Attributes:
         algorithm: ``ppo`` (default), ``a2c``, ``dqn``, ``maskable_ppo`` (PPO that never
             samples an action whose ``requires`` precondition fails), or ``rule_based``
@@ -156,7 +162,7 @@ class TrainSettings(Frozen):
         learning_rate: Adam learning rate (at the start, with ``lr_schedule: linear``).
         lr_schedule: ``constant``, or ``linear``: the rate falls in a straight line to a tenth
             of ``learning_rate`` at ``timesteps`` (late updates stop undoing a good policy).
-        gamma: Discount factor.
+        gamma: Discount factor (derived: a five-orbit horizon in decisions).
         gae_lambda: GAE lambda.
         ent_coef: Entropy bonus.
         clip_range: PPO clip range.
@@ -164,19 +170,24 @@ class TrainSettings(Frozen):
         activation: Hidden activation.
         seeds: One training run per seed.
         episode_duration: [s] Training episodes are cut at this length (random starts).
-        starts: Where training episodes begin (see :class:`TrainingStarts`).
+        starts: Where training episodes begin (see :class:`TrainingStarts`; derived: battery
+            5-100 %, wheels to 5 % past the wheels-high case, 6 deg/s).
         warm_start: Behaviour cloning of a teacher before PPO (see :class:`WarmStart`); its
-            result is checkpoint 0, scored like every other.
+            result is checkpoint 0, scored like every other (derived: the rule-based teacher;
+            ``warm_start: null`` trains from scratch).
         checkpoint_every_episodes: Checkpoint cadence, in training episodes summed over all
             envs (``episode_duration / decision_interval`` env steps each), rounded up to whole
-            PPO updates. A killed run loses at most this much training.
+            PPO updates. A killed run loses at most this much training (derived: the budget
+            over four checkpoints, rounded up to tens).
         eval_episodes: Held-out seeded episodes per checkpoint evaluation.
-        eval_duration: [s] Length of those episodes (default: the mission's full episode).
+        eval_duration: [s] Length of those episodes (derived: the mission's full episode).
             Shorter is cheaper per checkpoint; the validate stage still scores the chosen
             policy on full-length episodes.
-        reward_scale: PPO learns from rewards times this (default: the steps of one training
-            episode, so the duration-normalised survival term is worth 1 per step; the value
-            net learns poorly from the raw ~1e-4 per-step rewards). Reported returns are raw.
+        reward_scale: PPO learns from rewards times this: the survival term is normalised by
+            the episode's length, so a surviving training episode earns 100 whatever its
+            number of steps (the value net learns poorly from the raw ~1e-4 per-step rewards).
+            ``null``: the steps of one training episode (survival worth 1 per step). Reported
+            returns are raw.
         dqn: DQN's own settings (see :class:`DqnSettings`).
         recurrent: RecurrentPPO's own settings (see :class:`RecurrentSettings`).
         torch_threads: Torch intra-op threads.
@@ -184,16 +195,16 @@ class TrainSettings(Frozen):
     """
 
     algorithm: Algorithm = "ppo"
-    timesteps: int = Field(default=2_000_000, gt=0)
+    timesteps: int = Field(default=1_000_000, gt=0)
     n_envs: int = Field(default=64, gt=0)
-    n_steps: int = Field(default=256, gt=0)
-    batch_size: int = Field(default=4096, gt=0)
-    n_epochs: int = Field(default=5, gt=0)
+    n_steps: int = Field(default=128, gt=0)
+    batch_size: int = Field(default=1024, gt=0)
+    n_epochs: int = Field(default=10, gt=0)
     learning_rate: float = Field(default=3e-4, gt=0)
-    lr_schedule: Literal["constant", "linear"] = "constant"
+    lr_schedule: Literal["constant", "linear"] = "linear"
     gamma: float = Field(default=0.99, gt=0, le=1)
     gae_lambda: float = Field(default=0.95, gt=0, le=1)
-    ent_coef: float = Field(default=0.01, ge=0)
+    ent_coef: float = Field(default=0.001, ge=0)
     clip_range: float = Field(default=0.2, gt=0)
     net_arch: tuple[int, ...] = (64, 64)
     activation: Literal["tanh", "relu"] = "tanh"
@@ -202,9 +213,9 @@ class TrainSettings(Frozen):
     starts: TrainingStarts = TrainingStarts()
     warm_start: WarmStart | None = None
     checkpoint_every_episodes: int = Field(default=5, gt=0)
-    eval_episodes: int = Field(default=20, gt=0)
+    eval_episodes: int = Field(default=16, gt=0)
     eval_duration: Q("time", positive=True) | None = None  # type: ignore[valid-type]
-    reward_scale: float | None = Field(default=None, gt=0)
+    reward_scale: float | None = Field(default=100.0, gt=0)
     dqn: DqnSettings = DqnSettings()
     recurrent: RecurrentSettings = RecurrentSettings()
     torch_threads: int = Field(default=1, gt=0)
