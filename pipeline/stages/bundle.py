@@ -138,7 +138,9 @@ class BundleStage:
         if "train" not in ctx.inputs:
             raise StageError("bundle: no train stage output to bundle")
         summary = validation_summary(ctx.inputs.get("validate"), ctx.force)
-        trained = load_trained(ctx.inputs["train"])
+        from pipeline.stages.validate import chosen_policy_dir
+
+        trained = load_trained(chosen_policy_dir(ctx.inputs["train"], ctx.inputs.get("validate")))
         obs_spec = mission.observation_spec
         if trained.obs_spec.names != obs_spec.names:
             raise StageError(

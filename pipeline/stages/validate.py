@@ -37,7 +37,9 @@ if TYPE_CHECKING:
     from schemas.mission import MissionConfig
 
 #: Bump when the report's content or layout changes (reruns the stage).
-VERSION = 4  # 4: engines name a fidelity, the robustness table; 3: the attribution section
+#: 5: several training seeds gated and chosen; 4: engines name a fidelity, the robustness table;
+#: 3: the attribution section.
+VERSION = 5
 #: Backgrounds held fixed for each monotone sweep point.
 MONOTONE_BACKGROUNDS = 64
 #: Background states per grid cell for the aggregated attribution.
@@ -276,14 +278,120 @@ class ValidateStage:
         train_dir = ctx.inputs.get("train")
         if train_dir is None:
             raise StageError("validate: no train stage output; run the train stage first")
+        from pipeline.training.ranking import seed_candidates
+
+        candidates = seed_candidates(train_dir)
+        if len(candidates) > 1:
+            return summary(choose_seed(ctx.mission, Path(train_dir), candidates, ctx.out_dir,
+                                       ctx.progress))
         policy = load_trained(train_dir)
-        meaning = policy.meta.get("probability")  # what "probability" is for DQN, an LSTM
         out = validate_policy(
-            ctx.mission, policy, ctx.out_dir,
-            policy_label=str(policy.path) + (f"; probability: {meaning}" if meaning else ""),
-            progress=ctx.progress,
+            ctx.mission, policy, ctx.out_dir, policy_label=_label(policy), progress=ctx.progress,
         )
         return summary(out)
+
+
+def _label(policy: Any) -> str:
+    meaning = policy.meta.get("probability")  # what "probability" is for DQN, an LSTM
+    return str(policy.path) + (f"; probability: {meaning}" if meaning else "")
+
+
+def choose_seed(
+    mission: MissionConfig, train_dir: Path, candidates: list[Any], out_dir: Path,
+    progress: Progress | None = None,
+) -> dict[str, Any]:
+    """With several training seeds: gate each seed's best checkpoint, choose by the gate first,
+    then survival (:mod:`pipeline.training.ranking`, the ranking ``pipeline tune`` uses).
+
+    Each seed's full report goes to ``seeds/seed-<s>/``; the chosen seed's is copied to the
+    stage dir (it is the stage's report, with a ``seeds`` table: a row per seed and why the
+    choice), and its policy to ``chosen/policy.zip`` + ``meta.json``, which the bundle stage
+    exports. Every seed is scored on the same background states.
+    """
+    import json
+    import shutil
+
+    from pipeline.training import ranking
+    from pipeline.training.trained import load_trained
+    from pipeline.validation.backgrounds import collect_backgrounds
+
+    backgrounds = collect_backgrounds(mission, mission.validate_settings, progress)
+    standings: dict[int, Any] = {}
+    reports: dict[int, dict[str, Any]] = {}
+    for c in candidates:
+        policy = load_trained(train_dir / c.checkpoint)
+        _log(progress, f"validate: seed {c.seed}: gating {c.checkpoint}")
+        reports[c.seed] = validate_policy(
+            mission, policy, out_dir / SEEDS_DIR / f"seed-{c.seed}", policy_label=_label(policy),
+            backgrounds=backgrounds, progress=progress,
+        )
+        standings[c.seed] = ranking.standing_from_report(reports[c.seed], c.mean_return)
+    chosen = ranking.choose(standings)
+    why = ranking.why_chosen(chosen, standings)
+    _log(progress, f"validate: chose {why}")
+    by_seed = {c.seed: c for c in candidates}
+    rows = []
+    for seed, s in standings.items():
+        rows.append({
+            "seed": seed, "checkpoint": by_seed[seed].checkpoint, "gate_passed": s.gate_passed,
+            "failed_checks": s.failed_checks, "checks": s.checks,
+            "failed": ranking.failed_names(reports[seed]), "agent_survival": s.agent_survival,
+            "rule_survival": s.rule_survival, "mean_return": s.mean_return,
+            "chosen": seed == chosen,
+        })
+    src = out_dir / SEEDS_DIR / f"seed-{chosen}"
+    for path in src.iterdir():
+        if path.is_file():
+            shutil.copyfile(path, out_dir / path.name)
+    out = reports[chosen]
+    out["seeds"] = {"rule": SEED_RULE, "chosen": chosen, "why": why, "rows": rows}
+    report.write_json(out_dir, out)
+    with (out_dir / report.REPORT_MD).open("a", encoding="utf-8") as f:
+        f.write("\n" + "\n".join(seed_table(out["seeds"])) + "\n")
+    chosen_dir = out_dir / CHOSEN_DIR
+    chosen_dir.mkdir(exist_ok=True)
+    ckpt = train_dir / by_seed[chosen].checkpoint
+    shutil.copyfile(ckpt, chosen_dir / "policy.zip")
+    meta = json.loads(ckpt.with_suffix(".json").read_text(encoding="utf-8"))
+    meta["chosen"] = {"rule": SEED_RULE, "seed": chosen, "checkpoint": by_seed[chosen].checkpoint,
+                      "why": why, "seeds": rows}
+    (chosen_dir / "meta.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n",
+                                          encoding="utf-8")
+    return out
+
+
+#: Where :func:`choose_seed` writes each seed's report and the chosen policy.
+SEEDS_DIR = "seeds"
+CHOSEN_DIR = "chosen"
+SEED_RULE = ("the validate gate first (passed, then fewest failed checks), then six-month "
+             "survival over the rule-based policy's, then the held-out mean return")
+
+
+def seed_table(seeds: dict[str, Any]) -> list[str]:
+    """The report's seed section (markdown): a row per seed and why the chosen one."""
+    def pct(x: float | None) -> str:
+        return "n/a" if x is None else f"{100 * x:.0f} %"
+
+    lines = ["## Seeds", "", f"Chosen: seed {seeds['chosen']} ({seeds['why']}); ranked by "
+             f"{seeds['rule']}.", "",
+             "| seed | checkpoint | gate | failed checks | survival agent | survival rule | "
+             "mean return |", "|---|---|---|---|---|---|---|"]
+    for r in seeds["rows"]:
+        gate = "passed" if r["gate_passed"] else f"FAILED {r['failed_checks']}/{r['checks']}"
+        failed = ", ".join(r["failed"]) or "-"
+        mark = " (chosen)" if r["chosen"] else ""
+        ret = "n/a" if r["mean_return"] is None else f"{r['mean_return']:.3f}"
+        lines.append(f"| {r['seed']}{mark} | {r['checkpoint']} | {gate} | {failed} | "
+                     f"{pct(r['agent_survival'])} | {pct(r['rule_survival'])} | {ret} |")
+    return lines
+
+
+def chosen_policy_dir(train_dir: Path, validate_dir: Path | None) -> Path:
+    """The policy the bundle exports: the validate stage's seed choice when it made one, else
+    the train stage's ``best/``."""
+    if validate_dir is not None and (Path(validate_dir) / CHOSEN_DIR / "policy.zip").is_file():
+        return Path(validate_dir) / CHOSEN_DIR
+    return Path(train_dir)
 
 
 def summary(out: dict[str, Any]) -> dict[str, Any]:
@@ -296,6 +404,10 @@ def summary(out: dict[str, Any]) -> dict[str, Any]:
         "gate": "passed" if out["gate"]["passed"] else "FAILED",
         "sanity": f"{out['headline']['sanity_passed']}/{out['headline']['sanity_total']}",
     }
+    if "seeds" in out:
+        metrics["seed"] = out["seeds"]["chosen"]
+        metrics["seed_why"] = out["seeds"]["why"]
+        artifacts["chosen_policy"] = f"{CHOSEN_DIR}/policy.zip"
     for engine, surv in out["survival"].items():
         pol = surv.get("policies", {})
         if "agent" in pol and "rule_based" in pol:

@@ -11,6 +11,8 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.progress import Progress, TaskHandle
+from pipeline.training import ranking
+from pipeline.training.ranking import Standing
 from schemas.mission import MissionConfig
 
 #: The last stage a trial runs (the gate decides the ranking).
@@ -45,12 +47,10 @@ class TrialResult:
 
 
 def rank_key(r: TrialResult) -> tuple:
-    """Sort key, best last: gate passed, fewest failed checks, survival vs rule, return."""
-    def num(x: float | None) -> float:
-        return -math.inf if x is None or math.isnan(x) else x
-
-    return (r.state == "complete", bool(r.gate_passed), -num(r.failed_checks), num(r.margin),
-            num(r.mean_return))
+    """Sort key, best last: gate passed, fewest failed checks, survival vs rule, return (the
+    ranking the validate stage gives a run's seeds: :mod:`pipeline.training.ranking`)."""
+    return ranking.rank_key(Standing(r.state == "complete", r.gate_passed, r.failed_checks,
+                                     r.checks, r.agent_survival, r.rule_survival, r.mean_return))
 
 
 def objective(r: TrialResult) -> float:
@@ -74,17 +74,13 @@ def measure(results: Sequence[Any], result: TrialResult) -> None:
     if validate is None or validate.out_dir is None:
         return
     report = json.loads((validate.out_dir / "report.json").read_text(encoding="utf-8"))
-    gate = report.get("gate", {})
-    checks = gate.get("checks", {})
-    result.gate_passed = bool(gate.get("passed"))
-    result.checks = len(checks)
-    result.failed_checks = sum(not ok for ok in checks.values())
-    for surv in report.get("survival", {}).values():  # the first engine's six-month episodes
-        policies = surv.get("policies", {})
-        if "agent" in policies and "rule_based" in policies:
-            result.agent_survival = policies["agent"]["survival_rate"]
-            result.rule_survival = policies["rule_based"]["survival_rate"]
-            break
+    standing = ranking.standing_from_report(report)
+    result.gate_passed = standing.gate_passed
+    result.checks = standing.checks
+    result.failed_checks = standing.failed_checks
+    if standing.agent_survival is not None:
+        result.agent_survival = standing.agent_survival
+        result.rule_survival = standing.rule_survival
 
 
 class CheckpointReporter:
