@@ -3,7 +3,9 @@
 Training episodes are cut at ``train.episode_duration`` with random starts; every checkpoint is
 evaluated on ``train.eval_episodes`` held-out seeded episodes of ``train.eval_duration``
 (default: full length), and the best policy is chosen by survival rate first, then mean
-return. A killed run (even ``kill -9``) continues
+return. With several ``train.seeds`` this is each seed's candidate: the validate stage gates
+every seed's and flies the best by the gate (:func:`pipeline.stages.validate.choose_seed`).
+A killed run (even ``kill -9``) continues
 from its last checkpoint when the same command runs again.
 
 Output layout (the stage's dir)::
