@@ -11,6 +11,8 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.progress import Progress, TaskHandle
+from pipeline.training import ranking
+from pipeline.training.ranking import Standing
 from schemas.mission import MissionConfig
 
 #: The last stage a trial runs (the gate decides the ranking).
@@ -69,14 +71,15 @@ class TrialResult:
 
 
 def rank_key(r: TrialResult) -> tuple:
-    """Sort key, best last: the full gate passed, then the screen (its gate passed, fewest
+    """Sort key, best last: the full gate passed, then the screen as
+    :func:`pipeline.training.ranking.rank_key` ranks a validate report (its gate passed, fewest
     failed checks, survival vs rule), then the held-out return. Without a screen the full
     validate stands in for it."""
-    def num(x: float | None) -> float:
-        return -math.inf if x is None or math.isnan(x) else x
-
-    return (r.state == "complete", r.gate_passed is True, r.ranked_passed,
-            -num(r.ranked_failed), num(r.margin), num(r.mean_return))
+    agent, rule = ((r.screen_agent, r.screen_rule) if r.screened
+                   else (r.agent_survival, r.rule_survival))
+    screen = Standing(r.state == "complete", r.ranked_passed, r.ranked_failed,
+                      r.screen_checks if r.screened else r.checks, agent, rule, r.mean_return)
+    return (r.state == "complete", r.gate_passed is True, *ranking.rank_key(screen)[1:])
 
 
 def screen_key(r: TrialResult) -> tuple:
@@ -92,21 +95,13 @@ def objective(r: TrialResult) -> float:
     return -2.0 * float(r.ranked_failed or 0) + 0.5 * margin + 0.05 * ret
 
 
-def _gate(stage: Any) -> tuple[bool, int, int, float | None, float | None]:
+def _gate(stage: Any) -> tuple[bool | None, int | None, int | None, float | None,
+                              float | None]:
     """A validate (or screen) stage's verdict: passed, failed checks, checks, agent and rule
     survival (the first engine's episodes)."""
     report = json.loads((stage.out_dir / "report.json").read_text(encoding="utf-8"))
-    gate = report.get("gate", {})
-    checks = gate.get("checks", {})
-    agent = rule = None
-    for surv in report.get("survival", {}).values():
-        policies = surv.get("policies", {})
-        if "agent" in policies and "rule_based" in policies:
-            agent = policies["agent"]["survival_rate"]
-            rule = policies["rule_based"]["survival_rate"]
-            break
-    return bool(gate.get("passed")), sum(not ok for ok in checks.values()), len(checks), \
-        agent, rule
+    s = ranking.standing_from_report(report)
+    return s.gate_passed, s.failed_checks, s.checks, s.agent_survival, s.rule_survival
 
 
 def _seconds(stage: Any) -> float | None:
