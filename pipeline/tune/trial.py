@@ -54,10 +54,6 @@ class TrialResult:
         return self.screen_checks is not None
 
     @property
-    def ranked_passed(self) -> bool:
-        return bool(self.screen_passed if self.screened else self.gate_passed)
-
-    @property
     def ranked_failed(self) -> int | None:
         return self.screen_failed if self.screened else self.failed_checks
 
@@ -73,18 +69,22 @@ class TrialResult:
 def rank_key(r: TrialResult) -> tuple:
     """Sort key, best last: the full gate passed, then the screen as
     :func:`pipeline.training.ranking.rank_key` ranks a validate report (its gate passed, fewest
-    failed checks, survival vs rule), then the held-out return. Without a screen the full
-    validate stands in for it."""
-    agent, rule = ((r.screen_agent, r.screen_rule) if r.screened
-                   else (r.agent_survival, r.rule_survival))
-    screen = Standing(r.state == "complete", r.ranked_passed, r.ranked_failed,
-                      r.screen_checks if r.screened else r.checks, agent, rule, r.mean_return)
+    failed checks, survival vs rule), then the held-out return. A trial without a screen ranks
+    by that key of its full validate alone (as the validate stage ranks seeds); a complete
+    trial of a screened study always has a screen, so the two shapes never meet."""
+    full = Standing(r.state == "complete", r.gate_passed, r.failed_checks, r.checks,
+                    r.agent_survival, r.rule_survival, r.mean_return)
+    if not r.screened:
+        return ranking.rank_key(full)
+    screen = Standing(r.state == "complete", r.screen_passed, r.screen_failed, r.screen_checks,
+                      r.screen_agent, r.screen_rule, r.mean_return)
     return (r.state == "complete", r.gate_passed is True, *ranking.rank_key(screen)[1:])
 
 
 def screen_key(r: TrialResult) -> tuple:
     """:func:`rank_key` without the full gate: the order trials are confirmed in."""
-    return rank_key(r)[:1] + rank_key(r)[2:]
+    key = rank_key(r)
+    return key[:1] + key[2:] if r.screened else key
 
 
 def objective(r: TrialResult) -> float:
