@@ -60,6 +60,7 @@ def main() -> None:
                         help="Every trial runs the full validate stage (tune.screen=null).")
     parser.add_argument("--executor", default="local", choices=("local", "ray"))
     parser.add_argument("--out", default=None, help="Tune dir (default: a fresh temp dir).")
+    parser.add_argument("extra", nargs="*", help="More fixed overrides (train.warm_start.states=...).")
     args = parser.parse_args()
 
     from pipeline.tune.study import run_study
@@ -72,6 +73,7 @@ def main() -> None:
         f"train.eval_episodes={args.eval_episodes}",
         f'train.eval_duration="{args.eval_duration}"',
         *(["tune.screen=null"] if args.no_screen else []),
+        *args.extra,
     ]
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="tune-bench-"))
     print(f"mission {args.mission}; fixed {' '.join(fixed)}; budget {args.budget}; "
@@ -111,6 +113,13 @@ def main() -> None:
                if best.checks is not None else "not validated in full (no screen passed)")
     print(f"\nbest: trial {best.number}: {verdict}")
     print(f"override file {result.override_file}:\n{result.override_file.read_text()}")
+    for r in sorted(result.results, key=lambda r: r.number):  # the warm start: cloned or reused
+        ws = Path(r.run_dir) / "train" / "checkpoints" / "seed-0" / "warm_start.json"
+        if ws.is_file():
+            w = json.loads(ws.read_text(encoding="utf-8"))
+            how = f"reused {w['reused_from']}" if "reused_from" in w else "cloned"
+            print(f"trial {r.number}: warm start {how}; the clone took collect {w['collect_s']} s "
+                  f"+ fit {w['fit_s']} s; train stage {_fmt(_stage_s(r.run_dir, 'train'))} s")
 
 
 if __name__ == "__main__":
