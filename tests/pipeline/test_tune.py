@@ -276,7 +276,7 @@ def test_trials_run_as_ray_tasks_and_the_driver_prunes_them(tmp_path, monkeypatc
     assert any("Ray tasks, 2 at a time" in n for n in notes)
     assert {r.state for r in result.results} <= {"complete", "pruned"}, notes
     done = [r for r in result.results if r.state == "complete"]
-    assert len(done) >= 2 and all(r.checks == 9 for r in done)
+    assert len(done) >= 2 and all(r.screen_checks == 9 for r in done)  # each screened
     for r in result.results:
         if r.state == "pruned":  # cancelled mid-training: its partial train dir is kept
             assert 1 < r.checkpoints < 4
