@@ -97,7 +97,10 @@ class TwinStage:
 
     name = "twin"
     needs: tuple[str, ...] = ()
-    version = 1
+    #: The engines' physics is code, not configuration: a change to what they compute for the
+    #: same mission (2: the battery's CC-CV taper) bumps this, so no run reuses a stale twin
+    #: (and, through its digest, stale training).
+    version = 2
 
     def config_key(self, mission: MissionConfig) -> Any:
         """Everything the env depends on, plus the evaluation episode count."""
