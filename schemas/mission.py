@@ -73,6 +73,7 @@ class MissionConfig(Frozen):
 
     model_config = {**Frozen.model_config, "populate_by_name": True}
     _train_derived: dict[str, str] = PrivateAttr(default_factory=dict)
+    _reward_derived: list[str] = PrivateAttr(default_factory=list)
 
     @model_validator(mode="after")
     def _consistent(self) -> MissionConfig:
@@ -80,9 +81,12 @@ class MissionConfig(Frozen):
         if problems:
             text = "; ".join(f"{path}: {msg}" for path, msg in problems)
             raise PydanticCustomError("mission", text, {"problems": problems})
+        from schemas.derived_reward import resolve_reward
         from schemas.derived_train import resolve_train
 
-        # the train defaults that depend on the mission, derived once the mission is known
+        # the reward and train defaults that depend on the mission, derived once it is known
+        reward, self._reward_derived = resolve_reward(self)
+        object.__setattr__(self, "reward", reward)
         train, self._train_derived = resolve_train(self)
         object.__setattr__(self, "train", train)
         return self
@@ -92,6 +96,12 @@ class MissionConfig(Frozen):
         """``{train field: rule}`` for the train settings derived from the mission
         (:mod:`schemas.derived_train`), empty when the file set them all."""
         return dict(self._train_derived)
+
+    @property
+    def reward_derived(self) -> list[str]:
+        """The derived reward's terms in words (:mod:`schemas.derived_reward`), empty when the
+        file wrote its own ``reward:``."""
+        return list(self._reward_derived)
 
     @model_serializer(mode="wrap")
     def _drop_empty_uncertainty(self, handler):

@@ -127,9 +127,10 @@ def check(
 
     for line in describe(config):
         out.print(line, highlight=False, markup=False, soft_wrap=True)
+    from schemas.derived_reward import derived_reward_lines
     from schemas.derived_train import derived_lines
 
-    for line in derived_lines(config):
+    for line in [*derived_reward_lines(config), *derived_lines(config)]:
         out.print(line, highlight=False, markup=False, soft_wrap=True)
     if story:
         from pipeline.story import mission_story
