@@ -7,14 +7,12 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import time
 from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
 
 from pipeline.cli.app import app
-from pipeline.rundir import write_json_atomic
 from pipeline.runner import config_hash
 from pipeline.tune.overrides import as_overrides, override_args
 from pipeline.tune.space import current_value, default_space, search_space
@@ -24,10 +22,9 @@ from schemas.errors import ConfigError
 from schemas.loader import compose, load_mission
 from tests.pipeline.tiny import TINY_TRAIN, NoTwin
 from tests.pipeline.toy_env import toy_vec_env
+from tests.pipeline.tune.stages import STEP_ENV, FakeTrain, FakeTwin, train_metrics, write_report
 
 ROOT = Path(__file__).resolve().parents[2]
-#: [s] Sleep per stand-in checkpoint (the Ray test leaves the driver time to read them).
-STEP_ENV = "FAKE_TUNE_STEP_S"
 LIME = ROOT / "missions" / "lime.yaml"
 TINY_VALIDATE = [
     "validate.survival_episodes=1", 'validate.survival_duration="0.5 day"',
@@ -159,44 +156,6 @@ def test_two_trials_write_an_override_file_that_pipeline_check_accepts(tmp_path)
 # --- stand-in stages: pruning and resume in a fraction of a second per trial ---------------
 
 
-class FakeTwin:
-    name = "twin"
-    needs = ()
-
-    def config_key(self, mission):
-        return "fake"
-
-    def run(self, ctx):
-        return {}
-
-
-class FakeTrain:
-    """Four checkpoints whose held-out survival is best at learning_rate 1e-3."""
-
-    name = "train"
-    needs = ("twin",)
-    resumable = True
-
-    def config_key(self, mission):
-        return mission.train
-
-    def run(self, ctx):
-        import math
-
-        lr = ctx.mission.train.learning_rate
-        score = max(0.0, 1 - abs(math.log10(lr) + 3) / 3)
-        seed_dir = ctx.out_dir / "checkpoints" / "seed-0"
-        seed_dir.mkdir(parents=True, exist_ok=True)
-        delay = float(os.environ.get(STEP_ENV, "0"))
-        for k in range(4):
-            time.sleep(delay)
-            ev = {"survival_rate": score * (k + 1) / 4, "mean_return": score}
-            write_json_atomic(seed_dir / f"ckpt-{k * 100:09d}.json", {"evaluation": ev})
-            ctx.progress.log(f"train: checkpoint {k}")
-        return {"metrics": {"survival_rate": score, "mean_return": score,
-                            "rule_based_survival": 0.5}}
-
-
 class FakeValidate:
     """The gate passes for a score above 0.9; every tenth below it fails one more check."""
 
@@ -207,15 +166,9 @@ class FakeValidate:
         return "fake"
 
     def run(self, ctx):
-        score = json.loads((ctx.inputs["train"] / "stage.json").read_text())["summary"]
-        score = score["metrics"]["survival_rate"]
+        score = train_metrics(ctx)["survival_rate"]
         failed = max(0, int((0.9 - score) * 10) + 1) if score < 0.9 else 0
-        checks = {f"c{i}": i >= failed for i in range(9)}
-        report = {"gate": {"passed": failed == 0, "checks": checks},
-                  "survival": {"native": {"policies": {"agent": {"survival_rate": score},
-                                                       "rule_based": {"survival_rate": 0.5}}}}}
-        (ctx.out_dir / "report.json").write_text(json.dumps(report))
-        return {"metrics": {}}
+        return write_report(ctx, failed == 0, {f"c{i}": i >= failed for i in range(9)}, score)
 
 
 def _mission_with_space(tmp_path: Path, space: str, extra: str = "") -> Path:

@@ -15,7 +15,8 @@ from pipeline.training.warm_start import CACHE_ENV, clone_inputs
 from pipeline.tune.study import CLONES_DIR, Study, run_study
 from schemas.loader import load_mission
 from tests.pipeline.tiny import SMALL_WARM_START, TINY_TRAIN
-from tests.pipeline.tune.test_screen import FakeTwin, FakeValidate
+from tests.pipeline.tune.stages import FakeTwin
+from tests.pipeline.tune.test_screen import FakeValidate
 
 ROOT = Path(__file__).resolve().parents[3]
 #: lime on the real twin (the teacher flies it) at a few seconds per trial.

@@ -4,54 +4,21 @@ override file says both verdicts (stand-in train and validate stages: a second p
 from __future__ import annotations
 
 import json
-import math
 import shutil
 import statistics
 from pathlib import Path
 
 import pytest
 
-from pipeline.rundir import write_json_atomic
 from pipeline.tune.screen import SCREEN_STAGE, screened
 from pipeline.tune.study import TRIALS_DIR, Study, run_study
 from schemas.loader import load_mission
 from schemas.tune_settings import ScreenSettings
+from tests.pipeline.tune.stages import FakeTrain, FakeTwin, train_metrics, write_report
 
 ROOT = Path(__file__).resolve().parents[3]
 #: The learning rates the stand-ins score best (1e-3 scores 1, 1.2e-3 about 0.97).
 BEST, NEXT, POOR = 1e-3, 1.2e-3, 1e-5
-
-
-class FakeTwin:
-    name = "twin"
-    needs = ()
-
-    def config_key(self, mission):
-        return "fake"
-
-    def run(self, ctx):
-        return {}
-
-
-class FakeTrain:
-    """Two checkpoints whose held-out survival is best at learning_rate 1e-3."""
-
-    name = "train"
-    needs = ("twin",)
-    resumable = True
-
-    def config_key(self, mission):
-        return mission.train
-
-    def run(self, ctx):
-        score = max(0.0, 1 - abs(math.log10(ctx.mission.train.learning_rate) + 3))
-        seed_dir = ctx.out_dir / "checkpoints" / "seed-0"
-        seed_dir.mkdir(parents=True, exist_ok=True)
-        for k in range(2):
-            ev = {"survival_rate": score, "mean_return": score}
-            write_json_atomic(seed_dir / f"ckpt-{k * 100:09d}.json", {"evaluation": ev})
-            ctx.progress.log(f"train: checkpoint {k}")
-        return {"metrics": {"survival_rate": score, "mean_return": score, "lr": ctx.mission.train.learning_rate}}
 
 
 class FakeValidate:
@@ -68,18 +35,13 @@ class FakeValidate:
         return mission.validate_
 
     def run(self, ctx):
-        metrics = json.loads((ctx.inputs["train"] / "stage.json").read_text())["summary"]
-        score, lr = metrics["metrics"]["survival_rate"], metrics["metrics"].get("lr")
+        metrics = train_metrics(ctx)
+        score, lr = metrics["survival_rate"], metrics.get("lr")
         v = ctx.mission.validate_
         full = v.survival_episodes == 20
         passed = score > 0.9 and not (full and lr in self.full_fails)
-        checks = {f"c{i}": passed or i > 0 for i in range(9)}
-        report = {"gate": {"passed": passed, "checks": checks},
-                  "episodes": [v.survival_episodes, v.survival_duration],
-                  "survival": {"native": {"policies": {"agent": {"survival_rate": score},
-                                                       "rule_based": {"survival_rate": 0.5}}}}}
-        (ctx.out_dir / "report.json").write_text(json.dumps(report))
-        return {"metrics": {}}
+        return write_report(ctx, passed, {f"c{i}": passed or i > 0 for i in range(9)}, score,
+                            episodes=[v.survival_episodes, v.survival_duration])
 
 
 def _mission(tmp_path: Path, confirm: int) -> Path:
@@ -104,7 +66,8 @@ def _study(mission: Path, out: Path, order: list[float]) -> None:
 
 
 def _run(mission, out, validate, trials=4):
-    return run_study(mission, [], out, trials=trials, stages=[FakeTwin(), FakeTrain(), validate])
+    train = FakeTrain(checkpoints=2, width=1, rising=False)
+    return run_study(mission, [], out, trials=trials, stages=[FakeTwin(), train, validate])
 
 
 def test_the_screen_is_the_gate_on_fewer_shorter_survival_episodes(lime_path):
