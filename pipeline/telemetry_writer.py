@@ -37,16 +37,20 @@ if TYPE_CHECKING:
 
 
 def state_signals(state: SatState, mission: MissionConfig,
-                  cfg: TranslatorConfig | None = None, resistance_scale: float = 1.0) -> dict[str, float]:
+                  cfg: TranslatorConfig | None = None, resistance_scale: float = 1.0,
+                  capacity_J: float | None = None) -> dict[str, float]:
     """[SI] Every telemetry signal (``wheel_speed[1]``, ``battery_voltage``...) of a twin state,
     in the sensor frames the mission's mountings declare and the clock it counts;
-    ``resistance_scale`` is the drawn battery's (``uncertainty.battery_resistance``)."""
+    ``resistance_scale`` and ``capacity_J`` are the drawn battery's
+    (``uncertainty.battery_resistance`` and ``battery_capacity``): the cell's voltage follows
+    its true state of charge, a gauge's ``battery_soc`` counts against the declared capacity."""
     cfg = mission.translator_config if cfg is None else cfg
     BN = np.asarray(state.BN, dtype=float)
     soc = float(state.battery_charge_J) / cfg.battery_capacity_J
     power = float(state.battery_power_W)
     direction = 1.0 if power > 0 else -1.0
-    ocv = float(np.interp(soc, cfg.battery_soc, cfg.battery_ocv_V))
+    true_soc = soc if capacity_J is None else float(state.battery_charge_J) / capacity_J
+    ocv = float(np.interp(true_soc, cfg.battery_soc, cfg.battery_ocv_V))
     b = mission.battery
     current, voltage = (float(x) for x in terminal_current_A(
         power, ocv, cfg.battery_internal_resistance_ohm * resistance_scale, b.charge_voltage_V,
@@ -122,7 +126,7 @@ def _clock_reading(state: SatState, mission: MissionConfig, cfg: TranslatorConfi
 
 def telemetry_record(state: SatState, mission: MissionConfig,
                      cfg: TranslatorConfig | None = None, errors: dict[str, float] | None = None,
-                     resistance_scale: float = 1.0) -> dict[str, float]:
+                     resistance_scale: float = 1.0, capacity_J: float | None = None) -> dict[str, float]:
     """One record: each configured column's value as the bus computer writes it (its unit,
     then the inverse of its scale and offset, its integer encoding or its state code).
 
@@ -130,9 +134,10 @@ def telemetry_record(state: SatState, mission: MissionConfig,
         errors: [SI] Column -> the sensor's error on this reading (bias plus noise,
             :class:`twin.sensors.SensorModel`), added to the column's true value.
         resistance_scale: The drawn battery's internal resistance over the declared one.
+        capacity_J: [J] The drawn battery's capacity (default: the declared one).
     """
     cfg = mission.translator_config if cfg is None else cfg
-    signals = state_signals(state, mission, cfg, resistance_scale)
+    signals = state_signals(state, mission, cfg, resistance_scale, capacity_J)
     errors = errors or {}
     record = {}
     for col in cfg.columns:
@@ -220,8 +225,10 @@ def rollout(
         errors = (core.sensors.column_errors(core.sensor_errors[0])
                   if core.sensors is not None else None)
         pert = getattr(core.engine, "perturbation", None)
-        scale = float(pert.resistance_scale[0]) if pert is not None else 1.0
-        return telemetry_record(env.unwrapped.state, mission, cfg, errors, scale)
+        if pert is None:
+            return telemetry_record(env.unwrapped.state, mission, cfg, errors)
+        return telemetry_record(env.unwrapped.state, mission, cfg, errors,
+                                float(pert.resistance_scale[0]), float(pert.capacity_J[0]))
 
     records = [record()]
     n_actions = len(mission.action_spec.actions)

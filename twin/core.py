@@ -93,7 +93,8 @@ class TwinCore:
         self.sensor_errors[rows] = errors
         pert = getattr(self.engine, "perturbation", None)
         self.sensors.apply(raw, batch, rows, errors,
-                           None if pert is None else pert.resistance_scale)
+                           None if pert is None else pert.resistance_scale,
+                           None if pert is None else pert.capacity_J)
         return self.observer.finish(raw)
 
     def step(self, action: np.ndarray) -> StepBatch:

@@ -116,11 +116,12 @@ class SensorModel:
         return {c.name: float(e) for c, e in zip(self.columns, errors_row, strict=True)}
 
     def apply(self, raw: np.ndarray, batch, rows: np.ndarray, errors: np.ndarray,
-              resistance_scale: np.ndarray | None = None) -> None:
+              resistance_scale: np.ndarray | None = None,
+              capacity_J: np.ndarray | None = None) -> None:
         """Add the column ``errors`` of ``rows`` to the raw SI features ``raw`` in place, as
-        the translator derives each feature from its columns; ``resistance_scale`` is the
-        drawn spacecraft's (its battery voltage drops by the true resistance, the translator
-        corrects by the declared one)."""
+        the translator derives each feature from its columns; ``resistance_scale`` and
+        ``capacity_J`` are the drawn spacecraft's (its battery voltage follows the true cell's
+        state of charge and resistance, the translator inverts it with the declared ones)."""
         plant, slices = self.plant, self._slices
         by_signal: dict[str, np.ndarray] = {}
         for k, c in enumerate(self.columns):
@@ -139,9 +140,10 @@ class SensorModel:
                     raw[rows, slices[feature]] += err
         if "battery_charge_fraction" in names and (
                 any(s in by_signal for s in _BATTERY)
-                or (resistance_scale is not None and np.any(resistance_scale[rows] != 1.0))):
+                or (resistance_scale is not None and np.any(resistance_scale[rows] != 1.0))
+                or (capacity_J is not None and np.any(capacity_J[rows] != self._cap))):
             raw[rows, slices["battery_charge_fraction"]] = self._battery(
-                batch, rows, by_signal, resistance_scale)[:, None]
+                batch, rows, by_signal, resistance_scale, capacity_J)[:, None]
         if "attitude_rpy" in by_signal and self._attitude_source == "attitude_rpy" and (
                 {"sigma_BN", "BN"} & names):
             C = _dcm_from_rpy(dcm_to_rpy(batch.BN[rows]) + by_signal["attitude_rpy"])
@@ -154,8 +156,10 @@ class SensorModel:
             v = batch.v_N[rows] + by_signal.get("v_BN_N", 0.0)
             raw[rows, slices["orbit_phase"]] = _orbit_phase(r, v)
 
-    def _battery(self, batch, rows, by_signal, resistance_scale) -> np.ndarray:
-        """The charge fraction the translator derives from the erred battery columns."""
+    def _battery(self, batch, rows, by_signal, resistance_scale, capacity_J) -> np.ndarray:
+        """The charge fraction the translator derives from the erred battery columns (a
+        charge or state-of-charge gauge counts against the declared capacity; the cell's
+        open-circuit voltage follows its true state of charge)."""
         def err(name):
             return by_signal[name][:, 0] if name in by_signal else 0.0
 
@@ -170,7 +174,8 @@ class SensorModel:
         power = batch.battery_power_W[rows]
         direction = np.where(power > 0.0, 1.0, -1.0)
         scale = resistance_scale[rows] if resistance_scale is not None else 1.0
-        ocv = np.interp(charge / self._cap, self._soc, self._ocv)
+        true_cap = capacity_J[rows] if capacity_J is not None else self._cap
+        ocv = np.interp(charge / true_cap, self._soc, self._ocv)
         # the true cell's current and voltage (CC-CV while charging), as the EPS measures them
         current, V = terminal_current_A(power, ocv, self._R * scale, self._v_cv, self._i_cc)
         V = V + err("battery_voltage")

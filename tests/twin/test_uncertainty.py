@@ -242,8 +242,9 @@ def test_sensor_errors_act_on_the_observation_as_the_columns_would():
     from flight_bundle.translator import Translator
     from pipeline.telemetry_writer import telemetry_record
 
-    mission = load_mission(MISSIONS / "lime.yaml", [SENSORS, 'uncertainty.battery_resistance='
-                                                    '{uniform: {low: 2.0, high: 3.0}}'])
+    mission = load_mission(MISSIONS / "lime.yaml", [
+        SENSORS, "uncertainty.battery_resistance={uniform: {low: 2.0, high: 3.0}}",
+        "uncertainty.battery_capacity={uniform: {low: 0.7, high: 0.8}}"])
     clean = load_mission(MISSIONS / "lime.yaml")
     core, truth = core_of(mission, n=1, seed=6, kernel=False), core_of(clean, n=1, seed=6, kernel=False)
     translator = Translator(mission.translator_config, mission.observation_spec)
@@ -254,8 +255,9 @@ def test_sensor_errors_act_on_the_observation_as_the_columns_would():
     for a in (1, 1, 0, 2, 1):
         state = core.state(0)
         errors = core.sensors.column_errors(core.sensor_errors[0])
-        scale = float(core.engine.perturbation.resistance_scale[0])
-        record = telemetry_record(state, mission, cfg, errors, scale)
+        pert = core.engine.perturbation
+        record = telemetry_record(state, mission, cfg, errors, float(pert.resistance_scale[0]),
+                                  float(pert.capacity_J[0]))
         got = translator.translate(record).observation
         np.testing.assert_allclose(got, obs[0], rtol=0, atol=2e-6, err_msg=str(names))
         assert record["RW1_SPEED"] != telemetry_record(state, mission, cfg)["RW1_SPEED"]
@@ -270,6 +272,24 @@ def test_sensor_errors_act_on_the_observation_as_the_columns_would():
     r0 = diffs[:, names.index("r_BN_N[0]")] * mission.observation_spec.components[
         names.index("r_BN_N[0]")].scale
     assert np.all((r0 > 999.0) & (r0 < 2001.0)) and np.ptp(r0) < 1.0
+
+
+def test_a_faded_cells_voltage_reads_as_its_true_state_of_charge():
+    """The voltage follows charge over the drawn capacity; the translator inverts it with the
+    declared curve, so a voltage-sourced charge fraction is the faded cell's own, not the
+    charge over the declared capacity."""
+    mission = load_mission(MISSIONS / "lime.yaml", [
+        "uncertainty.battery_capacity={uniform: {low: 0.6, high: 0.6}}",
+        "uncertainty.sensors={EPS_BATT_V: {noise: 0 V}}"])
+    core = core_of(mission, n=1, seed=3, kernel=False)
+    obs = core.reset(np.array([0]))
+    for _ in range(3):
+        obs = core.step(np.array([0])).obs
+    i = mission.observation_spec.names.index("battery_charge_fraction")
+    charge = core.engine.state.charge_J[0]
+    true = charge / core.engine.perturbation.capacity_J[0]
+    declared = charge / core.engine.plant.capacity_J
+    assert abs(obs[0, i] - true) < 0.01 and abs(true - declared) > 0.1
 
 
 def test_sensor_noise_has_the_declared_spread():
