@@ -48,22 +48,31 @@ class TrialResult:
 
     # The gate fields (gate_passed .. rule_survival) are the FULL validate stage's, None until
     # it ran; the screen_* fields are the screen's. A study without a screen ranks on the full.
+    # Flat fields because tune.json and the CLI table read them; the rankings read Standings.
 
     @property
     def screened(self) -> bool:
         return self.screen_checks is not None
 
     @property
-    def ranked_failed(self) -> int | None:
-        return self.screen_failed if self.screened else self.failed_checks
+    def full(self) -> Standing:
+        """The full validate stage's standing."""
+        return Standing(self.state == "complete", self.gate_passed, self.failed_checks,
+                        self.checks, self.agent_survival, self.rule_survival, self.mean_return)
 
     @property
-    def margin(self) -> float | None:
-        agent, rule = ((self.screen_agent, self.screen_rule) if self.screened
-                       else (self.agent_survival, self.rule_survival))
-        if agent is None or rule is None:
+    def screen(self) -> Standing | None:
+        """The screen's standing (None: not screened)."""
+        if not self.screened:
             return None
-        return agent - rule
+        return Standing(self.state == "complete", self.screen_passed, self.screen_failed,
+                        self.screen_checks, self.screen_agent, self.screen_rule,
+                        self.mean_return)
+
+    @property
+    def ranked(self) -> Standing:
+        """The standing the study ranks on: the screen's when screened, else the full one's."""
+        return self.screen or self.full
 
 
 def rank_key(r: TrialResult) -> tuple:
@@ -72,13 +81,9 @@ def rank_key(r: TrialResult) -> tuple:
     failed checks, survival vs rule), then the held-out return. A trial without a screen ranks
     by that key of its full validate alone (as the validate stage ranks seeds); a complete
     trial of a screened study always has a screen, so the two shapes never meet."""
-    full = Standing(r.state == "complete", r.gate_passed, r.failed_checks, r.checks,
-                    r.agent_survival, r.rule_survival, r.mean_return)
-    if not r.screened:
-        return ranking.rank_key(full)
-    screen = Standing(r.state == "complete", r.screen_passed, r.screen_failed, r.screen_checks,
-                      r.screen_agent, r.screen_rule, r.mean_return)
-    return (r.state == "complete", r.gate_passed is True, *ranking.rank_key(screen)[1:])
+    if r.screen is None:
+        return ranking.rank_key(r.full)
+    return (r.state == "complete", r.gate_passed is True, *ranking.rank_key(r.screen)[1:])
 
 
 def screen_key(r: TrialResult) -> tuple:
@@ -90,9 +95,10 @@ def screen_key(r: TrialResult) -> tuple:
 def objective(r: TrialResult) -> float:
     """The number TPE maximises: the screen's ranking folded into one value (each failed check
     outweighs any survival margin and return)."""
-    margin = max(-1.0, min(1.0, r.margin or 0.0))
+    s = r.ranked
+    margin = max(-1.0, min(1.0, s.margin or 0.0))
     ret = math.tanh(r.mean_return or 0.0)
-    return -2.0 * float(r.ranked_failed or 0) + 0.5 * margin + 0.05 * ret
+    return -2.0 * float(s.failed_checks or 0) + 0.5 * margin + 0.05 * ret
 
 
 def _gate(stage: Any) -> tuple[bool | None, int | None, int | None, float | None,
