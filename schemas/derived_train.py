@@ -18,6 +18,12 @@ for every field the mission file (or an override) leaves unset:
   95 %, so the learner flies the states that case samples (lime's 3 orthogonal wheels: 85 %:
   +-90 %; :mod:`schemas.derived_cases`);
 - ``starts.max_body_rate``: :data:`START_BODY_RATE` (a drifting CubeSat tumbles at a few deg/s);
+- ``starts.wheels_together``: :data:`WHEELS_TOGETHER` of the starts put every wheel at one
+  saturation (each its own sign) drawn in ``starts.wheels_together_saturation``: from where the
+  "wheels high" case starts to :data:`WHEEL_START_PAST_CASE` past it, at most
+  :data:`WHEEL_START_CAP` (lime: 85-90 %). Drawn independently, every wheel is high at once in
+  almost no start, and the rule-based teacher, which dumps early in sunlight, rarely reaches that
+  corner either, least of all in eclipse, where the case asks for a dump all the same;
 - ``warm_start`` (unless the file writes ``warm_start: null``): teacher ``rule_based`` with
   ``battery_critical`` at the top of the ``battery_low_sunlit_charge`` case's battery range
   (the teacher then charges a sunlit battery there before it dumps non-critical wheels: lime
@@ -47,6 +53,9 @@ START_BODY_RATE = "6 deg/s"
 #: further than :data:`WHEEL_START_CAP`.
 WHEEL_START_PAST_CASE = 0.05
 WHEEL_START_CAP = 0.95
+#: Exploring starts: the share of starts with every wheel at one saturation past the
+#: "wheels high" case's start (:mod:`twin.starts`).
+WHEELS_TOGETHER = 0.25
 #: The sanity case whose battery range the teacher's ``battery_critical`` follows.
 CHARGE_CASE = "battery_low_sunlit_charge"
 
@@ -123,12 +132,25 @@ def resolve_train(mission: Any) -> tuple[TrainSettings, dict[str, str]]:
             f"+-{100 * reach:g} %: {100 * WHEEL_START_PAST_CASE:g} % past where the wheels-high "
             f"case starts ({100 * high:g} %, from the wheel geometry), at most "
             f"{100 * WHEEL_START_CAP:g} %")
+    if "wheels_together" not in starts_given or t.starts.wheels_together is None:
+        starts["wheels_together"] = WHEELS_TOGETHER
+        notes["starts.wheels_together"] = (
+            f"{WHEELS_TOGETHER:g} of the starts with every wheel at one saturation, as the "
+            "validate stage's wheel_saturation sets them; drawn on its own, each wheel is "
+            "rarely high with the others")
+    if "wheels_together_saturation" not in starts_given or t.starts.wheels_together_saturation is None:
+        _, high = wheel_bounds(mission)
+        top = round(max(high, min(WHEEL_START_CAP, high + WHEEL_START_PAST_CASE)), 4)
+        starts["wheels_together_saturation"] = Range(low=high, high=top)
+        notes["starts.wheels_together_saturation"] = (
+            f"{100 * high:g}-{100 * top:g} %: from where the wheels-high case starts to "
+            f"{100 * WHEEL_START_PAST_CASE:g} % past it, at most {100 * WHEEL_START_CAP:g} %")
     if "max_body_rate" not in starts_given:
         starts["max_body_rate"] = START_BODY_RATE
         notes["starts.max_body_rate"] = "a drifting CubeSat tumbles at a few deg/s"
     if starts:
-        update["starts"] = TrainingStarts(**{**{k: getattr(t.starts, k) for k in starts_given},
-                                             **starts})
+        derived = TrainingStarts(**starts)  # the set fields are kept as validated
+        update["starts"] = t.starts.model_copy(update={k: getattr(derived, k) for k in starts})
 
     if "warm_start" not in given or t.warm_start is not None:
         ws = t.warm_start if "warm_start" in given else None

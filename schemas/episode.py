@@ -10,7 +10,7 @@ from typing import Literal
 from pydantic import Field, field_validator, model_validator
 
 from schemas.quantity import Q
-from schemas.spacecraft import Range, wheel_fraction_range
+from schemas.spacecraft import Range, wheel_fraction_range, wheel_saturation_range
 from schemas.specs import Frozen
 
 
@@ -22,14 +22,20 @@ class InitialConditions(Frozen):
         max_body_rate: [rad/s] Each body-rate component is drawn from +-this.
         random_attitude: Draw a uniformly random attitude (else the identity).
         random_orbit_phase: Draw the true anomaly uniformly (else the file's value).
+        wheels_together: Probability that a reset draws one saturation for every wheel
+            instead (see :mod:`twin.starts`; ``train.starts`` sets it for the learner).
+        wheels_together_saturation: The range that saturation is drawn from.
     """
 
     wheel_speed_fraction: Range = Range(low=-0.3, high=0.3)
     max_body_rate: Q("angular_velocity") = 0.001  # type: ignore[valid-type]
     random_attitude: bool = True
     random_orbit_phase: bool = True
+    wheels_together: float = Field(default=0.0, ge=0, le=1)
+    wheels_together_saturation: Range = Range(low=0.85, high=0.9)
 
     _inside = field_validator("wheel_speed_fraction")(wheel_fraction_range)
+    _saturation = field_validator("wheels_together_saturation")(wheel_saturation_range)
 
 
 class WheelSpeedRule(Frozen):

@@ -209,6 +209,13 @@ def wheel_fraction_range(v: Range | None) -> Range | None:
     return v
 
 
+def wheel_saturation_range(v: Range | None) -> Range | None:
+    """A range of wheel saturations (``|speed| / limit``): within [0, 1) (1 is the limit)."""
+    if v is not None and (v.low < 0 or v.high >= 1):
+        raise ValueError(f"expected saturations within [0, 1), got [{v.low}, {v.high}]")
+    return v
+
+
 class Battery(Frozen):
     """The battery.
 

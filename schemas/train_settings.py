@@ -7,7 +7,7 @@ from typing import Literal
 from pydantic import Field, field_validator
 
 from schemas.quantity import Q
-from schemas.spacecraft import Range, charge_range, wheel_fraction_range
+from schemas.spacecraft import Range, charge_range, wheel_fraction_range, wheel_saturation_range
 from schemas.specs import Frozen
 
 
@@ -27,14 +27,23 @@ class TrainingStarts(Frozen):
             ``episode.initial.max_body_rate``). A tumbling start keeps the agent from reading
             a high body rate as "all is well" (it tumbles only while it drifts, and it drifts
             when healthy).
+        wheels_together: Probability that a reset draws every wheel at one saturation (each
+            its own sign) instead of each wheel on its own, as the validate stage's
+            ``wheel_saturation`` feature sets them (:mod:`twin.starts`): drawn independently,
+            all wheels are high together in almost no start (derived: 0.25).
+        wheels_together_saturation: The range that saturation is drawn from (derived: where
+            the wheels-high case starts to 5 % past it, at most 95 %).
     """
 
     battery_charge: Range | None = None
     wheel_speed_fraction: Range | None = None
     max_body_rate: Q("angular_velocity") | None = None  # type: ignore[valid-type]
+    wheels_together: float | None = Field(default=None, ge=0, le=1)
+    wheels_together_saturation: Range | None = None
 
     _charge = field_validator("battery_charge")(charge_range)
     _wheels = field_validator("wheel_speed_fraction")(wheel_fraction_range)
+    _saturation = field_validator("wheels_together_saturation")(wheel_saturation_range)
 
 
 RULE_THRESHOLDS = (
@@ -61,6 +70,11 @@ class WarmStart(Frozen):
         states: Teacher-labelled states to collect (derived: ``train.timesteps``).
         explore: Probability that a collection step takes a random action instead of the
             teacher's (the label stays the teacher's).
+        start_share: Share of ``states`` that are the learner's starts themselves: fresh
+            resets (``train.starts``), each labelled as drawn. A rollout leaves its start
+            within a decision or two (the teacher dumps high wheels at once), so the corners
+            only the starts reach (every wheel high in eclipse) would otherwise be a few
+            states in a million.
         epochs: Passes of cross-entropy fitting over the states.
         batch_size: Minibatch size of the fitting.
         learning_rate: Adam learning rate of the fitting.
@@ -72,6 +86,7 @@ class WarmStart(Frozen):
     thresholds: dict[str, float] = Field(default_factory=dict)
     states: int = Field(default=200_000, gt=0)
     explore: float = Field(default=0.2, ge=0, lt=1)
+    start_share: float = Field(default=0.1, ge=0, lt=1)
     epochs: int = Field(default=30, gt=0)
     batch_size: int = Field(default=1024, gt=0)
     learning_rate: float = Field(default=1e-3, gt=0)
@@ -171,7 +186,8 @@ class TrainSettings(Frozen):
         seeds: One training run per seed.
         episode_duration: [s] Training episodes are cut at this length (random starts).
         starts: Where training episodes begin (see :class:`TrainingStarts`; derived: battery
-            5-100 %, wheels to 5 % past the wheels-high case, 6 deg/s).
+            5-100 %, wheels to 5 % past the wheels-high case, a quarter of the starts with
+            every wheel in that case, 6 deg/s).
         warm_start: Behaviour cloning of a teacher before PPO (see :class:`WarmStart`); its
             result is checkpoint 0, scored like every other (derived: the rule-based teacher;
             ``warm_start: null`` trains from scratch).

@@ -3,7 +3,10 @@
 The teacher (the twin's rule-based policy, with the mission's thresholds) flies the learner's
 own training episodes (``train.starts``) in a batched twin; each state is labelled with the
 teacher's choice, while a share ``explore`` of the steps takes a random action so that the
-states an imperfect student drifts into are labelled too. The actor of the SB3 policy is then
+states an imperfect student drifts into are labelled too. A share ``start_share`` of the states
+are fresh starts themselves (resets, labelled as drawn): the corners only the starts reach
+(``train.starts.wheels_together``: every wheel high, in eclipse too) are left within a
+decision or two by a rollout, so without them they would weigh nothing in the fit. The actor of the SB3 policy is then
 fitted to the labels by cross-entropy; the critic is left for PPO, which runs its first
 ``critic_updates`` updates with the actor frozen (see :mod:`pipeline.training.callback`).
 
@@ -66,7 +69,8 @@ def teacher_states(
     ws = t.warm_start
     teacher = rule_based_policy(mission, **ws.thresholds)
     n = t.n_envs
-    steps = max(1, -(-ws.states // n))
+    n_starts = round(ws.states * ws.start_share)
+    steps = max(1, -(-(ws.states - n_starts) // n))
     core = TwinCore(mission, n, t.episode_duration)
     for i in range(n):
         core.seed(i, 7_000_000 + seed * n + i)  # away from training (seed + i) and evaluation
@@ -89,10 +93,24 @@ def teacher_states(
             bar.update(k + 1)
     if bar is not None:
         bar.done()
-    xs, ys = xs[: ws.states], ys[: ws.states]
+    xs, ys = xs[: ws.states - n_starts], ys[: ws.states - n_starts]
+    if n_starts:
+        sx, sy = start_states(core, teacher, n_starts)
+        xs, ys = np.concatenate([xs, sx]), np.concatenate([ys, sy])
     names = [a.name for a in mission.actions]
     shares = {name: round(float(np.mean(ys == i)), 4) for i, name in enumerate(names)}
     return xs, ys, shares
+
+
+def start_states(core, teacher, count: int) -> tuple[np.ndarray, np.ndarray]:
+    """``count`` fresh starts of ``core``'s copies (each copy reset again and again from its
+    own generator) and the teacher's action at each."""
+    every = np.arange(core.n)
+    xs, ys = [], []
+    for _ in range(-(-count // core.n)):
+        xs.append(core.reset(every).astype(np.float32))
+        ys.append(teacher.act_batch(core.engine.state, core.plant))
+    return np.concatenate(xs)[:count], np.concatenate(ys)[:count].astype(np.int64)
 
 
 def fit_actor(

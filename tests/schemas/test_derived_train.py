@@ -23,12 +23,14 @@ def test_lime_with_only_its_seeds_resolves_to_its_hand_tuned_recipe():
     derived = _lime_without_train()
     assert derived.train.model_dump() == lime.train.model_dump()
     # every mission-dependent number was derived, and lime's own file derives none
+    together = {"starts.wheels_together", "starts.wheels_together_saturation"}
     assert set(derived.train_derived) == {
         "gamma", "checkpoint_every_episodes", "eval_duration", "starts.battery_charge",
         "starts.wheel_speed_fraction", "starts.max_body_rate", "warm_start",
-        "warm_start.states", "warm_start.thresholds",
+        "warm_start.states", "warm_start.thresholds", *together,
     }
-    assert lime.train_derived == {}
+    # lime's own file derives only the corner starts, which it leaves unset
+    assert set(lime.train_derived) == together
 
 
 def test_gamma_is_a_five_orbit_horizon_in_decisions():
@@ -82,3 +84,52 @@ def test_check_prints_the_derived_settings_with_their_rules():
     assert "0.99 (derived: 1 - 300 s decisions / 7.9 h horizon (5 orbits" in gamma
     assert twou.train.starts.max_body_rate == pytest.approx(math.radians(6))
     assert twou.train.eval_duration == twou.episode.duration
+
+
+def test_a_quarter_of_the_starts_put_every_wheel_where_the_wheels_high_case_starts():
+    lime = load_mission(MISSIONS / "lime.yaml")
+    starts = lime.train.starts
+    assert starts.wheels_together == 0.25
+    assert (starts.wheels_together_saturation.low, starts.wheels_together_saturation.high) == (
+        0.85, 0.9)
+    lines = derived_lines(lime)
+    assert ("  train.starts.wheels_together 0.25 (derived: 0.25 of the starts with every wheel "
+            "at one saturation") in "\n".join(lines)
+    assert ("  train.starts.wheels_together_saturation 0.85 .. 0.9 (derived: 85-90 %: from "
+            "where the wheels-high case starts") in "\n".join(lines)
+    # the learner's episodes fly them; the held-out evaluation keeps the mission's own starts
+    from pipeline.training.starts import training_mission
+
+    initial = training_mission(lime).episode.initial
+    assert initial.wheels_together == 0.25 and initial.wheels_together_saturation.high == 0.9
+    assert lime.episode.initial.wheels_together == 0.0
+
+
+def test_the_corner_follows_the_wheel_geometry():
+    """A set whose weakest sign pattern holds little momentum starts its wheels-high case later."""
+    data = compose(MISSIONS / "lime.yaml")
+    axes = ([1, 0, 0], [0.8, 0.6, 0], [0, 0.6, 0.8])
+    for w, axis in zip(data["reaction_wheels"], axes, strict=True):
+        w["axis_B"] = axis
+    data["train"] = {"seeds": [0]}
+    mission = MissionConfig.model_validate(data)
+    from schemas.derived_cases import wheel_bounds
+
+    high = wheel_bounds(mission)[1]
+    span = mission.train.starts.wheels_together_saturation
+    assert high == 0.95 and (span.low, span.high) == (0.95, 0.95)  # capped at 95 %
+
+
+def test_an_explicit_corner_overrides_the_derived_one():
+    mission = load_mission(MISSIONS / "lime.yaml", [
+        "train.starts.wheels_together=0.6",
+        "train.starts.wheels_together_saturation={low: 0.8, high: 0.92}"])
+    starts = mission.train.starts
+    assert starts.wheels_together == 0.6
+    assert (starts.wheels_together_saturation.low, starts.wheels_together_saturation.high) == (
+        0.8, 0.92)
+    assert not {"starts.wheels_together", "starts.wheels_together_saturation"} & set(
+        mission.train_derived)
+    assert starts.max_body_rate == pytest.approx(math.radians(6))  # lime's own, kept
+    off = load_mission(MISSIONS / "lime.yaml", ["train.starts.wheels_together=0"])
+    assert off.train.starts.wheels_together == 0.0

@@ -77,8 +77,9 @@ from twin.physics.momentum import (
     thruster_torque,
 )
 from twin.physics.power import battery_update, panel_power
-from twin.physics.wheels import has_null_space, minimum_norm_speeds
+from twin.physics.wheels import has_null_space
 from twin.plant import Plant
+from twin.starts import WheelStarts
 from twin.state import (
     ALTITUDE_LOW,
     BATTERY_DEPLETED,
@@ -166,13 +167,11 @@ class NativeEngine:
         """Fresh initial conditions for the copies in ``index`` (see :mod:`twin.engines.base`)."""
         s, p, m = self.state, self.plant, self.mission
         init, battery = m.episode.initial, m.battery
+        # each wheel on its own, or all at one saturation (twin.starts)
+        wheels = WheelStarts(init, p.wheel_max_speed, self._G, p.wheel_pinv, self._wheel_null)
         for j, i in enumerate(np.asarray(index, dtype=int)):
             rng = rngs[j]
-            frac = rng.uniform(init.wheel_speed_fraction.low, init.wheel_speed_fraction.high,
-                               p.n_wheels)
-            s.wheel_speeds[i] = frac * p.wheel_max_speed
-            if self._wheel_null:  # as null-motion control leaves them (twin.physics.wheels)
-                s.wheel_speeds[i] = minimum_norm_speeds(s.wheel_speeds[i], self._G, p.wheel_pinv)
+            s.wheel_speeds[i] = wheels.draw(rng)
             s.omega_B[i] = rng.uniform(-init.max_body_rate, init.max_body_rate, 3)
             s.BN[i] = random_dcm(rng) if init.random_attitude else np.eye(3)
             # The file's phase, or a random point of the same mean orbit.
