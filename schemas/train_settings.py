@@ -72,7 +72,7 @@ class WarmStart(Frozen):
             teacher's (the label stays the teacher's).
         start_share: Share of ``states`` that are the learner's starts themselves: fresh
             resets (``train.starts``), each labelled as drawn. A rollout leaves its start
-            within a decision or two (the teacher dumps high wheels at once), so the corners
+            within a few decisions (the teacher dumps high wheels at once), so the corners
             only the starts reach (every wheel high in eclipse) would otherwise be a few
             states in a million.
         epochs: Passes of cross-entropy fitting over the states.

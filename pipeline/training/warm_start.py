@@ -5,10 +5,11 @@ own training episodes (``train.starts``) in a batched twin; each state is labell
 teacher's choice, while a share ``explore`` of the steps takes a random action so that the
 states an imperfect student drifts into are labelled too. A share ``start_share`` of the states
 are fresh starts themselves (resets, labelled as drawn): the corners only the starts reach
-(``train.starts.wheels_together``: every wheel high, in eclipse too) are left within a
-decision or two by a rollout, so without them they would weigh nothing in the fit. The actor of the SB3 policy is then
-fitted to the labels by cross-entropy; the critic is left for PPO, which runs its first
-``critic_updates`` updates with the actor frozen (see :mod:`pipeline.training.callback`).
+(``train.starts.wheels_together``: every wheel high, in eclipse too) are left within a few
+decisions by a rollout, so without them they would weigh nothing in the fit. The actor of
+the SB3 policy is then fitted to the labels by cross-entropy; the critic is left for PPO, which
+runs its first ``critic_updates`` updates with the actor frozen (see
+:mod:`pipeline.training.callback`).
 
 With the environment variable :data:`CACHE_ENV` naming a directory (``pipeline tune`` sets it
 to ``<tune dir>/clones``), a clone is kept there by its inputs (:func:`clone_inputs`) and a

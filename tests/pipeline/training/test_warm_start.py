@@ -110,3 +110,24 @@ def test_warm_start_is_checkpoint_zero_and_the_actor_stays_frozen_for_the_critic
     assert torch.equal(a0, a1) and not torch.equal(c0, c1)
     assert not torch.equal(a1, a2)
     assert load_trained(tmp_path / "train").obs_spec.size == mission.observation_spec.size
+
+
+def test_a_share_of_the_teachers_states_are_fresh_starts_with_the_corner_in_them(lime_path):
+    """``start_share`` rows are resets themselves: with every start in the corner (every wheel
+    at 86-88 %), that share of the rows has every wheel there, labelled as the rule dumps."""
+    mission = warm(lime_path, "{states: 2000, start_share: 0.25}",
+                   "train.starts.wheels_together=1",
+                   "train.starts.wheels_together_saturation={low: 0.86, high: 0.88}")
+    xs, ys, _ = teacher_states(training_mission(mission), seed=0)
+    assert xs.shape == (2000, mission.observation_spec.size)
+    spec = mission.observation_spec
+    sl = spec.feature_slice("wheel_speed_fraction")
+    scale = np.array([c.scale for c in spec.components])[sl]
+    wheels = np.abs(xs[:, sl] * scale)
+    corner = np.all((wheels > 0.859) & (wheels < 0.881), axis=1)
+    assert corner[-500:].all()  # the start rows come last
+    assert corner[:1500].mean() < 0.5  # rollouts leave the corner
+    desaturate = [a.name for a in mission.actions].index("desaturate")
+    assert (ys[-500:] == desaturate).mean() > 0.9
+    again, labels, _ = teacher_states(training_mission(mission), seed=0)
+    assert np.array_equal(again, xs) and np.array_equal(labels, ys)
