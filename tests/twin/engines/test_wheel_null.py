@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import twin.engines.native as native
+import twin.starts as starts
 from schemas.loader import load_mission
 from twin.baselines import RuleBasedPolicy
 from twin.core import TwinCore
@@ -78,7 +78,7 @@ def test_three_wheel_sets_reset_as_before_bit_for_bit(request, name, monkeypatch
     def not_called(*args, **kwargs):
         raise AssertionError("minimum_norm_speeds called for a wheel set without a null space")
 
-    monkeypatch.setattr(native, "minimum_norm_speeds", not_called)
+    monkeypatch.setattr(starts, "minimum_norm_speeds", not_called)  # the reset's draw
     mission = _mission(request, name)
     core = _reset(mission, n=4)
     assert not core.engine._wheel_null
