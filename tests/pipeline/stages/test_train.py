@@ -124,7 +124,8 @@ def test_training_starts_move_only_the_learners_initial_conditions(lime_path):
 
     mission = tiny(lime_path, "train.starts.battery_charge={low:0.05,high:0.1}",
                    "train.starts.wheel_speed_fraction={low:0.8,high:0.9}",
-                   "train.starts.max_body_rate=6 deg/s")
+                   "train.starts.max_body_rate=6 deg/s",
+                   "train.starts.wheels_together=0")  # each wheel on its own (twin.starts)
     learner = training_mission(mission)
     core = TwinCore(learner, 64)
     core.reset(np.arange(64))
