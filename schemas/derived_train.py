@@ -132,13 +132,13 @@ def resolve_train(mission: Any) -> tuple[TrainSettings, dict[str, str]]:
             f"+-{100 * reach:g} %: {100 * WHEEL_START_PAST_CASE:g} % past where the wheels-high "
             f"case starts ({100 * high:g} %, from the wheel geometry), at most "
             f"{100 * WHEEL_START_CAP:g} %")
-    if "wheels_together" not in starts_given or t.starts.wheels_together is None:
+    if "wheels_together" not in starts_given:
         starts["wheels_together"] = WHEELS_TOGETHER
         notes["starts.wheels_together"] = (
             f"{WHEELS_TOGETHER:g} of the starts with every wheel at one saturation, as the "
             "validate stage's wheel_saturation sets them; drawn on its own, each wheel is "
             "rarely high with the others")
-    if "wheels_together_saturation" not in starts_given or t.starts.wheels_together_saturation is None:
+    if "wheels_together_saturation" not in starts_given:
         _, high = wheel_bounds(mission)
         top = round(max(high, min(WHEEL_START_CAP, high + WHEEL_START_PAST_CASE)), 4)
         starts["wheels_together_saturation"] = Range(low=high, high=top)

@@ -30,7 +30,8 @@ class TrainingStarts(Frozen):
         wheels_together: Probability that a reset draws every wheel at one saturation (each
             its own sign) instead of each wheel on its own, as the validate stage's
             ``wheel_saturation`` feature sets them (:mod:`twin.starts`): drawn independently,
-            all wheels are high together in almost no start (derived: 0.25).
+            all wheels are high together in almost no start (derived: 0.25; ``null``: the
+            mission's ``episode.initial.wheels_together``).
         wheels_together_saturation: The range that saturation is drawn from (derived: where
             the wheels-high case starts to 5 % past it, at most 95 %).
     """

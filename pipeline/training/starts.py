@@ -23,10 +23,10 @@ def training_mission(mission: MissionConfig) -> MissionConfig:
         initial["wheel_speed_fraction"] = starts.wheel_speed_fraction
     if starts.max_body_rate is not None:
         initial["max_body_rate"] = starts.max_body_rate
-    if starts.wheels_together is not None:
+    if starts.wheels_together is not None:  # its saturation matters only with it
         initial["wheels_together"] = starts.wheels_together
-    if starts.wheels_together_saturation is not None:
-        initial["wheels_together_saturation"] = starts.wheels_together_saturation
+        if starts.wheels_together_saturation is not None:
+            initial["wheels_together_saturation"] = starts.wheels_together_saturation
     if initial:
         update["episode"] = mission.episode.model_copy(
             update={"initial": mission.episode.initial.model_copy(update=initial)}

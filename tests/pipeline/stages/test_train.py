@@ -140,7 +140,8 @@ def test_training_starts_move_only_the_learners_initial_conditions(lime_path):
     assert mission.episode.initial.wheel_speed_fraction.high == 0.3
     assert mission.episode.initial.max_body_rate < 0.01
     plain = tiny(lime_path, "train.starts.battery_charge=null",
-                 "train.starts.wheel_speed_fraction=null", "train.starts.max_body_rate=null")
+                 "train.starts.wheel_speed_fraction=null", "train.starts.max_body_rate=null",
+                 "train.starts.wheels_together=null")
     assert training_mission(plain) == plain
 
 
