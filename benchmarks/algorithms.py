@@ -34,9 +34,9 @@ def main() -> None:
     args = parser.parse_args()
 
     from pipeline.progress import NullProgress
-    from pipeline.sweep.compare import COMPARE_MD
+    from pipeline.sweep.compare import COMPARE_MD, compare_algorithms, is_algorithm_sweep
     from pipeline.sweep.driver import run_sweep
-    from pipeline.sweep.executors import make_executor
+    from pipeline.sweep.executors import make_executor, worker
     from pipeline.sweep.expand import expand
 
     overrides = [f"train.algorithm={args.algorithms}", *args.overrides]
@@ -47,6 +47,9 @@ def main() -> None:
     t0 = time.perf_counter()
     result = run_sweep(trials, make_executor("local"), out, log=print, finish_best=False,
                        progress=NullProgress())
+    if not is_algorithm_sweep(trials):  # one algorithm: the sweep compares nothing itself
+        all_stages, _before, _after = worker.trial_stages(None)
+        compare_algorithms(trials, result.rows, all_stages, result.sweep_dir, print)
     wall = time.perf_counter() - t0
     print(f"\nalgorithm comparison ({Path(args.mission).stem}; overrides: "
           f"{' '.join(overrides)}; one seed each; sweep wall {wall:.0f} s; {result.sweep_dir})")
