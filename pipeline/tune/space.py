@@ -71,7 +71,8 @@ def default_space(mission: MissionConfig) -> list[Param]:
     (0.95 .. 0.999), clip range (0.1 .. 0.3), epochs (3 .. 15), learning-rate schedule, reward
     scale (1 .. the steps of a training episode, log), the warm start's exploration (0.1, its
     own, 0.3: a few values, so that trials share clones) and frozen critic updates when it has
-    one, and every reward weight but the first survival term's (the anchor the others are
+    one, the share of starts with every wheel high (its own, 0.5) when it has them, and every
+    reward weight but the first survival term's (the anchor the others are
     relative to) at x1/3 .. x3 of its own value. Each range is widened to hold the mission's
     value.
     """
@@ -95,6 +96,10 @@ def default_space(mission: MissionConfig) -> list[Param]:
                            choices=tuple(sorted({0.1, round(w.explore, 4), 0.3}))))
         space.append(_around("train.warm_start.critic_updates", w.critic_updates, 0, 30, False,
                              integer=True))
+    together = t.starts.wheels_together
+    if together:  # the starts with every wheel high at once (and the clones they feed)
+        space.append(Param("train.starts.wheels_together",
+                           choices=tuple(sorted({round(together, 4), 0.5}))))
     anchor = next((i for i, term in enumerate(mission.reward.terms) if term.kind == "survival"),
                   None)
     for i, term in enumerate(mission.reward.terms):

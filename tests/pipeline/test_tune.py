@@ -56,6 +56,7 @@ def test_the_default_space_holds_the_missions_own_values_and_its_reward_weights(
     kinds = [mission.reward.terms[int(k.split(".")[2])].kind for k in weights]
     assert weights and "survival" not in kinds  # the anchor is not searched
     assert space["train.lr_schedule"].choices == ("constant", "linear")
+    assert space["train.starts.wheels_together"].choices == (0.25, 0.5)  # derived, and more
     assert space["train.n_epochs"].integer
 
 
