@@ -22,7 +22,7 @@ from schemas.errors import ConfigError
 from schemas.loader import compose, load_mission
 from tests.pipeline.tiny import TINY_TRAIN, NoTwin
 from tests.pipeline.toy_env import toy_vec_env
-from tests.pipeline.tune.stages import STEP_ENV, FakeTrain, FakeTwin, train_metrics, write_report
+from tests.pipeline.tune.stages import STEP_ENV, FakeTrain, train_metrics, write_report
 
 ROOT = Path(__file__).resolve().parents[2]
 LIME = ROOT / "missions" / "lime.yaml"
@@ -187,7 +187,7 @@ def test_the_median_pruner_stops_trailing_trials_and_a_rerun_resumes_the_study(t
         tmp_path, "    train.learning_rate: {low: 1.0e-6, high: 1.0, log: true}\n",
         extra="  startup_trials: 8\n  prune_after_trials: 2\n  warmup_checkpoints: 1\n",
     )
-    stages = [FakeTwin(), FakeTrain(), FakeValidate()]
+    stages = [NoTwin(), FakeTrain(), FakeValidate()]
     out = tmp_path / "tune"
     first = run_study(mission, [], out, trials=3, stages=stages)
     assert first.ran == 3
@@ -224,7 +224,7 @@ def test_trials_run_as_ray_tasks_and_the_driver_prunes_them(tmp_path, monkeypatc
     )
     notes: list[str] = []
     result = run_study(mission, [], tmp_path / "tune", trials=5, executor="ray",
-                       ray_options={"num_cpus": 2}, stages=[FakeTwin(), FakeTrain(), FakeValidate()],
+                       ray_options={"num_cpus": 2}, stages=[NoTwin(), FakeTrain(), FakeValidate()],
                        log=notes.append)
     assert len(result.results) == 5 and result.ran == 5, notes
     assert any("Ray tasks, 2 at a time" in n for n in notes)

@@ -1,5 +1,6 @@
-"""Stand-in twin, train and validate stages for ``pipeline tune``'s tests: a study in a
-fraction of a second per trial, scored by how close ``train.learning_rate`` is to 1e-3."""
+"""Stand-in train and validate stages for ``pipeline tune``'s tests (the twin stage's stand-in
+is :class:`tests.pipeline.tiny.NoTwin`): a study in a fraction of a second per trial, scored by
+how close ``train.learning_rate`` is to 1e-3."""
 
 from __future__ import annotations
 
@@ -33,17 +34,6 @@ def write_report(ctx, passed: bool, checks: dict[str, bool], agent_survival: flo
 def train_metrics(ctx) -> dict:
     """The train stage's summary metrics, as the validate stand-ins read them."""
     return json.loads((ctx.inputs["train"] / "stage.json").read_text())["summary"]["metrics"]
-
-
-class FakeTwin:
-    name = "twin"
-    needs = ()
-
-    def config_key(self, mission):
-        return "fake"
-
-    def run(self, ctx):
-        return {}
 
 
 class FakeTrain:

@@ -14,8 +14,7 @@ from pipeline.training.algorithms import algorithm
 from pipeline.training.warm_start import CACHE_ENV, clone_inputs
 from pipeline.tune.study import CLONES_DIR, Study, run_study
 from schemas.loader import load_mission
-from tests.pipeline.tiny import SMALL_WARM_START, TINY_TRAIN
-from tests.pipeline.tune.stages import FakeTwin
+from tests.pipeline.tiny import SMALL_WARM_START, TINY_TRAIN, NoTwin
 from tests.pipeline.tune.test_screen import FakeValidate
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -85,7 +84,7 @@ def test_a_trial_with_the_same_warm_start_inputs_loads_the_clone(tmp_path, monke
     study.study.enqueue_trial({"train.learning_rate": 1e-3, "train.warm_start.explore": explore})
     study.study.enqueue_trial({"train.learning_rate": 1e-3, "train.warm_start.explore": 0.3})
     result = run_study(mission, FIXED, out, trials=3,
-                       stages=[FakeTwin(), TrainStage(), FakeValidate()])
+                       stages=[NoTwin(), TrainStage(), FakeValidate()])
     by = {r.number: r for r in result.results}
     assert all(r.state == "complete" for r in by.values()), [r.error for r in by.values()]
     ws = {n: json.loads((Path(r.run_dir) / "train" / "checkpoints" / "seed-0" /

@@ -14,7 +14,8 @@ from pipeline.tune.screen import SCREEN_STAGE, screened
 from pipeline.tune.study import TRIALS_DIR, Study, run_study
 from schemas.loader import load_mission
 from schemas.tune_settings import ScreenSettings
-from tests.pipeline.tune.stages import FakeTrain, FakeTwin, train_metrics, write_report
+from tests.pipeline.tiny import NoTwin
+from tests.pipeline.tune.stages import FakeTrain, train_metrics, write_report
 
 ROOT = Path(__file__).resolve().parents[3]
 #: The learning rates the stand-ins score best (1e-3 scores 1, 1.2e-3 about 0.97).
@@ -67,7 +68,7 @@ def _study(mission: Path, out: Path, order: list[float]) -> None:
 
 def _run(mission, out, validate, trials=4):
     train = FakeTrain(checkpoints=2, width=1, rising=False)
-    return run_study(mission, [], out, trials=trials, stages=[FakeTwin(), train, validate])
+    return run_study(mission, [], out, trials=trials, stages=[NoTwin(), train, validate])
 
 
 def test_the_screen_is_the_gate_on_fewer_shorter_survival_episodes(lime_path):
